@@ -1,0 +1,52 @@
+"""Contact laws as small pure Taichi functions (PFC linear model, DESIGN §3).
+
+Owns: the normal spring-dashpot, the incremental shear spring with its Coulomb cap, and the
+relative velocity of two rigid bodies at a contact point. Kernels in ``taichidem.step`` only
+gather inputs and scatter results; everything physical about one contact is here.
+"""
+import taichi as ti
+
+
+@ti.func
+def cross2(a, b):
+    """z-component of a x b for 2-vectors."""
+    return a[0] * b[1] - a[1] * b[0]
+
+
+@ti.func
+def spin_velocity(omega, r):
+    """Velocity omega x r of a point at offset r [m] on a body turning at omega [rad/s]."""
+    return ti.Vector([-omega * r[1], omega * r[0]])
+
+
+@ti.func
+def normal_force(overlap, closing_speed, kn, cn):
+    """Normal force magnitude [N] pushing the two sides apart: Fn = kn*overlap + cn*closing speed.
+    The dashpot part may pull near separation (PFC linear dashpot, full mode), which is what makes
+    the restitution e = exp(-pi zeta / sqrt(1 - zeta^2)) exact."""
+    return kn * overlap + cn * closing_speed
+
+
+@ti.func
+def shear_force(spring_old, tangential_speed, dt, ks, mu, fn_spring, cs):
+    """Incremental shear spring with Coulomb cap.
+
+    spring_old: shear spring force from the previous step [N] along the tangent; tangential_speed:
+    speed of the other side's contact point relative to this side along the tangent [m/s].
+    Returns (new spring force, total shear force including the dashpot). The cap is mu*Fn with Fn
+    the elastic normal force; while sliding the dashpot is off (PFC)."""
+    spring = spring_old + ks * tangential_speed * dt
+    cap = mu * ti.max(fn_spring, 0.0)
+    total = spring + cs * tangential_speed
+    if ti.abs(spring) >= cap:
+        spring = ti.math.sign(spring) * cap
+        total = spring
+    elif ti.abs(total) > cap:
+        total = ti.math.sign(total) * cap
+    return spring, total
+
+
+@ti.func
+def dashpot(zeta, mass_eff, k):
+    """Dashpot coefficient [N s/m] for critical damping ratio zeta: c = 2 zeta sqrt(m_eff k)."""
+    return 2.0 * zeta * ti.sqrt(mass_eff * k)

@@ -1,0 +1,268 @@
+"""Stress and strain bookkeeping of the biaxial test (DESIGN §1, validation.md §1.2).
+
+Owns: boundary stresses from wall forces, strains from wall positions, q, the mobilised friction
+angle, porosity, the inertial number, one history row per recorded step, and the peak summary of
+a history. Pure numpy/math on a few scalars; no Taichi.
+
+Conventions: SI, 2D with unit thickness (stress = force / (length * 1 m)), compression positive.
+Walls are indexed 0 = left, 1 = right, 2 = bottom, 3 = top. sigma_1 is the axial (top/bottom)
+stress, sigma_3 the lateral one. Strains are measured from the wall positions, so they include
+the change of the wall-contact overlaps (validation.md §1.2, "wall overlap bias"); the
+reference state is the end of isotropic consolidation.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+__all__ = [
+    "HISTORY_COLUMNS",
+    "wall_stresses",
+    "strains",
+    "deviatoric",
+    "mean_stress",
+    "friction_angle",
+    "porosity",
+    "inertial_number",
+    "history_row",
+    "peak_summary",
+]
+
+#: Columns of a history row, in file order (DESIGN §7 plus servo and rate diagnostics).
+#: step [-], time [s], eps_a [-], eps_v [-], sigma_1 [Pa], sigma_3 [Pa], q [Pa], phi [deg],
+#: porosity [-], coordination [-], kinetic_energy [J per m thickness], lateral_error [-],
+#: inertial_number [-].
+HISTORY_COLUMNS = (
+    "step", "time", "eps_a", "eps_v", "sigma_1", "sigma_3", "q", "phi", "porosity",
+    "coordination", "kinetic_energy", "lateral_error", "inertial_number",
+)
+
+#: Out-of-plane thickness of the 2D model [m].
+THICKNESS = 1.0
+
+
+def _real(name: str, value, *, positive: bool = False, non_negative: bool = False) -> float:
+    """Return ``value`` as a finite float, or raise ValueError naming it and the allowed range."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be a real number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name}={value!r} must be finite")
+    if positive and not x > 0.0:
+        raise ValueError(f"{name}={value!r} must be > 0")
+    if non_negative and not x >= 0.0:
+        raise ValueError(f"{name}={value!r} must be >= 0")
+    return x
+
+
+def _four(name: str, values) -> tuple[float, float, float, float]:
+    """A length-4 per-wall sequence (left, right, bottom, top) as floats."""
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={values!r} must be 4 real numbers "
+                         "(left, right, bottom, top)") from None
+    if arr.shape != (4,):
+        raise ValueError(f"{name} must have shape (4,) (left, right, bottom, top), "
+                         f"got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}={arr.tolist()!r} must be finite")
+    return tuple(float(v) for v in arr)
+
+
+def _scalar_or_array(x: np.ndarray):
+    return float(x) if np.ndim(x) == 0 else x
+
+
+def wall_stresses(wall_force, x_left: float, x_right: float, y_bottom: float,
+                  y_top: float) -> tuple[float, float]:
+    """Boundary stresses (sigma_1, sigma_3) [Pa] from the four wall forces.
+
+    wall_force: normal force on each wall [N per m thickness], shape (4,) ordered left, right,
+    bottom, top, each >= 0 (compressive). x_left < x_right, y_bottom < y_top: wall positions
+    [m]. sigma_1 = (F_bottom + F_top) / (2 W), sigma_3 = (F_left + F_right) / (2 H) with the
+    current W = x_right - x_left and H = y_top - y_bottom, unit thickness.
+    """
+    f_left, f_right, f_bottom, f_top = _four("wall_force", wall_force)
+    if min(f_left, f_right, f_bottom, f_top) < 0.0:
+        raise ValueError(f"wall_force={[f_left, f_right, f_bottom, f_top]!r} must be >= 0 "
+                         "(compressive normal forces)")
+    width = _real("x_right", x_right) - _real("x_left", x_left)
+    height = _real("y_top", y_top) - _real("y_bottom", y_bottom)
+    if not width > 0.0:
+        raise ValueError(f"x_right - x_left = {width!r} must be > 0 (x_left={x_left!r}, "
+                         f"x_right={x_right!r})")
+    if not height > 0.0:
+        raise ValueError(f"y_top - y_bottom = {height!r} must be > 0 (y_bottom={y_bottom!r}, "
+                         f"y_top={y_top!r})")
+    sigma_1 = (f_bottom + f_top) / (2.0 * width * THICKNESS)
+    sigma_3 = (f_left + f_right) / (2.0 * height * THICKNESS)
+    return sigma_1, sigma_3
+
+
+def strains(height: float, width: float, height_ref: float,
+            width_ref: float) -> tuple[float, float]:
+    """Axial and volumetric (area) strain (eps_a, eps_v) [-], compression positive.
+
+    height, width: current H, W [m] > 0; height_ref, width_ref: H0, W0 [m] > 0 at the end of
+    isotropic consolidation. eps_a = (H0 - H) / H0; eps_v = (A0 - A) / A0 with A = H W, so
+    eps_v > 0 is contraction and a falling eps_v is dilatancy.
+    """
+    h = _real("height", height, positive=True)
+    w = _real("width", width, positive=True)
+    h0 = _real("height_ref", height_ref, positive=True)
+    w0 = _real("width_ref", width_ref, positive=True)
+    area_ref = h0 * w0
+    return (h0 - h) / h0, (area_ref - h * w) / area_ref
+
+
+def deviatoric(sigma_1, sigma_3):
+    """Deviator stress q = sigma_1 - sigma_3 [Pa]; scalars or arrays of the same shape."""
+    return _scalar_or_array(np.asarray(sigma_1, dtype=float) - np.asarray(sigma_3, dtype=float))
+
+
+def mean_stress(sigma_1, sigma_3):
+    """2D mean stress p = (sigma_1 + sigma_3) / 2 [Pa]; scalars or arrays."""
+    return _scalar_or_array(0.5 * (np.asarray(sigma_1, dtype=float)
+                                   + np.asarray(sigma_3, dtype=float)))
+
+
+def friction_angle(sigma_1, sigma_3):
+    """Mobilised friction angle phi = asin((s1 - s3) / (s1 + s3)) [deg]; scalars or arrays.
+
+    NaN where s1 + s3 <= 0 (no confining stress: the angle is undefined); the ratio is clipped
+    to [-1, 1] so that a slightly tensile-looking reading cannot make asin fail.
+    """
+    s1 = np.asarray(sigma_1, dtype=float)
+    s3 = np.asarray(sigma_3, dtype=float)
+    total = s1 + s3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(total > 0.0, (s1 - s3) / np.where(total > 0.0, total, 1.0), np.nan)
+    phi = np.degrees(np.arcsin(np.clip(ratio, -1.0, 1.0)))
+    return _scalar_or_array(phi)
+
+
+def porosity(solid_area: float, height: float, width: float) -> float:
+    """Porosity n = 1 - A_solid / (H W) [-] of the box between the walls.
+
+    solid_area: total particle (polygon) area [m^2], >= 0; height, width: H, W [m] > 0.
+    """
+    a = _real("solid_area", solid_area, non_negative=True)
+    h = _real("height", height, positive=True)
+    w = _real("width", width, positive=True)
+    return 1.0 - a / (h * w)
+
+
+def inertial_number(strain_rate: float, mean_diameter: float, density: float,
+                    mean_stress: float) -> float:
+    """Inertial number I = eps_dot d sqrt(rho / p) [-] (DESIGN §5, validation.md §4).
+
+    strain_rate: |eps_dot| [1/s], >= 0; mean_diameter: d [m] > 0; density: rho [kg/m^3] > 0;
+    mean_stress: 2D p = (s1 + s3) / 2 [Pa]. I < 1e-3 is quasi-static. p <= 0 (an unconfined
+    sample) gives inf; a zero strain rate gives 0 whatever p (nothing is being sheared).
+    """
+    rate = abs(_real("strain_rate", strain_rate))
+    d = _real("mean_diameter", mean_diameter, positive=True)
+    rho = _real("density", density, positive=True)
+    p = _real("mean_stress", mean_stress)
+    if rate == 0.0:
+        return 0.0
+    if p <= 0.0:
+        return math.inf
+    return rate * d * math.sqrt(rho / p)
+
+
+def history_row(*, step: int, time: float, wall_position, wall_force, height_ref: float,
+                width_ref: float, solid_area: float, coordination: float,
+                kinetic_energy: float, strain_rate: float, mean_diameter: float,
+                density: float, target_lateral_stress: float) -> dict:
+    """One history row (a dict keyed by ``HISTORY_COLUMNS``) from the raw state of a step.
+
+    step: step count [-] >= 0; time [s]; wall_position: (x_left, x_right, y_bottom, y_top) [m];
+    wall_force: normal force per wall [N per m thickness], shape (4,), left, right, bottom, top;
+    height_ref, width_ref: H0, W0 [m] at the end of consolidation; solid_area: particle area
+    [m^2]; coordination: mean contacts per particle [-]; kinetic_energy: [J per m thickness];
+    strain_rate: axial eps_dot [1/s] (0 while not shearing); mean_diameter: d [m];
+    density: rho [kg/m^3]; target_lateral_stress: the servo target sigma_3 [Pa] > 0.
+    lateral_error = max over the left and right walls of |sigma_wall - target| / target, with
+    sigma_wall = F_wall / (H * 1 m).
+    """
+    if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+        raise ValueError(f"step={step!r} must be an integer >= 0")
+    x_left, x_right, y_bottom, y_top = _four("wall_position", wall_position)
+    force = _four("wall_force", wall_force)
+    target = _real("target_lateral_stress", target_lateral_stress, positive=True)
+    sigma_1, sigma_3 = wall_stresses(force, x_left, x_right, y_bottom, y_top)
+    height = y_top - y_bottom
+    width = x_right - x_left
+    eps_a, eps_v = strains(height, width, height_ref, width_ref)
+    lateral_error = max(abs(force[i] / (height * THICKNESS) - target) / target for i in (0, 1))
+    return {
+        "step": int(step),
+        "time": _real("time", time),
+        "eps_a": eps_a,
+        "eps_v": eps_v,
+        "sigma_1": sigma_1,
+        "sigma_3": sigma_3,
+        "q": sigma_1 - sigma_3,
+        "phi": friction_angle(sigma_1, sigma_3),
+        "porosity": porosity(solid_area, height, width),
+        "coordination": _real("coordination", coordination, non_negative=True),
+        "kinetic_energy": _real("kinetic_energy", kinetic_energy, non_negative=True),
+        "lateral_error": lateral_error,
+        "inertial_number": inertial_number(strain_rate, mean_diameter, density,
+                                           0.5 * (sigma_1 + sigma_3)),
+    }
+
+
+def _column(rows, name: str) -> np.ndarray:
+    if isinstance(rows, Mapping):
+        if name not in rows:
+            raise ValueError(f"history has no column {name!r}")
+        return np.asarray(rows[name], dtype=float)
+    try:
+        return np.asarray([row[name] for row in rows], dtype=float)
+    except KeyError:
+        raise ValueError(f"a history row has no column {name!r}") from None
+
+
+def peak_summary(history_rows) -> dict:
+    """Peak and end values of a shear history.
+
+    history_rows: a list of ``history_row`` dicts, or a dict of column arrays (``read_history``),
+    non-empty. Returns peak_q [Pa] = max q; eps_a_at_peak [-] = eps_a at that row (first one if
+    tied); peak_phi [deg] = max mobilised friction angle (NaN rows ignored; with sigma_3 held by
+    the servo it sits at or next to the peak-q row); max_contraction [-] = max eps_v;
+    final_eps_v [-] = eps_v of the last row; max_inertial_number [-] = max I.
+    """
+    if isinstance(history_rows, Mapping):
+        n = len(_column(history_rows, "q"))
+    elif isinstance(history_rows, Sequence):
+        n = len(history_rows)
+    else:
+        raise ValueError("history_rows must be a list of row dicts or a dict of column arrays")
+    if n == 0:
+        raise ValueError("history_rows is empty: need at least one row for a peak summary")
+    q = _column(history_rows, "q")
+    phi = _column(history_rows, "phi")
+    eps_a = _column(history_rows, "eps_a")
+    eps_v = _column(history_rows, "eps_v")
+    inertial = _column(history_rows, "inertial_number")
+    if np.all(np.isnan(q)):
+        raise ValueError("every q in history_rows is NaN: no peak to report")
+    i_peak = int(np.nanargmax(q))
+
+    def nanmax(a: np.ndarray) -> float:
+        return float(np.nanmax(a)) if np.any(~np.isnan(a)) else math.nan
+
+    return {
+        "peak_q": float(q[i_peak]),
+        "peak_phi": nanmax(phi),
+        "eps_a_at_peak": float(eps_a[i_peak]),
+        "max_contraction": nanmax(eps_v),
+        "final_eps_v": float(eps_v[-1]),
+        "max_inertial_number": nanmax(inertial),
+    }

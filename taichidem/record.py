@@ -1,0 +1,289 @@
+"""Run outputs on disk (DESIGN §7): history CSVs, the summary JSON, the results folder.
+
+Owns: the crash-tolerant history writer (one flushed line per row, so a killed run keeps every
+row it wrote, and a resumed run appends without a second header), reading a history back into
+numpy arrays, the atomic ``summary.json`` writer with its field list and check, and creating a
+results folder without ever deleting what is in it. No Taichi.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "SUMMARY_FIELDS",
+    "HistoryWriter",
+    "read_history",
+    "write_summary",
+    "read_summary",
+    "validate_summary",
+    "output_dir",
+]
+
+#: Per-sample fields of ``summary.json`` (DESIGN §7), with units:
+#: id, edges (polygon edge count n, 0 for discs), particles [-], discs [-], alpha [-],
+#: porosity_generated [-], porosity_consolidated [-], peak_q [Pa], peak_phi [deg],
+#: eps_a_at_peak [-], max_contraction [-], final_eps_v [-], inertial_number [-], steps [-],
+#: wall_time [s].
+SUMMARY_FIELDS = (
+    "id", "edges", "particles", "discs", "alpha", "porosity_generated",
+    "porosity_consolidated", "peak_q", "peak_phi", "eps_a_at_peak", "max_contraction",
+    "final_eps_v", "inertial_number", "steps", "wall_time",
+)
+
+
+def _format_value(column: str, value) -> str:
+    """A CSV cell that reads back to the same number (ints as ints, floats by repr)."""
+    if isinstance(value, (bool, np.bool_)):
+        return "1" if value else "0"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))  # shortest string that round-trips; 'nan', 'inf' as such
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        return _format_value(column, value.item())
+    raise ValueError(f"history column {column!r}: value {value!r} is not a number")
+
+
+class HistoryWriter:
+    """CSV history of one sample: a header line, then one line per ``write``.
+
+    path: the CSV file. columns: column names, in file order (no commas, quotes or line
+    breaks). append: False (default) starts a new file (replacing one that is there); True
+    continues an existing file without a second header, after checking that its header matches
+    ``columns`` (a trailing partial line left by a killed run is dropped first); a missing or
+    empty file is started fresh. fsync_every: also ``os.fsync`` every N rows (None: never;
+    each row is flushed to the OS anyway, which survives the process being killed; fsync guards
+    against the machine losing power).
+    Use as a context manager; ``close`` is idempotent.
+    """
+
+    def __init__(self, path, columns: Sequence[str], *, append: bool = False,
+                 fsync_every: int | None = None):
+        columns = tuple(columns)
+        if not columns:
+            raise ValueError("columns must name at least one column")
+        for name in columns:
+            if not isinstance(name, str) or not name or any(c in name for c in ',"\r\n'):
+                raise ValueError(f"column name {name!r} must be a non-empty string without "
+                                 "commas, quotes or line breaks")
+        if len(set(columns)) != len(columns):
+            raise ValueError(f"columns {columns!r} contain a duplicate name")
+        if fsync_every is not None and (isinstance(fsync_every, bool)
+                                        or not isinstance(fsync_every, int) or fsync_every < 1):
+            raise ValueError(f"fsync_every={fsync_every!r} must be a positive integer or None")
+        self._file = None
+        self.path = Path(path)
+        self.columns = columns
+        self.fsync_every = fsync_every
+        self.row_count = 0  # rows written by this writer (not counting rows already in the file)
+        header = ",".join(columns)
+        if append and self.path.exists():
+            self._drop_partial_line()
+        if append and self.path.exists() and self.path.stat().st_size > 0:
+            with open(self.path, encoding="utf-8", newline="") as f:
+                found = f.readline().rstrip("\r\n")
+            if found != header:
+                raise ValueError(f"cannot append to {self.path}: its header {found!r} differs "
+                                 f"from columns {header!r}")
+            self._file = open(self.path, "a", encoding="utf-8", newline="")
+        else:
+            self._file = open(self.path, "w", encoding="utf-8", newline="")
+            self._file.write(header + "\n")
+            self._file.flush()
+
+    def _drop_partial_line(self) -> None:
+        """Cut a last line that lacks its newline (the process died while writing it)."""
+        with open(self.path, "rb+") as f:
+            data = f.read()
+            if data.endswith(b"\n"):
+                return
+            # rfind gives -1 when not even the header is complete: then nothing is kept.
+            f.truncate(data.rfind(b"\n") + 1)
+
+    def write(self, row: Mapping) -> None:
+        """Append one row: a mapping with exactly the writer's columns (numbers only)."""
+        if self._file is None:
+            raise ValueError(f"history {self.path} is closed")
+        missing = [c for c in self.columns if c not in row]
+        extra = [k for k in row if k not in self.columns]
+        if missing or extra:
+            raise ValueError(f"history row for {self.path}: missing columns {missing}, "
+                             f"unknown columns {extra}")
+        line = ",".join(_format_value(c, row[c]) for c in self.columns) + "\n"
+        # One write call per line, flushed at once: a killed process leaves whole rows behind.
+        self._file.write(line)
+        self._file.flush()
+        self.row_count += 1
+        if self.fsync_every is not None and self.row_count % self.fsync_every == 0:
+            os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        """Flush, fsync and close the file (safe to call twice)."""
+        if self._file is None:
+            return
+        try:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+            self._file = None
+
+    @property
+    def closed(self) -> bool:
+        return self._file is None
+
+    def __enter__(self) -> "HistoryWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+    def __del__(self):
+        # A writer dropped without close still leaves a complete file.
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _parse_column(tokens: list[str]) -> np.ndarray:
+    try:
+        return np.array([int(t) for t in tokens], dtype=np.int64)
+    except ValueError:
+        return np.array([float(t) for t in tokens], dtype=np.float64)
+
+
+def read_history(path) -> dict[str, np.ndarray]:
+    """Read a history CSV into {column: numpy array}, shape (row_count,) each.
+
+    A column whose every cell is an integer is int64 (e.g. ``step``), others float64. A trailing
+    partial line (a run killed mid-write) is ignored; any other malformed line is an error.
+    """
+    path = Path(path)
+    with open(path, encoding="utf-8", newline="") as f:
+        text = f.read()
+    if not text:
+        raise ValueError(f"history {path} is empty (no header)")
+    lines = text.split("\n")
+    complete = text.endswith("\n")
+    lines = lines[:-1] if complete else lines  # last piece is '' or a partial line
+    if not lines or (not complete and len(lines) == 1):
+        raise ValueError(f"history {path} has no complete header line")
+    header = lines[0].rstrip("\r").split(",")
+    body = lines[1:]
+    if not complete and body:
+        body = body[:-1]  # the row the process was writing when it died
+    cells: list[list[str]] = [[] for _ in header]
+    for number, line in enumerate(body, start=2):
+        parts = line.rstrip("\r").split(",")
+        if len(parts) != len(header):
+            raise ValueError(f"history {path} line {number}: {len(parts)} cells, "
+                             f"expected {len(header)}")
+        for column, token in zip(cells, parts):
+            column.append(token)
+    return {name: (_parse_column(tokens) if tokens else np.zeros(0, dtype=np.float64))
+            for name, tokens in zip(header, cells)}
+
+
+def _to_json(value, where: str):
+    """Plain-Python, strict-JSON form of ``value``: numpy -> Python, NaN/inf -> None."""
+    if isinstance(value, Mapping):
+        out = {}
+        for key, item in value.items():
+            if isinstance(key, (np.integer, np.floating)):
+                key = key.item()
+            if not isinstance(key, (str, int, float, bool)) and key is not None:
+                raise ValueError(f"{where}: key {key!r} cannot be a JSON object key")
+            out[str(key) if not isinstance(key, str) else key] = _to_json(item, f"{where}.{key}")
+        return out
+    if isinstance(value, np.ndarray):
+        return [_to_json(v, f"{where}[{i}]") for i, v in enumerate(value.tolist())]
+    if isinstance(value, (list, tuple)):
+        return [_to_json(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if value is None or isinstance(value, (str, int, bool)):
+        return value
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise ValueError(f"{where}: {value!r} (type {type(value).__name__}) does not serialise "
+                     "to JSON")
+
+
+def validate_summary(samples) -> None:
+    """Check that every sample is a mapping holding every name in ``SUMMARY_FIELDS``.
+
+    Raises ValueError naming the sample (index and id) and the missing fields. Extra fields are
+    allowed.
+    """
+    if isinstance(samples, Mapping) or not isinstance(samples, Sequence):
+        raise ValueError("samples must be a list of per-sample dicts")
+    for index, sample in enumerate(samples):
+        if not isinstance(sample, Mapping):
+            raise ValueError(f"summary sample {index} is a {type(sample).__name__}, not a dict")
+        missing = [name for name in SUMMARY_FIELDS if name not in sample]
+        if missing:
+            label = f"sample {index}" + (f" (id={sample['id']!r})" if "id" in sample else "")
+            raise ValueError(f"summary {label} is missing field(s) {', '.join(missing)}; "
+                             f"required: {', '.join(SUMMARY_FIELDS)}")
+
+
+def write_summary(path, samples: list[dict], meta: dict) -> Path:
+    """Write {"meta": meta, "samples": samples} as JSON to ``path`` atomically; return the path.
+
+    samples are checked with ``validate_summary``. numpy scalars and arrays become Python
+    numbers and lists; NaN and +-inf become null (strict JSON has no such numbers). The text
+    goes to a temporary file in the same folder, is fsynced, then ``os.replace``d over
+    ``path``: a reader sees the old file or the new one, never half of one, and no temporary
+    file is left behind, even on error.
+    """
+    validate_summary(samples)
+    if not isinstance(meta, Mapping):
+        raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
+    document = {"meta": _to_json(meta, "meta"),
+                "samples": [_to_json(s, f"samples[{i}]") for i, s in enumerate(samples)]}
+    text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def read_summary(path) -> dict:
+    """Read a ``summary.json``: {"meta": dict, "samples": list of dicts} (nulls stay None)."""
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def output_dir(path, *, exist_ok: bool = True) -> Path:
+    """Create the results folder ``path`` (and its parents) and return it as a Path.
+
+    Never deletes or empties anything: an existing folder is kept as it is (an error when
+    exist_ok is False); an existing non-folder at ``path`` is an error.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"output_dir: {path} exists and is not a folder")
+    path.mkdir(parents=True, exist_ok=exist_ok)
+    return path

@@ -1,0 +1,229 @@
+"""Wall controllers of the biaxial test: stress servo (PFC law) and axial strain control.
+
+Owns: the servo gain G = alpha_s / (K_c dt) (DESIGN §5), the velocity a servoed wall is given each
+step, and the platen speed that produces a prescribed axial strain rate (with an optional start-up
+ramp). Pure Python on a few scalars: the engine measures, these functions decide, the engine moves
+the kinematic walls. No Taichi here.
+
+Sign convention (all of this module): a wall's speed is an *inward* speed, positive when the wall
+moves into the sample (compressing it) and negative when it backs away. Walls are indexed
+0 = left (inward normal +x), 1 = right (-x), 2 = bottom (+y), 3 = top (-y); ``wall_velocity``
+turns an inward speed into the wall's (vx, vy) in the world frame.
+
+Why the gain works: in contact, one step of inward speed v changes the wall force by about
+K_c v dt. With v = G (F_target - F) and G = alpha_s / (K_c dt) the force error obeys
+e_{k+1} = (1 - alpha_s) e_k: it decays monotonically for 0 < alpha_s < 1, decays while changing
+sign for 1 < alpha_s < 2, and grows for alpha_s > 2. Hence the public range 0 < alpha_s < 1.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = [
+    "WALL_INWARD_NORMAL",
+    "servo_gain",
+    "wall_velocity",
+    "WallServo",
+    "StrainControl",
+]
+
+#: Inward unit normal (nx, ny) of each wall, by wall index (left, right, bottom, top).
+WALL_INWARD_NORMAL = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
+
+#: Out-of-plane thickness of the 2D model [m] (DESIGN §1): stress = force / (length * 1 m).
+THICKNESS = 1.0
+
+
+def _check_finite(name: str, value, *, positive: bool = False, non_negative: bool = False) -> float:
+    """Return ``value`` as a float, or raise ValueError naming it and the allowed range."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be a real number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name}={value!r} must be finite")
+    if positive and not x > 0.0:
+        raise ValueError(f"{name}={value!r} must be > 0")
+    if non_negative and not x >= 0.0:
+        raise ValueError(f"{name}={value!r} must be >= 0")
+    return x
+
+
+def _check_gain_factor(gain_factor) -> float:
+    a = _check_finite("gain_factor", gain_factor)
+    if not 0.0 < a < 1.0:
+        raise ValueError(
+            f"gain_factor={gain_factor!r} must lie in the open range 0 < gain_factor < 1 "
+            "(the servo error is multiplied by 1 - gain_factor each step)")
+    return a
+
+
+def _gain(gain_factor: float, contact_stiffness: float, dt: float) -> float:
+    """G = alpha_s / (K_c dt) without any check (tests use it to probe alpha_s >= 1)."""
+    return gain_factor / (contact_stiffness * dt)
+
+
+def servo_gain(gain_factor: float, contact_stiffness: float, dt: float) -> float:
+    """Servo gain G = alpha_s / (K_c dt) [m/(s N)] of the PFC wall servo (DESIGN §5).
+
+    gain_factor: alpha_s, dimensionless, 0 < alpha_s < 1 (fraction of the force error removed
+    per step). contact_stiffness: K_c [N/m], sum of the normal stiffnesses of the wall's
+    contacts, > 0. dt: time step [s], > 0.
+    """
+    a = _check_gain_factor(gain_factor)
+    k = _check_finite("contact_stiffness", contact_stiffness, positive=True)
+    h = _check_finite("dt", dt, positive=True)
+    return _gain(a, k, h)
+
+
+def _inward_velocity(target_force: float, force: float, contact_stiffness: float, dt: float,
+                     gain_factor: float, velocity_max: float, approach_speed: float) -> float:
+    """Servo law without input checks: the body of ``WallServo.inward_velocity``.
+
+    Kept separate so tests can run the discrete loop with alpha_s outside the public range.
+    """
+    error = target_force - force
+    if contact_stiffness <= 0.0:
+        # No contact: the gain is undefined (K_c = 0), so the wall closes in at a fixed speed
+        # until it touches; it never backs away from nothing.
+        return approach_speed if error > 0.0 else 0.0
+    v = _gain(gain_factor, contact_stiffness, dt) * error
+    return min(velocity_max, max(-velocity_max, v))
+
+
+def wall_velocity(wall_index: int, inward_speed: float) -> tuple[float, float]:
+    """World-frame velocity (vx, vy) [m/s] of wall ``wall_index`` moving inward at ``inward_speed``.
+
+    wall_index: 0 = left, 1 = right, 2 = bottom, 3 = top. inward_speed [m/s], positive into the
+    sample.
+    """
+    if wall_index not in (0, 1, 2, 3):
+        raise ValueError(f"wall_index={wall_index!r} must be 0 (left), 1 (right), 2 (bottom) "
+                         "or 3 (top)")
+    v = _check_finite("inward_speed", inward_speed)
+    nx, ny = WALL_INWARD_NORMAL[wall_index]
+    return (nx * v + 0.0, ny * v + 0.0)  # + 0.0 turns -0.0 into 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class WallServo:
+    """Stress servo of one wall (PFC wall servo, DESIGN §5), 2D with unit thickness.
+
+    target_stress: sigma_target [Pa], > 0 (compression positive); the target force is
+    sigma_target * current wall length * 1 m, so it follows the wall as the sample deforms.
+    gain_factor: alpha_s, 0 < alpha_s < 1 (default 0.5; PFC 6/7 use 0.8).
+    velocity_max: cap on the wall speed [m/s], > 0, both inward and outward.
+    velocity_min_approach: inward speed [m/s] when the wall has no contact (K_c = 0), in
+    (0, velocity_max]; None (default) means velocity_max. A gap is closed at this fixed speed
+    because the gain is undefined without contact stiffness; the first contact may then
+    overshoot by at most K_c * velocity_min_approach * dt in force.
+    """
+
+    target_stress: float
+    gain_factor: float = 0.5
+    velocity_max: float
+    velocity_min_approach: float | None = None
+
+    def __post_init__(self):
+        _check_finite("target_stress", self.target_stress, positive=True)
+        _check_gain_factor(self.gain_factor)
+        vmax = _check_finite("velocity_max", self.velocity_max, positive=True)
+        if self.velocity_min_approach is not None:
+            va = _check_finite("velocity_min_approach", self.velocity_min_approach, positive=True)
+            if va > vmax:
+                raise ValueError(
+                    f"velocity_min_approach={self.velocity_min_approach!r} must lie in "
+                    f"(0, velocity_max={self.velocity_max!r}]")
+
+    @property
+    def approach_speed(self) -> float:
+        """Inward speed [m/s] used while the wall has no contact."""
+        if self.velocity_min_approach is None:
+            return float(self.velocity_max)
+        return float(self.velocity_min_approach)
+
+    def target_force(self, wall_length: float) -> float:
+        """Target normal force [N] (per 1 m thickness) on a wall of ``wall_length`` [m]."""
+        length = _check_finite("wall_length", wall_length, positive=True)
+        return float(self.target_stress) * length * THICKNESS
+
+    def inward_velocity(self, force: float, wall_length: float, contact_stiffness: float,
+                        dt: float) -> float:
+        """Inward wall speed [m/s] for this step: G (F_target - F), capped to +-velocity_max.
+
+        force: measured normal force on the wall [N], >= 0 (compressive). wall_length: current
+        wall length [m], > 0. contact_stiffness: K_c [N/m], >= 0 (0: no contact, the wall then
+        approaches at ``approach_speed``). dt: time step [s], > 0.
+        Positive result: the wall moves into the sample (force too low); negative: it backs off.
+        """
+        f = _check_finite("force", force, non_negative=True)
+        k = _check_finite("contact_stiffness", contact_stiffness, non_negative=True)
+        h = _check_finite("dt", dt, positive=True)
+        return _inward_velocity(self.target_force(wall_length), f, k, h, float(self.gain_factor),
+                                float(self.velocity_max), self.approach_speed)
+
+    def stress_error(self, force: float, wall_length: float) -> float:
+        """Signed relative stress error (sigma_wall - sigma_target) / sigma_target, dimensionless.
+
+        force [N] >= 0, wall_length [m] > 0. Negative: the wall carries too little stress.
+        """
+        f = _check_finite("force", force, non_negative=True)
+        length = _check_finite("wall_length", wall_length, positive=True)
+        return (f / (length * THICKNESS) - float(self.target_stress)) / float(self.target_stress)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StrainControl:
+    """Axial strain control of the two platens (top and bottom walls) of the biaxial test.
+
+    Both platens move inward at the same speed v = 0.5 * eps_dot * H0, so the gap closes at
+    eps_dot * H0 and eps_a = (H0 - H) / H0 grows at eps_dot (DESIGN §1, §5).
+
+    ramp_strain: axial strain [-] over which the speed rises linearly in time from 0 to full
+    speed, >= 0 (default 1e-4, i.e. 0.01 %; 0 = no ramp). Starting the platens at full speed
+    sends a stress wave through a sample that was just in equilibrium; a short ramp avoids that
+    shock. A linear speed ramp that covers ``ramp_strain`` lasts t_r = 2 ramp_strain / eps_dot,
+    and after it the axial strain is eps_dot * t - ramp_strain (the ramp lags by t_r / 2).
+    """
+
+    ramp_strain: float = 1e-4
+
+    def __post_init__(self):
+        _check_finite("ramp_strain", self.ramp_strain, non_negative=True)
+        if not self.ramp_strain < 1.0:
+            raise ValueError(f"ramp_strain={self.ramp_strain!r} must lie in [0, 1)")
+
+    def ramp_time(self, strain_rate: float) -> float:
+        """Duration t_r [s] of the start-up ramp at axial strain rate ``strain_rate`` [1/s] > 0."""
+        rate = _check_finite("strain_rate", strain_rate, positive=True)
+        return 2.0 * float(self.ramp_strain) / rate
+
+    def platen_speed(self, strain_rate: float, height_ref: float,
+                     time: float | None = None) -> float:
+        """Inward speed [m/s] of each platen (top and bottom alike).
+
+        strain_rate: axial strain rate eps_dot [1/s], > 0 (compression). height_ref: H0 [m], the
+        sample height at the start of shearing, > 0. time: time since shearing began [s], >= 0;
+        None means after the ramp (full speed). For the integrated strain to follow the ramp
+        exactly, evaluate at the middle of each step (t + dt/2), as leapfrog does.
+        """
+        rate = _check_finite("strain_rate", strain_rate, positive=True)
+        h0 = _check_finite("height_ref", height_ref, positive=True)
+        full = 0.5 * rate * h0
+        if time is None:
+            return full
+        t = _check_finite("time", time, non_negative=True)
+        t_ramp = self.ramp_time(rate)
+        if t >= t_ramp:
+            return full
+        return full * (t / t_ramp)
+
+    def axial_strain(self, strain_rate: float, time: float) -> float:
+        """Nominal axial strain eps_a [-] reached at ``time`` [s] >= 0 since shearing began."""
+        rate = _check_finite("strain_rate", strain_rate, positive=True)
+        t = _check_finite("time", time, non_negative=True)
+        t_ramp = self.ramp_time(rate)
+        if t >= t_ramp:
+            return rate * t - float(self.ramp_strain)
+        return 0.5 * rate * t * t / t_ramp

@@ -1,0 +1,548 @@
+"""One DEM step for every scene: broad phase -> contacts -> bodies -> walls (Taichi kernels).
+
+Owns: the uniform grid (counting sort: count, serial prefix sum, serial scatter, so the order of
+discs in a cell is their index order whatever the thread count), the Verlet neighbour list with a
+skin (rebuilt when the largest disc displacement since the last build exceeds half the skin),
+the contact history kept in the list rows (remapped at each rebuild), the contact kernel (each
+disc sums the forces of its own rows: every pair is computed from both sides, no float atomics),
+the body kernel (gather over a body's contiguous discs, PFC local damping, leapfrog update, disc
+poses from body poses), the wall sums (fixed-order chunked reductions) and wall motion, and the
+critical time step.
+
+Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is removed
+from the compiled kernels (``ti.static``). The step of a frictionless, gravity-free disc world
+contains no shear, damping, rotation or clump code.
+
+Conventions: the neighbour rows of disc i list discs j of other bodies with
+|x_j - x_i| < r_i + r_j + skin; row k of disc i keeps the shear spring force [N] along the
+tangent t = perp(n), n = (x_j - x_i)/|x_j - x_i|, of the force on i. In 2D a scalar along the
+rotating tangent is the PFC shear force rotated with the contact normal.
+"""
+
+
+import math
+import weakref
+
+import numpy as np
+import taichi as ti
+
+from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
+from .world import World, _destroy_tree
+
+CHUNK = 256  # discs per partial sum of the fixed-order reductions
+
+
+@ti.data_oriented
+class Stepper:
+    """Advances a World. dt [s]: given, or ``safety`` x the critical step (``critical_dt``).
+
+    skin [m]: Verlet skin (default 0.2 x the largest disc radius). A dt above the critical step
+    is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks)."""
+
+    def __init__(self, world: World, *, dt=None, safety: float = 0.5,
+                 skin=None, allow_unstable_dt: bool = False,
+                 grid_margin: float = 0.25):
+        from .scene import check_range
+        self.w = world
+        self.effects = world.effects
+        desc = world.desc
+        n = world.disc_count
+        r_max = float(desc.disc_radius.max())
+        self.skin = check_range("skin", skin, low=0, low_open=True) if skin is not None else 0.2 * r_max
+        check_range("safety", safety, low=0, high=1, low_open=True)
+        # Grid over the box plus a margin (discs outside are clamped into border cells, which
+        # never loses a contact: clamping keeps neighbours within one cell of each other).
+        walls = [wl.position for wl in desc.walls]
+        width, height = walls[1] - walls[0], walls[3] - walls[2]
+        self.cell_size = 2.0 * r_max + self.skin
+        ox = walls[0] - grid_margin * width - self.cell_size
+        oy = walls[2] - grid_margin * height - self.cell_size
+        self.grid_nx = max(1, int(math.ceil((1 + 2 * grid_margin) * width / self.cell_size)) + 2)
+        self.grid_ny = max(1, int(math.ceil((1 + 2 * grid_margin) * height / self.cell_size)) + 2)
+        cells = self.grid_nx * self.grid_ny
+        self.chunk_count = (n + CHUNK - 1) // CHUNK
+
+        fb = ti.FieldsBuilder()
+        self.dt_field = ti.field(float)
+        self.local_damping = ti.field(float)
+        self.zeta_n = ti.field(float)
+        self.zeta_s = ti.field(float)
+        self.half_skin2 = ti.field(float)
+        self.max_disp2 = ti.field(float)
+        self.grid_origin = ti.Vector.field(2, float)
+        self.gravity = ti.Vector.field(2, float)
+        self.neighbor_total = ti.field(ti.i32)
+        fb.place(self.dt_field, self.local_damping, self.zeta_n, self.zeta_s, self.half_skin2,
+                 self.max_disp2, self.grid_origin, self.gravity, self.neighbor_total)
+        self.cell_count = ti.field(ti.i32)
+        self.cell_fill = ti.field(ti.i32)
+        fb.dense(ti.i, cells).place(self.cell_count, self.cell_fill)
+        self.cell_start = ti.field(ti.i32)
+        fb.dense(ti.i, cells + 1).place(self.cell_start)
+        self.cell_disc = ti.field(ti.i32)
+        self.neighbor_count = ti.field(ti.i32)
+        self.disc_build_position = ti.Vector.field(2, float)
+        fb.dense(ti.i, n).place(self.cell_disc, self.neighbor_count, self.disc_build_position)
+        self.neighbor_start = ti.field(ti.i32)  # two buffers: current and previous list
+        fb.dense(ti.ij, (2, n + 1)).place(self.neighbor_start)
+        self.chunk_wall_force = ti.Vector.field(4, float)
+        self.chunk_wall_stiffness = ti.Vector.field(4, float)
+        self.chunk_wall_contacts = ti.Vector.field(4, ti.i32)
+        fb.dense(ti.i, self.chunk_count).place(self.chunk_wall_force, self.chunk_wall_stiffness,
+                                               self.chunk_wall_contacts)
+        self._tree = fb.finalize()
+        self._finalizer = weakref.finalize(self, _destroy_tree, self._tree)
+        self._list_tree = None
+        self.neighbor_capacity = 0
+        self._alloc_list(max(16, 8 * n))
+        self.current = 0  # which list buffer is current
+
+        self.grid_origin[None] = (ox, oy)
+        self.gravity[None] = desc.gravity
+        self.local_damping[None] = desc.local_damping
+        self.zeta_n[None] = desc.damping_normal
+        self.zeta_s[None] = desc.damping_shear
+        self.half_skin2[None] = (0.5 * self.skin) ** 2
+        self.step_count = 0
+        self.time = 0.0
+        self.rebuild_count = 0
+        self.neighbor_start.fill(0)
+        self.rebuild()
+        self.dt_critical = self.critical_dt()
+        if dt is None:
+            dt = safety * self.dt_critical
+        else:
+            check_range("dt", dt, low=0, low_open=True)
+            if dt > self.dt_critical and not allow_unstable_dt:
+                raise ValueError(
+                    f"dt={dt:.4g} s exceeds the critical time step {self.dt_critical:.4g} s "
+                    f"(sqrt(m/K) over bodies and contacts); use a smaller dt or pass "
+                    f"allow_unstable_dt=True")
+        self.dt = float(dt)
+
+    # ---- parameters --------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        self._dt = float(value)
+        self.dt_field[None] = self._dt
+
+    def set_wall_velocity(self, velocity) -> None:
+        """Wall velocities along their axes [m/s], world sign (4 values)."""
+        self.w.wall_velocity.from_numpy(np.asarray(velocity, dtype=np.float64))
+
+    def wall_sums(self) -> dict:
+        """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
+        contact stiffness [N/m], contact count."""
+        return dict(force=self.w.wall_force.to_numpy(), stiffness=self.w.wall_stiffness.to_numpy(),
+                    contacts=self.w.wall_contacts.to_numpy())
+
+    # ---- neighbour list ----------------------------------------------------
+    def _alloc_list(self, capacity: int) -> None:
+        old = None
+        if self._list_tree is not None:
+            old = (self.neighbor_disc.to_numpy(), self.neighbor_shear.to_numpy())
+        fb = ti.FieldsBuilder()
+        self.neighbor_disc = ti.field(ti.i32)
+        self.neighbor_shear = ti.field(float)
+        fb.dense(ti.ij, (2, capacity)).place(self.neighbor_disc, self.neighbor_shear)
+        tree = fb.finalize()
+        if old is not None:
+            k = old[0].shape[1]
+            pad_d = np.zeros((2, capacity), np.int32)
+            pad_s = np.zeros((2, capacity), np.float64)
+            pad_d[:, :k], pad_s[:, :k] = old
+            self.neighbor_disc.from_numpy(pad_d)
+            self.neighbor_shear.from_numpy(pad_s)
+            self._list_finalizer()
+        self._list_tree = tree
+        self._list_finalizer = weakref.finalize(self, _destroy_tree, tree)
+        self.neighbor_capacity = capacity
+
+    def rebuild(self) -> None:
+        """Rebuild the grid and the neighbour list; contact history follows its disc pairs."""
+        new = 1 - self.current
+        total = self._count(new)
+        if total > self.neighbor_capacity:
+            self._alloc_list(int(total * 1.3) + 16)
+        self._fill(self.current, new, self.neighbor_disc, self.neighbor_shear)
+        self.current = new
+        self.rebuild_count += 1
+
+    @ti.func
+    def _cell_of(self, x):
+        o = self.grid_origin[None]
+        cx = ti.min(ti.max(ti.cast(ti.floor((x[0] - o[0]) / self.cell_size), ti.i32), 0), self.grid_nx - 1)
+        cy = ti.min(ti.max(ti.cast(ti.floor((x[1] - o[1]) / self.cell_size), ti.i32), 0), self.grid_ny - 1)
+        return cx, cy
+
+    @ti.kernel
+    def _count(self, new: ti.i32) -> ti.i32:
+        for c in range(self.grid_nx * self.grid_ny):
+            self.cell_count[c] = 0
+        for i in range(self.w.disc_count):
+            cx, cy = self._cell_of(self.w.disc_position[i])
+            ti.atomic_add(self.cell_count[cy * self.grid_nx + cx], 1)
+        # serial scan and scatter: cell contents in disc-index order, independent of threads
+        self.cell_start[0] = 0
+        ti.loop_config(serialize=True)
+        for c in range(self.grid_nx * self.grid_ny):
+            self.cell_start[c + 1] = self.cell_start[c] + self.cell_count[c]
+            self.cell_fill[c] = self.cell_start[c]
+        ti.loop_config(serialize=True)
+        for i in range(self.w.disc_count):
+            cx, cy = self._cell_of(self.w.disc_position[i])
+            c = cy * self.grid_nx + cx
+            self.cell_disc[self.cell_fill[c]] = i
+            self.cell_fill[c] += 1
+        for i in range(self.w.disc_count):
+            cnt = 0
+            xi = self.w.disc_position[i]
+            ri = self.w.disc_radius[i] + self.skin
+            bi = self.w.disc_body[i]
+            cx, cy = self._cell_of(xi)
+            for dy in ti.static(range(-1, 2)):
+                for dx in ti.static(range(-1, 2)):
+                    ux, uy = cx + dx, cy + dy
+                    if 0 <= ux < self.grid_nx and 0 <= uy < self.grid_ny:
+                        c = uy * self.grid_nx + ux
+                        for s in range(self.cell_start[c], self.cell_start[c + 1]):
+                            j = self.cell_disc[s]
+                            if self.w.disc_body[j] != bi:
+                                d = self.w.disc_position[j] - xi
+                                reach = ri + self.w.disc_radius[j]
+                                if d.dot(d) < reach * reach:
+                                    cnt += 1
+            self.neighbor_count[i] = cnt
+        self.neighbor_start[new, 0] = 0
+        ti.loop_config(serialize=True)
+        for i in range(self.w.disc_count):
+            self.neighbor_start[new, i + 1] = self.neighbor_start[new, i] + self.neighbor_count[i]
+        self.neighbor_total[None] = self.neighbor_start[new, self.w.disc_count]
+        return self.neighbor_total[None]
+
+    @ti.kernel
+    def _fill(self, old: ti.i32, new: ti.i32, nbr: ti.template(), shear: ti.template()):
+        for i in range(self.w.disc_count):
+            k = self.neighbor_start[new, i]
+            xi = self.w.disc_position[i]
+            ri = self.w.disc_radius[i] + self.skin
+            bi = self.w.disc_body[i]
+            cx, cy = self._cell_of(xi)
+            o0, o1 = self.neighbor_start[old, i], self.neighbor_start[old, i + 1]
+            for dy in ti.static(range(-1, 2)):
+                for dx in ti.static(range(-1, 2)):
+                    ux, uy = cx + dx, cy + dy
+                    if 0 <= ux < self.grid_nx and 0 <= uy < self.grid_ny:
+                        c = uy * self.grid_nx + ux
+                        for s in range(self.cell_start[c], self.cell_start[c + 1]):
+                            j = self.cell_disc[s]
+                            if self.w.disc_body[j] != bi:
+                                d = self.w.disc_position[j] - xi
+                                reach = ri + self.w.disc_radius[j]
+                                if d.dot(d) < reach * reach:
+                                    nbr[new, k] = j
+                                    if ti.static(self.effects.friction):
+                                        h = 0.0
+                                        for q in range(o0, o1):
+                                            if nbr[old, q] == j:
+                                                h = shear[old, q]
+                                        shear[new, k] = h
+                                    k += 1
+            self.disc_build_position[i] = xi
+
+    # ---- the step ----------------------------------------------------------
+    def run(self, steps: int) -> None:
+        """Advance ``steps`` steps, rebuilding the neighbour list whenever the skin is used up."""
+        for _ in range(int(steps)):
+            if self._step(self.current, self.neighbor_disc, self.neighbor_shear):
+                self.rebuild()
+            self.step_count += 1
+        self.time += steps * self._dt
+
+    @ti.kernel
+    def _step(self, cur: ti.i32, nbr: ti.template(), shear: ti.template()) -> ti.i32:
+        dt = self.dt_field[None]
+        zn = self.zeta_n[None]
+        zs = self.zeta_s[None]
+        # -- contacts: each disc sums the forces of its own rows and walls
+        for i in range(self.w.disc_count):
+            bi = self.w.disc_body[i]
+            mi = self.w.disc_material[i]
+            ri = self.w.disc_radius[i]
+            xi = self.w.disc_position[i]
+            Xi = self.w.body_position[bi]
+            vi = self.w.body_velocity[bi]
+            wi = self.w.body_spin[bi]
+            massi = self.w.body_mass[bi]
+            f = ti.Vector([0.0, 0.0])
+            tq = 0.0
+            for k in range(self.neighbor_start[cur, i], self.neighbor_start[cur, i + 1]):
+                j = nbr[cur, k]
+                d = self.w.disc_position[j] - xi
+                rsum = ri + self.w.disc_radius[j]
+                dist2 = d.dot(d)
+                if dist2 < rsum * rsum:
+                    dist = ti.sqrt(dist2)
+                    n = d / dist
+                    overlap = rsum - dist
+                    prop = self.w.pair_table[mi, self.w.disc_material[j]]
+                    fn_spring = prop[0] * overlap
+                    fn = fn_spring
+                    if ti.static(self.effects.viscous or self.effects.friction):
+                        bj = self.w.disc_body[j]
+                        a = ri - 0.5 * overlap
+                        xc = xi + a * n
+                        vrel = self.w.body_velocity[bj] - vi
+                        if ti.static(self.effects.rotation):
+                            vrel += spin_velocity(self.w.body_spin[bj], xc - self.w.body_position[bj]) \
+                                - spin_velocity(wi, xc - Xi)
+                        meff = 0.0
+                        if ti.static(self.effects.viscous):
+                            mj = self.w.body_mass[bj]
+                            meff = massi * mj / (massi + mj)
+                            fn = normal_force(overlap, -vrel.dot(n), prop[0], dashpot(zn, meff, prop[0]))
+                        if ti.static(self.effects.friction):
+                            t = ti.Vector([-n[1], n[0]])
+                            vt = vrel.dot(t)
+                            cs = 0.0
+                            if ti.static(self.effects.viscous):
+                                cs = dashpot(zs, meff, prop[1])
+                            spring, ftot = shear_force(shear[cur, k], vt, dt, prop[1], prop[2], fn_spring, cs)
+                            shear[cur, k] = spring
+                            f += ftot * t
+                            tq += a * ftot
+                    f -= fn * n
+                else:
+                    if ti.static(self.effects.friction):
+                        shear[cur, k] = 0.0
+            wf = ti.Vector([0.0, 0.0, 0.0, 0.0])
+            for wl in ti.static(range(4)):
+                axis = wl // 2
+                sgn = 1.0 - 2.0 * (wl % 2)  # +1 left/bottom (normal +axis), -1 right/top
+                overlap = ri - sgn * (xi[axis] - self.w.wall_position[wl])
+                if overlap > 0.0:
+                    nw = ti.Vector([0.0, 0.0])
+                    nw[axis] = sgn  # force direction on the disc
+                    prop = self.w.wall_table[mi, wl]
+                    fn_spring = prop[0] * overlap
+                    fn = fn_spring
+                    if ti.static(self.effects.viscous or self.effects.wall_shear):
+                        a = ri - 0.5 * overlap
+                        vwall = ti.Vector([0.0, 0.0])
+                        vwall[axis] = self.w.wall_velocity[wl]
+                        vrel = vwall - vi
+                        if ti.static(self.effects.rotation):
+                            vrel -= spin_velocity(wi, -a * nw + xi - Xi)
+                        if ti.static(self.effects.viscous):
+                            fn = normal_force(overlap, vrel.dot(nw), prop[0], dashpot(zn, massi, prop[0]))
+                        if ti.static(self.effects.wall_shear):
+                            t = ti.Vector([nw[1], -nw[0]])  # perp of n = -nw
+                            vt = vrel.dot(t)
+                            cs = 0.0
+                            if ti.static(self.effects.viscous):
+                                cs = dashpot(zs, massi, prop[1])
+                            spring, ftot = shear_force(self.w.disc_wall_shear[i][wl], vt, dt, prop[1], prop[2],
+                                                       fn_spring, cs)
+                            self.w.disc_wall_shear[i][wl] = spring
+                            f += ftot * t
+                            tq += a * ftot
+                    f += fn * nw
+                    wf[wl] = fn
+                else:
+                    if ti.static(self.effects.wall_shear):
+                        self.w.disc_wall_shear[i][wl] = 0.0
+            self.w.disc_force[i] = f
+            self.w.disc_wall_force[i] = wf
+            if ti.static(self.effects.rotation):
+                self.w.disc_torque[i] = tq
+        # -- bodies: gather contiguous discs, damp, integrate, refresh disc poses
+        self.max_disp2[None] = 0.0
+        for b in range(self.w.body_count):
+            m = self.w.body_mass[b]
+            X = self.w.body_position[b]
+            F = ti.Vector([0.0, 0.0])
+            if ti.static(self.effects.gravity):
+                F = m * self.gravity[None]
+            T = 0.0
+            d0, d1 = self.w.body_disc_start[b], self.w.body_disc_start[b + 1]
+            for d in range(d0, d1):
+                fd = self.w.disc_force[d]
+                F += fd
+                if ti.static(self.effects.rotation):
+                    T += self.w.disc_torque[d]
+                    if ti.static(self.effects.clumps):
+                        T += cross2(self.w.disc_position[d] - X, fd)
+            v = self.w.body_velocity[b]
+            if ti.static(self.effects.local_damping):
+                alpha = self.local_damping[None]
+                for c in ti.static(range(2)):
+                    F[c] -= alpha * ti.abs(F[c]) * ti.math.sign(v[c])
+            v += F / m * dt
+            X += v * dt
+            self.w.body_velocity[b] = v
+            self.w.body_position[b] = X
+            if ti.static(self.effects.rotation):
+                om = self.w.body_spin[b]
+                if ti.static(self.effects.local_damping):
+                    T -= self.local_damping[None] * ti.abs(T) * ti.math.sign(om)
+                om += T / self.w.body_inertia[b] * dt
+                self.w.body_spin[b] = om
+                self.w.body_angle[b] += om * dt
+            disp2 = 0.0
+            if ti.static(self.effects.clumps):
+                th = self.w.body_angle[b]
+                cth, sth = ti.cos(th), ti.sin(th)
+                for d in range(d0, d1):
+                    o = self.w.disc_offset[d]
+                    xd = X + ti.Vector([cth * o[0] - sth * o[1], sth * o[0] + cth * o[1]])
+                    self.w.disc_position[d] = xd
+                    dd = xd - self.disc_build_position[d]
+                    disp2 = ti.max(disp2, dd.dot(dd))
+            else:
+                for d in range(d0, d1):
+                    self.w.disc_position[d] = X
+                    dd = X - self.disc_build_position[d]
+                    disp2 = ti.max(disp2, dd.dot(dd))
+            ti.atomic_max(self.max_disp2[None], disp2)
+        # -- walls: fixed-order sums of the forces on them, then their motion
+        for c in range(self.chunk_count):
+            fsum = ti.Vector([0.0, 0.0, 0.0, 0.0])
+            ksum = ti.Vector([0.0, 0.0, 0.0, 0.0])
+            csum = ti.Vector([0, 0, 0, 0])
+            for i in range(c * CHUNK, ti.min((c + 1) * CHUNK, self.w.disc_count)):
+                wf = self.w.disc_wall_force[i]
+                for wl in ti.static(range(4)):
+                    if wf[wl] != 0.0:
+                        fsum[wl] += wf[wl]
+                        ksum[wl] += self.w.wall_table[self.w.disc_material[i], wl][0]
+                        csum[wl] += 1
+            self.chunk_wall_force[c] = fsum
+            self.chunk_wall_stiffness[c] = ksum
+            self.chunk_wall_contacts[c] = csum
+        ti.loop_config(serialize=True)
+        for wl in range(4):
+            fs, ks, cs = 0.0, 0.0, 0
+            for c in range(self.chunk_count):
+                fs += self.chunk_wall_force[c][wl]
+                ks += self.chunk_wall_stiffness[c][wl]
+                cs += self.chunk_wall_contacts[c][wl]
+            self.w.wall_force[wl] = fs
+            self.w.wall_stiffness[wl] = ks
+            self.w.wall_contacts[wl] = cs
+            self.w.wall_position[wl] += self.w.wall_velocity[wl] * dt
+        return ti.cast(self.max_disp2[None] > self.half_skin2[None], ti.i32)
+
+    # ---- numpy views for diagnostics (not on the hot path) -------------------
+    def contacts(self) -> dict:
+        """Disc-disc contacts now, each pair once (i < j): disc indices, bodies, normal n (i->j),
+        overlap [m], elastic normal force [N], shear spring force [N], contact point [m]."""
+        cur = self.current
+        start = self.neighbor_start.to_numpy()[cur]
+        total = int(start[-1])
+        nbr = self.neighbor_disc.to_numpy()[cur, :total]
+        shear = self.neighbor_shear.to_numpy()[cur, :total]
+        i = np.repeat(np.arange(self.w.disc_count, dtype=np.int64), np.diff(start))
+        pos = self.w.disc_position.to_numpy()
+        rad = self.w.disc_radius.to_numpy()
+        keep = i < nbr
+        i, j, shear = i[keep], nbr[keep].astype(np.int64), shear[keep]
+        d = pos[j] - pos[i]
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        overlap = rad[i] + rad[j] - dist
+        touch = overlap > 0
+        i, j, d, dist, overlap, shear = i[touch], j[touch], d[touch], dist[touch], overlap[touch], shear[touch]
+        n = d / dist[:, None]
+        pair, _ = _tables(self.w)
+        mat = self.w.desc.disc_material
+        kn = pair[mat[i], mat[j], 0]
+        body = self.w.desc.disc_body
+        point = pos[i] + (rad[i] - 0.5 * overlap)[:, None] * n
+        return dict(disc_i=i, disc_j=j, body_i=body[i], body_j=body[j], normal=n, overlap=overlap,
+                    normal_force=kn * overlap, shear_force=shear if self.effects.friction else 0 * shear,
+                    kn=kn, ks=pair[mat[i], mat[j], 1], point=point)
+
+    def wall_contacts(self) -> dict:
+        """Disc-wall contacts now: disc index, wall index, overlap [m], normal force [N]."""
+        pos = self.w.disc_position.to_numpy()
+        rad = self.w.disc_radius.to_numpy()
+        wp = self.w.wall_position.to_numpy()
+        gaps = np.stack([pos[:, 0] - wp[0], wp[1] - pos[:, 0], pos[:, 1] - wp[2], wp[3] - pos[:, 1]], axis=1)
+        ov = rad[:, None] - gaps
+        disc, wall = np.nonzero(ov > 0)
+        _, wt = _tables(self.w)
+        kn = wt[self.w.desc.disc_material[disc], wall, 0]
+        shear = self.w.disc_wall_shear.to_numpy()[disc, wall] if self.effects.wall_shear else np.zeros(disc.size)
+        return dict(disc=disc, wall=wall, overlap=ov[disc, wall], normal_force=kn * ov[disc, wall],
+                    kn=kn, ks=wt[self.w.desc.disc_material[disc], wall, 1], shear_force=shear)
+
+    def energy(self) -> dict:
+        """Kinetic (translation + rotation) and elastic (normal + shear springs) energy [J per m]."""
+        m = self.w.desc.body_mass
+        v = self.w.body_velocity.to_numpy()
+        om = self.w.body_spin.to_numpy()
+        kin_t = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v)))
+        kin_r = 0.5 * float(np.sum(self.w.desc.body_inertia * om ** 2))
+        c = self.contacts()
+        wc = self.wall_contacts()
+        el = 0.5 * float(np.sum(c["kn"] * c["overlap"] ** 2)) + 0.5 * float(np.sum(wc["kn"] * wc["overlap"] ** 2))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.effects.friction:
+                el += 0.5 * float(np.sum(np.where(c["ks"] > 0, c["shear_force"] ** 2 / c["ks"], 0.0)))
+            if self.effects.wall_shear:
+                el += 0.5 * float(np.sum(np.where(wc["ks"] > 0, wc["shear_force"] ** 2 / wc["ks"], 0.0)))
+        return dict(kinetic=kin_t + kin_r, kinetic_translation=kin_t, kinetic_rotation=kin_r, elastic=el,
+                    total=kin_t + kin_r + el)
+
+    def critical_dt(self) -> float:
+        """Critical step [s]: min over bodies of sqrt(m/K_t) and sqrt(I/K_r) (DESIGN §4), K_t the
+        summed stiffness max(kn, ks) of the body's current contacts (disc and wall), K_r the same
+        times the squared lever arm to the centroid. A body with no contact counts one contact of
+        the stiffest pair its material can form, at its outermost disc."""
+        desc = self.w.desc
+        c = self.contacts()
+        wc = self.wall_contacts()
+        pos_b = self.w.body_position.to_numpy()
+        pos_d = self.w.disc_position.to_numpy()
+        B = self.w.body_count
+        kt = np.zeros(B)
+        kr = np.zeros(B)
+        k = np.maximum(c["kn"], c["ks"])
+        for bodies in (c["body_i"], c["body_j"]):
+            np.add.at(kt, bodies, k)
+            lever = c["point"] - pos_b[bodies]
+            np.add.at(kr, bodies, k * np.einsum("ij,ij->i", lever, lever))
+        kw = np.maximum(wc["kn"], wc["ks"])
+        bw = desc.disc_body[wc["disc"]]
+        np.add.at(kt, bw, kw)
+        lever = pos_d[wc["disc"]] - pos_b[bw]
+        reach = np.linalg.norm(lever, axis=1) + desc.disc_radius[wc["disc"]]
+        np.add.at(kr, bw, kw * reach ** 2)
+        pair, wall = _tables(self.w)
+        kmax_mat = np.maximum(pair.max(axis=(1, 2)), wall.max(axis=(1, 2)))
+        mat_b = desc.disc_material[desc.body_disc_start[:-1]]
+        reach_d = np.linalg.norm(desc.disc_offset, axis=1) + desc.disc_radius
+        reach_b = np.maximum.reduceat(reach_d, desc.body_disc_start[:-1])
+        lonely = kt == 0
+        kt[lonely] = kmax_mat[mat_b[lonely]]
+        kr[lonely] = kmax_mat[mat_b[lonely]] * reach_b[lonely] ** 2
+        dt_t = np.sqrt(desc.body_mass / kt)
+        dt = float(dt_t.min())
+        if self.effects.rotation:
+            dt = min(dt, float(np.sqrt(desc.body_inertia / kr).min()))
+        return dt
+
+    def destroy(self) -> None:
+        self._list_finalizer()
+        self._finalizer()
+
+
+def _tables(world: World):
+    cache = getattr(world, "_np_tables", None)
+    if cache is None:
+        cache = (world.pair_table.to_numpy(), world.wall_table.to_numpy())
+        world._np_tables = cache
+    return cache
