@@ -1,0 +1,1 @@
+"""Apps: thin command-line and window programs that compose library calls (python -m taichidem.apps.NAME)."""

@@ -1,0 +1,69 @@
+"""``python -m taichidem.apps.samples``: make the paper's samples, print Table 2, draw Fig. 4.
+
+Composes taichidem.sample (generation) and taichidem.plots (the figure). Writes
+``table2.json`` and ``fig4_samples.png`` into ``--out`` (default ./taichidem-out/samples).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from .biaxial import PRESETS, _edges, _ranged, sample_id
+
+PAPER_TABLE2 = {4: dict(porosity=0.170, particles=1470, discs=24707, alpha=0.575),
+                6: dict(porosity=0.171, particles=1083, discs=23196, alpha=0.780),
+                8: dict(porosity=0.170, particles=980, discs=34137, alpha=0.862),
+                0: dict(porosity=0.170, particles=845, discs=845, alpha=1.0)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m taichidem.apps.samples",
+                                description="Generate the samples of the paper (porosity 0.17, diameters 10-20 mm) "
+                                            "and report them beside the paper's Table 2; draw Fig. 4.")
+    p.add_argument("--edges", type=_edges, nargs="+", default=[4, 6, 8, 0], metavar="N",
+                   help="edge counts, 0 meaning discs (default 4 6 8 0)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="box size preset (default paper)")
+    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=0.003,
+                   help="mesh element size h [m] (default 0.003)")
+    p.add_argument("--seed", type=_ranged("--seed", 0, None, low_open=False, kind=int), default=1)
+    p.add_argument("--out", default="./taichidem-out/samples", help="output folder")
+    p.add_argument("--figure", default=None, help="also write Fig. 4 to this path (e.g. assets/fig4_samples.png)")
+    args = p.parse_args(argv)
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    import taichidem
+    from .. import plots
+    from ..record import output_dir
+    from ..sample import SampleSpec, make_sample
+    taichidem.init()
+    out = output_dir(Path(args.out))
+    rows, descs, titles = [], [], []
+    print(f"{'sample':7} {'n':>3} {'porosity':>8} {'particles':>9} {'paper':>6} {'discs':>6} {'paper':>6} "
+          f"{'alpha':>6} {'paper':>6} {'discs/clump':>11} {'ratio':>8} {'time [s]':>8}")
+    for edges in args.edges:
+        s = make_sample(SampleSpec(edges=edges, seed=args.seed, element_size=args.element_size,
+                                   **PRESETS[args.preset]))
+        row = dict(id=sample_id(edges), **s.table_row(), settle_ratio=s.settle_ratio,
+                   generation_time=s.generation_time, generation_steps=s.generation_steps)
+        ref = PAPER_TABLE2.get(edges) if args.preset == "paper" else None
+        row["paper"] = ref
+        rows.append(row)
+        descs.append(s.description)
+        titles.append(f"{row['id']} ({'discs' if edges == 0 else f'n = {edges}'})")
+        print(f"{row['id']:7} {edges:>3} {s.porosity:8.3f} {s.particle_count:9d} "
+              f"{ref['particles'] if ref else '-':>6} {s.disc_count:6d} {ref['discs'] if ref else '-':>6} "
+              f"{s.alpha:6.3f} {ref['alpha'] if ref else '-':>6} {s.mean_discs_per_clump:11.2f} "
+              f"{s.settle_ratio:8.1e} {s.generation_time:8.1f}", flush=True)
+    (out / "table2.json").write_text(json.dumps(rows, indent=2))
+    fig = plots.sample_figure(descs, titles, out / "fig4_samples.png")
+    print(f"table:  {out / 'table2.json'}\nfigure: {fig}")
+    if args.figure:
+        plots.sample_figure(descs, titles, args.figure, dpi=80)
+        print(f"figure: {args.figure}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""``python -m taichidem.bench``: throughput of the DEM step in disc-steps per second.
+
+Owns: the benchmark packings (settled patches of discs or of random hexagon clumps of about 22
+discs, made by ``taichidem.sample`` and copied side by side to the wanted size; friction 0.5
+with shear history, local damping 0), the timing and compilation; the median of
+``--repeats`` timed runs), the time split (contacts+bodies step vs. neighbour-list rebuilds), and
+the JSON output for other tools. Prints figures; asserts nothing.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+
+
+_TILES: dict = {}
+
+
+def _tile(clumps: bool):
+    """A settled 120 x 120 mm patch at porosity 0.17 made by taichidem.sample (random hexagon
+    clumps of ~22 discs at h = 3 mm, or discs; diameters 10-20 mm), cached per process."""
+    if clumps not in _TILES:
+        from .sample import SampleSpec, make_sample
+        spec = SampleSpec(edges=6 if clumps else 0, width=0.12, height=0.12, seed=7)
+        _TILES[clumps] = make_sample(spec).description
+    return _TILES[clumps]
+
+
+def packing(disc_target: int, *, clumps: bool):
+    """A dense packing of about ``disc_target`` discs: copies of one settled patch side by side
+    (the walls between copies removed: the packing stays confined at the patch's stress), inside
+    walls around the whole. Friction 0.5 with
+    history, local damping 0.7, no gravity. Returns a WorldDescription."""
+    import numpy as np
+
+    from .scene import WorldBuilder, box_walls
+    tile = _tile(clumps)
+    per = tile.disc_count
+    nx = max(1, int(round(math.sqrt(disc_target / per))))
+    ny = max(1, int(round(disc_target / per / nx)))
+    count = nx * ny
+    size = tile.walls[1].position - tile.walls[0].position
+    pitch = size
+    b = WorldBuilder(materials=tile.materials,
+                     walls=box_walls(nx * pitch, ny * pitch, kn_lateral=1e8, kn_platen=1e8))
+    k = 0
+    for j in range(ny):
+        for i in range(nx):
+            if k >= count:
+                break
+            shift = np.array([i * pitch, j * pitch])
+            for body in range(tile.body_count):
+                d0, d1 = tile.body_disc_start[body], tile.body_disc_start[body + 1]
+                b.add_body(disc_offset=tile.disc_offset[d0:d1], disc_radius=tile.disc_radius[d0:d1],
+                           mass=tile.body_mass[body], inertia=tile.body_inertia[body],
+                           position=tile.body_position[body] + shift, angle=tile.body_angle[body],
+                           edges=int(tile.body_edges[body]), area=tile.body_area[body])
+            k += 1
+    return b.finalize(spatial_sort=True, local_damping=0.7)
+
+
+def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
+             precision: str) -> dict:
+    import numpy as np
+
+    from .step import Stepper
+    from .world import World
+    desc = packing(disc_target, clumps=clumps)
+    world = World(desc)
+    stepper = Stepper(world, safety=0.3)
+    stepper.run(1000)  # compile, and let the seams between copies relax
+    times, rebuild_times = [], []
+    for _ in range(repeats):
+        r0 = stepper.rebuild_count
+        t0 = time.perf_counter()
+        stepper.run(steps)
+        times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    for _ in range(5):
+        stepper.rebuild()
+    rebuild_s = (time.perf_counter() - t0) / 5
+    rebuilds_per_run = (stepper.rebuild_count - 5 - r0)
+    med = statistics.median(times)
+    c = stepper.contacts()
+    out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}", discs=desc.disc_count,
+               bodies=desc.body_count, clumps=clumps, threads=threads, precision=precision,
+               steps=steps, disc_steps_per_s=desc.disc_count * steps / med,
+               steps_per_s=steps / med, median_s=med,
+               rebuilds_per_run=rebuilds_per_run, rebuild_s=rebuild_s,
+               rebuild_share=min(1.0, rebuilds_per_run * rebuild_s / med),
+               contacts_per_disc=2 * len(c["disc_i"]) / desc.disc_count,
+               rows_per_disc=int(stepper.neighbor_total[None]) / desc.disc_count, dt=stepper.dt)
+    stepper.destroy()
+    world.destroy()
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m taichidem.bench",
+                                description="DEM step throughput (disc-steps/s) on dense packings of discs and "
+                                            "of ~20-disc clumps, friction 0.5 with history.")
+    p.add_argument("--sizes", type=int, nargs="+", default=[1000, 25000, 100000],
+                   help="disc counts (default 1000 25000 100000)")
+    p.add_argument("--steps", type=int, default=None, help="steps per timed run (default: 2e7 disc-steps / size, 200..2000)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per case; the median is reported (default 3)")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
+    p.add_argument("--precision", choices=["f64", "f32"], default="f64")
+    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu")
+    p.add_argument("--no-clumps", action="store_true", help="discs only")
+    p.add_argument("--json", action="store_true", help="print one JSON object {\"cases\": [...]} instead of a table")
+    args = p.parse_args(argv)
+    if any(s < 1 for s in args.sizes) or args.repeats < 1 or args.threads < 1:
+        p.error("--sizes, --repeats and --threads must be positive")
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    import taichidem
+    info = taichidem.init(arch=args.arch, precision=args.precision, threads=args.threads)
+    cases = []
+    for clumps in ([False] if args.no_clumps else [False, True]):
+        for n in args.sizes:
+            steps = args.steps or int(min(2000, max(200, 2e7 / n)))
+            cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
+                                  threads=args.threads, precision=args.precision))
+            if not args.json:
+                c = cases[-1]
+                print(f"{c['name']:>16}  bodies={c['bodies']:>6}  {c['disc_steps_per_s']:.3g} disc-steps/s  "
+                      f"{c['steps_per_s']:.0f} steps/s  contacts/disc={c['contacts_per_disc']:.2f}  "
+                      f"rebuild share={c['rebuild_share']:.1%}", flush=True)
+    if args.json:
+        print(json.dumps(dict(backend=info["backend"], cases=cases)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

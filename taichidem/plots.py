@@ -1,0 +1,111 @@
+"""Matplotlib figures of a biaxial study (the paper's Fig. 4-6 equivalents), written as PNG.
+
+Owns: Fig. 5a (q vs eps_a), Fig. 5b (eps_v vs eps_a), Fig. 6a (peak q per sample), Fig. 6b
+(peak phi per sample) and Fig. 4 (the samples drawn from their descriptions). Reads plain
+numpy/dict data only; never touches Taichi.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = {4: "#c0392b", 6: "#2980b9", 8: "#27ae60", 0: "#7f8c8d"}
+
+
+def _label(entry: dict) -> str:
+    n = entry["edges"]
+    return f"{entry['id']} ({'discs' if n == 0 else f'n = {n}'})"
+
+
+def _color(entry: dict, k: int) -> str:
+    return COLORS.get(entry["edges"], plt.cm.tab10(k % 10))
+
+
+def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *, dpi=110) -> list[Path]:
+    """Fig. 5a and 5b: one curve per sample. histories: dicts of arrays (read_history)."""
+    out_dir = Path(out_dir)
+    paths = []
+    for name, ycol, ylabel, scale in (("fig5a_q_vs_eps_a.png", "q", "deviatoric stress q [MPa]", 1e-6),
+                                      ("fig5b_eps_v_vs_eps_a.png", "eps_v", "volumetric strain eps_v [%]\n(+ contraction)", 100.0)):
+        fig, ax = plt.subplots(figsize=(5.2, 3.8))
+        for k, (e, h) in enumerate(zip(entries, histories)):
+            if len(h.get("eps_a", [])) == 0:
+                continue
+            ax.plot(100 * np.asarray(h["eps_a"]), scale * np.asarray(h[ycol]), color=_color(e, k),
+                    label=_label(e), lw=1.4)
+        ax.set_xlabel("axial strain eps_a [%]")
+        ax.set_ylabel(ylabel)
+        if ycol == "eps_v":
+            ax.axhline(0.0, color="k", lw=0.6)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        p = out_dir / name
+        fig.savefig(p, dpi=dpi)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
+    """Fig. 6a (peak q) and Fig. 6b (peak phi) per sample, bars in sample order."""
+    out_dir = Path(out_dir)
+    paths = []
+    labels = [_label(e) for e in entries]
+    colors = [_color(e, k) for k, e in enumerate(entries)]
+    for name, key, ylabel, scale in (("fig6a_peak_q.png", "peak_q", "peak deviatoric stress [MPa]", 1e-6),
+                                     ("fig6b_peak_phi.png", "peak_phi", "peak friction angle [deg]", 1.0)):
+        fig, ax = plt.subplots(figsize=(5.2, 3.6))
+        vals = [scale * float(e[key]) if e.get(key) is not None else np.nan for e in entries]
+        bars = ax.bar(range(len(vals)), vals, color=colors)
+        for b, v in zip(bars, vals):
+            if np.isfinite(v):
+                ax.annotate(f"{v:.2f}" if scale != 1 else f"{v:.1f}", (b.get_x() + b.get_width() / 2, v),
+                            ha="center", va="bottom", fontsize=8)
+        ax.set_xticks(range(len(vals)), labels, fontsize=8)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, axis="y")
+        fig.tight_layout()
+        p = out_dir / name
+        fig.savefig(p, dpi=dpi)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def sample_figure(descriptions: list, titles: list[str], path, *, dpi=110) -> Path:
+    """Fig. 4: the samples side by side, each particle as its polygon (or disc) outline."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Circle, Polygon
+    fig, axes = plt.subplots(1, len(descriptions), figsize=(2.2 * len(descriptions), 4.2))
+    axes = np.atleast_1d(axes)
+    for ax, desc, title in zip(axes, descriptions, titles):
+        patches = []
+        for b in range(desc.body_count):
+            x, a = desc.body_position[b], desc.body_angle[b]
+            outline = desc.body_outline[b] if desc.body_outline else None
+            if outline is not None:
+                c, s = np.cos(a), np.sin(a)
+                pts = outline @ np.array([[c, s], [-s, c]]) + x
+                patches.append(Polygon(pts, closed=True))
+            else:
+                d0 = desc.body_disc_start[b]
+                patches.append(Circle(x, desc.disc_radius[d0]))
+        ax.add_collection(PatchCollection(patches, facecolor="#d9c9a3", edgecolor="#5a4a2a", lw=0.3))
+        xl, xr, yb, yt = (w.position for w in desc.walls)
+        ax.plot([xl, xr, xr, xl, xl], [yb, yb, yt, yt, yb], "k-", lw=1)
+        ax.set_xlim(xl, xr)
+        ax.set_ylim(yb, yt)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return Path(path)

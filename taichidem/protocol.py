@@ -1,0 +1,247 @@
+"""The biaxial test protocol: isotropic servo consolidation, then strain-controlled shearing.
+
+Owns: ``BiaxialSpec`` (confining stress, strain rate, final strain, servo settings, stop rules,
+recording interval), the consolidation loop (all four walls servo to sigma_0 until every wall is
+within ``stress_tolerance`` of its target and the assembly is in equilibrium: PFC's mean
+unbalanced-force ratio below ``equilibrium_ratio``), and the shearing loop (platens approach at
+the axial strain rate with a short start-up ramp, lateral walls servo at sigma_0), recording a
+history row every ``record_strain`` of axial strain to ``history.csv`` (flushed row by row).
+
+The servo runs in Python on a few scalars every ``servo_interval`` steps: wall speed
+G (F_target - F) with G = alpha_s / (K_c * servo_interval * dt), capped at ``velocity_max``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import measure
+from .record import HistoryWriter
+from .sample import Sample, unbalanced_ratio
+from .scene import check_range
+from .servo import StrainControl, WallServo
+
+INWARD_SIGN = (1.0, -1.0, 1.0, -1.0)  # world-axis sign of an inward wall motion
+
+
+@dataclass(frozen=True)
+class BiaxialSpec:
+    """Protocol settings (SI). Defaults: DESIGN §5 and the paper (sigma_0 = 0.8 MPa, 15 %)."""
+    confining_stress: float = 0.8e6
+    strain_rate: float = 0.5           # axial eps_dot [1/s]; I < 1e-3 needs < 1.16 /s here
+    max_strain: float = 0.15
+    record_strain: float = 0.001       # history row every 0.1 % of axial strain
+    gain_factor: float = 0.5
+    velocity_max: float = 0.2          # servo wall speed cap [m/s]
+    servo_interval: int = 10           # steps between servo updates
+    stress_tolerance: float = 0.005    # every wall within 0.5 % of target
+    equilibrium_ratio: float = 0.01    # mean unbalanced force / mean contact force
+    consolidation_steps_max: int = 200000
+    check_interval: int = 500          # steps between consolidation checks
+    ramp_strain: float = 1e-3          # platen speed ramp at the start of shearing
+    safety: float = 0.5                # dt = safety x critical step
+    local_damping: float = 0.7
+
+    def __post_init__(self):
+        check_range("confining_stress", self.confining_stress, low=0, low_open=True)
+        check_range("strain_rate", self.strain_rate, low=0, high=100, low_open=True)
+        check_range("max_strain", self.max_strain, low=0, high=0.5, low_open=True)
+        check_range("record_strain", self.record_strain, low=0, high=self.max_strain, low_open=True)
+        check_range("gain_factor", self.gain_factor, low=0, high=1, low_open=True, high_open=True)
+        check_range("velocity_max", self.velocity_max, low=0, low_open=True)
+        check_range("servo_interval", self.servo_interval, low=1, integer=True)
+        check_range("stress_tolerance", self.stress_tolerance, low=0, high=1, low_open=True)
+        check_range("equilibrium_ratio", self.equilibrium_ratio, low=0, low_open=True)
+        check_range("consolidation_steps_max", self.consolidation_steps_max, low=1, integer=True)
+        check_range("check_interval", self.check_interval, low=1, integer=True)
+        check_range("ramp_strain", self.ramp_strain, low=0, high=self.max_strain)
+        check_range("safety", self.safety, low=0, high=1, low_open=True)
+        check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)
+
+
+def coordination_number(stepper) -> float:
+    """Mean particle-particle contacts per particle (a clump pair touching at several disc pairs
+    counts once)."""
+    c = stepper.contacts()
+    if c["body_i"].size == 0:
+        return 0.0
+    pairs = np.unique(np.stack([np.minimum(c["body_i"], c["body_j"]),
+                                np.maximum(c["body_i"], c["body_j"])], axis=1), axis=0)
+    return 2.0 * pairs.shape[0] / stepper.w.body_count
+
+
+class BiaxialRun:
+    """One sample through consolidation and shearing. Build it, then call ``consolidate()`` and
+    ``shear()``; ``progress(phase, info)`` is called after every check/record."""
+
+    def __init__(self, sample: Sample, spec: BiaxialSpec, *, history_path=None, progress=None,
+                 world_factory=None):
+        from .step import Stepper
+        from .world import World
+        self.sample = sample
+        self.spec = spec
+        desc = sample.description.with_options(local_damping=spec.local_damping)
+        self.world = World(desc)
+        self.stepper = Stepper(self.world, safety=spec.safety)
+        self.progress = progress
+        self.history_path = history_path
+        self.rows: list[dict] = []
+        self.solid_area = float(np.sum(desc.body_area))
+        self.mean_diameter = 0.5 * (sample.spec.diameter_min + sample.spec.diameter_max)
+        self.density = sample.spec.material.density
+        self.height_ref = self.width_ref = None
+        self.porosity_consolidated = math.nan
+        self.consolidation_steps = 0
+        self.shear_steps = 0
+        self.wall_time = 0.0
+        self.servos = [WallServo(target_stress=spec.confining_stress, gain_factor=spec.gain_factor,
+                                 velocity_max=spec.velocity_max) for _ in range(4)]
+
+    # -- helpers ---------------------------------------------------------
+    def _lengths(self):
+        xl, xr, yb, yt = self.world.box()
+        return xr - xl, yt - yb
+
+    def _servo(self, walls, platen_speed=0.0):
+        sums = self.stepper.wall_sums()
+        width, height = self._lengths()
+        dt_eff = self.stepper.dt * self.spec.servo_interval
+        vel = np.zeros(4)
+        for wi in walls:
+            length = height if wi < 2 else width
+            v = self.servos[wi].inward_velocity(float(sums["force"][wi]), length,
+                                                float(sums["stiffness"][wi]), dt_eff)
+            vel[wi] = INWARD_SIGN[wi] * v
+        if platen_speed:
+            vel[2], vel[3] = platen_speed, -platen_speed
+        self.stepper.set_wall_velocity(vel)
+        return sums
+
+    def stress_errors(self) -> np.ndarray:
+        sums = self.stepper.wall_sums()
+        width, height = self._lengths()
+        return np.array([self.servos[wi].stress_error(float(sums["force"][wi]),
+                                                      height if wi < 2 else width) for wi in range(4)])
+
+    def _cycle(self, steps, walls, platen_speed_fn=None):
+        k = self.spec.servo_interval
+        done = 0
+        while done < steps:
+            ps = platen_speed_fn() if platen_speed_fn else 0.0
+            self._servo(walls, ps)
+            n = min(k, steps - done)
+            self.stepper.run(n)
+            done += n
+
+    # -- consolidation ---------------------------------------------------
+    def consolidate(self) -> dict:
+        """Servo all four walls to sigma_0 until every wall is within tolerance and the
+        unbalanced-force ratio is below the equilibrium ratio (checked every check_interval)."""
+        t0 = time.perf_counter()
+        spec = self.spec
+        steps = 0
+        ok = False
+        while steps < spec.consolidation_steps_max:
+            self._cycle(spec.check_interval, (0, 1, 2, 3))
+            steps += spec.check_interval
+            self.stepper.dt = min(self.stepper.dt, spec.safety * self.stepper.critical_dt())
+            err = self.stress_errors()
+            ratio = unbalanced_ratio(self.stepper)
+            if self.progress:
+                self.progress("consolidate", dict(steps=steps, stress_error=float(np.max(np.abs(err))),
+                                                  ratio=ratio))
+            if np.all(np.abs(err) <= spec.stress_tolerance) and ratio <= spec.equilibrium_ratio:
+                ok = True
+                break
+        self.consolidation_steps = steps
+        self.stepper.set_wall_velocity(np.zeros(4))
+        width, height = self._lengths()
+        self.height_ref, self.width_ref = height, width
+        self.porosity_consolidated = measure.porosity(self.solid_area, height, width)
+        self.wall_time += time.perf_counter() - t0
+        return dict(converged=ok, steps=steps, stress_error=self.stress_errors().tolist(),
+                    ratio=unbalanced_ratio(self.stepper), porosity=self.porosity_consolidated)
+
+    # -- shearing ----------------------------------------------------------
+    def _row(self, strain_rate):
+        e = self.stepper.energy()
+        sums = self.stepper.wall_sums()
+        return measure.history_row(
+            step=int(self.stepper.step_count), time=float(self.stepper.time),
+            wall_position=self.world.box(), wall_force=np.maximum(sums["force"], 0.0),
+            height_ref=self.height_ref, width_ref=self.width_ref, solid_area=self.solid_area,
+            coordination=coordination_number(self.stepper), kinetic_energy=e["kinetic"],
+            strain_rate=strain_rate, mean_diameter=self.mean_diameter, density=self.density,
+            target_lateral_stress=self.spec.confining_stress)
+
+    def shear(self, *, stop=None) -> list[dict]:
+        """Shear to max_strain; one history row every record_strain (first row at eps_a = 0)."""
+        if self.height_ref is None:
+            raise RuntimeError("consolidate() before shear()")
+        t0 = time.perf_counter()
+        spec = self.spec
+        control = StrainControl(ramp_strain=spec.ramp_strain)
+        t_start = self.stepper.time
+        h0 = self.height_ref
+        writer = HistoryWriter(self.history_path, measure.HISTORY_COLUMNS) if self.history_path else None
+        try:
+            row = self._row(spec.strain_rate)
+            self._emit(row, writer)
+            next_record = spec.record_strain
+            eps = 0.0
+            while eps < spec.max_strain - 1e-12:
+                def platen():
+                    return control.platen_speed(spec.strain_rate, h0,
+                                                self.stepper.time - t_start + 0.5 * self.stepper.dt)
+                # steps to the next record strain at full speed (the ramp only slows it)
+                steps = max(spec.servo_interval, int(round(
+                    (next_record - eps) * h0 / (spec.strain_rate * h0 * self.stepper.dt))))
+                steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
+                self._cycle(steps, (0, 1), platen)
+                self.shear_steps += steps
+                width, height = self._lengths()
+                eps = (h0 - height) / h0
+                if eps + 1e-12 >= next_record:
+                    row = self._row(spec.strain_rate)
+                    self._emit(row, writer)
+                    next_record += spec.record_strain
+                    self.stepper.dt = min(self.stepper.dt, spec.safety * self.stepper.critical_dt())
+                if stop and stop():
+                    raise KeyboardInterrupt
+        finally:
+            self.stepper.set_wall_velocity(np.zeros(4))
+            if writer:
+                writer.close()
+            self.wall_time += time.perf_counter() - t0
+        return self.rows
+
+    def _emit(self, row, writer):
+        self.rows.append(row)
+        if writer:
+            writer.write(row)
+        if self.progress:
+            self.progress("shear", row)
+
+    def summary(self, sample_id: str) -> dict:
+        """The per-sample summary fields of DESIGN §7."""
+        peaks = measure.peak_summary(self.rows) if self.rows else {}
+        s = self.sample
+        return dict(id=sample_id, edges=s.spec.edges, particles=s.particle_count, discs=s.disc_count,
+                    alpha=s.alpha, porosity_generated=s.porosity,
+                    porosity_consolidated=self.porosity_consolidated,
+                    peak_q=peaks.get("peak_q", math.nan), peak_phi=peaks.get("peak_phi", math.nan),
+                    eps_a_at_peak=peaks.get("eps_a_at_peak", math.nan),
+                    max_contraction=peaks.get("max_contraction", math.nan),
+                    final_eps_v=peaks.get("final_eps_v", math.nan),
+                    inertial_number=peaks.get("max_inertial_number", math.nan),
+                    steps=int(self.stepper.step_count), wall_time=self.wall_time + s.generation_time,
+                    consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
+                    dt=self.stepper.dt, strain_rate=self.spec.strain_rate,
+                    max_strain=self.spec.max_strain, element_size=s.spec.element_size, seed=s.spec.seed)
+
+    def destroy(self):
+        self.stepper.destroy()
+        self.world.destroy()

@@ -1,0 +1,49 @@
+"""Helper of tests/test_engine.py (thread-count reproducibility): step one random frictional world
+with a given number of CPU threads and save its final state.
+
+Usage: python tests/_repro_run.py THREADS OUT.npy STEPS
+Taichi can be started only once per process, so each thread count runs in its own process.
+"""
+import sys
+
+import numpy as np
+
+
+def build(seed: int = 7):
+    """About 300 discs on a jittered square lattice (slight overlaps, random velocities) in a
+    0.15 m box: friction, wall shear, gravity, viscous and local damping all on."""
+    from taichidem.scene import Material, WorldBuilder, box_walls
+    rng = np.random.default_rng(seed)
+    b = WorldBuilder(materials=(Material(density=2650.0, kn=1e6, ks=1e6, friction=0.5),
+                                Material(density=1500.0, kn=2e6, ks=1e6, friction=0.3)),
+                     walls=box_walls(0.15, 0.15, kn_lateral=1e6, kn_platen=2e6, ks=1e6, friction=0.4))
+    spacing = 0.008
+    for iy in range(18):
+        for ix in range(18):
+            pos = (0.006 + spacing * ix + rng.uniform(-5e-4, 5e-4),
+                   0.006 + spacing * iy + rng.uniform(-5e-4, 5e-4))
+            b.add_disc(radius=rng.uniform(0.0025, 0.0042), position=pos,
+                       velocity=tuple(rng.normal(0.0, 0.5, 2)), spin=rng.normal(0.0, 20.0),
+                       material=int(rng.integers(0, 2)))
+    return b.finalize(gravity=(0.0, -9.81), local_damping=0.1, damping_normal=0.05,
+                      damping_shear=0.05)
+
+
+def main(argv) -> int:
+    threads, out, steps = int(argv[1]), argv[2], int(argv[3])
+    import taichidem
+    taichidem.init(arch="cpu", precision="f64", threads=threads)
+    from taichidem.step import Stepper
+    from taichidem.world import World
+    w = World(build())
+    s = Stepper(w, safety=0.3)
+    s.run(steps)
+    state = np.concatenate([w.body_position.to_numpy().ravel(), w.body_velocity.to_numpy().ravel(),
+                            w.body_angle.to_numpy(), w.body_spin.to_numpy(),
+                            w.wall_force.to_numpy(), [float(s.rebuild_count)]])
+    np.save(out, state)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

@@ -1,0 +1,757 @@
+"""Physics verification of the engine core (world, contact law, step): 2D versions of the Chung &
+Ooi (2011) impact benchmarks and the other analytic checks of DESIGN §8 / validation.md §3, plus
+the broad phase, contact history, compile-time effects, reproducibility and the time-step guard.
+
+Every scene is small (Taichi compiles each new world's kernels in about a second); worlds that
+several tests share are module fixtures, reset to their described state by ``reset``.
+Run with ``-s`` to see the measured errors.
+"""
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from taichidem.scene import Material, WorldBuilder, box_walls
+from taichidem.step import Stepper
+from taichidem.world import World, series
+
+R = 0.01                      # disc radius [m]
+RHO = 2650.0                  # density [kg/m^3]
+MASS = RHO * math.pi * R ** 2  # disc mass [kg per m]
+G = 9.81                      # [m/s^2]
+
+
+# ---- helpers -------------------------------------------------------------------------------
+def report(name, **values):
+    """Print measured errors (visible with ``pytest -s``)."""
+    print(f"\n[{name}] " + ", ".join(f"{k}={v:.4g}" for k, v in values.items()))
+
+
+def reset(stepper):
+    """Put a world back in its described initial state, with no contact history."""
+    w, d = stepper.w, stepper.w.desc
+    w.set_state(dict(body_position=d.body_position, body_angle=d.body_angle,
+                     body_velocity=d.body_velocity, body_spin=d.body_spin,
+                     wall_position=np.array([wl.position for wl in d.walls]),
+                     wall_velocity=np.array([wl.velocity for wl in d.walls])))
+    stepper.neighbor_shear.fill(0.0)
+    w.disc_wall_shear.fill(0.0)
+    stepper.rebuild()
+
+
+def trace_positions(stepper, steps):
+    """Disc positions after each of ``steps`` steps, shape (steps + 1, disc_count, 2), and times."""
+    rows = [stepper.w.disc_position.to_numpy()]
+    for _ in range(steps):
+        stepper.run(1)
+        rows.append(stepper.w.disc_position.to_numpy())
+    return np.arange(steps + 1) * stepper.dt, np.array(rows)
+
+
+def contact_duration(t, gap):
+    """Duration of the (single) interval where gap < 0, zero crossings interpolated linearly
+    (the gap is linear in time to first order where the force vanishes, so this is O(dt^2))."""
+    inside = np.nonzero(gap < 0)[0]
+    assert inside.size > 0, "no contact happened"
+    k0, k1 = inside[0], inside[-1]
+    assert 0 < k0 and k1 < gap.size - 1, "contact not finished within the trace"
+    assert np.all(gap[k0:k1 + 1] < 0), "contact opened and closed more than once"
+    t_in = t[k0 - 1] + (t[k0] - t[k0 - 1]) * gap[k0 - 1] / (gap[k0 - 1] - gap[k0])
+    t_out = t[k1] + (t[k1 + 1] - t[k1]) * gap[k1] / (gap[k1] - gap[k1 + 1])
+    return t_out - t_in
+
+
+def zeta_for(e):
+    """Critical damping ratio giving restitution e for the linear spring-dashpot (validation §3.3)."""
+    return -math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2)
+
+
+def random_discs(rng, count, box, r_min, r_max, max_overlap=0.25, tries=40000):
+    """Random sequential placement of ``count`` discs (log-uniform radii in [r_min, r_max]) in a
+    box x box square; a new disc may overlap others by up to max_overlap x the smaller radius."""
+    pos = np.zeros((0, 2))
+    rad = np.zeros(0)
+    for _ in range(tries):
+        if rad.size == count:
+            break
+        r = r_max * (r_min / r_max) ** rng.uniform()
+        x = rng.uniform(r, box - r, 2)
+        if rad.size:
+            ov = rad + r - np.linalg.norm(pos - x, axis=1)
+            if np.any(ov > max_overlap * np.minimum(rad, r)):
+                continue
+        pos = np.vstack([pos, x])
+        rad = np.append(rad, r)
+    return pos, rad
+
+
+def pair_set(i, j):
+    return set(zip(np.minimum(i, j).tolist(), np.maximum(i, j).tolist()))
+
+
+# ---- shared worlds ---------------------------------------------------------------------------
+FRICTIONLESS = Material(density=RHO, kn=1e8, ks=1e8, friction=0.0)
+WALL_GAP = 2e-4  # initial gap of the wall-impact discs [m]
+
+
+def head_on_builder(material, *, wall_discs=True):
+    """Discs 0, 1: equal discs 0.2 mm apart closing at 2 m/s. With wall_discs, in the paper's box
+    walls (platen kn 3e8, lateral 3e7): disc 2 falls on the bottom platen and disc 3 flies into
+    the left wall, each at 1 m/s from 0.2 mm away; else walls of kn 1e8 far away."""
+    walls = box_walls(1.0, 1.0) if wall_discs else box_walls(1.0, 1.0, kn_lateral=1e8, kn_platen=1e8)
+    b = WorldBuilder(materials=(material,), walls=walls)
+    b.add_disc(radius=R, position=(0.4899, 0.5), velocity=(1.0, 0.0))
+    b.add_disc(radius=R, position=(0.5101, 0.5), velocity=(-1.0, 0.0))
+    if wall_discs:
+        b.add_disc(radius=R, position=(0.5, R + WALL_GAP), velocity=(0.0, -1.0))
+        b.add_disc(radius=R, position=(R + WALL_GAP, 0.5), velocity=(-1.0, 0.0))
+    return b
+
+
+@pytest.fixture(scope="module")
+def head_on():
+    """The head-on pair and the two wall-impact discs: frictionless, undamped, gravity-free."""
+    w = World(head_on_builder(FRICTIONLESS).finalize())
+    return Stepper(w, safety=0.05)
+
+
+# ---- 1. head-on elastic impact ---------------------------------------------------------------
+def test_head_on_elastic_restitution_and_contact_time(head_on):
+    """Undamped disc-disc impact: e = 1 within 1e-3 (leapfrog energy error at ~36 steps per
+    contact) and t_c = pi sqrt(m_eff/Kn), Kn = 5e7 in series, within 2 % (DESIGN §8)."""
+    s = head_on
+    reset(s)
+    t, pos = trace_positions(s, 100)
+    gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
+    tc = contact_duration(t, gap)
+    v = s.w.body_velocity.to_numpy()
+    e = (v[1, 0] - v[0, 0]) / 2.0
+    kn = series(1e8, 1e8)
+    tc_exact = math.pi * math.sqrt(0.5 * MASS / kn)
+    report("head-on", e_error=e - 1, tc_rel_error=tc / tc_exact - 1, steps_per_contact=tc / s.dt)
+    assert abs(e - 1.0) < 1e-3
+    assert abs(tc / tc_exact - 1.0) < 0.02
+    assert np.all(v[:2, 1] == 0.0)
+    # Momentum is exchanged pairwise: the centre of mass does not move.
+    assert abs(v[0, 0] + v[1, 0]) < 1e-12
+
+
+def test_head_on_contact_seen_by_contacts_each_step(head_on):
+    """Stepper.contacts() reports the pair on exactly the steps where the discs overlap, with
+    Fn = Kn * overlap (the list and the diagnostics agree to round-off)."""
+    s = head_on
+    reset(s)
+    kn = series(1e8, 1e8)
+    seen = []
+    for _ in range(100):
+        s.run(1)
+        c = s.contacts()
+        p = s.w.disc_position.to_numpy()
+        overlap = 2 * R - np.linalg.norm(p[1] - p[0])
+        assert c["disc_i"].size == (1 if overlap > 0 else 0)
+        if overlap > 0:
+            assert (c["disc_i"][0], c["disc_j"][0]) == (0, 1)
+            assert c["normal_force"][0] == pytest.approx(kn * overlap, rel=1e-12)
+            assert np.allclose(c["normal"][0], (1.0, 0.0), atol=1e-15)
+        seen.append(overlap > 0)
+    steps = int(np.sum(seen))
+    tc_exact = math.pi * math.sqrt(0.5 * MASS / kn)
+    assert abs(steps * s.dt - tc_exact) <= 1.01 * s.dt
+
+
+# ---- 2. damped impact ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def damped_head_on():
+    """The head-on pair with a viscous normal dashpot, dt = t_c / 400 (the dashpot reads the
+    half-step-old velocity: the error in e is O(zeta w0 dt))."""
+    w = World(head_on_builder(FRICTIONLESS, wall_discs=False).finalize(damping_normal=zeta_for(0.5)))
+    tc = math.pi * math.sqrt(0.5 * MASS / series(1e8, 1e8))
+    return Stepper(w, dt=tc / 400)
+
+
+@pytest.mark.parametrize("e_target", [0.9, 0.5, 0.1])
+def test_damped_restitution(damped_head_on, e_target):
+    """With damping ratio zeta the rebound is e = exp(-pi zeta / sqrt(1 - zeta^2)) within 2 %, and
+    the contact lasts pi / (w0 sqrt(1 - zeta^2)) within 2 % (full dashpot, validation §3.3)."""
+    s = damped_head_on
+    zeta = zeta_for(e_target)
+    s.zeta_n[None] = zeta
+    reset(s)
+    t, pos = trace_positions(s, 900)
+    gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
+    tc = contact_duration(t, gap)
+    v = s.w.body_velocity.to_numpy()
+    e = (v[1, 0] - v[0, 0]) / 2.0
+    w0 = math.sqrt(series(1e8, 1e8) / (0.5 * MASS))
+    tc_exact = math.pi / (w0 * math.sqrt(1 - zeta ** 2))
+    report(f"damped e={e_target}", zeta=zeta, e_measured=e, e_rel_error=e / e_target - 1,
+           tc_rel_error=tc / tc_exact - 1)
+    assert abs(e / e_target - 1.0) < 0.02
+    assert abs(tc / tc_exact - 1.0) < 0.02
+
+
+# ---- 3. disc-wall normal impact ---------------------------------------------------------------
+def test_wall_normal_impact_on_paper_stiffnesses(head_on):
+    """Disc on the platen (wall kn 3e8 -> Kn 7.5e7) and on the lateral wall (3e7 -> 2.31e7): e = 1
+    within 1e-3 and t_c = pi sqrt(m/Kn) within 2 % (DESIGN §3 series stiffness, §8)."""
+    s = head_on
+    reset(s)
+    t, pos = trace_positions(s, 250)
+    v = s.w.body_velocity.to_numpy()
+    for name, disc, axis, wall_kn in (("platen", 2, 1, 3e8), ("lateral", 3, 0, 3e7)):
+        kn = series(1e8, wall_kn)
+        tc = contact_duration(t, pos[:, disc, axis] - R)
+        tc_exact = math.pi * math.sqrt(MASS / kn)
+        e = v[disc, axis] / 1.0
+        report(f"wall {name}", Kn=kn, e_error=e - 1, tc_rel_error=tc / tc_exact - 1,
+               steps_per_contact=tc / s.dt)
+        assert abs(e - 1.0) < 1e-3
+        assert abs(tc / tc_exact - 1.0) < 0.02
+        assert v[disc, 1 - axis] == 0.0
+
+
+# ---- 4. oblique disc-wall impact ------------------------------------------------------------
+OBLIQUE_MU = 0.3               # min(disc 0.3, wall 0.4)
+OBLIQUE_KN = series(1e8, 1e8)  # 5e7
+OBLIQUE_KS = series(1e8, 5e7)  # 3.33e7: Ks/Kn = 2/3, the tangential oscillator sqrt(2) x faster
+# (Ks/Kn = 4/3 would make a stick phase last exactly one tangential period: no net impulse)
+OBLIQUE_VN = 0.5               # [m/s]; small, so the lever arm r - overlap/2 stays within 0.3 % of r
+OBLIQUE_ANGLES = (3, 10, 20, 30, 40, 50, 58, 63, 70, 80, 85)  # incidence from the normal [deg]
+
+
+def oblique_reference(vn, vt, *, m, r, kn, ks, mu):
+    """Rebound (v_t', omega', v_n') of a disc (I = m r^2 / 2, no spin) hitting a fixed wall, from a
+    high-accuracy integration of the engine's single-contact equations: linear normal spring;
+    incremental tangential spring s' = ks * (tangential speed of the wall relative to the contact
+    point), capped at mu * Fn; lever arm r - overlap/2. Stick/slip switches are located by events:
+    stick -> slip when |s| reaches mu Fn; slip -> stick when the spring would unload faster than
+    the cap (sign(s) ks v_rel < mu Kn d(overlap)/dt), the continuous limit of the engine's cap rule.
+    Geometry: wall below, disc moving in +x; state (overlap, d overlap/dt, v_x, omega, s)."""
+    inertia = 0.5 * m * r * r
+
+    def slip_speed(y):   # tangential speed of the wall relative to the disc's contact point
+        return -(y[2] + y[3] * (r - 0.5 * y[0]))
+
+    def rhs(t, y, mode, sign):
+        d, dd, _, _, s = y
+        a = r - 0.5 * d
+        if mode == "stick":
+            f, ds = s, ks * slip_speed(y)
+        else:
+            f, ds = sign * mu * kn * d, sign * mu * kn * dd
+        return [dd, -kn * d / m, f / m, a * f / inertia, ds]
+
+    def end(t, y, mode, sign):
+        return y[0]
+    end.terminal, end.direction = True, -1
+
+    def cap_hit_pos(t, y, mode, sign):
+        return mu * kn * y[0] - y[4]
+    cap_hit_pos.terminal, cap_hit_pos.direction = True, -1
+
+    def cap_hit_neg(t, y, mode, sign):
+        return mu * kn * y[0] + y[4]
+    cap_hit_neg.terminal, cap_hit_neg.direction = True, -1
+
+    def re_stick(t, y, mode, sign):
+        return sign * ks * slip_speed(y) - mu * kn * y[1]
+    re_stick.terminal, re_stick.direction = True, -1
+
+    y = np.array([0.0, vn, vt, 0.0, 0.0])
+    t0 = 0.0
+    v_rel0 = slip_speed(y)
+    if ks * abs(v_rel0) >= mu * kn * vn:
+        mode, sign = "slip", math.copysign(1.0, v_rel0)
+    else:
+        mode, sign = "stick", 0.0
+    horizon = 10 * math.pi * math.sqrt(m / kn)
+    atol = [1e-14, 1e-12, 1e-12, 1e-10, 1e-9]
+    for _ in range(200):
+        events = [end, cap_hit_pos, cap_hit_neg] if mode == "stick" else [end, re_stick]
+        sol = solve_ivp(rhs, (t0, t0 + horizon), y, method="DOP853", events=events,
+                        args=(mode, sign), rtol=1e-11, atol=atol)
+        fired = [k for k, te in enumerate(sol.t_events) if te.size]
+        assert fired, "the reference integration did not reach the end of contact"
+        k = min(fired, key=lambda k: sol.t_events[k][0])
+        t0, y = sol.t_events[k][0], sol.y_events[k][0].copy()
+        if events[k] is end:
+            return y[2], y[3], -y[1]
+        if mode == "stick":
+            mode, sign = "slip", (1.0 if events[k] is cap_hit_pos else -1.0)
+            y[4] = sign * mu * kn * y[0]
+        else:
+            mode = "stick"
+    raise AssertionError("too many stick/slip switches in the reference integration")
+
+
+@pytest.fixture(scope="module")
+def oblique_rebounds():
+    """One disc per incidence angle, far apart along the bottom wall, all hitting it at v_n = 0.5
+    m/s with dt = t_c / 500; returns (angles, v_t0, rebound velocity, rebound spin)."""
+    walls = box_walls(1.0, 0.2, kn_lateral=1e8, kn_platen=1e8, ks=5e7, friction=0.4)
+    b = WorldBuilder(materials=(Material(density=RHO, kn=1e8, ks=1e8, friction=0.3),), walls=walls)
+    vt0 = OBLIQUE_VN * np.tan(np.radians(OBLIQUE_ANGLES))
+    for k, vt in enumerate(vt0):
+        b.add_disc(radius=R, position=(0.05 + 0.08 * k, R + 1e-5), velocity=(vt, -OBLIQUE_VN))
+    w = World(b.finalize())
+    assert w.effects.wall_shear and w.effects.rotation
+    tc = math.pi * math.sqrt(MASS / OBLIQUE_KN)
+    s = Stepper(w, dt=tc / 500)
+    s.run(700)
+    assert s.wall_contacts()["disc"].size == 0, "some disc is still on the wall"
+    return np.array(OBLIQUE_ANGLES), vt0, w.body_velocity.to_numpy(), w.body_spin.to_numpy()
+
+
+def test_oblique_gross_sliding_closed_form(oblique_rebounds):
+    """Gross sliding (v_t/v_n >= 3 mu (1+e)): dv_t = mu (1+e) v_n within 0.1 % (the cap makes the
+    tangential impulse mu x the normal one, step by step) and d(omega) = 2 mu (1+e) v_n / r within
+    1 % (the engine's lever arm is r - overlap/2, about 0.3 % shorter here)."""
+    angles, vt0, v, spin = oblique_rebounds
+    e = v[:, 1] / OBLIQUE_VN
+    sliding = vt0 / OBLIQUE_VN >= 3 * OBLIQUE_MU * (1 + e)
+    assert sliding.sum() >= 4 and not sliding[:6].any()
+    dvt = vt0[sliding] - v[sliding, 0]
+    dvt_exact = OBLIQUE_MU * (1 + e[sliding]) * OBLIQUE_VN
+    dspin_exact = -2 * OBLIQUE_MU * (1 + e[sliding]) * OBLIQUE_VN / R  # rolling sense: clockwise
+    err_v = dvt / dvt_exact - 1
+    err_w = spin[sliding] / dspin_exact - 1
+    report("oblique sliding", e_max_error=np.max(np.abs(e - 1)), dvt_max_rel_error=np.max(np.abs(err_v)),
+           domega_max_rel_error=np.max(np.abs(err_w)))
+    assert np.all(np.abs(e - 1) < 1e-3)
+    assert np.all(np.abs(err_v) < 1e-3)
+    assert np.all(np.abs(err_w) < 0.01)
+
+
+def test_oblique_matches_stick_slip_integration(oblique_rebounds):
+    """Every incidence (stick, micro-slip, sliding): rebound v_t' and r omega' agree with the
+    independent stick/slip integration of the same contact within 0.02 mu v_n (explicit steps
+    resolve each stick/slip switch to within one step of the t_c/500 steps), v_n' within 1e-3."""
+    angles, vt0, v, spin = oblique_rebounds
+    errs_v, errs_w, errs_n = [], [], []
+    for k, vt in enumerate(vt0):
+        vt_ref, om_ref, vn_ref = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
+                                                   ks=OBLIQUE_KS, mu=OBLIQUE_MU)
+        scale = OBLIQUE_MU * OBLIQUE_VN
+        errs_v.append((v[k, 0] - vt_ref) / scale)
+        errs_w.append((spin[k] - om_ref) * R / scale)
+        errs_n.append(v[k, 1] / vn_ref - 1)
+    errs_v, errs_w, errs_n = map(np.abs, (errs_v, errs_w, errs_n))
+    report("oblique vs integration", vt_max_error_over_mu_vn=errs_v.max(),
+           r_omega_max_error_over_mu_vn=errs_w.max(), vn_max_rel_error=errs_n.max())
+    for k, a in enumerate(angles):
+        print(f"  {a:2d} deg: vt'={v[k, 0]: .5f} r*w'={spin[k] * R: .5f}  errors "
+              f"{errs_v[k]:.2e} {errs_w[k]:.2e}")
+    assert np.all(errs_v < 0.02)
+    assert np.all(errs_w < 0.02)
+    assert np.all(errs_n < 1e-3)
+
+
+def test_oblique_reference_limits():
+    """The reference integration itself: it reproduces the gross-sliding closed form (1e-6) and,
+    with a 1e4 x stiffer tangential spring, nears the rigid sticking limit v_t' = (2/3) v_t within
+    4 % (the spring's leftover oscillation impulse shrinks only as Ks^-1/2: about 2 % here)."""
+    vt = 3.0 * OBLIQUE_VN
+    vt_ref, om_ref, vn_ref = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
+                                               ks=OBLIQUE_KS, mu=OBLIQUE_MU)
+    assert vn_ref == pytest.approx(OBLIQUE_VN, rel=1e-6)
+    assert vt - vt_ref == pytest.approx(2 * OBLIQUE_MU * OBLIQUE_VN, rel=1e-6)
+    vt = 0.1 * OBLIQUE_VN
+    vt_ref, om_ref, _ = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
+                                          ks=1e4 * OBLIQUE_KN, mu=OBLIQUE_MU)
+    assert vt_ref == pytest.approx(2 / 3 * vt, rel=0.04)
+
+
+# ---- 5. clumps ----------------------------------------------------------------------------
+SQUARE = 0.04  # side of the square clump [m]
+
+
+def square_clump(n=5):
+    """A square of side SQUARE meshed into n x n cells, each a disc of the cell's area at the cell's
+    centroid (the paper's construction); exact mass and inertia of the square."""
+    h = SQUARE / n
+    c = (np.arange(n) - (n - 1) / 2) * h
+    offset = np.array([(x, y) for y in c for x in c])
+    radius = np.full(n * n, h / math.sqrt(math.pi))
+    return offset, radius, RHO * SQUARE ** 2, RHO * SQUARE ** 4 / 6
+
+
+@pytest.fixture(scope="module")
+def clump_stepper():
+    offset, radius, mass, inertia = square_clump()
+    b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(1.0, 1.0))
+    b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia,
+               position=(0.5, 0.5), angle=0.3, velocity=(0.3, -0.2), spin=250.0)
+    w = World(b.finalize())
+    assert w.effects.clumps and not w.effects.friction
+    return Stepper(w, safety=0.1)
+
+
+def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
+    """A spinning 25-disc clump in free flight: linear and angular momentum constant to round-off
+    (1e-12 relative), pairwise disc distances constant to 1e-12 relative (rigid body)."""
+    s = clump_stepper
+    reset(s)
+    w = s.w
+    m, inertia = float(w.desc.body_mass[0]), float(w.desc.body_inertia[0])
+
+    def momenta():
+        x, v = w.body_position.to_numpy()[0], w.body_velocity.to_numpy()[0]
+        return m * v, inertia * w.body_spin.to_numpy()[0] + m * (x[0] * v[1] - x[1] * v[0])
+
+    def distances():
+        p = w.disc_position.to_numpy()
+        iu = np.triu_indices(p.shape[0], 1)
+        return np.linalg.norm(p[:, None] - p[None], axis=2)[iu]
+
+    p0, l0 = momenta()
+    d0 = distances()
+    off = w.desc.disc_offset
+    d_exact = np.linalg.norm(off[:, None] - off[None], axis=2)[np.triu_indices(off.shape[0], 1)]
+    s.run(2000)
+    p1, l1 = momenta()
+    d1 = distances()
+    turned = float(w.body_angle.to_numpy()[0] - w.desc.body_angle[0])
+    report("clump free flight", turns=turned / (2 * math.pi), p_rel=np.max(np.abs(p1 - p0)) / np.linalg.norm(p0),
+           L_rel=abs(l1 - l0) / abs(l0), dist_rel=np.max(np.abs(d1 - d0) / d0))
+    assert abs(turned) > 2 * math.pi  # really spun
+    assert s.contacts()["disc_i"].size == 0 and s.wall_contacts()["disc"].size == 0
+    assert np.max(np.abs(p1 - p0)) <= 1e-12 * np.linalg.norm(p0)
+    assert abs(l1 - l0) <= 1e-12 * abs(l0)
+    assert np.max(np.abs(d1 - d0) / d0) < 1e-12
+    assert np.max(np.abs(d1 - d_exact) / d_exact) < 1e-12
+
+
+def test_clump_wall_impact_conserves_energy(clump_stepper):
+    """A tilted square clump hits the bottom wall at a corner (off-centre, it starts to spin):
+    frictionless and undamped, kinetic + elastic energy is conserved within 0.5 %."""
+    s = clump_stepper
+    w = s.w
+    angle = 0.4
+    c, sn = math.cos(angle), math.sin(angle)
+    off = w.desc.disc_offset
+    lowest = float(np.min(sn * off[:, 0] + c * off[:, 1]) - w.desc.disc_radius[0])
+    y0 = -lowest + 1e-4
+    w.set_state(dict(body_position=np.array([[0.5, y0]]), body_angle=np.array([angle]),
+                     body_velocity=np.array([[0.2, -0.5]]), body_spin=np.array([1.0])))
+    s.rebuild()
+    e0 = s.energy()["total"]
+    worst = 0.0
+    touched = False
+    for _ in range(150):
+        s.run(10)
+        en = s.energy()
+        worst = max(worst, abs(en["total"] / e0 - 1))
+        touched |= s.wall_contacts()["disc"].size > 0
+    e1 = s.energy()
+    spin1 = float(w.body_spin.to_numpy()[0])
+    report("clump impact", energy_rel_error_after=e1["total"] / e0 - 1, worst_during=worst,
+           spin_change=spin1 - 1.0)
+    assert touched and s.wall_contacts()["disc"].size == 0 and e1["elastic"] == 0.0
+    assert w.body_velocity.to_numpy()[0, 1] > 0  # bounced
+    assert abs(spin1 - 1.0) > 1.0  # the off-centre impact changed the spin
+    assert abs(e1["total"] / e0 - 1) < 0.005
+
+
+# ---- 6. incline ---------------------------------------------------------------------------
+INCLINE_DEG = 20.0
+INCLINE_MU = (0.3, 0.2, 0.1)  # tan 20 deg = 0.364: 3 mu = 0.9, 0.6 (roll), 0.3 (slide)
+
+
+@pytest.fixture(scope="module")
+def incline_run():
+    """Three discs of different friction resting on the bottom wall (wall friction 1, so mu is
+    the disc's), gravity tilted by 20 deg; velocity and spin sampled for 0.06 s."""
+    th = math.radians(INCLINE_DEG)
+    mats = tuple(Material(density=RHO, kn=1e8, ks=1e8, friction=mu) for mu in INCLINE_MU)
+    walls = box_walls(1.0, 0.2, kn_lateral=1e8, kn_platen=1e8, ks=1e8, friction=1.0)
+    b = WorldBuilder(materials=mats, walls=walls)
+    sink = MASS * G * math.cos(th) / series(1e8, 1e8)  # equilibrium overlap: no normal bounce
+    for k in range(len(mats)):
+        b.add_disc(radius=R, position=(0.1 + 0.3 * k, R - sink), material=k)
+    w = World(b.finalize(gravity=(G * math.sin(th), -G * math.cos(th))))
+    s = Stepper(w, safety=0.2)
+    t, v, om = [], [], []
+    for _ in range(int(0.06 / s.dt / 10)):
+        s.run(10)
+        t.append(s.time)
+        v.append(w.body_velocity.to_numpy()[:, 0])
+        om.append(w.body_spin.to_numpy())
+    # Slip of the contact point, integral of (v + omega r) dt: leapfrog moves x and angle by
+    # exactly v dt and omega dt, so it is the change of x + r * angle.
+    travel = w.body_position.to_numpy()[:, 0] - w.desc.body_position[:, 0]
+    slip = travel + R * (w.body_angle.to_numpy() - w.desc.body_angle)
+    return th, np.array(t), np.array(v), np.array(om), travel, slip
+
+
+def _slope(t, y):
+    half = t.size // 2  # second half: the start-up oscillation of the shear spring is over
+    return np.polyfit(t[half:], y[half:], 1)[0]
+
+
+def test_incline_rolls_without_slip(incline_run):
+    """tan(theta) <= 3 mu: the disc rolls without slipping, a = (2/3) g sin(theta) within 1 %, and
+    its contact point slips less than 1e-4 of the distance rolled (DESIGN §8). mu = 0.2 also
+    checks the start: the undamped shear spring overshoots to 2/3 m g sin(theta) > mu Fn, so it
+    micro-slips at first, then rolls."""
+    th, t, v, om, travel, slip_distance = incline_run
+    for k, mu in enumerate(INCLINE_MU):
+        if math.tan(th) > 3 * mu:
+            continue
+        a = _slope(t, v[:, k])
+        a_exact = 2 / 3 * G * math.sin(th)
+        slip = abs(slip_distance[k]) / travel[k]
+        report(f"incline roll mu={mu}", a_rel_error=a / a_exact - 1, slip_over_travel=slip)
+        assert abs(a / a_exact - 1) < 0.01
+        assert slip < 1e-4
+
+
+def test_incline_slides(incline_run):
+    """tan(theta) > 3 mu: the disc slides, a = g (sin - mu cos) within 1 % and angular acceleration
+    2 mu g cos(theta) / r within 1 % (validation §3.4)."""
+    th, t, v, om, travel, slip_distance = incline_run
+    k = INCLINE_MU.index(0.1)
+    mu = INCLINE_MU[k]
+    assert math.tan(th) > 3 * mu
+    a = _slope(t, v[:, k])
+    alpha = _slope(t, om[:, k])
+    a_exact = G * (math.sin(th) - mu * math.cos(th))
+    alpha_exact = -2 * mu * G * math.cos(th) / R
+    report(f"incline slide mu={mu}", a_rel_error=a / a_exact - 1, alpha_rel_error=alpha / alpha_exact - 1,
+           slip_over_travel=slip_distance[k] / travel[k])
+    assert slip_distance[k] / travel[k] > 0.1
+    assert abs(a / a_exact - 1) < 0.01
+    assert abs(alpha / alpha_exact - 1) < 0.01
+
+
+# ---- 7. broad phase -------------------------------------------------------------------------
+def brute_force_pairs(w):
+    p = w.disc_position.to_numpy()
+    r = w.disc_radius.to_numpy()
+    body = w.desc.disc_body
+    i, j = np.triu_indices(r.size, 1)
+    d = np.linalg.norm(p[j] - p[i], axis=1)
+    hit = (d < r[i] + r[j]) & (body[i] != body[j])
+    return pair_set(i[hit], j[hit])
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_broad_phase_equals_brute_force(seed):
+    """Random packings with radii 0.5-5 mm (1:10) and a few 3-disc clumps: the contact set of
+    Stepper.contacts() equals the brute-force set exactly, at the start and after motion through
+    several rebuilds; discs of one body never pair (not even in the neighbour rows)."""
+    rng = np.random.default_rng(seed)
+    box, r_max = 0.12, 0.005
+    pos, rad = random_discs(rng, 450, box, 0.1 * r_max, r_max)
+    b = WorldBuilder(materials=(Material(density=RHO, kn=1e6, ks=1e6, friction=0.3),),
+                     walls=box_walls(box, box, kn_lateral=1e6, kn_platen=1e6))
+    clumps = 0
+    for x, r in zip(pos, rad):
+        vel = tuple(rng.normal(0.0, 0.3, 2))
+        if r > 0.6 * r_max and clumps < 12:  # a clump of three overlapping discs inside this one
+            rr = 0.5 * r
+            ang = rng.uniform(0, 2 * math.pi)
+            off = np.array([[math.cos(ang + q), math.sin(ang + q)] for q in (0, 2.1, 4.2)]) * rr
+            m = 3 * RHO * math.pi * rr ** 2
+            b.add_body(disc_offset=off, disc_radius=[rr] * 3, mass=m, inertia=m * rr ** 2,
+                       position=x, velocity=vel, spin=rng.normal(0, 30))
+            clumps += 1
+        else:
+            b.add_disc(radius=r, position=x, velocity=vel)
+    w = World(b.finalize())
+    assert w.effects.clumps and clumps >= 5
+    s = Stepper(w, safety=0.3)
+    body = w.desc.disc_body
+    rebuilds0 = s.rebuild_count
+    for check in range(6):
+        c = s.contacts()
+        got = pair_set(c["disc_i"], c["disc_j"])
+        assert len(got) == c["disc_i"].size  # each pair once
+        assert got == brute_force_pairs(w)
+        assert np.all(c["body_i"] != c["body_j"])
+        start = s.neighbor_start.to_numpy()[s.current]
+        rows = s.neighbor_disc.to_numpy()[s.current, :start[-1]]
+        owner = np.repeat(np.arange(w.disc_count), np.diff(start))
+        assert np.all(body[rows] != body[owner])
+        if check == 0:
+            first = len(got)
+        s.run(80)
+    report(f"broad phase seed {seed}", discs=w.disc_count, contacts_first=first,
+           contacts_last=len(got), rebuilds=s.rebuild_count - rebuilds0)
+    assert first > 50
+    assert s.rebuild_count - rebuilds0 >= 3
+
+
+# ---- 8. contact history across rebuilds --------------------------------------------------
+def test_shear_history_survives_rebuilds():
+    """Two contacts sheared slowly (1 mm/s) while their discs travel fast together (1.2 m/s, skin
+    0.2 mm: a rebuild every ~8 steps): each shear spring grows by Ks*u*dt every step, rebuild or
+    not, within 1 % (a lost history would drop the force to zero)."""
+    b = WorldBuilder(materials=(Material(density=RHO, kn=1e8, ks=1e8, friction=0.5),),
+                     walls=box_walls(1.0, 1.0))
+    heavy = RHO * 1e9  # 1e9 x heavier: the contact forces change the velocities by < 1e-5 u
+    V, u, ov = np.array([1.0, 0.7]), 1e-3, 1e-4
+    a = b.add_disc(radius=R, position=(0.3, 0.3), density=heavy, velocity=tuple(V))
+    bb = b.add_disc(radius=R, position=(0.3 + 2 * R - ov, 0.3), density=heavy,
+                    velocity=tuple(V + [0.0, u]))
+    cc = b.add_disc(radius=R, position=(0.3, 0.3 - 2 * R + ov), density=heavy,
+                    velocity=tuple(V + [u, 0.0]))
+    w = World(b.finalize())
+    dt = 1e-5
+    s = Stepper(w, dt=dt, skin=2e-4)
+    ks = series(1e8, 1e8)
+    hist = {(a, bb): [], (a, cc): []}
+    rebuild_steps = []
+    for step in range(300):
+        n0 = s.rebuild_count
+        s.run(1)
+        if s.rebuild_count > n0:
+            rebuild_steps.append(step)
+        c = s.contacts()
+        pairs = {(int(i), int(j)): f for i, j, f in zip(c["disc_i"], c["disc_j"], c["shear_force"])}
+        for key in hist:
+            hist[key].append(pairs[key])
+    expected = ks * u * dt
+    worst = 0.0
+    for key, f in hist.items():
+        inc = np.diff(np.array(f))
+        worst = max(worst, float(np.max(np.abs(inc / expected - 1))))
+        assert np.all(np.abs(inc / expected - 1) < 0.01), key
+        assert f[-1] > 200 * expected
+    report("history", rebuilds=len(rebuild_steps), increment_max_rel_dev=worst, shear_end=f[-1])
+    assert len(rebuild_steps) >= 20
+
+
+# ---- 9. compile-time effects ----------------------------------------------------------------
+@pytest.fixture(scope="module")
+def plain_world():
+    """About 40 frictionless discs in a small box, overlapping and touching the walls: no
+    gravity, friction, damping or clumps."""
+    rng = np.random.default_rng(11)
+    box = 0.08
+    pos, rad = random_discs(rng, 40, box, 0.004, 0.006, max_overlap=0.3)
+    b = WorldBuilder(materials=(Material(density=RHO, kn=1e6, ks=1e6, friction=0.0),),
+                     walls=box_walls(box, box, kn_lateral=1e6, kn_platen=1e6))
+    for x, r in zip(pos, rad):
+        b.add_disc(radius=r, position=x, velocity=tuple(rng.normal(0.0, 0.5, 2)))
+    return Stepper(World(b.finalize()), safety=0.3)
+
+
+def test_plain_world_has_every_effect_off(plain_world):
+    """A disc-only, frictionless, undamped, gravity-free world switches every effect off."""
+    assert plain_world.effects.names_on() == []
+
+
+def test_effects_off_code_is_not_run(plain_world):
+    """With every effect off the compiled step never reads gravity, damping, spin, inertia, disc
+    offsets, torques or shear history: poisoning all of them with NaN leaves the trajectory
+    bitwise identical and the poisoned fields untouched."""
+    s, w = plain_world, plain_world.w
+    reset(s)
+    s.run(200)
+    clean = (w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.wall_force.to_numpy())
+    rebuilds = s.rebuild_count
+    reset(s)
+    nan = float("nan")
+    s.gravity[None] = [nan, nan]
+    s.local_damping[None] = nan
+    s.zeta_n[None] = nan
+    s.zeta_s[None] = nan
+    s.neighbor_shear.fill(nan)
+    w.disc_wall_shear.fill(nan)
+    w.disc_torque.fill(nan)
+    w.disc_offset.fill(nan)
+    w.body_spin.fill(nan)
+    w.body_angle.fill(nan)
+    w.body_inertia.fill(nan)
+    try:
+        s.run(200)
+        poisoned = (w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.wall_force.to_numpy())
+        assert s.contacts()["disc_i"].size > 0 and s.rebuild_count - rebuilds >= 2
+        for a, b in zip(clean, poisoned):
+            assert np.array_equal(a, b)
+        assert np.all(np.isnan(w.body_spin.to_numpy())) and np.all(np.isnan(w.disc_torque.to_numpy()))
+        assert np.all(np.isnan(s.neighbor_shear.to_numpy()))
+    finally:
+        s.gravity[None] = [0.0, 0.0]
+        s.local_damping[None] = 0.0
+        s.zeta_n[None] = 0.0
+        s.zeta_s[None] = 0.0
+        w.disc_offset.from_numpy(w.desc.disc_offset)
+        w.body_inertia.from_numpy(w.desc.body_inertia)
+        reset(s)
+
+
+def test_gravity_changes_only_vertical_motion(head_on):
+    """Switching gravity on (and only it) for the head-on pair: x positions and velocities stay
+    bitwise identical, each v_y is -g t to round-off (1e-12), the collision is unchanged."""
+    s0 = head_on
+    reset(s0)
+    s0.run(100)
+    desc = s0.w.desc.with_options(gravity=(0.0, -G))
+    s1 = Stepper(World(desc), dt=s0.dt)
+    assert s1.effects.names_on() == ["gravity"]
+    s1.run(100)
+    p0, p1 = s0.w.body_position.to_numpy(), s1.w.body_position.to_numpy()
+    v0, v1 = s0.w.body_velocity.to_numpy(), s1.w.body_velocity.to_numpy()
+    assert np.array_equal(p0[:, 0], p1[:, 0]) and np.array_equal(v0[:, 0], v1[:, 0])
+    assert np.allclose(v1[:, 1], -G * 100 * s0.dt, rtol=1e-12, atol=0)
+    assert np.all(p1[:, 1] < p0[:, 1])
+
+
+def test_friction_changes_nothing_head_on(head_on):
+    """Switching friction on for the head-on pair (no tangential motion) changes nothing: same
+    positions and velocities bitwise, no spin, zero shear force."""
+    s0 = head_on
+    reset(s0)
+    mat = Material(density=RHO, kn=1e8, ks=1e8, friction=0.5)
+    s1 = Stepper(World(s0.w.desc.with_options(materials=(mat,))), dt=s0.dt)
+    assert set(s1.effects.names_on()) == {"friction", "rotation"}
+    for _ in range(5):
+        s0.run(10)
+        s1.run(10)
+        c = s1.contacts()
+        assert np.all(c["shear_force"] == 0.0)
+    s0.run(50)
+    s1.run(50)
+    assert np.array_equal(s0.w.body_position.to_numpy(), s1.w.body_position.to_numpy())
+    assert np.array_equal(s0.w.body_velocity.to_numpy(), s1.w.body_velocity.to_numpy())
+    assert np.all(s1.w.body_spin.to_numpy() == 0.0)
+
+
+# ---- 10. reproducibility -------------------------------------------------------------------
+@pytest.mark.slow
+def test_bitwise_reproducible_across_thread_counts(tmp_path):
+    """The same random frictional world (324 discs, every effect on, 600 steps with rebuilds) gives
+    bitwise-identical poses, velocities and wall forces with 1 and 2 threads (DESIGN §6: no float
+    atomics, fixed-order reductions)."""
+    script = Path(__file__).with_name("_repro_run.py")
+    outs = []
+    for threads in (1, 2):
+        out = tmp_path / f"state_{threads}.npy"
+        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), "600"],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        outs.append(np.load(out))
+    assert outs[0][-1] >= 3  # rebuild count: the list was rebuilt during the run
+    assert np.all(np.isfinite(outs[0]))
+    assert np.array_equal(outs[0], outs[1])
+
+
+# ---- 11. critical time step ------------------------------------------------------------------
+def test_critical_dt_guard(head_on):
+    """dt above the critical step is refused with a ValueError naming dt; allow_unstable_dt=True
+    overrides it. The critical step of a lone disc is sqrt(m / K_max) (1e-12)."""
+    s = head_on
+    reset(s)
+    kmax = series(1e8, 1e8)
+    assert s.critical_dt() == pytest.approx(math.sqrt(MASS / kmax), rel=1e-12)
+    crit = s.dt_critical
+    with pytest.raises(ValueError, match="dt"):
+        Stepper(s.w, dt=2 * crit)
+    s2 = Stepper(s.w, dt=2 * crit, allow_unstable_dt=True)
+    assert s2.dt == 2 * crit
+    s2.destroy()
