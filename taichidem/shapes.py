@@ -33,16 +33,19 @@ by construction rather than hoped for:
    quadrilateral has every angle in [45, 135] deg are merged, best (most rectangular) first.
 5. Repair: while some element has an angle below min(30 deg, the polygon's interior angle at
    that point), it is merged with the neighbour across an edge at that corner, provided the
-   union stays convex. After step 2 the small angles sit opposite polygon edges shorter than
-   h; merging the triangle on such an edge with a neighbour removes the sliver. (Were no
-   convex merge possible the element would be left as it is; in 12,000 random polygons,
-   n = 3..12, h from 1.5 mm to the polygon's diameter, that never happened.)
+   union stays convex and at most 3 h across. After step 2 the small angles sit opposite
+   polygon edges shorter than h; merging the triangle on such an edge with a neighbour removes
+   the sliver. Where no such merge exists the element is left as it is: that needs a polygon
+   thinner than about h/2 somewhere. In 24,000 random polygons (n = 3..12, d = 10-20 mm, h
+   from 1.5 mm to the polygon's diameter) it happened once: a needle triangle (n = 3, a
+   5.7 deg corner, 1.2 mm wide at h = 3 mm), whose worst angle was 0.92 x the bound.
 
 Elements never need to be conforming here (they become discs), only to tile the polygon, so the
 elements are convex polygons (mostly quads; triangles; a few pentagons or more from step 5).
 Quality bound (checked by ``mesh_quality`` and the tests): every element is convex (no angle
 above 180 deg), and every element angle is >= min(30 deg, the polygon's interior angle there):
-no slivers except what a sharp polygon corner itself forces. The element areas sum to the
+no slivers except what a sharp polygon corner itself forces (or, as said in step 5, a part of
+the polygon much thinner than h). The element areas sum to the
 polygon area to rounding error (each element's area is its own shoelace area). Measured at
 h = 3 mm on 1000 particles each of n = 4, 6, 8 (circumscribed diameter uniform in 10-20 mm):
 mean 15.6 / 21.8 / 26.3 discs per clump (the paper: 16.8 / 21.4 / 34.8); 63-75 % quads,
@@ -97,6 +100,7 @@ _LATTICE_MARGIN = 0.5        # initial lattice points at least 0.5 h from every 
 _INTERIOR_MARGIN = 0.25      # smoothed points kept at least 0.25 h from every edge
 _BULGE = 1e-6                # relative outward push of edge points, for connectivity only
 _ANGLE_TOL_DEG = 1e-7        # rounding allowance on angle comparisons
+_MAX_ELEMENT_DIAMETER = 3.0  # repair merges stop at this element diameter / h (2.7 seen)
 
 
 # --------------------------------------------------------------------------------------------
@@ -456,8 +460,9 @@ def _recombine(el: _Elements) -> None:
             el.merge(t, u)
 
 
-def _repair(el: _Elements) -> None:
-    """Merge elements with an angle below min(30 deg, available angle) into a neighbour."""
+def _repair(el: _Elements, X: np.ndarray, h: float) -> None:
+    """Merge elements with an angle below min(30 deg, available angle) into a neighbour, as long
+    as the union stays convex and no wider than _MAX_ELEMENT_DIAMETER x h."""
     stuck = set()
     while True:
         worst = None
@@ -465,8 +470,9 @@ def _repair(el: _Elements) -> None:
             loop, angles = el.element_outline(e)
             for v, a in zip(loop, angles):
                 ratio = a / el.limit(v)
-                if ratio < 1.0 - 1e-9 and (e, v) not in stuck and (worst is None or ratio < worst[0]):
-                    worst = (ratio, e, v, a)
+                if ratio < 1.0 - 1e-9 and (e, v) not in stuck:
+                    if worst is None or ratio < worst[0]:
+                        worst = (ratio, e, v, a)
         if worst is None:
             return
         _ratio, e, v, a = worst
@@ -478,6 +484,8 @@ def _repair(el: _Elements) -> None:
             loop, angles = union
             if max(angles) > 180.0 + _ANGLE_TOL_DEG:
                 continue                       # the union would not be convex
+            if _diameter(X[loop]) > _MAX_ELEMENT_DIAMETER * h:
+                continue                       # an element this long is a worse disc
             at_v = dict(zip(loop, angles)).get(v, 360.0)
             if at_v <= a:
                 continue
@@ -485,7 +493,7 @@ def _repair(el: _Elements) -> None:
             if best is None or score > best[0]:
                 best = (score, f)
         if best is None:
-            stuck.add((e, v))                  # no convex merge exists: leave it (never seen)
+            stuck.add((e, v))                  # no admissible merge: leave it
         else:
             el.merge(e, best[1])
 
@@ -526,6 +534,9 @@ def mesh_polygon(P, h: float = DEFAULT_ELEMENT_SIZE, *, element_kind: str = "qua
     h = _check_element_size(h, P)
     if element_kind not in ("quad", "tri"):
         raise ValueError(f"element_kind must be 'quad' or 'tri'; got {element_kind!r}")
+    # a vertex on a straight edge (180 deg) changes nothing but would sit inside the hull of
+    # its pushed-out neighbours and give Qhull a zero-area sliver: mesh without it
+    P = P[_interior_angles_deg(P) < 180.0 - 1e-6]
     E = np.roll(P, -1, axis=0) - P
     inward = np.column_stack([-E[:, 1], E[:, 0]]) / np.hypot(E[:, 0], E[:, 1])[:, None]
     B, B_pushed, corner, boundary_count = _boundary_points(P, h)
@@ -550,7 +561,7 @@ def mesh_polygon(P, h: float = DEFAULT_ELEMENT_SIZE, *, element_kind: str = "qua
     el = _Elements(T, _triangle_angles_deg(X, T), available)
     if element_kind == "quad":
         _recombine(el)
-    _repair(el)
+    _repair(el, X, h)
     vertices = [X[el.element_outline(e)[0]] for e in sorted(el.members)]
     area, centroid = _element_properties(vertices)
     return Mesh(area, centroid, vertices, h)
@@ -811,24 +822,6 @@ def _outline_loops(arcs: np.ndarray, centers, radii):
     return loops
 
 
-def _distance_to_arcs(X: np.ndarray, arcs: np.ndarray, centers, radii) -> np.ndarray:
-    """Exact distance from points X (p, 2) to the nearest of a set of circle arcs, shape (p,)."""
-    i = arcs[:, 0].astype(int)
-    c, r, a, b = centers[i], radii[i], arcs[:, 1], arcs[:, 2]
-    ends = np.concatenate([_arc_points(arcs, centers, radii, a), _arc_points(arcs, centers, radii, b)])
-    best = np.full(X.shape[0], np.inf)
-    for lo in range(0, X.shape[0], 2048):
-        x = X[lo:lo + 2048]
-        rel = x[:, None, :] - c[None, :, :]
-        rho = np.hypot(rel[..., 0], rel[..., 1])
-        t = np.arctan2(rel[..., 1], rel[..., 0]) % (2.0 * math.pi)
-        within = (t >= a) & (t <= b)      # the nearest circle point lies on the arc
-        radial = np.where(within, np.abs(rho - r), np.inf).min(axis=1)
-        to_end = np.hypot(x[:, None, 0] - ends[None, :, 0], x[:, None, 1] - ends[None, :, 1]).min(axis=1)
-        best[lo:lo + 2048] = np.minimum(radial, to_end)
-    return best
-
-
 def _distance_to_segments(X: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Exact distance from points X (p, 2) to the boundary of polygon P, shape (p,)."""
     AB = np.roll(P, -1, axis=0) - P
@@ -1007,7 +1000,8 @@ def polygon_outline_error(polygon, disc_offset, disc_radius, *,
     starts = [G] if G.shape[0] else []
     for lp, a in zip(loops, loop_area):
         if a < 0:
-            starts.append(_arc_points(arcs[lp], centers, radii, arcs[lp, 1]).mean(axis=0, keepdims=True))
+            ends = _arc_points(arcs[lp], centers, radii, arcs[lp, 1])
+            starts.append(ends.mean(axis=0, keepdims=True))
     if starts:
         S0 = np.vstack(starts)
         f0 = _distance_to_union(S0, centers, radii)

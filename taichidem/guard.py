@@ -1,0 +1,83 @@
+"""The run guard: stop a run that has gone wrong, say what and where, keep the last good state.
+
+Owns: ``Guard`` (checked by ``Stepper.run`` every ``interval`` steps, cheaply, from numpy copies
+of body state): non-finite positions or velocities, runaway kinetic energy (above ``energy_limit``
+or ``energy_growth`` x the largest value seen at a good check), and escaped discs (a disc centre
+outside the walls by more than ``escape_margin``). On failure it writes the last good state
+(kept in memory at each good check) to ``checkpoint_path`` when one is given, and raises
+``SimulationError`` naming the step, the body and the quantity.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class SimulationError(RuntimeError):
+    """A run stopped by the guard. Attributes: step, body, quantity, checkpoint (path or None)."""
+
+    def __init__(self, message, *, step, body=None, quantity="", checkpoint=None):
+        super().__init__(message)
+        self.step, self.body, self.quantity, self.checkpoint = step, body, quantity, checkpoint
+
+
+@dataclass
+class Guard:
+    interval: int = 1000
+    energy_limit: float = math.inf      # J per m: absolute cap on kinetic energy
+    energy_growth: float = math.inf     # cap relative to the largest kinetic energy seen so far
+    escape_margin: float | None = None  # m; default: the largest disc diameter
+    checkpoint_path: object = None
+    keep_last_good: bool = True
+    last_good: dict | None = field(default=None, repr=False)
+    kinetic_max: float = 0.0
+
+    def check(self, stepper) -> None:
+        from . import checkpoint
+        w = stepper.w
+        desc = w.desc
+        x = w.body_position.to_numpy()
+        v = w.body_velocity.to_numpy()
+        om = w.body_spin.to_numpy()
+        step = stepper.step_count
+        bad = ~np.isfinite(x).all(axis=1) | ~np.isfinite(v).all(axis=1) | ~np.isfinite(om)
+        if bad.any():
+            b = int(np.argmax(bad))
+            what = "position" if not np.isfinite(x[b]).all() else "velocity"
+            self._fail(stepper, f"step {step}: body {b} has a non-finite {what} "
+                                f"(x={x[b].tolist()}, v={v[b].tolist()}, omega={float(om[b])})", b, what)
+        ke_b = 0.5 * desc.body_mass * np.einsum("ij,ij->i", v, v) + 0.5 * desc.body_inertia * om ** 2
+        ke = float(ke_b.sum())
+        limit = min(self.energy_limit, self.energy_growth * self.kinetic_max if self.kinetic_max > 0 else math.inf)
+        if ke > limit:
+            b = int(np.argmax(ke_b))
+            self._fail(stepper, f"step {step}: kinetic energy {ke:.4g} J/m exceeds the limit {limit:.4g} J/m "
+                                f"(fastest body {b}: |v| = {float(np.linalg.norm(v[b])):.4g} m/s)", b,
+                       "kinetic energy")
+        xl, xr, yb, yt = w.wall_position.to_numpy()
+        margin = self.escape_margin if self.escape_margin is not None else 2 * float(desc.disc_radius.max())
+        d = w.disc_position.to_numpy()
+        out = (d[:, 0] < xl - margin) | (d[:, 0] > xr + margin) | (d[:, 1] < yb - margin) | (d[:, 1] > yt + margin)
+        if out.any():
+            k = int(np.argmax(out))
+            b = int(desc.disc_body[k])
+            self._fail(stepper, f"step {step}: disc {k} of body {b} escaped the box at {d[k].tolist()} "
+                                f"(walls x {xl:.4g}..{xr:.4g}, y {yb:.4g}..{yt:.4g})", b, "escaped disc")
+        self.kinetic_max = max(self.kinetic_max, ke)
+        if self.keep_last_good:
+            self.last_good = checkpoint.capture(stepper)
+
+    def _fail(self, stepper, message, body, quantity):
+        from . import checkpoint
+        path = None
+        if self.checkpoint_path is not None and self.last_good is not None:
+            path = checkpoint.save(self.checkpoint_path, data=self.last_good)
+            message += f"; last good state (step {int(_step_of(self.last_good))}) written to {path}"
+        raise SimulationError(message, step=stepper.step_count, body=body, quantity=quantity, checkpoint=path)
+
+
+def _step_of(data) -> int:
+    import json
+    return json.loads(str(data["json_stepper"]))["step_count"]
