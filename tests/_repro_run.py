@@ -16,7 +16,8 @@ def build(seed: int = 7):
     rng = np.random.default_rng(seed)
     b = WorldBuilder(materials=(Material(density=2650.0, kn=1e6, ks=1e6, friction=0.5),
                                 Material(density=1500.0, kn=2e6, ks=1e6, friction=0.3)),
-                     walls=box_walls(0.15, 0.15, kn_lateral=1e6, kn_platen=2e6, ks=1e6, friction=0.4))
+                     walls=box_walls(0.15, 0.15, kn_lateral=1e6, kn_platen=2e6, ks=1e6,
+                                     friction=0.4))
     spacing = 0.008
     for iy in range(18):
         for ix in range(18):

@@ -2,8 +2,9 @@
 Ooi (2011) impact benchmarks and the other analytic checks of DESIGN §8 / validation.md §3, plus
 the broad phase, contact history, compile-time effects, reproducibility and the time-step guard.
 
-Every scene is small (Taichi compiles each new world's kernels in about a second); worlds that
-several tests share are module fixtures, reset to their described state by ``reset``.
+Every scene is small: Taichi compiles each new world's kernels (1-4 s cold, under 1 s from the
+offline cache), so worlds that several tests share are module fixtures, reset to their described
+state by ``reset``.
 Run with ``-s`` to see the measured errors.
 """
 import math
@@ -66,19 +67,22 @@ def contact_duration(t, gap):
 
 
 def zeta_for(e):
-    """Critical damping ratio giving restitution e for the linear spring-dashpot (validation §3.3)."""
+    """Critical damping ratio giving restitution e, linear spring-dashpot (validation §3.3)."""
     return -math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2)
 
 
-def random_discs(rng, count, box, r_min, r_max, max_overlap=0.25, tries=40000):
-    """Random sequential placement of ``count`` discs (log-uniform radii in [r_min, r_max]) in a
-    box x box square; a new disc may overlap others by up to max_overlap x the smaller radius."""
+def random_discs(rng, count, box, r_min, r_max, max_overlap=0.25, tries=40000, first_radius=None):
+    """Random sequential placement of ``count`` discs (log-uniform radii in [r_min, r_max]; the
+    first one first_radius if given) in a box x box square; a new disc may overlap others by up
+    to max_overlap x the smaller radius."""
     pos = np.zeros((0, 2))
     rad = np.zeros(0)
     for _ in range(tries):
         if rad.size == count:
             break
         r = r_max * (r_min / r_max) ** rng.uniform()
+        if rad.size == 0 and first_radius is not None:
+            r = first_radius
         x = rng.uniform(r, box - r, 2)
         if rad.size:
             ov = rad + r - np.linalg.norm(pos - x, axis=1)
@@ -102,7 +106,8 @@ def head_on_builder(material, *, wall_discs=True):
     """Discs 0, 1: equal discs 0.2 mm apart closing at 2 m/s. With wall_discs, in the paper's box
     walls (platen kn 3e8, lateral 3e7): disc 2 falls on the bottom platen and disc 3 flies into
     the left wall, each at 1 m/s from 0.2 mm away; else walls of kn 1e8 far away."""
-    walls = box_walls(1.0, 1.0) if wall_discs else box_walls(1.0, 1.0, kn_lateral=1e8, kn_platen=1e8)
+    walls = box_walls(1.0, 1.0) if wall_discs else \
+        box_walls(1.0, 1.0, kn_lateral=1e8, kn_platen=1e8)
     b = WorldBuilder(materials=(material,), walls=walls)
     b.add_disc(radius=R, position=(0.4899, 0.5), velocity=(1.0, 0.0))
     b.add_disc(radius=R, position=(0.5101, 0.5), velocity=(-1.0, 0.0))
@@ -121,8 +126,10 @@ def head_on():
 
 # ---- 1. head-on elastic impact ---------------------------------------------------------------
 def test_head_on_elastic_restitution_and_contact_time(head_on):
-    """Undamped disc-disc impact: e = 1 within 1e-3 (leapfrog energy error at ~36 steps per
-    contact) and t_c = pi sqrt(m_eff/Kn), Kn = 5e7 in series, within 2 % (DESIGN §8)."""
+    """Undamped disc-disc impact: e = 1 within 1e-3, t_c = pi sqrt(m_eff/Kn) within 2 %.
+
+    Kn = 5e7 (1e8 and 1e8 in series, DESIGN §3); about 54 steps per contact, where the leapfrog's
+    energy error is a few 1e-4 and its frequency error about 1e-4."""
     s = head_on
     reset(s)
     t, pos = trace_positions(s, 100)
@@ -141,8 +148,9 @@ def test_head_on_elastic_restitution_and_contact_time(head_on):
 
 
 def test_head_on_contact_seen_by_contacts_each_step(head_on):
-    """Stepper.contacts() reports the pair on exactly the steps where the discs overlap, with
-    Fn = Kn * overlap (the list and the diagnostics agree to round-off)."""
+    """contacts() lists the pair exactly on the steps of overlap, with Fn = Kn * overlap (1e-12).
+
+    The step count times dt is t_c within one step (the list and the diagnostics agree)."""
     s = head_on
     reset(s)
     kn = series(1e8, 1e8)
@@ -166,22 +174,26 @@ def test_head_on_contact_seen_by_contacts_each_step(head_on):
 # ---- 2. damped impact ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def damped_head_on():
-    """The head-on pair with a viscous normal dashpot, dt = t_c / 400 (the dashpot reads the
-    half-step-old velocity: the error in e is O(zeta w0 dt))."""
-    w = World(head_on_builder(FRICTIONLESS, wall_discs=False).finalize(damping_normal=zeta_for(0.5)))
+    """The head-on pair with a viscous normal dashpot, dt = t_c / 1000 (the dashpot reads the
+    half-step-old velocity and its pull stops mid-step at separation: e errs by O(zeta w0 dt))."""
+    b = head_on_builder(FRICTIONLESS, wall_discs=False)
+    w = World(b.finalize(damping_normal=zeta_for(0.5)))
     tc = math.pi * math.sqrt(0.5 * MASS / series(1e8, 1e8))
-    return Stepper(w, dt=tc / 400)
+    return Stepper(w, dt=tc / 1000)
 
 
 @pytest.mark.parametrize("e_target", [0.9, 0.5, 0.1])
 def test_damped_restitution(damped_head_on, e_target):
-    """With damping ratio zeta the rebound is e = exp(-pi zeta / sqrt(1 - zeta^2)) within 2 %, and
-    the contact lasts pi / (w0 sqrt(1 - zeta^2)) within 2 % (full dashpot, validation §3.3)."""
+    """Damping ratio zeta gives e = exp(-pi zeta/sqrt(1-zeta^2)) and its t_c within 2 %.
+
+    t_c = pi / (w0 sqrt(1 - zeta^2)), full dashpot (validation §3.3). The step's O(zeta w0 dt)
+    error in e depends on where separation falls within a step: at dt = t_c/1000 it stays within
+    0.6 % for e = 0.1 (at t_c/200 it reaches 2.7 %)."""
     s = damped_head_on
     zeta = zeta_for(e_target)
     s.zeta_n[None] = zeta
     reset(s)
-    t, pos = trace_positions(s, 900)
+    t, pos = trace_positions(s, 2000)
     gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
     tc = contact_duration(t, gap)
     v = s.w.body_velocity.to_numpy()
@@ -196,8 +208,9 @@ def test_damped_restitution(damped_head_on, e_target):
 
 # ---- 3. disc-wall normal impact ---------------------------------------------------------------
 def test_wall_normal_impact_on_paper_stiffnesses(head_on):
-    """Disc on the platen (wall kn 3e8 -> Kn 7.5e7) and on the lateral wall (3e7 -> 2.31e7): e = 1
-    within 1e-3 and t_c = pi sqrt(m/Kn) within 2 % (DESIGN §3 series stiffness, §8)."""
+    """Disc-wall impacts, Kn 7.5e7 and 2.31e7: e = 1 within 1e-3, t_c = pi sqrt(m/Kn) within 2 %.
+
+    Disc kn 1e8 against the paper's platen (3e8) and lateral wall (3e7), in series (DESIGN §3)."""
     s = head_on
     reset(s)
     t, pos = trace_positions(s, 250)
@@ -219,7 +232,7 @@ OBLIQUE_MU = 0.3               # min(disc 0.3, wall 0.4)
 OBLIQUE_KN = series(1e8, 1e8)  # 5e7
 OBLIQUE_KS = series(1e8, 5e7)  # 3.33e7: Ks/Kn = 2/3, the tangential oscillator sqrt(2) x faster
 # (Ks/Kn = 4/3 would make a stick phase last exactly one tangential period: no net impulse)
-OBLIQUE_VN = 0.5               # [m/s]; small, so the lever arm r - overlap/2 stays within 0.3 % of r
+OBLIQUE_VN = 0.5               # [m/s]; small: the lever arm r - overlap/2 is within 0.3 % of r
 OBLIQUE_ANGLES = (3, 10, 20, 30, 40, 50, 58, 63, 70, 80, 85)  # incidence from the normal [deg]
 
 
@@ -307,9 +320,11 @@ def oblique_rebounds():
 
 
 def test_oblique_gross_sliding_closed_form(oblique_rebounds):
-    """Gross sliding (v_t/v_n >= 3 mu (1+e)): dv_t = mu (1+e) v_n within 0.1 % (the cap makes the
-    tangential impulse mu x the normal one, step by step) and d(omega) = 2 mu (1+e) v_n / r within
-    1 % (the engine's lever arm is r - overlap/2, about 0.3 % shorter here)."""
+    """Gross sliding: dv_t = mu (1+e) v_n within 1e-9, d(omega) = 2 mu (1+e) v_n / r within 1 %.
+
+    v_t/v_n >= 3 mu (1+e) (DESIGN §8). The cap makes each step's tangential impulse mu times its
+    normal one, so dv_t holds to round-off; the engine's lever arm is r - overlap/2, about 0.3 %
+    shorter than r here, hence 1 % for the spin."""
     angles, vt0, v, spin = oblique_rebounds
     e = v[:, 1] / OBLIQUE_VN
     sliding = vt0 / OBLIQUE_VN >= 3 * OBLIQUE_MU * (1 + e)
@@ -319,17 +334,20 @@ def test_oblique_gross_sliding_closed_form(oblique_rebounds):
     dspin_exact = -2 * OBLIQUE_MU * (1 + e[sliding]) * OBLIQUE_VN / R  # rolling sense: clockwise
     err_v = dvt / dvt_exact - 1
     err_w = spin[sliding] / dspin_exact - 1
-    report("oblique sliding", e_max_error=np.max(np.abs(e - 1)), dvt_max_rel_error=np.max(np.abs(err_v)),
+    report("oblique sliding", e_max_error=np.max(np.abs(e - 1)),
+           dvt_max_rel_error=np.max(np.abs(err_v)),
            domega_max_rel_error=np.max(np.abs(err_w)))
     assert np.all(np.abs(e - 1) < 1e-3)
-    assert np.all(np.abs(err_v) < 1e-3)
+    assert np.all(np.abs(err_v) < 1e-9)
     assert np.all(np.abs(err_w) < 0.01)
 
 
 def test_oblique_matches_stick_slip_integration(oblique_rebounds):
-    """Every incidence (stick, micro-slip, sliding): rebound v_t' and r omega' agree with the
-    independent stick/slip integration of the same contact within 0.02 mu v_n (explicit steps
-    resolve each stick/slip switch to within one step of the t_c/500 steps), v_n' within 1e-3."""
+    """All incidences: v_t' and r omega' match a stick/slip integration within 0.005 mu v_n.
+
+    The reference integrates the same single-contact law with events (oblique_reference); the
+    explicit step places each stick/slip switch within one step (t_c/500), measured 0.0015 mu v_n.
+    v_n' within 1e-3."""
     angles, vt0, v, spin = oblique_rebounds
     errs_v, errs_w, errs_n = [], [], []
     for k, vt in enumerate(vt0):
@@ -345,15 +363,16 @@ def test_oblique_matches_stick_slip_integration(oblique_rebounds):
     for k, a in enumerate(angles):
         print(f"  {a:2d} deg: vt'={v[k, 0]: .5f} r*w'={spin[k] * R: .5f}  errors "
               f"{errs_v[k]:.2e} {errs_w[k]:.2e}")
-    assert np.all(errs_v < 0.02)
-    assert np.all(errs_w < 0.02)
+    assert np.all(errs_v < 0.005)
+    assert np.all(errs_w < 0.005)
     assert np.all(errs_n < 1e-3)
 
 
 def test_oblique_reference_limits():
-    """The reference integration itself: it reproduces the gross-sliding closed form (1e-6) and,
-    with a 1e4 x stiffer tangential spring, nears the rigid sticking limit v_t' = (2/3) v_t within
-    4 % (the spring's leftover oscillation impulse shrinks only as Ks^-1/2: about 2 % here)."""
+    """The reference integration gives the sliding closed form (1e-6), nears rigid sticking (4 %).
+
+    With a 1e4 x stiffer tangential spring v_t' tends to (2/3) v_t; the spring's leftover
+    oscillation impulse shrinks only as Ks^-1/2 (about 2 % here), hence 4 %."""
     vt = 3.0 * OBLIQUE_VN
     vt_ref, om_ref, vn_ref = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
                                                ks=OBLIQUE_KS, mu=OBLIQUE_MU)
@@ -379,27 +398,40 @@ def square_clump(n=5):
     return offset, radius, RHO * SQUARE ** 2, RHO * SQUARE ** 4 / 6
 
 
-@pytest.fixture(scope="module")
-def clump_stepper():
-    offset, radius, mass, inertia = square_clump()
+@pytest.fixture(scope="module", params=["lattice", "polygon"])
+def clump_stepper(request):
+    """One clump in a frictionless 1 m box, spinning at 250 rad/s: the 5 x 5 square above, or a
+    random hexagon of 20 mm circumscribed diameter meshed by taichidem.shapes at h = 3 mm."""
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(1.0, 1.0))
-    b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia,
-               position=(0.5, 0.5), angle=0.3, velocity=(0.3, -0.2), spin=250.0)
+    pose = dict(position=(0.5, 0.5), angle=0.3, velocity=(0.3, -0.2), spin=250.0)
+    if request.param == "lattice":
+        offset, radius, mass, inertia = square_clump()
+        b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia, **pose)
+    else:
+        shapes = pytest.importorskip("taichidem.shapes")
+        clump = shapes.clump_from_polygon(shapes.random_polygon(6, 0.01, np.random.default_rng(5)),
+                                          0.003)
+        b.add_clump(clump, **pose)
     w = World(b.finalize())
     assert w.effects.clumps and not w.effects.friction
+    assert w.disc_count >= 20
     return Stepper(w, safety=0.1)
 
 
 def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
-    """A spinning 25-disc clump in free flight: linear and angular momentum constant to round-off
-    (1e-12 relative), pairwise disc distances constant to 1e-12 relative (rigid body)."""
+    """A spinning 20+-disc clump in free flight: momenta conserved, rigid to 1e-12 (round-off).
+
+    Linear momentum and spin exactly constant (no force acts); angular momentum within the
+    round-off of the position updates, steps x eps x m |x| |v|; pairwise disc distances within
+    1e-12 relative, after more than a full turn."""
     s = clump_stepper
     reset(s)
     w = s.w
     m, inertia = float(w.desc.body_mass[0]), float(w.desc.body_inertia[0])
+    x0 = w.desc.body_position[0]
 
-    def momenta():
-        x, v = w.body_position.to_numpy()[0], w.body_velocity.to_numpy()[0]
+    def momenta():  # angular momentum about the start point (smaller terms, less round-off)
+        x, v = w.body_position.to_numpy()[0] - x0, w.body_velocity.to_numpy()[0]
         return m * v, inertia * w.body_spin.to_numpy()[0] + m * (x[0] * v[1] - x[1] * v[0])
 
     def distances():
@@ -411,29 +443,36 @@ def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
     d0 = distances()
     off = w.desc.disc_offset
     d_exact = np.linalg.norm(off[:, None] - off[None], axis=2)[np.triu_indices(off.shape[0], 1)]
-    s.run(2000)
+    turn_steps = int(2 * math.pi / (abs(w.desc.body_spin[0]) * s.dt)) + 1
+    s.run(turn_steps + 200)  # more than one full turn
     p1, l1 = momenta()
     d1 = distances()
     turned = float(w.body_angle.to_numpy()[0] - w.desc.body_angle[0])
-    report("clump free flight", turns=turned / (2 * math.pi), p_rel=np.max(np.abs(p1 - p0)) / np.linalg.norm(p0),
+    report("clump free flight", turns=turned / (2 * math.pi),
+           p_rel=np.max(np.abs(p1 - p0)) / np.linalg.norm(p0),
            L_rel=abs(l1 - l0) / abs(l0), dist_rel=np.max(np.abs(d1 - d0) / d0))
-    assert abs(turned) > 2 * math.pi  # really spun
+    assert abs(turned) > 2 * math.pi
     assert s.contacts()["disc_i"].size == 0 and s.wall_contacts()["disc"].size == 0
-    assert np.max(np.abs(p1 - p0)) <= 1e-12 * np.linalg.norm(p0)
-    assert abs(l1 - l0) <= 1e-12 * abs(l0)
+    assert np.array_equal(p1, p0)
+    assert w.body_spin.to_numpy()[0] == w.desc.body_spin[0]
+    x1 = w.body_position.to_numpy()[0]
+    assert abs(l1 - l0) <= (turn_steps + 200) * np.finfo(float).eps * m * np.linalg.norm(x1) \
+        * np.linalg.norm(p0 / m)
     assert np.max(np.abs(d1 - d0) / d0) < 1e-12
     assert np.max(np.abs(d1 - d_exact) / d_exact) < 1e-12
 
 
 def test_clump_wall_impact_conserves_energy(clump_stepper):
-    """A tilted square clump hits the bottom wall at a corner (off-centre, it starts to spin):
-    frictionless and undamped, kinetic + elastic energy is conserved within 0.5 %."""
+    """Frictionless undamped off-centre clump-wall impact: total energy conserved within 0.5 %.
+
+    A tilted clump hits the bottom wall at a corner (its spin changes); kinetic + elastic energy
+    (Stepper.energy) after the impact against before; the leapfrog's loss is O((w dt)^2)."""
     s = clump_stepper
     w = s.w
     angle = 0.4
     c, sn = math.cos(angle), math.sin(angle)
     off = w.desc.disc_offset
-    lowest = float(np.min(sn * off[:, 0] + c * off[:, 1]) - w.desc.disc_radius[0])
+    lowest = float(np.min(sn * off[:, 0] + c * off[:, 1] - w.desc.disc_radius))
     y0 = -lowest + 1e-4
     w.set_state(dict(body_position=np.array([[0.5, y0]]), body_angle=np.array([angle]),
                      body_velocity=np.array([[0.2, -0.5]]), body_spin=np.array([1.0])))
@@ -454,6 +493,53 @@ def test_clump_wall_impact_conserves_energy(clump_stepper):
     assert w.body_velocity.to_numpy()[0, 1] > 0  # bounced
     assert abs(spin1 - 1.0) > 1.0  # the off-centre impact changed the spin
     assert abs(e1["total"] / e0 - 1) < 0.005
+
+
+def test_frictional_clump_collision_conserves_momentum():
+    """Frictional off-centre clump-clump collision: linear and angular momentum kept to 1e-12.
+
+    Leapfrog conserves both exactly for pair forces applied at one point; the two sides compute
+    each pair to round-off. Checked at every sample, during and after the contact, relative to
+    the size of the terms summed."""
+    offset, radius, mass, inertia = square_clump()
+    b = WorldBuilder(materials=(Material(density=RHO, kn=1e8, ks=1e8, friction=0.5),),
+                     walls=box_walls(1.0, 1.0))
+    b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia,
+               position=(0.465, 0.5), angle=0.2, velocity=(0.5, 0.0), spin=5.0)
+    b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia,
+               position=(0.535, 0.515), angle=-0.5, velocity=(-0.5, 0.1), spin=-3.0)
+    w = World(b.finalize())
+    assert w.effects.clumps and w.effects.friction
+    s = Stepper(w, safety=0.3)
+
+    def momenta():
+        x, v, om = w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.body_spin.to_numpy()
+        p = mass * v.sum(axis=0)
+        ang = float(np.sum(inertia * om + mass * (x[:, 0] * v[:, 1] - x[:, 1] * v[:, 0])))
+        return p, ang
+
+    p0, l0 = momenta()
+    scale_p = mass * 0.5                        # the momentum of one clump
+    scale_l = mass * 0.5 * 0.5 + inertia * 5.0  # the size of the terms summed into L
+    worst_p = worst_l = max_shear = 0.0
+    contact_samples = 0
+    for _ in range(300):
+        s.run(5)
+        c = s.contacts()
+        if c["disc_i"].size:
+            contact_samples += 1
+            max_shear = max(max_shear, float(np.max(np.abs(c["shear_force"]))))
+        p, ang = momenta()
+        worst_p = max(worst_p, float(np.max(np.abs(p - p0))) / scale_p)
+        worst_l = max(worst_l, abs(ang - l0) / scale_l)
+    spin = w.body_spin.to_numpy()
+    report("clump collision", contact_samples=contact_samples, p_rel=worst_p, L_rel=worst_l,
+           max_shear=max_shear, spin_after=spin[0])
+    assert contact_samples >= 2 and max_shear > 0
+    assert s.contacts()["disc_i"].size == 0  # separated again
+    assert abs(spin[0] - 5.0) > 0.5  # the impact changed the spins
+    assert worst_p < 1e-12
+    assert worst_l < 1e-12
 
 
 # ---- 6. incline ---------------------------------------------------------------------------
@@ -493,10 +579,10 @@ def _slope(t, y):
 
 
 def test_incline_rolls_without_slip(incline_run):
-    """tan(theta) <= 3 mu: the disc rolls without slipping, a = (2/3) g sin(theta) within 1 %, and
-    its contact point slips less than 1e-4 of the distance rolled (DESIGN §8). mu = 0.2 also
-    checks the start: the undamped shear spring overshoots to 2/3 m g sin(theta) > mu Fn, so it
-    micro-slips at first, then rolls."""
+    """tan(theta) <= 3 mu: rolls, a = (2/3) g sin(theta) within 1 %, slip < 1e-4 of distance rolled.
+
+    DESIGN §8. mu = 0.2 also checks the start: the undamped shear spring overshoots to
+    (2/3) m g sin(theta) > mu Fn, so the disc micro-slips at first, then rolls."""
     th, t, v, om, travel, slip_distance = incline_run
     for k, mu in enumerate(INCLINE_MU):
         if math.tan(th) > 3 * mu:
@@ -510,8 +596,9 @@ def test_incline_rolls_without_slip(incline_run):
 
 
 def test_incline_slides(incline_run):
-    """tan(theta) > 3 mu: the disc slides, a = g (sin - mu cos) within 1 % and angular acceleration
-    2 mu g cos(theta) / r within 1 % (validation §3.4)."""
+    """tan(theta) > 3 mu: slides, a = g (sin - mu cos) and alpha = 2 mu g cos / r within 1 %.
+
+    validation §3.4; the slope is fitted over the second half of 0.06 s."""
     th, t, v, om, travel, slip_distance = incline_run
     k = INCLINE_MU.index(0.1)
     mu = INCLINE_MU[k]
@@ -520,7 +607,8 @@ def test_incline_slides(incline_run):
     alpha = _slope(t, om[:, k])
     a_exact = G * (math.sin(th) - mu * math.cos(th))
     alpha_exact = -2 * mu * G * math.cos(th) / R
-    report(f"incline slide mu={mu}", a_rel_error=a / a_exact - 1, alpha_rel_error=alpha / alpha_exact - 1,
+    report(f"incline slide mu={mu}", a_rel_error=a / a_exact - 1,
+           alpha_rel_error=alpha / alpha_exact - 1,
            slip_over_travel=slip_distance[k] / travel[k])
     assert slip_distance[k] / travel[k] > 0.1
     assert abs(a / a_exact - 1) < 0.01
@@ -528,6 +616,58 @@ def test_incline_slides(incline_run):
 
 
 # ---- 7. broad phase -------------------------------------------------------------------------
+BROAD_BOX, BROAD_RMAX, BROAD_DISCS, BROAD_CLUMPS = 0.12, 0.005, 700, 8
+
+
+def broad_phase_packing(seed):
+    """A random packing in a 0.12 m box: radii log-uniform 0.5-5 mm (1:10, the largest exactly
+    5 mm), overlaps up to half the smaller radius, random velocities; the 8 largest discs are
+    replaced by clumps of three overlapping discs inside them. Same body/disc structure for
+    every seed (clumps first), so one compiled world serves every seed."""
+    rng = np.random.default_rng(seed)
+    pos, rad = random_discs(rng, BROAD_DISCS, BROAD_BOX, 0.1 * BROAD_RMAX, BROAD_RMAX,
+                            max_overlap=0.5, first_radius=BROAD_RMAX)
+    assert rad.size == BROAD_DISCS
+    order = np.argsort(-rad, kind="stable")
+    b = WorldBuilder(materials=(Material(density=RHO, kn=1e6, ks=1e6, friction=0.3),),
+                     walls=box_walls(BROAD_BOX, BROAD_BOX, kn_lateral=1e6, kn_platen=1e6))
+    for rank, k in enumerate(order):
+        vel = tuple(rng.normal(0.0, 0.3, 2))
+        if rank < BROAD_CLUMPS:
+            rr = 0.5 * rad[k]
+            ang = rng.uniform(0, 2 * math.pi)
+            off = rr * np.array([[math.cos(ang + q), math.sin(ang + q)] for q in (0.0, 2.1, 4.2)])
+            m = 3 * RHO * math.pi * rr ** 2
+            b.add_body(disc_offset=off, disc_radius=[rr] * 3, mass=m, inertia=1.5 * m * rr ** 2,
+                       position=pos[k], velocity=vel, spin=rng.normal(0.0, 30.0))
+        else:
+            b.add_disc(radius=rad[k], position=pos[k], velocity=vel)
+    return b.finalize()
+
+
+@pytest.fixture(scope="module")
+def broad_phase_stepper():
+    w = World(broad_phase_packing(1))
+    assert w.effects.clumps and w.effects.friction
+    return Stepper(w, safety=0.3)
+
+
+def load_packing(stepper, desc):
+    """Put another packing of the same structure into the stepper's world (radii, offsets, mass,
+    inertia, state), with no contact history."""
+    w = stepper.w
+    assert np.array_equal(desc.body_disc_start, w.desc.body_disc_start)
+    assert desc.disc_radius.max() <= w.desc.disc_radius.max()  # the grid's cell size still holds
+    w.body_mass.from_numpy(desc.body_mass)
+    w.body_inertia.from_numpy(desc.body_inertia)
+    w.set_disc_radius(desc.disc_radius, desc.disc_offset)
+    w.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
+                     body_velocity=desc.body_velocity, body_spin=desc.body_spin))
+    stepper.neighbor_shear.fill(0.0)
+    w.disc_wall_shear.fill(0.0)
+    stepper.rebuild()
+
+
 def brute_force_pairs(w):
     p = w.disc_position.to_numpy()
     r = w.disc_radius.to_numpy()
@@ -538,32 +678,15 @@ def brute_force_pairs(w):
     return pair_set(i[hit], j[hit])
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_broad_phase_equals_brute_force(seed):
-    """Random packings with radii 0.5-5 mm (1:10) and a few 3-disc clumps: the contact set of
-    Stepper.contacts() equals the brute-force set exactly, at the start and after motion through
-    several rebuilds; discs of one body never pair (not even in the neighbour rows)."""
-    rng = np.random.default_rng(seed)
-    box, r_max = 0.12, 0.005
-    pos, rad = random_discs(rng, 450, box, 0.1 * r_max, r_max)
-    b = WorldBuilder(materials=(Material(density=RHO, kn=1e6, ks=1e6, friction=0.3),),
-                     walls=box_walls(box, box, kn_lateral=1e6, kn_platen=1e6))
-    clumps = 0
-    for x, r in zip(pos, rad):
-        vel = tuple(rng.normal(0.0, 0.3, 2))
-        if r > 0.6 * r_max and clumps < 12:  # a clump of three overlapping discs inside this one
-            rr = 0.5 * r
-            ang = rng.uniform(0, 2 * math.pi)
-            off = np.array([[math.cos(ang + q), math.sin(ang + q)] for q in (0, 2.1, 4.2)]) * rr
-            m = 3 * RHO * math.pi * rr ** 2
-            b.add_body(disc_offset=off, disc_radius=[rr] * 3, mass=m, inertia=m * rr ** 2,
-                       position=x, velocity=vel, spin=rng.normal(0, 30))
-            clumps += 1
-        else:
-            b.add_disc(radius=r, position=x, velocity=vel)
-    w = World(b.finalize())
-    assert w.effects.clumps and clumps >= 5
-    s = Stepper(w, safety=0.3)
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_broad_phase_equals_brute_force(broad_phase_stepper, seed):
+    """contacts() equals the brute-force contact set exactly; same-body pairs never appear.
+
+    Random packings with size ratio 1:10 and clumps, at the start and after motion through
+    several rebuilds; same-body pairs are absent even from the neighbour rows."""
+    s = broad_phase_stepper
+    w = s.w
+    load_packing(s, broad_phase_packing(seed))
     body = w.desc.disc_body
     rebuilds0 = s.rebuild_count
     for check in range(6):
@@ -581,15 +704,18 @@ def test_broad_phase_equals_brute_force(seed):
         s.run(80)
     report(f"broad phase seed {seed}", discs=w.disc_count, contacts_first=first,
            contacts_last=len(got), rebuilds=s.rebuild_count - rebuilds0)
-    assert first > 50
+    assert first > 100
     assert s.rebuild_count - rebuilds0 >= 3
 
 
 # ---- 8. contact history across rebuilds --------------------------------------------------
 def test_shear_history_survives_rebuilds():
-    """Two contacts sheared slowly (1 mm/s) while their discs travel fast together (1.2 m/s, skin
-    0.2 mm: a rebuild every ~8 steps): each shear spring grows by Ks*u*dt every step, rebuild or
-    not, within 1 % (a lost history would drop the force to zero)."""
+    """Shear history survives rebuilds and a reallocation: each step adds Ks u dt within 1e-3.
+
+    Two contacts of one disc are sheared at u = 1 mm/s while the three discs travel together at
+    1.2 m/s (skin 0.2 mm: a rebuild every ~9 steps); half way, 30 far-away discs grow so that the
+    list outgrows its capacity. 1e-3 covers the drift of u; a lost or swapped history would jump
+    by the whole force, up to 300 increments."""
     b = WorldBuilder(materials=(Material(density=RHO, kn=1e8, ks=1e8, friction=0.5),),
                      walls=box_walls(1.0, 1.0))
     heavy = RHO * 1e9  # 1e9 x heavier: the contact forces change the velocities by < 1e-5 u
@@ -599,13 +725,23 @@ def test_shear_history_survives_rebuilds():
                     velocity=tuple(V + [0.0, u]))
     cc = b.add_disc(radius=R, position=(0.3, 0.3 - 2 * R + ov), density=heavy,
                     velocity=tuple(V + [u, 0.0]))
+    for k in range(30):  # bystanders, 6 mm apart, first 2 mm in radius (no contacts)
+        b.add_disc(radius=0.002, position=(0.7 + 0.006 * (k % 6), 0.7 + 0.006 * (k // 6)),
+                   density=heavy)
     w = World(b.finalize())
     dt = 1e-5
     s = Stepper(w, dt=dt, skin=2e-4)
+    capacity0 = s.neighbor_capacity
     ks = series(1e8, 1e8)
     hist = {(a, bb): [], (a, cc): []}
     rebuild_steps = []
     for step in range(300):
+        if step == 150:  # the bystanders grow to 10 mm: about 28 neighbours each
+            radius = w.desc.disc_radius.copy()
+            radius[3:] = R
+            w.set_disc_radius(radius)
+            s.rebuild()
+            assert s.neighbor_capacity > capacity0
         n0 = s.rebuild_count
         s.run(1)
         if s.rebuild_count > n0:
@@ -619,41 +755,29 @@ def test_shear_history_survives_rebuilds():
     for key, f in hist.items():
         inc = np.diff(np.array(f))
         worst = max(worst, float(np.max(np.abs(inc / expected - 1))))
-        assert np.all(np.abs(inc / expected - 1) < 0.01), key
+        assert np.all(np.abs(inc / expected - 1) < 1e-3), key
         assert f[-1] > 200 * expected
-    report("history", rebuilds=len(rebuild_steps), increment_max_rel_dev=worst, shear_end=f[-1])
+    report("history", rebuilds=len(rebuild_steps), increment_max_rel_dev=worst, shear_end=f[-1],
+           capacity_growth=s.neighbor_capacity / capacity0)
     assert len(rebuild_steps) >= 20
 
 
 # ---- 9. compile-time effects ----------------------------------------------------------------
-@pytest.fixture(scope="module")
-def plain_world():
-    """About 40 frictionless discs in a small box, overlapping and touching the walls: no
-    gravity, friction, damping or clumps."""
-    rng = np.random.default_rng(11)
-    box = 0.08
-    pos, rad = random_discs(rng, 40, box, 0.004, 0.006, max_overlap=0.3)
-    b = WorldBuilder(materials=(Material(density=RHO, kn=1e6, ks=1e6, friction=0.0),),
-                     walls=box_walls(box, box, kn_lateral=1e6, kn_platen=1e6))
-    for x, r in zip(pos, rad):
-        b.add_disc(radius=r, position=x, velocity=tuple(rng.normal(0.0, 0.5, 2)))
-    return Stepper(World(b.finalize()), safety=0.3)
-
-
-def test_plain_world_has_every_effect_off(plain_world):
+def test_plain_world_has_every_effect_off(head_on):
     """A disc-only, frictionless, undamped, gravity-free world switches every effect off."""
-    assert plain_world.effects.names_on() == []
+    assert head_on.effects.names_on() == []
 
 
-def test_effects_off_code_is_not_run(plain_world):
-    """With every effect off the compiled step never reads gravity, damping, spin, inertia, disc
-    offsets, torques or shear history: poisoning all of them with NaN leaves the trajectory
-    bitwise identical and the poisoned fields untouched."""
-    s, w = plain_world, plain_world.w
+def test_effects_off_code_is_not_run(head_on):
+    """With every effect off, NaN in every effect's inputs leaves the trajectory bitwise identical.
+
+    Gravity, damping, spin, angle, inertia, disc offsets, torques and shear history are poisoned:
+    the compiled step never reads them (a disc-disc and two disc-wall impacts, rebuilds), and
+    never writes them either."""
+    s, w = head_on, head_on.w
     reset(s)
-    s.run(200)
+    s.run(600)
     clean = (w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.wall_force.to_numpy())
-    rebuilds = s.rebuild_count
     reset(s)
     nan = float("nan")
     s.gravity[None] = [nan, nan]
@@ -668,13 +792,14 @@ def test_effects_off_code_is_not_run(plain_world):
     w.body_angle.fill(nan)
     w.body_inertia.fill(nan)
     try:
-        s.run(200)
+        r0 = s.rebuild_count
+        s.run(600)
         poisoned = (w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.wall_force.to_numpy())
-        assert s.contacts()["disc_i"].size > 0 and s.rebuild_count - rebuilds >= 2
+        assert s.rebuild_count - r0 >= 1
         for a, b in zip(clean, poisoned):
             assert np.array_equal(a, b)
-        assert np.all(np.isnan(w.body_spin.to_numpy())) and np.all(np.isnan(w.disc_torque.to_numpy()))
-        assert np.all(np.isnan(s.neighbor_shear.to_numpy()))
+        for field in (w.body_spin, w.body_angle, w.disc_torque, s.neighbor_shear):
+            assert np.all(np.isnan(field.to_numpy()))
     finally:
         s.gravity[None] = [0.0, 0.0]
         s.local_damping[None] = 0.0
@@ -682,29 +807,35 @@ def test_effects_off_code_is_not_run(plain_world):
         s.zeta_s[None] = 0.0
         w.disc_offset.from_numpy(w.desc.disc_offset)
         w.body_inertia.from_numpy(w.desc.body_inertia)
+        w.disc_torque.fill(0.0)
         reset(s)
 
 
 def test_gravity_changes_only_vertical_motion(head_on):
-    """Switching gravity on (and only it) for the head-on pair: x positions and velocities stay
-    bitwise identical, each v_y is -g t to round-off (1e-12), the collision is unchanged."""
+    """Gravity on changes only vertical motion: x bitwise equal, v_y = -g t within 1e-12.
+
+    Head-on world: the pair and the disc hitting the lateral wall have contacts along x only; the
+    disc falling on the platen keeps its x too."""
     s0 = head_on
     reset(s0)
-    s0.run(100)
+    s0.run(250)
     desc = s0.w.desc.with_options(gravity=(0.0, -G))
     s1 = Stepper(World(desc), dt=s0.dt)
     assert s1.effects.names_on() == ["gravity"]
-    s1.run(100)
+    s1.run(250)
     p0, p1 = s0.w.body_position.to_numpy(), s1.w.body_position.to_numpy()
     v0, v1 = s0.w.body_velocity.to_numpy(), s1.w.body_velocity.to_numpy()
     assert np.array_equal(p0[:, 0], p1[:, 0]) and np.array_equal(v0[:, 0], v1[:, 0])
-    assert np.allclose(v1[:, 1], -G * 100 * s0.dt, rtol=1e-12, atol=0)
-    assert np.all(p1[:, 1] < p0[:, 1])
+    free_y = [0, 1, 3]
+    assert np.allclose(v1[free_y, 1], -G * 250 * s0.dt, rtol=1e-12, atol=0)
+    assert np.all(p1[free_y, 1] < p0[free_y, 1])
+    assert v1[2, 1] != v0[2, 1]
 
 
 def test_friction_changes_nothing_head_on(head_on):
-    """Switching friction on for the head-on pair (no tangential motion) changes nothing: same
-    positions and velocities bitwise, no spin, zero shear force."""
+    """Friction on changes nothing in normal impacts: positions and velocities bitwise equal.
+
+    Head-on world (walls frictionless): no spin and zero shear force either."""
     s0 = head_on
     reset(s0)
     mat = Material(density=RHO, kn=1e8, ks=1e8, friction=0.5)
@@ -715,8 +846,8 @@ def test_friction_changes_nothing_head_on(head_on):
         s1.run(10)
         c = s1.contacts()
         assert np.all(c["shear_force"] == 0.0)
-    s0.run(50)
-    s1.run(50)
+    s0.run(200)
+    s1.run(200)
     assert np.array_equal(s0.w.body_position.to_numpy(), s1.w.body_position.to_numpy())
     assert np.array_equal(s0.w.body_velocity.to_numpy(), s1.w.body_velocity.to_numpy())
     assert np.all(s1.w.body_spin.to_numpy() == 0.0)
@@ -725,9 +856,10 @@ def test_friction_changes_nothing_head_on(head_on):
 # ---- 10. reproducibility -------------------------------------------------------------------
 @pytest.mark.slow
 def test_bitwise_reproducible_across_thread_counts(tmp_path):
-    """The same random frictional world (324 discs, every effect on, 600 steps with rebuilds) gives
-    bitwise-identical poses, velocities and wall forces with 1 and 2 threads (DESIGN §6: no float
-    atomics, fixed-order reductions)."""
+    """1 and 2 threads give bitwise-identical states of a random frictional world.
+
+    324 discs, every effect on, 600 steps with rebuilds; poses, velocities, wall forces
+    (DESIGN §6: no float atomics, fixed-order reductions)."""
     script = Path(__file__).with_name("_repro_run.py")
     outs = []
     for threads in (1, 2):
@@ -743,11 +875,12 @@ def test_bitwise_reproducible_across_thread_counts(tmp_path):
 
 # ---- 11. critical time step ------------------------------------------------------------------
 def test_critical_dt_guard(head_on):
-    """dt above the critical step is refused with a ValueError naming dt; allow_unstable_dt=True
-    overrides it. The critical step of a lone disc is sqrt(m / K_max) (1e-12)."""
+    """dt above the critical step raises ValueError naming dt; allow_unstable_dt=True overrides.
+
+    The critical step of a lone disc is sqrt(m / K_max) to 1e-12, K_max its stiffest contact."""
     s = head_on
     reset(s)
-    kmax = series(1e8, 1e8)
+    kmax = series(1e8, 3e8)  # the stiffest contact a disc can form: with the platen
     assert s.critical_dt() == pytest.approx(math.sqrt(MASS / kmax), rel=1e-12)
     crit = s.dt_critical
     with pytest.raises(ValueError, match="dt"):
