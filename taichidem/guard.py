@@ -34,6 +34,12 @@ class Guard:
     last_good: dict | None = field(default=None, repr=False)
     kinetic_max: float = 0.0
 
+    def start(self, stepper) -> None:
+        """Take the state the guard is attached in as the first good state."""
+        from . import checkpoint
+        if self.keep_last_good:
+            self.last_good = checkpoint.capture(stepper)
+
     def check(self, stepper) -> None:
         from . import checkpoint
         w = stepper.w

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -78,25 +79,34 @@ class BiaxialRun:
     ``shear()``; ``progress(phase, info)`` is called after every check/record."""
 
     def __init__(self, sample: Sample, spec: BiaxialSpec, *, history_path=None, progress=None,
-                 world_factory=None):
+                 checkpoint_path=None, checkpoint_rows=10):
         from .step import Stepper
         from .world import World
+        desc = sample.description.with_options(local_damping=spec.local_damping)
+        world = World(desc)
+        stepper = Stepper(world, safety=spec.safety)
+        self._setup(sample, spec, world, stepper, history_path, progress, checkpoint_path, checkpoint_rows)
+
+    def _setup(self, sample, spec, world, stepper, history_path, progress, checkpoint_path, checkpoint_rows):
         self.sample = sample
         self.spec = spec
-        desc = sample.description.with_options(local_damping=spec.local_damping)
-        self.world = World(desc)
-        self.stepper = Stepper(self.world, safety=spec.safety)
+        self.world = world
+        self.stepper = stepper
         self.progress = progress
         self.history_path = history_path
+        self.checkpoint_path = checkpoint_path
+        self.checkpoint_rows = int(checkpoint_rows)
         self.rows: list[dict] = []
-        self.solid_area = float(np.sum(desc.body_area))
+        self.solid_area = float(np.sum(world.desc.body_area))
         self.mean_diameter = 0.5 * (sample.spec.diameter_min + sample.spec.diameter_max)
         self.density = sample.spec.material.density
         self.height_ref = self.width_ref = None
         self.porosity_consolidated = math.nan
         self.consolidation_steps = 0
+        self.consolidation_converged = False
         self.shear_steps = 0
         self.wall_time = 0.0
+        self._shear_state = None
         self.servos = [WallServo(target_stress=spec.confining_stress, gain_factor=spec.gain_factor,
                                  velocity_max=spec.velocity_max) for _ in range(4)]
 
@@ -161,7 +171,10 @@ class BiaxialRun:
         width, height = self._lengths()
         self.height_ref, self.width_ref = height, width
         self.porosity_consolidated = measure.porosity(self.solid_area, height, width)
+        self.consolidation_converged = ok
         self.wall_time += time.perf_counter() - t0
+        if self.checkpoint_path:
+            self.save_checkpoint()
         return dict(converged=ok, steps=steps, stress_error=self.stress_errors().tolist(),
                     ratio=unbalanced_ratio(self.stepper), porosity=self.porosity_consolidated)
 
@@ -178,37 +191,41 @@ class BiaxialRun:
             target_lateral_stress=self.spec.confining_stress)
 
     def shear(self, *, stop=None) -> list[dict]:
-        """Shear to max_strain; one history row every record_strain (first row at eps_a = 0)."""
+        """Shear to max_strain; one history row every record_strain (first row at eps_a = 0).
+        With a checkpoint path, the whole state is saved every ``checkpoint_rows`` rows; a run
+        resumed from one (``BiaxialRun.resume``) continues bit for bit."""
         if self.height_ref is None:
             raise RuntimeError("consolidate() before shear()")
         t0 = time.perf_counter()
         spec = self.spec
         control = StrainControl(ramp_strain=spec.ramp_strain)
-        t_start = self.stepper.time
         h0 = self.height_ref
-        writer = HistoryWriter(self.history_path, measure.HISTORY_COLUMNS) if self.history_path else None
+        resuming = self._shear_state is not None
+        writer = HistoryWriter(self.history_path, measure.HISTORY_COLUMNS, append=resuming) \
+            if self.history_path else None
         try:
-            row = self._row(spec.strain_rate)
-            self._emit(row, writer)
-            next_record = spec.record_strain
-            eps = 0.0
-            while eps < spec.max_strain - 1e-12:
+            if not resuming:
+                self._shear_state = dict(t_start=self.stepper.time, next_record=spec.record_strain, eps=0.0)
+                self._emit(self._row(spec.strain_rate), writer)
+            st = self._shear_state
+            while st["eps"] < spec.max_strain - 1e-12:
                 def platen():
                     return control.platen_speed(spec.strain_rate, h0,
-                                                self.stepper.time - t_start + 0.5 * self.stepper.dt)
+                                                self.stepper.time - st["t_start"] + 0.5 * self.stepper.dt)
                 # steps to the next record strain at full speed (the ramp only slows it)
                 steps = max(spec.servo_interval, int(round(
-                    (next_record - eps) * h0 / (spec.strain_rate * h0 * self.stepper.dt))))
+                    (st["next_record"] - st["eps"]) / (spec.strain_rate * self.stepper.dt))))
                 steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
                 self._cycle(steps, (0, 1), platen)
                 self.shear_steps += steps
                 width, height = self._lengths()
-                eps = (h0 - height) / h0
-                if eps + 1e-12 >= next_record:
-                    row = self._row(spec.strain_rate)
-                    self._emit(row, writer)
-                    next_record += spec.record_strain
+                st["eps"] = (h0 - height) / h0
+                if st["eps"] + 1e-12 >= st["next_record"]:
+                    self._emit(self._row(spec.strain_rate), writer)
+                    st["next_record"] += spec.record_strain
                     self.stepper.dt = min(self.stepper.dt, spec.safety * self.stepper.critical_dt())
+                    if self.checkpoint_path and len(self.rows) % self.checkpoint_rows == 0:
+                        self.save_checkpoint(extra_wall_time=time.perf_counter() - t0)
                 if stop and stop():
                     raise KeyboardInterrupt
         finally:
@@ -217,6 +234,58 @@ class BiaxialRun:
                 writer.close()
             self.wall_time += time.perf_counter() - t0
         return self.rows
+
+    # -- checkpoints -------------------------------------------------------
+    def _meta(self, extra_wall_time=0.0) -> dict:
+        s = self.sample
+        return dict(protocol=asdict(self.spec), sample_spec=asdict(s.spec),
+                    sample=dict(particle_count=s.particle_count, clump_count=s.clump_count,
+                                disc_count=s.disc_count, porosity=s.porosity, alpha=s.alpha,
+                                mean_discs_per_clump=s.mean_discs_per_clump, settle_ratio=s.settle_ratio,
+                                generation_steps=s.generation_steps, generation_time=s.generation_time,
+                                circle_area=s.circle_area),
+                    height_ref=self.height_ref, width_ref=self.width_ref,
+                    porosity_consolidated=self.porosity_consolidated,
+                    consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
+                    consolidation_converged=self.consolidation_converged,
+                    wall_time=self.wall_time + extra_wall_time, rows=len(self.rows),
+                    shear_state=self._shear_state)
+
+    def save_checkpoint(self, path=None, *, extra_wall_time=0.0):
+        """Write the whole state (world, contact history, protocol) to ``path`` (default: the
+        run's checkpoint path)."""
+        from . import checkpoint
+        return checkpoint.save(path or self.checkpoint_path, self.stepper, self._meta(extra_wall_time))
+
+    @classmethod
+    def resume(cls, path, *, history_path=None, progress=None, checkpoint_rows=10):
+        """A run continued from a checkpoint; history rows after the checkpoint are dropped from
+        ``history_path`` (the continued run records them again, identically)."""
+        from . import checkpoint
+        from .record import read_history
+        from .sample import Sample, SampleSpec
+        from .scene import Material
+        data = checkpoint.load(path)
+        meta = checkpoint.meta_of(data)
+        sspec = dict(meta["sample_spec"])
+        sspec["material"] = Material(**sspec["material"])
+        world, stepper = checkpoint.restore(data)
+        sample = Sample(spec=SampleSpec(**sspec), description=world.desc, **meta["sample"])
+        self = cls.__new__(cls)
+        self._setup(sample, BiaxialSpec(**meta["protocol"]), world, stepper, history_path, progress,
+                    path, checkpoint_rows)
+        for k in ("height_ref", "width_ref", "porosity_consolidated", "consolidation_steps",
+                  "shear_steps", "consolidation_converged", "wall_time"):
+            setattr(self, k, meta[k])
+        self._shear_state = meta["shear_state"]
+        if history_path is not None and meta["rows"] and Path(history_path).exists():
+            h = read_history(history_path)
+            keep = meta["rows"]
+            self.rows = [{c: (int(h[c][i]) if c == "step" else float(h[c][i])) for c in h} for i in range(keep)]
+            with HistoryWriter(history_path, measure.HISTORY_COLUMNS) as w:  # rewrite the kept rows
+                for r in self.rows:
+                    w.write(r)
+        return self
 
     def _emit(self, row, writer):
         self.rows.append(row)
@@ -240,7 +309,8 @@ class BiaxialRun:
                     steps=int(self.stepper.step_count), wall_time=self.wall_time + s.generation_time,
                     consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
                     dt=self.stepper.dt, strain_rate=self.spec.strain_rate,
-                    max_strain=self.spec.max_strain, element_size=s.spec.element_size, seed=s.spec.seed)
+                    max_strain=self.spec.max_strain, element_size=s.spec.element_size, seed=s.spec.seed,
+                    consolidation_converged=self.consolidation_converged)
 
     def destroy(self):
         self.stepper.destroy()

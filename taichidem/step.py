@@ -27,7 +27,7 @@ import numpy as np
 import taichi as ti
 
 from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
-from .world import World, _destroy_tree
+from .world import World, _destroy_tree, _soa
 
 CHUNK = 256  # discs per partial sum of the fixed-order reductions
 
@@ -76,20 +76,19 @@ class Stepper:
                  self.max_disp2, self.grid_origin, self.gravity, self.neighbor_total)
         self.cell_count = ti.field(ti.i32)
         self.cell_fill = ti.field(ti.i32)
-        fb.dense(ti.i, cells).place(self.cell_count, self.cell_fill)
+        _soa(fb, cells, self.cell_count, self.cell_fill)
         self.cell_start = ti.field(ti.i32)
         fb.dense(ti.i, cells + 1).place(self.cell_start)
         self.cell_disc = ti.field(ti.i32)
         self.neighbor_count = ti.field(ti.i32)
         self.disc_build_position = ti.Vector.field(2, float)
-        fb.dense(ti.i, n).place(self.cell_disc, self.neighbor_count, self.disc_build_position)
+        _soa(fb, n, self.cell_disc, self.neighbor_count, self.disc_build_position)
         self.neighbor_start = ti.field(ti.i32)  # two buffers: current and previous list
         fb.dense(ti.ij, (2, n + 1)).place(self.neighbor_start)
         self.chunk_wall_force = ti.Vector.field(4, float)
         self.chunk_wall_stiffness = ti.Vector.field(4, float)
         self.chunk_wall_contacts = ti.Vector.field(4, ti.i32)
-        fb.dense(ti.i, self.chunk_count).place(self.chunk_wall_force, self.chunk_wall_stiffness,
-                                               self.chunk_wall_contacts)
+        _soa(fb, self.chunk_count, self.chunk_wall_force, self.chunk_wall_stiffness, self.chunk_wall_contacts)
         self._tree = fb.finalize()
         self._finalizer = weakref.finalize(self, _destroy_tree, self._tree)
         self._list_tree = None
@@ -105,6 +104,7 @@ class Stepper:
         self.half_skin2[None] = (0.5 * self.skin) ** 2
         self.step_count = 0
         self.time = 0.0
+        self._guard = None
         self.rebuild_count = 0
         self.neighbor_start.fill(0)
         self.rebuild()
@@ -121,6 +121,18 @@ class Stepper:
         self.dt = float(dt)
 
     # ---- parameters --------------------------------------------------------
+    @property
+    def guard(self):
+        """The run guard (taichidem.guard.Guard) or None; setting one records the current state
+        as its first good state."""
+        return self._guard
+
+    @guard.setter
+    def guard(self, value) -> None:
+        self._guard = value
+        if value is not None:
+            value.start(self)
+
     @property
     def dt(self) -> float:
         return self._dt
@@ -148,7 +160,8 @@ class Stepper:
         fb = ti.FieldsBuilder()
         self.neighbor_disc = ti.field(ti.i32)
         self.neighbor_shear = ti.field(float)
-        fb.dense(ti.ij, (2, capacity)).place(self.neighbor_disc, self.neighbor_shear)
+        fb.dense(ti.ij, (2, capacity)).place(self.neighbor_disc)
+        fb.dense(ti.ij, (2, capacity)).place(self.neighbor_shear)
         tree = fb.finalize()
         if old is not None:
             k = old[0].shape[1]
@@ -256,11 +269,16 @@ class Stepper:
 
     # ---- the step ----------------------------------------------------------
     def run(self, steps: int) -> None:
-        """Advance ``steps`` steps, rebuilding the neighbour list whenever the skin is used up."""
+        """Advance ``steps`` steps, rebuilding the neighbour list whenever the skin is used up.
+        With a ``guard`` (taichidem.guard.Guard) set, it checks the state every guard.interval
+        steps and stops the run with SimulationError when something has gone wrong."""
+        guard = self.guard
         for _ in range(int(steps)):
             if self._step(self.current, self.neighbor_disc, self.neighbor_shear):
                 self.rebuild()
             self.step_count += 1
+            if guard is not None and self.step_count % guard.interval == 0:
+                guard.check(self)
         self.time += steps * self._dt
 
     @ti.kernel
@@ -270,7 +288,10 @@ class Stepper:
         zs = self.zeta_s[None]
         # -- contacts: each disc sums the forces of its own rows and walls
         for i in range(self.w.disc_count):
-            bi = self.w.disc_body[i]
+            # without clumps body b is disc b: no indirection, the lever arm is along n
+            bi = i
+            if ti.static(self.effects.clumps):
+                bi = self.w.disc_body[i]
             mi = self.w.disc_material[i]
             ri = self.w.disc_radius[i]
             xi = self.w.disc_position[i]
@@ -289,17 +310,25 @@ class Stepper:
                     dist = ti.sqrt(dist2)
                     n = d / dist
                     overlap = rsum - dist
-                    prop = self.w.pair_table[mi, self.w.disc_material[j]]
+                    prop = self.w.pair_table[0, 0]
+                    if ti.static(self.w.material_count > 1):
+                        prop = self.w.pair_table[mi, self.w.disc_material[j]]
                     fn_spring = prop[0] * overlap
                     fn = fn_spring
                     if ti.static(self.effects.viscous or self.effects.friction):
-                        bj = self.w.disc_body[j]
+                        bj = j
+                        if ti.static(self.effects.clumps):
+                            bj = self.w.disc_body[j]
                         a = ri - 0.5 * overlap
-                        xc = xi + a * n
                         vrel = self.w.body_velocity[bj] - vi
                         if ti.static(self.effects.rotation):
-                            vrel += spin_velocity(self.w.body_spin[bj], xc - self.w.body_position[bj]) \
-                                - spin_velocity(wi, xc - Xi)
+                            if ti.static(self.effects.clumps):
+                                xc = xi + a * n
+                                vrel += spin_velocity(self.w.body_spin[bj], xc - self.w.body_position[bj]) \
+                                    - spin_velocity(wi, xc - Xi)
+                            else:
+                                vrel += spin_velocity(self.w.body_spin[bj], (a - dist) * n) \
+                                    - spin_velocity(wi, a * n)
                         meff = 0.0
                         if ti.static(self.effects.viscous):
                             mj = self.w.body_mass[bj]
@@ -407,7 +436,9 @@ class Stepper:
                     self.w.disc_position[d] = X
                     dd = X - self.disc_build_position[d]
                     disp2 = ti.max(disp2, dd.dot(dd))
-            ti.atomic_max(self.max_disp2[None], disp2)
+            # read first: the shared maximum rarely grows, and a read does not contend
+            if disp2 > self.max_disp2[None]:
+                ti.atomic_max(self.max_disp2[None], disp2)
         # -- walls: fixed-order sums of the forces on them, then their motion
         for c in range(self.chunk_count):
             fsum = ti.Vector([0.0, 0.0, 0.0, 0.0])

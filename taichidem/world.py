@@ -59,10 +59,10 @@ class World:
         self.disc_material = ti.field(ti.i32)
         self.disc_radius = ti.field(float)
         self.disc_offset = ti.Vector.field(2, float)
-        fb.dense(ti.i, n).place(self.disc_body, self.disc_material, self.disc_radius, self.disc_offset)
+        _soa(fb, n, self.disc_body, self.disc_material, self.disc_radius, self.disc_offset)
         self.body_mass = ti.field(float)
         self.body_inertia = ti.field(float)
-        fb.dense(ti.i, b).place(self.body_mass, self.body_inertia)
+        _soa(fb, b, self.body_mass, self.body_inertia)
         self.body_disc_start = ti.field(ti.i32)
         fb.dense(ti.i, b + 1).place(self.body_disc_start)
         self.pair_table = ti.Vector.field(3, float)      # kn, ks, mu per material pair
@@ -74,14 +74,14 @@ class World:
         self.disc_force = ti.Vector.field(2, float)      # contact force sum [N]
         self.disc_torque = ti.field(float)               # moment of contact forces about the disc centre [N m]
         self.disc_wall_force = ti.Vector.field(4, float)  # normal force from each wall [N]
-        fb.dense(ti.i, n).place(self.disc_position, self.disc_force, self.disc_torque, self.disc_wall_force)
+        _soa(fb, n, self.disc_position, self.disc_force, self.disc_torque, self.disc_wall_force)
         self.disc_wall_shear = ti.Vector.field(4, float)  # wall shear springs [N]
         fb.dense(ti.i, n if self.effects.wall_shear else 1).place(self.disc_wall_shear)
         self.body_position = ti.Vector.field(2, float)
         self.body_velocity = ti.Vector.field(2, float)
         self.body_angle = ti.field(float)
         self.body_spin = ti.field(float)
-        fb.dense(ti.i, b).place(self.body_position, self.body_velocity, self.body_angle, self.body_spin)
+        _soa(fb, b, self.body_position, self.body_velocity, self.body_angle, self.body_spin)
         self.wall_position = ti.field(float)   # x of left/right, y of bottom/top [m]
         self.wall_velocity = ti.field(float)   # along the wall's axis, world sign [m/s]
         self.wall_force = ti.field(float)      # summed normal contact force [N] (last step)
@@ -154,6 +154,13 @@ class World:
     @property
     def alive(self) -> bool:
         return self._finalizer.alive
+
+
+def _soa(fb, size, *fields) -> None:
+    """Place each field in its own dense array (structure of arrays): a neighbour's position is
+    then 16 contiguous bytes, and neighbours close in space share cache lines."""
+    for f in fields:
+        fb.dense(ti.i, size).place(f)
 
 
 def _destroy_tree(tree) -> None:

@@ -1,0 +1,54 @@
+"""The run guard: a run that goes wrong stops with a message and keeps the last good state."""
+import numpy as np
+import pytest
+
+from taichidem import checkpoint
+from taichidem.guard import Guard, SimulationError
+from taichidem.scene import Material, WorldBuilder, box_walls
+from taichidem.step import Stepper
+from taichidem.world import World
+
+
+def _two_disc_world(velocity):
+    b = WorldBuilder(materials=(Material(friction=0.0),), walls=box_walls(0.2, 0.2, kn_lateral=1e8, kn_platen=1e8))
+    b.add_disc(radius=0.01, position=(0.1, 0.1), velocity=(velocity, 0.0))
+    b.add_disc(radius=0.01, position=(0.05, 0.15))
+    return World(b.finalize())
+
+
+def test_tunnelling_disc_is_caught_with_checkpoint(tmp_path):
+    """A disc fired at 500 m/s with dt = 3 x critical passes through the wall: the guard stops the
+    run naming the step, body 0 and 'escaped disc', and writes the last good state, which loads."""
+    w = _two_disc_world(500.0)
+    s = Stepper(w, dt=3 * 1.2e-4, allow_unstable_dt=True)
+    s.guard = Guard(interval=1, checkpoint_path=tmp_path / "last_good.npz")
+    with pytest.raises(SimulationError) as info:
+        s.run(200)
+    err = info.value
+    assert err.quantity == "escaped disc" and err.body == 0
+    assert f"step {err.step}" in str(err)
+    data = checkpoint.load(err.checkpoint)
+    assert data["state_body_position"][0, 0] < 0.2  # the good state is still inside the box
+    assert np.isfinite(data["state_body_velocity"]).all()
+
+
+def test_runaway_energy_is_caught():
+    """Kinetic energy above the stated limit stops the run with 'kinetic energy' in the message."""
+    w = _two_disc_world(1.0)
+    s = Stepper(w, safety=0.2)
+    s.guard = Guard(interval=5, energy_limit=1e-3)
+    with pytest.raises(SimulationError, match="kinetic energy"):
+        s.run(50)
+
+
+def test_nan_is_caught():
+    """A non-finite velocity stops the run at the next check, naming the body and the non-finite value."""
+    w = _two_disc_world(0.0)
+    s = Stepper(w, safety=0.2)
+    v = w.body_velocity.to_numpy()
+    v[1, 1] = np.nan
+    w.body_velocity.from_numpy(v)
+    s.guard = Guard(interval=3)
+    with pytest.raises(SimulationError) as info:
+        s.run(10)
+    assert info.value.body == 1 and "non-finite" in str(info.value)
