@@ -20,7 +20,7 @@ import numpy as np
 from .scene import Material, Wall, WorldDescription
 
 FORMAT = "taichidem-checkpoint"
-VERSION = 1
+VERSION = 2
 
 _DESC_ARRAYS = ("disc_body", "disc_offset", "disc_radius", "disc_material", "body_disc_start",
                 "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity",
@@ -57,7 +57,10 @@ def capture(stepper, meta: dict | None = None) -> dict:
         state_disc_wall_shear=w.disc_wall_shear.to_numpy(),
         list_start=start, list_disc=stepper.neighbor_disc.to_numpy()[cur, :total],
         list_shear=stepper.neighbor_shear.to_numpy()[cur, :total],
-        list_build_position=stepper.disc_build_position.to_numpy())
+        list_build_position=stepper.disc_build_position.to_numpy(),
+        wall_candidate=stepper.wall_candidate.to_numpy()[:int(stepper.wall_candidate_total[None])],
+        wall_build_position=stepper.wall_build_position.to_numpy(),
+        wall_shift=np.array(float(stepper.wall_shift[None])))
     out["json_scene"] = np.array(json.dumps(scene))
     out["json_stepper"] = np.array(json.dumps(st))
     out["json_meta"] = np.array(json.dumps(meta or {}))
@@ -149,6 +152,12 @@ def restore(data: dict):
     stepper.neighbor_disc.from_numpy(nd)
     stepper.neighbor_shear.from_numpy(ns)
     stepper.disc_build_position.from_numpy(data["list_build_position"].astype(f64))
+    cand = np.zeros(world.disc_count, np.int32)
+    cand[:data["wall_candidate"].size] = data["wall_candidate"]
+    stepper.wall_candidate.from_numpy(cand)
+    stepper.wall_candidate_total[None] = int(data["wall_candidate"].size)
+    stepper.wall_build_position.from_numpy(data["wall_build_position"].astype(f64))
+    stepper.wall_shift[None] = float(data["wall_shift"])
     stepper.step_count = int(st["step_count"])
     stepper.time = float(st["time"])
     stepper.rebuild_count = int(st["rebuild_count"])

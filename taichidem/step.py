@@ -6,7 +6,8 @@ skin (rebuilt when the largest disc displacement since the last build exceeds ha
 the contact history kept in the list rows (remapped at each rebuild), the contact kernel (each
 disc sums the forces of its own rows: every pair is computed from both sides, no float atomics),
 the body kernel (gather over a body's contiguous discs, PFC local damping, leapfrog update, disc
-poses from body poses), the wall sums (fixed-order chunked reductions) and wall motion, and the
+poses from body poses), the wall contacts of the discs listed near a wall at the last rebuild,
+the wall sums (a serial, fixed-order loop over those discs) and wall motion, and the
 critical time step.
 
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is removed
@@ -28,9 +29,6 @@ import taichi as ti
 
 from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
 from .world import World, _destroy_tree, _soa
-
-CHUNK = 256  # discs per partial sum of the fixed-order reductions
-
 
 @ti.data_oriented
 class Stepper:
@@ -60,7 +58,6 @@ class Stepper:
         self.grid_nx = max(1, int(math.ceil((1 + 2 * grid_margin) * width / self.cell_size)) + 2)
         self.grid_ny = max(1, int(math.ceil((1 + 2 * grid_margin) * height / self.cell_size)) + 2)
         cells = self.grid_nx * self.grid_ny
-        self.chunk_count = (n + CHUNK - 1) // CHUNK
 
         fb = ti.FieldsBuilder()
         self.dt_field = ti.field(float)
@@ -85,10 +82,15 @@ class Stepper:
         _soa(fb, n, self.cell_disc, self.neighbor_count, self.disc_build_position)
         self.neighbor_start = ti.field(ti.i32)  # two buffers: current and previous list
         fb.dense(ti.ij, (2, n + 1)).place(self.neighbor_start)
-        self.chunk_wall_force = ti.Vector.field(4, float)
-        self.chunk_wall_stiffness = ti.Vector.field(4, float)
-        self.chunk_wall_contacts = ti.Vector.field(4, ti.i32)
-        _soa(fb, self.chunk_count, self.chunk_wall_force, self.chunk_wall_stiffness, self.chunk_wall_contacts)
+        # discs that may touch a wall before the next rebuild, in disc-index order
+        self.wall_candidate = ti.field(ti.i32)
+        self.candidate_wall_force = ti.Vector.field(4, float)  # normal force from each wall [N]
+        _soa(fb, n, self.wall_candidate, self.candidate_wall_force)
+        self.wall_candidate_total = ti.field(ti.i32)
+        self.wall_shift = ti.field(float)  # largest wall displacement since the last rebuild [m]
+        fb.place(self.wall_candidate_total, self.wall_shift)
+        self.wall_build_position = ti.field(float)
+        fb.dense(ti.i, 4).place(self.wall_build_position)
         self._tree = fb.finalize()
         self._finalizer = weakref.finalize(self, _destroy_tree, self._tree)
         self._list_tree = None
@@ -106,6 +108,7 @@ class Stepper:
         self.time = 0.0
         self._guard = None
         self.rebuild_count = 0
+        self._built_version = -1
         self.neighbor_start.fill(0)
         self.rebuild()
         self.dt_critical = self.critical_dt()
@@ -184,6 +187,7 @@ class Stepper:
         self._fill(self.current, new, self.neighbor_disc, self.neighbor_shear)
         self.current = new
         self.rebuild_count += 1
+        self._built_version = self.w.version
 
     @ti.func
     def _cell_of(self, x):
@@ -266,6 +270,26 @@ class Stepper:
                                         shear[new, k] = h
                                     k += 1
             self.disc_build_position[i] = xi
+        # wall candidates: a disc whose centre is within r + skin of a wall (discs move at most
+        # skin/2 and walls at most skin/2 before the next rebuild, so no wall contact is missed)
+        self.wall_candidate_total[None] = 0
+        ti.loop_config(serialize=True)
+        for i in range(self.w.disc_count):
+            xi = self.w.disc_position[i]
+            reach = self.w.disc_radius[i] + self.skin
+            near = False
+            for wl in ti.static(range(4)):
+                if (1.0 - 2.0 * (wl % 2)) * (xi[wl // 2] - self.w.wall_position[wl]) < reach:
+                    near = True
+            if near:
+                self.wall_candidate[self.wall_candidate_total[None]] = i
+                self.wall_candidate_total[None] += 1
+            else:
+                if ti.static(self.effects.wall_shear):
+                    self.w.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])
+        for wl in range(4):
+            self.wall_build_position[wl] = self.w.wall_position[wl]
+        self.wall_shift[None] = 0.0
 
     # ---- the step ----------------------------------------------------------
     def run(self, steps: int) -> None:
@@ -273,6 +297,8 @@ class Stepper:
         With a ``guard`` (taichidem.guard.Guard) set, it checks the state every guard.interval
         steps and stops the run with SimulationError when something has gone wrong."""
         guard = self.guard
+        if self._built_version != self.w.version:  # state set from outside since the last build
+            self.rebuild()
         for _ in range(int(steps)):
             if self._step(self.current, self.neighbor_disc, self.neighbor_shear):
                 self.rebuild()
@@ -348,6 +374,24 @@ class Stepper:
                 else:
                     if ti.static(self.effects.friction):
                         shear[cur, k] = 0.0
+            self.w.disc_force[i] = f
+            if ti.static(self.effects.rotation):
+                self.w.disc_torque[i] = tq
+        # -- walls: only the listed candidates (each adds to its own disc: no conflict)
+        for c in range(self.wall_candidate_total[None]):
+            i = self.wall_candidate[c]
+            bi = i
+            if ti.static(self.effects.clumps):
+                bi = self.w.disc_body[i]
+            mi = self.w.disc_material[i]
+            ri = self.w.disc_radius[i]
+            xi = self.w.disc_position[i]
+            Xi = self.w.body_position[bi]
+            vi = self.w.body_velocity[bi]
+            wi = self.w.body_spin[bi]
+            massi = self.w.body_mass[bi]
+            f = ti.Vector([0.0, 0.0])
+            tq = 0.0
             wf = ti.Vector([0.0, 0.0, 0.0, 0.0])
             for wl in ti.static(range(4)):
                 axis = wl // 2
@@ -384,10 +428,10 @@ class Stepper:
                 else:
                     if ti.static(self.effects.wall_shear):
                         self.w.disc_wall_shear[i][wl] = 0.0
-            self.w.disc_force[i] = f
-            self.w.disc_wall_force[i] = wf
+            self.w.disc_force[i] += f
             if ti.static(self.effects.rotation):
-                self.w.disc_torque[i] = tq
+                self.w.disc_torque[i] += tq
+            self.candidate_wall_force[c] = wf
         # -- bodies: gather contiguous discs, damp, integrate, refresh disc poses
         self.max_disp2[None] = 0.0
         for b in range(self.w.body_count):
@@ -440,32 +484,23 @@ class Stepper:
             if disp2 > self.max_disp2[None]:
                 ti.atomic_max(self.max_disp2[None], disp2)
         # -- walls: fixed-order sums of the forces on them, then their motion
-        for c in range(self.chunk_count):
-            fsum = ti.Vector([0.0, 0.0, 0.0, 0.0])
-            ksum = ti.Vector([0.0, 0.0, 0.0, 0.0])
-            csum = ti.Vector([0, 0, 0, 0])
-            for i in range(c * CHUNK, ti.min((c + 1) * CHUNK, self.w.disc_count)):
-                wf = self.w.disc_wall_force[i]
-                for wl in ti.static(range(4)):
-                    if wf[wl] != 0.0:
-                        fsum[wl] += wf[wl]
-                        ksum[wl] += self.w.wall_table[self.w.disc_material[i], wl][0]
-                        csum[wl] += 1
-            self.chunk_wall_force[c] = fsum
-            self.chunk_wall_stiffness[c] = ksum
-            self.chunk_wall_contacts[c] = csum
         ti.loop_config(serialize=True)
         for wl in range(4):
             fs, ks, cs = 0.0, 0.0, 0
-            for c in range(self.chunk_count):
-                fs += self.chunk_wall_force[c][wl]
-                ks += self.chunk_wall_stiffness[c][wl]
-                cs += self.chunk_wall_contacts[c][wl]
+            for c in range(self.wall_candidate_total[None]):
+                fw = self.candidate_wall_force[c][wl]
+                if fw != 0.0:
+                    fs += fw
+                    ks += self.w.wall_table[self.w.disc_material[self.wall_candidate[c]], wl][0]
+                    cs += 1
             self.w.wall_force[wl] = fs
             self.w.wall_stiffness[wl] = ks
             self.w.wall_contacts[wl] = cs
             self.w.wall_position[wl] += self.w.wall_velocity[wl] * dt
-        return ti.cast(self.max_disp2[None] > self.half_skin2[None], ti.i32)
+            self.wall_shift[None] = ti.max(self.wall_shift[None],
+                                           ti.abs(self.w.wall_position[wl] - self.wall_build_position[wl]))
+        return ti.cast(self.max_disp2[None] > self.half_skin2[None] or
+                       self.wall_shift[None] > 0.5 * self.skin, ti.i32)
 
     # ---- numpy views for diagnostics (not on the hot path) -------------------
     def contacts(self) -> dict:

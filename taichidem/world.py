@@ -73,8 +73,7 @@ class World:
         self.disc_position = ti.Vector.field(2, float)   # world position [m]
         self.disc_force = ti.Vector.field(2, float)      # contact force sum [N]
         self.disc_torque = ti.field(float)               # moment of contact forces about the disc centre [N m]
-        self.disc_wall_force = ti.Vector.field(4, float)  # normal force from each wall [N]
-        _soa(fb, n, self.disc_position, self.disc_force, self.disc_torque, self.disc_wall_force)
+        _soa(fb, n, self.disc_position, self.disc_force, self.disc_torque)
         self.disc_wall_shear = ti.Vector.field(4, float)  # wall shear springs [N]
         fb.dense(ti.i, n if self.effects.wall_shear else 1).place(self.disc_wall_shear)
         self.body_position = ti.Vector.field(2, float)
@@ -90,6 +89,7 @@ class World:
         fb.dense(ti.i, 4).place(self.wall_position, self.wall_velocity, self.wall_force,
                                 self.wall_stiffness, self.wall_contacts)
         self._tree = fb.finalize()
+        self.version = 0  # bumped whenever state is set from outside (steppers then rebuild)
         self._finalizer = weakref.finalize(self, _destroy_tree, self._tree)
         self._load_static(desc)
         self.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
@@ -122,6 +122,7 @@ class World:
 
     def set_state(self, state: dict) -> None:
         """Set body/wall state from numpy arrays and refresh disc positions from body poses."""
+        self.version += 1
         for k in self.STATE_FIELDS:
             if k in state:
                 getattr(self, k).from_numpy(np.ascontiguousarray(state[k], dtype=np.float64))
@@ -129,7 +130,8 @@ class World:
 
     def set_disc_radius(self, radius: np.ndarray, offset=None) -> None:
         """Change disc radii (and offsets) in place, e.g. for radius expansion. The stepper must
-        rebuild its neighbour list afterwards."""
+        rebuild its neighbour list afterwards (Stepper.run does so by itself)."""
+        self.version += 1
         self.disc_radius.from_numpy(np.asarray(radius, dtype=np.float64))
         if offset is not None:
             self.disc_offset.from_numpy(np.asarray(offset, dtype=np.float64))
