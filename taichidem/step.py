@@ -307,6 +307,17 @@ class Stepper:
                 guard.check(self)
         self.time += steps * self._dt
 
+    @ti.func
+    def _disc_state(self, i):
+        """Disc i and its body: body, material, radius, position, body centre, velocity, spin, mass.
+        Without clumps body b is disc b: no indirection."""
+        bi = i
+        if ti.static(self.effects.clumps):
+            bi = self.w.disc_body[i]
+        return (bi, self.w.disc_material[i], self.w.disc_radius[i], self.w.disc_position[i],
+                self.w.body_position[bi], self.w.body_velocity[bi], self.w.body_spin[bi],
+                self.w.body_mass[bi])
+
     @ti.kernel
     def _step(self, cur: ti.i32, nbr: ti.template(), shear: ti.template()) -> ti.i32:
         dt = self.dt_field[None]
@@ -314,17 +325,7 @@ class Stepper:
         zs = self.zeta_s[None]
         # -- contacts: each disc sums the forces of its own rows and walls
         for i in range(self.w.disc_count):
-            # without clumps body b is disc b: no indirection, the lever arm is along n
-            bi = i
-            if ti.static(self.effects.clumps):
-                bi = self.w.disc_body[i]
-            mi = self.w.disc_material[i]
-            ri = self.w.disc_radius[i]
-            xi = self.w.disc_position[i]
-            Xi = self.w.body_position[bi]
-            vi = self.w.body_velocity[bi]
-            wi = self.w.body_spin[bi]
-            massi = self.w.body_mass[bi]
+            bi, mi, ri, xi, Xi, vi, wi, massi = self._disc_state(i)
             f = ti.Vector([0.0, 0.0])
             tq = 0.0
             for k in range(self.neighbor_start[cur, i], self.neighbor_start[cur, i + 1]):
@@ -380,16 +381,7 @@ class Stepper:
         # -- walls: only the listed candidates (each adds to its own disc: no conflict)
         for c in range(self.wall_candidate_total[None]):
             i = self.wall_candidate[c]
-            bi = i
-            if ti.static(self.effects.clumps):
-                bi = self.w.disc_body[i]
-            mi = self.w.disc_material[i]
-            ri = self.w.disc_radius[i]
-            xi = self.w.disc_position[i]
-            Xi = self.w.body_position[bi]
-            vi = self.w.body_velocity[bi]
-            wi = self.w.body_spin[bi]
-            massi = self.w.body_mass[bi]
+            bi, mi, ri, xi, Xi, vi, wi, massi = self._disc_state(i)
             f = ti.Vector([0.0, 0.0])
             tq = 0.0
             wf = ti.Vector([0.0, 0.0, 0.0, 0.0])
