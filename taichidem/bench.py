@@ -1,10 +1,12 @@
 """``python -m taichidem.bench``: throughput of the DEM step in disc-steps per second.
 
 Owns: the benchmark packings (settled patches of discs or of random hexagon clumps of about 22
-discs, made by ``taichidem.sample`` and copied side by side to the wanted size; friction 0.5
-with shear history, local damping 0), the timing and compilation; the median of
-``--repeats`` timed runs), the time split (contacts+bodies step vs. neighbour-list rebuilds), and
-the JSON output for other tools. Prints figures; asserts nothing.
+discs, made by ``taichidem.sample`` and copied side by side to the wanted size, the walls
+between copies removed; friction 0.5 with shear history, PFC local damping 0.7 as in the
+biaxial app), the timing (after a 1000-step relaxation of the seams and compilation, the median
+of ``--repeats`` timed runs), the time split (``--profile``: contacts, walls, bodies, rebuilds,
+from Taichi's kernel profiler), and the JSON output for other tools. Prints figures; asserts
+nothing.
 """
 from __future__ import annotations
 
@@ -63,8 +65,41 @@ def packing(disc_target: int, *, clumps: bool):
     return b.finalize(spatial_sort=True, local_damping=0.7)
 
 
+# The step kernel's parallel loops, in source order (taichidem.step.Stepper._step).
+_STEP_LOOPS = ("contacts", "walls", "bodies")
+
+
+def time_split(run) -> dict:
+    """Share of kernel time per phase (contacts, walls, bodies, rebuild, serial parts) while
+    ``run()`` executes, from Taichi's kernel profiler (taichidem.init(profile=True))."""
+    import taichi as ti
+    from taichi.profiler.kernel_profiler import get_default_kernel_profiler
+    ti.profiler.clear_kernel_profiler_info()
+    run()
+    prof = get_default_kernel_profiler()
+    prof._update_records()
+    totals: dict = {}
+    for rec in prof._traced_records:
+        name = rec.name
+        if name.startswith("_step"):
+            if "range_for" in name:
+                idx = int(name.split("_kernel_")[1].split("_")[0])
+                order = sorted({int(r.name.split("_kernel_")[1].split("_")[0]) for r in prof._traced_records
+                                if r.name.startswith("_step") and "range_for" in r.name})
+                key = _STEP_LOOPS[order.index(idx)] if order.index(idx) < len(_STEP_LOOPS) else "other"
+            else:
+                key = "wall sums and motion (serial)"
+        elif name.startswith(("_count", "_fill")):
+            key = "rebuild"
+        else:
+            key = "other"
+        totals[key] = totals.get(key, 0.0) + rec.kernel_time
+    whole = sum(totals.values()) or 1.0
+    return {k: v / whole for k, v in sorted(totals.items(), key=lambda kv: -kv[1])}
+
+
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
-             precision: str) -> dict:
+             precision: str, profile: bool = False) -> dict:
     import numpy as np
 
     from .step import Stepper
@@ -94,6 +129,8 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
                rebuild_share=min(1.0, rebuilds_per_run * rebuild_s / med),
                contacts_per_disc=2 * len(c["disc_i"]) / desc.disc_count,
                rows_per_disc=int(stepper.neighbor_total[None]) / desc.disc_count, dt=stepper.dt)
+    if profile:
+        out["time_split"] = time_split(lambda: stepper.run(steps))
     stepper.destroy()
     world.destroy()
     return out
@@ -111,24 +148,30 @@ def main(argv=None) -> int:
     p.add_argument("--precision", choices=["f64", "f32"], default="f64")
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu")
     p.add_argument("--no-clumps", action="store_true", help="discs only")
+    p.add_argument("--profile", action="store_true",
+                   help="also report where the kernel time goes (contacts, walls, bodies, rebuild)")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"cases\": [...]} instead of a table")
     args = p.parse_args(argv)
     if any(s < 1 for s in args.sizes) or args.repeats < 1 or args.threads < 1:
         p.error("--sizes, --repeats and --threads must be positive")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     import taichidem
-    info = taichidem.init(arch=args.arch, precision=args.precision, threads=args.threads)
+    info = taichidem.init(arch=args.arch, precision=args.precision, threads=args.threads,
+                          profile=args.profile)
     cases = []
     for clumps in ([False] if args.no_clumps else [False, True]):
         for n in args.sizes:
             steps = args.steps or int(min(2000, max(200, 2e7 / n)))
             cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
-                                  threads=args.threads, precision=args.precision))
+                                  threads=args.threads, precision=args.precision, profile=args.profile))
             if not args.json:
                 c = cases[-1]
                 print(f"{c['name']:>16}  bodies={c['bodies']:>6}  {c['disc_steps_per_s']:.3g} disc-steps/s  "
                       f"{c['steps_per_s']:.0f} steps/s  contacts/disc={c['contacts_per_disc']:.2f}  "
                       f"rebuild share={c['rebuild_share']:.1%}", flush=True)
+                if args.profile:
+                    print("                  time split: " + ", ".join(
+                        f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
     if args.json:
         print(json.dumps(dict(backend=info["backend"], cases=cases)))
     return 0

@@ -158,6 +158,7 @@ def restore(data: dict):
     stepper.wall_candidate_total[None] = int(data["wall_candidate"].size)
     stepper.wall_build_position.from_numpy(data["wall_build_position"].astype(f64))
     stepper.wall_shift[None] = float(data["wall_shift"])
+    stepper.pack_walls()
     stepper.step_count = int(st["step_count"])
     stepper.time = float(st["time"])
     stepper.rebuild_count = int(st["rebuild_count"])

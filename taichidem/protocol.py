@@ -112,12 +112,13 @@ class BiaxialRun:
 
     # -- helpers ---------------------------------------------------------
     def _lengths(self):
-        xl, xr, yb, yt = self.world.box()
+        xl, xr, yb, yt = self.stepper.wall_sums()["position"]
         return xr - xl, yt - yb
 
     def _servo(self, walls, platen_speed=0.0):
         sums = self.stepper.wall_sums()
-        width, height = self._lengths()
+        xl, xr, yb, yt = sums["position"]
+        width, height = xr - xl, yt - yb
         dt_eff = self.stepper.dt * self.spec.servo_interval
         vel = np.zeros(4)
         for wi in walls:

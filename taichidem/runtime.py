@@ -17,7 +17,7 @@ _state: dict | None = None
 
 
 def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
-         *, quiet: bool = True, debug: bool = False) -> dict:
+         *, quiet: bool = True, debug: bool = False, profile: bool = False) -> dict:
     """Start Taichi once for this process and return what was started.
 
     arch: "cpu" (x64/arm64 LLVM backend), "cuda", "vulkan", or "gpu" (tries cuda then vulkan;
@@ -48,7 +48,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
              "gpu": [ti.cuda, ti.vulkan]}[arch]
     kwargs = dict(arch=archs, default_fp=ti.f64 if precision == "f64" else ti.f32,
                   default_ip=ti.i32, offline_cache=True, random_seed=0, debug=debug,
-                  log_level=ti.WARN if quiet else ti.INFO)
+                  log_level=ti.WARN if quiet else ti.INFO, kernel_profiler=profile)
     if threads is not None:
         kwargs["cpu_max_num_threads"] = threads
     # ti.init prints a banner to stdout; apps keep stdout for their own tables.

@@ -88,7 +88,8 @@ class Stepper:
         _soa(fb, n, self.wall_candidate, self.candidate_wall_force)
         self.wall_candidate_total = ti.field(ti.i32)
         self.wall_shift = ti.field(float)  # largest wall displacement since the last rebuild [m]
-        fb.place(self.wall_candidate_total, self.wall_shift)
+        self.wall_pack = ti.Vector.field(16, float)  # force, stiffness, contacts, position per wall
+        fb.place(self.wall_candidate_total, self.wall_shift, self.wall_pack)
         self.wall_build_position = ti.field(float)
         fb.dense(ti.i, 4).place(self.wall_build_position)
         self._tree = fb.finalize()
@@ -147,13 +148,32 @@ class Stepper:
 
     def set_wall_velocity(self, velocity) -> None:
         """Wall velocities along their axes [m/s], world sign (4 values)."""
-        self.w.wall_velocity.from_numpy(np.asarray(velocity, dtype=np.float64))
+        v = [float(x) for x in velocity]
+        self._set_wall_velocity(v[0], v[1], v[2], v[3])
+
+    @ti.kernel
+    def pack_walls(self):
+        """Copy the wall sums and positions into ``wall_pack`` (the step does this itself; call
+        after setting wall state from outside)."""
+        for wl in ti.static(range(4)):
+            self.wall_pack[None][wl] = self.w.wall_force[wl]
+            self.wall_pack[None][4 + wl] = self.w.wall_stiffness[wl]
+            self.wall_pack[None][8 + wl] = ti.cast(self.w.wall_contacts[wl], float)
+            self.wall_pack[None][12 + wl] = self.w.wall_position[wl]
+
+    @ti.kernel
+    def _set_wall_velocity(self, v0: float, v1: float, v2: float, v3: float):
+        # one small launch: to_numpy/from_numpy of a 4-field costs several launches
+        self.w.wall_velocity[0] = v0
+        self.w.wall_velocity[1] = v1
+        self.w.wall_velocity[2] = v2
+        self.w.wall_velocity[3] = v3
 
     def wall_sums(self) -> dict:
         """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
-        contact stiffness [N/m], contact count."""
-        return dict(force=self.w.wall_force.to_numpy(), stiffness=self.w.wall_stiffness.to_numpy(),
-                    contacts=self.w.wall_contacts.to_numpy())
+        contact stiffness [N/m], contact count, and the wall positions [m] now."""
+        v = self.wall_pack.to_numpy()  # one launch (written by the step's serial wall loop)
+        return dict(force=v[0:4], stiffness=v[4:8], contacts=v[8:12].astype(np.int64), position=v[12:16])
 
     # ---- neighbour list ----------------------------------------------------
     def _alloc_list(self, capacity: int) -> None:
@@ -188,6 +208,7 @@ class Stepper:
         self.current = new
         self.rebuild_count += 1
         self._built_version = self.w.version
+        self.pack_walls()
 
     @ti.func
     def _cell_of(self, x):
@@ -489,6 +510,10 @@ class Stepper:
             self.w.wall_stiffness[wl] = ks
             self.w.wall_contacts[wl] = cs
             self.w.wall_position[wl] += self.w.wall_velocity[wl] * dt
+            self.wall_pack[None][wl] = fs
+            self.wall_pack[None][4 + wl] = ks
+            self.wall_pack[None][8 + wl] = ti.cast(cs, float)
+            self.wall_pack[None][12 + wl] = self.w.wall_position[wl]
             self.wall_shift[None] = ti.max(self.wall_shift[None],
                                            ti.abs(self.w.wall_position[wl] - self.wall_build_position[wl]))
         return ti.cast(self.max_disp2[None] > self.half_skin2[None] or
