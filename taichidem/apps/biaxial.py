@@ -83,7 +83,152 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=_ranged("--threads", 1, None, low_open=False, kind=int), default=None,
                    help="CPU threads (default: all cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--gif", action="store_true",
+                   help="also write a force-chain animation per sample, OUT/S-x/S-x.gif: "
+                        f"{GIF_CONSOLIDATION_FRAMES} frames of consolidation (as generated, two "
+                        "during, consolidated) then --frames frames evenly over the shear strain "
+                        f"range; {GIF_HEIGHT} px high, fixed view, force scale fixed per sample "
+                        f"({GIF_FORCE_FACTOR:g} x the largest chain force when consolidated)")
+    p.add_argument("--frames", type=_ranged("--frames", 1, 10000, low_open=False, kind=int), default=60,
+                   help="shear frames per GIF (default 60); frame k shows the first history row at or "
+                        "past k/N of --max-strain, so the history rows are made at least as fine")
+    p.add_argument("--fps", type=_ranged("--fps", 0.0, 100.0), default=12.0,
+                   help="GIF frames per second (default 12)")
+    p.add_argument("--interactive", action="store_true",
+                   help="open a window that runs the test live with force chains instead "
+                        "(python -m taichidem.apps.interactive --help lists the keys); it runs the "
+                        "first --edges value, in the quick preset's box unless --preset is given "
+                        "(paper is too slow to watch live); s/g write PNG/GIF files into --out")
     return p
+
+
+# ---------------------------------------------------------------------------------------------
+# --gif: frames captured from the progress callback (only when --gif is given)
+# ---------------------------------------------------------------------------------------------
+GIF_HEIGHT = 800                # frame height [px]
+GIF_CONSOLIDATION_FRAMES = 4    # as generated, two during consolidation, consolidated (eps_a = 0)
+GIF_FORCE_FACTOR = 3.0          # force scale = this x the largest chain force when consolidated
+
+
+def frame_view(box, max_strain: float, pad: float = 0.02) -> tuple:
+    """Fixed world rectangle (x0, x1, y0, y1) [m] for every frame of a run in the box
+    (x_left, x_right, y_bottom, y_top) [m] at its start: the box padded by ``pad`` x its larger
+    side, and sideways by a further 0.9 x max_strain x width, room for the lateral walls moving
+    out as the sample dilates (a quick-preset hexagon sample widened 19 % at eps_a = 15 %)."""
+    x0, x1, y0, y1 = (float(v) for v in box)
+    p = pad * max(x1 - x0, y1 - y0)
+    side = p + 0.9 * float(max_strain) * (x1 - x0)
+    return (x0 - side, x1 + side, y0 - p, y1 + p)
+
+
+def frame_caption(sid: str, edges: int, *, eps_a=None, q=None, note: str = "") -> str:
+    """Caption of a frame: sample id and shape, then axial strain and deviator stress."""
+    text = f"{sid} ({'discs' if edges == 0 else f'n = {edges}'})"
+    if eps_a is not None:
+        text += f"   \u03b5a = {100 * eps_a:.2f} %   q = {q / 1e6:.3f} MPa"
+    return text + (f"   {note}" if note else "")
+
+
+class GifCapture:
+    """One sample's GIF: GIF_CONSOLIDATION_FRAMES frames of consolidation, then ``frames``
+    frames of shearing, so a finished run's file has exactly GIF_CONSOLIDATION_FRAMES + frames.
+
+    Consolidation: the state as generated (``start``), two states during consolidation and the
+    consolidated state (the eps_a = 0 history row). The checks seen are thinned to at most 16
+    snapshots (keep every stride-th, double the stride when full), so memory stays bounded and the
+    two picked lie at about 1/3 and 2/3 of the checks; a consolidation of one or two checks
+    repeats the consolidated frame. Shearing: frame k = 1..frames is the first history row with
+    eps_a >= k / frames x max_strain (1e-9 tolerance); a run stopped early holds its last frame.
+    Force scale: GIF_FORCE_FACTOR x the largest chain force of the consolidated state, fixed
+    for the whole file, so widths and colours compare between frames (chains above it draw at
+    the widest and darkest). View and height are fixed too.
+    """
+
+    def __init__(self, path, *, sid: str, edges: int, box, max_strain: float, frames: int,
+                 fps: float, confining_stress: float):
+        self.path = Path(path)
+        self.sid, self.edges = sid, edges
+        self.view = frame_view(box, max_strain)
+        self.targets = [max_strain * k / frames for k in range(1, frames + 1)]
+        self.frames, self.fps = int(frames), float(fps)
+        self.confining_stress = confining_stress
+        self.force_scale = None
+        self.shear_frames = 0
+        self.frame_count = 0
+        self.render_time = 0.0
+        self._initial = None
+        self._kept, self._stride, self._checks = [], 1, 0
+        self._writer = None
+        self._last = None
+
+    def _snapshot(self, stepper, caption):
+        from ..snapshot import snapshot_of
+        return snapshot_of(stepper, caption=caption)
+
+    def _append(self, snapshot):
+        from .. import render
+        t0 = time.perf_counter()
+        image = render.render_frame(snapshot, height=GIF_HEIGHT, view=self.view,
+                                    force_scale=self.force_scale)
+        self._writer.append(image)
+        self._last = image
+        self.frame_count += 1
+        self.render_time += time.perf_counter() - t0
+
+    def start(self, stepper) -> None:
+        """The sample as generated, before the servo starts."""
+        self._initial = self._snapshot(stepper, frame_caption(self.sid, self.edges,
+                                                              note="as generated"))
+
+    def progress(self, phase: str, info: dict, stepper) -> None:
+        """Called from the protocol's progress callback."""
+        if phase == "consolidate":
+            self._checks += 1
+            if (self._checks - 1) % self._stride == 0:
+                note = (f"consolidating to {self.confining_stress / 1e6:g} MPa: step {info['steps']}, "
+                        f"stress error {100 * info['stress_error']:.1f} %")
+                self._kept.append(self._snapshot(stepper, frame_caption(self.sid, self.edges,
+                                                                        note=note)))
+                if len(self._kept) > 16:
+                    self._kept, self._stride = self._kept[::2], 2 * self._stride
+            return
+        eps = float(info["eps_a"])
+        if self._writer is None:  # the eps_a = 0 row: consolidated
+            from .. import render
+            final = self._snapshot(stepper, frame_caption(self.sid, self.edges, eps_a=eps,
+                                                          q=info["q"], note="consolidated"))
+            force = final.contact_force
+            self.force_scale = GIF_FORCE_FACTOR * float(force.max()) if force.size and force.max() > 0 else None
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = render.GifWriter(self.path, fps=self.fps).__enter__()
+            # The last check is the consolidated state itself: pick the middle frames before it.
+            during = self._kept[:-1]
+            picks = [during[int(round(f * (len(during) - 1)))] for f in (1 / 3, 2 / 3)] if during else []
+            sequence = [self._initial or final] + picks
+            sequence += [final] * (GIF_CONSOLIDATION_FRAMES - len(sequence))
+            for snapshot in sequence:
+                self._append(snapshot)
+            self._kept = []
+            return
+        if self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
+            self._append(self._snapshot(stepper, frame_caption(self.sid, self.edges, eps_a=eps,
+                                                               q=info["q"])))
+            self.shear_frames += 1
+            while self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
+                self.shear_frames += 1  # a row past several targets: one frame (rows are finer)
+
+    def close(self, *, finished: bool) -> Path | None:
+        """Write the file; a finished run whose last row fell short of a target holds its last
+        frame so the count stays exact. Returns the path, or None when no frame was made."""
+        if self._writer is None:
+            return None
+        if finished:
+            while self.frame_count < GIF_CONSOLIDATION_FRAMES + self.frames and self._last is not None:
+                self._writer.append(self._last)
+                self.frame_count += 1
+        self._writer.__exit__(None, None, None)
+        self._writer = None
+        return self.path
 
 
 def run_study(args, *, out: Path, log=print) -> int:
@@ -97,9 +242,13 @@ def run_study(args, *, out: Path, log=print) -> int:
 
     output_dir(out)
     preset = PRESETS[args.preset]
-    proto = BiaxialSpec(max_strain=args.max_strain, record_strain=min(0.001, args.max_strain / 5),
+    record = min(0.001, args.max_strain / 5)
+    if getattr(args, "gif", False):  # every GIF frame is a recorded row
+        record = min(record, args.max_strain / args.frames)
+    proto = BiaxialSpec(max_strain=args.max_strain, record_strain=record,
                         **({"strain_rate": args.strain_rate} if args.strain_rate else {}))
     entries, histories, tables = [], [], []
+    gifs = []
     meta = dict(preset=args.preset, box=[preset["width"], preset["height"]], seed=args.seed,
                 element_size=args.element_size, strain_rate=proto.strain_rate,
                 max_strain=proto.max_strain, confining_stress=proto.confining_stress,
@@ -113,6 +262,7 @@ def run_study(args, *, out: Path, log=print) -> int:
         bar = tqdm(total=100, desc=f"{sid} generate", disable=args.quiet, leave=True, mininterval=0.5,
                    bar_format="{desc} |{bar}| {n:.0f}% [{elapsed}] {postfix}")
         run = None
+        gif, sheared = None, False
         try:
             def gen_progress(phase, frac, info):
                 bar.set_description(f"{sid} {phase}", refresh=False)
@@ -121,8 +271,15 @@ def run_study(args, *, out: Path, log=print) -> int:
                 bar.update(0)
             sample = make_sample(spec, progress=gen_progress)
             last = {"t": time.perf_counter(), "steps": 0}
+            if getattr(args, "gif", False):
+                gif = GifCapture(sdir / f"{sid}.gif", sid=sid, edges=edges,
+                                 box=(0.0, spec.width, 0.0, spec.height), max_strain=proto.max_strain,
+                                 frames=args.frames, fps=args.fps,
+                                 confining_stress=proto.confining_stress)
 
             def progress(phase, info):
+                if gif is not None:
+                    gif.progress(phase, info, run.stepper)
                 now = time.perf_counter()
                 steps = run.stepper.step_count
                 rate = (steps - last["steps"]) / max(now - last["t"], 1e-9)
@@ -139,12 +296,19 @@ def run_study(args, *, out: Path, log=print) -> int:
                                         f"{rate:.0f} steps/s", refresh=False)
                 bar.update(0)
             run = BiaxialRun(sample, proto, history_path=sdir / "history.csv", progress=progress)
+            if gif is not None:
+                gif.start(run.stepper)
             cons = run.consolidate()
             run.shear()
+            sheared = True
         except KeyboardInterrupt:
             interrupted = True
         finally:
             bar.close()
+            if gif is not None:
+                gif_path = gif.close(finished=sheared)
+                if gif_path:
+                    gifs.append((gif_path, gif))
         if run is not None:
             entry = run.summary(sid)
             entry["consolidation_converged"] = bool(cons["converged"]) if not interrupted or run.height_ref else False
@@ -169,6 +333,9 @@ def run_study(args, *, out: Path, log=print) -> int:
         log(f"history: {out / e['id'] / 'history.csv'}")
     for f in figs:
         log(f"figure:  {f}")
+    for path, g in gifs:
+        log(f"gif:     {path} ({g.frame_count} frames, {path.stat().st_size / 1e6:.2f} MB, "
+            f"{1e3 * g.render_time / max(g.frame_count, 1):.0f} ms per frame to capture and draw)")
     log(f"wall time: {meta['wall_time']:.1f} s")
     if interrupted:
         log("interrupted: the rows recorded so far are kept")
@@ -193,6 +360,12 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = argv
+    if args.interactive:
+        # The window app picks its own default box: was --preset given (abbreviations too)?
+        probe = build_parser()
+        probe.set_defaults(preset=None)
+        from .interactive import run_window
+        return run_window(args, preset_given=probe.parse_args(argv).preset is not None)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     import taichidem
     taichidem.init(arch=args.arch, threads=args.threads)

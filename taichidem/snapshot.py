@@ -1,0 +1,121 @@
+"""Force-chain capture: a ``render.Snapshot`` (numpy copies only) of a stepper's world.
+
+Owns: the copy of what a frame draws from the Taichi fields (disc and body poses, walls), the
+polygon outlines placed in world coordinates, and the force chains: the disc-disc contacts of
+the stepper's neighbour list grouped into one row per body pair.
+
+Force-chain capture is an effect in the sense of DESIGN §6, and one that is off costs nothing:
+nothing in the step kernel records chains. ``snapshot_of`` reads the neighbour list and poses
+after the fact (a handful of ``to_numpy`` copies and numpy work), and only a caller that renders
+calls it: the batch app only with ``--gif``, the window app once per drawn frame. A run that
+draws nothing never pays for it.
+"""
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+
+from .render import Snapshot
+
+__all__ = ["snapshot_of", "chain_pairs", "world_outlines"]
+
+# Per world: (vertices of every polygon in the body frame, concatenated (V, 2); owning body of
+# each vertex (V,); bodies with a polygon; start of each polygon in the vertex list). Static, so
+# computed once per world, not per frame (a paper sample has about 1000 polygons).
+_OUTLINE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def chain_pairs(body_i, body_j, normal_force) -> tuple[np.ndarray, np.ndarray]:
+    """Group disc-pair contacts into body-pair chains.
+
+    body_i, body_j: bodies of the two discs of each contact, shape (k,), int; normal_force: the
+    contact's normal force [N], shape (k,). Returns (pairs, force): pairs (m, 2) int64 with
+    pairs[:, 0] < pairs[:, 1], sorted by (first, second) body; force (m,) [N], the sum of the
+    normal forces of every disc pair between the two bodies (summed in contact order, so the
+    result does not depend on the thread count). Contacts inside one body (none in the engine)
+    are dropped.
+    """
+    bi = np.asarray(body_i, dtype=np.int64).reshape(-1)
+    bj = np.asarray(body_j, dtype=np.int64).reshape(-1)
+    fn = np.asarray(normal_force, dtype=np.float64).reshape(-1)
+    if not (bi.shape == bj.shape == fn.shape):
+        raise ValueError("body_i, body_j and normal_force must have the same length")
+    keep = bi != bj
+    lo, hi, fn = np.minimum(bi, bj)[keep], np.maximum(bi, bj)[keep], fn[keep]
+    if lo.size == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
+    pairs, inverse = np.unique(np.stack([lo, hi], axis=1), axis=0, return_inverse=True)
+    force = np.bincount(inverse.reshape(-1), weights=fn, minlength=len(pairs))
+    return pairs.astype(np.int64), force
+
+
+def _outline_table(world):
+    table = _OUTLINE_CACHE.get(world)
+    if table is None:
+        outline = tuple(world.desc.body_outline) or (None,) * world.body_count
+        bodies = np.array([b for b, o in enumerate(outline) if o is not None], dtype=np.int64)
+        if len(bodies):
+            polys = [np.asarray(outline[b], dtype=np.float64).reshape(-1, 2) for b in bodies]
+            counts = np.array([len(p) for p in polys], np.int64)
+            vertex = np.concatenate(polys)
+        else:
+            counts = np.zeros(0, np.int64)
+            vertex = np.zeros((0, 2))
+        owner = np.repeat(bodies, counts)
+        start = np.concatenate([[0], np.cumsum(counts)])
+        table = (vertex, owner, bodies, start)
+        _OUTLINE_CACHE[world] = table
+    return table
+
+
+def world_outlines(world, body_position: np.ndarray, body_angle: np.ndarray) -> tuple:
+    """Polygon outlines in world coordinates: per body, its body-frame outline rotated by
+    ``body_angle`` [rad] and moved to ``body_position`` [m], shape (k, 2); None for disc bodies.
+    (The outline is the full-size polygon: during radius growth the discs are smaller.)"""
+    vertex, owner, bodies, start = _outline_table(world)
+    out = [None] * world.body_count
+    if len(bodies):
+        c, s = np.cos(body_angle[owner]), np.sin(body_angle[owner])
+        placed = np.stack([c * vertex[:, 0] - s * vertex[:, 1],
+                           s * vertex[:, 0] + c * vertex[:, 1]], axis=1) + body_position[owner]
+        for k, b in enumerate(bodies):
+            out[b] = placed[start[k]:start[k + 1]]
+    return tuple(out)
+
+
+def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
+                body_value=None) -> Snapshot:
+    """The state of ``stepper``'s world now, as a ``render.Snapshot`` of numpy copies.
+
+    Discs: positions [m] and radii [m] from the fields (radii can change during growth), body of
+    each disc. Bodies: centroids [m], edge counts, polygon outlines in world coordinates. Walls:
+    the current inner faces [m]. Force chains (``chains=True``): one row per body pair in
+    contact, with the sum of the elastic normal forces kn x overlap [N] of its disc pairs (a
+    clump pair touching at three disc pairs is one chain), from ``stepper.contacts()``; with
+    ``chains=False`` the neighbour list is not read and the snapshot has no chain rows.
+    body_value: optional per-body values for ``render_frame(color_by="value")``.
+    Cost: a few field copies and numpy work; nothing is recorded during the steps.
+    """
+    w = stepper.w
+    desc = w.desc
+    body_position = w.body_position.to_numpy()
+    body_angle = w.body_angle.to_numpy()
+    if chains:
+        c = stepper.contacts()
+        pairs, force = chain_pairs(c["body_i"], c["body_j"], c["normal_force"])
+    else:
+        pairs, force = np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
+    return Snapshot(
+        disc_position=w.disc_position.to_numpy(),
+        disc_radius=w.disc_radius.to_numpy(),
+        disc_body=np.array(desc.disc_body, dtype=np.int64),
+        body_position=body_position,
+        body_edges=np.array(desc.body_edges, dtype=np.int64),
+        body_outline=world_outlines(w, body_position, body_angle),
+        walls=w.box(),
+        contact_body=pairs,
+        contact_force=force,
+        caption=str(caption),
+        body_value=None if body_value is None else np.asarray(body_value, dtype=np.float64),
+    )

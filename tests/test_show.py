@@ -1,0 +1,325 @@
+"""Force-chain capture, the --gif export, the window-free controller, the gallery and the live
+window under Xvfb (everything headless; the window test needs Xvfb and xdotool)."""
+import gc
+import math
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import taichidem.runtime
+from taichidem import render
+from taichidem.scene import Material, WorldBuilder, box_walls
+from taichidem.snapshot import chain_pairs, snapshot_of
+
+ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+KN = 1.0e8          # disc stiffness [N/m]; a disc pair is two springs in series: KN / 2
+R = 0.01            # disc radius [m]
+OVERLAP = 1.0e-3    # overlap of each touching disc pair [m]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def taichi_cpu():
+    return taichidem.runtime.ensure_init(arch="cpu")
+
+
+SQUARE = np.array([[-R, -2 * R], [R, -2 * R], [R, 2 * R], [-R, 2 * R]])  # outline, body frame
+
+
+@pytest.fixture(scope="module")
+def clumps():
+    """Two bodies of two discs each (offsets (0, +-R)) with a 2R x 4R rectangle outline, in a
+    1 m box far from the walls; ``place`` sets their distance and angles."""
+    from taichidem.step import Stepper
+    from taichidem.world import World
+    b = WorldBuilder(materials=(Material(density=2650.0, kn=KN, ks=KN, friction=0.5),),
+                     walls=box_walls(1.0, 1.0))
+    for x in (0.5, 0.6):
+        b.add_body(disc_offset=[[0.0, R], [0.0, -R]], disc_radius=[R, R], mass=1.0, inertia=1e-4,
+                   position=(x, 0.5), edges=4, outline=SQUARE)
+    world = World(b.finalize())
+    stepper = Stepper(world)
+    yield world, stepper
+    stepper.destroy()
+    world.destroy()
+
+
+def place(world, stepper, gap_x, angles=(0.0, 0.0)):
+    """Centres gap_x apart along x: with gap_x < 2R the facing discs touch pairwise (top-top,
+    bottom-bottom); the diagonal pairs (distance >= 2.2 R) never do."""
+    world.set_state(dict(body_position=np.array([[0.5, 0.5], [0.5 + gap_x, 0.5]]),
+                         body_angle=np.asarray(angles, dtype=np.float64)))
+    stepper.rebuild()
+
+
+def test_two_clumps_give_one_chain_with_the_summed_force(clumps):
+    """Two clumps touching at two disc pairs give ONE chain row (bodies 0-1) whose force is the
+    sum of both pairs' kn x overlap = 2 x (KN/2) x 1 mm = 1e5 N (rel. 1e-9: f64 round-off of
+    the positions)."""
+    world, stepper = clumps
+    place(world, stepper, 2 * R - OVERLAP)
+    snap = snapshot_of(stepper, caption="two clumps")
+    assert snap.contact_body.tolist() == [[0, 1]]
+    assert snap.contact_force[0] == pytest.approx(2 * 0.5 * KN * OVERLAP, rel=1e-9)
+    assert snap.caption == "two clumps"
+    assert snap.disc_count == 4 and snap.body_count == 2
+    np.testing.assert_allclose(snap.body_position, [[0.5, 0.5], [0.5 + 2 * R - OVERLAP, 0.5]])
+
+
+def test_no_contacts_no_chain_rows(clumps):
+    """Two clumps 1 mm apart: the snapshot has no chain rows (shapes (0, 2) and (0,))."""
+    world, stepper = clumps
+    place(world, stepper, 2 * R + OVERLAP)
+    snap = snapshot_of(stepper)
+    assert snap.contact_body.shape == (0, 2)
+    assert snap.contact_force.shape == (0,)
+
+
+def test_outlines_are_rotated_and_moved_to_the_body(clumps):
+    """A body's outline in the snapshot is its body-frame outline rotated by the body angle and
+    moved to its centroid (1e-12 m: f64 round-off)."""
+    world, stepper = clumps
+    angle = np.array([math.pi / 2, 0.3])
+    place(world, stepper, 0.1, angle)
+    snap = snapshot_of(stepper, chains=False)
+    for b in range(2):
+        c, s = math.cos(angle[b]), math.sin(angle[b])
+        expected = SQUARE @ np.array([[c, s], [-s, c]]) + snap.body_position[b]
+        np.testing.assert_allclose(snap.body_outline[b], expected, atol=1e-12)
+
+
+def test_chain_pairs_groups_and_sums_in_order():
+    """chain_pairs merges (i, j) and (j, i) into one sorted row and sums its forces exactly
+    (values chosen to be exact in binary)."""
+    pairs, force = chain_pairs([1, 0, 3, 2, 5], [0, 1, 2, 3, 5], [1.0, 2.5, 4.0, 0.25, 9.0])
+    assert pairs.tolist() == [[0, 1], [2, 3]]
+    assert force.tolist() == [3.5, 4.25]
+
+
+# ---------------------------------------------------------------------------------------------
+# --gif
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_app_gif_has_consolidation_and_shear_frames(tmp_path):
+    """--gif --frames 5 writes OUT/S-1/S-1.gif with exactly 4 consolidation + 5 shear = 9
+    frames, 800 px high, all one size."""
+    from PIL import Image
+
+    from taichidem.apps.biaxial import GIF_CONSOLIDATION_FRAMES, GIF_HEIGHT
+    res = subprocess.run([sys.executable, "-m", "taichidem.apps.biaxial", "--preset", "tiny",
+                          "--edges", "4", "--max-strain", "0.005", "--gif", "--frames", "5",
+                          "--fps", "5", "--out", str(tmp_path), "--quiet"],
+                         capture_output=True, text=True, timeout=300, env=ENV)
+    assert res.returncode == 0, res.stderr[-2000:]
+    path = tmp_path / "S-1" / "S-1.gif"
+    assert GIF_CONSOLIDATION_FRAMES == 4
+    assert render.frame_count_of(path) == 4 + 5
+    with Image.open(path) as im:
+        assert im.size[1] == GIF_HEIGHT == 800
+        assert im.info.get("duration") == 200  # 5 fps
+    assert f"gif:     {path}" in res.stdout
+
+
+@pytest.mark.parametrize("args, word", [(["--frames", "0"], "--frames"), (["--fps", "0"], "--fps"),
+                                        (["--frames", "2.5"], "--frames")])
+def test_bad_gif_flags_exit_2(args, word, tmp_path):
+    """Bad --frames / --fps values stop before any work with exit code 2, naming the flag."""
+    res = subprocess.run([sys.executable, "-m", "taichidem.apps.biaxial", "--gif", *args,
+                          "--out", str(tmp_path / "o")], capture_output=True, text=True,
+                         timeout=60, env=ENV)
+    assert res.returncode == 2 and word in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# The controller (no window)
+# ---------------------------------------------------------------------------------------------
+CHEAP = dict(growth_stages=4, growth_steps=50, settle_steps_max=0)  # toggling never steps
+# Issue 5 asks for 50 switches. Each one builds a World and a Stepper, and Taichi compiles the
+# ~35 kernels of their new fields: about 1.2 CPU-s per switch with a warm offline cache, 5 CPU-s
+# cold (measured, taichi 1.7.4 CPU). The invariants below are exact after every switch, so a
+# leak of one tree per switch fails at the first; fewer switches would still catch it.
+SWITCHES = 50
+
+
+def live_trees() -> int:
+    """Taichi field trees not yet destroyed (SNodeTree objects alive in this process)."""
+    from taichi._snode.snode_tree import SNodeTree
+    gc.collect()
+    return sum(1 for o in gc.get_objects() if isinstance(o, SNodeTree) and not o.destroyed)
+
+
+@pytest.mark.slow
+def test_toggling_edges_rebuilds_and_frees_the_world():
+    """50 switches 4 -> 6 -> 8 -> 0 -> 4 ...: each builds a new World and destroys the old (its
+    finalizer ran), live field trees stay at 3 (world, stepper, neighbour list), Taichi's tree
+    table does not grow (freed ids are reused), and each world starts from exactly the positions
+    of a fresh controller with that edge count and seed (exact equality)."""
+    import taichi as ti
+
+    from taichidem.apps.interactive import Controller
+    prog = ti.lang.impl.get_runtime().prog
+    base_live = live_trees()
+    c = Controller("tiny", 3, 4, sample_options=CHEAP)
+    first = {4: c.world.body_position.to_numpy()}
+    for n in (6, 8, 0, 4):  # every sample generated once (generation builds and frees worlds too)
+        c.set_edges(n)
+        first.setdefault(n, c.world.body_position.to_numpy())
+    table = prog.get_snode_tree_size()
+    assert live_trees() - base_live == 3
+    cycle = (6, 8, 0, 4)
+    for k in range(SWITCHES):
+        old_world, old_stepper = c.world, c.stepper
+        c.set_edges(cycle[k % 4])
+        assert c.world is not old_world and c.edges == cycle[k % 4]
+        assert not old_world.alive and not old_stepper._finalizer.alive
+        assert live_trees() - base_live == 3
+        assert prog.get_snode_tree_size() == table
+        np.testing.assert_array_equal(c.world.body_position.to_numpy(), first[c.edges])
+    assert c.build_count == 5 + SWITCHES
+    c.destroy()
+    assert live_trees() == base_live
+    for n in (4, 6, 8, 0):  # fresh starts: own cache, so the sample is generated again
+        fresh = Controller("tiny", 3, n, sample_options=CHEAP)
+        np.testing.assert_array_equal(fresh.world.body_position.to_numpy(), first[n])
+        assert fresh.run.world.desc.body_edges[0] == n
+        fresh.destroy()
+
+
+@pytest.mark.slow
+def test_controller_runs_the_protocol_and_handles_keys(tmp_path):
+    """Advanced to the end, the controller's history rows equal BiaxialRun.consolidate() +
+    shear() on the same sample bit for bit; space pauses, s writes a PNG, g/g writes a GIF of
+    the frames in between, the window image is the frame plus a status band."""
+    from taichidem.apps.interactive import Controller
+    from taichidem.protocol import BiaxialRun
+    c = Controller("tiny", 1, 4, max_strain=0.003, out=tmp_path)
+    try:
+        gif = c.toggle_recording()
+        while not c.done:
+            c.tick()
+        c.toggle_recording()
+        batch = BiaxialRun(c.sample_for(4), c.spec)
+        batch.consolidate()
+        batch.shear()
+        assert len(c.run.rows) == len(batch.rows) == 6  # every 0.06 % to 0.3 %
+        assert c.run.rows == batch.rows
+        batch.destroy()
+        assert render.frame_count_of(gif) == 1 + c.chunks
+        assert c.handle_key(" ") is None and c.paused
+        image = c.window_image()
+        assert image.shape[0] == c.frame().shape[0] + 44 and image.shape[1] == c.frame().shape[1]
+        c.handle_key("s")
+        assert len(list(tmp_path.glob("live-S-1-*.png"))) == 1
+        assert c.handle_key("Escape") == "quit"
+    finally:
+        c.destroy()
+
+
+def test_gallery_puts_panels_side_by_side():
+    """gallery_image: panels of one height side by side, width = panel widths + 8 px gaps."""
+    from taichidem.apps.gallery import gallery_image
+    shots = [render.synthetic_snapshot(12, e, seed=e, box=(0.1, 0.2)) for e in (4, 0)]
+    view = (-0.01, 0.11, -0.01, 0.21)
+    image = gallery_image(shots, view=view, height=300)
+    panel = render.render_frame(shots[0], height=300, view=view)
+    assert image.shape == (300, 2 * panel.shape[1] + 8, 3)
+    assert image.dtype == np.uint8 and image.std() > 10
+
+
+# ---------------------------------------------------------------------------------------------
+# The window app
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("display", [None, ":987"])
+def test_no_display_says_so_in_one_line(display, tmp_path):
+    """Without a display (no $DISPLAY, or one no X server answers) --interactive prints one line
+    that says so and suggests --gif, and exits with code 2, before any Taichi start."""
+    env = {k: v for k, v in ENV.items() if k != "DISPLAY"}
+    if display:
+        env["DISPLAY"] = display
+    res = subprocess.run([sys.executable, "-m", "taichidem.apps.biaxial", "--interactive",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=60, env=env)
+    assert res.returncode == 2
+    lines = [line for line in (res.stdout + res.stderr).splitlines() if line.strip()]
+    assert len(lines) == 1, lines
+    assert "display" in lines[0] and "--gif" in lines[0]
+
+
+def _free_display() -> int:
+    for n in range(140, 240):
+        if not os.path.exists(f"/tmp/.X11-unix/X{n}") and not os.path.exists(f"/tmp/.X{n}-lock"):
+            return n
+    pytest.skip("no free X display number in :140-:239")
+
+
+def _lines_until(lines: "queue.Queue", word: str, timeout: float, seen: list) -> str:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            line = lines.get(timeout=0.2)
+        except queue.Empty:
+            continue
+        if line is None:
+            break
+        seen.append(line)
+        if word in line:
+            return line
+    raise AssertionError(f"no line with {word!r} within {timeout} s; output so far: {seen[-20:]}")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
+                    reason="needs Xvfb and xdotool (apt-get install xvfb xdotool) to drive a real window")
+def test_window_switches_to_hexagons_on_key_6(tmp_path):
+    """Under Xvfb, the key '6' sent by xdotool to the app's window switches the sample to
+    hexagons (the app prints 'sample: S-2 n=6'), and Esc quits with exit code 0."""
+    n = _free_display()
+    xvfb = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    app = None
+    try:
+        for _ in range(100):
+            if os.path.exists(f"/tmp/.X11-unix/X{n}"):
+                break
+            time.sleep(0.05)
+        env = dict(ENV, DISPLAY=f":{n}")
+        app = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", "--interactive",
+                                "--preset", "tiny", "--edges", "4", "--max-strain", "0.01",
+                                "--threads", "2", "--out", str(tmp_path)],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        lines: queue.Queue = queue.Queue()
+
+        def pump():
+            for line in app.stdout:
+                lines.put(line.rstrip("\n"))
+            lines.put(None)
+        threading.Thread(target=pump, daemon=True).start()
+        seen: list = []
+        assert "n=4" in _lines_until(lines, "sample:", 180, seen)
+        _lines_until(lines, "window:", 120, seen)
+        window = None
+        for _ in range(150):  # the window may be mapped a little after it is created
+            found = subprocess.run(["xdotool", "search", "--name", f"pid {app.pid}"], env=env,
+                                   capture_output=True, text=True, timeout=30)
+            if found.stdout.split():
+                window = found.stdout.split()[0]
+                break
+            time.sleep(0.2)
+        assert window, f"no window named 'pid {app.pid}' on :{n}"
+        subprocess.run(["xdotool", "key", "--window", window, "6"], env=env, check=True, timeout=30)
+        assert "sample: S-2 n=6" in _lines_until(lines, "sample:", 180, seen)
+        subprocess.run(["xdotool", "key", "--window", window, "Escape"], env=env, check=True,
+                       timeout=30)
+        assert app.wait(timeout=120) == 0, seen[-20:]
+    finally:
+        if app is not None and app.poll() is None:
+            app.kill()
+            app.wait()
+        xvfb.terminate()
+        xvfb.wait(timeout=30)
