@@ -64,3 +64,40 @@ def test_help_explains_flags():
     assert res.returncode == 0
     for flag in ("--edges", "--preset", "--strain-rate", "--max-strain", "--element-size", "--seed", "--out", "--arch"):
         assert flag in res.stdout
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_bitwise(tmp_path):
+    """A run killed (SIGKILL) mid-shear and continued with --resume DIR writes the same history,
+    bit for bit, as an uninterrupted run; its summary lists the sample once."""
+    import signal
+    import time
+    args = ["--preset", "tiny", "--edges", "4", "--max-strain", "0.02", "--strain-rate", "2", "--quiet"]
+    ref = run_app(*args, "--out", str(tmp_path / "a"))
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    out = tmp_path / "b"
+    proc = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", *args, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    hist = out / "S-1" / "history.csv"
+    t0 = time.time()
+    while time.time() - t0 < 240:
+        if hist.exists() and len(hist.read_text().splitlines()) >= 14:  # header + 13 rows: past the first checkpoint
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "S-1" / "done.json").exists()
+    res = run_app("--resume", str(out))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "resumed from" in res.stdout
+    a = read_history(tmp_path / "a" / "S-1" / "history.csv")
+    b = read_history(hist)
+    for col in a:
+        assert np.array_equal(a[col], b[col]), col
+    assert [s["id"] for s in json.loads((out / "summary.json").read_text())["samples"]] == ["S-1"]
+
+
+def test_resume_needs_a_run_folder(tmp_path):
+    """--resume on a folder this app did not write is refused with exit code 2."""
+    res = run_app("--resume", str(tmp_path), timeout=60)
+    assert res.returncode == 2 and "run.json" in res.stderr

@@ -83,6 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=_ranged("--threads", 1, None, low_open=False, kind=int), default=None,
                    help="CPU threads (default: all cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="continue an interrupted run in DIR with its original settings: finished "
+                        "samples are kept, a sample with a checkpoint (written after consolidation "
+                        "and every 1 %% of axial strain) continues from it bit for bit, the others "
+                        "start again (GIFs are not resumed)")
     p.add_argument("--gif", action="store_true",
                    help="also write a force-chain animation per sample, OUT/S-x/S-x.gif: "
                         f"{GIF_CONSOLIDATION_FRAMES} frames of consolidation (as generated, two "
@@ -241,6 +246,8 @@ def run_study(args, *, out: Path, log=print) -> int:
     from ..sample import SampleSpec, make_sample
 
     output_dir(out)
+    if not args.resume:
+        (out / "run.json").write_text(json.dumps(dict(argv=args.argv)))
     preset = PRESETS[args.preset]
     record = min(0.001, args.max_strain / 5)
     if getattr(args, "gif", False):  # every GIF frame is a recorded row
@@ -263,15 +270,25 @@ def run_study(args, *, out: Path, log=print) -> int:
                    bar_format="{desc} |{bar}| {n:.0f}% [{elapsed}] {postfix}")
         run = None
         gif, sheared = None, False
+        done = sdir / "done.json"
+        if args.resume and done.exists():  # finished before the interruption
+            kept = json.loads(done.read_text())
+            entries.append(kept["entry"])
+            tables.append(kept["table"])
+            histories.append(read_history(sdir / "history.csv"))
+            log(f"{sid}: finished before, kept")
+            continue
         try:
             def gen_progress(phase, frac, info):
                 bar.set_description(f"{sid} {phase}", refresh=False)
                 bar.n = 100 * frac
                 bar.set_postfix_str(f"steps={info.get('steps', 0)}", refresh=False)
                 bar.update(0)
-            sample = make_sample(spec, progress=gen_progress)
             last = {"t": time.perf_counter(), "steps": 0}
-            if getattr(args, "gif", False):
+            resume = bool(args.resume) and (sdir / "checkpoint.npz").exists()
+            if not resume:
+                sample = make_sample(spec, progress=gen_progress)
+            if getattr(args, "gif", False) and not resume:
                 gif = GifCapture(sdir / f"{sid}.gif", sid=sid, edges=edges,
                                  box=(0.0, spec.width, 0.0, spec.height), max_strain=proto.max_strain,
                                  frames=args.frames, fps=args.fps,
@@ -295,12 +312,22 @@ def run_study(args, *, out: Path, log=print) -> int:
                     bar.set_postfix_str(f"eps_a={100 * info['eps_a']:.2f}% q={info['q'] / 1e6:.3f} MPa "
                                         f"{rate:.0f} steps/s", refresh=False)
                 bar.update(0)
-            run = BiaxialRun(sample, proto, history_path=sdir / "history.csv", progress=progress)
+            if resume:
+                run = BiaxialRun.resume(sdir / "checkpoint.npz", history_path=sdir / "history.csv",
+                                        progress=progress)
+                log(f"{sid}: resumed from {sdir / 'checkpoint.npz'} ({len(run.rows)} history rows kept)")
+                run.shear()
+                sheared = True
+                raise _SampleDone
+            run = BiaxialRun(sample, proto, history_path=sdir / "history.csv", progress=progress,
+                             checkpoint_path=sdir / "checkpoint.npz")
             if gif is not None:
                 gif.start(run.stepper)
-            cons = run.consolidate()
+            run.consolidate()
             run.shear()
             sheared = True
+        except _SampleDone:
+            pass
         except KeyboardInterrupt:
             interrupted = True
         finally:
@@ -311,10 +338,11 @@ def run_study(args, *, out: Path, log=print) -> int:
                     gifs.append((gif_path, gif))
         if run is not None:
             entry = run.summary(sid)
-            entry["consolidation_converged"] = bool(cons["converged"]) if not interrupted or run.height_ref else False
             entries.append(entry)
             histories.append(read_history(sdir / "history.csv") if (sdir / "history.csv").exists() else {})
-            tables.append(sample.table_row())
+            tables.append(run.sample.table_row())
+            if sheared:
+                done.write_text(json.dumps(dict(entry=_plain(entry), table=_plain(tables[-1]))))
             run.destroy()
         if interrupted:
             break
@@ -343,6 +371,25 @@ def run_study(args, *, out: Path, log=print) -> int:
     return 0
 
 
+class _SampleDone(Exception):
+    """A resumed sample has finished (skips generation in run_study)."""
+
+
+def _plain(d: dict) -> dict:
+    return {k: (v.item() if hasattr(v, "item") else v) for k, v in d.items()}
+
+
+def _resumed_args(parser, folder: str):
+    """The arguments of the interrupted run in ``folder`` (from its run.json), resuming there."""
+    path = Path(folder) / "run.json"
+    if not path.exists():
+        parser.error(f"--resume {folder}: no run.json there (not a folder written by this app)")
+    argv = [a for a in json.loads(path.read_text())["argv"]]
+    args = parser.parse_args(argv)
+    args.out, args.resume, args.argv, args.gif = folder, folder, argv, False
+    return args
+
+
 def _print_table(entries, tables, log):
     head = f"{'sample':7} {'n':>3} {'porosity':>8} {'particles':>9} {'clumps':>6} {'discs':>6} {'alpha':>6} " \
            f"{'n_cons':>7} {'peak q [MPa]':>12} {'peak phi':>8} {'eps_a@pk':>8} {'I_max':>8} {'time [s]':>8}"
@@ -360,6 +407,8 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = argv
+    if args.resume:
+        args = _resumed_args(parser, args.resume)
     if args.interactive:
         # The window app picks its own default box: was --preset given (abbreviations too)?
         probe = build_parser()
