@@ -62,12 +62,18 @@ class SampleSpec:
         check_range("element_size", self.element_size, low=0, high=self.diameter_max, low_open=True)
         check_range("seed", self.seed, low=0, integer=True)
         if self.diameter_max > min(self.width, self.height):
-            raise ValueError(f"the box ({self.width:g} x {self.height:g} m) is smaller than a particle "
-                             f"(diameter_max={self.diameter_max:g} m)")
+            raise ValueError(f"width={self.width!r}, height={self.height!r}: the box is smaller than a "
+                             f"particle; allowed: width and height >= diameter_max={self.diameter_max:g} m")
         check_range("growth_stages", self.growth_stages, low=1, integer=True)
         check_range("growth_steps", self.growth_steps, low=1, integer=True)
         check_range("settle_ratio", self.settle_ratio, low=0, low_open=True)
         check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)
+        check_range("settle_steps_max", self.settle_steps_max, low=0, integer=True)
+        check_range("wall_kn_lateral", self.wall_kn_lateral, low=0, low_open=True)
+        check_range("wall_kn_platen", self.wall_kn_platen, low=0, low_open=True)
+        check_range("safety", self.safety, low=0, high=1, low_open=True)
+        if not isinstance(self.material, Material):
+            raise ValueError(f"material={self.material!r} must be a taichidem.scene.Material")
 
     @property
     def label(self) -> str:

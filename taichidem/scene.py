@@ -79,6 +79,12 @@ def box_walls(width: float, height: float, *, kn_lateral=3.0e7, kn_platen=3.0e8,
     paper's Table 1 (lateral 3e7 N/m, top/bottom 3e8 N/m, frictionless)."""
     check_range("box width", width, low=0, low_open=True)
     check_range("box height", height, low=0, low_open=True)
+    check_range("kn_lateral", kn_lateral, low=0, low_open=True)
+    check_range("kn_platen", kn_platen, low=0, low_open=True)
+    check_range("ks", ks, low=0)
+    check_range("friction", friction, low=0)
+    check_range("x0", x0)
+    check_range("y0", y0)
     return (Wall(x0, kn_lateral, ks, friction), Wall(x0 + width, kn_lateral, ks, friction),
             Wall(y0, kn_platen, ks, friction), Wall(y0 + height, kn_platen, ks, friction))
 
@@ -163,10 +169,19 @@ class WorldDescription:
             check_range("gravity", g)
         if len(self.walls) != 4:
             raise ValueError("walls must be four Wall objects (left, right, bottom, top)")
+        if not all(isinstance(w, Wall) for w in self.walls):
+            raise ValueError("walls must be four Wall objects (left, right, bottom, top)")
         if not self.walls[0].position < self.walls[1].position:
-            raise ValueError("the left wall must be left of the right wall")
+            raise ValueError(f"walls: the left wall (x={self.walls[0].position:g} m) must be left of "
+                             f"the right wall (x={self.walls[1].position:g} m)")
         if not self.walls[2].position < self.walls[3].position:
-            raise ValueError("the bottom wall must be below the top wall")
+            raise ValueError(f"walls: the bottom wall (y={self.walls[2].position:g} m) must be below "
+                             f"the top wall (y={self.walls[3].position:g} m)")
+        for name in ("body_position", "body_angle", "body_velocity", "body_spin"):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if not np.all(np.isfinite(arr)):
+                k = int(np.argmax(~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)))
+                raise ValueError(f"{name} of body {k} is {arr[k].tolist()!r}: must be finite")
         if np.any(~np.isfinite(self.disc_radius)) or np.any(self.disc_radius <= 0):
             raise ValueError("disc radii must be positive and finite")
         if np.any(self.body_mass <= 0) or np.any(self.body_inertia <= 0):
@@ -181,6 +196,22 @@ class WorldDescription:
         if 2 * float(self.disc_radius.max()) > min(width, height):
             raise ValueError(f"the box ({width:g} x {height:g} m) is smaller than the largest disc "
                              f"(diameter {2 * float(self.disc_radius.max()):g} m)")
+        # a disc centre beyond a wall by more than the largest disc diameter (the run guard's
+        # escape margin) is a body placed outside the box, not a deep initial overlap
+        ang = np.asarray(self.body_angle, dtype=float)[self.disc_body]
+        c, s = np.cos(ang), np.sin(ang)
+        off = self.disc_offset
+        pos = np.asarray(self.body_position, dtype=float)[self.disc_body] + np.column_stack(
+            [c * off[:, 0] - s * off[:, 1], s * off[:, 0] + c * off[:, 1]])
+        xl, xr, yb, yt = (w.position for w in self.walls)
+        margin = 2 * float(self.disc_radius.max())
+        out = (pos[:, 0] < xl - margin) | (pos[:, 0] > xr + margin) | \
+            (pos[:, 1] < yb - margin) | (pos[:, 1] > yt + margin)
+        if np.any(out):
+            d = int(np.argmax(out))
+            raise ValueError(f"body_position: disc {d} of body {int(self.disc_body[d])} is at "
+                             f"{pos[d].tolist()}, outside the box x {xl:g}..{xr:g} m, "
+                             f"y {yb:g}..{yt:g} m")
 
 
 class WorldBuilder:
@@ -219,6 +250,8 @@ class WorldBuilder:
                  material=0) -> int:
         """Add a free disc: a body with one disc (mass rho*pi*r^2, inertia m r^2 / 2)."""
         check_range("radius", radius, low=0, low_open=True)
+        if not (isinstance(material, (int, np.integer)) and 0 <= material < len(self.materials)):
+            raise ValueError(f"material={material!r} out of range [0, {len(self.materials) - 1}]")
         rho = self.materials[material].density if density is None else density
         m = rho * math.pi * radius ** 2
         return self.add_body(disc_offset=[[0.0, 0.0]], disc_radius=[radius], mass=m,

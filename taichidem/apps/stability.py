@@ -1,0 +1,170 @@
+"""``python -m taichidem.apps.stability``: run the hard cases of the stability suite.
+
+Composes ``taichidem.stability`` only: each case runs at the default safety factor (dt = 0.5 x
+the critical step) with its invariants checked every few steps, then ``unstable_factor`` finds
+the first dt / critical-step factor at which it goes unstable. Prints one table row per case and,
+with ``--out``, writes the same table as Markdown.
+
+Columns of the Markdown table: the invariants that held (and any broken); the largest and
+smallest relative energy error (E - E_in) / E_in with the case's tolerance (+/- for a
+conservative scene); the largest overlaps as fractions of the smaller radius (disc-disc) and of
+the disc radius (disc-wall); the largest dt / critical_dt() seen at a check (the critical step
+of the contacts then: dt is fixed from the contacts at the start); the first unstable factor
+(blow-up) with the largest stable one and the first factor whose energy broke the tolerance;
+steps and wall time of the invariant run.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+COLUMNS = ("case", "invariants checked", "energy error max / min (tol)",
+           "max overlap disc / wall", "max dt / critical now", "first unstable factor", "steps",
+           "wall time [s]")
+
+
+def _safety(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--safety {text!r}: not a number")
+    if not (math.isfinite(v) and 0.0 < v <= 4.0):
+        raise argparse.ArgumentTypeError(f"--safety {text}: out of range, allowed (0, 4]")
+    return v
+
+
+def build_parser(case_names) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m taichidem.apps.stability",
+        description="Run the hard cases of the numerical-stability suite (stiff and soft walls, "
+                    "tiny discs, slivers, deep overlaps, 8 MPa servo loading, 20 m/s impacts, "
+                    "friction and shear-stiffness extremes, a 10^6-step settled packing), check "
+                    "their invariants (finite state, energy below what the scene put in, no "
+                    "escape, bounded overlaps) and find the time-step factor at which each "
+                    "first goes unstable.")
+    p.add_argument("--cases", nargs="+", metavar="NAME", default=None,
+                   help=f"cases to run (default: all): {', '.join(case_names)}")
+    p.add_argument("--quick", action="store_true",
+                   help="shorter runs (each case's quick step count; the settled packing 10^5 "
+                        "steps instead of 10^6)")
+    p.add_argument("--safety", type=_safety, default=0.5,
+                   help="time-step factor dt / critical step of the invariant runs, in (0, 4] "
+                        "(default 0.5, the library's default)")
+    p.add_argument("--no-factor", action="store_true",
+                   help="skip the search for the first unstable factor")
+    p.add_argument("--out", default=None, metavar="PATH",
+                   help="also write the table as Markdown to PATH (written once, at the end)")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    return p
+
+
+def _fmt(v, spec=".3g"):
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+def row_of(res: dict, factor: dict | None) -> dict:
+    """One table row (strings) from a run_case result and an unstable_factor result."""
+    inv = res["invariants"]
+    held = [k for k, v in inv.items() if v]
+    broke = [k for k, v in inv.items() if not v]
+    text = ", ".join(held) + ("" if not broke else "; BROKEN: " + ", ".join(broke))
+    if factor is None:
+        ftxt = "-"
+    elif math.isinf(factor["factor"]):
+        ftxt = f"> {factor['tries'][-1][0]:.3g}"
+    else:
+        ftxt = (f"{factor['factor']:.3g} (stable {factor['stable']:.3g}; energy tol. broken "
+                f"from {_fmt(factor['energy_factor'])})")
+    tol = res["bounds"]["energy"]
+    lo = res["energy_min"]
+    energy = (f"{res['energy_error']:+.3g} / {lo:+.3g} "
+              f"({'+/-' if res.get('conservative') else '+'}{tol:g})")
+    return {"case": res["case"], "invariants checked": text,
+            "energy error max / min (tol)": energy,
+            "max overlap disc / wall": f"{res['overlap_disc']:.3g} / {res['overlap_wall']:.3g}",
+            "max dt / critical now": _fmt(res["measures"].get("dt_over_critical_max")),
+            "first unstable factor": ftxt, "steps": str(res["steps"]),
+            "wall time [s]": f"{res['wall_time']:.1f}"
+                             + ("" if factor is None else f" (+{factor['wall_time']:.0f} search)")}
+
+
+def markdown(rows, *, command: str, cases=None, header: str = "") -> str:
+    """The table as Markdown, with the command that made it and each case's title and reason."""
+    out = [header] if header else []
+    out.append(f"Command: `{command}`")
+    out.append("")
+    out.append("| " + " | ".join(COLUMNS) + " |")
+    out.append("|" + "|".join("---" for _ in COLUMNS) + "|")
+    for r in rows:
+        out.append("| " + " | ".join(r[c].replace("|", "/") for c in COLUMNS) + " |")
+    if cases:
+        out.append("")
+        for r in rows:
+            c = cases[r["case"]]
+            out.append(f"- `{c.name}`: {c.title}. Tolerances: {c.reason}.")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    from .. import stability
+    names = stability.case_names()
+    parser = build_parser(names)
+    args = parser.parse_args(argv)
+    chosen = args.cases or names
+    unknown = [c for c in chosen if c not in names]
+    if unknown:
+        parser.error(f"--cases: unknown case(s) {', '.join(unknown)}; choose from {', '.join(names)}")
+    if args.threads is not None and args.threads < 1:
+        parser.error(f"--threads {args.threads}: out of range, allowed [1, inf]")
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    import taichidem
+    taichidem.init(threads=args.threads)
+
+    rows = []
+    t_all = time.perf_counter()
+    head = f"{'case':20} {'held':>5} {'E err':>10} {'overlap d/w':>13} {'unstable at':>12} {'steps':>8} {'time':>7}"
+    print(head)
+    print("-" * len(head), flush=True)
+    failed = []
+    try:
+        for name in chosen:
+            scene = stability.build_case(name)
+            try:
+                res = stability.run_case(name, safety=args.safety, quick=args.quick, scene=scene)
+                factor = None if args.no_factor else stability.unstable_factor(name, scene=scene)
+            finally:
+                scene.destroy()
+            if not res["passed"]:
+                failed.append(name)
+            row = row_of(res, factor)
+            rows.append(row)
+            held = sum(res["invariants"].values())
+            fac = "-" if factor is None else (">4" if math.isinf(factor["factor"]) else f"{factor['factor']:.3g}")
+            print(f"{name:20} {held:>2}/{len(res['invariants']):<2} {res['values']['energy']:>+10.3g} "
+                  f"{res['overlap_disc']:>6.3g}/{res['overlap_wall']:<6.3g} {fac:>12} "
+                  f"{res['steps']:>8d} {res['wall_time']:>6.1f}s", flush=True)
+            for k, msg in res["failures"].items():
+                print(f"    {k}: {msg}", flush=True)
+    except KeyboardInterrupt:
+        print("interrupted: the rows so far are kept", flush=True)
+    wall = time.perf_counter() - t_all
+    print(f"wall time: {wall:.1f} s")
+    if args.out:
+        cmd = " ".join(["python -m taichidem.apps.stability"] + argv)
+        path = Path(args.out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(markdown(rows, command=cmd, cases=stability.CASES))
+        print(f"table: {path}")
+    if failed:
+        print(f"invariants broken in: {', '.join(failed)}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""The accuracy study (taichidem.accuracy, python -m taichidem.apps.accuracy): the shape-error
+measures on shapes with a known answer, the brute-force contact search and the curve
+difference, and the whole study as a subprocess on its tiny configuration."""
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichidem import accuracy, shapes
+from taichidem.shapes import Clump
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def regular_polygon(n, r):
+    """Regular n-gon inscribed in a circle of radius r [m], counter-clockwise, shape (n, 2)."""
+    t = 2 * math.pi * np.arange(n) / n
+    return np.column_stack([r * np.cos(t), r * np.sin(t)])
+
+
+def square_elements(side, k):
+    """A side x side square cut into k x k square elements (CCW vertices each)."""
+    h = side / k
+    return [np.array([[i * h, j * h], [(i + 1) * h, j * h], [(i + 1) * h, (j + 1) * h], [i * h, (j + 1) * h]])
+            for j in range(k) for i in range(k)]
+
+
+# ---- shape-error measures ---------------------------------------------------------------------
+def test_square_meshed_by_squares_has_zero_area_error():
+    """A square cut into 5 x 5 squares: element areas sum to the square's, no overlap, nothing
+    outside, |P xor union| = 0 (to rounding, 1e-12 of the area: a few ulps per element)."""
+    side = 0.02
+    P = np.array([[0, 0], [side, 0], [side, side], [0, side]], dtype=float)
+    e = accuracy.mesh_area_error(square_elements(side, 5), P)
+    for key in ("area_sum_error", "overlap", "outside", "area_error"):
+        assert abs(e[key]) < 1e-12, (key, e[key])
+
+
+def test_mesh_area_error_sees_a_gap_and_an_overlap():
+    """The measure is not blind: moving one of the 4 x 4 elements by a quarter of its size onto
+    its neighbour leaves a gap and an overlap, each 1/4 of an element = 1/64 of the square, so
+    |P xor union| = 1/64 exactly (area sum unchanged)."""
+    side = 0.02
+    P = np.array([[0, 0], [side, 0], [side, side], [0, side]], dtype=float)
+    els = square_elements(side, 4)
+    els[5] = els[5] + np.array([0.25 * side / 4, 0.0])   # an interior element, pushed right
+    e = accuracy.mesh_area_error(els, P)
+    assert abs(e["area_sum_error"]) < 1e-12
+    assert e["overlap"] == pytest.approx(1 / 64, rel=1e-9)
+    assert e["area_error"] == pytest.approx(1 / 64, rel=1e-9)
+
+
+def test_mesher_tiles_a_square_and_random_polygons_exactly():
+    """taichidem's mesher: the elements tile the polygon (area error < 1e-12) for a square and
+    for the paper's random 4-, 6-, 8-gons at h = 3 mm."""
+    P = np.array([[0, 0], [0.015, 0], [0.015, 0.015], [0, 0.015]], dtype=float)
+    polys = [P] + [v for _, _, v in accuracy.shape_polygons(1, seed=3)]
+    for Q in polys:
+        m = shapes.mesh_polygon(Q, 0.003)
+        e = accuracy.mesh_area_error(m.element_vertices, Q)
+        assert e["area_error"] < 1e-12 and abs(e["overlap"]) < 1e-12 and abs(e["outside"]) < 1e-12
+
+
+def test_outline_error_of_one_disc_against_inscribed_polygon():
+    """One disc of radius r against its inscribed regular 12-gon: area error = (pi r^2 - A)/A,
+    Hausdorff = r (1 - cos(pi/12)) (the sagitta), hausdorff_r = that / r (1e-9)."""
+    r, n = 0.0075, 12
+    P = regular_polygon(n, r)
+    area = 0.5 * n * r * r * math.sin(2 * math.pi / n)
+    clump = Clump(disc_offset=np.zeros((1, 2)), disc_radius=np.array([r]), area=area,
+                  centroid=np.zeros(2), inertia=1.0, polygon=P, edges=n, circle_radius=r)
+    e = accuracy.clump_shape_error(clump)
+    assert e["area_error"] == pytest.approx((math.pi * r * r - area) / area, rel=1e-9)
+    assert e["hausdorff"] == pytest.approx(r * (1 - math.cos(math.pi / n)), rel=1e-9)
+    assert e["hausdorff_r"] == pytest.approx(1 - math.cos(math.pi / n), rel=1e-9)
+
+
+def test_disc_clump_outline_error_falls_with_h():
+    """A disc (regular 64-gon, r = 7.5 mm) meshed at h = 6, 3, 1.5 mm: area error and
+    Hausdorff / r both fall at every halving of h; a regular hexagon's Hausdorff / r too.
+    (The hexagon's area error need not: the gaps between equal-area discs do not vanish with h.)"""
+    r = 0.0075
+    disc = [accuracy.clump_shape_error(shapes.clump_from_polygon(regular_polygon(64, r), h, circle_radius=r))
+            for h in (0.006, 0.003, 0.0015)]
+    hexagon = [accuracy.clump_shape_error(shapes.clump_from_polygon(regular_polygon(6, r), h, circle_radius=r))
+               for h in (0.006, 0.003, 0.0015)]
+    for a, b in zip(disc, disc[1:]):
+        assert b["area_error"] < a["area_error"] and b["hausdorff_r"] < a["hausdorff_r"]
+        assert b["disc_count"] > a["disc_count"]
+    for a, b in zip(hexagon, hexagon[1:]):
+        assert b["hausdorff_r"] < a["hausdorff_r"]
+
+
+def test_shape_error_sweep_rows():
+    """The study's shape sweep: one row per h with finite errors, discs per clump rising as h
+    falls, and a mesh that tiles every polygon."""
+    rows = accuracy.shape_error_sweep((0.006, 0.003), accuracy.shape_polygons(1))
+    assert [r["element_size"] for r in rows] == [0.006, 0.003]
+    assert rows[1]["discs_per_clump"] > rows[0]["discs_per_clump"]
+    assert all(0 < r["area_error"] < 1 and 0 < r["hausdorff_r"] < 1 for r in rows)
+    assert all(r["mesh_area_error"] < 1e-12 for r in rows)
+
+
+# ---- helpers ------------------------------------------------------------------------------------
+def test_brute_force_contacts_known_pairs():
+    """Four discs: 0-1 overlap, 1-2 overlap but share a body (not a contact), 2-3 just apart."""
+    pos = np.array([[0.0, 0.0], [0.019, 0.0], [0.038, 0.0], [0.0585, 0.0]])
+    rad = np.full(4, 0.01)
+    body = np.array([0, 1, 1, 2])
+    codes = accuracy.brute_force_contacts(pos, rad, body)
+    assert codes.tolist() == [0 * 4 + 1]
+
+
+def test_curve_difference_of_shifted_curve():
+    """eps_v curves differing by a constant 1e-3 give 1e-3; the same curve gives 0."""
+    a = np.linspace(0, 0.05, 51)
+    v = 0.01 * np.sin(40 * a)
+    assert accuracy.curve_difference(a, v, a, v) == 0.0
+    assert accuracy.curve_difference(a, v + 1e-3, a, v) == pytest.approx(1e-3, rel=1e-9)
+
+
+# ---- the study, end to end ----------------------------------------------------------------------
+@pytest.mark.slow
+def test_quick_study_on_tiny_configuration(tmp_path):
+    """``--quick --tiny`` as a subprocess: exits 0, writes the CSV with all five knobs, the
+    Markdown report with the default-justifying sentences, and the figures (PNG)."""
+    out = tmp_path / "acc"
+    p = subprocess.run([sys.executable, "-m", "taichidem.apps.accuracy", "--quick", "--tiny",
+                        "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    with open(out / "accuracy.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert set(r["knob"] for r in rows) == set(accuracy.KNOBS)
+    for knob in accuracy.KNOBS:
+        assert any(r["knob"] == knob and r["default"] == "yes" for r in rows), knob
+    skin = [r for r in rows if r["knob"] == "skin"]
+    assert all(r["missed_contacts"] == "0" and int(r["contacts_checked"]) > 0 for r in skin)
+    md = (out / "accuracy.md").read_text()
+    for title in ("Element size h", "Time step", "Strain rate", "Precision f64", "Skin"):
+        assert f"**{title}" in md, title
+    assert "costs" in md and "within" in md
+    for name in ("accuracy.png", "accuracy_knobs.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert "wall time" in p.stdout
