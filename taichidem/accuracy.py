@@ -1389,6 +1389,12 @@ def default_sentences(study: Study) -> list[str]:
             f"by {_pct(d['area_error'], 1)} of the area (Hausdorff distance {_pct(d['hausdorff_r'], 1)} of r), "
             f"against {_pct(agg[h_ref]['area_error'], 1)} ({_pct(agg[h_ref]['hausdorff_r'], 1)} of r) at "
             f"h = {1e3 * h_ref:g} mm.")
+        finer = sorted(agg)[1] if len(agg) > 2 else None
+        if finer is not None and finer != DEFAULTS["element_size"] \
+                and abs(agg[finer]["dq_rel"]) > 0.5 * abs(d["dq_rel"]):
+            out[-1] += (f" Convergence is not shown: h = {1e3 * finer:g} mm already differs from "
+                        f"h = {1e3 * h_ref:g} mm by {_pct(agg[finer]['dq_rel'])}, so these are differences "
+                        f"from the finest h tried, not from a converged answer.")
     coll = {r["value"]: r for r in _rows(study, "time_step", test="collision")}
     bia = {r["value"]: r for r in _rows(study, "time_step", test="biaxial")}
     pack = {r["value"]: r for r in _rows(study, "time_step", test="packing")}
@@ -1458,7 +1464,7 @@ def default_sentences(study: Study) -> list[str]:
                 f"fastest skin tried ({fastest['value']:g} r_max, {fastest['steps_per_s']:.0f} steps/s)")
         spread = fastest["steps_per_s"] / slowest["steps_per_s"] - 1
         if np.isfinite(noise):
-            text += (f"; the skins span {_pct(spread, 0)} in speed against a timing noise of {_pct(noise, 0)}"
+            text += (f"; the skins span {_pct(spread, 0)} in speed against a timing noise of {_pct(noise, 1)}"
                      + (" (not resolved)" if spread <= noise else ""))
         text += (f"; every skin finds the same contacts: {missed} missed of {checked} touching pairs "
                  f"checked against brute force")
@@ -1492,7 +1498,7 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
          "world (every h and every skin, platens closing at 0.5 /s); the rate and time-step runs share "
          "the default world. The measured single-run times are in the CSV (shear_time_s)."
          + (f" Timing noise: the default world, built twice and timed alike, gave times per step "
-            f"{_pct(f['timing_noise'], 0)} apart; smaller speed differences are not resolved."
+            f"{_pct(f['timing_noise'], 1)} apart; smaller speed differences are not resolved."
             if np.isfinite(f.get("timing_noise", math.nan)) else ""),
          ""]
     dr = f.get("default_run")
@@ -1808,11 +1814,17 @@ def write_figures(study: Study, out_dir) -> list[Path]:
            title=f"eps_v(eps_a) per strain rate (seed {study.seeds[0]})")
     if curves:
         ax.legend(fontsize=7)
-    from matplotlib.ticker import NullFormatter
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
     for a in axes:
         a.grid(alpha=0.3, which="both")
-        a.xaxis.set_minor_formatter(NullFormatter())
-        a.yaxis.set_minor_formatter(NullFormatter())
+        for axis, (lo, hi) in ((a.xaxis, a.get_xlim()), (a.yaxis, a.get_ylim())):
+            if axis.get_scale() != "log":
+                continue
+            if lo > 0 and hi / lo < 10:      # within one decade: label a few minor ticks
+                axis.set_minor_locator(LogLocator(subs=(2.0, 3.0, 5.0)))
+                axis.set_minor_formatter(FormatStrFormatter("%g"))
+            else:
+                axis.set_minor_formatter(NullFormatter())
     fig.tight_layout()
     knobs = out_dir / "accuracy_knobs.png"
     fig.savefig(knobs, dpi=80)

@@ -22,10 +22,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "(shape error, peak q/phi), time step (collision energy error, overlap, stability), "
                     "strain rate (peak q, eps_v curve, inertial number), precision f32/f64 (speed, peak q, "
                     "collision) and neighbour-list skin (speed, rebuilds, missed contacts against brute "
-                    "force). Without --quick: the full study (80 x 160 mm hexagon samples, 3 seeds; about "
-                    "20-30 minutes on 2 cores).")
+                    "force). Without --quick: the full study (100 x 200 mm hexagon samples sheared to 8 % "
+                    "axial strain, 3 seeds; about 16-20 minutes on 2 shared cores).")
     p.add_argument("--quick", action="store_true",
-                   help="a minutes-long version: 60 x 120 mm samples sheared to 5 %% axial strain, 2 seeds")
+                   help="a minutes-long version (7-15 minutes on 2 shared cores): 60 x 120 mm samples sheared "
+                        "to 5 %% axial strain, 2 seeds")
     p.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # smoke tests only
     p.add_argument("--replot", action="store_true",
                    help="write accuracy.md and the figures again from OUT/study.pkl (no new runs)")
