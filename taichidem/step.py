@@ -28,7 +28,7 @@ import numpy as np
 import taichi as ti
 
 from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
-from .world import World, _destroy_tree, _soa
+from .world import World, _destroy_tree, _put, _soa
 
 @ti.data_oriented
 class Stepper:
@@ -191,8 +191,8 @@ class Stepper:
             pad_d = np.zeros((2, capacity), np.int32)
             pad_s = np.zeros((2, capacity), np.float64)
             pad_d[:, :k], pad_s[:, :k] = old
-            self.neighbor_disc.from_numpy(pad_d)
-            self.neighbor_shear.from_numpy(pad_s)
+            _put(self.neighbor_disc, pad_d)
+            _put(self.neighbor_shear, pad_s)
             self._list_finalizer()
         self._list_tree = tree
         self._list_finalizer = weakref.finalize(self, _destroy_tree, tree)

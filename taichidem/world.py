@@ -99,16 +99,16 @@ class World:
 
     # ---- numpy <-> fields -------------------------------------------------
     def _load_static(self, desc: WorldDescription) -> None:
-        self.disc_body.from_numpy(desc.disc_body.astype(np.int32))
-        self.disc_material.from_numpy(desc.disc_material.astype(np.int32))
-        self.disc_radius.from_numpy(desc.disc_radius.astype(np.float64))
-        self.disc_offset.from_numpy(desc.disc_offset.astype(np.float64))
-        self.body_mass.from_numpy(desc.body_mass.astype(np.float64))
-        self.body_inertia.from_numpy(desc.body_inertia.astype(np.float64))
-        self.body_disc_start.from_numpy(desc.body_disc_start.astype(np.int32))
+        _put(self.disc_body, desc.disc_body)
+        _put(self.disc_material, desc.disc_material)
+        _put(self.disc_radius, desc.disc_radius)
+        _put(self.disc_offset, desc.disc_offset)
+        _put(self.body_mass, desc.body_mass)
+        _put(self.body_inertia, desc.body_inertia)
+        _put(self.body_disc_start, desc.body_disc_start)
         pair, wall = contact_tables(desc)
-        self.pair_table.from_numpy(pair)
-        self.wall_table.from_numpy(wall)
+        _put(self.pair_table, pair)
+        _put(self.wall_table, wall)
 
     STATE_FIELDS = ("body_position", "body_angle", "body_velocity", "body_spin",
                     "wall_position", "wall_velocity")
@@ -125,16 +125,16 @@ class World:
         self.version += 1
         for k in self.STATE_FIELDS:
             if k in state:
-                getattr(self, k).from_numpy(np.ascontiguousarray(state[k], dtype=np.float64))
+                _put(getattr(self, k), state[k])
         self.refresh_discs()
 
     def set_disc_radius(self, radius: np.ndarray, offset=None) -> None:
         """Change disc radii (and offsets) in place, e.g. for radius expansion. The stepper must
         rebuild its neighbour list afterwards (Stepper.run does so by itself)."""
         self.version += 1
-        self.disc_radius.from_numpy(np.asarray(radius, dtype=np.float64))
+        _put(self.disc_radius, radius)
         if offset is not None:
-            self.disc_offset.from_numpy(np.asarray(offset, dtype=np.float64))
+            _put(self.disc_offset, offset)
         self.refresh_discs()
 
     @ti.kernel
@@ -156,6 +156,13 @@ class World:
     @property
     def alive(self) -> bool:
         return self._finalizer.alive
+
+
+def _put(field, array) -> None:
+    """Copy a numpy array into a field in the field's own dtype (f32 worlds get f32 data, with
+    no precision warning per field)."""
+    from taichi.lang.util import to_numpy_type
+    field.from_numpy(np.ascontiguousarray(array, dtype=to_numpy_type(field.dtype)))
 
 
 def _soa(fb, size, *fields) -> None:

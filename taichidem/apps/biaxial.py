@@ -56,6 +56,22 @@ def _ranged(name, low, high, *, low_open=True, high_open=False, kind=float):
     return parse
 
 
+def add_sample_flags(p: argparse.ArgumentParser) -> None:
+    """--element-size and --seed, shared by the apps that make samples."""
+    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=0.003,
+                   help="mesh element size h [m] of the polygon clumps, in (0, 0.02] (default 0.003)")
+    p.add_argument("--seed", type=_ranged("--seed", 0, None, low_open=False, kind=int), default=1,
+                   help="random seed of the samples (default 1)")
+
+
+def add_runtime_flags(p: argparse.ArgumentParser) -> None:
+    """--arch and --threads, shared by the apps that start Taichi."""
+    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu",
+                   help="Taichi backend (default cpu; gpu tries cuda then vulkan)")
+    p.add_argument("--threads", type=_ranged("--threads", 1, None, low_open=False, kind=int), default=None,
+                   help="CPU threads (default: all cores)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m taichidem.apps.biaxial",
@@ -73,15 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="axial strain rate [1/s] (default 0.5; inertial number I < 1e-3 needs < 1.16)")
     p.add_argument("--max-strain", type=_ranged("--max-strain", 0.0, 0.5), default=0.15,
                    help="final axial strain, a fraction in (0, 0.5] (default 0.15)")
-    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=0.003,
-                   help="mesh element size h [m] of the polygon clumps, in (0, 0.02] (default 0.003)")
-    p.add_argument("--seed", type=_ranged("--seed", 0, None, low_open=False, kind=int), default=1,
-                   help="random seed of the samples (default 1)")
+    add_sample_flags(p)
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu",
-                   help="Taichi backend (default cpu; gpu tries cuda then vulkan)")
-    p.add_argument("--threads", type=_ranged("--threads", 1, None, low_open=False, kind=int), default=None,
-                   help="CPU threads (default: all cores)")
+    add_runtime_flags(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--resume", metavar="DIR", default=None,
                    help="continue an interrupted run in DIR with its original settings: finished "

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .biaxial import PRESETS, _edges, _ranged, frame_view, sample_id
+from .biaxial import PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_view, sample_id
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"
 
@@ -83,17 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=sorted(PRESETS), default="quick",
                    help="box: quick (100 x 200 mm, about half a minute for four samples), tiny, or "
                         "paper (300 x 600 mm, minutes) (default quick)")
-    p.add_argument("--seed", type=_ranged("--seed", 0, None, low_open=False, kind=int), default=1,
-                   help="random seed of the samples (default 1)")
-    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=0.003,
-                   help="mesh element size h [m] of the clumps (default 0.003)")
+    add_sample_flags(p)
     p.add_argument("--height", type=_ranged("--height", 100, 4000, low_open=False, kind=int), default=800,
                    help="image height [px] (default 800)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"PNG to write (default {DEFAULT_OUT})")
-    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu",
-                   help="Taichi backend (default cpu)")
-    p.add_argument("--threads", type=_ranged("--threads", 1, None, low_open=False, kind=int), default=None,
-                   help="CPU threads (default: all cores)")
+    add_runtime_flags(p)
     return p
 
 

@@ -43,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .biaxial import PRESETS, _edges, _ranged, frame_caption, frame_view, sample_id
+from .biaxial import (PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_caption,
+                      frame_view, sample_id)
 
 DEFAULT_PRESET = "quick"
 DEFAULT_OUT = "./taichidem-out/interactive"
@@ -465,23 +466,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                    help=f"box: quick (100 x 200 mm), tiny (60 x 120 mm) or paper (300 x 600 mm, slow "
                         f"live) (default {DEFAULT_PRESET})")
-    p.add_argument("--seed", type=_ranged("--seed", 0, None, low_open=False, kind=int), default=1,
-                   help="random seed of the samples (default 1)")
+    add_sample_flags(p)
     p.add_argument("--max-strain", type=_ranged("--max-strain", 0.0, 0.5), default=0.15,
                    help="final axial strain (default 0.15)")
     p.add_argument("--strain-rate", type=_ranged("--strain-rate", 0.0, 100.0), default=None,
                    help="axial strain rate [1/s] (default 0.5)")
-    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=0.003,
-                   help="mesh element size h [m] of the clumps (default 0.003)")
     p.add_argument("--height", type=_ranged("--height", 100, 4000, low_open=False, kind=int), default=800,
                    help="frame height [px] (default 800)")
     p.add_argument("--fps", type=_ranged("--fps", 0.0, 100.0), default=12.0,
                    help="frames per second of recorded GIFs (default 12)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"folder for PNGs and GIFs (default {DEFAULT_OUT})")
-    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu",
-                   help="Taichi backend (default cpu)")
-    p.add_argument("--threads", type=_ranged("--threads", 1, None, low_open=False, kind=int), default=None,
-                   help="CPU threads (default: all cores)")
+    add_runtime_flags(p)
     return p
 
 

@@ -11,7 +11,7 @@ import os
 import sys
 from pathlib import Path
 
-from .biaxial import PRESETS, _edges, _ranged, sample_id
+from .biaxial import PRESETS, _edges, add_sample_flags, sample_id
 
 PAPER_TABLE2 = {4: dict(porosity=0.170, particles=1470, discs=24707, alpha=0.575),
                 6: dict(porosity=0.171, particles=1083, discs=23196, alpha=0.780),
@@ -26,9 +26,7 @@ def main(argv=None) -> int:
     p.add_argument("--edges", type=_edges, nargs="+", default=[4, 6, 8, 0], metavar="N",
                    help="edge counts, 0 meaning discs (default 4 6 8 0)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="box size preset (default paper)")
-    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=0.003,
-                   help="mesh element size h [m] (default 0.003)")
-    p.add_argument("--seed", type=_ranged("--seed", 0, None, low_open=False, kind=int), default=1)
+    add_sample_flags(p)
     p.add_argument("--out", default="./taichidem-out/samples", help="output folder")
     p.add_argument("--figure", default=None, help="also write Fig. 4 to this path (e.g. assets/fig4_samples.png)")
     args = p.parse_args(argv)
