@@ -28,26 +28,13 @@ __all__ = [
     "StrainControl",
 ]
 
+from .measure import _real as _check_finite  # one finite-number validator
+
 #: Inward unit normal (nx, ny) of each wall, by wall index (left, right, bottom, top).
 WALL_INWARD_NORMAL = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 
 #: Out-of-plane thickness of the 2D model [m] (DESIGN §1): stress = force / (length * 1 m).
 THICKNESS = 1.0
-
-
-def _check_finite(name: str, value, *, positive: bool = False, non_negative: bool = False) -> float:
-    """Return ``value`` as a float, or raise ValueError naming it and the allowed range."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r} must be a real number") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name}={value!r} must be finite")
-    if positive and not x > 0.0:
-        raise ValueError(f"{name}={value!r} must be > 0")
-    if non_negative and not x >= 0.0:
-        raise ValueError(f"{name}={value!r} must be >= 0")
-    return x
 
 
 def _check_gain_factor(gain_factor) -> float:
