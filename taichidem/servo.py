@@ -17,7 +17,6 @@ sign for 1 < alpha_s < 2, and grows for alpha_s > 2. Hence the public range 0 < 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 __all__ = [
