@@ -5,7 +5,8 @@ discs, made by ``taichidem.sample`` and copied side by side to the wanted size, 
 between copies removed; friction 0.5 with shear history, PFC local damping 0.7 as in the
 biaxial app), the timing (after a 1000-step relaxation of the seams and compilation, the median
 of ``--repeats`` timed runs), the time split (``--profile``: contacts, walls, bodies, rebuilds,
-from Taichi's kernel profiler), and the JSON output for other tools. Prints figures; asserts
+from Taichi's kernel profiler), the two launch modes (``--mode``: batched steps on one thread,
+parallel loops one launch per step, or both one after the other), and the JSON output. Prints figures; asserts
 nothing.
 """
 from __future__ import annotations
@@ -81,7 +82,9 @@ def time_split(run) -> dict:
     totals: dict = {}
     for rec in prof._traced_records:
         name = rec.name
-        if name.startswith("_step"):
+        if name.startswith("_steps_"):
+            key = "batched steps (one task: not split)"
+        elif name.startswith("_step"):
             if "range_for" in name:
                 idx = int(name.split("_kernel_")[1].split("_")[0])
                 order = sorted({int(r.name.split("_kernel_")[1].split("_")[0]) for r in prof._traced_records
@@ -99,14 +102,14 @@ def time_split(run) -> dict:
 
 
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
-             precision: str, profile: bool = False) -> dict:
+             precision: str, profile: bool = False, batched: bool = True) -> dict:
     import numpy as np
 
     from .step import Stepper
     from .world import World
     desc = packing(disc_target, clumps=clumps)
     world = World(desc)
-    stepper = Stepper(world, safety=0.3)
+    stepper = Stepper(world, safety=0.3, batched=batched)
     stepper.run(1000)  # compile, and let the seams between copies relax
     times, rebuild_times = [], []
     for _ in range(repeats):
@@ -122,6 +125,7 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
     med = statistics.median(times)
     c = stepper.contacts()
     out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}", discs=desc.disc_count,
+               mode="batched" if batched else "parallel",
                bodies=desc.body_count, clumps=clumps, threads=threads, precision=precision,
                steps=steps, disc_steps_per_s=desc.disc_count * steps / med,
                steps_per_s=steps / med, median_s=med,
@@ -148,6 +152,10 @@ def main(argv=None) -> int:
     p.add_argument("--precision", choices=["f64", "f32"], default="f64")
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu")
     p.add_argument("--no-clumps", action="store_true", help="discs only")
+    p.add_argument("--mode", choices=["batched", "parallel", "both"], default="both",
+                   help="step kernels: batched (many steps per launch on one thread: the CPU default), "
+                        "parallel (one launch per step, loops over threads: the GPU default), or both, "
+                        "timed one after the other (default)")
     p.add_argument("--profile", action="store_true",
                    help="also report where the kernel time goes (contacts, walls, bodies, rebuild)")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"cases\": [...]} instead of a table")
@@ -161,17 +169,20 @@ def main(argv=None) -> int:
     cases = []
     for clumps in ([False] if args.no_clumps else [False, True]):
         for n in args.sizes:
-            steps = args.steps or int(min(2000, max(200, 2e7 / n)))
-            cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
-                                  threads=args.threads, precision=args.precision, profile=args.profile))
-            if not args.json:
-                c = cases[-1]
-                print(f"{c['name']:>16}  bodies={c['bodies']:>6}  {c['disc_steps_per_s']:.3g} disc-steps/s  "
-                      f"{c['steps_per_s']:.0f} steps/s  contacts/disc={c['contacts_per_disc']:.2f}  "
-                      f"rebuild share={c['rebuild_share']:.1%}", flush=True)
-                if args.profile:
-                    print("                  time split: " + ", ".join(
-                        f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
+            for batched in {"batched": [True], "parallel": [False], "both": [True, False]}[args.mode]:
+                steps = args.steps or int(min(2000, max(200, 2e7 / n)))
+                cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
+                                      threads=args.threads, precision=args.precision, profile=args.profile,
+                                      batched=batched))
+                if not args.json:
+                    c = cases[-1]
+                    print(f"{c['name']:>16} {c['mode']:>8}  bodies={c['bodies']:>6}  "
+                          f"{c['disc_steps_per_s']:.3g} disc-steps/s  "
+                          f"{c['steps_per_s']:.0f} steps/s  contacts/disc={c['contacts_per_disc']:.2f}  "
+                          f"rebuild share={c['rebuild_share']:.1%}", flush=True)
+                    if args.profile:
+                        print("                  time split: " + ", ".join(
+                            f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
     if args.json:
         print(json.dumps(dict(backend=info["backend"], cases=cases)))
     return 0

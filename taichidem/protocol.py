@@ -128,8 +128,7 @@ class BiaxialRun:
             vel[wi] = INWARD_SIGN[wi] * v
         if platen_speed:
             vel[2], vel[3] = platen_speed, -platen_speed
-        self.stepper.set_wall_velocity(vel)
-        return sums
+        return vel
 
     def stress_errors(self) -> np.ndarray:
         sums = self.stepper.wall_sums()
@@ -142,9 +141,8 @@ class BiaxialRun:
         done = 0
         while done < steps:
             ps = platen_speed_fn() if platen_speed_fn else 0.0
-            self._servo(walls, ps)
             n = min(k, steps - done)
-            self.stepper.run(n)
+            self.stepper.run(n, wall_velocity=self._servo(walls, ps))
             done += n
 
     # -- consolidation ---------------------------------------------------

@@ -10,9 +10,11 @@ Method (documented, deterministic for a seed):
 2. Place their circumscribed circles, largest first, at random without overlap at a reduced scale
    s0 (random sequential addition on a grid), each polygon at a random orientation.
 3. Radius expansion (as PFC): scale every clump (disc offsets and radii) from s0 to 1 in stages,
-   cycling the DEM between stages with friction off and local damping, walls fixed. Mass and
-   inertia stay at their full-size values, so only geometry changes.
-4. Settle at full size, friction still off, until the mean unbalanced force is a small fraction of
+   cycling the DEM between stages with friction off (``growth_friction``, default 0) and local
+   damping, walls fixed. Mass and inertia stay at their full-size values, so only geometry
+   changes. Frictionless growth gives the densest random packing at the target porosity; a
+   frictional one stays looser once stressed (a looser sample contracts more when sheared).
+4. Settle at full size, with the growth friction, until the mean unbalanced force is a small fraction of
    the mean contact force (``settle_ratio``) or ``settle_steps_max`` is reached.
 Porosity is 1 - (sum of polygon areas) / (box area), with the polygon (not disc) areas, as the paper.
 """
@@ -48,6 +50,7 @@ class SampleSpec:
     growth_steps: int = 150        # steps per growth stage
     settle_ratio: float = 1e-2     # mean unbalanced force / mean contact force
     settle_steps_max: int = 20000
+    growth_friction: float = 0.0   # particle friction during growth and settling
     local_damping: float = 0.7
     safety: float = 0.5            # time step safety factor during generation
 
@@ -69,6 +72,7 @@ class SampleSpec:
         check_range("settle_ratio", self.settle_ratio, low=0, low_open=True)
         check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)
         check_range("settle_steps_max", self.settle_steps_max, low=0, integer=True)
+        check_range("growth_friction", self.growth_friction, low=0)
         check_range("wall_kn_lateral", self.wall_kn_lateral, low=0, low_open=True)
         check_range("wall_kn_platen", self.wall_kn_platen, low=0, low_open=True)
         check_range("safety", self.safety, low=0, high=1, low_open=True)
@@ -188,7 +192,7 @@ def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     scale0 = min(1.0, math.sqrt(0.42 / circle_fraction))
     centres = place_circles(radii, spec.width, spec.height, rng, scale=scale0)
 
-    grow_mat = replace(spec.material, friction=0.0)
+    grow_mat = replace(spec.material, friction=spec.growth_friction)
     walls = box_walls(spec.width, spec.height, kn_lateral=spec.wall_kn_lateral,
                       kn_platen=spec.wall_kn_platen)
     b = WorldBuilder(materials=(grow_mat,), walls=walls)

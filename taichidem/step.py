@@ -10,6 +10,12 @@ poses from body poses), the wall contacts of the discs listed near a wall at the
 the wall sums (a serial, fixed-order loop over those discs) and wall motion, and the
 critical time step.
 
+Two ways to launch the same step code (``Stepper(batched=...)``): batched, the CPU default, runs
+many steps in one kernel launch on one thread (a launch costs ~100-300 us of Python and thread
+pool overhead, more than a whole step of a 2,500-disc sample); parallel, the GPU default, runs
+one launch per step with its loops spread over the threads. ``python -m taichidem.bench`` times
+both. The rebuild kernels follow the same choice.
+
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is removed
 from the compiled kernels (``ti.static``). The step of a frictionless, gravity-free disc world
 contains no shear, damping, rotation or clump code.
@@ -35,14 +41,20 @@ class Stepper:
     """Advances a World. dt [s]: given, or ``safety`` x the critical step (``critical_dt``).
 
     skin [m]: Verlet skin (default 0.2 x the largest disc radius). A dt above the critical step
-    is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks)."""
+    is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks).
+    batched: many steps per launch on one thread (default on the CPU) or one parallel launch per
+    step (default elsewhere); see the module docstring."""
 
     def __init__(self, world: World, *, dt=None, safety: float = 0.5,
                  skin=None, allow_unstable_dt: bool = False,
-                 grid_margin: float = 0.25):
+                 grid_margin: float = 0.25, batched=None):
         from .scene import check_range
         self.w = world
         self.effects = world.effects
+        if batched is None:  # one thread, few launches on the CPU; parallel loops elsewhere
+            from .runtime import runtime_info
+            batched = (runtime_info() or {}).get("backend", "x64") in ("x64", "arm64")
+        self.batched = bool(batched)
         desc = world.desc
         n = world.disc_count
         r_max = float(desc.disc_radius.max())
@@ -88,11 +100,14 @@ class Stepper:
         _soa(fb, n, self.wall_candidate, self.candidate_wall_force)
         self.wall_candidate_total = ti.field(ti.i32)
         self.wall_shift = ti.field(float)  # largest wall displacement since the last rebuild [m]
-        self.wall_pack = ti.Vector.field(16, float)  # force, stiffness, contacts, position per wall
-        fb.place(self.wall_candidate_total, self.wall_shift, self.wall_pack)
+        fb.place(self.wall_candidate_total, self.wall_shift)
         self.wall_build_position = ti.field(float)
         fb.dense(ti.i, 4).place(self.wall_build_position)
         self._tree = fb.finalize()
+        # force, stiffness, contacts, position per wall: written by the step's serial wall loop
+        # into this numpy array (a kernel argument: no extra launch to read it)
+        self._wall_buf = np.zeros(16, np.float64)
+        self._velocity_buf = np.zeros(4, np.float64)
         self._finalizer = weakref.finalize(self, _destroy_tree, self._tree)
         self._list_tree = None
         self.neighbor_capacity = 0
@@ -151,15 +166,23 @@ class Stepper:
         v = [float(x) for x in velocity]
         self._set_wall_velocity(v[0], v[1], v[2], v[3])
 
+    def pack_walls(self) -> None:
+        """Refresh what ``wall_sums`` returns from the world's wall fields (the step does this
+        itself; call after setting wall state from outside)."""
+        self._pack_walls(self._wall_buf)
+
+    @ti.func
+    def _pack_wall(self, out: ti.template(), wl, fs, ks, cs):
+        out[wl] = ti.cast(fs, ti.f64)
+        out[4 + wl] = ti.cast(ks, ti.f64)
+        out[8 + wl] = ti.cast(cs, ti.f64)
+        out[12 + wl] = ti.cast(self.w.wall_position[wl], ti.f64)
+
     @ti.kernel
-    def pack_walls(self):
-        """Copy the wall sums and positions into ``wall_pack`` (the step does this itself; call
-        after setting wall state from outside)."""
+    def _pack_walls(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1)):
         for wl in ti.static(range(4)):
-            self.wall_pack[None][wl] = self.w.wall_force[wl]
-            self.wall_pack[None][4 + wl] = self.w.wall_stiffness[wl]
-            self.wall_pack[None][8 + wl] = ti.cast(self.w.wall_contacts[wl], float)
-            self.wall_pack[None][12 + wl] = self.w.wall_position[wl]
+            self._pack_wall(out, wl, self.w.wall_force[wl], self.w.wall_stiffness[wl],
+                            self.w.wall_contacts[wl])
 
     @ti.kernel
     def _set_wall_velocity(self, v0: float, v1: float, v2: float, v3: float):
@@ -172,7 +195,7 @@ class Stepper:
     def wall_sums(self) -> dict:
         """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
         contact stiffness [N/m], contact count, and the wall positions [m] now."""
-        v = self.wall_pack.to_numpy()  # one launch (written by the step's serial wall loop)
+        v = self._wall_buf.copy()
         return dict(force=v[0:4], stiffness=v[4:8], contacts=v[8:12].astype(np.int64), position=v[12:16])
 
     # ---- neighbour list ----------------------------------------------------
@@ -219,8 +242,10 @@ class Stepper:
 
     @ti.kernel
     def _count(self, new: ti.i32) -> ti.i32:
+        ti.loop_config(serialize=self.batched)
         for c in range(self.grid_nx * self.grid_ny):
             self.cell_count[c] = 0
+        ti.loop_config(serialize=self.batched)
         for i in range(self.w.disc_count):
             cx, cy = self._cell_of(self.w.disc_position[i])
             ti.atomic_add(self.cell_count[cy * self.grid_nx + cx], 1)
@@ -236,6 +261,7 @@ class Stepper:
             c = cy * self.grid_nx + cx
             self.cell_disc[self.cell_fill[c]] = i
             self.cell_fill[c] += 1
+        ti.loop_config(serialize=self.batched)
         for i in range(self.w.disc_count):
             cnt = 0
             xi = self.w.disc_position[i]
@@ -264,6 +290,7 @@ class Stepper:
 
     @ti.kernel
     def _fill(self, old: ti.i32, new: ti.i32, nbr: ti.template(), shear: ti.template()):
+        ti.loop_config(serialize=self.batched)
         for i in range(self.w.disc_count):
             k = self.neighbor_start[new, i]
             xi = self.w.disc_position[i]
@@ -308,22 +335,48 @@ class Stepper:
             else:
                 if ti.static(self.effects.wall_shear):
                     self.w.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])
+        ti.loop_config(serialize=True)
         for wl in range(4):
             self.wall_build_position[wl] = self.w.wall_position[wl]
         self.wall_shift[None] = 0.0
 
     # ---- the step ----------------------------------------------------------
-    def run(self, steps: int) -> None:
-        """Advance ``steps`` steps, rebuilding the neighbour list whenever the skin is used up.
+    def run(self, steps: int, wall_velocity=None) -> None:
+        """Advance ``steps`` steps, rebuilding the neighbour list whenever the skin is used up;
+        ``wall_velocity`` (4 values, as ``set_wall_velocity``) is set first if given.
         With a ``guard`` (taichidem.guard.Guard) set, it checks the state every guard.interval
-        steps and stops the run with SimulationError when something has gone wrong."""
-        guard = self.guard
+        steps and stops the run with SimulationError when something has gone wrong.
+
+        Batched (the CPU default): many steps per kernel launch, on one thread, so a step costs
+        no launch overhead (on 2 cores this is faster than parallel loops at every size
+        measured: ``python -m taichidem.bench``). Otherwise one launch per step, loops parallel."""
+        guard = self._guard
         if self._built_version != self.w.version:  # state set from outside since the last build
             self.rebuild()
-        for _ in range(int(steps)):
-            if self._step(self.current, self.neighbor_disc, self.neighbor_shear):
+        set_v = 0
+        if wall_velocity is not None:
+            self._velocity_buf[:] = [float(x) for x in wall_velocity]
+            set_v = 1
+            if not self.batched or int(steps) <= 0:
+                self.set_wall_velocity(self._velocity_buf)
+                set_v = 0
+        left = int(steps)
+        nbr, shear, out = self.neighbor_disc, self.neighbor_shear, self._wall_buf
+        while left > 0:
+            chunk = left
+            if guard is not None:
+                chunk = min(chunk, guard.interval - self.step_count % guard.interval)
+            if self.batched:
+                code = self._steps(self.current, nbr, shear, chunk, out, self._velocity_buf, set_v)
+                done, need = code >> 1, code & 1
+                set_v = 0
+            else:
+                done, need = 1, self._step(self.current, nbr, shear, out)
+            if need:
                 self.rebuild()
-            self.step_count += 1
+                nbr, shear = self.neighbor_disc, self.neighbor_shear
+            self.step_count += done
+            left -= done
             if guard is not None and self.step_count % guard.interval == 0:
                 guard.check(self)
         self.time += steps * self._dt
@@ -340,7 +393,30 @@ class Stepper:
                 self.w.body_mass[bi])
 
     @ti.kernel
-    def _step(self, cur: ti.i32, nbr: ti.template(), shear: ti.template()) -> ti.i32:
+    def _step(self, cur: ti.i32, nbr: ti.template(), shear: ti.template(),
+              out: ti.types.ndarray(dtype=ti.f64, ndim=1)) -> ti.i32:
+        """One step, its loops parallel. Returns 1 when the list must be rebuilt."""
+        return self._advance(cur, nbr, shear, out)
+
+    @ti.kernel
+    def _steps(self, cur: ti.i32, nbr: ti.template(), shear: ti.template(), count: ti.i32,
+               out: ti.types.ndarray(dtype=ti.f64, ndim=1), velocity: ti.types.ndarray(dtype=ti.f64, ndim=1),
+               set_velocity: ti.i32) -> ti.i32:
+        """Up to ``count`` steps in one launch, on one thread, stopping after a step that used
+        up the skin (wall velocities first set from ``velocity`` if ``set_velocity``). Returns
+        2 x steps done + (1 if the list must be rebuilt)."""
+        if set_velocity:
+            for wl in ti.static(range(4)):
+                self.w.wall_velocity[wl] = ti.cast(velocity[wl], float)
+        done = 0
+        need = 0
+        while done < count and need == 0:
+            need = self._advance(cur, nbr, shear, out)
+            done += 1
+        return 2 * done + need
+
+    @ti.func
+    def _advance(self, cur, nbr: ti.template(), shear: ti.template(), out: ti.template()):
         dt = self.dt_field[None]
         zn = self.zeta_n[None]
         zs = self.zeta_s[None]
@@ -510,10 +586,7 @@ class Stepper:
             self.w.wall_stiffness[wl] = ks
             self.w.wall_contacts[wl] = cs
             self.w.wall_position[wl] += self.w.wall_velocity[wl] * dt
-            self.wall_pack[None][wl] = fs
-            self.wall_pack[None][4 + wl] = ks
-            self.wall_pack[None][8 + wl] = ti.cast(cs, float)
-            self.wall_pack[None][12 + wl] = self.w.wall_position[wl]
+            self._pack_wall(out, wl, fs, ks, cs)
             self.wall_shift[None] = ti.max(self.wall_shift[None],
                                            ti.abs(self.w.wall_position[wl] - self.wall_build_position[wl]))
         return ti.cast(self.max_disp2[None] > self.half_skin2[None] or

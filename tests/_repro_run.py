@@ -32,12 +32,13 @@ def build(seed: int = 7):
 
 def main(argv) -> int:
     threads, out, steps = int(argv[1]), argv[2], int(argv[3])
+    batched = argv[4] == "batched"  # "parallel": one launch per step, loops parallel
     import taichidem
     taichidem.init(arch="cpu", precision="f64", threads=threads)
     from taichidem.step import Stepper
     from taichidem.world import World
     w = World(build())
-    s = Stepper(w, safety=0.3)
+    s = Stepper(w, safety=0.3, batched=batched)
     s.run(steps)
     state = np.concatenate([w.body_position.to_numpy().ravel(), w.body_velocity.to_numpy().ravel(),
                             w.body_angle.to_numpy(), w.body_spin.to_numpy(),

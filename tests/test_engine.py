@@ -856,21 +856,28 @@ def test_friction_changes_nothing_head_on(head_on):
 # ---- 10. reproducibility -------------------------------------------------------------------
 @pytest.mark.slow
 def test_bitwise_reproducible_across_thread_counts(tmp_path):
-    """1 and 2 threads give bitwise-identical states of a random frictional world.
+    """1 and 2 threads give bitwise-identical states of a random frictional world (parallel
+    loops); the batched one-thread kernel follows the same trajectory.
 
     324 discs, every effect on, 600 steps with rebuilds; poses, velocities, wall forces
-    (DESIGN §6: no float atomics, fixed-order reductions)."""
+    (DESIGN §6: no float atomics, fixed-order reductions). Batched and parallel kernels are
+    compiled separately (fast math may contract differently): they agree to 1e-9 of the
+    state's scale here, not bit for bit."""
     script = Path(__file__).with_name("_repro_run.py")
     outs = []
-    for threads in (1, 2):
-        out = tmp_path / f"state_{threads}.npy"
-        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), "600"],
+    for threads, mode in ((1, "parallel"), (2, "parallel"), (2, "batched")):
+        out = tmp_path / f"state_{threads}_{mode}.npy"
+        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), "600", mode],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs.append(np.load(out))
     assert outs[0][-1] >= 3  # rebuild count: the list was rebuilt during the run
     assert np.all(np.isfinite(outs[0]))
     assert np.array_equal(outs[0], outs[1])
+    assert outs[2][-1] == outs[0][-1]
+    scale = np.abs(outs[0]).max()
+    print("batched vs parallel: max |difference| / scale =", np.abs(outs[2] - outs[0]).max() / scale)
+    np.testing.assert_allclose(outs[2], outs[0], rtol=0, atol=1e-9 * scale)
 
 
 # ---- 11. critical time step ------------------------------------------------------------------

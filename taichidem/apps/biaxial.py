@@ -90,6 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-strain", type=_ranged("--max-strain", 0.0, 0.5), default=0.15,
                    help="final axial strain, a fraction in (0, 0.5] (default 0.15)")
     add_sample_flags(p)
+    p.add_argument("--growth-friction", type=_ranged("--growth-friction", 0.0, 10.0, low_open=False),
+                   default=0.0,
+                   help="particle friction while the samples are grown to the target porosity, in "
+                        "[0, 10] (default 0: the densest random packing; shearing always uses the "
+                        "paper's 0.5)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     add_runtime_flags(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -267,7 +272,8 @@ def run_study(args, *, out: Path, log=print) -> int:
     entries, histories, tables = [], [], []
     gifs = []
     meta = dict(preset=args.preset, box=[preset["width"], preset["height"]], seed=args.seed,
-                element_size=args.element_size, strain_rate=proto.strain_rate,
+                element_size=args.element_size, growth_friction=getattr(args, "growth_friction", 0.0),
+                strain_rate=proto.strain_rate,
                 max_strain=proto.max_strain, confining_stress=proto.confining_stress,
                 command=" ".join(["python -m taichidem.apps.biaxial"] + (args.argv or [])))
     interrupted = False
@@ -275,7 +281,8 @@ def run_study(args, *, out: Path, log=print) -> int:
     for edges in args.edges:
         sid = sample_id(edges)
         sdir = output_dir(out / sid)
-        spec = SampleSpec(edges=edges, seed=args.seed, element_size=args.element_size, **preset)
+        spec = SampleSpec(edges=edges, seed=args.seed, element_size=args.element_size,
+                          growth_friction=getattr(args, "growth_friction", 0.0), **preset)
         bar = tqdm(total=100, desc=f"{sid} generate", disable=args.quiet, leave=True, mininterval=0.5,
                    bar_format="{desc} |{bar}| {n:.0f}% [{elapsed}] {postfix}")
         run = None
