@@ -306,6 +306,8 @@ class BiaxialRun:
                     final_eps_v=peaks.get("final_eps_v", math.nan),
                     inertial_number=peaks.get("max_inertial_number", math.nan),
                     steps=int(self.stepper.step_count), wall_time=self.wall_time + s.generation_time,
+                    generation_time=s.generation_time, simulation_time=self.wall_time,
+                    steps_per_s=int(self.stepper.step_count) / self.wall_time if self.wall_time > 0 else math.nan,
                     consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
                     dt=self.stepper.dt, strain_rate=self.spec.strain_rate,
                     max_strain=self.spec.max_strain, element_size=s.spec.element_size, seed=s.spec.seed,

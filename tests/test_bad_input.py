@@ -76,6 +76,8 @@ LIBRARY_CASES = [
      ValueError, ["diameter_max", "[0.02, inf]"]),
     ("sample-negative-seed", lambda: SampleSpec(seed=-1), ValueError, ["seed", "[0, inf]"]),
     ("sample-safety-above-1", lambda: SampleSpec(safety=2.0), ValueError, ["safety", "(0, 1]"]),
+    ("sample-negative-growth-friction", lambda: SampleSpec(growth_friction=-0.1), ValueError,
+     ["growth_friction", "[0, inf]"]),
     ("sample-negative-wall-kn", lambda: SampleSpec(wall_kn_lateral=-1.0), ValueError,
      ["wall_kn_lateral", "(0, inf]"]),
     ("sample-material-not-material", lambda: SampleSpec(material="steel"), ValueError,
@@ -175,9 +177,10 @@ def run_app(app, *args, timeout=120):
     (["--seed", "-1"], ["--seed", "[0, inf]"]),
     (["--element-size", "0.5"], ["--element-size", "(0.0, 0.02]"]),
     (["--threads", "0"], ["--threads", "[1, inf]"]),
+    (["--growth-friction", "-0.5"], ["--growth-friction", "[0.0, 10.0]"]),
     (["--bogus"], ["unrecognized arguments", "--bogus"]),
 ], ids=["edges-2", "strain-rate-negative", "max-strain-2", "seed-negative", "element-size-big",
-        "threads-0", "unknown-flag"])
+        "threads-0", "growth-friction-negative", "unknown-flag"])
 def test_biaxial_app_bad_flag_keeps_existing_output(tmp_path, args, words):
     """A bad flag of the biaxial app exits with code 2 and a message naming the flag and its
     range, before any work: files already in --out are untouched (same bytes and mtime) and

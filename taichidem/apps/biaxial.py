@@ -409,14 +409,15 @@ def _resumed_args(parser, folder: str):
 
 def _print_table(entries, tables, log):
     head = f"{'sample':7} {'n':>3} {'porosity':>8} {'particles':>9} {'clumps':>6} {'discs':>6} {'alpha':>6} " \
-           f"{'n_cons':>7} {'peak q [MPa]':>12} {'peak phi':>8} {'eps_a@pk':>8} {'I_max':>8} {'time [s]':>8}"
+           f"{'n_cons':>7} {'peak q [MPa]':>12} {'peak phi':>8} {'eps_a@pk':>8} {'I_max':>8} {'steps':>7} " \
+           f"{'steps/s':>7} {'time [s]':>8}"
     log(head)
     log("-" * len(head))
     for e, t in zip(entries, tables):
         log(f"{e['id']:7} {t['n']:>3} {t['porosity']:8.3f} {t['particles']:9d} {t['clumps']:6d} {t['discs']:6d} "
             f"{t['alpha']:6.3f} {e['porosity_consolidated']:7.3f} {e['peak_q'] / 1e6:12.3f} "
             f"{e['peak_phi']:8.1f} {100 * e['eps_a_at_peak']:7.2f}% {e['inertial_number']:8.1e} "
-            f"{e['wall_time']:8.1f}")
+            f"{e['steps']:7d} {e.get('steps_per_s', float('nan')):7.0f} {e['wall_time']:8.1f}")
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,106 @@
+"""``python -m taichidem.apps.seeds DIR [DIR ...]``: mean and spread of biaxial runs over seeds.
+
+Reads the ``summary.json`` of several runs of ``taichidem.apps.biaxial`` (one per seed, same
+settings otherwise), and per sample id reports the mean, the sample standard deviation and the
+range of peak q, peak phi, max contraction and final eps_v, and in how many runs the peak q
+falls with the edge count (S-1 > S-2 > S-3 > S-4). Prints a table; ``--json`` writes it (e.g.
+``assets/paper_seeds.json``). Reads files only: no simulation.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+QUANTITIES = (("peak_q", 1e-6, "peak q [MPa]"), ("peak_phi", 1.0, "peak phi [deg]"),
+              ("max_contraction", 100.0, "max contraction [%]"), ("final_eps_v", 100.0, "final eps_v [%]"),
+              ("porosity_consolidated", 1.0, "porosity consolidated"))
+ORDER = ("S-1", "S-2", "S-3", "S-4")
+
+
+def load(dirs) -> list[dict]:
+    """The summary of each run folder (``DIR/summary.json``), with the folder it came from."""
+    runs = []
+    for d in dirs:
+        path = Path(d) / "summary.json"
+        if not path.is_file():
+            raise ValueError(f"{path}: no summary.json (give folders written by taichidem.apps.biaxial)")
+        doc = json.loads(path.read_text())
+        runs.append(dict(folder=str(d), meta=doc.get("meta", {}), samples=doc["samples"]))
+    return runs
+
+
+def aggregate(runs: list[dict]) -> dict:
+    """Per sample id and quantity: values per run, mean, sample std (n-1), min, max."""
+    settings = {k: runs[0]["meta"].get(k) for k in ("preset", "strain_rate", "max_strain", "element_size")}
+    for r in runs[1:]:
+        other = {k: r["meta"].get(k) for k in settings}
+        if other != settings:
+            raise ValueError(f"{r['folder']}: settings {other} differ from {runs[0]['folder']}: {settings}")
+    ids = []
+    for r in runs:
+        ids += [s["id"] for s in r["samples"] if s["id"] not in ids]
+    table = {}
+    for sid in ids:
+        row = {}
+        for key, _, _ in QUANTITIES:
+            vals = [s[key] for r in runs for s in r["samples"] if s["id"] == sid and s.get(key) is not None]
+            vals = [float(v) for v in vals if math.isfinite(float(v))]
+            if not vals:
+                continue
+            row[key] = dict(values=vals, mean=statistics.fmean(vals),
+                            std=statistics.stdev(vals) if len(vals) > 1 else 0.0,
+                            min=min(vals), max=max(vals))
+        row["seeds"] = [r["meta"].get("seed") for r in runs for s in r["samples"] if s["id"] == sid]
+        table[sid] = row
+    ordered = 0
+    for r in runs:
+        q = {s["id"]: s["peak_q"] for s in r["samples"]}
+        if all(k in q for k in ORDER) and all(q[a] > q[b] for a, b in zip(ORDER, ORDER[1:])):
+            ordered += 1
+    return dict(settings=settings, runs=[r["folder"] for r in runs],
+                seeds=[r["meta"].get("seed") for r in runs], samples=table,
+                runs_ordered_by_edges=ordered)
+
+
+def format_table(agg: dict) -> str:
+    lines = [f"{len(agg['runs'])} runs, seeds {agg['seeds']}, settings {agg['settings']}"]
+    head = f"{'sample':8s}" + "".join(f"{t:>34s}" for _, _, t in QUANTITIES)
+    lines += [head, "-" * len(head)]
+    for sid, row in agg["samples"].items():
+        cells = []
+        for key, scale, _ in QUANTITIES:
+            v = row.get(key)
+            digits = 4 if key == "porosity_consolidated" else 2
+            cells.append("-" if v is None else
+                         f"{v['mean'] * scale:.{digits}f} +- {v['std'] * scale:.{digits}f} "
+                         f"[{v['min'] * scale:.{digits}f}, {v['max'] * scale:.{digits}f}]")
+        lines.append(f"{sid:8s}" + "".join(f"{c:>34s}" for c in cells))
+    lines.append(f"runs with peak q S-1 > S-2 > S-3 > S-4: {agg['runs_ordered_by_edges']} of {len(agg['runs'])}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m taichidem.apps.seeds",
+                                description="Mean, standard deviation and range over seeds of the peak values "
+                                            "of several taichidem.apps.biaxial runs.")
+    p.add_argument("dirs", nargs="+", metavar="DIR", help="run folders (each with a summary.json)")
+    p.add_argument("--json", metavar="PATH", default=None, help="also write the table as JSON to PATH")
+    args = p.parse_args(argv)
+    try:
+        agg = aggregate(load(args.dirs))
+    except (ValueError, KeyError, json.JSONDecodeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(agg))
+    if args.json:
+        Path(args.json).write_text(json.dumps(agg, indent=2) + "\n")
+        print(f"written: {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
