@@ -350,36 +350,40 @@ class Stepper:
         Batched (the CPU default): many steps per kernel launch, on one thread, so a step costs
         no launch overhead (on 2 cores this is faster than parallel loops at every size
         measured: ``python -m taichidem.bench``). Otherwise one launch per step, loops parallel."""
-        guard = self._guard
-        if self._built_version != self.w.version:  # state set from outside since the last build
+        # Hot path: ti.data_oriented hooks attribute reads (~2 us each), so the loop reads this
+        # object's state from its __dict__ and launches the kernels without the bound wrapper.
+        st = object.__getattribute__(self, "__dict__")
+        guard = st["_guard"]
+        if st["_built_version"] != st["w"].version:  # state set from outside since the last build
             self.rebuild()
+        batched = st["batched"]
         set_v = 0
         if wall_velocity is not None:
-            self._velocity_buf[:] = [float(x) for x in wall_velocity]
+            vel = st["_velocity_buf"]
+            vel[:] = [float(x) for x in wall_velocity]
             set_v = 1
-            if not self.batched or int(steps) <= 0:
-                self.set_wall_velocity(self._velocity_buf)
+            if not batched or int(steps) <= 0:
+                self.set_wall_velocity(vel)
                 set_v = 0
         left = int(steps)
-        nbr, shear, out = self.neighbor_disc, self.neighbor_shear, self._wall_buf
+        out, vel = st["_wall_buf"], st["_velocity_buf"]
         while left > 0:
             chunk = left
             if guard is not None:
-                chunk = min(chunk, guard.interval - self.step_count % guard.interval)
-            if self.batched:
-                code = self._steps(self.current, nbr, shear, chunk, out, self._velocity_buf, set_v)
+                chunk = min(chunk, guard.interval - st["step_count"] % guard.interval)
+            if batched:
+                code = _STEPS(self, st["current"], st["neighbor_disc"], st["neighbor_shear"], chunk, out, vel, set_v)
                 done, need = code >> 1, code & 1
                 set_v = 0
             else:
-                done, need = 1, self._step(self.current, nbr, shear, out)
+                done, need = 1, _STEP(self, st["current"], st["neighbor_disc"], st["neighbor_shear"], out)
             if need:
                 self.rebuild()
-                nbr, shear = self.neighbor_disc, self.neighbor_shear
-            self.step_count += done
+            st["step_count"] += done
             left -= done
-            if guard is not None and self.step_count % guard.interval == 0:
+            if guard is not None and st["step_count"] % guard.interval == 0:
                 guard.check(self)
-        self.time += steps * self._dt
+        st["time"] += steps * st["_dt"]
 
     @ti.func
     def _disc_state(self, i):
@@ -694,6 +698,11 @@ class Stepper:
     def destroy(self) -> None:
         self._list_finalizer()
         self._finalizer()
+
+
+# the step kernels themselves (Stepper.run calls them with the Stepper as first argument)
+_STEPS = Stepper._steps._primal
+_STEP = Stepper._step._primal
 
 
 def _tables(world: World):

@@ -22,6 +22,11 @@ PRESETS = {
     "quick": dict(width=0.1, height=0.2),
     "tiny": dict(width=0.06, height=0.12),   # smoke tests: a few dozen particles
 }
+# Steps between servo updates per preset. Every step for the paper preset: with an update every
+# 10 steps the lateral walls lag behind the dilating sample and sigma_3 runs 2-5 % above
+# sigma_0 (measured, README); every step holds it within ~0.6 % on average for ~12-17 % more
+# time. The quick preset keeps 10 (each update is a kernel launch: 2.2x the time there).
+SERVO_INTERVAL = {"paper": 1, "quick": 10, "tiny": 10}
 PAPER_IDS = {4: "S-1", 6: "S-2", 8: "S-3", 0: "S-4"}
 DEFAULT_OUT = "./taichidem-out/biaxial"
 
@@ -89,6 +94,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="axial strain rate [1/s] (default 0.5; inertial number I < 1e-3 needs < 1.16)")
     p.add_argument("--max-strain", type=_ranged("--max-strain", 0.0, 0.5), default=0.15,
                    help="final axial strain, a fraction in (0, 0.5] (default 0.15)")
+    p.add_argument("--servo-interval", type=_ranged("--servo-interval", 1, 1000, low_open=False, kind=int),
+                   default=None,
+                   help="steps between wall servo updates, in [1, 1000] (default: 1 for the paper "
+                        "preset, 10 for quick and tiny; fewer steps: smaller lateral stress lag, more "
+                        "kernel launches)")
     add_sample_flags(p)
     p.add_argument("--growth-friction", type=_ranged("--growth-friction", 0.0, 10.0, low_open=False),
                    default=0.0,
@@ -268,6 +278,7 @@ def run_study(args, *, out: Path, log=print) -> int:
     if getattr(args, "gif", False):  # every GIF frame is a recorded row
         record = min(record, args.max_strain / args.frames)
     proto = BiaxialSpec(max_strain=args.max_strain, record_strain=record,
+                        servo_interval=getattr(args, "servo_interval", None) or SERVO_INTERVAL[args.preset],
                         **({"strain_rate": args.strain_rate} if args.strain_rate else {}))
     entries, histories, tables = [], [], []
     gifs = []
@@ -275,6 +286,7 @@ def run_study(args, *, out: Path, log=print) -> int:
                 element_size=args.element_size, growth_friction=getattr(args, "growth_friction", 0.0),
                 strain_rate=proto.strain_rate,
                 max_strain=proto.max_strain, confining_stress=proto.confining_stress,
+                servo_interval=proto.servo_interval,
                 command=" ".join(["python -m taichidem.apps.biaxial"] + (args.argv or [])))
     interrupted = False
     t_all = time.perf_counter()

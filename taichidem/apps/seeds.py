@@ -19,6 +19,8 @@ QUANTITIES = (("peak_q", 1e-6, "peak q [MPa]"), ("peak_phi", 1.0, "peak phi [deg
               ("max_contraction", 100.0, "max contraction [%]"), ("final_eps_v", 100.0, "final eps_v [%]"),
               ("porosity_consolidated", 1.0, "porosity consolidated"))
 ORDER = ("S-1", "S-2", "S-3", "S-4")
+SETTINGS = ("preset", "strain_rate", "max_strain", "element_size", "servo_interval", "growth_friction")
+SETTING_DEFAULTS = dict(servo_interval=10, growth_friction=0.0)  # for summaries written before these flags
 
 
 def load(dirs) -> list[dict]:
@@ -35,9 +37,9 @@ def load(dirs) -> list[dict]:
 
 def aggregate(runs: list[dict]) -> dict:
     """Per sample id and quantity: values per run, mean, sample std (n-1), min, max."""
-    settings = {k: runs[0]["meta"].get(k) for k in ("preset", "strain_rate", "max_strain", "element_size")}
+    settings = {k: runs[0]["meta"].get(k, SETTING_DEFAULTS.get(k)) for k in SETTINGS}
     for r in runs[1:]:
-        other = {k: r["meta"].get(k) for k in settings}
+        other = {k: r["meta"].get(k, SETTING_DEFAULTS.get(k)) for k in settings}
         if other != settings:
             raise ValueError(f"{r['folder']}: settings {other} differ from {runs[0]['folder']}: {settings}")
     ids = []
