@@ -133,6 +133,7 @@ def restore(data: dict):
     stepper.grid_origin[None] = st["grid_origin"]
     f64 = np.float64
     world.disc_radius.from_numpy(data["state_disc_radius"].astype(f64))
+    world.radius_np = data["state_disc_radius"].astype(f64)
     world.disc_offset.from_numpy(data["state_disc_offset"].astype(f64))
     for name in ("body_position", "body_angle", "body_velocity", "body_spin", "disc_position",
                  "wall_position", "wall_velocity", "wall_force", "wall_stiffness", "disc_wall_shear"):

@@ -10,11 +10,12 @@ poses from body poses), the wall contacts of the discs listed near a wall at the
 the wall sums (a serial, fixed-order loop over those discs) and wall motion, and the
 critical time step.
 
-Two ways to launch the same step code (``Stepper(batched=...)``): batched, the CPU default, runs
-many steps in one kernel launch on one thread (a launch costs ~100-300 us of Python and thread
-pool overhead, more than a whole step of a 2,500-disc sample); parallel, the GPU default, runs
-one launch per step with its loops spread over the threads. ``python -m taichidem.bench`` times
-both. The rebuild kernels follow the same choice.
+Two ways to launch the same step code (``Stepper(batched=...)``): batched, the CPU default below
+``BATCHED_MAX_DISCS`` discs, runs many steps in one kernel launch on one thread (a launch costs
+~100-300 us of Python and thread-pool overhead, more than a whole step of a 2,500-disc sample);
+parallel, the default on GPUs and for larger CPU worlds, runs one launch per step with its loops
+spread over the threads. ``python -m taichidem.bench`` times both (2 cores: batched 10x faster at
+1k discs, 1.46x at 25k, parallel 1.24x faster at 99k). The rebuild kernels follow the choice.
 
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is removed
 from the compiled kernels (``ti.static``). The step of a frictionless, gravity-free disc world
@@ -36,6 +37,10 @@ import taichi as ti
 from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
 from .world import World, _destroy_tree, _put, _soa
 
+# Largest world stepped batched by default on the CPU: between the sizes measured on 2 cores
+# where batched was faster (25k discs, 1.46x) and where parallel was (99k discs, 1.24x).
+BATCHED_MAX_DISCS = 50000
+
 @ti.data_oriented
 class Stepper:
     """Advances a World. dt [s]: given, or ``safety`` x the critical step (``critical_dt``).
@@ -51,9 +56,10 @@ class Stepper:
         from .scene import check_range
         self.w = world
         self.effects = world.effects
-        if batched is None:  # one thread, few launches on the CPU; parallel loops elsewhere
+        if batched is None:  # one thread, few launches on the CPU below BATCHED_MAX_DISCS
             from .runtime import runtime_info
-            batched = (runtime_info() or {}).get("backend", "x64") in ("x64", "arm64")
+            batched = (runtime_info() or {}).get("backend", "x64") in ("x64", "arm64") and \
+                world.disc_count < BATCHED_MAX_DISCS
         self.batched = bool(batched)
         desc = world.desc
         n = world.disc_count
@@ -114,18 +120,15 @@ class Stepper:
         self._alloc_list(max(16, 8 * n))
         self.current = 0  # which list buffer is current
 
-        self.grid_origin[None] = (ox, oy)
-        self.gravity[None] = desc.gravity
-        self.local_damping[None] = desc.local_damping
-        self.zeta_n[None] = desc.damping_normal
-        self.zeta_s[None] = desc.damping_shear
-        self.half_skin2[None] = (0.5 * self.skin) ** 2
+        # one launch for all of them (each Python-side field write compiles its own kernel)
+        self._set_params(float(ox), float(oy), float(desc.gravity[0]), float(desc.gravity[1]),
+                         float(desc.local_damping), float(desc.damping_normal),
+                         float(desc.damping_shear), float((0.5 * self.skin) ** 2))
         self.step_count = 0
         self.time = 0.0
         self._guard = None
         self.rebuild_count = 0
         self._built_version = -1
-        self.neighbor_start.fill(0)
         self.rebuild()
         self.dt_critical = self.critical_dt()
         if dt is None:
@@ -140,6 +143,18 @@ class Stepper:
         self.dt = float(dt)
 
     # ---- parameters --------------------------------------------------------
+    @ti.kernel
+    def _set_params(self, ox: float, oy: float, gx: float, gy: float, damping: float, zn: float,
+                    zs: float, half_skin2: float):
+        self.grid_origin[None] = ti.Vector([ox, oy])
+        self.gravity[None] = ti.Vector([gx, gy])
+        self.local_damping[None] = damping
+        self.zeta_n[None] = zn
+        self.zeta_s[None] = zs
+        self.half_skin2[None] = half_skin2
+        for c in range(2 * (self.w.disc_count + 1)):  # both list buffers empty
+            self.neighbor_start[c // (self.w.disc_count + 1), c % (self.w.disc_count + 1)] = 0
+
     @property
     def guard(self):
         """The run guard (taichidem.guard.Guard) or None; setting one records the current state
@@ -347,9 +362,9 @@ class Stepper:
         With a ``guard`` (taichidem.guard.Guard) set, it checks the state every guard.interval
         steps and stops the run with SimulationError when something has gone wrong.
 
-        Batched (the CPU default): many steps per kernel launch, on one thread, so a step costs
-        no launch overhead (on 2 cores this is faster than parallel loops at every size
-        measured: ``python -m taichidem.bench``). Otherwise one launch per step, loops parallel."""
+        Batched (the CPU default below BATCHED_MAX_DISCS discs): many steps per kernel launch,
+        on one thread, so a step costs no launch overhead. Otherwise one launch per step, loops
+        parallel (module docstring; ``python -m taichidem.bench`` times both)."""
         # Hot path: ti.data_oriented hooks attribute reads (~2 us each), so the loop reads this
         # object's state from its __dict__ and launches the kernels without the bound wrapper.
         st = object.__getattribute__(self, "__dict__")
@@ -597,17 +612,35 @@ class Stepper:
                        self.wall_shift[None] > 0.5 * self.skin, ti.i32)
 
     # ---- numpy views for diagnostics (not on the hot path) -------------------
-    def contacts(self) -> dict:
-        """Disc-disc contacts now, each pair once (i < j): disc indices, bodies, normal n (i->j),
-        overlap [m], elastic normal force [N], shear spring force [N], contact point [m]."""
-        cur = self.current
-        start = self.neighbor_start.to_numpy()[cur]
+    def neighbor_rows(self):
+        """The current neighbour list (numpy, one kernel launch): row starts per disc (n + 1),
+        then the neighbour disc and the shear spring force [N] of each row."""
+        n, cap = self.w.disc_count, self.neighbor_capacity
+        start = np.empty(n + 1, np.int32)
+        disc = np.empty(cap, np.int32)
+        shear = np.empty(cap, np.float64)
+        self._export_list(self.current, self.neighbor_disc, self.neighbor_shear, start, disc, shear)
         total = int(start[-1])
-        nbr = self.neighbor_disc.to_numpy()[cur, :total]
-        shear = self.neighbor_shear.to_numpy()[cur, :total]
+        return start, disc[:total], shear[:total]
+
+    @ti.kernel
+    def _export_list(self, cur: ti.i32, nbr: ti.template(), shear: ti.template(),
+                     start: ti.types.ndarray(dtype=ti.i32, ndim=1), disc: ti.types.ndarray(dtype=ti.i32, ndim=1),
+                     sh: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        for i in range(self.w.disc_count + 1):
+            start[i] = self.neighbor_start[cur, i]
+        for k in range(self.neighbor_start[cur, self.w.disc_count]):
+            disc[k] = nbr[cur, k]
+            sh[k] = ti.cast(shear[cur, k], ti.f64)
+
+    def contacts(self, state=None) -> dict:
+        """Disc-disc contacts now, each pair once (i < j): disc indices, bodies, normal n (i->j),
+        overlap [m], elastic normal force [N], shear spring force [N], contact point [m].
+        ``state``: ``World.state()`` of now, if already read."""
+        start, nbr, shear = self.neighbor_rows()
         i = np.repeat(np.arange(self.w.disc_count, dtype=np.int64), np.diff(start))
-        pos = self.w.disc_position.to_numpy()
-        rad = self.w.disc_radius.to_numpy()
+        pos = (state or self.w.state())["disc_position"]
+        rad = self.w.radius_np
         keep = i < nbr
         i, j, shear = i[keep], nbr[keep].astype(np.int64), shear[keep]
         d = pos[j] - pos[i]
@@ -625,11 +658,12 @@ class Stepper:
                     normal_force=kn * overlap, shear_force=shear if self.effects.friction else 0 * shear,
                     kn=kn, ks=pair[mat[i], mat[j], 1], point=point)
 
-    def wall_contacts(self) -> dict:
+    def wall_contacts(self, state=None) -> dict:
         """Disc-wall contacts now: disc index, wall index, overlap [m], normal force [N]."""
-        pos = self.w.disc_position.to_numpy()
-        rad = self.w.disc_radius.to_numpy()
-        wp = self.w.wall_position.to_numpy()
+        state = state or self.w.state()
+        pos = state["disc_position"]
+        rad = self.w.radius_np
+        wp = state["wall_position"]
         gaps = np.stack([pos[:, 0] - wp[0], wp[1] - pos[:, 0], pos[:, 1] - wp[2], wp[3] - pos[:, 1]], axis=1)
         ov = rad[:, None] - gaps
         disc, wall = np.nonzero(ov > 0)
@@ -642,12 +676,13 @@ class Stepper:
     def energy(self) -> dict:
         """Kinetic (translation + rotation) and elastic (normal + shear springs) energy [J per m]."""
         m = self.w.desc.body_mass
-        v = self.w.body_velocity.to_numpy()
-        om = self.w.body_spin.to_numpy()
+        state = self.w.state()
+        v = state["body_velocity"]
+        om = state["body_spin"]
         kin_t = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v)))
         kin_r = 0.5 * float(np.sum(self.w.desc.body_inertia * om ** 2))
-        c = self.contacts()
-        wc = self.wall_contacts()
+        c = self.contacts(state)
+        wc = self.wall_contacts(state)
         el = 0.5 * float(np.sum(c["kn"] * c["overlap"] ** 2)) + 0.5 * float(np.sum(wc["kn"] * wc["overlap"] ** 2))
         with np.errstate(divide="ignore", invalid="ignore"):
             if self.effects.friction:
@@ -663,10 +698,11 @@ class Stepper:
         times the squared lever arm to the centroid. A body with no contact counts one contact of
         the stiffest pair its material can form, at its outermost disc."""
         desc = self.w.desc
-        c = self.contacts()
-        wc = self.wall_contacts()
-        pos_b = self.w.body_position.to_numpy()
-        pos_d = self.w.disc_position.to_numpy()
+        state = self.w.state()
+        c = self.contacts(state)
+        wc = self.wall_contacts(state)
+        pos_b = state["body_position"]
+        pos_d = state["disc_position"]
         B = self.w.body_count
         kt = np.zeros(B)
         kr = np.zeros(B)
@@ -708,6 +744,7 @@ _STEP = Stepper._step._primal
 def _tables(world: World):
     cache = getattr(world, "_np_tables", None)
     if cache is None:
-        cache = (world.pair_table.to_numpy(), world.wall_table.to_numpy())
+        from .world import contact_tables
+        cache = contact_tables(world.desc)
         world._np_tables = cache
     return cache

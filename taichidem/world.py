@@ -98,34 +98,103 @@ class World:
                             wall_velocity=np.array([w.velocity for w in desc.walls])))
 
     # ---- numpy <-> fields -------------------------------------------------
+    # Whole groups of fields go through one kernel each (flat numpy arrays in a fixed layout):
+    # Taichi compiles a from_numpy/to_numpy kernel per field (~0.1 s each), a new world would
+    # otherwise pay ~2 s of compilation before its first step.
     def _load_static(self, desc: WorldDescription) -> None:
-        _put(self.disc_body, desc.disc_body)
-        _put(self.disc_material, desc.disc_material)
-        _put(self.disc_radius, desc.disc_radius)
-        _put(self.disc_offset, desc.disc_offset)
-        _put(self.body_mass, desc.body_mass)
-        _put(self.body_inertia, desc.body_inertia)
-        _put(self.body_disc_start, desc.body_disc_start)
         pair, wall = contact_tables(desc)
-        _put(self.pair_table, pair)
-        _put(self.wall_table, wall)
+        self.radius_np = np.array(desc.disc_radius, np.float64)  # current radii (set_disc_radius)
+        flo = np.concatenate([desc.disc_radius, np.ravel(desc.disc_offset), desc.body_mass,
+                              desc.body_inertia, pair.ravel(), wall.ravel()]).astype(np.float64)
+        ints = np.concatenate([desc.disc_body, desc.disc_material, desc.body_disc_start]).astype(np.int32)
+        self._upload_static(flo, ints)
+
+    @ti.kernel
+    def _upload_static(self, f: ti.types.ndarray(dtype=ti.f64, ndim=1), i: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        n, b, m = self.disc_count, self.body_count, self.material_count
+        for d in range(n):
+            self.disc_radius[d] = ti.cast(f[d], float)
+            self.disc_offset[d] = ti.Vector([ti.cast(f[n + 2 * d], float), ti.cast(f[n + 2 * d + 1], float)])
+            self.disc_body[d] = i[d]
+            self.disc_material[d] = i[n + d]
+        for k in range(b):
+            self.body_mass[k] = ti.cast(f[3 * n + k], float)
+            self.body_inertia[k] = ti.cast(f[3 * n + b + k], float)
+        for k in range(b + 1):
+            self.body_disc_start[k] = i[2 * n + k]
+        for p, q in ti.ndrange(m, m):
+            for c in ti.static(range(3)):
+                self.pair_table[p, q][c] = ti.cast(f[3 * n + 2 * b + (p * m + q) * 3 + c], float)
+        for p, q in ti.ndrange(m, 4):
+            for c in ti.static(range(3)):
+                self.wall_table[p, q][c] = ti.cast(f[3 * n + 2 * b + m * m * 3 + (p * 4 + q) * 3 + c], float)
 
     STATE_FIELDS = ("body_position", "body_angle", "body_velocity", "body_spin",
                     "wall_position", "wall_velocity")
 
+    def _state_layout(self):
+        b, n = self.body_count, self.disc_count
+        sizes = dict(body_position=2 * b, body_angle=b, body_velocity=2 * b, body_spin=b,
+                     wall_position=4, wall_velocity=4, disc_position=2 * n, wall_force=4)
+        shapes = dict(body_position=(b, 2), body_velocity=(b, 2), disc_position=(n, 2))
+        return sizes, shapes
+
     def state(self) -> dict:
-        """Copies of the state (numpy): body poses and velocities, disc positions, walls."""
-        out = {k: getattr(self, k).to_numpy() for k in self.STATE_FIELDS}
-        out["disc_position"] = self.disc_position.to_numpy()
-        out["wall_force"] = self.wall_force.to_numpy()
+        """Copies of the state (numpy, one kernel launch): body poses and velocities, disc
+        positions, wall positions, velocities and forces."""
+        sizes, shapes = self._state_layout()
+        flat = np.empty(sum(sizes.values()), np.float64)
+        self._download_state(flat)
+        out, k = {}, 0
+        for name, size in sizes.items():
+            out[name] = flat[k:k + size].reshape(shapes.get(name, (size,)))
+            k += size
         return out
 
+    @ti.kernel
+    def _download_state(self, f: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        n, b = self.disc_count, self.body_count
+        for k in range(b):
+            for c in ti.static(range(2)):
+                f[2 * k + c] = ti.cast(self.body_position[k][c], ti.f64)
+                f[3 * b + 2 * k + c] = ti.cast(self.body_velocity[k][c], ti.f64)
+            f[2 * b + k] = ti.cast(self.body_angle[k], ti.f64)
+            f[5 * b + k] = ti.cast(self.body_spin[k], ti.f64)
+        for w in range(4):
+            f[6 * b + w] = ti.cast(self.wall_position[w], ti.f64)
+            f[6 * b + 4 + w] = ti.cast(self.wall_velocity[w], ti.f64)
+            f[6 * b + 8 + 2 * n + w] = ti.cast(self.wall_force[w], ti.f64)
+        for d in range(n):
+            for c in ti.static(range(2)):
+                f[6 * b + 8 + 2 * d + c] = ti.cast(self.disc_position[d][c], ti.f64)
+
+    @ti.kernel
+    def _upload_state(self, f: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        b = self.body_count
+        for k in range(b):
+            for c in ti.static(range(2)):
+                self.body_position[k][c] = ti.cast(f[2 * k + c], float)
+                self.body_velocity[k][c] = ti.cast(f[3 * b + 2 * k + c], float)
+            self.body_angle[k] = ti.cast(f[2 * b + k], float)
+            self.body_spin[k] = ti.cast(f[5 * b + k], float)
+        for w in range(4):
+            self.wall_position[w] = ti.cast(f[6 * b + w], float)
+            self.wall_velocity[w] = ti.cast(f[6 * b + 4 + w], float)
+
     def set_state(self, state: dict) -> None:
-        """Set body/wall state from numpy arrays and refresh disc positions from body poses."""
+        """Set body/wall state from numpy arrays (the ``STATE_FIELDS`` given; the others keep
+        their values) and refresh disc positions from body poses."""
         self.version += 1
-        for k in self.STATE_FIELDS:
-            if k in state:
-                _put(getattr(self, k), state[k])
+        sizes, _ = self._state_layout()
+        given = [k for k in self.STATE_FIELDS if k in state]
+        current = self.state() if len(given) < len(self.STATE_FIELDS) else {}
+        flat = np.concatenate([np.ravel(np.asarray(state[k] if k in state else current[k], np.float64))
+                               for k in self.STATE_FIELDS])
+        expected = sum(sizes[k] for k in self.STATE_FIELDS)
+        if flat.size != expected:
+            bad = [k for k in given if np.size(state[k]) != sizes[k]]
+            raise ValueError(f"set_state: wrong sizes for {bad}; expected {[sizes[k] for k in bad]} values")
+        self._upload_state(flat)
         self.refresh_discs()
 
     def set_disc_radius(self, radius: np.ndarray, offset=None) -> None:
@@ -133,6 +202,7 @@ class World:
         rebuild its neighbour list afterwards (Stepper.run does so by itself)."""
         self.version += 1
         _put(self.disc_radius, radius)
+        self.radius_np = np.array(radius, np.float64)
         if offset is not None:
             _put(self.disc_offset, offset)
         self.refresh_discs()
@@ -147,7 +217,7 @@ class World:
 
     def box(self) -> tuple[float, float, float, float]:
         """Current wall positions (x_left, x_right, y_bottom, y_top) [m]."""
-        return tuple(float(v) for v in self.wall_position.to_numpy())
+        return tuple(float(v) for v in self.state()["wall_position"])
 
     def destroy(self) -> None:
         """Free the fields now (they are also freed when the world is garbage-collected)."""

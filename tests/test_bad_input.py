@@ -178,9 +178,10 @@ def run_app(app, *args, timeout=120):
     (["--element-size", "0.5"], ["--element-size", "(0.0, 0.02]"]),
     (["--threads", "0"], ["--threads", "[1, inf]"]),
     (["--growth-friction", "-0.5"], ["--growth-friction", "[0.0, 10.0]"]),
+    (["--servo-interval", "0"], ["--servo-interval", "[1, 1000]"]),
     (["--bogus"], ["unrecognized arguments", "--bogus"]),
 ], ids=["edges-2", "strain-rate-negative", "max-strain-2", "seed-negative", "element-size-big",
-        "threads-0", "growth-friction-negative", "unknown-flag"])
+        "threads-0", "growth-friction-negative", "servo-interval-0", "unknown-flag"])
 def test_biaxial_app_bad_flag_keeps_existing_output(tmp_path, args, words):
     """A bad flag of the biaxial app exits with code 2 and a message naming the flag and its
     range, before any work: files already in --out are untouched (same bytes and mtime) and
