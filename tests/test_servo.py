@@ -230,3 +230,28 @@ def test_gain_factor_message_states_range():
     """The gain_factor error states the allowed range 0 < gain_factor < 1."""
     with pytest.raises(ValueError, match=r"0 < gain_factor < 1"):
         servo_gain(1.5, 1e8, 1e-6)
+
+
+
+@pytest.mark.parametrize("interval", [1, 10])
+def test_lag_behind_a_receding_bed(interval):
+    """A bed whose surface recedes at speed u (a lateral wall behind a widening sample), the servo
+    updated every ``interval`` steps with G = alpha_s / (K_c interval dt) (as BiaxialRun does):
+    at each update the wall force sits below the target by u K interval dt / alpha_s, the lag of
+    a proportional servo, proportional to the update interval (README, "Lateral servo").
+    Known answer to 1e-6 of the lag once the start-up error has decayed ((1 - alpha_s) per
+    update, over 400+ updates)."""
+    alpha, u = 0.5, 0.05  # u [m/s]: about the lateral wall speed of the paper preset at 0.5 /s
+    wall = WallServo(target_stress=TARGET_STRESS, gain_factor=alpha, velocity_max=10.0)
+    x, surface, v = TARGET_FORCE / BED_STIFFNESS, 0.0, 0.0  # start at the target force
+    at_update = []
+    for step in range(4000):
+        f = BED_STIFFNESS * max(0.0, x - surface)
+        if step % interval == 0:
+            at_update.append(f)
+            v = wall.inward_velocity(f, WALL_LENGTH, BED_STIFFNESS, interval * DT)
+        x += v * DT
+        surface += u * DT
+    lag = u * BED_STIFFNESS * interval * DT / alpha
+    err = TARGET_FORCE - np.array(at_update[-20:])
+    np.testing.assert_allclose(err, lag, rtol=1e-6)
