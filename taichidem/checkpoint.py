@@ -31,9 +31,7 @@ def capture(stepper, meta: dict | None = None) -> dict:
     """A numpy copy of the full state (no file)."""
     w = stepper.w
     desc = w.desc
-    cur = stepper.current
-    start = stepper.neighbor_start.to_numpy()[cur]
-    total = int(start[-1])
+    start, list_disc, list_shear = stepper.neighbor_rows()
     out = {f"desc_{k}": getattr(desc, k) for k in _DESC_ARRAYS}
     outlines = [o if o is not None else np.zeros((0, 2)) for o in desc.body_outline] or []
     out["desc_outline_count"] = np.array([o.shape[0] for o in outlines], dtype=np.int64)
@@ -55,8 +53,7 @@ def capture(stepper, meta: dict | None = None) -> dict:
         state_wall_force=w.wall_force.to_numpy(), state_wall_stiffness=w.wall_stiffness.to_numpy(),
         state_wall_contacts=w.wall_contacts.to_numpy(),
         state_disc_wall_shear=w.disc_wall_shear.to_numpy(),
-        list_start=start, list_disc=stepper.neighbor_disc.to_numpy()[cur, :total],
-        list_shear=stepper.neighbor_shear.to_numpy()[cur, :total],
+        list_start=start, list_disc=list_disc, list_shear=list_shear,
         list_build_position=stepper.disc_build_position.to_numpy(),
         wall_candidate=stepper.wall_candidate.to_numpy()[:int(stepper.wall_candidate_total[None])],
         wall_build_position=stepper.wall_build_position.to_numpy(),

@@ -178,8 +178,8 @@ class Stepper:
 
     def set_wall_velocity(self, velocity) -> None:
         """Wall velocities along their axes [m/s], world sign (4 values)."""
-        v = [float(x) for x in velocity]
-        self._set_wall_velocity(v[0], v[1], v[2], v[3])
+        self._velocity_buf[:] = [float(x) for x in velocity]
+        self._set_wall_velocity(self._velocity_buf)
 
     def pack_walls(self) -> None:
         """Refresh what ``wall_sums`` returns from the world's wall fields (the step does this
@@ -200,12 +200,13 @@ class Stepper:
                             self.w.wall_contacts[wl])
 
     @ti.kernel
-    def _set_wall_velocity(self, v0: float, v1: float, v2: float, v3: float):
-        # one small launch: to_numpy/from_numpy of a 4-field costs several launches
-        self.w.wall_velocity[0] = v0
-        self.w.wall_velocity[1] = v1
-        self.w.wall_velocity[2] = v2
-        self.w.wall_velocity[3] = v3
+    def _set_wall_velocity(self, velocity: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        self._apply_velocity(velocity)
+
+    @ti.func
+    def _apply_velocity(self, velocity: ti.template()):
+        for wl in ti.static(range(4)):
+            self.w.wall_velocity[wl] = ti.cast(velocity[wl], float)
 
     def wall_sums(self) -> dict:
         """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
@@ -372,16 +373,15 @@ class Stepper:
         if st["_built_version"] != st["w"].version:  # state set from outside since the last build
             self.rebuild()
         batched = st["batched"]
+        out, vel = st["_wall_buf"], st["_velocity_buf"]
         set_v = 0
         if wall_velocity is not None:
-            vel = st["_velocity_buf"]
-            vel[:] = [float(x) for x in wall_velocity]
-            set_v = 1
-            if not batched or int(steps) <= 0:
-                self.set_wall_velocity(vel)
-                set_v = 0
+            if batched and int(steps) > 0:  # set by the first launch below
+                vel[:] = [float(x) for x in wall_velocity]
+                set_v = 1
+            else:
+                self.set_wall_velocity(wall_velocity)
         left = int(steps)
-        out, vel = st["_wall_buf"], st["_velocity_buf"]
         while left > 0:
             chunk = left
             if guard is not None:
@@ -425,8 +425,7 @@ class Stepper:
         up the skin (wall velocities first set from ``velocity`` if ``set_velocity``). Returns
         2 x steps done + (1 if the list must be rebuilt)."""
         if set_velocity:
-            for wl in ti.static(range(4)):
-                self.w.wall_velocity[wl] = ti.cast(velocity[wl], float)
+            self._apply_velocity(velocity)
         done = 0
         need = 0
         while done < count and need == 0:

@@ -278,12 +278,12 @@ def run_study(args, *, out: Path, log=print) -> int:
     if getattr(args, "gif", False):  # every GIF frame is a recorded row
         record = min(record, args.max_strain / args.frames)
     proto = BiaxialSpec(max_strain=args.max_strain, record_strain=record,
-                        servo_interval=getattr(args, "servo_interval", None) or SERVO_INTERVAL[args.preset],
+                        servo_interval=args.servo_interval or SERVO_INTERVAL[args.preset],
                         **({"strain_rate": args.strain_rate} if args.strain_rate else {}))
     entries, histories, tables = [], [], []
     gifs = []
     meta = dict(preset=args.preset, box=[preset["width"], preset["height"]], seed=args.seed,
-                element_size=args.element_size, growth_friction=getattr(args, "growth_friction", 0.0),
+                element_size=args.element_size, growth_friction=args.growth_friction,
                 strain_rate=proto.strain_rate,
                 max_strain=proto.max_strain, confining_stress=proto.confining_stress,
                 servo_interval=proto.servo_interval,
@@ -294,7 +294,7 @@ def run_study(args, *, out: Path, log=print) -> int:
         sid = sample_id(edges)
         sdir = output_dir(out / sid)
         spec = SampleSpec(edges=edges, seed=args.seed, element_size=args.element_size,
-                          growth_friction=getattr(args, "growth_friction", 0.0), **preset)
+                          growth_friction=args.growth_friction, **preset)
         bar = tqdm(total=100, desc=f"{sid} generate", disable=args.quiet, leave=True, mininterval=0.5,
                    bar_format="{desc} |{bar}| {n:.0f}% [{elapsed}] {postfix}")
         run = None
