@@ -294,7 +294,7 @@ def missed_contacts(stepper) -> tuple[int, int]:
     n = w.disc_count
     listed = np.sort(np.minimum(c["disc_i"], c["disc_j"]).astype(np.int64) * n
                      + np.maximum(c["disc_i"], c["disc_j"]))
-    brute = brute_force_contacts(w.disc_position.to_numpy(), w.disc_radius.to_numpy(),
+    brute = brute_force_contacts(w.state()["disc_position"], w.radius_np.copy(),
                                  w.desc.disc_body)
     return int(np.setdiff1d(brute, listed, assume_unique=True).size), int(brute.size)
 
@@ -319,7 +319,7 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
     excluded), plus ``consolidated``: the consolidated Sample, and ``after``: what
     ``after(run)`` returned, called at the end of the shear (before the run is freed)."""
     from .protocol import BiaxialRun
-    from .step import Stepper
+    from .engine import Stepper
 
     holder: dict = {}
     checks = dict(missed=0, touching=0, checks=0, time=0.0)
@@ -371,7 +371,7 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
             disc_steps_per_s=run.world.disc_count * steps / max(shear_time, 1e-12),
             steps_per_s=steps / max(shear_time, 1e-12),
             rebuilds=int(st.rebuild_count - rebuilds0),
-            rows_per_disc=int(st.neighbor_total[None]) / run.world.disc_count,
+            rows_per_disc=st.neighbor_total / run.world.disc_count,
             dt_s=float(st.dt), skin_m=float(st.skin), r_max=r_max, discs=int(run.world.disc_count),
             particles=int(run.sample.particle_count),
             discs_per_clump=float(run.sample.mean_discs_per_clump),
@@ -442,8 +442,8 @@ class CollisionEnsemble:
     """The collision world and one stepper, reset between runs (one compile for every dt)."""
 
     def __init__(self, desc):
-        from .step import Stepper
-        from .world import World
+        from .engine import Stepper
+        from .engine import World
         self.desc = desc
         self.world = World(desc)
         self.stepper = Stepper(self.world, safety=0.5)
@@ -464,12 +464,12 @@ class CollisionEnsemble:
         self.stepper.rebuild()
 
     def _kinetic(self) -> np.ndarray:
-        v = self.world.body_velocity.to_numpy().astype(np.float64).reshape(self.pairs, 2, 2)
-        om = self.world.body_spin.to_numpy().astype(np.float64).reshape(self.pairs, 2)
+        v = self.world.state()["body_velocity"].astype(np.float64).reshape(self.pairs, 2, 2)
+        om = self.world.state()["body_spin"].astype(np.float64).reshape(self.pairs, 2)
         return 0.5 * np.sum(self.mass * np.sum(v * v, axis=-1) + self.inertia * om * om, axis=1)
 
     def _overlap(self) -> np.ndarray:
-        p = self.world.disc_position.to_numpy().astype(np.float64).reshape(self.pairs, -1, 2)
+        p = self.world.state()["disc_position"].astype(np.float64).reshape(self.pairs, -1, 2)
         pa, pb = p[:, :self.nd], p[:, self.nd:]
         ra, rb = self.rad[:, :self.nd], self.rad[:, self.nd:]
         d = np.linalg.norm(pa[:, :, None, :] - pb[:, None, :, :], axis=-1)
@@ -515,8 +515,8 @@ class CollisionEnsemble:
                     energy_error_max=float(np.max(np.abs(err[hit]))) if finite and hit.any() else math.inf,
                     energy_error_signed=float(np.sum(e1 - e0) / np.sum(e0)) if finite else math.inf,
                     max_overlap=worst.astype(np.float64), mean_radius=float(self.rad.mean()),
-                    velocity=self.world.body_velocity.to_numpy().astype(np.float64),
-                    spin=self.world.body_spin.to_numpy().astype(np.float64))
+                    velocity=self.world.state()["body_velocity"].astype(np.float64),
+                    spin=self.world.state()["body_spin"].astype(np.float64))
 
     def destroy(self):
         self.stepper.destroy()
@@ -551,8 +551,8 @@ def packing_stability(stepper, fractions, steps: int) -> tuple[list[dict], float
     dtc = stepper.critical_dt()
     out = []
     for f in fractions:
+        stepper.reset()  # no shear springs carried over from the last fraction
         world.set_state(start)
-        stepper.neighbor_shear.fill(0.0)
         stepper.rebuild()
         e0 = stepper.energy()
         ov0 = float(stepper.contacts()["overlap"].max())
@@ -590,8 +590,8 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
     After the first and the last run the contact set is checked against brute force. Returns {key: dict(
     time_per_step_s (median over rounds), steps_per_s, disc_steps_per_s, rebuilds_per_1000,
     rows_per_disc, missed_contacts, contacts_checked, contact_checks, timed_runs, discs)}."""
-    from .step import Stepper
-    from .world import World
+    from .engine import Stepper
+    from .engine import World
     built = {}
     try:
         for key, (sample, skin_factor) in cases.items():
@@ -611,8 +611,8 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
         for rnd in range(rounds):
             for key, c in built.items():
                 world, st = c["world"], c["stepper"]
+                st.reset()
                 world.set_state(c["start"])
-                st.neighbor_shear.fill(0.0)
                 st.dt = c["dt"]
                 st.rebuild()
                 r0 = st.rebuild_count
@@ -621,7 +621,7 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
                 c["times"].append(time.perf_counter() - t0)
                 c["rebuilds"] += st.rebuild_count - r0
                 c["steps"] += steps
-                c["rows_per_disc"] = int(st.neighbor_total[None]) / world.disc_count
+                c["rows_per_disc"] = st.neighbor_total / world.disc_count
                 if 0 < rnd < rounds - 1:
                     continue
                 m, k = missed_contacts(st)
@@ -657,8 +657,8 @@ def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,
     from .sample import unbalanced_ratio
     from .scene import WorldBuilder
     from .shapes import clump_from_polygon, disc_clump
-    from .step import Stepper
-    from .world import World
+    from .engine import Stepper
+    from .engine import World
     t0 = time.perf_counter()
     d = sample.description
     material = d.materials[0]
@@ -736,8 +736,8 @@ def precision_worker(job: dict, *, commands=None, reply=None) -> dict:
         r.pop("consolidated")
         out["biaxial"] = r
     if "bench" in job:
-        from .step import Stepper
-        from .world import World
+        from .engine import Stepper
+        from .engine import World
         b = job["bench"]
         world = World(b["desc"])
         stepper = Stepper(world, safety=0.3)

@@ -5,8 +5,11 @@ discs, made by ``taichidem.sample`` and copied side by side to the wanted size, 
 between copies removed; friction 0.5 with shear history, PFC local damping 0.7 as in the
 biaxial app), the timing (after a 1000-step relaxation of the seams and compilation, the median
 of ``--repeats`` timed runs), the time split (``--profile``: contacts, walls, bodies, rebuilds,
-from Taichi's kernel profiler), the two launch modes (``--mode``: batched steps on one thread,
-parallel loops one launch per step, or both one after the other), and the JSON output. Prints figures; asserts
+from Taichi's kernel profiler), the launch modes (``--mode``: serial steps on one thread, the
+world in parts over the threads, parallel loops), the start-up cost of a world
+(``startup``: construction + first 10 steps of a 2.5k-disc clump world, then of a second world
+of the same kind and another size; ``--cold-cache`` compiles without the offline cache), and the
+JSON output (``--json``: one JSON document on stdout, nothing else). Prints figures; asserts
 nothing.
 """
 from __future__ import annotations
@@ -66,7 +69,7 @@ def packing(disc_target: int, *, clumps: bool):
     return b.finalize(spatial_sort=True, local_damping=0.7)
 
 
-# The step kernel's parallel loops, in source order (taichidem.step.Stepper._step).
+# The parallel step kernel's loops, in source order (taichidem.engine.step.run_parallel).
 _STEP_LOOPS = ("contacts", "walls", "bodies")
 
 
@@ -82,17 +85,17 @@ def time_split(run) -> dict:
     totals: dict = {}
     for rec in prof._traced_records:
         name = rec.name
-        if name.startswith("_steps_"):
+        if name.startswith("run_serial"):
             key = "batched steps (one task: not split)"
-        elif name.startswith("_step"):
+        elif name.startswith("run_parallel"):
             if "range_for" in name:
                 idx = int(name.split("_kernel_")[1].split("_")[0])
                 order = sorted({int(r.name.split("_kernel_")[1].split("_")[0]) for r in prof._traced_records
-                                if r.name.startswith("_step") and "range_for" in r.name})
+                                if r.name.startswith("run_parallel") and "range_for" in r.name})
                 key = _STEP_LOOPS[order.index(idx)] if order.index(idx) < len(_STEP_LOOPS) else "other"
             else:
                 key = "wall sums and motion (serial)"
-        elif name.startswith(("_count", "_fill")):
+        elif name.startswith(("count_rows", "fill_rows")):
             key = "rebuild"
         else:
             key = "other"
@@ -102,14 +105,13 @@ def time_split(run) -> dict:
 
 
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
-             precision: str, profile: bool = False, batched: bool = True) -> dict:
+             precision: str, profile: bool = False, mode: str = "serial") -> dict:
     import numpy as np
 
-    from .step import Stepper
-    from .world import World
+    from .engine import Stepper, World
     desc = packing(disc_target, clumps=clumps)
     world = World(desc)
-    stepper = Stepper(world, safety=0.3, batched=batched)
+    stepper = Stepper(world, safety=0.3, mode=mode)
     stepper.run(1000)  # compile, and let the seams between copies relax
     times, rebuild_times = [], []
     for _ in range(repeats):
@@ -125,18 +127,39 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
     med = statistics.median(times)
     c = stepper.contacts()
     out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}", discs=desc.disc_count,
-               mode="batched" if batched else "parallel",
+               mode=mode, parts=stepper.parts,
                bodies=desc.body_count, clumps=clumps, threads=threads, precision=precision,
                steps=steps, disc_steps_per_s=desc.disc_count * steps / med,
                steps_per_s=steps / med, median_s=med,
                rebuilds_per_run=rebuilds_per_run, rebuild_s=rebuild_s,
                rebuild_share=min(1.0, rebuilds_per_run * rebuild_s / med),
                contacts_per_disc=2 * len(c["disc_i"]) / desc.disc_count,
-               rows_per_disc=int(stepper.neighbor_total[None]) / desc.disc_count, dt=stepper.dt)
+               rows_per_disc=stepper.neighbor_total / desc.disc_count, dt=stepper.dt)
     if profile:
         out["time_split"] = time_split(lambda: stepper.run(steps))
     stepper.destroy()
     world.destroy()
+    return out
+
+
+def startup(disc_target: int = 2500) -> dict:
+    """Seconds to construct a clump world of about ``disc_target`` discs and run its first 10
+    steps: the first world of its kind in this process, then a second one of the same kind and
+    another size (the first destroyed before), plus the compilation counters."""
+    from .engine import Stepper, World, compiled_kernel_count, fields
+    out = {}
+    for key, target in (("first_world_s", disc_target), ("second_world_s", int(disc_target * 1.3))):
+        desc = packing(target, clumps=True)
+        created, kernels = fields.pool_info()["created"], compiled_kernel_count()
+        t0 = time.perf_counter()
+        world = World(desc)
+        stepper = Stepper(world, safety=0.3)
+        stepper.run(10)
+        out[key] = time.perf_counter() - t0
+        out[key.replace("_s", "_discs")] = desc.disc_count
+        out[key.replace("_s", "_new_slots")] = fields.pool_info()["created"] - created
+        out[key.replace("_s", "_new_kernels")] = compiled_kernel_count() - kernels
+        world.destroy()
     return out
 
 
@@ -152,28 +175,44 @@ def main(argv=None) -> int:
     p.add_argument("--precision", choices=["f64", "f32"], default="f64")
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu")
     p.add_argument("--no-clumps", action="store_true", help="discs only")
-    p.add_argument("--mode", choices=["batched", "parallel", "both"], default="both",
-                   help="step kernels: batched (many steps per launch on one thread: the CPU default), "
-                        "parallel (one launch per step, loops over threads: the GPU default), or both, "
-                        "timed one after the other (default)")
+    p.add_argument("--mode", choices=["serial", "parts", "parallel", "cpu", "all"], default="cpu",
+                   help="step kernels: serial (many steps per launch on one thread), parts (one launch "
+                        "per step, the world split over the threads), parallel (one launch per step, loops "
+                        "over threads: the GPU default), cpu (serial and parts, one after the other: the "
+                        "default) or all three")
     p.add_argument("--profile", action="store_true",
                    help="also report where the kernel time goes (contacts, walls, bodies, rebuild)")
-    p.add_argument("--json", action="store_true", help="print one JSON object {\"cases\": [...]} instead of a table")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON document {\"backend\", \"startup\", \"cases\": [...]} on stdout and "
+                        "nothing else, instead of a table")
+    p.add_argument("--cold-cache", action="store_true",
+                   help="compile into an empty offline kernel cache (a first run on a fresh machine)")
+    p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     args = p.parse_args(argv)
     if any(s < 1 for s in args.sizes) or args.repeats < 1 or args.threads < 1:
         p.error("--sizes, --repeats and --threads must be positive")
-    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    if args.cold_cache:
+        import tempfile
+        os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
     import taichidem
     info = taichidem.init(arch=args.arch, precision=args.precision, threads=args.threads,
                           profile=args.profile)
+    start = None
+    if not args.no_startup:
+        start = startup()
+        if not args.json:
+            print(f"start-up: first clump world ({start['first_world_discs']} discs) {start['first_world_s']:.3f} s, "
+                  f"second of its kind ({start['second_world_discs']} discs) {start['second_world_s']:.3f} s "
+                  "(construction + 10 steps)", flush=True)
     cases = []
     for clumps in ([False] if args.no_clumps else [False, True]):
         for n in args.sizes:
-            for batched in {"batched": [True], "parallel": [False], "both": [True, False]}[args.mode]:
+            modes = {"cpu": ["serial", "parts"], "all": ["serial", "parts", "parallel"]}.get(args.mode, [args.mode])
+            for mode in modes:
                 steps = args.steps or int(min(2000, max(200, 2e7 / n)))
                 cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
                                       threads=args.threads, precision=args.precision, profile=args.profile,
-                                      batched=batched))
+                                      mode=mode))
                 if not args.json:
                     c = cases[-1]
                     print(f"{c['name']:>16} {c['mode']:>8}  bodies={c['bodies']:>6}  "
@@ -184,7 +223,7 @@ def main(argv=None) -> int:
                         print("                  time split: " + ", ".join(
                             f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
     if args.json:
-        print(json.dumps(dict(backend=info["backend"], cases=cases)))
+        print(json.dumps(dict(backend=info["backend"], startup=start, cases=cases)))
     return 0
 
 

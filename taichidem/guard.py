@@ -44,9 +44,8 @@ class Guard:
         from . import checkpoint
         w = stepper.w
         desc = w.desc
-        x = w.body_position.to_numpy()
-        v = w.body_velocity.to_numpy()
-        om = w.body_spin.to_numpy()
+        now = w.state()
+        x, v, om = now["body_position"], now["body_velocity"], now["body_spin"]
         step = stepper.step_count
         bad = ~np.isfinite(x).all(axis=1) | ~np.isfinite(v).all(axis=1) | ~np.isfinite(om)
         if bad.any():
@@ -62,9 +61,9 @@ class Guard:
             self._fail(stepper, f"step {step}: kinetic energy {ke:.4g} J/m exceeds the limit {limit:.4g} J/m "
                                 f"(fastest body {b}: |v| = {float(np.linalg.norm(v[b])):.4g} m/s)", b,
                        "kinetic energy")
-        xl, xr, yb, yt = w.wall_position.to_numpy()
+        xl, xr, yb, yt = now["wall_position"]
         margin = self.escape_margin if self.escape_margin is not None else 2 * float(desc.disc_radius.max())
-        d = w.disc_position.to_numpy()
+        d = now["disc_position"]
         out = (d[:, 0] < xl - margin) | (d[:, 0] > xr + margin) | (d[:, 1] < yb - margin) | (d[:, 1] > yt + margin)
         if out.any():
             k = int(np.argmax(out))
@@ -85,5 +84,5 @@ class Guard:
 
 
 def _step_of(data) -> int:
-    import json
-    return json.loads(str(data["json_stepper"]))["step_count"]
+    from .checkpoint import step_count_of
+    return step_count_of(data)

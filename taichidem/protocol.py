@@ -7,8 +7,10 @@ unbalanced-force ratio below ``equilibrium_ratio``), and the shearing loop (plat
 the axial strain rate with a short start-up ramp, lateral walls servo at sigma_0), recording a
 history row every ``record_strain`` of axial strain to ``history.csv`` (flushed row by row).
 
-The servo runs in Python on a few scalars every ``servo_interval`` steps: wall speed
-G (F_target - F) with G = alpha_s / (K_c * servo_interval * dt), capped at ``velocity_max``.
+The servo runs inside the step (``taichidem.engine.WallControl``) every ``servo_interval``
+steps: wall speed G (F_target - F) with G = alpha_s / (K_c * servo_interval * dt), capped at
+``velocity_max`` - the law of ``taichidem.servo.WallServo``, which a test holds equal to it - so
+a run of many steps is one kernel launch whatever the servo interval.
 """
 from __future__ import annotations
 
@@ -21,11 +23,10 @@ import numpy as np
 
 from . import measure
 from .record import HistoryWriter
+from .engine import WallControl
 from .sample import Sample, unbalanced_ratio
 from .scene import check_range
 from .servo import StrainControl, WallServo
-
-INWARD_SIGN = (1.0, -1.0, 1.0, -1.0)  # world-axis sign of an inward wall motion
 
 
 @dataclass(frozen=True)
@@ -80,8 +81,8 @@ class BiaxialRun:
 
     def __init__(self, sample: Sample, spec: BiaxialSpec, *, history_path=None, progress=None,
                  checkpoint_path=None, checkpoint_rows=10):
-        from .step import Stepper
-        from .world import World
+        from .engine import Stepper
+        from .engine import World
         desc = sample.description.with_options(local_damping=spec.local_damping)
         world = World(desc)
         stepper = Stepper(world, safety=spec.safety)
@@ -115,35 +116,21 @@ class BiaxialRun:
         xl, xr, yb, yt = self.stepper.wall_sums()["position"]
         return xr - xl, yt - yb
 
-    def _servo(self, walls, platen_speed=0.0):
-        sums = self.stepper.wall_sums()
-        xl, xr, yb, yt = sums["position"]
-        width, height = xr - xl, yt - yb
-        dt_eff = self.stepper.dt * self.spec.servo_interval
-        vel = np.zeros(4)
-        for wi in walls:
-            length = height if wi < 2 else width
-            v = self.servos[wi].inward_velocity(float(sums["force"][wi]), length,
-                                                float(sums["stiffness"][wi]), dt_eff)
-            vel[wi] = INWARD_SIGN[wi] * v
-        if platen_speed:
-            vel[2], vel[3] = platen_speed, -platen_speed
-        return vel
-
     def stress_errors(self) -> np.ndarray:
         sums = self.stepper.wall_sums()
         width, height = self._lengths()
         return np.array([self.servos[wi].stress_error(float(sums["force"][wi]),
                                                       height if wi < 2 else width) for wi in range(4)])
 
-    def _cycle(self, steps, walls, platen_speed_fn=None):
-        k = self.spec.servo_interval
-        done = 0
-        while done < steps:
-            ps = platen_speed_fn() if platen_speed_fn else 0.0
-            n = min(k, steps - done)
-            self.stepper.run(n, wall_velocity=self._servo(walls, ps))
-            done += n
+    def _control(self, walls, *, platen_speed=None, start_time=0.0, ramp_time=0.0) -> WallControl:
+        """The step's wall control: ``walls`` servoed at sigma_0, the platens strain-controlled
+        if ``platen_speed`` [m/s] is given (every other wall at rest)."""
+        spec = self.spec
+        servo = self.servos[0]
+        return WallControl(servo=tuple(walls), target_stress=servo.target_stress,
+                           gain_factor=servo.gain_factor, velocity_max=servo.velocity_max,
+                           approach_speed=servo.approach_speed, interval=spec.servo_interval,
+                           platen_speed=platen_speed, start_time=start_time, ramp_time=ramp_time)
 
     # -- consolidation ---------------------------------------------------
     def consolidate(self) -> dict:
@@ -153,8 +140,10 @@ class BiaxialRun:
         spec = self.spec
         steps = 0
         ok = False
+        self.stepper.set_wall_velocity(np.zeros(4))
+        self.stepper.set_wall_control(self._control((0, 1, 2, 3)))
         while steps < spec.consolidation_steps_max:
-            self._cycle(spec.check_interval, (0, 1, 2, 3))
+            self.stepper.run(spec.check_interval)
             steps += spec.check_interval
             self.stepper.dt = min(self.stepper.dt, spec.safety * self.stepper.critical_dt())
             err = self.stress_errors()
@@ -166,6 +155,7 @@ class BiaxialRun:
                 ok = True
                 break
         self.consolidation_steps = steps
+        self.stepper.set_wall_control(None)
         self.stepper.set_wall_velocity(np.zeros(4))
         width, height = self._lengths()
         self.height_ref, self.width_ref = height, width
@@ -207,15 +197,16 @@ class BiaxialRun:
                 self._shear_state = dict(t_start=self.stepper.time, next_record=spec.record_strain, eps=0.0)
                 self._emit(self._row(spec.strain_rate), writer)
             st = self._shear_state
+            self.stepper.set_wall_velocity(np.zeros(4))
+            self.stepper.set_wall_control(self._control(
+                (0, 1), platen_speed=control.platen_speed(spec.strain_rate, h0),
+                start_time=st["t_start"], ramp_time=control.ramp_time(spec.strain_rate)))
             while st["eps"] < spec.max_strain - 1e-12:
-                def platen():
-                    return control.platen_speed(spec.strain_rate, h0,
-                                                self.stepper.time - st["t_start"] + 0.5 * self.stepper.dt)
                 # steps to the next record strain at full speed (the ramp only slows it)
                 steps = max(spec.servo_interval, int(round(
                     (st["next_record"] - st["eps"]) / (spec.strain_rate * self.stepper.dt))))
                 steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
-                self._cycle(steps, (0, 1), platen)
+                self.stepper.run(steps)
                 self.shear_steps += steps
                 width, height = self._lengths()
                 st["eps"] = (h0 - height) / h0
@@ -228,6 +219,7 @@ class BiaxialRun:
                 if stop and stop():
                     raise KeyboardInterrupt
         finally:
+            self.stepper.set_wall_control(None)
             self.stepper.set_wall_velocity(np.zeros(4))
             if writer:
                 writer.close()

@@ -243,7 +243,7 @@ _INDEX_LIMIT = 1 << _LAYER_SHIFT
 
 @functools.lru_cache(maxsize=1)
 def _kernels():
-    from .runtime import ensure_init
+    from .engine.runtime import ensure_init
     ensure_init()
     import taichi as ti
 

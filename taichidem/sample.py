@@ -167,11 +167,11 @@ def place_circles(radii: np.ndarray, width: float, height: float, rng: np.random
 def unbalanced_ratio(stepper) -> float:
     """PFC's equilibrium ratio: mean |unbalanced body force| / mean contact normal force."""
     w = stepper.w
-    f = w.disc_force.to_numpy()
-    fb = np.add.reduceat(f, w.desc.body_disc_start[:-1], axis=0)
-    c = stepper.contacts()
+    now = w.state()
+    fb = np.add.reduceat(now["disc_force"], w.desc.body_disc_start[:-1], axis=0)
+    c = stepper.contacts(now)
     fn = c["normal_force"]
-    wc = stepper.wall_contacts()["normal_force"]
+    wc = stepper.wall_contacts(now)["normal_force"]
     allf = np.concatenate([fn, wc])
     if allf.size == 0:
         return 0.0
@@ -181,8 +181,8 @@ def unbalanced_ratio(stepper) -> float:
 def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     """Generate a sample (steps 1-4 of the module docstring). ``progress(phase, fraction, info)``
     is called now and then; ``stop()`` returning True aborts with KeyboardInterrupt."""
-    from .step import Stepper
-    from .world import World
+    from .engine import Stepper
+    from .engine import World
     t0 = time.perf_counter()
     rng = np.random.default_rng(spec.seed)
     clumps, radii = draw_particles(spec, rng)

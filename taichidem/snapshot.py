@@ -99,21 +99,22 @@ def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
     """
     w = stepper.w
     desc = w.desc
-    body_position = w.body_position.to_numpy()
-    body_angle = w.body_angle.to_numpy()
+    now = w.state()
+    body_position = now["body_position"]
+    body_angle = now["body_angle"]
     if chains:
-        c = stepper.contacts()
+        c = stepper.contacts(now)
         pairs, force = chain_pairs(c["body_i"], c["body_j"], c["normal_force"])
     else:
         pairs, force = np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
     return Snapshot(
-        disc_position=w.disc_position.to_numpy(),
-        disc_radius=w.disc_radius.to_numpy(),
+        disc_position=now["disc_position"],
+        disc_radius=w.radius_np.copy(),
         disc_body=np.array(desc.disc_body, dtype=np.int64),
         body_position=body_position,
         body_edges=np.array(desc.body_edges, dtype=np.int64),
         body_outline=world_outlines(w, body_position, body_angle),
-        walls=w.box(),
+        walls=tuple(float(x) for x in now["wall_position"]),
         contact_body=pairs,
         contact_force=force,
         caption=str(caption),

@@ -119,17 +119,9 @@ class Scene:
     def reset(self, safety: float) -> None:
         """Back to the built state, with dt = safety x the critical step at the start."""
         w, s = self.world, self.stepper
+        s.reset()  # no contact history: the last run's shear springs must not carry over
         w.set_state({k: self._initial[k] for k in w.STATE_FIELDS})
-        # no contact history: the rebuild would carry the last run's shear springs over
-        for owner, name in ((s, "neighbor_shear"), (w, "disc_wall_shear"), (w, "wall_force"),
-                            (w, "wall_stiffness"), (w, "wall_contacts")):
-            if hasattr(owner, name):
-                getattr(owner, name).fill(0)
         s.rebuild()
-        if hasattr(s, "pack_walls"):   # wall sums of the state now, not of the last run
-            s.pack_walls()
-        s.step_count = 0
-        s.time = 0.0
         s.dt = safety * self.dt_critical
 
     def destroy(self) -> None:
@@ -161,8 +153,8 @@ def settled_sample(edges=6, width=0.06, height=0.08, seed=3):
 
 
 def _world(desc, safety=0.5):
-    from .step import Stepper
-    from .world import World
+    from .engine import Stepper
+    from .engine import World
     world = World(desc)
     return world, Stepper(world, safety=safety)
 
@@ -208,7 +200,7 @@ def sliver_polygon(radius=0.01, b=(0.999, 0.999, 0.03), alpha0=0.0) -> np.ndarra
 
 
 def _box_state(world):
-    return world.wall_position.to_numpy()
+    return world.state()["wall_position"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -429,7 +421,7 @@ def _settled_long():
     drift_bound, late_bound, ke_bound = 1e-4 * d_mean, 1e-9, 1e-12
 
     def on_check(scene, probe, step):
-        x = scene.world.body_position.to_numpy()
+        x = scene.world.state()["body_position"]
         probe["drift_max"] = max(probe.get("drift_max", 0.0),
                                  float(np.max(np.linalg.norm(x - x0, axis=1))))
         probe.setdefault("positions", {})[step] = x
@@ -550,13 +542,13 @@ def _energy_parts(stepper):
 def _geometry(scene, probe):
     """Finite state, containment and overlaps now; updates the probe."""
     w, s = scene.world, scene.stepper
-    x = w.body_position.to_numpy()
-    v = w.body_velocity.to_numpy()
-    om = w.body_spin.to_numpy()
+    x = w.state()["body_position"]
+    v = w.state()["body_velocity"]
+    om = w.state()["body_spin"]
     finite = bool(np.isfinite(x).all() and np.isfinite(v).all() and np.isfinite(om).all())
     if not finite:
         return False
-    d = w.disc_position.to_numpy()
+    d = w.state()["disc_position"]
     r = w.desc.disc_radius
     xl, xr, yb, yt = _box_state(w)
     depth = np.max(np.stack([xl - d[:, 0], d[:, 0] - xr, yb - d[:, 1], d[:, 1] - yt], axis=1), axis=1)

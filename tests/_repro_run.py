@@ -35,14 +35,14 @@ def main(argv) -> int:
     batched = argv[4] == "batched"  # "parallel": one launch per step, loops parallel
     import taichidem
     taichidem.init(arch="cpu", precision="f64", threads=threads)
-    from taichidem.step import Stepper
-    from taichidem.world import World
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
     w = World(build())
     s = Stepper(w, safety=0.3, batched=batched)
     s.run(steps)
-    state = np.concatenate([w.body_position.to_numpy().ravel(), w.body_velocity.to_numpy().ravel(),
-                            w.body_angle.to_numpy(), w.body_spin.to_numpy(),
-                            w.wall_force.to_numpy(), [float(s.rebuild_count)]])
+    state = np.concatenate([w.state()["body_position"].ravel(), w.state()["body_velocity"].ravel(),
+                            w.state()["body_angle"], w.state()["body_spin"],
+                            w.state()["wall_force"], [float(s.rebuild_count)]])
     np.save(out, state)
     return 0
 

@@ -125,8 +125,8 @@ def test_library_rejects_bad_value(call, error, words):
 @pytest.fixture(scope="module")
 def lone_disc_world():
     """One disc resting on the bottom wall (the smallest world: compiles in about a second)."""
-    from taichidem.step import Stepper
-    from taichidem.world import World
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
     b = WorldBuilder(walls=box_walls(0.1, 0.1))
     b.add_disc(radius=0.01, position=(0.05, 0.0099))
     world = World(b.finalize())
@@ -146,7 +146,7 @@ def lone_disc_world():
 def test_stepper_rejects_bad_time_step(lone_disc_world, kw, words):
     """Stepper refuses dt <= 0, dt above the critical step (unless allow_unstable_dt), a safety
     factor outside (0, 1] and a negative skin, with a ValueError naming the value and range."""
-    from taichidem.step import Stepper
+    from taichidem.engine import Stepper
     world, _ = lone_disc_world
     with pytest.raises(ValueError) as info:
         Stepper(world, **kw)
@@ -157,7 +157,7 @@ def test_stepper_rejects_bad_time_step(lone_disc_world, kw, words):
 def test_dt_above_critical_allowed_explicitly(lone_disc_world):
     """allow_unstable_dt=True overrides the refusal (the stability study needs it): dt is used
     as given."""
-    from taichidem.step import Stepper
+    from taichidem.engine import Stepper
     world, stepper = lone_disc_world
     s2 = Stepper(world, dt=2 * stepper.dt_critical, allow_unstable_dt=True)
     assert s2.dt == 2 * stepper.dt_critical

@@ -4,8 +4,8 @@ import pytest
 
 from taichidem import checkpoint
 from taichidem.sample import SampleSpec, make_sample
-from taichidem.step import Stepper
-from taichidem.world import World
+from taichidem.engine import Stepper
+from taichidem.engine import World
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def test_resumed_run_is_bitwise_identical(clump_world_desc, tmp_path):
     sa = Stepper(wa, safety=0.5, skin=2e-5)
     _drive(sa, 600)
     ref = wa.state()
-    ref_shear = checkpoint.capture(sa)["list_shear"]
+    ref_shear = checkpoint.capture(sa)["state_list_shear"]
     assert sa.rebuild_count > 2 and np.any(ref_shear != 0)
 
     wb = World(clump_world_desc)
@@ -46,7 +46,7 @@ def test_resumed_run_is_bitwise_identical(clump_world_desc, tmp_path):
     for key in ("body_position", "body_angle", "body_velocity", "body_spin", "disc_position", "wall_position"):
         assert np.array_equal(got[key], ref[key]), key
     assert sc.step_count == sa.step_count
-    assert np.array_equal(checkpoint.capture(sc)["list_shear"], ref_shear)
+    assert np.array_equal(checkpoint.capture(sc)["state_list_shear"], ref_shear)
 
 
 def test_checkpoint_rejects_foreign_files(tmp_path):

@@ -17,8 +17,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from taichidem.scene import Material, WorldBuilder, box_walls
-from taichidem.step import Stepper
-from taichidem.world import World, series
+from taichidem.engine import Stepper
+from taichidem.engine import World, series
 
 R = 0.01                      # disc radius [m]
 RHO = 2650.0                  # density [kg/m^3]
@@ -34,22 +34,15 @@ def report(name, **values):
 
 def reset(stepper):
     """Put a world back in its described initial state, with no contact history."""
-    w, d = stepper.w, stepper.w.desc
-    w.set_state(dict(body_position=d.body_position, body_angle=d.body_angle,
-                     body_velocity=d.body_velocity, body_spin=d.body_spin,
-                     wall_position=np.array([wl.position for wl in d.walls]),
-                     wall_velocity=np.array([wl.velocity for wl in d.walls])))
-    stepper.neighbor_shear.fill(0.0)
-    w.disc_wall_shear.fill(0.0)
-    stepper.rebuild()
+    stepper.reset()
 
 
 def trace_positions(stepper, steps):
     """Disc positions after each of ``steps`` steps, shape (steps + 1, disc_count, 2), and times."""
-    rows = [stepper.w.disc_position.to_numpy()]
+    rows = [stepper.w.state()["disc_position"]]
     for _ in range(steps):
         stepper.run(1)
-        rows.append(stepper.w.disc_position.to_numpy())
+        rows.append(stepper.w.state()["disc_position"])
     return np.arange(steps + 1) * stepper.dt, np.array(rows)
 
 
@@ -135,7 +128,7 @@ def test_head_on_elastic_restitution_and_contact_time(head_on):
     t, pos = trace_positions(s, 100)
     gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
     tc = contact_duration(t, gap)
-    v = s.w.body_velocity.to_numpy()
+    v = s.w.state()["body_velocity"]
     e = (v[1, 0] - v[0, 0]) / 2.0
     kn = series(1e8, 1e8)
     tc_exact = math.pi * math.sqrt(0.5 * MASS / kn)
@@ -158,7 +151,7 @@ def test_head_on_contact_seen_by_contacts_each_step(head_on):
     for _ in range(100):
         s.run(1)
         c = s.contacts()
-        p = s.w.disc_position.to_numpy()
+        p = s.w.state()["disc_position"]
         overlap = 2 * R - np.linalg.norm(p[1] - p[0])
         assert c["disc_i"].size == (1 if overlap > 0 else 0)
         if overlap > 0:
@@ -191,12 +184,12 @@ def test_damped_restitution(damped_head_on, e_target):
     0.6 % for e = 0.1 (at t_c/200 it reaches 2.7 %)."""
     s = damped_head_on
     zeta = zeta_for(e_target)
-    s.zeta_n[None] = zeta
+    s.slot.zeta_n[None] = zeta
     reset(s)
     t, pos = trace_positions(s, 2000)
     gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
     tc = contact_duration(t, gap)
-    v = s.w.body_velocity.to_numpy()
+    v = s.w.state()["body_velocity"]
     e = (v[1, 0] - v[0, 0]) / 2.0
     w0 = math.sqrt(series(1e8, 1e8) / (0.5 * MASS))
     tc_exact = math.pi / (w0 * math.sqrt(1 - zeta ** 2))
@@ -214,7 +207,7 @@ def test_wall_normal_impact_on_paper_stiffnesses(head_on):
     s = head_on
     reset(s)
     t, pos = trace_positions(s, 250)
-    v = s.w.body_velocity.to_numpy()
+    v = s.w.state()["body_velocity"]
     for name, disc, axis, wall_kn in (("platen", 2, 1, 3e8), ("lateral", 3, 0, 3e7)):
         kn = series(1e8, wall_kn)
         tc = contact_duration(t, pos[:, disc, axis] - R)
@@ -316,7 +309,7 @@ def oblique_rebounds():
     s = Stepper(w, dt=tc / 500)
     s.run(700)
     assert s.wall_contacts()["disc"].size == 0, "some disc is still on the wall"
-    return np.array(OBLIQUE_ANGLES), vt0, w.body_velocity.to_numpy(), w.body_spin.to_numpy()
+    return np.array(OBLIQUE_ANGLES), vt0, w.state()["body_velocity"], w.state()["body_spin"]
 
 
 def test_oblique_gross_sliding_closed_form(oblique_rebounds):
@@ -431,11 +424,11 @@ def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
     x0 = w.desc.body_position[0]
 
     def momenta():  # angular momentum about the start point (smaller terms, less round-off)
-        x, v = w.body_position.to_numpy()[0] - x0, w.body_velocity.to_numpy()[0]
-        return m * v, inertia * w.body_spin.to_numpy()[0] + m * (x[0] * v[1] - x[1] * v[0])
+        x, v = w.state()["body_position"][0] - x0, w.state()["body_velocity"][0]
+        return m * v, inertia * w.state()["body_spin"][0] + m * (x[0] * v[1] - x[1] * v[0])
 
     def distances():
-        p = w.disc_position.to_numpy()
+        p = w.state()["disc_position"]
         iu = np.triu_indices(p.shape[0], 1)
         return np.linalg.norm(p[:, None] - p[None], axis=2)[iu]
 
@@ -447,15 +440,15 @@ def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
     s.run(turn_steps + 200)  # more than one full turn
     p1, l1 = momenta()
     d1 = distances()
-    turned = float(w.body_angle.to_numpy()[0] - w.desc.body_angle[0])
+    turned = float(w.state()["body_angle"][0] - w.desc.body_angle[0])
     report("clump free flight", turns=turned / (2 * math.pi),
            p_rel=np.max(np.abs(p1 - p0)) / np.linalg.norm(p0),
            L_rel=abs(l1 - l0) / abs(l0), dist_rel=np.max(np.abs(d1 - d0) / d0))
     assert abs(turned) > 2 * math.pi
     assert s.contacts()["disc_i"].size == 0 and s.wall_contacts()["disc"].size == 0
     assert np.array_equal(p1, p0)
-    assert w.body_spin.to_numpy()[0] == w.desc.body_spin[0]
-    x1 = w.body_position.to_numpy()[0]
+    assert w.state()["body_spin"][0] == w.desc.body_spin[0]
+    x1 = w.state()["body_position"][0]
     assert abs(l1 - l0) <= (turn_steps + 200) * np.finfo(float).eps * m * np.linalg.norm(x1) \
         * np.linalg.norm(p0 / m)
     assert np.max(np.abs(d1 - d0) / d0) < 1e-12
@@ -486,11 +479,11 @@ def test_clump_wall_impact_conserves_energy(clump_stepper):
         worst = max(worst, abs(en["total"] / e0 - 1))
         touched |= s.wall_contacts()["disc"].size > 0
     e1 = s.energy()
-    spin1 = float(w.body_spin.to_numpy()[0])
+    spin1 = float(w.state()["body_spin"][0])
     report("clump impact", energy_rel_error_after=e1["total"] / e0 - 1, worst_during=worst,
            spin_change=spin1 - 1.0)
     assert touched and s.wall_contacts()["disc"].size == 0 and e1["elastic"] == 0.0
-    assert w.body_velocity.to_numpy()[0, 1] > 0  # bounced
+    assert w.state()["body_velocity"][0, 1] > 0  # bounced
     assert abs(spin1 - 1.0) > 1.0  # the off-centre impact changed the spin
     assert abs(e1["total"] / e0 - 1) < 0.005
 
@@ -513,7 +506,7 @@ def test_frictional_clump_collision_conserves_momentum():
     s = Stepper(w, safety=0.3)
 
     def momenta():
-        x, v, om = w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.body_spin.to_numpy()
+        x, v, om = w.state()["body_position"], w.state()["body_velocity"], w.state()["body_spin"]
         p = mass * v.sum(axis=0)
         ang = float(np.sum(inertia * om + mass * (x[:, 0] * v[:, 1] - x[:, 1] * v[:, 0])))
         return p, ang
@@ -532,7 +525,7 @@ def test_frictional_clump_collision_conserves_momentum():
         p, ang = momenta()
         worst_p = max(worst_p, float(np.max(np.abs(p - p0))) / scale_p)
         worst_l = max(worst_l, abs(ang - l0) / scale_l)
-    spin = w.body_spin.to_numpy()
+    spin = w.state()["body_spin"]
     report("clump collision", contact_samples=contact_samples, p_rel=worst_p, L_rel=worst_l,
            max_shear=max_shear, spin_after=spin[0])
     assert contact_samples >= 2 and max_shear > 0
@@ -564,12 +557,12 @@ def incline_run():
     for _ in range(int(0.06 / s.dt / 10)):
         s.run(10)
         t.append(s.time)
-        v.append(w.body_velocity.to_numpy()[:, 0])
-        om.append(w.body_spin.to_numpy())
+        v.append(w.state()["body_velocity"][:, 0])
+        om.append(w.state()["body_spin"])
     # Slip of the contact point, integral of (v + omega r) dt: leapfrog moves x and angle by
     # exactly v dt and omega dt, so it is the change of x + r * angle.
-    travel = w.body_position.to_numpy()[:, 0] - w.desc.body_position[:, 0]
-    slip = travel + R * (w.body_angle.to_numpy() - w.desc.body_angle)
+    travel = w.state()["body_position"][:, 0] - w.desc.body_position[:, 0]
+    slip = travel + R * (w.state()["body_angle"] - w.desc.body_angle)
     return th, np.array(t), np.array(v), np.array(om), travel, slip
 
 
@@ -653,24 +646,14 @@ def broad_phase_stepper():
 
 
 def load_packing(stepper, desc):
-    """Put another packing of the same structure into the stepper's world (radii, offsets, mass,
-    inertia, state), with no contact history."""
-    w = stepper.w
-    assert np.array_equal(desc.body_disc_start, w.desc.body_disc_start)
-    assert desc.disc_radius.max() <= w.desc.disc_radius.max()  # the grid's cell size still holds
-    w.body_mass.from_numpy(desc.body_mass)
-    w.body_inertia.from_numpy(desc.body_inertia)
-    w.set_disc_radius(desc.disc_radius, desc.disc_offset)
-    w.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
-                     body_velocity=desc.body_velocity, body_spin=desc.body_spin))
-    stepper.neighbor_shear.fill(0.0)
-    w.disc_wall_shear.fill(0.0)
-    stepper.rebuild()
+    """A stepper on another packing, in the slot of the one given (which is destroyed)."""
+    stepper.w.destroy()
+    return Stepper(World(desc), safety=0.3)
 
 
 def brute_force_pairs(w):
-    p = w.disc_position.to_numpy()
-    r = w.disc_radius.to_numpy()
+    p = w.state()["disc_position"]
+    r = w.radius_np.copy()
     body = w.desc.disc_body
     i, j = np.triu_indices(r.size, 1)
     d = np.linalg.norm(p[j] - p[i], axis=1)
@@ -684,9 +667,8 @@ def test_broad_phase_equals_brute_force(broad_phase_stepper, seed):
 
     Random packings with size ratio 1:10 and clumps, at the start and after motion through
     several rebuilds; same-body pairs are absent even from the neighbour rows."""
-    s = broad_phase_stepper
+    s = load_packing(broad_phase_stepper, broad_phase_packing(seed))
     w = s.w
-    load_packing(s, broad_phase_packing(seed))
     body = w.desc.disc_body
     rebuilds0 = s.rebuild_count
     for check in range(6):
@@ -695,8 +677,7 @@ def test_broad_phase_equals_brute_force(broad_phase_stepper, seed):
         assert len(got) == c["disc_i"].size  # each pair once
         assert got == brute_force_pairs(w)
         assert np.all(c["body_i"] != c["body_j"])
-        start = s.neighbor_start.to_numpy()[s.current]
-        rows = s.neighbor_disc.to_numpy()[s.current, :start[-1]]
+        start, rows, _ = s.neighbor_rows()
         owner = np.repeat(np.arange(w.disc_count), np.diff(start))
         assert np.all(body[rows] != body[owner])
         if check == 0:
@@ -713,8 +694,8 @@ def test_shear_history_survives_rebuilds():
     """Shear history survives rebuilds and a reallocation: each step adds Ks u dt within 1e-3.
 
     Two contacts of one disc are sheared at u = 1 mm/s while the three discs travel together at
-    1.2 m/s (skin 0.2 mm: a rebuild every ~9 steps); half way, 30 far-away discs grow so that the
-    list outgrows its capacity. 1e-3 covers the drift of u; a lost or swapped history would jump
+    1.2 m/s (skin 0.2 mm: a rebuild every ~9 steps); half way, 1024 far-away discs grow so that
+    the list outgrows its capacity. 1e-3 covers the drift of u; a lost or swapped history would jump
     by the whole force, up to 300 increments."""
     b = WorldBuilder(materials=(Material(density=RHO, kn=1e8, ks=1e8, friction=0.5),),
                      walls=box_walls(1.0, 1.0))
@@ -725,8 +706,8 @@ def test_shear_history_survives_rebuilds():
                     velocity=tuple(V + [0.0, u]))
     cc = b.add_disc(radius=R, position=(0.3, 0.3 - 2 * R + ov), density=heavy,
                     velocity=tuple(V + [u, 0.0]))
-    for k in range(30):  # bystanders, 6 mm apart, first 2 mm in radius (no contacts)
-        b.add_disc(radius=0.002, position=(0.7 + 0.006 * (k % 6), 0.7 + 0.006 * (k // 6)),
+    for k in range(1024):  # bystanders, 6 mm apart, first 2 mm in radius (no contacts)
+        b.add_disc(radius=0.002, position=(0.6 + 0.006 * (k % 32), 0.6 + 0.006 * (k // 32)),
                    density=heavy)
     w = World(b.finalize())
     dt = 1e-5
@@ -736,7 +717,7 @@ def test_shear_history_survives_rebuilds():
     hist = {(a, bb): [], (a, cc): []}
     rebuild_steps = []
     for step in range(300):
-        if step == 150:  # the bystanders grow to 10 mm: about 28 neighbours each
+        if step == 150:  # the bystanders grow to 10 mm: about 35 neighbours each
             radius = w.desc.disc_radius.copy()
             radius[3:] = R
             w.set_disc_radius(radius)
@@ -777,37 +758,37 @@ def test_effects_off_code_is_not_run(head_on):
     s, w = head_on, head_on.w
     reset(s)
     s.run(600)
-    clean = (w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.wall_force.to_numpy())
+    clean = (w.state()["body_position"], w.state()["body_velocity"], w.state()["wall_force"])
     reset(s)
     nan = float("nan")
-    s.gravity[None] = [nan, nan]
-    s.local_damping[None] = nan
-    s.zeta_n[None] = nan
-    s.zeta_s[None] = nan
-    s.neighbor_shear.fill(nan)
-    w.disc_wall_shear.fill(nan)
-    w.disc_torque.fill(nan)
-    w.disc_offset.fill(nan)
-    w.body_spin.fill(nan)
-    w.body_angle.fill(nan)
-    w.body_inertia.fill(nan)
+    f = w.slot
+    f.gravity[None] = [nan, nan]
+    f.local_damping[None] = nan
+    f.zeta_n[None] = nan
+    f.zeta_s[None] = nan
+    f.neighbor_shear.fill(nan)
+    f.disc_wall_shear.fill(nan)
+    f.disc_torque.fill(nan)
+    f.disc_offset.fill(nan)
+    f.body_spin.fill(nan)
+    f.body_angle.fill(nan)
+    f.body_inertia.fill(nan)
     try:
         r0 = s.rebuild_count
         s.run(600)
-        poisoned = (w.body_position.to_numpy(), w.body_velocity.to_numpy(), w.wall_force.to_numpy())
+        poisoned = (w.state()["body_position"], w.state()["body_velocity"], w.state()["wall_force"])
         assert s.rebuild_count - r0 >= 1
         for a, b in zip(clean, poisoned):
             assert np.array_equal(a, b)
-        for field in (w.body_spin, w.body_angle, w.disc_torque, s.neighbor_shear):
+        for field in (f.body_spin, f.body_angle, f.disc_torque, f.neighbor_shear):
             assert np.all(np.isnan(field.to_numpy()))
     finally:
-        s.gravity[None] = [0.0, 0.0]
-        s.local_damping[None] = 0.0
-        s.zeta_n[None] = 0.0
-        s.zeta_s[None] = 0.0
-        w.disc_offset.from_numpy(w.desc.disc_offset)
-        w.body_inertia.from_numpy(w.desc.body_inertia)
-        w.disc_torque.fill(0.0)
+        f.gravity[None] = [0.0, 0.0]
+        f.local_damping[None] = 0.0
+        f.zeta_n[None] = 0.0
+        f.zeta_s[None] = 0.0
+        w._upload_static(w.desc)
+        f.disc_torque.fill(0.0)
         reset(s)
 
 
@@ -823,8 +804,8 @@ def test_gravity_changes_only_vertical_motion(head_on):
     s1 = Stepper(World(desc), dt=s0.dt)
     assert s1.effects.names_on() == ["gravity"]
     s1.run(250)
-    p0, p1 = s0.w.body_position.to_numpy(), s1.w.body_position.to_numpy()
-    v0, v1 = s0.w.body_velocity.to_numpy(), s1.w.body_velocity.to_numpy()
+    p0, p1 = s0.w.state()["body_position"], s1.w.state()["body_position"]
+    v0, v1 = s0.w.state()["body_velocity"], s1.w.state()["body_velocity"]
     assert np.array_equal(p0[:, 0], p1[:, 0]) and np.array_equal(v0[:, 0], v1[:, 0])
     free_y = [0, 1, 3]
     assert np.allclose(v1[free_y, 1], -G * 250 * s0.dt, rtol=1e-12, atol=0)
@@ -848,9 +829,9 @@ def test_friction_changes_nothing_head_on(head_on):
         assert np.all(c["shear_force"] == 0.0)
     s0.run(200)
     s1.run(200)
-    assert np.array_equal(s0.w.body_position.to_numpy(), s1.w.body_position.to_numpy())
-    assert np.array_equal(s0.w.body_velocity.to_numpy(), s1.w.body_velocity.to_numpy())
-    assert np.all(s1.w.body_spin.to_numpy() == 0.0)
+    assert np.array_equal(s0.w.state()["body_position"], s1.w.state()["body_position"])
+    assert np.array_equal(s0.w.state()["body_velocity"], s1.w.state()["body_velocity"])
+    assert np.all(s1.w.state()["body_spin"] == 0.0)
 
 
 # ---- 10. reproducibility -------------------------------------------------------------------

@@ -5,8 +5,8 @@ import pytest
 from taichidem import checkpoint
 from taichidem.guard import Guard, SimulationError
 from taichidem.scene import Material, WorldBuilder, box_walls
-from taichidem.step import Stepper
-from taichidem.world import World
+from taichidem.engine import Stepper
+from taichidem.engine import World
 
 
 def _two_disc_world(velocity):
@@ -45,9 +45,7 @@ def test_nan_is_caught():
     """A non-finite velocity stops the run at the next check, naming the body and the non-finite value."""
     w = _two_disc_world(0.0)
     s = Stepper(w, safety=0.2)
-    v = w.body_velocity.to_numpy()
-    v[1, 1] = np.nan
-    w.body_velocity.from_numpy(v)
+    w.slot.body_velocity[1] = [0.0, np.nan]  # past set_state, which refuses non-finite values
     s.guard = Guard(interval=3)
     with pytest.raises(SimulationError) as info:
         s.run(10)

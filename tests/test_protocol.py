@@ -9,8 +9,8 @@ from taichidem.protocol import BiaxialRun, BiaxialSpec
 from taichidem.record import read_history
 from taichidem.sample import SampleSpec, make_sample
 from taichidem.scene import Material, WorldBuilder, box_walls
-from taichidem.step import Stepper
-from taichidem.world import World
+from taichidem.engine import Stepper
+from taichidem.engine import World
 
 
 def test_wall_forces_and_stresses_of_a_known_configuration():

@@ -8,7 +8,7 @@ import pytest
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 import taichidem  # noqa: E402
-import taichidem.runtime  # noqa: E402
+import taichidem.engine.runtime  # noqa: E402
 from taichidem import render  # noqa: E402
 
 HEIGHT = 800
@@ -22,7 +22,7 @@ CENTRE_B = CENTRE_A + 2 * RADIUS * np.array([math.cos(math.radians(30)),
 @pytest.fixture(scope="module", autouse=True)
 def taichi_cpu():
     # conftest.py starts Taichi for the session; ensure_init keeps that (init may run once).
-    return taichidem.runtime.ensure_init(arch="cpu")
+    return taichidem.engine.runtime.ensure_init(arch="cpu")
 
 
 def disc_snapshot(centres, pairs=(), forces=(), *, radius=RADIUS, walls=(0.0, 0.3, 0.0, 0.4)):

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-import taichidem.runtime
+import taichidem.engine.runtime
 from taichidem import render
 from taichidem.scene import Material, WorldBuilder, box_walls
 from taichidem.snapshot import chain_pairs, snapshot_of
@@ -26,7 +26,7 @@ OVERLAP = 1.0e-3    # overlap of each touching disc pair [m]
 
 @pytest.fixture(scope="module", autouse=True)
 def taichi_cpu():
-    return taichidem.runtime.ensure_init(arch="cpu")
+    return taichidem.engine.runtime.ensure_init(arch="cpu")
 
 
 SQUARE = np.array([[-R, -2 * R], [R, -2 * R], [R, 2 * R], [-R, 2 * R]])  # outline, body frame
@@ -36,8 +36,8 @@ SQUARE = np.array([[-R, -2 * R], [R, -2 * R], [R, 2 * R], [-R, 2 * R]])  # outli
 def clumps():
     """Two bodies of two discs each (offsets (0, +-R)) with a 2R x 4R rectangle outline, in a
     1 m box far from the walls; ``place`` sets their distance and angles."""
-    from taichidem.step import Stepper
-    from taichidem.world import World
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
     b = WorldBuilder(materials=(Material(density=2650.0, kn=KN, ks=KN, friction=0.5),),
                      walls=box_walls(1.0, 1.0))
     for x in (0.5, 0.6):
@@ -157,37 +157,40 @@ def live_trees() -> int:
 
 @pytest.mark.slow
 def test_toggling_edges_rebuilds_and_frees_the_world():
-    """50 switches 4 -> 6 -> 8 -> 0 -> 4 ...: each builds a new World and destroys the old (its
-    finalizer ran), live field trees stay at 3 (world, stepper, neighbour list), Taichi's tree
-    table does not grow (freed ids are reused), and each world starts from exactly the positions
-    of a fresh controller with that edge count and seed (exact equality)."""
+    """50 switches 4 -> 6 -> 8 -> 0 -> 4 ...: each builds a new World and destroys the old; after
+    the first round every world reuses a field slot of the pool (no new slot, no new field tree,
+    no new compiled kernel), and each world starts from exactly the positions of a fresh
+    controller with that edge count and seed (exact equality)."""
     import taichi as ti
 
     from taichidem.apps.interactive import Controller
+    from taichidem.engine import fields
+    from taichidem.engine import compiled_kernel_count as compiled_instances
     prog = ti.lang.impl.get_runtime().prog
-    base_live = live_trees()
     c = Controller("tiny", 3, 4, sample_options=CHEAP)
-    first = {4: c.world.body_position.to_numpy()}
+    first = {4: c.world.state()["body_position"]}
     for n in (6, 8, 0, 4):  # every sample generated once (generation builds and frees worlds too)
         c.set_edges(n)
-        first.setdefault(n, c.world.body_position.to_numpy())
-    table = prog.get_snode_tree_size()
-    assert live_trees() - base_live == 3
+        first.setdefault(n, c.world.state()["body_position"])
+    table, live = prog.get_snode_tree_size(), live_trees()
+    slots, kernels = fields.pool_info()["created"], compiled_instances()
+    in_use = fields.pool_info()["in_use"]  # this controller's world and other tests' worlds
     cycle = (6, 8, 0, 4)
     for k in range(SWITCHES):
-        old_world, old_stepper = c.world, c.stepper
+        old_world = c.world
         c.set_edges(cycle[k % 4])
         assert c.world is not old_world and c.edges == cycle[k % 4]
-        assert not old_world.alive and not old_stepper._finalizer.alive
-        assert live_trees() - base_live == 3
-        assert prog.get_snode_tree_size() == table
-        np.testing.assert_array_equal(c.world.body_position.to_numpy(), first[c.edges])
+        assert not old_world.alive
+        assert fields.pool_info()["in_use"] == in_use
+        np.testing.assert_array_equal(c.world.state()["body_position"], first[c.edges])
+    assert (prog.get_snode_tree_size(), live_trees()) == (table, live)
+    assert (fields.pool_info()["created"], compiled_instances()) == (slots, kernels)
     assert c.build_count == 5 + SWITCHES
     c.destroy()
-    assert live_trees() == base_live
+    assert fields.pool_info()["in_use"] == in_use - 1
     for n in (4, 6, 8, 0):  # fresh starts: own cache, so the sample is generated again
         fresh = Controller("tiny", 3, n, sample_options=CHEAP)
-        np.testing.assert_array_equal(fresh.world.body_position.to_numpy(), first[n])
+        np.testing.assert_array_equal(fresh.world.state()["body_position"], first[n])
         assert fresh.run.world.desc.body_edges[0] == n
         fresh.destroy()
 

@@ -181,7 +181,8 @@ class Controller:
         from .. import measure
         from ..sample import unbalanced_ratio
         run, spec, st = self.run, self.spec, self.run.stepper
-        run._cycle(spec.check_interval, (0, 1, 2, 3))
+        st.set_wall_control(run._control((0, 1, 2, 3)))
+        st.run(spec.check_interval)
         self._steps += spec.check_interval
         st.dt = min(st.dt, spec.safety * st.critical_dt())
         err = run.stress_errors()
@@ -190,6 +191,7 @@ class Controller:
         converged = bool(np.all(np.abs(err) <= spec.stress_tolerance) and ratio <= spec.equilibrium_ratio)
         if converged or self._steps >= spec.consolidation_steps_max:
             run.consolidation_steps = self._steps
+            st.set_wall_control(None)
             st.set_wall_velocity(np.zeros(4))
             width, height = run._lengths()
             run.height_ref, run.width_ref = height, width
@@ -210,13 +212,13 @@ class Controller:
             self._finish()
             return
         control, h0, t_start = self._control, self._h0, self._t_start
-
-        def platen():
-            return control.platen_speed(spec.strain_rate, h0, st.time - t_start + 0.5 * st.dt)
         steps = max(spec.servo_interval, int(round(
             (self._next_record - self._eps) * h0 / (spec.strain_rate * h0 * st.dt))))
         steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
-        run._cycle(steps, (0, 1), platen)
+        st.set_wall_control(run._control(
+            (0, 1), platen_speed=control.platen_speed(spec.strain_rate, h0), start_time=t_start,
+            ramp_time=control.ramp_time(spec.strain_rate)))
+        st.run(steps)
         run.shear_steps += steps
         width, height = run._lengths()
         self._eps = (h0 - height) / h0
@@ -228,6 +230,7 @@ class Controller:
             self._finish()
 
     def _finish(self) -> None:
+        self.run.stepper.set_wall_control(None)
         self.run.stepper.set_wall_velocity(np.zeros(4))
         self.phase = "done"
 

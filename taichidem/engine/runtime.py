@@ -14,6 +14,24 @@ _ARCH_NAMES = ("cpu", "cuda", "vulkan", "gpu")
 _PRECISIONS = ("f64", "f32")
 
 _state: dict | None = None
+_program = None      # the Taichi runtime object init() started (ti.reset() replaces it)
+_generation = 0
+
+
+def runtime_generation() -> int:
+    """A number that changes whenever the Taichi runtime is replaced (``ti.reset()`` and a new
+    ``init``): fields made before belong to a runtime that is gone."""
+    import taichi.lang.impl as impl
+    global _generation, _program
+    if impl.get_runtime() is not _program:
+        _generation += 1
+        _program = impl.get_runtime()
+    return _generation
+
+
+def _reset_detected() -> bool:
+    import taichi.lang.impl as impl
+    return _state is not None and (impl.get_runtime() is not _program or impl.get_runtime().prog is None)
 
 
 def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
@@ -31,9 +49,14 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
         raise ValueError(f"arch={arch!r} is not one of {', '.join(_ARCH_NAMES)}")
     if precision not in _PRECISIONS:
         raise ValueError(f"precision={precision!r} is not one of {', '.join(_PRECISIONS)}")
-    if threads is not None and (not isinstance(threads, int) or threads < 1):
-        raise ValueError(f"threads={threads!r} must be a positive integer or None")
+    limit = 4 * (os.cpu_count() or 1)
+    if threads is not None and (not isinstance(threads, int) or isinstance(threads, bool)
+                                or not 1 <= threads <= limit):
+        raise ValueError(f"threads={threads!r} must be an integer in [1, {limit}] (4 x the "
+                         f"{os.cpu_count()} cores of this machine) or None")
     wanted = {"arch": arch, "precision": precision, "threads": threads}
+    if _state is not None and _reset_detected():  # ti.reset() since: start again
+        _state = None
     if _state is not None:
         if {k: _state[k] for k in wanted} != wanted:
             raise RuntimeError(
@@ -57,6 +80,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
         ti.init(**kwargs)
     actual = ti.lang.impl.current_cfg().arch
     _state = dict(wanted, backend=str(actual).split(".")[-1])
+    runtime_generation()
     return dict(_state)
 
 
@@ -71,6 +95,6 @@ def runtime_info() -> dict | None:
 
 def ensure_init(**kwargs) -> dict:
     """Start Taichi with default settings unless it was started already (used by library code)."""
-    if _state is not None:
+    if _state is not None and not _reset_detected():
         return dict(_state)
     return init(**kwargs)

@@ -1,0 +1,226 @@
+"""Taichi fields of the engine, allocated in capacity classes and reused from world to world.
+
+Owns: ``Slot`` (every field one world and its stepper use: static disc and body data, the
+state, the grid, the neighbour list, the wall sums, the wall controller's settings, and the
+scalars that say how much of each array is live), the pool of slots (``lease`` / ``release``)
+and the kind of a slot (``Kind``: the compile-time switches).
+
+Why slots: a Taichi kernel that reads fields is compiled for those very fields, so kernels
+specialised on one world's fields compile anew for every world (about 35 kernels, 1-3 s). Kernels
+over ``ti.ndarray`` arguments compile once, but ran 3-5x slower in the step (docs/performance.md).
+So the step reads fields, and the fields outlive the world: each array is allocated at the next
+power of two of what a world needs, the live counts are 0-D fields, and a world that is
+destroyed gives its slot back to the pool, where the next world of the same kind that fits
+takes it, with every kernel already compiled for it. The offline cache holds the compiled
+kernels of a slot across processes (same kind, same capacities, same kernel source).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import taichi as ti
+
+from ..scene import Effects
+from .runtime import runtime_generation
+
+vec2 = ti.types.vector(2, float)
+
+# smallest capacities: small worlds share a class (a 2-disc test and a 900-disc one alike)
+_MIN_DISCS, _MIN_CELLS, _MIN_MATERIALS = 1024, 4096, 2
+# neighbour rows per disc allocated up front (dense packings use 3-8)
+ROWS_PER_DISC = 8
+# most threads one world is split over (parts mode)
+MAX_PARTS = 8
+
+
+def capacity(n: int, minimum: int) -> int:
+    """The capacity class of ``n`` items: the next power of two, at least ``minimum``."""
+    c = max(int(minimum), 1)
+    while c < n:
+        c *= 2
+    return c
+
+
+@dataclass(frozen=True)
+class Kind:
+    """What a slot's kernels are compiled for: the effects switched on and whether several
+    materials need the contact table looked up per pair."""
+    effects: Effects
+    multi_material: bool
+
+
+@ti.data_oriented
+class Slot:
+    """The fields of one world (capacities: discs, bodies, grid cells, materials, list rows).
+    Kernels take a slot as a template argument: compiled once per slot, reused by every world
+    that leases it."""
+
+    def __init__(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int):
+        self.kind = kind
+        self.effects = kind.effects
+        self.multi_material = kind.multi_material
+        self.disc_capacity, self.body_capacity = discs, bodies
+        self.cell_capacity, self.material_capacity = cells, materials
+        self.in_use = False
+        D, B, C, M = discs, bodies, cells, materials
+        fb = ti.FieldsBuilder()
+
+        def soa(size, *fields):
+            # each field its own dense array (structure of arrays): a neighbour's position is then
+            # 16 contiguous bytes, and neighbours close in space share cache lines
+            for f in fields:
+                fb.dense(ti.i, size).place(f)
+
+        # live sizes and scalar settings
+        self.disc_count = ti.field(ti.i32)
+        self.body_count = ti.field(ti.i32)
+        self.grid_nx = ti.field(ti.i32)
+        self.grid_ny = ti.field(ti.i32)
+        self.neighbor_total = ti.field(ti.i32)
+        self.wall_candidate_total = ti.field(ti.i32)
+        self.cell_size = ti.field(float)
+        self.skin = ti.field(float)
+        self.half_skin2 = ti.field(float)
+        self.dt = ti.field(float)
+        self.local_damping = ti.field(float)
+        self.zeta_n = ti.field(float)
+        self.zeta_s = ti.field(float)
+        self.max_disp2 = ti.field(float)
+        self.wall_shift = ti.field(float)
+        self.grid_origin = ti.Vector.field(2, float)
+        self.gravity = ti.Vector.field(2, float)
+        fb.place(self.disc_count, self.body_count, self.grid_nx, self.grid_ny, self.neighbor_total,
+                 self.wall_candidate_total, self.cell_size, self.skin, self.half_skin2, self.dt,
+                 self.local_damping, self.zeta_n, self.zeta_s, self.max_disp2, self.wall_shift,
+                 self.grid_origin, self.gravity)
+        # wall controller (taichidem.engine.stepper.WallControl), applied inside the step
+        self.control_mode = ti.field(ti.i32)      # per wall: 0 fixed velocity, 1 stress servo
+        self.control_target = ti.field(float)     # servo target stress [Pa]
+        fb.dense(ti.i, 4).place(self.control_mode, self.control_target)
+        self.control_interval = ti.field(ti.i32)  # steps between servo updates
+        self.control_gain = ti.field(float)       # alpha_s
+        self.control_vmax = ti.field(float)       # speed cap [m/s]
+        self.control_approach = ti.field(float)   # inward speed with no contact [m/s]
+        self.platen_on = ti.field(ti.i32)         # 1: bottom/top follow the strain ramp
+        self.platen_speed = ti.field(float)       # full inward platen speed [m/s]
+        self.platen_t0 = ti.field(float)          # time shearing began [s]
+        self.platen_ramp = ti.field(float)        # ramp duration [s]
+        fb.place(self.control_interval, self.control_gain, self.control_vmax, self.control_approach,
+                 self.platen_on, self.platen_speed, self.platen_t0, self.platen_ramp)
+        # parts: contiguous disc ranges (at body boundaries) stepped by one thread each
+        self.part_count = ti.field(ti.i32)
+        fb.place(self.part_count)
+        self.part_disc_start = ti.field(ti.i32)
+        self.part_body_start = ti.field(ti.i32)
+        self.part_disp2 = ti.field(float)
+        fb.dense(ti.i, MAX_PARTS + 1).place(self.part_disc_start, self.part_body_start, self.part_disp2)
+        # static data of discs and bodies
+        self.disc_body = ti.field(ti.i32)
+        self.disc_material = ti.field(ti.i32)
+        self.disc_radius = ti.field(float)
+        self.disc_offset = ti.Vector.field(2, float)
+        self.disc_part = ti.field(ti.i32)
+        soa(D, self.disc_body, self.disc_material, self.disc_radius, self.disc_offset, self.disc_part)
+        self.body_mass = ti.field(float)
+        self.body_inertia = ti.field(float)
+        soa(B, self.body_mass, self.body_inertia)
+        self.body_disc_start = ti.field(ti.i32)
+        fb.dense(ti.i, B + 1).place(self.body_disc_start)
+        self.pair_table = ti.Vector.field(3, float)      # kn, ks, mu per material pair
+        fb.dense(ti.ij, (M, M)).place(self.pair_table)
+        self.wall_table = ti.Vector.field(3, float)      # kn, ks, mu per material and wall
+        fb.dense(ti.ij, (M, 4)).place(self.wall_table)
+        # state
+        self.disc_position = ti.Vector.field(2, float)   # world position [m]
+        self.disc_force = ti.Vector.field(2, float)      # contact force sum [N]
+        self.disc_torque = ti.field(float)               # moment of contact forces about the disc centre [N m]
+        soa(D, self.disc_position, self.disc_force, self.disc_torque)
+        self.disc_wall_shear = ti.Vector.field(4, float)  # wall shear springs [N]
+        fb.dense(ti.i, D if kind.effects.wall_shear else 1).place(self.disc_wall_shear)
+        self.body_position = ti.Vector.field(2, float)
+        self.body_velocity = ti.Vector.field(2, float)
+        self.body_angle = ti.field(float)
+        self.body_spin = ti.field(float)
+        soa(B, self.body_position, self.body_velocity, self.body_angle, self.body_spin)
+        self.wall_position = ti.field(float)    # x of left/right, y of bottom/top [m]
+        self.wall_velocity = ti.field(float)    # along the wall's axis, world sign [m/s]
+        self.wall_force = ti.field(float)       # summed normal contact force [N] (last step)
+        self.wall_stiffness = ti.field(float)   # summed normal contact stiffness [N/m]
+        self.wall_contacts = ti.field(ti.i32)   # number of disc contacts
+        self.wall_build_position = ti.field(float)
+        fb.dense(ti.i, 4).place(self.wall_position, self.wall_velocity, self.wall_force,
+                                self.wall_stiffness, self.wall_contacts, self.wall_build_position)
+        # grid and neighbour list
+        self.cell_count = ti.field(ti.i32)
+        self.cell_fill = ti.field(ti.i32)
+        soa(C, self.cell_count, self.cell_fill)
+        self.cell_start = ti.field(ti.i32)
+        fb.dense(ti.i, C + 1).place(self.cell_start)
+        self.cell_disc = ti.field(ti.i32)
+        self.neighbor_count = ti.field(ti.i32)
+        self.disc_build_position = ti.Vector.field(2, float)
+        soa(D, self.cell_disc, self.neighbor_count, self.disc_build_position)
+        self.neighbor_start = ti.field(ti.i32)  # two buffers: current and previous list
+        fb.dense(ti.ij, (2, D + 1)).place(self.neighbor_start)
+        # discs that may touch a wall before the next rebuild, in disc-index order
+        self.wall_candidate = ti.field(ti.i32)
+        self.candidate_wall_force = ti.Vector.field(4, float)  # normal force from each wall [N]
+        soa(D, self.wall_candidate, self.candidate_wall_force)
+        self._tree = fb.finalize()
+        self._list_tree = None
+        self.list_capacity = 0
+        self.alloc_list(ROWS_PER_DISC * D)
+
+    def alloc_list(self, rows: int) -> None:
+        """(Re)allocate the two neighbour-list buffers for ``rows`` rows each. Old contents are
+        dropped: callers rebuild (or load) the list afterwards. A new list means new kernels for
+        this slot (the list fields are kernel arguments), once per growth."""
+        fb = ti.FieldsBuilder()
+        self.neighbor_disc = ti.field(ti.i32)
+        self.neighbor_shear = ti.field(float)
+        fb.dense(ti.ij, (2, rows)).place(self.neighbor_disc)
+        fb.dense(ti.ij, (2, rows)).place(self.neighbor_shear)
+        old, self._list_tree = self._list_tree, fb.finalize()
+        if old is not None:
+            old.destroy()
+        self.list_capacity = rows
+
+    def fits(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int) -> bool:
+        return (self.kind == kind and discs <= self.disc_capacity and bodies <= self.body_capacity
+                and cells <= self.cell_capacity and materials <= self.material_capacity)
+
+    def size(self) -> int:
+        return self.disc_capacity + self.body_capacity + self.cell_capacity
+
+
+_pool: list[Slot] = []
+_created = 0
+
+
+def lease(kind: Kind, discs: int, bodies: int, cells: int, materials: int) -> Slot:
+    """A free slot of this kind that fits (the smallest), or a new one in the capacity class of
+    the request. The slot is marked in use until ``release``."""
+    global _created
+    generation = runtime_generation()
+    _pool[:] = [s for s in _pool if s.generation == generation]  # drop slots of a reset runtime
+    free = [s for s in _pool if not s.in_use and s.fits(kind, discs, bodies, cells, materials)]
+    if free:
+        slot = min(free, key=Slot.size)
+    else:
+        slot = Slot(kind, capacity(discs, _MIN_DISCS), capacity(bodies, _MIN_DISCS),
+                    capacity(cells, _MIN_CELLS), capacity(materials, _MIN_MATERIALS))
+        slot.generation = generation
+        _pool.append(slot)
+        _created += 1
+    slot.in_use = True
+    return slot
+
+
+def release(slot: Slot) -> None:
+    """Give a slot back to the pool (its fields and compiled kernels stay for the next world)."""
+    slot.in_use = False
+
+
+def pool_info() -> dict:
+    """Slots in the pool: how many exist, how many are in use, how many were ever created."""
+    return dict(slots=len(_pool), in_use=sum(s.in_use for s in _pool), created=_created)

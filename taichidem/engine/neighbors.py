@@ -1,0 +1,208 @@
+"""Broad phase: the uniform grid and the Verlet neighbour list with its contact history.
+
+Owns: the grid (counting sort: count, serial prefix sum, serial scatter, so the order of discs in
+a cell is their index order whatever the thread count), the neighbour list (rows of disc i list
+the discs j of other bodies with |x_j - x_i| < r_i + r_j + skin, in a fixed order: all of them
+for the parallel step, which computes each pair from both sides; for the serial and parts steps
+a half list - j > i, or j in another part - whose pairs within a part are computed once and added
+to both discs, and whose pairs across parts are computed from both sides), the remap of
+each row's shear history from the previous list at a rebuild, the wall candidates (discs whose
+centre is within r + skin of a wall), and the export of the list to numpy.
+
+The list has two buffers (``cur`` and ``1 - cur``): a rebuild writes the other one while it reads
+the history from the current one, then they swap. ``serial`` (a compile-time switch) runs every
+loop on one thread, as the batched step does.
+"""
+
+import numpy as np
+import taichi as ti
+
+I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
+F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
+
+
+@ti.func
+def cell_of(s: ti.template(), x):
+    o = s.grid_origin[None]
+    h = s.cell_size[None]
+    nx, ny = s.grid_nx[None], s.grid_ny[None]
+    cx = ti.min(ti.max(ti.cast(ti.floor((x[0] - o[0]) / h), ti.i32), 0), nx - 1)
+    cy = ti.min(ti.max(ti.cast(ti.floor((x[1] - o[1]) / h), ti.i32), 0), ny - 1)
+    return cx, cy
+
+
+@ti.kernel
+def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new: ti.i32) -> ti.i32:
+    """Sort discs into cells and count each disc's rows into buffer ``new``; returns the total.
+    ``half``: list j for disc i only if j > i or j is in another part (see module docstring)."""
+    n = s.disc_count[None]
+    nx, ny = s.grid_nx[None], s.grid_ny[None]
+    skin = s.skin[None]
+    ti.loop_config(serialize=serial)
+    for c in range(nx * ny):
+        s.cell_count[c] = 0
+    ti.loop_config(serialize=serial)
+    for i in range(n):
+        cx, cy = cell_of(s, s.disc_position[i])
+        ti.atomic_add(s.cell_count[cy * nx + cx], 1)
+    # serial scan and scatter: cell contents in disc-index order, independent of threads
+    s.cell_start[0] = 0
+    ti.loop_config(serialize=True)
+    for c in range(nx * ny):
+        s.cell_start[c + 1] = s.cell_start[c] + s.cell_count[c]
+        s.cell_fill[c] = s.cell_start[c]
+    ti.loop_config(serialize=True)
+    for i in range(n):
+        cx, cy = cell_of(s, s.disc_position[i])
+        c = cy * nx + cx
+        s.cell_disc[s.cell_fill[c]] = i
+        s.cell_fill[c] += 1
+    ti.loop_config(serialize=serial)
+    for i in range(n):
+        cnt = 0
+        xi = s.disc_position[i]
+        ri = s.disc_radius[i] + skin
+        bi = s.disc_body[i]
+        cx, cy = cell_of(s, xi)
+        for dy in ti.static(range(-1, 2)):
+            for dx in ti.static(range(-1, 2)):
+                ux, uy = cx + dx, cy + dy
+                if 0 <= ux < nx and 0 <= uy < ny:
+                    c = uy * nx + ux
+                    for q in range(s.cell_start[c], s.cell_start[c + 1]):
+                        j = s.cell_disc[q]
+                        pair = s.disc_body[j] != bi
+                        if ti.static(half):
+                            pair = pair and (j > i or s.disc_part[j] != s.disc_part[i])
+                        if pair:
+                            d = s.disc_position[j] - xi
+                            reach = ri + s.disc_radius[j]
+                            if d.dot(d) < reach * reach:
+                                cnt += 1
+        s.neighbor_count[i] = cnt
+    s.neighbor_start[new, 0] = 0
+    ti.loop_config(serialize=True)
+    for i in range(n):
+        s.neighbor_start[new, i + 1] = s.neighbor_start[new, i] + s.neighbor_count[i]
+    s.neighbor_total[None] = s.neighbor_start[new, n]
+    return s.neighbor_total[None]
+
+
+@ti.kernel
+def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr: ti.template(),
+              shear: ti.template(), old: ti.i32, new: ti.i32):
+    """Write the rows counted by ``count_rows`` into buffer ``new``, each row's shear history
+    taken from the same disc pair in buffer ``old`` (0 for a new pair); then the wall
+    candidates and the build positions the skin test measures from."""
+    n = s.disc_count[None]
+    nx, ny = s.grid_nx[None], s.grid_ny[None]
+    skin = s.skin[None]
+    ti.loop_config(serialize=serial)
+    for i in range(n):
+        k = s.neighbor_start[new, i]
+        xi = s.disc_position[i]
+        ri = s.disc_radius[i] + skin
+        bi = s.disc_body[i]
+        cx, cy = cell_of(s, xi)
+        o0, o1 = s.neighbor_start[old, i], s.neighbor_start[old, i + 1]
+        for dy in ti.static(range(-1, 2)):
+            for dx in ti.static(range(-1, 2)):
+                ux, uy = cx + dx, cy + dy
+                if 0 <= ux < nx and 0 <= uy < ny:
+                    c = uy * nx + ux
+                    for q in range(s.cell_start[c], s.cell_start[c + 1]):
+                        j = s.cell_disc[q]
+                        pair = s.disc_body[j] != bi
+                        if ti.static(half):
+                            pair = pair and (j > i or s.disc_part[j] != s.disc_part[i])
+                        if pair:
+                            d = s.disc_position[j] - xi
+                            reach = ri + s.disc_radius[j]
+                            if d.dot(d) < reach * reach:
+                                nbr[new, k] = j
+                                if ti.static(s.effects.friction):
+                                    h = 0.0
+                                    for p in range(o0, o1):
+                                        if nbr[old, p] == j:
+                                            h = shear[old, p]
+                                    shear[new, k] = h
+                                k += 1
+        s.disc_build_position[i] = xi
+    # wall candidates: discs move at most skin/2 and walls at most skin/2 before the next
+    # rebuild, so a disc farther than r + skin from every wall cannot touch one before then
+    s.wall_candidate_total[None] = 0
+    ti.loop_config(serialize=True)
+    for i in range(n):
+        xi = s.disc_position[i]
+        reach = s.disc_radius[i] + skin
+        near = False
+        for wl in ti.static(range(4)):
+            if (1.0 - 2.0 * (wl % 2)) * (xi[wl // 2] - s.wall_position[wl]) < reach:
+                near = True
+        if near:
+            s.wall_candidate[s.wall_candidate_total[None]] = i
+            s.wall_candidate_total[None] += 1
+        else:
+            if ti.static(s.effects.wall_shear):
+                s.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])
+    ti.loop_config(serialize=True)
+    for wl in range(4):
+        s.wall_build_position[wl] = s.wall_position[wl]
+    s.wall_shift[None] = 0.0
+
+
+@ti.kernel
+def export_rows(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
+                start: I32, disc: I32, sh: F64):
+    n = s.disc_count[None]
+    for i in range(n + 1):
+        start[i] = s.neighbor_start[cur, i]
+    for k in range(s.neighbor_start[cur, n]):
+        disc[k] = nbr[cur, k]
+        sh[k] = ti.cast(shear[cur, k], ti.f64)
+
+
+@ti.kernel
+def import_rows(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
+                start: I32, disc: I32, sh: F64, build: F64, cand: I32, cand_total: ti.i32,
+                wall_build: F64, wall_shift: ti.f64):
+    """Load a list (rows, history, build positions, wall candidates) into buffer ``cur``."""
+    n = s.disc_count[None]
+    for i in range(n + 1):
+        s.neighbor_start[cur, i] = start[i]
+    for k in range(start[n]):
+        nbr[cur, k] = disc[k]
+        shear[cur, k] = ti.cast(sh[k], float)
+    for i in range(n):
+        s.disc_build_position[i] = ti.Vector([ti.cast(build[2 * i], float), ti.cast(build[2 * i + 1], float)])
+    for c in range(cand_total):
+        s.wall_candidate[c] = cand[c]
+    s.wall_candidate_total[None] = cand_total
+    s.neighbor_total[None] = start[n]
+    for wl in range(4):
+        s.wall_build_position[wl] = ti.cast(wall_build[wl], float)
+    s.wall_shift[None] = ti.cast(wall_shift, float)
+
+
+@ti.kernel
+def export_build(s: ti.template(), build: F64, cand: I32, wall_build: F64) -> ti.i32:
+    n = s.disc_count[None]
+    for i in range(n):
+        for c in ti.static(range(2)):
+            build[2 * i + c] = ti.cast(s.disc_build_position[i][c], ti.f64)
+    for c in range(s.wall_candidate_total[None]):
+        cand[c] = s.wall_candidate[c]
+    for wl in range(4):
+        wall_build[wl] = ti.cast(s.wall_build_position[wl], ti.f64)
+    return s.wall_candidate_total[None]
+
+
+def rows_to_numpy(slot, cur: int, disc_count: int):
+    """The list in buffer ``cur`` as numpy: row starts (disc_count + 1), then the neighbour disc
+    and the shear spring force [N] of each row."""
+    start = np.empty(disc_count + 1, np.int32)
+    disc = np.empty(slot.list_capacity, np.int32)
+    shear = np.empty(slot.list_capacity, np.float64)
+    export_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear)
+    total = int(start[-1])
+    return start, disc[:total], shear[:total]

@@ -1,0 +1,139 @@
+"""The state of a run: everything a step changes, as one object with a numpy round trip.
+
+Owns: ``State`` - step count, time [s], time step [s] and which neighbour-list buffer is
+current, over the arrays kept in the world's slot (body poses and velocities, disc positions,
+wall positions, velocities and last sums, the neighbour list with its shear history and build
+positions, the wall candidates, the wall shear springs) - with ``state_dict()`` (numpy copies,
+float64) and ``load_state_dict()`` (bitwise: a run continued from a state dict takes the same
+steps as the uninterrupted one), and ``reset()`` (back to the world's description).
+"""
+
+import numpy as np
+import taichi as ti
+
+from . import neighbors
+
+F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
+I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
+
+FORMAT_VERSION = 3
+
+
+class State:
+    """Live state of one stepper's world (read it with ``state_dict()``)."""
+
+    def __init__(self, world, dt: float):
+        self.world = world
+        self.step_count = 0        # steps taken
+        self.time = 0.0            # simulated time [s]
+        self.dt = float(dt)        # time step [s]
+        self.current = 0           # neighbour-list buffer in use
+        self.rebuild_count = 0     # neighbour-list rebuilds so far
+
+    def state_dict(self) -> dict:
+        """Numpy copies of the whole state: ``body_*`` and ``wall_*`` as ``World.state()``, plus
+        ``disc_radius``, ``disc_offset`` (they change during sample growth), ``wall_stiffness``,
+        ``wall_contacts``, ``disc_wall_shear`` (N, 4) [N], the neighbour list ``list_start``,
+        ``list_disc``, ``list_shear`` [N], ``list_build_position`` (N, 2) [m],
+        ``wall_candidate``, ``wall_build_position``, ``wall_shift`` [m], and the scalars
+        ``step_count``, ``time`` [s], ``dt`` [s], ``rebuild_count``."""
+        w = self.world
+        slot = w.check_alive()
+        n = w.disc_count
+        out = w.state()
+        out["disc_radius"] = w.radius_np.copy()
+        out["disc_offset"] = w.offset_np.copy()
+        extra = np.empty(4 * n + 8, np.float64)
+        _download_extra(slot, extra)
+        out["disc_wall_shear"] = extra[:4 * n].reshape(n, 4)
+        out["wall_stiffness"] = extra[4 * n:4 * n + 4].copy()
+        out["wall_contacts"] = extra[4 * n + 4:].astype(np.int64)
+        start, disc, shear = neighbors.rows_to_numpy(slot, self.current, n)
+        build = np.empty(2 * n, np.float64)
+        cand = np.empty(n, np.int32)
+        wall_build = np.empty(4, np.float64)
+        total = neighbors.export_build(slot, build, cand, wall_build)
+        out.update(list_start=start, list_disc=disc, list_shear=shear,
+                   list_build_position=build.reshape(n, 2), wall_candidate=cand[:total].copy(),
+                   wall_build_position=wall_build, wall_shift=np.float64(slot.wall_shift[None]),
+                   step_count=np.int64(self.step_count), time=np.float64(self.time),
+                   dt=np.float64(self.dt), rebuild_count=np.int64(self.rebuild_count),
+                   format_version=np.int64(FORMAT_VERSION))
+        return out
+
+    def load_state_dict(self, d: dict) -> None:
+        """Set the whole state from ``state_dict()`` output (of a world with the same
+        description); the next step is the one the saved run would have taken."""
+        w = self.world
+        slot = w.check_alive()
+        n = w.disc_count
+        missing = [k for k in _KEYS if k not in d]
+        if missing:
+            raise ValueError(f"load_state_dict: missing {missing}")
+        if int(d["format_version"]) != FORMAT_VERSION:
+            raise ValueError(f"load_state_dict: state format {int(d['format_version'])}, this "
+                             f"taichidem reads {FORMAT_VERSION}")
+        start = np.asarray(d["list_start"], np.int32)
+        if start.shape != (n + 1,) or np.asarray(d["body_position"]).shape != (w.body_count, 2):
+            raise ValueError(f"load_state_dict: the state is of another world (list of "
+                             f"{start.size - 1} discs, {np.asarray(d['body_position']).shape[0]} "
+                             f"bodies; this world has {n} discs, {w.body_count} bodies)")
+        total = int(start[-1])
+        w.set_disc_radius(np.asarray(d["disc_radius"], np.float64), np.asarray(d["disc_offset"], np.float64))
+        w.set_state({k: d[k] for k in w.STATE_FIELDS})
+        if total > slot.list_capacity:
+            slot.alloc_list(int(total * 1.3) + 16)
+        extra = np.concatenate([np.ravel(d["disc_wall_shear"]), d["wall_stiffness"],
+                                np.asarray(d["wall_contacts"], np.float64)]).astype(np.float64)
+        pos = np.ascontiguousarray(np.ravel(d["disc_position"]), np.float64)
+        force = np.ascontiguousarray(d["wall_force"], np.float64)
+        _upload_extra(slot, extra, pos, force, int(slot.disc_wall_shear.shape[0] > 1))
+        cand = np.asarray(d["wall_candidate"], np.int32)
+        neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.current, start,
+                              np.ascontiguousarray(d["list_disc"], np.int32),
+                              np.ascontiguousarray(d["list_shear"], np.float64),
+                              np.ascontiguousarray(np.ravel(d["list_build_position"]), np.float64),
+                              np.ascontiguousarray(np.resize(cand, max(cand.size, 1)), np.int32),
+                              int(cand.size), np.ascontiguousarray(d["wall_build_position"], np.float64),
+                              float(d["wall_shift"]))
+        self.step_count = int(d["step_count"])
+        self.time = float(d["time"])
+        self.dt = float(d["dt"])
+        self.rebuild_count = int(d["rebuild_count"])
+
+
+_KEYS = ("body_position", "body_angle", "body_velocity", "body_spin", "wall_position",
+         "wall_velocity", "wall_force", "disc_position", "disc_radius", "disc_offset",
+         "disc_wall_shear", "wall_stiffness", "wall_contacts", "list_start", "list_disc",
+         "list_shear", "list_build_position", "wall_candidate", "wall_build_position",
+         "wall_shift", "step_count", "time", "dt", "rebuild_count", "format_version")
+
+
+@ti.kernel
+def _download_extra(s: ti.template(), f: F64):
+    n = s.disc_count[None]
+    if ti.static(s.effects.wall_shear):
+        for i in range(n):
+            for c in ti.static(range(4)):
+                f[4 * i + c] = ti.cast(s.disc_wall_shear[i][c], ti.f64)
+    else:
+        for i in range(4 * n):
+            f[i] = 0.0
+    for wl in range(4):
+        f[4 * n + wl] = ti.cast(s.wall_stiffness[wl], ti.f64)
+        f[4 * n + 4 + wl] = ti.cast(s.wall_contacts[wl], ti.f64)
+
+
+@ti.kernel
+def _upload_extra(s: ti.template(), f: F64, pos: F64, force: F64, has_shear: ti.i32):
+    n = s.disc_count[None]
+    if ti.static(s.effects.wall_shear):
+        for i in range(n):
+            for c in ti.static(range(4)):
+                s.disc_wall_shear[i][c] = ti.cast(f[4 * i + c], float)
+    for i in range(n):
+        s.disc_position[i] = ti.Vector([ti.cast(pos[2 * i], float), ti.cast(pos[2 * i + 1], float)])
+    for wl in range(4):
+        s.wall_stiffness[wl] = ti.cast(f[4 * n + wl], float)
+        s.wall_contacts[wl] = ti.cast(f[4 * n + 4 + wl], ti.i32)
+        s.wall_force[wl] = ti.cast(force[wl], float)

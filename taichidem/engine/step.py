@@ -1,0 +1,428 @@
+"""The DEM step as Taichi functions: wall control -> disc contacts -> wall contacts -> bodies ->
+wall sums and motion.
+
+Owns: one step built from one ``ti.func`` per job, and the three kernels that launch it, each
+compiled once per slot (``taichidem.engine.fields``):
+- ``run_serial``: many steps in one launch on one thread, stopping when the skin is used up (the
+  CPU mode for small and mid-sized worlds: no launch overhead, serial loops);
+- ``run_parts``: one step per launch, the discs split into contiguous parts (at body boundaries),
+  each part's contacts and bodies on one thread (the CPU mode for large worlds);
+- ``run_parallel``: one step per launch, every loop over all threads (the GPU mode).
+
+Contacts: serial and parts steps use a half list - a pair within a part is computed once and
+added to both discs in row order, a pair across parts is listed on both sides and each side adds
+only to its own disc; the parallel step's full list has each disc sum its own rows. No float
+atomics anywhere: the sums are the same whatever the thread count (for a given number of parts).
+Row k of disc i keeps the shear spring force [N] along the tangent t = perp(n),
+n = (x_j - x_i)/|x_j - x_i|, of the force on i; in 2D a scalar along the rotating tangent is the
+PFC shear force rotated with the contact normal. Walls: only the discs listed near a wall at the last rebuild are tested. Bodies:
+gather over a body's contiguous discs, PFC local damping, leapfrog, disc poses from the body pose.
+Wall sums: one serial loop in candidate order (fixed summation order).
+
+Wall control (``control_mode`` per wall, set by the stepper): 1 = stress servo, the PFC law
+v = G (F_target - F), G = alpha_s / (K_c k dt), capped, every k steps from the sums of the step
+before (``taichidem.protocol.servo`` has the same law in numpy, and a test holds them equal);
+2 = platen, inward at the strain-control speed with its start-up ramp; 0 = the velocity set.
+
+Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is not in
+the compiled kernel. The step of a frictionless, gravity-free disc world contains no shear,
+damping, rotation or clump code.
+"""
+
+import taichi as ti
+
+from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
+
+F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
+
+# world-axis sign of a wall's inward motion: left, right, bottom, top
+INWARD_SIGN = (1.0, -1.0, 1.0, -1.0)
+
+
+@ti.func
+def control_walls(s: ti.template(), step_index, t):
+    """Set the controlled walls' velocities for the coming steps (every control_interval steps)."""
+    k = s.control_interval[None]
+    if k > 0 and step_index % k == 0:
+        dt = s.dt[None]
+        width = s.wall_position[1] - s.wall_position[0]
+        height = s.wall_position[3] - s.wall_position[2]
+        for wl in ti.static(range(4)):
+            mode = s.control_mode[wl]
+            if mode == 1:
+                length = height if wl < 2 else width
+                error = s.control_target[wl] * length * 1.0 - s.wall_force[wl]
+                kc = s.wall_stiffness[wl]
+                v = 0.0
+                if kc <= 0.0:  # no contact: close in at a fixed speed, never back away from nothing
+                    if error > 0.0:
+                        v = s.control_approach[None]
+                else:
+                    v = s.control_gain[None] / (kc * (dt * k)) * error
+                    vmax = s.control_vmax[None]
+                    v = ti.min(vmax, ti.max(-vmax, v))
+                s.wall_velocity[wl] = INWARD_SIGN[wl] * v
+            elif mode == 2:
+                speed = s.platen_speed[None]
+                ramp = s.platen_ramp[None]
+                tau = t - s.platen_t0[None] + 0.5 * dt
+                if tau < ramp:
+                    speed = speed * (tau / ramp)
+                s.wall_velocity[wl] = INWARD_SIGN[wl] * speed
+
+
+@ti.func
+def disc_state(s: ti.template(), i):
+    """Disc i and its body: body, material, radius, position, body centre, velocity, spin, mass.
+    Without clumps body b is disc b: no indirection."""
+    bi = i
+    if ti.static(s.effects.clumps):
+        bi = s.disc_body[i]
+    return (bi, s.disc_material[i], s.disc_radius[i], s.disc_position[i], s.body_position[bi],
+            s.body_velocity[bi], s.body_spin[bi], s.body_mass[bi])
+
+
+@ti.func
+def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, k, i, bi, mi, ri, xi, Xi, vi,
+               wi, massi, dt, zn, zs, prop0):
+    """The contact of row k (disc i with disc j = nbr[cur, k]): returns (touching, j, force on i
+    [N], torque on i about its centre [N m], torque on j about its centre [N m]); updates the
+    row's shear spring (0 once the pair is apart)."""
+    j = nbr[cur, k]
+    d = s.disc_position[j] - xi
+    rsum = ri + s.disc_radius[j]
+    dist2 = d.dot(d)
+    f = ti.Vector([0.0, 0.0])
+    tq_i, tq_j = 0.0, 0.0
+    touching = dist2 < rsum * rsum
+    if touching:
+        dist = ti.sqrt(dist2)
+        n = d / dist
+        overlap = rsum - dist
+        prop = prop0
+        if ti.static(s.multi_material):
+            prop = s.pair_table[mi, s.disc_material[j]]
+        fn_spring = prop[0] * overlap
+        fn = fn_spring
+        if ti.static(s.effects.viscous or s.effects.friction):
+            bj = j
+            if ti.static(s.effects.clumps):
+                bj = s.disc_body[j]
+            a = ri - 0.5 * overlap
+            vrel = s.body_velocity[bj] - vi
+            if ti.static(s.effects.rotation):
+                if ti.static(s.effects.clumps):
+                    xc = xi + a * n
+                    vrel += spin_velocity(s.body_spin[bj], xc - s.body_position[bj]) \
+                        - spin_velocity(wi, xc - Xi)
+                else:
+                    vrel += spin_velocity(s.body_spin[bj], (a - dist) * n) - spin_velocity(wi, a * n)
+            meff = 0.0
+            if ti.static(s.effects.viscous):
+                mj = s.body_mass[bj]
+                meff = massi * mj / (massi + mj)
+                fn = normal_force(overlap, -vrel.dot(n), prop[0], dashpot(zn, meff, prop[0]))
+            if ti.static(s.effects.friction):
+                t = ti.Vector([-n[1], n[0]])
+                vt = vrel.dot(t)
+                cs = 0.0
+                if ti.static(s.effects.viscous):
+                    cs = dashpot(zs, meff, prop[1])
+                spring, ftot = shear_force(shear[cur, k], vt, dt, prop[1], prop[2], fn_spring, cs)
+                shear[cur, k] = spring
+                f += ftot * t
+                tq_i = a * ftot
+                tq_j = (dist - a) * ftot  # the force on j is -ftot t, at (a - dist) n from its centre
+        f -= fn * n
+    else:
+        if ti.static(s.effects.friction):
+            shear[cur, k] = 0.0
+    return touching, j, f, tq_i, tq_j
+
+
+@ti.func
+def disc_contacts_full(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur):
+    """Parallel step (full list): each disc sums its own rows, every pair computed from both
+    sides - no disc is written by two threads."""
+    dt = s.dt[None]
+    zn, zs = s.zeta_n[None], s.zeta_s[None]
+    prop0 = s.pair_table[0, 0]
+    for i in range(s.disc_count[None]):
+        bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
+        f = ti.Vector([0.0, 0.0])
+        tq = 0.0
+        for k in range(s.neighbor_start[cur, i], s.neighbor_start[cur, i + 1]):
+            touching, j, fk, tk_i, tk_j = pair_force(s, nbr, shear, cur, k, i, bi, mi, ri, xi, Xi, vi, wi,
+                                                     massi, dt, zn, zs, prop0)
+            if touching:
+                f += fk
+                tq += tk_i
+        s.disc_force[i] = f
+        if ti.static(s.effects.rotation):
+            s.disc_torque[i] = tq
+
+
+@ti.func
+def disc_contacts_part(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, lo, hi):
+    """Serial and parts steps (half list), discs lo..hi-1 of one part, on one thread: a pair
+    within the part is computed once and added to both discs in row order; a pair with a disc
+    of another part is listed on both sides, and each side adds only to its own disc."""
+    dt = s.dt[None]
+    zn, zs = s.zeta_n[None], s.zeta_s[None]
+    prop0 = s.pair_table[0, 0]
+    for i in range(lo, hi):
+        s.disc_force[i] = ti.Vector([0.0, 0.0])
+        if ti.static(s.effects.rotation):
+            s.disc_torque[i] = 0.0
+    for i in range(lo, hi):
+        bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
+        f = s.disc_force[i]
+        tq = 0.0
+        if ti.static(s.effects.rotation):
+            tq = s.disc_torque[i]
+        for k in range(s.neighbor_start[cur, i], s.neighbor_start[cur, i + 1]):
+            touching, j, fk, tk_i, tk_j = pair_force(s, nbr, shear, cur, k, i, bi, mi, ri, xi, Xi, vi, wi,
+                                                     massi, dt, zn, zs, prop0)
+            if touching:
+                f += fk
+                tq += tk_i
+                if lo <= j and j < hi:
+                    s.disc_force[j] -= fk
+                    if ti.static(s.effects.rotation):
+                        s.disc_torque[j] += tk_j
+        s.disc_force[i] = f
+        if ti.static(s.effects.rotation):
+            s.disc_torque[i] = tq
+
+
+@ti.func
+def wall_contacts(s: ti.template()):
+    """Add the wall forces to the wall candidates' discs; keep each candidate's normal force
+    from each wall for the wall sums."""
+    dt = s.dt[None]
+    zn, zs = s.zeta_n[None], s.zeta_s[None]
+    for c in range(s.wall_candidate_total[None]):
+        i = s.wall_candidate[c]
+        bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
+        f = ti.Vector([0.0, 0.0])
+        tq = 0.0
+        wf = ti.Vector([0.0, 0.0, 0.0, 0.0])
+        for wl in ti.static(range(4)):
+            axis = wl // 2
+            sgn = 1.0 - 2.0 * (wl % 2)  # +1 left/bottom (normal +axis), -1 right/top
+            overlap = ri - sgn * (xi[axis] - s.wall_position[wl])
+            if overlap > 0.0:
+                nw = ti.Vector([0.0, 0.0])
+                nw[axis] = sgn  # force direction on the disc
+                prop = s.wall_table[mi, wl]
+                fn_spring = prop[0] * overlap
+                fn = fn_spring
+                if ti.static(s.effects.viscous or s.effects.wall_shear):
+                    a = ri - 0.5 * overlap
+                    vwall = ti.Vector([0.0, 0.0])
+                    vwall[axis] = s.wall_velocity[wl]
+                    vrel = vwall - vi
+                    if ti.static(s.effects.rotation):
+                        vrel -= spin_velocity(wi, -a * nw + xi - Xi)
+                    if ti.static(s.effects.viscous):
+                        fn = normal_force(overlap, vrel.dot(nw), prop[0], dashpot(zn, massi, prop[0]))
+                    if ti.static(s.effects.wall_shear):
+                        t = ti.Vector([nw[1], -nw[0]])  # perp of n = -nw
+                        vt = vrel.dot(t)
+                        cs = 0.0
+                        if ti.static(s.effects.viscous):
+                            cs = dashpot(zs, massi, prop[1])
+                        spring, ftot = shear_force(s.disc_wall_shear[i][wl], vt, dt, prop[1], prop[2],
+                                                   fn_spring, cs)
+                        s.disc_wall_shear[i][wl] = spring
+                        f += ftot * t
+                        tq += a * ftot
+                f += fn * nw
+                wf[wl] = fn
+            else:
+                if ti.static(s.effects.wall_shear):
+                    s.disc_wall_shear[i][wl] = 0.0
+        s.disc_force[i] += f
+        if ti.static(s.effects.rotation):
+            s.disc_torque[i] += tq
+        s.candidate_wall_force[c] = wf
+
+
+@ti.func
+def body_move(s: ti.template(), b, dt, alpha, g):
+    """Gather body b's disc forces, damp, integrate (leapfrog), move its discs; returns the
+    largest squared displacement of its discs since the last rebuild."""
+    m = s.body_mass[b]
+    X = s.body_position[b]
+    F = ti.Vector([0.0, 0.0])
+    if ti.static(s.effects.gravity):
+        F = m * g
+    T = 0.0
+    d0, d1 = b, b + 1
+    if ti.static(s.effects.clumps):
+        d0, d1 = s.body_disc_start[b], s.body_disc_start[b + 1]
+    for d in range(d0, d1):
+        fd = s.disc_force[d]
+        F += fd
+        if ti.static(s.effects.rotation):
+            T += s.disc_torque[d]
+            if ti.static(s.effects.clumps):
+                T += cross2(s.disc_position[d] - X, fd)
+    v = s.body_velocity[b]
+    if ti.static(s.effects.local_damping):
+        for c in ti.static(range(2)):
+            F[c] -= alpha * ti.abs(F[c]) * ti.math.sign(v[c])
+    v += F / m * dt
+    X += v * dt
+    s.body_velocity[b] = v
+    s.body_position[b] = X
+    if ti.static(s.effects.rotation):
+        om = s.body_spin[b]
+        if ti.static(s.effects.local_damping):
+            T -= alpha * ti.abs(T) * ti.math.sign(om)
+        om += T / s.body_inertia[b] * dt
+        s.body_spin[b] = om
+        s.body_angle[b] += om * dt
+    disp2 = 0.0
+    if ti.static(s.effects.clumps):
+        th = s.body_angle[b]
+        cth, sth = ti.cos(th), ti.sin(th)
+        for d in range(d0, d1):
+            o = s.disc_offset[d]
+            xd = X + ti.Vector([cth * o[0] - sth * o[1], sth * o[0] + cth * o[1]])
+            s.disc_position[d] = xd
+            dd = xd - s.disc_build_position[d]
+            disp2 = ti.max(disp2, dd.dot(dd))
+    else:
+        s.disc_position[b] = X
+        dd = X - s.disc_build_position[b]
+        disp2 = dd.dot(dd)
+    return disp2
+
+
+@ti.func
+def bodies_part(s: ti.template(), lo, hi):
+    """Bodies lo..hi-1 on one thread; returns their largest squared disc displacement."""
+    dt = s.dt[None]
+    alpha = s.local_damping[None]
+    g = s.gravity[None]
+    far2 = 0.0
+    for b in range(lo, hi):
+        far2 = ti.max(far2, body_move(s, b, dt, alpha, g))
+    return far2
+
+
+@ti.func
+def bodies_parallel(s: ti.template()):
+    """Every body in a parallel loop; the largest squared displacement into max_disp2."""
+    dt = s.dt[None]
+    alpha = s.local_damping[None]
+    g = s.gravity[None]
+    s.max_disp2[None] = 0.0
+    for b in range(s.body_count[None]):
+        disp2 = body_move(s, b, dt, alpha, g)
+        # read first: the shared maximum rarely grows, and a read does not contend
+        if disp2 > s.max_disp2[None]:
+            ti.atomic_max(s.max_disp2[None], disp2)
+
+
+@ti.func
+def wall_sums(s: ti.template(), out: ti.template()):
+    """Fixed-order sums of the normal forces and stiffnesses on each wall, then the walls move.
+    ``out`` gets force [N], stiffness [N/m], contacts and position [m] of each wall."""
+    dt = s.dt[None]
+    ti.loop_config(serialize=True)
+    for wl in range(4):
+        fs, ks, cs = 0.0, 0.0, 0
+        for c in range(s.wall_candidate_total[None]):
+            fw = s.candidate_wall_force[c][wl]
+            if fw != 0.0:
+                fs += fw
+                ks += s.wall_table[s.disc_material[s.wall_candidate[c]], wl][0]
+                cs += 1
+        s.wall_force[wl] = fs
+        s.wall_stiffness[wl] = ks
+        s.wall_contacts[wl] = cs
+        s.wall_position[wl] += s.wall_velocity[wl] * dt
+        pack_wall(s, out, wl)
+        s.wall_shift[None] = ti.max(s.wall_shift[None], ti.abs(s.wall_position[wl] - s.wall_build_position[wl]))
+
+
+@ti.func
+def pack_wall(s: ti.template(), out: ti.template(), wl):
+    out[wl] = ti.cast(s.wall_force[wl], ti.f64)
+    out[4 + wl] = ti.cast(s.wall_stiffness[wl], ti.f64)
+    out[8 + wl] = ti.cast(s.wall_contacts[wl], ti.f64)
+    out[12 + wl] = ti.cast(s.wall_position[wl], ti.f64)
+    out[16 + wl] = ti.cast(s.wall_velocity[wl], ti.f64)
+
+
+@ti.func
+def need_rebuild(s: ti.template()):
+    return ti.cast(s.max_disp2[None] > s.half_skin2[None] or s.wall_shift[None] > 0.5 * s.skin[None], ti.i32)
+
+
+@ti.kernel
+def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32, count: ti.i32,
+               step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
+    """Up to ``count`` steps in one launch on one thread, stopping after a step that used up the
+    skin. Returns 2 x steps done + (1 if the list must be rebuilt)."""
+    done = 0
+    need = 0
+    dt = ti.cast(s.dt[None], ti.f64)
+    n, nb = s.disc_count[None], s.body_count[None]
+    while done < count and need == 0:
+        control_walls(s, step0 + done, t0 + done * dt)
+        disc_contacts_part(s, nbr, shear, cur, 0, n)
+        wall_contacts(s)
+        s.max_disp2[None] = bodies_part(s, 0, nb)
+        wall_sums(s, out)
+        need = need_rebuild(s)
+        done += 1
+    return 2 * done + need
+
+
+@ti.kernel
+def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
+              step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
+    """One step, each part on its own thread (contacts, then bodies). Returns 1 when the list
+    must be rebuilt."""
+    control_walls(s, step0, t0)
+    ti.loop_config(block_dim=1)
+    for p in range(s.part_count[None]):
+        disc_contacts_part(s, nbr, shear, cur, s.part_disc_start[p], s.part_disc_start[p + 1])
+    wall_contacts(s)
+    ti.loop_config(block_dim=1)
+    for p in range(s.part_count[None]):
+        s.part_disp2[p] = bodies_part(s, s.part_body_start[p], s.part_body_start[p + 1])
+    s.max_disp2[None] = 0.0
+    ti.loop_config(serialize=True)
+    for p in range(s.part_count[None]):
+        s.max_disp2[None] = ti.max(s.max_disp2[None], s.part_disp2[p])
+    wall_sums(s, out)
+    return need_rebuild(s)
+
+
+@ti.kernel
+def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
+                 step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
+    """One step, its loops over all threads (full list). Returns 1 when the list must be rebuilt."""
+    control_walls(s, step0, t0)
+    disc_contacts_full(s, nbr, shear, cur)
+    wall_contacts(s)
+    bodies_parallel(s)
+    wall_sums(s, out)
+    return need_rebuild(s)
+
+
+@ti.kernel
+def pack_walls(s: ti.template(), out: F64):
+    for wl in ti.static(range(4)):
+        pack_wall(s, out, wl)
+
+
+@ti.kernel
+def set_wall_velocity(s: ti.template(), velocity: F64):
+    for wl in ti.static(range(4)):
+        s.wall_velocity[wl] = ti.cast(velocity[wl], float)
+

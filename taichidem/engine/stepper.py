@@ -1,0 +1,463 @@
+"""Advancing a world: the stepper that owns the order of kernels, the time step and the wall
+control.
+
+Owns: ``Stepper`` (grid set-up, rebuilds of the neighbour list when the skin is used up, the
+choice of launch mode, the time step with its critical-step check, the run guard hook, the wall
+controller ``WallControl`` that the step applies itself), and the numpy views of the state
+(``contacts``, ``wall_contacts``, ``energy``, ``critical_dt``: ``taichidem.engine.diagnostics``).
+
+Three launch modes of the same step code (``Stepper(mode=...)``): "serial", many steps per
+launch on one thread, so a step pays no launch overhead (a launch costs ~100-300 us of Python and
+thread-pool work, more than a whole step of a 2,500-disc sample) and the loops run serially,
+which on this CPU backend is faster per thread than a parallel loop; "parts", one launch per step
+with the world split into ``parts`` contiguous pieces, one thread each (pays above
+``PARTS_MIN_DISCS`` discs, where a step is long beside a launch); "parallel", one launch per step,
+each loop over all threads (the GPU mode). ``python -m taichidem.bench`` times them
+(docs/performance.md has the crossover).
+"""
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..scene import WALL_NAMES, check_range
+from . import diagnostics, fields, neighbors, step
+from .state import State
+from .world import World, grid_shape
+
+# The step and rebuild kernels: plain functions of the slot, compiled once per slot.
+_RUN_SERIAL = step.run_serial
+_RUN_PARTS = step.run_parts
+_RUN_PARALLEL = step.run_parallel
+
+MODES = ("serial", "parts", "parallel")
+# smallest world stepped in parts by default on a CPU with several threads (measured crossover:
+# docs/performance.md)
+PARTS_MIN_DISCS = 20000
+
+
+@dataclass(frozen=True)
+class WallControl:
+    """What the step does to the walls by itself.
+
+    servo: wall indices (0 left, 1 right, 2 bottom, 3 top) held at ``target_stress`` [Pa] by the
+    PFC servo (v = G (F_target - F), G = gain_factor / (K_c interval dt), capped at
+    ``velocity_max`` [m/s]; ``approach_speed`` [m/s] inward while a wall has no contact), updated
+    every ``interval`` steps (at step counts that are multiples of it). platen_speed [m/s]: if
+    given, bottom and top move inward at this speed, reached by a linear ramp of ``ramp_time``
+    [s] from ``start_time`` [s]. Walls in neither keep the velocity they were given.
+    """
+    servo: tuple = ()
+    target_stress: float = 0.0
+    gain_factor: float = 0.5
+    velocity_max: float = 1.0
+    approach_speed: float | None = None
+    interval: int = 1
+    platen_speed: float | None = None
+    start_time: float = 0.0
+    ramp_time: float = 0.0
+
+    def __post_init__(self):
+        for wl in self.servo:
+            if wl not in (0, 1, 2, 3):
+                raise ValueError(f"WallControl.servo: wall {wl!r} is not one of 0..3 ({', '.join(WALL_NAMES)})")
+        if self.servo:
+            check_range("WallControl.target_stress", self.target_stress, low=0, low_open=True)
+        check_range("WallControl.gain_factor", self.gain_factor, low=0, high=1, low_open=True, high_open=True)
+        check_range("WallControl.velocity_max", self.velocity_max, low=0, low_open=True)
+        if self.approach_speed is not None:
+            check_range("WallControl.approach_speed", self.approach_speed, low=0, low_open=True)
+        check_range("WallControl.interval", self.interval, low=1, integer=True)
+        if self.platen_speed is not None:
+            check_range("WallControl.platen_speed", self.platen_speed)
+            if {2, 3} & set(self.servo):
+                raise ValueError("WallControl: the platens (walls 2, 3) cannot be servoed and "
+                                 "strain-controlled at once")
+        check_range("WallControl.start_time", self.start_time)
+        check_range("WallControl.ramp_time", self.ramp_time, low=0)
+
+
+class Stepper:
+    """Advances a World. dt [s]: given, or ``safety`` x the critical step (``critical_dt``).
+
+    skin [m]: Verlet skin (default 0.2 x the largest disc radius). A dt above the critical step
+    is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks).
+    mode: "serial", "parts" or "parallel" (module docstring); default: on the CPU "parts" from
+    PARTS_MIN_DISCS discs when Taichi has several threads, else "serial"; "parallel" elsewhere.
+    ``batched=True`` / ``False`` is the older name of "serial" / "parallel". parts: pieces of
+    the "parts" mode (default: the thread count, at most fields.MAX_PARTS); results depend on
+    the number of parts, never on the number of threads."""
+
+    def __init__(self, world: World, *, dt=None, safety: float = 0.5, skin=None,
+                 allow_unstable_dt: bool = False, grid_margin: float = 0.25, batched=None,
+                 mode=None, parts=None):
+        slot = world.check_alive()
+        self.w = world
+        self.slot = slot
+        self.effects = world.effects
+        self.mode = _choose_mode(world, mode, batched)
+        self.batched = self.mode != "parallel"  # the half-list modes
+        desc = world.desc
+        # the description's radii bound the radii of the run (sample growth starts smaller)
+        r_max = float(max(desc.disc_radius.max(), world.radius_np.max()))
+        self._r_max = r_max
+        self.skin = check_range("skin", skin, low=0, low_open=True) if skin is not None else 0.2 * r_max
+        check_range("safety", safety, low=0, high=1, low_open=True)
+        check_range("grid_margin", grid_margin, low=0)
+        # cells at least 2 r_max + skin; larger if the slot has fewer cells (still exact: a
+        # larger cell only lists more candidates)
+        self.cell_size = 2.0 * r_max + self.skin
+        ox, oy, nx, ny = grid_shape(desc, self.cell_size, grid_margin)
+        while nx * ny > slot.cell_capacity:
+            self.cell_size *= 1.25
+            ox, oy, nx, ny = grid_shape(desc, self.cell_size, grid_margin)
+        self.grid_nx, self.grid_ny = nx, ny
+        self.grid_origin = (ox, oy)
+        self._wall_buf = np.zeros(20, np.float64)  # force, stiffness, contacts, position, velocity
+        _set_params(slot, self)
+        self.parts = self._partition(parts)
+        self.state = State(world, 0.0)
+        self._guard = None
+        self._built_version = -1
+        self.control = None
+        self.set_wall_control(None)
+        self.rebuild()
+        self.dt_critical = self.critical_dt()
+        if dt is None:
+            dt = safety * self.dt_critical
+        else:
+            check_range("dt", dt, low=0, low_open=True)
+            if dt > self.dt_critical and not allow_unstable_dt:
+                raise ValueError(
+                    f"dt={dt:.4g} s exceeds the critical time step {self.dt_critical:.4g} s "
+                    f"(sqrt(m/K) over bodies and contacts); use a smaller dt or pass "
+                    f"allow_unstable_dt=True")
+        self.dt = float(dt)
+
+    def _partition(self, parts) -> int:
+        """Split the discs into ``parts`` contiguous ranges of about equal size at body
+        boundaries (one part outside the parts mode)."""
+        if self.mode != "parts":
+            parts = 1
+        elif parts is None:
+            from .runtime import runtime_info
+            parts = (runtime_info() or {}).get("threads") or (os.cpu_count() or 1)
+        parts = check_range("parts", parts, low=1, high=fields.MAX_PARTS, integer=True)
+        starts = self.w.desc.body_disc_start
+        n = self.w.disc_count
+        body_cut = [0]
+        for p in range(1, parts):
+            b = int(np.searchsorted(starts, p * n / parts))
+            body_cut.append(min(max(b, body_cut[-1]), self.w.body_count))
+        body_cut.append(self.w.body_count)
+        body_cut = np.array(body_cut, np.int32)
+        disc_cut = starts[body_cut].astype(np.int32)
+        part_of = np.repeat(np.arange(parts, dtype=np.int32), np.diff(disc_cut))
+        _set_parts(self.slot, parts, np.resize(disc_cut, fields.MAX_PARTS + 1),
+                   np.resize(body_cut, fields.MAX_PARTS + 1), np.ascontiguousarray(part_of))
+        self.part_disc_start = disc_cut
+        return parts
+
+    # ---- state ----------------------------------------------------------------
+    @property
+    def step_count(self) -> int:
+        """Steps taken."""
+        return self.state.step_count
+
+    @step_count.setter
+    def step_count(self, value: int) -> None:
+        self.state.step_count = int(value)
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s]."""
+        return self.state.time
+
+    @time.setter
+    def time(self, value: float) -> None:
+        self.state.time = float(value)
+
+    @property
+    def rebuild_count(self) -> int:
+        return self.state.rebuild_count
+
+    @property
+    def dt(self) -> float:
+        """Time step [s] (> 0, finite)."""
+        return self.state.dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        v = check_range("dt", value, low=0, low_open=True)
+        self.w.check_alive()
+        self.state.dt = v
+        self.slot.dt[None] = v
+
+    def state_dict(self) -> dict:
+        """The whole state as numpy arrays (``State.state_dict``)."""
+        return self.state.state_dict()
+
+    def load_state_dict(self, d: dict) -> None:
+        """Continue from ``state_dict()`` output: bit for bit as the run it came from."""
+        self.state.load_state_dict(d)
+        self.slot.dt[None] = self.state.dt
+        self._built_version = self.w.version
+        self.pack_walls()
+
+    def reset(self) -> None:
+        """Back to the world's description: poses, velocities, walls, radii; no history; step 0."""
+        desc = self.w.desc
+        self.w.set_disc_radius(desc.disc_radius, desc.disc_offset)
+        self.w.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
+                              body_velocity=desc.body_velocity, body_spin=desc.body_spin,
+                              wall_position=np.array([wl.position for wl in desc.walls]),
+                              wall_velocity=np.array([wl.velocity for wl in desc.walls])))
+        _clear_history(self.slot)
+        self.state.step_count, self.state.time = 0, 0.0
+        self.rebuild()
+
+    # ---- guard --------------------------------------------------------------
+    @property
+    def guard(self):
+        """The run guard (taichidem.guard.Guard) or None; setting one records the current state
+        as its first good state."""
+        return self._guard
+
+    @guard.setter
+    def guard(self, value) -> None:
+        self._guard = value
+        if value is not None:
+            value.start(self)
+
+    # ---- walls ----------------------------------------------------------------
+    def set_wall_velocity(self, velocity) -> None:
+        """Wall velocities along their axes [m/s], world sign (4 finite values). Walls under a
+        ``WallControl`` are set again by it at its next update."""
+        v = np.array([float(x) for x in velocity], np.float64)
+        if v.shape != (4,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"wall velocity {list(velocity)!r} must be 4 finite values [m/s]")
+        step.set_wall_velocity(self.w.check_alive(), v)
+        self.pack_walls()
+
+    def set_wall_control(self, control: WallControl | None) -> None:
+        """Let the step drive the walls (``WallControl``), or stop it (None: every wall keeps
+        its velocity)."""
+        slot = self.w.check_alive()
+        c = control or WallControl()
+        modes = [1 if wl in c.servo else 0 for wl in range(4)]
+        if c.platen_speed is not None:
+            modes[2] = modes[3] = 2
+        _set_control(slot, np.array(modes, np.int32),
+                     np.array([c.target_stress] * 4, np.float64),
+                     c.interval if control is not None else 0, c.gain_factor, c.velocity_max,
+                     c.approach_speed if c.approach_speed is not None else c.velocity_max,
+                     c.platen_speed or 0.0, c.start_time, c.ramp_time)
+        self.control = control
+
+    def pack_walls(self) -> None:
+        """Refresh what ``wall_sums`` returns from the world's wall fields."""
+        step.pack_walls(self.w.check_alive(), self._wall_buf)
+
+    def wall_sums(self) -> dict:
+        """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
+        contact stiffness [N/m], contact count, and the wall positions [m] and velocities [m/s]
+        now."""
+        v = self._wall_buf.copy()
+        return dict(force=v[0:4], stiffness=v[4:8], contacts=v[8:12].astype(np.int64),
+                    position=v[12:16], velocity=v[16:20])
+
+    # ---- neighbour list -------------------------------------------------------
+    def rebuild(self) -> None:
+        """Rebuild the grid and the neighbour list; contact history follows its disc pairs."""
+        slot = self.w.check_alive()
+        if self.w.radius_np.max() > self._r_max:
+            raise ValueError(f"disc radii grew to {self.w.radius_np.max():.4g} m, above the "
+                             f"{self._r_max:.4g} m this stepper's grid was made for; make a new Stepper")
+        new = 1 - self.state.current
+        serial, half = self.mode == "serial", self.mode != "parallel"
+        total = neighbors.count_rows(slot, serial, half, new)
+        if total > slot.list_capacity:
+            # keep the current list's rows while the buffers grow
+            start, disc, shear = neighbors.rows_to_numpy(slot, self.state.current, self.w.disc_count)
+            slot.alloc_list(int(total * 1.3) + 16)
+            build = np.empty(2 * self.w.disc_count, np.float64)
+            cand = np.empty(max(self.w.disc_count, 1), np.int32)
+            wall_build = np.empty(4, np.float64)
+            k = neighbors.export_build(slot, build, cand, wall_build)
+            neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.state.current,
+                                  start, disc, shear, build, cand, k, wall_build, float(slot.wall_shift[None]))
+            neighbors.count_rows(slot, serial, half, new)
+        neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
+                            self.state.current, new)
+        self.state.current = new
+        self.state.rebuild_count += 1
+        self._built_version = self.w.version
+        self.pack_walls()
+
+    @property
+    def neighbor_capacity(self) -> int:
+        return self.slot.list_capacity
+
+    @property
+    def neighbor_total(self) -> int:
+        """Rows in the current neighbour list."""
+        return int(self.slot.neighbor_total[None])
+
+    def neighbor_rows(self):
+        """The current neighbour list (numpy, one kernel launch): row starts per disc (n + 1),
+        then the neighbour disc and the shear spring force [N] of each row."""
+        return neighbors.rows_to_numpy(self.w.check_alive(), self.state.current, self.w.disc_count)
+
+    # ---- the step ---------------------------------------------------------------
+    def run(self, steps: int, wall_velocity=None) -> None:
+        """Advance ``steps`` (>= 0) steps, rebuilding the neighbour list whenever the skin is
+        used up; ``wall_velocity`` (4 values, as ``set_wall_velocity``) is set first if given.
+        With a ``guard`` (taichidem.guard.Guard) set, it checks the state every guard.interval
+        steps and stops the run with SimulationError when something has gone wrong."""
+        steps = check_range("steps", steps, low=0, integer=True)
+        slot = self.w.check_alive()
+        if wall_velocity is not None:
+            self.set_wall_velocity(wall_velocity)
+        if self._built_version != self.w.version:  # state set from outside since the last build
+            self.rebuild()
+        st = self.state
+        guard = self._guard
+        out = self._wall_buf
+        left = steps
+        while left > 0:
+            chunk = left
+            if guard is not None:
+                chunk = min(chunk, guard.interval - st.step_count % guard.interval)
+            if self.mode == "serial":
+                code = _RUN_SERIAL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current, chunk,
+                                   st.step_count, st.time, out)
+                done, need = code >> 1, code & 1
+            elif self.mode == "parts":
+                done, need = 1, _RUN_PARTS(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                                           st.step_count, st.time, out)
+            else:
+                done, need = 1, _RUN_PARALLEL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                                              st.step_count, st.time, out)
+            st.step_count += done
+            st.time += done * st.dt
+            left -= done
+            if need:
+                self.rebuild()
+            if guard is not None and st.step_count % guard.interval == 0:
+                guard.check(self)
+
+    # ---- numpy views (not on the hot path) --------------------------------------
+    def contacts(self, state=None) -> dict:
+        return diagnostics.contacts(self, state)
+
+    def wall_contacts(self, state=None) -> dict:
+        return diagnostics.wall_contacts(self, state)
+
+    def energy(self) -> dict:
+        return diagnostics.energy(self)
+
+    def critical_dt(self) -> float:
+        return diagnostics.critical_dt(self)
+
+    contacts.__doc__ = diagnostics.contacts.__doc__
+    wall_contacts.__doc__ = diagnostics.wall_contacts.__doc__
+    energy.__doc__ = diagnostics.energy.__doc__
+    critical_dt.__doc__ = diagnostics.critical_dt.__doc__
+
+    def destroy(self) -> None:
+        """Nothing of its own to free (the fields are the world's); kept for symmetry."""
+        self._guard = None
+
+
+def _choose_mode(world, mode, batched) -> str:
+    if mode is not None:
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is not one of {', '.join(MODES)}")
+        return mode
+    if batched is not None:
+        return "serial" if batched else "parallel"
+    from .runtime import runtime_info
+    info = runtime_info() or {}
+    if info.get("backend", "x64") not in ("x64", "arm64"):
+        return "parallel"
+    threads = info.get("threads") or (os.cpu_count() or 1)
+    return "parts" if threads > 1 and world.disc_count >= PARTS_MIN_DISCS else "serial"
+
+
+# ---- small kernels ------------------------------------------------------------------
+import taichi as ti  # noqa: E402
+
+F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
+I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
+
+
+def _set_params(slot, stepper: Stepper) -> None:
+    desc = stepper.w.desc
+    _params(slot, stepper.grid_origin[0], stepper.grid_origin[1], stepper.grid_nx, stepper.grid_ny,
+            stepper.cell_size, stepper.skin, float((0.5 * stepper.skin) ** 2),
+            float(desc.gravity[0]), float(desc.gravity[1]), float(desc.local_damping),
+            float(desc.damping_normal), float(desc.damping_shear))
+
+
+@ti.kernel
+def _params(s: ti.template(), ox: ti.f64, oy: ti.f64, nx: ti.i32, ny: ti.i32, cell: ti.f64, skin: ti.f64,
+            half_skin2: ti.f64, gx: ti.f64, gy: ti.f64, damping: ti.f64, zn: ti.f64, zs: ti.f64):
+    s.grid_origin[None] = ti.Vector([ox, oy])
+    s.grid_nx[None] = nx
+    s.grid_ny[None] = ny
+    s.cell_size[None] = cell
+    s.skin[None] = skin
+    s.half_skin2[None] = half_skin2
+    s.gravity[None] = ti.Vector([gx, gy])
+    s.local_damping[None] = damping
+    s.zeta_n[None] = zn
+    s.zeta_s[None] = zs
+    n = s.disc_count[None]
+    for c in range(2 * (n + 1)):  # both list buffers empty
+        s.neighbor_start[c // (n + 1), c % (n + 1)] = 0
+    s.wall_candidate_total[None] = 0
+    s.wall_shift[None] = 0.0
+    for wl in range(4):
+        s.wall_force[wl] = 0.0
+        s.wall_stiffness[wl] = 0.0
+        s.wall_contacts[wl] = 0
+
+
+@ti.kernel
+def _set_parts(s: ti.template(), parts: ti.i32, disc_cut: I32, body_cut: I32, part_of: I32):
+    s.part_count[None] = parts
+    for p in range(parts + 1):
+        s.part_disc_start[p] = disc_cut[p]
+        s.part_body_start[p] = body_cut[p]
+    for d in range(s.disc_count[None]):
+        s.disc_part[d] = part_of[d]
+
+
+@ti.kernel
+def _set_control(s: ti.template(), modes: I32, target: F64, interval: ti.i32, gain: ti.f64, vmax: ti.f64,
+                 approach: ti.f64, platen: ti.f64, t0: ti.f64, ramp: ti.f64):
+    for wl in range(4):
+        s.control_mode[wl] = modes[wl]
+        s.control_target[wl] = target[wl]
+    s.control_interval[None] = interval
+    s.control_gain[None] = gain
+    s.control_vmax[None] = vmax
+    s.control_approach[None] = approach
+    s.platen_speed[None] = platen
+    s.platen_t0[None] = t0
+    s.platen_ramp[None] = ramp
+
+
+@ti.kernel
+def _clear_history(s: ti.template()):
+    n = s.disc_count[None]
+    for c in range(2 * (n + 1)):
+        s.neighbor_start[c // (n + 1), c % (n + 1)] = 0
+    if ti.static(s.effects.wall_shear):
+        for i in range(n):
+            s.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])
+    for wl in range(4):
+        s.wall_force[wl] = 0.0
+        s.wall_stiffness[wl] = 0.0
+        s.wall_contacts[wl] = 0

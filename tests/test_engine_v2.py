@@ -1,0 +1,159 @@
+"""Engine v2: kernels compiled once per kind, the State round trip, the in-kernel wall control,
+and the three launch modes against each other."""
+import math
+from pathlib import Path
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from taichidem.engine import Stepper, WallControl, World, compiled_kernel_count, fields, step
+from taichidem.scene import Material, WorldBuilder, box_walls
+from taichidem.servo import WallServo
+
+
+def compiled_instances() -> int:
+    return compiled_kernel_count()
+
+
+def pile(count: int, seed: int, *, clumps: bool = False, friction: float = 0.5):
+    """A loose random pile of discs (or 3-disc clumps) with velocities in a 0.3 m box."""
+    rng = np.random.default_rng(seed)
+    b = WorldBuilder(materials=(Material(density=2650.0, kn=1e7, ks=1e7, friction=friction),),
+                     walls=box_walls(0.3, 0.3, kn_lateral=1e7, kn_platen=2e7))
+    side = int(math.ceil(math.sqrt(count)))
+    pitch = 0.28 / side
+    for k in range(count):
+        pos = (0.01 + pitch * (k % side + 0.5), 0.01 + pitch * (k // side + 0.5))
+        r = pitch * rng.uniform(0.3, 0.52)
+        v = tuple(rng.normal(0.0, 0.3, 2))
+        if clumps and k % 2:
+            rr = 0.45 * r
+            off = [[-rr, 0.0], [rr, 0.0], [0.0, rr]]
+            m = 3 * 2650.0 * math.pi * rr ** 2
+            b.add_body(disc_offset=off, disc_radius=[rr] * 3, mass=m, inertia=1.5 * m * rr ** 2,
+                       position=pos, velocity=v, spin=rng.normal(0.0, 10.0))
+        else:
+            b.add_disc(radius=r, position=pos, velocity=v, spin=rng.normal(0.0, 10.0))
+    return b.finalize(local_damping=0.1, spatial_sort=True)
+
+
+def test_second_world_of_a_kind_compiles_nothing():
+    """A second world of the same kind and another size, after the first is destroyed, takes the
+    first one's slot and compiles no kernel (counted over every engine kernel's instances)."""
+    w1 = World(pile(300, 1, clumps=True))
+    s1 = Stepper(w1, safety=0.3)
+    s1.run(50)
+    s1.energy()
+    s1.state_dict()
+    w1.destroy()
+    before, slots = compiled_instances(), fields.pool_info()["created"]
+    w2 = World(pile(420, 2, clumps=True))
+    s2 = Stepper(w2, safety=0.3)
+    s2.run(50)
+    s2.energy()
+    s2.state_dict()
+    assert w2.disc_count != w1.disc_count
+    assert fields.pool_info()["created"] == slots
+    assert compiled_instances() == before
+    w2.destroy()
+
+
+def test_destroyed_world_raises():
+    """Using a world, or a stepper on it, after destroy() raises RuntimeError (no crash)."""
+    w = World(pile(20, 3))
+    s = Stepper(w)
+    w.destroy()
+    for call in (w.state, lambda: s.run(1), s.state_dict, lambda: w.set_state({})):
+        with pytest.raises(RuntimeError, match="destroyed"):
+            call()
+
+
+@pytest.mark.parametrize("mode", ["serial", "parts", "parallel"])
+def test_state_dict_round_trip_continues_bit_for_bit(mode):
+    """state_dict() -> a new world -> load_state_dict() continues bit for bit: 200 + 300 steps
+    equal 500 straight (poses, velocities, shear springs), through rebuilds."""
+    desc = pile(200, 4, clumps=True)
+    wa = World(desc)
+    sa = Stepper(wa, safety=0.4, mode=mode, parts=2)
+    sa.run(200)
+    saved = sa.state_dict()
+    sa.run(300)
+    ref = sa.state_dict()
+    wa.destroy()
+    wb = World(desc)
+    sb = Stepper(wb, safety=0.4, mode=mode, parts=2)
+    sb.load_state_dict(saved)
+    sb.run(300)
+    got = sb.state_dict()
+    assert got["rebuild_count"] > saved["rebuild_count"] + 2
+    for key in ("body_position", "body_velocity", "body_angle", "body_spin", "list_shear", "wall_force"):
+        assert np.array_equal(got[key], ref[key]), key
+    assert got["step_count"] == ref["step_count"] and got["time"] == ref["time"]
+    wb.destroy()
+
+
+def test_reset_is_the_description():
+    """reset() puts a world back in its description with no history: the same 300 steps again."""
+    w = World(pile(150, 5))
+    s = Stepper(w, safety=0.4)
+    s.run(300)
+    first = s.state_dict()
+    s.reset()
+    assert s.step_count == 0
+    s.run(300)
+    again = s.state_dict()
+    for key in ("body_position", "body_velocity", "list_shear"):
+        assert np.array_equal(first[key], again[key]), key
+    w.destroy()
+
+
+def test_modes_agree():
+    """Serial (half list, one part), parts (half list, 2 parts) and parallel (full list) follow the
+    same trajectory to 1e-12 of the state scale after 600 steps of a frictional clump pile
+    (they differ only in summation order), and a 2-part run is the same on 1 thread as on 2
+    (tests/_repro_run.py covers thread counts in separate processes)."""
+    desc = pile(300, 6, clumps=True)
+    out = {}
+    for mode in ("serial", "parts", "parallel"):
+        w = World(desc)
+        s = Stepper(w, dt=2e-5, mode=mode, parts=2)
+        s.run(600)
+        st = w.state()
+        out[mode] = np.concatenate([st["body_position"].ravel(), st["body_velocity"].ravel(),
+                                    st["body_spin"]])
+        w.destroy()
+    scale = np.abs(out["serial"]).max()
+    for mode in ("parts", "parallel"):
+        diff = np.abs(out[mode] - out["serial"]).max() / scale
+        print(f"{mode} vs serial after 600 steps: {diff:.3g} of the state scale")
+        assert diff < 1e-12
+
+
+def test_in_kernel_servo_is_the_numpy_law():
+    """The servo applied inside the step sets each wall's velocity to WallServo's law
+    (G (F_target - F), capped, from the last step's sums) to 1e-12, every step."""
+    from taichidem.bench import packing
+    w = World(packing(1000, clumps=False))  # a dense packing against its walls
+    s = Stepper(w, safety=0.4)
+    target = 2e5
+    servo = WallServo(target_stress=target, gain_factor=0.5, velocity_max=0.05)
+    s.set_wall_control(WallControl(servo=(0, 1, 2, 3), target_stress=target, gain_factor=0.5,
+                                   velocity_max=0.05, interval=1))
+    checked = 0
+    for _ in range(40):
+        before = s.wall_sums()
+        s.run(1)
+        after = s.wall_sums()
+        width = before["position"][1] - before["position"][0]
+        height = before["position"][3] - before["position"][2]
+        for wl in range(4):
+            length = height if wl < 2 else width
+            v = servo.inward_velocity(float(before["force"][wl]), length,
+                                      float(before["stiffness"][wl]), s.dt)
+            expected = step.INWARD_SIGN[wl] * v
+            assert after["velocity"][wl] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+            checked += before["stiffness"][wl] > 0
+    assert checked > 120  # most updates were made in contact (156 of 160 here)
+    w.destroy()
