@@ -31,13 +31,34 @@ def cell_of(s: ti.template(), x):
     return cx, cy
 
 
-@ti.kernel
-def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new: ti.i32) -> ti.i32:
-    """Sort discs into cells and count each disc's rows into buffer ``new``; returns the total.
-    ``half``: list j for disc i only if j > i or j is in another part (see module docstring)."""
+@ti.func
+def own_range(s: ti.template(), i):
+    """Disc range d0..d1-1 of disc i's body (a body's discs are contiguous) and i's part."""
+    d0, d1 = i, i + 1
+    if ti.static(s.effects.clumps):
+        b = s.disc_body[i]
+        d0, d1 = s.body_disc_start[b], s.body_disc_start[b + 1]
+    return d0, d1, s.disc_part[i]
+
+
+@ti.func
+def listed(s: ti.template(), half: ti.template(), i, j, d0, d1, pi):
+    """Whether disc j gets a row of disc i (before the distance test): another body, and in a
+    half list j > i or j in another part. Decided from indices first, loads only if needed."""
+    ok = False
+    if j < d0 or j >= d1:
+        ok = True
+        if ti.static(half):
+            if j < i:
+                ok = s.disc_part[j] != pi
+    return ok
+
+
+@ti.func
+def sort_cells(s: ti.template(), serial: ti.template()):
+    """Counting sort of the discs into the grid cells."""
     n = s.disc_count[None]
     nx, ny = s.grid_nx[None], s.grid_ny[None]
-    skin = s.skin[None]
     ti.loop_config(serialize=serial)
     for c in range(nx * ny):
         s.cell_count[c] = 0
@@ -57,12 +78,22 @@ def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new
         c = cy * nx + cx
         s.cell_disc[s.cell_fill[c]] = i
         s.cell_fill[c] += 1
+
+
+@ti.kernel
+def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new: ti.i32) -> ti.i32:
+    """Sort discs into cells and count each disc's rows into buffer ``new``; returns the total.
+    ``half``: list j for disc i only if j > i or j is in another part (see module docstring)."""
+    sort_cells(s, serial)
+    n = s.disc_count[None]
+    nx, ny = s.grid_nx[None], s.grid_ny[None]
+    skin = s.skin[None]
     ti.loop_config(serialize=serial)
     for i in range(n):
         cnt = 0
         xi = s.disc_position[i]
         ri = s.disc_radius[i] + skin
-        bi = s.disc_body[i]
+        d0, d1, pi = own_range(s, i)
         cx, cy = cell_of(s, xi)
         for dy in ti.static(range(-1, 2)):
             for dx in ti.static(range(-1, 2)):
@@ -71,10 +102,7 @@ def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new
                     c = uy * nx + ux
                     for q in range(s.cell_start[c], s.cell_start[c + 1]):
                         j = s.cell_disc[q]
-                        pair = s.disc_body[j] != bi
-                        if ti.static(half):
-                            pair = pair and (j > i or s.disc_part[j] != s.disc_part[i])
-                        if pair:
+                        if listed(s, half, i, j, d0, d1, pi):
                             d = s.disc_position[j] - xi
                             reach = ri + s.disc_radius[j]
                             if d.dot(d) < reach * reach:
@@ -90,19 +118,28 @@ def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new
 
 @ti.kernel
 def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr: ti.template(),
-              shear: ti.template(), old: ti.i32, new: ti.i32):
-    """Write the rows counted by ``count_rows`` into buffer ``new``, each row's shear history
-    taken from the same disc pair in buffer ``old`` (0 for a new pair); then the wall
-    candidates and the build positions the skin test measures from."""
+              shear: ti.template(), old: ti.i32, new: ti.i32, capacity: ti.i32) -> ti.i32:
+    """Write the rows into buffer ``new``, each row's shear history taken from the same disc
+    pair in buffer ``old`` (0 for a new pair); then the wall candidates and the build positions
+    the skin test measures from. Parallel: at the offsets ``count_rows`` counted. Serial: the
+    cells are sorted here and the rows written one after the other in one pass (no counting
+    pass), up to ``capacity``. Returns the rows the list needs (more than ``capacity``: nothing
+    else was changed, grow the list and call again)."""
     n = s.disc_count[None]
     nx, ny = s.grid_nx[None], s.grid_ny[None]
     skin = s.skin[None]
+    if ti.static(serial):
+        sort_cells(s, serial)
+        s.neighbor_total[None] = 0
     ti.loop_config(serialize=serial)
     for i in range(n):
         k = s.neighbor_start[new, i]
+        if ti.static(serial):
+            k = s.neighbor_total[None]
+            s.neighbor_start[new, i] = k
         xi = s.disc_position[i]
         ri = s.disc_radius[i] + skin
-        bi = s.disc_body[i]
+        d0, d1, pi = own_range(s, i)
         cx, cy = cell_of(s, xi)
         o0, o1 = s.neighbor_start[old, i], s.neighbor_start[old, i + 1]
         for dy in ti.static(range(-1, 2)):
@@ -112,22 +149,36 @@ def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr:
                     c = uy * nx + ux
                     for q in range(s.cell_start[c], s.cell_start[c + 1]):
                         j = s.cell_disc[q]
-                        pair = s.disc_body[j] != bi
-                        if ti.static(half):
-                            pair = pair and (j > i or s.disc_part[j] != s.disc_part[i])
-                        if pair:
+                        if listed(s, half, i, j, d0, d1, pi):
                             d = s.disc_position[j] - xi
                             reach = ri + s.disc_radius[j]
                             if d.dot(d) < reach * reach:
-                                nbr[new, k] = j
-                                if ti.static(s.effects.friction):
-                                    h = 0.0
-                                    for p in range(o0, o1):
-                                        if nbr[old, p] == j:
-                                            h = shear[old, p]
-                                    shear[new, k] = h
+                                if k < capacity:
+                                    nbr[new, k] = j
+                                    if ti.static(s.effects.friction):
+                                        h = 0.0
+                                        for p in range(o0, o1):
+                                            if nbr[old, p] == j:
+                                                h = shear[old, p]
+                                        shear[new, k] = h
                                 k += 1
-        s.disc_build_position[i] = xi
+        if ti.static(serial):
+            s.neighbor_total[None] = k
+    total = s.neighbor_total[None]
+    if ti.static(serial):
+        s.neighbor_start[new, n] = total
+    if total <= capacity:
+        finish_build(s)
+    return total
+
+
+@ti.func
+def finish_build(s: ti.template()):
+    n = s.disc_count[None]
+    skin = s.skin[None]
+    ti.loop_config(serialize=True)
+    for i in range(n):
+        s.disc_build_position[i] = s.disc_position[i]
     # wall candidates: discs move at most skin/2 and walls at most skin/2 before the next
     # rebuild, so a disc farther than r + skin from every wall cannot touch one before then
     s.wall_candidate_total[None] = 0

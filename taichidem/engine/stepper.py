@@ -276,20 +276,25 @@ class Stepper:
                              f"{self._r_max:.4g} m this stepper's grid was made for; make a new Stepper")
         new = 1 - self.state.current
         serial, half = self.mode == "serial", self.mode != "parallel"
-        total = neighbors.count_rows(slot, serial, half, new)
+        if not serial:
+            neighbors.count_rows(slot, serial, half, new)
+        total = neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
+                                    self.state.current, new, slot.list_capacity)
         if total > slot.list_capacity:
-            # keep the current list's rows while the buffers grow
+            # keep the current list's rows while the buffers grow, then build again
             start, disc, shear = neighbors.rows_to_numpy(slot, self.state.current, self.w.disc_count)
-            slot.alloc_list(int(total * 1.3) + 16)
             build = np.empty(2 * self.w.disc_count, np.float64)
             cand = np.empty(max(self.w.disc_count, 1), np.int32)
             wall_build = np.empty(4, np.float64)
             k = neighbors.export_build(slot, build, cand, wall_build)
+            shift = float(slot.wall_shift[None])
+            slot.alloc_list(int(total * 1.3) + 16)
             neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.state.current,
-                                  start, disc, shear, build, cand, k, wall_build, float(slot.wall_shift[None]))
-            neighbors.count_rows(slot, serial, half, new)
-        neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
-                            self.state.current, new)
+                                  start, disc, shear, build, cand, k, wall_build, shift)
+            if not serial:
+                neighbors.count_rows(slot, serial, half, new)
+            neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
+                                self.state.current, new, slot.list_capacity)
         self.state.current = new
         self.state.rebuild_count += 1
         self._built_version = self.w.version
