@@ -144,21 +144,31 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
 
 def startup(disc_target: int = 2500) -> dict:
     """Seconds to construct a clump world of about ``disc_target`` discs and run its first 10
-    steps: the first world of its kind in this process, then a second one of the same kind and
-    another size (the first destroyed before), plus the compilation counters."""
+    steps: the first world of its kind in this process, then a second one of the same kind with
+    three quarters of its bodies (the first destroyed before), each with the field slots and
+    compiled kernel instances it added."""
     from .engine import Stepper, World, compiled_kernel_count, fields
+    from .scene import WorldBuilder
+    first = packing(disc_target, clumps=True)
+    b = WorldBuilder(materials=first.materials, walls=first.walls)
+    for body in range(int(0.75 * first.body_count)):
+        d0, d1 = first.body_disc_start[body], first.body_disc_start[body + 1]
+        b.add_body(disc_offset=first.disc_offset[d0:d1], disc_radius=first.disc_radius[d0:d1],
+                   mass=first.body_mass[body], inertia=first.body_inertia[body],
+                   position=first.body_position[body], angle=first.body_angle[body],
+                   edges=int(first.body_edges[body]), area=first.body_area[body])
+    second = b.finalize(local_damping=first.local_damping)
     out = {}
-    for key, target in (("first_world_s", disc_target), ("second_world_s", int(disc_target * 1.3))):
-        desc = packing(target, clumps=True)
+    for key, desc in (("first_world", first), ("second_world", second)):
         created, kernels = fields.pool_info()["created"], compiled_kernel_count()
         t0 = time.perf_counter()
         world = World(desc)
         stepper = Stepper(world, safety=0.3)
         stepper.run(10)
-        out[key] = time.perf_counter() - t0
-        out[key.replace("_s", "_discs")] = desc.disc_count
-        out[key.replace("_s", "_new_slots")] = fields.pool_info()["created"] - created
-        out[key.replace("_s", "_new_kernels")] = compiled_kernel_count() - kernels
+        out[f"{key}_s"] = time.perf_counter() - t0
+        out[f"{key}_discs"] = desc.disc_count
+        out[f"{key}_new_slots"] = fields.pool_info()["created"] - created
+        out[f"{key}_new_kernels"] = compiled_kernel_count() - kernels
         world.destroy()
     return out
 
@@ -202,7 +212,7 @@ def main(argv=None) -> int:
         start = startup()
         if not args.json:
             print(f"start-up: first clump world ({start['first_world_discs']} discs) {start['first_world_s']:.3f} s, "
-                  f"second of its kind ({start['second_world_discs']} discs) {start['second_world_s']:.3f} s "
+                  f"second of its kind ({start['second_world_discs']} discs, {start['second_world_new_kernels']} kernels compiled) {start['second_world_s']:.3f} s "
                   "(construction + 10 steps)", flush=True)
     cases = []
     for clumps in ([False] if args.no_clumps else [False, True]):

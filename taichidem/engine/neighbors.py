@@ -77,7 +77,7 @@ def sort_cells(s: ti.template(), serial: ti.template()):
         cx, cy = cell_of(s, s.disc_position[i])
         c = cy * nx + cx
         s.cell_disc[s.cell_fill[c]] = i
-        s.cell_fill[c] += 1
+        s.cell_fill[c] = s.cell_fill[c] + 1
 
 
 @ti.kernel
@@ -192,7 +192,7 @@ def finish_build(s: ti.template()):
                 near = True
         if near:
             s.wall_candidate[s.wall_candidate_total[None]] = i
-            s.wall_candidate_total[None] += 1
+            s.wall_candidate_total[None] = s.wall_candidate_total[None] + 1
         else:
             if ti.static(s.effects.wall_shear):
                 s.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])

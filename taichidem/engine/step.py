@@ -24,6 +24,11 @@ v = G (F_target - F), G = alpha_s / (K_c k dt), capped, every k steps from the s
 before (``taichidem.protocol.servo`` has the same law in numpy, and a test holds them equal);
 2 = platen, inward at the strain-control speed with its start-up ramp; 0 = the velocity set.
 
+Field updates are written ``x[i] = x[i] + v``, never ``x[i] += v``: Taichi compiles ``+=`` on a
+field as an atomic (a compare-and-swap loop for floats) unless it can prove the index private to
+the thread, and in the parallel and parts kernels it cannot; each update here is race-free by
+construction (one writer per disc, body and wall), so a plain load and store is exact.
+
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is not in
 the compiled kernel. The step of a frictionless, gravity-free disc world contains no shear,
 damping, rotation or clump code.
@@ -187,9 +192,9 @@ def disc_contacts_part(s: ti.template(), nbr: ti.template(), shear: ti.template(
                 f += fk
                 tq += tk_i
                 if lo <= j and j < hi:
-                    s.disc_force[j] -= fk
+                    s.disc_force[j] = s.disc_force[j] - fk
                     if ti.static(s.effects.rotation):
-                        s.disc_torque[j] += tk_j
+                        s.disc_torque[j] = s.disc_torque[j] + tk_j
         s.disc_force[i] = f
         if ti.static(s.effects.rotation):
             s.disc_torque[i] = tq
@@ -242,9 +247,9 @@ def wall_contacts(s: ti.template()):
             else:
                 if ti.static(s.effects.wall_shear):
                     s.disc_wall_shear[i][wl] = 0.0
-        s.disc_force[i] += f
+        s.disc_force[i] = s.disc_force[i] + f
         if ti.static(s.effects.rotation):
-            s.disc_torque[i] += tq
+            s.disc_torque[i] = s.disc_torque[i] + tq
         s.candidate_wall_force[c] = wf
 
 
@@ -282,7 +287,7 @@ def body_move(s: ti.template(), b, dt, alpha, g):
             T -= alpha * ti.abs(T) * ti.math.sign(om)
         om += T / s.body_inertia[b] * dt
         s.body_spin[b] = om
-        s.body_angle[b] += om * dt
+        s.body_angle[b] = s.body_angle[b] + om * dt
     disp2 = 0.0
     if ti.static(s.effects.clumps):
         th = s.body_angle[b]
@@ -343,7 +348,7 @@ def wall_sums(s: ti.template(), out: ti.template()):
         s.wall_force[wl] = fs
         s.wall_stiffness[wl] = ks
         s.wall_contacts[wl] = cs
-        s.wall_position[wl] += s.wall_velocity[wl] * dt
+        s.wall_position[wl] = s.wall_position[wl] + s.wall_velocity[wl] * dt
         pack_wall(s, out, wl)
         s.wall_shift[None] = ti.max(s.wall_shift[None], ti.abs(s.wall_position[wl] - s.wall_build_position[wl]))
 

@@ -10,10 +10,12 @@ Three launch modes of the same step code (``Stepper(mode=...)``): "serial", many
 launch on one thread, so a step pays no launch overhead (a launch costs ~100-300 us of Python and
 thread-pool work, more than a whole step of a 2,500-disc sample) and the loops run serially,
 which on this CPU backend is faster per thread than a parallel loop; "parts", one launch per step
-with the world split into ``parts`` contiguous pieces, one thread each (pays above
-``PARTS_MIN_DISCS`` discs, where a step is long beside a launch); "parallel", one launch per step,
-each loop over all threads (the GPU mode). ``python -m taichidem.bench`` times them
-(docs/performance.md has the crossover).
+with the world split into ``parts`` contiguous pieces, one thread each; "parallel", one launch
+per step, each loop over all threads (the GPU mode). ``python -m taichidem.bench --mode all``
+times them: on the 2-core CPU of docs/performance.md the serial step was the fastest at 1k, 25k
+and 100k discs (code in a parallel task runs slower per element, and a launch per step costs
+more than a second thread gains), so "serial" is the CPU default and "parts" an option to
+measure on machines with more cores.
 """
 
 import os
@@ -32,9 +34,6 @@ _RUN_PARTS = step.run_parts
 _RUN_PARALLEL = step.run_parallel
 
 MODES = ("serial", "parts", "parallel")
-# smallest world stepped in parts by default on a CPU with several threads (measured crossover:
-# docs/performance.md)
-PARTS_MIN_DISCS = 20000
 
 
 @dataclass(frozen=True)
@@ -83,8 +82,8 @@ class Stepper:
 
     skin [m]: Verlet skin (default 0.2 x the largest disc radius). A dt above the critical step
     is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks).
-    mode: "serial", "parts" or "parallel" (module docstring); default: on the CPU "parts" from
-    PARTS_MIN_DISCS discs when Taichi has several threads, else "serial"; "parallel" elsewhere.
+    mode: "serial", "parts" or "parallel" (module docstring); default "serial" on the CPU,
+    "parallel" elsewhere.
     ``batched=True`` / ``False`` is the older name of "serial" / "parallel". parts: pieces of
     the "parts" mode (default: the thread count, at most fields.MAX_PARTS); results depend on
     the number of parts, never on the number of threads."""
@@ -386,8 +385,7 @@ def _choose_mode(world, mode, batched) -> str:
     info = runtime_info() or {}
     if info.get("backend", "x64") not in ("x64", "arm64"):
         return "parallel"
-    threads = info.get("threads") or (os.cpu_count() or 1)
-    return "parts" if threads > 1 and world.disc_count >= PARTS_MIN_DISCS else "serial"
+    return "serial"  # on this CPU backend the serial step beat both threaded modes at every size
 
 
 # ---- small kernels ------------------------------------------------------------------
