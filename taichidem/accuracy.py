@@ -1612,7 +1612,7 @@ def _knob_sections(study: Study) -> list[str]:
         L += ["## 3. Axial strain rate", "",
               f"The consolidated sample of each seed sheared at each rate; against the slowest rate "
               f"(mean ± std over {n_seeds} seed(s) of the paired differences). I: the largest inertial "
-              f"number of the shear (DESIGN §5).", ""]
+              f"number of the shear (docs/physics.md).", ""]
         L += _table(["rate [1/s]", "peak q [MPa]", "d peak q", "d peak phi [deg]", "max |d eps_v|", "I",
                      "shear steps", "cost [s]", "measured [s]"],
                     [[f"{r['value']:g}" + (" *" if r["default"] else ""), f"{r['peak_q'] / 1e6:.3f}",

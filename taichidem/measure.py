@@ -1,4 +1,4 @@
-"""Stress and strain bookkeeping of the biaxial test (DESIGN §1, validation.md §1.2).
+"""Stress and strain bookkeeping of the biaxial test (docs/physics.md).
 
 Owns: boundary stresses from wall forces, strains from wall positions, q, the mobilised friction
 angle, porosity, the inertial number, one history row per recorded step, and the peak summary of
@@ -7,7 +7,7 @@ a history. Pure numpy/math on a few scalars; no Taichi.
 Conventions: SI, 2D with unit thickness (stress = force / (length * 1 m)), compression positive.
 Walls are indexed 0 = left, 1 = right, 2 = bottom, 3 = top. sigma_1 is the axial (top/bottom)
 stress, sigma_3 the lateral one. Strains are measured from the wall positions, so they include
-the change of the wall-contact overlaps (validation.md §1.2, "wall overlap bias"); the
+the change of the wall-contact overlaps (docs/physics.md, "wall overlap bias"); the
 reference state is the end of isotropic consolidation.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ __all__ = [
     "peak_summary",
 ]
 
-#: Columns of a history row, in file order (DESIGN §7 plus servo and rate diagnostics).
+#: Columns of a history row, in file order (docs/physics.md plus servo and rate diagnostics).
 #: step [-], time [s], eps_a [-], eps_v [-], sigma_1 [Pa], sigma_3 [Pa], q [Pa], phi [deg],
 #: porosity [-], coordination [-], kinetic_energy [J per m thickness], lateral_error [-],
 #: inertial_number [-].
@@ -158,7 +158,7 @@ def porosity(solid_area: float, height: float, width: float) -> float:
 
 def inertial_number(strain_rate: float, mean_diameter: float, density: float,
                     mean_stress: float) -> float:
-    """Inertial number I = eps_dot d sqrt(rho / p) [-] (DESIGN §5, validation.md §4).
+    """Inertial number I = eps_dot d sqrt(rho / p) [-] (docs/physics.md).
 
     strain_rate: |eps_dot| [1/s], >= 0; mean_diameter: d [m] > 0; density: rho [kg/m^3] > 0;
     mean_stress: 2D p = (s1 + s3) / 2 [Pa]. I < 1e-3 is quasi-static. p <= 0 (an unconfined

@@ -31,7 +31,7 @@ from .servo import StrainControl, WallServo
 
 @dataclass(frozen=True)
 class BiaxialSpec:
-    """Protocol settings (SI). Defaults: DESIGN §5 and the paper (sigma_0 = 0.8 MPa, 15 %)."""
+    """Protocol settings (SI). Defaults: docs/physics.md and the paper (sigma_0 = 0.8 MPa, 15 %)."""
     confining_stress: float = 0.8e6
     strain_rate: float = 0.5           # axial eps_dot [1/s]; I < 1e-3 needs < 1.16 /s here
     max_strain: float = 0.15
@@ -286,7 +286,7 @@ class BiaxialRun:
             self.progress("shear", row)
 
     def summary(self, sample_id: str) -> dict:
-        """The per-sample summary fields of DESIGN §7."""
+        """The per-sample summary fields of docs/physics.md."""
         peaks = measure.peak_summary(self.rows) if self.rows else {}
         s = self.sample
         return dict(id=sample_id, edges=s.spec.edges, particles=s.particle_count, discs=s.disc_count,

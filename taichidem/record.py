@@ -1,4 +1,4 @@
-"""Run outputs on disk (DESIGN §7): history CSVs, the summary JSON, the results folder.
+"""Run outputs on disk (docs/physics.md): history CSVs, the summary JSON, the results folder.
 
 Owns: the crash-tolerant history writer (one flushed line per row, so a killed run keeps every
 row it wrote, and a resumed run appends without a second header), reading a history back into
@@ -26,7 +26,7 @@ __all__ = [
     "output_dir",
 ]
 
-#: Per-sample fields of ``summary.json`` (DESIGN §7), with units:
+#: Per-sample fields of ``summary.json`` (docs/physics.md), with units:
 #: id, edges (polygon edge count n, 0 for discs), particles [-], discs [-], alpha [-],
 #: porosity_generated [-], porosity_consolidated [-], peak_q [Pa], peak_phi [deg],
 #: eps_a_at_peak [-], max_contraction [-], final_eps_v [-], inertial_number [-], steps [-],

@@ -870,7 +870,7 @@ def frame_count_of(path) -> int:
 def synthetic_snapshot(body_count: int, edges: int, seed: int = 0, box=(0.3, 0.6), *,
                        discs_per_body: int = 34, contacts_per_body: float = 2.5,
                        mean_force: float = 2.0e3) -> Snapshot:
-    """Random polygons (DESIGN §2 vertex angles) on a jittered grid in a box of size ``box``
+    """Random polygons (docs/physics.md vertex angles) on a jittered grid in a box of size ``box``
     = (width, height) [m], ``discs_per_body`` discs scattered inside each polygon, and about
     ``contacts_per_body`` x body_count contacts between grid neighbours with exponentially
     distributed forces of mean ``mean_force`` [N]. edges = 0 gives disc bodies."""

@@ -1,6 +1,6 @@
 """Wall controllers of the biaxial test: stress servo (PFC law) and axial strain control.
 
-Owns: the servo gain G = alpha_s / (K_c dt) (DESIGN §5), the velocity a servoed wall is given each
+Owns: the servo gain G = alpha_s / (K_c dt) (docs/physics.md), the velocity a servoed wall is given each
 step, and the platen speed that produces a prescribed axial strain rate (with an optional start-up
 ramp). Pure Python on a few scalars: the engine measures, these functions decide, the engine moves
 the kinematic walls. No Taichi here.
@@ -32,7 +32,7 @@ from .measure import _real as _check_finite  # one finite-number validator
 #: Inward unit normal (nx, ny) of each wall, by wall index (left, right, bottom, top).
 WALL_INWARD_NORMAL = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 
-#: Out-of-plane thickness of the 2D model [m] (DESIGN §1): stress = force / (length * 1 m).
+#: Out-of-plane thickness of the 2D model [m] (docs/physics.md): stress = force / (length * 1 m).
 THICKNESS = 1.0
 
 
@@ -51,7 +51,7 @@ def _gain(gain_factor: float, contact_stiffness: float, dt: float) -> float:
 
 
 def servo_gain(gain_factor: float, contact_stiffness: float, dt: float) -> float:
-    """Servo gain G = alpha_s / (K_c dt) [m/(s N)] of the PFC wall servo (DESIGN §5).
+    """Servo gain G = alpha_s / (K_c dt) [m/(s N)] of the PFC wall servo (docs/physics.md).
 
     gain_factor: alpha_s, dimensionless, 0 < alpha_s < 1 (fraction of the force error removed
     per step). contact_stiffness: K_c [N/m], sum of the normal stiffnesses of the wall's
@@ -94,7 +94,7 @@ def wall_velocity(wall_index: int, inward_speed: float) -> tuple[float, float]:
 
 @dataclass(frozen=True, kw_only=True)
 class WallServo:
-    """Stress servo of one wall (PFC wall servo, DESIGN §5), 2D with unit thickness.
+    """Stress servo of one wall (PFC wall servo, docs/physics.md), 2D with unit thickness.
 
     target_stress: sigma_target [Pa], > 0 (compression positive); the target force is
     sigma_target * current wall length * 1 m, so it follows the wall as the sample deforms.
@@ -164,7 +164,7 @@ class StrainControl:
     """Axial strain control of the two platens (top and bottom walls) of the biaxial test.
 
     Both platens move inward at the same speed v = 0.5 * eps_dot * H0, so the gap closes at
-    eps_dot * H0 and eps_a = (H0 - H) / H0 grows at eps_dot (DESIGN §1, §5).
+    eps_dot * H0 and eps_a = (H0 - H) / H0 grows at eps_dot (docs/physics.md).
 
     ramp_strain: axial strain [-] over which the speed rises linearly in time from 0 to full
     speed, >= 0 (default 1e-4, i.e. 0.01 %; 0 = no ramp). Starting the platens at full speed

@@ -1,6 +1,6 @@
 """Particle shapes: random convex polygons, their exact mass properties, and clumps of discs.
 
-Owns the "shapes -> clumps" stage of the build (DESIGN §2, paper §2), in plain numpy/scipy:
+Owns the "shapes -> clumps" stage of the build (docs/physics.md, paper §2), in plain numpy/scipy:
 
 * ``random_polygon``: the paper's random convex n-gon inscribed in a circle (Eq. 1-3).
 * ``polygon_area`` / ``polygon_centroid`` / ``polygon_second_moment``: exact shoelace formulas.

@@ -4,7 +4,7 @@ Owns: the copy of what a frame draws from the Taichi fields (disc and body poses
 polygon outlines placed in world coordinates, and the force chains: the disc-disc contacts of
 the stepper's neighbour list grouped into one row per body pair.
 
-Force-chain capture is an effect in the sense of DESIGN §6, and one that is off costs nothing:
+Force-chain capture is an effect in the sense of docs/physics.md, and one that is off costs nothing:
 nothing in the step kernel records chains. ``snapshot_of`` reads the neighbour list and poses
 after the fact (a handful of ``to_numpy`` copies and numpy work), and only a caller that renders
 calls it: the batch app only with ``--gif``, the window app once per drawn frame. A run that

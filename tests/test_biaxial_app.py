@@ -27,7 +27,7 @@ def tiny_run(tmp_path_factory):
 
 @pytest.mark.slow
 def test_tiny_run_writes_everything(tiny_run):
-    """A tiny run (n = 5 and discs) exits 0 and writes summary.json with every DESIGN §7 field,
+    """A tiny run (n = 5 and discs) exits 0 and writes summary.json with every docs/physics.md field,
     a history.csv per sample with monotonic eps_a, and the four figures."""
     res, out = tiny_run
     assert res.returncode == 0, res.stderr[-2000:]

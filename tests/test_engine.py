@@ -1,5 +1,5 @@
 """Physics verification of the engine core (world, contact law, step): 2D versions of the Chung &
-Ooi (2011) impact benchmarks and the other analytic checks of DESIGN §8 / validation.md §3, plus
+Ooi (2011) impact benchmarks and the other analytic checks of docs/physics.md / docs/physics.md, plus
 the broad phase, contact history, compile-time effects, reproducibility and the time-step guard.
 
 Every scene is small: Taichi compiles each new world's kernels (1-4 s cold, under 1 s from the
@@ -60,7 +60,7 @@ def contact_duration(t, gap):
 
 
 def zeta_for(e):
-    """Critical damping ratio giving restitution e, linear spring-dashpot (validation §3.3)."""
+    """Critical damping ratio giving restitution e, linear spring-dashpot (docs/physics.md)."""
     return -math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2)
 
 
@@ -121,7 +121,7 @@ def head_on():
 def test_head_on_elastic_restitution_and_contact_time(head_on):
     """Undamped disc-disc impact: e = 1 within 1e-3, t_c = pi sqrt(m_eff/Kn) within 2 %.
 
-    Kn = 5e7 (1e8 and 1e8 in series, DESIGN §3); about 54 steps per contact, where the leapfrog's
+    Kn = 5e7 (1e8 and 1e8 in series, docs/physics.md); about 54 steps per contact, where the leapfrog's
     energy error is a few 1e-4 and its frequency error about 1e-4."""
     s = head_on
     reset(s)
@@ -179,7 +179,7 @@ def damped_head_on():
 def test_damped_restitution(damped_head_on, e_target):
     """Damping ratio zeta gives e = exp(-pi zeta/sqrt(1-zeta^2)) and its t_c within 2 %.
 
-    t_c = pi / (w0 sqrt(1 - zeta^2)), full dashpot (validation §3.3). The step's O(zeta w0 dt)
+    t_c = pi / (w0 sqrt(1 - zeta^2)), full dashpot (docs/physics.md). The step's O(zeta w0 dt)
     error in e depends on where separation falls within a step: at dt = t_c/1000 it stays within
     0.6 % for e = 0.1 (at t_c/200 it reaches 2.7 %)."""
     s = damped_head_on
@@ -203,7 +203,7 @@ def test_damped_restitution(damped_head_on, e_target):
 def test_wall_normal_impact_on_paper_stiffnesses(head_on):
     """Disc-wall impacts, Kn 7.5e7 and 2.31e7: e = 1 within 1e-3, t_c = pi sqrt(m/Kn) within 2 %.
 
-    Disc kn 1e8 against the paper's platen (3e8) and lateral wall (3e7), in series (DESIGN §3)."""
+    Disc kn 1e8 against the paper's platen (3e8) and lateral wall (3e7), in series (docs/physics.md)."""
     s = head_on
     reset(s)
     t, pos = trace_positions(s, 250)
@@ -315,7 +315,7 @@ def oblique_rebounds():
 def test_oblique_gross_sliding_closed_form(oblique_rebounds):
     """Gross sliding: dv_t = mu (1+e) v_n within 1e-9, d(omega) = 2 mu (1+e) v_n / r within 1 %.
 
-    v_t/v_n >= 3 mu (1+e) (DESIGN §8). The cap makes each step's tangential impulse mu times its
+    v_t/v_n >= 3 mu (1+e) (docs/physics.md). The cap makes each step's tangential impulse mu times its
     normal one, so dv_t holds to round-off; the engine's lever arm is r - overlap/2, about 0.3 %
     shorter than r here, hence 1 % for the spin."""
     angles, vt0, v, spin = oblique_rebounds
@@ -574,7 +574,7 @@ def _slope(t, y):
 def test_incline_rolls_without_slip(incline_run):
     """tan(theta) <= 3 mu: rolls, a = (2/3) g sin(theta) within 1 %, slip < 1e-4 of distance rolled.
 
-    DESIGN §8. mu = 0.2 also checks the start: the undamped shear spring overshoots to
+    docs/physics.md. mu = 0.2 also checks the start: the undamped shear spring overshoots to
     (2/3) m g sin(theta) > mu Fn, so the disc micro-slips at first, then rolls."""
     th, t, v, om, travel, slip_distance = incline_run
     for k, mu in enumerate(INCLINE_MU):
@@ -591,7 +591,7 @@ def test_incline_rolls_without_slip(incline_run):
 def test_incline_slides(incline_run):
     """tan(theta) > 3 mu: slides, a = g (sin - mu cos) and alpha = 2 mu g cos / r within 1 %.
 
-    validation §3.4; the slope is fitted over the second half of 0.06 s."""
+    docs/physics.md; the slope is fitted over the second half of 0.06 s."""
     th, t, v, om, travel, slip_distance = incline_run
     k = INCLINE_MU.index(0.1)
     mu = INCLINE_MU[k]
@@ -841,7 +841,7 @@ def test_bitwise_reproducible_across_thread_counts(tmp_path):
     loops); the batched one-thread kernel follows the same trajectory.
 
     324 discs, every effect on, 600 steps with rebuilds; poses, velocities, wall forces
-    (DESIGN §6: no float atomics, fixed-order reductions). Batched and parallel kernels are
+    (docs/physics.md: no float atomics, fixed-order reductions). Batched and parallel kernels are
     compiled separately (fast math may contract differently): they agree to 1e-9 of the
     state's scale here, not bit for bit."""
     script = Path(__file__).with_name("_repro_run.py")

@@ -67,7 +67,7 @@ def test_porosity():
 
 def test_inertial_number_of_the_paper():
     """eps_dot = 1.16 /s, d = 15 mm, rho = 2650, p = 0.8 MPa is I = 1.0e-3, the quasi-static
-    limit of validation.md §4 (formula to 1e-12 relative, value to 1 %)."""
+    limit of docs/physics.md (formula to 1e-12 relative, value to 1 %)."""
     i = inertial_number(1.16, 0.015, 2650.0, 0.8e6)
     assert i == pytest.approx(1.16 * 0.015 * math.sqrt(2650.0 / 0.8e6), rel=1e-12)
     assert i == pytest.approx(1.0e-3, rel=0.01)

@@ -7,7 +7,7 @@ import pytest
 from taichidem import servo
 from taichidem.servo import StrainControl, WallServo, servo_gain, wall_velocity
 
-# Paper-scale numbers (validation.md §1.1 worked example): a lateral wall of a 0.6 m high sample
+# Paper-scale numbers (docs/physics.md worked example): a lateral wall of a 0.6 m high sample
 # with ~40 contacts of series stiffness 2.31e7 N/m, target 0.8 MPa, dt = 1e-6 s.
 BED_STIFFNESS = 9.2e8      # K_bed [N/m]
 WALL_LENGTH = 0.6          # [m]
@@ -48,7 +48,7 @@ def test_gain_formula():
     """G = alpha_s / (K_c dt) exactly (1e-15 relative: one division, one product)."""
     g = servo_gain(0.5, BED_STIFFNESS, DT)
     assert g == pytest.approx(0.5 / (BED_STIFFNESS * DT), rel=1e-15)
-    # validation.md §1.1: G = 5.4e-4 m/(s N) for alpha = 0.5, K_c = 9.2e8 N/m, dt = 1e-6 s.
+    # docs/physics.md: G = 5.4e-4 m/(s N) for alpha = 0.5, K_c = 9.2e8 N/m, dt = 1e-6 s.
     assert g == pytest.approx(5.4e-4, rel=0.01)
 
 

@@ -8,15 +8,14 @@ Also started as ``python -m taichidem.apps.biaxial --interactive``. Keys:
     s           save the frame as PNG   g   start / stop recording a GIF
     Esc         quit (closing the window too)
 
-A key that changes the edge count rebuilds the sample and the world: the old world's and
-stepper's Taichi fields are freed (``destroy()``), a sample is generated for the new edge count
-and seed (kept in a per-process cache, so coming back to an edge count skips the generation but
-still builds a new world), and the test restarts with consolidation. Every rebuild also prints a
-line ``sample: S-2 n=6 ...`` to stdout. A switch takes a few seconds: generating the sample (the
-first time), and Taichi compiling the ~35 kernels of the new fields (about 1 s with a warm
-offline cache, 5 s cold). Taichi 1.7.4 keeps the compiled code of every world it has seen, so
-each switch also leaves about 8 MB of process memory behind (measured; the field memory itself
-is freed, and the number of live field trees stays at 3).
+A key that changes the edge count rebuilds the sample and the world: the old world gives its
+field slot back to the engine's pool (``destroy()``), a sample is generated for the new edge
+count and seed (kept in a per-process cache, so coming back to an edge count skips the
+generation), and the test restarts with consolidation. Every rebuild also prints a line
+``sample: S-2 n=6 ...`` to stdout. The new world takes a pooled slot whose kernels are already
+compiled, so a switch back to an edge count already shown takes milliseconds; the first world of
+a kind (the first polygon sample, the first disc sample) compiles its kernels once
+(docs/performance.md has the measured times and memory).
 
 Box: the quick preset (100 x 200 mm, about 90-160 particles) unless ``--preset`` is given; the
 paper's box (300 x 600 mm, 850-1500 particles, several minutes per test) is too slow to watch

@@ -1,4 +1,4 @@
-"""Contact laws as small pure Taichi functions (PFC linear model, DESIGN §3).
+"""Contact laws as small pure Taichi functions (PFC linear model, docs/physics.md).
 
 Owns: the normal spring-dashpot, the incremental shear spring with its Coulomb cap, and the
 relative velocity of two rigid bodies at a contact point. Kernels in ``taichidem.step`` only

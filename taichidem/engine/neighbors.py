@@ -80,34 +80,54 @@ def sort_cells(s: ti.template(), serial: ti.template()):
         s.cell_fill[c] = s.cell_fill[c] + 1
 
 
+@ti.func
+def scan_disc(s: ti.template(), half: ti.template(), write: ti.template(), nbr: ti.template(),
+              shear: ti.template(), i, old, new, k, capacity):
+    """Disc i's rows, found through the 3 x 3 cells around it, in cell order: counted, or
+    (``write``) written from row k on (while k < capacity) with the shear history of the same
+    pair in buffer ``old``. Returns k plus the rows found."""
+    skin = s.skin[None]
+    nx, ny = s.grid_nx[None], s.grid_ny[None]
+    xi = s.disc_position[i]
+    ri = s.disc_radius[i] + skin
+    d0, d1, pi = own_range(s, i)
+    cx, cy = cell_of(s, xi)
+    o0, o1 = 0, 0
+    if ti.static(write):
+        o0, o1 = s.neighbor_start[old, i], s.neighbor_start[old, i + 1]
+    for dy in ti.static(range(-1, 2)):
+        for dx in ti.static(range(-1, 2)):
+            ux, uy = cx + dx, cy + dy
+            if 0 <= ux < nx and 0 <= uy < ny:
+                c = uy * nx + ux
+                for q in range(s.cell_start[c], s.cell_start[c + 1]):
+                    j = s.cell_disc[q]
+                    if listed(s, half, i, j, d0, d1, pi):
+                        d = s.disc_position[j] - xi
+                        reach = ri + s.disc_radius[j]
+                        if d.dot(d) < reach * reach:
+                            if ti.static(write):
+                                if k < capacity:
+                                    nbr[new, k] = j
+                                    if ti.static(s.effects.friction):
+                                        h = 0.0
+                                        for p in range(o0, o1):
+                                            if nbr[old, p] == j:
+                                                h = shear[old, p]
+                                        shear[new, k] = h
+                            k += 1
+    return k
+
+
 @ti.kernel
 def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new: ti.i32) -> ti.i32:
     """Sort discs into cells and count each disc's rows into buffer ``new``; returns the total.
     ``half``: list j for disc i only if j > i or j is in another part (see module docstring)."""
     sort_cells(s, serial)
     n = s.disc_count[None]
-    nx, ny = s.grid_nx[None], s.grid_ny[None]
-    skin = s.skin[None]
     ti.loop_config(serialize=serial)
     for i in range(n):
-        cnt = 0
-        xi = s.disc_position[i]
-        ri = s.disc_radius[i] + skin
-        d0, d1, pi = own_range(s, i)
-        cx, cy = cell_of(s, xi)
-        for dy in ti.static(range(-1, 2)):
-            for dx in ti.static(range(-1, 2)):
-                ux, uy = cx + dx, cy + dy
-                if 0 <= ux < nx and 0 <= uy < ny:
-                    c = uy * nx + ux
-                    for q in range(s.cell_start[c], s.cell_start[c + 1]):
-                        j = s.cell_disc[q]
-                        if listed(s, half, i, j, d0, d1, pi):
-                            d = s.disc_position[j] - xi
-                            reach = ri + s.disc_radius[j]
-                            if d.dot(d) < reach * reach:
-                                cnt += 1
-        s.neighbor_count[i] = cnt
+        s.neighbor_count[i] = scan_disc(s, half, False, s.neighbor_disc, s.neighbor_shear, i, 0, 0, 0, 0)
     s.neighbor_start[new, 0] = 0
     ti.loop_config(serialize=True)
     for i in range(n):
@@ -126,8 +146,6 @@ def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr:
     pass), up to ``capacity``. Returns the rows the list needs (more than ``capacity``: nothing
     else was changed, grow the list and call again)."""
     n = s.disc_count[None]
-    nx, ny = s.grid_nx[None], s.grid_ny[None]
-    skin = s.skin[None]
     if ti.static(serial):
         sort_cells(s, serial)
         s.neighbor_total[None] = 0
@@ -137,31 +155,7 @@ def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr:
         if ti.static(serial):
             k = s.neighbor_total[None]
             s.neighbor_start[new, i] = k
-        xi = s.disc_position[i]
-        ri = s.disc_radius[i] + skin
-        d0, d1, pi = own_range(s, i)
-        cx, cy = cell_of(s, xi)
-        o0, o1 = s.neighbor_start[old, i], s.neighbor_start[old, i + 1]
-        for dy in ti.static(range(-1, 2)):
-            for dx in ti.static(range(-1, 2)):
-                ux, uy = cx + dx, cy + dy
-                if 0 <= ux < nx and 0 <= uy < ny:
-                    c = uy * nx + ux
-                    for q in range(s.cell_start[c], s.cell_start[c + 1]):
-                        j = s.cell_disc[q]
-                        if listed(s, half, i, j, d0, d1, pi):
-                            d = s.disc_position[j] - xi
-                            reach = ri + s.disc_radius[j]
-                            if d.dot(d) < reach * reach:
-                                if k < capacity:
-                                    nbr[new, k] = j
-                                    if ti.static(s.effects.friction):
-                                        h = 0.0
-                                        for p in range(o0, o1):
-                                            if nbr[old, p] == j:
-                                                h = shear[old, p]
-                                        shear[new, k] = h
-                                k += 1
+        k = scan_disc(s, half, True, nbr, shear, i, old, new, k, capacity)
         if ti.static(serial):
             s.neighbor_total[None] = k
     total = s.neighbor_total[None]
