@@ -110,23 +110,41 @@ class Sample:
                     discs_per_clump=round(self.mean_discs_per_clump, 2))
 
 
-def draw_particles(spec: SampleSpec, rng: np.random.Generator):
-    """Particles until their true areas fill (1 - porosity) of the box: the count is the one whose
-    total area is closest to the target. Returns (clumps, circumscribed radii)."""
+def draw_shapes(spec: SampleSpec, rng: np.random.Generator):
+    """Particle outlines until their true areas fill (1 - porosity) of the box: the count is the
+    one whose total area is closest to the target. Returns (polygons (k, 2) [m] about the
+    circle centre, None for a disc; circumscribed radii [m]; true areas [m^2]). Nothing is
+    meshed: the count and the porosity follow from the exact areas alone."""
     from . import shapes
     target = (1.0 - spec.porosity) * spec.width * spec.height
-    clumps, radii, total = [], [], 0.0
+    polygons, radii, areas, total = [], [], [], 0.0
     while True:
         d = rng.uniform(spec.diameter_min, spec.diameter_max)
-        c = shapes.make_particle(spec.edges, 0.5 * d, rng, spec.element_size)
-        if total + c.area > target and abs(total + c.area - target) > abs(total - target):
+        if spec.edges:
+            polygon = shapes.random_polygon(int(spec.edges), 0.5 * d, rng)
+            area = shapes.polygon_area(polygon)
+        else:
+            polygon, area = None, math.pi * (0.5 * d) ** 2
+        if total + area > target and abs(total + area - target) > abs(total - target):
             break
-        clumps.append(c)
+        polygons.append(polygon)
         radii.append(0.5 * d)
-        total += c.area
+        areas.append(area)
+        total += area
         if total >= target:
             break
-    return clumps, np.array(radii)
+    return polygons, np.array(radii), np.array(areas)
+
+
+def draw_particles(spec: SampleSpec, rng: np.random.Generator):
+    """The particles of ``draw_shapes``, each meshed into its clump (element size
+    ``spec.element_size``). Returns (clumps, circumscribed radii)."""
+    from . import shapes
+    polygons, radii, _ = draw_shapes(spec, rng)
+    clumps = [shapes.disc_clump(r) if p is None else
+              shapes.clump_from_polygon(p, spec.element_size, circle_radius=r)
+              for p, r in zip(polygons, radii)]
+    return clumps, radii
 
 
 def place_circles(radii: np.ndarray, width: float, height: float, rng: np.random.Generator,

@@ -4,26 +4,27 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.sample import SampleSpec, draw_particles, make_sample
+from taichidem.sample import SampleSpec, draw_shapes, make_sample
 
 PAPER = {4: (1470, 0.575), 6: (1083, 0.780), 8: (980, 0.862), 0: (845, 1.0)}
 
 
 @pytest.fixture(scope="module")
 def paper_draws():
-    return {n: draw_particles(SampleSpec(edges=n, seed=1), np.random.default_rng(1)) for n in PAPER}
+    """The paper box's particle outlines and true areas, seed 1 (not meshed)."""
+    return {n: draw_shapes(SampleSpec(edges=n, seed=1), np.random.default_rng(1)) for n in PAPER}
 
 
 @pytest.mark.parametrize("edges", [4, 6, 8, 0])
 def test_paper_box_counts_alpha_porosity(paper_draws, edges):
     """Paper box, seed 1: particle count within 5 % of Table 2, alpha within 0.02, porosity 0.170 +- 0.005
     (counts come from the true areas; the paper's used dbar = 15 mm, 3.6 % fewer is expected)."""
-    clumps, radii = paper_draws[edges]
+    polygons, radii, areas = paper_draws[edges]
     count, alpha_paper = PAPER[edges]
-    area = sum(c.area for c in clumps)
+    area = float(np.sum(areas))
     alpha = area / float(np.sum(math.pi * radii ** 2))
     porosity = 1 - area / (0.3 * 0.6)
-    assert abs(len(clumps) - count) / count < 0.05
+    assert abs(len(polygons) - count) / count < 0.05
     assert abs(alpha - alpha_paper) < 0.02
     assert abs(porosity - 0.17) <= 0.005
     assert np.all((2 * radii >= 0.010) & (2 * radii <= 0.020))
@@ -31,7 +32,7 @@ def test_paper_box_counts_alpha_porosity(paper_draws, edges):
 
 def test_diameters_uniform_by_number(paper_draws):
     """Circumscribed diameters are uniform on [10, 20] mm: mean 15 mm within 3 standard errors."""
-    _, radii = paper_draws[4]
+    _, radii, _ = paper_draws[4]
     d = 2 * radii
     se = (0.010 / math.sqrt(12)) / math.sqrt(d.size)
     assert abs(d.mean() - 0.015) < 3 * se
