@@ -2,7 +2,9 @@
 with a given number of CPU threads and save its final state.
 
 Usage: python tests/_repro_run.py THREADS OUT.npy STEPS
-Taichi can be started only once per process, so each thread count runs in its own process.
+Taichi can be started only once per process, so each thread count runs in its own process; each
+process steps the world in every launch mode (serial, parts in 2, parallel) and saves one row per
+mode.
 """
 import sys
 
@@ -30,20 +32,26 @@ def build(seed: int = 7):
                       damping_shear=0.05)
 
 
+MODES = ("serial", "parts", "parallel")
+
+
 def main(argv) -> int:
     threads, out, steps = int(argv[1]), argv[2], int(argv[3])
-    batched = argv[4] == "batched"  # "parallel": one launch per step, loops parallel
     import taichidem
     taichidem.init(arch="cpu", precision="f64", threads=threads)
-    from taichidem.engine import Stepper
-    from taichidem.engine import World
-    w = World(build())
-    s = Stepper(w, safety=0.3, batched=batched)
-    s.run(steps)
-    state = np.concatenate([w.state()["body_position"].ravel(), w.state()["body_velocity"].ravel(),
-                            w.state()["body_angle"], w.state()["body_spin"],
-                            w.state()["wall_force"], [float(s.rebuild_count)]])
-    np.save(out, state)
+    from taichidem.engine import Stepper, World
+    desc = build()
+    rows = []
+    for mode in MODES:
+        w = World(desc)
+        s = Stepper(w, safety=0.3, mode=mode, parts=2)
+        s.run(steps)
+        st = w.state()
+        rows.append(np.concatenate([st["body_position"].ravel(), st["body_velocity"].ravel(),
+                                    st["body_angle"], st["body_spin"], st["wall_force"],
+                                    [float(s.rebuild_count)]]))
+        w.destroy()
+    np.save(out, np.array(rows))
     return 0
 
 

@@ -837,28 +837,31 @@ def test_friction_changes_nothing_head_on(head_on):
 # ---- 10. reproducibility -------------------------------------------------------------------
 @pytest.mark.slow
 def test_bitwise_reproducible_across_thread_counts(tmp_path):
-    """1 and 2 threads give bitwise-identical states of a random frictional world (parallel
-    loops); the batched one-thread kernel follows the same trajectory.
+    """Every launch mode gives bitwise the same state on 1 and 2 threads, and the modes agree to
+    1e-11 of the state's scale (they differ only in summation order).
 
     324 discs, every effect on, 600 steps with rebuilds; poses, velocities, wall forces
-    (docs/physics.md: no float atomics, fixed-order reductions). Batched and parallel kernels are
-    compiled separately (fast math may contract differently): they agree to 1e-9 of the
-    state's scale here, not bit for bit."""
+    (no float atomics, fixed-order sums: docs/physics.md). The serial and parts steps sum each
+    pair once (half list), the parallel step from both sides; the parts step splits the world in
+    2 parts whatever the thread count. Measured: parts 1.2e-12, parallel 2.5e-12 of the scale
+    (spins near 70 rad/s grow the last-bit differences); the previous engine's own batched and
+    parallel steps differed by the same 2.5e-12 on this world, hence 1e-11."""
     script = Path(__file__).with_name("_repro_run.py")
     outs = []
-    for threads, mode in ((1, "parallel"), (2, "parallel"), (2, "batched")):
-        out = tmp_path / f"state_{threads}_{mode}.npy"
-        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), "600", mode],
-                              capture_output=True, text=True, timeout=120)
+    for threads in (1, 2):
+        out = tmp_path / f"state_{threads}.npy"
+        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), "600"],
+                              capture_output=True, text=True, timeout=180)
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs.append(np.load(out))
-    assert outs[0][-1] >= 3  # rebuild count: the list was rebuilt during the run
-    assert np.all(np.isfinite(outs[0]))
-    assert np.array_equal(outs[0], outs[1])
-    assert outs[2][-1] == outs[0][-1]
-    scale = np.abs(outs[0]).max()
-    print("batched vs parallel: max |difference| / scale =", np.abs(outs[2] - outs[0]).max() / scale)
-    np.testing.assert_allclose(outs[2], outs[0], rtol=0, atol=1e-9 * scale)
+    one, two = outs
+    assert np.all(one[:, -1] >= 3)  # rebuild count: the list was rebuilt during the run
+    assert np.all(np.isfinite(one))
+    assert np.array_equal(one, two)  # every mode, 1 thread against 2
+    scale = np.abs(one[0]).max()
+    for k in (1, 2):
+        print(f"mode {k} vs serial: max |difference| / scale =", np.abs(one[k] - one[0]).max() / scale)
+        np.testing.assert_allclose(one[k], one[0], rtol=0, atol=1e-11 * scale)
 
 
 # ---- 11. critical time step ------------------------------------------------------------------
