@@ -146,12 +146,17 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
 
 
 @ti.func
+def contact_constants(s: ti.template()):
+    """What every contact of a step reads, loaded once: dt [s], damping ratios zeta_n, zeta_s,
+    and the (kn, ks, mu) of material pair 0 (the only pair of a single-material world)."""
+    return s.dt[None], s.zeta_n[None], s.zeta_s[None], s.pair_table[0, 0]
+
+
+@ti.func
 def disc_contacts_full(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur):
     """Parallel step (full list): each disc sums its own rows, every pair computed from both
     sides - no disc is written by two threads."""
-    dt = s.dt[None]
-    zn, zs = s.zeta_n[None], s.zeta_s[None]
-    prop0 = s.pair_table[0, 0]
+    dt, zn, zs, prop0 = contact_constants(s)
     for i in range(s.disc_count[None]):
         bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
         f = ti.Vector([0.0, 0.0])
@@ -172,9 +177,7 @@ def disc_contacts_part(s: ti.template(), nbr: ti.template(), shear: ti.template(
     """Serial and parts steps (half list), discs lo..hi-1 of one part, on one thread: a pair
     within the part is computed once and added to both discs in row order; a pair with a disc
     of another part is listed on both sides, and each side adds only to its own disc."""
-    dt = s.dt[None]
-    zn, zs = s.zeta_n[None], s.zeta_s[None]
-    prop0 = s.pair_table[0, 0]
+    dt, zn, zs, prop0 = contact_constants(s)
     for i in range(lo, hi):
         s.disc_force[i] = ti.Vector([0.0, 0.0])
         if ti.static(s.effects.rotation):
