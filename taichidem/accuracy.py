@@ -62,10 +62,12 @@ from pathlib import Path
 
 import numpy as np
 
+from . import paper
+
 KNOBS = ("element_size", "time_step", "strain_rate", "precision", "skin")
 """The five knobs, in report order (the ``knob`` column of accuracy.csv)."""
 
-DEFAULTS = dict(element_size=0.003, time_step=0.5, strain_rate=0.5, precision="f64", skin=0.2)
+DEFAULTS = dict(element_size=paper.ELEMENT_SIZE, time_step=0.5, strain_rate=0.5, precision="f64", skin=0.2)
 """The biaxial app's defaults: h [m], dt / critical dt, axial strain rate [1/s], precision,
 Verlet skin / largest disc radius."""
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import measure
+from . import measure, paper
 from .record import HistoryWriter
 from .engine import WallControl
 from .sample import Sample, unbalanced_ratio
@@ -32,7 +32,7 @@ from .servo import StrainControl, WallServo
 @dataclass(frozen=True)
 class BiaxialSpec:
     """Protocol settings (SI). Defaults: docs/physics.md and the paper (sigma_0 = 0.8 MPa, 15 %)."""
-    confining_stress: float = 0.8e6
+    confining_stress: float = paper.CONFINING_STRESS
     strain_rate: float = 0.5           # axial eps_dot [1/s]; I < 1e-3 needs < 1.16 /s here
     max_strain: float = 0.15
     record_strain: float = 0.001       # history row every 0.1 % of axial strain

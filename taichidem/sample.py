@@ -26,9 +26,11 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from . import paper
 from .scene import Material, WorldBuilder, WorldDescription, box_walls, check_range
 
-PAPER_MATERIAL = Material(density=2650.0, kn=1.0e8, ks=1.0e8, friction=0.5)
+PAPER_MATERIAL = Material(density=paper.DISC_DENSITY, kn=paper.DISC_KN, ks=paper.DISC_KS,
+                          friction=paper.DISC_FRICTION)
 """Table 1 of the paper: disc density, kn, ks, friction."""
 
 
@@ -36,16 +38,16 @@ PAPER_MATERIAL = Material(density=2650.0, kn=1.0e8, ks=1.0e8, friction=0.5)
 class SampleSpec:
     """What sample to make. Lengths in metres."""
     edges: int = 4                 # polygon edge count n >= 3, or 0 for discs
-    width: float = 0.3
-    height: float = 0.6
-    diameter_min: float = 0.010    # circumscribed diameter range, uniform by number
-    diameter_max: float = 0.020
-    porosity: float = 0.17
-    element_size: float = 0.003    # mesh target size h
+    width: float = paper.BOX_WIDTH
+    height: float = paper.BOX_HEIGHT
+    diameter_min: float = paper.DIAMETER_MIN  # circumscribed diameter range, uniform by number
+    diameter_max: float = paper.DIAMETER_MAX
+    porosity: float = paper.POROSITY
+    element_size: float = paper.ELEMENT_SIZE  # mesh target size h
     seed: int = 1
     material: Material = PAPER_MATERIAL
-    wall_kn_lateral: float = 3.0e7
-    wall_kn_platen: float = 3.0e8
+    wall_kn_lateral: float = paper.WALL_KN_LATERAL
+    wall_kn_platen: float = paper.WALL_KN_PLATEN
     growth_stages: int = 40
     growth_steps: int = 150        # steps per growth stage
     settle_ratio: float = 1e-2     # mean unbalanced force / mean contact force

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import paper
+
 WALL_NAMES = ("left", "right", "bottom", "top")
 """Wall indices 0..3. Left/right walls move along x, bottom/top along y."""
 
@@ -73,7 +75,8 @@ class Wall:
         check_range("wall.velocity", self.velocity)
 
 
-def box_walls(width: float, height: float, *, kn_lateral=3.0e7, kn_platen=3.0e8, ks=0.0,
+def box_walls(width: float, height: float, *, kn_lateral=paper.WALL_KN_LATERAL,
+              kn_platen=paper.WALL_KN_PLATEN, ks=0.0,
               friction=0.0, x0=0.0, y0=0.0) -> tuple[Wall, Wall, Wall, Wall]:
     """The four walls of a width x height box [m] with lower-left corner (x0, y0). Defaults: the
     paper's Table 1 (lateral 3e7 N/m, top/bottom 3e8 N/m, frictionless)."""

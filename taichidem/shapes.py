@@ -66,6 +66,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import Delaunay
 
+from . import paper
+
 __all__ = [
     "DEFAULT_ELEMENT_SIZE",
     "MIN_ELEMENT_ANGLE_DEG",
@@ -84,7 +86,7 @@ __all__ = [
     "polygon_outline_error",
 ]
 
-DEFAULT_ELEMENT_SIZE = 0.003
+DEFAULT_ELEMENT_SIZE = paper.ELEMENT_SIZE
 """Target element size h [m] of the paper (0.003 m)."""
 
 MIN_ELEMENT_ANGLE_DEG = 30.0

@@ -48,6 +48,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import paper
 from .scene import Material, WorldBuilder, box_walls, check_range
 
 __all__ = ["Case", "Tolerances", "Scene", "CASES", "case_names", "build_case", "run_case",
@@ -63,7 +64,7 @@ the case's (much smaller) energy tolerance: an accuracy tolerance is broken long
 integration diverges."""
 
 PAPER_KN = 1.0e8          # disc kn = ks of the paper [N/m]
-PAPER_PRESSURE = 0.8e6    # sigma_0 of the paper [Pa]
+PAPER_PRESSURE = paper.CONFINING_STRESS  # sigma_0 of the paper [Pa]
 INWARD_SIGN = (1.0, -1.0, 1.0, -1.0)  # world-axis sign of an inward motion of walls 0..3
 SERVO_INTERVAL = 10       # steps between servo updates (BiaxialSpec default)
 CONSOLIDATION_CHECK = 500  # steps between dt updates in the servo cases (BiaxialSpec default)

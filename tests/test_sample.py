@@ -6,7 +6,9 @@ import pytest
 
 from taichidem.sample import SampleSpec, draw_shapes, make_sample
 
-PAPER = {4: (1470, 0.575), 6: (1083, 0.780), 8: (980, 0.862), 0: (845, 1.0)}
+from taichidem import paper
+
+PAPER = {n: (row["particles"], row["alpha"]) for n, row in paper.TABLE2.items()}
 
 
 @pytest.fixture(scope="module")

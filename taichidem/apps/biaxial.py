@@ -16,9 +16,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from .. import paper
+
 PRESETS = {
     # box [m]; the particle sizes are the paper's in every preset
-    "paper": dict(width=0.3, height=0.6),
+    "paper": dict(width=paper.BOX_WIDTH, height=paper.BOX_HEIGHT),
     "quick": dict(width=0.1, height=0.2),
     "tiny": dict(width=0.06, height=0.12),   # smoke tests: a few dozen particles
 }
@@ -63,7 +65,7 @@ def _ranged(name, low, high, *, low_open=True, high_open=False, kind=float):
 
 def add_sample_flags(p: argparse.ArgumentParser) -> None:
     """--element-size and --seed, shared by the apps that make samples."""
-    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=0.003,
+    p.add_argument("--element-size", type=_ranged("--element-size", 0.0, 0.02), default=paper.ELEMENT_SIZE,
                    help="mesh element size h [m] of the polygon clumps, in (0, 0.02] (default 0.003)")
     p.add_argument("--seed", type=_ranged("--seed", 0, None, low_open=False, kind=int), default=1,
                    help="random seed of the samples (default 1)")

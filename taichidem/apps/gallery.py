@@ -28,12 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import paper
 from .biaxial import PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_view, sample_id
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"
 
 
-def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: float = 0.003,
+def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: float = paper.ELEMENT_SIZE,
                            log=print) -> list:
     """Per edge count: (snapshot after consolidation, sample, consolidation result)."""
     from ..protocol import BiaxialRun, BiaxialSpec

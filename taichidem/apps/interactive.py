@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import paper
 from .biaxial import (PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_caption,
                       frame_view, sample_id)
 
@@ -71,7 +72,7 @@ class Controller:
 
     def __init__(self, preset: str = DEFAULT_PRESET, seed: int = 1, edges: int = 4, *,
                  max_strain: float = 0.15, strain_rate: float | None = None,
-                 element_size: float = 0.003, height: int = 800, out=DEFAULT_OUT,
+                 element_size: float = paper.ELEMENT_SIZE, height: int = 800, out=DEFAULT_OUT,
                  sample_options: dict | None = None, sample_cache: dict | None = None,
                  fps: float = 12.0, log=None):
         from ..protocol import BiaxialSpec

@@ -11,12 +11,10 @@ import os
 import sys
 from pathlib import Path
 
+from .. import paper
 from .biaxial import PRESETS, _edges, add_sample_flags, sample_id
 
-PAPER_TABLE2 = {4: dict(porosity=0.170, particles=1470, discs=24707, alpha=0.575),
-                6: dict(porosity=0.171, particles=1083, discs=23196, alpha=0.780),
-                8: dict(porosity=0.170, particles=980, discs=34137, alpha=0.862),
-                0: dict(porosity=0.170, particles=845, discs=845, alpha=1.0)}
+PAPER_TABLE2 = paper.TABLE2
 
 
 def main(argv=None) -> int:
