@@ -70,6 +70,19 @@ def test_destroyed_world_raises():
             call()
 
 
+def test_second_stepper_takes_the_world_over():
+    """A world is driven by one stepper: after a second Stepper is made on it, the first raises
+    RuntimeError (they would share its neighbour list and wall settings), the second runs."""
+    w = World(pile(30, 8))
+    s1 = Stepper(w)
+    s1.run(5)
+    s2 = Stepper(w)
+    with pytest.raises(RuntimeError, match="another Stepper"):
+        s1.run(1)
+    s2.run(5)
+    w.destroy()
+
+
 @pytest.mark.parametrize("mode", ["serial", "parts", "parallel"])
 def test_state_dict_round_trip_continues_bit_for_bit(mode):
     """state_dict() -> a new world -> load_state_dict() continues bit for bit: 200 + 300 steps

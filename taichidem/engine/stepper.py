@@ -114,6 +114,9 @@ class Stepper:
         self.grid_nx, self.grid_ny = nx, ny
         self.grid_origin = (ox, oy)
         self._wall_buf = np.zeros(20, np.float64)  # force, stiffness, contacts, position, velocity
+        # one stepper at a time drives a world (they share its slot's list and settings): from
+        # here on this one does, and an earlier stepper on the world raises RuntimeError
+        world.stepper_token = self._token = object()
         _set_params(slot, self)
         self.parts = self._partition(parts)
         self.state = State(world, 0.0)
@@ -158,6 +161,14 @@ class Stepper:
         self.part_disc_start = disc_cut
         return parts
 
+    def _live(self):
+        """The slot, or RuntimeError if the world was destroyed or another Stepper took it."""
+        slot = self.w.check_alive()
+        if self.w.stepper_token is not self._token:
+            raise RuntimeError("another Stepper was made on this World since; use that one "
+                               "(a world is driven by one stepper at a time)")
+        return slot
+
     # ---- state ----------------------------------------------------------------
     @property
     def step_count(self) -> int:
@@ -189,7 +200,7 @@ class Stepper:
     @dt.setter
     def dt(self, value: float) -> None:
         v = check_range("dt", value, low=0, low_open=True)
-        self.w.check_alive()
+        self._live()
         self.state.dt = v
         self.slot.dt[None] = v
 
@@ -236,13 +247,13 @@ class Stepper:
         v = np.array([float(x) for x in velocity], np.float64)
         if v.shape != (4,) or not np.all(np.isfinite(v)):
             raise ValueError(f"wall velocity {list(velocity)!r} must be 4 finite values [m/s]")
-        step.set_wall_velocity(self.w.check_alive(), v)
+        step.set_wall_velocity(self._live(), v)
         self.pack_walls()
 
     def set_wall_control(self, control: WallControl | None) -> None:
         """Let the step drive the walls (``WallControl``), or stop it (None: every wall keeps
         its velocity)."""
-        slot = self.w.check_alive()
+        slot = self._live()
         c = control or WallControl()
         modes = [1 if wl in c.servo else 0 for wl in range(4)]
         if c.platen_speed is not None:
@@ -256,7 +267,7 @@ class Stepper:
 
     def pack_walls(self) -> None:
         """Refresh what ``wall_sums`` returns from the world's wall fields."""
-        step.pack_walls(self.w.check_alive(), self._wall_buf)
+        step.pack_walls(self._live(), self._wall_buf)
 
     def wall_sums(self) -> dict:
         """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
@@ -269,7 +280,7 @@ class Stepper:
     # ---- neighbour list -------------------------------------------------------
     def rebuild(self) -> None:
         """Rebuild the grid and the neighbour list; contact history follows its disc pairs."""
-        slot = self.w.check_alive()
+        slot = self._live()
         if self.w.radius_np.max() > self._r_max:
             raise ValueError(f"disc radii grew to {self.w.radius_np.max():.4g} m, above the "
                              f"{self._r_max:.4g} m this stepper's grid was made for; make a new Stepper")
@@ -311,7 +322,7 @@ class Stepper:
     def neighbor_rows(self):
         """The current neighbour list (numpy, one kernel launch): row starts per disc (n + 1),
         then the neighbour disc and the shear spring force [N] of each row."""
-        return neighbors.rows_to_numpy(self.w.check_alive(), self.state.current, self.w.disc_count)
+        return neighbors.rows_to_numpy(self._live(), self.state.current, self.w.disc_count)
 
     # ---- the step ---------------------------------------------------------------
     def run(self, steps: int, wall_velocity=None) -> None:
@@ -320,7 +331,7 @@ class Stepper:
         With a ``guard`` (taichidem.guard.Guard) set, it checks the state every guard.interval
         steps and stops the run with SimulationError when something has gone wrong."""
         steps = check_range("steps", steps, low=0, integer=True)
-        slot = self.w.check_alive()
+        slot = self._live()
         if wall_velocity is not None:
             self.set_wall_velocity(wall_velocity)
         if self._built_version != self.w.version:  # state set from outside since the last build

@@ -83,6 +83,7 @@ class World:
         self._generation = runtime_generation()
         self._finalizer = weakref.finalize(self, fields.release, self.slot)
         self.version = 0  # bumped whenever state is set from outside (steppers then rebuild)
+        self.stepper_token = None  # the Stepper driving this world (the last one made)
         self.pair_table, self.wall_table = contact_tables(desc)
         self.radius_np = np.array(desc.disc_radius, np.float64)  # current radii (set_disc_radius)
         self.offset_np = np.array(desc.disc_offset, np.float64)
