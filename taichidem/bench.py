@@ -106,14 +106,12 @@ def time_split(run) -> dict:
 
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
              precision: str, profile: bool = False, mode: str = "serial") -> dict:
-    import numpy as np
-
     from .engine import Stepper, World
     desc = packing(disc_target, clumps=clumps)
     world = World(desc)
     stepper = Stepper(world, safety=0.3, mode=mode)
     stepper.run(1000)  # compile, and let the seams between copies relax
-    times, rebuild_times = [], []
+    times = []
     for _ in range(repeats):
         r0 = stepper.rebuild_count
         t0 = time.perf_counter()

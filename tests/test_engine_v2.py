@@ -1,9 +1,6 @@
 """Engine v2: kernels compiled once per kind, the State round trip, the in-kernel wall control,
 and the three launch modes against each other."""
 import math
-from pathlib import Path
-import subprocess
-import sys
 
 import numpy as np
 import pytest

@@ -87,7 +87,7 @@ class State:
                                 np.asarray(d["wall_contacts"], np.float64)]).astype(np.float64)
         pos = np.ascontiguousarray(np.ravel(d["disc_position"]), np.float64)
         force = np.ascontiguousarray(d["wall_force"], np.float64)
-        _upload_extra(slot, extra, pos, force, int(slot.disc_wall_shear.shape[0] > 1))
+        _upload_extra(slot, extra, pos, force)
         cand = np.asarray(d["wall_candidate"], np.int32)
         neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.current, start,
                               np.ascontiguousarray(d["list_disc"], np.int32),
@@ -125,7 +125,7 @@ def _download_extra(s: ti.template(), f: F64):
 
 
 @ti.kernel
-def _upload_extra(s: ti.template(), f: F64, pos: F64, force: F64, has_shear: ti.i32):
+def _upload_extra(s: ti.template(), f: F64, pos: F64, force: F64):
     n = s.disc_count[None]
     if ti.static(s.effects.wall_shear):
         for i in range(n):
