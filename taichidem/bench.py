@@ -86,7 +86,7 @@ def time_split(run) -> dict:
     for rec in prof._traced_records:
         name = rec.name
         if name.startswith("run_serial"):
-            key = "batched steps (one task: not split)"
+            key = "serial steps (one task: not split)"
         elif name.startswith("run_parallel"):
             if "range_for" in name:
                 idx = int(name.split("_kernel_")[1].split("_")[0])
