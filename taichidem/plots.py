@@ -2,17 +2,17 @@
 
 Owns: Fig. 5a (q vs eps_a), Fig. 5b (eps_v vs eps_a), Fig. 6a (peak q per sample), Fig. 6b
 (peak phi per sample) and Fig. 4 (the samples drawn from their descriptions). Reads plain
-numpy/dict data only; never touches Taichi.
+numpy/dict data only; never touches Taichi. Figures are ``matplotlib.figure.Figure`` objects
+drawn off-screen (no pyplot, no backend chosen at import: the caller's matplotlib stays as it
+was); each function creates the folder it writes to.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 COLORS = {4: "#c0392b", 6: "#2980b9", 8: "#27ae60", 0: "#7f8c8d"}
 
@@ -23,16 +23,18 @@ def _label(entry: dict) -> str:
 
 
 def _color(entry: dict, k: int) -> str:
-    return COLORS.get(entry["edges"], plt.cm.tab10(k % 10))
+    return COLORS.get(entry["edges"], matplotlib.colormaps["tab10"](k % 10))
 
 
 def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *, dpi=110) -> list[Path]:
     """Fig. 5a and 5b: one curve per sample. histories: dicts of arrays (read_history)."""
     out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, ycol, ylabel, scale in (("fig5a_q_vs_eps_a.png", "q", "deviatoric stress q [MPa]", 1e-6),
                                       ("fig5b_eps_v_vs_eps_a.png", "eps_v", "volumetric strain eps_v [%]\n(+ contraction)", 100.0)):
-        fig, ax = plt.subplots(figsize=(5.2, 3.8))
+        fig = Figure(figsize=(5.2, 3.8))
+        ax = fig.subplots()
         for k, (e, h) in enumerate(zip(entries, histories)):
             if len(h.get("eps_a", [])) == 0:
                 continue
@@ -47,7 +49,6 @@ def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *
         fig.tight_layout()
         p = out_dir / name
         fig.savefig(p, dpi=dpi)
-        plt.close(fig)
         paths.append(p)
     return paths
 
@@ -55,12 +56,14 @@ def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *
 def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
     """Fig. 6a (peak q) and Fig. 6b (peak phi) per sample, bars in sample order."""
     out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     labels = [_label(e) for e in entries]
     colors = [_color(e, k) for k, e in enumerate(entries)]
     for name, key, ylabel, scale in (("fig6a_peak_q.png", "peak_q", "peak deviatoric stress [MPa]", 1e-6),
                                      ("fig6b_peak_phi.png", "peak_phi", "peak friction angle [deg]", 1.0)):
-        fig, ax = plt.subplots(figsize=(5.2, 3.6))
+        fig = Figure(figsize=(5.2, 3.6))
+        ax = fig.subplots()
         vals = [scale * float(e[key]) if e.get(key) is not None else np.nan for e in entries]
         bars = ax.bar(range(len(vals)), vals, color=colors)
         for b, v in zip(bars, vals):
@@ -73,7 +76,6 @@ def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
         fig.tight_layout()
         p = out_dir / name
         fig.savefig(p, dpi=dpi)
-        plt.close(fig)
         paths.append(p)
     return paths
 
@@ -82,8 +84,8 @@ def sample_figure(descriptions: list, titles: list[str], path, *, dpi=110) -> Pa
     """Fig. 4: the samples side by side, each particle as its polygon (or disc) outline."""
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Polygon
-    fig, axes = plt.subplots(1, len(descriptions), figsize=(2.2 * len(descriptions), 4.2))
-    axes = np.atleast_1d(axes)
+    fig = Figure(figsize=(2.2 * len(descriptions), 4.2))
+    axes = np.atleast_1d(fig.subplots(1, len(descriptions)))
     for ax, desc, title in zip(axes, descriptions, titles):
         patches = []
         for b in range(desc.body_count):
@@ -106,6 +108,6 @@ def sample_figure(descriptions: list, titles: list[str], path, *, dpi=110) -> Pa
         ax.set_yticks([])
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
     return Path(path)

@@ -217,3 +217,23 @@ def test_bad_input(tmp_path, call, name):
     """Each invalid argument raises ValueError naming what is wrong (message check, exact)."""
     with pytest.raises(ValueError, match=name):
         call(tmp_path / "out.csv")
+
+
+def test_figures_into_a_new_folder_leave_the_backend_alone(tmp_path):
+    """plots writes Fig. 5a/5b/6a/6b as PNG into a folder it creates; importing and using it
+    does not change matplotlib's backend (no pyplot, no matplotlib.use at import)."""
+    import matplotlib
+    before = matplotlib.get_backend()
+    from taichidem import plots
+    entries = [dict(id="S-1", edges=4, peak_q=2.1e6, peak_phi=34.7),
+               dict(id="S-4", edges=0, peak_q=1.4e6, peak_phi=27.7)]
+    eps = np.linspace(0.0, 0.05, 11)
+    histories = [dict(eps_a=eps, q=1e6 * (1 + eps), eps_v=0.01 * eps),
+                 dict(eps_a=eps, q=0.8e6 * (1 + eps), eps_v=-0.01 * eps)]
+    out = tmp_path / "new" / "folder"
+    paths = plots.stress_strain_figures(entries, histories, out) + plots.peak_figures(entries, out)
+    assert [p.name for p in paths] == ["fig5a_q_vs_eps_a.png", "fig5b_eps_v_vs_eps_a.png",
+                                       "fig6a_peak_q.png", "fig6b_peak_phi.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert matplotlib.get_backend() == before
