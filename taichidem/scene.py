@@ -153,7 +153,9 @@ class WorldDescription:
             friction=friction, wall_shear=wall_shear,
             viscous=bool(self.damping_normal > 0 or self.damping_shear > 0),
             local_damping=bool(self.local_damping > 0),
-            clumps=clumps, rotation=bool(friction or wall_shear or clumps))
+            clumps=clumps,
+            # a body turns if a torque can act on it or if it was given a spin to start with
+            rotation=bool(friction or wall_shear or clumps or np.any(self.body_spin != 0)))
 
     def with_options(self, **kw) -> "WorldDescription":
         """A copy with scene options replaced (gravity, damping, walls, materials)."""
@@ -168,6 +170,9 @@ class WorldDescription:
         check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)
         check_range("damping_normal", self.damping_normal, low=0, high=1, high_open=True)
         check_range("damping_shear", self.damping_shear, low=0, high=1, high_open=True)
+        if len(self.gravity) != 2:
+            raise ValueError(f"gravity={tuple(self.gravity)!r} must be 2 components (gx, gy) [m/s^2]: "
+                             "the model is 2D")
         for g in self.gravity:
             check_range("gravity", g)
         if len(self.walls) != 4:
@@ -274,6 +279,13 @@ class WorldBuilder:
 
     def finalize(self, *, gravity=(0.0, 0.0), local_damping=0.0, damping_normal=0.0,
                  damping_shear=0.0, walls=None, spatial_sort=False) -> WorldDescription:
+        """The bodies added so far as a validated WorldDescription.
+
+        gravity: (gx, gy) [m/s^2]; local_damping: PFC local damping coefficient alpha in [0, 1);
+        damping_normal, damping_shear: critical damping ratios zeta of the contact dashpots in
+        [0, 1); walls: the four walls (left, right, bottom, top; default: the builder's);
+        spatial_sort: reorder bodies by grid cell so that neighbours are close in memory (the
+        body order of the result then differs from the order of addition)."""
         walls = walls if walls is not None else self.walls
         if walls is None:
             raise ValueError("walls are required (see taichidem.scene.box_walls)")

@@ -167,3 +167,27 @@ def test_in_kernel_servo_is_the_numpy_law():
             checked += before["stiffness"][wl] > 0
     assert checked > 120  # most updates were made in contact (156 of 160 here)
     w.destroy()
+
+
+def test_frictionless_spinning_disc_turns():
+    """A frictionless disc given an initial spin turns: its angle grows as omega t (to 1e-12),
+    its spin stays (no torque acts) - rotation is switched on by the initial state too."""
+    b = WorldBuilder(materials=(Material(friction=0.0),), walls=box_walls(0.2, 0.2))
+    b.add_disc(radius=0.01, position=(0.1, 0.1), spin=3.0)
+    desc = b.finalize()
+    assert desc.effects().rotation and not desc.effects().friction
+    w = World(desc)
+    s = Stepper(w, dt=5e-5)
+    s.run(1000)
+    st = w.state()
+    assert st["body_spin"][0] == 3.0
+    assert st["body_angle"][0] == pytest.approx(3.0 * 1000 * 5e-5, rel=1e-12)
+    w.destroy()
+
+
+def test_gravity_must_be_two_components():
+    """A 3-component gravity is refused with a message naming gravity (the model is 2D)."""
+    b = WorldBuilder(walls=box_walls(0.2, 0.2))
+    b.add_disc(radius=0.01, position=(0.1, 0.1))
+    with pytest.raises(ValueError, match="gravity.*2 components"):
+        b.finalize(gravity=(0.0, -9.81, 0.0))

@@ -94,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "for smoke tests (default: paper)")
     p.add_argument("--strain-rate", type=_ranged("--strain-rate", 0.0, 100.0), default=None,
                    help="axial strain rate [1/s] (default 0.5; inertial number I < 1e-3 needs < 1.16)")
+    p.add_argument("--confining-stress", type=_ranged("--confining-stress", 0.0, 1e9), default=None,
+                   help="isotropic consolidation stress, then the lateral stress while shearing [Pa], "
+                        "in (0, 1e9] (default 8e5: the paper's 0.8 MPa)")
     p.add_argument("--max-strain", type=_ranged("--max-strain", 0.0, 0.5), default=0.15,
                    help="final axial strain, a fraction in (0, 0.5] (default 0.15)")
     p.add_argument("--servo-interval", type=_ranged("--servo-interval", 1, 1000, low_open=False, kind=int),
@@ -281,7 +284,8 @@ def run_study(args, *, out: Path, log=print) -> int:
         record = min(record, args.max_strain / args.frames)
     proto = BiaxialSpec(max_strain=args.max_strain, record_strain=record,
                         servo_interval=args.servo_interval or SERVO_INTERVAL[args.preset],
-                        **({"strain_rate": args.strain_rate} if args.strain_rate else {}))
+                        **({"strain_rate": args.strain_rate} if args.strain_rate else {}),
+                        **({"confining_stress": args.confining_stress} if args.confining_stress else {}))
     entries, histories, tables = [], [], []
     gifs = []
     meta = dict(preset=args.preset, box=[preset["width"], preset["height"]], seed=args.seed,
