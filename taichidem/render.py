@@ -741,14 +741,20 @@ class GifWriter:
         self._shape = None
 
     def __enter__(self):
-        self._file = open(self.path, "wb")
+        self._open()
         return self
 
-    def append(self, image: np.ndarray) -> None:
-        """Add one RGB frame, shape (H, W, 3), uint8."""
-        from PIL import Image
+    def _open(self):
         if self._file is None:
-            raise RuntimeError("GifWriter.append outside its 'with' block")
+            if self.frame_count:
+                raise RuntimeError(f"GifWriter({self.path!r}) was closed; make a new one")
+            self._file = open(self.path, "wb")
+
+    def append(self, image: np.ndarray) -> None:
+        """Add one RGB frame, shape (H, W, 3), uint8 (the file is opened by the first frame
+        when the writer is not used in a ``with`` block; then call ``close()``)."""
+        from PIL import Image
+        self._open()
         image = np.ascontiguousarray(image, dtype=np.uint8)
         if image.ndim != 3 or image.shape[2] != 3:
             raise ValueError(f"frame shape {image.shape}: expected (H, W, 3)")
@@ -803,6 +809,10 @@ class GifWriter:
         self._file.write(b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00")
 
     def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Finish the file (the GIF trailer) and close it; a no-op when already closed."""
         if self._file is not None:
             if self.frame_count:
                 self._file.write(b"\x3b")

@@ -204,3 +204,20 @@ def test_gif_has_every_frame_and_loops(tmp_path):
         im.seek(3)
         back = np.asarray(im.convert("RGB")).astype(int)
     assert np.abs(back - frames[3]).mean() < 8
+
+
+def test_gif_writer_without_with_block(tmp_path):
+    """GifWriter works without a ``with`` block: frames appended, close() finishes the file,
+    Pillow reads back every frame; appending after close() raises RuntimeError."""
+    from PIL import Image
+
+    from taichidem.render import GifWriter
+    gif = GifWriter(tmp_path / "plain.gif", fps=10)
+    for k in range(3):
+        frame = np.full((20, 30, 3), 40 * k, np.uint8)
+        gif.append(frame)
+    gif.close()
+    with Image.open(tmp_path / "plain.gif") as im:
+        assert im.n_frames == 3 and im.size == (30, 20)
+    with pytest.raises(RuntimeError, match="closed"):
+        gif.append(np.zeros((20, 30, 3), np.uint8))
