@@ -49,6 +49,7 @@ from typing import Callable
 import numpy as np
 
 from . import paper
+from .engine.step import INWARD_SIGN  # world-axis sign of an inward wall motion
 from .scene import Material, WorldBuilder, box_walls, check_range
 
 __all__ = ["Case", "Tolerances", "Scene", "CASES", "case_names", "build_case", "run_case",
@@ -65,7 +66,6 @@ integration diverges."""
 
 PAPER_KN = 1.0e8          # disc kn = ks of the paper [N/m]
 PAPER_PRESSURE = paper.CONFINING_STRESS  # sigma_0 of the paper [Pa]
-INWARD_SIGN = (1.0, -1.0, 1.0, -1.0)  # world-axis sign of an inward motion of walls 0..3
 SERVO_INTERVAL = 10       # steps between servo updates (BiaxialSpec default)
 CONSOLIDATION_CHECK = 500  # steps between dt updates in the servo cases (BiaxialSpec default)
 

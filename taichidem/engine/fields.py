@@ -101,12 +101,11 @@ class Slot:
         self.control_gain = ti.field(float)       # alpha_s
         self.control_vmax = ti.field(float)       # speed cap [m/s]
         self.control_approach = ti.field(float)   # inward speed with no contact [m/s]
-        self.platen_on = ti.field(ti.i32)         # 1: bottom/top follow the strain ramp
         self.platen_speed = ti.field(float)       # full inward platen speed [m/s]
         self.platen_t0 = ti.field(float)          # time shearing began [s]
         self.platen_ramp = ti.field(float)        # ramp duration [s]
         fb.place(self.control_interval, self.control_gain, self.control_vmax, self.control_approach,
-                 self.platen_on, self.platen_speed, self.platen_t0, self.platen_ramp)
+                 self.platen_speed, self.platen_t0, self.platen_ramp)
         # parts: contiguous disc ranges (at body boundaries) stepped by one thread each
         self.part_count = ti.field(ti.i32)
         fb.place(self.part_count)

@@ -242,6 +242,20 @@ def export_build(s: ti.template(), build: F64, cand: I32, wall_build: F64) -> ti
     return s.wall_candidate_total[None]
 
 
+def grow_list(slot, cur: int, disc_count: int, rows: int) -> None:
+    """Reallocate the slot's list buffers for ``rows`` rows, keeping buffer ``cur`` (its rows,
+    shear history, build positions and wall candidates)."""
+    start, disc, shear = rows_to_numpy(slot, cur, disc_count)
+    build = np.empty(2 * disc_count, np.float64)
+    cand = np.empty(max(disc_count, 1), np.int32)
+    wall_build = np.empty(4, np.float64)
+    k = export_build(slot, build, cand, wall_build)
+    shift = float(slot.wall_shift[None])
+    slot.alloc_list(rows)
+    import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear, build, cand, k,
+                wall_build, shift)
+
+
 def rows_to_numpy(slot, cur: int, disc_count: int):
     """The list in buffer ``cur`` as numpy: row starts (disc_count + 1), then the neighbour disc
     and the shear spring force [N] of each row."""

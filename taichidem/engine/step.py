@@ -153,51 +153,39 @@ def contact_constants(s: ti.template()):
 
 
 @ti.func
-def disc_contacts_full(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur):
-    """Parallel step (full list): each disc sums its own rows, every pair computed from both
-    sides - no disc is written by two threads."""
+def disc_contacts(s: ti.template(), half: ti.template(), nbr: ti.template(), shear: ti.template(), cur,
+                  lo, hi):
+    """Force and torque on discs lo..hi-1 from their neighbour rows (disc_force, disc_torque).
+
+    half (serial and parts steps, one thread per range): a pair within lo..hi-1 is computed
+    once and added to both discs in row order; a pair with a disc outside is listed on both
+    sides, and each side adds only to its own disc. Full list (parallel step, the loop over
+    discs parallel): each disc sums its own rows, so no disc is written by two threads."""
     dt, zn, zs, prop0 = contact_constants(s)
-    for i in range(s.disc_count[None]):
+    if ti.static(half):
+        for i in range(lo, hi):
+            s.disc_force[i] = ti.Vector([0.0, 0.0])
+            if ti.static(s.effects.rotation):
+                s.disc_torque[i] = 0.0
+    for i in range(lo, hi):
         bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
         f = ti.Vector([0.0, 0.0])
         tq = 0.0
+        if ti.static(half):
+            f = s.disc_force[i]
+            if ti.static(s.effects.rotation):
+                tq = s.disc_torque[i]
         for k in range(s.neighbor_start[cur, i], s.neighbor_start[cur, i + 1]):
             touching, j, fk, tk_i, tk_j = pair_force(s, nbr, shear, cur, k, i, bi, mi, ri, xi, Xi, vi, wi,
                                                      massi, dt, zn, zs, prop0)
             if touching:
                 f += fk
                 tq += tk_i
-        s.disc_force[i] = f
-        if ti.static(s.effects.rotation):
-            s.disc_torque[i] = tq
-
-
-@ti.func
-def disc_contacts_part(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, lo, hi):
-    """Serial and parts steps (half list), discs lo..hi-1 of one part, on one thread: a pair
-    within the part is computed once and added to both discs in row order; a pair with a disc
-    of another part is listed on both sides, and each side adds only to its own disc."""
-    dt, zn, zs, prop0 = contact_constants(s)
-    for i in range(lo, hi):
-        s.disc_force[i] = ti.Vector([0.0, 0.0])
-        if ti.static(s.effects.rotation):
-            s.disc_torque[i] = 0.0
-    for i in range(lo, hi):
-        bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
-        f = s.disc_force[i]
-        tq = 0.0
-        if ti.static(s.effects.rotation):
-            tq = s.disc_torque[i]
-        for k in range(s.neighbor_start[cur, i], s.neighbor_start[cur, i + 1]):
-            touching, j, fk, tk_i, tk_j = pair_force(s, nbr, shear, cur, k, i, bi, mi, ri, xi, Xi, vi, wi,
-                                                     massi, dt, zn, zs, prop0)
-            if touching:
-                f += fk
-                tq += tk_i
-                if lo <= j and j < hi:
-                    s.disc_force[j] = s.disc_force[j] - fk
-                    if ti.static(s.effects.rotation):
-                        s.disc_torque[j] = s.disc_torque[j] + tk_j
+                if ti.static(half):
+                    if lo <= j and j < hi:
+                        s.disc_force[j] = s.disc_force[j] - fk
+                        if ti.static(s.effects.rotation):
+                            s.disc_torque[j] = s.disc_torque[j] + tk_j
         s.disc_force[i] = f
         if ti.static(s.effects.rotation):
             s.disc_torque[i] = tq
@@ -381,7 +369,7 @@ def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: 
     n, nb = s.disc_count[None], s.body_count[None]
     while done < count and need == 0:
         control_walls(s, step0 + done, t0 + done * dt)
-        disc_contacts_part(s, nbr, shear, cur, 0, n)
+        disc_contacts(s, True, nbr, shear, cur, 0, n)
         wall_contacts(s)
         s.max_disp2[None] = bodies_part(s, 0, nb)
         wall_sums(s, out)
@@ -398,7 +386,7 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
     control_walls(s, step0, t0)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
-        disc_contacts_part(s, nbr, shear, cur, s.part_disc_start[p], s.part_disc_start[p + 1])
+        disc_contacts(s, True, nbr, shear, cur, s.part_disc_start[p], s.part_disc_start[p + 1])
     wall_contacts(s)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
@@ -416,7 +404,7 @@ def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur
                  step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """One step, its loops over all threads (full list). Returns 1 when the list must be rebuilt."""
     control_walls(s, step0, t0)
-    disc_contacts_full(s, nbr, shear, cur)
+    disc_contacts(s, False, nbr, shear, cur, 0, s.disc_count[None])
     wall_contacts(s)
     bodies_parallel(s)
     wall_sums(s, out)

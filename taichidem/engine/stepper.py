@@ -84,19 +84,18 @@ class Stepper:
     is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks).
     mode: "serial", "parts" or "parallel" (module docstring); default "serial" on the CPU,
     "parallel" elsewhere.
-    ``batched=True`` / ``False`` is the older name of "serial" / "parallel". parts: pieces of
+    parts: pieces of
     the "parts" mode (default: the thread count, at most fields.MAX_PARTS); results depend on
     the number of parts, never on the number of threads."""
 
     def __init__(self, world: World, *, dt=None, safety: float = 0.5, skin=None,
-                 allow_unstable_dt: bool = False, grid_margin: float = 0.25, batched=None,
-                 mode=None, parts=None):
+                 allow_unstable_dt: bool = False, grid_margin: float = 0.25, mode=None,
+                 parts=None):
         slot = world.check_alive()
         self.w = world
         self.slot = slot
         self.effects = world.effects
-        self.mode = _choose_mode(world, mode, batched)
-        self.batched = self.mode != "parallel"  # the half-list modes
+        self.mode = _choose_mode(mode)
         desc = world.desc
         # the description's radii bound the radii of the run (sample growth starts smaller)
         r_max = float(max(desc.disc_radius.max(), world.radius_np.max()))
@@ -118,11 +117,11 @@ class Stepper:
         # here on this one does, and an earlier stepper on the world raises RuntimeError
         world.stepper_token = self._token = object()
         _set_params(slot, self)
+        _clear_history(slot)
         self.parts = self._partition(parts)
         self.state = State(world, 0.0)
         self._guard = None
         self._built_version = -1
-        self.control = None
         self.set_wall_control(None)
         self.rebuild()
         self.dt_critical = self.critical_dt()
@@ -158,7 +157,6 @@ class Stepper:
         part_of = np.repeat(np.arange(parts, dtype=np.int32), np.diff(disc_cut))
         _set_parts(self.slot, parts, np.resize(disc_cut, fields.MAX_PARTS + 1),
                    np.resize(body_cut, fields.MAX_PARTS + 1), np.ascontiguousarray(part_of))
-        self.part_disc_start = disc_cut
         return parts
 
     def _live(self):
@@ -175,18 +173,10 @@ class Stepper:
         """Steps taken."""
         return self.state.step_count
 
-    @step_count.setter
-    def step_count(self, value: int) -> None:
-        self.state.step_count = int(value)
-
     @property
     def time(self) -> float:
         """Simulated time [s]."""
         return self.state.time
-
-    @time.setter
-    def time(self, value: float) -> None:
-        self.state.time = float(value)
 
     @property
     def rebuild_count(self) -> int:
@@ -263,7 +253,6 @@ class Stepper:
                      c.interval if control is not None else 0, c.gain_factor, c.velocity_max,
                      c.approach_speed if c.approach_speed is not None else c.velocity_max,
                      c.platen_speed or 0.0, c.start_time, c.ramp_time)
-        self.control = control
 
     def pack_walls(self) -> None:
         """Refresh what ``wall_sums`` returns from the world's wall fields."""
@@ -286,25 +275,14 @@ class Stepper:
                              f"{self._r_max:.4g} m this stepper's grid was made for; make a new Stepper")
         new = 1 - self.state.current
         serial, half = self.mode == "serial", self.mode != "parallel"
-        if not serial:
-            neighbors.count_rows(slot, serial, half, new)
-        total = neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
-                                    self.state.current, new, slot.list_capacity)
-        if total > slot.list_capacity:
-            # keep the current list's rows while the buffers grow, then build again
-            start, disc, shear = neighbors.rows_to_numpy(slot, self.state.current, self.w.disc_count)
-            build = np.empty(2 * self.w.disc_count, np.float64)
-            cand = np.empty(max(self.w.disc_count, 1), np.int32)
-            wall_build = np.empty(4, np.float64)
-            k = neighbors.export_build(slot, build, cand, wall_build)
-            shift = float(slot.wall_shift[None])
-            slot.alloc_list(int(total * 1.3) + 16)
-            neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.state.current,
-                                  start, disc, shear, build, cand, k, wall_build, shift)
+        while True:
             if not serial:
                 neighbors.count_rows(slot, serial, half, new)
-            neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
-                                self.state.current, new, slot.list_capacity)
+            total = neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
+                                        self.state.current, new, slot.list_capacity)
+            if total <= slot.list_capacity:
+                break
+            neighbors.grow_list(slot, self.state.current, self.w.disc_count, int(total * 1.3) + 16)
         self.state.current = new
         self.state.rebuild_count += 1
         self._built_version = self.w.version
@@ -385,13 +363,11 @@ class Stepper:
         self._guard = None
 
 
-def _choose_mode(world, mode, batched) -> str:
+def _choose_mode(mode) -> str:
     if mode is not None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {', '.join(MODES)}")
         return mode
-    if batched is not None:
-        return "serial" if batched else "parallel"
     from .runtime import runtime_info
     info = runtime_info() or {}
     if info.get("backend", "x64") not in ("x64", "arm64"):
@@ -427,15 +403,6 @@ def _params(s: ti.template(), ox: ti.f64, oy: ti.f64, nx: ti.i32, ny: ti.i32, ce
     s.local_damping[None] = damping
     s.zeta_n[None] = zn
     s.zeta_s[None] = zs
-    n = s.disc_count[None]
-    for c in range(2 * (n + 1)):  # both list buffers empty
-        s.neighbor_start[c // (n + 1), c % (n + 1)] = 0
-    s.wall_candidate_total[None] = 0
-    s.wall_shift[None] = 0.0
-    for wl in range(4):
-        s.wall_force[wl] = 0.0
-        s.wall_stiffness[wl] = 0.0
-        s.wall_contacts[wl] = 0
 
 
 @ti.kernel
@@ -465,9 +432,12 @@ def _set_control(s: ti.template(), modes: I32, target: F64, interval: ti.i32, ga
 
 @ti.kernel
 def _clear_history(s: ti.template()):
+    """Both list buffers empty, no wall candidates or wall shear springs, zero wall sums."""
     n = s.disc_count[None]
     for c in range(2 * (n + 1)):
         s.neighbor_start[c // (n + 1), c % (n + 1)] = 0
+    s.wall_candidate_total[None] = 0
+    s.wall_shift[None] = 0.0
     if ti.static(s.effects.wall_shear):
         for i in range(n):
             s.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])
