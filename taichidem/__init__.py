@@ -10,7 +10,7 @@ import os as _os
 _os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
 _os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
-from .engine.runtime import init, runtime_info  # noqa: E402
+from taichidem.engine.runtime import init, runtime_info  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["init", "runtime_info", "__version__"]

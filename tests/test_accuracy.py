@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichidem import accuracy, shapes
-from taichidem.shapes import Clump
+from taichidem.studies import accuracy
+from taichidem import build as shapes
+from taichidem.build.clumps import Clump
 
 ROOT = Path(__file__).resolve().parents[1]
 

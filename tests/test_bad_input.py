@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 
 import taichidem
-from taichidem import shapes
-from taichidem.protocol import BiaxialSpec
-from taichidem.sample import SampleSpec
-from taichidem.scene import Material, Wall, WorldBuilder, box_walls
-from taichidem.servo import WallServo
+from taichidem import build as shapes
+from taichidem.protocol.biaxial import BiaxialSpec
+from taichidem.build.packing import SampleSpec
+from taichidem.scene.materials import Material
+from taichidem.scene.walls import Wall, box_walls
+from taichidem.build.builder import WorldBuilder
+from taichidem.protocol.servo import WallServo
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 NAN = float("nan")

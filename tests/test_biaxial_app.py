@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from taichidem.record import SUMMARY_FIELDS, read_history
+from taichidem.record.summary import SUMMARY_FIELDS
+from taichidem.record.history import read_history
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from taichidem import checkpoint
-from taichidem.sample import SampleSpec, make_sample
+from taichidem.record import checkpoint
+from taichidem.build.packing import SampleSpec
+from taichidem.protocol.preparation import make_sample
 from taichidem.engine import Stepper
 from taichidem.engine import World
 

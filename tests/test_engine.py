@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from taichidem.scene import Material, WorldBuilder, box_walls
+from taichidem.scene.materials import Material
+from taichidem.build.builder import WorldBuilder
+from taichidem.scene.walls import box_walls
 from taichidem.engine import Stepper
 from taichidem.engine import World, series
 

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from taichidem.engine import Stepper, WallControl, World, compiled_kernel_count, fields, step
-from taichidem.scene import Material, WorldBuilder, box_walls
-from taichidem.servo import WallServo
+from taichidem.scene.materials import Material
+from taichidem.build.builder import WorldBuilder
+from taichidem.scene.walls import box_walls
+from taichidem.protocol.servo import WallServo
 
 
 def compiled_instances() -> int:
@@ -144,7 +146,7 @@ def test_modes_agree():
 def test_in_kernel_servo_is_the_numpy_law():
     """The servo applied inside the step sets each wall's velocity to WallServo's law
     (G (F_target - F), capped, from the last step's sums) to 1e-12, every step."""
-    from taichidem.bench import packing
+    from taichidem.studies.bench import packing
     w = World(packing(1000, clumps=False))  # a dense packing against its walls
     s = Stepper(w, safety=0.4)
     target = 2e5

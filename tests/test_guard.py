@@ -2,9 +2,11 @@
 import numpy as np
 import pytest
 
-from taichidem import checkpoint
-from taichidem.guard import Guard, SimulationError
-from taichidem.scene import Material, WorldBuilder, box_walls
+from taichidem.record import checkpoint
+from taichidem.record.guard import Guard, SimulationError
+from taichidem.scene.materials import Material
+from taichidem.build.builder import WorldBuilder
+from taichidem.scene.walls import box_walls
 from taichidem.engine import Stepper
 from taichidem.engine import World
 

@@ -4,11 +4,14 @@ import math
 import numpy as np
 import pytest
 
-from taichidem import measure
-from taichidem.protocol import BiaxialRun, BiaxialSpec
-from taichidem.record import read_history
-from taichidem.sample import SampleSpec, make_sample
-from taichidem.scene import Material, WorldBuilder, box_walls
+from taichidem.protocol import measure
+from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
+from taichidem.record.history import read_history
+from taichidem.build.packing import SampleSpec
+from taichidem.protocol.preparation import make_sample
+from taichidem.scene.materials import Material
+from taichidem.build.builder import WorldBuilder
+from taichidem.scene.walls import box_walls
 from taichidem.engine import Stepper
 from taichidem.engine import World
 

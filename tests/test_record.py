@@ -10,9 +10,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from taichidem.measure import HISTORY_COLUMNS
-from taichidem.record import (SUMMARY_FIELDS, HistoryWriter, output_dir, read_history,
-                              read_summary, validate_summary, write_summary)
+from taichidem.protocol.measure import HISTORY_COLUMNS
+from taichidem.record.summary import SUMMARY_FIELDS, output_dir, read_summary, validate_summary, write_summary
+from taichidem.record.history import HistoryWriter, read_history
 
 
 def make_row(k):
@@ -41,7 +41,7 @@ def test_history_round_trip(tmp_path):
 
 CHILD = textwrap.dedent("""
     import sys, time
-    from taichidem.record import HistoryWriter
+    from taichidem.record.history import HistoryWriter
     path, k = sys.argv[1], int(sys.argv[2])
     writer = HistoryWriter(path, ["step", "time", "q"])
     for i in range(k):
@@ -224,7 +224,7 @@ def test_figures_into_a_new_folder_leave_the_backend_alone(tmp_path):
     does not change matplotlib's backend (no pyplot, no matplotlib.use at import)."""
     import matplotlib
     before = matplotlib.get_backend()
-    from taichidem import plots
+    from taichidem.show import plots
     entries = [dict(id="S-1", edges=4, peak_q=2.1e6, peak_phi=34.7),
                dict(id="S-4", edges=0, peak_q=1.4e6, peak_phi=27.7)]
     eps = np.linspace(0.0, 0.05, 11)

@@ -9,7 +9,7 @@ os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 import taichidem  # noqa: E402
 import taichidem.engine.runtime  # noqa: E402
-from taichidem import render  # noqa: E402
+from taichidem.show import render  # noqa: E402
 
 HEIGHT = 800
 RADIUS = 0.04  # [m]
@@ -211,7 +211,7 @@ def test_gif_writer_without_with_block(tmp_path):
     Pillow reads back every frame; appending after close() raises RuntimeError."""
     from PIL import Image
 
-    from taichidem.render import GifWriter
+    from taichidem.show.render import GifWriter
     gif = GifWriter(tmp_path / "plain.gif", fps=10)
     for k in range(3):
         frame = np.full((20, 30, 3), 40 * k, np.uint8)

@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.sample import SampleSpec, draw_shapes, make_sample
+from taichidem.build.packing import SampleSpec, draw_shapes
+from taichidem.protocol.preparation import make_sample
 
 from taichidem import paper
 

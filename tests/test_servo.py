@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from taichidem import servo
-from taichidem.servo import StrainControl, WallServo, servo_gain, wall_velocity
+from taichidem.protocol import servo
+from taichidem.protocol.servo import StrainControl, WallServo, servo_gain, wall_velocity
 
 # Paper-scale numbers (docs/physics.md worked example): a lateral wall of a 0.6 m high sample
 # with ~40 contacts of series stiffness 2.31e7 N/m, target 0.8 MPa, dt = 1e-6 s.

@@ -9,19 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from taichidem.shapes import (
-    DEFAULT_ELEMENT_SIZE,
-    clump_from_polygon,
-    disc_clump,
-    make_particle,
-    mesh_polygon,
-    mesh_quality,
-    polygon_area,
-    polygon_centroid,
-    polygon_outline_error,
-    polygon_second_moment,
-    random_polygon,
-)
+from taichidem.build.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon, mesh_quality
+from taichidem.build.clumps import clump_from_polygon, disc_clump, make_particle
+from taichidem.build.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
+from taichidem.studies.accuracy.metrics import polygon_outline_error
 
 H = DEFAULT_ELEMENT_SIZE
 

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 import taichidem.engine.runtime
-from taichidem import render
-from taichidem.scene import Material, WorldBuilder, box_walls
-from taichidem.snapshot import chain_pairs, snapshot_of
+from taichidem.show import render
+from taichidem.scene.materials import Material
+from taichidem.build.builder import WorldBuilder
+from taichidem.scene.walls import box_walls
+from taichidem.show.snapshot import chain_pairs, snapshot_of
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 KN = 1.0e8          # disc stiffness [N/m]; a disc pair is two springs in series: KN / 2
@@ -201,7 +203,7 @@ def test_controller_runs_the_protocol_and_handles_keys(tmp_path):
     shear() on the same sample bit for bit; space pauses, s writes a PNG, g/g writes a GIF of
     the frames in between, the window image is the frame plus a status band."""
     from taichidem.apps.interactive import Controller
-    from taichidem.protocol import BiaxialRun
+    from taichidem.protocol.biaxial import BiaxialRun
     c = Controller("tiny", 1, 4, max_strain=0.003, out=tmp_path)
     try:
         gif = c.toggle_recording()

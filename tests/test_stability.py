@@ -9,8 +9,8 @@ stated with its reason in the test's docstring. Run with ``-s`` to see the measu
 
 import pytest
 
-from taichidem import stability
-from taichidem.stability import CASES
+from taichidem.studies import stability
+from taichidem.studies.stability import CASES
 
 pytestmark = pytest.mark.stability
 
@@ -174,7 +174,7 @@ def test_unstable_factor_above_default(deep_overlap_scene):
 def test_guard_stops_unstable_run(deep_overlap_scene):
     """Far above the critical step (factor 4) the run guard (taichidem.guard) stops the blow-up
     with a SimulationError naming the step and the quantity, within 400 steps."""
-    from taichidem.guard import Guard, SimulationError
+    from taichidem.record.guard import Guard, SimulationError
     scene = deep_overlap_scene
     scene.reset(4.0)
     e0 = scene.stepper.energy()["total"]

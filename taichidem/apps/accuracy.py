@@ -48,9 +48,9 @@ def main(argv=None) -> int:
     if args.threads < 1:
         parser.error("--threads must be at least 1")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    import taichidem
-    from .. import accuracy
-    from ..record import output_dir
+    from taichidem.engine import runtime
+    from taichidem.studies import accuracy
+    from taichidem.record.summary import output_dir
 
     name = "tiny" if args.tiny else "quick" if args.quick else "full"
     config = accuracy.CONFIGS[name]
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
         study = accuracy.load_study(out / "study.pkl")
         command = study.facts.get("command", "python -m taichidem.apps.accuracy")
     else:
-        taichidem.init(arch="cpu", precision="f64", threads=args.threads)
+        runtime.init(arch="cpu", precision="f64", threads=args.threads)
 
         def log(msg):
             print(msg, file=sys.stderr, flush=True)

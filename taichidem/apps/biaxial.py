@@ -16,7 +16,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from .. import paper
+from taichidem import paper
 
 PRESETS = {
     # box [m]; the particle sizes are the paper's in every preset
@@ -197,13 +197,13 @@ class GifCapture:
         self._last = None
 
     def _snapshot(self, stepper, caption):
-        from ..snapshot import snapshot_of
+        from taichidem.show import snapshot_of
         return snapshot_of(stepper, caption=caption)
 
     def _append(self, snapshot):
-        from .. import render
+        from taichidem import show
         t0 = time.perf_counter()
-        image = render.render_frame(snapshot, height=GIF_HEIGHT, view=self.view,
+        image = show.render_frame(snapshot, height=GIF_HEIGHT, view=self.view,
                                     force_scale=self.force_scale)
         self._writer.append(image)
         self._last = image
@@ -229,13 +229,13 @@ class GifCapture:
             return
         eps = float(info["eps_a"])
         if self._writer is None:  # the eps_a = 0 row: consolidated
-            from .. import render
+            from taichidem import show
             final = self._snapshot(stepper, frame_caption(self.sid, self.edges, eps_a=eps,
                                                           q=info["q"], note="consolidated"))
             force = final.contact_force
             self.force_scale = GIF_FORCE_FACTOR * float(force.max()) if force.size and force.max() > 0 else None
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = render.GifWriter(self.path, fps=self.fps).__enter__()
+            self._writer = show.GifWriter(self.path, fps=self.fps).__enter__()
             # The last check is the consolidated state itself: pick the middle frames before it.
             during = self._kept[:-1]
             picks = [during[int(round(f * (len(during) - 1)))] for f in (1 / 3, 2 / 3)] if during else []
@@ -270,10 +270,12 @@ def run_study(args, *, out: Path, log=print) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from .. import plots
-    from ..protocol import BiaxialRun, BiaxialSpec
-    from ..record import output_dir, read_history, write_summary
-    from ..sample import SampleSpec, make_sample
+    from taichidem.show import plots
+    from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
+    from taichidem.record.summary import output_dir, write_summary
+    from taichidem.record.history import read_history
+    from taichidem.build.packing import SampleSpec
+    from taichidem.protocol.preparation import make_sample
 
     output_dir(out)
     if not args.resume:
@@ -449,11 +451,11 @@ def main(argv=None) -> int:
         # The window app picks its own default box: was --preset given (abbreviations too)?
         probe = build_parser()
         probe.set_defaults(preset=None)
-        from .interactive import run_window
+        from taichidem.apps.interactive import run_window
         return run_window(args, preset_given=probe.parse_args(argv).preset is not None)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    import taichidem
-    taichidem.init(arch=args.arch, threads=args.threads)
+    from taichidem.engine import runtime
+    runtime.init(arch=args.arch, threads=args.threads)
     try:
         return run_study(args, out=Path(args.out))
     except ValueError as exc:  # bad combination of settings found by the library

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import paper
-from .biaxial import PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_view, sample_id
+from taichidem import paper
+from taichidem.apps.biaxial import PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_view, sample_id
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"
 
@@ -37,9 +37,10 @@ DEFAULT_OUT = "./taichidem-out/gallery.png"
 def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: float = paper.ELEMENT_SIZE,
                            log=print) -> list:
     """Per edge count: (snapshot after consolidation, sample, consolidation result)."""
-    from ..protocol import BiaxialRun, BiaxialSpec
-    from ..sample import SampleSpec, make_sample
-    from ..snapshot import snapshot_of
+    from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
+    from taichidem.build.packing import SampleSpec
+    from taichidem.protocol.preparation import make_sample
+    from taichidem.show import snapshot_of
     out = []
     for edges in edges_list:
         t0 = time.perf_counter()
@@ -63,10 +64,10 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
 
 def gallery_image(snapshots, *, view, height: int = 800, gap: int = 8) -> np.ndarray:
     """The snapshots drawn side by side (RGB uint8), one force scale for all, ``gap`` px apart."""
-    from .. import render
+    from taichidem import show
     forces = [s.contact_force.max() for s in snapshots if s.contact_force.size]
     scale = float(max(forces)) if forces and max(forces) > 0 else None
-    panels = [render.render_frame(s, height=height, view=view, force_scale=scale) for s in snapshots]
+    panels = [show.render_frame(s, height=height, view=view, force_scale=scale) for s in snapshots]
     strip = np.full((height, gap, 3), 255, np.uint8)
     parts = []
     for k, p in enumerate(panels):
@@ -95,9 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    import taichidem
-    from .. import render
-    taichidem.init(arch=args.arch, threads=args.threads)
+    from taichidem.engine import runtime
+    from taichidem import show
+    runtime.init(arch=args.arch, threads=args.threads)
     t0 = time.perf_counter()
     shots = consolidated_snapshots(args.edges, preset=args.preset, seed=args.seed,
                                    element_size=args.element_size)
@@ -106,7 +107,7 @@ def main(argv=None) -> int:
                           view=frame_view((0.0, box["width"], 0.0, box["height"]), 0.0))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    render.write_png(out, image)
+    show.write_png(out, image)
     print(f"gallery: {out} ({image.shape[1]} x {image.shape[0]} px, {out.stat().st_size / 1e3:.0f} kB, "
           f"{time.perf_counter() - t0:.1f} s)")
     return 0

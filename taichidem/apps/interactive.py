@@ -19,7 +19,7 @@ a kind (the first polygon sample, the first disc sample) compiles its kernels on
 
 Box: the quick preset (100 x 200 mm, about 90-160 particles) unless ``--preset`` is given; the
 paper's box (300 x 600 mm, 850-1500 particles, several minutes per test) is too slow to watch
-live, tiny (60 x 120 mm) is faster still. Frames: ``taichidem.render.render_frame`` (800 px high
+live, tiny (60 x 120 mm) is faster still. Frames: ``taichidem.show.render_frame`` (800 px high
 by default) in a fixed view, with a force scale that only grows during a test (the largest chain
 force seen so far, reset at every restart), so chains do not flicker; below the frame a line
 lists the keys and one shows sample, phase, axial strain and q. PNGs and GIFs go to ``--out``.
@@ -42,9 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import paper
-from .biaxial import (PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_caption,
-                      frame_view, sample_id)
+from taichidem import paper
+from taichidem.apps.biaxial import PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_caption, frame_view, sample_id
 
 DEFAULT_PRESET = "quick"
 DEFAULT_OUT = "./taichidem-out/interactive"
@@ -75,7 +74,7 @@ class Controller:
                  element_size: float = paper.ELEMENT_SIZE, height: int = 800, out=DEFAULT_OUT,
                  sample_options: dict | None = None, sample_cache: dict | None = None,
                  fps: float = 12.0, log=None):
-        from ..protocol import BiaxialSpec
+        from taichidem.protocol.biaxial import BiaxialSpec
         if preset not in PRESETS:
             raise ValueError(f"preset={preset!r} is not one of {', '.join(sorted(PRESETS))}")
         self.preset, self.seed, self.element_size = preset, int(seed), float(element_size)
@@ -98,13 +97,13 @@ class Controller:
 
     # -- the sample and its world ---------------------------------------------
     def sample_spec(self, edges: int):
-        from ..sample import SampleSpec
+        from taichidem.build.packing import SampleSpec
         return SampleSpec(edges=int(edges), seed=self.seed, element_size=self.element_size,
                           **PRESETS[self.preset], **self.sample_options)
 
     def sample_for(self, edges: int):
         """The generated sample (numpy only) for ``edges`` and this seed, from the cache."""
-        from ..sample import make_sample
+        from taichidem.protocol.preparation import make_sample
         spec = self.sample_spec(edges)
         if spec not in self.samples:
             self.samples[spec] = make_sample(spec)
@@ -120,7 +119,7 @@ class Controller:
 
     def restart(self) -> None:
         """Start the test again from the generated sample (a new world: the old one is freed)."""
-        from ..protocol import BiaxialRun
+        from taichidem.protocol.biaxial import BiaxialRun
         self._free()
         sample = self.sample_for(self.edges)
         self.run = BiaxialRun(sample, self.spec)
@@ -178,8 +177,8 @@ class Controller:
         return self.phase
 
     def _consolidation_check(self) -> None:
-        from .. import measure
-        from ..sample import unbalanced_ratio
+        from taichidem.protocol import measure
+        from taichidem.protocol.preparation import unbalanced_ratio
         run, spec, st = self.run, self.spec, self.run.stepper
         st.set_wall_control(run._control((0, 1, 2, 3)))
         st.run(spec.check_interval)
@@ -197,7 +196,7 @@ class Controller:
             run.height_ref, run.width_ref = height, width
             run.porosity_consolidated = measure.porosity(run.solid_area, height, width)
             # the start of shear(): its control, reference height and the eps_a = 0 row
-            from ..servo import StrainControl
+            from taichidem.protocol.servo import StrainControl
             self._control = StrainControl(ramp_strain=spec.ramp_strain)
             self._t_start = st.time
             self._h0 = run.height_ref
@@ -245,16 +244,16 @@ class Controller:
                              note="done" if self.done else "")
 
     def frame(self) -> np.ndarray:
-        """The current state drawn by ``render.render_frame`` (RGB, uint8, height x width x 3),
+        """The current state drawn by ``show.render_frame`` (RGB, uint8, height x width x 3),
         in the fixed view; cached until the state changes. The force scale is the largest chain
         force seen since the (re)start, so it never shrinks during a test."""
         if self._frame is None:
-            from .. import render
-            from ..snapshot import snapshot_of
+            from taichidem import show
+            from taichidem.show import snapshot_of
             snapshot = snapshot_of(self.stepper, caption=self.caption())
             if snapshot.contact_force.size:
                 self.force_scale = max(self.force_scale, float(snapshot.contact_force.max()))
-            self._frame = render.render_frame(snapshot, height=self.height, view=self.view,
+            self._frame = show.render_frame(snapshot, height=self.height, view=self.view,
                                               force_scale=self.force_scale or None)
         return self._frame
 
@@ -273,7 +272,7 @@ class Controller:
         """The frame with a band below it: the status line and the key line."""
         from PIL import Image, ImageDraw
 
-        from .. import render
+        from taichidem import show
         frame = self.frame()
         unit = frame.shape[0] / 800.0
         band = round(44 * unit)
@@ -283,9 +282,9 @@ class Controller:
         draw = ImageDraw.Draw(pil)
         size = max(9, round(13 * unit))
         # the key line gets a smaller font rather than running off a narrow frame
-        while size > 8 and draw.textlength(KEYS_LINE, font=render._font(size)) > frame.shape[1] - 8:
+        while size > 8 and draw.textlength(KEYS_LINE, font=show.font(size)) > frame.shape[1] - 8:
             size -= 1
-        font = render._font(size)
+        font = show.font(size)
         draw.text((round(8 * unit), frame.shape[0] + round(3 * unit)), self.status_line(),
                   fill=(20, 20, 24), font=font)
         draw.text((round(8 * unit), frame.shape[0] + round(22 * unit)), KEYS_LINE,
@@ -294,18 +293,18 @@ class Controller:
 
     # -- files ----------------------------------------------------------------
     def save_png(self, path=None) -> Path:
-        from .. import render
+        from taichidem import show
         self._saved += 1
         path = Path(path) if path else self.out / (
             f"live-{self.sample_id}-{self._saved:03d}-eps{100 * self.eps_a:05.2f}.png")
         path.parent.mkdir(parents=True, exist_ok=True)
-        render.write_png(path, self.frame())
+        show.write_png(path, self.frame())
         self.log(f"png: {path}")
         return path
 
     def toggle_recording(self, path=None) -> Path:
         """Start recording a GIF (every new frame is appended) or stop and write it."""
-        from .. import render
+        from taichidem import show
         if self.recording:
             writer, path = self.recording
             writer.__exit__(None, None, None)
@@ -315,7 +314,7 @@ class Controller:
         self._saved += 1
         path = Path(path) if path else self.out / f"live-{self._saved:03d}.gif"
         path.parent.mkdir(parents=True, exist_ok=True)
-        writer = render.GifWriter(path, fps=self.fps).__enter__()
+        writer = show.GifWriter(path, fps=self.fps).__enter__()
         self.recording = (writer, path)
         writer.append(self.frame())
         self.log(f"recording: {path}")
@@ -410,8 +409,8 @@ def run_window(settings, *, preset_given: bool = True) -> int:
         print(f"{problem}: the interactive app needs a window; {NO_DISPLAY_HINT}", file=sys.stderr)
         return 2
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    import taichidem
-    taichidem.init(arch=settings.arch, threads=settings.threads)
+    from taichidem.engine import runtime
+    runtime.init(arch=settings.arch, threads=settings.threads)
     import taichi as ti
 
     preset = settings.preset if preset_given else DEFAULT_PRESET

@@ -11,8 +11,8 @@ import os
 import sys
 from pathlib import Path
 
-from .. import paper
-from .biaxial import PRESETS, _edges, add_sample_flags, sample_id
+from taichidem import paper
+from taichidem.apps.biaxial import PRESETS, _edges, add_sample_flags, sample_id
 
 PAPER_TABLE2 = paper.TABLE2
 
@@ -29,11 +29,12 @@ def main(argv=None) -> int:
     p.add_argument("--figure", default=None, help="also write Fig. 4 to this path (e.g. assets/fig4_samples.png)")
     args = p.parse_args(argv)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    import taichidem
-    from .. import plots
-    from ..record import output_dir
-    from ..sample import SampleSpec, make_sample
-    taichidem.init()
+    from taichidem.engine import runtime
+    from taichidem.show import plots
+    from taichidem.record.summary import output_dir
+    from taichidem.build.packing import SampleSpec
+    from taichidem.protocol.preparation import make_sample
+    runtime.init()
     out = output_dir(Path(args.out))
     rows, descs, titles = [], [], []
     print(f"{'sample':7} {'n':>3} {'porosity':>8} {'particles':>9} {'paper':>6} {'discs':>6} {'paper':>6} "

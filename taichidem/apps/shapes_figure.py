@@ -50,7 +50,7 @@ def draw(out: str, *, seed: int = 1, diameter: float = 0.015,
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Polygon
 
-    from taichidem import shapes
+    from taichidem import build as shapes
 
     h = shapes.DEFAULT_ELEMENT_SIZE if element_size is None else element_size
     radius = 0.5 * diameter

@@ -111,7 +111,7 @@ def markdown(rows, *, command: str, cases=None, header: str = "") -> str:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from .. import stability
+    from taichidem.studies import stability
     names = stability.case_names()
     parser = build_parser(names)
     args = parser.parse_args(argv)
@@ -122,8 +122,8 @@ def main(argv=None) -> int:
     if args.threads is not None and args.threads < 1:
         parser.error(f"--threads {args.threads}: out of range, allowed [1, inf]")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    import taichidem
-    taichidem.init(threads=args.threads)
+    from taichidem.engine import runtime
+    runtime.init(threads=args.threads)
 
     rows = []
     t_all = time.perf_counter()

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from ..scene import Effects
+from taichidem.scene.effects import Effects
 from .runtime import runtime_generation
 
 vec2 = ti.types.vector(2, float)

@@ -41,7 +41,7 @@ from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 
 # world-axis sign of a wall's inward motion: left, right, bottom, top
-INWARD_SIGN = (1.0, -1.0, 1.0, -1.0)
+from taichidem.scene.walls import INWARD_SIGN  # noqa: E402  (world-axis sign of an inward wall motion)
 
 
 @ti.func

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scene import WALL_NAMES, check_range
+from taichidem.scene.walls import WALL_NAMES
+from taichidem.scene.validate import check_range
 from . import diagnostics, fields, neighbors, step
 from .state import State
 from .world import World, grid_shape

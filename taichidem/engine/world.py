@@ -14,7 +14,7 @@ import weakref
 import numpy as np
 import taichi as ti
 
-from ..scene import WorldDescription
+from taichidem.scene.description import WorldDescription
 from . import fields
 from .runtime import ensure_init, runtime_generation
 

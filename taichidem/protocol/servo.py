@@ -27,10 +27,10 @@ __all__ = [
     "StrainControl",
 ]
 
-from .measure import _real as _check_finite  # one finite-number validator
+from taichidem.protocol.measure import _real as _check_finite  # one finite-number validator
 
 #: Inward unit normal (nx, ny) of each wall, by wall index (left, right, bottom, top).
-WALL_INWARD_NORMAL = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
+from taichidem.scene.walls import WALL_INWARD_NORMAL  # noqa: E402
 
 #: Out-of-plane thickness of the 2D model [m] (docs/physics.md): stress = force / (length * 1 m).
 THICKNESS = 1.0

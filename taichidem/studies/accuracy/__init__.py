@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import paper
+from taichidem import paper
 
 KNOBS = ("element_size", "time_step", "strain_rate", "precision", "skin")
 """The five knobs, in report order (the ``knob`` column of accuracy.csv)."""
@@ -214,7 +214,7 @@ def clump_shape_error(clump) -> dict:
     """Outline error of a clump against its polygon (``shapes.polygon_outline_error``) with the
     Hausdorff distance also divided by the circumscribed radius r (the polygon's farthest vertex
     from its centroid when the clump does not know r)."""
-    from .shapes import polygon_outline_error
+    from taichidem.studies.accuracy.metrics import polygon_outline_error
     e = polygon_outline_error(clump.polygon, clump.disc_offset, clump.disc_radius)
     r = clump.circle_radius or float(np.max(np.hypot(clump.polygon[:, 0], clump.polygon[:, 1])))
     e["hausdorff_r"] = e["hausdorff"] / r
@@ -226,7 +226,7 @@ def shape_polygons(per_edge_count: int, seed: int = 2024, edges=(4, 6, 8),
                    diameter=(0.010, 0.020)) -> list:
     """Fixed set of the paper's random polygons: per edge count, ``per_edge_count`` polygons with
     circumscribed diameter ~ U(diameter). Returns [(edges, r, vertices (n, 2))]."""
-    from .shapes import random_polygon
+    from taichidem.build.polygons import random_polygon
     rng = np.random.default_rng(seed)
     out = []
     for n in edges:
@@ -239,7 +239,8 @@ def shape_polygons(per_edge_count: int, seed: int = 2024, edges=(4, 6, 8),
 def shape_error_sweep(element_sizes, polygons) -> list[dict]:
     """Per h: mean and max over ``polygons`` of the outline errors, mean discs per clump, mesh
     tiling error (max), and the meshing + measuring time."""
-    from .shapes import clump_from_polygon, mesh_polygon
+    from taichidem.build.clumps import clump_from_polygon
+    from taichidem.build.mesher import mesh_polygon
     rows = []
     for h in element_sizes:
         t0 = time.perf_counter()
@@ -320,8 +321,8 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
     ``check_every`` history rows and at the end). Returns the results and the timings (check time
     excluded), plus ``consolidated``: the consolidated Sample, and ``after``: what
     ``after(run)`` returned, called at the end of the shear (before the run is freed)."""
-    from .protocol import BiaxialRun
-    from .engine import Stepper
+    from taichidem.protocol.biaxial import BiaxialRun
+    from taichidem.engine import Stepper
 
     holder: dict = {}
     checks = dict(missed=0, touching=0, checks=0, time=0.0)
@@ -406,8 +407,11 @@ def collision_description(pairs: int, seed: int = 5, h: float = 0.003):
     nearest discs COLLISION_GAP apart along x, closing at 2 x COLLISION_SPEED. Body order
     A_0, B_0, A_1, B_1, ... Walls far away (kn 1e8, so a lonely body's critical-step estimate
     is the disc-disc one)."""
-    from .scene import Material, WorldBuilder, box_walls
-    from .shapes import clump_from_polygon, random_polygon
+    from taichidem.scene.materials import Material
+    from taichidem.build.builder import WorldBuilder
+    from taichidem.scene.walls import box_walls
+    from taichidem.build.clumps import clump_from_polygon
+    from taichidem.build.polygons import random_polygon
     rng = np.random.default_rng(seed)
     a = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
     b = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
@@ -444,8 +448,8 @@ class CollisionEnsemble:
     """The collision world and one stepper, reset between runs (one compile for every dt)."""
 
     def __init__(self, desc):
-        from .engine import Stepper
-        from .engine import World
+        from taichidem.engine import Stepper
+        from taichidem.engine import World
         self.desc = desc
         self.world = World(desc)
         self.stepper = Stepper(self.world, safety=0.5)
@@ -592,8 +596,8 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
     After the first and the last run the contact set is checked against brute force. Returns {key: dict(
     time_per_step_s (median over rounds), steps_per_s, disc_steps_per_s, rebuilds_per_1000,
     rows_per_disc, missed_contacts, contacts_checked, contact_checks, timed_runs, discs)}."""
-    from .engine import Stepper
-    from .engine import World
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
     built = {}
     try:
         for key, (sample, skin_factor) in cases.items():
@@ -656,11 +660,11 @@ def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,
     to full size in ``stages`` stages of ``stage_steps`` steps, friction off, local damping 0.7,
     then settled to ``settle_ratio`` (as taichidem.sample does). Isolates the effect of h from
     the packing lottery of a new sample. Returns a new Sample (real materials, at rest)."""
-    from .sample import unbalanced_ratio
-    from .scene import WorldBuilder
-    from .shapes import clump_from_polygon, disc_clump
-    from .engine import Stepper
-    from .engine import World
+    from taichidem.protocol.preparation import unbalanced_ratio
+    from taichidem.build.builder import WorldBuilder
+    from taichidem.build.clumps import clump_from_polygon, disc_clump
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
     t0 = time.perf_counter()
     d = sample.description
     material = d.materials[0]
@@ -721,8 +725,8 @@ def precision_worker(job: dict, *, commands=None, reply=None) -> dict:
     "time" it runs the bench world ``steps`` steps and calls ``reply(seconds)``; on "quit" it
     stops. The parent alternates requests between the f64 and f32 processes, so both see the
     same machine load. Returns the results (bench_times: every timed run)."""
-    import taichidem
-    taichidem.init(arch="cpu", precision=job["precision"], threads=job.get("threads"))
+    from taichidem.engine import runtime
+    runtime.init(arch="cpu", precision=job["precision"], threads=job.get("threads"))
     out = dict(precision=job["precision"], bench_times=[])
     if "collision" in job:
         c = job["collision"]
@@ -738,8 +742,8 @@ def precision_worker(job: dict, *, commands=None, reply=None) -> dict:
         r.pop("consolidated")
         out["biaxial"] = r
     if "bench" in job:
-        from .engine import Stepper
-        from .engine import World
+        from taichidem.engine import Stepper
+        from taichidem.engine import World
         b = job["bench"]
         world = World(b["desc"])
         stepper = Stepper(world, safety=0.3)
@@ -777,7 +781,7 @@ class PrecisionWorker:
         self.has_bench = "bench" in job
         self.log = tempfile.TemporaryFile(mode="w+")
         env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
-        self.proc = subprocess.Popen([sys.executable, "-m", "taichidem.accuracy", self.job_path, self.out_path],
+        self.proc = subprocess.Popen([sys.executable, "-m", "taichidem.studies.accuracy", self.job_path, self.out_path],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
                                      text=True, env=env, bufsize=1)
 
@@ -870,14 +874,14 @@ def _is_default(knob, value) -> bool:
 
 
 def _sample_spec(cfg: StudyConfig, h: float, seed: int):
-    from .sample import SampleSpec
+    from taichidem.build.packing import SampleSpec
     return SampleSpec(edges=cfg.edges, width=cfg.width, height=cfg.height, element_size=h,
                       seed=seed, growth_stages=cfg.growth_stages, growth_steps=cfg.growth_steps,
                       settle_steps_max=cfg.settle_steps_max)
 
 
 def _biaxial_spec(cfg: StudyConfig, *, rate=None, safety=None):
-    from .protocol import BiaxialSpec
+    from taichidem.protocol.biaxial import BiaxialSpec
     return BiaxialSpec(strain_rate=DEFAULTS["strain_rate"] if rate is None else rate,
                        safety=DEFAULTS["time_step"] if safety is None else safety,
                        max_strain=cfg.max_strain, record_strain=cfg.record_strain)
@@ -932,7 +936,7 @@ def run_element_size(study: Study, progress) -> tuple[dict, dict]:
     """Knob 1. Per seed: one sample made at the default h, then its packing re-meshed at every h
     (``remesh_sample``), consolidated and sheared. Returns ({seed: consolidated Sample at the
     default h}, {h: consolidated Sample of the first seed}) for the other knobs and the timing."""
-    from .sample import make_sample
+    from taichidem.protocol.preparation import make_sample
     cfg = study.config
     hs = sorted(cfg.element_sizes, reverse=True)
     h_ref = min(hs)
@@ -1155,7 +1159,7 @@ def run_precision(study: Study, consolidated: dict, workdir, progress) -> None:
     sample = consolidated[seed]
     job = dict(threads=study.threads)
     if cfg.bench_discs:
-        from .bench import packing
+        from taichidem.studies.bench import packing
         progress(f"precision: benchmark packing of about {cfg.bench_discs} discs")
         job["bench"] = dict(desc=packing(cfg.bench_discs, clumps=True), steps=cfg.bench_steps)
     else:

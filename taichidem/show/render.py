@@ -243,7 +243,7 @@ _INDEX_LIMIT = 1 << _LAYER_SHIFT
 
 @functools.lru_cache(maxsize=1)
 def _kernels():
-    from .engine.runtime import ensure_init
+    from taichidem.engine.runtime import ensure_init
     ensure_init()
     import taichi as ti
 
@@ -413,7 +413,7 @@ def _code_buffer(rows: int, cols: int) -> np.ndarray:
 # Text (the rasteriser draws no glyphs: captions and labels go through Pillow)
 # ---------------------------------------------------------------------------------------------
 @functools.lru_cache(maxsize=8)
-def _font(size: int):
+def font(size: int):
     from PIL import ImageFont
     # DejaVu Sans (shipped with matplotlib) has Greek letters and sub/superscripts for captions
     # such as "ε_a" and "σ₃"; Pillow's own default font is the fallback.
@@ -679,13 +679,13 @@ def _draw_legend(image: np.ndarray, layout: FrameLayout, unit: float, *, force_s
 
     pil = Image.fromarray(image)
     draw = ImageDraw.Draw(pil)
-    small = _font(max(9, round(13 * unit)))
+    small = font(max(9, round(13 * unit)))
     # A long caption gets a smaller font rather than running off the frame.
     size = max(10, round(20 * unit))
     room = layout.width - 2 * layout.plot_left
-    while size > 10 and draw.textlength(caption, font=_font(size)) > room:
+    while size > 10 and draw.textlength(caption, font=font(size)) > room:
         size -= 1
-    draw.text((layout.plot_left, round(10 * unit)), caption, fill=_TEXT, font=_font(size))
+    draw.text((layout.plot_left, round(10 * unit)), caption, fill=_TEXT, font=font(size))
     for x, y, text, anchor in labels:
         if "\n" in text:
             draw.multiline_text((x, y), text, fill=_TEXT, font=small, anchor=anchor,

@@ -16,7 +16,7 @@ import weakref
 
 import numpy as np
 
-from .render import Snapshot
+from taichidem.show.render import Snapshot
 
 __all__ = ["snapshot_of", "chain_pairs", "world_outlines"]
 

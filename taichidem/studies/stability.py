@@ -48,9 +48,12 @@ from typing import Callable
 
 import numpy as np
 
-from . import paper
-from .engine.step import INWARD_SIGN  # world-axis sign of an inward wall motion
-from .scene import Material, WorldBuilder, box_walls, check_range
+from taichidem import paper
+from taichidem.scene import INWARD_SIGN
+from taichidem.scene.materials import Material
+from taichidem.build.builder import WorldBuilder
+from taichidem.scene.walls import box_walls
+from taichidem.scene.validate import check_range
 
 __all__ = ["Case", "Tolerances", "Scene", "CASES", "case_names", "build_case", "run_case",
            "unstable_factor", "settled_sample", "sliver_polygon", "STABILITY_INVARIANTS"]
@@ -149,13 +152,14 @@ class Case:
 @functools.lru_cache(maxsize=4)
 def settled_sample(edges=6, width=0.06, height=0.08, seed=3):
     """A small settled sample (``taichidem.sample.make_sample``), made once per process."""
-    from .sample import SampleSpec, make_sample
+    from taichidem.build.packing import SampleSpec
+    from taichidem.protocol.preparation import make_sample
     return make_sample(SampleSpec(edges=edges, width=width, height=height, seed=seed))
 
 
 def _world(desc, safety=0.5):
-    from .engine import Stepper
-    from .engine import World
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
     world = World(desc)
     return world, Stepper(world, safety=safety)
 
@@ -229,7 +233,7 @@ def _fine_clump():
     """Four hexagons (circumscribed diameter 20 mm) meshed at h = 2 mm: discs about 1/10 of the
     particle across (mean radius 0.97 mm), 86 per clump; thrown at each other and at the walls at 1.8 m/s, spinning
     at 200 rad/s, undamped, frictionless: a face contact engages ten or more disc pairs."""
-    from .shapes import make_particle
+    from taichidem.build.clumps import make_particle
     rng = np.random.default_rng(11)
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(0.07, 0.07))
     spots = [(0.018, 0.018), (0.052, 0.018), (0.018, 0.052), (0.052, 0.052)]
@@ -245,7 +249,7 @@ def _sliver():
     its base, with a 2.7 deg tip, meshed at the paper's h = 3 mm into 7 discs of 0.25-0.9 mm;
     spinning at 400 rad/s (tip speed 4 m/s) 1 mm above the bottom wall and falling onto it at
     1 m/s, in a 40 mm box: it strikes the walls tip first."""
-    from .shapes import clump_from_polygon
+    from taichidem.build.clumps import clump_from_polygon
     clump = clump_from_polygon(sliver_polygon(), 0.003)
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(0.04, 0.04))
     b.add_clump(clump, position=(0.02, 1e-3 + clump.extent), angle=0.0, velocity=(0.3, -1.0),
@@ -280,7 +284,7 @@ def _impact(kn: float, corner: bool):
     parallel to the wall) or corner first (its farthest disc pointing at the wall), in a 60 mm
     box whose four walls are all that stiff: it bounces between walls about ten times in 1000
     steps. Undamped, frictionless."""
-    from .shapes import make_particle
+    from taichidem.build.clumps import make_particle
     rng = np.random.default_rng(5)
     c = make_particle(6, 0.01, rng)
     b = WorldBuilder(materials=(Material(kn=kn, ks=kn, friction=0.0),),
@@ -305,7 +309,7 @@ def _servo_controller(targets, *, gain_factor=0.5, velocity_max=0.2):
     """PFC servo on all four walls (``WallServo``, run as ``BiaxialRun`` runs it: every
     SERVO_INTERVAL steps with dt_eff = SERVO_INTERVAL dt). Records the wall stresses it sees
     (relative to the targets) in the probe."""
-    from .servo import WallServo
+    from taichidem.protocol.servo import WallServo
     servos = [WallServo(target_stress=t, gain_factor=gain_factor, velocity_max=velocity_max)
               for t in targets]
     targets = np.asarray(targets, float)

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .scene import Material, Wall, WorldDescription
+from taichidem.scene.materials import Material
+from taichidem.scene.walls import Wall
+from taichidem.scene.description import WorldDescription
 
 FORMAT = "taichidem-checkpoint"
 VERSION = 3
@@ -110,7 +112,7 @@ def step_count_of(data: dict) -> int:
 
 def restore(data: dict):
     """A new (World, Stepper) in exactly the saved state."""
-    from .engine import Stepper, World
+    from taichidem.engine import Stepper, World
     desc = description_of(data)
     settings = json.loads(str(data["json_stepper"]))
     world = World(desc)

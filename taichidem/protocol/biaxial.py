@@ -21,12 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import measure, paper
-from .record import HistoryWriter
-from .engine import WallControl
-from .sample import Sample, unbalanced_ratio
-from .scene import check_range
-from .servo import StrainControl, WallServo
+from taichidem.protocol import measure
+from taichidem import paper
+from taichidem.record.history import HistoryWriter
+from taichidem.engine import WallControl
+from taichidem.protocol.preparation import Sample, unbalanced_ratio
+from taichidem.scene.validate import check_range
+from taichidem.protocol.servo import StrainControl, WallServo
 
 
 @dataclass(frozen=True)
@@ -81,8 +82,8 @@ class BiaxialRun:
 
     def __init__(self, sample: Sample, spec: BiaxialSpec, *, history_path=None, progress=None,
                  checkpoint_path=None, checkpoint_rows=10):
-        from .engine import Stepper
-        from .engine import World
+        from taichidem.engine import Stepper
+        from taichidem.engine import World
         desc = sample.description.with_options(local_damping=spec.local_damping)
         world = World(desc)
         stepper = Stepper(world, safety=spec.safety)
@@ -245,17 +246,18 @@ class BiaxialRun:
     def save_checkpoint(self, path=None, *, extra_wall_time=0.0):
         """Write the whole state (world, contact history, protocol) to ``path`` (default: the
         run's checkpoint path)."""
-        from . import checkpoint
+        from taichidem.record import checkpoint
         return checkpoint.save(path or self.checkpoint_path, self.stepper, self._meta(extra_wall_time))
 
     @classmethod
     def resume(cls, path, *, history_path=None, progress=None, checkpoint_rows=10):
         """A run continued from a checkpoint; history rows after the checkpoint are dropped from
         ``history_path`` (the continued run records them again, identically)."""
-        from . import checkpoint
-        from .record import read_history
-        from .sample import Sample, SampleSpec
-        from .scene import Material
+        from taichidem.record import checkpoint
+        from taichidem.record.history import read_history
+        from taichidem.protocol.preparation import Sample
+        from taichidem.build.packing import SampleSpec
+        from taichidem.scene.materials import Material
         data = checkpoint.load(path)
         meta = checkpoint.meta_of(data)
         sspec = dict(meta["sample_spec"])

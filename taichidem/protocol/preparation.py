@@ -1,0 +1,140 @@
+"""Sample preparation: the paper's polygon-clump (or disc) assemblies in a box at a target porosity.
+
+Owns: ``SampleSpec`` (box, edge count, diameter range, porosity, element size, seed), the particle
+draw (count from the target porosity with the true particle areas), the placement and the growth
+to the target porosity, the settling, and the ``Sample`` summary (the paper's Table 2 columns).
+
+Method (documented, deterministic for a seed):
+1. Draw particles one by one (circumscribed diameter d ~ U(d_min, d_max) by number, then the
+   polygon, Eq. 1-3) until their true areas fill (1 - porosity) of the box: that fixes the count.
+2. Place their circumscribed circles, largest first, at random without overlap at a reduced scale
+   s0 (random sequential addition on a grid), each polygon at a random orientation.
+3. Radius expansion (as PFC): scale every clump (disc offsets and radii) from s0 to 1 in stages,
+   cycling the DEM between stages with friction off (``growth_friction``, default 0) and local
+   damping, walls fixed. Mass and inertia stay at their full-size values, so only geometry
+   changes. Frictionless growth gives the densest random packing at the target porosity; a
+   frictional one stays looser once stressed (a looser sample contracts more when sheared).
+4. Settle at full size, with the growth friction, until the mean unbalanced force is a small fraction of
+   the mean contact force (``settle_ratio``) or ``settle_steps_max`` is reached.
+Porosity is 1 - (sum of polygon areas) / (box area), with the polygon (not disc) areas, as the paper.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..build import WorldBuilder, box_walls
+from ..build.packing import SampleSpec, draw_particles, place_circles
+from ..scene import WorldDescription
+
+
+@dataclass
+class Sample:
+    """A generated sample: its description (positions at full size, real materials) and its
+    Table-2 summary."""
+    spec: SampleSpec
+    description: WorldDescription
+    particle_count: int
+    clump_count: int
+    disc_count: int
+    porosity: float
+    alpha: float
+    mean_discs_per_clump: float
+    settle_ratio: float
+    generation_steps: int
+    generation_time: float
+    circle_area: float = 0.0
+    state: dict = field(default_factory=dict, repr=False)
+
+    def table_row(self) -> dict:
+        """The paper's Table 2 columns plus element size and mean discs per clump."""
+        return dict(n=self.spec.edges, porosity=round(self.porosity, 4), particles=self.particle_count,
+                    clumps=self.clump_count, discs=self.disc_count, alpha=round(self.alpha, 4),
+                    element_size=self.spec.element_size,
+                    discs_per_clump=round(self.mean_discs_per_clump, 2))
+
+
+
+def unbalanced_ratio(stepper) -> float:
+    """PFC's equilibrium ratio: mean |unbalanced body force| / mean contact normal force."""
+    w = stepper.w
+    now = w.state()
+    fb = np.add.reduceat(now["disc_force"], w.desc.body_disc_start[:-1], axis=0)
+    c = stepper.contacts(now)
+    fn = c["normal_force"]
+    wc = stepper.wall_contacts(now)["normal_force"]
+    allf = np.concatenate([fn, wc])
+    if allf.size == 0:
+        return 0.0
+    return float(np.mean(np.linalg.norm(fb, axis=1)) / np.mean(allf))
+
+
+def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
+    """Generate a sample (steps 1-4 of the module docstring). ``progress(phase, fraction, info)``
+    is called now and then; ``stop()`` returning True aborts with KeyboardInterrupt."""
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(spec.seed)
+    clumps, radii = draw_particles(spec, rng)
+    angles = rng.uniform(0.0, 2 * math.pi, len(clumps))
+    solid = sum(c.area for c in clumps)
+    circle_fraction = float(np.sum(math.pi * radii ** 2)) / (spec.width * spec.height)
+    scale0 = min(1.0, math.sqrt(0.42 / circle_fraction))
+    centres = place_circles(radii, spec.width, spec.height, rng, scale=scale0)
+
+    grow_mat = replace(spec.material, friction=spec.growth_friction)
+    walls = box_walls(spec.width, spec.height, kn_lateral=spec.wall_kn_lateral,
+                      kn_platen=spec.wall_kn_platen)
+    b = WorldBuilder(materials=(grow_mat,), walls=walls)
+    for c, p, a in zip(clumps, centres, angles):
+        b.add_clump(c, position=p, angle=a)
+    desc = b.finalize(local_damping=spec.local_damping, spatial_sort=True)
+    full_radius = desc.disc_radius.copy()
+    full_offset = desc.disc_offset.copy()
+    world = World(desc)
+    world.set_disc_radius(full_radius * scale0, full_offset * scale0)
+    stepper = Stepper(world, safety=spec.safety)
+    # the full-size contact network is denser than the loose one: fix dt from a full-size
+    # estimate (dense packing, about 4 neighbours per body, each at several disc pairs)
+    steps = 0
+    for k in range(1, spec.growth_stages + 1):
+        s = scale0 + (1.0 - scale0) * k / spec.growth_stages
+        world.set_disc_radius(full_radius * s, full_offset * s)
+        stepper.rebuild()
+        stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
+        stepper.run(spec.growth_steps)
+        steps += spec.growth_steps
+        if progress:
+            progress("grow", k / spec.growth_stages, dict(scale=s, steps=steps))
+        if stop and stop():
+            raise KeyboardInterrupt
+    ratio = unbalanced_ratio(stepper)
+    settle = 0
+    while ratio > spec.settle_ratio and settle < spec.settle_steps_max:
+        stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
+        stepper.run(500)
+        settle += 500
+        ratio = unbalanced_ratio(stepper)
+        if progress:
+            progress("settle", min(1.0, settle / spec.settle_steps_max), dict(ratio=ratio, steps=steps + settle))
+        if stop and stop():
+            raise KeyboardInterrupt
+    state = world.state()
+    final = desc.with_options(
+        materials=(spec.material,),
+        body_position=state["body_position"], body_angle=state["body_angle"],
+        body_velocity=np.zeros_like(state["body_velocity"]), body_spin=np.zeros_like(state["body_spin"]))
+    stepper.destroy()
+    world.destroy()
+    disc_counts = np.diff(desc.body_disc_start)
+    return Sample(spec=spec, description=final, particle_count=len(clumps),
+                  clump_count=len(clumps) if spec.edges else 0, disc_count=int(desc.disc_count),
+                  porosity=1.0 - solid / (spec.width * spec.height),
+                  alpha=solid / float(np.sum(math.pi * radii ** 2)),
+                  mean_discs_per_clump=float(disc_counts.mean()), settle_ratio=ratio,
+                  generation_steps=steps + settle, generation_time=time.perf_counter() - t0,
+                  circle_area=float(np.sum(math.pi * radii ** 2)))

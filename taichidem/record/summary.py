@@ -1,0 +1,126 @@
+"""The summary JSON and the results folder.
+
+Owns: ``SUMMARY_FIELDS`` (per-sample fields with units), the atomic ``summary.json`` writer with
+its check, ``read_summary``, and ``output_dir`` (creates a results folder, never deleting what is
+in it). No Taichi.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+#: Per-sample fields of ``summary.json`` (docs/physics.md), with units:
+#: id, edges (polygon edge count n, 0 for discs), particles [-], discs [-], alpha [-],
+#: porosity_generated [-], porosity_consolidated [-], peak_q [Pa], peak_phi [deg],
+#: eps_a_at_peak [-], max_contraction [-], final_eps_v [-], inertial_number [-], steps [-],
+#: wall_time [s].
+SUMMARY_FIELDS = (
+    "id", "edges", "particles", "discs", "alpha", "porosity_generated",
+    "porosity_consolidated", "peak_q", "peak_phi", "eps_a_at_peak", "max_contraction",
+    "final_eps_v", "inertial_number", "steps", "wall_time",
+)
+
+
+
+def _to_json(value, where: str):
+    """Plain-Python, strict-JSON form of ``value``: numpy -> Python, NaN/inf -> None."""
+    if isinstance(value, Mapping):
+        out = {}
+        for key, item in value.items():
+            if isinstance(key, (np.integer, np.floating)):
+                key = key.item()
+            if not isinstance(key, (str, int, float, bool)) and key is not None:
+                raise ValueError(f"{where}: key {key!r} cannot be a JSON object key")
+            out[str(key) if not isinstance(key, str) else key] = _to_json(item, f"{where}.{key}")
+        return out
+    if isinstance(value, np.ndarray):
+        return [_to_json(v, f"{where}[{i}]") for i, v in enumerate(value.tolist())]
+    if isinstance(value, (list, tuple)):
+        return [_to_json(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if value is None or isinstance(value, (str, int, bool)):
+        return value
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise ValueError(f"{where}: {value!r} (type {type(value).__name__}) does not serialise "
+                     "to JSON")
+
+
+def validate_summary(samples) -> None:
+    """Check that every sample is a mapping holding every name in ``SUMMARY_FIELDS``.
+
+    Raises ValueError naming the sample (index and id) and the missing fields. Extra fields are
+    allowed.
+    """
+    if isinstance(samples, Mapping) or not isinstance(samples, Sequence):
+        raise ValueError("samples must be a list of per-sample dicts")
+    for index, sample in enumerate(samples):
+        if not isinstance(sample, Mapping):
+            raise ValueError(f"summary sample {index} is a {type(sample).__name__}, not a dict")
+        missing = [name for name in SUMMARY_FIELDS if name not in sample]
+        if missing:
+            label = f"sample {index}" + (f" (id={sample['id']!r})" if "id" in sample else "")
+            raise ValueError(f"summary {label} is missing field(s) {', '.join(missing)}; "
+                             f"required: {', '.join(SUMMARY_FIELDS)}")
+
+
+def write_summary(path, samples: list[dict], meta: dict) -> Path:
+    """Write {"meta": meta, "samples": samples} as JSON to ``path`` atomically; return the path.
+
+    samples are checked with ``validate_summary``. numpy scalars and arrays become Python
+    numbers and lists; NaN and +-inf become null (strict JSON has no such numbers). The text
+    goes to a temporary file in the same folder, is fsynced, then ``os.replace``d over
+    ``path``: a reader sees the old file or the new one, never half of one, and no temporary
+    file is left behind, even on error.
+    """
+    validate_summary(samples)
+    if not isinstance(meta, Mapping):
+        raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
+    document = {"meta": _to_json(meta, "meta"),
+                "samples": [_to_json(s, f"samples[{i}]") for i, s in enumerate(samples)]}
+    text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def read_summary(path) -> dict:
+    """Read a ``summary.json``: {"meta": dict, "samples": list of dicts} (nulls stay None)."""
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def output_dir(path, *, exist_ok: bool = True) -> Path:
+    """Create the results folder ``path`` (and its parents) and return it as a Path.
+
+    Never deletes or empties anything: an existing folder is kept as it is (an error when
+    exist_ok is False); an existing non-folder at ``path`` is an error.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"output_dir: {path} exists and is not a folder")
+    path.mkdir(parents=True, exist_ok=exist_ok)
+    return path

@@ -1,0 +1,12 @@
+"""What to simulate, as plain data: materials, walls, effects, the world description, validation.
+
+Nothing here imports Taichi; every user-facing value is validated here (``check_range``).
+"""
+from taichidem.scene.description import WorldDescription
+from taichidem.scene.effects import Effects
+from taichidem.scene.materials import Material
+from taichidem.scene.validate import check_range
+from taichidem.scene.walls import INWARD_SIGN, WALL_INWARD_NORMAL, WALL_NAMES, Wall, box_walls
+
+__all__ = ["WorldDescription", "Effects", "Material", "check_range", "INWARD_SIGN",
+           "WALL_INWARD_NORMAL", "WALL_NAMES", "Wall", "box_walls"]

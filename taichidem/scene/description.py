@@ -1,0 +1,131 @@
+"""A world as plain numpy data: bodies, discs, materials, walls and scene options.
+
+Owns: ``WorldDescription`` (structure of arrays, what the engine allocates), its ``effects()``
+and its ``validate()`` (a bad value raises ValueError naming the parameter and the range).
+Nothing here imports Taichi.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .effects import Effects
+from .materials import Material
+from .validate import check_range
+from .walls import Wall
+
+
+@dataclass
+class WorldDescription:
+    """A world as numpy arrays (structure of arrays), ready to be allocated in Taichi.
+
+    Bodies b = 0..body_count-1 own the contiguous discs body_disc_start[b]:body_disc_start[b+1].
+    """
+    disc_body: np.ndarray        # (disc_count,) int32
+    disc_offset: np.ndarray      # (disc_count, 2) disc centre in the body frame [m]
+    disc_radius: np.ndarray      # (disc_count,) [m]
+    disc_material: np.ndarray    # (disc_count,) int32 index into materials
+    body_disc_start: np.ndarray  # (body_count + 1,) int32
+    body_mass: np.ndarray        # (body_count,) [kg per m thickness]
+    body_inertia: np.ndarray     # (body_count,) about the centroid [kg m^2 per m]
+    body_position: np.ndarray    # (body_count, 2) centroid [m]
+    body_angle: np.ndarray       # (body_count,) [rad]
+    body_velocity: np.ndarray    # (body_count, 2) [m/s]
+    body_spin: np.ndarray        # (body_count,) angular velocity [rad/s]
+    body_edges: np.ndarray       # (body_count,) polygon edge count, 0 for a disc particle
+    body_area: np.ndarray        # (body_count,) true particle area [m^2] (polygon or disc)
+    materials: tuple[Material, ...]
+    walls: tuple[Wall, Wall, Wall, Wall]
+    gravity: tuple[float, float] = (0.0, 0.0)
+    local_damping: float = 0.0
+    damping_normal: float = 0.0  # critical damping ratio zeta_n of the contact dashpot
+    damping_shear: float = 0.0   # critical damping ratio zeta_s
+    body_outline: tuple = ()     # per body: polygon vertices in the body frame (k, 2) or None
+
+    @property
+    def disc_count(self) -> int:
+        return int(self.disc_radius.shape[0])
+
+    @property
+    def body_count(self) -> int:
+        return int(self.body_mass.shape[0])
+
+    def effects(self) -> Effects:
+        mats = self.materials
+        friction = any(m.friction > 0 and m.ks > 0 for m in mats)
+        wall_shear = any(w.friction > 0 and w.ks > 0 for w in self.walls) and \
+            any(m.friction > 0 and m.ks > 0 for m in mats)
+        clumps = bool(np.any(np.diff(self.body_disc_start) > 1))
+        return Effects(
+            gravity=bool(self.gravity[0] != 0.0 or self.gravity[1] != 0.0),
+            friction=friction, wall_shear=wall_shear,
+            viscous=bool(self.damping_normal > 0 or self.damping_shear > 0),
+            local_damping=bool(self.local_damping > 0),
+            clumps=clumps,
+            # a body turns if a torque can act on it or if it was given a spin to start with
+            rotation=bool(friction or wall_shear or clumps or np.any(self.body_spin != 0)))
+
+    def with_options(self, **kw) -> "WorldDescription":
+        """A copy with scene options replaced (gravity, damping, walls, materials)."""
+        out = replace(self, **kw)
+        out.validate()
+        return out
+
+    def validate(self) -> None:
+        n, b = self.disc_count, self.body_count
+        if b < 1:
+            raise ValueError("a world needs at least one body")
+        check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)
+        check_range("damping_normal", self.damping_normal, low=0, high=1, high_open=True)
+        check_range("damping_shear", self.damping_shear, low=0, high=1, high_open=True)
+        if len(self.gravity) != 2:
+            raise ValueError(f"gravity={tuple(self.gravity)!r} must be 2 components (gx, gy) [m/s^2]: "
+                             "the model is 2D")
+        for g in self.gravity:
+            check_range("gravity", g)
+        if len(self.walls) != 4:
+            raise ValueError("walls must be four Wall objects (left, right, bottom, top)")
+        if not all(isinstance(w, Wall) for w in self.walls):
+            raise ValueError("walls must be four Wall objects (left, right, bottom, top)")
+        if not self.walls[0].position < self.walls[1].position:
+            raise ValueError(f"walls: the left wall (x={self.walls[0].position:g} m) must be left of "
+                             f"the right wall (x={self.walls[1].position:g} m)")
+        if not self.walls[2].position < self.walls[3].position:
+            raise ValueError(f"walls: the bottom wall (y={self.walls[2].position:g} m) must be below "
+                             f"the top wall (y={self.walls[3].position:g} m)")
+        for name in ("body_position", "body_angle", "body_velocity", "body_spin"):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if not np.all(np.isfinite(arr)):
+                k = int(np.argmax(~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)))
+                raise ValueError(f"{name} of body {k} is {arr[k].tolist()!r}: must be finite")
+        if np.any(~np.isfinite(self.disc_radius)) or np.any(self.disc_radius <= 0):
+            raise ValueError("disc radii must be positive and finite")
+        if np.any(self.body_mass <= 0) or np.any(self.body_inertia <= 0):
+            raise ValueError("body mass and inertia must be positive")
+        if self.body_disc_start[0] != 0 or self.body_disc_start[-1] != n or \
+                np.any(np.diff(self.body_disc_start) < 1):
+            raise ValueError("body_disc_start must start at 0, end at disc_count and give each body a disc")
+        if np.any(self.disc_material < 0) or np.any(self.disc_material >= len(self.materials)):
+            raise ValueError("disc_material indices out of range of materials")
+        width = self.walls[1].position - self.walls[0].position
+        height = self.walls[3].position - self.walls[2].position
+        if 2 * float(self.disc_radius.max()) > min(width, height):
+            raise ValueError(f"the box ({width:g} x {height:g} m) is smaller than the largest disc "
+                             f"(diameter {2 * float(self.disc_radius.max()):g} m)")
+        # a disc centre beyond a wall by more than the largest disc diameter (the run guard's
+        # escape margin) is a body placed outside the box, not a deep initial overlap
+        ang = np.asarray(self.body_angle, dtype=float)[self.disc_body]
+        c, s = np.cos(ang), np.sin(ang)
+        off = self.disc_offset
+        pos = np.asarray(self.body_position, dtype=float)[self.disc_body] + np.column_stack(
+            [c * off[:, 0] - s * off[:, 1], s * off[:, 0] + c * off[:, 1]])
+        xl, xr, yb, yt = (w.position for w in self.walls)
+        margin = 2 * float(self.disc_radius.max())
+        out = (pos[:, 0] < xl - margin) | (pos[:, 0] > xr + margin) | \
+            (pos[:, 1] < yb - margin) | (pos[:, 1] > yt + margin)
+        if np.any(out):
+            d = int(np.argmax(out))
+            raise ValueError(f"body_position: disc {d} of body {int(self.disc_body[d])} is at "
+                             f"{pos[d].tolist()}, outside the box x {xl:g}..{xr:g} m, "
+                             f"y {yb:g}..{yt:g} m")

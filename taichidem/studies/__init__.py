@@ -1,0 +1,1 @@
+"""Research studies built on the library: accuracy trade-offs, stability, benchmarks."""

@@ -1,0 +1,241 @@
+"""``python -m taichidem.bench``: throughput of the DEM step in disc-steps per second.
+
+Owns: the benchmark packings (settled patches of discs or of random hexagon clumps of about 22
+discs, made by ``taichidem.sample`` and copied side by side to the wanted size, the walls
+between copies removed; friction 0.5 with shear history, PFC local damping 0.7 as in the
+biaxial app), the timing (after a 1000-step relaxation of the seams and compilation, the median
+of ``--repeats`` timed runs), the time split (``--profile``: contacts, walls, bodies, rebuilds,
+from Taichi's kernel profiler), the launch modes (``--mode``: serial steps on one thread, the
+world in parts over the threads, parallel loops), the start-up cost of a world
+(``startup``: construction + first 10 steps of a 2.5k-disc clump world, then of a second world
+of the same kind and another size; ``--cold-cache`` compiles without the offline cache), and the
+JSON output (``--json``: one JSON document on stdout, nothing else). Prints figures; asserts
+nothing.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+
+
+_TILES: dict = {}
+
+
+def _tile(clumps: bool):
+    """A settled 120 x 120 mm patch at porosity 0.17 made by taichidem.sample (random hexagon
+    clumps of ~22 discs at h = 3 mm, or discs; diameters 10-20 mm), cached per process."""
+    if clumps not in _TILES:
+        from taichidem.build.packing import SampleSpec
+        from taichidem.protocol.preparation import make_sample
+        spec = SampleSpec(edges=6 if clumps else 0, width=0.12, height=0.12, seed=7)
+        _TILES[clumps] = make_sample(spec).description
+    return _TILES[clumps]
+
+
+def packing(disc_target: int, *, clumps: bool):
+    """A dense packing of about ``disc_target`` discs: copies of one settled patch side by side
+    (the walls between copies removed: the packing stays confined at the patch's stress), inside
+    walls around the whole. Friction 0.5 with
+    history, local damping 0.7, no gravity. Returns a WorldDescription."""
+    import numpy as np
+
+    from taichidem.build.builder import WorldBuilder
+    from taichidem.scene.walls import box_walls
+    tile = _tile(clumps)
+    per = tile.disc_count
+    nx = max(1, int(round(math.sqrt(disc_target / per))))
+    ny = max(1, int(round(disc_target / per / nx)))
+    count = nx * ny
+    size = tile.walls[1].position - tile.walls[0].position
+    pitch = size
+    b = WorldBuilder(materials=tile.materials,
+                     walls=box_walls(nx * pitch, ny * pitch, kn_lateral=1e8, kn_platen=1e8))
+    k = 0
+    for j in range(ny):
+        for i in range(nx):
+            if k >= count:
+                break
+            shift = np.array([i * pitch, j * pitch])
+            for body in range(tile.body_count):
+                d0, d1 = tile.body_disc_start[body], tile.body_disc_start[body + 1]
+                b.add_body(disc_offset=tile.disc_offset[d0:d1], disc_radius=tile.disc_radius[d0:d1],
+                           mass=tile.body_mass[body], inertia=tile.body_inertia[body],
+                           position=tile.body_position[body] + shift, angle=tile.body_angle[body],
+                           edges=int(tile.body_edges[body]), area=tile.body_area[body])
+            k += 1
+    return b.finalize(spatial_sort=True, local_damping=0.7)
+
+
+# The parallel step kernel's loops, in source order (taichidem.engine.step.run_parallel).
+_STEP_LOOPS = ("contacts", "walls", "bodies")
+
+
+def time_split(run) -> dict:
+    """Share of kernel time per phase (contacts, walls, bodies, rebuild, serial parts) while
+    ``run()`` executes, from Taichi's kernel profiler (runtime.init(profile=True))."""
+    import taichi as ti
+    from taichi.profiler.kernel_profiler import get_default_kernel_profiler
+    ti.profiler.clear_kernel_profiler_info()
+    run()
+    prof = get_default_kernel_profiler()
+    prof._update_records()
+    totals: dict = {}
+    for rec in prof._traced_records:
+        name = rec.name
+        if name.startswith("run_serial"):
+            key = "serial steps (one task: not split)"
+        elif name.startswith("run_parallel"):
+            if "range_for" in name:
+                idx = int(name.split("_kernel_")[1].split("_")[0])
+                order = sorted({int(r.name.split("_kernel_")[1].split("_")[0]) for r in prof._traced_records
+                                if r.name.startswith("run_parallel") and "range_for" in r.name})
+                key = _STEP_LOOPS[order.index(idx)] if order.index(idx) < len(_STEP_LOOPS) else "other"
+            else:
+                key = "wall sums and motion (serial)"
+        elif name.startswith(("count_rows", "fill_rows")):
+            key = "rebuild"
+        else:
+            key = "other"
+        totals[key] = totals.get(key, 0.0) + rec.kernel_time
+    whole = sum(totals.values()) or 1.0
+    return {k: v / whole for k, v in sorted(totals.items(), key=lambda kv: -kv[1])}
+
+
+def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
+             precision: str, profile: bool = False, mode: str = "serial") -> dict:
+    from taichidem.engine import Stepper, World
+    desc = packing(disc_target, clumps=clumps)
+    world = World(desc)
+    stepper = Stepper(world, safety=0.3, mode=mode)
+    stepper.run(1000)  # compile, and let the seams between copies relax
+    times = []
+    for _ in range(repeats):
+        r0 = stepper.rebuild_count
+        t0 = time.perf_counter()
+        stepper.run(steps)
+        times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    for _ in range(5):
+        stepper.rebuild()
+    rebuild_s = (time.perf_counter() - t0) / 5
+    rebuilds_per_run = (stepper.rebuild_count - 5 - r0)
+    med = statistics.median(times)
+    c = stepper.contacts()
+    out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}", discs=desc.disc_count,
+               mode=mode, parts=stepper.parts,
+               bodies=desc.body_count, clumps=clumps, threads=threads, precision=precision,
+               steps=steps, disc_steps_per_s=desc.disc_count * steps / med,
+               steps_per_s=steps / med, median_s=med,
+               rebuilds_per_run=rebuilds_per_run, rebuild_s=rebuild_s,
+               rebuild_share=min(1.0, rebuilds_per_run * rebuild_s / med),
+               contacts_per_disc=2 * len(c["disc_i"]) / desc.disc_count,
+               rows_per_disc=stepper.neighbor_total / desc.disc_count, dt=stepper.dt)
+    if profile:
+        out["time_split"] = time_split(lambda: stepper.run(steps))
+    stepper.destroy()
+    world.destroy()
+    return out
+
+
+def startup(disc_target: int = 2500) -> dict:
+    """Seconds to construct a clump world of about ``disc_target`` discs and run its first 10
+    steps: the first world of its kind in this process, then a second one of the same kind with
+    three quarters of its bodies (the first destroyed before), each with the field slots and
+    compiled kernel instances it added."""
+    from taichidem.engine import Stepper, World, compiled_kernel_count, fields
+    from taichidem.build.builder import WorldBuilder
+    first = packing(disc_target, clumps=True)
+    b = WorldBuilder(materials=first.materials, walls=first.walls)
+    for body in range(int(0.75 * first.body_count)):
+        d0, d1 = first.body_disc_start[body], first.body_disc_start[body + 1]
+        b.add_body(disc_offset=first.disc_offset[d0:d1], disc_radius=first.disc_radius[d0:d1],
+                   mass=first.body_mass[body], inertia=first.body_inertia[body],
+                   position=first.body_position[body], angle=first.body_angle[body],
+                   edges=int(first.body_edges[body]), area=first.body_area[body])
+    second = b.finalize(local_damping=first.local_damping)
+    out = {}
+    for key, desc in (("first_world", first), ("second_world", second)):
+        created, kernels = fields.pool_info()["created"], compiled_kernel_count()
+        t0 = time.perf_counter()
+        world = World(desc)
+        stepper = Stepper(world, safety=0.3)
+        stepper.run(10)
+        out[f"{key}_s"] = time.perf_counter() - t0
+        out[f"{key}_discs"] = desc.disc_count
+        out[f"{key}_new_slots"] = fields.pool_info()["created"] - created
+        out[f"{key}_new_kernels"] = compiled_kernel_count() - kernels
+        world.destroy()
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m taichidem.bench",
+                                description="DEM step throughput (disc-steps/s) on dense packings of discs and "
+                                            "of ~20-disc clumps, friction 0.5 with history.")
+    p.add_argument("--sizes", type=int, nargs="+", default=[1000, 25000, 100000],
+                   help="disc counts (default 1000 25000 100000)")
+    p.add_argument("--steps", type=int, default=None, help="steps per timed run (default: 2e7 disc-steps / size, 200..2000)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per case; the median is reported (default 3)")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
+    p.add_argument("--precision", choices=["f64", "f32"], default="f64")
+    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu")
+    p.add_argument("--no-clumps", action="store_true", help="discs only")
+    p.add_argument("--mode", choices=["serial", "parts", "parallel", "cpu", "all"], default="cpu",
+                   help="step kernels: serial (many steps per launch on one thread), parts (one launch "
+                        "per step, the world split over the threads), parallel (one launch per step, loops "
+                        "over threads: the GPU default), cpu (serial and parts, one after the other: the "
+                        "default) or all three")
+    p.add_argument("--profile", action="store_true",
+                   help="also report where the kernel time goes (contacts, walls, bodies, rebuild)")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON document {\"backend\", \"startup\", \"cases\": [...]} on stdout and "
+                        "nothing else, instead of a table")
+    p.add_argument("--cold-cache", action="store_true",
+                   help="compile into an empty offline kernel cache (a first run on a fresh machine)")
+    p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
+    args = p.parse_args(argv)
+    if any(s < 1 for s in args.sizes) or args.repeats < 1 or args.threads < 1:
+        p.error("--sizes, --repeats and --threads must be positive")
+    if args.cold_cache:
+        import tempfile
+        os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
+    from taichidem.engine import runtime
+    info = runtime.init(arch=args.arch, precision=args.precision, threads=args.threads,
+                          profile=args.profile)
+    start = None
+    if not args.no_startup:
+        start = startup()
+        if not args.json:
+            print(f"start-up: first clump world ({start['first_world_discs']} discs) {start['first_world_s']:.3f} s, "
+                  f"second of its kind ({start['second_world_discs']} discs, {start['second_world_new_kernels']} kernels compiled) {start['second_world_s']:.3f} s "
+                  "(construction + 10 steps)", flush=True)
+    cases = []
+    for clumps in ([False] if args.no_clumps else [False, True]):
+        for n in args.sizes:
+            modes = {"cpu": ["serial", "parts"], "all": ["serial", "parts", "parallel"]}.get(args.mode, [args.mode])
+            for mode in modes:
+                steps = args.steps or int(min(2000, max(200, 2e7 / n)))
+                cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
+                                      threads=args.threads, precision=args.precision, profile=args.profile,
+                                      mode=mode))
+                if not args.json:
+                    c = cases[-1]
+                    print(f"{c['name']:>16} {c['mode']:>8}  bodies={c['bodies']:>6}  "
+                          f"{c['disc_steps_per_s']:.3g} disc-steps/s  "
+                          f"{c['steps_per_s']:.0f} steps/s  contacts/disc={c['contacts_per_disc']:.2f}  "
+                          f"rebuild share={c['rebuild_share']:.1%}", flush=True)
+                    if args.profile:
+                        print("                  time split: " + ", ".join(
+                            f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
+    if args.json:
+        print(json.dumps(dict(backend=info["backend"], startup=start, cases=cases)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
