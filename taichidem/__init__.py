@@ -1,8 +1,19 @@
 """taichidem: Taichi-accelerated 2D discrete element method for granular materials.
 
-Importing the package starts nothing (it imports Taichi, without its banner): call
-``taichidem.init(...)`` (or let an app do it) before building a world. Data flows scene -> build -> world -> step -> protocol -> record -> show.
+``import taichidem as td`` gives the names a user needs to write a scene, step it, read its
+results and save it (docs/api.md has the API in five minutes)::
+
+    td.init()                                          # Taichi on the CPU (once per process)
+    b = td.WorldBuilder(materials=[td.Material(friction=0.5)], walls=td.box_walls(0.2, 0.2))
+    b.add_disc(radius=0.005, position=(0.1, 0.1))
+    with td.Simulation(b.finalize(gravity=(0.0, -9.81))) as sim:
+        sim.run(duration=0.1)
+        print(sim.wall_loads().force, sim.energy().kinetic)
+
+Importing the package starts nothing and does not import Taichi: each name below is loaded on
+first use. Data flows scene -> build -> engine -> protocol -> record -> show -> studies -> apps.
 """
+import importlib as _importlib
 import os as _os
 
 # Taichi prints a banner on stdout when it is imported and checks for a newer version online;
@@ -10,7 +21,48 @@ import os as _os
 _os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
 _os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
-from taichidem.engine.runtime import init, runtime_info  # noqa: E402
-
 __version__ = "0.1.0"
-__all__ = ["init", "runtime_info", "__version__"]
+
+_NAMES = {
+    # the runtime
+    "init": "taichidem.engine.runtime", "runtime_info": "taichidem.engine.runtime",
+    # scenes as data
+    "Material": "taichidem.scene", "Wall": "taichidem.scene", "box_walls": "taichidem.scene",
+    "Effects": "taichidem.scene", "WorldDescription": "taichidem.scene",
+    "WALL_NAMES": "taichidem.scene",
+    # shapes, clumps, the builder, samples
+    "WorldBuilder": "taichidem.build", "Clump": "taichidem.build",
+    "random_polygon": "taichidem.build", "clump_from_polygon": "taichidem.build",
+    "disc_clump": "taichidem.build", "make_particle": "taichidem.build",
+    "SampleSpec": "taichidem.build", "PAPER_MATERIAL": "taichidem.build",
+    # the simulation and what it reports
+    "Simulation": "taichidem.engine.simulation", "Bodies": "taichidem.engine.simulation",
+    "Contacts": "taichidem.engine.results", "WallContacts": "taichidem.engine.results",
+    "WallLoads": "taichidem.engine.results", "Energy": "taichidem.engine.results",
+    # protocols
+    "make_sample": "taichidem.protocol.preparation", "Sample": "taichidem.protocol.preparation",
+    "BiaxialRun": "taichidem.protocol.biaxial", "BiaxialSpec": "taichidem.protocol.biaxial",
+    "History": "taichidem.protocol.biaxial",
+    # pictures
+    "snapshot_of": "taichidem.show", "render_frame": "taichidem.show", "write_png": "taichidem.show",
+    "GifWriter": "taichidem.show",
+    # the paper's numbers
+    "paper": "taichidem",
+}
+__all__ = sorted(_NAMES) + ["__version__"]
+
+
+def __getattr__(name):
+    module = _NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module 'taichidem' has no attribute {name!r}")
+    if name == "paper":
+        value = _importlib.import_module("taichidem.paper")
+    else:
+        value = getattr(_importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__

@@ -50,7 +50,7 @@ def main(argv) -> int:
         s.run(steps)
         st = w.state()
         rows.append(np.concatenate([st["body_position"].ravel(), st["body_velocity"].ravel(),
-                                    st["body_angle"], st["body_spin"], st["wall_force"],
+                                    st["body_angle"], st["body_spin"], s.wall_loads().force,
                                     [float(s.rebuild_count)]]))
         w.destroy()
     np.save(out, np.array(rows))

@@ -1,4 +1,4 @@
-"""The accuracy study (taichidem.accuracy, python -m taichidem.apps.accuracy): the shape-error
+"""The accuracy study (taichidem.studies.accuracy, python -m taichidem.apps.accuracy): the shape-error
 measures on shapes with a known answer, the brute-force contact search and the curve
 difference, and the whole study as a subprocess on its tiny configuration."""
 import csv

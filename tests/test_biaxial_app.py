@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from taichidem.record.summary import SUMMARY_FIELDS
+from taichidem.protocol.measure import HISTORY_COLUMNS
 from taichidem.record.history import read_history
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
@@ -38,12 +39,14 @@ def test_tiny_run_writes_everything(tiny_run):
         for f in SUMMARY_FIELDS:
             assert f in s, f
         h = read_history(out / s["id"] / "history.csv")
-        assert h["eps_a"].size >= 5
-        assert np.all(np.diff(h["eps_a"]) > 0)
-        assert h["eps_a"][-1] >= 0.01 - 1e-9
+        assert h.row_count >= 5
+        assert np.all(np.diff(h.eps_a) > 0)
+        assert h.eps_a[-1] >= 0.01 - 1e-9
+        # the summary is the history's: peak q is its largest q, exactly
+        assert s["peak_q_Pa"] == float(np.max(h.q))
+        assert s["eps_a_at_peak"] == float(h.eps_a[np.argmax(h.q)])
     for name in ("fig5a_q_vs_eps_a.png", "fig5b_eps_v_vs_eps_a.png", "fig6a_peak_q.png", "fig6b_peak_phi.png"):
         assert (out / name).stat().st_size > 1000
-    assert "peak q" in res.stdout and "summary:" in res.stdout
 
 
 @pytest.mark.parametrize("args, word", [
@@ -93,8 +96,8 @@ def test_killed_run_resumes_bitwise(tmp_path):
     assert "resumed from" in res.stdout
     a = read_history(tmp_path / "a" / "S-1" / "history.csv")
     b = read_history(hist)
-    for col in a:
-        assert np.array_equal(a[col], b[col]), col
+    for col in HISTORY_COLUMNS:
+        np.testing.assert_array_equal(getattr(a, col), getattr(b, col), err_msg=col)
     assert [s["id"] for s in json.loads((out / "summary.json").read_text())["samples"]] == ["S-1"]
 
 

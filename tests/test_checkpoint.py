@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from taichidem.record import checkpoint
+from taichidem.engine import checkpoint
 from taichidem.build.packing import SampleSpec
 from taichidem.protocol.preparation import make_sample
 from taichidem.engine import Stepper

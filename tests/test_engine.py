@@ -155,11 +155,11 @@ def test_head_on_contact_seen_by_contacts_each_step(head_on):
         c = s.contacts()
         p = s.w.state()["disc_position"]
         overlap = 2 * R - np.linalg.norm(p[1] - p[0])
-        assert c["disc_i"].size == (1 if overlap > 0 else 0)
+        assert c.disc_i.size == (1 if overlap > 0 else 0)
         if overlap > 0:
-            assert (c["disc_i"][0], c["disc_j"][0]) == (0, 1)
-            assert c["normal_force"][0] == pytest.approx(kn * overlap, rel=1e-12)
-            assert np.allclose(c["normal"][0], (1.0, 0.0), atol=1e-15)
+            assert (c.disc_i[0], c.disc_j[0]) == (0, 1)
+            assert c.normal_force[0] == pytest.approx(kn * overlap, rel=1e-12)
+            assert np.allclose(c.normal[0], (1.0, 0.0), atol=1e-15)
         seen.append(overlap > 0)
     steps = int(np.sum(seen))
     tc_exact = math.pi * math.sqrt(0.5 * MASS / kn)
@@ -310,7 +310,7 @@ def oblique_rebounds():
     tc = math.pi * math.sqrt(MASS / OBLIQUE_KN)
     s = Stepper(w, dt=tc / 500)
     s.run(700)
-    assert s.wall_contacts()["disc"].size == 0, "some disc is still on the wall"
+    assert s.wall_contacts().disc.size == 0, "some disc is still on the wall"
     return np.array(OBLIQUE_ANGLES), vt0, w.state()["body_velocity"], w.state()["body_spin"]
 
 
@@ -447,7 +447,7 @@ def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
            p_rel=np.max(np.abs(p1 - p0)) / np.linalg.norm(p0),
            L_rel=abs(l1 - l0) / abs(l0), dist_rel=np.max(np.abs(d1 - d0) / d0))
     assert abs(turned) > 2 * math.pi
-    assert s.contacts()["disc_i"].size == 0 and s.wall_contacts()["disc"].size == 0
+    assert s.contacts().disc_i.size == 0 and s.wall_contacts().disc.size == 0
     assert np.array_equal(p1, p0)
     assert w.state()["body_spin"][0] == w.desc.body_spin[0]
     x1 = w.state()["body_position"][0]
@@ -472,22 +472,22 @@ def test_clump_wall_impact_conserves_energy(clump_stepper):
     w.set_state(dict(body_position=np.array([[0.5, y0]]), body_angle=np.array([angle]),
                      body_velocity=np.array([[0.2, -0.5]]), body_spin=np.array([1.0])))
     s.rebuild()
-    e0 = s.energy()["total"]
+    e0 = s.energy().total
     worst = 0.0
     touched = False
     for _ in range(150):
         s.run(10)
         en = s.energy()
-        worst = max(worst, abs(en["total"] / e0 - 1))
-        touched |= s.wall_contacts()["disc"].size > 0
+        worst = max(worst, abs(en.total / e0 - 1))
+        touched |= s.wall_contacts().disc.size > 0
     e1 = s.energy()
     spin1 = float(w.state()["body_spin"][0])
-    report("clump impact", energy_rel_error_after=e1["total"] / e0 - 1, worst_during=worst,
+    report("clump impact", energy_rel_error_after=e1.total / e0 - 1, worst_during=worst,
            spin_change=spin1 - 1.0)
-    assert touched and s.wall_contacts()["disc"].size == 0 and e1["elastic"] == 0.0
+    assert touched and s.wall_contacts().disc.size == 0 and e1.elastic == 0.0
     assert w.state()["body_velocity"][0, 1] > 0  # bounced
     assert abs(spin1 - 1.0) > 1.0  # the off-centre impact changed the spin
-    assert abs(e1["total"] / e0 - 1) < 0.005
+    assert abs(e1.total / e0 - 1) < 0.005
 
 
 def test_frictional_clump_collision_conserves_momentum():
@@ -521,9 +521,9 @@ def test_frictional_clump_collision_conserves_momentum():
     for _ in range(300):
         s.run(5)
         c = s.contacts()
-        if c["disc_i"].size:
+        if c.disc_i.size:
             contact_samples += 1
-            max_shear = max(max_shear, float(np.max(np.abs(c["shear_force"]))))
+            max_shear = max(max_shear, float(np.max(np.abs(c.shear_force))))
         p, ang = momenta()
         worst_p = max(worst_p, float(np.max(np.abs(p - p0))) / scale_p)
         worst_l = max(worst_l, abs(ang - l0) / scale_l)
@@ -531,7 +531,7 @@ def test_frictional_clump_collision_conserves_momentum():
     report("clump collision", contact_samples=contact_samples, p_rel=worst_p, L_rel=worst_l,
            max_shear=max_shear, spin_after=spin[0])
     assert contact_samples >= 2 and max_shear > 0
-    assert s.contacts()["disc_i"].size == 0  # separated again
+    assert s.contacts().disc_i.size == 0  # separated again
     assert abs(spin[0] - 5.0) > 0.5  # the impact changed the spins
     assert worst_p < 1e-12
     assert worst_l < 1e-12
@@ -675,10 +675,10 @@ def test_broad_phase_equals_brute_force(broad_phase_stepper, seed):
     rebuilds0 = s.rebuild_count
     for check in range(6):
         c = s.contacts()
-        got = pair_set(c["disc_i"], c["disc_j"])
-        assert len(got) == c["disc_i"].size  # each pair once
+        got = pair_set(c.disc_i, c.disc_j)
+        assert len(got) == c.disc_i.size  # each pair once
         assert got == brute_force_pairs(w)
-        assert np.all(c["body_i"] != c["body_j"])
+        assert np.all(c.body_i != c.body_j)
         start, rows, _ = s.neighbor_rows()
         owner = np.repeat(np.arange(w.disc_count), np.diff(start))
         assert np.all(body[rows] != body[owner])
@@ -730,7 +730,7 @@ def test_shear_history_survives_rebuilds():
         if s.rebuild_count > n0:
             rebuild_steps.append(step)
         c = s.contacts()
-        pairs = {(int(i), int(j)): f for i, j, f in zip(c["disc_i"], c["disc_j"], c["shear_force"])}
+        pairs = {(int(i), int(j)): f for i, j, f in zip(c.disc_i, c.disc_j, c.shear_force)}
         for key in hist:
             hist[key].append(pairs[key])
     expected = ks * u * dt
@@ -760,7 +760,7 @@ def test_effects_off_code_is_not_run(head_on):
     s, w = head_on, head_on.w
     reset(s)
     s.run(600)
-    clean = (w.state()["body_position"], w.state()["body_velocity"], w.state()["wall_force"])
+    clean = (w.state()["body_position"], w.state()["body_velocity"], s.wall_loads().force)
     reset(s)
     nan = float("nan")
     f = w.slot
@@ -778,7 +778,7 @@ def test_effects_off_code_is_not_run(head_on):
     try:
         r0 = s.rebuild_count
         s.run(600)
-        poisoned = (w.state()["body_position"], w.state()["body_velocity"], w.state()["wall_force"])
+        poisoned = (w.state()["body_position"], w.state()["body_velocity"], s.wall_loads().force)
         assert s.rebuild_count - r0 >= 1
         for a, b in zip(clean, poisoned):
             assert np.array_equal(a, b)
@@ -828,7 +828,7 @@ def test_friction_changes_nothing_head_on(head_on):
         s0.run(10)
         s1.run(10)
         c = s1.contacts()
-        assert np.all(c["shear_force"] == 0.0)
+        assert np.all(c.shear_force == 0.0)
     s0.run(200)
     s1.run(200)
     assert np.array_equal(s0.w.state()["body_position"], s1.w.state()["body_position"])

@@ -155,18 +155,18 @@ def test_in_kernel_servo_is_the_numpy_law():
                                    velocity_max=0.05, interval=1))
     checked = 0
     for _ in range(40):
-        before = s.wall_sums()
+        before = s.wall_loads()
         s.run(1)
-        after = s.wall_sums()
-        width = before["position"][1] - before["position"][0]
-        height = before["position"][3] - before["position"][2]
+        after = s.wall_loads()
+        width = before.position[1] - before.position[0]
+        height = before.position[3] - before.position[2]
         for wl in range(4):
             length = height if wl < 2 else width
-            v = servo.inward_velocity(float(before["force"][wl]), length,
-                                      float(before["stiffness"][wl]), s.dt)
+            v = servo.inward_velocity(float(before.force[wl]), length,
+                                      float(before.stiffness[wl]), s.dt)
             expected = step.INWARD_SIGN[wl] * v
-            assert after["velocity"][wl] == pytest.approx(expected, rel=1e-12, abs=1e-15)
-            checked += before["stiffness"][wl] > 0
+            assert after.velocity[wl] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+            checked += before.stiffness[wl] > 0
     assert checked > 120  # most updates were made in contact (156 of 160 here)
     w.destroy()
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from taichidem.record import checkpoint
+from taichidem.engine import checkpoint
 from taichidem.record.guard import Guard, SimulationError
 from taichidem.scene.materials import Material
 from taichidem.build.builder import WorldBuilder

@@ -10,9 +10,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from taichidem.protocol.measure import HISTORY_COLUMNS
+from taichidem.protocol.measure import HISTORY_COLUMNS, History
 from taichidem.record.summary import SUMMARY_FIELDS, output_dir, read_summary, validate_summary, write_summary
-from taichidem.record.history import HistoryWriter, read_history
+from taichidem.record.history import HistoryWriter, read_columns, read_history
 
 
 def make_row(k):
@@ -31,12 +31,12 @@ def test_history_round_trip(tmp_path):
         for row in rows:
             writer.write(row)
     data = read_history(path)
-    assert tuple(data) == HISTORY_COLUMNS
-    assert data["step"].dtype == np.int64
-    np.testing.assert_array_equal(data["step"], np.arange(5))
+    assert data.row_count == 5
+    assert data.step.dtype == np.int64
+    np.testing.assert_array_equal(data.step, np.arange(5))
     for name in ("time", "eps_a", "eps_v", "sigma_1", "q", "kinetic_energy"):
-        assert data[name].tolist() == [float(r[name]) for r in rows]
-    assert np.all(np.isnan(data["phi"]))
+        assert getattr(data, name).tolist() == [float(r[name]) for r in rows]
+    assert np.all(np.isnan(data.phi))
 
 
 CHILD = textwrap.dedent("""
@@ -66,7 +66,7 @@ def test_killed_writer_keeps_rows(tmp_path):
         child.wait(timeout=10)
         child.stdout.close()
     assert child.returncode == -signal.SIGKILL
-    data = read_history(path)
+    data = read_columns(path)
     np.testing.assert_array_equal(data["step"], np.arange(k))
     assert data["q"].tolist() == [1.0 / (i + 1) for i in range(k)]
 
@@ -88,10 +88,10 @@ def test_append_adds_no_header(tmp_path):
 
 
 def test_partial_last_line(tmp_path):
-    """A line cut by a crash is ignored by read_history and dropped before appending (exact)."""
+    """A line cut by a crash is ignored by read_columns and dropped before appending (exact)."""
     path = tmp_path / "history.csv"
     path.write_text("step,q\n0,0.5\n1,0.2")  # row 1 was being written when the run died
-    assert read_history(path)["step"].tolist() == [0]
+    assert read_columns(path)["step"].tolist() == [0]
     with HistoryWriter(path, ["step", "q"], append=True) as writer:
         writer.write({"step": 1, "q": 0.25})
     assert path.read_text().splitlines() == ["step,q", "0,0.5", "1,0.25"]
@@ -109,7 +109,7 @@ def test_header_only_history(tmp_path):
     """A history with no rows yet reads as empty columns (shape (0,))."""
     path = tmp_path / "history.csv"
     HistoryWriter(path, ["step", "q"]).close()
-    data = read_history(path)
+    data = read_columns(path)
     assert data["step"].shape == (0,) and data["q"].shape == (0,)
 
 
@@ -117,10 +117,10 @@ def make_sample(i):
     """A summary entry with numpy numbers and a NaN, as a real run would produce."""
     return {"id": f"S-{i}", "edges": np.int64(4 + 2 * i), "particles": np.int32(1470),
             "discs": 21000, "alpha": np.float64(0.575), "porosity_generated": 0.17,
-            "porosity_consolidated": np.float32(0.165), "peak_q": 1.6e6, "peak_phi": 30.0,
+            "porosity_consolidated": np.float32(0.165), "peak_q_Pa": 1.6e6, "peak_phi_deg": 30.0,
             "eps_a_at_peak": 0.04, "max_contraction": 0.01, "final_eps_v": -0.02,
             "inertial_number": np.float64(np.nan), "steps": np.int64(250000),
-            "wall_time": 12.5, "q_curve": np.array([0.0, 1.0, np.inf])}
+            "wall_time_s": 12.5, "q_curve": np.array([0.0, 1.0, np.inf])}
 
 
 def test_summary_round_trip(tmp_path):
@@ -145,8 +145,8 @@ def test_summary_round_trip(tmp_path):
 def test_validate_summary_names_missing_field():
     """A sample without peak_phi is refused, naming the field and the sample's id."""
     sample = make_sample(3)
-    del sample["peak_phi"]
-    with pytest.raises(ValueError, match=r"S-3.*peak_phi"):
+    del sample["peak_phi_deg"]
+    with pytest.raises(ValueError, match=r"S-3.*peak_phi_deg"):
         validate_summary([make_sample(1), sample])
     validate_summary([make_sample(1)])
     assert set(SUMMARY_FIELDS) <= set(make_sample(1))
@@ -159,8 +159,8 @@ def test_write_summary_is_atomic(tmp_path):
     write_summary(path, [make_sample(1)], {"run": 1})
     before = path.read_bytes()
     bad = make_sample(2)
-    bad["wall_time"] = object()  # does not serialise
-    with pytest.raises(ValueError, match="wall_time"):
+    bad["wall_time_s"] = object()  # does not serialise
+    with pytest.raises(ValueError, match="wall_time_s"):
         write_summary(path, [bad], {"run": 2})
     missing = make_sample(2)
     del missing["steps"]
@@ -225,11 +225,12 @@ def test_figures_into_a_new_folder_leave_the_backend_alone(tmp_path):
     import matplotlib
     before = matplotlib.get_backend()
     from taichidem.show import plots
-    entries = [dict(id="S-1", edges=4, peak_q=2.1e6, peak_phi=34.7),
-               dict(id="S-4", edges=0, peak_q=1.4e6, peak_phi=27.7)]
+    entries = [dict(id="S-1", edges=4, peak_q_Pa=2.1e6, peak_phi_deg=34.7),
+               dict(id="S-4", edges=0, peak_q_Pa=1.4e6, peak_phi_deg=27.7)]
     eps = np.linspace(0.0, 0.05, 11)
-    histories = [dict(eps_a=eps, q=1e6 * (1 + eps), eps_v=0.01 * eps),
-                 dict(eps_a=eps, q=0.8e6 * (1 + eps), eps_v=-0.01 * eps)]
+    zeros = {c: np.zeros(eps.size) for c in HISTORY_COLUMNS}
+    histories = [History(**dict(zeros, eps_a=eps, q=1e6 * (1 + eps), eps_v=0.01 * eps)),
+                 History(**dict(zeros, eps_a=eps, q=0.8e6 * (1 + eps), eps_v=-0.01 * eps))]
     out = tmp_path / "new" / "folder"
     paths = plots.stress_strain_figures(entries, histories, out) + plots.peak_figures(entries, out)
     assert [p.name for p in paths] == ["fig5a_q_vs_eps_a.png", "fig5b_eps_v_vs_eps_a.png",

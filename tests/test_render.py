@@ -1,4 +1,4 @@
-"""Off-screen frames and GIFs (taichidem.render), headless on the CPU backend."""
+"""Off-screen frames and GIFs (taichidem.show), headless on the CPU backend."""
 import math
 import os
 
@@ -9,7 +9,12 @@ os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 import taichidem  # noqa: E402
 import taichidem.engine.runtime  # noqa: E402
-from taichidem.show import render  # noqa: E402
+from taichidem.show.colours import chain_colour, chain_width  # noqa: E402
+from taichidem.show.gif import GifWriter, frame_count_of, write_png  # noqa: E402
+from taichidem.show.layout import default_view, frame_layout_of  # noqa: E402
+from taichidem.show.raster import render_frame  # noqa: E402
+from taichidem.show.snapshot import Snapshot  # noqa: E402
+from _snapshots import synthetic_snapshot  # noqa: E402  (tests/_snapshots.py)
 
 HEIGHT = 800
 RADIUS = 0.04  # [m]
@@ -29,7 +34,7 @@ def disc_snapshot(centres, pairs=(), forces=(), *, radius=RADIUS, walls=(0.0, 0.
     """Disc bodies (one disc each) at ``centres`` [m] with contacts ``pairs`` and ``forces`` [N]."""
     centres = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
     n = len(centres)
-    return render.Snapshot(
+    return Snapshot(
         disc_position=centres, disc_radius=np.full(n, radius), disc_body=np.arange(n),
         body_position=centres, body_edges=np.zeros(n, int), body_outline=(None,) * n,
         walls=walls, contact_body=np.asarray(pairs, dtype=int).reshape(-1, 2),
@@ -62,13 +67,13 @@ def test_chain_pixels_lie_on_segment_between_centres():
     # covered. The segment comes from the frame's own world-to-pixel transform.
     force = 1.0e3
     snapshot = disc_snapshot([CENTRE_A, CENTRE_B], [[0, 1]], [force])
-    image = render.render_frame(snapshot, height=HEIGHT, force_scale=force)
-    layout = render.frame_layout_of(snapshot, height=HEIGHT)
+    image = render_frame(snapshot, height=HEIGHT, force_scale=force)
+    layout = frame_layout_of(snapshot, height=HEIGHT)
     a, b = layout.world_to_pixel(np.array([CENTRE_A, CENTRE_B]))
-    colour = render.chain_colour(1.0)
+    colour = chain_colour(1.0)
     chain = np.abs(image[:, :layout.legend_left].astype(int) - colour).max(axis=-1) <= 3
     distance = distance_to_segment(pixel_centres(image)[:, :layout.legend_left], a, b)
-    half_width = 0.5 * float(render.chain_width(1.0, height=HEIGHT))
+    half_width = 0.5 * float(chain_width(1.0, height=HEIGHT))
     assert chain.sum() > 0
     assert distance[chain].max() <= half_width + 0.75
     # Nearly every pixel well inside the capsule has the chain colour.
@@ -81,9 +86,9 @@ def test_chain_width_grows_with_force():
     # Width = chain coverage summed over a 12 px stretch at the segment's middle / 12 px;
     # 2 x 2 supersampling resolves a width to 0.5 px.
     force = 250.0
-    base = render.render_frame(disc_snapshot([CENTRE_A, CENTRE_B]), height=HEIGHT,
+    base = render_frame(disc_snapshot([CENTRE_A, CENTRE_B]), height=HEIGHT,
                                chains=False).astype(np.float64)
-    layout = render.frame_layout_of(disc_snapshot([CENTRE_A, CENTRE_B]), height=HEIGHT)
+    layout = frame_layout_of(disc_snapshot([CENTRE_A, CENTRE_B]), height=HEIGHT)
     a, b = layout.world_to_pixel(np.array([CENTRE_A, CENTRE_B]))
     axis = (b - a) / np.linalg.norm(b - a)
     along = (pixel_centres(base) - 0.5 * (a + b)) @ axis
@@ -93,10 +98,10 @@ def test_chain_width_grows_with_force():
     widths = {}
     for factor in (1.0, 4.0):
         snapshot = disc_snapshot([CENTRE_A, CENTRE_B], [[0, 1]], [factor * force])
-        image = render.render_frame(snapshot, height=HEIGHT, force_scale=4 * force)
-        colour = render.chain_colour(factor / 4)
+        image = render_frame(snapshot, height=HEIGHT, force_scale=4 * force)
+        colour = chain_colour(factor / 4)
         widths[factor] = chain_coverage(image, base, colour)[near].sum() / stretch
-        expected = float(render.chain_width(factor / 4, height=HEIGHT))
+        expected = float(chain_width(factor / 4, height=HEIGHT))
         assert widths[factor] == pytest.approx(expected, abs=0.75)
     assert widths[4.0] > widths[1.0] + 3.0
 
@@ -105,9 +110,9 @@ def test_weak_contacts_below_mean_are_hidden():
     """Rule "mean": of pairs at 1 and 9 kN only the 9 kN chain is drawn (exact pixel comparison)."""
     centres = [CENTRE_A, CENTRE_B, CENTRE_A + [0.0, 0.15], CENTRE_B + [0.0, 0.15]]
     snapshot = disc_snapshot(centres, [[0, 1], [2, 3]], [1.0e3, 9.0e3])
-    image = render.render_frame(snapshot, height=HEIGHT).astype(int)
-    base = render.render_frame(disc_snapshot(centres), height=HEIGHT, chains=False).astype(int)
-    layout = render.frame_layout_of(snapshot, height=HEIGHT)
+    image = render_frame(snapshot, height=HEIGHT).astype(int)
+    base = render_frame(disc_snapshot(centres), height=HEIGHT, chains=False).astype(int)
+    layout = frame_layout_of(snapshot, height=HEIGHT)
     ends = layout.world_to_pixel(np.array(centres))
     plot = slice(0, layout.legend_left)
     changed = np.abs(image - base).max(axis=-1)[:, plot] > 0
@@ -119,13 +124,13 @@ def test_weak_contacts_below_mean_are_hidden():
 
 def test_no_contacts_draw_no_chain_pixels():
     """No contacts: plot area equals the chains=False frame; no pixel within 8/255 of chains."""
-    snapshot = render.synthetic_snapshot(40, 6, seed=2, contacts_per_body=0.0)
+    snapshot = synthetic_snapshot(40, 6, seed=2, contacts_per_body=0.0)
     assert snapshot.contact_count == 0
-    image = render.render_frame(snapshot, height=HEIGHT)
-    plain = render.render_frame(snapshot, height=HEIGHT, chains=False)
-    plot = slice(0, render.frame_layout_of(snapshot, height=HEIGHT).legend_left)
+    image = render_frame(snapshot, height=HEIGHT)
+    plain = render_frame(snapshot, height=HEIGHT, chains=False)
+    plot = slice(0, frame_layout_of(snapshot, height=HEIGHT).legend_left)
     assert np.array_equal(image[:, plot], plain[:, plot])
-    ramp = np.round(render.chain_colour(np.linspace(0, 1, 64))).astype(int)
+    ramp = np.round(chain_colour(np.linspace(0, 1, 64))).astype(int)
     pixels = np.unique(image[:, plot].reshape(-1, 3), axis=0).astype(int)
     closest = np.abs(pixels[:, None, :] - ramp[None, :, :]).max(axis=-1).min(axis=1)
     assert closest.min() > 8
@@ -134,9 +139,9 @@ def test_no_contacts_draw_no_chain_pixels():
 @pytest.mark.parametrize("mode", ["outline", "discs"])
 def test_frame_size_and_content(mode):
     """Size: height x width by aspect (+-1 px); >= 20 colours; body/disc centres not white."""
-    snapshot = render.synthetic_snapshot(60, 6, seed=3)
-    image = render.render_frame(snapshot, height=HEIGHT, mode=mode)
-    layout = render.frame_layout_of(snapshot, height=HEIGHT)
+    snapshot = synthetic_snapshot(60, 6, seed=3)
+    image = render_frame(snapshot, height=HEIGHT, mode=mode)
+    layout = frame_layout_of(snapshot, height=HEIGHT)
     assert image.shape == (HEIGHT, layout.width, 3) and image.dtype == np.uint8
     x0, x1, y0, y1 = layout.view
     plot_height = layout.height - layout.plot_top - layout.plot_left  # bottom margin = left
@@ -151,8 +156,8 @@ def test_frame_size_and_content(mode):
 def test_walls_are_drawn_at_the_box_faces():
     """Wall bands end at the inner faces given by the transform (+-1 px) on all four sides."""
     snapshot = disc_snapshot([[0.15, 0.2]], walls=(0.0, 0.3, 0.0, 0.4))
-    image = render.render_frame(snapshot, height=HEIGHT).astype(int)
-    layout = render.frame_layout_of(snapshot, height=HEIGHT)
+    image = render_frame(snapshot, height=HEIGHT).astype(int)
+    layout = frame_layout_of(snapshot, height=HEIGHT)
     (left, top), (right, bottom) = layout.world_to_pixel(np.array([[0.0, 0.4], [0.3, 0.0]]))
     wall = (np.abs(image - (40, 40, 48)).max(axis=-1) <= 2)
     mid_row, mid_col = int((top + bottom) / 2), int((left + right) / 2)
@@ -168,36 +173,36 @@ def test_walls_are_drawn_at_the_box_faces():
 
 def test_frames_do_not_leak_into_each_other():
     """Frame A, frame B, frame A again: the two A images are identical (shared buffer cleared)."""
-    first = render.synthetic_snapshot(30, 4, seed=4)
-    other = render.synthetic_snapshot(30, 8, seed=5)
-    image = render.render_frame(first, height=HEIGHT)
-    render.render_frame(other, height=HEIGHT, mode="discs")
-    assert np.array_equal(render.render_frame(first, height=HEIGHT), image)
+    first = synthetic_snapshot(30, 4, seed=4)
+    other = synthetic_snapshot(30, 8, seed=5)
+    image = render_frame(first, height=HEIGHT)
+    render_frame(other, height=HEIGHT, mode="discs")
+    assert np.array_equal(render_frame(first, height=HEIGHT), image)
 
 
 def test_png_round_trip(tmp_path):
     """write_png stores the image losslessly (exact) and reads back as one frame."""
     import imageio.v2 as imageio
-    image = render.render_frame(render.synthetic_snapshot(20, 4, seed=6), height=200)
+    image = render_frame(synthetic_snapshot(20, 4, seed=6), height=200)
     path = tmp_path / "frame.png"
-    render.write_png(path, image)
+    write_png(path, image)
     assert np.array_equal(imageio.imread(path)[..., :3], image)
-    assert render.frame_count_of(path) == 1
+    assert frame_count_of(path) == 1
 
 
 def test_gif_has_every_frame_and_loops(tmp_path):
     """5 frames (2 identical) -> GIF of 5 frames, loop 0, 200 ms each, mean error < 8/255."""
     from PIL import Image
-    snapshot = render.synthetic_snapshot(30, 6, seed=7)
-    view = render.default_view(snapshot.walls)
-    frames = [render.render_frame(snapshot, height=200, view=view,
+    snapshot = synthetic_snapshot(30, 6, seed=7)
+    view = default_view(snapshot.walls)
+    frames = [render_frame(snapshot, height=200, view=view,
                                   force_scale=float(snapshot.contact_force.max()) * k)
               for k in (1.0, 1.0, 1.5, 2.0, 3.0)]
     path = tmp_path / "anim.gif"
-    with render.GifWriter(path, fps=5) as gif:
+    with GifWriter(path, fps=5) as gif:
         for frame in frames:
             gif.append(frame)
-    assert render.frame_count_of(path) == 5
+    assert frame_count_of(path) == 5
     with Image.open(path) as im:
         assert im.info.get("loop") == 0
         assert im.info.get("duration") == 200
@@ -211,7 +216,6 @@ def test_gif_writer_without_with_block(tmp_path):
     Pillow reads back every frame; appending after close() raises RuntimeError."""
     from PIL import Image
 
-    from taichidem.show.render import GifWriter
     gif = GifWriter(tmp_path / "plain.gif", fps=10)
     for k in range(3):
         frame = np.full((20, 30, 3), 40 * k, np.uint8)

@@ -11,7 +11,7 @@ META = dict(preset="paper", strain_rate=0.5, max_strain=0.15, element_size=0.003
 
 def write_run(folder, seed, peaks):
     folder.mkdir()
-    samples = [dict(id=sid, peak_q=q, peak_phi=30.0 + i, max_contraction=0.01, final_eps_v=-0.01,
+    samples = [dict(id=sid, peak_q_Pa=q, peak_phi_deg=30.0 + i, max_contraction=0.01, final_eps_v=-0.01,
                     porosity_consolidated=0.15) for i, (sid, q) in enumerate(peaks.items())]
     (folder / "summary.json").write_text(json.dumps(dict(meta=dict(META, seed=seed), samples=samples)))
     return folder
@@ -23,7 +23,7 @@ def test_mean_std_range_and_order(tmp_path):
     a = write_run(tmp_path / "a", 1, {"S-1": 2.0e6, "S-2": 1.8e6, "S-3": 1.5e6, "S-4": 1.2e6})
     b = write_run(tmp_path / "b", 2, {"S-1": 2.4e6, "S-2": 1.4e6, "S-3": 1.6e6, "S-4": 1.0e6})
     agg = seeds.aggregate(seeds.load([a, b]))
-    q1 = agg["samples"]["S-1"]["peak_q"]
+    q1 = agg["samples"]["S-1"]["peak_q_Pa"]
     assert q1["mean"] == pytest.approx(2.2e6, rel=1e-12)
     assert q1["std"] == pytest.approx(statistics.stdev([2.0e6, 2.4e6]), rel=1e-12)
     assert (q1["min"], q1["max"]) == (2.0e6, 2.4e6)

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 import taichidem.engine.runtime
-from taichidem.show import render
+from taichidem.show import frame_count_of, render_frame
 from taichidem.scene.materials import Material
 from taichidem.build.builder import WorldBuilder
 from taichidem.scene.walls import box_walls
 from taichidem.show.snapshot import chain_pairs, snapshot_of
+from _snapshots import synthetic_snapshot  # tests/_snapshots.py
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 KN = 1.0e8          # disc stiffness [N/m]; a disc pair is two springs in series: KN / 2
@@ -121,7 +122,7 @@ def test_app_gif_has_consolidation_and_shear_frames(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     path = tmp_path / "S-1" / "S-1.gif"
     assert GIF_CONSOLIDATION_FRAMES == 4
-    assert render.frame_count_of(path) == 4 + 5
+    assert frame_count_of(path) == 4 + 5
     with Image.open(path) as im:
         assert im.size[1] == GIF_HEIGHT == 800
         assert im.info.get("duration") == 200  # 5 fps
@@ -216,7 +217,7 @@ def test_controller_runs_the_protocol_and_handles_keys(tmp_path):
         assert len(c.run.rows) == len(batch.rows) == 6  # every 0.06 % to 0.3 %
         assert c.run.rows == batch.rows
         batch.destroy()
-        assert render.frame_count_of(gif) == 1 + c.chunks
+        assert frame_count_of(gif) == 1 + c.chunks
         assert c.handle_key(" ") is None and c.paused
         image = c.window_image()
         assert image.shape[0] == c.frame().shape[0] + 44 and image.shape[1] == c.frame().shape[1]
@@ -230,10 +231,10 @@ def test_controller_runs_the_protocol_and_handles_keys(tmp_path):
 def test_gallery_puts_panels_side_by_side():
     """gallery_image: panels of one height side by side, width = panel widths + 8 px gaps."""
     from taichidem.apps.gallery import gallery_image
-    shots = [render.synthetic_snapshot(12, e, seed=e, box=(0.1, 0.2)) for e in (4, 0)]
+    shots = [synthetic_snapshot(12, e, seed=e, box=(0.1, 0.2)) for e in (4, 0)]
     view = (-0.01, 0.11, -0.01, 0.21)
     image = gallery_image(shots, view=view, height=300)
-    panel = render.render_frame(shots[0], height=300, view=view)
+    panel = render_frame(shots[0], height=300, view=view)
     assert image.shape == (300, 2 * panel.shape[1] + 8, 3)
     assert image.dtype == np.uint8 and image.std() > 10
 

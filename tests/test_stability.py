@@ -177,7 +177,7 @@ def test_guard_stops_unstable_run(deep_overlap_scene):
     from taichidem.record.guard import Guard, SimulationError
     scene = deep_overlap_scene
     scene.reset(4.0)
-    e0 = scene.stepper.energy()["total"]
+    e0 = scene.stepper.energy().total
     guard = Guard(interval=20, energy_limit=2.0 * e0, keep_last_good=False)
     with pytest.raises(SimulationError) as info:
         for _ in range(20):

@@ -1,6 +1,6 @@
 """``python -m taichidem.apps.accuracy``: what each accuracy knob costs in wall time.
 
-Composes taichidem.accuracy (the five experiments, the report, the figures): element size h,
+Composes taichidem.studies.accuracy (the five experiments, the report, the figures): element size h,
 time step / critical step, axial strain rate, precision f64/f32, neighbour-list skin. Writes
 ``accuracy.csv``, ``accuracy.md`` (tables, and the sentences that justify the biaxial app's
 defaults) and ``accuracy.png`` / ``accuracy_knobs.png`` into ``--out``.
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
         def log(msg):
             print(msg, file=sys.stderr, flush=True)
 
-        study = accuracy.run_study(config, seeds=args.seeds, threads=args.threads, workdir=out, log=log)
+        study = accuracy.run_study(config, seeds=args.seeds, threads=args.threads, log=log)
         command = " ".join(["python -m taichidem.apps.accuracy"] + argv)
         study.facts["command"] = command
         accuracy.save_study(study, out / "study.pkl")

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from taichidem import paper
-from taichidem.apps.biaxial import PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_view, sample_id
+from taichidem.apps.cli import PRESETS, add_runtime_flags, add_sample_flags, edge_count, ranged, sample_id
+from taichidem.show.capture import frame_view
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"
 
@@ -51,13 +52,13 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
             result = run.consolidate()
             label = "discs" if edges == 0 else f"n = {edges}"
             caption = (f"{sample_id(edges)} ({label}): consolidated at "
-                       f"{run.spec.confining_stress / 1e6:g} MPa, porosity {result['porosity']:.3f}")
+                       f"{run.spec.confining_stress / 1e6:g} MPa, porosity {result.porosity:.3f}")
             snapshot = snapshot_of(run.stepper, caption=caption)
         finally:
             run.destroy()
         out.append((snapshot, sample, result))
         log(f"{sample_id(edges):5} n={edges}: {sample.particle_count} particles, {sample.disc_count} discs, "
-            f"{result['steps']} consolidation steps, {snapshot.contact_count} chains, "
+            f"{result.steps} consolidation steps, {snapshot.contact_count} chains, "
             f"{time.perf_counter() - t0:.1f} s")
     return out
 
@@ -80,13 +81,13 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m taichidem.apps.gallery",
         description="Render the samples side by side after isotropic consolidation (0.8 MPa), with "
                     "force chains on one shared force scale, into one PNG.")
-    p.add_argument("--edges", type=_edges, nargs="+", default=[4, 6, 8, 0], metavar="N",
+    p.add_argument("--edges", type=edge_count, nargs="+", default=[4, 6, 8, 0], metavar="N",
                    help="edge counts, 0 meaning discs (default 4 6 8 0 = S-1..S-4)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="quick",
                    help="box: quick (100 x 200 mm, about half a minute for four samples), tiny, or "
                         "paper (300 x 600 mm, minutes) (default quick)")
     add_sample_flags(p)
-    p.add_argument("--height", type=_ranged("--height", 100, 4000, low_open=False, kind=int), default=800,
+    p.add_argument("--height", type=ranged("--height", 100, 4000, low_open=False, kind=int), default=800,
                    help="image height [px] (default 800)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"PNG to write (default {DEFAULT_OUT})")
     add_runtime_flags(p)

@@ -43,7 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from taichidem import paper
-from taichidem.apps.biaxial import PRESETS, _edges, _ranged, add_runtime_flags, add_sample_flags, frame_caption, frame_view, sample_id
+from taichidem.apps.cli import PRESETS, add_runtime_flags, add_sample_flags, edge_count, ranged, sample_id
+from taichidem.show.capture import frame_caption, frame_view
 
 DEFAULT_PRESET = "quick"
 DEFAULT_OUT = "./taichidem-out/interactive"
@@ -63,10 +64,9 @@ class Controller:
     sample_cache: dict shared between controllers, keyed by the full ``SampleSpec``; default a
     dict of this controller. log: called with each status line (``sample: ...``, saved files).
 
-    ``advance()`` runs one chunk of the protocol of ``taichidem.protocol.BiaxialRun`` (one
-    consolidation check of ``check_interval`` steps, or one history-row interval of shearing):
-    the same calls in the same order as ``consolidate()`` and ``shear()``, so a test advanced
-    to the end has the batch run's rows (tests/test_show.py checks that bit for bit).
+    ``advance()`` runs one chunk of ``taichidem.protocol.biaxial.BiaxialRun`` (one
+    consolidation check of ``check_interval`` steps, or one history-row interval of shearing),
+    the machine the batch app drives too.
     """
 
     def __init__(self, preset: str = DEFAULT_PRESET, seed: int = 1, edges: int = 4, *,
@@ -124,11 +124,9 @@ class Controller:
         sample = self.sample_for(self.edges)
         self.run = BiaxialRun(sample, self.spec)
         self.build_count += 1
-        self.phase = "consolidate"
         self.chunks = 0
         self.force_scale = 0.0
         self.stress_error = math.nan
-        self._steps = 0
         self._frame = None
         self.log(f"sample: {self.sample_id} n={self.edges} ({sample.particle_count} particles, "
                  f"{sample.disc_count} discs, seed {self.seed}, {self.preset} preset)")
@@ -162,82 +160,27 @@ class Controller:
     def done(self) -> bool:
         return self.phase == "done"
 
-    # -- the protocol, one chunk at a time (mirrors BiaxialRun.consolidate / shear) -------------
+    # -- the protocol, one chunk at a time ----------------------------------------------------
     def advance(self) -> str:
-        """Run one chunk of the test; returns the phase after it ("consolidate", "shear" or
-        "done"). Does nothing once done."""
-        if self.phase == "done":
-            return self.phase
-        if self.phase == "consolidate":
-            self._consolidation_check()
-        else:
-            self._shear_interval()
+        """Run one chunk of the test (``BiaxialRun.advance``: one consolidation check or one
+        history-row interval); returns the phase after it ("consolidate", "shear" or "done")."""
+        for event in self.run.advance():
+            if event.kind == "check":
+                self.stress_error = float(abs(event.stress_error).max())
         self.chunks += 1
         self._frame = None
         return self.phase
 
-    def _consolidation_check(self) -> None:
-        from taichidem.protocol import measure
-        from taichidem.protocol.preparation import unbalanced_ratio
-        run, spec, st = self.run, self.spec, self.run.stepper
-        st.set_wall_control(run._control((0, 1, 2, 3)))
-        st.run(spec.check_interval)
-        self._steps += spec.check_interval
-        st.dt = min(st.dt, spec.safety * st.critical_dt())
-        err = run.stress_errors()
-        ratio = unbalanced_ratio(st)
-        self.stress_error = float(np.max(np.abs(err)))
-        converged = bool(np.all(np.abs(err) <= spec.stress_tolerance) and ratio <= spec.equilibrium_ratio)
-        if converged or self._steps >= spec.consolidation_steps_max:
-            run.consolidation_steps = self._steps
-            st.set_wall_control(None)
-            st.set_wall_velocity(np.zeros(4))
-            width, height = run._lengths()
-            run.height_ref, run.width_ref = height, width
-            run.porosity_consolidated = measure.porosity(run.solid_area, height, width)
-            # the start of shear(): its control, reference height and the eps_a = 0 row
-            from taichidem.protocol.servo import StrainControl
-            self._control = StrainControl(ramp_strain=spec.ramp_strain)
-            self._t_start = st.time
-            self._h0 = run.height_ref
-            run._emit(run._row(spec.strain_rate), None)
-            self._next_record = spec.record_strain
-            self._eps = 0.0
-            self.phase = "shear"
-
-    def _shear_interval(self) -> None:
-        run, spec, st = self.run, self.spec, self.run.stepper
-        if self._eps >= spec.max_strain - 1e-12:
-            self._finish()
-            return
-        control, h0, t_start = self._control, self._h0, self._t_start
-        steps = max(spec.servo_interval, int(round(
-            (self._next_record - self._eps) * h0 / (spec.strain_rate * h0 * st.dt))))
-        steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
-        st.set_wall_control(run._control(
-            (0, 1), platen_speed=control.platen_speed(spec.strain_rate, h0), start_time=t_start,
-            ramp_time=control.ramp_time(spec.strain_rate)))
-        st.run(steps)
-        run.shear_steps += steps
-        width, height = run._lengths()
-        self._eps = (h0 - height) / h0
-        if self._eps + 1e-12 >= self._next_record:
-            run._emit(run._row(spec.strain_rate), None)
-            self._next_record += spec.record_strain
-            st.dt = min(st.dt, spec.safety * st.critical_dt())
-        if self._eps >= spec.max_strain - 1e-12:
-            self._finish()
-
-    def _finish(self) -> None:
-        self.run.stepper.set_wall_control(None)
-        self.run.stepper.set_wall_velocity(np.zeros(4))
-        self.phase = "done"
+    @property
+    def phase(self) -> str:
+        return self.run.phase
 
     # -- frames -----------------------------------------------------------------
     def caption(self) -> str:
         if self.phase == "consolidate":
-            note = ("as generated" if self._steps == 0 else
-                    f"consolidating to {self.spec.confining_stress / 1e6:g} MPa: step {self._steps}, "
+            steps = self.run.consolidation_steps
+            note = ("as generated" if steps == 0 else
+                    f"consolidating to {self.spec.confining_stress / 1e6:g} MPa: step {steps}, "
                     f"stress error {100 * self.stress_error:.1f} %")
             return frame_caption(self.sample_id, self.edges, note=note)
         return frame_caption(self.sample_id, self.edges, eps_a=self.eps_a, q=self.q,
@@ -307,14 +250,14 @@ class Controller:
         from taichidem import show
         if self.recording:
             writer, path = self.recording
-            writer.__exit__(None, None, None)
+            writer.close()
             self.recording = None
             self.log(f"gif: {path} ({writer.frame_count} frames)")
             return path
         self._saved += 1
         path = Path(path) if path else self.out / f"live-{self._saved:03d}.gif"
         path.parent.mkdir(parents=True, exist_ok=True)
-        writer = show.GifWriter(path, fps=self.fps).__enter__()
+        writer = show.GifWriter(path, fps=self.fps)
         self.recording = (writer, path)
         writer.append(self.frame())
         self.log(f"recording: {path}")
@@ -463,19 +406,19 @@ def build_parser() -> argparse.ArgumentParser:
                     "without one, use python -m taichidem.apps.biaxial --gif).\n\n"
                     "keys: 4 6 8 0 switch to squares, hexagons, octagons, discs; 3 5 7 9 other edge "
                     "counts;\n      space pause; r restart; s save a PNG; g start/stop a GIF; Esc quit")
-    p.add_argument("--edges", type=_edges, default=4, metavar="N",
+    p.add_argument("--edges", type=edge_count, default=4, metavar="N",
                    help="edge count to start with, 0 meaning discs (default 4)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                    help=f"box: quick (100 x 200 mm), tiny (60 x 120 mm) or paper (300 x 600 mm, slow "
                         f"live) (default {DEFAULT_PRESET})")
     add_sample_flags(p)
-    p.add_argument("--max-strain", type=_ranged("--max-strain", 0.0, 0.5), default=0.15,
+    p.add_argument("--max-strain", type=ranged("--max-strain", 0.0, 0.5), default=0.15,
                    help="final axial strain (default 0.15)")
-    p.add_argument("--strain-rate", type=_ranged("--strain-rate", 0.0, 100.0), default=None,
+    p.add_argument("--strain-rate", type=ranged("--strain-rate", 0.0, 100.0), default=None,
                    help="axial strain rate [1/s] (default 0.5)")
-    p.add_argument("--height", type=_ranged("--height", 100, 4000, low_open=False, kind=int), default=800,
+    p.add_argument("--height", type=ranged("--height", 100, 4000, low_open=False, kind=int), default=800,
                    help="frame height [px] (default 800)")
-    p.add_argument("--fps", type=_ranged("--fps", 0.0, 100.0), default=12.0,
+    p.add_argument("--fps", type=ranged("--fps", 0.0, 100.0), default=12.0,
                    help="frames per second of recorded GIFs (default 12)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"folder for PNGs and GIFs (default {DEFAULT_OUT})")
     add_runtime_flags(p)

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from taichidem import paper
-from taichidem.apps.biaxial import PRESETS, _edges, add_sample_flags, sample_id
+from taichidem.apps.cli import PRESETS, add_sample_flags, edge_count, sample_id
 
 PAPER_TABLE2 = paper.TABLE2
 
@@ -21,7 +21,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m taichidem.apps.samples",
                                 description="Generate the samples of the paper (porosity 0.17, diameters 10-20 mm) "
                                             "and report them beside the paper's Table 2; draw Fig. 4.")
-    p.add_argument("--edges", type=_edges, nargs="+", default=[4, 6, 8, 0], metavar="N",
+    p.add_argument("--edges", type=edge_count, nargs="+", default=[4, 6, 8, 0], metavar="N",
                    help="edge counts, 0 meaning discs (default 4 6 8 0)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="box size preset (default paper)")
     add_sample_flags(p)

@@ -11,11 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import statistics
 import sys
 from pathlib import Path
 
-QUANTITIES = (("peak_q", 1e-6, "peak q [MPa]"), ("peak_phi", 1.0, "peak phi [deg]"),
+import numpy as np
+
+QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak phi [deg]"),
               ("max_contraction", 100.0, "max contraction [%]"), ("final_eps_v", 100.0, "final eps_v [%]"),
               ("porosity_consolidated", 1.0, "porosity consolidated"))
 ORDER = ("S-1", "S-2", "S-3", "S-4")
@@ -53,14 +54,14 @@ def aggregate(runs: list[dict]) -> dict:
             vals = [float(v) for v in vals if math.isfinite(float(v))]
             if not vals:
                 continue
-            row[key] = dict(values=vals, mean=statistics.fmean(vals),
-                            std=statistics.stdev(vals) if len(vals) > 1 else 0.0,
+            row[key] = dict(values=vals, mean=float(np.mean(vals)),
+                            std=float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0,
                             min=min(vals), max=max(vals))
         row["seeds"] = [r["meta"].get("seed") for r in runs for s in r["samples"] if s["id"] == sid]
         table[sid] = row
     ordered = 0
     for r in runs:
-        q = {s["id"]: s["peak_q"] for s in r["samples"]}
+        q = {s["id"]: s["peak_q_Pa"] for s in r["samples"]}
         if all(k in q for k in ORDER) and all(q[a] > q[b] for a, b in zip(ORDER, ORDER[1:])):
             ordered += 1
     return dict(settings=settings, runs=[r["folder"] for r in runs],

@@ -68,14 +68,16 @@ class WorldBuilder:
                              outline=clump.polygon)
 
     def finalize(self, *, gravity=(0.0, 0.0), local_damping=0.0, damping_normal=0.0,
-                 damping_shear=0.0, walls=None, spatial_sort=False) -> WorldDescription:
+                 damping_shear=0.0, walls=None, spatial_sort=False, effects=None) -> WorldDescription:
         """The bodies added so far as a validated WorldDescription.
 
         gravity: (gx, gy) [m/s^2]; local_damping: PFC local damping coefficient alpha in [0, 1);
         damping_normal, damping_shear: critical damping ratios zeta of the contact dashpots in
         [0, 1); walls: the four walls (left, right, bottom, top; default: the builder's);
         spatial_sort: reorder bodies by grid cell so that neighbours are close in memory (the
-        body order of the result then differs from the order of addition)."""
+        body order of the result then differs from the order of addition); effects: a dict
+        {name: True/False} forcing compile-time effects on or off over what the scene implies
+        (names of ``taichidem.scene.Effects``; see ``WorldDescription.effects``)."""
         walls = walls if walls is not None else self.walls
         if walls is None:
             raise ValueError("walls are required (see taichidem.scene.box_walls)")
@@ -107,7 +109,8 @@ class WorldBuilder:
             materials=self.materials, walls=tuple(walls), gravity=tuple(map(float, gravity)),
             local_damping=float(local_damping), damping_normal=float(damping_normal),
             damping_shear=float(damping_shear),
-            body_outline=tuple(b["outline"] for b in bs))
+            body_outline=tuple(b["outline"] for b in bs),
+            effects_forced=tuple(sorted((effects or {}).items())))
         desc.validate()
         return desc
 

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from taichidem.engine.results import Contacts, Energy, WallContacts
 
-def contacts(stepper, state=None) -> dict:
+
+def contacts(stepper, state=None) -> Contacts:
     """Disc-disc contacts now, each pair once (i < j): disc indices, bodies, normal n (i->j),
     overlap [m], elastic normal force [N], shear spring force [N], kn, ks [N/m], contact point
     [m]. ``state``: ``World.state()`` of now, if already read."""
@@ -30,12 +32,13 @@ def contacts(stepper, state=None) -> dict:
     kn = w.pair_table[mat[i], mat[j], 0]
     body = w.desc.disc_body
     point = pos[i] + (rad[i] - 0.5 * overlap)[:, None] * n
-    return dict(disc_i=i, disc_j=j, body_i=body[i], body_j=body[j], normal=n, overlap=overlap,
-                normal_force=kn * overlap, shear_force=shear if w.effects.friction else 0 * shear,
-                kn=kn, ks=w.pair_table[mat[i], mat[j], 1], point=point)
+    return Contacts(disc_i=i, disc_j=j, body_i=body[i].astype(np.int64), body_j=body[j].astype(np.int64),
+                    normal=n, overlap=overlap, normal_force=kn * overlap,
+                    shear_force=shear if w.effects.friction else 0 * shear,
+                    kn=kn, ks=w.pair_table[mat[i], mat[j], 1], point=point)
 
 
-def wall_contacts(stepper, state=None, wall_shear=None) -> dict:
+def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
     """Disc-wall contacts now: disc index, wall index, overlap [m], normal force [N], kn, ks
     [N/m], shear spring force [N]."""
     w = stepper.w
@@ -54,11 +57,12 @@ def wall_contacts(stepper, state=None, wall_shear=None) -> dict:
         shear = wall_shear[disc, wall]
     else:
         shear = np.zeros(disc.size)
-    return dict(disc=disc, wall=wall, overlap=ov[disc, wall], normal_force=kn * ov[disc, wall],
-                kn=kn, ks=wt[w.desc.disc_material[disc], wall, 1], shear_force=shear)
+    return WallContacts(disc=disc.astype(np.int64), wall=wall.astype(np.int64), overlap=ov[disc, wall],
+                        normal_force=kn * ov[disc, wall], kn=kn,
+                        ks=wt[w.desc.disc_material[disc], wall, 1], shear_force=shear)
 
 
-def energy(stepper) -> dict:
+def energy(stepper) -> Energy:
     """Kinetic (translation + rotation) and elastic (normal + shear springs) energy [J per m]."""
     w = stepper.w
     m = w.desc.body_mass
@@ -69,14 +73,14 @@ def energy(stepper) -> dict:
     kin_r = 0.5 * float(np.sum(w.desc.body_inertia * om ** 2))
     c = contacts(stepper, state)
     wc = wall_contacts(stepper, state)
-    el = 0.5 * float(np.sum(c["kn"] * c["overlap"] ** 2)) + 0.5 * float(np.sum(wc["kn"] * wc["overlap"] ** 2))
+    el = 0.5 * float(np.sum(c.kn * c.overlap ** 2)) + 0.5 * float(np.sum(wc.kn * wc.overlap ** 2))
     with np.errstate(divide="ignore", invalid="ignore"):
         if w.effects.friction:
-            el += 0.5 * float(np.sum(np.where(c["ks"] > 0, c["shear_force"] ** 2 / c["ks"], 0.0)))
+            el += 0.5 * float(np.sum(np.where(c.ks > 0, c.shear_force ** 2 / c.ks, 0.0)))
         if w.effects.wall_shear:
-            el += 0.5 * float(np.sum(np.where(wc["ks"] > 0, wc["shear_force"] ** 2 / wc["ks"], 0.0)))
-    return dict(kinetic=kin_t + kin_r, kinetic_translation=kin_t, kinetic_rotation=kin_r, elastic=el,
-                total=kin_t + kin_r + el)
+            el += 0.5 * float(np.sum(np.where(wc.ks > 0, wc.shear_force ** 2 / wc.ks, 0.0)))
+    return Energy(kinetic=kin_t + kin_r, kinetic_translation=kin_t, kinetic_rotation=kin_r, elastic=el,
+                  total=kin_t + kin_r + el)
 
 
 def critical_dt(stepper) -> float:
@@ -94,16 +98,16 @@ def critical_dt(stepper) -> float:
     B = w.body_count
     kt = np.zeros(B)
     kr = np.zeros(B)
-    k = np.maximum(c["kn"], c["ks"])
-    for bodies in (c["body_i"], c["body_j"]):
+    k = np.maximum(c.kn, c.ks)
+    for bodies in (c.body_i, c.body_j):
         np.add.at(kt, bodies, k)
-        lever = c["point"] - pos_b[bodies]
+        lever = c.point - pos_b[bodies]
         np.add.at(kr, bodies, k * np.einsum("ij,ij->i", lever, lever))
-    kw = np.maximum(wc["kn"], wc["ks"])
-    bw = desc.disc_body[wc["disc"]]
+    kw = np.maximum(wc.kn, wc.ks)
+    bw = desc.disc_body[wc.disc]
     np.add.at(kt, bw, kw)
-    lever = pos_d[wc["disc"]] - pos_b[bw]
-    reach = np.linalg.norm(lever, axis=1) + desc.disc_radius[wc["disc"]]
+    lever = pos_d[wc.disc] - pos_b[bw]
+    reach = np.linalg.norm(lever, axis=1) + desc.disc_radius[wc.disc]
     np.add.at(kr, bw, kw * reach ** 2)
     pair, wall = w.pair_table, w.wall_table
     kmax_mat = np.maximum(pair.max(axis=(1, 2)), wall.max(axis=(1, 2)))

@@ -40,7 +40,7 @@ class State:
         w = self.world
         slot = w.check_alive()
         n = w.disc_count
-        out = w.state()
+        out = w.download()
         out["disc_radius"] = w.radius_np.copy()
         out["disc_offset"] = w.offset_np.copy()
         extra = np.empty(4 * n + 8, np.float64)

@@ -26,6 +26,7 @@ import numpy as np
 from taichidem.scene.walls import WALL_NAMES
 from taichidem.scene.validate import check_range
 from . import diagnostics, fields, neighbors, step
+from .results import Contacts, Energy, WallContacts, WallLoads
 from .state import State
 from .world import World, grid_shape
 
@@ -259,13 +260,13 @@ class Stepper:
         """Refresh what ``wall_sums`` returns from the world's wall fields."""
         step.pack_walls(self._live(), self._wall_buf)
 
-    def wall_sums(self) -> dict:
+    def wall_loads(self) -> WallLoads:
         """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
         contact stiffness [N/m], contact count, and the wall positions [m] and velocities [m/s]
-        now."""
+        now (``taichidem.engine.results.WallLoads``)."""
         v = self._wall_buf.copy()
-        return dict(force=v[0:4], stiffness=v[4:8], contacts=v[8:12].astype(np.int64),
-                    position=v[12:16], velocity=v[16:20])
+        return WallLoads(force=v[0:4], stiffness=v[4:8], contact_count=v[8:12].astype(np.int64),
+                         position=v[12:16], velocity=v[16:20])
 
     # ---- neighbour list -------------------------------------------------------
     def rebuild(self) -> None:
@@ -342,13 +343,13 @@ class Stepper:
                 guard.check(self)
 
     # ---- numpy views (not on the hot path) --------------------------------------
-    def contacts(self, state=None) -> dict:
+    def contacts(self, state=None) -> Contacts:
         return diagnostics.contacts(self, state)
 
-    def wall_contacts(self, state=None) -> dict:
+    def wall_contacts(self, state=None) -> WallContacts:
         return diagnostics.wall_contacts(self, state)
 
-    def energy(self) -> dict:
+    def energy(self) -> Energy:
         return diagnostics.energy(self)
 
     def critical_dt(self) -> float:

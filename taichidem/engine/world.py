@@ -132,9 +132,15 @@ class World:
     def state(self) -> dict:
         """Copies of the state now (numpy, float64, one kernel launch): ``body_position`` (B, 2)
         [m], ``body_angle`` (B,) [rad], ``body_velocity`` (B, 2) [m/s], ``body_spin`` (B,)
-        [rad/s], ``wall_position`` (4,) [m], ``wall_velocity`` (4,) [m/s], ``wall_force`` (4,)
-        [N] (normal force of the last step), ``disc_position`` (N, 2) [m], ``disc_force``
-        (N, 2) [N] (contact force sum of the last step)."""
+        [rad/s], ``wall_position`` (4,) [m], ``wall_velocity`` (4,) [m/s], ``disc_position``
+        (N, 2) [m], ``disc_force`` (N, 2) [N] (contact force sum of the last step). The wall
+        forces are ``Stepper.wall_loads().force``."""
+        out = self.download()
+        del out["wall_force"]  # one place for wall loads: Stepper.wall_loads()
+        return out
+
+    def download(self) -> dict:
+        """``state()`` plus ``wall_force`` (4,) [N], the raw field a checkpoint keeps."""
         slot = self.check_alive()
         sizes, shapes = self._layout()
         flat = np.empty(sum(sizes.values()), np.float64)

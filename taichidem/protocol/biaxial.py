@@ -1,16 +1,25 @@
-"""The biaxial test protocol: isotropic servo consolidation, then strain-controlled shearing.
+"""The biaxial test as a resumable state machine: isotropic servo consolidation, then
+strain-controlled shearing.
 
 Owns: ``BiaxialSpec`` (confining stress, strain rate, final strain, servo settings, stop rules,
-recording interval), the consolidation loop (all four walls servo to sigma_0 until every wall is
-within ``stress_tolerance`` of its target and the assembly is in equilibrium: PFC's mean
-unbalanced-force ratio below ``equilibrium_ratio``), and the shearing loop (platens approach at
-the axial strain rate with a short start-up ramp, lateral walls servo at sigma_0), recording a
-history row every ``record_strain`` of axial strain to ``history.csv`` (flushed row by row).
+recording interval), ``BiaxialRun`` (phases "consolidate" -> "shear" -> "done", advanced one
+chunk at a time by ``advance()``, each chunk returning its ``Event``s), ``Consolidation`` (how
+consolidation ended) and ``coordination_number``. The batch CLI, the live window, GIF capture
+and the stability suite all drive this one machine; what they do with the events (write a CSV
+row, draw a frame, check an overshoot) is theirs.
 
-The servo runs inside the step (``taichidem.engine.WallControl``) every ``servo_interval``
-steps: wall speed G (F_target - F) with G = alpha_s / (K_c * servo_interval * dt), capped at
-``velocity_max`` - the law of ``taichidem.servo.WallServo``, which a test holds equal to it - so
-a run of many steps is one kernel launch whatever the servo interval.
+Consolidation: all four walls servo to sigma_0; a check every ``check_interval`` steps, until
+every wall is within ``stress_tolerance`` of its target and the assembly is in equilibrium
+(PFC's mean unbalanced-force ratio below ``equilibrium_ratio``) or ``consolidation_steps_max``.
+Shearing: the platens approach at the axial strain rate with a short start-up ramp, the lateral
+walls servo at sigma_0; a history row every ``record_strain`` of axial strain (first row at
+eps_a = 0, the consolidated state). The servo runs inside the step (``taichidem.engine.
+WallControl``) every ``servo_interval`` steps: wall speed G (F_target - F) with G = alpha_s /
+(K_c * servo_interval * dt), capped at ``velocity_max`` - the law of
+``taichidem.protocol.servo.WallServo``, which a test holds equal to it.
+
+A run saved between two chunks (``save_checkpoint``) and resumed (``BiaxialRun.resume``)
+continues bit for bit, its history rows included.
 """
 from __future__ import annotations
 
@@ -21,13 +30,17 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem.protocol import measure
 from taichidem import paper
-from taichidem.record.history import HistoryWriter
-from taichidem.engine import WallControl
+from taichidem.engine import checkpoint
+from taichidem.engine.stepper import Stepper, WallControl
+from taichidem.engine.world import World
+from taichidem.protocol import measure
+from taichidem.protocol.measure import History
 from taichidem.protocol.preparation import Sample, unbalanced_ratio
-from taichidem.scene.validate import check_range
 from taichidem.protocol.servo import StrainControl, WallServo
+from taichidem.scene import WorldDescription, check_range
+
+PHASES = ("consolidate", "shear", "done")
 
 
 @dataclass(frozen=True)
@@ -65,246 +78,318 @@ class BiaxialSpec:
         check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)
 
 
+@dataclass(frozen=True)
+class Event:
+    """What a chunk of the test produced.
+
+    kind: "check" (a consolidation check: ``stress_error``, ``ratio``), "consolidated" (the
+    consolidation ended, converged or not; the eps_a = 0 "row" follows), "row" (a history row
+    recorded: ``row``, a dict keyed by ``measure.HISTORY_COLUMNS``), "done" (max strain reached).
+    step: the step count after the chunk. stress_error: signed relative error (sigma - sigma_0)
+    / sigma_0 of each wall (left, right, bottom, top), shape (4,). ratio: the unbalanced-force
+    ratio [-].
+    """
+    kind: str
+    step: int
+    row: dict | None = None
+    stress_error: np.ndarray | None = None
+    ratio: float = math.nan
+
+
+@dataclass(frozen=True)
+class Consolidation:
+    """How consolidation ended: converged (both criteria met), steps, stress_error (4,) signed
+    relative, ratio (unbalanced force ratio), porosity [-] of the consolidated sample."""
+    converged: bool
+    steps: int
+    stress_error: np.ndarray
+    ratio: float
+    porosity: float
+
+
 def coordination_number(stepper) -> float:
     """Mean particle-particle contacts per particle (a clump pair touching at several disc pairs
     counts once)."""
     c = stepper.contacts()
-    if c["body_i"].size == 0:
+    if c.contact_count == 0:
         return 0.0
-    pairs = np.unique(np.stack([np.minimum(c["body_i"], c["body_j"]),
-                                np.maximum(c["body_i"], c["body_j"])], axis=1), axis=0)
+    pairs = np.unique(np.stack([np.minimum(c.body_i, c.body_j),
+                                np.maximum(c.body_i, c.body_j)], axis=1), axis=0)
     return 2.0 * pairs.shape[0] / stepper.w.body_count
 
 
 class BiaxialRun:
-    """One sample through consolidation and shearing. Build it, then call ``consolidate()`` and
-    ``shear()``; ``progress(phase, info)`` is called after every check/record."""
+    """One assembly through consolidation and shearing.
 
-    def __init__(self, sample: Sample, spec: BiaxialSpec, *, history_path=None, progress=None,
-                 checkpoint_path=None, checkpoint_rows=10):
-        from taichidem.engine import Stepper
-        from taichidem.engine import World
-        desc = sample.description.with_options(local_damping=spec.local_damping)
-        world = World(desc)
-        stepper = Stepper(world, safety=spec.safety)
-        self._setup(sample, spec, world, stepper, history_path, progress, checkpoint_path, checkpoint_rows)
+    assembly: a ``Sample`` (``taichidem.make_sample``) or any ``WorldDescription`` whose four walls
+    enclose the particles. spec: the protocol (default ``BiaxialSpec()``; its ``local_damping``
+    replaces the description's). mean_diameter [m] and density [kg/m^3] enter only the inertial
+    number: by default the sample's (mean of d_min and d_max; its material), or, for a
+    description, the mean area-equivalent body diameter and the mass-weighted density.
+    stepper_options: further ``Stepper`` options (``skin``, ``mode``, ``parts``).
 
-    def _setup(self, sample, spec, world, stepper, history_path, progress, checkpoint_path, checkpoint_rows):
+    Drive it with ``advance()`` (one consolidation check or one history row interval; returns the
+    chunk's events) until ``phase == "done"``, or with ``consolidate()`` / ``shear()`` /
+    ``run()``. ``rows`` holds the history rows so far, ``history()`` them as a ``History``.
+    """
+
+    def __init__(self, assembly, spec: BiaxialSpec | None = None, *, mean_diameter=None,
+                 density=None, stepper_options: dict | None = None):
+        spec = spec or BiaxialSpec()
+        if isinstance(assembly, Sample):
+            sample, desc = assembly, assembly.description
+            mean_diameter = mean_diameter or 0.5 * (sample.spec.diameter_min + sample.spec.diameter_max)
+            density = density or sample.spec.material.density
+        elif isinstance(assembly, WorldDescription):
+            sample, desc = None, assembly
+            mean_diameter = mean_diameter or float(np.mean(2.0 * np.sqrt(desc.body_area / math.pi)))
+            density = density or float(np.sum(desc.body_mass) / np.sum(desc.body_area))
+        else:
+            raise ValueError(f"assembly={type(assembly).__name__}: BiaxialRun takes a Sample or a "
+                             "WorldDescription")
+        check_range("mean_diameter", mean_diameter, low=0, low_open=True)
+        check_range("density", density, low=0, low_open=True)
+        world = World(desc.with_options(local_damping=spec.local_damping))
+        try:
+            stepper = Stepper(world, safety=spec.safety, **(stepper_options or {}))
+        except BaseException:
+            world.destroy()
+            raise
+        self._setup(sample, spec, world, stepper, float(mean_diameter), float(density))
+        self._enter("consolidate")
+
+    def _setup(self, sample, spec, world, stepper, mean_diameter, density):
         self.sample = sample
         self.spec = spec
         self.world = world
         self.stepper = stepper
-        self.progress = progress
-        self.history_path = history_path
-        self.checkpoint_path = checkpoint_path
-        self.checkpoint_rows = int(checkpoint_rows)
+        self.mean_diameter = mean_diameter
+        self.density = density
+        self.phase = "consolidate"
         self.rows: list[dict] = []
         self.solid_area = float(np.sum(world.desc.body_area))
-        self.mean_diameter = 0.5 * (sample.spec.diameter_min + sample.spec.diameter_max)
-        self.density = sample.spec.material.density
         self.height_ref = self.width_ref = None
         self.porosity_consolidated = math.nan
         self.consolidation_steps = 0
         self.consolidation_converged = False
         self.shear_steps = 0
         self.wall_time = 0.0
-        self._shear_state = None
-        self.servos = [WallServo(target_stress=spec.confining_stress, gain_factor=spec.gain_factor,
-                                 velocity_max=spec.velocity_max) for _ in range(4)]
+        self._shear = None  # t_start, next_record, eps while shearing
+        self.servo = WallServo(target_stress=spec.confining_stress, gain_factor=spec.gain_factor,
+                               velocity_max=spec.velocity_max)
 
-    # -- helpers ---------------------------------------------------------
+    # -- measures ------------------------------------------------------------------------
     def _lengths(self):
-        xl, xr, yb, yt = self.stepper.wall_sums()["position"]
+        xl, xr, yb, yt = self.stepper.wall_loads().position
         return xr - xl, yt - yb
 
     def stress_errors(self) -> np.ndarray:
-        sums = self.stepper.wall_sums()
+        """Signed relative error (sigma - sigma_0) / sigma_0 of each wall now, shape (4,)."""
+        force = self.stepper.wall_loads().force
         width, height = self._lengths()
-        return np.array([self.servos[wi].stress_error(float(sums["force"][wi]),
-                                                      height if wi < 2 else width) for wi in range(4)])
+        return np.array([self.servo.stress_error(float(force[wi]), height if wi < 2 else width)
+                         for wi in range(4)])
 
-    def _control(self, walls, *, platen_speed=None, start_time=0.0, ramp_time=0.0) -> WallControl:
-        """The step's wall control: ``walls`` servoed at sigma_0, the platens strain-controlled
-        if ``platen_speed`` [m/s] is given (every other wall at rest)."""
-        spec = self.spec
-        servo = self.servos[0]
-        return WallControl(servo=tuple(walls), target_stress=servo.target_stress,
-                           gain_factor=servo.gain_factor, velocity_max=servo.velocity_max,
-                           approach_speed=servo.approach_speed, interval=spec.servo_interval,
-                           platen_speed=platen_speed, start_time=start_time, ramp_time=ramp_time)
-
-    # -- consolidation ---------------------------------------------------
-    def consolidate(self) -> dict:
-        """Servo all four walls to sigma_0 until every wall is within tolerance and the
-        unbalanced-force ratio is below the equilibrium ratio (checked every check_interval)."""
-        t0 = time.perf_counter()
-        spec = self.spec
-        steps = 0
-        ok = False
-        self.stepper.set_wall_velocity(np.zeros(4))
-        self.stepper.set_wall_control(self._control((0, 1, 2, 3)))
-        while steps < spec.consolidation_steps_max:
-            self.stepper.run(spec.check_interval)
-            steps += spec.check_interval
-            self.stepper.dt = min(self.stepper.dt, spec.safety * self.stepper.critical_dt())
-            err = self.stress_errors()
-            ratio = unbalanced_ratio(self.stepper)
-            if self.progress:
-                self.progress("consolidate", dict(steps=steps, stress_error=float(np.max(np.abs(err))),
-                                                  ratio=ratio))
-            if np.all(np.abs(err) <= spec.stress_tolerance) and ratio <= spec.equilibrium_ratio:
-                ok = True
-                break
-        self.consolidation_steps = steps
-        self.stepper.set_wall_control(None)
-        self.stepper.set_wall_velocity(np.zeros(4))
-        width, height = self._lengths()
-        self.height_ref, self.width_ref = height, width
-        self.porosity_consolidated = measure.porosity(self.solid_area, height, width)
-        self.consolidation_converged = ok
-        self.wall_time += time.perf_counter() - t0
-        if self.checkpoint_path:
-            self.save_checkpoint()
-        return dict(converged=ok, steps=steps, stress_error=self.stress_errors().tolist(),
-                    ratio=unbalanced_ratio(self.stepper), porosity=self.porosity_consolidated)
-
-    # -- shearing ----------------------------------------------------------
-    def _row(self, strain_rate):
+    def _row(self) -> dict:
         e = self.stepper.energy()
-        sums = self.stepper.wall_sums()
         return measure.history_row(
             step=int(self.stepper.step_count), time=float(self.stepper.time),
-            wall_position=self.world.box(), wall_force=np.maximum(sums["force"], 0.0),
+            wall_position=self.world.box(), wall_force=np.maximum(self.stepper.wall_loads().force, 0.0),
             height_ref=self.height_ref, width_ref=self.width_ref, solid_area=self.solid_area,
-            coordination=coordination_number(self.stepper), kinetic_energy=e["kinetic"],
-            strain_rate=strain_rate, mean_diameter=self.mean_diameter, density=self.density,
+            coordination=coordination_number(self.stepper), kinetic_energy=e.kinetic,
+            strain_rate=self.spec.strain_rate, mean_diameter=self.mean_diameter, density=self.density,
             target_lateral_stress=self.spec.confining_stress)
 
-    def shear(self, *, stop=None) -> list[dict]:
-        """Shear to max_strain; one history row every record_strain (first row at eps_a = 0).
-        With a checkpoint path, the whole state is saved every ``checkpoint_rows`` rows; a run
-        resumed from one (``BiaxialRun.resume``) continues bit for bit."""
-        if self.height_ref is None:
-            raise RuntimeError("consolidate() before shear()")
-        t0 = time.perf_counter()
-        spec = self.spec
-        control = StrainControl(ramp_strain=spec.ramp_strain)
-        h0 = self.height_ref
-        resuming = self._shear_state is not None
-        writer = HistoryWriter(self.history_path, measure.HISTORY_COLUMNS, append=resuming) \
-            if self.history_path else None
-        try:
-            if not resuming:
-                self._shear_state = dict(t_start=self.stepper.time, next_record=spec.record_strain, eps=0.0)
-                self._emit(self._row(spec.strain_rate), writer)
-            st = self._shear_state
-            self.stepper.set_wall_velocity(np.zeros(4))
-            self.stepper.set_wall_control(self._control(
-                (0, 1), platen_speed=control.platen_speed(spec.strain_rate, h0),
-                start_time=st["t_start"], ramp_time=control.ramp_time(spec.strain_rate)))
-            while st["eps"] < spec.max_strain - 1e-12:
-                # steps to the next record strain at full speed (the ramp only slows it)
-                steps = max(spec.servo_interval, int(round(
-                    (st["next_record"] - st["eps"]) / (spec.strain_rate * self.stepper.dt))))
-                steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
-                self.stepper.run(steps)
-                self.shear_steps += steps
-                width, height = self._lengths()
-                st["eps"] = (h0 - height) / h0
-                if st["eps"] + 1e-12 >= st["next_record"]:
-                    self._emit(self._row(spec.strain_rate), writer)
-                    st["next_record"] += spec.record_strain
-                    self.stepper.dt = min(self.stepper.dt, spec.safety * self.stepper.critical_dt())
-                    if self.checkpoint_path and len(self.rows) % self.checkpoint_rows == 0:
-                        self.save_checkpoint(extra_wall_time=time.perf_counter() - t0)
-                if stop and stop():
-                    raise KeyboardInterrupt
-        finally:
-            self.stepper.set_wall_control(None)
-            self.stepper.set_wall_velocity(np.zeros(4))
-            if writer:
-                writer.close()
-            self.wall_time += time.perf_counter() - t0
-        return self.rows
+    def history(self) -> History:
+        """The history rows so far as typed numpy columns."""
+        return History.from_rows(self.rows)
 
-    # -- checkpoints -------------------------------------------------------
-    def _meta(self, extra_wall_time=0.0) -> dict:
+    # -- the state machine -----------------------------------------------------------------
+    def _enter(self, phase: str) -> None:
+        """Set the walls for ``phase``: all four servoed (consolidate), lateral servo + platens
+        at the strain rate (shear), all at rest (done)."""
+        spec, st = self.spec, self.stepper
+        self.phase = phase
+        st.set_wall_velocity(np.zeros(4))
+        if phase == "done":
+            st.set_wall_control(None)
+            return
+        servo = self.servo
+        common = dict(target_stress=servo.target_stress, gain_factor=servo.gain_factor,
+                      velocity_max=servo.velocity_max, approach_speed=servo.approach_speed,
+                      interval=spec.servo_interval)
+        if phase == "consolidate":
+            st.set_wall_control(WallControl(servo=(0, 1, 2, 3), **common))
+        else:
+            control = StrainControl(ramp_strain=spec.ramp_strain)
+            st.set_wall_control(WallControl(
+                servo=(0, 1), platen_speed=control.platen_speed(spec.strain_rate, self.height_ref),
+                start_time=self._shear["t_start"], ramp_time=control.ramp_time(spec.strain_rate),
+                **common))
+
+    def advance(self) -> list[Event]:
+        """Run one chunk: a consolidation check of ``check_interval`` steps, or the steps to the
+        next history row. Returns what it produced (nothing once done)."""
+        t0 = time.perf_counter()
+        try:
+            if self.phase == "consolidate":
+                return self._consolidation_check()
+            if self.phase == "shear":
+                return self._shear_interval()
+            return []
+        finally:
+            self.wall_time += time.perf_counter() - t0
+
+    def _consolidation_check(self) -> list[Event]:
+        spec, st = self.spec, self.stepper
+        st.run(spec.check_interval)
+        self.consolidation_steps += spec.check_interval
+        st.dt = min(st.dt, spec.safety * st.critical_dt())
+        err = self.stress_errors()
+        ratio = unbalanced_ratio(st)
+        events = [Event("check", st.step_count, stress_error=err, ratio=ratio)]
+        converged = bool(np.all(np.abs(err) <= spec.stress_tolerance) and ratio <= spec.equilibrium_ratio)
+        if converged or self.consolidation_steps >= spec.consolidation_steps_max:
+            st.set_wall_control(None)
+            st.set_wall_velocity(np.zeros(4))
+            width, height = self._lengths()
+            self.height_ref, self.width_ref = height, width
+            self.porosity_consolidated = measure.porosity(self.solid_area, height, width)
+            self.consolidation_converged = converged
+            events.append(Event("consolidated", st.step_count, stress_error=err, ratio=ratio))
+            self._shear = dict(t_start=st.time, next_record=spec.record_strain, eps=0.0)
+            self.rows.append(self._row())
+            events.append(Event("row", st.step_count, row=self.rows[-1]))
+            self._enter("shear")
+        return events
+
+    def _shear_interval(self) -> list[Event]:
+        spec, st, sh = self.spec, self.stepper, self._shear
+        events = []
+        if sh["eps"] < spec.max_strain - 1e-12:
+            # steps to the next record strain at full speed (the ramp only slows it)
+            steps = max(spec.servo_interval, int(round(
+                (sh["next_record"] - sh["eps"]) / (spec.strain_rate * st.dt))))
+            steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
+            st.run(steps)
+            self.shear_steps += steps
+            width, height = self._lengths()
+            sh["eps"] = (self.height_ref - height) / self.height_ref
+            if sh["eps"] + 1e-12 >= sh["next_record"]:
+                self.rows.append(self._row())
+                events.append(Event("row", st.step_count, row=self.rows[-1]))
+                sh["next_record"] += spec.record_strain
+                st.dt = min(st.dt, spec.safety * st.critical_dt())
+        if sh["eps"] >= spec.max_strain - 1e-12:
+            self._enter("done")
+            events.append(Event("done", st.step_count))
+        return events
+
+    def run(self, *, until: str = "done", on_event=None, stop=None) -> list[Event]:
+        """Advance until ``phase`` is ``until`` ("shear": the end of consolidation; "done").
+        ``on_event(event)`` is called for each event; ``stop()`` returning True ends early (the
+        run stays resumable). Returns the events."""
+        if until not in PHASES[1:]:
+            raise ValueError(f"until={until!r} must be 'shear' or 'done'")
+        out = []
+        while PHASES.index(self.phase) < PHASES.index(until):
+            events = self.advance()
+            out += events
+            if on_event:
+                for event in events:
+                    on_event(event)
+            if stop and stop():
+                break
+        return out
+
+    def consolidate(self, *, on_event=None) -> Consolidation:
+        """Run the consolidation to its end (see the module docstring)."""
+        events = self.run(until="shear", on_event=on_event)
+        checks = [e for e in events if e.kind == "consolidated"]
+        last = checks[-1] if checks else None
+        return Consolidation(converged=self.consolidation_converged, steps=self.consolidation_steps,
+                             stress_error=last.stress_error if last else self.stress_errors(),
+                             ratio=last.ratio if last else math.nan,
+                             porosity=self.porosity_consolidated)
+
+    def shear(self, *, on_event=None, stop=None) -> History:
+        """Shear to ``max_strain`` (consolidating first if that is still to do)."""
+        self.run(on_event=on_event, stop=stop)
+        return self.history()
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def _meta(self) -> dict:
         s = self.sample
-        return dict(protocol=asdict(self.spec), sample_spec=asdict(s.spec),
-                    sample=dict(particle_count=s.particle_count, clump_count=s.clump_count,
-                                disc_count=s.disc_count, porosity=s.porosity, alpha=s.alpha,
-                                mean_discs_per_clump=s.mean_discs_per_clump, settle_ratio=s.settle_ratio,
-                                generation_steps=s.generation_steps, generation_time=s.generation_time,
-                                circle_area=s.circle_area),
+        sample = None if s is None else dict(
+            spec=asdict(s.spec), particle_count=s.particle_count, clump_count=s.clump_count,
+            disc_count=s.disc_count, porosity=s.porosity, alpha=s.alpha,
+            mean_discs_per_clump=s.mean_discs_per_clump, settle_ratio=s.settle_ratio,
+            generation_steps=s.generation_steps, generation_time=s.generation_time,
+            circle_area=s.circle_area)
+        return dict(protocol=asdict(self.spec), sample=sample, phase=self.phase,
+                    mean_diameter=self.mean_diameter, density=self.density,
                     height_ref=self.height_ref, width_ref=self.width_ref,
                     porosity_consolidated=self.porosity_consolidated,
                     consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
                     consolidation_converged=self.consolidation_converged,
-                    wall_time=self.wall_time + extra_wall_time, rows=len(self.rows),
-                    shear_state=self._shear_state)
+                    wall_time=self.wall_time, rows=self.rows, shear_state=self._shear)
 
-    def save_checkpoint(self, path=None, *, extra_wall_time=0.0):
-        """Write the whole state (world, contact history, protocol) to ``path`` (default: the
-        run's checkpoint path)."""
-        from taichidem.record import checkpoint
-        return checkpoint.save(path or self.checkpoint_path, self.stepper, self._meta(extra_wall_time))
+    def save_checkpoint(self, path) -> Path:
+        """Write the whole run (world, contact history, protocol state, history rows) to
+        ``path`` (a plain numpy ``.npz``); ``BiaxialRun.resume(path)`` continues it."""
+        return checkpoint.save(path, self.stepper, self._meta())
 
     @classmethod
-    def resume(cls, path, *, history_path=None, progress=None, checkpoint_rows=10):
-        """A run continued from a checkpoint; history rows after the checkpoint are dropped from
-        ``history_path`` (the continued run records them again, identically)."""
-        from taichidem.record import checkpoint
-        from taichidem.record.history import read_history
-        from taichidem.protocol.preparation import Sample
+    def resume(cls, path) -> "BiaxialRun":
+        """The run saved at ``path``, continuing bit for bit (its rows so far included)."""
         from taichidem.build.packing import SampleSpec
-        from taichidem.scene.materials import Material
+        from taichidem.scene import Material
         data = checkpoint.load(path)
         meta = checkpoint.meta_of(data)
-        sspec = dict(meta["sample_spec"])
-        sspec["material"] = Material(**sspec["material"])
         world, stepper = checkpoint.restore(data)
-        sample = Sample(spec=SampleSpec(**sspec), description=world.desc, **meta["sample"])
+        sample = None
+        if meta["sample"] is not None:
+            info = dict(meta["sample"])
+            sspec = dict(info.pop("spec"))
+            sspec["material"] = Material(**sspec["material"])
+            sample = Sample(spec=SampleSpec(**sspec), description=world.desc, **info)
         self = cls.__new__(cls)
-        self._setup(sample, BiaxialSpec(**meta["protocol"]), world, stepper, history_path, progress,
-                    path, checkpoint_rows)
+        self._setup(sample, BiaxialSpec(**meta["protocol"]), world, stepper,
+                    meta["mean_diameter"], meta["density"])
         for k in ("height_ref", "width_ref", "porosity_consolidated", "consolidation_steps",
                   "shear_steps", "consolidation_converged", "wall_time"):
             setattr(self, k, meta[k])
-        self._shear_state = meta["shear_state"]
-        if history_path is not None and meta["rows"] and Path(history_path).exists():
-            h = read_history(history_path)
-            keep = meta["rows"]
-            self.rows = [{c: (int(h[c][i]) if c == "step" else float(h[c][i])) for c in h} for i in range(keep)]
-            with HistoryWriter(history_path, measure.HISTORY_COLUMNS) as w:  # rewrite the kept rows
-                for r in self.rows:
-                    w.write(r)
+        self.rows = [dict(r) for r in meta["rows"]]
+        self._shear = meta["shear_state"]
+        self._enter(meta["phase"])
         return self
 
-    def _emit(self, row, writer):
-        self.rows.append(row)
-        if writer:
-            writer.write(row)
-        if self.progress:
-            self.progress("shear", row)
-
+    # -- results ----------------------------------------------------------------------------
     def summary(self, sample_id: str) -> dict:
-        """The per-sample summary fields of docs/physics.md."""
+        """The per-sample summary (``taichidem.record.summary.SUMMARY_FIELDS``; every
+        dimensional field carries its unit in its name)."""
         peaks = measure.peak_summary(self.rows) if self.rows else {}
         s = self.sample
-        return dict(id=sample_id, edges=s.spec.edges, particles=s.particle_count, discs=s.disc_count,
-                    alpha=s.alpha, porosity_generated=s.porosity,
+        generation_time = s.generation_time if s else 0.0
+        nan = math.nan
+        return dict(id=sample_id, edges=s.spec.edges if s else int(np.max(self.world.desc.body_edges)),
+                    particles=self.world.body_count,
+                    discs=self.world.disc_count, alpha=s.alpha if s else nan,
+                    porosity_generated=s.porosity if s else nan,
                     porosity_consolidated=self.porosity_consolidated,
-                    peak_q=peaks.get("peak_q", math.nan), peak_phi=peaks.get("peak_phi", math.nan),
-                    eps_a_at_peak=peaks.get("eps_a_at_peak", math.nan),
-                    max_contraction=peaks.get("max_contraction", math.nan),
-                    final_eps_v=peaks.get("final_eps_v", math.nan),
-                    inertial_number=peaks.get("max_inertial_number", math.nan),
-                    steps=int(self.stepper.step_count), wall_time=self.wall_time + s.generation_time,
-                    generation_time=s.generation_time, simulation_time=self.wall_time,
-                    steps_per_s=int(self.stepper.step_count) / self.wall_time if self.wall_time > 0 else math.nan,
+                    peak_q_Pa=peaks.get("peak_q", nan), peak_phi_deg=peaks.get("peak_phi", nan),
+                    eps_a_at_peak=peaks.get("eps_a_at_peak", nan),
+                    max_contraction=peaks.get("max_contraction", nan),
+                    final_eps_v=peaks.get("final_eps_v", nan),
+                    inertial_number=peaks.get("max_inertial_number", nan),
+                    steps=int(self.stepper.step_count), wall_time_s=self.wall_time + generation_time,
+                    generation_time_s=generation_time, simulation_time_s=self.wall_time,
+                    steps_per_s=int(self.stepper.step_count) / self.wall_time if self.wall_time > 0 else nan,
                     consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
-                    dt=self.stepper.dt, strain_rate=self.spec.strain_rate,
-                    max_strain=self.spec.max_strain, element_size=s.spec.element_size, seed=s.spec.seed,
+                    dt_s=self.stepper.dt, strain_rate_per_s=self.spec.strain_rate,
+                    max_strain=self.spec.max_strain,
+                    element_size_m=s.spec.element_size if s else nan,
+                    seed=s.spec.seed if s else None,
                     consolidation_converged=self.consolidation_converged)
 
     def destroy(self):

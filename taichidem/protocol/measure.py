@@ -1,6 +1,6 @@
 """Stress and strain bookkeeping of the biaxial test (docs/physics.md).
 
-Owns: boundary stresses from wall forces, strains from wall positions, q, the mobilised friction
+Owns: ``History`` (a history as typed numpy columns), boundary stresses from wall forces, strains from wall positions, q, the mobilised friction
 angle, porosity, the inertial number, one history row per recorded step, and the peak summary of
 a history. Pure numpy/math on a few scalars; no Taichi.
 
@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = [
     "HISTORY_COLUMNS",
+    "History",
     "wall_stresses",
     "strains",
     "deviatoric",
@@ -41,6 +43,55 @@ HISTORY_COLUMNS = (
 
 #: Out-of-plane thickness of the 2D model [m].
 THICKNESS = 1.0
+
+
+@dataclass(frozen=True)
+class History:
+    """A test's history: one numpy array per column, shape (row_count,) each, rows in time order.
+
+    step [-] (int64), time [s], eps_a: axial strain (H0 - H) / H0 [-], compression positive;
+    eps_v: volumetric strain -(A - A0) / A0 [-], contraction positive; sigma_1: axial stress
+    (platen forces / W) [Pa]; sigma_3: lateral stress (side forces / H) [Pa]; q = sigma_1 -
+    sigma_3 [Pa]; phi: mobilised friction angle asin(q / (sigma_1 + sigma_3)) [deg]; porosity [-];
+    coordination: mean contacts per particle [-]; kinetic_energy [J per m]; lateral_error: the
+    servo's worst relative miss of sigma_0 on a side wall [-]; inertial_number [-].
+    """
+    step: np.ndarray
+    time: np.ndarray
+    eps_a: np.ndarray
+    eps_v: np.ndarray
+    sigma_1: np.ndarray
+    sigma_3: np.ndarray
+    q: np.ndarray
+    phi: np.ndarray
+    porosity: np.ndarray
+    coordination: np.ndarray
+    kinetic_energy: np.ndarray
+    lateral_error: np.ndarray
+    inertial_number: np.ndarray
+
+    @classmethod
+    def from_rows(cls, rows) -> "History":
+        """From ``history_row`` dicts (an empty list gives an empty history)."""
+        return cls(**{c: np.array([r[c] for r in rows], dtype=np.int64 if c == "step" else np.float64)
+                      for c in HISTORY_COLUMNS})
+
+    @classmethod
+    def from_columns(cls, columns: Mapping) -> "History":
+        """From a mapping of column name to sequence (every column of HISTORY_COLUMNS)."""
+        missing = [c for c in HISTORY_COLUMNS if c not in columns]
+        if missing:
+            raise ValueError(f"history has no column(s) {missing}")
+        return cls(**{c: np.asarray(columns[c], dtype=np.int64 if c == "step" else np.float64)
+                      for c in HISTORY_COLUMNS})
+
+    @property
+    def row_count(self) -> int:
+        return int(self.step.shape[0])
+
+    def rows(self) -> list[dict]:
+        """The rows as ``history_row`` dicts (plain Python numbers)."""
+        return [{c: getattr(self, c)[i].item() for c in HISTORY_COLUMNS} for i in range(self.row_count)]
 
 
 def _real(name: str, value, *, positive: bool = False, non_negative: bool = False) -> float:
@@ -219,6 +270,8 @@ def history_row(*, step: int, time: float, wall_position, wall_force, height_ref
 
 
 def _column(rows, name: str) -> np.ndarray:
+    if isinstance(rows, History):
+        return np.asarray(getattr(rows, name), dtype=float)
     if isinstance(rows, Mapping):
         if name not in rows:
             raise ValueError(f"history has no column {name!r}")
@@ -232,13 +285,13 @@ def _column(rows, name: str) -> np.ndarray:
 def peak_summary(history_rows) -> dict:
     """Peak and end values of a shear history.
 
-    history_rows: a list of ``history_row`` dicts, or a dict of column arrays (``read_history``),
+    history_rows: a ``History``, a list of ``history_row`` dicts or a dict of column arrays,
     non-empty. Returns peak_q [Pa] = max q; eps_a_at_peak [-] = eps_a at that row (first one if
     tied); peak_phi [deg] = max mobilised friction angle (NaN rows ignored; with sigma_3 held by
     the servo it sits at or next to the peak-q row); max_contraction [-] = max eps_v;
     final_eps_v [-] = eps_v of the last row; max_inertial_number [-] = max I.
     """
-    if isinstance(history_rows, Mapping):
+    if isinstance(history_rows, (Mapping, History)):
         n = len(_column(history_rows, "q"))
     elif isinstance(history_rows, Sequence):
         n = len(history_rows)

@@ -26,9 +26,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..build import WorldBuilder, box_walls
-from ..build.packing import SampleSpec, draw_particles, place_circles
-from ..scene import WorldDescription
+from taichidem.build import WorldBuilder, box_walls
+from taichidem.build.packing import SampleSpec, draw_particles, place_circles
+from taichidem.scene import WorldDescription
+from taichidem.engine.stepper import Stepper
+from taichidem.engine.world import World
 
 
 @dataclass
@@ -64,19 +66,63 @@ def unbalanced_ratio(stepper) -> float:
     now = w.state()
     fb = np.add.reduceat(now["disc_force"], w.desc.body_disc_start[:-1], axis=0)
     c = stepper.contacts(now)
-    fn = c["normal_force"]
-    wc = stepper.wall_contacts(now)["normal_force"]
+    fn = c.normal_force
+    wc = stepper.wall_contacts(now).normal_force
     allf = np.concatenate([fn, wc])
     if allf.size == 0:
         return 0.0
     return float(np.mean(np.linalg.norm(fb, axis=1)) / np.mean(allf))
 
 
+def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage_steps: int,
+                    settle_ratio: float, settle_steps_max: int, safety: float = 0.5,
+                    progress=None, stop=None):
+    """Radius expansion and settling (steps 3-4 of the module docstring) of ``desc``, walls
+    fixed: every clump (disc offsets and radii) shrunk about its centroid to ``scale0`` and grown
+    back to full size in ``stages`` stages of ``stage_steps`` steps, then stepped in chunks of 500
+    until the unbalanced-force ratio is at most ``settle_ratio`` or ``settle_steps_max`` steps.
+    dt = ``safety`` x the critical step, re-estimated at every stage and chunk (the full-size
+    contact network is stiffer than the loose one). ``progress(phase, fraction, info)`` is
+    called after each stage and chunk; ``stop()`` returning True aborts with KeyboardInterrupt.
+    Returns (``World.state()`` at the end, growth steps, settling steps, final ratio)."""
+    world, stepper = World(desc), None
+    try:
+        full_radius, full_offset = desc.disc_radius.copy(), desc.disc_offset.copy()
+        world.set_disc_radius(full_radius * scale0, full_offset * scale0)
+        stepper = Stepper(world, safety=safety)
+        steps = 0
+        for k in range(1, stages + 1):
+            s = scale0 + (1.0 - scale0) * k / stages
+            world.set_disc_radius(full_radius * s, full_offset * s)
+            stepper.rebuild()
+            stepper.dt = min(stepper.dt, safety * stepper.critical_dt())
+            stepper.run(stage_steps)
+            steps += stage_steps
+            if progress:
+                progress("grow", k / stages, dict(scale=s, steps=steps))
+            if stop and stop():
+                raise KeyboardInterrupt
+        ratio = unbalanced_ratio(stepper)
+        settle = 0
+        while ratio > settle_ratio and settle < settle_steps_max:
+            stepper.dt = min(stepper.dt, safety * stepper.critical_dt())
+            stepper.run(500)
+            settle += 500
+            ratio = unbalanced_ratio(stepper)
+            if progress:
+                progress("settle", min(1.0, settle / settle_steps_max), dict(ratio=ratio, steps=steps + settle))
+            if stop and stop():
+                raise KeyboardInterrupt
+        return world.state(), steps, settle, ratio
+    finally:
+        if stepper is not None:
+            stepper.destroy()
+        world.destroy()
+
+
 def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     """Generate a sample (steps 1-4 of the module docstring). ``progress(phase, fraction, info)``
     is called now and then; ``stop()`` returning True aborts with KeyboardInterrupt."""
-    from taichidem.engine import Stepper
-    from taichidem.engine import World
     t0 = time.perf_counter()
     rng = np.random.default_rng(spec.seed)
     clumps, radii = draw_particles(spec, rng)
@@ -93,43 +139,14 @@ def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     for c, p, a in zip(clumps, centres, angles):
         b.add_clump(c, position=p, angle=a)
     desc = b.finalize(local_damping=spec.local_damping, spatial_sort=True)
-    full_radius = desc.disc_radius.copy()
-    full_offset = desc.disc_offset.copy()
-    world = World(desc)
-    world.set_disc_radius(full_radius * scale0, full_offset * scale0)
-    stepper = Stepper(world, safety=spec.safety)
-    # the full-size contact network is denser than the loose one: fix dt from a full-size
-    # estimate (dense packing, about 4 neighbours per body, each at several disc pairs)
-    steps = 0
-    for k in range(1, spec.growth_stages + 1):
-        s = scale0 + (1.0 - scale0) * k / spec.growth_stages
-        world.set_disc_radius(full_radius * s, full_offset * s)
-        stepper.rebuild()
-        stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
-        stepper.run(spec.growth_steps)
-        steps += spec.growth_steps
-        if progress:
-            progress("grow", k / spec.growth_stages, dict(scale=s, steps=steps))
-        if stop and stop():
-            raise KeyboardInterrupt
-    ratio = unbalanced_ratio(stepper)
-    settle = 0
-    while ratio > spec.settle_ratio and settle < spec.settle_steps_max:
-        stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
-        stepper.run(500)
-        settle += 500
-        ratio = unbalanced_ratio(stepper)
-        if progress:
-            progress("settle", min(1.0, settle / spec.settle_steps_max), dict(ratio=ratio, steps=steps + settle))
-        if stop and stop():
-            raise KeyboardInterrupt
-    state = world.state()
+    state, steps, settle, ratio = grow_and_settle(
+        desc, scale0=scale0, stages=spec.growth_stages, stage_steps=spec.growth_steps,
+        settle_ratio=spec.settle_ratio, settle_steps_max=spec.settle_steps_max, safety=spec.safety,
+        progress=progress, stop=stop)
     final = desc.with_options(
         materials=(spec.material,),
         body_position=state["body_position"], body_angle=state["body_angle"],
         body_velocity=np.zeros_like(state["body_velocity"]), body_spin=np.zeros_like(state["body_spin"]))
-    stepper.destroy()
-    world.destroy()
     disc_counts = np.diff(desc.body_disc_start)
     return Sample(spec=spec, description=final, particle_count=len(clumps),
                   clump_count=len(clumps) if spec.edges else 0, disc_count=int(desc.disc_count),

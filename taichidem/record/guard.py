@@ -36,12 +36,12 @@ class Guard:
 
     def start(self, stepper) -> None:
         """Take the state the guard is attached in as the first good state."""
-        from taichidem.record import checkpoint
+        from taichidem.engine import checkpoint
         if self.keep_last_good:
             self.last_good = checkpoint.capture(stepper)
 
     def check(self, stepper) -> None:
-        from taichidem.record import checkpoint
+        from taichidem.engine import checkpoint
         w = stepper.w
         desc = w.desc
         now = w.state()
@@ -75,7 +75,7 @@ class Guard:
             self.last_good = checkpoint.capture(stepper)
 
     def _fail(self, stepper, message, body, quantity):
-        from taichidem.record import checkpoint
+        from taichidem.engine import checkpoint
         path = None
         if self.checkpoint_path is not None and self.last_good is not None:
             path = checkpoint.save(self.checkpoint_path, data=self.last_good)
@@ -84,5 +84,5 @@ class Guard:
 
 
 def _step_of(data) -> int:
-    from taichidem.record.checkpoint import step_count_of
+    from taichidem.engine.checkpoint import step_count_of
     return step_count_of(data)

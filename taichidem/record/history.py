@@ -1,15 +1,19 @@
 """History CSVs: one flushed line per row, read back into numpy arrays.
 
 Owns: the crash-tolerant ``HistoryWriter`` (a killed run keeps every row it wrote; a resumed
-run appends without a second header) and ``read_history``. No Taichi.
+run appends without a second header), ``read_columns`` (any such CSV as numpy columns) and
+``read_history`` (a test's history as a ``History``). No Taichi.
 """
 from __future__ import annotations
 
+import csv
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from taichidem.protocol.measure import History
 
 
 def _format_value(column: str, value) -> str:
@@ -134,8 +138,9 @@ def _parse_column(tokens: list[str]) -> np.ndarray:
         return np.array([float(t) for t in tokens], dtype=np.float64)
 
 
-def read_history(path) -> dict[str, np.ndarray]:
-    """Read a history CSV into {column: numpy array}, shape (row_count,) each.
+def read_columns(path) -> dict[str, np.ndarray]:
+    """Read a CSV of numbers written by ``HistoryWriter`` into {column: numpy array}, shape
+    (row_count,) each.
 
     A column whose every cell is an integer is int64 (e.g. ``step``), others float64. A trailing
     partial line (a run killed mid-write) is ignored; any other malformed line is an error.
@@ -145,22 +150,23 @@ def read_history(path) -> dict[str, np.ndarray]:
         text = f.read()
     if not text:
         raise ValueError(f"history {path} is empty (no header)")
-    lines = text.split("\n")
     complete = text.endswith("\n")
-    lines = lines[:-1] if complete else lines  # last piece is '' or a partial line
-    if not lines or (not complete and len(lines) == 1):
-        raise ValueError(f"history {path} has no complete header line")
-    header = lines[0].rstrip("\r").split(",")
-    body = lines[1:]
-    if not complete and body:
-        body = body[:-1]  # the row the process was writing when it died
-    cells: list[list[str]] = [[] for _ in header]
-    for number, line in enumerate(body, start=2):
-        parts = line.rstrip("\r").split(",")
-        if len(parts) != len(header):
-            raise ValueError(f"history {path} line {number}: {len(parts)} cells, "
-                             f"expected {len(header)}")
-        for column, token in zip(cells, parts):
-            column.append(token)
-    return {name: (_parse_column(tokens) if tokens else np.zeros(0, dtype=np.float64))
-            for name, tokens in zip(header, cells)}
+    lines = text.splitlines()
+    if not complete:
+        if len(lines) <= 1:
+            raise ValueError(f"history {path} has no complete header line")
+        lines = lines[:-1]  # the row the process was writing when it died
+    header, *body = list(csv.reader(lines))
+    for number, row in enumerate(body, start=2):
+        if len(row) != len(header):
+            raise ValueError(f"history {path} line {number}: {len(row)} cells, expected {len(header)}")
+    return {name: (_parse_column([row[k] for row in body]) if body else np.zeros(0, dtype=np.float64))
+            for k, name in enumerate(header)}
+
+
+def read_history(path) -> History:
+    """Read a test's ``history.csv`` (the columns of ``HISTORY_COLUMNS``) as a ``History``."""
+    try:
+        return History.from_columns(read_columns(path))
+    except ValueError as exc:
+        raise ValueError(f"history {path}: {exc}") from None

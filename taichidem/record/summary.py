@@ -16,15 +16,15 @@ from pathlib import Path
 import numpy as np
 
 
-#: Per-sample fields of ``summary.json`` (docs/physics.md), with units:
-#: id, edges (polygon edge count n, 0 for discs), particles [-], discs [-], alpha [-],
-#: porosity_generated [-], porosity_consolidated [-], peak_q [Pa], peak_phi [deg],
-#: eps_a_at_peak [-], max_contraction [-], final_eps_v [-], inertial_number [-], steps [-],
-#: wall_time [s].
+#: Per-sample fields of ``summary.json`` (docs/physics.md); a dimensional field carries its unit
+#: in its name, the others are dimensionless: id, edges (polygon edge count n, 0 for discs),
+#: particles, discs, alpha (particle area over circumscribed-circle area), porosity_generated,
+#: porosity_consolidated, peak_q_Pa, peak_phi_deg, eps_a_at_peak, max_contraction, final_eps_v,
+#: inertial_number (the largest in the history), steps, wall_time_s.
 SUMMARY_FIELDS = (
     "id", "edges", "particles", "discs", "alpha", "porosity_generated",
-    "porosity_consolidated", "peak_q", "peak_phi", "eps_a_at_peak", "max_contraction",
-    "final_eps_v", "inertial_number", "steps", "wall_time",
+    "porosity_consolidated", "peak_q_Pa", "peak_phi_deg", "eps_a_at_peak", "max_contraction",
+    "final_eps_v", "inertial_number", "steps", "wall_time_s",
 )
 
 

@@ -42,6 +42,7 @@ class WorldDescription:
     damping_normal: float = 0.0  # critical damping ratio zeta_n of the contact dashpot
     damping_shear: float = 0.0   # critical damping ratio zeta_s
     body_outline: tuple = ()     # per body: polygon vertices in the body frame (k, 2) or None
+    effects_forced: tuple = ()   # (name, on) pairs that override the derived Effects
 
     @property
     def disc_count(self) -> int:
@@ -52,6 +53,14 @@ class WorldDescription:
         return int(self.body_mass.shape[0])
 
     def effects(self) -> Effects:
+        """The compile-time switches this world needs: derived from its data (gravity given,
+        friction with ks > 0, damping > 0, a body of several discs, an initial spin), then
+        ``effects_forced`` applied (e.g. ``(("rotation", True),)`` to let frictionless discs
+        turn; forcing an effect off drops its physics from the step)."""
+        derived = self._derived_effects()
+        return replace(derived, **dict(self.effects_forced)) if self.effects_forced else derived
+
+    def _derived_effects(self) -> Effects:
         mats = self.materials
         friction = any(m.friction > 0 and m.ks > 0 for m in mats)
         wall_shear = any(w.friction > 0 and w.ks > 0 for w in self.walls) and \
@@ -74,6 +83,15 @@ class WorldDescription:
 
     def validate(self) -> None:
         n, b = self.disc_count, self.body_count
+        names = set(Effects.__dataclass_fields__)
+        for item in self.effects_forced:
+            if not (isinstance(item, tuple) and len(item) == 2 and item[0] in names
+                    and isinstance(item[1], bool)):
+                raise ValueError(f"effects={item!r}: each forced effect is (name, True/False) with "
+                                 f"name one of {', '.join(sorted(names))}")
+        if dict(self.effects_forced).get("clumps") is False and np.any(np.diff(self.body_disc_start) > 1):
+            raise ValueError("effects: clumps cannot be forced off while a body has several discs "
+                             "(its disc positions come from the body's pose)")
         if b < 1:
             raise ValueError("a world needs at least one body")
         check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)

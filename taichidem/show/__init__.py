@@ -2,8 +2,10 @@
 
 The names here are the ones the apps and users draw with; the modules behind them may move.
 """
-from taichidem.show.render import GifWriter, Snapshot, font, frame_count_of, render_frame, write_png
-from taichidem.show.snapshot import chain_pairs, snapshot_of
+from taichidem.show.gif import GifWriter, frame_count_of, write_png
+from taichidem.show.legend import font
+from taichidem.show.raster import render_frame
+from taichidem.show.snapshot import Snapshot, chain_pairs, snapshot_of
 
 __all__ = ["GifWriter", "Snapshot", "font", "frame_count_of", "render_frame", "write_png",
            "chain_pairs", "snapshot_of"]

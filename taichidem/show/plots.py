@@ -27,7 +27,7 @@ def _color(entry: dict, k: int) -> str:
 
 
 def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *, dpi=110) -> list[Path]:
-    """Fig. 5a and 5b: one curve per sample. histories: dicts of arrays (read_history)."""
+    """Fig. 5a and 5b: one curve per sample. histories: ``History`` objects, one per entry."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -36,9 +36,9 @@ def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *
         fig = Figure(figsize=(5.2, 3.8))
         ax = fig.subplots()
         for k, (e, h) in enumerate(zip(entries, histories)):
-            if len(h.get("eps_a", [])) == 0:
+            if h is None or h.row_count == 0:
                 continue
-            ax.plot(100 * np.asarray(h["eps_a"]), scale * np.asarray(h[ycol]), color=_color(e, k),
+            ax.plot(100 * h.eps_a, scale * getattr(h, ycol), color=_color(e, k),
                     label=_label(e), lw=1.4)
         ax.set_xlabel("axial strain eps_a [%]")
         ax.set_ylabel(ylabel)
@@ -60,8 +60,8 @@ def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
     paths = []
     labels = [_label(e) for e in entries]
     colors = [_color(e, k) for k, e in enumerate(entries)]
-    for name, key, ylabel, scale in (("fig6a_peak_q.png", "peak_q", "peak deviatoric stress [MPa]", 1e-6),
-                                     ("fig6b_peak_phi.png", "peak_phi", "peak friction angle [deg]", 1.0)):
+    for name, key, ylabel, scale in (("fig6a_peak_q.png", "peak_q_Pa", "peak deviatoric stress [MPa]", 1e-6),
+                                     ("fig6b_peak_phi.png", "peak_phi_deg", "peak friction angle [deg]", 1.0)):
         fig = Figure(figsize=(5.2, 3.6))
         ax = fig.subplots()
         vals = [scale * float(e[key]) if e.get(key) is not None else np.nan for e in entries]

@@ -1,8 +1,9 @@
-"""Force-chain capture: a ``render.Snapshot`` (numpy copies only) of a stepper's world.
+"""Force-chain capture: the ``Snapshot`` a frame is drawn from, and how one is taken of a stepper.
 
-Owns: the copy of what a frame draws from the Taichi fields (disc and body poses, walls), the
-polygon outlines placed in world coordinates, and the force chains: the disc-disc contacts of
-the stepper's neighbour list grouped into one row per body pair.
+Owns: the ``Snapshot`` dataclass (numpy arrays only; the rasteriser, taichidem.show.raster,
+reads nothing else), the copy of what a frame draws from the Taichi fields (disc and body poses,
+walls), the polygon outlines placed in world coordinates, and the force chains: the disc-disc
+contacts of the stepper's neighbour list grouped into one row per body pair.
 
 Force-chain capture is an effect in the sense of docs/physics.md, and one that is off costs nothing:
 nothing in the step kernel records chains. ``snapshot_of`` reads the neighbour list and poses
@@ -12,13 +13,60 @@ draws nothing never pays for it.
 """
 from __future__ import annotations
 
+import dataclasses
 import weakref
 
 import numpy as np
 
-from taichidem.show.render import Snapshot
+__all__ = ["Snapshot", "snapshot_of", "chain_pairs", "world_outlines"]
 
-__all__ = ["snapshot_of", "chain_pairs", "world_outlines"]
+
+@dataclasses.dataclass(frozen=True)
+class Snapshot:
+    """The state of a sample at one instant, as plain numpy arrays.
+
+    disc_position: disc centres [m], shape (disc_count, 2).
+    disc_radius: disc radii [m], shape (disc_count,).
+    disc_body: body index of each disc, shape (disc_count,), int.
+    body_position: body centroids [m], shape (body_count, 2); chains join these points.
+    body_edges: polygon edge count of each body, shape (body_count,), int; 0 = disc particle.
+    body_outline: tuple of length body_count; per body its convex polygon outline in world
+        coordinates [m], shape (k, 2) with vertices in order (either orientation), or None for
+        a disc body (drawn from its discs). The rasteriser fills the polygon as convex.
+    walls: box inner faces (x_left, x_right, y_bottom, y_top) [m].
+    contact_body: body pairs in contact, shape (contact_count, 2), int, one row per pair.
+    contact_force: normal force of each pair [N], shape (contact_count,) (the engine sums the
+        normal forces of all disc pairs between the two bodies).
+    caption: text written above the sample.
+    body_value: optional per-body value, shape (body_count,), used by ``color_by="value"``.
+    wall_contact: optional, reserved for disc-wall contacts (not drawn yet).
+    """
+
+    disc_position: np.ndarray
+    disc_radius: np.ndarray
+    disc_body: np.ndarray
+    body_position: np.ndarray
+    body_edges: np.ndarray
+    body_outline: tuple
+    walls: tuple
+    contact_body: np.ndarray
+    contact_force: np.ndarray
+    caption: str = ""
+    body_value: np.ndarray | None = None
+    wall_contact: np.ndarray | None = None
+
+    @property
+    def body_count(self) -> int:
+        return int(len(self.body_position))
+
+    @property
+    def disc_count(self) -> int:
+        return int(len(self.disc_position))
+
+    @property
+    def contact_count(self) -> int:
+        return int(len(self.contact_force))
+
 
 # Per world: (vertices of every polygon in the body frame, concatenated (V, 2); owning body of
 # each vertex (V,); bodies with a polygon; start of each polygon in the vertex list). Static, so
@@ -86,7 +134,7 @@ def world_outlines(world, body_position: np.ndarray, body_angle: np.ndarray) -> 
 
 def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
                 body_value=None) -> Snapshot:
-    """The state of ``stepper``'s world now, as a ``render.Snapshot`` of numpy copies.
+    """The state of ``stepper``'s world now, as a ``Snapshot`` of numpy copies.
 
     Discs: positions [m] and radii [m] from the fields (radii can change during growth), body of
     each disc. Bodies: centroids [m], edge counts, polygon outlines in world coordinates. Walls:
@@ -104,7 +152,7 @@ def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
     body_angle = now["body_angle"]
     if chains:
         c = stepper.contacts(now)
-        pairs, force = chain_pairs(c["body_i"], c["body_j"], c["normal_force"])
+        pairs, force = chain_pairs(c.body_i, c.body_j, c.normal_force)
     else:
         pairs, force = np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
     return Snapshot(

@@ -133,7 +133,7 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
                steps_per_s=steps / med, median_s=med,
                rebuilds_per_run=rebuilds_per_run, rebuild_s=rebuild_s,
                rebuild_share=min(1.0, rebuilds_per_run * rebuild_s / med),
-               contacts_per_disc=2 * len(c["disc_i"]) / desc.disc_count,
+               contacts_per_disc=2 * len(c.disc_i) / desc.disc_count,
                rows_per_disc=stepper.neighbor_total / desc.disc_count, dt=stepper.dt)
     if profile:
         out["time_split"] = time_split(lambda: stepper.run(steps))

@@ -1,7 +1,7 @@
 """The numerical-stability suite: hard cases and the invariants an explicit DEM step must keep.
 
 Owns: the hard cases (``CASES``: name -> ``Case``), each a function building a small scene (a
-``World``, its ``Stepper`` and, for servo cases, a wall controller), the runner ``run_case`` that
+``World``, its ``Stepper`` and, for servo cases, the biaxial protocol whose servo drives the walls), the runner ``run_case`` that
 steps a case while checking invariants every few steps, and ``unstable_factor`` that finds the
 first time-step factor (dt / critical step) at which a case breaks.
 
@@ -43,7 +43,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -55,7 +55,7 @@ from taichidem.build.builder import WorldBuilder
 from taichidem.scene.walls import box_walls
 from taichidem.scene.validate import check_range
 
-__all__ = ["Case", "Tolerances", "Scene", "CASES", "case_names", "build_case", "run_case",
+__all__ = ["Case", "Tolerances", "BuiltCase", "CASES", "case_names", "build_case", "run_case",
            "unstable_factor", "settled_sample", "sliver_polygon", "STABILITY_INVARIANTS"]
 
 STABILITY_INVARIANTS = ("finite", "energy", "contained", "no_tunnelling")
@@ -94,11 +94,13 @@ class Tolerances:
 
 
 @dataclass
-class Scene:
+class BuiltCase:
     """A built case: the world and stepper, plus optional hooks.
 
-    controller(scene, sums, probe) -> world wall velocities (4,) [m/s], called every
-    ``control_every`` steps with the wall sums of the last step (``Stepper.wall_sums``);
+    servo: the ``BiaxialRun`` whose wall control drives the walls (its consolidation servo, set
+    inside the step), or None for fixed walls; its wall stresses are read every ``control_every``
+    steps (its servo interval: the wall velocities are constant in between, which the wall-work
+    account needs);
     on_check(scene, probe, step) records case measures at each check; finish(scene, probe) ->
     {invariant: (held, value, bound)}; tunnelling: check that no disc centre is ever behind a
     wall. ``probe`` is the dict of one run's measurements.
@@ -106,7 +108,7 @@ class Scene:
     many runs (``unstable_factor``)."""
     world: object
     stepper: object
-    controller: Callable | None = None
+    servo: object = None
     control_every: int = 0
     adapt_dt: bool = False
     on_check: Callable | None = None
@@ -138,7 +140,7 @@ class Case:
     """One hard case: how to build it, how long to run it, what it must keep and why."""
     name: str
     title: str
-    build: Callable[[], Scene]
+    build: Callable[[], BuiltCase]
     steps: int
     quick_steps: int
     check_every: int
@@ -180,7 +182,7 @@ def _shaken(desc, *, speed=0.5, spin=50.0, seed=7):
 
 
 def shaken_sample(*, material: Material, kn_lateral=3.0e7, kn_platen=3.0e8, speed=0.5,
-                  spin=50.0) -> Scene:
+                  spin=50.0) -> BuiltCase:
     """The settled sample, undamped, with the given material and walls, every body kicked to
     ``speed`` in a random direction with a random spin: a dense packing that rattles against
     its walls."""
@@ -190,7 +192,7 @@ def shaken_sample(*, material: Material, kn_lateral=3.0e7, kn_platen=3.0e8, spee
     desc = d.with_options(materials=(material,), local_damping=0.0,
                           walls=_walls_like(d, kn_lateral=kn_lateral, kn_platen=kn_platen),
                           body_velocity=vel, body_spin=om)
-    return Scene(*_world(desc))
+    return BuiltCase(*_world(desc))
 
 
 def sliver_polygon(radius=0.01, b=(0.999, 0.999, 0.03), alpha0=0.0) -> np.ndarray:
@@ -241,7 +243,7 @@ def _fine_clump():
     for k, (p, v) in enumerate(zip(spots, vels)):
         c = make_particle(6, 0.01, rng, h=0.002)
         b.add_clump(c, position=p, angle=0.3 * k, velocity=v, spin=(-1) ** k * 200.0)
-    return Scene(*_world(b.finalize()))
+    return BuiltCase(*_world(b.finalize()))
 
 
 def _sliver():
@@ -254,7 +256,7 @@ def _sliver():
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(0.04, 0.04))
     b.add_clump(clump, position=(0.02, 1e-3 + clump.extent), angle=0.0, velocity=(0.3, -1.0),
                 spin=400.0)
-    return Scene(*_world(b.finalize()))
+    return BuiltCase(*_world(b.finalize()))
 
 
 def _deep_overlap():
@@ -275,7 +277,7 @@ def _deep_overlap():
     b.add_disc(radius=0.003, position=(0.02 + 0.006 + 0.003 - 0.3 * 0.003, 0.02))
     b.add_disc(radius=0.005, position=(0.7 * 0.005, 0.09))      # 30 % into the left wall
     b.add_disc(radius=0.004, position=(0.08, 0.7 * 0.004))      # 30 % into the bottom wall
-    return Scene(*_world(b.finalize()))
+    return BuiltCase(*_world(b.finalize()))
 
 
 def _impact(kn: float, corner: bool):
@@ -300,36 +302,9 @@ def _impact(kn: float, corner: bool):
     cth, sth = math.cos(angle), math.sin(angle)
     reach = float(np.max(cth * c.disc_offset[:, 0] - sth * c.disc_offset[:, 1] + c.disc_radius))
     b.add_clump(c, position=(0.06 - reach - 5e-4, 0.03), angle=angle, velocity=(20.0, 3.0))
-    scene = Scene(*_world(b.finalize()))
+    scene = BuiltCase(*_world(b.finalize()))
     scene.tunnelling = corner
     return scene
-
-
-def _servo_controller(targets, *, gain_factor=0.5, velocity_max=0.2):
-    """PFC servo on all four walls (``WallServo``, run as ``BiaxialRun`` runs it: every
-    SERVO_INTERVAL steps with dt_eff = SERVO_INTERVAL dt). Records the wall stresses it sees
-    (relative to the targets) in the probe."""
-    from taichidem.protocol.servo import WallServo
-    servos = [WallServo(target_stress=t, gain_factor=gain_factor, velocity_max=velocity_max)
-              for t in targets]
-    targets = np.asarray(targets, float)
-
-    def control(scene, sums, probe):
-        xl, xr, yb, yt = _box_state(scene.world)
-        width, height = xr - xl, yt - yb
-        force = np.maximum(np.asarray(sums["force"], float), 0.0)
-        rel = (_wall_stresses(scene.world, force) - targets) / targets
-        probe["stress_rel_max"] = max(probe.get("stress_rel_max", -math.inf), float(np.max(rel)))
-        probe["stress_rel_last"] = rel
-        dt_eff = scene.stepper.dt * scene.control_every
-        vel = np.zeros(4)
-        for wi in range(4):
-            length = height if wi < 2 else width
-            v = servos[wi].inward_velocity(float(force[wi]), length,
-                                           max(float(sums["stiffness"][wi]), 0.0), dt_eff)
-            vel[wi] = INWARD_SIGN[wi] * v
-        return vel
-    return control
 
 
 def _wall_stresses(world, force):
@@ -338,53 +313,51 @@ def _wall_stresses(world, force):
     return np.array([force[0] / height, force[1] / height, force[2] / width, force[3] / width])
 
 
-def _initial_wall_sums(stepper) -> dict:
-    """Wall sums (as ``Stepper.wall_sums``) of the state now, before any step has made them."""
+def _initial_wall_forces(stepper) -> np.ndarray:
+    """Normal force on each wall [N] of the state now, from its contacts (before any step has
+    summed them)."""
     wc = stepper.wall_contacts()
-    f, k, c = np.zeros(4), np.zeros(4), np.zeros(4, dtype=np.int64)
-    np.add.at(f, wc["wall"], wc["normal_force"])
-    np.add.at(k, wc["wall"], wc["kn"])
-    np.add.at(c, wc["wall"], 1)
-    return dict(force=f, stiffness=k, contacts=c)
+    force = np.zeros(4)
+    np.add.at(force, wc.wall, wc.normal_force)
+    return force
 
 
-def _initial_wall_forces(stepper):
-    return _initial_wall_sums(stepper)["force"]
+def _servo_run(desc, target):
+    """The biaxial protocol's consolidation servo (gain 0.5, velocity cap 0.2 m/s, update every
+    SERVO_INTERVAL steps, PFC local damping 0.7: BiaxialSpec defaults) asking ``target`` [Pa]
+    of every wall of ``desc``."""
+    from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
+    return BiaxialRun(desc, BiaxialSpec(confining_stress=float(target), servo_interval=SERVO_INTERVAL,
+                                        check_interval=CONSOLIDATION_CHECK, local_damping=0.7,
+                                        # only the stress criterion: equilibrium is not asked
+                                        stress_tolerance=0.01, equilibrium_ratio=1e9,
+                                        consolidation_steps_max=40000))
 
 
 def _servo_scene(target, *, prestress=None, overshoot_bound=None, reach_tol=0.01):
     """The settled sample (about 0.75 MPa on its walls after generation) with the paper's
-    material, PFC local damping 0.7 and four servo walls (gain 0.5, velocity cap 0.2 m/s,
-    BiaxialSpec defaults) asked for ``target`` [Pa]. With ``prestress`` the sample is first
-    servoed to that stress (within 1 %) and the case starts from there, at rest."""
-    sample = settled_sample(**SAMPLE_SPEC)
-    desc = sample.description.with_options(local_damping=0.7)
-    world, stepper = _world(desc)
+    material and four servo walls asked for ``target`` [Pa] (``_servo_run``). With ``prestress``
+    the sample is first consolidated by the same protocol to that stress (every wall within 1 %)
+    and the case starts from there, at rest."""
+    desc = settled_sample(**SAMPLE_SPEC).description
     if prestress is not None:
-        pre = Scene(world, stepper, controller=_servo_controller(np.full(4, prestress)),
-                    control_every=SERVO_INTERVAL)
-        probe: dict = {}
-        sums = _initial_wall_sums(stepper)
-        for k in range(400):   # at most 40000 steps
-            for _ in range(100 // SERVO_INTERVAL):
-                stepper.set_wall_velocity(pre.controller(pre, sums, probe))
-                stepper.run(SERVO_INTERVAL)
-                sums = stepper.wall_sums()
-            if k % 5 == 4:
-                stepper.dt = min(stepper.dt, 0.5 * stepper.critical_dt())
-            if np.all(np.abs(probe["stress_rel_last"]) < 0.01) and k > 10:
-                break
-        stepper.set_wall_velocity(np.zeros(4))
-        state = world.state()
-        state["body_velocity"] = np.zeros_like(state["body_velocity"])
-        state["body_spin"] = np.zeros_like(state["body_spin"])
-        world.set_state(state)
-        stepper.rebuild()
-        stepper.dt_critical = stepper.critical_dt()
+        pre = _servo_run(desc, prestress)
+        try:
+            pre.consolidate()
+            state = pre.world.state()
+            walls = tuple(replace(wl, position=float(p))
+                          for wl, p in zip(desc.walls, state["wall_position"]))
+            desc = desc.with_options(walls=walls, body_position=state["body_position"],
+                                     body_angle=state["body_angle"],
+                                     body_velocity=np.zeros_like(state["body_velocity"]),
+                                     body_spin=np.zeros_like(state["body_spin"]))
+        finally:
+            pre.destroy()
+    run = _servo_run(desc, target)
+    world, stepper = run.world, run.stepper
     start = _wall_stresses(world, _initial_wall_forces(stepper))
     targets = np.full(4, float(target))
-    scene = Scene(world, stepper, controller=_servo_controller(targets),
-                  control_every=SERVO_INTERVAL, adapt_dt=True)
+    scene = BuiltCase(world, stepper, servo=run, control_every=SERVO_INTERVAL, adapt_dt=True)
     scene.data.update(targets=targets, initial_stress=start)
 
     def finish(scene, probe):
@@ -418,7 +391,7 @@ def _settled_long():
     generation), paper material, PFC local damping 0.7, fixed walls: nothing may move."""
     sample = settled_sample(**PACKING_SPEC)
     desc = sample.description.with_options(local_damping=0.7)
-    scene = Scene(*_world(desc))
+    scene = BuiltCase(*_world(desc))
     x0 = desc.body_position.copy()
     d_mean = 0.015
     # a settled packing creeps by much less than its overlaps (~0.1 mm) while the last
@@ -531,7 +504,7 @@ def _case(name) -> Case:
     return CASES[name]
 
 
-def build_case(name: str) -> Scene:
+def build_case(name: str) -> BuiltCase:
     """Build the named case's scene (compiles its kernels: a few seconds)."""
     return _case(name).build()
 
@@ -541,7 +514,7 @@ def build_case(name: str) -> Scene:
 
 def _energy_parts(stepper):
     e = stepper.energy()
-    return e["elastic"], e["kinetic"]
+    return e.elastic, e.kinetic
 
 
 def _geometry(scene, probe):
@@ -564,16 +537,16 @@ def _geometry(scene, probe):
     margin = 2.0 * float(r.max())
     probe["escape_max"] = max(probe.get("escape_max", -math.inf), float(np.max(depth)) / margin)
     c = s.contacts()
-    if c["overlap"].size:
-        frac = c["overlap"] / np.minimum(r[c["disc_i"]], r[c["disc_j"]])
+    if c.overlap.size:
+        frac = c.overlap / np.minimum(r[c.disc_i], r[c.disc_j])
         probe["overlap_disc"] = max(probe.get("overlap_disc", 0.0), float(np.max(frac)))
     wc = s.wall_contacts()
-    if wc["overlap"].size:
-        probe["overlap_wall"] = max(probe.get("overlap_wall", 0.0), float(np.max(wc["overlap"] / r[wc["disc"]])))
+    if wc.overlap.size:
+        probe["overlap_wall"] = max(probe.get("overlap_wall", 0.0), float(np.max(wc.overlap / r[wc.disc])))
     return True
 
 
-def _run_scene(scene: Scene, case: Case, *, safety, steps, check_every, stop_on_failure):
+def _run_scene(scene: BuiltCase, case: Case, *, safety, steps, check_every, stop_on_failure):
     s = scene.stepper
     tol = case.tolerances
     probe: dict = {}
@@ -582,8 +555,7 @@ def _run_scene(scene: Scene, case: Case, *, safety, steps, check_every, stop_on_
     def fail(inv, step, msg):
         failures.setdefault(inv, (step, msg))
 
-    moving = scene.controller is not None
-    vel = np.zeros(4)
+    moving = scene.servo is not None
     force = _initial_wall_forces(s) if moving else np.zeros(4)
     work = 0.0
     e0 = None
@@ -648,9 +620,12 @@ def _run_scene(scene: Scene, case: Case, *, safety, steps, check_every, stop_on_
             break
         # 3. wall control and time-step update, as the protocol does them
         if moving and n % scene.control_every == 0:
-            sums = s.wall_sums() if n > 0 else _initial_wall_sums(s)
-            vel = np.asarray(scene.controller(scene, sums, probe), float)
-            s.set_wall_velocity(vel)
+            # the wall stresses the servo acts on now (before the first step: from the contacts)
+            wall_force = s.wall_loads().force if n > 0 else _initial_wall_forces(s)
+            targets = np.full(4, scene.servo.spec.confining_stress)
+            rel = (_wall_stresses(scene.world, np.maximum(wall_force, 0.0)) - targets) / targets
+            probe["stress_rel_max"] = max(probe.get("stress_rel_max", -math.inf), float(np.max(rel)))
+            probe["stress_rel_last"] = rel
         if scene.adapt_dt and n > 0 and n % CONSOLIDATION_CHECK == 0:
             s.dt = min(s.dt, safety * s.critical_dt())
         # 4. advance to the next event
@@ -666,8 +641,9 @@ def _run_scene(scene: Scene, case: Case, *, safety, steps, check_every, stop_on_
         k = min(m for m in nxt if m > n) - n
         s.run(k)
         if moving:
-            f_new = np.asarray(s.wall_sums()["force"], float)
-            inward = np.array(INWARD_SIGN) * vel
+            loads = s.wall_loads()  # the velocities the servo held during these k steps
+            f_new = loads.force
+            inward = np.array(INWARD_SIGN) * loads.velocity
             work += float(np.sum(0.5 * (force + f_new) * inward)) * k * s.dt
             force = f_new
         n += k
@@ -711,7 +687,7 @@ def _run_scene(scene: Scene, case: Case, *, safety, steps, check_every, stop_on_
 
 def run_case(name: str, *, safety: float = 0.5, steps: int | None = None,
              check_every: int | None = None, quick: bool = False, stop_on_failure: bool = False,
-             scene: Scene | None = None) -> dict:
+             scene: BuiltCase | None = None) -> dict:
     """Run case ``name`` at dt = safety x critical step, checking the invariants every
     ``check_every`` steps (default: the case's), for ``steps`` steps (default: the case's, or its
     quick count with ``quick``). A ``scene`` from ``build_case`` is reset and reused (no
@@ -741,7 +717,7 @@ def run_case(name: str, *, safety: float = 0.5, steps: int | None = None,
 
 
 def unstable_factor(name: str, *, low: float = 0.25, high: float = 4.0, steps: int | None = None,
-                    refine: int = 3, scene: Scene | None = None) -> dict:
+                    refine: int = 3, scene: BuiltCase | None = None) -> dict:
     """First dt / critical-step factor at which case ``name`` goes unstable: a body state turns
     non-finite, a disc leaves the box (or, where checked, a disc centre crosses a wall), or the
     energy exceeds the input by ``ENERGY_BLOWUP``.

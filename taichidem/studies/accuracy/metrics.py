@@ -1,8 +1,11 @@
-"""How well a union of discs reproduces a polygon: exact outline errors for the accuracy study.
+"""The accuracy study's measures that need no Taichi: shape errors, contact sets, curve distances.
 
 Owns: ``polygon_outline_error`` (area of the symmetric difference and Hausdorff distance between
 a polygon and the union of its clump's discs, computed exactly on arcs and segments rather than on
-a raster).
+a raster), ``clump_shape_error`` (the same for a clump, Hausdorff distance also relative to the
+circumscribed radius), ``mesh_area_error`` (how exactly mesh elements tile a polygon),
+``brute_force_contacts`` (every touching disc pair, all against all) and ``curve_difference``
+(largest distance between two eps_v(eps_a) curves). Plain numpy/scipy on plain arrays.
 """
 from __future__ import annotations
 
@@ -10,8 +13,9 @@ import math
 
 import numpy as np
 
-from ...build.mesher import _edge_distance
-from ...build.polygons import _as_polygon, _check_convex, _check_positive, _diameter, _shoelace_area
+from taichidem.build.mesher import _edge_distance
+from taichidem.build.polygons import _as_polygon, _check_convex, _check_positive, _diameter, _shoelace_area
+
 
 def _merge_intervals(iv):
     """Union of intervals [(a, b)] with a <= b, sorted, as a list of [a, b]."""
@@ -320,3 +324,102 @@ def polygon_outline_error(polygon, disc_offset, disc_radius, *,
     return {"area_error": float(area_error), "hole_fraction": float(hole_area / area_p),
             "protrusion": float(protrusion), "uncovered": float(uncovered),
             "hausdorff": float(max(protrusion, uncovered))}
+
+
+def _clip_convex(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
+    """Sutherland-Hodgman: part of convex polygon ``subject`` inside convex CCW ``clip``."""
+    out = subject
+    for k in range(clip.shape[0]):
+        if out.shape[0] == 0:
+            break
+        a, b = clip[k], clip[(k + 1) % clip.shape[0]]
+        e = b - a
+        side = e[0] * (out[:, 1] - a[1]) - e[1] * (out[:, 0] - a[0])  # >= 0 inside
+        pts = []
+        m = out.shape[0]
+        for i in range(m):
+            p, q = out[i], out[(i + 1) % m]
+            sp, sq = side[i], side[(i + 1) % m]
+            if sp >= 0:
+                pts.append(p)
+            if (sp >= 0) != (sq >= 0):
+                t = sp / (sp - sq)
+                pts.append(p + t * (q - p))
+        out = np.array(pts).reshape(-1, 2)
+    return out
+
+
+def _area(P: np.ndarray) -> float:
+    if P.shape[0] < 3:
+        return 0.0
+    q = P - P.mean(axis=0)
+    return 0.5 * float(np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]))
+
+
+def mesh_area_error(element_vertices, polygon) -> dict:
+    """How exactly convex mesh elements tile a convex polygon P (areas [m^2] relative to |P|).
+
+    element_vertices: sequence of (m_i, 2) CCW convex elements [m]; polygon: (n, 2) CCW [m].
+    Returns area_sum_error = |sum |E_i| - |P|| / |P|; overlap = sum over element pairs of
+    |E_i & E_j| / |P|; outside = sum |E_i \\ P| / |P|; area_error = |P xor union E_i| / |P|,
+    exact when no point is covered by three elements (then union = sum - pairwise overlaps),
+    in any case bounded by area_sum_error + 2 (overlap + outside). All three are zero (to
+    rounding) exactly when the elements tile P.
+    """
+    P = np.asarray(polygon, dtype=np.float64)
+    els = [np.asarray(E, dtype=np.float64) for E in element_vertices]
+    area_p = _area(P)
+    areas = np.array([_area(E) for E in els])
+    inside = np.array([_area(_clip_convex(E, P)) for E in els])
+    lo = np.array([E.min(axis=0) for E in els])
+    hi = np.array([E.max(axis=0) for E in els])
+    overlap = 0.0
+    for i in range(len(els)):
+        cand = np.nonzero(np.all(lo[i + 1:] < hi[i], axis=1) & np.all(hi[i + 1:] > lo[i], axis=1))[0] + i + 1
+        for j in cand:
+            overlap += _area(_clip_convex(els[i], els[j]))
+    outside = float(np.sum(areas - inside))
+    union = float(areas.sum()) - overlap
+    union_in_p = float(inside.sum()) - overlap
+    area_error = (area_p + union - 2.0 * union_in_p) / area_p
+    return dict(area_sum_error=abs(float(areas.sum()) - area_p) / area_p, overlap=overlap / area_p,
+                outside=outside / area_p, area_error=abs(area_error))
+
+
+def clump_shape_error(clump) -> dict:
+    """Outline error of a clump against its polygon (``polygon_outline_error``) with the
+    Hausdorff distance also divided by the circumscribed radius r (the polygon's farthest vertex
+    from its centroid when the clump does not know r)."""
+    e = polygon_outline_error(clump.polygon, clump.disc_offset, clump.disc_radius)
+    r = clump.circle_radius or float(np.max(np.hypot(clump.polygon[:, 0], clump.polygon[:, 1])))
+    e["hausdorff_r"] = e["hausdorff"] / r
+    e["disc_count"] = clump.disc_count
+    return e
+
+
+def brute_force_contacts(position, radius, body) -> np.ndarray:
+    """Every touching disc pair (i < j, different bodies, r_i + r_j - |x_j - x_i| > 0), all
+    against all. Returns pair codes i * N + j, sorted, int64."""
+    pos = np.asarray(position, dtype=np.float64)
+    rad = np.asarray(radius, dtype=np.float64)
+    body = np.asarray(body)
+    n = rad.shape[0]
+    codes = []
+    for lo in range(0, n, 512):
+        i = np.arange(lo, min(n, lo + 512))
+        d = pos[None, :, :] - pos[i, None, :]
+        dist = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+        touch = (rad[i, None] + rad[None, :] - dist > 0) & (body[i, None] != body[None, :]) \
+            & (np.arange(n)[None, :] > i[:, None])
+        ii, jj = np.nonzero(touch)
+        codes.append(i[ii].astype(np.int64) * n + jj)
+    return np.sort(np.concatenate(codes)) if codes else np.zeros(0, np.int64)
+
+
+def curve_difference(eps_a, eps_v, eps_a_ref, eps_v_ref) -> float:
+    """max |eps_v(eps_a) - eps_v_ref(eps_a)| over the reference's rows within both ranges
+    (linear interpolation of the first curve)."""
+    eps_a, eps_v = np.asarray(eps_a), np.asarray(eps_v)
+    ref_a, ref_v = np.asarray(eps_a_ref), np.asarray(eps_v_ref)
+    keep = ref_a <= min(eps_a.max(), ref_a.max()) + 1e-12
+    return float(np.max(np.abs(np.interp(ref_a[keep], eps_a, eps_v) - ref_v[keep])))

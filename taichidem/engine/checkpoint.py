@@ -38,7 +38,8 @@ def capture(stepper, meta: dict | None = None) -> dict:
     scene = dict(materials=[m.__dict__ for m in desc.materials],
                  walls=[wl.__dict__ for wl in desc.walls], gravity=list(desc.gravity),
                  local_damping=desc.local_damping, damping_normal=desc.damping_normal,
-                 damping_shear=desc.damping_shear)
+                 damping_shear=desc.damping_shear,
+                 effects_forced=[list(item) for item in desc.effects_forced])
     settings = dict(skin=stepper.skin, cell_size=stepper.cell_size, grid_nx=stepper.grid_nx,
                     grid_ny=stepper.grid_ny, mode=stepper.mode, parts=stepper.parts)
     out.update({f"state_{k}": v for k, v in stepper.state_dict().items()})
@@ -98,7 +99,8 @@ def description_of(data: dict) -> WorldDescription:
                             walls=tuple(Wall(**wl) for wl in scene["walls"]),
                             gravity=tuple(scene["gravity"]), local_damping=scene["local_damping"],
                             damping_normal=scene["damping_normal"], damping_shear=scene["damping_shear"],
-                            body_outline=tuple(outlines))
+                            body_outline=tuple(outlines),
+                            effects_forced=tuple((str(k), bool(v)) for k, v in scene.get("effects_forced", ())))
 
 
 def state_of(data: dict) -> dict:
@@ -112,7 +114,8 @@ def step_count_of(data: dict) -> int:
 
 def restore(data: dict):
     """A new (World, Stepper) in exactly the saved state."""
-    from taichidem.engine import Stepper, World
+    from taichidem.engine.stepper import Stepper
+    from taichidem.engine.world import World
     desc = description_of(data)
     settings = json.loads(str(data["json_stepper"]))
     world = World(desc)

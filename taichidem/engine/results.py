@@ -1,0 +1,88 @@
+"""What a simulation reports, as small typed objects of numpy arrays with their units.
+
+Owns: ``Contacts`` (disc-disc contacts now), ``WallContacts`` (disc-wall contacts now),
+``WallLoads`` (per-wall sums the step keeps), ``Energy``. Conventions (docs/physics.md): SI units;
+the model is 2D with unit thickness, so a force is [N] per 1 m of thickness, an energy [J] per
+1 m; walls are indexed 0..3 = left, right, bottom, top; a normal force is positive in
+compression (contacts never pull: an overlap of zero or less is no contact).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """Disc-disc contacts now, each touching pair once (``disc_i < disc_j``).
+
+    disc_i, disc_j: disc indices, shape (contact_count,) int64. body_i, body_j: their bodies.
+    normal: unit normal from disc i to disc j, shape (contact_count, 2).
+    overlap: r_i + r_j - distance [m] (> 0). normal_force: kn x overlap [N], the elastic part
+    (the dashpot of viscous damping is not included). shear_force: the shear spring's force [N]
+    along the tangent (zero without friction). kn, ks: contact stiffnesses [N/m].
+    point: contact point, shape (contact_count, 2) [m], in the middle of the overlap.
+    """
+    disc_i: np.ndarray
+    disc_j: np.ndarray
+    body_i: np.ndarray
+    body_j: np.ndarray
+    normal: np.ndarray
+    overlap: np.ndarray
+    normal_force: np.ndarray
+    shear_force: np.ndarray
+    kn: np.ndarray
+    ks: np.ndarray
+    point: np.ndarray
+
+    @property
+    def contact_count(self) -> int:
+        return int(self.disc_i.shape[0])
+
+
+@dataclass(frozen=True)
+class WallContacts:
+    """Disc-wall contacts now. disc, wall: indices, shape (contact_count,) int64 (wall 0..3 =
+    left, right, bottom, top). overlap [m] (> 0), normal_force = kn x overlap [N] (pushing the
+    wall outwards), kn, ks [N/m], shear_force: the wall shear spring's force [N] (zero without
+    wall friction)."""
+    disc: np.ndarray
+    wall: np.ndarray
+    overlap: np.ndarray
+    normal_force: np.ndarray
+    kn: np.ndarray
+    ks: np.ndarray
+    shear_force: np.ndarray
+
+    @property
+    def contact_count(self) -> int:
+        return int(self.disc.shape[0])
+
+
+@dataclass(frozen=True)
+class WallLoads:
+    """Per-wall sums of the last step, shape (4,) each, walls left, right, bottom, top.
+
+    force: total normal force the discs press on the wall with [N per m], positive outwards
+    (compression), elastic and dashpot parts. stiffness: summed normal stiffness of its contacts
+    [N/m] (the servo's K_c). contact_count: its disc contacts (int64). position: wall position
+    along its axis [m] (x for left/right, y for bottom/top). velocity: wall velocity along its axis
+    [m/s], world sign (the left wall moving right is positive).
+    """
+    force: np.ndarray
+    stiffness: np.ndarray
+    contact_count: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+
+
+@dataclass(frozen=True)
+class Energy:
+    """Energies now [J per m]: kinetic (translation + rotation), elastic (normal and shear
+    springs, disc-disc and disc-wall), total = kinetic + elastic."""
+    kinetic: float
+    kinetic_translation: float
+    kinetic_rotation: float
+    elastic: float
+    total: float

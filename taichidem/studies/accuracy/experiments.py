@@ -1,0 +1,976 @@
+"""The accuracy study's experiments: every run of the five knobs, and the study that chains them.
+
+Owns: the knob sweeps (``run_element_size``, ``run_time_step``, ``run_strain_rate``,
+``run_precision``, ``run_skin``) and ``run_study``; the runs they are made of: the biaxial
+consolidate-and-shear (``biaxial``, the one place that drives ``BiaxialRun``), the re-meshed
+packing (``remesh_sample``), the shape-error sweep, the collision ensemble, the packing
+stability test, the interleaved timing of several worlds, the brute-force check of a stepper's
+contact set; the precision worker (one spawned process per precision: Taichi starts once per
+process); the per-seed aggregation and the cost of every row. The report of the full study:
+docs/accuracy.md.
+
+The knobs and what each error is measured against (the "reference"):
+
+1. Element size h (mesh of the polygons into discs). Shape: the clump outline against the true
+   polygon (``metrics.polygon_outline_error``: |P xor U|/|P| and Hausdorff distance /
+   circumscribed radius r; analytic reference: the polygon itself) on a fixed set of random 4-, 6-, 8-gons;
+   the mesh's own tiling error (``metrics.mesh_area_error``, zero to rounding). Mechanics: per
+   seed one hexagon sample made at the default h, its packing re-meshed at every h
+   (``remesh_sample``: same polygons at the same poses), consolidated and sheared; peak q and
+   peak phi against the finest h of the same seed.
+2. Time step as a fraction of the critical step (``Stepper.critical_dt``, the engine's own
+   estimate). An ensemble of frictionless, undamped hexagon-clump collisions (off-centre, so the
+   clumps spin up): kinetic energy after against before (analytic reference: exact conservation),
+   largest overlap against the finest step; the dense study packing (end of the default shear,
+   the app's friction and damping) run at fractions up to 3 (stable or not); the biaxial shear at
+   safety 0.25..1 (peak q against the smallest safety).
+3. Axial strain rate. The same consolidated sample sheared at each rate: peak q and
+   max |eps_v(eps_a) - eps_v_ref(eps_a)| against the slowest rate; the inertial number.
+4. Precision f64 / f32. One worker process per precision on the same (f64-made) inputs: the
+   collision ensemble, the biaxial shear of the same consolidated sample (peak q of f32 against
+   f64), and the speed on a benchmark packing (disc-steps/s, timed runs alternating between the
+   two processes, medians).
+5. Neighbour-list skin. Speed from the interleaved timing (below) of one world per skin; the
+   biaxial shear with each skin (peak q against the smallest skin: the level of summation-order
+   noise, a floor for every comparison); after timed runs and along the shears, a brute-force
+   check of the contact set (every disc pair of different bodies, all against all) against the
+   list's contacts on the same state (a missed contact is one the brute force finds and the list
+   lacks).
+
+Cost. On a shared machine a single run's wall time can be off by a factor 2, so the cost of a
+shear is its step count times the time per step of its world, measured by
+``interleaved_timing`` (every h, every skin and the default world twice, platens closing, runs
+interleaved in rounds, medians); the twice-timed default world gives the timing noise floor.
+
+Scatter. Where several seeds run, the h and rate knobs report mean +- standard deviation over
+seeds of the paired difference, and the sample-to-sample scatter of peak q (standard deviation
+over seeds, pooled over the settings); the report says whether an effect is smaller than that
+scatter and whether the paired comparison resolves it (|mean| >= 2 standard errors).
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+
+from taichidem.studies.accuracy.config import (
+    COLLISION_DIAMETER, COLLISION_GAP, COLLISION_SPEED, DEFAULTS, KNOBS, UNSTABLE_ENERGY,
+    UNSTABLE_KINETIC, Study, StudyConfig, is_default)
+from taichidem.studies.accuracy.metrics import (
+    brute_force_contacts, clump_shape_error, curve_difference, mesh_area_error)
+
+
+# =============================================================================================
+# shape errors (knob 1, no Taichi)
+# =============================================================================================
+
+def shape_polygons(per_edge_count: int, seed: int = 2024, edges=(4, 6, 8),
+                   diameter=(0.010, 0.020)) -> list:
+    """Fixed set of the paper's random polygons: per edge count, ``per_edge_count`` polygons with
+    circumscribed diameter ~ U(diameter). Returns [(edges, r, vertices (n, 2))]."""
+    from taichidem.build.polygons import random_polygon
+    rng = np.random.default_rng(seed)
+    out = []
+    for n in edges:
+        for _ in range(per_edge_count):
+            r = 0.5 * rng.uniform(*diameter)
+            out.append((n, r, random_polygon(n, r, rng)))
+    return out
+
+
+def shape_error_sweep(element_sizes, polygons) -> list[dict]:
+    """Per h: mean and max over ``polygons`` of the outline errors, mean discs per clump, mesh
+    tiling error (max), and the meshing + measuring time."""
+    from taichidem.build.clumps import clump_from_polygon
+    from taichidem.build.mesher import mesh_polygon
+    rows = []
+    for h in element_sizes:
+        t0 = time.perf_counter()
+        errs, counts, tiling, skipped = [], [], [], 0
+        for n, r, P in polygons:
+            try:
+                clump = clump_from_polygon(P, h, circle_radius=r)
+            except ValueError:          # h larger than this polygon's diameter
+                skipped += 1
+                continue
+            errs.append(clump_shape_error(clump))
+            counts.append(clump.disc_count)
+            tiling.append(mesh_area_error(mesh_polygon(P, h).element_vertices, P)["area_error"])
+        rows.append(dict(
+            element_size=h, polygons=len(errs), skipped=skipped,
+            discs_per_clump=float(np.mean(counts)),
+            area_error=float(np.mean([e["area_error"] for e in errs])),
+            area_error_max=float(np.max([e["area_error"] for e in errs])),
+            hole_fraction=float(np.mean([e["hole_fraction"] for e in errs])),
+            hausdorff_r=float(np.mean([e["hausdorff_r"] for e in errs])),
+            hausdorff_r_max=float(np.max([e["hausdorff_r"] for e in errs])),
+            mesh_area_error=float(np.max(tiling)), shape_time_s=time.perf_counter() - t0))
+    return rows
+
+
+# =============================================================================================
+# engine helpers
+# =============================================================================================
+
+def missed_contacts(stepper) -> tuple[int, int]:
+    """(missed, touching): disc pairs that touch by the brute force but are absent from the
+    stepper's contact set (its neighbour list rows), and the number of touching pairs."""
+    w = stepper.w
+    c = stepper.contacts()
+    n = w.disc_count
+    listed = np.sort(np.minimum(c.disc_i, c.disc_j).astype(np.int64) * n
+                     + np.maximum(c.disc_i, c.disc_j))
+    brute = brute_force_contacts(w.state()["disc_position"], w.radius_np.copy(),
+                                 w.desc.disc_body)
+    return int(np.setdiff1d(brute, listed, assume_unique=True).size), int(brute.size)
+
+
+def consolidated_sample(run):
+    """The sample of a consolidated BiaxialRun, as a Sample whose description holds the
+    consolidated poses, velocities and wall positions (walls at rest). Shear springs are not part
+    of a description: a run from it re-consolidates briefly (one check interval) to rebuild them."""
+    st = run.world.state()
+    walls = tuple(replace(wl, position=float(p), velocity=0.0)
+                  for wl, p in zip(run.sample.description.walls, st["wall_position"]))
+    f64 = {k: np.asarray(st[k], dtype=np.float64)
+           for k in ("body_position", "body_angle", "body_velocity", "body_spin")}
+    desc = run.sample.description.with_options(walls=walls, **f64)
+    return replace(run.sample, description=desc)
+
+
+def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dict:
+    """Consolidate and shear ``sample`` with BiaxialSpec ``spec`` (optionally with the Verlet
+    skin = skin_factor x the largest disc radius, and a brute-force contact check every
+    ``check_every`` history rows and at the end). Returns the results and the timings (check time
+    excluded), plus ``consolidated``: the consolidated Sample, and ``after``: what
+    ``after(run)`` returned, called at the end of the shear (before the run is freed)."""
+    from taichidem.protocol.biaxial import BiaxialRun
+
+    holder: dict = {}
+    checks = dict(missed=0, touching=0, checks=0, time=0.0)
+
+    def check():
+        t0 = time.perf_counter()
+        m, k = missed_contacts(holder["run"].stepper)
+        checks["missed"] += m
+        checks["touching"] += k
+        checks["checks"] += 1
+        checks["time"] += time.perf_counter() - t0
+
+    def on_event(event):
+        if event.kind == "row" and run.phase != "consolidate" and check_every \
+                and len(run.rows) % check_every == 0:
+            check()
+
+    r_max = float(sample.description.disc_radius.max())
+    run = BiaxialRun(sample, spec, stepper_options=None if skin_factor is None
+                     else dict(skin=skin_factor * r_max))
+    holder["run"] = run
+    try:
+        t0 = time.perf_counter()
+        cons = run.consolidate(on_event=on_event)
+        t1 = time.perf_counter()
+        cons_sample = consolidated_sample(run)
+        st = run.stepper
+        steps0, time0, rebuilds0 = st.step_count, st.time, st.rebuild_count
+        checks_before = checks["time"]
+        t2 = time.perf_counter()
+        run.shear(on_event=on_event)
+        shear_time = time.perf_counter() - t2 - (checks["time"] - checks_before)
+        if check_every:
+            check()
+        rows = run.rows
+        summ = run.summary("accuracy")
+        steps = st.step_count - steps0
+        out = dict(
+            peak_q=summ["peak_q_Pa"], peak_phi=summ["peak_phi_deg"], eps_a_at_peak=summ["eps_a_at_peak"],
+            inertial_number=summ["inertial_number"], max_contraction=summ["max_contraction"],
+            eps_a=np.array([r["eps_a"] for r in rows]), eps_v=np.array([r["eps_v"] for r in rows]),
+            q=np.array([r["q"] for r in rows]),
+            consolidation_time_s=t1 - t0, consolidation_steps=cons.steps,
+            consolidation_converged=bool(cons.converged),
+            shear_time_s=shear_time, shear_steps=int(steps), sim_time_s=float(st.time - time0),
+            time_per_step_s=shear_time / max(steps, 1),
+            disc_steps_per_s=run.world.disc_count * steps / max(shear_time, 1e-12),
+            steps_per_s=steps / max(shear_time, 1e-12),
+            rebuilds=int(st.rebuild_count - rebuilds0),
+            rows_per_disc=st.neighbor_total / run.world.disc_count,
+            dt_s=float(st.dt), skin_m=float(st.skin), r_max=r_max, discs=int(run.world.disc_count),
+            particles=int(run.sample.particle_count),
+            discs_per_clump=float(run.sample.mean_discs_per_clump),
+            porosity=float(run.porosity_consolidated),
+            missed_contacts=checks["missed"], contacts_checked=checks["touching"],
+            contact_checks=checks["checks"], consolidated=cons_sample)
+        out["after"] = after(run) if after is not None else None
+    finally:
+        run.destroy()
+    return out
+
+
+# =============================================================================================
+# collision ensemble (knobs 2 and 4)
+# =============================================================================================
+
+def collision_description(pairs: int, seed: int = 5, h: float = 0.003):
+    """``pairs`` frictionless, undamped collisions of two random hexagon clumps (15 mm
+    circumscribed diameter, mesh h), all in one world, far apart from each other: per pair,
+    random orientations and a random sideways offset (up to 0.4 x the clump's extent), the
+    nearest discs COLLISION_GAP apart along x, closing at 2 x COLLISION_SPEED. Body order
+    A_0, B_0, A_1, B_1, ... Walls far away (kn 1e8, so a lonely body's critical-step estimate
+    is the disc-disc one)."""
+    from taichidem.scene.materials import Material
+    from taichidem.build.builder import WorldBuilder
+    from taichidem.scene.walls import box_walls
+    from taichidem.build.clumps import clump_from_polygon
+    from taichidem.build.polygons import random_polygon
+    rng = np.random.default_rng(seed)
+    a = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
+    b = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
+    spacing = 0.1
+    cols = int(math.ceil(math.sqrt(pairs)))
+    size = spacing * (cols + 1)
+    mat = Material(density=2650.0, kn=1e8, ks=1e8, friction=0.0)
+    builder = WorldBuilder(materials=(mat,), walls=box_walls(size, size, kn_lateral=1e8, kn_platen=1e8))
+
+    def placed(clump, angle):
+        c, s = math.cos(angle), math.sin(angle)
+        o = clump.disc_offset
+        return np.column_stack([c * o[:, 0] - s * o[:, 1], s * o[:, 0] + c * o[:, 1]])
+
+    for k in range(pairs):
+        ang_a, ang_b = rng.uniform(0, 2 * math.pi, 2)
+        dy = rng.uniform(-0.4, 0.4) * a.extent
+        pa, pb = placed(a, ang_a), placed(b, ang_b)
+        # separation along x at which the first disc pair touches, B at (+X, dy) from A
+        rsum = a.disc_radius[:, None] + b.disc_radius[None, :]
+        ddy = dy + pb[None, :, 1] - pa[:, None, 1]
+        reach = np.where(np.abs(ddy) < rsum, pa[:, None, 0] - pb[None, :, 0]
+                         + np.sqrt(np.clip(rsum ** 2 - ddy ** 2, 0, None)), -np.inf)
+        sep = float(reach.max()) + COLLISION_GAP
+        cx, cy = spacing * (1 + k % cols), spacing * (1 + k // cols)
+        builder.add_clump(a, position=(cx - 0.5 * sep, cy - 0.5 * dy), angle=ang_a,
+                          velocity=(COLLISION_SPEED, 0.0))
+        builder.add_clump(b, position=(cx + 0.5 * sep, cy + 0.5 * dy), angle=ang_b,
+                          velocity=(-COLLISION_SPEED, 0.0))
+    return builder.finalize()
+
+
+class CollisionEnsemble:
+    """The collision world and one stepper, reset between runs (one compile for every dt)."""
+
+    def __init__(self, desc):
+        from taichidem.engine import Stepper
+        from taichidem.engine import World
+        self.desc = desc
+        self.world = World(desc)
+        self.stepper = Stepper(self.world, safety=0.5)
+        self.pairs = desc.body_count // 2
+        self.nd = int(desc.body_disc_start[1])                     # discs of clump A
+        self.rad = desc.disc_radius.reshape(self.pairs, -1)
+        self.mass = desc.body_mass.reshape(self.pairs, 2)
+        self.inertia = desc.body_inertia.reshape(self.pairs, 2)
+        self.dt_lonely = self.stepper.dt_critical
+        self.dt_critical = self.dt_lonely
+
+    def reset(self):
+        d = self.desc
+        self.world.set_state(dict(body_position=d.body_position, body_angle=d.body_angle,
+                                  body_velocity=d.body_velocity, body_spin=d.body_spin,
+                                  wall_position=np.array([wl.position for wl in d.walls]),
+                                  wall_velocity=np.zeros(4)))
+        self.stepper.rebuild()
+
+    def _kinetic(self) -> np.ndarray:
+        v = self.world.state()["body_velocity"].astype(np.float64).reshape(self.pairs, 2, 2)
+        om = self.world.state()["body_spin"].astype(np.float64).reshape(self.pairs, 2)
+        return 0.5 * np.sum(self.mass * np.sum(v * v, axis=-1) + self.inertia * om * om, axis=1)
+
+    def _overlap(self) -> np.ndarray:
+        p = self.world.state()["disc_position"].astype(np.float64).reshape(self.pairs, -1, 2)
+        pa, pb = p[:, :self.nd], p[:, self.nd:]
+        ra, rb = self.rad[:, :self.nd], self.rad[:, self.nd:]
+        d = np.linalg.norm(pa[:, :, None, :] - pb[:, None, :, :], axis=-1)
+        return np.max(ra[:, :, None] + rb[:, None, :] - d, axis=(1, 2))
+
+    def run(self, fraction: float, *, calibrate: bool = False) -> dict:
+        """Run every collision at dt = fraction x dt_critical until all pairs have separated
+        (at most 200 critical steps). With ``calibrate``, dt_critical becomes the smallest
+        engine estimate (Stepper.critical_dt) met during this run's contacts."""
+        self.reset()
+        s = self.stepper
+        s.dt = fraction * self.dt_critical
+        e0 = self._kinetic()
+        worst = np.full(self.pairs, -np.inf)
+        steps, t_end = 0, 200 * self.dt_critical
+        crit = [self.dt_lonely]
+        t0 = time.perf_counter()
+        touched = False
+        while steps * s.dt < t_end:
+            s.run(1)
+            steps += 1
+            ov = self._overlap()
+            worst = np.maximum(worst, ov)
+            if not np.all(np.isfinite(ov)):
+                break
+            if np.any(ov > 0):
+                touched = True
+                if calibrate and steps % 3 == 0:
+                    crit.append(s.critical_dt())
+            elif touched and np.all(worst > 0):
+                break                            # every pair met and none touches now
+        wall = time.perf_counter() - t0
+        e1 = self._kinetic()
+        if calibrate:
+            self.dt_critical = float(min(crit))
+        with np.errstate(invalid="ignore", over="ignore"):
+            err = (e1 - e0) / e0
+        finite = bool(np.all(np.isfinite(err)) and np.all(np.isfinite(worst)))
+        hit = worst > 0
+        return dict(fraction=fraction, dt_s=float(s.dt), steps=steps, wall_s=wall,
+                    pairs_hit=int(hit.sum()), finite=finite,
+                    energy_error=float(np.mean(np.abs(err[hit]))) if finite and hit.any() else math.inf,
+                    energy_error_max=float(np.max(np.abs(err[hit]))) if finite and hit.any() else math.inf,
+                    energy_error_signed=float(np.sum(e1 - e0) / np.sum(e0)) if finite else math.inf,
+                    max_overlap=worst.astype(np.float64), mean_radius=float(self.rad.mean()),
+                    velocity=self.world.state()["body_velocity"].astype(np.float64),
+                    spin=self.world.state()["body_spin"].astype(np.float64))
+
+    def destroy(self):
+        self.stepper.destroy()
+        self.world.destroy()
+
+
+def collision_sweep(pairs: int, fractions) -> tuple[list[dict], float]:
+    """Knob 2a: the ensemble at each dt fraction (a calibration run at 0.01 first fixes the
+    critical step). Returns (runs, dt_critical [s])."""
+    ens = CollisionEnsemble(collision_description(pairs))
+    try:
+        ens.run(0.01, calibrate=True)
+        runs = [ens.run(f) for f in sorted(fractions)]
+    finally:
+        ens.destroy()
+    return runs, ens.dt_critical
+
+
+# =============================================================================================
+# packing stability (knob 2b) and skin timing (knob 5)
+# =============================================================================================
+
+def packing_stability(stepper, fractions, steps: int) -> tuple[list[dict], float]:
+    """Run the packing of ``stepper`` (as it stands: dense, loaded, with the damping of its
+    scene) ``steps`` steps from its current state at dt = fraction x its critical step (engine
+    estimate on that state), for each fraction from the same state (shear springs reset).
+    Unstable: non-finite, or kinetic energy (checked every 100 steps) above UNSTABLE_KINETIC x
+    the initial elastic energy. Returns (runs, critical step [s])."""
+    world = stepper.w
+    start = {k: v for k, v in world.state().items() if k in world.STATE_FIELDS}
+    start["wall_velocity"] = np.zeros(4)
+    dtc = stepper.critical_dt()
+    out = []
+    for f in fractions:
+        stepper.reset()  # no shear springs carried over from the last fraction
+        world.set_state(start)
+        stepper.rebuild()
+        e0 = stepper.energy()
+        ov0 = float(stepper.contacts().overlap.max())
+        stepper.dt = f * dtc
+        ok = True
+        ratio = 0.0
+        t0 = time.perf_counter()
+        for _ in range(max(1, steps // 100)):
+            stepper.run(100)
+            with np.errstate(all="ignore"):
+                kinetic = stepper.energy().kinetic
+            if not np.isfinite(kinetic):
+                ok = False
+                break
+            ratio = max(ratio, kinetic / max(e0.elastic, 1e-300))
+        wall = time.perf_counter() - t0
+        if not ok:
+            ratio = math.inf
+        with np.errstate(all="ignore"):
+            ov1 = float(stepper.contacts().overlap.max()) if ok else math.inf
+        out.append(dict(fraction=f, dt_s=f * dtc, stable=bool(ok and ratio < UNSTABLE_KINETIC),
+                        kinetic_ratio=ratio, overlap_growth=ov1 / ov0, wall_s=wall))
+    return out, dtc
+
+
+def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: float,
+                       safety: float = 0.5) -> dict:
+    """Time per step of several worlds measured the same way, interleaved in time.
+
+    cases: {key: (sample, skin_factor or None)}. Each case: its own World (friction, local
+    damping 0.7) and Stepper (dt = safety x critical, skin = skin_factor x the largest disc
+    radius, default 0.2), platens closing at ``strain_rate`` (lateral walls fixed) so that discs
+    move and lists get rebuilt; ``steps`` steps from the same state per run, ``rounds`` rounds
+    (case 1, 2, ..., 1, 2, ...), so load changes of a shared machine fall on every case alike.
+    After the first and the last run the contact set is checked against brute force. Returns {key: dict(
+    time_per_step_s (median over rounds), steps_per_s, disc_steps_per_s, rebuilds_per_1000,
+    rows_per_disc, missed_contacts, contacts_checked, contact_checks, timed_runs, discs)}."""
+    from taichidem.engine import Stepper
+    from taichidem.engine import World
+    built = {}
+    try:
+        for key, (sample, skin_factor) in cases.items():
+            desc = sample.description.with_options(local_damping=0.7)
+            world = World(desc)
+            r_max = float(desc.disc_radius.max())
+            stepper = Stepper(world, safety=safety,
+                              skin=None if skin_factor is None else skin_factor * r_max)
+            stepper.run(20)      # compile before timing (the state is reset before each run)
+            v = 0.5 * strain_rate * (desc.walls[3].position - desc.walls[2].position)
+            start = dict(body_position=desc.body_position, body_angle=desc.body_angle,
+                         body_velocity=desc.body_velocity, body_spin=desc.body_spin,
+                         wall_position=np.array([wl.position for wl in desc.walls]),
+                         wall_velocity=np.array([0.0, 0.0, v, -v]))
+            built[key] = dict(world=world, stepper=stepper, start=start, dt=stepper.dt, times=[],
+                              rebuilds=0, steps=0, missed=0, touching=0, checks=0)
+        for rnd in range(rounds):
+            for key, c in built.items():
+                world, st = c["world"], c["stepper"]
+                st.reset()
+                world.set_state(c["start"])
+                st.dt = c["dt"]
+                st.rebuild()
+                r0 = st.rebuild_count
+                t0 = time.perf_counter()
+                st.run(steps)
+                c["times"].append(time.perf_counter() - t0)
+                c["rebuilds"] += st.rebuild_count - r0
+                c["steps"] += steps
+                c["rows_per_disc"] = st.neighbor_total / world.disc_count
+                if 0 < rnd < rounds - 1:
+                    continue
+                m, k = missed_contacts(st)
+                c["missed"] += m
+                c["touching"] += k
+                c["checks"] += 1
+        out = {}
+        for key, c in built.items():
+            t = float(np.median(c["times"])) / steps
+            n = c["world"].disc_count
+            out[key] = dict(time_per_step_s=t, steps_per_s=1.0 / t, disc_steps_per_s=n / t, discs=n,
+                            rebuilds_per_1000=1000 * c["rebuilds"] / c["steps"],
+                            rows_per_disc=c["rows_per_disc"], missed_contacts=c["missed"],
+                            contacts_checked=c["touching"], contact_checks=c["checks"],
+                            timed_runs=len(c["times"]), skin_m=float(c["stepper"].skin))
+        return out
+    finally:
+        for c in built.values():
+            c["stepper"].destroy()
+            c["world"].destroy()
+
+
+def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,
+                  stage_steps: int = 150, settle_ratio: float = 1e-2, settle_steps_max: int = 10000):
+    """The packing of a generated ``sample`` with every polygon meshed again at element size h.
+
+    Same polygons at the same poses (mass, centroid and inertia are the polygon's, so they do not
+    change); only the discs do. Because a coarser or finer union of discs reaches out by a
+    different amount, the clumps are shrunk about their centroids to ``scale0`` and grown back
+    to full size in ``stages`` stages of ``stage_steps`` steps, friction off, local damping 0.7,
+    then settled to ``settle_ratio`` (``taichidem.protocol.preparation.grow_and_settle``, as
+    ``make_sample`` does). Isolates the effect of h from
+    the packing lottery of a new sample. Returns a new Sample (real materials, at rest)."""
+    from taichidem.build.builder import WorldBuilder
+    from taichidem.build.clumps import clump_from_polygon, disc_clump
+    from taichidem.protocol.preparation import grow_and_settle
+    t0 = time.perf_counter()
+    d = sample.description
+    material = d.materials[0]
+    builder = WorldBuilder(materials=(replace(material, friction=0.0),), walls=d.walls)
+    for k in range(d.body_count):
+        outline = d.body_outline[k] if d.body_outline else None
+        if outline is None:
+            clump = disc_clump(float(d.disc_radius[d.body_disc_start[k]]))
+        else:
+            clump = clump_from_polygon(outline, h)
+        builder.add_clump(clump, position=d.body_position[k], angle=float(d.body_angle[k]))
+    grow = builder.finalize(local_damping=0.7)
+    st, steps, settle, ratio = grow_and_settle(grow, scale0=scale0, stages=stages, stage_steps=stage_steps,
+                                               settle_ratio=settle_ratio, settle_steps_max=settle_steps_max,
+                                               safety=0.5)
+    final = grow.with_options(
+        materials=(material,), body_position=np.asarray(st["body_position"], np.float64),
+        body_angle=np.asarray(st["body_angle"], np.float64),
+        body_velocity=np.zeros_like(grow.body_velocity), body_spin=np.zeros_like(grow.body_spin),
+        local_damping=0.0)
+    counts = np.diff(grow.body_disc_start)
+    return replace(sample, spec=replace(sample.spec, element_size=h), description=final,
+                   disc_count=int(grow.disc_count),
+                   mean_discs_per_clump=float(counts.mean()), settle_ratio=ratio,
+                   generation_steps=sample.generation_steps + steps + settle,
+                   generation_time=sample.generation_time + time.perf_counter() - t0)
+
+
+# =============================================================================================
+# precision worker (knob 4): one spawned process per precision
+# =============================================================================================
+
+_bench: dict = {}
+"""In a precision worker process: the benchmark world and stepper ``precision_start`` built,
+which the ``precision_time`` calls run."""
+
+
+def _stdout_to_stderr() -> None:
+    """Start of a precision worker process: its stdout (Taichi may print there) goes to stderr,
+    so that the app's stdout keeps the app's own results only."""
+    sys.stdout.flush()
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+
+
+def precision_start(job: dict) -> dict:
+    """One precision's runs, in a fresh process of its own (Taichi starts once per process).
+
+    ``job``: precision ("f64" or "f32"), threads, collision (pairs, fraction, dt_critical),
+    bench (desc, steps) and, optionally, biaxial (sample, spec). Starts Taichi at that precision,
+    runs the collision ensemble and the biaxial shear, then builds the benchmark world (compiled,
+    200 steps run) and keeps it in this process for ``precision_time``. Returns the results:
+    precision, collision, biaxial (without the consolidated sample), bench_discs, bench_steps,
+    and bench_times (empty: the caller appends the ``precision_time`` results)."""
+    from taichidem.engine import Stepper, World, runtime
+    runtime.init(arch="cpu", precision=job["precision"], threads=job.get("threads"))
+    out = dict(precision=job["precision"], bench_times=[])
+    c = job["collision"]
+    ens = CollisionEnsemble(collision_description(c["pairs"]))
+    ens.dt_critical = c["dt_critical"]
+    try:
+        out["collision"] = ens.run(c["fraction"])
+    finally:
+        ens.destroy()
+    if "biaxial" in job:
+        b = job["biaxial"]
+        r = biaxial(b["sample"], b["spec"])
+        r.pop("consolidated")
+        out["biaxial"] = r
+    b = job["bench"]
+    world = World(b["desc"])
+    stepper = Stepper(world, safety=0.3)
+    stepper.run(200)             # compile, and let the seams of the copied patch relax
+    _bench.update(world=world, stepper=stepper, steps=b["steps"])
+    out["bench_discs"] = int(world.disc_count)
+    out["bench_steps"] = b["steps"]
+    return out
+
+
+def precision_time() -> float:
+    """In a precision worker, after ``precision_start``: the wall time [s] of one run of the
+    benchmark world (bench steps steps)."""
+    t0 = time.perf_counter()
+    _bench["stepper"].run(_bench["steps"])
+    return time.perf_counter() - t0
+
+
+def run_precision(study: Study, consolidated: dict, progress) -> None:
+    """Knob 4: an f64 and an f32 worker process on the same inputs (made in f64 here): the
+    collision ensemble at 0.1 x critical, the biaxial shear of the consolidated sample, and the
+    speed on a benchmark packing, timed in alternation (f64, f32, f64, ...; median of each).
+
+    Each worker is a ``ProcessPoolExecutor`` of one spawned process, alive from its set-up to
+    the end of the timing rounds, so that both precisions are timed under the same load."""
+    cfg = study.config
+    seed = study.seeds[0]
+    sample = consolidated[seed]
+    job = dict(threads=study.threads)
+    if cfg.bench_discs:
+        from taichidem.studies.bench import packing
+        progress(f"precision: benchmark packing of about {cfg.bench_discs} discs")
+        job["bench"] = dict(desc=packing(cfg.bench_discs, clumps=True), steps=cfg.bench_steps)
+    else:
+        job["bench"] = dict(desc=sample.description.with_options(local_damping=0.7), steps=cfg.bench_steps)
+    dtc = study.facts.get("collision_dt_critical")
+    if dtc is None:
+        _, dtc = collision_sweep(cfg.collision_pairs, (0.1,))
+    job["collision"] = dict(pairs=cfg.collision_pairs, fraction=0.1, dt_critical=dtc)
+    if cfg.precision_biaxial:
+        job["biaxial"] = dict(sample=sample, spec=_biaxial_spec(cfg))
+    results, workers = {}, {}
+    try:
+        for prec in ("f64", "f32"):      # one after the other: their set-up runs do not compete
+            progress(f"precision: {prec} worker (collision" + (", biaxial" if cfg.precision_biaxial else "")
+                     + ", benchmark)")
+            workers[prec] = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_stdout_to_stderr)
+            results[prec] = workers[prec].submit(precision_start, dict(job, precision=prec)).result()
+        progress(f"precision: {cfg.bench_rounds} alternating timing rounds of {cfg.bench_steps} steps")
+        for _ in range(cfg.bench_rounds):
+            for prec in ("f64", "f32"):
+                results[prec]["bench_times"].append(workers[prec].submit(precision_time).result())
+    finally:
+        for w in workers.values():
+            w.shutdown(cancel_futures=True)
+    speed = {p: r["bench_discs"] * r["bench_steps"] / float(np.median(r["bench_times"]))
+             for p, r in results.items()}
+    ref_c = results["f64"]["collision"]
+    vscale = np.max(np.abs(ref_c["velocity"]))
+    for p in ("f64", "f32"):
+        c = results[p]["collision"]
+        row = dict(seed=seed, reference=p == "f64", bench_discs=results[p]["bench_discs"],
+                   disc_steps_per_s=speed[p], speedup=speed[p] / speed["f64"],
+                   timed_runs=len(results[p]["bench_times"]),
+                   energy_error=c["energy_error"], energy_error_max=c["energy_error_max"],
+                   velocity_diff_rel=float(np.max(np.abs(c["velocity"] - ref_c["velocity"])) / vscale))
+        if "biaxial" in results[p]:
+            b, ref_b = results[p]["biaxial"], results["f64"]["biaxial"]
+            dq = (b["peak_q"] - ref_b["peak_q"]) / ref_b["peak_q"]
+            row.update(peak_q=b["peak_q"], peak_phi=b["peak_phi"], dq_rel=dq,
+                       dphi_deg=b["peak_phi"] - ref_b["peak_phi"],
+                       eps_v_maxdiff=curve_difference(b["eps_a"], b["eps_v"], ref_b["eps_a"], ref_b["eps_v"]),
+                       shear_time_s=b["shear_time_s"], shear_steps=b["shear_steps"], error=abs(dq),
+                       error_kind="|peak q - peak q(f64)| / peak q(f64)")
+        study.add("precision", p, **row)
+
+
+# =============================================================================================
+# the study
+# =============================================================================================
+
+def _sample_spec(cfg: StudyConfig, h: float, seed: int):
+    from taichidem.build.packing import SampleSpec
+    return SampleSpec(edges=cfg.edges, width=cfg.width, height=cfg.height, element_size=h,
+                      seed=seed, growth_stages=cfg.growth_stages, growth_steps=cfg.growth_steps,
+                      settle_steps_max=cfg.settle_steps_max)
+
+
+def _biaxial_spec(cfg: StudyConfig, *, rate=None, safety=None):
+    from taichidem.protocol.biaxial import BiaxialSpec
+    return BiaxialSpec(strain_rate=DEFAULTS["strain_rate"] if rate is None else rate,
+                       safety=DEFAULTS["time_step"] if safety is None else safety,
+                       max_strain=cfg.max_strain, record_strain=cfg.record_strain)
+
+
+def _mean(xs):
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.mean(xs)) if xs else math.nan
+
+
+def _std(xs):
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.std(xs, ddof=1)) if len(xs) > 1 else math.nan
+
+
+def _median(xs):
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.median(xs)) if xs else math.nan
+
+
+def _pooled_scatter(per_seed: dict) -> float:
+    """Sample-to-sample scatter of peak q: the standard deviation over seeds at each setting,
+    pooled over the settings (root mean variance), relative to the mean peak q; NaN for 1 seed."""
+    var, means = [], []
+    for rows in per_seed.values():
+        q = [r["peak_q"] for r in rows]
+        if len(q) > 1:
+            var.append(np.var(q, ddof=1))
+            means.append(np.mean(q))
+    return float(math.sqrt(np.mean(var)) / np.mean(means)) if var else math.nan
+
+
+def _aggregate(study: Study, knob: str, per_seed: dict, ref_value, keys_mean, keys_median):
+    """Rows seed="all" from per-seed rows {value: [row, ...]}: means of keys_mean (and the
+    standard deviation over seeds of the paired differences), medians of keys_median.
+    Returns the pooled sample-to-sample scatter of peak q."""
+    scatter = _pooled_scatter(per_seed)
+    for value, rows in per_seed.items():
+        agg = dict(seed="all", n_seeds=len(rows), reference=value == ref_value)
+        for k in keys_mean:
+            agg[k] = _mean([r.get(k) for r in rows])
+        for k in keys_median:
+            agg[k] = _median([r.get(k) for r in rows])
+        agg["dq_rel_std"] = _std([r["dq_rel"] for r in rows])
+        agg["abs_dq_rel"] = _mean([abs(r["dq_rel"]) for r in rows])
+        agg["q_scatter_rel"] = scatter
+        study.add(knob, value, **agg)
+    return scatter
+
+
+def run_element_size(study: Study, progress) -> tuple[dict, dict]:
+    """Knob 1. Per seed: one sample made at the default h, then its packing re-meshed at every h
+    (``remesh_sample``), consolidated and sheared. Returns ({seed: consolidated Sample at the
+    default h}, {h: consolidated Sample of the first seed}) for the other knobs and the timing."""
+    from taichidem.protocol.preparation import make_sample
+    cfg = study.config
+    hs = sorted(cfg.element_sizes, reverse=True)
+    h_ref = min(hs)
+    progress("element_size: shape errors")
+    shape = {r["element_size"]: r for r in shape_error_sweep(hs, shape_polygons(cfg.shape_polygons))}
+    consolidated, timing_samples = {}, {}
+    per_seed = {h: [] for h in hs}
+    for seed in study.seeds:
+        progress(f"element_size: seed {seed}, sample at h = {1e3 * DEFAULTS['element_size']:g} mm")
+        generated = make_sample(_sample_spec(cfg, DEFAULTS["element_size"], seed))
+        results = {}
+        for h in hs:
+            progress(f"element_size: seed {seed}, re-meshed at h = {1e3 * h:g} mm")
+            t0 = time.perf_counter()
+            sample = remesh_sample(generated, h, settle_steps_max=cfg.settle_steps_max)
+            regrow = time.perf_counter() - t0
+            r = biaxial(sample, _biaxial_spec(cfg))
+            r["regrow_time_s"] = regrow
+            results[h] = r
+            if is_default("element_size", h):
+                consolidated[seed] = r["consolidated"]
+            if seed == study.seeds[0]:
+                timing_samples[h] = r["consolidated"]
+                study.curves.setdefault("element_size", {})[h] = (r["eps_a"], r["q"], r["eps_v"])
+        ref = results[h_ref]
+        for h in hs:
+            r = results[h]
+            row = dict(seed=seed, reference=h == h_ref, discs=r["discs"],
+                       sample_discs_per_clump=r["discs_per_clump"], particles=r["particles"],
+                       peak_q=r["peak_q"], peak_phi=r["peak_phi"], eps_a_at_peak=r["eps_a_at_peak"],
+                       dq_rel=(r["peak_q"] - ref["peak_q"]) / ref["peak_q"],
+                       dphi_deg=r["peak_phi"] - ref["peak_phi"],
+                       eps_v_maxdiff=curve_difference(r["eps_a"], r["eps_v"], ref["eps_a"], ref["eps_v"]),
+                       shear_time_s=r["shear_time_s"], shear_steps=r["shear_steps"], dt_s=r["dt_s"],
+                       generation_time_s=r["regrow_time_s"], consolidation_time_s=r["consolidation_time_s"],
+                       inertial_number=r["inertial_number"], porosity=r["porosity"],
+                       **{k: shape[h][k] for k in ("discs_per_clump", "area_error", "area_error_max",
+                                                    "hole_fraction", "hausdorff_r", "hausdorff_r_max",
+                                                    "mesh_area_error")})
+            row["error"] = abs(row["dq_rel"])
+            row["error_kind"] = "|peak q - peak q(h_min)| / peak q(h_min), this seed"
+            study.add("element_size", h, **row)
+            per_seed[h].append(row)
+    scatter = _aggregate(study, "element_size", per_seed, h_ref,
+                         ["peak_q", "peak_phi", "eps_a_at_peak", "dq_rel", "dphi_deg", "eps_v_maxdiff", "discs",
+                          "sample_discs_per_clump", "discs_per_clump", "area_error", "area_error_max",
+                          "hole_fraction", "hausdorff_r", "hausdorff_r_max", "mesh_area_error",
+                          "inertial_number", "porosity"],
+                         ["shear_time_s", "shear_steps", "generation_time_s", "consolidation_time_s", "dt_s"])
+    study.facts["q_scatter_rel"] = scatter
+    for row in study.select("element_size", seed="all"):
+        row["error"] = row["abs_dq_rel"]
+        row["error_kind"] = "|peak q - peak q(h_min)| / peak q(h_min)"
+    return consolidated, timing_samples
+
+
+def run_time_step(study: Study, consolidated: dict, default_runs: dict, progress) -> None:
+    """Knob 2: collision ensemble, packing stability, biaxial at several safeties (first seed)."""
+    cfg = study.config
+    progress("time_step: collision ensemble")
+    runs, dtc = collision_sweep(cfg.collision_pairs, cfg.dt_fractions)
+    ref = runs[0]
+    seed = study.seeds[0]
+    sample = consolidated[seed]
+    stab, dtc_pack = default_runs[seed]["after"]
+    study.facts.update(collision_dt_critical=dtc, packing_dt_critical=dtc_pack,
+                       collision_pairs=cfg.collision_pairs)
+    default = default_runs[seed]
+    for r in runs:
+        ov = r["max_overlap"]
+        unstable = (not r["finite"]) or r["energy_error"] > UNSTABLE_ENERGY
+        study.add("time_step", r["fraction"], seed="collision", test="collision",
+                  reference=r is ref, dt_fraction=r["fraction"], dt_s=r["dt_s"],
+                  energy_error=r["energy_error"], energy_error_max=r["energy_error_max"],
+                  max_overlap_r=float(np.max(ov) / r["mean_radius"]) if r["finite"] else math.inf,
+                  overlap_rel_error=float(np.max(np.abs(ov - ref["max_overlap"]) / ref["max_overlap"]))
+                  if r["finite"] else math.inf,
+                  pairs_hit=r["pairs_hit"], stable=not unstable,
+                  error=r["energy_error"], error_kind="collision |E_after - E_before| / E_before")
+    for r in stab:
+        study.add("time_step", r["fraction"], seed=seed, test="packing", dt_fraction=r["fraction"],
+                  dt_s=r["dt_s"], stable=r["stable"], kinetic_ratio=r["kinetic_ratio"],
+                  overlap_growth=r["overlap_growth"])
+    safeties = sorted(cfg.safeties)
+    res = {}
+    for s in safeties:
+        if is_default("time_step", s):
+            res[s] = default
+            continue
+        progress(f"time_step: biaxial at safety {s:g}")
+        res[s] = biaxial(sample, _biaxial_spec(cfg, safety=s))
+    ref_b = res[safeties[0]]
+    for s in safeties:
+        r = res[s]
+        dq = (r["peak_q"] - ref_b["peak_q"]) / ref_b["peak_q"]
+        study.add("time_step", s, seed=seed, test="biaxial", reference=s == safeties[0],
+                  dt_fraction=s, dt_s=r["dt_s"], peak_q=r["peak_q"], peak_phi=r["peak_phi"],
+                  dq_rel=dq, dphi_deg=r["peak_phi"] - ref_b["peak_phi"],
+                  eps_v_maxdiff=curve_difference(r["eps_a"], r["eps_v"], ref_b["eps_a"], ref_b["eps_v"]),
+                  shear_time_s=r["shear_time_s"], shear_steps=r["shear_steps"], sim_time_s=r["sim_time_s"],
+                  error=abs(dq), error_kind="|peak q - peak q(safety_min)| / peak q(safety_min)")
+
+
+def run_strain_rate(study: Study, consolidated: dict, default_runs: dict, progress) -> None:
+    """Knob 3: the consolidated sample of each seed sheared at every rate."""
+    cfg = study.config
+    rates = sorted(cfg.strain_rates, reverse=True)
+    r_ref = min(rates)
+    per_seed = {r: [] for r in rates}
+    for seed in study.seeds:
+        res = {}
+        for rate in rates:
+            if is_default("strain_rate", rate):
+                res[rate] = default_runs[seed]
+                continue
+            progress(f"strain_rate: seed {seed}, {rate:g} /s")
+            res[rate] = biaxial(consolidated[seed], _biaxial_spec(cfg, rate=rate))
+        ref = res[r_ref]
+        for rate in rates:
+            r = res[rate]
+            if seed == study.seeds[0]:
+                study.curves.setdefault("strain_rate", {})[rate] = (r["eps_a"], r["q"], r["eps_v"])
+            row = dict(seed=seed, reference=rate == r_ref, peak_q=r["peak_q"], peak_phi=r["peak_phi"],
+                       eps_a_at_peak=r["eps_a_at_peak"],
+                       dq_rel=(r["peak_q"] - ref["peak_q"]) / ref["peak_q"],
+                       dphi_deg=r["peak_phi"] - ref["peak_phi"],
+                       eps_v_maxdiff=curve_difference(r["eps_a"], r["eps_v"], ref["eps_a"], ref["eps_v"]),
+                       inertial_number=r["inertial_number"], shear_time_s=r["shear_time_s"],
+                       shear_steps=r["shear_steps"], dt_s=r["dt_s"])
+            row["error"] = abs(row["dq_rel"])
+            row["error_kind"] = "|peak q - peak q(slowest)| / peak q(slowest), this seed"
+            study.add("strain_rate", rate, **row)
+            per_seed[rate].append(row)
+    _aggregate(study, "strain_rate", per_seed, r_ref,
+               ["peak_q", "peak_phi", "eps_a_at_peak", "dq_rel", "dphi_deg", "eps_v_maxdiff", "inertial_number"],
+               ["shear_time_s", "shear_steps"])
+    for row in study.select("strain_rate", seed="all"):
+        row["error"] = row["abs_dq_rel"]
+        row["error_kind"] = "|peak q - peak q(slowest)| / peak q(slowest)"
+
+
+def run_skin(study: Study, consolidated: dict, default_runs: dict, timing: dict, progress) -> None:
+    """Knob 5 (first seed): speed from the interleaved timing (case ("skin", f)), and
+    (skin_biaxial) the biaxial shear with each skin (contacts checked along the shear, peak q
+    against the smallest skin)."""
+    cfg = study.config
+    seed = study.seeds[0]
+    skins = sorted(cfg.skins)
+    res = {}
+    if cfg.skin_biaxial:
+        for s in skins:
+            if is_default("skin", s):
+                res[s] = default_runs[seed]
+                continue
+            progress(f"skin: biaxial with {s:g} r_max")
+            res[s] = biaxial(consolidated[seed], _biaxial_spec(cfg), skin_factor=s,
+                             check_every=cfg.check_every)
+    ref = res.get(skins[0])
+    for s in skins:
+        t = timing[_skin_key(s)]
+        row = dict(seed=seed, reference=s == skins[0], skin_m=t["skin_m"], steps_per_s=t["steps_per_s"],
+                   disc_steps_per_s=t["disc_steps_per_s"], time_per_step_s=t["time_per_step_s"],
+                   timed_runs=t["timed_runs"], rebuilds_per_1000=t["rebuilds_per_1000"],
+                   rows_per_disc=t["rows_per_disc"], missed_contacts=t["missed_contacts"],
+                   contacts_checked=t["contacts_checked"], contact_checks=t["contact_checks"])
+        if s in res:
+            r = res[s]
+            dq = (r["peak_q"] - ref["peak_q"]) / ref["peak_q"]
+            row.update(peak_q=r["peak_q"], dq_rel=dq, shear_time_s=r["shear_time_s"],
+                       shear_steps=r["shear_steps"],
+                       shear_rebuilds_per_1000=1000 * r["rebuilds"] / max(r["shear_steps"], 1),
+                       shear_steps_per_s=r["steps_per_s"], error=abs(dq),
+                       error_kind="|peak q - peak q(smallest skin)| / peak q (summation-order level)")
+            row["missed_contacts"] += r["missed_contacts"]
+            row["contacts_checked"] += r["contacts_checked"]
+            row["contact_checks"] += r["contact_checks"]
+        study.add("skin", s, **row)
+
+
+def _skin_key(f):
+    return ("element_size", DEFAULTS["element_size"]) if is_default("skin", f) else ("skin", f)
+
+
+def apply_costs(study: Study, timing: dict) -> None:
+    """Cost of every shear = its steps x the interleaved median time per step of its world
+    (wall_time_s); the measured single-run time stays in shear_time_s. The rate and time-step
+    runs use the default world; the collision rows get wall s per simulated s of the default
+    world at their dt fraction."""
+    default = timing[("element_size", DEFAULTS["element_size"])]["time_per_step_s"]
+    dtc = study.facts.get("packing_dt_critical", math.nan)
+    prec = {r["value"]: r for r in study.select("precision")}
+    for row in study.rows:
+        knob = row["knob"]
+        if knob == "element_size":
+            t = timing[("element_size", row["value"])]
+            row["time_per_step_s"] = t["time_per_step_s"]
+            row["disc_steps_per_s"] = t["disc_steps_per_s"]
+        elif knob == "skin":
+            t = timing[_skin_key(row["value"])]
+        elif knob == "precision" and row["value"] == "f32" and "f64" in prec:
+            t = dict(time_per_step_s=default / row["speedup"])
+        else:
+            t = dict(time_per_step_s=default)
+        if row.get("test") == "collision":
+            row["wall_per_sim_s"] = row["wall_time_s"] = default / (row["value"] * dtc)
+            row["cost_kind"] = "wall s per simulated s of the study sample at this dt"
+        elif np.isfinite(row.get("shear_steps", math.nan)):
+            row["wall_time_s"] = row["shear_steps"] * t["time_per_step_s"]
+            row["cost_kind"] = "shear cost [s] = shear steps x interleaved median time per step"
+            if row.get("sim_time_s"):
+                row["wall_per_sim_s"] = row["wall_time_s"] / row["sim_time_s"]
+
+
+def _packing_stability_of(config: StudyConfig):
+    """What ``biaxial`` calls at the end of the default shear: ``packing_stability`` of its
+    stepper with the configuration's fractions and steps."""
+    def after(run):
+        return packing_stability(run.stepper, config.stability_fractions, config.stability_steps)
+    return after
+
+
+def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print,
+              knobs=KNOBS) -> Study:
+    """All five knobs (h first: it makes the consolidated samples the others start from)."""
+    seeds = tuple(range(1, (seeds or config.seeds) + 1))
+    study = Study(config=config, seeds=seeds, threads=threads, log=log)
+    t_start = time.perf_counter()
+
+    def progress(msg):
+        log(f"[accuracy {time.perf_counter() - t_start:7.1f} s] {msg}")
+
+    study.facts["started"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    try:
+        consolidated, timing_samples = run_element_size(study, progress)
+        default_runs = {}
+        for seed in seeds:
+            progress(f"default run from the consolidated sample, seed {seed}"
+                     + (" (then the packing stability test)" if seed == seeds[0] else ""))
+            stability = seed == seeds[0] and "time_step" in knobs
+            default_runs[seed] = biaxial(consolidated[seed], _biaxial_spec(config),
+                                         check_every=config.check_every,
+                                         after=_packing_stability_of(config) if stability else None)
+        study.facts["default_run"] = {k: v for k, v in default_runs[seeds[0]].items()
+                                      if np.isscalar(v)}
+        if "strain_rate" in knobs:
+            run_strain_rate(study, consolidated, default_runs, progress)
+        if "time_step" in knobs:
+            run_time_step(study, consolidated, default_runs, progress)
+        cases = {("element_size", h): (smp, None) for h, smp in timing_samples.items()}
+        # the default world twice: how far two identical worlds timed alike differ (noise floor)
+        if config.timing_repeat:
+            cases[("repeat", DEFAULTS["element_size"])] = (timing_samples[DEFAULTS["element_size"]], None)
+        if "skin" in knobs:
+            cases.update({("skin", f): (consolidated[seeds[0]], f) for f in config.skins
+                          if not is_default("skin", f)})
+        progress(f"interleaved timing of {len(cases)} worlds ({config.timing_rounds} rounds of "
+                 f"{config.timing_steps} steps)")
+        timing = interleaved_timing(cases, steps=config.timing_steps, rounds=config.timing_rounds,
+                                    strain_rate=DEFAULTS["strain_rate"])
+        study.facts["timing"] = timing
+        if config.timing_repeat:
+            a = timing[("element_size", DEFAULTS["element_size"])]["time_per_step_s"]
+            b = timing[("repeat", DEFAULTS["element_size"])]["time_per_step_s"]
+            study.facts["timing_noise"] = abs(a - b) / min(a, b)
+        if "skin" in knobs:
+            run_skin(study, consolidated, default_runs, timing, progress)
+        if "precision" in knobs:
+            run_precision(study, consolidated, progress)
+    except KeyboardInterrupt:
+        study.facts["interrupted"] = True
+    if "timing" in study.facts:
+        apply_costs(study, study.facts["timing"])
+    else:
+        for row in study.rows:
+            if np.isfinite(row.get("shear_time_s", math.nan)):
+                row["wall_time_s"] = row["shear_time_s"]
+                row["cost_kind"] = "measured single-run shear wall time [s]"
+    study.facts["wall_time_s"] = time.perf_counter() - t_start
+    return study

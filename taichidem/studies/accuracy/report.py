@@ -1,0 +1,589 @@
+"""The accuracy study's outputs: the CSV table, the Markdown report and the figures.
+
+Owns: the CSV columns and cell format (``write_csv``), the machine line, the sentences that
+justify the biaxial app's defaults (``default_sentences``), the Markdown report with one section
+per knob (``write_markdown``) and the two figures (``write_figures``: accuracy.png, error against
+cost, and accuracy_knobs.png, each knob's own measures). Reads a ``Study``'s rows, curves and
+facts only; runs nothing. Figures are ``matplotlib.figure.Figure`` objects drawn off-screen (no
+pyplot, no backend chosen). The report of the full study: docs/accuracy.md.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import platform
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+
+from taichidem.studies.accuracy.config import (
+    DEFAULTS, KNOB_TITLES, KNOBS, UNSTABLE_ENERGY, UNSTABLE_KINETIC, Study)
+
+
+CSV_COLUMNS = [
+    "knob", "value", "default", "reference", "seed", "n_seeds", "test", "error", "error_kind",
+    "wall_time_s", "cost_kind",
+    "discs", "particles", "discs_per_clump", "sample_discs_per_clump", "area_error",
+    "area_error_max", "hole_fraction", "hausdorff_r", "hausdorff_r_max", "mesh_area_error",
+    "peak_q", "peak_phi", "eps_a_at_peak", "dq_rel", "dq_rel_std", "abs_dq_rel", "q_scatter_rel", "dphi_deg",
+    "eps_v_maxdiff", "inertial_number",
+    "dt_fraction", "dt_s", "energy_error", "energy_error_max", "max_overlap_r", "overlap_rel_error",
+    "pairs_hit", "stable", "kinetic_ratio", "overlap_growth", "wall_per_sim_s",
+    "bench_discs", "disc_steps_per_s", "speedup", "timed_runs", "velocity_diff_rel",
+    "skin_m", "steps_per_s", "rebuilds", "rebuilds_per_1000", "rows_per_disc", "contact_checks",
+    "contacts_checked", "missed_contacts", "shear_steps_per_s", "shear_rebuilds_per_1000",
+    "shear_time_s", "time_per_step_s", "shear_steps", "generation_time_s", "consolidation_time_s",
+    "porosity",
+]
+
+
+def _fmt(v):
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return "" if math.isnan(v) else f"{float(v):.6g}"
+    return str(v)
+
+
+def write_csv(study: Study, path) -> Path:
+    path = Path(path)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_COLUMNS)
+        for row in study.rows:
+            w.writerow([_fmt(row.get(c, "")) for c in CSV_COLUMNS])
+    return path
+
+
+def _table(header, rows) -> list[str]:
+    def cell(x):
+        return str(x).replace("|", "\\|")
+    out = ["| " + " | ".join(map(cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
+    return out
+
+
+def _pct(x, digits=2):
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.{digits}f} %"
+
+
+def _g(x, fmt=".3g"):
+    return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, fmt)
+
+
+def _pm(mean, std):
+    return _pct(mean) + ("" if std is None or not np.isfinite(std) else f" ± {100 * std:.2f}")
+
+
+def machine_info(threads) -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        import taichi
+        ti_version = ".".join(str(v) for v in taichi.__version__)
+    except Exception:  # pragma: no cover
+        ti_version = "?"
+    return (f"{cpu}, {os.cpu_count()} logical cores, {threads or 'all'} Taichi threads, "
+            f"Python {platform.python_version()}, Taichi {ti_version} (CPU backend), {platform.system()}")
+
+
+def _resolution(row, scatter, n_seeds) -> str:
+    """How a paired mean difference compares with the sample-to-sample scatter and with its own
+    standard error (from the spread of the paired differences over seeds)."""
+    d = row.get("dq_rel", math.nan)
+    if n_seeds < 2 or not np.isfinite(scatter):
+        return "; 1 seed: the sample-to-sample scatter is not measured (run --seeds 3)"
+    se = row.get("dq_rel_std", math.nan) / math.sqrt(n_seeds)
+    txt = f"; sample-to-sample scatter of peak q {_pct(scatter)}, paired difference {_pct(d)} ± {_pct(se)} (s.e.)"
+    resolved = np.isfinite(se) and abs(d) >= 2 * se
+    if abs(d) < scatter:
+        txt += ": the effect is smaller than the scatter between samples"
+        txt += (", but the paired comparison (same packings) resolves it" if resolved
+                else f", and {n_seeds} seeds do not resolve it (within 2 s.e.)")
+    elif resolved:
+        txt += ": resolved, and larger than the scatter between samples"
+    else:
+        txt += f": larger than the scatter, but {n_seeds} seeds do not resolve it (within 2 s.e.)"
+    return txt
+
+
+def default_sentences(study: Study) -> list[str]:
+    """The sentences that justify the biaxial app's defaults, from the measured rows. Costs are
+    shear costs (shear steps x interleaved median time per step) of the study sample."""
+    out = []
+    cfg = study.config
+    n_seeds = len(study.seeds)
+    scatter = study.facts.get("q_scatter_rel", math.nan)
+    agg = {r["value"]: r for r in study.select("element_size", seed="all")}
+    d = agg.get(DEFAULTS["element_size"])
+    if d:
+        h_ref = min(agg)
+        out.append(
+            f"**Element size h = {1e3 * DEFAULTS['element_size']:g} mm** costs {d['wall_time_s']:.1f} s per "
+            f"biaxial shear of the study sample ({1e3 * d['time_per_step_s']:.3f} ms per step, "
+            f"{d['discs_per_clump']:.1f} discs per clump) against {agg[h_ref]['wall_time_s']:.1f} s at the finest "
+            f"h = {1e3 * h_ref:g} mm, and its peak q is within {_pct(abs(d['dq_rel']))} (peak phi within "
+            f"{abs(d['dphi_deg']):.2f} deg) of h = {1e3 * h_ref:g} mm (same packings re-meshed, mean over "
+            f"{n_seeds} seed(s){_resolution(d, scatter, n_seeds)}). Its clump outline differs from the polygon "
+            f"by {_pct(d['area_error'], 1)} of the area (Hausdorff distance {_pct(d['hausdorff_r'], 1)} of r), "
+            f"against {_pct(agg[h_ref]['area_error'], 1)} ({_pct(agg[h_ref]['hausdorff_r'], 1)} of r) at "
+            f"h = {1e3 * h_ref:g} mm.")
+        finer = sorted(agg)[1] if len(agg) > 2 else None
+        if finer is not None and finer != DEFAULTS["element_size"] \
+                and abs(agg[finer]["dq_rel"]) > 0.5 * abs(d["dq_rel"]):
+            out[-1] += (f" Convergence is not shown: h = {1e3 * finer:g} mm already differs from "
+                        f"h = {1e3 * h_ref:g} mm by {_pct(agg[finer]['dq_rel'])}, so these are differences "
+                        f"from the finest h tried, not from a converged answer.")
+    coll = {r["value"]: r for r in study.select("time_step", test="collision")}
+    bia = {r["value"]: r for r in study.select("time_step", test="biaxial")}
+    pack = {r["value"]: r for r in study.select("time_step", test="packing")}
+    d = bia.get(DEFAULTS["time_step"])
+    if d:
+        s_ref = min(bia)
+        text = (f"**Time step {DEFAULTS['time_step']:g} x critical** costs {d['wall_per_sim_s']:.0f} s of "
+                f"wall time per simulated second of the study sample ({d['wall_time_s']:.1f} s per shear, "
+                f"against {bia[s_ref]['wall_time_s']:.1f} s at {s_ref:g} x critical) and its peak q is within "
+                f"{_pct(abs(d['dq_rel']))} of {s_ref:g} x critical")
+        c = coll.get(DEFAULTS["time_step"])
+        if c:
+            text += (f"; in the undamped collision test it keeps the energy to {_pct(c['energy_error'], 2)} "
+                     f"(mean; worst pair {_pct(c['energy_error_max'], 2)}; analytic: exactly conserved) and "
+                     f"the largest overlap within {_pct(c['overlap_rel_error'], 2)} of the "
+                     f"dt = {min(coll):g} x critical answer")
+        text += ". "
+        unstable_c = [f for f, r in sorted(coll.items()) if not r["stable"]]
+        unstable_p = [f for f, r in sorted(pack.items()) if not r["stable"]]
+        if unstable_c:
+            text += f"The collision energy error passes {UNSTABLE_ENERGY:.0%} from {unstable_c[0]:g} x critical"
+        elif coll:
+            text += f"No collision run up to {max(coll):g} x critical passed {UNSTABLE_ENERGY:.0%} energy error"
+        if pack:
+            if unstable_p:
+                stable_below = [f for f, r in sorted(pack.items()) if r["stable"] and f < unstable_p[0]]
+                text += (f"; the dense packing (friction, local damping 0.7) is stable up to "
+                         f"{max(stable_below, default=0):g} and unstable from {unstable_p[0]:g} x critical")
+            else:
+                text += f"; the dense packing stays stable up to {max(pack):g} x critical"
+        first_bad = min(unstable_p[:1] + unstable_c[:1], default=math.nan)
+        if np.isfinite(first_bad):
+            text += f": the default keeps a factor {first_bad / DEFAULTS['time_step']:.1f} from the first failure"
+        out.append(text + ".")
+    agg = {r["value"]: r for r in study.select("strain_rate", seed="all")}
+    d = agg.get(DEFAULTS["strain_rate"])
+    if d:
+        r_ref = min(agg)
+        out.append(
+            f"**Strain rate {DEFAULTS['strain_rate']:g} /s** costs {d['wall_time_s']:.1f} s per shear to "
+            f"{100 * cfg.max_strain:g} % (the slowest, {r_ref:g} /s, {agg[r_ref]['wall_time_s']:.1f} s; cost "
+            f"is inversely proportional to the rate) and its peak q is within {_pct(abs(d['dq_rel']))} and "
+            f"its eps_v curve within {100 * d['eps_v_maxdiff']:.3f} % (absolute strain) of {r_ref:g} /s, at "
+            f"inertial number I = {d['inertial_number']:.1e} (same consolidated samples, mean over "
+            f"{n_seeds} seed(s){_resolution(d, scatter, n_seeds)}).")
+    prec = {r["value"]: r for r in study.select("precision")}
+    if "f64" in prec and "f32" in prec:
+        a, b = prec["f64"], prec["f32"]
+        out.append(
+            f"**Precision f64** runs at {a['disc_steps_per_s']:.3g} disc-steps/s on the benchmark packing "
+            f"({a['bench_discs']} discs; median of {a['timed_runs']} interleaved runs) against "
+            f"{b['disc_steps_per_s']:.3g} for f32 ({b['speedup']:.2f} x the f64 speed); "
+            f"f32 changes peak q by {_pct(b.get('dq_rel', math.nan))}, and its collision energy error is "
+            f"{_pct(b['energy_error'], 3)} against {_pct(a['energy_error'], 3)} in f64 (post-collision velocities "
+            f"differ by {_pct(b['velocity_diff_rel'], 3)} of the largest).")
+    skin = {r["value"]: r for r in study.select("skin")}
+    if DEFAULTS["skin"] in skin:
+        d = skin[DEFAULTS["skin"]]
+        fastest = max(skin.values(), key=lambda r: r["steps_per_s"])
+        missed = sum(r["missed_contacts"] for r in skin.values())
+        checked = sum(r["contacts_checked"] for r in skin.values())
+        slowest = min(skin.values(), key=lambda r: r["steps_per_s"])
+        noise = study.facts.get("timing_noise", math.nan)
+        text = (f"**Skin {DEFAULTS['skin']:g} r_max** runs {d['steps_per_s']:.0f} steps/s on the study sample "
+                f"under compression ({d['rebuilds_per_1000']:.1f} rebuilds per 1000 steps; median of "
+                f"{d['timed_runs']} interleaved runs), {d['steps_per_s'] / fastest['steps_per_s']:.0%} of the "
+                f"fastest skin tried ({fastest['value']:g} r_max, {fastest['steps_per_s']:.0f} steps/s)")
+        spread = fastest["steps_per_s"] / slowest["steps_per_s"] - 1
+        if np.isfinite(noise):
+            text += (f"; the skins span {_pct(spread, 0)} in speed against a timing noise of {_pct(noise, 1)}"
+                     + (" (not resolved)" if spread <= noise else ""))
+        text += (f"; every skin finds the same contacts: {missed} missed of {checked} touching pairs "
+                 f"checked against brute force")
+        dqs = [abs(r["dq_rel"]) for r in skin.values() if np.isfinite(r.get("dq_rel", math.nan))]
+        if len(dqs) > 1:
+            text += (f", and peak q varies between skins by at most {_pct(max(dqs), 3)} (the level at which a "
+                     f"change in summation order alone moves the result: a floor for every other comparison)")
+        out.append(text + ".")
+    return out
+
+
+def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
+    cfg = study.config
+    f = study.facts
+    L = ["# Accuracy against time: the price of each digit",
+         "",
+         f"Output of `{command}` ({cfg.name} configuration), started {f.get('started', '?')}, "
+         f"total wall time {f.get('wall_time_s', math.nan):.0f} s"
+         + (" (**interrupted**: partial results)" if f.get("interrupted") else "") + ".",
+         f"Machine: {machine_info(study.threads)}.",
+         "",
+         f"Study sample: random {cfg.edges}-gon clumps (circumscribed diameter 10-20 mm), "
+         f"{1e3 * cfg.width:g} x {1e3 * cfg.height:g} mm box at porosity 0.17, consolidated to 0.8 MPa and "
+         f"sheared to eps_a = {100 * cfg.max_strain:g} % (history row every {100 * cfg.record_strain:g} %); "
+         f"seeds {', '.join(map(str, study.seeds))}. Defaults (the biaxial app's): h = 3 mm, dt = 0.5 x "
+         f"critical, 0.5 /s, f64, skin 0.2 r_max; every knob is varied alone from them.",
+         "",
+         "Cost. The machine is shared with other jobs, so a single run's wall time can be off by a "
+         "factor 2. Every cost below is therefore *shear steps x time per step*, the time per step "
+         f"being the median of {cfg.timing_rounds} interleaved runs of {cfg.timing_steps} steps of each "
+         "world (every h and every skin, platens closing at 0.5 /s); the rate and time-step runs share "
+         "the default world. The measured single-run times are in the CSV (shear_time_s)."
+         + (f" Timing noise: the default world, built twice and timed alike, gave times per step "
+            f"{_pct(f['timing_noise'], 1)} apart; smaller speed differences are not resolved."
+            if np.isfinite(f.get("timing_noise", math.nan)) else ""),
+         ""]
+    dr = f.get("default_run")
+    if dr:
+        L += [f"The default run (seed {study.seeds[0]}): {dr['particles']} particles, {dr['discs']} discs, "
+              f"dt = {dr['dt_s']:.3g} s, {dr['shear_steps']} shear steps, peak q = {dr['peak_q'] / 1e6:.3f} MPa, "
+              f"peak phi = {dr['peak_phi']:.2f} deg, inertial number {dr['inertial_number']:.1e}.", ""]
+    L += ["## What the defaults cost and buy", ""]
+    L += [f"- {s}" for s in default_sentences(study)]
+    L += ["", "## Summary: error against cost, every knob", "",
+          "Error: each knob's main error against its reference (the reference row has error 0); "
+          "cost: one biaxial shear of the study sample.", ""]
+    rows = []
+    for knob in KNOBS:
+        for r in study.rows:
+            if r["knob"] != knob or "error" not in r or r.get("test") == "collision" \
+                    or (knob in ("element_size", "strain_rate") and r["seed"] != "all"):
+                continue
+            rows.append([KNOB_TITLES[knob], _value(knob, r["value"]) + (" **(default)**" if r["default"] else "")
+                         + (" (ref.)" if r.get("reference") else ""),
+                         _pct(r["error"], 3), _g(r.get("wall_time_s", math.nan)), r.get("error_kind", "")])
+    L += _table(["knob", "setting", "error", "cost [s]", "error measured as"], rows)
+    L += ["", "![error against cost](accuracy.png)", ""]
+    L += _knob_sections(study)
+    for extra in figures[1:]:
+        L += [f"![{Path(extra).stem}]({Path(extra).name})", ""]
+    Path(path).write_text("\n".join(L) + "\n")
+    return Path(path)
+
+
+def _value(knob, v):
+    if knob == "element_size":
+        return f"h = {1e3 * v:g} mm"
+    if knob == "time_step":
+        return f"{v:g} x dt_crit"
+    if knob == "strain_rate":
+        return f"{v:g} /s"
+    if knob == "skin":
+        return f"{v:g} r_max"
+    return str(v)
+
+
+def _knob_sections(study: Study) -> list[str]:
+    L = []
+    n_seeds = len(study.seeds)
+    scatter = study.facts.get("q_scatter_rel", math.nan)
+    agg = study.select("element_size", seed="all")
+    if agg:
+        L += ["## 1. Element size h", "",
+              "Shape error: over a fixed set of random 4-, 6- and 8-gons (10-20 mm), the clump's union of "
+              "discs against the true polygon (area of the symmetric difference / polygon area, mean and "
+              "max; Hausdorff distance / circumscribed radius r, mean and max). Part of the area error is "
+              "the gaps the equal-area discs enclose inside the polygon, which do not vanish as h falls "
+              "(a property of the paper's construction, not of the mesh). The mesh itself tiles the "
+              "polygon exactly (mesh area error column: elements against polygon). Mechanics: per seed, "
+              "one sample made at h = 3 mm, then its packing re-meshed at every h (same polygons at the "
+              "same poses, clumps shrunk to 0.9 and grown back with friction off, settled), consolidated "
+              "and sheared; peak q and phi against the finest h of the same seed (mean ± std over "
+              f"{n_seeds} seed(s)); "
+              + (f"sample-to-sample scatter of peak q (std over seeds, pooled over h): {_pct(scatter)}."
+                 if np.isfinite(scatter) else "one seed: the scatter is not measured."), ""]
+        L += _table(["h [mm]", "discs/clump (shape set)", "discs/clump (sample)", "area error", "area error max",
+                     "of which enclosed gaps", "Hausdorff/r", "Hausdorff/r max", "mesh area error", "peak q [MPa]", "d peak q", "d peak phi [deg]",
+                     "max |d eps_v|", "porosity (consolidated)", "time/step [ms]", "cost [s]", "measured [s]"],
+                    [[f"{1e3 * r['value']:g}" + (" *" if r["default"] else ""), f"{r['discs_per_clump']:.1f}",
+                      f"{r['sample_discs_per_clump']:.1f}", _pct(r["area_error"]), _pct(r["area_error_max"]),
+                      _pct(r["hole_fraction"]), _pct(r["hausdorff_r"]), _pct(r["hausdorff_r_max"]), f"{r['mesh_area_error']:.1e}",
+                      f"{r['peak_q'] / 1e6:.3f}", _pm(r["dq_rel"], r["dq_rel_std"]), f"{r['dphi_deg']:+.2f}",
+                      f"{100 * r['eps_v_maxdiff']:.3f} %", f"{r['porosity']:.4f}", f"{1e3 * r['time_per_step_s']:.3f}",
+                      _g(r.get("wall_time_s", math.nan)), f"{r['shear_time_s']:.1f}"] for r in agg])
+        L += [""]
+    coll = study.select("time_step", test="collision")
+    if coll:
+        f = study.facts
+        L += ["## 2. Time step", "",
+              f"Collision test: {f.get('collision_pairs')} off-centre collisions of two hexagon clumps "
+              f"(15 mm, h = 3 mm, 2 m/s closing speed), frictionless and undamped; dt as a fraction of the "
+              f"engine's critical-step estimate met during the contacts ({f.get('collision_dt_critical', 0):.3g} s). "
+              f"Energy error = |E_after - E_before| / E_before per pair, mean and max (analytic reference: 0); "
+              f"largest overlap against the smallest dt. Wall time per simulated second of the study sample: "
+              f"its time per step / (fraction x its critical step, {f.get('packing_dt_critical', 0):.3g} s). "
+              f"Fails: energy error > {UNSTABLE_ENERGY:.0%} or non-finite.", ""]
+        L += _table(["dt / dt_crit", "energy error (mean)", "energy error (max)", "max overlap / r",
+                     "overlap vs finest", "energy within 10 %", "wall s per simulated s"],
+                    [[f"{r['value']:g}" + (" *" if r["default"] else ""), _pct(r["energy_error"], 4),
+                      _pct(r["energy_error_max"], 4), _g(r["max_overlap_r"]), _pct(r["overlap_rel_error"], 3),
+                      _fmt(r["stable"]), f"{r['wall_per_sim_s']:.0f}"] for r in coll])
+        pack = study.select("time_step", test="packing")
+        if pack:
+            L += ["", "Stability: the study packing at the end of the default shear (seed "
+                  f"{study.seeds[0]}; friction 0.5, local damping 0.7, walls stopped), "
+                  f"{study.config.stability_steps} steps at each dt from that state (critical step there "
+                  f"{study.facts.get('packing_dt_critical', 0):.3g} s); unstable when the kinetic energy exceeds "
+                  f"{UNSTABLE_KINETIC:g} x the initial elastic energy or anything is non-finite.", ""]
+            L += _table(["dt / dt_crit", "stable", "kinetic / initial elastic", "largest overlap growth"],
+                        [[f"{r['value']:g}", _fmt(r["stable"]), _g(r["kinetic_ratio"]), _g(r["overlap_growth"])]
+                         for r in pack])
+        bia = study.select("time_step", test="biaxial")
+        if bia:
+            L += ["", "Biaxial shear of the consolidated sample (seed "
+                  f"{study.seeds[0]}) at each safety factor, against the smallest:", ""]
+            L += _table(["safety", "dt [s]", "peak q [MPa]", "d peak q", "max |d eps_v|", "cost [s]",
+                         "measured [s]", "wall s per simulated s"],
+                        [[f"{r['value']:g}" + (" *" if r["default"] else ""), f"{r['dt_s']:.3g}",
+                          f"{r['peak_q'] / 1e6:.3f}", _pct(r["dq_rel"]), f"{100 * r['eps_v_maxdiff']:.3f} %",
+                          _g(r.get("wall_time_s", math.nan)), f"{r['shear_time_s']:.1f}",
+                          _g(r.get("wall_per_sim_s", math.nan), ".0f")] for r in bia])
+        L += [""]
+    agg = study.select("strain_rate", seed="all")
+    if agg:
+        L += ["## 3. Axial strain rate", "",
+              f"The consolidated sample of each seed sheared at each rate; against the slowest rate "
+              f"(mean ± std over {n_seeds} seed(s) of the paired differences). I: the largest inertial "
+              f"number of the shear (docs/physics.md).", ""]
+        L += _table(["rate [1/s]", "peak q [MPa]", "d peak q", "d peak phi [deg]", "max |d eps_v|", "I",
+                     "shear steps", "cost [s]", "measured [s]"],
+                    [[f"{r['value']:g}" + (" *" if r["default"] else ""), f"{r['peak_q'] / 1e6:.3f}",
+                      _pm(r["dq_rel"], r["dq_rel_std"]), f"{r['dphi_deg']:+.2f}",
+                      f"{100 * r['eps_v_maxdiff']:.3f} %", f"{r['inertial_number']:.1e}",
+                      f"{r['shear_steps']:.0f}", _g(r.get("wall_time_s", math.nan)),
+                      f"{r['shear_time_s']:.1f}"] for r in agg])
+        L += [""]
+    prec = study.select("precision")
+    if prec:
+        L += ["## 4. Precision", "",
+              "Each precision in its own process on the same inputs (made in f64): speed on the benchmark "
+              "packing (median of every timed run, rounds interleaved f64, f32, f64, ...), the collision "
+              "ensemble at 0.1 x critical, and the biaxial shear of the same consolidated sample.", ""]
+        L += _table(["precision", "bench discs", "disc-steps/s", "speed vs f64", "timed runs",
+                     "collision energy error", "velocity difference", "peak q [MPa]", "d peak q",
+                     "max |d eps_v|", "measured shear [s]"],
+                    [[r["value"] + (" *" if r["default"] else ""), str(r["bench_discs"]),
+                      f"{r['disc_steps_per_s']:.3g}", f"{r['speedup']:.2f}", str(r["timed_runs"]),
+                      _pct(r["energy_error"], 4), _pct(r["velocity_diff_rel"], 4),
+                      _g(r.get("peak_q", math.nan) / 1e6, ".3f"), _pct(r.get("dq_rel", math.nan)),
+                      _pct(r.get("eps_v_maxdiff", math.nan), 3), _g(r.get("shear_time_s", math.nan), ".1f")]
+                     for r in prec])
+        L += [""]
+    skin = study.select("skin")
+    if skin:
+        cfg = study.config
+        L += ["## 5. Neighbour-list skin", "",
+              f"Speed: one stepper per skin (x the largest disc radius) on the consolidated sample (seed "
+              f"{study.seeds[0]}), platens closing at {DEFAULTS['strain_rate']:g} /s, lateral walls fixed, "
+              f"{cfg.timing_steps} steps from the same state, {cfg.timing_rounds} interleaved round(s) "
+              "together with the element-size worlds, median. "
+              "Contacts: after each timed run"
+              + (f", and in the biaxial shear with each skin at every {cfg.check_every}th history row and at "
+                 "the end" if cfg.skin_biaxial else "")
+              + ", the list's contact set against a brute-force all-pairs search on the same state (check "
+              "time excluded from the wall time). d peak q: the biaxial shear against the smallest skin.", ""]
+        L += _table(["skin / r_max", "steps/s", "rebuilds / 1000 steps", "list rows / disc", "checks",
+                     "touching pairs checked", "missed", "shear steps/s (single run)", "peak q [MPa]",
+                     "d peak q"],
+                    [[f"{r['value']:g}" + (" *" if r["default"] else ""), f"{r['steps_per_s']:.0f}",
+                      f"{r['rebuilds_per_1000']:.2f}", f"{r['rows_per_disc']:.1f}", str(r["contact_checks"]),
+                      str(r["contacts_checked"]), str(r["missed_contacts"]),
+                      _g(r.get("shear_steps_per_s", math.nan), ".0f"),
+                      _g(r.get("peak_q", math.nan) / 1e6, ".3f"), _pct(r.get("dq_rel", math.nan), 3)]
+                     for r in skin])
+        L += [""]
+    return L
+
+
+KNOB_STYLE = {"element_size": ("#c0392b", "o"), "time_step": ("#2980b9", "s"),
+              "strain_rate": ("#27ae60", "^"), "precision": ("#8e44ad", "D"), "skin": ("#7f8c8d", "v")}
+
+
+def write_figures(study: Study, out_dir) -> list[Path]:
+    """accuracy.png (every knob: error against wall time, log axes, defaults starred) and
+    accuracy_knobs.png (each knob's own measures)."""
+    out_dir = Path(out_dir)
+    floor = 1e-5
+    fig = Figure(figsize=(8.2, 4.6))
+    ax = fig.subplots()
+    for knob in KNOBS:
+        pts = [r for r in study.rows if r["knob"] == knob and "error" in r and r.get("test") != "collision"
+               and not (knob in ("element_size", "strain_rate") and r["seed"] != "all")
+               and np.isfinite(r.get("wall_time_s", math.nan))]
+        if not pts:
+            continue
+        pts.sort(key=lambda r: r["wall_time_s"])
+        color, marker = KNOB_STYLE[knob]
+        x = np.array([r["wall_time_s"] for r in pts])
+        y = np.array([max(r["error"], floor) for r in pts])
+        ax.plot(x, y, marker=marker, color=color, label=KNOB_TITLES[knob], lw=1.3, ms=5)
+        for r, xi, yi in zip(pts, x, y):
+            ax.annotate(_short(knob, r["value"]), (xi, yi), textcoords="offset points", xytext=(3, 3),
+                        fontsize=6, color=color)
+            if r["default"]:
+                ax.plot([xi], [yi], marker="*", ms=15, mfc="none", mec="k", mew=1.0, zorder=5)
+    sc = study.facts.get("q_scatter_rel", math.nan)
+    if np.isfinite(sc):
+        ax.axhline(sc, color="k", ls="--", lw=0.8, label=f"sample-to-sample scatter\n({len(study.seeds)} seeds)")
+    ax.axhline(floor, color="0.6", lw=0.6, ls=":", label=f"reference setting\n(error 0, drawn at {floor:g})")
+    ax.plot([], [], "*", ms=12, mfc="none", mec="k", label="default")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("cost of one biaxial shear of the study sample [s]\n(shear steps x interleaved median time per step)")
+    ax.set_ylabel("relative error of peak q\nagainst the knob's reference")
+    ax.set_title(f"taichidem accuracy study ({study.config.name}): peak q error against cost, one curve per knob",
+                 fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.tight_layout()
+    main = out_dir / "accuracy.png"
+    fig.savefig(main, dpi=100)
+
+    fig = Figure(figsize=(13, 7.6))
+    axes = fig.subplots(2, 3)
+    axes = axes.ravel()
+    # (a) shape error against time per step
+    ax = axes[0]
+    agg = sorted(study.select("element_size", seed="all"), key=lambda r: r["time_per_step_s"])
+    if agg:
+        t = [1e3 * r["time_per_step_s"] for r in agg]
+        for key, lab, m in (("area_error", "area error |P xor U|/|P|", "o"),
+                            ("hausdorff_r", "Hausdorff / r", "s"), ("abs_dq_rel", "|d peak q| (vs finest)", "^")):
+            ax.plot(t, [max(r[key], floor) for r in agg], marker=m, label=lab)
+        for r, ti in zip(agg, t):
+            ax.annotate(f"{1e3 * r['value']:g} mm", (ti, max(r["area_error"], floor)), fontsize=7,
+                        xytext=(3, 3), textcoords="offset points")
+            if r["default"]:
+                for key in ("area_error", "hausdorff_r", "abs_dq_rel"):
+                    ax.plot([ti], [max(r[key], floor)], "k*", ms=12, mfc="none")
+    ax.set(xscale="log", yscale="log", xlabel="time per step [ms]", ylabel="error",
+           title="1. element size h: shape and peak q")
+    ax.legend(fontsize=7)
+    # (b) collision energy error against wall time per simulated second
+    ax = axes[1]
+    coll = study.select("time_step", test="collision")
+    if coll:
+        x = [r["wall_per_sim_s"] for r in coll]
+        ax.plot(x, [min(max(r["energy_error"], floor), 1e2) for r in coll], "o-", color="#2980b9",
+                label="collision energy error")
+        ax.plot(x, [min(max(r["overlap_rel_error"], floor), 1e2) for r in coll], "s--", color="#e67e22",
+                label="largest overlap vs finest dt")
+        for r, xi in zip(coll, x):
+            yi = min(max(r["energy_error"], floor), 1e2)
+            ax.annotate(f"{r['value']:g}", (xi, yi), fontsize=7, xytext=(3, 3), textcoords="offset points")
+            if not r["stable"]:
+                ax.plot([xi], [yi], "rx", ms=10)
+            if r["default"]:
+                ax.plot([xi], [yi], "k*", ms=12, mfc="none")
+    ax.set(xscale="log", yscale="log", xlabel="wall s per simulated s (study sample)",
+           ylabel="relative error", title="2. time step (x critical; red x = unstable)")
+    ax.legend(fontsize=7)
+    # (c) strain rate: eps_v curve difference and peak q against shear time
+    ax = axes[2]
+    agg = sorted(study.select("strain_rate", seed="all"), key=lambda r: r.get("wall_time_s", math.nan))
+    if agg:
+        x = [r.get("wall_time_s", math.nan) for r in agg]
+        ax.plot(x, [max(r["eps_v_maxdiff"], floor) for r in agg], "o-", label="max |d eps_v| (absolute)")
+        ax.plot(x, [max(r["abs_dq_rel"], floor) for r in agg], "^-", label="|d peak q| / peak q")
+        ax.plot(x, [r["inertial_number"] for r in agg], "s:", label="inertial number I")
+        for r, xi in zip(agg, x):
+            ax.annotate(f"{r['value']:g}/s", (xi, max(r["eps_v_maxdiff"], floor)), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+            if r["default"]:
+                ax.plot([xi], [max(r["eps_v_maxdiff"], floor)], "k*", ms=12, mfc="none")
+    ax.set(xscale="log", yscale="log", xlabel="shear cost [s]", ylabel="error / I",
+           title="3. strain rate (vs slowest)")
+    ax.legend(fontsize=7)
+    # (d) precision
+    ax = axes[3]
+    prec = study.select("precision")
+    if prec:
+        x = [1e9 / r["disc_steps_per_s"] for r in prec]
+        for key, lab, m in (("energy_error", "collision energy error", "o"),
+                            ("abs_dq", "|d peak q| vs f64", "^")):
+            ys = [max(abs(r.get("dq_rel", math.nan)) if key == "abs_dq" else r[key], floor) for r in prec]
+            if not np.all(np.isfinite(ys)):
+                continue
+            ax.plot(x, ys, m, ms=8, label=lab)
+            for r, xi, yi in zip(prec, x, ys):
+                ax.annotate(r["value"], (xi, yi), fontsize=7, xytext=(4, 3), textcoords="offset points")
+                if r["default"]:
+                    ax.plot([xi], [yi], "k*", ms=12, mfc="none")
+    ax.set(yscale="log", xlabel="ns per disc-step (benchmark packing)", ylabel="error",
+           title="4. precision f64 / f32")
+    if prec:
+        lo, hi = min(x), max(x)
+        ax.set_xlim(lo - 0.3 * (hi - lo + 1e-3), hi + 0.3 * (hi - lo + 1e-3))
+    ax.legend(fontsize=7)
+    # (e) skin: speed and rebuilds
+    ax = axes[4]
+    skin = study.select("skin")
+    if skin:
+        x = [r["value"] for r in skin]
+        ax.plot(x, [r["steps_per_s"] for r in skin], "o-", color="#7f8c8d", label="steps/s")
+        for r in skin:
+            if r["default"]:
+                ax.plot([r["value"]], [r["steps_per_s"]], "k*", ms=12, mfc="none")
+        ax2 = ax.twinx()
+        ax2.plot(x, [r["rebuilds_per_1000"] for r in skin], "s--", color="#e67e22", label="rebuilds / 1000 steps")
+        ax2.set_ylabel("rebuilds per 1000 steps", color="#e67e22")
+        if all(r["rebuilds_per_1000"] > 0 for r in skin):
+            ax2.set_yscale("log")
+        missed = sum(r["missed_contacts"] for r in skin)
+        checked = sum(r["contacts_checked"] for r in skin)
+        ax.text(0.03, 0.04, f"missed contacts: {missed} of {checked} checked", transform=ax.transAxes, fontsize=8)
+    ax.set(xscale="log", xlabel="skin / r_max", ylabel="steps/s", title="5. neighbour skin")
+    # (f) eps_v and q curves per strain rate (first seed)
+    ax = axes[5]
+    curves = study.curves.get("strain_rate", {})
+    for k, (rate, (ea, q, ev)) in enumerate(sorted(curves.items())):
+        c = matplotlib.colormaps["viridis"](k / max(1, len(curves) - 1))
+        ax.plot(100 * ea, 100 * ev, color=c, label=f"{rate:g} /s")
+    ax.set(xlabel="eps_a [%]", ylabel="eps_v [%] (+ contraction)",
+           title=f"eps_v(eps_a) per strain rate (seed {study.seeds[0]})")
+    if curves:
+        ax.legend(fontsize=7)
+    for a in axes:
+        a.grid(alpha=0.3, which="both")
+        for axis, (lo, hi) in ((a.xaxis, a.get_xlim()), (a.yaxis, a.get_ylim())):
+            if axis.get_scale() != "log":
+                continue
+            if lo > 0 and hi / lo < 10:      # within one decade: label a few minor ticks
+                axis.set_minor_locator(LogLocator(subs=(2.0, 3.0, 5.0)))
+                axis.set_minor_formatter(FormatStrFormatter("%g"))
+            else:
+                axis.set_minor_formatter(NullFormatter())
+    fig.tight_layout()
+    knobs = out_dir / "accuracy_knobs.png"
+    fig.savefig(knobs, dpi=80)
+    return [main, knobs]
+
+
+def _short(knob, v):
+    if knob == "element_size":
+        return f"{1e3 * v:g}mm"
+    if knob == "strain_rate":
+        return f"{v:g}/s"
+    if knob == "precision":
+        return v
+    return f"{v:g}"
