@@ -41,10 +41,10 @@ def reset(stepper):
 
 def trace_positions(stepper, steps):
     """Disc positions after each of ``steps`` steps, shape (steps + 1, disc_count, 2), and times."""
-    rows = [stepper.w.state()["disc_position"]]
+    rows = [stepper.world.state()["disc_position"]]
     for _ in range(steps):
         stepper.run(1)
-        rows.append(stepper.w.state()["disc_position"])
+        rows.append(stepper.world.state()["disc_position"])
     return np.arange(steps + 1) * stepper.dt, np.array(rows)
 
 
@@ -130,7 +130,7 @@ def test_head_on_elastic_restitution_and_contact_time(head_on):
     t, pos = trace_positions(s, 100)
     gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
     tc = contact_duration(t, gap)
-    v = s.w.state()["body_velocity"]
+    v = s.world.state()["body_velocity"]
     e = (v[1, 0] - v[0, 0]) / 2.0
     kn = series(1e8, 1e8)
     tc_exact = math.pi * math.sqrt(0.5 * MASS / kn)
@@ -153,7 +153,7 @@ def test_head_on_contact_seen_by_contacts_each_step(head_on):
     for _ in range(100):
         s.run(1)
         c = s.contacts()
-        p = s.w.state()["disc_position"]
+        p = s.world.state()["disc_position"]
         overlap = 2 * R - np.linalg.norm(p[1] - p[0])
         assert c.disc_i.size == (1 if overlap > 0 else 0)
         if overlap > 0:
@@ -191,7 +191,7 @@ def test_damped_restitution(damped_head_on, e_target):
     t, pos = trace_positions(s, 2000)
     gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
     tc = contact_duration(t, gap)
-    v = s.w.state()["body_velocity"]
+    v = s.world.state()["body_velocity"]
     e = (v[1, 0] - v[0, 0]) / 2.0
     w0 = math.sqrt(series(1e8, 1e8) / (0.5 * MASS))
     tc_exact = math.pi / (w0 * math.sqrt(1 - zeta ** 2))
@@ -209,7 +209,7 @@ def test_wall_normal_impact_on_paper_stiffnesses(head_on):
     s = head_on
     reset(s)
     t, pos = trace_positions(s, 250)
-    v = s.w.state()["body_velocity"]
+    v = s.world.state()["body_velocity"]
     for name, disc, axis, wall_kn in (("platen", 2, 1, 3e8), ("lateral", 3, 0, 3e7)):
         kn = series(1e8, wall_kn)
         tc = contact_duration(t, pos[:, disc, axis] - R)
@@ -396,14 +396,14 @@ def square_clump(n=5):
 @pytest.fixture(scope="module", params=["lattice", "polygon"])
 def clump_stepper(request):
     """One clump in a frictionless 1 m box, spinning at 250 rad/s: the 5 x 5 square above, or a
-    random hexagon of 20 mm circumscribed diameter meshed by taichidem.shapes at h = 3 mm."""
+    random hexagon of 20 mm circumscribed diameter meshed by taichidem.build at h = 3 mm."""
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(1.0, 1.0))
     pose = dict(position=(0.5, 0.5), angle=0.3, velocity=(0.3, -0.2), spin=250.0)
     if request.param == "lattice":
         offset, radius, mass, inertia = square_clump()
         b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia, **pose)
     else:
-        shapes = pytest.importorskip("taichidem.shapes")
+        from taichidem import build as shapes
         clump = shapes.clump_from_polygon(shapes.random_polygon(6, 0.01, np.random.default_rng(5)),
                                           0.003)
         b.add_clump(clump, **pose)
@@ -421,7 +421,7 @@ def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
     1e-12 relative, after more than a full turn."""
     s = clump_stepper
     reset(s)
-    w = s.w
+    w = s.world
     m, inertia = float(w.desc.body_mass[0]), float(w.desc.body_inertia[0])
     x0 = w.desc.body_position[0]
 
@@ -463,7 +463,7 @@ def test_clump_wall_impact_conserves_energy(clump_stepper):
     A tilted clump hits the bottom wall at a corner (its spin changes); kinetic + elastic energy
     (Stepper.energy) after the impact against before; the leapfrog's loss is O((w dt)^2)."""
     s = clump_stepper
-    w = s.w
+    w = s.world
     angle = 0.4
     c, sn = math.cos(angle), math.sin(angle)
     off = w.desc.disc_offset
@@ -649,7 +649,7 @@ def broad_phase_stepper():
 
 def load_packing(stepper, desc):
     """A stepper on another packing, in the slot of the one given (which is destroyed)."""
-    stepper.w.destroy()
+    stepper.world.destroy()
     return Stepper(World(desc), safety=0.3)
 
 
@@ -670,7 +670,7 @@ def test_broad_phase_equals_brute_force(broad_phase_stepper, seed):
     Random packings with size ratio 1:10 and clumps, at the start and after motion through
     several rebuilds; same-body pairs are absent even from the neighbour rows."""
     s = load_packing(broad_phase_stepper, broad_phase_packing(seed))
-    w = s.w
+    w = s.world
     body = w.desc.disc_body
     rebuilds0 = s.rebuild_count
     for check in range(6):
@@ -757,7 +757,7 @@ def test_effects_off_code_is_not_run(head_on):
     Gravity, damping, spin, angle, inertia, disc offsets, torques and shear history are poisoned:
     the compiled step never reads them (a disc-disc and two disc-wall impacts, rebuilds), and
     never writes them either."""
-    s, w = head_on, head_on.w
+    s, w = head_on, head_on.world
     reset(s)
     s.run(600)
     clean = (w.state()["body_position"], w.state()["body_velocity"], s.wall_loads().force)
@@ -802,12 +802,12 @@ def test_gravity_changes_only_vertical_motion(head_on):
     s0 = head_on
     reset(s0)
     s0.run(250)
-    desc = s0.w.desc.with_options(gravity=(0.0, -G))
+    desc = s0.world.desc.with_options(gravity=(0.0, -G))
     s1 = Stepper(World(desc), dt=s0.dt)
     assert s1.effects.names_on() == ["gravity"]
     s1.run(250)
-    p0, p1 = s0.w.state()["body_position"], s1.w.state()["body_position"]
-    v0, v1 = s0.w.state()["body_velocity"], s1.w.state()["body_velocity"]
+    p0, p1 = s0.world.state()["body_position"], s1.world.state()["body_position"]
+    v0, v1 = s0.world.state()["body_velocity"], s1.world.state()["body_velocity"]
     assert np.array_equal(p0[:, 0], p1[:, 0]) and np.array_equal(v0[:, 0], v1[:, 0])
     free_y = [0, 1, 3]
     assert np.allclose(v1[free_y, 1], -G * 250 * s0.dt, rtol=1e-12, atol=0)
@@ -822,7 +822,7 @@ def test_friction_changes_nothing_head_on(head_on):
     s0 = head_on
     reset(s0)
     mat = Material(density=RHO, kn=1e8, ks=1e8, friction=0.5)
-    s1 = Stepper(World(s0.w.desc.with_options(materials=(mat,))), dt=s0.dt)
+    s1 = Stepper(World(s0.world.desc.with_options(materials=(mat,))), dt=s0.dt)
     assert set(s1.effects.names_on()) == {"friction", "rotation"}
     for _ in range(5):
         s0.run(10)
@@ -831,9 +831,9 @@ def test_friction_changes_nothing_head_on(head_on):
         assert np.all(c.shear_force == 0.0)
     s0.run(200)
     s1.run(200)
-    assert np.array_equal(s0.w.state()["body_position"], s1.w.state()["body_position"])
-    assert np.array_equal(s0.w.state()["body_velocity"], s1.w.state()["body_velocity"])
-    assert np.all(s1.w.state()["body_spin"] == 0.0)
+    assert np.array_equal(s0.world.state()["body_position"], s1.world.state()["body_position"])
+    assert np.array_equal(s0.world.state()["body_velocity"], s1.world.state()["body_velocity"])
+    assert np.all(s1.world.state()["body_spin"] == 0.0)
 
 
 # ---- 10. reproducibility -------------------------------------------------------------------
@@ -877,7 +877,7 @@ def test_critical_dt_guard(head_on):
     assert s.critical_dt() == pytest.approx(math.sqrt(MASS / kmax), rel=1e-12)
     crit = s.dt_critical
     with pytest.raises(ValueError, match="dt"):
-        Stepper(s.w, dt=2 * crit)
-    s2 = Stepper(s.w, dt=2 * crit, allow_unstable_dt=True)
+        Stepper(s.world, dt=2 * crit)
+    s2 = Stepper(s.world, dt=2 * crit, allow_unstable_dt=True)
     assert s2.dt == 2 * crit
     s2.destroy()

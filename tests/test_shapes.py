@@ -1,4 +1,4 @@
-"""Tests of taichidem.shapes: random polygons, exact polygon properties, mesher, clumps,
+"""Tests of taichidem.build: random polygons, exact polygon properties, mesher, clumps,
 outline error, and the Fig. 3 app. Pure numpy/scipy (no Taichi)."""
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
 """The numerical-stability suite (issue 7): hard cases keep their invariants at the default time
 step (dt = 0.5 x the critical step), and the unstable factor lies well above that default.
 
-Each test builds one case of ``taichidem.stability`` (its kernels compile in a few seconds), runs
+Each test builds one case of ``taichidem.studies.stability`` (its kernels compile in a few seconds), runs
 it for the case's quick step count with every invariant checked every few steps, and asserts
-that all held. Tolerances are the case's (``taichidem.stability.CASES[name].tolerances``), each
+that all held. Tolerances are the case's (``taichidem.studies.stability.CASES[name].tolerances``), each
 stated with its reason in the test's docstring. Run with ``-s`` to see the measured numbers.
 """
 
@@ -172,7 +172,7 @@ def test_unstable_factor_above_default(deep_overlap_scene):
 
 
 def test_guard_stops_unstable_run(deep_overlap_scene):
-    """Far above the critical step (factor 4) the run guard (taichidem.guard) stops the blow-up
+    """Far above the critical step (factor 4) the run guard (taichidem.record.guard) stops the blow-up
     with a SimulationError naming the step and the quantity, within 400 steps."""
     from taichidem.record.guard import Guard, SimulationError
     scene = deep_overlap_scene

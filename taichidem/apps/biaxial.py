@@ -22,7 +22,6 @@ from taichidem.show.capture import GIF_CONSOLIDATION_FRAMES, GIF_FORCE_FACTOR, G
 DEFAULT_OUT = "./taichidem-out/biaxial"
 
 
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m taichidem.apps.biaxial",

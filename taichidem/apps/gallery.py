@@ -1,9 +1,9 @@
 """``python -m taichidem.apps.gallery``: the samples side by side after consolidation, with force
 chains, in one PNG.
 
-Composes library calls only: each sample (taichidem.sample) is consolidated isotropically by the
-biaxial protocol (taichidem.protocol, sigma_0 = 0.8 MPa), captured (taichidem.snapshot) and drawn
-(taichidem.render); the panels share one view (the preset's box) and one force scale (the
+Composes library calls only: each sample (taichidem.protocol.preparation) is consolidated isotropically by the
+biaxial protocol (taichidem.protocol, sigma_0 = 0.8 MPa), captured (taichidem.show.snapshot) and drawn
+(taichidem.show); the panels share one view (the preset's box) and one force scale (the
 largest chain force over all panels), so widths and colours compare across shapes.
 
 The committed assets are re-made with:

@@ -1,6 +1,6 @@
 """``python -m taichidem.apps.samples``: make the paper's samples, print Table 2, draw Fig. 4.
 
-Composes taichidem.sample (generation) and taichidem.plots (the figure). Writes
+Composes taichidem.protocol.preparation (generation) and taichidem.show.plots (the figure). Writes
 ``table2.json`` and ``fig4_samples.png`` into ``--out`` (default ./taichidem-out/samples).
 """
 from __future__ import annotations

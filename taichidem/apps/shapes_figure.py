@@ -3,7 +3,7 @@ the clump of discs that stands in for it in the simulation.
 
     python -m taichidem.apps.shapes_figure [--out PATH] [--seed S] [--diameter D] [--element-size H]
 
-Composes ``taichidem.shapes`` calls only; matplotlib with the Agg backend (no display needed).
+Composes ``taichidem.build`` calls only; matplotlib with the Agg backend (no display needed).
 """
 from __future__ import annotations
 

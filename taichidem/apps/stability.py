@@ -1,6 +1,6 @@
 """``python -m taichidem.apps.stability``: run the hard cases of the stability suite.
 
-Composes ``taichidem.stability`` only: each case runs at the default safety factor (dt = 0.5 x
+Composes ``taichidem.studies.stability`` only: each case runs at the default safety factor (dt = 0.5 x
 the critical step) with its invariants checked every few steps, then ``unstable_factor`` finds
 the first dt / critical-step factor at which it goes unstable. Prints one table row per case and,
 with ``--out``, writes the same table as Markdown.

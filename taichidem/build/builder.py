@@ -58,7 +58,7 @@ class WorldBuilder:
 
     def add_clump(self, clump, *, position, angle=0.0, velocity=(0.0, 0.0), spin=0.0,
                   material=0) -> int:
-        """Add a clump from ``taichidem.shapes`` (a Clump: discs about the polygon centroid);
+        """Add a clump from ``taichidem.build`` (a Clump: discs about the polygon centroid);
         mass and inertia from the polygon itself times the material density."""
         rho = self.materials[material].density
         return self.add_body(disc_offset=clump.disc_offset, disc_radius=clump.disc_radius,
@@ -71,7 +71,7 @@ class WorldBuilder:
                  damping_shear=0.0, walls=None, spatial_sort=False, effects=None) -> WorldDescription:
         """The bodies added so far as a validated WorldDescription.
 
-        gravity: (gx, gy) [m/s^2]; local_damping: PFC local damping coefficient alpha in [0, 1);
+        gravity: (gx, gy) [m/s^2]; local_damping: PFC local damping coefficient in [0, 1);
         damping_normal, damping_shear: critical damping ratios zeta of the contact dashpots in
         [0, 1); walls: the four walls (left, right, bottom, top; default: the builder's);
         spatial_sort: reorder bodies by grid cell so that neighbours are close in memory (the

@@ -30,7 +30,7 @@ _DESC_ARRAYS = ("disc_body", "disc_offset", "disc_radius", "disc_material", "bod
 def capture(stepper, meta: dict | None = None) -> dict:
     """A numpy copy of the full state (no file): the description, ``Stepper.state_dict()``
     under ``state_*`` keys, the stepper's settings and the caller's ``meta``."""
-    desc = stepper.w.desc
+    desc = stepper.world.desc
     out = {f"desc_{k}": getattr(desc, k) for k in _DESC_ARRAYS}
     outlines = [o if o is not None else np.zeros((0, 2)) for o in desc.body_outline] or []
     out["desc_outline_count"] = np.array([o.shape[0] for o in outlines], dtype=np.int64)

@@ -15,7 +15,7 @@ def contacts(stepper, state=None) -> Contacts:
     """Disc-disc contacts now, each pair once (i < j): disc indices, bodies, normal n (i->j),
     overlap [m], elastic normal force [N], shear spring force [N], kn, ks [N/m], contact point
     [m]. ``state``: ``World.state()`` of now, if already read."""
-    w = stepper.w
+    w = stepper.world
     start, nbr, shear = stepper.neighbor_rows()
     i = np.repeat(np.arange(w.disc_count, dtype=np.int64), np.diff(start))
     pos = (state or w.state())["disc_position"]
@@ -41,7 +41,7 @@ def contacts(stepper, state=None) -> Contacts:
 def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
     """Disc-wall contacts now: disc index, wall index, overlap [m], normal force [N], kn, ks
     [N/m], shear spring force [N]."""
-    w = stepper.w
+    w = stepper.world
     state = state or w.state()
     pos = state["disc_position"]
     rad = w.radius_np
@@ -64,7 +64,7 @@ def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
 
 def energy(stepper) -> Energy:
     """Kinetic (translation + rotation) and elastic (normal + shear springs) energy [J per m]."""
-    w = stepper.w
+    w = stepper.world
     m = w.desc.body_mass
     state = w.state()
     v = state["body_velocity"]
@@ -88,7 +88,7 @@ def critical_dt(stepper) -> float:
     the summed stiffness max(kn, ks) of the body's current contacts (disc and wall), K_r the same
     times the squared lever arm to the centroid. A body with no contact counts one contact of
     the stiffest pair its material can form, at its outermost disc."""
-    w = stepper.w
+    w = stepper.world
     desc = w.desc
     state = w.state()
     c = contacts(stepper, state)

@@ -245,7 +245,7 @@ def wall_contacts(s: ti.template()):
 
 
 @ti.func
-def body_move(s: ti.template(), b, dt, alpha, g):
+def body_move(s: ti.template(), b, dt, damping, g):
     """Gather body b's disc forces, damp, integrate (leapfrog), move its discs; returns the
     largest squared displacement of its discs since the last rebuild."""
     m = s.body_mass[b]
@@ -267,7 +267,7 @@ def body_move(s: ti.template(), b, dt, alpha, g):
     v = s.body_velocity[b]
     if ti.static(s.effects.local_damping):
         for c in ti.static(range(2)):
-            F[c] -= alpha * ti.abs(F[c]) * ti.math.sign(v[c])
+            F[c] -= damping * ti.abs(F[c]) * ti.math.sign(v[c])
     v += F / m * dt
     X += v * dt
     s.body_velocity[b] = v
@@ -275,7 +275,7 @@ def body_move(s: ti.template(), b, dt, alpha, g):
     if ti.static(s.effects.rotation):
         om = s.body_spin[b]
         if ti.static(s.effects.local_damping):
-            T -= alpha * ti.abs(T) * ti.math.sign(om)
+            T -= damping * ti.abs(T) * ti.math.sign(om)
         om += T / s.body_inertia[b] * dt
         s.body_spin[b] = om
         s.body_angle[b] = s.body_angle[b] + om * dt
@@ -300,11 +300,11 @@ def body_move(s: ti.template(), b, dt, alpha, g):
 def bodies_part(s: ti.template(), lo, hi):
     """Bodies lo..hi-1 on one thread; returns their largest squared disc displacement."""
     dt = s.dt[None]
-    alpha = s.local_damping[None]
+    damping = s.local_damping[None]
     g = s.gravity[None]
     far2 = 0.0
     for b in range(lo, hi):
-        far2 = ti.max(far2, body_move(s, b, dt, alpha, g))
+        far2 = ti.max(far2, body_move(s, b, dt, damping, g))
     return far2
 
 
@@ -312,11 +312,11 @@ def bodies_part(s: ti.template(), lo, hi):
 def bodies_parallel(s: ti.template()):
     """Every body in a parallel loop; the largest squared displacement into max_disp2."""
     dt = s.dt[None]
-    alpha = s.local_damping[None]
+    damping = s.local_damping[None]
     g = s.gravity[None]
     s.max_disp2[None] = 0.0
     for b in range(s.body_count[None]):
-        disp2 = body_move(s, b, dt, alpha, g)
+        disp2 = body_move(s, b, dt, damping, g)
         # read first: the shared maximum rarely grows, and a read does not contend
         if disp2 > s.max_disp2[None]:
             ti.atomic_max(s.max_disp2[None], disp2)

@@ -94,7 +94,7 @@ class Stepper:
                  allow_unstable_dt: bool = False, grid_margin: float = 0.25, mode=None,
                  parts=None):
         slot = world.check_alive()
-        self.w = world
+        self.world = world
         self.slot = slot
         self.effects = world.effects
         self.mode = _choose_mode(mode)
@@ -147,13 +147,13 @@ class Stepper:
             from .runtime import runtime_info
             parts = (runtime_info() or {}).get("threads") or (os.cpu_count() or 1)
         parts = check_range("parts", parts, low=1, high=fields.MAX_PARTS, integer=True)
-        starts = self.w.desc.body_disc_start
-        n = self.w.disc_count
+        starts = self.world.desc.body_disc_start
+        n = self.world.disc_count
         body_cut = [0]
         for p in range(1, parts):
             b = int(np.searchsorted(starts, p * n / parts))
-            body_cut.append(min(max(b, body_cut[-1]), self.w.body_count))
-        body_cut.append(self.w.body_count)
+            body_cut.append(min(max(b, body_cut[-1]), self.world.body_count))
+        body_cut.append(self.world.body_count)
         body_cut = np.array(body_cut, np.int32)
         disc_cut = starts[body_cut].astype(np.int32)
         part_of = np.repeat(np.arange(parts, dtype=np.int32), np.diff(disc_cut))
@@ -163,8 +163,8 @@ class Stepper:
 
     def _live(self):
         """The slot, or RuntimeError if the world was destroyed or another Stepper took it."""
-        slot = self.w.check_alive()
-        if self.w.stepper_token is not self._token:
+        slot = self.world.check_alive()
+        if self.world.stepper_token is not self._token:
             raise RuntimeError("another Stepper was made on this World since; use that one "
                                "(a world is driven by one stepper at a time)")
         return slot
@@ -204,14 +204,14 @@ class Stepper:
         """Continue from ``state_dict()`` output: bit for bit as the run it came from."""
         self.state.load_state_dict(d)
         self.slot.dt[None] = self.state.dt
-        self._built_version = self.w.version
+        self._built_version = self.world.version
         self.pack_walls()
 
     def reset(self) -> None:
         """Back to the world's description: poses, velocities, walls, radii; no history; step 0."""
-        desc = self.w.desc
-        self.w.set_disc_radius(desc.disc_radius, desc.disc_offset)
-        self.w.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
+        desc = self.world.desc
+        self.world.set_disc_radius(desc.disc_radius, desc.disc_offset)
+        self.world.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
                               body_velocity=desc.body_velocity, body_spin=desc.body_spin,
                               wall_position=np.array([wl.position for wl in desc.walls]),
                               wall_velocity=np.array([wl.velocity for wl in desc.walls])))
@@ -222,7 +222,7 @@ class Stepper:
     # ---- guard --------------------------------------------------------------
     @property
     def guard(self):
-        """The run guard (taichidem.guard.Guard) or None; setting one records the current state
+        """The run guard (taichidem.record.guard.Guard) or None; setting one records the current state
         as its first good state."""
         return self._guard
 
@@ -272,8 +272,8 @@ class Stepper:
     def rebuild(self) -> None:
         """Rebuild the grid and the neighbour list; contact history follows its disc pairs."""
         slot = self._live()
-        if self.w.radius_np.max() > self._r_max:
-            raise ValueError(f"disc radii grew to {self.w.radius_np.max():.4g} m, above the "
+        if self.world.radius_np.max() > self._r_max:
+            raise ValueError(f"disc radii grew to {self.world.radius_np.max():.4g} m, above the "
                              f"{self._r_max:.4g} m this stepper's grid was made for; make a new Stepper")
         new = 1 - self.state.current
         serial, half = self.mode == "serial", self.mode != "parallel"
@@ -284,10 +284,10 @@ class Stepper:
                                         self.state.current, new, slot.list_capacity)
             if total <= slot.list_capacity:
                 break
-            neighbors.grow_list(slot, self.state.current, self.w.disc_count, int(total * 1.3) + 16)
+            neighbors.grow_list(slot, self.state.current, self.world.disc_count, int(total * 1.3) + 16)
         self.state.current = new
         self.state.rebuild_count += 1
-        self._built_version = self.w.version
+        self._built_version = self.world.version
         self.pack_walls()
 
     @property
@@ -302,19 +302,19 @@ class Stepper:
     def neighbor_rows(self):
         """The current neighbour list (numpy, one kernel launch): row starts per disc (n + 1),
         then the neighbour disc and the shear spring force [N] of each row."""
-        return neighbors.rows_to_numpy(self._live(), self.state.current, self.w.disc_count)
+        return neighbors.rows_to_numpy(self._live(), self.state.current, self.world.disc_count)
 
     # ---- the step ---------------------------------------------------------------
     def run(self, steps: int, wall_velocity=None) -> None:
         """Advance ``steps`` (>= 0) steps, rebuilding the neighbour list whenever the skin is
         used up; ``wall_velocity`` (4 values, as ``set_wall_velocity``) is set first if given.
-        With a ``guard`` (taichidem.guard.Guard) set, it checks the state every guard.interval
+        With a ``guard`` (taichidem.record.guard.Guard) set, it checks the state every guard.interval
         steps and stops the run with SimulationError when something has gone wrong."""
         steps = check_range("steps", steps, low=0, integer=True)
         slot = self._live()
         if wall_velocity is not None:
             self.set_wall_velocity(wall_velocity)
-        if self._built_version != self.w.version:  # state set from outside since the last build
+        if self._built_version != self.world.version:  # state set from outside since the last build
             self.rebuild()
         st = self.state
         guard = self._guard
@@ -385,7 +385,7 @@ I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 
 
 def _set_params(slot, stepper: Stepper) -> None:
-    desc = stepper.w.desc
+    desc = stepper.world.desc
     _params(slot, stepper.grid_origin[0], stepper.grid_origin[1], stepper.grid_nx, stepper.grid_ny,
             stepper.cell_size, stepper.skin, float((0.5 * stepper.skin) ** 2),
             float(desc.gravity[0]), float(desc.gravity[1]), float(desc.local_damping),

@@ -115,7 +115,7 @@ def coordination_number(stepper) -> float:
         return 0.0
     pairs = np.unique(np.stack([np.minimum(c.body_i, c.body_j),
                                 np.maximum(c.body_i, c.body_j)], axis=1), axis=0)
-    return 2.0 * pairs.shape[0] / stepper.w.body_count
+    return 2.0 * pairs.shape[0] / stepper.world.body_count
 
 
 class BiaxialRun:
@@ -208,21 +208,21 @@ class BiaxialRun:
     def _enter(self, phase: str) -> None:
         """Set the walls for ``phase``: all four servoed (consolidate), lateral servo + platens
         at the strain rate (shear), all at rest (done)."""
-        spec, st = self.spec, self.stepper
+        spec, stepper = self.spec, self.stepper
         self.phase = phase
-        st.set_wall_velocity(np.zeros(4))
+        stepper.set_wall_velocity(np.zeros(4))
         if phase == "done":
-            st.set_wall_control(None)
+            stepper.set_wall_control(None)
             return
         servo = self.servo
         common = dict(target_stress=servo.target_stress, gain_factor=servo.gain_factor,
                       velocity_max=servo.velocity_max, approach_speed=servo.approach_speed,
                       interval=spec.servo_interval)
         if phase == "consolidate":
-            st.set_wall_control(WallControl(servo=(0, 1, 2, 3), **common))
+            stepper.set_wall_control(WallControl(servo=(0, 1, 2, 3), **common))
         else:
             control = StrainControl(ramp_strain=spec.ramp_strain)
-            st.set_wall_control(WallControl(
+            stepper.set_wall_control(WallControl(
                 servo=(0, 1), platen_speed=control.platen_speed(spec.strain_rate, self.height_ref),
                 start_time=self._shear["t_start"], ramp_time=control.ramp_time(spec.strain_rate),
                 **common))
@@ -241,48 +241,48 @@ class BiaxialRun:
             self.wall_time += time.perf_counter() - t0
 
     def _consolidation_check(self) -> list[Event]:
-        spec, st = self.spec, self.stepper
-        st.run(spec.check_interval)
+        spec, stepper = self.spec, self.stepper
+        stepper.run(spec.check_interval)
         self.consolidation_steps += spec.check_interval
-        st.dt = min(st.dt, spec.safety * st.critical_dt())
+        stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
         err = self.stress_errors()
-        ratio = unbalanced_ratio(st)
-        events = [Event("check", st.step_count, stress_error=err, ratio=ratio)]
+        ratio = unbalanced_ratio(stepper)
+        events = [Event("check", stepper.step_count, stress_error=err, ratio=ratio)]
         converged = bool(np.all(np.abs(err) <= spec.stress_tolerance) and ratio <= spec.equilibrium_ratio)
         if converged or self.consolidation_steps >= spec.consolidation_steps_max:
-            st.set_wall_control(None)
-            st.set_wall_velocity(np.zeros(4))
+            stepper.set_wall_control(None)
+            stepper.set_wall_velocity(np.zeros(4))
             width, height = self._lengths()
             self.height_ref, self.width_ref = height, width
             self.porosity_consolidated = measure.porosity(self.solid_area, height, width)
             self.consolidation_converged = converged
-            events.append(Event("consolidated", st.step_count, stress_error=err, ratio=ratio))
-            self._shear = dict(t_start=st.time, next_record=spec.record_strain, eps=0.0)
+            events.append(Event("consolidated", stepper.step_count, stress_error=err, ratio=ratio))
+            self._shear = dict(t_start=stepper.time, next_record=spec.record_strain, eps=0.0)
             self.rows.append(self._row())
-            events.append(Event("row", st.step_count, row=self.rows[-1]))
+            events.append(Event("row", stepper.step_count, row=self.rows[-1]))
             self._enter("shear")
         return events
 
     def _shear_interval(self) -> list[Event]:
-        spec, st, sh = self.spec, self.stepper, self._shear
+        spec, stepper, sh = self.spec, self.stepper, self._shear
         events = []
         if sh["eps"] < spec.max_strain - 1e-12:
             # steps to the next record strain at full speed (the ramp only slows it)
             steps = max(spec.servo_interval, int(round(
-                (sh["next_record"] - sh["eps"]) / (spec.strain_rate * st.dt))))
+                (sh["next_record"] - sh["eps"]) / (spec.strain_rate * stepper.dt))))
             steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
-            st.run(steps)
+            stepper.run(steps)
             self.shear_steps += steps
             width, height = self._lengths()
             sh["eps"] = (self.height_ref - height) / self.height_ref
             if sh["eps"] + 1e-12 >= sh["next_record"]:
                 self.rows.append(self._row())
-                events.append(Event("row", st.step_count, row=self.rows[-1]))
+                events.append(Event("row", stepper.step_count, row=self.rows[-1]))
                 sh["next_record"] += spec.record_strain
-                st.dt = min(st.dt, spec.safety * st.critical_dt())
+                stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
         if sh["eps"] >= spec.max_strain - 1e-12:
             self._enter("done")
-            events.append(Event("done", st.step_count))
+            events.append(Event("done", stepper.step_count))
         return events
 
     def run(self, *, until: str = "done", on_event=None, stop=None) -> list[Event]:

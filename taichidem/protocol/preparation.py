@@ -62,7 +62,7 @@ class Sample:
 
 def unbalanced_ratio(stepper) -> float:
     """PFC's equilibrium ratio: mean |unbalanced body force| / mean contact normal force."""
-    w = stepper.w
+    w = stepper.world
     now = w.state()
     fb = np.add.reduceat(now["disc_force"], w.desc.body_disc_start[:-1], axis=0)
     c = stepper.contacts(now)

@@ -42,7 +42,7 @@ class Guard:
 
     def check(self, stepper) -> None:
         from taichidem.engine import checkpoint
-        w = stepper.w
+        w = stepper.world
         desc = w.desc
         now = w.state()
         x, v, om = now["body_position"], now["body_velocity"], now["body_spin"]

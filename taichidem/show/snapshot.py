@@ -134,7 +134,8 @@ def world_outlines(world, body_position: np.ndarray, body_angle: np.ndarray) -> 
 
 def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
                 body_value=None) -> Snapshot:
-    """The state of ``stepper``'s world now, as a ``Snapshot`` of numpy copies.
+    """The state of ``stepper``'s world now (a ``Stepper``, or a ``Simulation`` / ``BiaxialRun``
+    holding one), as a ``Snapshot`` of numpy copies.
 
     Discs: positions [m] and radii [m] from the fields (radii can change during growth), body of
     each disc. Bodies: centroids [m], edge counts, polygon outlines in world coordinates. Walls:
@@ -145,7 +146,8 @@ def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
     body_value: optional per-body values for ``render_frame(color_by="value")``.
     Cost: a few field copies and numpy work; nothing is recorded during the steps.
     """
-    w = stepper.w
+    stepper = getattr(stepper, "stepper", stepper)
+    w = stepper.world
     desc = w.desc
     now = w.state()
     body_position = now["body_position"]

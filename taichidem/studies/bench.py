@@ -1,7 +1,7 @@
 """``python -m taichidem.bench``: throughput of the DEM step in disc-steps per second.
 
 Owns: the benchmark packings (settled patches of discs or of random hexagon clumps of about 22
-discs, made by ``taichidem.sample`` and copied side by side to the wanted size, the walls
+discs, made by ``taichidem.protocol.preparation`` and copied side by side to the wanted size, the walls
 between copies removed; friction 0.5 with shear history, PFC local damping 0.7 as in the
 biaxial app), the timing (after a 1000-step relaxation of the seams and compilation, the median
 of ``--repeats`` timed runs), the time split (``--profile``: contacts, walls, bodies, rebuilds,
@@ -27,7 +27,7 @@ _TILES: dict = {}
 
 
 def _tile(clumps: bool):
-    """A settled 120 x 120 mm patch at porosity 0.17 made by taichidem.sample (random hexagon
+    """A settled 120 x 120 mm patch at porosity 0.17 made by taichidem.protocol.preparation (random hexagon
     clumps of ~22 discs at h = 3 mm, or discs; diameters 10-20 mm), cached per process."""
     if clumps not in _TILES:
         from taichidem.build.packing import SampleSpec

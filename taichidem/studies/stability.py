@@ -16,7 +16,7 @@ Invariants checked by ``run_case`` at every check (every ``check_every`` steps a
   energies at v_(n-1/2) and v_(n+1/2) (leapfrog keeps velocities half a step out of phase; the
   naive sum has an O(omega dt) error, the centred one O((omega dt)^2)).
 * ``contained``: no disc leaves the box: no disc centre is beyond a wall by more than the
-  largest disc diameter (the escape margin of ``taichidem.guard``). A small disc of a clump may
+  largest disc diameter (the escape margin of ``taichidem.record.guard``). A small disc of a clump may
   sink past its own radius into a soft wall while its clump is still held by the others.
 * ``overlap_disc`` / ``overlap_wall``: the largest disc-disc overlap stays below a stated fraction
   of the smaller radius of the pair, the largest disc-wall overlap below a fraction of the disc
@@ -153,7 +153,7 @@ class Case:
 
 @functools.lru_cache(maxsize=4)
 def settled_sample(edges=6, width=0.06, height=0.08, seed=3):
-    """A small settled sample (``taichidem.sample.make_sample``), made once per process."""
+    """A small settled sample (``taichidem.protocol.preparation.make_sample``), made once per process."""
     from taichidem.build.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
     return make_sample(SampleSpec(edges=edges, width=width, height=height, seed=seed))
@@ -531,7 +531,7 @@ def _geometry(scene, probe):
     xl, xr, yb, yt = _box_state(w)
     depth = np.max(np.stack([xl - d[:, 0], d[:, 0] - xr, yb - d[:, 1], d[:, 1] - yt], axis=1), axis=1)
     probe["centre_depth_max"] = max(probe.get("centre_depth_max", -math.inf), float(np.max(depth)))
-    # escape as the run guard counts it (taichidem.guard): a disc centre beyond a wall by more
+    # escape as the run guard counts it (taichidem.record.guard): a disc centre beyond a wall by more
     # than the largest disc diameter; a clump's small disc may sink past its own radius into a
     # soft wall while the clump is still held
     margin = 2.0 * float(r.max())

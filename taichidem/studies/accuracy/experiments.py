@@ -121,7 +121,7 @@ def shape_error_sweep(element_sizes, polygons) -> list[dict]:
 def missed_contacts(stepper) -> tuple[int, int]:
     """(missed, touching): disc pairs that touch by the brute force but are absent from the
     stepper's contact set (its neighbour list rows), and the number of touching pairs."""
-    w = stepper.w
+    w = stepper.world
     c = stepper.contacts()
     n = w.disc_count
     listed = np.sort(np.minimum(c.disc_i, c.disc_j).astype(np.int64) * n
@@ -368,7 +368,7 @@ def packing_stability(stepper, fractions, steps: int) -> tuple[list[dict], float
     estimate on that state), for each fraction from the same state (shear springs reset).
     Unstable: non-finite, or kinetic energy (checked every 100 steps) above UNSTABLE_KINETIC x
     the initial elastic energy. Returns (runs, critical step [s])."""
-    world = stepper.w
+    world = stepper.world
     start = {k: v for k, v in world.state().items() if k in world.STATE_FIELDS}
     start["wall_velocity"] = np.zeros(4)
     dtc = stepper.critical_dt()

@@ -1,0 +1,117 @@
+"""The public API: ``import taichidem as td`` names, the Simulation object and its typed results."""
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import taichidem as td
+
+ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+
+
+def test_import_starts_nothing():
+    """Importing taichidem imports neither Taichi nor matplotlib; the first use of a name does."""
+    code = ("import sys, taichidem as td; assert 'taichi' not in sys.modules, 'taichi imported';"
+            "assert 'matplotlib' not in sys.modules; td.Material(); assert 'taichi' not in sys.modules;"
+            "td.Simulation; assert 'taichi' in sys.modules")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+
+
+def test_every_public_name_resolves():
+    """Every name in td.__all__ is there; an unknown one is an AttributeError naming it."""
+    for name in td.__all__:
+        assert getattr(td, name) is not None, name
+    with pytest.raises(AttributeError, match="no_such_name"):
+        td.no_such_name
+
+
+def _resting_disc(**finalize):
+    """One disc of radius 5 mm resting on the bottom wall of a 50 x 50 mm box."""
+    b = td.WorldBuilder(materials=[td.Material(density=2650.0, kn=1e7, friction=0.0)],
+                        walls=td.box_walls(0.05, 0.05, kn_platen=1e8))
+    b.add_disc(radius=0.005, position=(0.025, 0.005))
+    return b.finalize(**finalize)
+
+
+def test_resting_disc_presses_its_weight_on_the_floor():
+    """A disc settled on the floor under gravity (local damping 0.7) presses m g on the bottom
+    wall and nothing on the others (1e-6 relative: the rest state of a damped spring), with
+    the overlap m g / k_series; the energy it reports is finite and the kinetic part tiny."""
+    desc = _resting_disc(gravity=(0.0, -9.81), local_damping=0.7)
+    with td.Simulation(desc) as sim:
+        assert sim.effects.gravity and sim.effects.local_damping and not sim.effects.friction
+        sim.run(duration=0.05)
+        weight = desc.body_mass[0] * 9.81
+        loads = sim.wall_loads()
+        assert isinstance(loads, td.WallLoads)
+        assert loads.force[2] == pytest.approx(weight, rel=1e-6)
+        assert loads.force[[0, 1, 3]].tolist() == [0.0, 0.0, 0.0]
+        assert loads.contact_count.tolist() == [0, 0, 1, 0]
+        wc = sim.wall_contacts()
+        k_series = 1e7 * 1e8 / (1e7 + 1e8)  # disc kn in series with the platen's kn
+        assert wc.contact_count == 1 and wc.overlap[0] == pytest.approx(weight / k_series, rel=1e-6)
+        assert sim.contacts().contact_count == 0
+        e = sim.energy()
+        assert isinstance(e, td.Energy) and e.kinetic < 1e-12 * weight * 0.05
+        assert sim.time == pytest.approx(sim.step_count * sim.dt, rel=1e-12)
+        assert sim.bodies().position[0, 1] == pytest.approx(0.005 - wc.overlap[0], abs=1e-12)
+
+
+def test_simulation_saves_and_continues_bit_for_bit(tmp_path):
+    """A simulation saved mid-flight and loaded continues exactly as the uninterrupted one."""
+    b = td.WorldBuilder(materials=[td.Material(friction=0.5)], walls=td.box_walls(0.05, 0.05))
+    rng = np.random.default_rng(3)
+    for k in range(6):
+        b.add_clump(td.make_particle(6, 0.004, rng), position=(0.01 + 0.006 * k, 0.02 + 0.004 * (k % 2)),
+                    velocity=(0.1, -0.2))
+    desc = b.finalize(gravity=(0.0, -9.81))
+    with td.Simulation(desc) as ref:
+        ref.run(300)
+        want = ref.bodies()
+    with td.Simulation(desc) as sim:
+        sim.run(120)
+        path = sim.save(tmp_path / "mid.npz", meta=dict(note="halfway"))
+    with td.Simulation.load(path) as cont:
+        assert cont.step_count == 120
+        cont.run(180)
+        got = cont.bodies()
+    np.testing.assert_array_equal(got.position, want.position)
+    np.testing.assert_array_equal(got.spin, want.spin)
+
+
+def test_effects_can_be_forced():
+    """A frictionless disc has no rotation effect; forcing rotation on compiles it, a forced-off
+    gravity drops gravity from the step (the disc stays where it is), unknown names are refused."""
+    spinning = _resting_disc(effects={"rotation": True})
+    with td.Simulation(spinning) as sim:
+        assert sim.effects.rotation and not sim.effects.friction
+    floating = _resting_disc(gravity=(0.0, -9.81), effects={"gravity": False})
+    b = td.WorldBuilder(walls=td.box_walls(0.05, 0.05))
+    b.add_disc(radius=0.005, position=(0.025, 0.025))
+    with td.Simulation(b.finalize(gravity=(0.0, -9.81), effects={"gravity": False})) as sim:
+        assert not sim.effects.gravity
+        sim.run(1000)
+        assert sim.bodies().position[0].tolist() == [0.025, 0.025]
+    assert floating.effects().gravity is False
+    with pytest.raises(ValueError, match="effects"):
+        _resting_disc(effects={"warp_drive": True})
+    with pytest.raises(ValueError, match="clumps"):
+        b2 = td.WorldBuilder(walls=td.box_walls(0.05, 0.05))
+        b2.add_clump(td.make_particle(4, 0.005, np.random.default_rng(1)), position=(0.025, 0.025))
+        b2.finalize(effects={"clumps": False})
+
+
+def test_simulation_refuses_bad_run_arguments():
+    """run() takes steps or a non-negative duration, not both and not neither."""
+    with td.Simulation(_resting_disc()) as sim:
+        for kwargs in ({}, dict(steps=3, duration=1.0)):
+            with pytest.raises(ValueError, match="steps or duration"):
+                sim.run(**kwargs)
+        with pytest.raises(ValueError, match="duration"):
+            sim.run(duration=-1.0)
+        with pytest.raises(ValueError, match="duration"):
+            sim.run(duration=math.nan)
