@@ -36,7 +36,8 @@ _NAMES = {
     "disc_clump": "taichidem.build", "make_particle": "taichidem.build",
     "SampleSpec": "taichidem.build", "PAPER_MATERIAL": "taichidem.build",
     # the simulation and what it reports
-    "Simulation": "taichidem.engine.simulation", "Bodies": "taichidem.engine.simulation",
+    "Simulation": "taichidem.engine.simulation", "Bodies": "taichidem.engine.results",
+    "Discs": "taichidem.engine.results",
     "Contacts": "taichidem.engine.results", "WallContacts": "taichidem.engine.results",
     "WallLoads": "taichidem.engine.results", "Energy": "taichidem.engine.results",
     # protocols

@@ -143,7 +143,14 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     md = (out / "accuracy.md").read_text()
     for title in ("Element size h", "Time step", "Strain rate", "Precision f64", "Skin"):
         assert f"**{title}" in md, title
-    assert "costs" in md and "within" in md
+    # what the study measured behaves as physics says: a finer mesh follows the polygon more
+    # closely, and a smaller time step conserves the collision energy at least as well
+    by_h = sorted((float(r["value"]), float(r["area_error"])) for r in rows
+                  if r["knob"] == "element_size" and r["area_error"])
+    assert len(by_h) >= 2 and by_h[0][1] < by_h[-1][1], by_h
+    by_dt = sorted((float(r["value"]), float(r["energy_error"])) for r in rows
+                   if r["knob"] == "time_step" and r["energy_error"] and r["test"] == "collision")
+    assert len(by_dt) >= 3 and all(a[1] <= b[1] for a, b in zip(by_dt, by_dt[1:])), by_dt
     for name in ("accuracy.png", "accuracy_knobs.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000

@@ -59,6 +59,30 @@ def test_resting_disc_presses_its_weight_on_the_floor():
         assert isinstance(e, td.Energy) and e.kinetic < 1e-12 * weight * 0.05
         assert sim.time == pytest.approx(sim.step_count * sim.dt, rel=1e-12)
         assert sim.bodies().position[0, 1] == pytest.approx(0.005 - wc.overlap[0], abs=1e-12)
+        discs = sim.discs()
+        assert discs.disc_count == 1 and np.array_equal(discs.position, sim.bodies().position)
+        assert discs.force[0, 1] == pytest.approx(weight, rel=1e-6)   # the floor pushes up
+        assert sim.unbalanced_ratio() < 1e-6                         # contact force balances gravity
+        assert e.potential == pytest.approx(weight * sim.bodies().position[0, 1], rel=1e-12)
+        assert e.total == pytest.approx(e.kinetic + e.elastic + e.potential, rel=1e-12)
+
+
+def test_adapt_dt_follows_the_contacts_that_form():
+    """A column of 8 discs falling onto each other gains contacts, so its critical step falls;
+    with adapt_dt the step ends at or below safety x the critical step now, without it stays
+    above (the step of the lonely discs at the start)."""
+    def column():
+        b = td.WorldBuilder(materials=[td.Material(kn=1e7, friction=0.0)],
+                            walls=td.box_walls(0.02, 0.2, kn_platen=1e7))
+        for k in range(8):
+            b.add_disc(radius=0.005, position=(0.01, 0.0051 + 0.0102 * k))
+        return b.finalize(gravity=(0.0, -9.81), local_damping=0.7)
+    for adapt in (True, False):
+        with td.Simulation(column(), adapt_dt=adapt) as sim:
+            sim.run(duration=0.2)
+            assert sim.contacts().contact_count == 7
+            limit = 0.5 * sim.critical_dt()
+            assert (sim.dt <= limit) if adapt else (sim.dt > limit)
 
 
 def test_simulation_saves_and_continues_bit_for_bit(tmp_path):

@@ -60,7 +60,6 @@ def test_small_sample_settles_inside_box(small_sample):
     b = d.disc_body
     x = d.body_position[b, 0] + c[b] * d.disc_offset[:, 0] - sn[b] * d.disc_offset[:, 1]
     y = d.body_position[b, 1] + sn[b] * d.disc_offset[:, 0] + c[b] * d.disc_offset[:, 1]
-    r = d.disc_radius
     assert np.all(x > 0) and np.all(x < 0.08) and np.all(y > 0) and np.all(y < 0.12)
     assert s.description.materials[0].friction == 0.5  # friction restored after growth
 

@@ -3,6 +3,7 @@ outline error, and the Fig. 3 app. Pure numpy/scipy (no Taichi)."""
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 
@@ -294,7 +295,7 @@ def test_outline_error_falls_with_h_for_a_regular_hexagon():
 ])
 def test_bad_input_raises_value_error_naming_the_parameter(call, name):
     """Bad n, radius, h or edges raise ValueError starting with the name and its allowed range."""
-    with pytest.raises(ValueError, match=rf"^{name}\b.*must be"):
+    with pytest.raises(ValueError, match=rf"^{re.escape(name)}\b.*must be"):
         call()
 
 

@@ -12,8 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from taichidem.scene.validate import check_range
+
 from .mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon
-from .polygons import (_as_polygon, _check_positive, polygon_area, polygon_centroid, polygon_second_moment,
+from .polygons import (_as_polygon, polygon_area, polygon_centroid, polygon_second_moment,
                        random_polygon)
 
 @dataclass(frozen=True, eq=False)
@@ -71,7 +73,7 @@ def clump_from_polygon(polygon, h: float = DEFAULT_ELEMENT_SIZE, *, element_kind
     mesh = mesh_polygon(P, h, element_kind=element_kind)
     centroid = polygon_centroid(P)
     if circle_radius is not None:
-        circle_radius = _check_positive("circle_radius", circle_radius)
+        circle_radius = check_range("circle_radius", circle_radius, low=0, low_open=True)
     return Clump(
         disc_offset=_frozen(mesh.element_centroid - centroid),
         disc_radius=_frozen(np.sqrt(mesh.element_area / math.pi)),
@@ -87,7 +89,7 @@ def clump_from_polygon(polygon, h: float = DEFAULT_ELEMENT_SIZE, *, element_kind
 def disc_clump(radius: float) -> Clump:
     """A plain disc particle of radius ``radius`` [m]: one disc at offset 0, area pi r^2,
     inertia pi r^4 / 2, edges 0, polygon None."""
-    r = _check_positive("radius", radius)
+    r = check_range("radius", radius, low=0, low_open=True)
     return Clump(
         disc_offset=_frozen(np.zeros((1, 2))),
         disc_radius=_frozen(np.array([r])),

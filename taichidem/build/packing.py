@@ -117,7 +117,6 @@ def place_circles(radii: np.ndarray, width: float, height: float, rng: np.random
     r = radii * scale
     order = np.argsort(-r, kind="stable")
     cell = 2 * r.max()
-    nx, ny = max(1, int(width / cell)), max(1, int(height / cell))
     grid: dict = {}
     centres = np.zeros((len(r), 2))
     for idx in order:

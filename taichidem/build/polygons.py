@@ -12,31 +12,16 @@ Units: SI (m, m^2, m^4); 2D with unit thickness.
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
+
+from taichidem.scene.validate import check_range
 
 
 
 
 # --------------------------------------------------------------------------------------------
 # validation helpers
-
-def _check_int(name: str, value, minimum: int, allowed: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"{name} must be {allowed}; got {value!r}")
-    return int(value)
-
-
-def _check_positive(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number > 0 [m]; got {value!r}") from None
-    if not math.isfinite(x) or x <= 0.0:
-        raise ValueError(f"{name} must be a finite number > 0 [m]; got {value!r}")
-    return x
-
 
 def _as_polygon(P, name: str = "polygon") -> np.ndarray:
     """Validated (k, 2) float64 copy of a CCW polygon with positive area."""
@@ -100,8 +85,8 @@ def random_polygon(n: int, radius: float, rng: np.random.Generator) -> np.ndarra
     Returns vertices [m], shape (n, 2), float64, counter-clockwise, convex, every vertex at
     distance ``radius`` from the origin; the polygon is closed implicitly (last -> first).
     """
-    n = _check_int("n", n, 3, "an integer >= 3 (number of polygon vertices)")
-    radius = _check_positive("radius", radius)
+    n = check_range("n (polygon vertex count)", n, low=3, integer=True)
+    radius = check_range("radius", radius, low=0, low_open=True)
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}")
     delta = rng.random()

@@ -1,8 +1,8 @@
 """What a stepper's state means, computed in numpy off the hot path.
 
-Owns: the disc-disc contacts now (each pair once), the disc-wall contacts, kinetic and elastic
-energy, and the critical time step (min over bodies of sqrt(m/K_t) and sqrt(I/K_r) from their
-current contacts). Each reads one state download and one list export.
+Owns: the disc-disc contacts now (each pair once), the disc-wall contacts, the energies, PFC's
+unbalanced-force ratio, and the critical time step (min over bodies of sqrt(m/K_t) and
+sqrt(I/K_r) from their current contacts). Each reads one state download and one list export.
 """
 from __future__ import annotations
 
@@ -63,7 +63,8 @@ def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
 
 
 def energy(stepper) -> Energy:
-    """Kinetic (translation + rotation) and elastic (normal + shear springs) energy [J per m]."""
+    """Kinetic (translation + rotation), elastic (normal + shear springs) and gravitational
+    potential energy [J per m]."""
     w = stepper.world
     m = w.desc.body_mass
     state = w.state()
@@ -79,8 +80,26 @@ def energy(stepper) -> Energy:
             el += 0.5 * float(np.sum(np.where(c.ks > 0, c.shear_force ** 2 / c.ks, 0.0)))
         if w.effects.wall_shear:
             el += 0.5 * float(np.sum(np.where(wc.ks > 0, wc.shear_force ** 2 / wc.ks, 0.0)))
+    g = np.asarray(w.desc.gravity, dtype=np.float64)
+    potential = -float(np.sum(m * (state["body_position"] @ g))) if np.any(g != 0) else 0.0
     return Energy(kinetic=kin_t + kin_r, kinetic_translation=kin_t, kinetic_rotation=kin_r, elastic=el,
-                  total=kin_t + kin_r + el)
+                  potential=potential, total=kin_t + kin_r + el + potential)
+
+
+def unbalanced_ratio(stepper) -> float:
+    """PFC's equilibrium ratio: mean |unbalanced body force| (contact forces plus gravity) / mean
+    contact normal force (disc and wall contacts); 0 with no contact."""
+    w = stepper.world
+    now = w.state()
+    fb = np.add.reduceat(now["disc_force"], w.desc.body_disc_start[:-1], axis=0)
+    g = np.asarray(w.desc.gravity, dtype=np.float64)
+    if np.any(g != 0):
+        fb = fb + w.desc.body_mass[:, None] * g
+    allf = np.concatenate([contacts(stepper, now).normal_force,
+                           wall_contacts(stepper, now).normal_force])
+    if allf.size == 0:
+        return 0.0
+    return float(np.mean(np.linalg.norm(fb, axis=1)) / np.mean(allf))
 
 
 def critical_dt(stepper) -> float:

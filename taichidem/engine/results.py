@@ -1,7 +1,8 @@
 """What a simulation reports, as small typed objects of numpy arrays with their units.
 
-Owns: ``Contacts`` (disc-disc contacts now), ``WallContacts`` (disc-wall contacts now),
-``WallLoads`` (per-wall sums the step keeps), ``Energy``. Conventions (docs/physics.md): SI units;
+Owns: ``Bodies`` and ``Discs`` (the state of each), ``Contacts`` (disc-disc contacts now),
+``WallContacts`` (disc-wall contacts now), ``WallLoads`` (per-wall sums the step keeps),
+``Energy``. Conventions (docs/physics.md): SI units;
 the model is 2D with unit thickness, so a force is [N] per 1 m of thickness, an energy [J] per
 1 m; walls are indexed 0..3 = left, right, bottom, top; a normal force is positive in
 compression (contacts never pull: an overlap of zero or less is no contact).
@@ -11,6 +12,37 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Bodies:
+    """Body state now. position: centroid (body_count, 2) [m]; angle (body_count,) [rad],
+    counter-clockwise; velocity (body_count, 2) [m/s]; spin: angular velocity (body_count,)
+    [rad/s], counter-clockwise positive. Velocities are the leapfrog step's, half a step behind
+    the positions."""
+    position: np.ndarray
+    angle: np.ndarray
+    velocity: np.ndarray
+    spin: np.ndarray
+
+    @property
+    def body_count(self) -> int:
+        return int(self.angle.shape[0])
+
+
+@dataclass(frozen=True)
+class Discs:
+    """Disc state now. position: centre (disc_count, 2) [m] (from its body's pose); radius
+    (disc_count,) [m]; body: the body each disc belongs to (int64); force: the sum of the contact
+    forces on the disc in the last step (disc_count, 2) [N]."""
+    position: np.ndarray
+    radius: np.ndarray
+    body: np.ndarray
+    force: np.ndarray
+
+    @property
+    def disc_count(self) -> int:
+        return int(self.radius.shape[0])
 
 
 @dataclass(frozen=True)
@@ -80,9 +112,12 @@ class WallLoads:
 @dataclass(frozen=True)
 class Energy:
     """Energies now [J per m]: kinetic (translation + rotation), elastic (normal and shear
-    springs, disc-disc and disc-wall), total = kinetic + elastic."""
+    springs, disc-disc and disc-wall), potential = -sum m (g . x) (gravitational, zero at the
+    origin; 0 without gravity), total = kinetic + elastic + potential. The kinetic energy uses the
+    velocities the leapfrog step keeps, which lag the positions by half a step."""
     kinetic: float
     kinetic_translation: float
     kinetic_rotation: float
     elastic: float
+    potential: float
     total: float

@@ -1,49 +1,42 @@
 """The simulation a user drives: a world and its stepper behind one small object.
 
 Owns: ``Simulation`` (build from a ``WorldDescription``, step by steps or by simulated time,
-report bodies, contacts, wall loads and energy as typed objects, move the walls, save to and
-load from a checkpoint file) and ``Bodies``. Units and signs: ``taichidem.engine.results``.
+optionally lowering dt as contacts stiffen, report bodies, discs, contacts, wall loads, energy
+and the unbalanced-force ratio as typed objects, move the walls, save to and load from a
+checkpoint file). Units and signs: ``taichidem.engine.results``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from taichidem.engine import checkpoint
-from taichidem.engine.results import Contacts, Energy, WallContacts, WallLoads
+from taichidem.engine import checkpoint, diagnostics
+from taichidem.engine.results import Bodies, Contacts, Discs, Energy, WallContacts, WallLoads
 from taichidem.engine.stepper import Stepper
 from taichidem.engine.world import World
 from taichidem.scene.validate import check_range
 
 
-@dataclass(frozen=True)
-class Bodies:
-    """Body state now. position: centroid (body_count, 2) [m]; angle (body_count,) [rad],
-    counter-clockwise; velocity (body_count, 2) [m/s]; spin: angular velocity (body_count,)
-    [rad/s], counter-clockwise positive."""
-    position: np.ndarray
-    angle: np.ndarray
-    velocity: np.ndarray
-    spin: np.ndarray
-
-    @property
-    def body_count(self) -> int:
-        return int(self.angle.shape[0])
-
-
 class Simulation:
     """A world built from ``description`` and stepped in time.
 
-    dt: time step [s] (default ``safety`` x the critical step, which must stay below 1);
-    further keyword options go to ``taichidem.engine.Stepper`` (``skin``, ``mode``, ``parts``,
+    dt: time step [s] (default ``safety`` x the critical step, which must stay below 1); the
+    critical step is that of the contacts at the start, so a scene whose contacts form later
+    (a deposition, an impact) should pass ``adapt_dt=True``: ``run`` then lowers dt to ``safety``
+    x the critical step of the contacts now every ``adapt_interval`` steps (as the biaxial
+    protocol does). Further keyword options go to ``taichidem.engine.Stepper`` (``skin``: the
+    Verlet margin [m], default 0.2 x the largest disc radius; ``mode``, ``parts``,
     ``allow_unstable_dt``). ``run(steps)`` or ``run(duration=...)`` advances; the report methods
     read the state now. Use it in a ``with`` block, or call ``destroy()``, to give its Taichi
     fields back (the next simulation of the same kind reuses them with kernels compiled).
     """
 
-    def __init__(self, description, *, dt=None, safety=0.5, **options):
+    def __init__(self, description, *, dt=None, safety=0.5, adapt_dt=False, adapt_interval=500,
+                 **options):
+        self.safety = check_range("safety", safety, low=0, high=1, low_open=True)
+        self.adapt_dt = bool(adapt_dt)
+        self.adapt_interval = check_range("adapt_interval", adapt_interval, low=1, integer=True)
         self.world = World(description)
         try:
             self.stepper = Stepper(self.world, dt=dt, safety=safety, **options)
@@ -55,28 +48,45 @@ class Simulation:
     def load(cls, path) -> "Simulation":
         """The simulation saved at ``path`` (by ``save``), in exactly its saved state: it
         continues bit for bit as the saved run would have."""
-        world, stepper = checkpoint.restore(checkpoint.load(path))
+        data = checkpoint.load(path)
+        world, stepper = checkpoint.restore(data)
         self = cls.__new__(cls)
         self.world, self.stepper = world, stepper
+        settings = checkpoint.meta_of(data).get("simulation", {})
+        self.safety = settings.get("safety", 0.5)
+        self.adapt_dt = settings.get("adapt_dt", False)
+        self.adapt_interval = settings.get("adapt_interval", 500)
         return self
 
     def save(self, path, *, meta: dict | None = None) -> Path:
         """Write the whole state (description, bodies, walls, neighbour list, contact history,
         step, time) to ``path``, a plain numpy ``.npz`` file, atomically. ``meta``: a JSON-able
-        dict kept with it (``taichidem.engine.checkpoint.meta_of``)."""
-        return checkpoint.save(path, self.stepper, meta)
+        dict kept with it (``taichidem.engine.checkpoint.meta_of``; its key "simulation" holds the
+        time-step settings)."""
+        settings = dict(safety=self.safety, adapt_dt=self.adapt_dt, adapt_interval=self.adapt_interval)
+        return checkpoint.save(path, self.stepper, dict(meta or {}, simulation=settings))
 
     # -- time ---------------------------------------------------------------------------
     def run(self, steps: int | None = None, *, duration: float | None = None) -> None:
         """Advance ``steps`` steps, or as many as cover ``duration`` [s] of simulated time
-        (rounded up to whole steps)."""
+        (the last step may end past it by less than one dt)."""
         if (steps is None) == (duration is None):
             raise ValueError("run: give steps or duration, not both")
         if duration is not None:
             duration = check_range("duration", duration, low=0)
-            steps = int(np.ceil(duration / self.stepper.dt - 1e-9))
-        if steps:
-            self.stepper.run(steps)
+            end = self.stepper.time + duration
+        else:
+            steps = check_range("steps", steps, low=0, integer=True)
+        while True:
+            left = steps if duration is None else int(np.ceil((end - self.stepper.time) / self.stepper.dt - 1e-9))
+            if left <= 0:
+                return
+            chunk = min(left, self.adapt_interval) if self.adapt_dt else left
+            self.stepper.run(chunk)
+            if duration is None:
+                steps -= chunk
+            if self.adapt_dt:
+                self.stepper.dt = min(self.stepper.dt, self.safety * self.stepper.critical_dt())
 
     @property
     def dt(self) -> float:
@@ -122,6 +132,16 @@ class Simulation:
         return Bodies(position=s["body_position"], angle=s["body_angle"],
                       velocity=s["body_velocity"], spin=s["body_spin"])
 
+    def discs(self) -> Discs:
+        s = self.world.state()
+        return Discs(position=s["disc_position"], radius=self.world.radius_np.copy(),
+                     body=self.world.desc.disc_body.astype(np.int64), force=s["disc_force"])
+
+    def unbalanced_ratio(self) -> float:
+        """PFC's equilibrium ratio now: mean |unbalanced body force| (contacts and gravity) over
+        the mean contact normal force; a packing at rest is below about 1e-2."""
+        return diagnostics.unbalanced_ratio(self.stepper)
+
     def contacts(self) -> Contacts:
         return self.stepper.contacts()
 
@@ -138,6 +158,8 @@ class Simulation:
         """Wall positions now (x_left, x_right, y_bottom, y_top) [m]."""
         return self.world.box()
 
+    bodies.__doc__ = Bodies.__doc__
+    discs.__doc__ = Discs.__doc__
     contacts.__doc__ = Contacts.__doc__
     wall_contacts.__doc__ = WallContacts.__doc__
     wall_loads.__doc__ = WallLoads.__doc__

@@ -36,7 +36,8 @@ from taichidem.engine.stepper import Stepper, WallControl
 from taichidem.engine.world import World
 from taichidem.protocol import measure
 from taichidem.protocol.measure import History
-from taichidem.protocol.preparation import Sample, unbalanced_ratio
+from taichidem.engine.diagnostics import unbalanced_ratio
+from taichidem.protocol.preparation import Sample
 from taichidem.protocol.servo import StrainControl, WallServo
 from taichidem.scene import WorldDescription, check_range
 

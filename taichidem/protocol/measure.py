@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from taichidem.scene.validate import check_range
+
 __all__ = [
     "HISTORY_COLUMNS",
     "History",
@@ -94,21 +96,6 @@ class History:
         return [{c: getattr(self, c)[i].item() for c in HISTORY_COLUMNS} for i in range(self.row_count)]
 
 
-def _real(name: str, value, *, positive: bool = False, non_negative: bool = False) -> float:
-    """Return ``value`` as a finite float, or raise ValueError naming it and the allowed range."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r} must be a real number") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name}={value!r} must be finite")
-    if positive and not x > 0.0:
-        raise ValueError(f"{name}={value!r} must be > 0")
-    if non_negative and not x >= 0.0:
-        raise ValueError(f"{name}={value!r} must be >= 0")
-    return x
-
-
 def _four(name: str, values) -> tuple[float, float, float, float]:
     """A length-4 per-wall sequence (left, right, bottom, top) as floats."""
     try:
@@ -141,8 +128,8 @@ def wall_stresses(wall_force, x_left: float, x_right: float, y_bottom: float,
     if min(f_left, f_right, f_bottom, f_top) < 0.0:
         raise ValueError(f"wall_force={[f_left, f_right, f_bottom, f_top]!r} must be >= 0 "
                          "(compressive normal forces)")
-    width = _real("x_right", x_right) - _real("x_left", x_left)
-    height = _real("y_top", y_top) - _real("y_bottom", y_bottom)
+    width = check_range("x_right", x_right) - check_range("x_left", x_left)
+    height = check_range("y_top", y_top) - check_range("y_bottom", y_bottom)
     if not width > 0.0:
         raise ValueError(f"x_right - x_left = {width!r} must be > 0 (x_left={x_left!r}, "
                          f"x_right={x_right!r})")
@@ -162,10 +149,10 @@ def strains(height: float, width: float, height_ref: float,
     isotropic consolidation. eps_a = (H0 - H) / H0; eps_v = (A0 - A) / A0 with A = H W, so
     eps_v > 0 is contraction and a falling eps_v is dilatancy.
     """
-    h = _real("height", height, positive=True)
-    w = _real("width", width, positive=True)
-    h0 = _real("height_ref", height_ref, positive=True)
-    w0 = _real("width_ref", width_ref, positive=True)
+    h = check_range("height", height, low=0, low_open=True)
+    w = check_range("width", width, low=0, low_open=True)
+    h0 = check_range("height_ref", height_ref, low=0, low_open=True)
+    w0 = check_range("width_ref", width_ref, low=0, low_open=True)
     area_ref = h0 * w0
     return (h0 - h) / h0, (area_ref - h * w) / area_ref
 
@@ -201,9 +188,9 @@ def porosity(solid_area: float, height: float, width: float) -> float:
 
     solid_area: total particle (polygon) area [m^2], >= 0; height, width: H, W [m] > 0.
     """
-    a = _real("solid_area", solid_area, non_negative=True)
-    h = _real("height", height, positive=True)
-    w = _real("width", width, positive=True)
+    a = check_range("solid_area", solid_area, low=0)
+    h = check_range("height", height, low=0, low_open=True)
+    w = check_range("width", width, low=0, low_open=True)
     return 1.0 - a / (h * w)
 
 
@@ -215,10 +202,10 @@ def inertial_number(strain_rate: float, mean_diameter: float, density: float,
     mean_stress: 2D p = (s1 + s3) / 2 [Pa]. I < 1e-3 is quasi-static. p <= 0 (an unconfined
     sample) gives inf; a zero strain rate gives 0 whatever p (nothing is being sheared).
     """
-    rate = abs(_real("strain_rate", strain_rate))
-    d = _real("mean_diameter", mean_diameter, positive=True)
-    rho = _real("density", density, positive=True)
-    p = _real("mean_stress", mean_stress)
+    rate = abs(check_range("strain_rate", strain_rate))
+    d = check_range("mean_diameter", mean_diameter, low=0, low_open=True)
+    rho = check_range("density", density, low=0, low_open=True)
+    p = check_range("mean_stress", mean_stress)
     if rate == 0.0:
         return 0.0
     if p <= 0.0:
@@ -245,7 +232,7 @@ def history_row(*, step: int, time: float, wall_position, wall_force, height_ref
         raise ValueError(f"step={step!r} must be an integer >= 0")
     x_left, x_right, y_bottom, y_top = _four("wall_position", wall_position)
     force = _four("wall_force", wall_force)
-    target = _real("target_lateral_stress", target_lateral_stress, positive=True)
+    target = check_range("target_lateral_stress", target_lateral_stress, low=0, low_open=True)
     sigma_1, sigma_3 = wall_stresses(force, x_left, x_right, y_bottom, y_top)
     height = y_top - y_bottom
     width = x_right - x_left
@@ -253,7 +240,7 @@ def history_row(*, step: int, time: float, wall_position, wall_force, height_ref
     lateral_error = max(abs(force[i] / (height * THICKNESS) - target) / target for i in (0, 1))
     return {
         "step": int(step),
-        "time": _real("time", time),
+        "time": check_range("time", time),
         "eps_a": eps_a,
         "eps_v": eps_v,
         "sigma_1": sigma_1,
@@ -261,8 +248,8 @@ def history_row(*, step: int, time: float, wall_position, wall_force, height_ref
         "q": sigma_1 - sigma_3,
         "phi": friction_angle(sigma_1, sigma_3),
         "porosity": porosity(solid_area, height, width),
-        "coordination": _real("coordination", coordination, non_negative=True),
-        "kinetic_energy": _real("kinetic_energy", kinetic_energy, non_negative=True),
+        "coordination": check_range("coordination", coordination, low=0),
+        "kinetic_energy": check_range("kinetic_energy", kinetic_energy, low=0),
         "lateral_error": lateral_error,
         "inertial_number": inertial_number(strain_rate, mean_diameter, density,
                                            0.5 * (sigma_1 + sigma_3)),

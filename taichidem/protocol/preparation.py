@@ -29,6 +29,7 @@ import numpy as np
 from taichidem.build import WorldBuilder, box_walls
 from taichidem.build.packing import SampleSpec, draw_particles, place_circles
 from taichidem.scene import WorldDescription
+from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.engine.stepper import Stepper
 from taichidem.engine.world import World
 
@@ -58,20 +59,6 @@ class Sample:
                     element_size=self.spec.element_size,
                     discs_per_clump=round(self.mean_discs_per_clump, 2))
 
-
-
-def unbalanced_ratio(stepper) -> float:
-    """PFC's equilibrium ratio: mean |unbalanced body force| / mean contact normal force."""
-    w = stepper.world
-    now = w.state()
-    fb = np.add.reduceat(now["disc_force"], w.desc.body_disc_start[:-1], axis=0)
-    c = stepper.contacts(now)
-    fn = c.normal_force
-    wc = stepper.wall_contacts(now).normal_force
-    allf = np.concatenate([fn, wc])
-    if allf.size == 0:
-        return 0.0
-    return float(np.mean(np.linalg.norm(fb, axis=1)) / np.mean(allf))
 
 
 def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage_steps: int,

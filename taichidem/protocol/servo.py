@@ -27,7 +27,7 @@ __all__ = [
     "StrainControl",
 ]
 
-from taichidem.protocol.measure import _real as _check_finite  # one finite-number validator
+from taichidem.scene.validate import check_range
 
 #: Inward unit normal (nx, ny) of each wall, by wall index (left, right, bottom, top).
 from taichidem.scene.walls import WALL_INWARD_NORMAL  # noqa: E402
@@ -37,7 +37,7 @@ THICKNESS = 1.0
 
 
 def _check_gain_factor(gain_factor) -> float:
-    a = _check_finite("gain_factor", gain_factor)
+    a = check_range("gain_factor", gain_factor)
     if not 0.0 < a < 1.0:
         raise ValueError(
             f"gain_factor={gain_factor!r} must lie in the open range 0 < gain_factor < 1 "
@@ -58,8 +58,8 @@ def servo_gain(gain_factor: float, contact_stiffness: float, dt: float) -> float
     contacts, > 0. dt: time step [s], > 0.
     """
     a = _check_gain_factor(gain_factor)
-    k = _check_finite("contact_stiffness", contact_stiffness, positive=True)
-    h = _check_finite("dt", dt, positive=True)
+    k = check_range("contact_stiffness", contact_stiffness, low=0, low_open=True)
+    h = check_range("dt", dt, low=0, low_open=True)
     return _gain(a, k, h)
 
 
@@ -87,7 +87,7 @@ def wall_velocity(wall_index: int, inward_speed: float) -> tuple[float, float]:
     if wall_index not in (0, 1, 2, 3):
         raise ValueError(f"wall_index={wall_index!r} must be 0 (left), 1 (right), 2 (bottom) "
                          "or 3 (top)")
-    v = _check_finite("inward_speed", inward_speed)
+    v = check_range("inward_speed", inward_speed)
     nx, ny = WALL_INWARD_NORMAL[wall_index]
     return (nx * v + 0.0, ny * v + 0.0)  # + 0.0 turns -0.0 into 0.0
 
@@ -112,11 +112,11 @@ class WallServo:
     velocity_min_approach: float | None = None
 
     def __post_init__(self):
-        _check_finite("target_stress", self.target_stress, positive=True)
+        check_range("target_stress", self.target_stress, low=0, low_open=True)
         _check_gain_factor(self.gain_factor)
-        vmax = _check_finite("velocity_max", self.velocity_max, positive=True)
+        vmax = check_range("velocity_max", self.velocity_max, low=0, low_open=True)
         if self.velocity_min_approach is not None:
-            va = _check_finite("velocity_min_approach", self.velocity_min_approach, positive=True)
+            va = check_range("velocity_min_approach", self.velocity_min_approach, low=0, low_open=True)
             if va > vmax:
                 raise ValueError(
                     f"velocity_min_approach={self.velocity_min_approach!r} must lie in "
@@ -131,7 +131,7 @@ class WallServo:
 
     def target_force(self, wall_length: float) -> float:
         """Target normal force [N] (per 1 m thickness) on a wall of ``wall_length`` [m]."""
-        length = _check_finite("wall_length", wall_length, positive=True)
+        length = check_range("wall_length", wall_length, low=0, low_open=True)
         return float(self.target_stress) * length * THICKNESS
 
     def inward_velocity(self, force: float, wall_length: float, contact_stiffness: float,
@@ -143,9 +143,9 @@ class WallServo:
         approaches at ``approach_speed``). dt: time step [s], > 0.
         Positive result: the wall moves into the sample (force too low); negative: it backs off.
         """
-        f = _check_finite("force", force, non_negative=True)
-        k = _check_finite("contact_stiffness", contact_stiffness, non_negative=True)
-        h = _check_finite("dt", dt, positive=True)
+        f = check_range("force", force, low=0)
+        k = check_range("contact_stiffness", contact_stiffness, low=0)
+        h = check_range("dt", dt, low=0, low_open=True)
         return _inward_velocity(self.target_force(wall_length), f, k, h, float(self.gain_factor),
                                 float(self.velocity_max), self.approach_speed)
 
@@ -154,8 +154,8 @@ class WallServo:
 
         force [N] >= 0, wall_length [m] > 0. Negative: the wall carries too little stress.
         """
-        f = _check_finite("force", force, non_negative=True)
-        length = _check_finite("wall_length", wall_length, positive=True)
+        f = check_range("force", force, low=0)
+        length = check_range("wall_length", wall_length, low=0, low_open=True)
         return (f / (length * THICKNESS) - float(self.target_stress)) / float(self.target_stress)
 
 
@@ -176,13 +176,13 @@ class StrainControl:
     ramp_strain: float = 1e-4
 
     def __post_init__(self):
-        _check_finite("ramp_strain", self.ramp_strain, non_negative=True)
+        check_range("ramp_strain", self.ramp_strain, low=0)
         if not self.ramp_strain < 1.0:
             raise ValueError(f"ramp_strain={self.ramp_strain!r} must lie in [0, 1)")
 
     def ramp_time(self, strain_rate: float) -> float:
         """Duration t_r [s] of the start-up ramp at axial strain rate ``strain_rate`` [1/s] > 0."""
-        rate = _check_finite("strain_rate", strain_rate, positive=True)
+        rate = check_range("strain_rate", strain_rate, low=0, low_open=True)
         return 2.0 * float(self.ramp_strain) / rate
 
     def platen_speed(self, strain_rate: float, height_ref: float,
@@ -194,12 +194,12 @@ class StrainControl:
         None means after the ramp (full speed). For the integrated strain to follow the ramp
         exactly, evaluate at the middle of each step (t + dt/2), as leapfrog does.
         """
-        rate = _check_finite("strain_rate", strain_rate, positive=True)
-        h0 = _check_finite("height_ref", height_ref, positive=True)
+        rate = check_range("strain_rate", strain_rate, low=0, low_open=True)
+        h0 = check_range("height_ref", height_ref, low=0, low_open=True)
         full = 0.5 * rate * h0
         if time is None:
             return full
-        t = _check_finite("time", time, non_negative=True)
+        t = check_range("time", time, low=0)
         t_ramp = self.ramp_time(rate)
         if t >= t_ramp:
             return full
@@ -207,8 +207,8 @@ class StrainControl:
 
     def axial_strain(self, strain_rate: float, time: float) -> float:
         """Nominal axial strain eps_a [-] reached at ``time`` [s] >= 0 since shearing began."""
-        rate = _check_finite("strain_rate", strain_rate, positive=True)
-        t = _check_finite("time", time, non_negative=True)
+        rate = check_range("strain_rate", strain_rate, low=0, low_open=True)
+        t = check_range("time", time, low=0)
         t_ramp = self.ramp_time(rate)
         if t >= t_ramp:
             return rate * t - float(self.ramp_strain)

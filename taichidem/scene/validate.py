@@ -27,5 +27,5 @@ def check_range(name: str, value, *, low=None, high=None, low_open=False, high_o
     bad = (low is not None and (v <= low if low_open else v < low)) or \
           (high is not None and (v >= high if high_open else v > high))
     if bad:
-        raise ValueError(f"{name}={value!r} is out of range: allowed {rng}")
+        raise ValueError(f"{name}={value!r} must be in {rng}")
     return int(value) if integer else float(value)

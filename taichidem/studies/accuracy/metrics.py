@@ -13,8 +13,10 @@ import math
 
 import numpy as np
 
+from taichidem.scene.validate import check_range
+
 from taichidem.build.mesher import _edge_distance
-from taichidem.build.polygons import _as_polygon, _check_convex, _check_positive, _diameter, _shoelace_area
+from taichidem.build.polygons import _as_polygon, _check_convex, _diameter, _shoelace_area
 
 
 def _merge_intervals(iv):
@@ -226,8 +228,8 @@ def polygon_outline_error(polygon, disc_offset, disc_radius, *,
     if not (np.all(np.isfinite(centers)) and np.all(np.isfinite(radii)) and np.all(radii > 0)):
         raise ValueError("disc_offset must be finite and disc_radius finite and > 0")
     diameter = _diameter(P)
-    spacing = _check_positive("sample_spacing",
-                              1e-3 * diameter if sample_spacing is None else sample_spacing)
+    spacing = check_range("sample_spacing", 1e-3 * diameter if sample_spacing is None else sample_spacing,
+                          low=0, low_open=True)
 
     E = np.roll(P, -1, axis=0) - P
     L = np.hypot(E[:, 0], E[:, 1])
