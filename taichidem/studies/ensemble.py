@@ -1,0 +1,317 @@
+"""Ensembles of independent biaxial runs: tasks, executors (local processes or Dask), statistics.
+
+Owns: ``Task`` (one sample run: its ``SampleSpec`` and ``BiaxialSpec``), ``run_task`` (what a
+worker does: make the sample, run the test to the end, return the summary row and the history),
+``open_executor`` (local worker processes, one per core and each Taichi single-threaded, or a
+Dask cluster through ``distributed.Client``), ``run_tasks`` (submit the tasks longest first,
+write each finished task's folder atomically as it comes back, run again a task whose worker
+died, skip tasks whose folder is already complete), and the ensemble statistics
+(``ensemble_table``: mean, standard deviation and 95 % confidence interval per shape, and the
+paired comparison of every two shapes over their common seeds).
+
+Workers return their results to the client, which writes them: a cluster needs no shared file
+system, and a task folder is complete exactly when its ``task.json`` is there (the folder is
+written under a temporary name and renamed at once).
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+import socket
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from taichidem.build.packing import SampleSpec
+from taichidem.protocol.biaxial import BiaxialSpec
+from taichidem.protocol.measure import HISTORY_COLUMNS, History
+
+#: Quantities of the ensemble table: summary field, scale for printing, label.
+QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak phi [deg]"),
+              ("max_contraction", 100.0, "max contraction [%]"), ("final_eps_v", 100.0, "final eps_v [%]"))
+
+
+@dataclass(frozen=True)
+class Task:
+    """One sample run. sample_id: the shape's id (e.g. "S-1"); sample: what sample to make
+    (edges, box, seed, ...); protocol: the biaxial test to run on it."""
+    sample_id: str
+    sample: SampleSpec
+    protocol: BiaxialSpec
+
+    @property
+    def name(self) -> str:
+        """The task's folder name: sample id and seed."""
+        return f"{self.sample_id}-seed{self.sample.seed}"
+
+    def key(self) -> str:
+        """A hash of everything that determines the task's result (both specs and the package
+        version): a finished task folder counts for this task only if its key matches."""
+        text = json.dumps(dict(sample=asdict(self.sample), protocol=asdict(self.protocol),
+                               version=_package_version()), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def cost(self) -> float:
+        """A relative cost estimate for ordering, longest first: the shear steps scale with the
+        disc count over the critical step, which the sharpest corners (fewest edges) make
+        smallest; a disc sample costs about 1/15 of a square one (measured: S-1..S-4 took
+        135 / 77 / 68 / 9 s on one core)."""
+        area = self.sample.width * self.sample.height
+        relative = {0: 0.07, 3: 1.2, 4: 1.0, 5: 0.7, 6: 0.57, 7: 0.53}.get(self.sample.edges, 0.5)
+        return area * relative
+
+
+def _package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("taichidem")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def run_task(task: Task, threads: int = 1) -> dict:
+    """Run ``task`` in this process (a worker): Taichi started once per process with
+    ``threads`` threads, the sample made, the biaxial test run to the end. Returns the summary
+    row (``BiaxialRun.summary``), the history columns, the host and the wall time [s]."""
+    from taichidem.engine import runtime
+    from taichidem.protocol.biaxial import BiaxialRun
+    from taichidem.protocol.preparation import make_sample
+    runtime.ensure_init(threads=threads)
+    t0 = time.perf_counter()
+    sample = make_sample(task.sample)
+    run = BiaxialRun(sample, task.protocol)
+    try:
+        run.run()
+        summary = run.summary(task.sample_id)
+        history = {c: getattr(run.history(), c).tolist() for c in HISTORY_COLUMNS}
+        table = sample.table_row()
+    finally:
+        run.destroy()
+    return dict(summary=summary, history=history, table=table, host=socket.gethostname(),
+                pid=os.getpid(), wall_time_s=time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------
+# executors
+
+def _worker_start():
+    # each worker process is single-threaded in Taichi: the cores are shared out as processes
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+
+
+@contextlib.contextmanager
+def open_executor(*, workers: int | None = None, scheduler: str | None = None, timeout: float = 10.0):
+    """A ``concurrent.futures``-style executor: with ``scheduler`` (an address such as
+    ``tcp://HOST:8786``) a ``distributed.Client`` of that Dask cluster, else a pool of
+    ``workers`` local processes (default: one per core), started with "spawn" (each worker
+    starts its own Taichi). Yields (executor, description). A scheduler that cannot be reached
+    within ``timeout`` seconds raises ValueError naming the address."""
+    if scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ValueError("--scheduler needs the Dask 'distributed' package: "
+                             "pip install 'taichidem[cluster]'") from None
+        try:
+            client = Client(scheduler, timeout=timeout)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ValueError(f"scheduler {scheduler!r} cannot be reached ({type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0] if str(exc) else 'no answer'}); start one "
+                             "with 'dask scheduler' and give its tcp://HOST:PORT") from None
+        try:
+            workers_now = len(client.scheduler_info().get("workers", {}))
+            yield client, f"Dask cluster at {scheduler} ({workers_now} workers)"
+        finally:
+            client.close()
+        return
+    count = workers or os.cpu_count() or 1
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=count, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start)
+    try:
+        yield pool, f"{count} local worker process{'es' if count > 1 else ''}"
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# task folders
+
+def task_done(folder: Path, task: Task) -> dict | None:
+    """The saved result of ``task`` in ``folder`` (its ``task.json``), or None if the task
+    is not done there (no folder, or one written for other settings)."""
+    path = Path(folder) / task.name / "task.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if data.get("key") == task.key() else None
+
+
+def write_task(folder: Path, task: Task, result: dict) -> Path:
+    """Write a finished task's folder (``task.json`` with the summary row, host and wall
+    time; ``history.csv``) atomically: under a temporary name, then renamed."""
+    from taichidem.record.history import HistoryWriter
+    from taichidem.record.summary import _to_json
+    folder = Path(folder)
+    final = folder / task.name
+    tmp = Path(tempfile.mkdtemp(prefix=f".{task.name}.", dir=folder))
+    try:
+        with HistoryWriter(tmp / "history.csv", HISTORY_COLUMNS) as writer:
+            for row in History.from_columns(result["history"]).rows():
+                writer.write(row)
+        info = {k: v for k, v in result.items() if k != "history"}
+        (tmp / "task.json").write_text(json.dumps(_to_json(dict(info, key=task.key(), name=task.name,
+                                                                    sample=asdict(task.sample),
+                                                                    protocol=asdict(task.protocol)),
+                                                               "task.json"), indent=1))
+        if final.exists():
+            shutil.rmtree(final)  # a folder of other settings (task_done said no)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def clean_partial(folder: Path) -> None:
+    """Remove temporary task folders left by a killed client."""
+    for path in Path(folder).glob(".*.*"):
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, function=run_task) -> list[dict]:
+    """Run every task not already done in ``folder``, longest first, on ``executor``; write
+    each result as it arrives; return the results in the order of ``tasks``.
+
+    ``on_done(task, result, reused)`` is called per task (``reused``: found done). A task whose
+    worker died (a local process killed: the pool breaks) is submitted again, up to ``retries``
+    times, on a fresh pool when the executor is a local one; tasks that finished are never run
+    again. A task that raised an exception of its own (bad settings, a simulation error) stops
+    the ensemble with that exception. ``function``: what a worker runs per task (``run_task``;
+    another one, importable by the workers, for tests)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    clean_partial(folder)
+    results: dict[str, dict] = {}
+    for task in tasks:
+        done = task_done(folder, task)
+        if done is not None:
+            results[task.name] = done
+            if on_done:
+                on_done(task, done, True)
+    todo = sorted((t for t in tasks if t.name not in results), key=lambda t: -t.cost())
+    attempts = {t.name: 0 for t in todo}
+    pool, own = executor, []
+    try:
+        while todo:
+            futures = {pool.submit(function, task): task for task in todo}
+            todo = []
+            completed = _dask_as_completed(futures) if _is_dask(pool) else \
+                concurrent.futures.as_completed(futures)
+            for future in completed:
+                task = futures[future]
+                try:
+                    result = future.result()
+                except concurrent.futures.process.BrokenProcessPool:
+                    attempts[task.name] += 1
+                    if attempts[task.name] > retries:
+                        raise RuntimeError(f"task {task.name}: its worker died "
+                                           f"{attempts[task.name]} times") from None
+                    todo.append(task)
+                    continue
+                write_task(folder, task, result)
+                results[task.name] = result
+                if on_done:
+                    on_done(task, result, False)
+            if todo:  # a killed worker broke the local pool for good: go on with a fresh one
+                pool = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=pool._max_workers, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_worker_start)
+                own.append(pool)
+    finally:
+        for extra in own:
+            extra.shutdown(wait=True, cancel_futures=True)
+    return [results[t.name] for t in tasks]
+
+
+def _is_dask(executor) -> bool:
+    return type(executor).__module__.startswith("distributed")
+
+
+def _dask_as_completed(futures):
+    from distributed import as_completed
+    return as_completed(list(futures))
+
+
+# ---------------------------------------------------------------------------------------------
+# statistics
+
+def _interval(values: np.ndarray) -> dict:
+    """Mean, sample standard deviation (n - 1) and the 95 % confidence interval of the mean
+    (Student's t with n - 1 degrees of freedom; none for n = 1)."""
+    from scipy import stats
+    n = values.size
+    mean = float(np.mean(values))
+    std = float(np.std(values, ddof=1)) if n > 1 else 0.0
+    half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n)) if n > 1 else float("nan")
+    return dict(n=int(n), mean=mean, std=std, ci95=[mean - half, mean + half], values=values.tolist())
+
+
+def ensemble_table(rows: list[dict], *, order=None) -> dict:
+    """Ensemble statistics of summary rows (each with ``id``, ``seed`` and the QUANTITIES).
+
+    Returns {"shapes": {id: {quantity: interval}}, "pairs": [{a, b, quantity, seeds, a_greater,
+    mean_difference, ci95}]}: for every two shapes (in ``order``, default the order of first
+    appearance) and every quantity, the paired comparison over the seeds both have: in how many
+    seeds a's value exceeds b's, and the mean and 95 % confidence interval of a - b."""
+    ids = list(order) if order else list(dict.fromkeys(r["id"] for r in rows))
+    by_id = {i: {int(r["seed"]): r for r in rows if r["id"] == i} for i in ids}
+    shapes = {}
+    for i in ids:
+        shapes[i] = {q: _interval(np.array([float(r[q]) for r in by_id[i].values()]))
+                     for q, _, _ in QUANTITIES if by_id[i]}
+    pairs = []
+    for k, a in enumerate(ids):
+        for b in ids[k + 1:]:
+            seeds = sorted(set(by_id[a]) & set(by_id[b]))
+            for q, _, _ in QUANTITIES:
+                if not seeds:
+                    continue
+                diff = np.array([float(by_id[a][s][q]) - float(by_id[b][s][q]) for s in seeds])
+                iv = _interval(diff)
+                pairs.append(dict(a=a, b=b, quantity=q, seeds=len(seeds),
+                                  a_greater=int(np.sum(diff > 0)), mean_difference=iv["mean"],
+                                  ci95=iv["ci95"], resolved=bool(iv["ci95"][0] > 0 or iv["ci95"][1] < 0)))
+    return dict(shapes=shapes, pairs=pairs)
+
+
+def format_table(table: dict) -> str:
+    """The ensemble table as text: per shape mean +- std [95 % CI], then the paired peak q
+    comparisons."""
+    lines = [f"{'sample':7} {'n':>3} " + " ".join(f"{label:>30}" for _, _, label in QUANTITIES)]
+    for sid, quantities in table["shapes"].items():
+        cells = []
+        for q, scale, _ in QUANTITIES:
+            iv = quantities[q]
+            lo, hi = (scale * v for v in iv["ci95"])
+            cells.append(f"{scale * iv['mean']:8.3f} +- {scale * iv['std']:6.3f} [{lo:6.3f},{hi:6.3f}]")
+        n = next(iter(quantities.values()))["n"]
+        lines.append(f"{sid:7} {n:>3} " + " ".join(f"{c:>30}" for c in cells))
+    lines.append("")
+    lines.append("paired peak q (a - b over common seeds): seeds with a > b, mean [95 % CI] MPa")
+    for p in table["pairs"]:
+        if p["quantity"] == "peak_q_Pa":
+            lo, hi = (1e-6 * v for v in p["ci95"])
+            lines.append(f"  {p['a']} - {p['b']}: {p['a_greater']}/{p['seeds']}, "
+                         f"{1e-6 * p['mean_difference']:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+                         + ("" if p["resolved"] else "  (not resolved)"))
+    return "\n".join(lines)
