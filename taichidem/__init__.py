@@ -47,6 +47,9 @@ _NAMES = {
     # pictures
     "snapshot_of": "taichidem.show", "render_frame": "taichidem.show", "write_png": "taichidem.show",
     "GifWriter": "taichidem.show",
+    # files other tools open: ParaView (.vtu/.pvd), LAMMPS (data file + input deck)
+    "save_vtk": "taichidem.record.vtk", "VtkSeries": "taichidem.record.vtk",
+    "write_lammps": "taichidem.record.lammps",
     # the paper's numbers
     "paper": "taichidem",
 }

@@ -154,3 +154,106 @@ def test_biaxial_run_takes_a_plain_description():
         run.destroy()
     with pytest.raises(ValueError, match="assembly"):
         BiaxialRun([1, 2, 3])
+
+
+# ---- issue 13: physical sanity of every history row ------------------------------------------
+def _events_and_warnings(run, **kw):
+    """Run ``run`` to its end (or its first SimulationError); its events, the warnings it gave
+    and the error (None if it finished)."""
+    import warnings
+    from taichidem.engine.errors import SimulationError
+    events, error = [], None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            run.run(on_event=events.append, **kw)
+        except SimulationError as exc:
+            error = exc
+    return events, [w for w in caught if issubclass(w.category, RuntimeWarning)], error
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("interval, max_strain", [(1000, 0.0055), (7, 0.004)],
+                         ids=["servo-1000-max-0.55%", "servo-7-max-0.4%"])
+def test_last_row_at_max_strain_whatever_the_servo_interval(tiny_sample, interval, max_strain):
+    """The last history row lies at max_strain, at most one step's strain (eps_dot dt) beyond
+    it, whatever the servo interval (an update every 1000 steps overshot it by 33 % before)
+    and whether or not max_strain is a multiple of record_strain; no row lies beyond it."""
+    spec = BiaxialSpec(max_strain=max_strain, record_strain=0.001, strain_rate=2.0,
+                       servo_interval=interval)
+    run = BiaxialRun(tiny_sample, spec)
+    try:
+        run.shear()
+        eps = run.history().eps_a
+        per_step = spec.strain_rate * run.stepper.dt
+        assert run.phase == "done" and 0.0 <= eps[-1] - max_strain <= per_step * (1 + 1e-6)
+        assert np.all(eps[:-1] < max_strain) and np.all(np.diff(eps) > 0)
+    finally:
+        run.destroy()
+
+
+@pytest.mark.slow
+def test_too_fast_shear_stops_at_negative_porosity(tiny_sample):
+    """At strain rate 100 /s (I = 0.086 at the start) the platens outrun the sample: the run
+    stops with SimulationError at the first chunk whose porosity leaves (0, 1), naming the step,
+    the strain and the porosity; no row with a porosity outside (0, 1) is recorded; the
+    inertial-number warning came once, before, naming the rate that keeps I below 1e-3."""
+    from taichidem.protocol.biaxial import QUASI_STATIC_I, InertialNumberWarning
+    from taichidem.record.guard import SimulationError as GuardError
+    spec = BiaxialSpec(strain_rate=100.0, max_strain=0.5, record_strain=0.01)
+    run = BiaxialRun(tiny_sample, spec)
+    try:
+        events, caught, error = _events_and_warnings(run)
+        assert isinstance(error, GuardError) and error.quantity == "porosity"
+        msg = str(error)
+        assert f"step {error.step}" in msg and "porosity -" in msg and "outside (0, 1)" in msg
+        assert "lower strain_rate = 100 /s" in msg and error.step == run.stepper.step_count
+        assert all(0.0 < r["porosity"] < 1.0 for r in run.rows)
+        warned = [e for e in events if e.kind == "warning"]
+        assert len(warned) == 1 and len(caught) == 1 and caught[0].category is InertialNumberWarning
+        first_i = run.rows[0]["inertial_number"]
+        keep = spec.strain_rate * QUASI_STATIC_I / first_i
+        assert first_i > QUASI_STATIC_I and f"strain_rate <= {keep:.3g} /s" in warned[0].message
+        assert str(caught[0].message) == warned[0].message
+    finally:
+        run.destroy()
+
+
+@pytest.mark.slow
+def test_crossed_platens_stop_the_run(tiny_sample):
+    """Platens driven through the sample (1000 m/s inward, the wall control off) stop the
+    run at the end of the chunk with SimulationError 'walls crossed' naming both positions."""
+    run = BiaxialRun(tiny_sample, BiaxialSpec(max_strain=0.01, record_strain=0.001, strain_rate=1.0))
+    try:
+        run.consolidate()
+        run.stepper.set_wall_control(None)
+        run.stepper.set_wall_velocity([0.0, 0.0, 1000.0, -1000.0])
+        from taichidem.engine.errors import SimulationError
+        with pytest.raises(SimulationError) as info:
+            run.advance()
+        msg = str(info.value)
+        assert info.value.quantity == "walls crossed"
+        assert "platens (bottom and top walls) crossed" in msg and "bottom y = " in msg
+        assert len(run.rows) == 1   # only the consolidated row: nothing recorded past the crossing
+    finally:
+        run.destroy()
+
+
+@pytest.mark.slow
+def test_quasi_static_rate_gives_no_warning(tiny_sample):
+    """At 1 /s (I = 8.6e-4 < 1e-3) no row is warned about and the run ends at max_strain."""
+    run = BiaxialRun(tiny_sample, BiaxialSpec(max_strain=0.002, record_strain=0.001, strain_rate=1.0))
+    try:
+        events, caught, error = _events_and_warnings(run)
+        assert error is None and not caught and not [e for e in events if e.kind == "warning"]
+        assert max(r["inertial_number"] for r in run.rows) < 1e-3
+    finally:
+        run.destroy()
+
+
+def test_simulation_error_has_one_home():
+    """SimulationError is defined once, in the engine layer, and the run guard's name is it."""
+    from taichidem.engine import SimulationError
+    from taichidem.engine.errors import SimulationError as Home
+    from taichidem.record.guard import SimulationError as Guard
+    assert SimulationError is Home is Guard and issubclass(Home, RuntimeError)

@@ -81,3 +81,88 @@ def test_bad_sample_spec(kw, name):
     """Bad sample parameters raise ValueError naming the parameter."""
     with pytest.raises(ValueError, match=name):
         SampleSpec(**kw)
+
+
+# ---- issue 13: limits a spec is checked against before any sample runs -----------------------
+def _slot_bytes(**capacities):
+    """Total bytes of every Taichi field of a field slot of the given capacities (float64,
+    wall shear on), counted from the fields themselves."""
+    from taichidem.engine import fields
+    from taichidem.scene.effects import Effects
+    kind = fields.Kind(effects=Effects(friction=True, wall_shear=True, rotation=True),
+                       multi_material=False)
+    caps = dict(discs=1024, bodies=1024, cells=4096, materials=2)
+    caps.update(capacities)
+    slot = fields.Slot(kind, caps["discs"], caps["bodies"], caps["cells"], caps["materials"])
+    from taichi.lang.field import Field
+    return sum(f.to_numpy().nbytes for f in vars(slot).values() if isinstance(f, Field))
+
+
+def test_memory_estimate_counts_the_slot_fields():
+    """The bytes per disc, body and grid cell that estimate_memory uses are those of the
+    engine's field slot: doubling one capacity adds exactly that many bytes per item."""
+    from taichidem.build import packing
+    base = _slot_bytes()
+    assert (_slot_bytes(discs=2048) - base) / 1024 == packing.FIELD_BYTES_PER_DISC
+    assert (_slot_bytes(bodies=2048) - base) / 1024 == packing.FIELD_BYTES_PER_BODY
+    assert (_slot_bytes(cells=8192) - base) / 4096 == packing.FIELD_BYTES_PER_CELL
+
+
+@pytest.mark.slow
+def test_memory_estimate_matches_a_made_sample(small_sample):
+    """estimate_counts predicts the small sample's particle and disc counts within 10 %, and
+    estimate_memory is at least the fields of its slot plus the measured numpy working set."""
+    from taichidem.build import packing
+    particles, discs = packing.estimate_counts(small_sample.spec)
+    assert abs(particles / small_sample.particle_count - 1) < 0.10
+    assert abs(discs / small_sample.disc_count - 1) < 0.10
+    assert packing.estimate_memory(small_sample.spec) >= (
+        packing.FIELD_BYTES_PER_DISC + packing.HOST_BYTES_PER_DISC) * small_sample.disc_count
+
+
+def test_memory_estimate_refuses_the_issue_examples():
+    """The issue's runaway inputs are refused from the spec alone: h = 1 um asks for about
+    2e14 bytes (it grew to 7 GB before dying), the paper's samples for 20-40 MB."""
+    from taichidem.build import packing
+    assert packing.estimate_memory(SampleSpec(element_size=1e-6)) > 1e14
+    for edges in (0, 4, 6, 8):
+        assert 0.5e6 < packing.estimate_memory(SampleSpec(edges=edges)) < 40e6
+
+
+@pytest.mark.slow
+def test_generated_sample_passes_the_overlap_limit_with_margin(small_sample):
+    """make_sample's output (validated on the way) overlaps at most a quarter of the
+    MAX_INITIAL_OVERLAP bound: the deepest body pair is below 0.125 of the smaller bounding
+    radius (measured 0.03-0.10 at porosity 0.17)."""
+    from taichidem.scene.description import MAX_INITIAL_OVERLAP
+    d = small_sample.description
+    pos, radius, reach = d._placed()
+    i, j = np.triu_indices(d.disc_count, 1)
+    other = d.disc_body[i] != d.disc_body[j]
+    i, j = i[other], j[other]
+    overlap = radius[i] + radius[j] - np.linalg.norm(pos[i] - pos[j], axis=1)
+    frac = overlap / np.minimum(reach[d.disc_body[i]], reach[d.disc_body[j]])
+    assert 0.0 < frac.max() < 0.25 * MAX_INITIAL_OVERLAP
+
+
+def test_element_size_up_to_d_min_meshes_thin_triangles():
+    """At h = d_min every triangle is meshed, even those narrower than h (meshed at their own
+    diameter: the mesher refuses h above a polygon's diameter, which mid-sample was a crash);
+    above d_min the spec is refused."""
+    from taichidem.build.packing import draw_particles
+    from taichidem.build.polygons import _diameter
+    spec = SampleSpec(edges=3, width=0.08, height=0.08, element_size=0.01, seed=4)
+    clumps, radii = draw_particles(spec, np.random.default_rng(4))
+    narrow = [c for c in clumps if _diameter(c.polygon) < spec.element_size]
+    assert narrow and all(c.disc_count >= 1 for c in clumps)
+    with pytest.raises(ValueError, match=r"element_size=0.0101 must be in \(0, 0.01\]"):
+        SampleSpec(edges=3, element_size=0.0101)
+    SampleSpec(edges=0, element_size=0.02)   # discs are not meshed: h up to d_max is harmless
+
+
+@pytest.mark.parametrize("porosity", [0.12, 0.17, 0.5])
+def test_reachable_porosities_are_accepted(porosity):
+    """Porosities from POROSITY_MIN up are accepted (the paper's 0.17 among them)."""
+    from taichidem.build.packing import POROSITY_MIN
+    assert POROSITY_MIN == 0.12
+    assert SampleSpec(porosity=porosity).porosity == porosity

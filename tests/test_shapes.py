@@ -328,3 +328,45 @@ def test_shapes_figure_cli_help_and_bad_flag():
     bad = subprocess.run([sys.executable, "-m", "taichidem.apps.shapes_figure", "--no-such"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "unrecognized arguments" in bad.stderr
+
+
+# ---- issue 13: the edge bound and simple polygons --------------------------------------------
+def test_disc_count_stops_changing_with_the_edge_count():
+    """The measurement behind MAX_EDGES = 64 (docs/physics.md, "Limits"), small: at h = 3 mm
+    and d = 15 mm the mean disc count of 16 random polygons changes by more than 25 % from
+    n = 4 to n = 16, and by less than 10 % from n = MAX_EDGES to 2 x MAX_EDGES."""
+    from taichidem.build.polygons import MAX_EDGES
+
+    def mean_discs(n):
+        rng = np.random.default_rng(100 + n)
+        return np.mean([clump_from_polygon(random_polygon(n, 0.0075, rng), 0.003).disc_count
+                        for _ in range(16)])
+
+    few, many = mean_discs(4), mean_discs(16)
+    at_bound, beyond = mean_discs(MAX_EDGES), mean_discs(2 * MAX_EDGES)
+    assert many / few > 1.25
+    assert abs(beyond / at_bound - 1) < 0.10
+
+
+def test_star_with_only_left_turns_is_not_convex():
+    """A pentagram turns left at every vertex (the old convexity test passed it) but winds
+    twice: the convexity check names the winding, polygon_area the crossing edges."""
+    from taichidem.build.polygons import _check_convex
+    k = np.arange(5)
+    star = np.column_stack([np.cos(np.pi / 2 + 4 * np.pi * k / 5), np.sin(np.pi / 2 + 4 * np.pi * k / 5)])
+    with pytest.raises(ValueError, match="turns 2 times around"):
+        _check_convex(star)
+    with pytest.raises(ValueError, match="must be simple: its edges 0 and 2"):
+        polygon_area(star)
+
+
+def test_random_polygons_stay_valid_and_a_simple_concave_one_has_an_area():
+    """Every random polygon of Eq. 1-3 (n = 3..64) passes as simple and convex; a simple
+    concave polygon still has its shoelace area (only a clump needs convexity)."""
+    from taichidem.build.polygons import _as_polygon, _check_convex
+    rng = np.random.default_rng(9)
+    for n in list(range(3, 13)) + [32, 64]:
+        for _ in range(20):
+            _check_convex(_as_polygon(random_polygon(n, 0.01, rng)))
+    dart = [(0.0, 0.0), (2.0, 0.0), (1.0, 0.5), (2.0, 2.0), (0.0, 2.0)]
+    assert polygon_area(dart) == pytest.approx(3.0, rel=1e-12)

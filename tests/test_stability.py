@@ -37,20 +37,22 @@ def assert_held(res, *names):
 
 # ---- stiffness contrast ---------------------------------------------------------------------
 def test_walls_100x():
-    """Walls 100x the disc kn: frictionless undamped shaken sample conserves energy within 2 %
-    (leapfrog O((w dt)^2)); no escape; overlaps below 0.9 of the smaller radius (0.49 at start)."""
+    """Walls 100x the disc kn: frictionless undamped shaken sample conserves energy within 1 %
+    (32 x its error at safety 0.125: leapfrog O((w dt)^2)); no escape; overlaps below 0.9 of the
+    smaller radius (0.49 at start)."""
     assert_held(run("walls_100x"))
 
 
 def test_walls_001x():
-    """Walls 0.01x the disc kn: energy conserved within 2 %; discs sink into the soft walls
-    (up to 3 radii: 1e6 N/m carries the sample's 0.75 MPa at ~2 mm) but none escapes."""
+    """Walls 0.01x the disc kn: energy conserved within 1.1 % (32 x its error at safety 0.125);
+    discs sink into the soft walls (up to 3 radii: 1e6 N/m carries the sample's 0.75 MPa at
+    ~2 mm) but none escapes."""
     assert_held(run("walls_0.01x"))
 
 
 def test_walls_paper():
-    """The paper's walls (3e8 platens, 3e7 lateral): energy conserved within 2 %, no escape,
-    overlaps below 0.9 (disc) / 0.9 (wall) of the radius."""
+    """The paper's walls (3e8 platens, 3e7 lateral): energy conserved within 2.3e-4 (32 x its
+    error at safety 0.125), no escape, overlaps below 0.9 (disc) / 0.9 (wall) of the radius."""
     assert_held(run("walls_paper"))
 
 
@@ -78,7 +80,7 @@ def test_deep_overlap():
 def test_impact_no_tunnelling():
     """20 m/s corner-first clump impacts on a 100x stiffer wall, checked every step: no disc
     centre ever behind the wall, corner overlap < 0.5 r (v sqrt(m_eff/k) ~ 0.3 r), energy
-    within 10 %."""
+    within 7.6 % (32 x its error at safety 0.125)."""
     res = run("impact_20ms")
     assert_held(res)
     assert res["values"]["no_tunnelling"] < 0.0   # deepest centre stays inside the box
@@ -86,8 +88,8 @@ def test_impact_no_tunnelling():
 
 def test_impact_paper_stiffness():
     """20 m/s face-first impacts with the paper's disc kn: no disc leaves the box and energy
-    stays within 30 % (measured +22 % at safety 0.5, second order in dt: the face engages 6
-    discs at once, beyond the one-contact critical step); at safety 0.125 within 2 %."""
+    stays within 28 % (32 x its error at safety 0.125; measured +22 % at safety 0.5: the face
+    engages 6 discs at once, beyond the one-contact critical step); at safety 0.125 within 2 %."""
     scene = stability.build_case("impact_20ms_paper")
     try:
         res = run("impact_20ms_paper", scene=scene)
@@ -116,7 +118,8 @@ def test_servo_100x_target():
 
 # ---- friction and shear stiffness extremes ---------------------------------------------------
 def test_friction_0():
-    """Friction 0, spinning sample: no shear, so energy is conserved within 2 %; no escape."""
+    """Friction 0, spinning sample: no shear, so energy is conserved within 5.4e-4 (32 x its
+    error at safety 0.125); no escape."""
     assert_held(run("friction_0"))
 
 
@@ -127,7 +130,7 @@ def test_friction_10():
 
 
 def test_ks_0():
-    """ks = 0 switches shear off: energy conserved within 2 %, the same run as friction 0."""
+    """ks = 0 switches shear off: energy conserved within 5.4e-4, the same run as friction 0."""
     res = run("ks_0")
     assert_held(res)
 
@@ -185,6 +188,22 @@ def test_guard_stops_unstable_run(deep_overlap_scene):
             guard.check(scene.stepper)
     assert "step" in str(info.value) and info.value.quantity in (
         "kinetic energy", "position", "velocity", "escaped disc")
+
+
+def test_energy_error_is_second_order():
+    """The premise of the energy tolerances: halving dt divides the leapfrog's energy error by
+    4 within the single-contact envelope factor 2 (a ratio in [2, 8]), measured on the paper's
+    walls over the same simulated time (quick length at safety 0.5, twice the steps at 0.25)."""
+    scene = stability.build_case("walls_paper")
+    try:
+        coarse = stability.run_case("walls_paper", safety=0.5, steps=1000, check_every=10, scene=scene)
+        fine = stability.run_case("walls_paper", safety=0.25, steps=2000, check_every=20, scene=scene)
+    finally:
+        scene.destroy()
+    e_coarse = max(abs(coarse["energy_error"]), abs(coarse["energy_min"]))
+    e_fine = max(abs(fine["energy_error"]), abs(fine["energy_min"]))
+    print(f"\n[order walls_paper] {e_coarse:.3g} at 0.5, {e_fine:.3g} at 0.25: ratio {e_coarse / e_fine:.3g}")
+    assert 2.0 <= e_coarse / e_fine <= 8.0
 
 
 def test_every_case_documented():

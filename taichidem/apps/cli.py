@@ -1,14 +1,22 @@
-"""Flags and names shared by the apps: presets, sample ids, range-checked argument types.
+"""What the apps share: flags, names, the one way they fail, and the run guard they attach.
 
 Owns: ``PRESETS`` (the boxes the apps offer), ``SERVO_INTERVAL`` per preset, the paper's sample
-ids, ``ranged`` / ``edge_count`` argument types (a bad value is one argparse error naming the
-flag and the allowed range, exit code 2), and the flag groups ``add_sample_flags`` and
-``add_runtime_flags``.
+ids, ``ranged`` / ``edge_count`` argument types and ``Parser`` (a bad flag is one line naming
+the flag and the allowed range, exit code 2), the flag groups ``add_sample_flags`` and
+``add_runtime_flags``; ``app_main`` (every app's ``main`` goes through it: a user-caused failure
+is one line ``error: ...`` and exit code 2, a run stopped by the run guard one line and exit
+code 1, Ctrl-C and SIGTERM exit code 130 after the app has kept what it had; no traceback),
+``AppError`` (a failure an app finds itself), ``check_output`` (an output path refused before
+any work) and ``run_guard`` (the run guard of ``taichidem.record.guard`` for a biaxial run).
 """
 from __future__ import annotations
 
 import argparse
+import errno
 import math
+import os
+import signal
+import sys
 
 from taichidem import paper
 
@@ -70,3 +78,165 @@ def add_runtime_flags(p: argparse.ArgumentParser) -> None:
                    help="Taichi backend (default cpu; gpu tries cuda then vulkan)")
     p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=None,
                    help="CPU threads (default: all cores)")
+
+
+# ---------------------------------------------------------------------------------------------
+# One way to fail
+# ---------------------------------------------------------------------------------------------
+class AppError(Exception):
+    """A user-caused failure an app found itself (a refused folder, a damaged input file):
+    ``app_main`` prints it as one line ``error: <message>`` and exits with code 2. The message
+    says what is wrong, with which file or flag, and the allowed values or the fix."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line: ``error: <what>; see <prog> --help``
+    (exit code 2). With ``raise_errors = True`` it raises ValueError instead (for re-reading
+    the flags a run folder stored)."""
+
+    raise_errors = False
+
+    def error(self, message):
+        if self.raise_errors:
+            raise ValueError(message)
+        self.exit(2, f"error: {message}; see {self.prog} --help\n")
+
+
+#: errno -> what the user can do about it
+_OS_FIXES = {
+    errno.ENOSPC: "free some disk space or choose another output folder",
+    errno.EDQUOT: "free some of your disk quota or choose another output folder",
+    errno.EACCES: "choose a folder you may write to (or fix its permissions)",
+    errno.EPERM: "choose a folder you may write to (or fix its permissions)",
+    errno.EROFS: "the file system is read-only: choose another output folder",
+    errno.ENOENT: "check the path",
+    errno.ENOTDIR: "a part of the path is a file, not a folder: choose another path",
+    errno.EISDIR: "give a file name, not a folder",
+    errno.EWOULDBLOCK: "wait for that run to end or choose another --out",
+    errno.EFBIG: "the file grew past the size this system allows: choose another output folder",
+}
+
+
+def one_line(text) -> str:
+    """``text`` with its line breaks folded into single spaces."""
+    return " ".join(str(text).split())
+
+
+def describe_os_error(exc: OSError) -> str:
+    """``<file>: <reason> [errno N]; <fix>`` for an OSError."""
+    where = exc.filename if exc.filename is not None else "(no file named)"
+    reason = exc.strerror or str(exc)
+    fix = _OS_FIXES.get(exc.errno, "check the path and the disk")
+    code = f" [errno {exc.errno}]" if exc.errno is not None else ""
+    return one_line(f"{where}: {reason}{code}; {fix}")
+
+
+def _raise_interrupt(signum, frame):
+    # SIGTERM behaves like Ctrl-C, once: a second SIGTERM while the app keeps what it has is
+    # ignored (kill -9 still ends it).
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def app_main(run, argv=None) -> int:
+    """Run an app's ``run(argv) -> exit code`` the way every app of the package ends.
+
+    - a user-caused failure: ``AppError``, a ValueError (the library's validation, a damaged
+      input file), an OSError (a read-only folder, a full disk, a missing file): one line
+      ``error: ...`` on stderr, exit code 2;
+    - a run stopped by the run guard (``taichidem.record.guard.SimulationError``): one line
+      naming step, body and quantity, exit code 1 (a simulation failure, not a user error);
+    - Ctrl-C or SIGTERM (a handler raises KeyboardInterrupt in the main thread): the app keeps
+      what it has (its own handler) and the code is 130; one reaching here prints
+      ``interrupted``;
+    - on every way out, temporary files not yet put in place are deleted.
+    With the environment variable TAICHIDEM_TRACEBACK=1 the failures are raised instead.
+    """
+    from taichidem.record.files import discard_open_temps
+    from taichidem.record.guard import SimulationError
+    argv = list(sys.argv[1:] if argv is None else argv)
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    except ValueError:  # not the main thread: leave signals alone
+        previous = None
+    debug = os.environ.get("TAICHIDEM_TRACEBACK", "") not in ("", "0")
+    try:
+        return run(argv)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except SimulationError as exc:
+        if debug:
+            raise
+        print(f"error: simulation stopped by the run guard: {one_line(exc)}", file=sys.stderr)
+        return 1
+    except AppError as exc:
+        if debug:
+            raise
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if debug:
+            raise
+        print(f"error: {describe_os_error(exc)}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        if debug:
+            raise
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    finally:
+        discard_open_temps()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def check_output(path, *, folder: bool, flag: str = "--out"):
+    """Refuse an output ``path`` that cannot be written (``taichidem.record.files.
+    check_writable``) before any work, as an AppError naming ``flag``."""
+    from taichidem.record.files import check_writable
+    try:
+        return check_writable(path, folder=folder)
+    except OSError as exc:
+        raise AppError(f"{flag} {path}: {exc.strerror}; choose "
+                       f"{'a folder' if folder else 'a file in a folder'} you may write to") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# The run guard of the apps
+# ---------------------------------------------------------------------------------------------
+#: Kinetic energy limit: the whole sample moving at this many times the fastest wall the
+#: protocol drives (the servo's speed cap or the platens' strain-rate speed); a quasi-static
+#: test stays orders of magnitude below it.
+GUARD_SPEED_FACTOR = 10.0
+
+
+def run_guard(run, *, checkpoint_path=None):
+    """The run guard (``taichidem.record.guard.Guard``) of a ``BiaxialRun``, as a function
+    ``check(*ignored) -> False`` to call between the run's chunks: pass it as
+    ``run.run(stop=check)`` or ``consolidate(on_event=check)``, or call it after ``advance()``.
+    A non-finite state, a disc escaped through a wall or a runaway kinetic energy raises
+    SimulationError naming step, body and quantity; the last good state goes to
+    ``checkpoint_path`` when given. ``check.guard`` is the Guard.
+
+    Checked between chunks (every consolidation check, every history row) rather than set as
+    ``run.stepper.guard``: the stepper hook splits ``Stepper.run`` at the guard's interval, and
+    the time summed per piece then differs from the unsplit run's in the last bit (measured on a
+    tiny run: t = 0.010690991243462282 against ...284 s at the fourth row), which the platen
+    ramp turns into other results. Between chunks the guard only reads: a guarded run is bit for
+    bit the unguarded one."""
+    from taichidem.record.guard import Guard
+    spec = run.spec
+    xl, xr, yb, yt = (float(v) for v in run.world.box())
+    speed = GUARD_SPEED_FACTOR * max(spec.velocity_max, spec.strain_rate * (yt - yb))
+    mass = float(run.world.desc.body_mass.sum())
+    guard = Guard(energy_limit=0.5 * mass * speed ** 2, checkpoint_path=checkpoint_path)
+    guard.start(run.stepper)
+
+    def check(*ignored) -> bool:
+        guard.check(run.stepper)
+        return False
+
+    check.guard = guard
+    return check

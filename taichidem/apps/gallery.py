@@ -17,10 +17,12 @@ The committed assets are re-made with:
         cp taichidem-out/asset-paper/S-2/S-2.gif assets/biaxial_paper.gif
 
 (the first two take about a minute each on 2 CPU cores, the paper one several minutes).
+The PNG is written atomically after its path is checked up front; each consolidation runs under
+the run guard (``taichidem.apps.cli.run_guard``); failures are one line
+(``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -29,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from taichidem import paper
-from taichidem.apps.cli import PRESETS, add_runtime_flags, add_sample_flags, edge_count, ranged, sample_id
+from taichidem.apps.cli import (PRESETS, Parser, add_runtime_flags, add_sample_flags, app_main,
+                                 check_output, edge_count, ranged, run_guard, sample_id)
 from taichidem.show.capture import frame_view
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"
@@ -49,7 +52,7 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
                                         **PRESETS[preset]))
         run = BiaxialRun(sample, BiaxialSpec())
         try:
-            result = run.consolidate()
+            result = run.consolidate(on_event=run_guard(run))
             label = "discs" if edges == 0 else f"n = {edges}"
             caption = (f"{sample_id(edges)} ({label}): consolidated at "
                        f"{run.spec.confining_stress / 1e6:g} MPa, porosity {result.porosity:.3f}")
@@ -76,8 +79,8 @@ def gallery_image(snapshots, *, view, height: int = 800, gap: int = 8) -> np.nda
     return np.concatenate(parts, axis=1)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def build_parser() -> Parser:
+    p = Parser(
         prog="python -m taichidem.apps.gallery",
         description="Render the samples side by side after isotropic consolidation (0.8 MPa), with "
                     "force chains on one shared force scale, into one PNG.")
@@ -95,7 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    return app_main(_run, argv)
+
+
+def _run(argv) -> int:
     args = build_parser().parse_args(argv)
+    check_output(args.out, folder=False)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
     from taichidem import show

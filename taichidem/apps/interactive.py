@@ -25,8 +25,11 @@ force seen so far, reset at every restart), so chains do not flicker; below the 
 lists the keys and one shows sample, phase, axial strain and q. PNGs and GIFs go to ``--out``.
 
 Owns: ``Controller``, the window-free logic (sample cache, world lifetime, the test advanced one
-chunk at a time, frames, recording), and ``run_window``, the thin ``ti.GUI`` loop around it.
-With no display it prints one line saying so (suggesting ``--gif``) and exits with code 2.
+chunk at a time under the run guard, frames, recording), and ``run_window``, the thin ``ti.GUI``
+loop around it. With no display it prints one line saying so (suggesting ``--gif``) and exits
+with code 2; ``--out`` is checked before that. Esc ends it with code 0, Ctrl-C or SIGTERM with
+130 (a GIF being recorded is finished first); failures are one line
+(``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
@@ -43,7 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from taichidem import paper
-from taichidem.apps.cli import PRESETS, add_runtime_flags, add_sample_flags, edge_count, ranged, sample_id
+from taichidem.apps.cli import (PRESETS, Parser, add_runtime_flags, add_sample_flags, app_main,
+                                 check_output, edge_count, ranged, run_guard, sample_id)
 from taichidem.show.capture import frame_caption, frame_view
 
 DEFAULT_PRESET = "quick"
@@ -123,6 +127,7 @@ class Controller:
         self._free()
         sample = self.sample_for(self.edges)
         self.run = BiaxialRun(sample, self.spec)
+        self._guard = run_guard(self.run)
         self.build_count += 1
         self.chunks = 0
         self.force_scale = 0.0
@@ -167,6 +172,7 @@ class Controller:
         for event in self.run.advance():
             if event.kind == "check":
                 self.stress_error = float(abs(event.stress_error).max())
+        self._guard()
         self.chunks += 1
         self._frame = None
         return self.phase
@@ -346,10 +352,11 @@ def _to_gui(image: np.ndarray) -> np.ndarray:
 def run_window(settings, *, preset_given: bool = True) -> int:
     """Open the window and run the live test until Esc. ``settings``: parsed flags (preset,
     edges (a list: its first value), seed, max_strain, strain_rate, element_size, out, arch,
-    threads, height). Returns the exit code (2 with no display)."""
+    threads, height). Returns the exit code (2 with no display, 130 after Ctrl-C or SIGTERM)."""
+    check_output(settings.out, folder=True)
     problem = display_problem()
     if problem:
-        print(f"{problem}: the interactive app needs a window; {NO_DISPLAY_HINT}", file=sys.stderr)
+        print(f"error: {problem}: the interactive app needs a window; {NO_DISPLAY_HINT}", file=sys.stderr)
         return 2
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
@@ -371,10 +378,11 @@ def run_window(settings, *, preset_given: bool = True) -> int:
             gui = ti.GUI(title, res=(image.shape[1], image.shape[0]), background_color=0xFFFFFF)
     except RuntimeError as exc:
         controller.destroy()
-        print(f"no display ({str(exc).split('.')[0].split(']')[-1].strip()}): {NO_DISPLAY_HINT}",
+        print(f"error: no display ({str(exc).split('.')[0].split(']')[-1].strip()}): {NO_DISPLAY_HINT}",
               file=sys.stderr)
         return 2
     print(f"window: {image.shape[1]} x {image.shape[0]} px, '{title}'", flush=True)
+    code = 0
     try:
         while gui.running:
             quit_now = False
@@ -391,15 +399,15 @@ def run_window(settings, *, preset_given: bool = True) -> int:
             if idle:
                 time.sleep(0.03)
     except KeyboardInterrupt:
-        pass
+        code = 130
     finally:
         controller.destroy()
         gui.close()
-    return 0
+    return code
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def build_parser() -> Parser:
+    p = Parser(
         prog="python -m taichidem.apps.interactive",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="The biaxial test live in a window, with force chains (needs a display; "
@@ -426,8 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    return run_window(args)
+    return app_main(lambda a: run_window(build_parser().parse_args(a)), argv)
 
 
 if __name__ == "__main__":

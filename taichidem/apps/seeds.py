@@ -4,17 +4,18 @@ Reads the ``summary.json`` of several runs of ``taichidem.apps.biaxial`` (one pe
 settings otherwise), and per sample id reports the mean, the sample standard deviation and the
 range of peak q, peak phi, max contraction and final eps_v, and in how many runs the peak q
 falls with the edge count (S-1 > S-2 > S-3 > S-4). Prints a table; ``--json`` writes it (e.g.
-``assets/paper_seeds.json``). Reads files only: no simulation.
+``assets/paper_seeds.json``, atomically). Reads files only: no simulation. A missing or damaged
+summary is one line naming it (``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from taichidem.apps.cli import Parser, app_main, check_output
 
 QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak phi [deg]"),
               ("max_contraction", 100.0, "max contraction [%]"), ("final_eps_v", 100.0, "final eps_v [%]"),
@@ -26,13 +27,19 @@ SETTING_DEFAULTS = dict(servo_interval=10, growth_friction=0.0)  # for summaries
 
 def load(dirs) -> list[dict]:
     """The summary of each run folder (``DIR/summary.json``), with the folder it came from."""
+    from taichidem.record.summary import read_summary
     runs = []
     for d in dirs:
         path = Path(d) / "summary.json"
         if not path.is_file():
             raise ValueError(f"{path}: no summary.json (give folders written by taichidem.apps.biaxial)")
-        doc = json.loads(path.read_text())
-        runs.append(dict(folder=str(d), meta=doc.get("meta", {}), samples=doc["samples"]))
+        doc = read_summary(path)
+        samples = doc["samples"]
+        if not all(isinstance(s, dict) and isinstance(s.get("id"), str) for s in samples):
+            raise ValueError(f"summary {path} is damaged (a sample without an id); give folders "
+                             "written by taichidem.apps.biaxial")
+        meta = doc.get("meta", {})
+        runs.append(dict(folder=str(d), meta=meta if isinstance(meta, dict) else {}, samples=samples))
     return runs
 
 
@@ -87,20 +94,27 @@ def format_table(agg: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m taichidem.apps.seeds",
-                                description="Mean, standard deviation and range over seeds of the peak values "
-                                            "of several taichidem.apps.biaxial runs.")
+    return app_main(_run, argv)
+
+
+def _run(argv) -> int:
+    from taichidem.record.files import write_json
+    p = Parser(prog="python -m taichidem.apps.seeds",
+               description="Mean, standard deviation and range over seeds of the peak values "
+                           "of several taichidem.apps.biaxial runs.")
     p.add_argument("dirs", nargs="+", metavar="DIR", help="run folders (each with a summary.json)")
     p.add_argument("--json", metavar="PATH", default=None, help="also write the table as JSON to PATH")
     args = p.parse_args(argv)
+    if args.json:
+        check_output(args.json, folder=False, flag="--json")
     try:
         agg = aggregate(load(args.dirs))
-    except (ValueError, KeyError, json.JSONDecodeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    except (KeyError, TypeError) as exc:  # a summary that parses but lacks what a run writes
+        raise ValueError(f"a summary.json of {', '.join(map(str, args.dirs))} lacks {exc}; give "
+                         "folders written by taichidem.apps.biaxial") from None
     print(format_table(agg))
     if args.json:
-        Path(args.json).write_text(json.dumps(agg, indent=2) + "\n")
+        write_json(args.json, agg)
         print(f"written: {args.json}")
     return 0
 

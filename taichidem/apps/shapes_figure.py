@@ -4,12 +4,16 @@ the clump of discs that stands in for it in the simulation.
     python -m taichidem.apps.shapes_figure [--out PATH] [--seed S] [--diameter D] [--element-size H]
 
 Composes ``taichidem.build`` calls only; matplotlib with the Agg backend (no display needed).
+The PNG is written atomically (``taichidem.show.plots.save_figure``) after its path is checked;
+failures are one line (``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+
+from taichidem.apps.cli import Parser, app_main, check_output
 
 DEFAULT_OUT = os.path.join("assets", "fig3_shapes.png")
 
@@ -24,8 +28,8 @@ def _positive(text: str) -> float:
     return value
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def _parser() -> Parser:
+    p = Parser(
         prog="python -m taichidem.apps.shapes_figure",
         description="Draw the paper's Fig. 3: random convex polygons (n = 4, 6, 8) and a disc, "
                     "each with its clump of overlapping discs (one disc per mesh element).")
@@ -51,6 +55,7 @@ def draw(out: str, *, seed: int = 1, diameter: float = 0.015,
     from matplotlib.patches import Circle, Polygon
 
     from taichidem import build as shapes
+    from taichidem.show.plots import save_figure
 
     h = shapes.DEFAULT_ELEMENT_SIZE if element_size is None else element_size
     radius = 0.5 * diameter
@@ -88,19 +93,23 @@ def draw(out: str, *, seed: int = 1, diameter: float = 0.015,
     fig.subplots_adjust(left=0.01, right=0.99, top=0.9, bottom=0.08, wspace=0.05)
     folder = os.path.dirname(os.path.abspath(out))
     os.makedirs(folder, exist_ok=True)
-    fig.savefig(out, dpi=100, metadata={"Software": None})
-    plt.close(fig)
+    try:
+        save_figure(fig, out, dpi=100, metadata={"Software": None})
+    finally:
+        plt.close(fig)
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     """Parse the command line, draw the figure, return the exit status."""
+    return app_main(_run, argv)
+
+
+def _run(argv) -> int:
     args = _parser().parse_args(argv)
-    try:
-        draw(args.out, seed=args.seed, diameter=args.diameter, element_size=args.element_size)
-    except ValueError as exc:      # e.g. an element size larger than the particle
-        print(f"shapes_figure: error: {exc}", file=sys.stderr)
-        return 2
+    check_output(args.out, folder=False)
+    # a ValueError (e.g. an element size larger than the particle) is one line, exit code 2
+    draw(args.out, seed=args.seed, diameter=args.diameter, element_size=args.element_size)
     return 0
 
 

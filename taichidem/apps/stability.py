@@ -12,6 +12,11 @@ the disc radius (disc-wall); the largest dt / critical_dt() seen at a check (the
 of the contacts then: dt is fixed from the contacts at the start); the first unstable factor
 (blow-up) with the largest stable one and the first factor whose energy broke the tolerance;
 steps and wall time of the invariant run.
+
+The cases run without the apps' run guard: finding where each goes unstable is the point, and
+the suite checks its own invariants. ``--out`` is checked before the first case and written
+atomically at the end (also after Ctrl-C or SIGTERM, exit code 130); failures are one line
+(``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+from taichidem.apps.cli import Parser, app_main, check_output, ranged
 
 COLUMNS = ("case", "invariants checked", "energy error max / min (tol)",
            "max overlap disc / wall", "max dt / critical now", "first unstable factor", "steps",
@@ -37,8 +44,8 @@ def _safety(text: str) -> float:
     return v
 
 
-def build_parser(case_names) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def build_parser(case_names) -> Parser:
+    p = Parser(
         prog="python -m taichidem.apps.stability",
         description="Run the hard cases of the numerical-stability suite (stiff and soft walls, "
                     "tiny discs, slivers, deep overlaps, 8 MPa servo loading, 20 m/s impacts, "
@@ -58,7 +65,8 @@ def build_parser(case_names) -> argparse.ArgumentParser:
                    help="skip the search for the first unstable factor")
     p.add_argument("--out", default=None, metavar="PATH",
                    help="also write the table as Markdown to PATH (written once, at the end)")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=None,
+                   help="CPU threads (default: all cores)")
     return p
 
 
@@ -110,7 +118,11 @@ def markdown(rows, *, command: str, cases=None, header: str = "") -> str:
 
 
 def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    return app_main(_run, argv)
+
+
+def _run(argv) -> int:
+    from taichidem.record.files import write_text
     from taichidem.studies import stability
     names = stability.case_names()
     parser = build_parser(names)
@@ -119,8 +131,8 @@ def main(argv=None) -> int:
     unknown = [c for c in chosen if c not in names]
     if unknown:
         parser.error(f"--cases: unknown case(s) {', '.join(unknown)}; choose from {', '.join(names)}")
-    if args.threads is not None and args.threads < 1:
-        parser.error(f"--threads {args.threads}: out of range, allowed [1, inf]")
+    if args.out:
+        check_output(args.out, folder=False)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
     runtime.init(threads=args.threads)
@@ -131,6 +143,7 @@ def main(argv=None) -> int:
     print(head)
     print("-" * len(head), flush=True)
     failed = []
+    interrupted = False
     try:
         for name in chosen:
             scene = stability.build_case(name)
@@ -151,6 +164,7 @@ def main(argv=None) -> int:
             for k, msg in res["failures"].items():
                 print(f"    {k}: {msg}", flush=True)
     except KeyboardInterrupt:
+        interrupted = True
         print("interrupted: the rows so far are kept", flush=True)
     wall = time.perf_counter() - t_all
     print(f"wall time: {wall:.1f} s")
@@ -158,8 +172,10 @@ def main(argv=None) -> int:
         cmd = " ".join(["python -m taichidem.apps.stability"] + argv)
         path = Path(args.out)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(markdown(rows, command=cmd, cases=stability.CASES))
+        write_text(path, markdown(rows, command=cmd, cases=stability.CASES))
         print(f"table: {path}")
+    if interrupted:
+        return 130
     if failed:
         print(f"invariants broken in: {', '.join(failed)}")
         return 1

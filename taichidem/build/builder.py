@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from ..scene import Material, WorldDescription, check_range
+from taichidem.scene import Material, WorldDescription, check_range
 
 
 class WorldBuilder:
@@ -27,18 +27,52 @@ class WorldBuilder:
 
     def add_body(self, *, disc_offset, disc_radius, mass, inertia, position, angle=0.0,
                  velocity=(0.0, 0.0), spin=0.0, material=0, edges=0, area=None, outline=None) -> int:
-        """Add a rigid body made of discs (offsets in the body frame about its centroid [m])."""
-        off = np.atleast_2d(np.asarray(disc_offset, dtype=np.float64)).reshape(-1, 2)
-        rad = np.atleast_1d(np.asarray(disc_radius, dtype=np.float64))
-        if off.shape[0] != rad.shape[0] or rad.shape[0] < 1:
-            raise ValueError("disc_offset and disc_radius must describe the same (>= 1) discs")
+        """Add a rigid body made of discs (offsets in the body frame about its centroid [m]).
+
+        disc_offset (k, 2) [m] finite, disc_radius (k,) [m] positive and finite, mass [kg/m] and
+        inertia [kg m^2/m] positive, position (x, y) [m], angle [rad], velocity (vx, vy) [m/s],
+        spin [rad/s] finite, material an index into the materials, edges >= 0 (0 for a disc),
+        area [m^2] positive (default: the sum of the disc areas), outline (m, 2) [m] polygon
+        vertices in the body frame or None. A bad value raises ValueError naming it."""
+        try:
+            off = np.asarray(disc_offset, dtype=np.float64)
+            rad = np.atleast_1d(np.asarray(disc_radius, dtype=np.float64))
+        except (TypeError, ValueError):
+            raise ValueError("disc_offset and disc_radius must be numbers: (k, 2) offsets [m] "
+                             "and k radii [m]") from None
+        off = np.atleast_2d(off)
+        if off.ndim != 2 or off.shape[1] != 2 or rad.ndim != 1 or off.shape[0] != rad.shape[0] \
+                or rad.shape[0] < 1:
+            raise ValueError(f"disc_offset (shape {off.shape}) and disc_radius (shape {rad.shape}) "
+                             "must describe the same k >= 1 discs: shapes (k, 2) and (k,)")
+        if not np.all(np.isfinite(off)):
+            k = int(np.argmax(~np.isfinite(off).all(axis=1)))
+            raise ValueError(f"disc_offset of disc {k} is {off[k].tolist()!r}: offsets must be "
+                             "finite numbers [m]")
+        for k, r in enumerate(rad):
+            check_range(f"disc_radius[{k}]", float(r), low=0, low_open=True)
         check_range("mass", mass, low=0, low_open=True)
         check_range("inertia", inertia, low=0, low_open=True)
-        if not 0 <= material < len(self.materials):
-            raise ValueError(f"material={material} out of range [0, {len(self.materials) - 1}]")
+        if isinstance(material, bool) or not isinstance(material, (int, np.integer)) or \
+                not 0 <= material < len(self.materials):
+            raise ValueError(f"material={material!r} out of range [0, {len(self.materials) - 1}]")
+        k = len(self._bodies)
+        pos = _pair("position", position, k, "m")
+        vel = _pair("velocity", velocity, k, "m/s")
+        check_range("angle", angle)
+        check_range("spin", spin)
+        check_range("edges", edges, low=0, integer=True)
+        if area is not None:
+            check_range("area", area, low=0, low_open=True)
+        if outline is not None:
+            outline = np.asarray(outline, dtype=np.float64)
+            if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or \
+                    not np.all(np.isfinite(outline)):
+                raise ValueError(f"outline must be (m, 2) finite polygon vertices with m >= 3 [m] "
+                                 f"or None; got shape {outline.shape}")
         self._bodies.append(dict(off=off, rad=rad, mass=float(mass), inertia=float(inertia),
-                                 pos=np.asarray(position, float), angle=float(angle),
-                                 vel=np.asarray(velocity, float), spin=float(spin),
+                                 pos=pos, angle=float(angle),
+                                 vel=vel, spin=float(spin),
                                  mat=int(material), edges=int(edges),
                                  area=float(area) if area is not None else float(np.sum(np.pi * rad ** 2)),
                                  outline=outline))
@@ -50,7 +84,8 @@ class WorldBuilder:
         check_range("radius", radius, low=0, low_open=True)
         if not (isinstance(material, (int, np.integer)) and 0 <= material < len(self.materials)):
             raise ValueError(f"material={material!r} out of range [0, {len(self.materials) - 1}]")
-        rho = self.materials[material].density if density is None else density
+        rho = self.materials[material].density if density is None else \
+            check_range("density", density, low=0, low_open=True)
         m = rho * math.pi * radius ** 2
         return self.add_body(disc_offset=[[0.0, 0.0]], disc_radius=[radius], mass=m,
                              inertia=0.5 * m * radius ** 2, position=position, velocity=velocity,
@@ -60,6 +95,12 @@ class WorldBuilder:
                   material=0) -> int:
         """Add a clump from ``taichidem.build`` (a Clump: discs about the polygon centroid);
         mass and inertia from the polygon itself times the material density."""
+        if not all(hasattr(clump, k) for k in ("disc_offset", "disc_radius", "area", "inertia")):
+            raise ValueError(f"clump={type(clump).__name__}: add_clump takes a taichidem Clump "
+                             "(clump_from_polygon, disc_clump, make_particle)")
+        if isinstance(material, bool) or not isinstance(material, (int, np.integer)) or \
+                not 0 <= material < len(self.materials):
+            raise ValueError(f"material={material!r} out of range [0, {len(self.materials) - 1}]")
         rho = self.materials[material].density
         return self.add_body(disc_offset=clump.disc_offset, disc_radius=clump.disc_radius,
                              mass=rho * clump.area, inertia=rho * clump.inertia,
@@ -68,7 +109,8 @@ class WorldBuilder:
                              outline=clump.polygon)
 
     def finalize(self, *, gravity=(0.0, 0.0), local_damping=0.0, damping_normal=0.0,
-                 damping_shear=0.0, walls=None, spatial_sort=False, effects=None) -> WorldDescription:
+                 damping_shear=0.0, walls=None, spatial_sort=False, effects=None,
+                 start_scale=1.0) -> WorldDescription:
         """The bodies added so far as a validated WorldDescription.
 
         gravity: (gx, gy) [m/s^2]; local_damping: PFC local damping coefficient in [0, 1);
@@ -77,7 +119,10 @@ class WorldBuilder:
         spatial_sort: reorder bodies by grid cell so that neighbours are close in memory (the
         body order of the result then differs from the order of addition); effects: a dict
         {name: True/False} forcing compile-time effects on or off over what the scene implies
-        (names of ``taichidem.scene.Effects``; see ``WorldDescription.effects``)."""
+        (names of ``taichidem.scene.Effects``; see ``WorldDescription.effects``); start_scale:
+        in (0, 1], the bodies start shrunk about their centroids to this scale (a radius
+        expansion: ``taichidem.protocol.preparation``), and placement and overlaps are checked
+        at it."""
         walls = walls if walls is not None else self.walls
         if walls is None:
             raise ValueError("walls are required (see taichidem.scene.box_walls)")
@@ -110,9 +155,22 @@ class WorldBuilder:
             local_damping=float(local_damping), damping_normal=float(damping_normal),
             damping_shear=float(damping_shear),
             body_outline=tuple(b["outline"] for b in bs),
-            effects_forced=tuple(sorted((effects or {}).items())))
+            effects_forced=tuple(sorted((effects or {}).items())),
+            start_scale=check_range("start_scale", start_scale, low=0, high=1, low_open=True))
         desc.validate()
         return desc
+
+
+def _pair(name: str, value, body: int, unit: str) -> np.ndarray:
+    """Two finite numbers as a float64 array (2,), or ValueError naming ``name``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = np.array([np.nan])
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}={value!r} (body_{name} of body {body}) must be two finite "
+                         f"numbers (x, y) [{unit}]")
+    return arr
 
 
 def _cell_order(pos: np.ndarray, cell: float) -> np.ndarray:

@@ -14,8 +14,8 @@ import numpy as np
 
 from taichidem.scene.validate import check_range
 
-from .mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon
-from .polygons import (_as_polygon, polygon_area, polygon_centroid, polygon_second_moment,
+from taichidem.build.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon
+from taichidem.build.polygons import (MAX_EDGES, _as_polygon, polygon_area, polygon_centroid, polygon_second_moment,
                        random_polygon)
 
 @dataclass(frozen=True, eq=False)
@@ -110,8 +110,9 @@ def make_particle(edges: int, radius: float, rng: np.random.Generator,
     used only for polygons (a disc draws nothing). h: target element size [m].
     """
     if (isinstance(edges, bool) or not isinstance(edges, numbers.Integral)
-            or not (edges == 0 or edges >= 3)):
-        raise ValueError(f"edges must be 0 (disc) or an integer >= 3; got {edges!r}")
+            or not (edges == 0 or 3 <= edges <= MAX_EDGES)):
+        raise ValueError(f"edges must be 0 (disc) or an integer >= 3 and <= {MAX_EDGES} (beyond "
+                         f"that the mesh no longer changes: docs/physics.md); got {edges!r}")
     if edges == 0:
         return disc_clump(radius)
     polygon = random_polygon(int(edges), radius, rng)

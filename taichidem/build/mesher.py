@@ -66,7 +66,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from taichidem import paper
-from .polygons import (_as_polygon, _check_convex, _diameter, _interior_angles_deg)
+from taichidem.build.polygons import (_as_polygon, _check_convex, _diameter, _interior_angles_deg)
 
 DEFAULT_ELEMENT_SIZE = paper.ELEMENT_SIZE
 """Target element size h [m] of the paper (0.003 m)."""

@@ -1,24 +1,52 @@
 """Packing: what sample to make and where its particles start (numpy only).
 
-Owns: ``SampleSpec`` (box, edge count, diameter range, porosity, element size, seed),
-``PAPER_MATERIAL`` (Table 1), the particle draw (count from the target porosity with the true
-particle areas: ``draw_shapes`` without meshing, ``draw_particles`` with clumps) and the random
-sequential placement of their circumscribed circles at a reduced scale (``place_circles``). The
-growth to full size runs the DEM and lives in ``taichidem.protocol.preparation``.
+Owns: ``SampleSpec`` (box, edge count, diameter range, porosity, element size, seed) and the
+limits it enforces before any sample is drawn (``POROSITY_MIN``, ``MAX_EDGES``, h <= d_min;
+docs/physics.md, "Limits"), ``estimate_memory`` (bytes a sample will take, from the spec
+alone) and ``available_memory`` (what the machine has free), ``PAPER_MATERIAL`` (Table 1), the
+particle draw (count from the target porosity with the true particle areas: ``draw_shapes``
+without meshing, ``draw_particles`` with clumps) and the random sequential placement of their
+circumscribed circles at a reduced scale (``place_circles``). The growth to full size runs the
+DEM and lives in ``taichidem.protocol.preparation``.
 """
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from .. import paper
-from ..scene import Material, check_range
+from taichidem import paper
+from taichidem.build.polygons import MAX_EDGES
+from taichidem.scene import Material, check_range
 
 PAPER_MATERIAL = Material(density=paper.DISC_DENSITY, kn=paper.DISC_KN, ks=paper.DISC_KS,
                           friction=paper.DISC_FRICTION)
 """Table 1 of the paper: disc density, kn, ks, friction."""
+
+POROSITY_MIN = 0.12
+"""Lowest porosity ``SampleSpec`` accepts. Random close packing of frictionless discs in 2D is
+at porosity about 0.16; the generator reaches lower porosities only by pressing the particles
+into each other. Measured (100 x 200 mm box, seed 1, discs and n = 4, 6, 8; docs/physics.md,
+"Limits"): at 0.12 the generated samples carry 1.2-2.4 MPa with mean disc overlaps of 5-17 % of
+the smaller disc radius (deepest 0.15-0.85 radius); at 0.10 a clump's disc sinks a whole radius
+into another particle (n = 4: 1.25, n = 6: 1.0), which is interpenetration, not packing."""
+
+# Bytes per item of the engine's field slot (taichidem.engine.fields.Slot, float64, wall shear
+# on; counted field by field, and a test holds them to the slot): per disc of capacity 34 floats
+# (radius, offset 2, position 2, force 2, torque, wall shear springs 4, build position 2, wall
+# candidate forces 4, neighbour rows 2 x 8 shear springs) and 24 int32 (body, material, part,
+# cell, neighbour count, list starts 2, wall candidate, neighbour rows 2 x 8); per body 8 floats
+# and 1 int32; per grid cell 3 int32. Capacities are powers of two (fields.capacity).
+FIELD_BYTES_PER_DISC = 34 * 8 + 24 * 4
+FIELD_BYTES_PER_BODY = 8 * 8 + 4
+FIELD_BYTES_PER_CELL = 3 * 4
+HOST_BYTES_PER_DISC = 640
+"""numpy working memory per disc while a sample is made: the largest traced (tracemalloc) peak
+of make_sample was 540-610 bytes per disc (22 874 to 38 703 discs, h = 1-3 mm)."""
+ELEMENT_AREA = 0.68
+"""Mean mesh element area over h^2 (the mesher's measured 0.68-0.73, the low end: more discs)."""
 
 
 @dataclass(frozen=True)
@@ -44,14 +72,27 @@ class SampleSpec:
     safety: float = 0.5            # time step safety factor during generation
 
     def __post_init__(self):
-        if not (isinstance(self.edges, (int, np.integer)) and (self.edges == 0 or self.edges >= 3)):
-            raise ValueError(f"edges={self.edges!r} must be 0 (discs) or an integer >= 3")
+        if isinstance(self.edges, bool) or not isinstance(self.edges, (int, np.integer)) or \
+                not (self.edges == 0 or 3 <= self.edges <= MAX_EDGES):
+            raise ValueError(f"edges={self.edges!r} must be 0 (discs) or an integer >= 3 and <= "
+                             f"{MAX_EDGES} (beyond {MAX_EDGES} edges the mesh of a particle no "
+                             "longer changes: docs/physics.md)")
         check_range("width", self.width, low=0, low_open=True)
         check_range("height", self.height, low=0, low_open=True)
         check_range("diameter_min", self.diameter_min, low=0, low_open=True)
         check_range("diameter_max", self.diameter_max, low=self.diameter_min)
         check_range("porosity", self.porosity, low=0, high=1, low_open=True, high_open=True)
-        check_range("element_size", self.element_size, low=0, high=self.diameter_max, low_open=True)
+        if self.porosity < POROSITY_MIN:
+            raise ValueError(f"porosity={self.porosity!r} is below what random packing reaches: "
+                             f"allowed [{POROSITY_MIN:g}, 1) (random close packing of discs is at "
+                             f"about 0.16; below {POROSITY_MIN:g} the generator can only press "
+                             "the particles into each other: docs/physics.md)")
+        if self.edges == 0:  # discs are not meshed: h only has to be a length
+            check_range("element_size", self.element_size, low=0, high=self.diameter_max,
+                        low_open=True)
+        else:
+            check_range("element_size", self.element_size, low=0, high=self.diameter_min,
+                        low_open=True)
         check_range("seed", self.seed, low=0, integer=True)
         if self.diameter_max > min(self.width, self.height):
             raise ValueError(f"width={self.width!r}, height={self.height!r}: the box is smaller than a "
@@ -67,10 +108,105 @@ class SampleSpec:
         check_range("safety", self.safety, low=0, high=1, low_open=True)
         if not isinstance(self.material, Material):
             raise ValueError(f"material={self.material!r} must be a taichidem.scene.Material")
+        largest = math.pi * self.diameter_max ** 2 / 4.0
+        if (1.0 - self.porosity) * self.width * self.height < largest:
+            raise ValueError(f"porosity={self.porosity!r}: the solid area of a {self.width:g} x "
+                             f"{self.height:g} m box at this porosity is smaller than one "
+                             f"particle of diameter_max={self.diameter_max:g} m ({largest:.3g} "
+                             "m^2); lower the porosity or enlarge the box")
 
     @property
     def label(self) -> str:
         return "discs" if self.edges == 0 else f"n={self.edges}"
+
+
+def _mean_area_ratio(edges: int) -> float:
+    """Mean area of the paper's random n-gon (Eq. 1-3) over its circumscribed circle's, from
+    256 polygons of a fixed stream (deterministic, about 5 ms; 1 for discs)."""
+    if edges == 0:
+        return 1.0
+    if edges not in _AREA_RATIO:
+        from taichidem.build.polygons import polygon_area, random_polygon
+        rng = np.random.default_rng(12345)
+        _AREA_RATIO[edges] = float(np.mean([polygon_area(random_polygon(edges, 1.0, rng))
+                                            for _ in range(256)])) / math.pi
+    return _AREA_RATIO[edges]
+
+
+_AREA_RATIO: dict = {}
+
+
+def _mean_particle_area(spec: SampleSpec) -> float:
+    """Mean true particle area [m^2]: alpha_n pi E[d^2] / 4 with d ~ U(d_min, d_max)."""
+    a, b = spec.diameter_min, spec.diameter_max
+    mean_d2 = (a * a + a * b + b * b) / 3.0
+    return _mean_area_ratio(int(spec.edges)) * math.pi * mean_d2 / 4.0
+
+
+def estimate_counts(spec: SampleSpec) -> tuple[float, float]:
+    """(particles, discs) a sample of ``spec`` will have, from the spec alone: the box's solid
+    area over the mean particle area, and per particle its area over ``ELEMENT_AREA`` h^2
+    discs (at least one; one for a disc particle)."""
+    mean_area = _mean_particle_area(spec)
+    particles = max(1.0, (1.0 - spec.porosity) * spec.width * spec.height / mean_area)
+    per_particle = 1.0 if spec.edges == 0 else max(1.0, mean_area / (ELEMENT_AREA * spec.element_size ** 2))
+    return particles, particles * per_particle
+
+
+def estimate_memory(spec: SampleSpec) -> int:
+    """Bytes a sample of ``spec`` takes while it is made and run (an estimate from the spec
+    alone, before anything is drawn): its disc count (particles from the box area, porosity and
+    mean particle area; discs per particle from the element size: particle area over
+    ``ELEMENT_AREA`` h^2) times the engine's bytes per disc in its power-of-two capacity class
+    (``FIELD_BYTES_PER_DISC``), plus the numpy working memory per disc
+    (``HOST_BYTES_PER_DISC``), the bodies and the grid cells. Within 10 % of the measured disc
+    counts of the paper's samples; the real sample is drawn at random."""
+    particles, discs = estimate_counts(spec)
+    # largest disc radius: an element of up to ~2.1 h^2 (the mesher's largest), or the largest disc
+    r_max = 0.5 * spec.diameter_max if spec.edges == 0 else \
+        min(0.5 * spec.diameter_max, math.sqrt(2.1 / math.pi) * spec.element_size)
+    cells = (1.5 * spec.width / (2 * r_max) + 2) * (1.5 * spec.height / (2 * r_max) + 2)
+    if not math.isfinite(discs * cells) or discs > 2 ** 62 or cells > 2 ** 62:
+        return 2 ** 63 - 1
+    return int(FIELD_BYTES_PER_DISC * _capacity(discs, 1024) + HOST_BYTES_PER_DISC * discs
+               + FIELD_BYTES_PER_BODY * _capacity(particles, 1024)
+               + FIELD_BYTES_PER_CELL * _capacity(cells, 4096))
+
+
+def _capacity(n: float, minimum: int) -> int:
+    """The next power of two at least ``n`` and ``minimum`` (taichidem.engine.fields.capacity)."""
+    return max(int(minimum), 1 << max(0, math.ceil(math.log2(max(n, 1.0)))))
+
+
+def available_memory() -> int | None:
+    """Memory this machine can give a new sample now [bytes]: MemAvailable of /proc/meminfo
+    (Linux), else the free physical pages (os.sysconf); None where neither is known."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_memory(spec: SampleSpec) -> int:
+    """The estimate of ``estimate_memory``, or ValueError if it exceeds ``available_memory()``
+    (naming both and what to change)."""
+    need = estimate_memory(spec)
+    free = available_memory()
+    if free is not None and need > free:
+        raise ValueError(
+            f"SampleSpec(edges={spec.edges}, width={spec.width:g}, height={spec.height:g}, "
+            f"element_size={spec.element_size:g}): the sample needs about {need / 2 ** 30:.3g} GiB "
+            f"(estimate_memory: discs x {FIELD_BYTES_PER_DISC} + {HOST_BYTES_PER_DISC} bytes), more "
+            f"than the {free / 2 ** 30:.3g} GiB of memory available; use a smaller box or a larger "
+            "element_size")
+    return need
 
 
 def draw_shapes(spec: SampleSpec, rng: np.random.Generator):
@@ -101,11 +237,14 @@ def draw_shapes(spec: SampleSpec, rng: np.random.Generator):
 
 def draw_particles(spec: SampleSpec, rng: np.random.Generator):
     """The particles of ``draw_shapes``, each meshed into its clump (element size
-    ``spec.element_size``). Returns (clumps, circumscribed radii)."""
+    ``spec.element_size``; a thin random polygon whose own diameter is smaller than that - one
+    in 10^4 random triangles is narrower than a quarter of its circle - is meshed at its own
+    diameter instead, as one or two elements). Returns (clumps, circumscribed radii)."""
     from taichidem import build as shapes
+    from taichidem.build.polygons import _diameter
     polygons, radii, _ = draw_shapes(spec, rng)
     clumps = [shapes.disc_clump(r) if p is None else
-              shapes.clump_from_polygon(p, spec.element_size, circle_radius=r)
+              shapes.clump_from_polygon(p, min(spec.element_size, _diameter(p)), circle_radius=r)
               for p, r in zip(polygons, radii)]
     return clumps, radii
 

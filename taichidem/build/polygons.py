@@ -17,24 +17,46 @@ import numpy as np
 
 from taichidem.scene.validate import check_range
 
-
+MAX_EDGES = 64
+"""Most polygon edges a particle of the paper's kind may have (``SampleSpec``, ``make_particle``).
+Measured at the paper's h = 3 mm, 60 random polygons per n and size (docs/physics.md,
+"Limits"): the mean disc count of a clump stops changing with n from about n = 40-64 (d = 10,
+15, 20 mm: 15.1-16.0, 24.2-26.7, 45.1-49.9 discs for every n from 64 to 256, within the
+spread of one n), and a random 64-gon lies within 0.03 mm (h / 100) of its circle. More edges
+change nothing the mesh resolves; they only cost time (150 ms per clump at n = 200) and memory
+(100 000 edges asked 149 GiB). A disc particle is edges = 0."""
 
 
 # --------------------------------------------------------------------------------------------
 # validation helpers
 
 def _as_polygon(P, name: str = "polygon") -> np.ndarray:
-    """Validated (k, 2) float64 copy of a CCW polygon with positive area."""
+    """Validated (k, 2) float64 copy of a simple (no two edges cross) counter-clockwise polygon
+    with positive area."""
     arr = np.array(P, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 3:
         raise ValueError(f"{name} must be an array of shape (k, 2) with k >= 3 vertices; "
                          f"got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must have finite coordinates")
+    if not _convex_ccw(arr):  # a convex CCW polygon is simple: only others need the O(k^2) test
+        edge = np.hypot(*(np.roll(arr, -1, axis=0) - arr).T)
+        if np.any(edge <= 1e-12 * _diameter(arr)):
+            k = int(np.argmin(edge))
+            raise ValueError(f"{name} has repeated vertices ({k} and {(k + 1) % len(arr)}: an "
+                             "edge shorter than 1e-12 x its size)")
+        crossing = _first_crossing(arr)
+        if crossing is not None:
+            i, j = crossing
+            raise ValueError(f"{name} must be simple: its edges {i} and {j} (vertices {i}-"
+                             f"{(i + 1) % len(arr)} and {j}-{(j + 1) % len(arr)}) cross or touch, "
+                             "a self-intersecting outline (a bow-tie or a star); give the "
+                             "vertices once, in order around the outline")
     area = _shoelace_area(arr)
     scale = float(np.max(np.ptp(arr, axis=0)))
     if not area > 1e-14 * scale * scale:
-        raise ValueError(f"{name} must be counter-clockwise with positive area; got area {area!r}")
+        raise ValueError(f"{name} must be counter-clockwise with positive area; got area {area!r}"
+                         + (" (clockwise: reverse the vertex order)" if area < 0 else ""))
     return arr
 
 
@@ -42,6 +64,57 @@ def _shoelace_area(P: np.ndarray) -> float:
     q = P - P.mean(axis=0)   # shift first: keeps the cross products well conditioned
     x, y = q[:, 0], q[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _turns(P: np.ndarray):
+    """Edge vectors, the cross product of each edge with the next (> 0: a left turn at the
+    vertex between them) and the total signed turning angle [rad] (2 pi for a simple CCW
+    outline, 4 pi for a pentagram)."""
+    E = np.roll(P, -1, axis=0) - P
+    En = np.roll(E, -1, axis=0)
+    cross = E[:, 0] * En[:, 1] - E[:, 1] * En[:, 0]
+    turning = float(np.sum(np.arctan2(cross, np.sum(E * En, axis=1))))
+    return E, cross, turning
+
+
+def _convex_ccw(P: np.ndarray) -> bool:
+    """True for a convex counter-clockwise outline that winds once: every turn to the left
+    (to rounding) and a total turning of 2 pi."""
+    _, cross, turning = _turns(P)
+    diameter = _diameter(P)
+    return bool(np.all(cross >= -1e-12 * diameter * diameter)
+                and abs(turning - 2.0 * math.pi) < 1e-6)
+
+
+def _first_crossing(P: np.ndarray):
+    """The first pair (i, j), i < j, of non-adjacent edges (edge k joins vertex k to k + 1) that
+    cross or touch, or None for a simple polygon. O(k^2), in blocks of rows."""
+    n = P.shape[0]
+    a, b = P, np.roll(P, -1, axis=0)
+    scale = float(np.max(np.ptp(P, axis=0))) or 1.0
+    tol = 1e-12 * scale * scale
+
+    def orient(p, q, r):
+        d = (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+        return np.where(np.abs(d) <= tol, 0.0, np.sign(d))
+
+    j = np.arange(n)[None, :]
+    rows = max(1, 2 ** 16 // n)   # a few MB per block whatever k
+    for start in range(0, n, rows):
+        i = np.arange(start, min(n, start + rows))[:, None]
+        ai, bi, aj, bj = a[i], b[i], a[j], b[j]
+        s1, s2 = orient(ai, bi, aj), orient(ai, bi, bj)
+        s3, s4 = orient(aj, bj, ai), orient(aj, bj, bi)
+        collinear = (s1 == 0) & (s2 == 0)
+        lo_i, hi_i = np.minimum(ai, bi), np.maximum(ai, bi)
+        lo_j, hi_j = np.minimum(aj, bj), np.maximum(aj, bj)
+        boxes = np.all((lo_i <= hi_j + 1e-12 * scale) & (lo_j <= hi_i + 1e-12 * scale), axis=-1)
+        hit = (s1 * s2 <= 0) & (s3 * s4 <= 0) & (~collinear | boxes)
+        hit &= (j > i + 1) & ~((i == 0) & (j == n - 1))   # adjacent edges share a vertex
+        if hit.any():
+            r, c = np.argwhere(hit)[0]
+            return int(start + r), int(c)
+    return None
 
 
 def _interior_angles_deg(P: np.ndarray) -> np.ndarray:
@@ -54,19 +127,32 @@ def _interior_angles_deg(P: np.ndarray) -> np.ndarray:
 
 
 def _check_convex(P: np.ndarray, name: str = "polygon") -> None:
-    E = np.roll(P, -1, axis=0) - P
+    """ValueError unless ``P`` is convex, counter-clockwise and winds once (no repeated
+    vertices, every turn to the left, total turning 2 pi: a star whose every turn is to the
+    left still fails)."""
+    E, cross, turning = _turns(P)
     L = np.hypot(E[:, 0], E[:, 1])
     diameter = _diameter(P)
     if np.any(L <= 1e-12 * diameter):
         raise ValueError(f"{name} has repeated vertices (an edge shorter than 1e-12 x its size)")
-    cross = E[:, 0] * np.roll(E[:, 1], -1) - E[:, 1] * np.roll(E[:, 0], -1)
     if np.any(cross < -1e-12 * diameter * diameter):
-        raise ValueError(f"{name} must be convex with vertices in counter-clockwise order")
+        k = int((np.argmin(cross) + 1) % len(P))
+        raise ValueError(f"{name} must be convex with vertices in counter-clockwise order: the "
+                         f"turn at vertex {k} is clockwise (a reflex angle or clockwise order)")
+    if abs(turning - 2.0 * math.pi) > 1e-6:
+        raise ValueError(f"{name} must be simple and convex: its outline turns "
+                         f"{turning / (2 * math.pi):.3g} times around (a star polygon crosses "
+                         "itself); give the vertices once, in order around the outline")
 
 
 def _diameter(P: np.ndarray) -> float:
-    d = P[:, None, :] - P[None, :, :]
-    return float(np.sqrt(np.max(np.sum(d * d, axis=-1))))
+    """Largest distance between two vertices [m] (in blocks of rows: memory O(k), not O(k^2))."""
+    best = 0.0
+    rows = max(1, 2 ** 17 // P.shape[0])   # a few MB per block whatever k
+    for start in range(0, P.shape[0], rows):
+        d = P[start:start + rows, None, :] - P[None, :, :]
+        best = max(best, float(np.max(np.sum(d * d, axis=-1))))
+    return float(np.sqrt(best))
 
 
 # --------------------------------------------------------------------------------------------

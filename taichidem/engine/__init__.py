@@ -4,22 +4,36 @@ Owns (one job per module): ``runtime`` (the one ``ti.init``), ``fields`` (field 
 capacity classes, reused from world to world), ``world`` (the model of a scene in a slot),
 ``state`` (everything a step changes, with a numpy round trip), ``neighbors`` (grid and Verlet
 list), ``contact`` (contact laws as ti.funcs), ``step`` (the step kernels), ``stepper`` (kernel
-order, time step, wall control), ``diagnostics`` (contacts, energy, critical step in numpy).
-Nothing here imports the protocol, record, show or apps layers.
+order, time step, wall control), ``diagnostics`` (contacts, energy, critical step in numpy),
+``errors`` (``SimulationError``, raised when a run's state is no longer physical).
+Nothing here imports the protocol, record, show or apps layers; the package's names load on
+first use (the numpy-only modules import no Taichi).
 """
-from .runtime import ensure_init, init, runtime_info
-from .state import State
-from .stepper import Stepper, WallControl
-from .world import World, contact_tables, series
+import importlib as _importlib
+
+# the public names, each loaded on first use: importing a numpy-only module of the engine
+# (errors, checkpoint, results) does not start or import Taichi
+_NAMES = {"SimulationError": "errors", "init": "runtime", "ensure_init": "runtime",
+          "runtime_info": "runtime", "State": "state", "Stepper": "stepper",
+          "WallControl": "stepper", "World": "world", "contact_tables": "world", "series": "world"}
 
 __all__ = ["init", "ensure_init", "runtime_info", "World", "State", "Stepper", "WallControl",
-           "contact_tables", "series", "compiled_kernel_count"]
+           "contact_tables", "series", "compiled_kernel_count", "SimulationError"]
+
+
+def __getattr__(name):
+    module = _NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module 'taichidem.engine' has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f"taichidem.engine.{module}"), name)
+    globals()[name] = value
+    return value
 
 
 def compiled_kernel_count() -> int:
     """Compiled instances of every engine kernel in this process (one per field slot and
     compile-time argument set): a world that compiles nothing leaves it unchanged."""
-    from . import neighbors, state, step, stepper, world
+    from taichidem.engine import neighbors, state, step, stepper, world
     total = 0
     for mod in (world, state, neighbors, step, stepper):
         for obj in vars(mod).values():

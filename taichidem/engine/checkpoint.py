@@ -39,7 +39,8 @@ def capture(stepper, meta: dict | None = None) -> dict:
                  walls=[wl.__dict__ for wl in desc.walls], gravity=list(desc.gravity),
                  local_damping=desc.local_damping, damping_normal=desc.damping_normal,
                  damping_shear=desc.damping_shear,
-                 effects_forced=[list(item) for item in desc.effects_forced])
+                 effects_forced=[list(item) for item in desc.effects_forced],
+                 start_scale=desc.start_scale)
     settings = dict(skin=stepper.skin, cell_size=stepper.cell_size, grid_nx=stepper.grid_nx,
                     grid_ny=stepper.grid_ny, mode=stepper.mode, parts=stepper.parts)
     out.update({f"state_{k}": v for k, v in stepper.state_dict().items()})
@@ -100,7 +101,8 @@ def description_of(data: dict) -> WorldDescription:
                             gravity=tuple(scene["gravity"]), local_damping=scene["local_damping"],
                             damping_normal=scene["damping_normal"], damping_shear=scene["damping_shear"],
                             body_outline=tuple(outlines),
-                            effects_forced=tuple((str(k), bool(v)) for k, v in scene.get("effects_forced", ())))
+                            effects_forced=tuple((str(k), bool(v)) for k, v in scene.get("effects_forced", ())),
+                            start_scale=float(scene.get("start_scale", 1.0)))
 
 
 def state_of(data: dict) -> dict:

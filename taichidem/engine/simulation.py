@@ -30,6 +30,9 @@ class Simulation:
     ``allow_unstable_dt``). ``run(steps)`` or ``run(duration=...)`` advances; the report methods
     read the state now. Use it in a ``with`` block, or call ``destroy()``, to give its Taichi
     fields back (the next simulation of the same kind reuses them with kernels compiled).
+    After that (or after a Taichi reset, ``ti.reset()``) every method that steps, reports or
+    saves raises RuntimeError; the plain numbers ``time``, ``step_count``, ``dt`` and the
+    ``description`` stay readable.
     """
 
     def __init__(self, description, *, dt=None, safety=0.5, adapt_dt=False, adapt_interval=500,
@@ -63,6 +66,7 @@ class Simulation:
         step, time) to ``path``, a plain numpy ``.npz`` file, atomically. ``meta``: a JSON-able
         dict kept with it (``taichidem.engine.checkpoint.meta_of``; its key "simulation" holds the
         time-step settings)."""
+        self._live()
         settings = dict(safety=self.safety, adapt_dt=self.adapt_dt, adapt_interval=self.adapt_interval)
         return checkpoint.save(path, self.stepper, dict(meta or {}, simulation=settings))
 
@@ -70,6 +74,7 @@ class Simulation:
     def run(self, steps: int | None = None, *, duration: float | None = None) -> None:
         """Advance ``steps`` steps, or as many as cover ``duration`` [s] of simulated time
         (the last step may end past it by less than one dt)."""
+        self._live()
         if (steps is None) == (duration is None):
             raise ValueError("run: give steps or duration, not both")
         if duration is not None:
@@ -95,6 +100,7 @@ class Simulation:
 
     @dt.setter
     def dt(self, value: float) -> None:
+        self._live()
         self.stepper.dt = value
 
     @property
@@ -118,45 +124,52 @@ class Simulation:
 
     def critical_dt(self) -> float:
         """The critical time step now [s] (min over bodies of sqrt(m/K) and sqrt(I/K_r))."""
+        self._live()
         return self.stepper.critical_dt()
 
     # -- walls --------------------------------------------------------------------------
     def set_wall_velocity(self, velocity) -> None:
         """Wall velocities (4,) [m/s] along each wall's axis, world sign (left, right, bottom,
         top); the walls keep them until changed."""
+        self._live()
         self.stepper.set_wall_velocity(velocity)
 
     # -- reports ------------------------------------------------------------------------
     def bodies(self) -> Bodies:
-        s = self.world.state()
+        s = self._live().state()
         return Bodies(position=s["body_position"], angle=s["body_angle"],
                       velocity=s["body_velocity"], spin=s["body_spin"])
 
     def discs(self) -> Discs:
-        s = self.world.state()
+        s = self._live().state()
         return Discs(position=s["disc_position"], radius=self.world.radius_np.copy(),
                      body=self.world.desc.disc_body.astype(np.int64), force=s["disc_force"])
 
     def unbalanced_ratio(self) -> float:
         """PFC's equilibrium ratio now: mean |unbalanced body force| (contacts and gravity) over
         the mean contact normal force; a packing at rest is below about 1e-2."""
+        self._live()
         return diagnostics.unbalanced_ratio(self.stepper)
 
     def contacts(self) -> Contacts:
+        self._live()
         return self.stepper.contacts()
 
     def wall_contacts(self) -> WallContacts:
+        self._live()
         return self.stepper.wall_contacts()
 
     def wall_loads(self) -> WallLoads:
+        self._live()
         return self.stepper.wall_loads()
 
     def energy(self) -> Energy:
+        self._live()
         return self.stepper.energy()
 
     def box(self) -> tuple[float, float, float, float]:
         """Wall positions now (x_left, x_right, y_bottom, y_top) [m]."""
-        return self.world.box()
+        return self._live().box()
 
     bodies.__doc__ = Bodies.__doc__
     discs.__doc__ = Discs.__doc__
@@ -166,6 +179,21 @@ class Simulation:
     energy.__doc__ = Energy.__doc__
 
     # -- lifetime -----------------------------------------------------------------------
+    @property
+    def alive(self) -> bool:
+        """True until ``destroy()`` (and while the Taichi runtime it was built in runs)."""
+        return self.stepper.alive
+
+    def _live(self) -> World:
+        """The world, or RuntimeError if this simulation was destroyed (``destroy()``, the end
+        of its ``with`` block) or the Taichi runtime was reset since it was built."""
+        try:
+            self.stepper._live()
+        except RuntimeError as exc:
+            raise RuntimeError(f"this Simulation can no longer be used ({exc}); build a new "
+                               "Simulation, or Simulation.load a saved one") from None
+        return self.world
+
     def destroy(self) -> None:
         """Give the Taichi fields back; the object is unusable afterwards."""
         self.stepper.destroy()

@@ -25,10 +25,10 @@ import numpy as np
 
 from taichidem.scene.walls import WALL_NAMES
 from taichidem.scene.validate import check_range
-from . import diagnostics, fields, neighbors, step
-from .results import Contacts, Energy, WallContacts, WallLoads
-from .state import State
-from .world import World, grid_shape
+from taichidem.engine import diagnostics, fields, neighbors, step
+from taichidem.engine.results import Contacts, Energy, WallContacts, WallLoads
+from taichidem.engine.state import State
+from taichidem.engine.world import World, grid_shape
 
 # The step and rebuild kernels: plain functions of the slot, compiled once per slot.
 _RUN_SERIAL = step.run_serial
@@ -94,6 +94,8 @@ class Stepper:
                  allow_unstable_dt: bool = False, grid_margin: float = 0.25, mode=None,
                  parts=None):
         slot = world.check_alive()
+        if dt is not None:  # before the world is taken over (a refused stepper leaves it alone)
+            check_range("dt", dt, low=0, low_open=True)
         self.world = world
         self.slot = slot
         self.effects = world.effects
@@ -118,6 +120,7 @@ class Stepper:
         # one stepper at a time drives a world (they share its slot's list and settings): from
         # here on this one does, and an earlier stepper on the world raises RuntimeError
         world.stepper_token = self._token = object()
+        self._destroyed = False
         _set_params(slot, self)
         _clear_history(slot)
         self.parts = self._partition(parts)
@@ -144,7 +147,7 @@ class Stepper:
         if self.mode != "parts":
             parts = 1
         elif parts is None:
-            from .runtime import runtime_info
+            from taichidem.engine.runtime import runtime_info
             parts = (runtime_info() or {}).get("threads") or (os.cpu_count() or 1)
         parts = check_range("parts", parts, low=1, high=fields.MAX_PARTS, integer=True)
         starts = self.world.desc.body_disc_start
@@ -162,7 +165,11 @@ class Stepper:
         return parts
 
     def _live(self):
-        """The slot, or RuntimeError if the world was destroyed or another Stepper took it."""
+        """The slot, or RuntimeError if this stepper or its world was destroyed, the Taichi
+        runtime was reset since, or another Stepper took the world."""
+        if self._destroyed:
+            raise RuntimeError("this Stepper was destroyed (Stepper.destroy()); make a new "
+                               "Stepper on a live World")
         slot = self.world.check_alive()
         if self.world.stepper_token is not self._token:
             raise RuntimeError("another Stepper was made on this World since; use that one "
@@ -198,10 +205,12 @@ class Stepper:
 
     def state_dict(self) -> dict:
         """The whole state as numpy arrays (``State.state_dict``)."""
+        self._live()
         return self.state.state_dict()
 
     def load_state_dict(self, d: dict) -> None:
         """Continue from ``state_dict()`` output: bit for bit as the run it came from."""
+        self._live()
         self.state.load_state_dict(d)
         self.slot.dt[None] = self.state.dt
         self._built_version = self.world.version
@@ -209,8 +218,10 @@ class Stepper:
 
     def reset(self) -> None:
         """Back to the world's description: poses, velocities, walls, radii; no history; step 0."""
+        self._live()
         desc = self.world.desc
-        self.world.set_disc_radius(desc.disc_radius, desc.disc_offset)
+        self.world.set_disc_radius(desc.disc_radius * desc.start_scale,
+                                   desc.disc_offset * desc.start_scale)
         self.world.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
                               body_velocity=desc.body_velocity, body_spin=desc.body_spin,
                               wall_position=np.array([wl.position for wl in desc.walls]),
@@ -228,6 +239,8 @@ class Stepper:
 
     @guard.setter
     def guard(self, value) -> None:
+        if value is not None:
+            self._live()
         self._guard = value
         if value is not None:
             value.start(self)
@@ -264,6 +277,7 @@ class Stepper:
         """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
         contact stiffness [N/m], contact count, and the wall positions [m] and velocities [m/s]
         now (``taichidem.engine.results.WallLoads``)."""
+        self._live()
         v = self._wall_buf.copy()
         return WallLoads(force=v[0:4], stiffness=v[4:8], contact_count=v[8:12].astype(np.int64),
                          position=v[12:16], velocity=v[16:20])
@@ -297,7 +311,7 @@ class Stepper:
     @property
     def neighbor_total(self) -> int:
         """Rows in the current neighbour list."""
-        return int(self.slot.neighbor_total[None])
+        return int(self._live().neighbor_total[None])
 
     def neighbor_rows(self):
         """The current neighbour list (numpy, one kernel launch): row starts per disc (n + 1),
@@ -344,15 +358,19 @@ class Stepper:
 
     # ---- numpy views (not on the hot path) --------------------------------------
     def contacts(self, state=None) -> Contacts:
+        self._live()
         return diagnostics.contacts(self, state)
 
     def wall_contacts(self, state=None) -> WallContacts:
+        self._live()
         return diagnostics.wall_contacts(self, state)
 
     def energy(self) -> Energy:
+        self._live()
         return diagnostics.energy(self)
 
     def critical_dt(self) -> float:
+        self._live()
         return diagnostics.critical_dt(self)
 
     contacts.__doc__ = diagnostics.contacts.__doc__
@@ -361,8 +379,17 @@ class Stepper:
     critical_dt.__doc__ = diagnostics.critical_dt.__doc__
 
     def destroy(self) -> None:
-        """Nothing of its own to free (the fields are the world's); kept for symmetry."""
+        """Stop using this stepper (the fields are the world's and stay with it): any later use
+        of it raises RuntimeError. Calling it again does nothing."""
         self._guard = None
+        self._destroyed = True
+
+    @property
+    def alive(self) -> bool:
+        """True while this stepper may be used: not destroyed, its world alive (same Taichi
+        runtime) and not taken over by a newer Stepper."""
+        return (not self._destroyed and self.world.alive
+                and self.world.stepper_token is self._token)
 
 
 def _choose_mode(mode) -> str:
@@ -370,7 +397,7 @@ def _choose_mode(mode) -> str:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {', '.join(MODES)}")
         return mode
-    from .runtime import runtime_info
+    from taichidem.engine.runtime import runtime_info
     info = runtime_info() or {}
     if info.get("backend", "x64") not in ("x64", "arm64"):
         return "parallel"

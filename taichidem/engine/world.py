@@ -15,8 +15,8 @@ import numpy as np
 import taichi as ti
 
 from taichidem.scene.description import WorldDescription
-from . import fields
-from .runtime import ensure_init, runtime_generation
+from taichidem.engine import fields
+from taichidem.engine.runtime import ensure_init, runtime_generation
 
 
 def series(k1, k2):
@@ -85,8 +85,9 @@ class World:
         self.version = 0  # bumped whenever state is set from outside (steppers then rebuild)
         self.stepper_token = None  # the Stepper driving this world (the last one made)
         self.pair_table, self.wall_table = contact_tables(desc)
-        self.radius_np = np.array(desc.disc_radius, np.float64)  # current radii (set_disc_radius)
-        self.offset_np = np.array(desc.disc_offset, np.float64)
+        # current radii and offsets (set_disc_radius); a radius expansion starts them shrunk
+        self.radius_np = np.array(desc.disc_radius, np.float64) * desc.start_scale
+        self.offset_np = np.array(desc.disc_offset, np.float64) * desc.start_scale
         self._upload_static(desc)
         self.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
                             body_velocity=desc.body_velocity, body_spin=desc.body_spin,
@@ -104,7 +105,8 @@ class World:
         if not self._finalizer.alive:
             raise RuntimeError("this World was destroyed (World.destroy()); build a new World")
         if self._generation != runtime_generation():
-            raise RuntimeError("the Taichi runtime this World lived in was reset; build a new World")
+            raise RuntimeError("the Taichi runtime this World lived in was reset (ti.reset()) since "
+                               "it was built; build a new World")
         return self.slot
 
     def destroy(self) -> None:
@@ -115,7 +117,7 @@ class World:
     # ---- numpy <-> fields -------------------------------------------------
     def _upload_static(self, desc: WorldDescription) -> None:
         n, b, m = self.disc_count, self.body_count, self.material_count
-        flo = np.concatenate([desc.disc_radius, np.ravel(desc.disc_offset), desc.body_mass,
+        flo = np.concatenate([self.radius_np, np.ravel(self.offset_np), desc.body_mass,
                               desc.body_inertia, self.pair_table.ravel(), self.wall_table.ravel()])
         ints = np.concatenate([desc.disc_body, desc.disc_material, desc.body_disc_start]).astype(np.int32)
         _upload_static(self.slot, np.ascontiguousarray(flo, np.float64), ints, n, b, m)

@@ -18,6 +18,15 @@ WallControl``) every ``servo_interval`` steps: wall speed G (F_target - F) with 
 (K_c * servo_interval * dt), capped at ``velocity_max`` - the law of
 ``taichidem.protocol.servo.WallServo``, which a test holds equal to it.
 
+Physical sanity (docs/physics.md, "Sanity of the biaxial test"): after every chunk the box is
+checked - walls not crossed and porosity in (0, 1) - and a run that fails stops with
+``SimulationError`` (``taichidem.engine.errors``) naming the step, the strain and what went
+wrong; an inertial number above ``QUASI_STATIC_I`` (1e-3) in a history row is warned about once
+per run (an ``InertialNumberWarning`` and an Event of kind "warning") with the strain rate that
+would keep it below. The last history row lies at ``max_strain`` (at most one step's strain
+eps_dot dt beyond it) whatever the servo interval: the last chunk is cut to the steps the
+platens need to reach it.
+
 A run saved between two chunks (``save_checkpoint``) and resumed (``BiaxialRun.resume``)
 continues bit for bit, its history rows included.
 """
@@ -25,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -32,6 +42,7 @@ import numpy as np
 
 from taichidem import paper
 from taichidem.engine import checkpoint
+from taichidem.engine.errors import SimulationError
 from taichidem.engine.stepper import Stepper, WallControl
 from taichidem.engine.world import World
 from taichidem.protocol import measure
@@ -42,6 +53,15 @@ from taichidem.protocol.servo import StrainControl, WallServo
 from taichidem.scene import WorldDescription, check_range
 
 PHASES = ("consolidate", "shear", "done")
+
+QUASI_STATIC_I = 1e-3
+"""Inertial number I = eps_dot d sqrt(rho / p) below which a test counts as quasi-static
+(docs/physics.md); a history row above it is warned about once per run."""
+
+
+class InertialNumberWarning(RuntimeWarning):
+    """A history row's inertial number is above ``QUASI_STATIC_I``: the test is not quasi-static
+    (the stresses carry inertia); the message names the strain rate that keeps I below."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +105,9 @@ class Event:
 
     kind: "check" (a consolidation check: ``stress_error``, ``ratio``), "consolidated" (the
     consolidation ended, converged or not; the eps_a = 0 "row" follows), "row" (a history row
-    recorded: ``row``, a dict keyed by ``measure.HISTORY_COLUMNS``), "done" (max strain reached).
+    recorded: ``row``, a dict keyed by ``measure.HISTORY_COLUMNS``), "warning" (``message``: the
+    inertial number of the row before it is above ``QUASI_STATIC_I``, once per run), "done" (max
+    strain reached).
     step: the step count after the chunk. stress_error: signed relative error (sigma - sigma_0)
     / sigma_0 of each wall (left, right, bottom, top), shape (4,). ratio: the unbalanced-force
     ratio [-].
@@ -95,6 +117,7 @@ class Event:
     row: dict | None = None
     stress_error: np.ndarray | None = None
     ratio: float = math.nan
+    message: str = ""
 
 
 @dataclass(frozen=True)
@@ -176,6 +199,8 @@ class BiaxialRun:
         self.shear_steps = 0
         self.wall_time = 0.0
         self._shear = None  # t_start, next_record, eps while shearing
+        self.inertial_warned = False  # the inertial-number warning was given (once per run)
+        self._destroyed = False
         self.servo = WallServo(target_stress=spec.confining_stress, gain_factor=spec.gain_factor,
                                velocity_max=spec.velocity_max)
 
@@ -186,6 +211,7 @@ class BiaxialRun:
 
     def stress_errors(self) -> np.ndarray:
         """Signed relative error (sigma - sigma_0) / sigma_0 of each wall now, shape (4,)."""
+        self._live()
         force = self.stepper.wall_loads().force
         width, height = self._lengths()
         return np.array([self.servo.stress_error(float(force[wi]), height if wi < 2 else width)
@@ -202,8 +228,73 @@ class BiaxialRun:
             target_lateral_stress=self.spec.confining_stress)
 
     def history(self) -> History:
-        """The history rows so far as typed numpy columns."""
+        """The history rows so far as typed numpy columns (readable after ``destroy()``)."""
         return History.from_rows(self.rows)
+
+    def _check_box(self) -> None:
+        """SimulationError unless the walls enclose a box (left < right, bottom < top) whose
+        porosity 1 - A_solid / (W H) lies in (0, 1): crossed platens or a box smaller than the
+        particles' own area are not a packing any more (docs/physics.md)."""
+        stepper = self.stepper
+        xl, xr, yb, yt = (float(v) for v in stepper.wall_loads().position)
+        step = int(stepper.step_count)
+        where = f"step {step}" + (f" (eps_a = {100 * self._shear['eps']:.3g} %)"
+                                  if self._shear is not None else " (consolidation)")
+        if not (yt > yb and xr > xl):
+            which = "platens (bottom and top walls)" if not yt > yb else "lateral walls"
+            raise SimulationError(
+                f"{where}: the {which} crossed: bottom y = {yb:.6g} m, top y = {yt:.6g} m, "
+                f"left x = {xl:.6g} m, right x = {xr:.6g} m; the walls moved through the "
+                f"sample (lower strain_rate = {self.spec.strain_rate:g} /s or velocity_max = "
+                f"{self.spec.velocity_max:g} m/s)", step=step, quantity="walls crossed")
+        n = 1.0 - self.solid_area / ((xr - xl) * (yt - yb))
+        if not 0.0 < n < 1.0 or not math.isfinite(n):
+            raise SimulationError(
+                f"{where}: porosity {n:.4g} is outside (0, 1): the box ({xr - xl:.6g} x "
+                f"{yt - yb:.6g} m) is smaller than the particles' own area "
+                f"({self.solid_area:.6g} m^2), so they are pressed into each other, not packed "
+                f"(lower strain_rate = {self.spec.strain_rate:g} /s; I scales with it)",
+                step=step, quantity="porosity")
+
+    def _inertial_warning(self, row: dict) -> list:
+        """The once-per-run warning of a row whose inertial number is above QUASI_STATIC_I."""
+        value = float(row["inertial_number"])
+        if self.inertial_warned or not value > QUASI_STATIC_I:
+            return []
+        self.inertial_warned = True
+        rate = self.spec.strain_rate
+        where = (f"inertial number I = {value:.3g} at eps_a = {100 * float(row['eps_a']):.3g} % "
+                 f"(step {int(row['step'])}) is above {QUASI_STATIC_I:g}: the test is not "
+                 f"quasi-static at strain_rate = {rate:g} /s")
+        if math.isfinite(value):
+            keep = rate * QUASI_STATIC_I / value
+            message = (f"{where}; I scales linearly with the rate, so strain_rate <= {keep:.3g} /s "
+                       f"keeps it below {QUASI_STATIC_I:g}")
+        else:
+            message = (f"{where}: the sample carries no stress (mean stress <= 0), so no strain "
+                       "rate keeps I finite; consolidate it first (confining_stress)")
+        # one line, no source line under it: where the run was driven from says nothing here
+        warnings.warn_explicit(message, InertialNumberWarning, "taichidem.protocol.biaxial", 0,
+                               module="taichidem.protocol.biaxial")
+        return [Event("warning", int(row["step"]), message=message)]
+
+    def _record(self) -> list:
+        """Append a history row of the state now; its events ("row", maybe "warning")."""
+        self.rows.append(self._row())
+        events = [Event("row", self.stepper.step_count, row=self.rows[-1])]
+        return events + self._inertial_warning(self.rows[-1])
+
+    def _live(self) -> None:
+        """RuntimeError if this run was destroyed (or its world cannot be used any more)."""
+        if self._destroyed:
+            raise RuntimeError("this BiaxialRun was destroyed (BiaxialRun.destroy()); its rows "
+                               "stay readable (rows, history(), summary()); start a new run or "
+                               "BiaxialRun.resume a checkpoint")
+        try:
+            self.stepper._live()
+        except RuntimeError as exc:
+            raise RuntimeError(f"this BiaxialRun can no longer be used ({exc}); start a new run "
+                               "or BiaxialRun.resume a checkpoint") from None
 
     # -- the state machine -----------------------------------------------------------------
     def _enter(self, phase: str) -> None:
@@ -231,6 +322,7 @@ class BiaxialRun:
     def advance(self) -> list[Event]:
         """Run one chunk: a consolidation check of ``check_interval`` steps, or the steps to the
         next history row. Returns what it produced (nothing once done)."""
+        self._live()
         t0 = time.perf_counter()
         try:
             if self.phase == "consolidate":
@@ -245,6 +337,7 @@ class BiaxialRun:
         spec, stepper = self.spec, self.stepper
         stepper.run(spec.check_interval)
         self.consolidation_steps += spec.check_interval
+        self._check_box()
         stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
         err = self.stress_errors()
         ratio = unbalanced_ratio(stepper)
@@ -259,8 +352,7 @@ class BiaxialRun:
             self.consolidation_converged = converged
             events.append(Event("consolidated", stepper.step_count, stress_error=err, ratio=ratio))
             self._shear = dict(t_start=stepper.time, next_record=spec.record_strain, eps=0.0)
-            self.rows.append(self._row())
-            events.append(Event("row", stepper.step_count, row=self.rows[-1]))
+            events += self._record()
             self._enter("shear")
         return events
 
@@ -268,17 +360,22 @@ class BiaxialRun:
         spec, stepper, sh = self.spec, self.stepper, self._shear
         events = []
         if sh["eps"] < spec.max_strain - 1e-12:
-            # steps to the next record strain at full speed (the ramp only slows it)
-            steps = max(spec.servo_interval, int(round(
-                (sh["next_record"] - sh["eps"]) / (spec.strain_rate * stepper.dt))))
+            # steps to the next record strain at full speed (the ramp only slows it), a whole
+            # number of servo intervals
+            per_step = spec.strain_rate * stepper.dt
+            steps = max(spec.servo_interval, int(round((sh["next_record"] - sh["eps"]) / per_step)))
             steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
+            # ... but never past max_strain: the platens stop within one step of it (the
+            # in-step servo updates at multiples of the interval, whatever a chunk's length)
+            to_end = max(1, int(math.ceil((spec.max_strain - sh["eps"]) / per_step - 1e-9)))
+            steps = min(steps, to_end)
             stepper.run(steps)
             self.shear_steps += steps
+            self._check_box()
             width, height = self._lengths()
             sh["eps"] = (self.height_ref - height) / self.height_ref
-            if sh["eps"] + 1e-12 >= sh["next_record"]:
-                self.rows.append(self._row())
-                events.append(Event("row", stepper.step_count, row=self.rows[-1]))
+            if sh["eps"] + 1e-12 >= min(sh["next_record"], spec.max_strain):
+                events += self._record()
                 sh["next_record"] += spec.record_strain
                 stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
         if sh["eps"] >= spec.max_strain - 1e-12:
@@ -290,6 +387,7 @@ class BiaxialRun:
         """Advance until ``phase`` is ``until`` ("shear": the end of consolidation; "done").
         ``on_event(event)`` is called for each event; ``stop()`` returning True ends early (the
         run stays resumable). Returns the events."""
+        self._live()
         if until not in PHASES[1:]:
             raise ValueError(f"until={until!r} must be 'shear' or 'done'")
         out = []
@@ -333,12 +431,15 @@ class BiaxialRun:
                     porosity_consolidated=self.porosity_consolidated,
                     consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
                     consolidation_converged=self.consolidation_converged,
-                    wall_time=self.wall_time, rows=self.rows, shear_state=self._shear)
+                    wall_time=self.wall_time, rows=self.rows, shear_state=self._shear,
+                    inertial_warned=self.inertial_warned)
 
-    def save_checkpoint(self, path) -> Path:
+    def save_checkpoint(self, path, *, meta: dict | None = None) -> Path:
         """Write the whole run (world, contact history, protocol state, history rows) to
-        ``path`` (a plain numpy ``.npz``); ``BiaxialRun.resume(path)`` continues it."""
-        return checkpoint.save(path, self.stepper, self._meta())
+        ``path`` (a plain numpy ``.npz``); ``BiaxialRun.resume(path)`` continues it. ``meta``:
+        the caller's JSON-able entries (e.g. a run fingerprint) merged into the saved meta, read
+        back with ``checkpoint.meta_of(checkpoint.load(path))``."""
+        return checkpoint.save(path, self.stepper, {**(meta or {}), **self._meta()})
 
     @classmethod
     def resume(cls, path) -> "BiaxialRun":
@@ -362,6 +463,7 @@ class BiaxialRun:
             setattr(self, k, meta[k])
         self.rows = [dict(r) for r in meta["rows"]]
         self._shear = meta["shear_state"]
+        self.inertial_warned = bool(meta.get("inertial_warned", False))
         self._enter(meta["phase"])
         return self
 
@@ -394,5 +496,9 @@ class BiaxialRun:
                     consolidation_converged=self.consolidation_converged)
 
     def destroy(self):
+        """Give the fields back. Afterwards ``advance``, ``run``, ``consolidate``, ``shear``,
+        ``stress_errors`` and ``save_checkpoint`` raise RuntimeError; ``rows``, ``history()``
+        and ``summary()`` stay readable."""
+        self._destroyed = True
         self.stepper.destroy()
         self.world.destroy()

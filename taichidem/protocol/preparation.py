@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from taichidem.build import WorldBuilder, box_walls
-from taichidem.build.packing import SampleSpec, draw_particles, place_circles
+from taichidem.build.packing import SampleSpec, check_memory, draw_particles, place_circles
 from taichidem.scene import WorldDescription
 from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.engine.stepper import Stepper
@@ -109,7 +109,10 @@ def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage
 
 def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     """Generate a sample (steps 1-4 of the module docstring). ``progress(phase, fraction, info)``
-    is called now and then; ``stop()`` returning True aborts with KeyboardInterrupt."""
+    is called now and then; ``stop()`` returning True aborts with KeyboardInterrupt. A spec
+    whose estimated memory (``taichidem.build.packing.estimate_memory``) exceeds the memory
+    available is refused with ValueError before anything is drawn."""
+    check_memory(spec)
     t0 = time.perf_counter()
     rng = np.random.default_rng(spec.seed)
     clumps, radii = draw_particles(spec, rng)
@@ -125,13 +128,14 @@ def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     b = WorldBuilder(materials=(grow_mat,), walls=walls)
     for c, p, a in zip(clumps, centres, angles):
         b.add_clump(c, position=p, angle=a)
-    desc = b.finalize(local_damping=spec.local_damping, spatial_sort=True)
+    # the placement is checked at scale0, where it was made (at full size the clumps overlap)
+    desc = b.finalize(local_damping=spec.local_damping, spatial_sort=True, start_scale=scale0)
     state, steps, settle, ratio = grow_and_settle(
         desc, scale0=scale0, stages=spec.growth_stages, stage_steps=spec.growth_steps,
         settle_ratio=spec.settle_ratio, settle_steps_max=spec.settle_steps_max, safety=spec.safety,
         progress=progress, stop=stop)
     final = desc.with_options(
-        materials=(spec.material,),
+        materials=(spec.material,), start_scale=1.0,
         body_position=state["body_position"], body_angle=state["body_angle"],
         body_velocity=np.zeros_like(state["body_velocity"]), body_spin=np.zeros_like(state["body_spin"]))
     disc_counts = np.diff(desc.body_disc_start)

@@ -14,13 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from taichidem.engine.errors import SimulationError
 
-class SimulationError(RuntimeError):
-    """A run stopped by the guard. Attributes: step, body, quantity, checkpoint (path or None)."""
-
-    def __init__(self, message, *, step, body=None, quantity="", checkpoint=None):
-        super().__init__(message)
-        self.step, self.body, self.quantity, self.checkpoint = step, body, quantity, checkpoint
+__all__ = ["Guard", "SimulationError"]
 
 
 @dataclass

@@ -1,12 +1,15 @@
 """History CSVs: one flushed line per row, read back into numpy arrays.
 
-Owns: the crash-tolerant ``HistoryWriter`` (a killed run keeps every row it wrote; a resumed
-run appends without a second header), ``read_columns`` (any such CSV as numpy columns) and
-``read_history`` (a test's history as a ``History``). No Taichi.
+Owns: the crash-tolerant ``HistoryWriter`` (a killed run keeps every row it wrote, a full disk
+leaves whole rows only; a resumed run appends without a second header; an optional JSON
+sidecar, e.g. the run's fingerprint), ``read_columns`` (any such CSV as numpy columns),
+``read_history`` (a test's history as a ``History``) and ``read_history_meta`` (the sidecar).
+No Taichi.
 """
 from __future__ import annotations
 
 import csv
+import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -14,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.protocol.measure import History
+from taichidem.record.files import named_os_error, naming, read_json, write_json
 
 
 def _format_value(column: str, value) -> str:
@@ -38,12 +42,18 @@ class HistoryWriter:
     ``columns`` (a trailing partial line left by a killed run is dropped first); a missing or
     empty file is started fresh. fsync_every: also ``os.fsync`` every N rows (None: never;
     each row is flushed to the OS anyway, which survives the process being killed; fsync guards
-    against the machine losing power).
+    against the machine losing power). meta: a JSON-able dict written beside the CSV as its
+    sidecar (``history.csv`` -> ``history.json``, atomically, with the columns) when the file is
+    started; when appending, the sidecar there must hold the same (``read_history_meta`` reads
+    it back).
+    Each row is one unbuffered write: a killed process leaves whole rows (and at most one partial
+    last line, which the readers drop); a write that fails (a full disk) is cut back to the last
+    whole row and raises an OSError naming the file.
     Use as a context manager; ``close`` is idempotent.
     """
 
     def __init__(self, path, columns: Sequence[str], *, append: bool = False,
-                 fsync_every: int | None = None):
+                 fsync_every: int | None = None, meta: Mapping | None = None):
         columns = tuple(columns)
         if not columns:
             raise ValueError("columns must name at least one column")
@@ -56,25 +66,37 @@ class HistoryWriter:
         if fsync_every is not None and (isinstance(fsync_every, bool)
                                         or not isinstance(fsync_every, int) or fsync_every < 1):
             raise ValueError(f"fsync_every={fsync_every!r} must be a positive integer or None")
+        if meta is not None and not isinstance(meta, Mapping):
+            raise ValueError(f"meta must be a dict or None, got {type(meta).__name__}")
         self._file = None
         self.path = Path(path)
         self.columns = columns
         self.fsync_every = fsync_every
         self.row_count = 0  # rows written by this writer (not counting rows already in the file)
         header = ",".join(columns)
-        if append and self.path.exists():
-            self._drop_partial_line()
-        if append and self.path.exists() and self.path.stat().st_size > 0:
-            with open(self.path, encoding="utf-8", newline="") as f:
-                found = f.readline().rstrip("\r\n")
-            if found != header:
-                raise ValueError(f"cannot append to {self.path}: its header {found!r} differs "
-                                 f"from columns {header!r}")
-            self._file = open(self.path, "a", encoding="utf-8", newline="")
-        else:
-            self._file = open(self.path, "w", encoding="utf-8", newline="")
-            self._file.write(header + "\n")
-            self._file.flush()
+        sidecar = None if meta is None else dict(meta, columns=list(columns))
+        with naming(self.path):
+            if append and self.path.exists():
+                self._drop_partial_line()
+            if append and self.path.exists() and self.path.stat().st_size > 0:
+                with open(self.path, encoding="utf-8", newline="") as f:
+                    found = f.readline().rstrip("\r\n")
+                if found != header:
+                    raise ValueError(f"cannot append to {self.path}: its header {found!r} differs "
+                                     f"from columns {header!r}")
+                if sidecar is not None:
+                    there = read_history_meta(self.path)
+                    if there != json.loads(json.dumps(sidecar)):
+                        raise ValueError(f"cannot append to {self.path}: its sidecar "
+                                         f"{sidecar_path(self.path)} holds {there}, not {sidecar}")
+                self._file = open(self.path, "ab", buffering=0)
+                self._size = self.path.stat().st_size
+            else:
+                if sidecar is not None:
+                    write_json(sidecar_path(self.path), sidecar)
+                self._file = open(self.path, "wb", buffering=0)
+                self._size = 0
+                self._write_line(header + "\n")
 
     def _drop_partial_line(self) -> None:
         """Cut a last line that lacks its newline (the process died while writing it)."""
@@ -84,6 +106,24 @@ class HistoryWriter:
                 return
             # rfind gives -1 when not even the header is complete: then nothing is kept.
             f.truncate(data.rfind(b"\n") + 1)
+
+    def _write_line(self, line: str) -> None:
+        data = line.encode("utf-8")
+        fd = self._file.fileno()
+        try:
+            done = 0
+            while done < len(data):
+                done += os.write(fd, data[done:])
+        except OSError as exc:
+            # Whole rows only: cut what part of this line got written (freeing space is
+            # possible on a full disk), then say which file could not take it.
+            try:
+                os.ftruncate(fd, self._size)
+                os.lseek(fd, self._size, os.SEEK_SET)  # else the next row leaves a hole
+            except OSError:
+                pass
+            raise named_os_error(exc, self.path) from exc
+        self._size += len(data)
 
     def write(self, row: Mapping) -> None:
         """Append one row: a mapping with exactly the writer's columns (numbers only)."""
@@ -95,20 +135,20 @@ class HistoryWriter:
             raise ValueError(f"history row for {self.path}: missing columns {missing}, "
                              f"unknown columns {extra}")
         line = ",".join(_format_value(c, row[c]) for c in self.columns) + "\n"
-        # One write call per line, flushed at once: a killed process leaves whole rows behind.
-        self._file.write(line)
-        self._file.flush()
+        # One write call per line: a killed process leaves whole rows behind.
+        self._write_line(line)
         self.row_count += 1
         if self.fsync_every is not None and self.row_count % self.fsync_every == 0:
-            os.fsync(self._file.fileno())
+            with naming(self.path):
+                os.fsync(self._file.fileno())
 
     def close(self) -> None:
-        """Flush, fsync and close the file (safe to call twice)."""
+        """Fsync and close the file (safe to call twice)."""
         if self._file is None:
             return
         try:
-            self._file.flush()
-            os.fsync(self._file.fileno())
+            with naming(self.path):
+                os.fsync(self._file.fileno())
         finally:
             self._file.close()
             self._file = None
@@ -129,6 +169,17 @@ class HistoryWriter:
             self.close()
         except Exception:
             pass
+
+
+def sidecar_path(path) -> Path:
+    """The sidecar JSON of a history CSV (``history.csv`` -> ``history.json``)."""
+    return Path(path).with_suffix(".json")
+
+
+def read_history_meta(path) -> dict:
+    """The ``meta`` a ``HistoryWriter`` wrote beside the CSV at ``path`` (with its columns); a
+    missing or damaged sidecar is a ValueError naming it."""
+    return read_json(sidecar_path(path), what="history sidecar")
 
 
 def _parse_column(tokens: list[str]) -> np.ndarray:

@@ -1,19 +1,20 @@
 """The summary JSON and the results folder.
 
-Owns: ``SUMMARY_FIELDS`` (per-sample fields with units), the atomic ``summary.json`` writer with
-its check, ``read_summary``, and ``output_dir`` (creates a results folder, never deleting what is
-in it). No Taichi.
+Owns: ``SUMMARY_FIELDS`` (per-sample fields with units), the ``summary.json`` writer with its
+check (atomic, through ``taichidem.record.files``), ``read_summary``, and ``output_dir``
+(creates a results folder, never deleting what is in it). No Taichi.
 """
 from __future__ import annotations
 
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from taichidem.record.files import read_json, write_text
 
 
 #: Per-sample fields of ``summary.json`` (docs/physics.md); a dimensional field carries its unit
@@ -89,28 +90,16 @@ def write_summary(path, samples: list[dict], meta: dict) -> Path:
     document = {"meta": _to_json(meta, "meta"),
                 "samples": [_to_json(s, f"samples[{i}]") for i, s in enumerate(samples)]}
     text = json.dumps(document, indent=2, allow_nan=False) + "\n"
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    return write_text(path, text)
 
 
 def read_summary(path) -> dict:
-    """Read a ``summary.json``: {"meta": dict, "samples": list of dicts} (nulls stay None)."""
-    with open(path, encoding="utf-8") as f:
-        return json.load(f)
+    """Read a ``summary.json``: {"meta": dict, "samples": list of dicts} (nulls stay None). A
+    missing or damaged file is a ValueError naming it."""
+    document = read_json(path, what="summary")
+    if not isinstance(document.get("samples"), list):
+        raise ValueError(f"summary {path} is damaged (no list of samples)")
+    return document
 
 
 def output_dir(path, *, exist_ok: bool = True) -> Path:

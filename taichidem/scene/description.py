@@ -1,8 +1,10 @@
 """A world as plain numpy data: bodies, discs, materials, walls and scene options.
 
 Owns: ``WorldDescription`` (structure of arrays, what the engine allocates), its ``effects()``
-and its ``validate()`` (a bad value raises ValueError naming the parameter and the range).
-Nothing here imports Taichi.
+and its ``validate()`` (a bad value raises ValueError naming the parameter and the range):
+finite and positive data, walls that enclose the bodies, and no two bodies overlapping by more
+than ``MAX_INITIAL_OVERLAP`` of the smaller one's bounding radius (docs/physics.md, "Initial
+overlaps"). Nothing here imports Taichi.
 """
 from __future__ import annotations
 
@@ -10,10 +12,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .effects import Effects
-from .materials import Material
-from .validate import check_range
-from .walls import Wall
+from taichidem.scene.effects import Effects
+from taichidem.scene.materials import Material
+from taichidem.scene.validate import check_range
+from taichidem.scene.walls import Wall
+
+MAX_INITIAL_OVERLAP = 0.5
+"""Largest overlap allowed between two bodies of a description, as a fraction of the smaller
+body's bounding radius (largest distance from its centroid to the edge of its discs). The
+linear contact is a small-overlap model: the samples of ``make_sample`` overlap by at most 3-10 %
+of it at the paper's porosity (30 % at porosity 0.05), and half a radius released at once
+drives two of the paper's 15 mm discs apart at about 55 m/s (docs/physics.md)."""
 
 
 @dataclass
@@ -43,6 +52,8 @@ class WorldDescription:
     damping_shear: float = 0.0   # critical damping ratio zeta_s
     body_outline: tuple = ()     # per body: polygon vertices in the body frame (k, 2) or None
     effects_forced: tuple = ()   # (name, on) pairs that override the derived Effects
+    start_scale: float = 1.0     # bodies start shrunk to this scale about their centroids (disc
+    #                              offsets and radii times it): a radius expansion's start
 
     @property
     def disc_count(self) -> int:
@@ -82,6 +93,10 @@ class WorldDescription:
         return out
 
     def validate(self) -> None:
+        """Raise ValueError naming the field and what is allowed unless the description is one
+        the engine can run: sizes that agree, finite values, positive radii, masses and inertias,
+        walls that enclose the bodies, no two bodies overlapping by more than
+        ``MAX_INITIAL_OVERLAP`` of the smaller bounding radius (at ``start_scale``)."""
         n, b = self.disc_count, self.body_count
         names = set(Effects.__dataclass_fields__)
         for item in self.effects_forced:
@@ -94,6 +109,18 @@ class WorldDescription:
                              "(its disc positions come from the body's pose)")
         if b < 1:
             raise ValueError("a world needs at least one body")
+        check_range("start_scale", self.start_scale, low=0, high=1, low_open=True)
+        shapes = dict(disc_body=(n,), disc_offset=(n, 2), disc_material=(n,),
+                      body_disc_start=(b + 1,), body_inertia=(b,), body_position=(b, 2),
+                      body_angle=(b,), body_velocity=(b, 2), body_spin=(b,), body_edges=(b,),
+                      body_area=(b,))
+        for name, shape in shapes.items():
+            got = np.shape(getattr(self, name))
+            if got != shape:
+                raise ValueError(f"{name} has shape {got}; expected {shape} ({n} discs, {b} bodies)")
+        if self.body_outline and len(self.body_outline) != b:
+            raise ValueError(f"body_outline has {len(self.body_outline)} entries; expected {b} "
+                             "(one per body, None for a disc body) or none")
         check_range("local_damping", self.local_damping, low=0, high=1, high_open=True)
         check_range("damping_normal", self.damping_normal, low=0, high=1, high_open=True)
         check_range("damping_shear", self.damping_shear, low=0, high=1, high_open=True)
@@ -118,12 +145,27 @@ class WorldDescription:
                 k = int(np.argmax(~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)))
                 raise ValueError(f"{name} of body {k} is {arr[k].tolist()!r}: must be finite")
         if np.any(~np.isfinite(self.disc_radius)) or np.any(self.disc_radius <= 0):
-            raise ValueError("disc radii must be positive and finite")
-        if np.any(self.body_mass <= 0) or np.any(self.body_inertia <= 0):
-            raise ValueError("body mass and inertia must be positive")
+            d = int(np.argmax(~(np.isfinite(self.disc_radius) & (self.disc_radius > 0))))
+            raise ValueError(f"disc_radius of disc {d} is {float(self.disc_radius[d])!r}: disc "
+                             "radii must be positive and finite, in (0, inf) m")
+        if not np.all(np.isfinite(self.disc_offset)):
+            d = int(np.argmax(~np.isfinite(self.disc_offset).all(axis=1)))
+            raise ValueError(f"disc_offset of disc {d} is {self.disc_offset[d].tolist()!r}: "
+                             "offsets must be finite [m]")
+        for name in ("body_mass", "body_inertia", "body_area"):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if not np.all(np.isfinite(arr) & (arr > 0)):
+                k = int(np.argmax(~(np.isfinite(arr) & (arr > 0))))
+                raise ValueError(f"{name} of body {k} is {float(arr[k])!r}: must be positive and "
+                                 "finite, in (0, inf)")
+        if np.any(np.asarray(self.body_edges) < 0):
+            raise ValueError("body_edges must be >= 0 (0 for a disc particle)")
         if self.body_disc_start[0] != 0 or self.body_disc_start[-1] != n or \
                 np.any(np.diff(self.body_disc_start) < 1):
             raise ValueError("body_disc_start must start at 0, end at disc_count and give each body a disc")
+        if not np.array_equal(self.disc_body, np.repeat(np.arange(b), np.diff(self.body_disc_start))):
+            raise ValueError("disc_body must name, for each disc, the body whose range "
+                             "body_disc_start[b]:body_disc_start[b+1] holds it")
         if np.any(self.disc_material < 0) or np.any(self.disc_material >= len(self.materials)):
             raise ValueError("disc_material indices out of range of materials")
         width = self.walls[1].position - self.walls[0].position
@@ -132,14 +174,11 @@ class WorldDescription:
             raise ValueError(f"the box ({width:g} x {height:g} m) is smaller than the largest disc "
                              f"(diameter {2 * float(self.disc_radius.max()):g} m)")
         # a disc centre beyond a wall by more than the largest disc diameter (the run guard's
-        # escape margin) is a body placed outside the box, not a deep initial overlap
-        ang = np.asarray(self.body_angle, dtype=float)[self.disc_body]
-        c, s = np.cos(ang), np.sin(ang)
-        off = self.disc_offset
-        pos = np.asarray(self.body_position, dtype=float)[self.disc_body] + np.column_stack(
-            [c * off[:, 0] - s * off[:, 1], s * off[:, 0] + c * off[:, 1]])
+        # escape margin) or the largest body's bounding radius is a body placed outside the
+        # box, not a deep initial overlap
+        pos, radius, reach = self._placed()
         xl, xr, yb, yt = (w.position for w in self.walls)
-        margin = 2 * float(self.disc_radius.max())
+        margin = max(2 * float(radius.max()), float(reach.max()))
         out = (pos[:, 0] < xl - margin) | (pos[:, 0] > xr + margin) | \
             (pos[:, 1] < yb - margin) | (pos[:, 1] > yt + margin)
         if np.any(out):
@@ -147,3 +186,42 @@ class WorldDescription:
             raise ValueError(f"body_position: disc {d} of body {int(self.disc_body[d])} is at "
                              f"{pos[d].tolist()}, outside the box x {xl:g}..{xr:g} m, "
                              f"y {yb:g}..{yt:g} m")
+        self._check_overlaps(pos, radius, reach)
+
+    def _placed(self):
+        """Disc centres [m] (N, 2) and radii [m] (N,) at ``start_scale``, and each body's
+        bounding radius [m] (B,): the largest distance from its centroid to a disc's edge."""
+        scale = float(self.start_scale)
+        ang = np.asarray(self.body_angle, dtype=float)[self.disc_body]
+        c, s = np.cos(ang), np.sin(ang)
+        off = np.asarray(self.disc_offset, dtype=float) * scale
+        pos = np.asarray(self.body_position, dtype=float)[self.disc_body] + np.column_stack(
+            [c * off[:, 0] - s * off[:, 1], s * off[:, 0] + c * off[:, 1]])
+        radius = np.asarray(self.disc_radius, dtype=float) * scale
+        reach = np.maximum.reduceat(np.hypot(off[:, 0], off[:, 1]) + radius,
+                                    np.asarray(self.body_disc_start[:-1], dtype=np.int64))
+        return pos, radius, reach
+
+    def _check_overlaps(self, pos, radius, reach) -> None:
+        """ValueError if two discs of different bodies overlap by more than MAX_INITIAL_OVERLAP
+        of the smaller body's bounding radius (the discs of one clump overlap by design)."""
+        if self.body_count < 2:
+            return
+        from scipy.spatial import cKDTree
+        pairs = cKDTree(pos).query_pairs(2.0 * float(radius.max()), output_type="ndarray")
+        if pairs.size == 0:
+            return
+        i, j = pairs[:, 0], pairs[:, 1]
+        body = np.asarray(self.disc_body)
+        other = body[i] != body[j]
+        i, j = i[other], j[other]
+        overlap = radius[i] + radius[j] - np.hypot(*(pos[i] - pos[j]).T)
+        frac = overlap / np.minimum(reach[body[i]], reach[body[j]])
+        if frac.size and float(frac.max()) > MAX_INITIAL_OVERLAP * (1.0 + 1e-9):
+            k = int(np.argmax(frac))
+            bi, bj = sorted((int(body[i[k]]), int(body[j[k]])))
+            raise ValueError(
+                f"body_position: bodies {bi} and {bj} overlap by {overlap[k]:.4g} m (discs "
+                f"{int(min(i[k], j[k]))} and {int(max(i[k], j[k]))}), {frac[k]:.3g} of the smaller "
+                f"body's bounding radius; allowed at most {MAX_INITIAL_OVERLAP:g} (the linear "
+                "contact is a small-overlap model: docs/physics.md, \"Initial overlaps\")")

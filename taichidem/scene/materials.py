@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .validate import check_range
+from taichidem.scene.validate import check_range
 
 @dataclass(frozen=True)
 class Material:

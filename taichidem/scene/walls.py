@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from taichidem import paper
-from .validate import check_range
+from taichidem.scene.validate import check_range
 
 WALL_NAMES = ("left", "right", "bottom", "top")
 """Wall indices 0..3. Left/right walls move along x, bottom/top along y."""

@@ -3,22 +3,26 @@
 Owns: ``write_png``, ``GifWriter`` (its one palette per file and the frame-to-palette mapping)
 and ``frame_count_of``. Everything here goes through Pillow: the PNG encoder, the palette
 quantiser, and the GIF header, frame and LZW encoding (``PIL.GifImagePlugin.getheader`` and
-``getdata``).
+``getdata``). Both files are written atomically (``taichidem.record.files``): under a temporary
+name, put in place when complete, so a full disk or a kill never leaves a truncated image.
 """
 import os
 
 import numpy as np
 
+from taichidem.record.files import AtomicFile, atomic_write, naming
 from taichidem.show.colours import BACKGROUND, OUTLINE, TEXT, WALL, chain_colour
 
 __all__ = ["write_png", "GifWriter", "frame_count_of"]
 
 
 def write_png(path, image: np.ndarray) -> None:
-    """Write an RGB image, shape (H, W, 3), uint8, to ``path`` as PNG (lossless)."""
+    """Write an RGB image, shape (H, W, 3), uint8, to ``path`` as PNG (lossless), atomically:
+    on any failure ``path`` keeps what it had and no temporary file is left."""
     from PIL import Image
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8), "RGB").save(
-        os.fspath(path), format="PNG")
+    picture = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8), "RGB")
+    with atomic_write(path) as f, naming(path):
+        picture.save(f, format="PNG")
 
 
 def frame_count_of(path) -> int:
@@ -37,6 +41,11 @@ class GifWriter:
 
     Without ``with``: the first ``append`` opens the file and ``close()`` finishes it. The file
     holds exactly the frames appended, repeated ones included (``frame_count`` counts them).
+    It is written under a temporary name beside ``path`` and appears at ``path`` only when
+    ``close()`` completes it: a writer left by an exception (a ``with`` block ended by an error
+    other than KeyboardInterrupt, which keeps the frames so far), dropped unclosed, stopped by
+    ``abort()``, or whose write failed (a full disk) leaves no file and no temporary file; a
+    writer closed with no frame writes nothing.
     Every frame must have the same size (fix ``view`` and ``height`` in ``render_frame``); a frame
     of another size raises ValueError.
     Colours: one 256-entry palette for the whole file (the GIF's global colour table), so colours
@@ -67,19 +76,31 @@ class GifWriter:
                           else np.asarray(reserved_colours, dtype=np.uint8).reshape(-1, 3))
         if len(self._reserved) > 255:
             raise ValueError("at most 255 reserved colours (a GIF palette has 256)")
+        self._out = None
         self._file = None
         self._palette = None
         self._shape = None
+        self._closed = False
+        self._broken = False
 
     def __enter__(self):
         self._open()
         return self
 
     def _open(self):
+        if self._closed:
+            raise RuntimeError(f"GifWriter({self.path!r}) was closed; make a new one")
         if self._file is None:
-            if self.frame_count:
-                raise RuntimeError(f"GifWriter({self.path!r}) was closed; make a new one")
-            self._file = open(self.path, "wb")
+            self._out = AtomicFile(self.path)
+            self._file = self._out.file
+
+    def _write(self, parts) -> None:
+        try:
+            with naming(self.path):
+                self._file.writelines(parts)
+        except BaseException:
+            self._broken = True  # part of a frame may be in the file: it must not be published
+            raise
 
     def append(self, image: np.ndarray) -> None:
         """Add one RGB frame, shape (H, W, 3), uint8 (the file is opened by the first frame
@@ -112,11 +133,11 @@ class GifWriter:
             # Logical screen with the 256-entry global colour table (background = entry 0),
             # then the NETSCAPE2.0 extension with loop count 0 = forever.
             header, _ = GifImagePlugin.getheader(indexed, info={"loop": 0, "optimize": False})
-            self._file.write(b"".join(header))
+            self._write([b"".join(header)])
         # Graphics control extension (delay, disposal 1: leave the frame in place, no
         # transparency) and the full-size frame, on the global colour table.
         parts = GifImagePlugin.getdata(indexed, duration=10 * self.delay_cs, disposal=1)
-        self._file.writelines(parts)
+        self._write(parts)
         # The list belongs to a class getdata makes per call, freed only by the cyclic garbage
         # collector: emptied here, the encoded frame does not wait for it.
         parts.clear()
@@ -138,16 +159,44 @@ class GifWriter:
         self._reserved_key, self._reserved_entry = key[order], order.astype(np.uint8)
         return palette
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None or issubclass(exc_type, KeyboardInterrupt):
+            self.close()
+        else:
+            self.abort()
 
     def close(self) -> None:
-        """Finish the file (the GIF trailer) and close it; a no-op when already closed."""
-        if self._file is not None:
-            if self.frame_count:
-                self._file.write(b";")
-            self._file.close()
-            self._file = None
+        """Finish the file (the GIF trailer) and put it at ``path``; a no-op when already
+        closed. A writer whose write failed, or with no frame, writes nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        out, self._out, self._file = self._out, None, None
+        if out is None:
+            return
+        if self._broken or not self.frame_count:
+            out.discard()
+            return
+        try:
+            with naming(self.path):
+                out.file.write(b";")
+        except BaseException:
+            out.discard()
+            raise
+        out.commit()
+
+    def abort(self) -> None:
+        """Drop the file being written: nothing appears at ``path``, no temporary file stays."""
+        self._closed = True
+        out, self._out, self._file = self._out, None, None
+        if out is not None:
+            out.discard()
+
+    def __del__(self):
+        try:
+            self.abort()
+        except Exception:
+            pass
 
 
 def _default_reserved_colours() -> np.ndarray:

@@ -4,7 +4,8 @@ Owns: Fig. 5a (q vs eps_a), Fig. 5b (eps_v vs eps_a), Fig. 6a (peak q per sample
 (peak phi per sample) and Fig. 4 (the samples drawn from their descriptions). Reads plain
 numpy/dict data only; never touches Taichi. Figures are ``matplotlib.figure.Figure`` objects
 drawn off-screen (no pyplot, no backend chosen at import: the caller's matplotlib stays as it
-was); each function creates the folder it writes to.
+was); each function creates the folder it writes to. Every PNG is written atomically
+(``save_figure``): a full disk or a kill leaves the old file or none, never a truncated one.
 """
 from __future__ import annotations
 
@@ -14,7 +15,17 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
+from taichidem.record.files import atomic_write, naming
+
 COLORS = {4: "#c0392b", 6: "#2980b9", 8: "#27ae60", 0: "#7f8c8d"}
+
+
+def save_figure(fig, path, **savefig_options) -> Path:
+    """``fig.savefig`` as PNG into a temporary file beside ``path``, then renamed over it."""
+    path = Path(path)
+    with atomic_write(path) as f, naming(path):
+        fig.savefig(f, format="png", **savefig_options)
+    return path
 
 
 def _label(entry: dict) -> str:
@@ -48,13 +59,15 @@ def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *
         ax.legend(fontsize=8)
         fig.tight_layout()
         p = out_dir / name
-        fig.savefig(p, dpi=dpi)
+        save_figure(fig, p, dpi=dpi)
         paths.append(p)
     return paths
 
 
 def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
-    """Fig. 6a (peak q) and Fig. 6b (peak phi) per sample, bars in sample order."""
+    """Fig. 6a (peak q) and Fig. 6b (peak phi) per sample, bars in sample order. An entry with a
+    ``ci95`` dict ({field: [low, high]}, an ensemble's 95 % interval of the mean) gets an error
+    bar."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -65,7 +78,12 @@ def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
         fig = Figure(figsize=(5.2, 3.6))
         ax = fig.subplots()
         vals = [scale * float(e[key]) if e.get(key) is not None else np.nan for e in entries]
-        bars = ax.bar(range(len(vals)), vals, color=colors)
+        ci = [e.get("ci95", {}).get(key) for e in entries]
+        yerr = None
+        if any(c is not None for c in ci):
+            yerr = np.array([[v - scale * c[0], scale * c[1] - v] if c is not None and np.isfinite(v)
+                             and all(np.isfinite(c)) else [0.0, 0.0] for v, c in zip(vals, ci)]).T
+        bars = ax.bar(range(len(vals)), vals, color=colors, yerr=yerr, capsize=4 if yerr is not None else 0)
         for b, v in zip(bars, vals):
             if np.isfinite(v):
                 ax.annotate(f"{v:.2f}" if scale != 1 else f"{v:.1f}", (b.get_x() + b.get_width() / 2, v),
@@ -75,7 +93,7 @@ def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
         ax.grid(alpha=0.3, axis="y")
         fig.tight_layout()
         p = out_dir / name
-        fig.savefig(p, dpi=dpi)
+        save_figure(fig, p, dpi=dpi)
         paths.append(p)
     return paths
 
@@ -109,5 +127,4 @@ def sample_figure(descriptions: list, titles: list[str], path, *, dpi=110) -> Pa
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    return Path(path)
+    return save_figure(fig, path, dpi=dpi)

@@ -46,11 +46,12 @@ class Task:
     sample_id: str
     sample: SampleSpec
     protocol: BiaxialSpec
+    folder: str | None = None
 
     @property
     def name(self) -> str:
-        """The task's folder name: sample id and seed."""
-        return f"{self.sample_id}-seed{self.sample.seed}"
+        """The task's folder name: ``folder`` if given, else sample id and seed."""
+        return self.folder or f"{self.sample_id}-seed{self.sample.seed}"
 
     def key(self) -> str:
         """A hash of everything that determines the task's result (both specs and the package

@@ -33,6 +33,23 @@ overlaps, overshoot and drift are accuracy bounds too.
 A conservative case (frictionless, undamped) must also not lose more than its energy tolerance:
 the leapfrog scheme gains or loses energy at contact onsets, by O((omega dt)^2).
 
+Where the energy tolerances come from (docs/stability.md, "Where the tolerances come from"):
+
+* ``ORDER``: the leapfrog energy error is second order, err(s) ~ (omega dt)^2 ~ s^2, so at the
+  default safety 0.5 it is 16 x the error at safety 0.125, where the scheme is in its asymptotic
+  regime; times ``ENVELOPE`` = 2, the largest ratio of the worst-phase error constant
+  e(h) / h^2 of one linear contact between h and h / 4 for h = omega dt in [0.5, 0.75] (the
+  leapfrog over every onset phase, computed; the constant swings with h because a contact's
+  duration in steps is not a whole number). The bound of a conservative case at safety 0.5 is
+  ORDER x ENVELOPE x |error at safety 0.125 over the same simulated time| = 32 x that error.
+* ``BIAS``: where energy is dissipated (friction, damping) the leapfrog's own error is masked
+  below zero and no order can be read off; there the bound is the time-centred estimator's
+  excess over the step's invariant, 1/4 dt^2 sum F_i^2 / m_i <= s^2 rho^2 E_el (Cauchy-Schwarz
+  over a body's contacts with dt <= s sqrt(m_i / K_i); rho the unbalanced-force ratio of a
+  body), 0.02 for any packing whose bodies keep rho <= 0.28 at s = 0.5.
+* Cases whose contacts engage many disc pairs at once run at omega dt > 1, outside the
+  second-order regime (fine_clump, the face-first impact); their bound is stated with them.
+
 Time step: every case runs at dt = safety x the critical step of ``Stepper.critical_dt`` at the
 start (min over bodies of sqrt(m/K_t), sqrt(I/K_r)); the servo cases also shrink dt to
 safety x critical every ``CONSOLIDATION_CHECK`` steps as ``taichidem.protocol`` does. A safety
@@ -433,63 +450,87 @@ def _add(name, title, build, steps, quick_steps, check_every, tol, reason):
 
 
 _add("walls_100x", "walls 100x the disc stiffness (1e10 N/m)", lambda: _walls(100.0),
-     6000, 2000, 20, Tolerances(energy=0.02, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
-     "frictionless, undamped: energy conserved to the leapfrog's O((w dt)^2); the settled "
-     "sample starts at 0.49 (disc) / 0.39 (wall) overlap at 0.75 MPa")
+     # energy: ORDER x ENVELOPE x 3.12e-4 (its error at safety 0.125, 24 000 steps)
+     6000, 2000, 20, Tolerances(energy=0.010, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
+     "frictionless, undamped: energy conserved to the leapfrog's O((w dt)^2): 32 x its error "
+     "at safety 0.125 (3.1e-4); the settled sample starts at 0.49 (disc) / 0.39 (wall) overlap "
+     "at 0.75 MPa")
 _add("walls_0.01x", "walls 0.01x the disc stiffness (1e6 N/m)", lambda: _walls(0.01),
-     6000, 2000, 20, Tolerances(energy=0.02, overlap_disc=0.9, overlap_wall=3.0, conservative=True),
-     "as walls_100x; 1e6 N/m walls carry the sample's 0.75 MPa at about 2 mm per disc: centres "
-     "do sink behind them (physics), but no disc leaves")
+     # energy: ORDER x ENVELOPE x 3.24e-4 (safety 0.125)
+     6000, 2000, 20, Tolerances(energy=0.011, overlap_disc=0.9, overlap_wall=3.0, conservative=True),
+     "as walls_100x (32 x 3.2e-4 at safety 0.125); 1e6 N/m walls carry the sample's 0.75 MPa "
+     "at about 2 mm per disc: centres do sink behind them (physics), but no disc leaves")
 _add("walls_paper", "the paper's walls (3e8 platens, 3e7 lateral)", lambda: _walls(None),
-     6000, 2000, 20, Tolerances(energy=0.02, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
-     "as walls_100x")
+     # energy: ORDER x ENVELOPE x 7.07e-6 (safety 0.125)
+     6000, 2000, 20, Tolerances(energy=2.3e-4, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
+     "as walls_100x (32 x 7.1e-6 at safety 0.125: the sample is in equilibrium with these "
+     "walls, only the kick's 1 % of the energy moves)")
 _add("fine_clump", "clumps meshed at h = d/10 (discs 1/10 of the particle)", _fine_clump,
+     # energy: not second order here (error 74x that at safety 0.125, not 16x): a face of ten
+     # disc pairs runs at omega dt = sqrt(10) x 0.5 = 1.6; held at its measured -5.2 % x 1.5
      6000, 2000, 20, Tolerances(energy=0.08, overlap_disc=0.5, overlap_wall=0.5, conservative=True),
      "frictionless, undamped: energy conserved to the leapfrog's error, 8 %: a face contact of "
      "ten disc pairs is stiffer than the one contact the critical step assumed for a clump "
-     "that starts alone (measured -5.2 % over 6000 steps)")
+     "that starts alone (omega dt about 1.6, beyond the second-order regime; measured -5.2 % "
+     "over 6000 steps)")
 _add("sliver", "sliver needle (n=3, delta=1, b=(1,1,0.03), 2.7 deg tip) spinning into the walls", _sliver,
+     # energy: ORDER x ENVELOPE x 2.08e-3 (safety 0.125) = 0.067 allows more; kept at 0.05
      6000, 2000, 5, Tolerances(energy=0.05, overlap_disc=0.5, overlap_wall=0.5, conservative=True),
-     "frictionless: energy conserved to O((w dt)^2); tip impacts couple spin and translation")
+     "frictionless: energy conserved to O((w dt)^2) (the order bound, 32 x 2.1e-3 at safety "
+     "0.125, is 0.067; held at 0.05); tip impacts couple spin and translation")
 _add("deep_overlap", "overlaps of 30 % of the radius released at once", _deep_overlap,
+     # energy: ORDER x ENVELOPE x 3.28e-3 (safety 0.125) = 0.105 allows more; kept at 0.06
      6000, 2000, 10, Tolerances(energy=0.06, overlap_disc=1.6, overlap_wall=1.0, conservative=True),
      "frictionless, undamped: energy conserved. The released 1.4 kJ/m comes back in collisions "
      "at up to 60 m/s closing speed: overlaps of about one smaller radius at any dt (physics)")
 _add("impact_20ms", "20 m/s clump impact, corner first, 1e9 N/m discs on a 1e11 N/m wall",
      lambda: _impact(10 * PAPER_KN, corner=True), 1000, 500, 1,
-     Tolerances(energy=0.1, overlap_disc=0.25, overlap_wall=0.5, conservative=True),
+     # energy: ORDER x ENVELOPE x 2.37e-3 (safety 0.125)
+     Tolerances(energy=0.076, overlap_disc=0.25, overlap_wall=0.5, conservative=True),
      "checked every step: no disc centre crosses the wall (the corner disc sinks about "
-     "v sqrt(m_eff/k) = 0.3 of its radius); energy within 10 % (4 % measured at 0.5)")
+     "v sqrt(m_eff/k) = 0.3 of its radius); energy within 32 x its error at safety 0.125 "
+     "(2.4e-3): 7.6 %")
 _add("impact_20ms_paper", "20 m/s clump impact, face first, paper discs (1e8) on a 1e10 wall",
      lambda: _impact(PAPER_KN, corner=False), 1000, 500, 1,
-     Tolerances(energy=0.3, overlap_disc=0.25, overlap_wall=2.0, conservative=True),
+     # energy: ORDER x ENVELOPE x 8.49e-3 (safety 0.125)
+     Tolerances(energy=0.28, overlap_disc=0.25, overlap_wall=2.0, conservative=True),
      "checked every step; discs of 1.4 mm sink 1.2 radii at any dt (the paper's stiffness is too "
      "soft for 20 m/s); a face engages 6 discs at once, which the lonely-body critical step "
-     "does not foresee: +22 % energy at 0.5")
+     "does not foresee: 32 x its error at safety 0.125 (8.5e-3), 28 %")
 _add("servo_8MPa", "servo walls load the sample to 8 MPa (10x the paper)", _servo_8mpa,
+     # energy: BIAS (damped: the leapfrog's error is masked below zero)
      20000, 8000, 100, Tolerances(energy=0.02, overlap_disc=1.5, overlap_wall=3.0),
-     "damped (0.7), frictional: spring + kinetic energy stays below E0 + wall work; at "
+     "damped (0.7), frictional: spring + kinetic energy stays below E0 + wall work to the "
+     "estimator's bias s^2 rho^2 (0.02 at s = 0.5 for rho <= 0.28); at "
      "kn/(p 1 m) = 6 overlaps reach most of a small disc's radius")
 _add("servo_100x", "servo target 100x the current stress (80 kPa -> 8 MPa)", _servo_100x,
+     # energy: BIAS, as servo_8MPa
      20000, 8000, 100, Tolerances(energy=0.02, overlap_disc=1.5, overlap_wall=3.0),
      "as servo_8MPa; the approach may overshoot the target by at most 5 %")
 _add("friction_0", "friction 0 (ks = kn), spinning sample", lambda: _spinning(Material(friction=0.0)),
-     6000, 2000, 20, Tolerances(energy=0.02, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
-     "frictionless, undamped: energy conserved to the leapfrog's O((w dt)^2)")
+     # energy: ORDER x ENVELOPE x 1.68e-5 (safety 0.125)
+     6000, 2000, 20, Tolerances(energy=5.4e-4, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
+     "frictionless, undamped: energy conserved to the leapfrog's O((w dt)^2): 32 x its error "
+     "at safety 0.125 (1.7e-5)")
 _add("friction_10", "friction 10 (contacts stick), spinning sample",
      lambda: _spinning(Material(friction=10.0)), 6000, 2000, 20,
+     # energy: BIAS (shear springs lose their energy when a contact opens, even at friction 1e9)
      Tolerances(energy=0.02, overlap_disc=0.9, overlap_wall=0.9),
      "sticking shear springs store energy and rarely slide: the sum may not grow beyond the "
-     "leapfrog error")
+     "estimator's bias s^2 rho^2 (0.02 for rho <= 0.28)")
 _add("ks_0", "ks = 0 (friction 0.5), spinning sample", lambda: _spinning(Material(ks=0.0)),
-     6000, 2000, 20, Tolerances(energy=0.02, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
-     "ks = 0 switches shear off: frictionless, energy conserved")
+     # energy: ORDER x ENVELOPE x 1.68e-5 (safety 0.125; the same run as friction_0)
+     6000, 2000, 20, Tolerances(energy=5.4e-4, overlap_disc=0.9, overlap_wall=0.9, conservative=True),
+     "ks = 0 switches shear off: frictionless, energy conserved (as friction_0)")
 _add("ks_kn", "ks = kn (friction 0.5), spinning sample", lambda: _spinning(Material(ks=PAPER_KN)),
+     # energy: BIAS (dissipative)
      6000, 2000, 20, Tolerances(energy=0.02, overlap_disc=0.9, overlap_wall=0.9),
-     "Coulomb sliding only dissipates: energy may not grow beyond the leapfrog error")
+     "Coulomb sliding only dissipates: energy may not grow beyond the estimator's bias "
+     "s^2 rho^2 (0.02 for rho <= 0.28)")
 _add("settled_1e6", "10^6 steps of a settled packing (30 discs)", _settled_long,
+     # energy: BIAS (damped, at rest)
      1_000_000, 100_000, 5000, Tolerances(energy=0.02, overlap_disc=0.5, overlap_wall=0.5),
-     "damped: energy only falls (2 % for the estimator); no body moves more than 1e-4 d "
+     "damped: energy only falls (0.02: the estimator's bias s^2 rho^2 for rho <= 0.28); no body moves more than 1e-4 d "
      "(1.5 um), none more than 1e-9 m in the second half; kinetic energy of the second half "
      "below 1e-12 of the spring energy")
 

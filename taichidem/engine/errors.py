@@ -1,0 +1,20 @@
+"""Errors of a run that went wrong physically, shared by the engine and every layer above it.
+
+Owns: ``SimulationError`` (a run stopped because its state is no longer physical: a non-finite
+value, runaway energy, an escaped disc, a negative porosity, crossed platens), raised by the run
+guard (``taichidem.record.guard``) and by the biaxial protocol's row checks
+(``taichidem.protocol.biaxial``). It lives here, in the lowest layer that runs anything, so
+that every layer can raise and catch the same class; ``taichidem.record.guard.SimulationError``
+is the same object.
+"""
+from __future__ import annotations
+
+
+class SimulationError(RuntimeError):
+    """A run stopped because its state is not physical. Attributes: step (the step count when
+    it was found), body (the body concerned, or None), quantity (what was wrong, e.g.
+    "porosity"), checkpoint (the path of the last good state written, or None)."""
+
+    def __init__(self, message, *, step, body=None, quantity="", checkpoint=None):
+        super().__init__(message)
+        self.step, self.body, self.quantity, self.checkpoint = step, body, quantity, checkpoint

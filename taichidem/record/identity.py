@@ -1,0 +1,79 @@
+"""Run identity: which code made a result, and one fingerprint of everything that decides it.
+
+Owns: ``code_version()`` (the package version, the ``git rev-parse HEAD`` of the checkout the
+package is imported from when there is one, else a hash of the package's source files, and the
+Taichi and numpy versions, which change results bit for bit) and ``fingerprint(settings, code)``
+(a short hash of the settings that decide a run's results and of the code version). A results
+file that carries a fingerprint belongs to the run with that fingerprint only. No Taichi import.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1]
+
+
+def _distribution_version(name: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
+
+
+def _git_head(package: Path) -> str | None:
+    """HEAD of the git checkout whose top folder holds the package (not of a repository the
+    package merely lies inside, such as a project that vendors a virtual environment)."""
+    try:
+        top = subprocess.run(["git", "-C", str(package), "rev-parse", "--show-toplevel", "HEAD"],
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    lines = top.stdout.split()
+    if top.returncode != 0 or len(lines) != 2:
+        return None
+    if Path(lines[0]).resolve() != package.parent:
+        return None
+    return lines[1]
+
+
+def source_hash(package: Path = PACKAGE) -> str:
+    """sha256 (first 16 hex digits) of every ``.py`` file of the package, by relative path."""
+    h = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        h.update(str(path.relative_to(package)).encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+@lru_cache(maxsize=1)
+def code_version() -> dict:
+    """{"taichidem": version, "git": HEAD or None, "source": hash or None (given when git is
+    not), "taichi": version, "numpy": version}."""
+    # the root package is loaded before any of its modules: its __version__ is there already
+    version = getattr(sys.modules.get("taichidem"), "__version__", None) or _distribution_version("taichidem")
+    head = _git_head(PACKAGE)
+    return {"taichidem": version, "git": head, "source": None if head else source_hash(),
+            "taichi": _distribution_version("taichi"), "numpy": _distribution_version("numpy")}
+
+
+def describe_code(code: dict) -> str:
+    """One phrase naming a code version, e.g. ``taichidem 0.1.0 at git 1a2b3c4d``."""
+    where = f"git {code['git'][:12]}" if code.get("git") else f"source {code.get('source')}"
+    return f"taichidem {code.get('taichidem')} at {where}, taichi {code.get('taichi')}"
+
+
+def fingerprint(settings: dict, code: dict | None = None) -> str:
+    """First 16 hex digits of the sha256 of ``settings`` and ``code`` (default: this code) as
+    canonical JSON (sorted keys)."""
+    code = code_version() if code is None else code
+    text = json.dumps({"settings": settings, "code": code}, sort_keys=True, allow_nan=False,
+                      separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -1,0 +1,290 @@
+"""A taichidem state as VTK files for ParaView: one frame, a time series, and the frames of a
+biaxial run.
+
+Owns: ``vtk_frame`` (the numpy arrays of one frame, read once from a stepper), ``save_vtk``
+(one frame now: ``NAME.vtu`` with the discs and contacts, ``NAME_walls.vtu``, and
+``NAME_clumps.vtu`` with the polygon outlines when the world has clumps), ``VtkSeries`` (frames
+``name_NNNN*.vtu`` in a folder and the ``name.pvd`` index ParaView opens, rewritten atomically
+after every frame) and ``VtkCapture`` (a series driven by ``taichidem.protocol.biaxial.Event``s,
+at the frames of the biaxial app's GIF). docs/exports.md says how to look at them in ParaView.
+
+What a frame holds (SI units, docs/physics.md; the model is 2D, z = 0):
+- discs file: one point per disc (no cells of its own: ParaView draws points with the Point
+  Gaussian representation or a Glyph filter) with ``radius`` [m], ``body``, ``material``,
+  ``velocity`` [m/s] (of the disc centre: body velocity + spin x lever; taichidem's leapfrog
+  velocity, half a step behind the positions), ``spin`` [rad/s] and ``contact_force`` [N] (the
+  sum of the contact forces on the disc in the last step); one line cell per disc-disc contact
+  (centre to centre) with ``normal_force`` [N], ``shear_force`` [N] (signed, along the tangent
+  of the normal from the lower disc index), ``sliding`` (1 where |shear| >= mu x normal, within
+  1e-9 relative: at the Coulomb cap; a frictionless contact counts as sliding), ``overlap``
+  [m] and the two ``body`` ids.
+- walls file: the four walls (left, right, bottom, top) as line cells spanning the box, with
+  ``wall``, ``force`` [N] (compression positive), ``position`` [m], ``velocity`` [m/s] and
+  ``contacts``.
+- clumps file: each clump's polygon outline in world coordinates as a polygon cell, with
+  ``body``, ``edges``, ``velocity``, ``spin`` and ``force`` (its discs' contact forces summed).
+Three files rather than one: a point of a polygon outline or a wall end would need a radius, a
+velocity, ... of its own in a single file's point data, where these files' fields all mean what
+they say. meshio writes the .vtu files (``pip install taichidem[export]``); each file is written
+under a temporary name and moved in place.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import xml.sax.saxutils as _xml
+from pathlib import Path
+
+import numpy as np
+
+from taichidem.record.files import write_text
+
+SLIDING_TOLERANCE = 1e-9          # relative: |shear| >= mu x normal x (1 - this) is sliding
+CONSOLIDATION_FRAMES = 4          # as generated, two during consolidation, consolidated
+
+
+def _meshio():
+    try:
+        import meshio
+    except ImportError:  # pragma: no cover - the [export] extra installs it
+        raise ImportError("VTK output needs meshio: pip install 'taichidem[export]' (or pip install "
+                          "meshio)") from None
+    return meshio
+
+
+def vtk_frame(stepper) -> dict:
+    """Everything one frame draws, as numpy copies of ``stepper``'s state now (a ``Stepper``,
+    or a ``Simulation`` / ``BiaxialRun`` holding one): the keys of the module docstring's
+    fields plus ``time`` [s] and ``step``."""
+    stepper = getattr(stepper, "stepper", stepper)
+    w = stepper.world
+    desc = w.desc
+    now = w.state()
+    pos = now["disc_position"]
+    body = np.asarray(desc.disc_body, np.int64)
+    bpos, bang = now["body_position"], now["body_angle"]
+    bvel, bspin = now["body_velocity"], now["body_spin"]
+    lever = pos - bpos[body]
+    vel = bvel[body] + bspin[body][:, None] * np.stack([-lever[:, 1], lever[:, 0]], axis=1)
+    c = stepper.contacts(now)
+    mat = np.asarray(desc.disc_material, np.int64)
+    mu = w.pair_table[mat[c.disc_i], mat[c.disc_j], 2]
+    sliding = np.abs(c.shear_force) >= mu * c.normal_force * (1.0 - SLIDING_TOLERANCE)
+    loads = stepper.wall_loads()
+    outlines = []
+    starts = desc.body_disc_start
+    clumps = np.flatnonzero(np.diff(starts) > 1)
+    for b in clumps:
+        o = desc.body_outline[b] if b < len(desc.body_outline) else None
+        if o is None:
+            continue
+        o = np.asarray(o, np.float64)
+        cs, sn = math.cos(bang[b]), math.sin(bang[b])
+        placed = np.stack([cs * o[:, 0] - sn * o[:, 1], sn * o[:, 0] + cs * o[:, 1]], axis=1) + bpos[b]
+        outlines.append((int(b), placed))
+    force_b = np.add.reduceat(now["disc_force"], starts[:-1], axis=0)
+    return dict(time=float(stepper.time), step=int(stepper.step_count),
+                disc_position=pos, radius=w.radius_np.copy(), body=body, material=mat,
+                velocity=vel, spin=bspin[body], contact_force=now["disc_force"],
+                contact_disc=np.stack([c.disc_i, c.disc_j], axis=1).astype(np.int64),
+                contact_body=np.stack([c.body_i, c.body_j], axis=1).astype(np.int64),
+                normal_force=c.normal_force, shear_force=c.shear_force, overlap=c.overlap,
+                sliding=sliding.astype(np.int64),
+                walls=now["wall_position"], wall_force=loads.force, wall_velocity=now["wall_velocity"],
+                wall_contacts=loads.contact_count,
+                outlines=outlines, body_edges=np.asarray(desc.body_edges, np.int64),
+                body_velocity=bvel, body_spin=bspin, body_force=force_b)
+
+
+def _xyz(a):
+    a = np.asarray(a, np.float64).reshape(-1, 2)
+    return np.column_stack([a, np.zeros(len(a))])
+
+
+def _write_mesh(path: Path, mesh) -> Path:
+    """meshio's VTU writer into a temporary file beside ``path``, then moved over it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        _meshio().write(tmp, mesh, file_format="vtu")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def frame_paths(path) -> dict:
+    """The files of one frame written to ``path`` (``NAME.vtu``): discs, walls, clumps."""
+    path = Path(path)
+    stem = path.name[:-4] if path.name.endswith(".vtu") else path.name
+    return dict(discs=path.with_name(stem + ".vtu"), walls=path.with_name(stem + "_walls.vtu"),
+                clumps=path.with_name(stem + "_clumps.vtu"))
+
+
+def write_frame(path, frame: dict) -> list[Path]:
+    """Write a ``vtk_frame`` to ``path`` and its sibling files; returns the paths written."""
+    meshio = _meshio()
+    paths = frame_paths(path)
+    contacts = frame["contact_disc"].reshape(-1, 2)
+    discs = meshio.Mesh(
+        _xyz(frame["disc_position"]), [("line", contacts)],
+        point_data=dict(radius=frame["radius"], body=frame["body"], material=frame["material"],
+                        velocity=_xyz(frame["velocity"]), spin=frame["spin"],
+                        contact_force=_xyz(frame["contact_force"])),
+        cell_data=dict(normal_force=[frame["normal_force"]], shear_force=[frame["shear_force"]],
+                       sliding=[frame["sliding"]], overlap=[frame["overlap"]],
+                       body_i=[frame["contact_body"][:, 0]], body_j=[frame["contact_body"][:, 1]]))
+    out = [_write_mesh(paths["discs"], discs)]
+    xl, xr, yb, yt = (float(v) for v in frame["walls"])
+    ends = np.array([[xl, yb], [xl, yt], [xr, yb], [xr, yt], [xl, yb], [xr, yb], [xl, yt], [xr, yt]])
+    walls = meshio.Mesh(
+        _xyz(ends), [("line", np.arange(8).reshape(4, 2))],
+        cell_data=dict(wall=[np.arange(4)], force=[np.asarray(frame["wall_force"], np.float64)],
+                       position=[np.asarray(frame["walls"], np.float64)],
+                       velocity=[np.asarray(frame["wall_velocity"], np.float64)],
+                       contacts=[np.asarray(frame["wall_contacts"], np.int64)]))
+    out.append(_write_mesh(paths["walls"], walls))
+    if frame["outlines"]:
+        pts, blocks, k = [], {}, 0
+        for b, poly in frame["outlines"]:
+            pts.append(poly)
+            blocks.setdefault(len(poly), []).append((b, np.arange(k, k + len(poly))))
+            k += len(poly)
+        cells, data = [], {key: [] for key in ("body", "edges", "velocity", "spin", "force")}
+        for size in sorted(blocks):
+            ids = np.array([b for b, _ in blocks[size]], np.int64)
+            cells.append(("polygon", np.stack([v for _, v in blocks[size]])))
+            data["body"].append(ids)
+            data["edges"].append(frame["body_edges"][ids])
+            data["velocity"].append(_xyz(frame["body_velocity"][ids]))
+            data["spin"].append(frame["body_spin"][ids])
+            data["force"].append(_xyz(frame["body_force"][ids]))
+        clumps = meshio.Mesh(_xyz(np.concatenate(pts)), cells, cell_data=data)
+        out.append(_write_mesh(paths["clumps"], clumps))
+    return out
+
+
+def save_vtk(path, stepper) -> list[Path]:
+    """Write the state of ``stepper`` now (a ``Stepper``, ``Simulation`` or ``BiaxialRun``) as
+    ``path`` (``NAME.vtu``: discs and contacts), ``NAME_walls.vtu`` and, with clumps,
+    ``NAME_clumps.vtu`` (module docstring); returns the paths written."""
+    return write_frame(path, vtk_frame(stepper))
+
+
+class VtkSeries:
+    """A time series in ``folder``: ``append(stepper)`` writes frame k as ``name_kkkk.vtu`` (with
+    its ``_walls`` and ``_clumps`` siblings) and rewrites ``name.pvd``, the index ParaView
+    opens (each frame a timestep, its files the parts 0 discs, 1 walls, 2 clumps), atomically:
+    an interrupted run leaves a valid index of the frames written so far."""
+
+    def __init__(self, folder, name: str):
+        self.folder = Path(folder)
+        self.name = str(name)
+        if not self.name or "/" in self.name or os.sep in self.name:
+            raise ValueError(f"VtkSeries name {name!r} must be a plain file name")
+        self.entries: list[tuple[float, int, str]] = []  # (time, part, file)
+        self.frames = 0
+        self.path = self.folder / f"{self.name}.pvd"
+
+    def append(self, stepper=None, time: float | None = None, *, frame: dict | None = None) -> list[Path]:
+        """Write the next frame from ``stepper`` now (or a ``vtk_frame`` already taken) at
+        ``time`` [s] (default: the frame's simulated time); returns the files written."""
+        frame = frame if frame is not None else vtk_frame(stepper)
+        t = float(frame["time"] if time is None else time)
+        if not math.isfinite(t):
+            raise ValueError(f"VtkSeries.append: time {t!r} must be finite")
+        written = write_frame(self.folder / f"{self.name}_{self.frames:04d}.vtu", frame)
+        for part, p in enumerate(written):
+            self.entries.append((t, part, p.name))
+        self.frames += 1
+        self._write_index()
+        return written
+
+    def _write_index(self) -> Path:
+        rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="{part}" file={_xml.quoteattr(f)}/>'
+                         for t, part, f in self.entries)
+        text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+                f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
+        return write_text(self.path, text)
+
+    def close(self) -> Path:
+        """Write the index once more (it is current after every append) and return its path."""
+        return self._write_index()
+
+
+class VtkCapture:
+    """A biaxial run's ParaView series at the frames of its GIF (docs/pictures.md): the state as
+    generated (``start``), two states during consolidation (at about 1/3 and 2/3 of the checks),
+    the consolidated state (the eps_a = 0 row), then ``frames`` shear frames, frame k at the
+    first history row with eps_a >= k / frames x max_strain. Feed it the run's events with
+    ``on_event(event, stepper)``; ``close()`` finishes the index. A consolidation of one or two
+    checks gives fewer than ``CONSOLIDATION_FRAMES`` frames (a state is never written twice,
+    where the GIF repeats one to keep its frame count). Consolidation frames are held
+    in memory (at most 17, thinned as the GIF's) until the run is consolidated; the others are
+    written as they come. Files: ``folder/name.pvd`` and ``folder/name_NNNN*.vtu``."""
+
+    def __init__(self, folder, name: str, *, max_strain: float, frames: int):
+        if not (isinstance(frames, (int, np.integer)) and frames >= 1):
+            raise ValueError(f"VtkCapture frames={frames!r} must be an integer >= 1")
+        if not (max_strain > 0):
+            raise ValueError(f"VtkCapture max_strain={max_strain!r} must be > 0")
+        self.series = VtkSeries(folder, name)
+        self.targets = [max_strain * k / frames for k in range(1, frames + 1)]
+        self.frames = int(frames)
+        self.shear_frames = 0
+        self._initial = None
+        self._kept, self._stride, self._checks = [], 1, 0
+        self._consolidated = False
+
+    @property
+    def path(self) -> Path:
+        return self.series.path
+
+    @property
+    def frame_count(self) -> int:
+        return self.series.frames
+
+    def start(self, stepper) -> None:
+        """The sample as generated, before the servo starts."""
+        self._initial = vtk_frame(stepper)
+
+    def on_event(self, event, stepper) -> None:
+        """Take what ``event`` (a ``taichidem.protocol.biaxial.Event``) calls for."""
+        if event.kind == "check":
+            self._checks += 1
+            if (self._checks - 1) % self._stride == 0:
+                self._kept.append(vtk_frame(stepper))
+                if len(self._kept) > 16:
+                    self._kept, self._stride = self._kept[::2], 2 * self._stride
+            return
+        if event.kind != "row":
+            return
+        eps = float(event.row["eps_a"])
+        if not self._consolidated:  # the eps_a = 0 row: consolidated
+            self._consolidated = True
+            final = vtk_frame(stepper)
+            during = self._kept[:-1]  # the last check is the consolidated state itself
+            picks = [during[int(round(f * (len(during) - 1)))] for f in (1 / 3, 2 / 3)] if during else []
+            last = None
+            for frame in [self._initial or final] + picks + [final]:
+                if frame["step"] != last:  # a short consolidation: no state twice
+                    self.series.append(frame=frame)
+                    last = frame["step"]
+            self._kept = []
+            return
+        if self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
+            self.series.append(stepper)
+            self.shear_frames += 1
+            while self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
+                self.shear_frames += 1
+
+    def close(self) -> Path | None:
+        """Write the index; None when no frame was written (the run never consolidated)."""
+        if self.series.frames == 0:
+            return None
+        return self.series.close()
