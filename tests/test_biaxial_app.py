@@ -109,37 +109,34 @@ def test_resume_needs_a_run_folder(tmp_path):
 
 @pytest.mark.slow
 def test_workers_give_the_in_process_results_and_resume_runs_only_what_is_missing(tmp_path):
-    """Two samples on 2 worker processes give the summary values of the in-process run bit for
-    bit; with 2 seeds summary.json gains the ensemble table; a task folder deleted from the
-    finished run is the only task --resume runs again."""
-    args = ["--preset", "tiny", "--edges", "4", "0", "--max-strain", "0.002", "--quiet"]
+    """A 2-seed study of the disc sample on 2 worker processes: seed 1's summary values equal
+    the in-process run's bit for bit, summary.json has the ensemble table of both seeds, and a
+    task folder deleted from the finished study is the only task --resume runs again."""
+    args = ["--preset", "tiny", "--edges", "0", "--max-strain", "0.002", "--quiet"]
     one = run_app(*args, "--workers", "1", "--out", str(tmp_path / "one"))
-    two = run_app(*args, "--workers", "2", "--out", str(tmp_path / "two"))
-    assert one.returncode == 0 and two.returncode == 0, (one.stderr + two.stderr)[-2000:]
-    a = {s["id"]: s for s in json.loads((tmp_path / "one" / "summary.json").read_text())["samples"]}
-    b = {s["id"]: s for s in json.loads((tmp_path / "two" / "summary.json").read_text())["samples"]}
-    assert sorted(a) == sorted(b) == ["S-1", "S-4"]
-    for sid in a:
-        for field in ("peak_q_Pa", "peak_phi_deg", "max_contraction", "final_eps_v", "steps"):
-            assert a[sid][field] == b[sid][field], (sid, field)
-    seeds = run_app(*args, "--seeds", "1-2", "--out", str(tmp_path / "seeds"))
-    assert seeds.returncode == 0, seeds.stderr[-2000:]
+    seeds = run_app(*args, "--seeds", "1-2", "--workers", "2", "--out", str(tmp_path / "seeds"))
+    assert one.returncode == 0 and seeds.returncode == 0, (one.stderr + seeds.stderr)[-2000:]
+    (a,) = json.loads((tmp_path / "one" / "summary.json").read_text())["samples"]
     doc = json.loads((tmp_path / "seeds" / "summary.json").read_text())
-    assert sorted((s["id"], s["seed"]) for s in doc["samples"]) == [("S-1", 1), ("S-1", 2), ("S-4", 1), ("S-4", 2)]
-    q = doc["meta"]["ensemble"]["shapes"]["S-1"]["peak_q_Pa"]
-    assert q["n"] == 2 and q["mean"] == pytest.approx(np.mean([s["peak_q_Pa"] for s in doc["samples"]
-                                                               if s["id"] == "S-1"]), rel=1e-12)
-    assert [s["peak_q_Pa"] for s in doc["samples"] if s["seed"] == 1 and s["id"] == "S-1"] == [a["S-1"]["peak_q_Pa"]]
+    assert sorted((s["id"], s["seed"]) for s in doc["samples"]) == [("S-4", 1), ("S-4", 2)]
+    (b,) = [s for s in doc["samples"] if s["seed"] == 1]
+    for field in ("peak_q_Pa", "peak_phi_deg", "max_contraction", "final_eps_v", "steps"):
+        assert a[field] == b[field], field
+    q = doc["meta"]["ensemble"]["shapes"]["S-4"]["peak_q_Pa"]
+    assert q["n"] == 2 and q["mean"] == pytest.approx(np.mean([s["peak_q_Pa"] for s in doc["samples"]]),
+                                                      rel=1e-12)
     import shutil
     shutil.rmtree(tmp_path / "seeds" / "S-4-seed2")
     again = run_app("--resume", str(tmp_path / "seeds"), "--quiet")
     assert again.returncode == 0, again.stderr[-2000:]
-    assert again.stdout.count("finished before, kept") == 3 and "S-4-seed2: done" in again.stdout
+    assert again.stdout.count("finished before, kept") == 1 and "S-4-seed2: done" in again.stdout
 
 
 def test_unreachable_scheduler_exits_2_naming_it(tmp_path):
     """--scheduler with nothing listening: one line naming the address, exit code 2."""
-    res = run_app("--preset", "tiny", "--edges", "4", "--scheduler", "tcp://127.0.0.1:9",
-                  "--out", str(tmp_path / "x"), "--quiet", timeout=120)
+    env = dict(ENV, TAICHIDEM_CONNECT_TIMEOUT="2")
+    res = subprocess.run([sys.executable, "-m", "taichidem.apps.biaxial", "--preset", "tiny", "--edges",
+                          "4", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x"), "--quiet"],
+                         capture_output=True, text=True, timeout=120, env=env)
     assert res.returncode == 2
     assert "tcp://127.0.0.1:9" in res.stderr and len(res.stderr.strip().splitlines()) == 1

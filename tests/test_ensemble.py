@@ -71,7 +71,8 @@ def test_killed_worker_task_runs_again_and_finished_ones_do_not(tmp_path, monkey
     monkeypatch.setenv("TAICHIDEM_FAULT_MARKS", str(marks))
     monkeypatch.setenv("TAICHIDEM_FAULT_TASK", "S-4-seed1")
     import _ensemble_faults
-    tasks = _tasks()
+    tasks = [ensemble.Task("S-4", SampleSpec(edges=0, width=0.06, height=0.12, seed=seed), TINY)
+             for seed in (1, 2, 3)]
     with ensemble.open_executor(workers=2) as (executor, _):
         results = ensemble.run_tasks(tasks, tmp_path / "out", executor, function=_ensemble_faults.dies_once)
     assert (marks / "S-4-seed1.killed").exists()

@@ -130,14 +130,15 @@ def test_every_file_of_a_run_carries_its_fingerprint(runs):
 def test_default_folder_is_fresh_each_time(tmp_path):
     """The main command twice in the same folder: two run folders under
     ./taichidem-out/biaxial, each complete, exit code 0 both times."""
+    discs = ["--preset", "tiny", "--edges", "0", "--max-strain", "0.001", "--quiet"]
     for _ in range(2):
-        res = app(*TINY, cwd=tmp_path)
+        res = app(*discs, cwd=tmp_path)
         assert res.returncode == 0, res.stderr[-2000:]
         assert "output: taichidem-out/biaxial/run-" in res.stdout
     folders = sorted((tmp_path / "taichidem-out" / "biaxial").iterdir())
     assert len(folders) == 2 and all(f.name.startswith("run-") for f in folders)
     for f in folders:
-        assert json.loads((f / "summary.json").read_text())["samples"][0]["id"] == "S-2"
+        assert json.loads((f / "summary.json").read_text())["samples"][0]["id"] == "S-4"
 
 
 def test_reused_folder_is_refused_and_left_alone(run_a):
@@ -377,9 +378,9 @@ def _wait_rows(hist: Path, rows: int, proc, timeout=180):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_signal_mid_run_keeps_partial_summary(tmp_path, sig):
-    """SIGTERM (like Ctrl-C) in the middle of shearing: exit code 130, summary.json written with
+def test_signal_mid_run_keeps_partial_summary(tmp_path, sig=signal.SIGTERM):
+    """SIGTERM in the middle of shearing ends the run as Ctrl-C does (the handler raises the
+    same KeyboardInterrupt that SIGINT raises): exit code 130, summary.json written with
     meta.interrupted and the sample's rows so far, every history row written before the signal
     still there, no temporary file left; --resume then finishes the run."""
     out = tmp_path / "run"

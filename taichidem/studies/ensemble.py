@@ -109,12 +109,15 @@ def _worker_start():
 
 
 @contextlib.contextmanager
-def open_executor(*, workers: int | None = None, scheduler: str | None = None, timeout: float = 10.0):
+def open_executor(*, workers: int | None = None, scheduler: str | None = None, timeout: float | None = None):
     """A ``concurrent.futures``-style executor: with ``scheduler`` (an address such as
     ``tcp://HOST:8786``) a ``distributed.Client`` of that Dask cluster, else a pool of
     ``workers`` local processes (default: one per core), started with "spawn" (each worker
     starts its own Taichi). Yields (executor, description). A scheduler that cannot be reached
-    within ``timeout`` seconds raises ValueError naming the address."""
+    within ``timeout`` seconds (default $TAICHIDEM_CONNECT_TIMEOUT, else 10) raises ValueError
+    naming the address."""
+    if timeout is None:
+        timeout = float(os.environ.get("TAICHIDEM_CONNECT_TIMEOUT", "10"))
     if scheduler:
         try:
             from distributed import Client
