@@ -38,22 +38,7 @@ import time
 import numpy as np
 
 import taichidem as td
-
-G = 9.81  # [m/s^2]
-
-
-def positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return value
-
-
-def count(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
-    return value
+from _common import G, count, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -105,19 +90,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=3, help="random seed (default 3)")
     p.add_argument("--out", default="avalanche.gif", help="GIF of the collapse (default avalanche.gif)")
     return p
-
-
-def report_check(name, measured, expected, tolerance, mode="relative") -> bool:
-    """Print one check line (measured, expected, tolerance) and return whether it holds."""
-    if mode == "relative":
-        ok = abs(measured - expected) <= tolerance * abs(expected)
-    elif mode == "at-least":  # measured >= expected - tolerance
-        ok = measured >= expected - tolerance
-    else:  # "at-most": measured <= expected + tolerance
-        ok = measured <= expected + tolerance
-    print(f"check {name}: measured={measured:.6g} expected={expected:.6g} "
-          f"tolerance={tolerance:.3g} ({mode}) -> {'ok' if ok else 'FAILED'}")
-    return ok
 
 
 def build_scene(args, columns: int, rows: int):

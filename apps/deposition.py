@@ -30,15 +30,7 @@ import time
 import numpy as np
 
 import taichidem as td
-
-G = 9.81  # [m/s^2]
-
-
-def positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return value
+from _common import G, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,17 +65,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="deposition.png",
                    help="PNG of the settled packing with force chains (default deposition.png)")
     return p
-
-
-def report_check(name, measured, expected, tolerance, mode="relative") -> bool:
-    """Print one check line (measured, expected, tolerance) and return whether it holds."""
-    if mode == "relative":
-        ok = abs(measured - expected) <= tolerance * abs(expected)
-    else:  # "at-most": measured <= expected + tolerance
-        ok = measured <= expected + tolerance
-    print(f"check {name}: measured={measured:.6g} expected={expected:.6g} "
-          f"tolerance={tolerance:.3g} ({mode}) -> {'ok' if ok else 'FAILED'}")
-    return ok
 
 
 def build_scene(args, discs: int):

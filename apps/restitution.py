@@ -38,19 +38,13 @@ import time
 import numpy as np
 
 import taichidem as td
+from _common import positive, report_check
 
 
 def restitution(text: str) -> float:
     value = float(text)
     if not 0.0 < value < 1.0:
         raise argparse.ArgumentTypeError(f"{text!r} must be in (0, 1) (1 would need no dashpot)")
-    return value
-
-
-def positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
     return value
 
 
@@ -85,17 +79,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None,
                    help="optional PNG of the two discs at the deepest overlap (default: none)")
     return p
-
-
-def report_check(name, measured, expected, tolerance, mode="relative") -> bool:
-    """Print one check line (measured, expected, tolerance) and return whether it holds."""
-    if mode == "relative":
-        ok = abs(measured - expected) <= tolerance * abs(expected)
-    else:  # "at-most": measured <= expected + tolerance
-        ok = measured <= expected + tolerance
-    print(f"check {name}: measured={measured:.6g} expected={expected:.6g} "
-          f"tolerance={tolerance:.3g} ({mode}) -> {'ok' if ok else 'FAILED'}")
-    return ok
 
 
 def main(argv=None) -> int:

@@ -32,13 +32,12 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import xml.sax.saxutils as _xml
 from pathlib import Path
 
 import numpy as np
 
-from taichidem.record.files import write_text
+from taichidem.record.files import AtomicFile, write_text
 
 SLIDING_TOLERANCE = 1e-9          # relative: |shear| >= mu x normal x (1 - this) is sliding
 CONSOLIDATION_FRAMES = 4          # as generated, two during consolidation, consolidated
@@ -105,17 +104,13 @@ def _xyz(a):
 def _write_mesh(path: Path, mesh) -> Path:
     """meshio's VTU writer into a temporary file beside ``path``, then moved over it."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    out = AtomicFile(path)
     try:
-        _meshio().write(tmp, mesh, file_format="vtu")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
+        _meshio().write(str(out.temp), mesh, file_format="vtu")
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        out.discard()
         raise
-    return path
+    return out.commit()
 
 
 def frame_paths(path) -> dict:
