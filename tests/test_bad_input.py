@@ -432,15 +432,16 @@ def run_app(app, *args, timeout=120):
 
 @pytest.mark.parametrize("args, words", [
     (["--edges", "2"], ["--edges", ">= 3"]),
+    (["--edges", "65"], ["--edges", "<= 64"]),
     (["--strain-rate", "-1"], ["--strain-rate", "(0.0, 100.0]"]),
     (["--max-strain", "2"], ["--max-strain", "(0.0, 0.5]"]),
     (["--seed", "-1"], ["--seed", "[0, inf]"]),
-    (["--element-size", "0.5"], ["--element-size", "(0.0, 0.02]"]),
+    (["--element-size", "0.5"], ["--element-size", "(0.0, 0.01]"]),
     (["--threads", "0"], ["--threads", "[1, inf]"]),
     (["--growth-friction", "-0.5"], ["--growth-friction", "[0.0, 10.0]"]),
     (["--servo-interval", "0"], ["--servo-interval", "[1, 1000]"]),
     (["--bogus"], ["unrecognized arguments", "--bogus"]),
-], ids=["edges-2", "strain-rate-negative", "max-strain-2", "seed-negative", "element-size-big",
+], ids=["edges-2", "edges-65", "strain-rate-negative", "max-strain-2", "seed-negative", "element-size-big",
         "threads-0", "growth-friction-negative", "servo-interval-0", "unknown-flag"])
 def test_biaxial_app_bad_flag_keeps_existing_output(tmp_path, args, words):
     """A bad flag of the biaxial app exits with code 2 and a message naming the flag and its

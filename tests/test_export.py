@@ -25,6 +25,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import time
 import warnings
 import xml.etree.ElementTree as ET
@@ -39,7 +40,8 @@ import taichidem as td  # noqa: E402
 from taichidem.engine import checkpoint  # noqa: E402
 from taichidem.record import lammps, vtk  # noqa: E402
 
-LMP_INSTALLS = ("~/.cache/peers/lammps/venv/bin/lmp",)  # the project machine's LAMMPS (pip lammps[mpi])
+# the lmp of this environment (pip install -e ".[lammps]"), then the project machine's LAMMPS
+LMP_INSTALLS = (str(Path(sys.executable).parent / "lmp"), "~/.cache/peers/lammps/venv/bin/lmp")
 SPEC = dict(width=0.06, height=0.12)                     # the tiny preset's box
 
 
@@ -361,7 +363,7 @@ def lmp():
         where = (f"$TAICHIDEM_LMP={env} is not an executable" if env else
                  f"$TAICHIDEM_LMP unset, no lmp on PATH, none at {', '.join(LMP_INSTALLS)}")
         reason = (f"LAMMPS not found ({where}): the cross-check against LAMMPS is skipped; "
-                  "pip install 'lammps[mpi]' or set TAICHIDEM_LMP to run it")
+                  "pip install -e '.[lammps]' or set TAICHIDEM_LMP to run it")
         warnings.warn(reason)
         print(reason)
         pytest.skip(reason)

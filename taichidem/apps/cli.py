@@ -39,12 +39,15 @@ def sample_id(edges: int) -> str:
 
 
 def edge_count(text: str) -> int:
+    """0 (discs) or 3..MAX_EDGES (the library's limit: beyond it a mesh no longer changes)."""
+    from taichidem.build.polygons import MAX_EDGES
+    allowed = f"must be 0 (discs) or an integer >= 3 and <= {MAX_EDGES}"
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--edges {text!r}: must be 0 (discs) or an integer >= 3")
-    if n != 0 and n < 3:
-        raise argparse.ArgumentTypeError(f"--edges {n}: must be 0 (discs) or an integer >= 3")
+        raise argparse.ArgumentTypeError(f"--edges {text!r}: {allowed}") from None
+    if n != 0 and not 3 <= n <= MAX_EDGES:
+        raise argparse.ArgumentTypeError(f"--edges {n}: {allowed}")
     return n
 
 
@@ -66,8 +69,11 @@ def ranged(name, low, high, *, low_open=True, high_open=False, kind=float):
 
 def add_sample_flags(p: argparse.ArgumentParser) -> None:
     """--element-size and --seed, shared by the apps that make samples."""
-    p.add_argument("--element-size", type=ranged("--element-size", 0.0, 0.02), default=paper.ELEMENT_SIZE,
-                   help="mesh element size h [m] of the polygon clumps, in (0, 0.02] (default 0.003)")
+    # the library's rule: h at most the smallest particle diameter (the paper's 10 mm)
+    p.add_argument("--element-size", type=ranged("--element-size", 0.0, paper.DIAMETER_MIN),
+                   default=paper.ELEMENT_SIZE,
+                   help=f"mesh element size h [m] of the polygon clumps, in (0, {paper.DIAMETER_MIN:g}] "
+                        f"(at most the smallest particle diameter; default {paper.ELEMENT_SIZE:g})")
     p.add_argument("--seed", type=ranged("--seed", 0, None, low_open=False, kind=int), default=1,
                    help="random seed of the samples (default 1)")
 
