@@ -717,14 +717,13 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
                   f"{result['summary']['peak_q_Pa'] / 1e6:.3f} MPa")
 
     interrupted = False
-    results = []
+    what = f"{workers} local worker processes" if not args.scheduler else f"Dask cluster at {args.scheduler}"
     try:
         with ensemble.open_executor(workers=workers, scheduler=args.scheduler) as (executor, what):
             log(f"{len(tasks)} tasks on {what}")
-            results = ensemble.run_tasks(tasks, out, executor, on_done=on_done)
+            ensemble.run_tasks(tasks, out, executor, on_done=on_done, workers=workers)
     except KeyboardInterrupt:
         interrupted = True
-        what = locals().get("what", f"{workers} local workers")
     finally:
         bar.close()
     done = [ensemble.task_done(out, t) for t in tasks]

@@ -40,7 +40,7 @@ def _run(argv) -> int:
     from taichidem.engine import runtime
     from taichidem.show import plots
     from taichidem.record.files import write_json
-    from taichidem.record.summary import _to_json, output_dir
+    from taichidem.record.summary import to_json, output_dir
     from taichidem.build.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
     runtime.init()
@@ -54,7 +54,7 @@ def _run(argv) -> int:
     except KeyboardInterrupt:
         interrupted = True
     if rows:
-        write_json(out / "table2.json", _to_json(rows, "table2"))
+        write_json(out / "table2.json", to_json(rows, "table2"))
         fig = plots.sample_figure(descs, titles, out / "fig4_samples.png")
         print(f"table:  {out / 'table2.json'}\nfigure: {fig}")
         if args.figure:

@@ -30,7 +30,7 @@ SUMMARY_FIELDS = (
 
 
 
-def _to_json(value, where: str):
+def to_json(value, where: str):
     """Plain-Python, strict-JSON form of ``value``: numpy -> Python, NaN/inf -> None."""
     if isinstance(value, Mapping):
         out = {}
@@ -39,12 +39,12 @@ def _to_json(value, where: str):
                 key = key.item()
             if not isinstance(key, (str, int, float, bool)) and key is not None:
                 raise ValueError(f"{where}: key {key!r} cannot be a JSON object key")
-            out[str(key) if not isinstance(key, str) else key] = _to_json(item, f"{where}.{key}")
+            out[str(key) if not isinstance(key, str) else key] = to_json(item, f"{where}.{key}")
         return out
     if isinstance(value, np.ndarray):
-        return [_to_json(v, f"{where}[{i}]") for i, v in enumerate(value.tolist())]
+        return [to_json(v, f"{where}[{i}]") for i, v in enumerate(value.tolist())]
     if isinstance(value, (list, tuple)):
-        return [_to_json(v, f"{where}[{i}]") for i, v in enumerate(value)]
+        return [to_json(v, f"{where}[{i}]") for i, v in enumerate(value)]
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float):
@@ -87,8 +87,8 @@ def write_summary(path, samples: list[dict], meta: dict) -> Path:
     validate_summary(samples)
     if not isinstance(meta, Mapping):
         raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
-    document = {"meta": _to_json(meta, "meta"),
-                "samples": [_to_json(s, f"samples[{i}]") for i, s in enumerate(samples)]}
+    document = {"meta": to_json(meta, "meta"),
+                "samples": [to_json(s, f"samples[{i}]") for i, s in enumerate(samples)]}
     text = json.dumps(document, indent=2, allow_nan=False) + "\n"
     return write_text(path, text)
 

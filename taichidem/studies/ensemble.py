@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import hashlib
 import json
 import multiprocessing
 import os
@@ -54,11 +53,12 @@ class Task:
         return self.folder or f"{self.sample_id}-seed{self.sample.seed}"
 
     def key(self) -> str:
-        """A hash of everything that determines the task's result (both specs and the package
-        version): a finished task folder counts for this task only if its key matches."""
-        text = json.dumps(dict(sample=asdict(self.sample), protocol=asdict(self.protocol),
-                               version=_package_version()), sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        """The fingerprint (``taichidem.record.identity``) of everything that determines the
+        task's result: both specs and the code version. A finished task folder counts for this
+        task only if its key matches."""
+        from taichidem.record.identity import fingerprint
+        return fingerprint(json.loads(json.dumps(dict(sample=asdict(self.sample),
+                                                      protocol=asdict(self.protocol)), default=str)))
 
     def cost(self) -> float:
         """A relative cost estimate for ordering, longest first: the shear steps scale with the
@@ -68,14 +68,6 @@ class Task:
         area = self.sample.width * self.sample.height
         relative = {0: 0.07, 3: 1.2, 4: 1.0, 5: 0.7, 6: 0.57, 7: 0.53}.get(self.sample.edges, 0.5)
         return area * relative
-
-
-def _package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("taichidem")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def run_task(task: Task, threads: int = 1) -> dict:
@@ -163,7 +155,7 @@ def write_task(folder: Path, task: Task, result: dict) -> Path:
     """Write a finished task's folder (``task.json`` with the summary row, host and wall
     time; ``history.csv``) atomically: under a temporary name, then renamed."""
     from taichidem.record.history import HistoryWriter
-    from taichidem.record.summary import _to_json
+    from taichidem.record.summary import to_json
     folder = Path(folder)
     final = folder / task.name
     tmp = Path(tempfile.mkdtemp(prefix=f".{task.name}.", dir=folder))
@@ -172,7 +164,7 @@ def write_task(folder: Path, task: Task, result: dict) -> Path:
             for row in History.from_columns(result["history"]).rows():
                 writer.write(row)
         info = {k: v for k, v in result.items() if k != "history"}
-        (tmp / "task.json").write_text(json.dumps(_to_json(dict(info, key=task.key(), name=task.name,
+        (tmp / "task.json").write_text(json.dumps(to_json(dict(info, key=task.key(), name=task.name,
                                                                     sample=asdict(task.sample),
                                                                     protocol=asdict(task.protocol)),
                                                                "task.json"), indent=1))
@@ -192,7 +184,8 @@ def clean_partial(folder: Path) -> None:
             shutil.rmtree(path, ignore_errors=True)
 
 
-def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, function=run_task) -> list[dict]:
+def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, function=run_task,
+              workers: int | None = None) -> list[dict]:
     """Run every task not already done in ``folder``, longest first, on ``executor``; write
     each result as it arrives; return the results in the order of ``tasks``.
 
@@ -201,7 +194,8 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
     times, on a fresh pool when the executor is a local one; tasks that finished are never run
     again. A task that raised an exception of its own (bad settings, a simulation error) stops
     the ensemble with that exception. ``function``: what a worker runs per task (``run_task``;
-    another one, importable by the workers, for tests)."""
+    another one, importable by the workers, for tests). ``workers``: the size of a fresh local
+    pool after a worker died (default one per core)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     clean_partial(folder)
@@ -215,6 +209,7 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
     todo = sorted((t for t in tasks if t.name not in results), key=lambda t: -t.cost())
     attempts = {t.name: 0 for t in todo}
     pool, own = executor, []
+    workers = workers or os.cpu_count() or 1
     try:
         while todo:
             futures = {pool.submit(function, task): task for task in todo}
@@ -238,7 +233,7 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
                     on_done(task, result, False)
             if todo:  # a killed worker broke the local pool for good: go on with a fresh one
                 pool = concurrent.futures.ProcessPoolExecutor(
-                    max_workers=pool._max_workers, mp_context=multiprocessing.get_context("spawn"),
+                    max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                     initializer=_worker_start)
                 own.append(pool)
     finally:
