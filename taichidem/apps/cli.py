@@ -177,20 +177,11 @@ def app_main(run, argv=None) -> int:
             raise
         print(f"error: simulation stopped by the run guard: {one_line(exc)}", file=sys.stderr)
         return 1
-    except AppError as exc:
+    except (AppError, ValueError, OSError) as exc:   # the user's to fix: one line, exit 2
         if debug:
             raise
-        print(f"error: {one_line(exc)}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        if debug:
-            raise
-        print(f"error: {describe_os_error(exc)}", file=sys.stderr)
-        return 2
-    except ValueError as exc:
-        if debug:
-            raise
-        print(f"error: {one_line(exc)}", file=sys.stderr)
+        text = describe_os_error(exc) if isinstance(exc, OSError) else one_line(exc)
+        print(f"error: {text}", file=sys.stderr)
         return 2
     finally:
         discard_open_temps()
