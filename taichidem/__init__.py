@@ -28,6 +28,7 @@ _NAMES = {
     "init": "taichidem.engine.runtime", "runtime_info": "taichidem.engine.runtime",
     # scenes as data
     "Material": "taichidem.scene", "Wall": "taichidem.scene", "box_walls": "taichidem.scene",
+    "SegmentWall": "taichidem.scene",
     "Effects": "taichidem.scene", "WorldDescription": "taichidem.scene",
     "WALL_NAMES": "taichidem.scene",
     # shapes, clumps, the builder, samples
@@ -40,6 +41,7 @@ _NAMES = {
     "Discs": "taichidem.engine.results",
     "Contacts": "taichidem.engine.results", "WallContacts": "taichidem.engine.results",
     "WallLoads": "taichidem.engine.results", "Energy": "taichidem.engine.results",
+    "SegmentLoads": "taichidem.engine.results", "SegmentContacts": "taichidem.engine.results",
     # protocols
     "make_sample": "taichidem.protocol.preparation", "Sample": "taichidem.protocol.preparation",
     "BiaxialRun": "taichidem.protocol.biaxial", "BiaxialSpec": "taichidem.protocol.biaxial",

@@ -167,38 +167,53 @@ def test_head_on_contact_seen_by_contacts_each_step(head_on):
 
 
 # ---- 2. damped impact ----------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def damped_head_on():
-    """The head-on pair with a viscous normal dashpot, dt = t_c / 1000 (the dashpot reads the
-    half-step-old velocity and its pull stops mid-step at separation: e errs by O(zeta w0 dt))."""
-    b = head_on_builder(FRICTIONLESS, wall_discs=False)
-    w = World(b.finalize(damping_normal=zeta_for(0.5)))
-    tc = math.pi * math.sqrt(0.5 * MASS / series(1e8, 1e8))
-    return Stepper(w, dt=tc / 1000)
-
-
 @pytest.mark.parametrize("e_target", [0.9, 0.5, 0.1])
-def test_damped_restitution(damped_head_on, e_target):
-    """Damping ratio zeta gives e = exp(-pi zeta/sqrt(1-zeta^2)) and its t_c within 2 %.
+def test_damped_restitution_at_the_default_step(e_target):
+    """A material's restitution e gives that rebound at the default step, within 0.5 % (the
+    issue's bound) wherever in a step the contact begins (three start phases), and the contact
+    lasts t_c = pi / (w0 sqrt(1 - zeta^2)) within 2 dt.
 
-    t_c = pi / (w0 sqrt(1 - zeta^2)), full dashpot (docs/physics.md). The step's O(zeta w0 dt)
-    error in e depends on where separation falls within a step: at dt = t_c/1000 it stays within
-    0.6 % for e = 0.1 (at t_c/200 it reaches 2.7 %)."""
-    s = damped_head_on
-    zeta = zeta_for(e_target)
-    s.slot.zeta_n[None] = zeta
-    reset(s)
-    t, pos = trace_positions(s, 2000)
-    gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
-    tc = contact_duration(t, gap)
-    v = s.world.state()["body_velocity"]
-    e = (v[1, 0] - v[0, 0]) / 2.0
+    zeta = -ln e / sqrt(pi^2 + ln^2 e) exactly; the step resolves a damped contact by
+    sqrt((0.12 + 24 zeta^2) / 0.005) steps at least (docs/physics.md, "Restitution"; the old
+    explicit dashpot erred by +8.9 % / -25 % at e = 0.5 / 0.1)."""
+    from dataclasses import replace
+    from taichidem.engine.diagnostics import steps_per_damped_contact
+    from taichidem.scene.materials import damping_ratio
+    zeta = damping_ratio(e_target)
+    assert zeta == pytest.approx(zeta_for(e_target), rel=1e-14)
     w0 = math.sqrt(series(1e8, 1e8) / (0.5 * MASS))
     tc_exact = math.pi / (w0 * math.sqrt(1 - zeta ** 2))
-    report(f"damped e={e_target}", zeta=zeta, e_measured=e, e_rel_error=e / e_target - 1,
-           tc_rel_error=tc / tc_exact - 1)
-    assert abs(e / e_target - 1.0) < 0.02
-    assert abs(tc / tc_exact - 1.0) < 0.02
+    for shift in (0.0, 0.37, 0.71):  # of the closing distance 2 m/s x dt
+        b = head_on_builder(replace(FRICTIONLESS, restitution=e_target), wall_discs=False)
+        w = World(b.finalize())
+        try:
+            s = Stepper(w)
+            assert tc_exact / s.dt >= steps_per_damped_contact(zeta) * (1 - 1e-9)
+            st = w.state()
+            st["body_position"][1, 0] += shift * 2.0 * s.dt
+            w.set_state(st)
+            t, pos = trace_positions(s, int(3e-4 / s.dt) + 200)
+            gap = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1) - 2 * R
+            v = w.state()["body_velocity"]
+            e = (v[1, 0] - v[0, 0]) / 2.0
+            report(f"damped e={e_target} shift {shift}", zeta=zeta, dt=s.dt,
+                   steps_per_contact=tc_exact / s.dt, e_measured=e, e_rel_error=e / e_target - 1)
+            assert abs(e / e_target - 1.0) < 5e-3
+            assert abs(contact_duration(t, gap) - tc_exact) <= 2 * s.dt
+        finally:
+            w.destroy()
+
+
+def test_damped_step_override_is_warned_about():
+    """A dt above the damped-contact rule is allowed but warned about, naming the error."""
+    from dataclasses import replace
+    w = World(head_on_builder(replace(FRICTIONLESS, restitution=0.1), wall_discs=False).finalize())
+    try:
+        dt_default = Stepper(w).dt
+        with pytest.warns(UserWarning, match=r"restitution may be off by up to [0-9.]+ %"):
+            Stepper(w, dt=4 * dt_default)
+    finally:
+        w.destroy()
 
 
 # ---- 3. disc-wall normal impact ---------------------------------------------------------------
@@ -766,7 +781,6 @@ def test_effects_off_code_is_not_run(head_on):
     f = w.slot
     f.gravity[None] = [nan, nan]
     f.local_damping[None] = nan
-    f.zeta_n[None] = nan
     f.zeta_s[None] = nan
     f.neighbor_shear.fill(nan)
     f.disc_wall_shear.fill(nan)
@@ -787,7 +801,6 @@ def test_effects_off_code_is_not_run(head_on):
     finally:
         f.gravity[None] = [0.0, 0.0]
         f.local_damping[None] = 0.0
-        f.zeta_n[None] = 0.0
         f.zeta_s[None] = 0.0
         w._upload_static(w.desc)
         f.disc_torque.fill(0.0)

@@ -52,3 +52,11 @@ def test_nan_is_caught():
     with pytest.raises(SimulationError) as info:
         s.run(10)
     assert info.value.body == 1 and "non-finite" in str(info.value)
+
+
+def test_simulation_error_pickles_whole():
+    """A worker process's SimulationError reaches the client with its attributes."""
+    import pickle
+    from taichidem.engine.errors import SimulationError
+    e = pickle.loads(pickle.dumps(SimulationError("boom", step=7, body=3, quantity="energy")))
+    assert (str(e), e.step, e.body, e.quantity, e.checkpoint) == ("boom", 7, 3, "energy", None)

@@ -7,12 +7,13 @@ from taichidem.build.builder import WorldBuilder
 from taichidem.build.clumps import Clump, clump_from_polygon, disc_clump, make_particle
 from taichidem.build.mesher import (DEFAULT_ELEMENT_SIZE, MIN_ELEMENT_ANGLE_DEG, QUAD_ANGLE_RANGE_DEG,
                                     Mesh, mesh_polygon, mesh_quality)
-from taichidem.build.packing import PAPER_MATERIAL, SampleSpec, draw_particles, draw_shapes, place_circles
+from taichidem.build.packing import (PAPER_MATERIAL, SampleSpec, draw_particles, draw_shapes,
+                                     free_positions, place_circles)
 from taichidem.build.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
 from taichidem.scene import box_walls
 
 __all__ = ["WorldBuilder", "Clump", "clump_from_polygon", "disc_clump", "make_particle",
            "DEFAULT_ELEMENT_SIZE", "MIN_ELEMENT_ANGLE_DEG", "QUAD_ANGLE_RANGE_DEG", "Mesh",
            "mesh_polygon", "mesh_quality", "PAPER_MATERIAL", "SampleSpec", "draw_particles",
-           "draw_shapes", "place_circles", "polygon_area", "polygon_centroid",
+           "draw_shapes", "free_positions", "place_circles", "polygon_area", "polygon_centroid",
            "polygon_second_moment", "random_polygon", "box_walls"]

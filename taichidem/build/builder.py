@@ -26,14 +26,17 @@ class WorldBuilder:
         return len(self._bodies)
 
     def add_body(self, *, disc_offset, disc_radius, mass, inertia, position, angle=0.0,
-                 velocity=(0.0, 0.0), spin=0.0, material=0, edges=0, area=None, outline=None) -> int:
+                 velocity=(0.0, 0.0), spin=0.0, material=0, edges=0, area=None, outline=None,
+                 kinematic=False) -> int:
         """Add a rigid body made of discs (offsets in the body frame about its centroid [m]).
 
         disc_offset (k, 2) [m] finite, disc_radius (k,) [m] positive and finite, mass [kg/m] and
         inertia [kg m^2/m] positive, position (x, y) [m], angle [rad], velocity (vx, vy) [m/s],
         spin [rad/s] finite, material an index into the materials, edges >= 0 (0 for a disc),
         area [m^2] positive (default: the sum of the disc areas), outline (m, 2) [m] polygon
-        vertices in the body frame or None. A bad value raises ValueError naming it."""
+        vertices in the body frame or None; kinematic: the body moves at its velocity and spin
+        whatever the forces on it (held in place with both zero; change them with
+        ``Simulation.set_body_motion``). A bad value raises ValueError naming it."""
         try:
             off = np.asarray(disc_offset, dtype=np.float64)
             rad = np.atleast_1d(np.asarray(disc_radius, dtype=np.float64))
@@ -75,11 +78,11 @@ class WorldBuilder:
                                  vel=vel, spin=float(spin),
                                  mat=int(material), edges=int(edges),
                                  area=float(area) if area is not None else float(np.sum(np.pi * rad ** 2)),
-                                 outline=outline))
+                                 outline=outline, kinematic=bool(kinematic)))
         return len(self._bodies) - 1
 
     def add_disc(self, *, radius, position, density=None, velocity=(0.0, 0.0), spin=0.0,
-                 material=0) -> int:
+                 material=0, kinematic=False) -> int:
         """Add a free disc: a body with one disc (mass rho*pi*r^2, inertia m r^2 / 2)."""
         check_range("radius", radius, low=0, low_open=True)
         if not (isinstance(material, (int, np.integer)) and 0 <= material < len(self.materials)):
@@ -89,10 +92,11 @@ class WorldBuilder:
         m = rho * math.pi * radius ** 2
         return self.add_body(disc_offset=[[0.0, 0.0]], disc_radius=[radius], mass=m,
                              inertia=0.5 * m * radius ** 2, position=position, velocity=velocity,
-                             spin=spin, material=material, edges=0, area=math.pi * radius ** 2)
+                             spin=spin, material=material, edges=0, area=math.pi * radius ** 2,
+                             kinematic=kinematic)
 
     def add_clump(self, clump, *, position, angle=0.0, velocity=(0.0, 0.0), spin=0.0,
-                  material=0) -> int:
+                  material=0, kinematic=False) -> int:
         """Add a clump from ``taichidem.build`` (a Clump: discs about the polygon centroid);
         mass and inertia from the polygon itself times the material density."""
         if not all(hasattr(clump, k) for k in ("disc_offset", "disc_radius", "area", "inertia")):
@@ -106,11 +110,11 @@ class WorldBuilder:
                              mass=rho * clump.area, inertia=rho * clump.inertia,
                              position=position, angle=angle, velocity=velocity, spin=spin,
                              material=material, edges=clump.edges, area=clump.area,
-                             outline=clump.polygon)
+                             outline=clump.polygon, kinematic=kinematic)
 
     def finalize(self, *, gravity=(0.0, 0.0), local_damping=0.0, damping_normal=0.0,
                  damping_shear=0.0, walls=None, spatial_sort=False, effects=None,
-                 start_scale=1.0) -> WorldDescription:
+                 start_scale=1.0, segment_walls=()) -> WorldDescription:
         """The bodies added so far as a validated WorldDescription.
 
         gravity: (gx, gy) [m/s^2]; local_damping: PFC local damping coefficient in [0, 1);
@@ -122,7 +126,8 @@ class WorldBuilder:
         (names of ``taichidem.scene.Effects``; see ``WorldDescription.effects``); start_scale:
         in (0, 1], the bodies start shrunk about their centroids to this scale (a radius
         expansion: ``taichidem.protocol.preparation``), and placement and overlaps are checked
-        at it."""
+        at it; segment_walls: ``taichidem.scene.SegmentWall`` objects inside the box (a drum, a
+        hopper, a chute)."""
         walls = walls if walls is not None else self.walls
         if walls is None:
             raise ValueError("walls are required (see taichidem.scene.box_walls)")
@@ -156,7 +161,9 @@ class WorldBuilder:
             damping_shear=float(damping_shear),
             body_outline=tuple(b["outline"] for b in bs),
             effects_forced=tuple(sorted((effects or {}).items())),
-            start_scale=check_range("start_scale", start_scale, low=0, high=1, low_open=True))
+            start_scale=check_range("start_scale", start_scale, low=0, high=1, low_open=True),
+            segment_walls=tuple(segment_walls),
+            body_kinematic=np.array([b["kinematic"] for b in bs]) if any(b["kinematic"] for b in bs) else None)
         desc.validate()
         return desc
 

@@ -281,3 +281,38 @@ def place_circles(radii: np.ndarray, width: float, height: float, rng: np.random
         else:
             raise RuntimeError(f"could not place particle {idx} at scale {scale:.3f}: box too full")
     return centres
+
+
+def free_positions(reach, region, occupied_xy, occupied_r, rng: np.random.Generator, *,
+                   attempts: int = 200) -> np.ndarray:
+    """Positions for bodies of bounding radii ``reach`` (k,) [m] at random in ``region``
+    (x0, y0, x1, y1) [m], clear of the discs at ``occupied_xy`` (n, 2) with radii
+    ``occupied_r`` (n,) and of each other (no overlap at all): the placement for inserting
+    particles into a running scene (``Simulation.insert``). Returns (k, 2), NaN rows for bodies
+    that found no free place in ``attempts`` tries (a full region)."""
+    from scipy.spatial import cKDTree
+    reach = np.atleast_1d(np.asarray(reach, np.float64))
+    x0, y0, x1, y1 = (float(v) for v in region)
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f"region={tuple(region)!r} must be (x0, y0, x1, y1) with x1 > x0, y1 > y0 [m]")
+    occupied_xy = np.asarray(occupied_xy, np.float64).reshape(-1, 2)
+    occupied_r = np.asarray(occupied_r, np.float64).reshape(-1)
+    tree = cKDTree(occupied_xy) if occupied_xy.size else None
+    r_occ = float(occupied_r.max()) if occupied_r.size else 0.0
+    out = np.full((reach.size, 2), np.nan)
+    for k, rk in enumerate(reach):
+        lo, hi = np.array([x0 + rk, y0 + rk]), np.array([x1 - rk, y1 - rk])
+        if np.any(hi < lo):
+            continue
+        for _ in range(attempts):
+            p = rng.uniform(lo, hi)
+            if tree is not None:
+                near = tree.query_ball_point(p, rk + r_occ)
+                if near and np.any(np.hypot(*(occupied_xy[near] - p).T) < rk + occupied_r[near]):
+                    continue
+            placed = ~np.isnan(out[:k, 0])
+            if np.any(np.hypot(*(out[:k][placed] - p).T) < rk + reach[:k][placed]):
+                continue
+            out[k] = p
+            break
+    return out

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.scene.materials import Material
+from taichidem.scene.segments import SegmentWall
 from taichidem.scene.walls import Wall
 from taichidem.scene.description import WorldDescription
 
@@ -25,6 +26,7 @@ VERSION = 3
 _DESC_ARRAYS = ("disc_body", "disc_offset", "disc_radius", "disc_material", "body_disc_start",
                 "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity",
                 "body_spin", "body_edges", "body_area")
+_DESC_OPTIONAL = ("body_kinematic", "body_force", "body_torque")
 
 
 def capture(stepper, meta: dict | None = None) -> dict:
@@ -35,14 +37,19 @@ def capture(stepper, meta: dict | None = None) -> dict:
     outlines = [o if o is not None else np.zeros((0, 2)) for o in desc.body_outline] or []
     out["desc_outline_count"] = np.array([o.shape[0] for o in outlines], dtype=np.int64)
     out["desc_outline_xy"] = np.concatenate(outlines) if outlines else np.zeros((0, 2))
+    for k in _DESC_OPTIONAL:
+        if getattr(desc, k) is not None:
+            out[f"desc_{k}"] = np.asarray(getattr(desc, k))
     scene = dict(materials=[m.__dict__ for m in desc.materials],
                  walls=[wl.__dict__ for wl in desc.walls], gravity=list(desc.gravity),
                  local_damping=desc.local_damping, damping_normal=desc.damping_normal,
                  damping_shear=desc.damping_shear,
                  effects_forced=[list(item) for item in desc.effects_forced],
-                 start_scale=desc.start_scale)
+                 start_scale=desc.start_scale,
+                 segment_walls=[sw.as_dict() for sw in desc.segment_walls])
     settings = dict(skin=stepper.skin, cell_size=stepper.cell_size, grid_nx=stepper.grid_nx,
-                    grid_ny=stepper.grid_ny, mode=stepper.mode, parts=stepper.parts)
+                    grid_ny=stepper.grid_ny, mode=stepper.mode, parts=stepper.parts,
+                    reserve=[stepper.slot.body_capacity, stepper.slot.disc_capacity])
     out.update({f"state_{k}": v for k, v in stepper.state_dict().items()})
     out["json_scene"] = np.array(json.dumps(scene))
     out["json_stepper"] = np.array(json.dumps(settings))
@@ -102,7 +109,17 @@ def description_of(data: dict) -> WorldDescription:
                             damping_normal=scene["damping_normal"], damping_shear=scene["damping_shear"],
                             body_outline=tuple(outlines),
                             effects_forced=tuple((str(k), bool(v)) for k, v in scene.get("effects_forced", ())),
-                            start_scale=float(scene.get("start_scale", 1.0)))
+                            start_scale=float(scene.get("start_scale", 1.0)),
+                            segment_walls=tuple(_segment_wall(d) for d in scene.get("segment_walls", ())),
+                            **{k: data[f"desc_{k}"] for k in _DESC_OPTIONAL if f"desc_{k}" in data})
+
+
+def _segment_wall(d: dict) -> SegmentWall:
+    d = dict(d)
+    for k in ("velocity", "pivot", "servo_direction"):
+        if d.get(k) is not None:
+            d[k] = tuple(d[k])
+    return SegmentWall(**d)
 
 
 def state_of(data: dict) -> dict:
@@ -120,7 +137,7 @@ def restore(data: dict):
     from taichidem.engine.world import World
     desc = description_of(data)
     settings = json.loads(str(data["json_stepper"]))
-    world = World(desc)
+    world = World(desc, reserve=tuple(settings.get("reserve", (0, 0))))
     stepper = Stepper(world, dt=float(data["state_dt"]), skin=settings["skin"], allow_unstable_dt=True,
                       mode=settings["mode"], parts=settings["parts"])
     if (stepper.grid_nx, stepper.grid_ny, stepper.cell_size) != \

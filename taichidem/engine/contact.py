@@ -28,6 +28,34 @@ def normal_force(overlap, closing_speed, kn, cn):
 
 
 @ti.func
+def damped_normal(overlap, rate, kn, c, meff, dt):
+    """Normal force of a damped contact over one step (docs/physics.md, "Restitution"):
+    returns (touching, force [N], elastic part [N]). overlap [m] at this step, rate [m/s] its
+    closing speed, c the dashpot [N s/m], meff the reduced mass [kg/m].
+
+    The step's kick stands for the interval dt around it. Where the contact begins or ends
+    inside that interval (|overlap| < |rate| dt / 2, the overlap changing linearly), the spring
+    and the dashpot act only over the part in contact: the spring's impulse is the integral of
+    kn x overlap over it, the dashpot's c x rate times its fraction f. The dashpot is implicit in
+    the velocity (c over 1 + f c dt / (2 meff): the rate at the middle of the step, not the half
+    step behind). Both make the rebound second order in dt; explicit and lagging, e was first
+    order and depended on where the contact began within a step (the 8.9 % / -25 % errors
+    at e = 0.5 / 0.1 of the default step)."""
+    ar = ti.abs(rate)
+    half = 0.5 * ar * dt
+    touching = overlap > -half
+    fn, fs = 0.0, 0.0
+    if touching:
+        frac = 1.0
+        fs = kn * overlap
+        if overlap < half:
+            frac = (overlap + half) / (ar * dt)
+            fs = kn * (overlap + half) * (overlap + half) / (2.0 * ar * dt)
+        fn = (fs + c * rate * frac) / (1.0 + 0.5 * c * dt * frac / meff)
+    return touching, fn, fs
+
+
+@ti.func
 def shear_force(spring_old, tangential_speed, dt, ks, mu, fn_spring, cs):
     """Incremental shear spring with Coulomb cap.
 

@@ -1,6 +1,7 @@
 """What a stepper's state means, computed in numpy off the hot path.
 
-Owns: the disc-disc contacts now (each pair once), the disc-wall contacts, the energies, PFC's
+Owns: the disc-disc contacts now (each pair once), the disc-wall contacts, the disc-segment
+contacts of the last step, the energies, PFC's
 unbalanced-force ratio, and the critical time step (min over bodies of sqrt(m/K_t) and
 sqrt(I/K_r) from their current contacts). Each reads one state download and one list export.
 """
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from taichidem.engine.results import Contacts, Energy, WallContacts
+from taichidem.engine.results import Contacts, Energy, SegmentContacts, WallContacts
 
 
 def contacts(stepper, state=None) -> Contacts:
@@ -62,6 +63,29 @@ def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
                         ks=wt[w.desc.disc_material[disc], wall, 1], shear_force=shear)
 
 
+def segment_contacts(stepper) -> SegmentContacts:
+    """Disc-segment contacts of the last step (as the step computed them)."""
+    from taichidem.engine import segment_walls
+    w = stepper.world
+    if not w.effects.segments:
+        z = np.zeros(0)
+        return SegmentContacts(disc=z.astype(np.int64), segment=z.astype(np.int64), overlap=z,
+                               normal=np.zeros((0, 2)), point=np.zeros((0, 2)), force=np.zeros((0, 2)),
+                               normal_force=z, kn=z, ks=z, shear_force=z)
+    from taichidem.engine.fields import SEGMENT_SLOTS
+    cap = SEGMENT_SLOTS * w.disc_count
+    ints = np.empty(2 * cap, np.int32)
+    f = np.empty(8 * cap, np.float64)
+    k = segment_walls.read_contacts(w.slot, ints, f)
+    ints = ints[:2 * k].reshape(k, 2).astype(np.int64)
+    f = f[:8 * k].reshape(k, 8)
+    disc, seg = ints[:, 0], ints[:, 1]
+    table = w.segment_table[w.desc.disc_material[disc], w.segments["wall"][seg]]
+    return SegmentContacts(disc=disc, segment=seg, overlap=f[:, 0], normal=f[:, 1:3], point=f[:, 3:5],
+                           force=f[:, 5:7], normal_force=table[:, 0] * f[:, 0], kn=table[:, 0],
+                           ks=table[:, 1], shear_force=f[:, 7])
+
+
 def energy(stepper) -> Energy:
     """Kinetic (translation + rotation), elastic (normal + shear springs) and gravitational
     potential energy [J per m]."""
@@ -74,12 +98,16 @@ def energy(stepper) -> Energy:
     kin_r = 0.5 * float(np.sum(w.desc.body_inertia * om ** 2))
     c = contacts(stepper, state)
     wc = wall_contacts(stepper, state)
-    el = 0.5 * float(np.sum(c.kn * c.overlap ** 2)) + 0.5 * float(np.sum(wc.kn * wc.overlap ** 2))
+    sc = segment_contacts(stepper)
+    el = 0.5 * float(np.sum(c.kn * c.overlap ** 2)) + 0.5 * float(np.sum(wc.kn * wc.overlap ** 2)) \
+        + 0.5 * float(np.sum(sc.kn * sc.overlap ** 2))
     with np.errstate(divide="ignore", invalid="ignore"):
         if w.effects.friction:
             el += 0.5 * float(np.sum(np.where(c.ks > 0, c.shear_force ** 2 / c.ks, 0.0)))
         if w.effects.wall_shear:
             el += 0.5 * float(np.sum(np.where(wc.ks > 0, wc.shear_force ** 2 / wc.ks, 0.0)))
+        if w.effects.segment_shear:
+            el += 0.5 * float(np.sum(np.where(sc.ks > 0, sc.shear_force ** 2 / sc.ks, 0.0)))
     g = np.asarray(w.desc.gravity, dtype=np.float64)
     potential = -float(np.sum(m * (state["body_position"] @ g))) if np.any(g != 0) else 0.0
     return Energy(kinetic=kin_t + kin_r, kinetic_translation=kin_t, kinetic_rotation=kin_r, elastic=el,
@@ -87,19 +115,29 @@ def energy(stepper) -> Energy:
 
 
 def unbalanced_ratio(stepper) -> float:
-    """PFC's equilibrium ratio: mean |unbalanced body force| (contact forces plus gravity) / mean
-    contact normal force (disc and wall contacts); 0 with no contact."""
+    """PFC's equilibrium ratio: mean |unbalanced body force| (contact forces, gravity and
+    external forces) over the free bodies (kinematic ones are moved whatever their load) / mean
+    contact normal force (disc, wall and segment contacts); with no contact 0 if no force acts,
+    inf if one does (a body in free fall is not at rest)."""
     w = stepper.world
+    desc = w.desc
     now = w.state()
-    fb = np.add.reduceat(now["disc_force"], w.desc.body_disc_start[:-1], axis=0)
-    g = np.asarray(w.desc.gravity, dtype=np.float64)
+    fb = np.add.reduceat(now["disc_force"], desc.body_disc_start[:-1], axis=0)
+    g = np.asarray(desc.gravity, dtype=np.float64)
     if np.any(g != 0):
-        fb = fb + w.desc.body_mass[:, None] * g
+        fb = fb + desc.body_mass[:, None] * g
+    if w.effects.external:
+        fb = fb + w.external_force
+    if w.effects.kinematic:
+        fb = fb[~np.asarray(desc.body_kinematic, bool)]
     allf = np.concatenate([contacts(stepper, now).normal_force,
-                           wall_contacts(stepper, now).normal_force])
-    if allf.size == 0:
-        return 0.0
-    return float(np.mean(np.linalg.norm(fb, axis=1)) / np.mean(allf))
+                           wall_contacts(stepper, now).normal_force,
+                           segment_contacts(stepper).normal_force])
+    unbalanced = float(np.mean(np.linalg.norm(fb, axis=1))) if fb.shape[0] else 0.0
+    if allf.size == 0 or not np.any(allf):
+        # no contact: at rest only if nothing pulls on the bodies (a falling body is not)
+        return 0.0 if unbalanced == 0.0 else float("inf")
+    return unbalanced / float(np.mean(allf))
 
 
 def critical_dt(stepper) -> float:
@@ -128,15 +166,81 @@ def critical_dt(stepper) -> float:
     lever = pos_d[wc.disc] - pos_b[bw]
     reach = np.linalg.norm(lever, axis=1) + desc.disc_radius[wc.disc]
     np.add.at(kr, bw, kw * reach ** 2)
+    sc = segment_contacts(stepper)
+    ks_ = np.maximum(sc.kn, sc.ks)
+    bs = desc.disc_body[sc.disc]
+    np.add.at(kt, bs, ks_)
+    lever = sc.point - pos_b[bs]
+    np.add.at(kr, bs, ks_ * np.einsum("ij,ij->i", lever, lever))
     pair, wall = w.pair_table, w.wall_table
-    kmax_mat = np.maximum(pair.max(axis=(1, 2)), wall.max(axis=(1, 2)))
+    kmax_mat = np.maximum.reduce([pair.max(axis=(1, 2)), wall.max(axis=(1, 2)),
+                                  w.segment_table.max(axis=(1, 2))])
     mat_b = desc.disc_material[desc.body_disc_start[:-1]]
     reach_d = np.linalg.norm(desc.disc_offset, axis=1) + desc.disc_radius
     reach_b = np.maximum.reduceat(reach_d, desc.body_disc_start[:-1])
     lonely = kt == 0
     kt[lonely] = kmax_mat[mat_b[lonely]]
     kr[lonely] = kmax_mat[mat_b[lonely]] * reach_b[lonely] ** 2
-    dt = float(np.sqrt(desc.body_mass / kt).min())
+    free = np.ones(B, bool) if not w.effects.kinematic else ~np.asarray(desc.body_kinematic, bool)
+    if not np.any(free):  # every body is moved as prescribed: no step limit from the bodies
+        free[:] = True
+    dt = float(np.sqrt(desc.body_mass[free] / kt[free]).min())
     if w.effects.rotation:
-        dt = min(dt, float(np.sqrt(desc.body_inertia / kr).min()))
+        dt = min(dt, float(np.sqrt(desc.body_inertia[free] / kr[free]).min()))
     return dt
+
+
+#: Largest rebound error accepted at the default step with damped contacts (0.5 %).
+RESTITUTION_TOLERANCE = 0.005
+
+
+def restitution_error(zeta: float, steps_per_contact: float) -> float:
+    """Expected largest relative error of the restitution of a contact with damping ratio zeta
+    resolved by ``steps_per_contact`` steps N, over where in a step the contact begins:
+    (0.12 + 24 zeta^2) / N^2 (docs/physics.md, "Restitution"). The step's error is second order
+    (``contact.damped_normal``); 24 zeta^2 was fitted on a model of the step for e = 0.05-0.95
+    (N = 8-60), 0.12 is the part that does not vanish with the damping (the spring's own phase
+    error, measured on the engine: 0.54 % at e = 0.9 and N = 4.45, 0.058 % at N = 8;
+    docs/accuracy.md, the damped collision)."""
+    return (0.12 + 24.0 * zeta * zeta) / (steps_per_contact * steps_per_contact)
+
+
+def steps_per_damped_contact(zeta: float, tolerance: float = RESTITUTION_TOLERANCE) -> float:
+    """Steps per contact that keep ``restitution_error`` at ``tolerance``: sqrt((0.12 + 24
+    zeta^2) / tolerance) (5.4 / 15.7 / 41.3 at e = 0.9 / 0.5 / 0.1 for 0.5 %)."""
+    return float(np.sqrt((0.12 + 24.0 * zeta * zeta) / tolerance))
+
+
+def damped_contact_step(world) -> tuple[float, float, float]:
+    """The step that resolves the shortest damped contact of the scene by
+    ``steps_per_damped_contact(zeta)`` steps: returns (dt [s], zeta, contact duration t_c [s]) of the limiting contact, t_c =
+    pi sqrt(m_eff / kn) / sqrt(1 - zeta^2) for the lightest bodies of each material pair (and a
+    disc on a wall, m_eff = m); (inf, 0, inf) without damped contacts."""
+    desc = world.desc
+    mat_b = desc.disc_material[desc.body_disc_start[:-1]]
+    free = np.ones(world.body_count, bool)
+    if world.effects.kinematic:
+        free = ~np.asarray(desc.body_kinematic, bool)
+    best = (np.inf, 0.0, np.inf)
+    light = {}
+    for a in range(len(desc.materials)):
+        sel = free & (mat_b == a)
+        if np.any(sel):
+            light[a] = float(desc.body_mass[sel].min())
+
+    def consider(kn, zeta, meff):
+        nonlocal best
+        if zeta <= 0 or kn <= 0:
+            return
+        tc = np.pi * np.sqrt(meff / kn) / np.sqrt(1.0 - zeta * zeta)
+        dt = tc / steps_per_damped_contact(zeta)
+        if dt < best[0]:
+            best = (float(dt), float(zeta), float(tc))
+    for a, ma in light.items():
+        for b, mb in light.items():
+            consider(world.pair_table[a, b, 0], world.pair_table[a, b, 3], ma * mb / (ma + mb))
+        for w in range(4):
+            consider(world.wall_table[a, w, 0], world.wall_table[a, w, 3], ma)
+        for w in range(world.segment_wall_count):
+            consider(world.segment_table[a, w, 0], world.segment_table[a, w, 3], ma)
+    return best

@@ -18,3 +18,11 @@ class SimulationError(RuntimeError):
     def __init__(self, message, *, step, body=None, quantity="", checkpoint=None):
         super().__init__(message)
         self.step, self.body, self.quantity, self.checkpoint = step, body, quantity, checkpoint
+
+    def __reduce__(self):
+        # picklable with its keywords: a worker process's error reaches the client whole
+        return (_rebuild, (str(self), self.step, self.body, self.quantity, self.checkpoint))
+
+
+def _rebuild(message, step, body, quantity, checkpoint) -> SimulationError:
+    return SimulationError(message, step=step, body=body, quantity=quantity, checkpoint=checkpoint)

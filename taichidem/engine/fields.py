@@ -31,6 +31,8 @@ _MIN_DISCS, _MIN_CELLS, _MIN_MATERIALS = 1024, 4096, 2
 ROWS_PER_DISC = 8
 # most threads one world is split over (parts mode)
 MAX_PARTS = 8
+# segments a disc may be near at once (taichidem.engine.segment_walls)
+SEGMENT_SLOTS = 6
 
 
 def capacity(n: int, minimum: int) -> int:
@@ -55,12 +57,14 @@ class Slot:
     Kernels take a slot as a template argument: compiled once per slot, reused by every world
     that leases it."""
 
-    def __init__(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int):
+    def __init__(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int,
+                 segments: int = 1, segment_walls: int = 1):
         self.kind = kind
         self.effects = kind.effects
         self.multi_material = kind.multi_material
         self.disc_capacity, self.body_capacity = discs, bodies
         self.cell_capacity, self.material_capacity = cells, materials
+        self.segment_capacity, self.segment_wall_capacity = segments, segment_walls
         self.in_use = False
         D, B, C, M = discs, bodies, cells, materials
         fb = ti.FieldsBuilder()
@@ -81,17 +85,17 @@ class Slot:
         self.cell_size = ti.field(float)
         self.skin = ti.field(float)
         self.half_skin2 = ti.field(float)
+        self.half_skin = ti.field(float)  # how far a disc or wall may move before a rebuild [m]
         self.dt = ti.field(float)
         self.local_damping = ti.field(float)
-        self.zeta_n = ti.field(float)
         self.zeta_s = ti.field(float)
         self.max_disp2 = ti.field(float)
         self.wall_shift = ti.field(float)
         self.grid_origin = ti.Vector.field(2, float)
         self.gravity = ti.Vector.field(2, float)
         fb.place(self.disc_count, self.body_count, self.grid_nx, self.grid_ny, self.neighbor_total,
-                 self.wall_candidate_total, self.cell_size, self.skin, self.half_skin2, self.dt,
-                 self.local_damping, self.zeta_n, self.zeta_s, self.max_disp2, self.wall_shift,
+                 self.wall_candidate_total, self.cell_size, self.skin, self.half_skin2, self.half_skin, self.dt,
+                 self.local_damping, self.zeta_s, self.max_disp2, self.wall_shift,
                  self.grid_origin, self.gravity)
         # wall controller (taichidem.engine.stepper.WallControl), applied inside the step
         self.control_mode = ti.field(ti.i32)      # per wall: 0 fixed velocity, 1 stress servo
@@ -125,9 +129,9 @@ class Slot:
         soa(B, self.body_mass, self.body_inertia)
         self.body_disc_start = ti.field(ti.i32)
         fb.dense(ti.i, B + 1).place(self.body_disc_start)
-        self.pair_table = ti.Vector.field(3, float)      # kn, ks, mu per material pair
+        self.pair_table = ti.Vector.field(4, float)      # kn, ks, mu, zeta_n per material pair
         fb.dense(ti.ij, (M, M)).place(self.pair_table)
-        self.wall_table = ti.Vector.field(3, float)      # kn, ks, mu per material and wall
+        self.wall_table = ti.Vector.field(4, float)      # kn, ks, mu, zeta_n per material and wall
         fb.dense(ti.ij, (M, 4)).place(self.wall_table)
         # state
         self.disc_position = ti.Vector.field(2, float)   # world position [m]
@@ -165,10 +169,67 @@ class Slot:
         self.wall_candidate = ti.field(ti.i32)
         self.candidate_wall_force = ti.Vector.field(4, float)  # normal force from each wall [N]
         soa(D, self.wall_candidate, self.candidate_wall_force)
+        self._segment_fields(fb, D, M, segments, segment_walls)
+        self._body_extras(fb, B)
         self._tree = fb.finalize()
         self._list_tree = None
         self.list_capacity = 0
         self.alloc_list(ROWS_PER_DISC * D)
+
+    def _segment_fields(self, fb, D, M, S, W) -> None:
+        """Segment walls (taichidem.engine.segment_walls); one element each without them."""
+        e = self.effects
+        if not e.segments:
+            D = M = S = W = 1
+        K = SEGMENT_SLOTS
+        self.segment_count = ti.field(ti.i32)
+        self.segment_wall_count = ti.field(ti.i32)
+        self.segment_candidate_total = ti.field(ti.i32)
+        self.segment_overflow = ti.field(ti.i32)   # 1 + a disc near more than K segments, or 0
+        fb.place(self.segment_count, self.segment_wall_count, self.segment_candidate_total,
+                 self.segment_overflow)
+        # per segment: end points relative to the wall's pivot, now, and at the last rebuild
+        self.seg_a0, self.seg_b0 = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.seg_a, self.seg_b = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.seg_a_build, self.seg_b_build = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.seg_wall, self.seg_prev, self.seg_next = ti.field(ti.i32), ti.field(ti.i32), ti.field(ti.i32)
+        fb.dense(ti.i, S).place(self.seg_a0, self.seg_b0, self.seg_a, self.seg_b, self.seg_a_build,
+                                self.seg_b_build, self.seg_wall, self.seg_prev, self.seg_next)
+        # per segment wall: motion (pivot, angle, velocity, spin; servo) and the last step's sums
+        self.sw_pivot, self.sw_velocity = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.sw_angle, self.sw_spin = ti.field(float), ti.field(float)
+        self.sw_mode = ti.field(ti.i32)             # 0 prescribed motion, 1 force servo
+        self.sw_servo_force, self.sw_servo_speed = ti.field(float), ti.field(float)
+        self.sw_servo_dir = ti.Vector.field(2, float)
+        self.sw_force = ti.Vector.field(2, float)   # force of the discs on the wall [N]
+        self.sw_torque = ti.field(float)            # their moment about the pivot [N m]
+        self.sw_stiffness = ti.field(float)         # summed kn (n . servo_dir)^2 [N/m]
+        self.sw_contacts = ti.field(ti.i32)
+        fb.dense(ti.i, W).place(self.sw_pivot, self.sw_velocity, self.sw_angle, self.sw_spin,
+                                self.sw_mode, self.sw_servo_force, self.sw_servo_speed,
+                                self.sw_servo_dir, self.sw_force, self.sw_torque,
+                                self.sw_stiffness, self.sw_contacts)
+        self.segment_table = ti.Vector.field(4, float)   # kn, ks, mu, zeta_n per material and segment wall
+        fb.dense(ti.ij, (M, W)).place(self.segment_table)
+        # per disc: the segments it is near (found at a rebuild) and each contact's last step
+        self.seg_near_count, self.seg_candidate = ti.field(ti.i32), ti.field(ti.i32)
+        fb.dense(ti.i, D).place(self.seg_near_count, self.seg_candidate)
+        self.seg_near, self.seg_overlap = ti.field(ti.i32), ti.field(float)
+        self.seg_force, self.seg_point = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.seg_normal = ti.Vector.field(2, float)
+        fb.dense(ti.ij, (D, K)).place(self.seg_near, self.seg_overlap, self.seg_force,
+                                      self.seg_point, self.seg_normal)
+        self.seg_shear = ti.field(float)           # shear spring [N] along perp(n)
+        fb.dense(ti.ij, (D, K) if e.segment_shear else (1, 1)).place(self.seg_shear)
+
+    def _body_extras(self, fb, B) -> None:
+        """Kinematic flags and external loads of bodies; one element each without them."""
+        self.body_kinematic = ti.field(ti.i32)
+        fb.dense(ti.i, B if self.effects.kinematic else 1).place(self.body_kinematic)
+        self.body_external_force = ti.Vector.field(2, float)
+        self.body_external_torque = ti.field(float)
+        fb.dense(ti.i, B if self.effects.external else 1).place(self.body_external_force,
+                                                                self.body_external_torque)
 
     def alloc_list(self, rows: int) -> None:
         """(Re)allocate the two neighbour-list buffers for ``rows`` rows each. Old contents are
@@ -184,9 +245,11 @@ class Slot:
             old.destroy()
         self.list_capacity = rows
 
-    def fits(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int) -> bool:
+    def fits(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int,
+             segments: int = 1, segment_walls: int = 1) -> bool:
         return (self.kind == kind and discs <= self.disc_capacity and bodies <= self.body_capacity
-                and cells <= self.cell_capacity and materials <= self.material_capacity)
+                and cells <= self.cell_capacity and materials <= self.material_capacity
+                and segments <= self.segment_capacity and segment_walls <= self.segment_wall_capacity)
 
     def size(self) -> int:
         return self.disc_capacity + self.body_capacity + self.cell_capacity
@@ -196,18 +259,21 @@ _pool: list[Slot] = []
 _created = 0
 
 
-def lease(kind: Kind, discs: int, bodies: int, cells: int, materials: int) -> Slot:
+def lease(kind: Kind, discs: int, bodies: int, cells: int, materials: int,
+          segments: int = 1, segment_walls: int = 1) -> Slot:
     """A free slot of this kind that fits (the smallest), or a new one in the capacity class of
     the request. The slot is marked in use until ``release``."""
     global _created
     generation = runtime_generation()
     _pool[:] = [s for s in _pool if s.generation == generation]  # drop slots of a reset runtime
-    free = [s for s in _pool if not s.in_use and s.fits(kind, discs, bodies, cells, materials)]
+    free = [s for s in _pool if not s.in_use
+            and s.fits(kind, discs, bodies, cells, materials, segments, segment_walls)]
     if free:
         slot = min(free, key=Slot.size)
     else:
         slot = Slot(kind, capacity(discs, _MIN_DISCS), capacity(bodies, _MIN_DISCS),
-                    capacity(cells, _MIN_CELLS), capacity(materials, _MIN_MATERIALS))
+                    capacity(cells, _MIN_CELLS), capacity(materials, _MIN_MATERIALS),
+                    capacity(segments, 16), capacity(segment_walls, 4))
         slot.generation = generation
         _pool.append(slot)
         _created += 1

@@ -7,7 +7,8 @@ for the parallel step, which computes each pair from both sides; for the serial 
 a half list - j > i, or j in another part - whose pairs within a part are computed once and added
 to both discs, and whose pairs across parts are computed from both sides), the remap of
 each row's shear history from the previous list at a rebuild, the wall candidates (discs whose
-centre is within r + skin of a wall), and the export of the list to numpy.
+centre is within r + skin of a wall; the segments near each disc, ``segment_walls``), and the
+export of the list to numpy.
 
 The list has two buffers (``cur`` and ``1 - cur``): a rebuild writes the other one while it reads
 the history from the current one, then they swap. ``serial`` (a compile-time switch) runs every
@@ -16,6 +17,8 @@ loop on one thread, as the batched step does.
 
 import numpy as np
 import taichi as ti
+
+from .segment_walls import find_near_segments
 
 I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -194,6 +197,8 @@ def finish_build(s: ti.template()):
     for wl in range(4):
         s.wall_build_position[wl] = s.wall_position[wl]
     s.wall_shift[None] = 0.0
+    if ti.static(s.effects.segments):
+        find_near_segments(s)
 
 
 @ti.kernel

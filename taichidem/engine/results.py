@@ -121,3 +121,45 @@ class Energy:
     elastic: float
     potential: float
     total: float
+
+
+@dataclass(frozen=True)
+class SegmentLoads:
+    """Per segment wall (in the order of ``WorldDescription.segment_walls``), after the last step.
+
+    force: (W, 2) force the discs exert on the wall [N per m] (normal and shear, with dashpots).
+    torque: (W,) their moment about the wall's pivot [N m per m], counter-clockwise positive.
+    contact_count: (W,) disc contacts (int64). pivot: (W, 2) [m] and angle: (W,) [rad, from the
+    start] of each wall now; velocity: (W, 2) [m/s] of its pivot; spin: (W,) [rad/s].
+    segments: (S, 2, 2) the end points of every segment now [m].
+    """
+    force: np.ndarray
+    torque: np.ndarray
+    contact_count: np.ndarray
+    pivot: np.ndarray
+    angle: np.ndarray
+    velocity: np.ndarray
+    spin: np.ndarray
+    segments: np.ndarray
+
+
+@dataclass(frozen=True)
+class SegmentContacts:
+    """Disc-segment contacts of the last step: disc and segment index (int64), overlap [m],
+    unit normal from the wall to the disc centre (k, 2), contact point (k, 2) [m], force on the
+    disc (k, 2) [N] (normal and shear, dashpots included), elastic normal force kn x overlap [N],
+    kn, ks [N/m], shear spring force [N] (0 without segment shear)."""
+    disc: np.ndarray
+    segment: np.ndarray
+    overlap: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+    force: np.ndarray
+    normal_force: np.ndarray
+    kn: np.ndarray
+    ks: np.ndarray
+    shear_force: np.ndarray
+
+    @property
+    def contact_count(self) -> int:
+        return int(self.disc.shape[0])

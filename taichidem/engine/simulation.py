@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.engine import checkpoint, diagnostics
-from taichidem.engine.results import Bodies, Contacts, Discs, Energy, WallContacts, WallLoads
+from taichidem.engine.results import (Bodies, Contacts, Discs, Energy, SegmentContacts,
+                                      SegmentLoads, WallContacts, WallLoads)
 from taichidem.engine.stepper import Stepper
 from taichidem.engine.world import World
 from taichidem.scene.validate import check_range
@@ -36,11 +37,11 @@ class Simulation:
     """
 
     def __init__(self, description, *, dt=None, safety=0.5, adapt_dt=False, adapt_interval=500,
-                 **options):
+                 reserve=(0, 0), **options):
         self.safety = check_range("safety", safety, low=0, high=1, low_open=True)
         self.adapt_dt = bool(adapt_dt)
         self.adapt_interval = check_range("adapt_interval", adapt_interval, low=1, integer=True)
-        self.world = World(description)
+        self.world = World(description, reserve=reserve)
         try:
             self.stepper = Stepper(self.world, dt=dt, safety=safety, **options)
         except BaseException:
@@ -93,6 +94,47 @@ class Simulation:
             if self.adapt_dt:
                 self.stepper.dt = min(self.stepper.dt, self.safety * self.stepper.critical_dt())
 
+    STOP_RULES = ("unbalanced", "kinetic", "duration", "steps")
+
+    def run_until(self, *, unbalanced: float | None = None, kinetic: float | None = None,
+                  duration: float | None = None, steps: int | None = None,
+                  check_interval: int = 100) -> str:
+        """Run until the first of these rules holds (PFC's ``model solve``), checked every
+        ``check_interval`` steps: the unbalanced-force ratio (``unbalanced_ratio``: contacts,
+        gravity and external forces) at or below ``unbalanced``; the kinetic energy at or below
+        ``kinetic`` [J per m]; ``duration`` [s] of simulated time or ``steps`` steps from now
+        (one of these two is required, so that the run ends). Returns the rule that stopped it:
+        "unbalanced", "kinetic", "duration" or "steps"."""
+        self._live()
+        if duration is None and steps is None:
+            raise ValueError("run_until: give duration= [s] or steps= as well, so that the run "
+                             "ends if the other rules never hold")
+        if unbalanced is not None:
+            check_range("unbalanced", unbalanced, low=0, low_open=True)
+        if kinetic is not None:
+            check_range("kinetic", kinetic, low=0)
+        check_range("check_interval", check_interval, low=1, integer=True)
+        start_step, end = self.step_count, None
+        if duration is not None:
+            end = self.time + check_range("duration", duration, low=0)
+        if steps is not None:
+            steps = check_range("steps", steps, low=0, integer=True)
+        while True:
+            if unbalanced is not None and self.unbalanced_ratio() <= unbalanced:
+                return "unbalanced"
+            if kinetic is not None and self.energy().kinetic <= kinetic:
+                return "kinetic"
+            if steps is not None and self.step_count - start_step >= steps:
+                return "steps"
+            if end is not None and self.time >= end * (1 - 1e-12):
+                return "duration"
+            chunk = check_interval
+            if steps is not None:
+                chunk = min(chunk, start_step + steps - self.step_count)
+            if end is not None:
+                chunk = min(chunk, max(1, int(np.ceil((end - self.time) / self.dt - 1e-9))))
+            self.run(chunk)
+
     @property
     def dt(self) -> float:
         """Time step [s]."""
@@ -134,7 +176,98 @@ class Simulation:
         self._live()
         self.stepper.set_wall_velocity(velocity)
 
+    def set_segment_motion(self, *, pivot=None, angle=None, velocity=None, spin=None) -> None:
+        """Segment walls' pivots (W, 2) [m], angles (W,) [rad], pivot velocities (W, 2) [m/s]
+        and spins (W,) [rad/s], in the order of the description's ``segment_walls``; those not
+        given keep their values."""
+        self._live().set_segment_motion(pivot=pivot, angle=angle, velocity=velocity, spin=spin)
+
+    def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
+        """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
+        with indices ``bodies``: a kinematic body keeps them (a prescribed path is a sequence of
+        such settings between runs), a free one starts from them."""
+        world = self._live()
+        idx = np.atleast_1d(np.asarray(bodies, dtype=np.int64))
+        if idx.size and (idx.min() < 0 or idx.max() >= world.body_count):
+            raise ValueError(f"bodies {idx.tolist()} out of range [0, {world.body_count - 1}]")
+        now = world.state()
+        update = {}
+        if velocity is not None:
+            v = now["body_velocity"]
+            v[idx] = np.broadcast_to(np.asarray(velocity, np.float64), (idx.size, 2))
+            update["body_velocity"] = v
+        if spin is not None:
+            if not self.effects.rotation and np.any(np.asarray(spin) != 0):
+                raise ValueError("spin: the bodies of this scene cannot turn; build it with "
+                                 "finalize(effects={'rotation': True})")
+            w = now["body_spin"]
+            w[idx] = np.broadcast_to(np.asarray(spin, np.float64), (idx.size,))
+            update["body_spin"] = w
+        world.set_state(update)
+
+    def insert(self, bodies, *, max_overlap: float = 0.0) -> np.ndarray:
+        """Add bodies to the running scene (a hopper fed from above) without recompiling:
+        ``bodies`` is a ``WorldBuilder`` with the scene's materials (or a ``WorldDescription``
+        of them), its bodies at their entry positions and velocities. Refused with ValueError,
+        nothing added, if a new disc overlaps a disc of another body (present or new) by more
+        than ``max_overlap`` x the smaller radius (default 0: no overlap at all; see
+        ``taichidem.build.free_positions`` for clear places), if it is larger than the largest
+        disc the stepper's grid was made for, or if the scene cannot hold them (build it with
+        ``reserve=(bodies, discs)``). Returns the new bodies' indices. The step is lowered to
+        ``safety`` x the critical step if the new bodies need it."""
+        world = self._live()
+        check_range("max_overlap", max_overlap, low=0, high=1)
+        part = bodies.finalize(walls=world.desc.walls) if hasattr(bodies, "finalize") else bodies
+        part.validate()
+        r_max = self.stepper._r_max
+        if float(part.disc_radius.max()) > r_max:
+            raise ValueError(f"insert: disc radius {float(part.disc_radius.max()):.4g} m exceeds the "
+                             f"largest radius {r_max:.4g} m this simulation's grid was made for")
+        from scipy.spatial import cKDTree
+        now = world.state()
+        xy = np.concatenate([now["disc_position"], part._placed()[0]])
+        r = np.concatenate([world.radius_np, part.disc_radius])
+        body = np.concatenate([world.desc.disc_body, part.disc_body + world.body_count])
+        first_new = world.disc_count
+        pairs = cKDTree(xy).query_pairs(2 * float(r.max()), output_type="ndarray")
+        if pairs.size:
+            i, j = pairs[:, 0], pairs[:, 1]
+            keep = (np.maximum(i, j) >= first_new) & (body[i] != body[j])
+            i, j = i[keep], j[keep]
+            excess = r[i] + r[j] - np.hypot(*(xy[i] - xy[j]).T) - max_overlap * np.minimum(r[i], r[j])
+            if excess.size and excess.max() > 0:
+                k = int(np.argmax(excess))
+                raise ValueError(
+                    f"insert: new body {int(body[max(i[k], j[k])]) - world.body_count} overlaps "
+                    f"body {int(body[min(i[k], j[k])])} by {excess[k] + max_overlap * min(r[i[k]], r[j[k]]):.4g} m, "
+                    f"more than max_overlap={max_overlap:g} x the smaller radius; nothing was "
+                    "inserted")
+        b0 = world.body_count
+        world.append(part)
+        self.stepper.parts = self.stepper._partition(self.stepper.parts if self.stepper.mode == "parts" else None)
+        self.stepper.rebuild()  # the list, wall candidates and near segments take in the new discs
+        crit = self.stepper.critical_dt()
+        if self.stepper.dt > crit:
+            self.stepper.dt = self.safety * crit
+        return np.arange(b0, world.body_count)
+
+    def set_external_load(self, force, torque=None) -> None:
+        """External force (B, 2) [N per m] and torque (B,) [N m per m] on every body (a scene
+        built with them, or with ``finalize(effects={'external': True})``), kept until changed."""
+        self._live().set_external_load(force, torque)
+
     # -- reports ------------------------------------------------------------------------
+    def segment_loads(self) -> SegmentLoads:
+        self._live()
+        return self.stepper.segment_loads()
+
+    def segment_contacts(self) -> SegmentContacts:
+        self._live()
+        return self.stepper.segment_contacts()
+
+    segment_loads.__doc__ = SegmentLoads.__doc__
+    segment_contacts.__doc__ = SegmentContacts.__doc__
+
     def bodies(self) -> Bodies:
         s = self._live().state()
         return Bodies(position=s["body_position"], angle=s["body_angle"],

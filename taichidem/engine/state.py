@@ -11,7 +11,8 @@ steps as the uninterrupted one), and ``reset()`` (back to the world's descriptio
 import numpy as np
 import taichi as ti
 
-from . import neighbors
+from . import neighbors, segment_walls
+from .fields import SEGMENT_SLOTS
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
@@ -59,6 +60,16 @@ class State:
                    step_count=np.int64(self.step_count), time=np.float64(self.time),
                    dt=np.float64(self.dt), rebuild_count=np.int64(self.rebuild_count),
                    format_version=np.int64(FORMAT_VERSION))
+        if w.effects.segments:
+            seg = w.segment_state()
+            out["segment_motion"] = np.column_stack([seg["pivot"], seg["angle"], seg["velocity"],
+                                                     seg["spin"]])
+            ints = np.empty((SEGMENT_SLOTS + 1) * n, np.int32)
+            hist = np.empty(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
+            segment_walls.read_history(slot, ints, hist)
+            out["segment_near"], out["segment_history"] = ints, hist
+        if w.effects.external:
+            out["external_force"], out["external_torque"] = w.external_force.copy(), w.external_torque.copy()
         return out
 
     def load_state_dict(self, d: dict) -> None:
@@ -96,6 +107,16 @@ class State:
                               np.ascontiguousarray(np.resize(cand, max(cand.size, 1)), np.int32),
                               int(cand.size), np.ascontiguousarray(d["wall_build_position"], np.float64),
                               float(d["wall_shift"]))
+        if w.effects.segments:
+            m = np.asarray(d["segment_motion"], np.float64)
+            w.set_segment_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
+            segment_walls.write_history(slot, np.ascontiguousarray(d["segment_near"], np.int32),
+                                        np.ascontiguousarray(d["segment_history"], np.float64))
+            # set_segment_motion placed the end points from the saved poses; the wall shift
+            # since the last rebuild is the one saved (wall_shift above)
+            slot.wall_shift[None] = float(d["wall_shift"])
+        if w.effects.external:
+            w.set_external_load(d["external_force"], d["external_torque"])
         self.step_count = int(d["step_count"])
         self.time = float(d["time"])
         self.dt = float(d["dt"])

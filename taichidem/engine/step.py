@@ -29,6 +29,10 @@ field as an atomic (a compare-and-swap loop for floats) unless it can prove the 
 the thread, and in the parallel and parts kernels it cannot; each update here is race-free by
 construction (one writer per disc, body and wall), so a plain load and store is exact.
 
+Segment walls (``taichidem.engine.segment_walls``) add their contacts after the box walls' and
+their sums and motion after the box walls' sums. Kinematic bodies keep their velocity and spin;
+external loads are added to a body's force and torque before it is integrated.
+
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is not in
 the compiled kernel. The step of a frictionless, gravity-free disc world contains no shear,
 damping, rotation or clump code.
@@ -36,7 +40,8 @@ damping, rotation or clump code.
 
 import taichi as ti
 
-from .contact import cross2, dashpot, normal_force, shear_force, spin_velocity
+from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity
+from .segment_walls import segment_contacts, segment_walls_move
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 
@@ -89,18 +94,23 @@ def disc_state(s: ti.template(), i):
 
 @ti.func
 def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, k, i, bi, mi, ri, xi, Xi, vi,
-               wi, massi, dt, zn, zs, prop0):
+               wi, massi, dt, zs, prop0):
     """The contact of row k (disc i with disc j = nbr[cur, k]): returns (touching, j, force on i
     [N], torque on i about its centre [N m], torque on j about its centre [N m]); updates the
-    row's shear spring (0 once the pair is apart)."""
+    row's shear spring (0 once the pair is apart). With viscous damping a contact also acts in
+    the step it begins or ends in (``contact.damped_normal``): pairs up to 2 % of the radius
+    sum apart are looked at."""
     j = nbr[cur, k]
     d = s.disc_position[j] - xi
     rsum = ri + s.disc_radius[j]
     dist2 = d.dot(d)
     f = ti.Vector([0.0, 0.0])
     tq_i, tq_j = 0.0, 0.0
-    touching = dist2 < rsum * rsum
-    if touching:
+    reach = rsum
+    if ti.static(s.effects.viscous):
+        reach = 1.02 * rsum
+    touching = False
+    if dist2 < reach * reach:
         dist = ti.sqrt(dist2)
         n = d / dist
         overlap = rsum - dist
@@ -109,6 +119,7 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
             prop = s.pair_table[mi, s.disc_material[j]]
         fn_spring = prop[0] * overlap
         fn = fn_spring
+        acts = True  # without damping the distance test above is the contact
         if ti.static(s.effects.viscous or s.effects.friction):
             bj = j
             if ti.static(s.effects.clumps):
@@ -126,19 +137,29 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
             if ti.static(s.effects.viscous):
                 mj = s.body_mass[bj]
                 meff = massi * mj / (massi + mj)
-                fn = normal_force(overlap, -vrel.dot(n), prop[0], dashpot(zn, meff, prop[0]))
+                if ti.static(s.effects.kinematic):  # a body moved as prescribed has no give
+                    if s.body_kinematic[bj] != 0:
+                        meff = massi
+                    elif s.body_kinematic[bi] != 0:
+                        meff = mj
+                acts, fn, fn_spring = damped_normal(overlap, -vrel.dot(n), prop[0],
+                                                    dashpot(prop[3], meff, prop[0]), meff, dt)
             if ti.static(s.effects.friction):
-                t = ti.Vector([-n[1], n[0]])
-                vt = vrel.dot(t)
-                cs = 0.0
-                if ti.static(s.effects.viscous):
-                    cs = dashpot(zs, meff, prop[1])
-                spring, ftot = shear_force(shear[cur, k], vt, dt, prop[1], prop[2], fn_spring, cs)
+                spring = 0.0
+                if acts:
+                    t = ti.Vector([-n[1], n[0]])
+                    vt = vrel.dot(t)
+                    cs = 0.0
+                    if ti.static(s.effects.viscous):
+                        cs = dashpot(zs, meff, prop[1])
+                    spring, ftot = shear_force(shear[cur, k], vt, dt, prop[1], prop[2], fn_spring, cs)
+                    f += ftot * t
+                    tq_i = a * ftot
+                    tq_j = (dist - a) * ftot  # the force on j is -ftot t, at (a - dist) n from its centre
                 shear[cur, k] = spring
-                f += ftot * t
-                tq_i = a * ftot
-                tq_j = (dist - a) * ftot  # the force on j is -ftot t, at (a - dist) n from its centre
-        f -= fn * n
+        if acts:
+            f -= fn * n
+        touching = acts
     else:
         if ti.static(s.effects.friction):
             shear[cur, k] = 0.0
@@ -147,9 +168,9 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
 
 @ti.func
 def contact_constants(s: ti.template()):
-    """What every contact of a step reads, loaded once: dt [s], damping ratios zeta_n, zeta_s,
-    and the (kn, ks, mu) of material pair 0 (the only pair of a single-material world)."""
-    return s.dt[None], s.zeta_n[None], s.zeta_s[None], s.pair_table[0, 0]
+    """What every contact of a step reads, loaded once: dt [s], the shear damping ratio zeta_s,
+    and the (kn, ks, mu, zeta_n) of material pair 0 (the only pair of a single-material world)."""
+    return s.dt[None], s.zeta_s[None], s.pair_table[0, 0]
 
 
 @ti.func
@@ -161,7 +182,7 @@ def disc_contacts(s: ti.template(), half: ti.template(), nbr: ti.template(), she
     once and added to both discs in row order; a pair with a disc outside is listed on both
     sides, and each side adds only to its own disc. Full list (parallel step, the loop over
     discs parallel): each disc sums its own rows, so no disc is written by two threads."""
-    dt, zn, zs, prop0 = contact_constants(s)
+    dt, zs, prop0 = contact_constants(s)
     if ti.static(half):
         for i in range(lo, hi):
             s.disc_force[i] = ti.Vector([0.0, 0.0])
@@ -177,7 +198,7 @@ def disc_contacts(s: ti.template(), half: ti.template(), nbr: ti.template(), she
                 tq = s.disc_torque[i]
         for k in range(s.neighbor_start[cur, i], s.neighbor_start[cur, i + 1]):
             touching, j, fk, tk_i, tk_j = pair_force(s, nbr, shear, cur, k, i, bi, mi, ri, xi, Xi, vi, wi,
-                                                     massi, dt, zn, zs, prop0)
+                                                     massi, dt, zs, prop0)
             if touching:
                 f += fk
                 tq += tk_i
@@ -196,23 +217,27 @@ def wall_contacts(s: ti.template()):
     """Add the wall forces to the wall candidates' discs; keep each candidate's normal force
     from each wall for the wall sums."""
     dt = s.dt[None]
-    zn, zs = s.zeta_n[None], s.zeta_s[None]
+    zs = s.zeta_s[None]
     for c in range(s.wall_candidate_total[None]):
         i = s.wall_candidate[c]
         bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
         f = ti.Vector([0.0, 0.0])
         tq = 0.0
         wf = ti.Vector([0.0, 0.0, 0.0, 0.0])
+        gate = 0.0
+        if ti.static(s.effects.viscous):  # a damped contact also acts in the step it begins in
+            gate = -0.02 * ri
         for wl in ti.static(range(4)):
             axis = wl // 2
             sgn = 1.0 - 2.0 * (wl % 2)  # +1 left/bottom (normal +axis), -1 right/top
             overlap = ri - sgn * (xi[axis] - s.wall_position[wl])
-            if overlap > 0.0:
+            if overlap > gate:
                 nw = ti.Vector([0.0, 0.0])
                 nw[axis] = sgn  # force direction on the disc
                 prop = s.wall_table[mi, wl]
                 fn_spring = prop[0] * overlap
                 fn = fn_spring
+                acts = True  # without damping the overlap test above is the contact
                 if ti.static(s.effects.viscous or s.effects.wall_shear):
                     a = ri - 0.5 * overlap
                     vwall = ti.Vector([0.0, 0.0])
@@ -221,20 +246,24 @@ def wall_contacts(s: ti.template()):
                     if ti.static(s.effects.rotation):
                         vrel -= spin_velocity(wi, -a * nw + xi - Xi)
                     if ti.static(s.effects.viscous):
-                        fn = normal_force(overlap, vrel.dot(nw), prop[0], dashpot(zn, massi, prop[0]))
+                        acts, fn, fn_spring = damped_normal(
+                            overlap, vrel.dot(nw), prop[0], dashpot(prop[3], massi, prop[0]), massi, dt)
                     if ti.static(s.effects.wall_shear):
-                        t = ti.Vector([nw[1], -nw[0]])  # perp of n = -nw
-                        vt = vrel.dot(t)
-                        cs = 0.0
-                        if ti.static(s.effects.viscous):
-                            cs = dashpot(zs, massi, prop[1])
-                        spring, ftot = shear_force(s.disc_wall_shear[i][wl], vt, dt, prop[1], prop[2],
-                                                   fn_spring, cs)
+                        spring = 0.0
+                        if acts:
+                            t = ti.Vector([nw[1], -nw[0]])  # perp of n = -nw
+                            vt = vrel.dot(t)
+                            cs = 0.0
+                            if ti.static(s.effects.viscous):
+                                cs = dashpot(zs, massi, prop[1])
+                            spring, ftot = shear_force(s.disc_wall_shear[i][wl], vt, dt, prop[1],
+                                                       prop[2], fn_spring, cs)
+                            f += ftot * t
+                            tq += a * ftot
                         s.disc_wall_shear[i][wl] = spring
-                        f += ftot * t
-                        tq += a * ftot
-                f += fn * nw
-                wf[wl] = fn
+                if acts:
+                    f += fn * nw
+                    wf[wl] = fn
             else:
                 if ti.static(s.effects.wall_shear):
                     s.disc_wall_shear[i][wl] = 0.0
@@ -264,11 +293,18 @@ def body_move(s: ti.template(), b, dt, damping, g):
             T += s.disc_torque[d]
             if ti.static(s.effects.clumps):
                 T += cross2(s.disc_position[d] - X, fd)
+    if ti.static(s.effects.external):
+        F += s.body_external_force[b]
+        T += s.body_external_torque[b]
+    free = 1
+    if ti.static(s.effects.kinematic):  # a kinematic body keeps the velocity and spin it was given
+        free = 1 - s.body_kinematic[b]
     v = s.body_velocity[b]
     if ti.static(s.effects.local_damping):
         for c in ti.static(range(2)):
             F[c] -= damping * ti.abs(F[c]) * ti.math.sign(v[c])
-    v += F / m * dt
+    if free:
+        v += F / m * dt
     X += v * dt
     s.body_velocity[b] = v
     s.body_position[b] = X
@@ -276,7 +312,8 @@ def body_move(s: ti.template(), b, dt, damping, g):
         om = s.body_spin[b]
         if ti.static(s.effects.local_damping):
             T -= damping * ti.abs(T) * ti.math.sign(om)
-        om += T / s.body_inertia[b] * dt
+        if free:
+            om += T / s.body_inertia[b] * dt
         s.body_spin[b] = om
         s.body_angle[b] = s.body_angle[b] + om * dt
     disp2 = 0.0
@@ -355,7 +392,7 @@ def pack_wall(s: ti.template(), out: ti.template(), wl):
 
 @ti.func
 def need_rebuild(s: ti.template()):
-    return ti.cast(s.max_disp2[None] > s.half_skin2[None] or s.wall_shift[None] > 0.5 * s.skin[None], ti.i32)
+    return ti.cast(s.max_disp2[None] > s.half_skin2[None] or s.wall_shift[None] > s.half_skin[None], ti.i32)
 
 
 @ti.kernel
@@ -371,8 +408,12 @@ def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: 
         control_walls(s, step0 + done, t0 + done * dt)
         disc_contacts(s, True, nbr, shear, cur, 0, n)
         wall_contacts(s)
+        if ti.static(s.effects.segments):
+            segment_contacts(s)
         s.max_disp2[None] = bodies_part(s, 0, nb)
         wall_sums(s, out)
+        if ti.static(s.effects.segments):
+            segment_walls_move(s)
         need = need_rebuild(s)
         done += 1
     return 2 * done + need
@@ -388,6 +429,8 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
     for p in range(s.part_count[None]):
         disc_contacts(s, True, nbr, shear, cur, s.part_disc_start[p], s.part_disc_start[p + 1])
     wall_contacts(s)
+    if ti.static(s.effects.segments):
+        segment_contacts(s)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
         s.part_disp2[p] = bodies_part(s, s.part_body_start[p], s.part_body_start[p + 1])
@@ -396,6 +439,8 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
     for p in range(s.part_count[None]):
         s.max_disp2[None] = ti.max(s.max_disp2[None], s.part_disp2[p])
     wall_sums(s, out)
+    if ti.static(s.effects.segments):
+        segment_walls_move(s)
     return need_rebuild(s)
 
 
@@ -406,8 +451,12 @@ def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur
     control_walls(s, step0, t0)
     disc_contacts(s, False, nbr, shear, cur, 0, s.disc_count[None])
     wall_contacts(s)
+    if ti.static(s.effects.segments):
+        segment_contacts(s)
     bodies_parallel(s)
     wall_sums(s, out)
+    if ti.static(s.effects.segments):
+        segment_walls_move(s)
     return need_rebuild(s)
 
 

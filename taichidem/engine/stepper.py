@@ -26,7 +26,8 @@ import numpy as np
 from taichidem.scene.walls import WALL_NAMES
 from taichidem.scene.validate import check_range
 from taichidem.engine import diagnostics, fields, neighbors, step
-from taichidem.engine.results import Contacts, Energy, WallContacts, WallLoads
+from taichidem.engine.errors import SimulationError
+from taichidem.engine.results import Contacts, Energy, SegmentContacts, SegmentLoads, WallContacts, WallLoads
 from taichidem.engine.state import State
 from taichidem.engine.world import World, grid_shape
 
@@ -80,7 +81,10 @@ class WallControl:
 
 
 class Stepper:
-    """Advances a World. dt [s]: given, or ``safety`` x the critical step (``critical_dt``).
+    """Advances a World. dt [s]: given, or ``safety`` x the critical step (``critical_dt``),
+    and with damped contacts at most the step that resolves each by enough steps to keep its
+    restitution within 0.5 % (``diagnostics.damped_contact_step``; a larger dt given is warned
+    about with the error it may cause).
 
     skin [m]: Verlet skin (default 0.2 x the largest disc radius). A dt above the critical step
     is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks).
@@ -130,8 +134,10 @@ class Stepper:
         self.set_wall_control(None)
         self.rebuild()
         self.dt_critical = self.critical_dt()
+        damped_dt, zeta, tc = (diagnostics.damped_contact_step(world) if self.effects.viscous
+                               else (np.inf, 0.0, np.inf))
         if dt is None:
-            dt = safety * self.dt_critical
+            dt = min(safety * self.dt_critical, damped_dt)
         else:
             check_range("dt", dt, low=0, low_open=True)
             if dt > self.dt_critical and not allow_unstable_dt:
@@ -139,6 +145,14 @@ class Stepper:
                     f"dt={dt:.4g} s exceeds the critical time step {self.dt_critical:.4g} s "
                     f"(sqrt(m/K) over bodies and contacts); use a smaller dt or pass "
                     f"allow_unstable_dt=True")
+            if dt > damped_dt * (1 + 1e-9):
+                import warnings
+                err = diagnostics.restitution_error(zeta, tc / dt)
+                warnings.warn(
+                    f"dt={dt:.4g} s resolves the shortest damped contact (zeta {zeta:.3g}, "
+                    f"duration {tc:.4g} s) by {tc / dt:.1f} steps: its restitution may be off "
+                    f"by up to {100 * err:.2g} % (the default step, {damped_dt:.4g} s, keeps it "
+                    f"under 0.5 %)", stacklevel=3)
         self.dt = float(dt)
 
     def _partition(self, parts) -> int:
@@ -227,6 +241,7 @@ class Stepper:
                               wall_position=np.array([wl.position for wl in desc.walls]),
                               wall_velocity=np.array([wl.velocity for wl in desc.walls])))
         _clear_history(self.slot)
+        self.world._upload_segments()
         self.state.step_count, self.state.time = 0, 0.0
         self.rebuild()
 
@@ -282,6 +297,21 @@ class Stepper:
         return WallLoads(force=v[0:4], stiffness=v[4:8], contact_count=v[8:12].astype(np.int64),
                          position=v[12:16], velocity=v[16:20])
 
+    def segment_loads(self) -> SegmentLoads:
+        """Per segment wall after the last step: force and torque of the discs on it, contacts,
+        and its pose and motion now (``taichidem.engine.results.SegmentLoads``)."""
+        self._live()
+        st = self.world.segment_state()
+        return SegmentLoads(force=st["force"], torque=st["torque"], contact_count=st["contacts"],
+                            pivot=st["pivot"], angle=st["angle"], velocity=st["velocity"],
+                            spin=st["spin"], segments=st["segments"])
+
+    def segment_contacts(self) -> SegmentContacts:
+        self._live()
+        return diagnostics.segment_contacts(self)
+
+    segment_contacts.__doc__ = diagnostics.segment_contacts.__doc__
+
     # ---- neighbour list -------------------------------------------------------
     def rebuild(self) -> None:
         """Rebuild the grid and the neighbour list; contact history follows its disc pairs."""
@@ -303,6 +333,13 @@ class Stepper:
         self.state.rebuild_count += 1
         self._built_version = self.world.version
         self.pack_walls()
+        if self.effects.segments and slot.segment_overflow[None]:
+            d = int(slot.segment_overflow[None]) - 1
+            raise SimulationError(
+                f"disc {d} is within r + skin of more than {fields.SEGMENT_SLOTS} segments at step "
+                f"{self.step_count}; segment walls need segments no shorter than about a disc "
+                "diameter (join short ones)", step=self.step_count,
+                body=int(self.world.desc.disc_body[d]), quantity="segments near a disc")
 
     @property
     def neighbor_capacity(self) -> int:
@@ -413,24 +450,31 @@ I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 
 def _set_params(slot, stepper: Stepper) -> None:
     desc = stepper.world.desc
+    # a damped contact acts from 2 % of the radius sum apart (step.pair_force): the list must
+    # hold every pair that close, so discs and walls may move less before a rebuild
+    gate = 0.04 * stepper._r_max if stepper.effects.viscous else 0.0
+    if stepper.skin <= 2 * gate:
+        raise ValueError(f"skin={stepper.skin:.4g} m must exceed {2 * gate:.4g} m (0.08 x the largest "
+                         "radius) in a scene with damped contacts")
+    half = 0.5 * (stepper.skin - gate)
     _params(slot, stepper.grid_origin[0], stepper.grid_origin[1], stepper.grid_nx, stepper.grid_ny,
-            stepper.cell_size, stepper.skin, float((0.5 * stepper.skin) ** 2),
+            stepper.cell_size, stepper.skin, float(half ** 2), half,
             float(desc.gravity[0]), float(desc.gravity[1]), float(desc.local_damping),
-            float(desc.damping_normal), float(desc.damping_shear))
+            float(desc.damping_shear))
 
 
 @ti.kernel
 def _params(s: ti.template(), ox: ti.f64, oy: ti.f64, nx: ti.i32, ny: ti.i32, cell: ti.f64, skin: ti.f64,
-            half_skin2: ti.f64, gx: ti.f64, gy: ti.f64, damping: ti.f64, zn: ti.f64, zs: ti.f64):
+            half_skin2: ti.f64, half_skin: ti.f64, gx: ti.f64, gy: ti.f64, damping: ti.f64, zs: ti.f64):
     s.grid_origin[None] = ti.Vector([ox, oy])
     s.grid_nx[None] = nx
     s.grid_ny[None] = ny
     s.cell_size[None] = cell
     s.skin[None] = skin
     s.half_skin2[None] = half_skin2
+    s.half_skin[None] = half_skin
     s.gravity[None] = ti.Vector([gx, gy])
     s.local_damping[None] = damping
-    s.zeta_n[None] = zn
     s.zeta_s[None] = zs
 
 
@@ -474,3 +518,7 @@ def _clear_history(s: ti.template()):
         s.wall_force[wl] = 0.0
         s.wall_stiffness[wl] = 0.0
         s.wall_contacts[wl] = 0
+    if ti.static(s.effects.segments):
+        for i in range(n):
+            s.seg_near_count[i] = 0
+        s.segment_candidate_total[None] = 0

@@ -15,7 +15,10 @@ import numpy as np
 import taichi as ti
 
 from taichidem.scene.description import WorldDescription
-from taichidem.engine import fields
+from taichidem.scene.materials import damping_ratio
+from taichidem.scene.validate import check_range
+from taichidem.scene.segments import flatten_segments
+from taichidem.engine import fields, segment_walls
 from taichidem.engine.runtime import ensure_init, runtime_generation
 
 
@@ -24,20 +27,42 @@ def series(k1, k2):
     return 0.0 if k1 <= 0 or k2 <= 0 else k1 * k2 / (k1 + k2)
 
 
+def _zeta(desc: WorldDescription, *materials) -> float:
+    """Normal damping ratio of a contact of these materials: from the smallest restitution
+    given, else the scene's damping_normal."""
+    given = [m.restitution for m in materials if m.restitution is not None]
+    return damping_ratio(min(given)) if given else float(desc.damping_normal)
+
+
 def contact_tables(desc: WorldDescription):
     """Disc-disc and disc-wall contact properties from the materials and walls (docs/physics.md):
-    stiffness in series, friction = min of the two. Returns (pair (M,M,3), wall (M,4,3)) with
-    columns kn, ks, mu."""
+    stiffness in series, friction = min of the two, normal damping ratio from the restitution.
+    Returns (pair (M,M,4), wall (M,4,4)) with columns kn, ks, mu, zeta_n."""
     mats, walls = desc.materials, desc.walls
-    pair = np.zeros((len(mats), len(mats), 3))
+    pair = np.zeros((len(mats), len(mats), 4))
     for a, ma in enumerate(mats):
         for b, mb in enumerate(mats):
-            pair[a, b] = series(ma.kn, mb.kn), series(ma.ks, mb.ks), min(ma.friction, mb.friction)
-    wall = np.zeros((len(mats), 4, 3))
+            pair[a, b] = (series(ma.kn, mb.kn), series(ma.ks, mb.ks), min(ma.friction, mb.friction),
+                          _zeta(desc, ma, mb))
+    wall = np.zeros((len(mats), 4, 4))
     for a, ma in enumerate(mats):
         for w, wl in enumerate(walls):
-            wall[a, w] = series(ma.kn, wl.kn), series(ma.ks, wl.ks), min(ma.friction, wl.friction)
+            wall[a, w] = (series(ma.kn, wl.kn), series(ma.ks, wl.ks), min(ma.friction, wl.friction),
+                          _zeta(desc, ma))
     return pair, wall
+
+
+def segment_table(desc: WorldDescription) -> np.ndarray:
+    """Disc-segment contact properties (M, W, 4) per material and segment wall, as the box
+    walls': kn and ks in series, friction the min of the two, zeta_n from the disc's
+    restitution."""
+    mats, walls = desc.materials, desc.segment_walls
+    out = np.zeros((len(mats), max(len(walls), 1), 4))
+    for a, ma in enumerate(mats):
+        for w, sw in enumerate(walls):
+            out[a, w] = (series(ma.kn, sw.kn), series(ma.ks, sw.ks), min(ma.friction, sw.friction),
+                         _zeta(desc, ma))
+    return out
 
 
 def grid_shape(desc: WorldDescription, cell_size: float, margin: float) -> tuple[float, float, int, int]:
@@ -68,7 +93,9 @@ class World:
     STATE_FIELDS = ("body_position", "body_angle", "body_velocity", "body_spin",
                     "wall_position", "wall_velocity")
 
-    def __init__(self, desc: WorldDescription):
+    def __init__(self, desc: WorldDescription, *, reserve: tuple[int, int] = (0, 0)):
+        """``reserve``: (bodies, discs) the world must be able to hold, for bodies inserted
+        during a run (``append``) without new fields or kernels."""
         ensure_init()
         desc.validate()
         self.desc = desc
@@ -79,7 +106,13 @@ class World:
         self.kind = kind_of(desc)
         r_max = float(desc.disc_radius.max())
         _, _, nx, ny = grid_shape(desc, 2.0 * r_max, GRID_MARGIN)
-        self.slot = fields.lease(self.kind, n, b, nx * ny, m)
+        self.segments = flatten_segments(desc.segment_walls)
+        self.segment_count = int(self.segments["wall"].size)
+        self.segment_wall_count = len(desc.segment_walls)
+        rb, rd = (check_range("reserve bodies", reserve[0], low=0, integer=True),
+                  check_range("reserve discs", reserve[1], low=0, integer=True))
+        self.slot = fields.lease(self.kind, max(n, rd), max(b, rb), nx * ny, m,
+                                 max(self.segment_count, 1), max(self.segment_wall_count, 1))
         self._generation = runtime_generation()
         self._finalizer = weakref.finalize(self, fields.release, self.slot)
         self.version = 0  # bumped whenever state is set from outside (steppers then rebuild)
@@ -88,7 +121,10 @@ class World:
         # current radii and offsets (set_disc_radius); a radius expansion starts them shrunk
         self.radius_np = np.array(desc.disc_radius, np.float64) * desc.start_scale
         self.offset_np = np.array(desc.disc_offset, np.float64) * desc.start_scale
+        self.segment_table = segment_table(desc)
         self._upload_static(desc)
+        self._upload_segments()
+        self._upload_body_extras(desc)
         self.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
                             body_velocity=desc.body_velocity, body_spin=desc.body_spin,
                             wall_position=np.array([w.position for w in desc.walls]),
@@ -121,6 +157,154 @@ class World:
                               desc.body_inertia, self.pair_table.ravel(), self.wall_table.ravel()])
         ints = np.concatenate([desc.disc_body, desc.disc_material, desc.body_disc_start]).astype(np.int32)
         _upload_static(self.slot, np.ascontiguousarray(flo, np.float64), ints, n, b, m)
+
+    def _upload_segments(self) -> None:
+        """Segments, segment walls and their contact table into the slot (nothing without)."""
+        if not self.effects.segments:
+            return
+        sw, seg = self.desc.segment_walls, self.segments
+        per_wall = [[*seg["pivot"][w], *wl.velocity, wl.spin, wl.servo_force or 0.0,
+                     *(wl.servo_direction or (0.0, 0.0)), wl.servo_speed] for w, wl in enumerate(sw)]
+        flo = np.concatenate([np.column_stack([seg["a0"], seg["b0"]]).ravel(),
+                              np.ravel(per_wall), self.segment_table.ravel()])
+        ints = np.concatenate([np.column_stack([seg["wall"], seg["prev"], seg["next"]]).ravel(),
+                               [1 if wl.servo_force is not None else 0 for wl in sw]])
+        segment_walls.upload_segments(self.slot, np.ascontiguousarray(flo, np.float64),
+                                      np.ascontiguousarray(ints, np.int32), self.segment_count,
+                                      self.segment_wall_count, self.material_count)
+        self.set_segment_motion(pivot=seg["pivot"], angle=np.zeros(len(sw)),
+                                velocity=[wl.velocity for wl in sw], spin=[wl.spin for wl in sw])
+
+    def _upload_body_extras(self, desc: WorldDescription) -> None:
+        if self.effects.kinematic:
+            _upload_kinematic(self.slot, np.ascontiguousarray(desc.body_kinematic, np.int32))
+        if self.effects.external:
+            force = desc.body_force if desc.body_force is not None else np.zeros((self.body_count, 2))
+            torque = desc.body_torque if desc.body_torque is not None else np.zeros(self.body_count)
+            self.set_external_load(force, torque)
+
+    def append(self, part: WorldDescription) -> None:
+        """Add the bodies of ``part`` (same materials; built with ``WorldBuilder.finalize``) to
+        this world, at their positions and velocities in ``part``, without new fields or
+        kernels: they must fit the slot (``reserve`` at construction) and keep the world's kind
+        (no effect the world was not compiled with). The description grows by them (its
+        initial state then holds each body where it entered)."""
+        slot = self.check_alive()
+        desc = self.desc
+        if tuple(part.materials) != tuple(desc.materials):
+            raise ValueError("insert: the new bodies must use the scene's materials (build them "
+                             "with WorldBuilder(materials=<the scene's materials>))")
+        n0, b0 = self.disc_count, self.body_count
+        n, b = n0 + part.disc_count, b0 + part.body_count
+        if n > slot.disc_capacity or b > slot.body_capacity:
+            raise ValueError(
+                f"insert: {b} bodies / {n} discs exceed what this simulation holds "
+                f"({slot.body_capacity} bodies, {slot.disc_capacity} discs); build it with "
+                f"reserve=(bodies, discs) at least ({b}, {n})")
+
+        def cat(name, default):
+            a, p = getattr(desc, name), getattr(part, name)
+            if a is None and p is None:
+                return None
+            a = default(desc.body_count) if a is None else a
+            p = default(part.body_count) if p is None else p
+            return np.concatenate([a, p])
+        from dataclasses import replace
+        merged = replace(
+            desc,
+            disc_body=np.concatenate([desc.disc_body, part.disc_body + b0]).astype(np.int32),
+            disc_offset=np.concatenate([desc.disc_offset, part.disc_offset]),
+            disc_radius=np.concatenate([desc.disc_radius, part.disc_radius]),
+            disc_material=np.concatenate([desc.disc_material, part.disc_material]).astype(np.int32),
+            body_disc_start=np.concatenate([desc.body_disc_start[:-1], part.body_disc_start + n0]).astype(np.int32),
+            **{k: np.concatenate([getattr(desc, k), getattr(part, k)]) for k in (
+                "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity",
+                "body_spin", "body_edges", "body_area")},
+            body_outline=tuple(desc.body_outline or (None,) * b0) + tuple(part.body_outline or (None,) * part.body_count),
+            body_kinematic=cat("body_kinematic", lambda k: np.zeros(k, bool)),
+            body_force=cat("body_force", lambda k: np.zeros((k, 2))),
+            body_torque=cat("body_torque", lambda k: np.zeros(k)))
+        if kind_of(merged) != self.kind:
+            raise ValueError(
+                f"insert: the new bodies need effects this simulation was not compiled with "
+                f"({', '.join(sorted(set(merged.effects().names_on()) - set(self.effects.names_on())))}); "
+                "build the scene with finalize(effects={...: True})")
+        now = self.state()
+        self.desc, self.disc_count, self.body_count = merged, n, b
+        self.radius_np = np.concatenate([self.radius_np, part.disc_radius])
+        self.offset_np = np.concatenate([self.offset_np, part.disc_offset])
+        self._upload_static(merged)
+        _clear_discs(slot, n0, n)
+        if self.effects.kinematic:
+            _upload_kinematic(slot, np.ascontiguousarray(merged.body_kinematic, np.int32))
+        if self.effects.external:
+            self.set_external_load(np.concatenate([self.external_force, np.zeros((part.body_count, 2))]),
+                                   np.concatenate([self.external_torque, np.zeros(part.body_count)]))
+        self.set_state(dict(
+            body_position=np.concatenate([now["body_position"], part.body_position]),
+            body_angle=np.concatenate([now["body_angle"], part.body_angle]),
+            body_velocity=np.concatenate([now["body_velocity"], part.body_velocity]),
+            body_spin=np.concatenate([now["body_spin"], part.body_spin]),
+            wall_position=now["wall_position"], wall_velocity=now["wall_velocity"]))
+
+    def set_external_load(self, force, torque=None) -> None:
+        """External force (B, 2) [N per m] and torque (B,) [N m per m] on every body, kept until
+        changed (a world built with the ``external`` effect)."""
+        slot = self.check_alive()
+        if not self.effects.external:
+            raise ValueError("external loads need the 'external' effect: build the scene with "
+                             "body_force/body_torque, or finalize(effects={'external': True})")
+        force = np.asarray(force, np.float64)
+        torque = np.zeros(self.body_count) if torque is None else np.asarray(torque, np.float64)
+        if force.shape != (self.body_count, 2) or torque.shape != (self.body_count,) or \
+                not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))):
+            raise ValueError(f"external load: force must be ({self.body_count}, 2) and torque "
+                             f"({self.body_count},) finite values [N per m, N m per m]")
+        if np.any(torque != 0) and not self.effects.rotation:
+            raise ValueError("external torque on bodies that cannot turn: build the scene with "
+                             "finalize(effects={'rotation': True})")
+        _upload_external(slot, np.ascontiguousarray(force.ravel()), np.ascontiguousarray(torque))
+        self.external_force, self.external_torque = force.copy(), torque.copy()
+
+    def set_segment_motion(self, *, pivot=None, angle=None, velocity=None, spin=None) -> None:
+        """Set the segment walls' pivots (W, 2) [m], angles (W,) [rad] from their start,
+        velocities (W, 2) [m/s] and spins (W,) [rad/s]; those not given keep their values. A
+        servo wall's velocity is set by its servo again at the next step."""
+        slot = self.check_alive()
+        if not self.effects.segments:
+            raise ValueError("this world has no segment walls")
+        nw = self.segment_wall_count
+        now = self.segment_state()
+        parts = []
+        for name, value, shape in (("pivot", pivot, (nw, 2)), ("angle", angle, (nw,)),
+                                   ("velocity", velocity, (nw, 2)), ("spin", spin, (nw,))):
+            arr = now[name] if value is None else np.asarray(value, np.float64)
+            if arr.shape != shape or not np.all(np.isfinite(arr)):
+                raise ValueError(f"segment walls: {name} must be {shape} finite values")
+            parts.append(arr.reshape(nw, -1))
+        self.version += 1
+        segment_walls.set_motion(slot, np.ascontiguousarray(np.hstack(parts).ravel()), nw)
+
+    def segment_state(self) -> dict:
+        """Segment walls now: ``pivot`` (W, 2) [m], ``angle`` (W,) [rad], ``velocity`` (W, 2)
+        [m/s], ``spin`` (W,) [rad/s], and the last step's ``force`` (W, 2) [N] of the discs on
+        each wall, ``torque`` (W,) [N m] about its pivot, ``stiffness`` (W,) [N/m] along the
+        servo direction, ``contacts`` (W,); ``segments`` (S, 2, 2) end points [m]."""
+        slot = self.check_alive()
+        nw, ns = self.segment_wall_count, self.segment_count
+        if nw == 0:
+            z = np.zeros((0, 2))
+            return dict(pivot=z, angle=np.zeros(0), velocity=z, spin=np.zeros(0), force=z,
+                        torque=np.zeros(0), stiffness=np.zeros(0), contacts=np.zeros(0, np.int64),
+                        segments=np.zeros((0, 2, 2)))
+        f = np.empty(11 * nw, np.float64)
+        segment_walls.read_walls(slot, f)
+        f = f.reshape(nw, 11)
+        pts = np.empty(4 * ns, np.float64)
+        segment_walls.read_segments(slot, pts)
+        return dict(pivot=f[:, 0:2], angle=f[:, 2], velocity=f[:, 3:5], spin=f[:, 5],
+                    force=f[:, 6:8], torque=f[:, 8], stiffness=f[:, 9],
+                    contacts=f[:, 10].astype(np.int64), segments=pts.reshape(ns, 2, 2))
 
     def _layout(self):
         b, n = self.body_count, self.disc_count
@@ -228,11 +412,36 @@ def _upload_static(s: ti.template(), f: F64, i: I32, n: ti.i32, b: ti.i32, m: ti
     for k in range(b + 1):
         s.body_disc_start[k] = i[2 * n + k]
     for p, q in ti.ndrange(m, m):
-        for c in ti.static(range(3)):
-            s.pair_table[p, q][c] = ti.cast(f[3 * n + 2 * b + (p * m + q) * 3 + c], float)
+        for c in ti.static(range(4)):
+            s.pair_table[p, q][c] = ti.cast(f[3 * n + 2 * b + (p * m + q) * 4 + c], float)
     for p, q in ti.ndrange(m, 4):
-        for c in ti.static(range(3)):
-            s.wall_table[p, q][c] = ti.cast(f[3 * n + 2 * b + m * m * 3 + (p * 4 + q) * 3 + c], float)
+        for c in ti.static(range(4)):
+            s.wall_table[p, q][c] = ti.cast(f[3 * n + 2 * b + m * m * 4 + (p * 4 + q) * 4 + c], float)
+
+
+@ti.kernel
+def _upload_kinematic(s: ti.template(), flag: I32):
+    for b in range(s.body_count[None]):
+        s.body_kinematic[b] = flag[b]
+
+
+@ti.kernel
+def _upload_external(s: ti.template(), force: F64, torque: F64):
+    for b in range(s.body_count[None]):
+        s.body_external_force[b] = ti.Vector([ti.cast(force[2 * b], float), ti.cast(force[2 * b + 1], float)])
+        s.body_external_torque[b] = ti.cast(torque[b], float)
+
+
+@ti.kernel
+def _clear_discs(s: ti.template(), d0: ti.i32, d1: ti.i32):
+    """No forces, wall springs or near segments for discs d0..d1-1 (new in the slot)."""
+    for d in range(d0, d1):
+        s.disc_force[d] = ti.Vector([0.0, 0.0])
+        s.disc_torque[d] = 0.0
+        if ti.static(s.effects.wall_shear):
+            s.disc_wall_shear[d] = ti.Vector([0.0, 0.0, 0.0, 0.0])
+        if ti.static(s.effects.segments):
+            s.seg_near_count[d] = 0
 
 
 @ti.kernel

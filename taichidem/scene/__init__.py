@@ -5,8 +5,9 @@ Nothing here imports Taichi; every user-facing value is validated here (``check_
 from taichidem.scene.description import WorldDescription
 from taichidem.scene.effects import Effects
 from taichidem.scene.materials import Material
+from taichidem.scene.segments import SegmentWall
 from taichidem.scene.validate import check_range
 from taichidem.scene.walls import INWARD_SIGN, WALL_INWARD_NORMAL, WALL_NAMES, Wall, box_walls
 
-__all__ = ["WorldDescription", "Effects", "Material", "check_range", "INWARD_SIGN",
+__all__ = ["WorldDescription", "Effects", "Material", "SegmentWall", "check_range", "INWARD_SIGN",
            "WALL_INWARD_NORMAL", "WALL_NAMES", "Wall", "box_walls"]

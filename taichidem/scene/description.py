@@ -15,6 +15,7 @@ import numpy as np
 from taichidem.scene.effects import Effects
 from taichidem.scene.materials import Material
 from taichidem.scene.validate import check_range
+from taichidem.scene.segments import SegmentWall
 from taichidem.scene.walls import Wall
 
 MAX_INITIAL_OVERLAP = 0.5
@@ -54,6 +55,11 @@ class WorldDescription:
     effects_forced: tuple = ()   # (name, on) pairs that override the derived Effects
     start_scale: float = 1.0     # bodies start shrunk to this scale about their centroids (disc
     #                              offsets and radii times it): a radius expansion's start
+    segment_walls: tuple = ()    # SegmentWall objects inside the box (taichidem.scene.segments)
+    body_kinematic: np.ndarray | None = None  # (body_count,) bool: moves at its velocity and
+    #                              spin whatever the forces (a held body: both zero), or None
+    body_force: np.ndarray | None = None   # (body_count, 2) external force [N per m], or None
+    body_torque: np.ndarray | None = None  # (body_count,) external torque [N m per m], or None
 
     @property
     def disc_count(self) -> int:
@@ -77,14 +83,23 @@ class WorldDescription:
         wall_shear = any(w.friction > 0 and w.ks > 0 for w in self.walls) and \
             any(m.friction > 0 and m.ks > 0 for m in mats)
         clumps = bool(np.any(np.diff(self.body_disc_start) > 1))
+        segment_shear = any(w.friction > 0 and w.ks > 0 for w in self.segment_walls) and \
+            any(m.friction > 0 and m.ks > 0 for m in mats)
+        external = any(a is not None and np.any(np.asarray(a) != 0)
+                       for a in (self.body_force, self.body_torque))
         return Effects(
             gravity=bool(self.gravity[0] != 0.0 or self.gravity[1] != 0.0),
             friction=friction, wall_shear=wall_shear,
-            viscous=bool(self.damping_normal > 0 or self.damping_shear > 0),
+            viscous=bool(self.damping_normal > 0 or self.damping_shear > 0
+                         or any(m.restitution is not None and m.restitution < 1 for m in mats)),
             local_damping=bool(self.local_damping > 0),
             clumps=clumps,
             # a body turns if a torque can act on it or if it was given a spin to start with
-            rotation=bool(friction or wall_shear or clumps or np.any(self.body_spin != 0)))
+            rotation=bool(friction or wall_shear or segment_shear or clumps or np.any(self.body_spin != 0)
+                          or (self.body_torque is not None and np.any(np.asarray(self.body_torque) != 0))),
+            segments=bool(self.segment_walls), segment_shear=segment_shear,
+            kinematic=bool(self.body_kinematic is not None and np.any(self.body_kinematic)),
+            external=external)
 
     def with_options(self, **kw) -> "WorldDescription":
         """A copy with scene options replaced (gravity, damping, walls, materials)."""
@@ -133,6 +148,16 @@ class WorldDescription:
             raise ValueError("walls must be four Wall objects (left, right, bottom, top)")
         if not all(isinstance(w, Wall) for w in self.walls):
             raise ValueError("walls must be four Wall objects (left, right, bottom, top)")
+        if not all(isinstance(w, SegmentWall) for w in self.segment_walls):
+            raise ValueError("segment_walls must be SegmentWall objects (taichidem.scene.segments)")
+        if self.body_kinematic is not None and np.shape(self.body_kinematic) != (b,):
+            raise ValueError(f"body_kinematic has shape {np.shape(self.body_kinematic)}; expected "
+                             f"({b},): one True/False per body, or None")
+        for name, shape in (("body_force", (b, 2)), ("body_torque", (b,))):
+            arr = getattr(self, name)
+            if arr is not None and (np.shape(arr) != shape or not np.all(np.isfinite(arr))):
+                raise ValueError(f"{name} must be {shape} finite values (or None); got shape "
+                                 f"{np.shape(arr)}")
         if not self.walls[0].position < self.walls[1].position:
             raise ValueError(f"walls: the left wall (x={self.walls[0].position:g} m) must be left of "
                              f"the right wall (x={self.walls[1].position:g} m)")

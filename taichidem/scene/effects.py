@@ -1,7 +1,8 @@
 """Effects: the compile-time switches of the step (an effect that is off costs nothing).
 
 Owns: ``Effects`` (gravity, friction, wall shear, viscous damping, local damping, clumps,
-rotation), derived from a description by ``WorldDescription.effects()``.
+rotation, segment walls and their shear, kinematic bodies, external loads), derived from a
+description by ``WorldDescription.effects()``.
 """
 from __future__ import annotations
 
@@ -18,6 +19,10 @@ class Effects:
     local_damping: bool = False     # PFC local (non-viscous) damping
     clumps: bool = False            # some body has several discs: disc poses from body rotation
     rotation: bool = False          # bodies turn (friction, wall shear or clumps)
+    segments: bool = False          # segment walls (taichidem.scene.segments)
+    segment_shear: bool = False     # disc-segment shear springs (some segment wall has friction and ks)
+    kinematic: bool = False         # some body moves as prescribed (or is held), whatever the forces
+    external: bool = False          # external forces / torques on bodies
 
     def names_on(self) -> list[str]:
         return [k for k, v in self.__dict__.items() if v]
