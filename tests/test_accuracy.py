@@ -124,15 +124,68 @@ def test_curve_difference_of_shifted_curve():
     assert accuracy.curve_difference(a, v + 1e-3, a, v) == pytest.approx(1e-3, rel=1e-9)
 
 
+def test_resolution_against_the_seed_scatter_known_answers():
+    """Each knob's paired difference over seeds: h = 6 mm 10 % above h = 3 mm in every seed
+    (+-1 %) is resolved, with the Student-t interval of the three paired differences; f32
+    within +-0.1 % of f64 is not; one seed gives no interval."""
+    from scipy import stats
+    study = accuracy.Study(config=accuracy.CONFIGS["tiny"], seeds=(1, 2, 3))
+    ref = {1: 1.0e6, 2: 1.2e6, 3: 0.8e6}
+    d = [0.11, 0.10, 0.09]
+    study.facts["peak_q"] = dict(element_size={0.003: ref, 0.006: {s: ref[s] * (1 + x)
+                                                                  for s, x in zip(ref, d)}},
+                                 precision={"f64": ref, "f32": {1: 1.001e6, 2: 1.2e6 * 0.999, 3: 0.8e6}},
+                                 skin={0.1: {1: 1.0}, 0.2: {1: 2.0}})
+    study.facts["q_scatter_rel"] = 0.2
+    h, f32, skin = accuracy.resolution(study)
+    half = stats.t.ppf(0.975, 2) * 0.01 / math.sqrt(3)
+    assert (h["knob"], h["value"], h["reference"], h["seeds"]) == ("element_size", 0.006, 0.003, 3)
+    assert h["mean"] == pytest.approx(0.10, rel=1e-9) and h["ci95"] == pytest.approx([0.10 - half, 0.10 + half])
+    assert h["resolved"] and h["below_scatter"]
+    assert f32["value"] == "f32" and f32["reference"] == "f64" and not f32["resolved"]
+    assert skin["seeds"] == 1 and not skin["resolved"] and not math.isfinite(skin["ci95"][0])
+
+
+# ---- the damped collision ------------------------------------------------------------------------
+def test_damped_collision_error_at_the_default_step_and_second_order():
+    """The study's damped head-on collision, e = 0.5, two start phases: at the engine's default
+    step (sqrt((0.12 + 24 zeta^2) / 0.005) = 15.7 steps per contact, the critical step being
+    larger) e is within 0.5 % (the issue's bound) and within the engine's expected largest error
+    (0.12 + 24 zeta^2) / N^2; at twice the steps the error falls at least 3 x (second order: 4 x)."""
+    from taichidem.engine.diagnostics import steps_per_damped_contact
+    from taichidem.scene.materials import damping_ratio
+    zeta = damping_ratio(0.5)
+    n_min = steps_per_damped_contact(zeta)
+    sw = accuracy.damped_collision_sweep(0.5, [2 * n_min], phases=2)
+    assert sw["zeta"] == pytest.approx(zeta, rel=1e-12)
+    assert sw["default_steps"] == pytest.approx(n_min, rel=1e-9)
+    base, double = sw["runs"]
+    assert base["default"] and double["steps_per_contact"] == pytest.approx(2 * base["steps_per_contact"])
+    assert base["pairs_hit"] == double["pairs_hit"] == 2
+    assert base["e_error_max"] < 5e-3 and base["e_error_max"] <= base["e_bound"]
+    assert base["e_error_max"] >= 3 * double["e_error_max"]
+    assert base["e_error_mean"] >= 3 * double["e_error_mean"]
+
+
 # ---- the study, end to end ----------------------------------------------------------------------
 @pytest.mark.slow
 def test_quick_study_on_tiny_configuration(tmp_path):
-    """``--quick --tiny`` as a subprocess: exits 0, writes the CSV with all five knobs, the
-    Markdown report with the default-justifying sentences, and the figures (PNG)."""
+    """``--quick --tiny --workers 1`` (its tasks in the app's process: a worker process would
+    compile every kernel again) as a subprocess: exits 0, writes the CSV with all five knobs,
+    the Markdown report with the default-justifying sentences and the resolution table, the
+    figures (PNG) and study.pkl, each atomically (no temporary file left), and says where each
+    task ran."""
     out = tmp_path / "acc"
-    p = subprocess.run([sys.executable, "-m", "taichidem.apps.accuracy", "--quick", "--tiny",
+    p = subprocess.run([sys.executable, "-m", "taichidem.apps.accuracy", "--quick", "--tiny", "--workers", "1",
                         "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
+    assert sorted(f.name for f in out.iterdir()) == sorted(
+        [".taichidem.lock", "study.pkl", "accuracy.csv", "accuracy.md", "accuracy.png", "accuracy_knobs.png",
+         "accuracy_damped.png"])
+    assert "sample-seed1: done on " in p.stderr
+    assert "resolution: element size h: h = 6 mm against h = 3 mm, d peak q" in p.stdout
+    study = accuracy.load_study(out / "study.pkl")
+    assert study.facts["executor"]["kind"] == "in-process" and len(study.facts["tasks"]) == 6
     with open(out / "accuracy.csv") as f:
         rows = list(csv.DictReader(f))
     assert set(r["knob"] for r in rows) == set(accuracy.KNOBS)
@@ -143,6 +196,7 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     md = (out / "accuracy.md").read_text()
     for title in ("Element size h", "Time step", "Strain rate", "Precision f64", "Skin"):
         assert f"**{title}" in md, title
+    assert "## Resolved against the seed scatter" in md and "1 seed: not measured" in md
     # what the study measured behaves as physics says: a finer mesh follows the polygon more
     # closely, and a smaller time step conserves the collision energy at least as well
     by_h = sorted((float(r["value"]), float(r["area_error"])) for r in rows
@@ -151,7 +205,10 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     by_dt = sorted((float(r["value"]), float(r["energy_error"])) for r in rows
                    if r["knob"] == "time_step" and r["energy_error"] and r["test"] == "collision")
     assert len(by_dt) >= 3 and all(a[1] <= b[1] for a, b in zip(by_dt, by_dt[1:])), by_dt
-    for name in ("accuracy.png", "accuracy_knobs.png"):
+    damped = [r for r in rows if r["test"] == "damped"]
+    assert len(damped) == 3 and sum(r["default"] == "yes" for r in damped) == 1, damped   # N = 8, 16, default
+    assert "## 2b. Damped collision" in md and "**Time step with damped contacts**" in md
+    for name in ("accuracy.png", "accuracy_knobs.png", "accuracy_damped.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     assert "wall time" in p.stdout

@@ -1,6 +1,10 @@
 """Ensembles: statistics with known answers, a real Dask LocalCluster, a killed worker, a bad
-scheduler address."""
+scheduler address; the progress lines and the run.json provenance."""
+import json
 import math
+from dataclasses import dataclass
+
+import os
 
 import numpy as np
 import pytest
@@ -51,11 +55,19 @@ def test_local_cluster_gives_the_in_process_results(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster:
         with ensemble.open_executor(scheduler=cluster.scheduler_address) as (executor, what):
-            assert "2 workers" in what
+            assert "2 workers" in str(what)
+            assert (what.kind, what.workers, what.slots) == ("dask", 2, 2)
+            assert what.address == cluster.scheduler_address
             results = ensemble.run_tasks(tasks, tmp_path, executor)
+            workers = set(cluster.scheduler_info["workers"])
     for want, got in zip(local, results):
         for field in ("peak_q_Pa", "peak_phi_deg", "max_contraction", "final_eps_v", "steps"):
             assert got["summary"][field] == want[field], field
+        # where it ran: a worker of the cluster, not this process; task.json keeps it
+        assert got["worker"] in workers and got["pid"] != os.getpid() and got["wall_time_s"] > 0
+    saved = json.loads((tmp_path / tasks[0].name / "task.json").read_text())
+    assert (saved["host"], saved["pid"], saved["worker"]) == (results[0]["host"], results[0]["pid"],
+                                                             results[0]["worker"])
     # every task folder is complete and found done by a second pass, which runs nothing
     calls = []
     again = ensemble.run_tasks(tasks, tmp_path, executor=None, on_done=lambda t, r, reused: calls.append(reused))
@@ -73,7 +85,8 @@ def test_killed_worker_task_runs_again_and_finished_ones_do_not(tmp_path, monkey
     import _ensemble_faults
     tasks = [ensemble.Task("S-4", SampleSpec(edges=0, width=0.06, height=0.12, seed=seed), TINY)
              for seed in (1, 2, 3)]
-    with ensemble.open_executor(workers=2) as (executor, _):
+    with ensemble.open_executor(workers=2) as (executor, what):
+        assert (what.kind, what.workers, str(what)) == ("local", 2, "2 local worker processes")
         results = ensemble.run_tasks(tasks, tmp_path / "out", executor, function=_ensemble_faults.dies_once)
     assert (marks / "S-4-seed1.killed").exists()
     assert sorted(p.name for p in marks.glob("*.runs")) == sorted(f"{t.name}.runs" for t in tasks)
@@ -88,3 +101,66 @@ def test_unreachable_scheduler_is_one_clear_error():
     with pytest.raises(ValueError, match=r"tcp://127\.0\.0\.1:9.*cannot be reached"):
         with ensemble.open_executor(scheduler="tcp://127.0.0.1:9", timeout=2):
             pass
+
+
+@dataclass
+class _Job:
+    name: str
+    weight: float
+
+    @property
+    def label(self):
+        return f"job {self.name}"
+
+    def cost(self):
+        return self.weight
+
+
+def _job(job):
+    return dict(ensemble.where(), wall_time_s=0.25, value=job.weight)
+
+
+def test_in_process_tasks_and_the_progress_lines(capsys):
+    """``run_tasks`` with no folder and no executor runs tasks of any kind here, longest first;
+    ``Progress`` writes one line per finished task (name, label, host, pid, wall time) and keeps
+    done / running / queued: 3 tasks on 2 slots, a kept one leaves the bar."""
+    jobs = [_Job("a", 1.0), _Job("b", 3.0), _Job("c", 2.0)]
+    progress = ensemble.Progress(4, 2, quiet=True)
+    assert progress.bar.postfix == "running 2, queued 2"
+    progress.finished(_Job("old", 0), dict(host="elsewhere", pid=7, wall_time_s=9.0), True)
+    order = []
+    def on_done(task, result, reused):
+        order.append(task.name)
+        progress.finished(task, result, reused)
+
+    results = ensemble.run_tasks(jobs, None, None, function=_job, on_done=on_done)
+    assert order == ["b", "c", "a"] and [r["value"] for r in results] == [1.0, 3.0, 2.0]
+    assert (progress.done, progress.total) == (3, 3)
+    assert progress.bar.postfix == "running 0, queued 0, 1 done before"
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "old: finished before, kept (job old) on elsewhere pid 7 in 9.0 s"
+    assert lines[1] == f"b: done (job b) on {results[1]['host']} pid {os.getpid()} in 0.2 s"
+    assert ensemble.IN_PROCESS.to_json()["kind"] == "in-process"
+
+
+def test_run_json_records_the_executor_and_where_each_task_ran(tmp_path):
+    """The biaxial app's provenance: run.json (rewritten atomically, its other keys kept) gains
+    one execution per session (executor, workers, the tasks it ran) and, per finished task,
+    host, pid, Dask worker, wall time and the session that ran it; a resumed session adds one."""
+    from taichidem.apps.biaxial import _record_provenance
+    (tmp_path / "run.json").write_text(json.dumps(dict(format="x", fingerprint="f")))
+    done = {"S-4-seed1": dict(host="h1", pid=11, worker=None, wall_time_s=1.5)}
+    local = ensemble.ExecutorInfo("local", workers=2, slots=2)
+    _record_provenance(tmp_path, local, dict(started="t0", ran=["S-4-seed1"]), done)
+    done["S-4-seed2"] = dict(host="h2", pid=22, worker="tcp://h2:1", wall_time_s=2.5)
+    dask = ensemble.ExecutorInfo("dask", workers=4, slots=4, address="tcp://s:8786")
+    _record_provenance(tmp_path, dask, dict(started="t1", ran=["S-4-seed2"]), done)
+    doc = json.loads((tmp_path / "run.json").read_text())
+    assert (doc["format"], doc["fingerprint"]) == ("x", "f")
+    assert [e["executor"]["kind"] for e in doc["executions"]] == ["local", "dask"]
+    assert doc["executions"][1]["executor"] == dict(kind="dask", workers=4, slots=4, address="tcp://s:8786",
+                                                    description="Dask cluster at tcp://s:8786 (4 workers)")
+    assert doc["tasks"] == {"S-4-seed1": dict(host="h1", pid=11, worker=None, wall_time_s=1.5, execution=0),
+                            "S-4-seed2": dict(host="h2", pid=22, worker="tcp://h2:1", wall_time_s=2.5,
+                                              execution=1)}
+    assert not list(tmp_path.glob(".*"))  # no temporary file left

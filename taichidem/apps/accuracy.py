@@ -1,46 +1,34 @@
 """``python -m taichidem.apps.accuracy``: what each accuracy knob costs in wall time.
 
 Composes taichidem.studies.accuracy (the five experiments, the report, the figures): element size h,
-time step / critical step, axial strain rate, precision f64/f32, neighbour-list skin. Writes
-``accuracy.csv``, ``accuracy.md`` (tables, and the sentences that justify the biaxial app's
-defaults) and ``accuracy.png`` / ``accuracy_knobs.png`` into ``--out``.
-
-The files are written into a temporary folder inside ``--out`` and moved in one by one when all
-are complete (``_staged``), so a full disk or a kill never leaves a truncated one; a temporary
-folder left by ``kill -9`` is deleted the next time ``--out`` is used (one process at a time per
-folder). A damaged ``study.pkl`` for ``--replot`` is one line naming it; failures are one line
-(``taichidem.apps.cli.app_main``).
+time step / critical step, axial strain rate, precision f64/f32, neighbour-list skin, each for
+every seed of ``--seeds``, and whether each knob's effect is resolved against the seed scatter;
+and the damped head-on collision (restitution error against steps per contact; ``--damped-only``:
+that alone, in seconds).
+The samples and shears run as tasks (``taichidem.studies.ensemble``) on local worker processes
+(``--workers``, default one per core; 1: in this process) or a Dask cluster (``--scheduler``).
+Writes ``accuracy.csv``, ``accuracy.md`` (tables, and the sentences that justify the biaxial
+app's defaults), ``accuracy.png`` / ``accuracy_knobs.png`` / ``accuracy_damped.png`` and
+``study.pkl`` into ``--out``,
+each atomically (``taichidem.record.files``), so a full disk or a kill never leaves a truncated
+one; a temporary file left by ``kill -9`` is deleted the next time ``--out`` is used (one process
+at a time per folder). A damaged ``study.pkl`` for ``--replot`` is one line naming it; failures
+are one line (``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
-from taichidem.apps.cli import AppError, Parser, app_main, check_output, ranged
+from taichidem.apps.cli import AppError, Parser, app_main, check_output, ranged, seed_list
 
 DEFAULT_OUT = "./taichidem-out/accuracy"
-
-
-STAGE_PREFIX = ".accuracy-"
-STAGE_SUFFIX = ".tmp"
-
-
-@contextlib.contextmanager
-def _staged(out: Path):
-    """A temporary folder in ``out`` to write into; when the block ends normally its files are
-    moved into ``out`` (each ``os.replace`` atomic); it is deleted on every way out."""
-    stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, suffix=STAGE_SUFFIX, dir=out))
-    try:
-        yield stage
-        for f in sorted(stage.iterdir()):
-            os.replace(f, out / f.name)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+#: What the study writes into --out (their temporaries are deleted when --out is used again).
+OUTPUTS = ("study.pkl", "accuracy.csv", "accuracy.md", "accuracy.png", "accuracy_knobs.png",
+           "accuracy_damped.png")
 
 
 def build_parser() -> Parser:
@@ -50,21 +38,34 @@ def build_parser() -> Parser:
                     "(shape error, peak q/phi), time step (collision energy error, overlap, stability), "
                     "strain rate (peak q, eps_v curve, inertial number), precision f32/f64 (speed, peak q, "
                     "collision) and neighbour-list skin (speed, rebuilds, missed contacts against brute "
-                    "force). Without --quick: the full study (100 x 200 mm hexagon samples sheared to 8 % "
-                    "axial strain, 3 seeds; about 16-20 minutes on 2 shared cores).")
+                    "force), each for every seed, and whether each knob's effect on peak q is resolved "
+                    "against the seed scatter; and the damped head-on collision (restitution e = 0.9, 0.5, "
+                    "0.1: error against steps per contact). Without --quick: the full study (100 x 200 mm "
+                    "hexagon samples sheared to 8 %% axial strain, seeds 1-3).")
     p.add_argument("--quick", action="store_true",
-                   help="a minutes-long version (7-15 minutes on 2 shared cores): 60 x 120 mm samples sheared "
-                        "to 5 %% axial strain, 2 seeds")
+                   help="a smaller version: 60 x 120 mm samples sheared to 5 %% axial strain, seeds 1-2")
     p.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # smoke tests only
+    p.add_argument("--damped-only", action="store_true",
+                   help="run only the damped collision (restitution error against steps per contact, "
+                        "a few seconds): accuracy.md, accuracy.csv and accuracy_damped.png of that alone")
     p.add_argument("--replot", action="store_true",
                    help="write accuracy.md and the figures again from OUT/study.pkl (no new runs)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    p.add_argument("--seeds", type=ranged("--seeds", 1, None, low_open=False, kind=int), default=None,
-                   metavar="N",
-                   help="samples (seeds 1..N) for the element-size and strain-rate sweeps, whose "
-                        "sample-to-sample scatter is compared with each effect (default 3, --quick 2)")
+    p.add_argument("--seeds", type=seed_list, default=None, metavar="SPEC",
+                   help="the seeds of the study samples, e.g. 1-3 or 1,4,7 (default 1-3, --quick 1-2): "
+                        "every knob's shears run for each, and each knob's effect is compared with the "
+                        "seed scatter (resolved when the 95 %% interval of the paired difference over "
+                        "seeds excludes zero)")
+    p.add_argument("--workers", type=ranged("--workers", 1, None, low_open=False, kind=int), default=None,
+                   help="local worker processes running the samples and shears side by side, each Taichi "
+                        "single-threaded (default: one per core); --workers 1 runs them in this process. "
+                        "The timing, collision and precision runs always run here, after them")
+    p.add_argument("--scheduler", default=os.environ.get("TAICHIDEM_SCHEDULER"), metavar="ADDRESS",
+                   help="run the samples and shears on a Dask cluster at ADDRESS (tcp://HOST:PORT; "
+                        "default $TAICHIDEM_SCHEDULER) instead of local processes; see docs/cluster.md")
     p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=2,
-                   help="CPU threads for Taichi, in this process and the precision workers (default 2)")
+                   help="CPU threads for Taichi in this process (the timing, and the tasks with "
+                        "--workers 1) and the precision workers (default 2)")
     return p
 
 
@@ -78,7 +79,7 @@ def _run(argv) -> int:
     check_output(args.out, folder=True)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
-    from taichidem.record.files import FolderLock
+    from taichidem.record.files import FolderLock, clean_temps
     from taichidem.record.summary import output_dir
     from taichidem.studies import accuracy
 
@@ -86,9 +87,16 @@ def _run(argv) -> int:
     config = accuracy.CONFIGS[name]
     out = output_dir(Path(args.out))
     with FolderLock(out):
-        for old in out.glob(f"{STAGE_PREFIX}*{STAGE_SUFFIX}"):  # left by a killed run
-            shutil.rmtree(old, ignore_errors=True)
+        clean_temps(out, OUTPUTS)  # left by a killed run
         return _study(args, argv, out, accuracy, config, runtime)
+
+
+def _executor(args):
+    """The executor of the tasks: None (this process) for --workers 1 without --scheduler."""
+    from taichidem.studies import ensemble
+    if args.workers == 1 and not args.scheduler:
+        return contextlib.nullcontext((None, ensemble.IN_PROCESS))
+    return ensemble.open_executor(workers=args.workers, scheduler=args.scheduler)
 
 
 def _study(args, argv, out, accuracy, config, runtime) -> int:
@@ -108,17 +116,23 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
         def log(msg):
             print(msg, file=sys.stderr, flush=True)
 
-        study = accuracy.run_study(config, seeds=args.seeds, threads=args.threads, log=log)
+        if args.damped_only:
+            study = accuracy.run_damped_study(config, threads=args.threads, log=log)
+        else:
+            with _executor(args) as (executor, info):
+                log(f"tasks on {info}")
+                study = accuracy.run_study(config, seeds=args.seeds, threads=args.threads, log=log,
+                                           executor=executor, info=info, workers=args.workers)
         command = " ".join(["python -m taichidem.apps.accuracy"] + argv)
         study.facts["command"] = command
-        with _staged(out) as stage:
-            accuracy.save_study(study, stage / "study.pkl")
-    with _staged(out) as stage:
-        accuracy.write_csv(study, stage / "accuracy.csv")
-        figures = [out / Path(f).name for f in accuracy.write_figures(study, stage)]
-        accuracy.write_markdown(study, stage / "accuracy.md", command=command, figures=figures)
+        accuracy.save_study(study, out / "study.pkl")
+    accuracy.write_csv(study, out / "accuracy.csv")
+    figures = accuracy.write_figures(study, out)
+    accuracy.write_markdown(study, out / "accuracy.md", command=command, figures=figures)
     for s in accuracy.default_sentences(study):
         print("- " + s.replace("**", ""))
+    for line in accuracy.resolution_lines(study):
+        print("resolution: " + line)
     print(f"table:   {out / 'accuracy.csv'}")
     print(f"report:  {out / 'accuracy.md'}")
     for f in figures:

@@ -24,7 +24,6 @@ Owns the run folder and its identity:
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import math
 import os
@@ -37,7 +36,7 @@ from pathlib import Path
 
 from taichidem.apps.cli import (PRESETS, SERVO_INTERVAL, AppError, Parser, add_runtime_flags,
                                  add_sample_flags, app_main, check_output, edge_count,
-                                 ranged, run_guard, sample_id)
+                                 ranged, run_guard, sample_id, seed_list)
 from taichidem.show.capture import GIF_CONSOLIDATION_FRAMES, GIF_FORCE_FACTOR, GIF_HEIGHT
 
 DEFAULT_ROOT = "./taichidem-out/biaxial"
@@ -176,20 +175,6 @@ def settings_of(args) -> dict:
                 max_strain=float(args.max_strain), record_strain=record_strain(args.max_strain),
                 servo_interval=int(args.servo_interval or SERVO_INTERVAL[args.preset]),
                 arch=args.arch)
-
-
-def seed_list(text: str) -> list[int]:
-    """``1-20``, ``1,4,7`` or ``3``: the seeds, each an integer >= 0, at most 10,000 of them."""
-    seeds = []
-    try:
-        for part in text.split(","):
-            lo, _, hi = part.partition("-")
-            seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seeds {text!r}: give seeds as 1-20 or 1,4,7") from None
-    if not seeds or min(seeds) < 0 or len(seeds) > 10_000 or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"--seeds {text!r}: 1 to 10000 distinct integers >= 0")
-    return seeds
 
 
 def seeds_of(args) -> list[int]:
@@ -681,12 +666,11 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
     """Every (sample, seed) as a task on local worker processes or a Dask cluster
     (``taichidem.studies.ensemble``): longest first, each task folder (``S-x``, or ``S-x-seedN``
     with several seeds) written
-    atomically when it finishes; ``--resume`` runs only the missing tasks. Writes summary.json
+    atomically when it finishes; ``--resume`` runs only the missing tasks. One progress bar over
+    the tasks and one line per finished task (``ensemble.Progress``). Writes summary.json
     (one entry per task, the executor and where each task ran in its meta, the ensemble table
-    with more than one seed) and the figures (Fig. 5 of the first seed, Fig. 6 with 95 %
-    intervals)."""
-    from tqdm import tqdm
-
+    with more than one seed), the figures (Fig. 5 of the first seed, Fig. 6 with 95 %
+    intervals) and the provenance into run.json (``_record_provenance``)."""
     from taichidem.build.packing import SampleSpec
     from taichidem.record.history import read_history
     from taichidem.record.summary import write_summary
@@ -706,31 +690,39 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
              for seed in seeds for e in settings["edges"]]
     workers = args.workers or min(os.cpu_count() or 1, len(tasks))
     t_all = time.perf_counter()
-    hosts = {}
-    bar = tqdm(total=len(tasks), desc="samples", disable=args.quiet, unit="task")
-
-    def on_done(task, result, reused):
-        hosts[task.name] = result.get("host")
-        bar.update(1)
-        bar.write(f"{task.name}: {'finished before, kept' if reused else 'done'} on {result.get('host')} "
-                  f"in {result.get('wall_time_s', float('nan')):.1f} s, peak q "
-                  f"{result['summary']['peak_q_Pa'] / 1e6:.3f} MPa")
-
+    started = datetime.now().isoformat(timespec="seconds")
+    ran = []
     interrupted = False
-    what = f"{workers} local worker processes" if not args.scheduler else f"Dask cluster at {args.scheduler}"
+    info = None
+    progress = None
     try:
-        with ensemble.open_executor(workers=workers, scheduler=args.scheduler) as (executor, what):
-            log(f"{len(tasks)} tasks on {what}")
+        with ensemble.open_executor(workers=workers, scheduler=args.scheduler) as (executor, info):
+            log(f"{len(tasks)} tasks on {info}")
+            progress = ensemble.Progress(len(tasks), info.slots, quiet=args.quiet, desc="samples",
+                                         detail=lambda r: f", peak q {r['summary']['peak_q_Pa'] / 1e6:.3f} MPa")
+
+            def on_done(task, result, reused):
+                progress.finished(task, result, reused)
+                if not reused:
+                    ran.append(task.name)
+
             ensemble.run_tasks(tasks, out, executor, on_done=on_done, workers=workers)
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        bar.close()
+        if progress is not None:
+            progress.close()
     done = [ensemble.task_done(out, t) for t in tasks]
     entries = [dict(d["summary"], seed=t.sample.seed, host=d.get("host"), task=t.name)
                for t, d in zip(tasks, done) if d is not None]
-    meta = dict(settings, fingerprint=fp, executor=what, workers=workers, hosts=hosts,
-                wall_time_s=time.perf_counter() - t_all, interrupted=interrupted,
+    wall = time.perf_counter() - t_all
+    if info is not None:
+        _record_provenance(out, info, dict(started=started, wall_time_s=wall, interrupted=interrupted, ran=ran),
+                           {t.name: d for t, d in zip(tasks, done) if d is not None})
+    meta = dict(settings, fingerprint=fp, executor=str(info) if info else None,
+                workers=info.workers if info else workers,
+                hosts={t.name: d.get("host") for t, d in zip(tasks, done) if d is not None},
+                wall_time_s=wall, interrupted=interrupted,
                 command=" ".join(["python -m taichidem.apps.biaxial"] + (args.argv or [])))
     if len(seeds) > 1 and entries:
         table = ensemble.ensemble_table(entries, order=[sample_id(e) for e in settings["edges"]])
@@ -760,6 +752,23 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
         log("interrupted: the finished tasks are kept; --resume runs the rest")
         return 130
     return 0
+
+
+def _record_provenance(out: Path, info, session: dict, done: dict) -> None:
+    """Add to run.json (rewritten atomically) what ran the tasks: ``executions``, one entry per
+    session on workers (a --resume adds one): the executor (kind, Dask scheduler address,
+    worker processes, slots), when it started, its wall time, whether it was interrupted and
+    the tasks it ran; ``tasks``: per finished task the host, pid, Dask worker and wall time it
+    ran with (from its task.json) and the session that ran it (an index into executions)."""
+    from taichidem.record.files import read_json, write_json
+    path = out / "run.json"
+    doc = read_json(path, what="run file")
+    executions = list(doc.get("executions", [])) + [dict(session, executor=info.to_json())]
+    by_task = {name: k for k, e in enumerate(executions) for name in e.get("ran", [])}
+    tasks = {name: dict(host=d.get("host"), pid=d.get("pid"), worker=d.get("worker"),
+                        wall_time_s=d.get("wall_time_s"), execution=by_task.get(name))
+             for name, d in done.items()}
+    write_json(path, dict(doc, executions=executions, tasks=tasks))
 
 
 def _plain(d: dict) -> dict:

@@ -1,8 +1,9 @@
 """What the apps share: flags, names, the one way they fail, and the run guard they attach.
 
 Owns: ``PRESETS`` (the boxes the apps offer), ``SERVO_INTERVAL`` per preset, the paper's sample
-ids, ``ranged`` / ``edge_count`` argument types and ``Parser`` (a bad flag is one line naming
-the flag and the allowed range, exit code 2), the flag groups ``add_sample_flags`` and
+ids, ``ranged`` / ``edge_count`` / ``seed_list`` (``--seeds 1-20`` or ``1,4,7``) argument types
+and ``Parser`` (a bad flag is one line naming the flag and the allowed range, exit code 2), the
+flag groups ``add_sample_flags`` and
 ``add_runtime_flags``; ``app_main`` (every app's ``main`` goes through it: a user-caused failure
 is one line ``error: ...`` and exit code 2, a run stopped by the run guard one line and exit
 code 1, Ctrl-C and SIGTERM exit code 130 after the app has kept what it had; no traceback),
@@ -65,6 +66,20 @@ def ranged(name, low, high, *, low_open=True, high_open=False, kind=float):
                 f"{name} {text}: out of range, allowed {lo}{low}, {'inf' if high is None else high}{hi}")
         return v
     return parse
+
+
+def seed_list(text: str) -> list[int]:
+    """``1-20``, ``1,4,7`` or ``3``: the seeds, each an integer >= 0, at most 10,000 of them."""
+    seeds = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.partition("-")
+            seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: give seeds as 1-20 or 1,4,7") from None
+    if not seeds or min(seeds) < 0 or len(seeds) > 10_000 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: 1 to 10000 distinct integers >= 0")
+    return seeds
 
 
 def add_sample_flags(p: argparse.ArgumentParser) -> None:

@@ -2,12 +2,15 @@
 
 Owns: ``Task`` (one sample run: its ``SampleSpec`` and ``BiaxialSpec``), ``run_task`` (what a
 worker does: make the sample, run the test to the end, return the summary row and the history),
-``open_executor`` (local worker processes, one per core and each Taichi single-threaded, or a
-Dask cluster through ``distributed.Client``), ``run_tasks`` (submit the tasks longest first,
-write each finished task's folder atomically as it comes back, run again a task whose worker
-died, skip tasks whose folder is already complete), and the ensemble statistics
-(``ensemble_table``: mean, standard deviation and 95 % confidence interval per shape, and the
-paired comparison of every two shapes over their common seeds).
+``where`` (the host, pid and Dask worker a task ran on), ``open_executor`` (local worker
+processes, one per core and each Taichi single-threaded, or a Dask cluster through
+``distributed.Client``; with ``ExecutorInfo``, what run.json records of it), ``run_tasks``
+(submit the tasks longest first, write each finished task's folder atomically as it comes back,
+run again a task whose worker died, skip tasks whose folder is already complete; other studies
+give their own task function and no folder), ``Progress`` (one bar over the tasks: done,
+running, queued, ETA; one line per finished task), and the ensemble statistics (``interval``:
+mean, standard deviation and 95 % confidence interval; ``resolved``; ``ensemble_table``: per
+shape, and the paired comparison of every two shapes over their common seeds).
 
 Workers return their results to the client, which writes them: a cluster needs no shared file
 system, and a task folder is complete exactly when its ``task.json`` is there (the folder is
@@ -22,6 +25,7 @@ import multiprocessing
 import os
 import shutil
 import socket
+import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -52,6 +56,11 @@ class Task:
         """The task's folder name: ``folder`` if given, else sample id and seed."""
         return self.folder or f"{self.sample_id}-seed{self.sample.seed}"
 
+    @property
+    def label(self) -> str:
+        """Sample id and seed, for the progress lines."""
+        return f"{self.sample_id}, seed {self.sample.seed}"
+
     def key(self) -> str:
         """The fingerprint (``taichidem.record.identity``) of everything that determines the
         task's result: both specs and the code version. A finished task folder counts for this
@@ -70,10 +79,22 @@ class Task:
         return area * relative
 
 
+def where() -> dict:
+    """Where this process runs: host name, pid and, in a Dask worker, the worker's address
+    (else None)."""
+    worker = None
+    if "distributed" in sys.modules:  # only a Dask worker (or client) has imported it
+        from distributed import get_worker
+        with contextlib.suppress(ValueError):
+            worker = get_worker().address
+    return dict(host=socket.gethostname(), pid=os.getpid(), worker=worker)
+
+
 def run_task(task: Task, threads: int = 1) -> dict:
     """Run ``task`` in this process (a worker): Taichi started once per process with
     ``threads`` threads, the sample made, the biaxial test run to the end. Returns the summary
-    row (``BiaxialRun.summary``), the history columns, the host and the wall time [s]."""
+    row (``BiaxialRun.summary``), the history columns, ``where`` it ran (host, pid, worker) and
+    the wall time [s]."""
     from taichidem.engine import runtime
     from taichidem.protocol.biaxial import BiaxialRun
     from taichidem.protocol.preparation import make_sample
@@ -88,8 +109,8 @@ def run_task(task: Task, threads: int = 1) -> dict:
         table = sample.table_row()
     finally:
         run.destroy()
-    return dict(summary=summary, history=history, table=table, host=socket.gethostname(),
-                pid=os.getpid(), wall_time_s=time.perf_counter() - t0)
+    return dict(summary=summary, history=history, table=table, **where(),
+                wall_time_s=time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -100,14 +121,40 @@ def _worker_start():
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 
+@dataclass(frozen=True)
+class ExecutorInfo:
+    """What runs the tasks, as run.json records it. kind: "local" (worker processes on this
+    machine), "dask" (a cluster) or "in-process" (one after another, no workers); address: the
+    Dask scheduler's; workers: worker processes (a cluster's when connected); slots: tasks they
+    run at once (a cluster's worker threads). ``str()``: the description printed."""
+    kind: str
+    workers: int
+    slots: int
+    address: str | None = None
+
+    def __str__(self) -> str:
+        if self.kind == "dask":
+            return f"Dask cluster at {self.address} ({self.workers} workers)"
+        if self.kind == "in-process":
+            return "this process (one task after another)"
+        return f"{self.workers} local worker process{'es' if self.workers > 1 else ''}"
+
+    def to_json(self) -> dict:
+        return dict(asdict(self), description=str(self))
+
+
+IN_PROCESS = ExecutorInfo("in-process", workers=1, slots=1)
+"""The ``ExecutorInfo`` of ``run_tasks(..., executor=None)``."""
+
+
 @contextlib.contextmanager
 def open_executor(*, workers: int | None = None, scheduler: str | None = None, timeout: float | None = None):
     """A ``concurrent.futures``-style executor: with ``scheduler`` (an address such as
     ``tcp://HOST:8786``) a ``distributed.Client`` of that Dask cluster, else a pool of
     ``workers`` local processes (default: one per core), started with "spawn" (each worker
-    starts its own Taichi). Yields (executor, description). A scheduler that cannot be reached
-    within ``timeout`` seconds (default $TAICHIDEM_CONNECT_TIMEOUT, else 10) raises ValueError
-    naming the address."""
+    starts its own Taichi). Yields (executor, ``ExecutorInfo``). A scheduler that cannot be
+    reached within ``timeout`` seconds (default $TAICHIDEM_CONNECT_TIMEOUT, else 10) raises
+    ValueError naming the address."""
     if timeout is None:
         timeout = float(os.environ.get("TAICHIDEM_CONNECT_TIMEOUT", "10"))
     if scheduler:
@@ -123,8 +170,9 @@ def open_executor(*, workers: int | None = None, scheduler: str | None = None, t
                              f"{str(exc).splitlines()[0] if str(exc) else 'no answer'}); start one "
                              "with 'dask scheduler' and give its tcp://HOST:PORT") from None
         try:
-            workers_now = len(client.scheduler_info().get("workers", {}))
-            yield client, f"Dask cluster at {scheduler} ({workers_now} workers)"
+            now = client.scheduler_info().get("workers", {})
+            yield client, ExecutorInfo("dask", workers=len(now), address=scheduler,
+                                       slots=sum(int(w.get("nthreads", 1)) for w in now.values()))
         finally:
             client.close()
         return
@@ -132,7 +180,7 @@ def open_executor(*, workers: int | None = None, scheduler: str | None = None, t
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=count, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start)
     try:
-        yield pool, f"{count} local worker process{'es' if count > 1 else ''}"
+        yield pool, ExecutorInfo("local", workers=count, slots=count)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -194,19 +242,28 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
     times, on a fresh pool when the executor is a local one; tasks that finished are never run
     again. A task that raised an exception of its own (bad settings, a simulation error) stops
     the ensemble with that exception. ``function``: what a worker runs per task (``run_task``;
-    another one, importable by the workers, for tests). ``workers``: the size of a fresh local
-    pool after a worker died (default one per core)."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    clean_partial(folder)
+    another one, importable by the workers, for tests and other studies). ``workers``: the size
+    of a fresh local pool after a worker died (default one per core).
+
+    ``folder`` None: no task folders (nothing found done, nothing written; the results are only
+    returned and given to ``on_done``): tasks of any kind with a ``name`` and a ``cost()``.
+    ``executor`` None: the tasks run in this process, one after another."""
     results: dict[str, dict] = {}
-    for task in tasks:
-        done = task_done(folder, task)
-        if done is not None:
-            results[task.name] = done
-            if on_done:
-                on_done(task, done, True)
+    if folder is not None:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        clean_partial(folder)
+        for task in tasks:
+            done = task_done(folder, task)
+            if done is not None:
+                results[task.name] = done
+                if on_done:
+                    on_done(task, done, True)
     todo = sorted((t for t in tasks if t.name not in results), key=lambda t: -t.cost())
+    if executor is None:
+        for task in todo:
+            results[task.name] = _finished(folder, task, function(task), on_done)
+        return [results[t.name] for t in tasks]
     attempts = {t.name: 0 for t in todo}
     pool, own = executor, []
     workers = workers or os.cpu_count() or 1
@@ -227,10 +284,7 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
                                            f"{attempts[task.name]} times") from None
                     todo.append(task)
                     continue
-                write_task(folder, task, result)
-                results[task.name] = result
-                if on_done:
-                    on_done(task, result, False)
+                results[task.name] = _finished(folder, task, result, on_done)
             if todo:  # a killed worker broke the local pool for good: go on with a fresh one
                 pool = concurrent.futures.ProcessPoolExecutor(
                     max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
@@ -240,6 +294,14 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
         for extra in own:
             extra.shutdown(wait=True, cancel_futures=True)
     return [results[t.name] for t in tasks]
+
+
+def _finished(folder, task, result, on_done):
+    if folder is not None:
+        write_task(folder, task, result)
+    if on_done:
+        on_done(task, result, False)
+    return result
 
 
 def _is_dask(executor) -> bool:
@@ -252,17 +314,85 @@ def _dask_as_completed(futures):
 
 
 # ---------------------------------------------------------------------------------------------
+# progress
+
+class Progress:
+    """One progress bar over ``total`` tasks (tqdm, on stderr: done / total and its ETA; in the
+    postfix how many run and how many wait) and one line per finished task (on ``file``): its
+    name, ``label`` (sample and seed), where it ran (host, pid, Dask worker), its wall time and
+    ``detail(result)``.
+    Use ``finished`` as ``run_tasks``'s ``on_done``. A task found done (``reused``) is one line
+    and leaves the bar, so that the ETA is that of the tasks run now.
+
+    Running is an estimate, min(``slots``, tasks not done), and queued the rest: the executor is
+    not asked. A local pool marks as running every call it has put in its call queue (up to its
+    workers + 1 besides those running), and a Dask future says "pending" both queued and running,
+    so neither tells cheaply which tasks run. The estimate is exact while every slot is busy; it
+    runs high between a task's end and the next one's start, and at the end of a round of tasks
+    whose successors are submitted only after it (the accuracy study's rounds)."""
+
+    def __init__(self, total: int, slots: int, *, quiet: bool = False, desc: str = "tasks",
+                 detail=None, file=None):
+        from tqdm import tqdm
+        # the bar on stderr, the lines on ``file`` (default stdout)
+        self.slots, self.detail, self.file = max(int(slots), 1), detail, file or sys.stdout
+        self.bar = tqdm(total=total, desc=desc, unit="task", disable=quiet, file=sys.stderr)
+        self.total, self.done, self.kept = total, 0, 0   # (a disabled tqdm bar counts nothing)
+        self._postfix()
+        self.bar.refresh()
+
+    def _postfix(self) -> None:
+        left = self.total - self.done
+        running = min(self.slots, left)
+        self.bar.set_postfix_str(f"running {running}, queued {left - running}"
+                                 + (f", {self.kept} done before" if self.kept else ""), refresh=False)
+
+    def finished(self, task, result: dict, reused: bool) -> None:
+        where_ = f"{result.get('host')} pid {result.get('pid')}" + \
+            (f" (worker {result['worker']})" if result.get("worker") else "")
+        status = "finished before, kept" if reused else "done"
+        label = getattr(task, "label", None)
+        self.bar.write(f"{task.name}: {status}{f' ({label})' if label else ''} on {where_} in "
+                       f"{result.get('wall_time_s', float('nan')):.1f} s"
+                       + (self.detail(result) if self.detail else ""), file=self.file)
+        if reused:
+            self.kept += 1
+            self.total -= 1
+            self.bar.total = self.total
+            self._postfix()
+            self.bar.refresh()
+        else:
+            self.done += 1
+            self._postfix()
+            self.bar.update(1)
+
+    def write(self, text: str) -> None:
+        self.bar.write(text, file=self.file)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+# ---------------------------------------------------------------------------------------------
 # statistics
 
-def _interval(values: np.ndarray) -> dict:
+def interval(values) -> dict:
     """Mean, sample standard deviation (n - 1) and the 95 % confidence interval of the mean
     (Student's t with n - 1 degrees of freedom; none for n = 1)."""
-    from scipy import stats
+    values = np.asarray(values, dtype=np.float64)
     n = values.size
     mean = float(np.mean(values))
     std = float(np.std(values, ddof=1)) if n > 1 else 0.0
-    half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n)) if n > 1 else float("nan")
+    half = float("nan")
+    if n > 1:
+        from scipy import stats  # slow to import: only when needed
+        half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n))
     return dict(n=int(n), mean=mean, std=std, ci95=[mean - half, mean + half], values=values.tolist())
+
+
+def resolved(iv: dict) -> bool:
+    """Whether an ``interval`` of differences resolves them: its 95 % interval excludes zero."""
+    return bool(iv["ci95"][0] > 0 or iv["ci95"][1] < 0)
 
 
 def ensemble_table(rows: list[dict], *, order=None) -> dict:
@@ -276,7 +406,7 @@ def ensemble_table(rows: list[dict], *, order=None) -> dict:
     by_id = {i: {int(r["seed"]): r for r in rows if r["id"] == i} for i in ids}
     shapes = {}
     for i in ids:
-        shapes[i] = {q: _interval(np.array([float(r[q]) for r in by_id[i].values()]))
+        shapes[i] = {q: interval(np.array([float(r[q]) for r in by_id[i].values()]))
                      for q, _, _ in QUANTITIES if by_id[i]}
     pairs = []
     for k, a in enumerate(ids):
@@ -286,10 +416,10 @@ def ensemble_table(rows: list[dict], *, order=None) -> dict:
                 if not seeds:
                     continue
                 diff = np.array([float(by_id[a][s][q]) - float(by_id[b][s][q]) for s in seeds])
-                iv = _interval(diff)
+                iv = interval(diff)
                 pairs.append(dict(a=a, b=b, quantity=q, seeds=len(seeds),
                                   a_greater=int(np.sum(diff > 0)), mean_difference=iv["mean"],
-                                  ci95=iv["ci95"], resolved=bool(iv["ci95"][0] > 0 or iv["ci95"][1] < 0)))
+                                  ci95=iv["ci95"], resolved=resolved(iv)))
     return dict(shapes=shapes, pairs=pairs)
 
 

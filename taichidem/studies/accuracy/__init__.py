@@ -5,17 +5,24 @@ Owns: the package's public names (those the app and tests/test_accuracy.py use),
 from the modules that hold them: ``config`` (the knobs, the defaults, the study sizes, the
 ``Study`` of rows, curves and facts), ``metrics`` (the measures that need no Taichi: shape
 errors, brute-force contacts, curve difference), ``experiments`` (the five experiments and the
-study that runs them, each precision in a spawned process of its own) and ``report`` (CSV,
+study that runs them: the samples and shears as tasks of ``taichidem.studies.ensemble``, each
+precision in a spawned process of its own; the damped collision of the time step, also alone:
+``run_damped_study``) and ``report`` (CSV,
 Markdown, figures). ``python -m taichidem.apps.accuracy`` composes them; the full study's report
 is docs/accuracy.md.
 """
 from taichidem.studies.accuracy.config import CONFIGS, KNOBS, Study, StudyConfig, load_study, save_study
-from taichidem.studies.accuracy.experiments import run_study, shape_error_sweep, shape_polygons
+from taichidem.studies.accuracy.experiments import (
+    StudyTask, damped_collision_sweep, resolution, run_damped_study, run_study, run_study_task,
+    shape_error_sweep, shape_polygons)
 from taichidem.studies.accuracy.metrics import (
     brute_force_contacts, clump_shape_error, curve_difference, mesh_area_error, polygon_outline_error)
-from taichidem.studies.accuracy.report import default_sentences, write_csv, write_figures, write_markdown
+from taichidem.studies.accuracy.report import (
+    default_sentences, resolution_lines, write_csv, write_figures, write_markdown)
 
 __all__ = ["CONFIGS", "KNOBS", "Study", "StudyConfig", "load_study", "save_study", "run_study",
+           "run_damped_study", "damped_collision_sweep",
+           "StudyTask", "run_study_task", "resolution", "resolution_lines",
            "shape_error_sweep", "shape_polygons", "brute_force_contacts", "clump_shape_error",
            "curve_difference", "mesh_area_error", "polygon_outline_error", "default_sentences",
            "write_csv", "write_figures", "write_markdown"]

@@ -57,6 +57,9 @@ class StudyConfig:
     timing_rounds: int = 10          # ... and rounds
     precision_biaxial: bool = True   # the precision workers also shear the sample
     timing_repeat: bool = True       # time the default world twice (the timing noise floor)
+    restitutions: tuple = (0.9, 0.5, 0.1)                    # damped head-on collision: e
+    contact_steps: tuple = (5, 8, 12, 16, 25, 40, 70, 100)   # ... dt = t_c / N, steps per contact
+    contact_phases: int = 7          # ... start phases (contact begins k / phases into a step)
 
 
 CONFIGS = {
@@ -69,7 +72,7 @@ CONFIGS = {
         bench_discs=0, bench_steps=50, bench_rounds=2,
         growth_stages=6, growth_steps=60, settle_steps_max=1000, check_every=2,
         skin_biaxial=False, timing_steps=100, timing_rounds=1, precision_biaxial=False,
-        timing_repeat=False),
+        timing_repeat=False, restitutions=(0.5,), contact_steps=(8, 16), contact_phases=2),
     "quick": StudyConfig(
         name="quick", width=0.06, height=0.12, max_strain=0.05, record_strain=0.001,
         element_sizes=(0.006, 0.0045, 0.003, 0.002, 0.0015),
@@ -91,6 +94,7 @@ CONFIGS = {
 COLLISION_SPEED = 1.0        # each clump's approach speed [m/s] (relative 2 m/s)
 COLLISION_DIAMETER = 0.015   # circumscribed diameter of the collision hexagons [m] (paper mean)
 COLLISION_GAP = 2e-4         # initial gap between the nearest discs of a pair [m]
+DAMPED_DIAMETER = 0.010      # the damped head-on collision: two equal discs [m]
 UNSTABLE_ENERGY = 0.1        # collision: |energy error| above this (or non-finite) = unstable
 UNSTABLE_KINETIC = 0.01      # packing: kinetic / initial elastic energy above this = unstable
 # (stable runs stay near 1e-5; unstable ones reach 0.05 to inf within 1000 steps)
@@ -126,10 +130,12 @@ class Study:
 
 
 def save_study(study: Study, path) -> Path:
-    """Pickle the study's data (config, seeds, rows, curves, facts) for ``--replot``."""
+    """Pickle the study's data (config, seeds, rows, curves, facts) for ``--replot``, atomically
+    (``taichidem.record.files.atomic_write``)."""
+    from taichidem.record.files import atomic_write
     data = dict(config=study.config, seeds=study.seeds, threads=study.threads, rows=study.rows,
                 curves=study.curves, facts={k: v for k, v in study.facts.items()})
-    with open(path, "wb") as f:
+    with atomic_write(path) as f:
         pickle.dump(data, f)
     return Path(path)
 

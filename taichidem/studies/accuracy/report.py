@@ -1,15 +1,20 @@
 """The accuracy study's outputs: the CSV table, the Markdown report and the figures.
 
 Owns: the CSV columns and cell format (``write_csv``), the machine line, the sentences that
-justify the biaxial app's defaults (``default_sentences``), the Markdown report with one section
-per knob (``write_markdown``) and the two figures (``write_figures``: accuracy.png, error against
-cost, and accuracy_knobs.png, each knob's own measures). Reads a ``Study``'s rows, curves and
-facts only; runs nothing. Figures are ``matplotlib.figure.Figure`` objects drawn off-screen (no
-pyplot, no backend chosen). The report of the full study: docs/accuracy.md.
+justify the biaxial app's defaults (``default_sentences``), whether each knob's effect is
+resolved against the seed scatter (``resolution_lines``, a section of the report), the Markdown
+report with one section per knob (``write_markdown``) and the figures (``write_figures``:
+accuracy.png, error against cost, accuracy_knobs.png, each knob's own measures, and
+accuracy_damped.png, the damped collision's restitution error against steps per contact). Reads a
+``Study``'s rows, curves and facts only; runs nothing. Every file is written atomically
+(``taichidem.record.files``: a reader, or a kill, never meets half a file). Figures are
+``matplotlib.figure.Figure`` objects drawn off-screen (no pyplot, no backend chosen). The report
+of the full study: docs/accuracy.md.
 """
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import platform
@@ -20,8 +25,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
+from taichidem.engine.diagnostics import restitution_error
+from taichidem.record.files import atomic_write, write_text
 from taichidem.studies.accuracy.config import (
-    DEFAULTS, KNOB_TITLES, KNOBS, UNSTABLE_ENERGY, UNSTABLE_KINETIC, Study)
+    COLLISION_SPEED, DAMPED_DIAMETER, DEFAULTS, KNOB_TITLES, KNOBS, UNSTABLE_ENERGY, UNSTABLE_KINETIC, Study)
 
 
 CSV_COLUMNS = [
@@ -33,12 +40,21 @@ CSV_COLUMNS = [
     "eps_v_maxdiff", "inertial_number",
     "dt_fraction", "dt_s", "energy_error", "energy_error_max", "max_overlap_r", "overlap_rel_error",
     "pairs_hit", "stable", "kinetic_ratio", "overlap_growth", "wall_per_sim_s",
+    "restitution", "zeta", "steps_per_contact", "contact_time_s", "phases", "e_error_max", "e_error_mean",
+    "e_error_signed", "e_bound", "within_bound",
     "bench_discs", "disc_steps_per_s", "speedup", "timed_runs", "velocity_diff_rel",
     "skin_m", "steps_per_s", "rebuilds", "rebuilds_per_1000", "rows_per_disc", "contact_checks",
     "contacts_checked", "missed_contacts", "shear_steps_per_s", "shear_rebuilds_per_1000",
     "shear_time_s", "time_per_step_s", "shear_steps", "generation_time_s", "consolidation_time_s",
     "porosity",
 ]
+
+
+#: Rows of a knob that are tests of their own, not a biaxial shear: kept out of the summary table
+#: and of accuracy.png (their errors are not of peak q, their costs not of a shear).
+SIDE_TESTS = ("collision", "damped")
+DAMPED_FIGURE = "accuracy_damped.png"
+DAMPED_COLOURS = ("#2980b9", "#e67e22", "#c0392b", "#27ae60", "#8e44ad")
 
 
 def _fmt(v):
@@ -52,13 +68,12 @@ def _fmt(v):
 
 
 def write_csv(study: Study, path) -> Path:
-    path = Path(path)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
-        for row in study.rows:
-            w.writerow([_fmt(row.get(c, "")) for c in CSV_COLUMNS])
-    return path
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(CSV_COLUMNS)
+    for row in study.rows:
+        w.writerow([_fmt(row.get(c, "")) for c in CSV_COLUMNS])
+    return write_text(path, text.getvalue())
 
 
 def _table(header, rows) -> list[str]:
@@ -100,24 +115,39 @@ def machine_info(threads) -> str:
             f"Python {platform.python_version()}, Taichi {ti_version} (CPU backend), {platform.system()}")
 
 
-def _resolution(row, scatter, n_seeds) -> str:
-    """How a paired mean difference compares with the sample-to-sample scatter and with its own
-    standard error (from the spread of the paired differences over seeds)."""
-    d = row.get("dq_rel", math.nan)
-    if n_seeds < 2 or not np.isfinite(scatter):
-        return "; 1 seed: the sample-to-sample scatter is not measured (run --seeds 3)"
-    se = row.get("dq_rel_std", math.nan) / math.sqrt(n_seeds)
-    txt = f"; sample-to-sample scatter of peak q {_pct(scatter)}, paired difference {_pct(d)} ± {_pct(se)} (s.e.)"
-    resolved = np.isfinite(se) and abs(d) >= 2 * se
-    if abs(d) < scatter:
-        txt += ": the effect is smaller than the scatter between samples"
-        txt += (", but the paired comparison (same packings) resolves it" if resolved
-                else f", and {n_seeds} seeds do not resolve it (within 2 s.e.)")
-    elif resolved:
-        txt += ": resolved, and larger than the scatter between samples"
-    else:
-        txt += f": larger than the scatter, but {n_seeds} seeds do not resolve it (within 2 s.e.)"
-    return txt
+def _verdict(r: dict) -> str:
+    """Resolved or not, and against the sample-to-sample scatter, for a ``resolution`` entry."""
+    if r["seeds"] < 2:
+        return "1 seed: not measured (give --seeds 1-3)"
+    text = "resolved" if r["resolved"] else "not resolved (the interval contains 0)"
+    if r["below_scatter"] is not None:
+        text += (", smaller than the scatter between samples" if r["below_scatter"]
+                 else ", larger than the scatter between samples")
+    return text
+
+
+def _ci(r: dict) -> str:
+    lo, hi = r["ci95"]
+    return "n/a" if not np.isfinite(lo) else f"[{100 * lo:+.2f} %, {100 * hi:+.2f} %]"
+
+
+def _resolution(study: Study, knob: str, value) -> str:
+    """The paired difference of ``knob`` = ``value`` from the knob's reference over seeds, as a
+    clause of a sentence: mean, 95 % interval, resolved or not (``experiments.resolution``)."""
+    r = next((r for r in study.facts.get("resolution", ()) if r["knob"] == knob and r["value"] == value), None)
+    if r is None:
+        return ""
+    scatter = study.facts.get("q_scatter_rel", math.nan)
+    return (f"; sample-to-sample scatter of peak q {_pct(scatter)}, paired difference {_pct(r['mean'])}, "
+            f"95 % interval {_ci(r)} over {r['seeds']} seed(s): {_verdict(r)}")
+
+
+def resolution_lines(study: Study) -> list[str]:
+    """One line per knob and setting: its paired difference in peak q from the knob's reference
+    (mean and 95 % interval over seeds) and whether it is resolved against the seed scatter."""
+    return [f"{KNOB_TITLES[r['knob']]}: {_value(r['knob'], r['value'])} against {_value(r['knob'], r['reference'])}, "
+            f"d peak q {_pct(r['mean'])} {_ci(r)}, {r['seeds']} seed(s): {_verdict(r)}"
+            for r in study.facts.get("resolution", ())]
 
 
 def default_sentences(study: Study) -> list[str]:
@@ -126,7 +156,6 @@ def default_sentences(study: Study) -> list[str]:
     out = []
     cfg = study.config
     n_seeds = len(study.seeds)
-    scatter = study.facts.get("q_scatter_rel", math.nan)
     agg = {r["value"]: r for r in study.select("element_size", seed="all")}
     d = agg.get(DEFAULTS["element_size"])
     if d:
@@ -137,7 +166,7 @@ def default_sentences(study: Study) -> list[str]:
             f"{d['discs_per_clump']:.1f} discs per clump) against {agg[h_ref]['wall_time_s']:.1f} s at the finest "
             f"h = {1e3 * h_ref:g} mm, and its peak q is within {_pct(abs(d['dq_rel']))} (peak phi within "
             f"{abs(d['dphi_deg']):.2f} deg) of h = {1e3 * h_ref:g} mm (same packings re-meshed, mean over "
-            f"{n_seeds} seed(s){_resolution(d, scatter, n_seeds)}). Its clump outline differs from the polygon "
+            f"{n_seeds} seed(s){_resolution(study, 'element_size', DEFAULTS['element_size'])}). Its clump outline differs from the polygon "
             f"by {_pct(d['area_error'], 1)} of the area (Hausdorff distance {_pct(d['hausdorff_r'], 1)} of r), "
             f"against {_pct(agg[h_ref]['area_error'], 1)} ({_pct(agg[h_ref]['hausdorff_r'], 1)} of r) at "
             f"h = {1e3 * h_ref:g} mm.")
@@ -156,7 +185,8 @@ def default_sentences(study: Study) -> list[str]:
         text = (f"**Time step {DEFAULTS['time_step']:g} x critical** costs {d['wall_per_sim_s']:.0f} s of "
                 f"wall time per simulated second of the study sample ({d['wall_time_s']:.1f} s per shear, "
                 f"against {bia[s_ref]['wall_time_s']:.1f} s at {s_ref:g} x critical) and its peak q is within "
-                f"{_pct(abs(d['dq_rel']))} of {s_ref:g} x critical")
+                f"{_pct(abs(d['dq_rel']))} of {s_ref:g} x critical (seed {study.seeds[0]}"
+                f"{_resolution(study, 'time_step', DEFAULTS['time_step'])})")
         c = coll.get(DEFAULTS["time_step"])
         if c:
             text += (f"; in the undamped collision test it keeps the energy to {_pct(c['energy_error'], 2)} "
@@ -181,6 +211,9 @@ def default_sentences(study: Study) -> list[str]:
         if np.isfinite(first_bad):
             text += f": the default keeps a factor {first_bad / DEFAULTS['time_step']:.1f} from the first failure"
         out.append(text + ".")
+    damped = damped_sentence(study)
+    if damped:
+        out.append(damped)
     agg = {r["value"]: r for r in study.select("strain_rate", seed="all")}
     d = agg.get(DEFAULTS["strain_rate"])
     if d:
@@ -191,7 +224,7 @@ def default_sentences(study: Study) -> list[str]:
             f"is inversely proportional to the rate) and its peak q is within {_pct(abs(d['dq_rel']))} and "
             f"its eps_v curve within {100 * d['eps_v_maxdiff']:.3f} % (absolute strain) of {r_ref:g} /s, at "
             f"inertial number I = {d['inertial_number']:.1e} (same consolidated samples, mean over "
-            f"{n_seeds} seed(s){_resolution(d, scatter, n_seeds)}).")
+            f"{n_seeds} seed(s){_resolution(study, 'strain_rate', DEFAULTS['strain_rate'])}).")
     prec = {r["value"]: r for r in study.select("precision")}
     if "f64" in prec and "f32" in prec:
         a, b = prec["f64"], prec["f32"]
@@ -199,7 +232,8 @@ def default_sentences(study: Study) -> list[str]:
             f"**Precision f64** runs at {a['disc_steps_per_s']:.3g} disc-steps/s on the benchmark packing "
             f"({a['bench_discs']} discs; median of {a['timed_runs']} interleaved runs) against "
             f"{b['disc_steps_per_s']:.3g} for f32 ({b['speedup']:.2f} x the f64 speed); "
-            f"f32 changes peak q by {_pct(b.get('dq_rel', math.nan))}, and its collision energy error is "
+            f"f32 changes peak q by {_pct(b.get('dq_rel', math.nan))} (seed {study.seeds[0]}"
+            f"{_resolution(study, 'precision', 'f32')}), and its collision energy error is "
             f"{_pct(b['energy_error'], 3)} against {_pct(a['energy_error'], 3)} in f64 (post-collision velocities "
             f"differ by {_pct(b['velocity_diff_rel'], 3)} of the largest).")
     skin = {r["value"]: r for r in study.select("skin")}
@@ -222,13 +256,115 @@ def default_sentences(study: Study) -> list[str]:
                  f"checked against brute force")
         dqs = [abs(r["dq_rel"]) for r in skin.values() if np.isfinite(r.get("dq_rel", math.nan))]
         if len(dqs) > 1:
-            text += (f", and peak q varies between skins by at most {_pct(max(dqs), 3)} (the level at which a "
-                     f"change in summation order alone moves the result: a floor for every other comparison)")
+            text += (f", and peak q varies between skins by at most {_pct(max(dqs), 3)} (seed {study.seeds[0]}: "
+                     f"the level at which a change in summation order alone moves the result, a floor for "
+                     f"every other comparison{_resolution(study, 'skin', DEFAULTS['skin'])})")
         out.append(text + ".")
     return out
 
 
+def _damped_by_e(study: Study) -> dict:
+    """The damped collision's rows by restitution, each ascending in steps per contact."""
+    out = {}
+    for r in study.select("time_step", test="damped"):
+        out.setdefault(r["restitution"], []).append(r)
+    return {e: sorted(rows, key=lambda r: r["value"]) for e, rows in out.items()}
+
+
+def damped_sentence(study: Study) -> str:
+    """The damped collision at the engine's default step: steps per contact and e error per
+    restitution, the fitted order, and where the expected error (0.12 + 24 zeta^2) / N^2 is exceeded."""
+    by_e = _damped_by_e(study)
+    if not by_e:
+        return ""
+    es = list(by_e)
+    d = {e: next((r for r in rows if r["default"]), None) for e, rows in by_e.items()}
+    facts = study.facts.get("damped", {})
+    phases = rows0[0]["phases"] if (rows0 := next(iter(by_e.values()))) else 0
+
+    def per_e(fn):
+        return " / ".join(fn(e) for e in es)
+    text = (f"**Time step with damped contacts** (the engine's default: min(0.5 x critical, t_c / N_min), N_min = sqrt((0.12 + 24 zeta^2) / 0.005)) "
+            f"resolves the head-on collision of two {1e3 * DAMPED_DIAMETER:g} mm discs by "
+            f"{per_e(lambda e: _g(d[e]['value'], '.3g') if d[e] else 'n/a')} steps per contact at "
+            f"e = {' / '.join(f'{e:g}' for e in es)} and gives e within "
+            f"{per_e(lambda e: _pct(d[e]['e_error_max']) if d[e] else 'n/a')} (largest over {phases} start "
+            f"phases; mean {per_e(lambda e: _pct(d[e]['e_error_mean']) if d[e] else 'n/a')})")
+    orders = [facts.get(e, {}).get("order", math.nan) for e in es]
+    if any(np.isfinite(o) for o in orders):
+        lo, hi = (min(r["value"] for rows in by_e.values() for r in rows if not r["default"]),
+                  max(r["value"] for rows in by_e.values() for r in rows if not r["default"]))
+        text += (f"; the largest error falls as N^-p with p = {' / '.join(_g(o, '.2f') for o in orders)} "
+                 f"(least squares over N = {lo:g}-{hi:g} steps per contact)")
+    over = {e: max(rows, key=lambda r: r["e_error_max"] / r["e_bound"]) for e, rows in by_e.items()
+            if any(not r["within_bound"] for r in rows)}
+    inside = [e for e in es if e not in over]
+    if inside:
+        text += f"; the expected largest error (0.12 + 24 zeta^2) / N^2 holds at every N tried for e = {' and '.join(f'{e:g}' for e in inside)}"
+    for e, r in over.items():
+        n_over = sum(not x["within_bound"] for x in by_e[e])
+        text += (f"; for e = {e:g} it is exceeded at {n_over} of the {len(by_e[e])} N tried (by up to "
+                 f"{r['e_error_max'] / r['e_bound']:.1f} x, at N = {r['value']:.3g})")
+    return text + "."
+
+
+def _damped_section(study: Study, figures=()) -> list[str]:
+    by_e = _damped_by_e(study)
+    if not by_e:
+        return []
+    f = study.facts.get("damped", {})
+    rows0 = next(iter(by_e.values()))
+    phases = rows0[0]["phases"]
+    L = ["## 2b. Damped collision: restitution against steps per contact", "",
+         f"Head-on collision of two equal discs ({1e3 * DAMPED_DIAMETER:g} mm, kn 1e8 each: 5e7 N/m in series, "
+         f"frictionless, {2 * COLLISION_SPEED:g} m/s closing speed) of the material restitution e (zeta = -ln e / "
+         "sqrt(pi^2 + ln^2 e)); dt = t_c / N with t_c = pi sqrt(m_eff / kn) / sqrt(1 - zeta^2), the damped "
+         f"contact's duration. {phases} start phases, one pair each in one world: pair k's distance widened by "
+         f"k/{phases} of the distance it closes in a step, so that its contact begins k/{phases} of a step later. "
+         "Error: |e_measured / e - 1|, the largest and the mean over the phases (signed: of the phase with the "
+         "largest). Bound: the engine's expected largest error (0.12 + 24 zeta^2) / N^2 "
+         "(`taichidem.engine.diagnostics.restitution_error`). * the engine's default step (a Stepper without dt: "
+         "min(0.5 x critical, t_c / N_min), N_min = sqrt((0.12 + 24 zeta^2) / 0.005) steps per contact). "
+         "Cost: N steps per contact, so at a fixed simulated time the wall time is proportional to N (the runs' own "
+         "wall times are not reported: the study measures cost by interleaved timing, not by single short runs).",
+         ""]
+    rows = []
+    for e, rs in by_e.items():
+        for r in rs:
+            rows.append([f"{e:g}", f"{r['zeta']:.4f}", f"{r['value']:.3g}" + (" *" if r["default"] else ""),
+                         f"{r['dt_s']:.3g}", f"{r['dt_fraction']:.3g}", _pct(r["e_error_max"], 4),
+                         _pct(r["e_error_mean"], 4), f"{100 * r['e_error_signed']:+.4f} %",
+                         _pct(r["e_bound"], 4), _fmt(r["within_bound"])])
+    L += _table(["e", "zeta", "steps per contact N", "dt [s]", "dt / dt_crit", "error (max)", "error (mean)",
+                 "error (signed)", "bound (0.12 + 24 zeta^2)/N^2", "within bound"], rows)
+    L += ["", "Per e: the contact duration t_c, the default step's N, and the order p of the largest error "
+          "(error ~ N^-p, least squares over the N swept, errors above 1e-6):", ""]
+    L += _table(["e", "zeta", "t_c [s]", "dt_crit [s]", "default N", "order p"],
+                [[f"{e:g}", f"{x['zeta']:.4f}", f"{x['contact_time_s']:.4g}", f"{x['dt_critical_s']:.4g}",
+                  f"{x['default_steps']:.3g}", _g(x["order"], ".2f")] for e, x in f.items()])
+    if any(Path(p).name == DAMPED_FIGURE for p in figures):
+        L += ["", f"![restitution error against steps per contact]({DAMPED_FIGURE})"]
+    return L + [""]
+
+
+def _write_damped_only(study: Study, path, *, command: str, figures=()) -> Path:
+    """The report of a study of the damped collision alone (``--damped-only``)."""
+    f = study.facts
+    L = ["# Accuracy against time: the damped collision", "",
+         f"Output of `{command}` ({study.config.name} configuration), started {f.get('started', '?')}, "
+         f"total wall time {f.get('wall_time_s', math.nan):.0f} s"
+         + (" (**interrupted**: partial results)" if f.get("interrupted") else "") + ".",
+         f"Machine: {machine_info(study.threads)}.", ""]
+    sentence = damped_sentence(study)
+    if sentence:
+        L += [f"- {sentence}", ""]
+    L += _damped_section(study, figures)
+    return write_text(path, "\n".join(L) + "\n")
+
+
 def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
+    if study.facts.get("only") == "damped":
+        return _write_damped_only(study, path, command=command, figures=figures)
     cfg = study.config
     f = study.facts
     L = ["# Accuracy against time: the price of each digit",
@@ -236,7 +372,10 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
          f"Output of `{command}` ({cfg.name} configuration), started {f.get('started', '?')}, "
          f"total wall time {f.get('wall_time_s', math.nan):.0f} s"
          + (" (**interrupted**: partial results)" if f.get("interrupted") else "") + ".",
-         f"Machine: {machine_info(study.threads)}.",
+         f"Machine: {machine_info(study.threads)}."
+         + (f" Runs: the samples and shears as {len(f.get('tasks', {}))} tasks on {f['executor']['description']} "
+            f"(where each ran: study.pkl, facts['tasks']); the timing, collision and precision runs in the "
+            f"app's process." if "executor" in f else ""),
          "",
          f"Study sample: random {cfg.edges}-gon clumps (circumscribed diameter 10-20 mm), "
          f"{1e3 * cfg.width:g} x {1e3 * cfg.height:g} mm box at porosity 0.17, consolidated to 0.8 MPa and "
@@ -266,7 +405,7 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
     rows = []
     for knob in KNOBS:
         for r in study.rows:
-            if r["knob"] != knob or "error" not in r or r.get("test") == "collision" \
+            if r["knob"] != knob or "error" not in r or r.get("test") in SIDE_TESTS \
                     or (knob in ("element_size", "strain_rate") and r["seed"] != "all"):
                 continue
             rows.append([KNOB_TITLES[knob], _value(knob, r["value"]) + (" **(default)**" if r["default"] else "")
@@ -274,11 +413,26 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
                          _pct(r["error"], 3), _g(r.get("wall_time_s", math.nan)), r.get("error_kind", "")])
     L += _table(["knob", "setting", "error", "cost [s]", "error measured as"], rows)
     L += ["", "![error against cost](accuracy.png)", ""]
-    L += _knob_sections(study)
-    for extra in figures[1:]:
-        L += [f"![{Path(extra).stem}]({Path(extra).name})", ""]
-    Path(path).write_text("\n".join(L) + "\n")
-    return Path(path)
+    res = study.facts.get("resolution", ())
+    if res:
+        scatter = f.get("q_scatter_rel", math.nan)
+        L += ["## Resolved against the seed scatter", "",
+              f"For every knob and setting: the relative difference in peak q from the knob's reference, "
+              f"paired by seed (the same packing), over the seeds {', '.join(map(str, study.seeds))}: mean and "
+              "95 % confidence interval (Student's t, n - 1 degrees of freedom); resolved when the interval "
+              "excludes zero. Against: whether |mean| is below the sample-to-sample scatter of peak q"
+              + (f" ({_pct(scatter)}: the standard deviation over seeds, pooled over h)." if np.isfinite(scatter)
+                 else " (not measured with one seed)."), ""]
+        L += _table(["knob", "setting", "against", "seeds", "d peak q (mean)", "95 % interval", "verdict"],
+                    [[KNOB_TITLES[r["knob"]], _value(r["knob"], r["value"]) + (" **(default)**" if r["default"] else ""),
+                      _value(r["knob"], r["reference"]), str(r["seeds"]), _pct(r["mean"]), _ci(r), _verdict(r)]
+                     for r in res])
+        L += [""]
+    L += _knob_sections(study, figures)
+    for extra in figures:
+        if Path(extra).name not in ("accuracy.png", DAMPED_FIGURE):
+            L += [f"![{Path(extra).stem}]({Path(extra).name})", ""]
+    return write_text(path, "\n".join(L) + "\n")
 
 
 def _value(knob, v):
@@ -293,7 +447,7 @@ def _value(knob, v):
     return str(v)
 
 
-def _knob_sections(study: Study) -> list[str]:
+def _knob_sections(study: Study, figures=()) -> list[str]:
     L = []
     n_seeds = len(study.seeds)
     scatter = study.facts.get("q_scatter_rel", math.nan)
@@ -359,6 +513,7 @@ def _knob_sections(study: Study) -> list[str]:
                           _g(r.get("wall_time_s", math.nan)), f"{r['shear_time_s']:.1f}",
                           _g(r.get("wall_per_sim_s", math.nan), ".0f")] for r in bia])
         L += [""]
+    L += _damped_section(study, figures)
     agg = study.select("strain_rate", seed="all")
     if agg:
         L += ["## 3. Axial strain rate", "",
@@ -420,14 +575,57 @@ KNOB_STYLE = {"element_size": ("#c0392b", "o"), "time_step": ("#2980b9", "s"),
 
 
 def write_figures(study: Study, out_dir) -> list[Path]:
-    """accuracy.png (every knob: error against wall time, log axes, defaults starred) and
-    accuracy_knobs.png (each knob's own measures)."""
-    out_dir = Path(out_dir)
+    """accuracy.png (every knob: error against wall time, log axes, defaults starred),
+    accuracy_knobs.png (each knob's own measures) and, with the damped collision's rows,
+    accuracy_damped.png (``damped_figure``); a damped-only study (``--damped-only``): the last
+    alone."""
+    out = [] if study.facts.get("only") == "damped" else _knob_figures(study, Path(out_dir))
+    if study.select("time_step", test="damped"):
+        out.append(damped_figure(study, Path(out_dir) / DAMPED_FIGURE))
+    return out
+
+
+def damped_figure(study: Study, path) -> Path:
+    """The damped collision: |e_measured / e - 1| against steps per contact N, log-log, one
+    colour per e (largest over the phases: solid; mean: dashed), the expected largest error
+    (0.12 + 24 zeta^2) / N^2 dotted, the engine's default step starred."""
+    floor = 1e-7
+    fig = Figure(figsize=(7.2, 4.8))
+    ax = fig.subplots()
+    for k, (e, rows) in enumerate(_damped_by_e(study).items()):
+        c = DAMPED_COLOURS[k % len(DAMPED_COLOURS)]
+        n = np.array([r["value"] for r in rows])
+        ax.plot(n, [max(r["e_error_max"], floor) for r in rows], "o-", color=c, ms=4,
+                label=f"e = {e:g} (zeta {rows[0]['zeta']:.3f}): largest")
+        ax.plot(n, [max(r["e_error_mean"], floor) for r in rows], "--", color=c, lw=1, label="  mean")
+        nn = np.geomspace(n.min(), n.max(), 50)
+        ax.plot(nn, [restitution_error(rows[0]["zeta"], x) for x in nn], ":", color=c, lw=1.2,
+                label="  (0.12 + 24 zeta^2)/N^2")
+        for r in rows:
+            if r["default"]:
+                ax.plot([r["value"]], [max(r["e_error_max"], floor)], "*", ms=15, mfc="none", mec="k", zorder=5)
+    ax.plot([], [], "*", ms=12, mfc="none", mec="k", label="default step")
+    ax.axhline(0.005, color="0.5", lw=0.8, ls="-.", label="0.5 %")
+    ax.set(xscale="log", yscale="log", xlabel="steps per contact N = t_c / dt",
+           ylabel="|e_measured / e - 1|",
+           title=f"damped head-on collision: restitution error against steps per contact "
+                 f"({rows[0]['phases']} start phases)")
+    ax.title.set_fontsize(9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.tight_layout()
+    with atomic_write(path) as f:
+        fig.savefig(f, dpi=100, format="png")
+    return Path(path)
+
+
+def _knob_figures(study: Study, out_dir: Path) -> list[Path]:
+    """accuracy.png and accuracy_knobs.png (``write_figures``)."""
     floor = 1e-5
     fig = Figure(figsize=(8.2, 4.6))
     ax = fig.subplots()
     for knob in KNOBS:
-        pts = [r for r in study.rows if r["knob"] == knob and "error" in r and r.get("test") != "collision"
+        pts = [r for r in study.rows if r["knob"] == knob and "error" in r and r.get("test") not in SIDE_TESTS
                and not (knob in ("element_size", "strain_rate") and r["seed"] != "all")
                and np.isfinite(r.get("wall_time_s", math.nan))]
         if not pts:
@@ -457,7 +655,8 @@ def write_figures(study: Study, out_dir) -> list[Path]:
     ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     main = out_dir / "accuracy.png"
-    fig.savefig(main, dpi=100)
+    with atomic_write(main) as f:
+        fig.savefig(f, dpi=100, format="png")
 
     fig = Figure(figsize=(13, 7.6))
     axes = fig.subplots(2, 3)
@@ -575,7 +774,8 @@ def write_figures(study: Study, out_dir) -> list[Path]:
                 axis.set_minor_formatter(NullFormatter())
     fig.tight_layout()
     knobs = out_dir / "accuracy_knobs.png"
-    fig.savefig(knobs, dpi=80)
+    with atomic_write(knobs) as f:
+        fig.savefig(f, dpi=80, format="png")
     return [main, knobs]
 
 
