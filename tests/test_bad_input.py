@@ -465,7 +465,8 @@ def test_biaxial_app_bad_flag_keeps_existing_output(tmp_path, args, words):
     (["--cases", "no_such_case"], ["--cases", "no_such_case", "walls_100x"]),
     (["--safety", "5"], ["--safety", "(0, 4]"]),
     (["--safety", "abc"], ["--safety", "not a number"]),
-], ids=["unknown-case", "safety-5", "safety-text"])
+    (["--workers", "0"], ["--workers", "[1, inf]"]),
+], ids=["unknown-case", "safety-5", "safety-text", "workers-0"])
 def test_stability_app_bad_flag_keeps_existing_output(tmp_path, args, words):
     """A bad flag of the stability app exits with code 2 naming the flag and the allowed values;
     an existing table at --out is left as it was."""

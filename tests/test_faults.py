@@ -648,6 +648,57 @@ def test_blow_up_ends_with_one_line_exit_1_and_keeps_the_summary(tmp_path, monke
 
 
 # ---------------------------------------------------------------------------------------------
+# The run guard of sample making
+# ---------------------------------------------------------------------------------------------
+def _tiny_spec():
+    from taichidem.build.packing import SampleSpec
+    # 7 discs, 4 stages of 50 steps: about 0.3 s once compiled
+    return SampleSpec(edges=0, width=0.04, height=0.04, growth_stages=4, growth_steps=50,
+                      settle_steps_max=1000, seed=1)
+
+
+def test_sample_that_blows_up_is_one_line_naming_step_body_quantity(monkeypatch, capsys):
+    """A growth run past its critical step (the critical step reported 8x too long: dt = 4x the
+    true one) diverges in the first stage: make_sample raises SimulationError at the end of
+    that stage naming the phase, the step, the body and the quantity, instead of returning a
+    sample; through the apps' wrapper it is one line and exit code 1."""
+    from taichidem.apps.cli import app_main
+    from taichidem.engine.errors import SimulationError
+    from taichidem.engine.stepper import Stepper
+    from taichidem.protocol.preparation import make_sample
+    real = Stepper.critical_dt
+    monkeypatch.setattr(Stepper, "critical_dt", lambda self: 8.0 * real(self))
+    with pytest.raises(SimulationError) as info:
+        make_sample(_tiny_spec())
+    err = info.value
+    assert err.step == 50 and err.body is not None and err.quantity
+    assert str(err).startswith("sample generation, growth stage 1 of 4, step 50: ")
+    assert app_main(lambda argv: make_sample(_tiny_spec()) and 0, []) == 1
+    line = error_line(capsys.readouterr().err)
+    assert "run guard: sample generation, growth stage 1 of 4, step 50" in line
+
+
+def test_sample_guard_only_reads(monkeypatch):
+    """The sample's guard runs after every growth stage and settling chunk and changes no
+    number: the guarded sample is bit for bit the sample made with the guard switched off."""
+    from taichidem.protocol import preparation
+    real, calls = preparation.check_growth, []
+
+    def counted(stepper, **kw):
+        calls.append(kw["where"])
+        real(stepper, **kw)
+    monkeypatch.setattr(preparation, "check_growth", counted)
+    guarded = preparation.make_sample(_tiny_spec())
+    assert calls[:4] == [f"growth stage {k} of 4" for k in range(1, 5)] and "settling" in calls
+    monkeypatch.setattr(preparation, "check_growth", lambda stepper, **kw: None)
+    bare = preparation.make_sample(_tiny_spec())
+    a, b = guarded.description, bare.description
+    for name in ("body_position", "body_angle", "disc_radius", "disc_offset"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert (guarded.settle_ratio, guarded.generation_steps) == (bare.settle_ratio, bare.generation_steps)
+
+
+# ---------------------------------------------------------------------------------------------
 # The writers under a full disk, and the one wrapper of the apps
 # ---------------------------------------------------------------------------------------------
 def _frame(k):

@@ -7,6 +7,8 @@ that all held. Tolerances are the case's (``taichidem.studies.stability.CASES[na
 stated with its reason in the test's docstring. Run with ``-s`` to see the measured numbers.
 """
 
+import os
+
 import pytest
 
 from taichidem.studies import stability
@@ -58,9 +60,9 @@ def test_walls_paper():
 
 # ---- the smallest discs ---------------------------------------------------------------------
 def test_fine_clump():
-    """Clumps meshed at h = d/10 (80 discs each, face contacts of ten disc pairs): energy
-    conserved within 8 % (face contacts stiffen the body beyond its one-contact critical
-    step), overlaps below half a disc radius."""
+    """Clumps meshed at h = d/10 (80 discs each, faces of up to 5 disc pairs): energy conserved
+    within 6.7 % (second order: 0.5^2 x 1.12 x the largest error constant |err| / s^2 of five
+    runs at safety 0.10-0.16), overlaps below half a disc radius."""
     assert_held(run("fine_clump"))
 
 
@@ -71,10 +73,10 @@ def test_sliver():
 
 
 # ---- deep overlaps, impacts -----------------------------------------------------------------
-def test_deep_overlap():
+def test_deep_overlap(deep_overlap_scene):
     """30 % overlaps released at once (1.4 kJ/m): energy conserved within 6 %, no escape;
     collisions at up to 60 m/s bring overlaps back to about one smaller radius (bound 1.6)."""
-    assert_held(run("deep_overlap"))
+    assert_held(run("deep_overlap", scene=deep_overlap_scene))
 
 
 def test_impact_no_tunnelling():
@@ -174,6 +176,20 @@ def test_unstable_factor_above_default(deep_overlap_scene):
     assert not any(unstable for f, unstable, _, _ in u["tries"] if f <= 0.5)
 
 
+def test_factor_search_of_a_case_stable_to_the_end(monkeypatch):
+    """A case stable up to ``high`` = 4 is reported as such (factor inf, stable 4): the sweep's
+    last factor 0.25 x sqrt(2)^8 is 4, not the 4.000000000000001 that run_case refuses."""
+    tried = []
+
+    def stable(name, *, safety, **kw):
+        tried.append(check_range("safety", safety, low=0, high=4, low_open=True))
+        return dict(unstable=False, failures={}, energy_error=0.0)
+    from taichidem.scene.validate import check_range
+    monkeypatch.setattr(stability, "run_case", stable)
+    u = stability.unstable_factor("walls_paper", scene=object())
+    assert u["factor"] == float("inf") and u["stable"] == 4.0 and max(tried) == 4.0
+
+
 def test_guard_stops_unstable_run(deep_overlap_scene):
     """Far above the critical step (factor 4) the run guard (taichidem.record.guard) stops the blow-up
     with a SimulationError naming the step and the quantity, within 400 steps."""
@@ -206,9 +222,45 @@ def test_energy_error_is_second_order():
     assert 2.0 <= e_coarse / e_fine <= 8.0
 
 
+def test_one_contact_error_is_second_order():
+    """The leapfrog over one linear contact, worst over 400 onset phases: its energy error
+    (during the contact, time-centred) is 0.50 h^2 for small h = omega dt and quadruples when
+    h doubles; its worst constant e / h^2 grows by at most 1.12 up to h = 0.69 (the fine_clump
+    bound's envelope)."""
+    small = [stability.contact_energy_error(h)[0] for h in (0.05, 0.1)]
+    assert abs(small[0] / 0.05 ** 2 - 0.5) < 0.01 and 3.9 < small[1] / small[0] < 4.1
+    during, after = stability.contact_energy_error(0.69)
+    assert during / 0.69 ** 2 <= 1.12 * 0.5045 and after / 0.69 ** 2 <= 1.12 * 0.2517
+
+
 def test_every_case_documented():
     """Every case states its tolerances and their reason, and its check interval is positive."""
     for name, case in CASES.items():
         assert case.reason and case.title and case.check_every >= 1, name
         t = case.tolerances
         assert t.energy >= 0 and t.overlap_disc > 0 and t.overlap_wall > 0, name
+
+
+
+# ---- the suite as tasks ----------------------------------------------------------------------
+def test_cases_on_two_workers_equal_in_process(deep_overlap_scene):
+    """The app's path (issue 14): two cases submitted as tasks (``SuiteTask``, 300 steps) to two
+    local worker processes (spawned, Taichi single-threaded in each) give every number of the
+    same runs in this process bit for bit; only the wall times and where they ran differ."""
+    from taichidem.studies import ensemble
+    tasks = [stability.SuiteTask("sliver", factor=False, steps=300),
+             stability.SuiteTask("deep_overlap", factor=False, steps=300)]
+    with ensemble.open_executor(workers=2) as (executor, info):
+        there = ensemble.run_tasks(tasks, None, executor, function=stability.run_suite_task, workers=2)
+    assert len({out["pid"] for out in there} - {os.getpid()}) == 2
+    sliver = stability.build_case("sliver")
+    try:
+        here = [stability.run_case("sliver", steps=300, scene=sliver),
+                stability.run_case("deep_overlap", steps=300, scene=deep_overlap_scene)]
+    finally:
+        sliver.destroy()
+    for a, out in zip(here, there):
+        b = out["result"]
+        for k in ("wall_time", "steps_per_second"):
+            a.pop(k), b.pop(k)
+        assert a == b, a["case"]

@@ -1,9 +1,14 @@
 """``python -m taichidem.apps.stability``: run the hard cases of the stability suite.
 
-Composes ``taichidem.studies.stability`` only: each case runs at the default safety factor (dt = 0.5 x
-the critical step) with its invariants checked every few steps, then ``unstable_factor`` finds
-the first dt / critical-step factor at which it goes unstable. Prints one table row per case and,
-with ``--out``, writes the same table as Markdown.
+Composes ``taichidem.studies.stability`` and ``taichidem.studies.ensemble``: each case is a task
+(``stability.SuiteTask``: the case run at the default safety factor, dt = 0.5 x the critical
+step, with its invariants checked every few steps, then ``unstable_factor`` finding the first
+dt / critical-step factor at which it goes unstable), submitted through ``ensemble.run_tasks``
+to local worker processes (``--workers``, default one per core up to the number of cases, each
+Taichi single-threaded; ``--workers 1`` runs the cases in this process) or a Dask cluster
+(``--scheduler``), longest first. The numbers do not depend on where a case ran. Prints one line
+per finished case (and a progress bar) and, with ``--out``, writes the table as Markdown, in
+the order of the cases.
 
 Columns of the Markdown table: the invariants that held (and any broken); the largest and
 smallest relative energy error (E - E_in) / E_in with the case's tolerance (+/- for a
@@ -15,12 +20,13 @@ steps and wall time of the invariant run.
 
 The cases run without the apps' run guard: finding where each goes unstable is the point, and
 the suite checks its own invariants. ``--out`` is checked before the first case and written
-atomically at the end (also after Ctrl-C or SIGTERM, exit code 130); failures are one line
-(``taichidem.apps.cli.app_main``).
+atomically at the end, with the cases finished so far also after Ctrl-C or SIGTERM (exit code
+130); failures are one line (``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -65,8 +71,15 @@ def build_parser(case_names) -> Parser:
                    help="skip the search for the first unstable factor")
     p.add_argument("--out", default=None, metavar="PATH",
                    help="also write the table as Markdown to PATH (written once, at the end)")
+    p.add_argument("--workers", type=ranged("--workers", 1, None, low_open=False, kind=int), default=None,
+                   help="local worker processes running the cases side by side, each Taichi "
+                        "single-threaded (default: one per core, at most one per case); "
+                        "--workers 1 runs them one after another in this process")
+    p.add_argument("--scheduler", default=os.environ.get("TAICHIDEM_SCHEDULER"), metavar="ADDRESS",
+                   help="run the cases on the Dask cluster at ADDRESS (tcp://HOST:PORT; default "
+                        "$TAICHIDEM_SCHEDULER) instead of local processes; see docs/cluster.md")
     p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=None,
-                   help="CPU threads (default: all cores)")
+                   help="CPU threads of this process with --workers 1 (default: all cores)")
     return p
 
 
@@ -121,6 +134,23 @@ def main(argv=None) -> int:
     return app_main(_run, argv)
 
 
+def _executor(args, count):
+    """(executor, ExecutorInfo) of the cases: this process for --workers 1 without --scheduler."""
+    from taichidem.studies import ensemble
+    workers = args.workers or min(os.cpu_count() or 1, count)
+    if workers == 1 and not args.scheduler:
+        return contextlib.nullcontext((None, ensemble.IN_PROCESS))
+    return ensemble.open_executor(workers=workers, scheduler=args.scheduler)
+
+
+def _line(res: dict, factor: dict | None) -> str:
+    held = sum(res["invariants"].values())
+    fac = "-" if factor is None else (">4" if math.isinf(factor["factor"]) else f"{factor['factor']:.3g}")
+    return (f": {held}/{len(res['invariants'])} held, energy {res['values']['energy']:+.3g}, overlap "
+            f"{res['overlap_disc']:.3g}/{res['overlap_wall']:.3g}, unstable at {fac}, "
+            f"{res['steps']} steps ({res['wall_time']:.1f} s)")
+
+
 def _run(argv) -> int:
     from taichidem.record.files import write_text
     from taichidem.studies import stability
@@ -134,46 +164,51 @@ def _run(argv) -> int:
     if args.out:
         check_output(args.out, folder=False)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    from taichidem.engine import runtime
-    runtime.init(threads=args.threads)
-
-    rows = []
-    t_all = time.perf_counter()
-    head = f"{'case':20} {'held':>5} {'E err':>10} {'overlap d/w':>13} {'unstable at':>12} {'steps':>8} {'time':>7}"
-    print(head)
-    print("-" * len(head), flush=True)
+    from taichidem.studies import ensemble   # imports Taichi: after the flags are checked
+    tasks = [stability.SuiteTask(name, safety=args.safety, quick=args.quick, factor=not args.no_factor)
+             for name in dict.fromkeys(chosen)]
+    done: dict = {}
     failed = []
     interrupted = False
+    progress = None
+    t_all = time.perf_counter()
     try:
-        for name in chosen:
-            scene = stability.build_case(name)
-            try:
-                res = stability.run_case(name, safety=args.safety, quick=args.quick, scene=scene)
-                factor = None if args.no_factor else stability.unstable_factor(name, scene=scene)
-            finally:
-                scene.destroy()
-            if not res["passed"]:
-                failed.append(name)
-            row = row_of(res, factor)
-            rows.append(row)
-            held = sum(res["invariants"].values())
-            fac = "-" if factor is None else (">4" if math.isinf(factor["factor"]) else f"{factor['factor']:.3g}")
-            print(f"{name:20} {held:>2}/{len(res['invariants']):<2} {res['values']['energy']:>+10.3g} "
-                  f"{res['overlap_disc']:>6.3g}/{res['overlap_wall']:<6.3g} {fac:>12} "
-                  f"{res['steps']:>8d} {res['wall_time']:>6.1f}s", flush=True)
-            for k, msg in res["failures"].items():
-                print(f"    {k}: {msg}", flush=True)
+        with _executor(args, len(tasks)) as (executor, info):
+            if executor is None:
+                from taichidem.engine import runtime
+                runtime.init(threads=args.threads)
+            print(f"{len(tasks)} cases on {info}", flush=True)
+            progress = ensemble.Progress(len(tasks), info.slots, desc="cases",
+                                         detail=lambda out: _line(out["result"], out["factor"]))
+
+            def on_done(task, out, reused):
+                progress.finished(task, out, reused)
+                done[task.name] = out
+                for k, msg in out["result"]["failures"].items():
+                    progress.write(f"    {k}: {msg}")
+
+            ensemble.run_tasks(tasks, None, executor, function=stability.run_suite_task,
+                               on_done=on_done, workers=info.workers)
     except KeyboardInterrupt:
         interrupted = True
-        print("interrupted: the rows so far are kept", flush=True)
-    wall = time.perf_counter() - t_all
-    print(f"wall time: {wall:.1f} s")
-    if args.out:
-        cmd = " ".join(["python -m taichidem.apps.stability"] + argv)
-        path = Path(args.out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_text(path, markdown(rows, command=cmd, cases=stability.CASES))
-        print(f"table: {path}")
+        print("interrupted: the cases finished so far are kept", flush=True)
+    finally:  # also when a case failed: the table keeps the cases finished before
+        if progress is not None:
+            progress.close()
+        rows = []
+        for task in tasks:
+            if task.name in done:
+                res = done[task.name]["result"]
+                rows.append(row_of(res, done[task.name]["factor"]))
+                if not res["passed"]:
+                    failed.append(task.name)
+        print(f"wall time: {time.perf_counter() - t_all:.1f} s")
+        if args.out and rows:
+            cmd = " ".join(["python -m taichidem.apps.stability"] + argv)
+            path = Path(args.out)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_text(path, markdown(rows, command=cmd, cases=stability.CASES))
+            print(f"table: {path}")
     if interrupted:
         return 130
     if failed:

@@ -17,6 +17,12 @@ Method (documented, deterministic for a seed):
 4. Settle at full size, with the growth friction, until the mean unbalanced force is a small fraction of
    the mean contact force (``settle_ratio``) or ``settle_steps_max`` is reached.
 Porosity is 1 - (sum of polygon areas) / (box area), with the polygon (not disc) areas, as the paper.
+
+The growth and settling run under the sample's run guard (``check_growth``, after every stage and
+every settling chunk; it only reads the state, so a guarded sample is bit for bit an unguarded
+one): a non-finite body state, a disc escaped through a wall or a runaway kinetic energy raises
+``SimulationError`` naming the step, the body and the quantity, instead of a bad sample. (The
+guard of the later layers, ``taichidem.record.guard``, sits above this one and is not imported.)
 """
 from __future__ import annotations
 
@@ -30,6 +36,7 @@ from taichidem.build import WorldBuilder, box_walls
 from taichidem.build.packing import SampleSpec, check_memory, draw_particles, place_circles
 from taichidem.scene import WorldDescription
 from taichidem.engine.diagnostics import unbalanced_ratio
+from taichidem.engine.errors import SimulationError
 from taichidem.engine.stepper import Stepper
 from taichidem.engine.world import World
 
@@ -60,6 +67,52 @@ class Sample:
                     discs_per_clump=round(self.mean_discs_per_clump, 2))
 
 
+def growth_energy_limit(desc: WorldDescription) -> float:
+    """Kinetic energy [J/m] that no growth reaches: the spring energy of every disc overlapping
+    by the largest disc radius in the stiffest spring of the scene (disc kn or ks, wall kn),
+    1/2 k r_max^2 per disc. The walls are fixed, so the growth's overlaps are the only energy
+    source; a made sample's overlaps of a few % of a radius store well under 1 % of it, and
+    the kinetic energy of the growths measured peaked at 2e-4 of it (7, 597 and 2473 discs)."""
+    k = max([max(m.kn, m.ks) for m in desc.materials] + [w.kn for w in desc.walls])
+    return 0.5 * k * float(desc.disc_radius.max()) ** 2 * int(desc.disc_count)
+
+
+def check_growth(stepper, *, energy_limit: float, where: str) -> None:
+    """The sample's run guard: SimulationError, naming ``where`` (the phase), the step, the
+    body and the quantity, if a body's position, velocity or spin is not finite,
+    the kinetic energy exceeds ``energy_limit`` [J/m] (``growth_energy_limit``), or a disc
+    centre is beyond a wall by more than the largest disc diameter (the checks and their order
+    of ``taichidem.record.guard``). Reads the state only."""
+    desc = stepper.world.desc
+    now = stepper.world.state()
+    x, v, om = now["body_position"], now["body_velocity"], now["body_spin"]
+    head = f"sample generation, {where}, step {stepper.step_count}"
+    bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(om))
+    if bad.any():
+        b = int(np.argmax(bad))
+        what = "position" if not np.isfinite(x[b]).all() else "velocity" if not np.isfinite(v[b]).all() else "spin"
+        raise SimulationError(f"{head}: body {b} has a non-finite {what} (x={x[b].tolist()}, "
+                              f"v={v[b].tolist()}, omega={float(om[b])}); the time step or the "
+                              "stiffness is beyond what the step can integrate",
+                              step=stepper.step_count, body=b, quantity=what)
+    ke_b = 0.5 * desc.body_mass * np.einsum("ij,ij->i", v, v) + 0.5 * desc.body_inertia * om ** 2
+    if float(ke_b.sum()) > energy_limit:
+        b = int(np.argmax(ke_b))
+        raise SimulationError(f"{head}: kinetic energy {float(ke_b.sum()):.4g} J/m exceeds the "
+                              f"limit {energy_limit:.4g} J/m of any growth (fastest body {b}: "
+                              f"|v| = {float(np.linalg.norm(v[b])):.4g} m/s)",
+                              step=stepper.step_count, body=b, quantity="kinetic energy")
+    xl, xr, yb, yt = now["wall_position"]
+    d = now["disc_position"]
+    margin = 2.0 * float(desc.disc_radius.max())
+    out = (d[:, 0] < xl - margin) | (d[:, 0] > xr + margin) | (d[:, 1] < yb - margin) | (d[:, 1] > yt + margin)
+    if out.any():
+        k = int(np.argmax(out))
+        b = int(desc.disc_body[k])
+        raise SimulationError(f"{head}: disc {k} of body {b} escaped the box at {d[k].tolist()} "
+                              f"(walls x {xl:.4g}..{xr:.4g}, y {yb:.4g}..{yt:.4g})",
+                              step=stepper.step_count, body=b, quantity="escaped disc")
+
 
 def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage_steps: int,
                     settle_ratio: float, settle_steps_max: int, safety: float = 0.5,
@@ -71,8 +124,10 @@ def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage
     dt = ``safety`` x the critical step, re-estimated at every stage and chunk (the full-size
     contact network is stiffer than the loose one). ``progress(phase, fraction, info)`` is
     called after each stage and chunk; ``stop()`` returning True aborts with KeyboardInterrupt.
-    Returns (``World.state()`` at the end, growth steps, settling steps, final ratio)."""
+    The state is checked after each stage and chunk (``check_growth``: SimulationError on a
+    blow-up). Returns (``World.state()`` at the end, growth steps, settling steps, final ratio)."""
     world, stepper = World(desc), None
+    limit = growth_energy_limit(desc)
     try:
         full_radius, full_offset = desc.disc_radius.copy(), desc.disc_offset.copy()
         world.set_disc_radius(full_radius * scale0, full_offset * scale0)
@@ -85,6 +140,7 @@ def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage
             stepper.dt = min(stepper.dt, safety * stepper.critical_dt())
             stepper.run(stage_steps)
             steps += stage_steps
+            check_growth(stepper, energy_limit=limit, where=f"growth stage {k} of {stages}")
             if progress:
                 progress("grow", k / stages, dict(scale=s, steps=steps))
             if stop and stop():
@@ -95,6 +151,7 @@ def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage
             stepper.dt = min(stepper.dt, safety * stepper.critical_dt())
             stepper.run(500)
             settle += 500
+            check_growth(stepper, energy_limit=limit, where="settling")
             ratio = unbalanced_ratio(stepper)
             if progress:
                 progress("settle", min(1.0, settle / settle_steps_max), dict(ratio=ratio, steps=steps + settle))
@@ -111,7 +168,8 @@ def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     """Generate a sample (steps 1-4 of the module docstring). ``progress(phase, fraction, info)``
     is called now and then; ``stop()`` returning True aborts with KeyboardInterrupt. A spec
     whose estimated memory (``taichidem.build.packing.estimate_memory``) exceeds the memory
-    available is refused with ValueError before anything is drawn."""
+    available is refused with ValueError before anything is drawn. A growth or settling that
+    blows up raises SimulationError (``check_growth``)."""
     check_memory(spec)
     t0 = time.perf_counter()
     rng = np.random.default_rng(spec.seed)

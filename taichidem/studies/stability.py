@@ -3,7 +3,9 @@
 Owns: the hard cases (``CASES``: name -> ``Case``), each a function building a small scene (a
 ``World``, its ``Stepper`` and, for servo cases, the biaxial protocol whose servo drives the walls), the runner ``run_case`` that
 steps a case while checking invariants every few steps, and ``unstable_factor`` that finds the
-first time-step factor (dt / critical step) at which a case breaks.
+first time-step factor (dt / critical step) at which a case breaks; ``SuiteTask`` and
+``run_suite_task``, one case as a task of ``taichidem.studies.ensemble.run_tasks`` (what the app
+submits to local worker processes or a Dask cluster).
 
 Invariants checked by ``run_case`` at every check (every ``check_every`` steps and at the end):
 
@@ -47,8 +49,10 @@ Where the energy tolerances come from (docs/stability.md, "Where the tolerances 
   excess over the step's invariant, 1/4 dt^2 sum F_i^2 / m_i <= s^2 rho^2 E_el (Cauchy-Schwarz
   over a body's contacts with dt <= s sqrt(m_i / K_i); rho the unbalanced-force ratio of a
   body), 0.02 for any packing whose bodies keep rho <= 0.28 at s = 0.5.
-* Cases whose contacts engage many disc pairs at once run at omega dt > 1, outside the
-  second-order regime (fine_clump, the face-first impact); their bound is stated with them.
+* ``fine_clump`` (four clumps, few collisions): the ORDER rule, with the error constant
+  |err| / s^2 taken as the largest of five runs at s = 0.10-0.16 rather than from the one run
+  at 0.125: with few collisions a run samples few onset phases, and the constant scatters
+  between runs (0.045-0.24 over ten safeties 0.1-0.6, with no trend); stated with the case.
 
 Time step: every case runs at dt = safety x the critical step of ``Stepper.critical_dt`` at the
 start (min over bodies of sqrt(m/K_t), sqrt(I/K_r)); the servo cases also shrink dt to
@@ -73,7 +77,8 @@ from taichidem.scene.walls import box_walls
 from taichidem.scene.validate import check_range
 
 __all__ = ["Case", "Tolerances", "BuiltCase", "CASES", "case_names", "build_case", "run_case",
-           "unstable_factor", "settled_sample", "sliver_polygon", "STABILITY_INVARIANTS"]
+           "unstable_factor", "settled_sample", "sliver_polygon", "STABILITY_INVARIANTS",
+           "SuiteTask", "run_suite_task", "contact_energy_error"]
 
 STABILITY_INVARIANTS = ("finite", "energy", "contained", "no_tunnelling")
 """The invariants a blow-up breaks (``energy`` counts as unstable only beyond
@@ -466,13 +471,17 @@ _add("walls_paper", "the paper's walls (3e8 platens, 3e7 lateral)", lambda: _wal
      "as walls_100x (32 x 7.1e-6 at safety 0.125: the sample is in equilibrium with these "
      "walls, only the kick's 1 % of the energy moves)")
 _add("fine_clump", "clumps meshed at h = d/10 (discs 1/10 of the particle)", _fine_clump,
-     # energy: not second order here (error 74x that at safety 0.125, not 16x): a face of ten
-     # disc pairs runs at omega dt = sqrt(10) x 0.5 = 1.6; held at its measured -5.2 % x 1.5
-     6000, 2000, 20, Tolerances(energy=0.08, overlap_disc=0.5, overlap_wall=0.5, conservative=True),
-     "frictionless, undamped: energy conserved to the leapfrog's error, 8 %: a face contact of "
-     "ten disc pairs is stiffer than the one contact the critical step assumed for a clump "
-     "that starts alone (omega dt about 1.6, beyond the second-order regime; measured -5.2 % "
-     "over 6000 steps)")
+     # energy: ORDER, err(s) = C s^2. Contact count: the stiffest face seen (every step at
+     # s = 0.5) is 5 disc pairs; the stiffest normal mode of all contacts then (rotation and
+     # coupling included) runs at omega dt = 0.69 (0.22 at s = 0.16): second order. C: the
+     # largest |err| / s^2 of the runs at s = 0.10, 0.11, 0.125, 0.14, 0.16 over the case's
+     # simulated time, 0.238 (s = 0.11; 0.045 at 0.125). Bound: 0.5^2 x 1.12 x 0.238 = 0.067,
+     # 1.12 = the largest worst-phase constant e(h) / h^2 of one linear contact for
+     # h <= 0.69 over that for h <= 0.22 (contact_energy_error). Measured at 0.5: -0.052.
+     6000, 2000, 20, Tolerances(energy=0.067, overlap_disc=0.5, overlap_wall=0.5, conservative=True),
+     "frictionless, undamped: energy conserved to the leapfrog's O((w dt)^2): faces of up to 5 "
+     "disc pairs, stiffest mode at w dt = 0.69; 0.5^2 x 1.12 x 0.238, the largest error "
+     "constant |err| / s^2 of five runs at safety 0.10-0.16: 6.7 %")
 _add("sliver", "sliver needle (n=3, delta=1, b=(1,1,0.03), 2.7 deg tip) spinning into the walls", _sliver,
      # energy: ORDER x ENVELOPE x 2.08e-3 (safety 0.125) = 0.067 allows more; kept at 0.05
      6000, 2000, 5, Tolerances(energy=0.05, overlap_disc=0.5, overlap_wall=0.5, conservative=True),
@@ -796,7 +805,7 @@ def unstable_factor(name: str, *, low: float = 0.25, high: float = 4.0, steps: i
         grid = []
         f = low
         while f <= high * (1 + 1e-9):
-            grid.append(f)
+            grid.append(min(f, high))   # low x 2^(k/2) may round past high: 4.000000000000001
             f *= math.sqrt(2.0)
         stable, first = 0.0, math.inf
         for f in grid:
@@ -818,3 +827,68 @@ def unstable_factor(name: str, *, low: float = 0.25, high: float = 4.0, steps: i
     finally:
         if own:
             scene.destroy()
+
+
+def contact_energy_error(h: float, *, phases: int = 400) -> tuple[float, float]:
+    """The leapfrog's energy error over one linear contact, worst over ``phases`` onset phases
+    (where in a step the contact begins): a unit mass at unit speed onto a unit spring
+    (omega = 1, dt = h), stepped as the engine does (v half a step out of phase with x).
+    Returns (the largest |E - E0| / E0 during and after the contact, E time-centred as in
+    ``run_case``; the net |E - E0| / E0 after it). Both are O(h^2): 0.50 h^2 and up to 0.25 h^2
+    for small h. Over h <= 0.69 their worst constants e / h^2 are at most 1.12 x those over
+    h <= 0.22 (grids of 400 h values: 0.551 / 0.504 and 0.282 / 0.252): the envelope of the
+    fine_clump bound."""
+    check_range("h", h, low=0, high=2, low_open=True, high_open=True)
+    x = (np.arange(phases) + 0.5) / phases * h        # x_0 in (0, h): contact within step 0
+    vm = -np.ones(phases)                              # v_(n-1/2)
+    worst = np.zeros(phases)
+    for _ in range(int(4.0 / h) + 10):                 # the contact lasts about pi / h steps
+        vp = vm - np.minimum(x, 0.0) * h
+        energy = 0.5 * np.minimum(x, 0.0) ** 2 + 0.25 * (vm ** 2 + vp ** 2)
+        worst = np.maximum(worst, np.abs(2.0 * energy - 1.0))
+        x, vm = x + vp * h, vp
+    return float(worst.max()), float(np.max(np.abs(vm ** 2 - 1.0)))
+
+
+# --------------------------------------------------------------------------------------------
+# the suite as tasks
+
+@dataclass(frozen=True)
+class SuiteTask:
+    """One case of the suite as a task (``taichidem.studies.ensemble.run_tasks``): its
+    invariant run at ``safety`` (its quick length with ``quick``) and, with ``factor``, the
+    search for its first unstable factor. ``steps``: the invariant run's length instead of the
+    case's (or its quick one)."""
+    name: str
+    safety: float = 0.5
+    quick: bool = False
+    factor: bool = True
+    steps: int | None = None
+
+    def cost(self) -> float:
+        """Relative cost, for running the longest first: the steps of the invariant run plus
+        about ten tries of the quick length for the factor search, each step weighted by
+        1 + 20 / check_every (a check reads the contacts into numpy: about 20 steps' time)."""
+        case = _case(self.name)
+        steps = self.steps or (case.quick_steps if self.quick else case.steps)
+        steps += 10 * case.quick_steps if self.factor else 0
+        return steps * (1.0 + 20.0 / case.check_every)
+
+
+def run_suite_task(task: SuiteTask) -> dict:
+    """What a worker does with a ``SuiteTask``: Taichi started once per process (one thread,
+    unless this process started it already), the case built, run (``run_case``) and searched
+    (``unstable_factor``), its scene destroyed. Returns dict(result=``run_case``'s dict,
+    factor=``unstable_factor``'s or None, host, pid, worker (``ensemble.where``), wall_time_s).
+    The numbers do not depend on the process or its thread count."""
+    from taichidem.engine import runtime
+    from taichidem.studies.ensemble import where
+    runtime.ensure_init(threads=1)
+    t0 = time.perf_counter()
+    scene = build_case(task.name)
+    try:
+        result = run_case(task.name, safety=task.safety, quick=task.quick, steps=task.steps, scene=scene)
+        factor = unstable_factor(task.name, scene=scene) if task.factor else None
+    finally:
+        scene.destroy()
+    return dict(result=result, factor=factor, **where(), wall_time_s=time.perf_counter() - t0)
