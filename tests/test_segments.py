@@ -338,3 +338,26 @@ def test_insertion_into_a_running_scene():
             many.add_disc(radius=R, position=(0.02 + 0.021 * (k % 55), 0.7 + 0.021 * (k // 55)))
         with pytest.raises(ValueError, match="reserve"):
             sim.insert(many)
+
+
+def test_servo_segment_wall_holds_its_force():
+    """A platen of one segment under a force servo presses a row of discs onto the floor: the
+    discs' force on it settles at the target (1e-3), the floor carries target + weight."""
+    target = 50.0  # N per m
+    platen = SegmentWall(points=[(0.05, 0.05 + 2 * R + 0.001), (0.35, 0.05 + 2 * R + 0.001)], kn=KN,
+                         ks=KN, friction=0.5, servo_force=target, servo_direction=(0.0, -1.0),
+                         servo_speed=0.05)
+    pos = [(0.07 + 2.2 * R * k, 0.05 + R) for k in range(12)]
+    mat = td.Material(density=2650.0, kn=KN, ks=KN, friction=0.5)
+    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(0.4, 0.4, y0=0.05 - 0.05, x0=0.0))
+    for p in pos:
+        b.add_disc(radius=R, position=p)
+    walls = (td.Wall(0.0, KN), td.Wall(0.4, KN), td.Wall(0.05, KN), td.Wall(0.4, KN))
+    desc = b.finalize(gravity=(0.0, -G), local_damping=0.7, segment_walls=[platen], walls=walls)
+    with td.Simulation(desc) as sim:
+        sim.run_until(unbalanced=1e-6, steps=200_000, check_interval=1000)
+        load = sim.segment_loads()
+        assert load.force[0, 1] == pytest.approx(target, rel=1e-3)  # the discs push it up
+        weight = desc.body_mass.sum() * G
+        assert sim.wall_loads().force[2] == pytest.approx(target + weight, rel=1e-3)
+        assert load.contact_count[0] == 12
