@@ -1,4 +1,5 @@
-"""What the example scenes share: range-checked flag types and the one-line report of a check.
+"""What the example scenes share: range-checked flag types, the contact flags of the scenes
+with walls, and the one-line report of a check.
 
 Every example prints ``check NAME: measured=... expected=... tolerance=... (mode) -> ok|FAILED``
 and exits with 0 when all its checks hold, 1 otherwise; the tests read those lines.
@@ -22,6 +23,20 @@ def count(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
     return value
+
+
+def add_contact_flags(p: argparse.ArgumentParser, *, walls: str, wall_friction: float) -> None:
+    """--friction, --wall-friction, --restitution and --stiffness, as the drum and the hopper
+    take them (``walls`` names the walls in the help)."""
+    p.add_argument("--friction", type=float, default=0.5,
+                   help="particle-particle friction coefficient (default 0.5)")
+    p.add_argument("--wall-friction", type=positive, default=wall_friction,
+                   help=f"{walls} friction coefficient; they get ks = kn (default {wall_friction:g})")
+    p.add_argument("--restitution", type=positive, default=0.5,
+                   help="coefficient of restitution e of the normal contacts, in (0, 1]: a "
+                        "viscous dashpot with zeta from e (default 0.5; 1: no dashpot)")
+    p.add_argument("--stiffness", type=positive, default=1.0e6,
+                   help="kn = ks of particles and walls [N/m] (default 1e6)")
 
 
 def report_check(name, measured, expected, tolerance, mode="relative") -> bool:

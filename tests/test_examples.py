@@ -6,6 +6,7 @@ re-checks the measured values itself against numbers fixed here (the physics, no
 own verdict): a wrong result fails here even if the script called it ok. One run with far too
 coarse a time step shows that a wrong result does come out as a failure (exit code 1).
 """
+import json
 import math
 import os
 import re
@@ -108,7 +109,73 @@ def test_avalanche_energy_and_rest(tmp_path):
     assert drop > 0
 
 
-@pytest.mark.parametrize("name", ["deposition", "restitution", "avalanche"])
+def test_drum_dynamic_angle_of_repose(tmp_path):
+    """A small drum of discs at Fr = 0.02: a finite dynamic angle of repose between 5 and 60 deg
+    (discs without rolling resistance: about 20-25 deg), the drum's torque balancing the bed's
+    gravity moment within 10 %, the bed inside the drum, a GIF of 6 frames."""
+    from PIL import Image
+    out, result = tmp_path / "drum.gif", tmp_path / "drum.json"
+    r = run_app("drum", "--small", "--out", out, "--json", result)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "rotation", "segments",
+                                    "segment_shear"}
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.n_frames == 6
+    res = json.loads(result.read_text())
+    assert res["ok"] and res["shape"] == "discs" and res["drum_radius"] == 0.05
+    assert math.isfinite(res["angle_deg"]) and 5.0 < res["angle_deg"] < 60.0
+    assert 5.0 < res["axis_angle_deg"] < 60.0   # the cross-check agrees on the range
+    printed = float(re.search(r"dynamic angle of repose: (\S+) deg", r.stdout).group(1))
+    assert printed == pytest.approx(res["angle_deg"], abs=0.01)
+    assert res["froude"] == pytest.approx(res["omega"] ** 2 * 0.05 / G, rel=1e-9)
+    assert res["froude"] == pytest.approx(0.02, rel=1e-9)
+    assert res["samples"] > 100
+    torque = one_check(r.stdout, "mean drum torque")
+    assert torque[2:] == (0.1, "relative", "ok")
+    assert abs(torque[0] - torque[1]) <= 0.1 * abs(torque[1])
+    # the bed is lifted on the rising (right) side: the drum feels a torque against its spin
+    assert res["torque"] < 0 and res["gravity_moment"] < 0
+    assert one_check(r.stdout, "disc contacts with the box walls")[0] == 0
+
+
+def test_hopper_discharge_and_beverloo_fit(tmp_path):
+    """A small silo, two outlet widths (7 and 10 d): the settled bed's weight on the walls, every
+    disc accounted for (out + in = total), a positive flow rate growing with D and of the
+    Beverloo magnitude, and C, k that reproduce the two rates (recomputed here)."""
+    from PIL import Image
+    out, result = tmp_path / "hopper.gif", tmp_path / "hopper.json"
+    r = run_app("hopper", "--quick", "--out", out, "--json", result)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "local_damping",
+                                    "rotation", "segments", "segment_shear"}
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.n_frames == 5
+    res = json.loads(result.read_text())
+    assert res["ok"] and res["settled_by"] == "unbalanced"
+    assert res["weight"] == pytest.approx(res["bed_mass"] * G, rel=1e-9)
+    carried = one_check(r.stdout, "settled bed: segment walls carry its weight")
+    assert abs(carried[0] - res["weight"]) <= 0.01 * res["weight"]
+    assert 0.7 < res["phi"] < 0.9   # a random packing of polydisperse frictional discs
+    runs = res["outlets"]
+    assert [o["outlet_d"] for o in runs] == [7.0, 10.0]
+    for o in runs:
+        assert o["discs_out"] + o["discs_in"] == o["discs_total"] == res["discs"]
+        assert not o["jammed"] and o["fraction_out"] >= 0.55
+        assert o["flow_rate"] > 0 and o["flow_rate_error"] < 0.1 * o["flow_rate"]
+        # W / (rho_b sqrt(g) D^1.5): the Beverloo C at k = 0, 0.3-1.5 for discs in 2D
+        assert 0.3 < o["flow_rate"] / (res["rho_b"] * math.sqrt(G) * o["outlet"] ** 1.5) < 1.5
+    assert runs[1]["flow_rate"] > runs[0]["flow_rate"]
+    (d1, w1), (d2, w2) = [(o["outlet"], o["flow_rate"]) for o in runs]
+    slope = (w2 ** (2 / 3) - w1 ** (2 / 3)) / (d2 - d1)
+    C = slope ** 1.5 / (res["rho_b"] * math.sqrt(G))
+    k = (d1 - w1 ** (2 / 3) / slope) / res["mean_diameter"]
+    assert res["beverloo"]["C"] == pytest.approx(C, rel=1e-6)
+    assert res["beverloo"]["k"] == pytest.approx(k, rel=1e-6, abs=1e-9)
+    assert 0 < C < 3 and -2 < k < 5
+    assert re.search(r"Beverloo 2D fit over 2 outlets: .* C = \S+, k = \S+", r.stdout)
+
+
+@pytest.mark.parametrize("name", ["deposition", "restitution", "avalanche", "drum", "hopper"])
 def test_help(name):
     r = run_app(name, "--help", timeout=60)
     assert r.returncode == 0, r.stderr

@@ -225,3 +225,55 @@ def test_gif_writer_without_with_block(tmp_path):
         assert im.n_frames == 3 and im.size == (30, 20)
     with pytest.raises(RuntimeError, match="closed"):
         gif.append(np.zeros((20, 30, 3), np.uint8))
+
+
+SEGMENT = np.array([[0.05, 0.30], [0.25, 0.36]])  # a segment wall away from the discs [m]
+WALL_RGB = (40, 40, 48)
+
+
+def test_segment_walls_are_drawn_along_the_segment():
+    """A segment wall is a dark line of the box walls' width (4 px at 800 px): wall-coloured
+    pixels inside the box lie within w/2 + 0.75 px of the segment, nearly every pixel within
+    w/2 - 0.75 px of it is wall-coloured; without the segment no pixel near it is."""
+    import dataclasses
+    plain = disc_snapshot([CENTRE_A])
+    snapshot = dataclasses.replace(plain, segments=SEGMENT[None])
+    assert snapshot.segment_count == 1
+    image = render_frame(snapshot, height=HEIGHT).astype(int)
+    layout = frame_layout_of(snapshot, height=HEIGHT)
+    a, b = layout.world_to_pixel(SEGMENT)
+    (left, top), (right, bottom) = layout.world_to_pixel(np.array([[0.0, 0.4], [0.3, 0.0]]))
+    centres = pixel_centres(image)
+    inside = ((centres[..., 0] > left + 1) & (centres[..., 0] < right - 1)
+              & (centres[..., 1] > top + 1) & (centres[..., 1] < bottom - 1))
+    wall = (np.abs(image - WALL_RGB).max(axis=-1) <= 3) & inside
+    distance = distance_to_segment(centres, a, b)
+    half_width = 2.0
+    assert wall.sum() > 0.6 * np.linalg.norm(b - a) * 2 * half_width  # fully dark pixels
+    assert distance[wall].max() <= half_width + 0.75
+    assert wall[(distance <= half_width - 0.75) & inside].mean() > 0.98
+    without = render_frame(plain, height=HEIGHT).astype(int)
+    dark = np.abs(without - WALL_RGB).max(axis=-1) <= 3
+    assert not dark[inside & (distance <= half_width)].any()
+
+
+def test_segment_contact_chain_runs_from_the_centroid_to_the_contact_point():
+    """A chain to a segment wall: chain-coloured pixels lie within w/2 + 0.75 px of the line from
+    the body's centroid to the contact point, and it is drawn over the wall line."""
+    import dataclasses
+    point = np.array([0.15, 0.325])   # on SEGMENT (y = 0.30 + 0.3 (x - 0.05))
+    centre = np.array([0.15, 0.22])
+    snapshot = dataclasses.replace(
+        disc_snapshot([centre], radius=0.03), segments=SEGMENT[None],
+        segment_contact_body=np.array([0]), segment_contact_point=point[None],
+        segment_contact_force=np.array([500.0]))
+    assert snapshot.max_chain_force == 500.0
+    image = render_frame(snapshot, height=HEIGHT).astype(int)
+    layout = frame_layout_of(snapshot, height=HEIGHT)
+    a, b = layout.world_to_pixel(np.array([centre, point]))
+    chain = np.abs(image[:, :layout.legend_left] - chain_colour(1.0)).max(axis=-1) <= 3
+    distance = distance_to_segment(pixel_centres(image)[:, :layout.legend_left], a, b)
+    half_width = 0.5 * float(chain_width(1.0, height=HEIGHT))
+    assert chain.sum() > 0
+    assert distance[chain].max() <= half_width + 0.75
+    assert chain[distance <= half_width - 0.75].mean() > 0.98   # also where it crosses the wall

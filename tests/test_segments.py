@@ -361,3 +361,41 @@ def test_servo_segment_wall_holds_its_force():
         weight = desc.body_mass.sum() * G
         assert sim.wall_loads().force[2] == pytest.approx(target + weight, rel=1e-3)
         assert load.contact_count[0] == 12
+
+
+def test_bounce_on_a_segment_has_the_materials_restitution():
+    """A disc dropped on a tilted segment rebounds with e of its material along the normal
+    (damped contacts on segment walls; the default step: within 0.5 %)."""
+    e = 0.5
+    th = math.radians(10.0)
+    n = np.array([math.sin(th), math.cos(th)])
+    mat = td.Material(density=2650.0, kn=KN, ks=0.0, friction=0.0, restitution=e)
+    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(1.2, 1.2))
+    p = np.array([0.5, 0.5])
+    b.add_disc(radius=R, position=tuple(p + (R + 0.002) * n), velocity=tuple(-1.0 * n))
+    wall = SegmentWall(points=[tuple(p - 0.3 * np.array([n[1], -n[0]])),
+                               tuple(p + 0.3 * np.array([n[1], -n[0]]))], kn=KN)
+    with td.Simulation(b.finalize(segment_walls=[wall])) as sim:
+        sim.run(duration=0.006)
+        v = sim.bodies().velocity[0]
+    assert v @ n == pytest.approx(e * 1.0, rel=5e-3)
+
+
+def test_a_new_simulation_reports_no_forces_of_an_earlier_one():
+    """Fields are reused from world to world: a new simulation starts with no forces."""
+    def scene(y):
+        b = td.WorldBuilder(materials=[td.Material(kn=1e6, ks=1e6, friction=0.5)],
+                            walls=td.box_walls(1, 1))
+        for k in range(5):
+            b.add_disc(radius=0.01, position=(0.1 + 0.05 * k, y))
+        return b.finalize(gravity=(0, -9.81), local_damping=0.7)
+    with td.Simulation(scene(0.0099)) as a:
+        a.run(2000)
+        assert np.any(a.discs().force != 0)
+    with td.Simulation(scene(0.009)) as b:
+        assert np.all(b.discs().force == 0)
+        assert b.run_until(unbalanced=1e-2, duration=0.5) == "unbalanced" and b.step_count > 0
+        b.set_local_damping(0.0)
+        assert b.description.local_damping == 0.0 and b.effects.local_damping
+        with pytest.raises(ValueError, match="local_damping"):
+            b.set_local_damping(1.5)

@@ -105,6 +105,55 @@ def test_chain_pairs_groups_and_sums_in_order():
     assert force.tolist() == [3.5, 4.25]
 
 
+def test_segment_chains_group_by_body_and_wall():
+    """segment_chains: one row per (body, wall), the normal forces summed, the contact point
+    their force-weighted mean (the plain mean where the forces sum to 0)."""
+    from taichidem.show.snapshot import segment_chains
+    pairs, force, point = segment_chains([2, 0, 2, 2], [1, 0, 1, 0], [1.0, 2.0, 3.0, 0.0],
+                                         [[0.0, 0.0], [1.0, 1.0], [4.0, 0.0], [5.0, 5.0]])
+    assert pairs.tolist() == [[0, 0], [2, 0], [2, 1]]
+    assert force.tolist() == [2.0, 0.0, 4.0]
+    np.testing.assert_allclose(point, [[1.0, 1.0], [5.0, 5.0], [3.0, 0.0]])
+
+
+def test_segment_wall_snapshot_draws_the_wall_and_its_chain():
+    """A disc pressed on a tilted segment wall: the snapshot carries the wall's end points (as
+    ``segment_loads``) and one chain from the disc to its contact point with the contact's
+    kn x overlap; the frame is wall-coloured along the segment (samples every 5 % of its
+    length, 45-60 % left out: the disc and its chain are there), and not without it."""
+    import dataclasses
+
+    import taichidem as td
+    from taichidem.show.colours import WALL
+    from taichidem.show.layout import frame_layout_of
+    th = math.radians(25.0)
+    a, b = np.array([0.2, 0.7]), np.array([0.2 + 0.6 * math.cos(th), 0.7 - 0.6 * math.sin(th)])
+    wall = td.SegmentWall(points=[tuple(a), tuple(b)], kn=KN, ks=KN, friction=0.5)
+    normal = np.array([math.sin(th), math.cos(th)])
+    x = a + 0.5 * (b - a) + (R - 1e-4) * normal
+    builder = WorldBuilder(materials=(Material(density=2650.0, kn=KN, ks=KN, friction=0.5),),
+                           walls=box_walls(1.0, 1.0))
+    builder.add_disc(radius=R, position=tuple(x))
+    with td.Simulation(builder.finalize(gravity=(0.0, -9.81), segment_walls=[wall]),
+                       dt=1e-7) as sim:
+        sim.run(1)
+        snap = snapshot_of(sim)
+        contacts = sim.segment_contacts()
+        np.testing.assert_array_equal(snap.segments, sim.segment_loads().segments)
+        np.testing.assert_allclose(snap.segments[0], [a, b], atol=1e-12)
+    assert snap.contact_count == 0 and snap.segment_contact_count == 1
+    assert snap.segment_contact_body.tolist() == [0]
+    np.testing.assert_allclose(snap.segment_contact_point[0], contacts.point[0], rtol=1e-12)
+    assert snap.segment_contact_force[0] == pytest.approx(0.5 * KN * 1e-4, rel=1e-6)
+    image = render_frame(snap, height=600, force_threshold=0.0).astype(int)
+    layout = frame_layout_of(snap, height=600)
+    t = np.r_[np.arange(0.05, 0.45, 0.05), np.arange(0.6, 0.96, 0.05)]
+    col, row = np.floor(layout.world_to_pixel(a + t[:, None] * (b - a))).astype(int).T
+    assert (np.abs(image[row, col] - WALL).max(axis=-1) <= 3).all()
+    blank = render_frame(dataclasses.replace(snap, segments=None), height=600).astype(int)
+    assert (np.abs(blank[row, col] - WALL).max(axis=-1) > 3).all()
+
+
 # ---------------------------------------------------------------------------------------------
 # --gif
 # ---------------------------------------------------------------------------------------------

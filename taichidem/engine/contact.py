@@ -75,6 +75,21 @@ def shear_force(spring_old, tangential_speed, dt, ks, mu, fn_spring, cs):
 
 
 @ti.func
+def wall_shear(spring_old, n, vrel, dt, prop, fn_spring, zs, mass, viscous: ti.template()):
+    """The shear spring of a disc on a wall (box or segment; the wall has no give, so the
+    dashpot uses the disc's mass): n the normal from the wall to the disc, vrel the wall's
+    velocity relative to the disc's at the contact point, prop (kn, ks, mu, ...). Returns (new
+    spring force, the shear force vector on the disc, its component along the tangent
+    perp(-n))."""
+    t = ti.Vector([n[1], -n[0]])
+    cs = 0.0
+    if ti.static(viscous):
+        cs = dashpot(zs, mass, prop[1])
+    spring, ftot = shear_force(spring_old, vrel.dot(t), dt, prop[1], prop[2], fn_spring, cs)
+    return spring, ftot * t, ftot
+
+
+@ti.func
 def dashpot(zeta, mass_eff, k):
     """Dashpot coefficient [N s/m] for critical damping ratio zeta: c = 2 zeta sqrt(m_eff k)."""
     return 2.0 * zeta * ti.sqrt(mass_eff * k)

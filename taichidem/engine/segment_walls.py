@@ -24,7 +24,7 @@ turning drum keeps its shape exactly).
 """
 import taichi as ti
 
-from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity
+from .contact import cross2, damped_normal, dashpot, spin_velocity, wall_shear
 from .fields import SEGMENT_SLOTS
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -97,14 +97,9 @@ def segment_contacts(s: ti.template()):
                     if ti.static(s.effects.segment_shear):
                         spring = 0.0
                         if acts:
-                            t = ti.Vector([n[1], -n[0]])
-                            vt = vrel.dot(t)
-                            cs = 0.0
-                            if ti.static(s.effects.viscous):
-                                cs = dashpot(zs, massi, prop[1])
-                            spring, ftot = shear_force(s.seg_shear[i, k], vt, dt, prop[1], prop[2],
-                                                       fn_spring, cs)
-                            fk += ftot * t
+                            spring, fsh, ftot = wall_shear(s.seg_shear[i, k], n, vrel, dt, prop,
+                                                           fn_spring, zs, massi, s.effects.viscous)
+                            fk += fsh
                             tq += a * ftot
                         s.seg_shear[i, k] = spring
                 if acts:

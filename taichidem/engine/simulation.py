@@ -100,7 +100,7 @@ class Simulation:
                   duration: float | None = None, steps: int | None = None,
                   check_interval: int = 100) -> str:
         """Run until the first of these rules holds (PFC's ``model solve``), checked every
-        ``check_interval`` steps: the unbalanced-force ratio (``unbalanced_ratio``: contacts,
+        ``check_interval`` steps (the first check after the first chunk): the unbalanced-force ratio (``unbalanced_ratio``: contacts,
         gravity and external forces) at or below ``unbalanced``; the kinetic energy at or below
         ``kinetic`` [J per m]; ``duration`` [s] of simulated time or ``steps`` steps from now
         (one of these two is required, so that the run ends). Returns the rule that stopped it:
@@ -120,10 +120,6 @@ class Simulation:
         if steps is not None:
             steps = check_range("steps", steps, low=0, integer=True)
         while True:
-            if unbalanced is not None and self.unbalanced_ratio() <= unbalanced:
-                return "unbalanced"
-            if kinetic is not None and self.energy().kinetic <= kinetic:
-                return "kinetic"
             if steps is not None and self.step_count - start_step >= steps:
                 return "steps"
             if end is not None and self.time >= end * (1 - 1e-12):
@@ -133,7 +129,11 @@ class Simulation:
                 chunk = min(chunk, start_step + steps - self.step_count)
             if end is not None:
                 chunk = min(chunk, max(1, int(np.ceil((end - self.time) / self.dt - 1e-9))))
-            self.run(chunk)
+            self.run(chunk)  # the rules read the forces of a step taken, never stale ones
+            if unbalanced is not None and self.unbalanced_ratio() <= unbalanced:
+                return "unbalanced"
+            if kinetic is not None and self.energy().kinetic <= kinetic:
+                return "kinetic"
 
     @property
     def dt(self) -> float:
@@ -250,6 +250,12 @@ class Simulation:
         if self.stepper.dt > crit:
             self.stepper.dt = self.safety * crit
         return np.arange(b0, world.body_count)
+
+    def set_local_damping(self, alpha: float) -> None:
+        """PFC local damping coefficient in [0, 1) from now on (e.g. damped to fill a hopper,
+        undamped to discharge it); the scene must have been built with local damping (or
+        ``finalize(effects={'local_damping': True})``)."""
+        self._live().set_local_damping(alpha)
 
     def set_external_load(self, force, torque=None) -> None:
         """External force (B, 2) [N per m] and torque (B,) [N m per m] on every body (a scene

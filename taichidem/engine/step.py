@@ -40,7 +40,7 @@ damping, rotation or clump code.
 
 import taichi as ti
 
-from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity
+from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, wall_shear
 from .segment_walls import segment_contacts, segment_walls_move
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -251,14 +251,9 @@ def wall_contacts(s: ti.template()):
                     if ti.static(s.effects.wall_shear):
                         spring = 0.0
                         if acts:
-                            t = ti.Vector([nw[1], -nw[0]])  # perp of n = -nw
-                            vt = vrel.dot(t)
-                            cs = 0.0
-                            if ti.static(s.effects.viscous):
-                                cs = dashpot(zs, massi, prop[1])
-                            spring, ftot = shear_force(s.disc_wall_shear[i][wl], vt, dt, prop[1],
-                                                       prop[2], fn_spring, cs)
-                            f += ftot * t
+                            spring, fsh, ftot = wall_shear(s.disc_wall_shear[i][wl], nw, vrel, dt, prop,
+                                                           fn_spring, zs, massi, s.effects.viscous)
+                            f += fsh
                             tq += a * ftot
                         s.disc_wall_shear[i][wl] = spring
                 if acts:

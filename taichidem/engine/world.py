@@ -123,6 +123,7 @@ class World:
         self.offset_np = np.array(desc.disc_offset, np.float64) * desc.start_scale
         self.segment_table = segment_table(desc)
         self._upload_static(desc)
+        _clear_discs(self.slot, 0, n)  # a reused slot holds the last world's forces
         self._upload_segments()
         self._upload_body_extras(desc)
         self.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
@@ -246,6 +247,20 @@ class World:
             body_velocity=np.concatenate([now["body_velocity"], part.body_velocity]),
             body_spin=np.concatenate([now["body_spin"], part.body_spin]),
             wall_position=now["wall_position"], wall_velocity=now["wall_velocity"]))
+
+    def set_local_damping(self, alpha: float) -> None:
+        """PFC local damping coefficient in [0, 1) from now on (a scene built with local
+        damping, or with ``finalize(effects={'local_damping': True})``); kept in the
+        description, so a checkpoint carries it."""
+        slot = self.check_alive()
+        alpha = check_range("local_damping", alpha, low=0, high=1, high_open=True)
+        if not self.effects.local_damping:
+            raise ValueError("local damping was not compiled into this scene: build it with "
+                             "local_damping > 0 or finalize(effects={'local_damping': True})")
+        from dataclasses import replace
+        forced = dict(self.desc.effects_forced, local_damping=True)
+        self.desc = replace(self.desc, local_damping=alpha, effects_forced=tuple(sorted(forced.items())))
+        slot.local_damping[None] = alpha
 
     def set_external_load(self, force, torque=None) -> None:
         """External force (B, 2) [N per m] and torque (B,) [N m per m] on every body, kept until

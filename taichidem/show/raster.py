@@ -8,11 +8,12 @@ starts Taichi if nobody has).
 
 Backend: a Taichi rasteriser (kernels in this file over numpy arrays passed as
 ``ti.types.ndarray``, so no Taichi field is allocated and nothing is read element by element).
-Polygons, discs and chains (capsules) are scan-converted row by row into one int32 sample buffer
-at 2 x 2 samples per pixel; each sample keeps ``atomic_max`` of (layer, index), so the image is
-bit-identical for any thread count (checked: 1 and 2 threads); a resolve pass colours, box-filters
-(anti-aliasing) and clears the buffer. Text (caption, colour-bar labels) is drawn with Pillow's
-ImageDraw (DejaVu Sans from matplotlib) by taichidem.show.legend, as the rasteriser draws no glyphs.
+Polygons, discs, chains and segment walls (capsules) are scan-converted row by row into one
+int32 sample buffer at 2 x 2 samples per pixel; each sample keeps ``atomic_max`` of (layer,
+index), so the image is bit-identical for any thread count (checked: 1 and 2 threads); a resolve
+pass colours, box-filters (anti-aliasing) and clears the buffer. Text (caption, colour-bar
+labels) is drawn with Pillow's ImageDraw (DejaVu Sans from matplotlib) by taichidem.show.legend,
+as the rasteriser draws no glyphs.
 
 Why this one (measured on this machine, 2 CPU cores shared with other jobs, taichi 1.7.4 CPU,
 800 px high frames, median of 5 frames after one warm-up, synthetic snapshots from
@@ -44,7 +45,7 @@ from taichidem.show.colours import (BACKGROUND, OUTLINE, WALL, body_fill_colours
                                     chain_width, value_colour)
 from taichidem.show.layout import frame_layout_of
 from taichidem.show.legend import draw_legend, format_force
-from taichidem.show.snapshot import Snapshot
+from taichidem.show.snapshot import Snapshot, chain_lines
 
 __all__ = ["render_frame"]
 
@@ -76,18 +77,22 @@ def render_frame(snapshot: Snapshot, *, height: int = 800, mode: str = "outline"
     color_by: "body" (pale colour per body) or "value" (``snapshot.body_value`` on a pale
         viridis ramp over ``value_range`` (default: min, max), with its own colour bar labelled
         ``value_label``).
-    chains: draw force chains: a segment between the centroids of two bodies in contact.
+    chains: draw force chains: a segment between the centroids of two bodies in contact, and
+        from a body's centroid to its contact point on a segment wall (``Snapshot.segments``).
     force_threshold: weak-contact rule. "mean" (default, the usual "strong network" cut of
         Radjai et al. 1998): pairs with normal force below the frame's mean pair force are hidden;
         a number: pairs below that force [N] are hidden (0 shows every pair with F > 0).
     force_scale: force [N] that gets the widest, darkest line and tops the colour bar; default
-        the frame's largest pair force. Fix it to compare frames (a GIF) on one scale.
+        the frame's largest chain force (``Snapshot.max_chain_force``). Fix it to compare frames
+        (a GIF) on one scale.
     Chain width [px] = max(chain_width_min, chain_width_max * F / force_scale), defaults 1 and 7
     px at 800 px height (scaled with height); colour by F / force_scale on a YlOrRd ramp.
     view: world rectangle (x0, x1, y0, y1) [m] to show; default the walls padded by
         ``view_pad`` x the larger box side. Fix it for a GIF so the walls move inside a still frame.
     supersample: samples per pixel along each axis (anti-aliasing; 1 = none).
     The frame width follows from the view's aspect ratio (``frame_layout``).
+    Segment walls (``Snapshot.segments``) are drawn as dark lines as thick as the box walls,
+    centred on the segments, over the particles and under the chains.
     """
     if mode not in ("outline", "discs"):
         raise ValueError(f"mode={mode!r}: use 'outline' or 'discs'")
@@ -135,8 +140,9 @@ def render_frame(snapshot: Snapshot, *, height: int = 800, mode: str = "outline"
     else:
         chosen = np.ones(len(disc_body), bool)
 
-    # Force chains, sorted by force so the strongest is drawn on top.
-    force = np.asarray(snapshot.contact_force, dtype=np.float64).reshape(-1)
+    # Force chains (body pairs, then segment-wall chains), sorted by force so the strongest is
+    # drawn on top.
+    chain_a, chain_b, force = chain_lines(snapshot)
     threshold, rule_text = _chain_threshold(force, force_threshold)
     if force_scale is None:
         force_scale = float(force.max()) if len(force) and force.max() > 0 else 1.0
@@ -150,6 +156,12 @@ def render_frame(snapshot: Snapshot, *, height: int = 800, mode: str = "outline"
     if len(shown) >= _INDEX_LIMIT:
         raise ValueError(f"{len(shown)} chains: the rasteriser draws at most {_INDEX_LIMIT - 1}")
     chain_t = force[shown] / force_scale
+    segments = (np.zeros((0, 2, 2)) if snapshot.segments is None
+                else np.asarray(snapshot.segments, dtype=np.float64).reshape(-1, 2, 2))
+    if len(segments) >= _INDEX_LIMIT:
+        raise ValueError(f"{len(segments)} segments: the rasteriser draws at most "
+                         f"{_INDEX_LIMIT - 1}")
+    wall_width = max(2.0, 4.0 * unit)  # box wall bands and segment wall lines [px]
 
     try:
         if len(polygon_body):
@@ -164,25 +176,34 @@ def render_frame(snapshot: Snapshot, *, height: int = 800, mode: str = "outline"
             ring = outline_width if mode == "outline" else 0.7 * unit
             kernels["discs"](_f32(centre), _f32(radius), np.ascontiguousarray(disc_body[chosen]),
                              code, sub, np.float32(ring))
+        if len(segments):
+            ends = layout.world_to_pixel(segments)
+            kernels["segments"](_f32(ends[:, 0]), _f32(ends[:, 1]),
+                                _f32(np.full(len(segments), 0.5 * wall_width)), code, sub,
+                                _LAYER_SEGMENT_WALL)
         if len(shown):
-            pair = np.asarray(snapshot.contact_body, dtype=np.int64)[shown]
-            ends = layout.world_to_pixel(np.asarray(snapshot.body_position)[pair])
+            end_a = layout.world_to_pixel(chain_a[shown])
+            end_b = layout.world_to_pixel(chain_b[shown])
             half_width = 0.5 * chain_width(chain_t, height=height, width_max=chain_width_max,
                                            width_min=chain_width_min)
-            kernels["segments"](_f32(ends[:, 0]), _f32(ends[:, 1]), _f32(half_width), code, sub)
+            kernels["segments"](_f32(end_a), _f32(end_b), _f32(half_width), code, sub,
+                                _LAYER_LINE)
 
         # Walls: thick dark bands just outside the inner faces, so they hide no particle.
         x_left, x_right, y_bottom, y_top = snapshot.walls
         (j_in0, i_in0), (j_in1, i_in1) = layout.world_to_pixel(
             np.array([[x_left, y_top], [x_right, y_bottom]]))
-        t = max(2.0, 4.0 * unit)
+        t = wall_width
         faces = np.array([j_in0 - t, j_in0, j_in1, j_in1 + t, i_in0 - t, i_in0, i_in1, i_in1 + t])
         # First sample whose centre lies at or beyond each face.
         wall_box = np.ceil(faces * sub - 0.5).astype(np.int32)
 
         palette = np.concatenate([[BACKGROUND, WALL], fill_colour, edge_colour,
-                                  chain_colour(chain_t)])
-        palette_start = np.array([0, 2, 2 + body_count, 0, 2 + 2 * body_count], np.int32)
+                                  chain_colour(chain_t).reshape(-1, 3),
+                                  np.broadcast_to(np.array(WALL, np.float64),
+                                                  (len(segments), 3))])
+        palette_start = np.array([0, 2, 2 + body_count, 2 + 2 * body_count + len(shown),
+                                  2 + 2 * body_count], np.int32)
         image = np.empty((layout.height, layout.width, 3), np.uint8)
         kernels["resolve"](code, _f32(palette), palette_start, wall_box, sub, image)
     except BaseException:
@@ -237,7 +258,9 @@ def _polygon_edge_lines(vertex: np.ndarray, counts: np.ndarray) -> tuple:
 # atomic_max, so a higher layer always covers a lower one, and within a layer the larger index
 # wins whatever the thread schedule: the image is the same for any thread count.
 _LAYER_SHIFT = 24
-_LAYER_FILL, _LAYER_EDGE, _LAYER_LINE = 1, 2, 4  # walls (3) are decided in the resolve pass
+# Box walls are decided in the resolve pass; segment walls (3) are lines over the particles
+# and under the chains (4).
+_LAYER_FILL, _LAYER_EDGE, _LAYER_SEGMENT_WALL, _LAYER_LINE = 1, 2, 3, 4
 _INDEX_LIMIT = 1 << _LAYER_SHIFT
 
 
@@ -337,10 +360,11 @@ def _kernels():
                     ti.atomic_max(code[i, j], fill_tag if k0 <= j and j <= k1 else edge_tag)
 
     @ti.kernel
-    def raster_segments(end_a: nd_f2, end_b: nd_f2, half_width: nd_f1, code: nd_i2, sub: i32):
+    def raster_segments(end_a: nd_f2, end_b: nd_f2, half_width: nd_f1, code: nd_i2, sub: i32,
+                        layer: i32):
         # Thick lines as capsules (round caps): the points within half_width of the segment.
-        # Line k has index k and lines come sorted by force, so where chains cross, the
-        # stronger one is on top.
+        # Line k has index k in ``layer`` and chains come sorted by force, so where chains
+        # cross, the stronger one is on top.
         rows, cols = code.shape[0], code.shape[1]
         for k in range(half_width.shape[0]):
             ax, ay, bx, by = end_a[k, 0], end_a[k, 1], end_b[k, 0], end_b[k, 1]
@@ -348,7 +372,7 @@ def _kernels():
             length = ti.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
             ux, uy = (bx - ax) / (length + 1e-30), (by - ay) / (length + 1e-30)
             i0, i1 = row_range(ti.min(ay, by) - h, ti.max(ay, by) + h, sub, rows)
-            tag = (_LAYER_LINE << shift) | k
+            tag = (layer << shift) | k
             for i in range(i0, i1 + 1):
                 y = (i + 0.5) / sub
                 # The row crosses the capsule in one interval: the union of the crossings of

@@ -2,8 +2,9 @@
 
 Owns: the ``Snapshot`` dataclass (numpy arrays only; the rasteriser, taichidem.show.raster,
 reads nothing else), the copy of what a frame draws from the Taichi fields (disc and body poses,
-walls), the polygon outlines placed in world coordinates, and the force chains: the disc-disc
-contacts of the stepper's neighbour list grouped into one row per body pair.
+walls, segment walls), the polygon outlines placed in world coordinates, and the force chains:
+the disc-disc contacts of the stepper's neighbour list grouped into one row per body pair, and
+the disc-segment contacts grouped into one row per (body, segment wall) pair.
 
 Force-chain capture is an effect in the sense of docs/physics.md, and one that is off costs nothing:
 nothing in the step kernel records chains. ``snapshot_of`` reads the neighbour list and poses
@@ -18,7 +19,8 @@ import weakref
 
 import numpy as np
 
-__all__ = ["Snapshot", "snapshot_of", "chain_pairs", "world_outlines"]
+__all__ = ["Snapshot", "snapshot_of", "chain_pairs", "segment_chains", "chain_lines",
+           "world_outlines"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +42,13 @@ class Snapshot:
     caption: text written above the sample.
     body_value: optional per-body value, shape (body_count,), used by ``color_by="value"``.
     wall_contact: optional, reserved for disc-wall contacts (not drawn yet).
+    segments: optional segment-wall end points [m], shape (S, 2, 2) (segment, end, xy); drawn
+        as thick dark lines. None (or no rows): the scene has no segment walls.
+    segment_contact_body, segment_contact_point, segment_contact_force: optional force chains
+        to segment walls, one row per (body, segment wall) in contact: the body (k,) int, the
+        normal-force-weighted mean contact point on the wall (k, 2) [m] and the sum of the
+        elastic normal forces kn x overlap (k,) [N]. A chain runs from the body's centroid to
+        the point; it shares the threshold and force scale of the body-pair chains.
     """
 
     disc_position: np.ndarray
@@ -54,6 +63,10 @@ class Snapshot:
     caption: str = ""
     body_value: np.ndarray | None = None
     wall_contact: np.ndarray | None = None
+    segments: np.ndarray | None = None
+    segment_contact_body: np.ndarray | None = None
+    segment_contact_point: np.ndarray | None = None
+    segment_contact_force: np.ndarray | None = None
 
     @property
     def body_count(self) -> int:
@@ -65,7 +78,24 @@ class Snapshot:
 
     @property
     def contact_count(self) -> int:
+        """Body-pair chain rows (disc-segment chains not counted: ``segment_contact_count``)."""
         return int(len(self.contact_force))
+
+    @property
+    def segment_count(self) -> int:
+        return 0 if self.segments is None else int(len(self.segments))
+
+    @property
+    def segment_contact_count(self) -> int:
+        f = self.segment_contact_force
+        return 0 if f is None else int(len(f))
+
+    @property
+    def max_chain_force(self) -> float:
+        """The largest chain force of the frame [N], body pairs and segment walls together
+        (0 without chains): the default ``force_scale`` of ``render_frame``."""
+        f = chain_lines(self)[2]
+        return float(f.max()) if len(f) else 0.0
 
 
 # Per world: (vertices of every polygon in the body frame, concatenated (V, 2); owning body of
@@ -96,6 +126,55 @@ def chain_pairs(body_i, body_j, normal_force) -> tuple[np.ndarray, np.ndarray]:
     pairs, inverse = np.unique(np.stack([lo, hi], axis=1), axis=0, return_inverse=True)
     force = np.bincount(inverse.reshape(-1), weights=fn, minlength=len(pairs))
     return pairs.astype(np.int64), force
+
+
+def segment_chains(body, wall, normal_force, point) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Group disc-segment contacts into (body, segment wall) chains.
+
+    body, wall: the body of the contact's disc and the segment wall of its segment, shape (k,),
+    int; normal_force: the elastic normal force [N], shape (k,); point: the contact point [m],
+    shape (k, 2). Returns (pairs (m, 2) int64 rows (body, wall) sorted, force (m,) [N] the sum
+    of the normal forces, point (m, 2) [m] their force-weighted mean contact point, the plain
+    mean where the forces sum to 0).
+    """
+    b = np.asarray(body, dtype=np.int64).reshape(-1)
+    wl = np.asarray(wall, dtype=np.int64).reshape(-1)
+    fn = np.asarray(normal_force, dtype=np.float64).reshape(-1)
+    p = np.asarray(point, dtype=np.float64).reshape(-1, 2)
+    if not (b.shape == wl.shape == fn.shape) or len(p) != len(b):
+        raise ValueError("body, wall, normal_force and point must have the same length")
+    if b.size == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0), np.zeros((0, 2))
+    pairs, inverse = np.unique(np.stack([b, wl], axis=1), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    m = len(pairs)
+    force = np.bincount(inverse, weights=fn, minlength=m)
+    count = np.bincount(inverse, minlength=m).astype(np.float64)
+    weighted = np.stack([np.bincount(inverse, weights=fn * p[:, k], minlength=m)
+                         for k in range(2)], axis=1)
+    plain = np.stack([np.bincount(inverse, weights=p[:, k], minlength=m) for k in range(2)],
+                     axis=1) / count[:, None]
+    safe = np.where(force > 0, force, 1.0)
+    mean = np.where((force > 0)[:, None], weighted / safe[:, None], plain)
+    return pairs.astype(np.int64), force, mean
+
+
+def chain_lines(snapshot: "Snapshot") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every force chain of ``snapshot`` as a line: (end_a (k, 2) [m], end_b (k, 2) [m],
+    force (k,) [N]); body pairs first (centroid to centroid), then segment-wall chains (body
+    centroid to the contact point)."""
+    body_position = np.asarray(snapshot.body_position, dtype=np.float64).reshape(-1, 2)
+    pair = np.asarray(snapshot.contact_body, dtype=np.int64).reshape(-1, 2)
+    force = np.asarray(snapshot.contact_force, dtype=np.float64).reshape(-1)
+    a, b = body_position[pair[:, 0]], body_position[pair[:, 1]]
+    if snapshot.segment_contact_count:
+        sb = np.asarray(snapshot.segment_contact_body, dtype=np.int64).reshape(-1)
+        sp = np.asarray(snapshot.segment_contact_point, dtype=np.float64).reshape(-1, 2)
+        sf = np.asarray(snapshot.segment_contact_force, dtype=np.float64).reshape(-1)
+        a = np.concatenate([a, body_position[sb]])
+        b = np.concatenate([b, sp])
+        force = np.concatenate([force, sf])
+    return a, b, force
 
 
 def _outline_table(world):
@@ -139,10 +218,14 @@ def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
 
     Discs: positions [m] and radii [m] from the fields (radii can change during growth), body of
     each disc. Bodies: centroids [m], edge counts, polygon outlines in world coordinates. Walls:
-    the current inner faces [m]. Force chains (``chains=True``): one row per body pair in
-    contact, with the sum of the elastic normal forces kn x overlap [N] of its disc pairs (a
-    clump pair touching at three disc pairs is one chain), from ``stepper.contacts()``; with
-    ``chains=False`` the neighbour list is not read and the snapshot has no chain rows.
+    the current inner faces [m]; segment walls (a scene with them): the end points of every
+    segment now [m]. Force chains (``chains=True``): one row per body pair in contact, with the
+    sum of the elastic normal forces kn x overlap [N] of its disc pairs (a clump pair touching
+    at three disc pairs is one chain), from ``stepper.contacts()``, and one row per (body,
+    segment wall) in contact from ``stepper.segment_contacts()`` (the last step's contacts),
+    with the sum of their elastic normal forces, drawn from the body's centroid to the
+    force-weighted mean contact point; with ``chains=False`` no contact is read and the
+    snapshot has no chain rows.
     body_value: optional per-body values for ``render_frame(color_by="value")``.
     Cost: a few field copies and numpy work; nothing is recorded during the steps.
     """
@@ -157,6 +240,18 @@ def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
         pairs, force = chain_pairs(c.body_i, c.body_j, c.normal_force)
     else:
         pairs, force = np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
+    segments = seg_body = seg_point = seg_force = None
+    if getattr(w, "segment_count", 0) and w.effects.segments:
+        segments = np.array(w.segment_state()["segments"], dtype=np.float64).reshape(-1, 2, 2)
+        if chains:
+            sc = stepper.segment_contacts()
+            body = np.asarray(desc.disc_body, dtype=np.int64)[sc.disc]
+            wall = np.asarray(w.segments["wall"], dtype=np.int64)[sc.segment]
+            seg_pairs, seg_force, seg_point = segment_chains(body, wall, sc.normal_force, sc.point)
+            seg_body = seg_pairs[:, 0]
+        else:
+            seg_body, seg_point, seg_force = (np.zeros(0, np.int64), np.zeros((0, 2)),
+                                              np.zeros(0))
     return Snapshot(
         disc_position=now["disc_position"],
         disc_radius=w.radius_np.copy(),
@@ -169,4 +264,8 @@ def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
         contact_force=force,
         caption=str(caption),
         body_value=None if body_value is None else np.asarray(body_value, dtype=np.float64),
+        segments=segments,
+        segment_contact_body=seg_body,
+        segment_contact_point=seg_point,
+        segment_contact_force=seg_force,
     )
