@@ -23,7 +23,7 @@ import os
 import sys
 from pathlib import Path
 
-from taichidem.apps.cli import AppError, Parser, app_main, check_output, ranged, seed_list
+from taichidem.apps.cli import AppError, Parser, add_executor_flags, app_main, check_output, ranged, seed_list
 
 DEFAULT_OUT = "./taichidem-out/accuracy"
 #: What the study writes into --out (their temporaries are deleted when --out is used again).
@@ -56,13 +56,8 @@ def build_parser() -> Parser:
                         "every knob's shears run for each, and each knob's effect is compared with the "
                         "seed scatter (resolved when the 95 %% interval of the paired difference over "
                         "seeds excludes zero)")
-    p.add_argument("--workers", type=ranged("--workers", 1, None, low_open=False, kind=int), default=None,
-                   help="local worker processes running the samples and shears side by side, each Taichi "
-                        "single-threaded (default: one per core); --workers 1 runs them in this process. "
-                        "The timing, collision and precision runs always run here, after them")
-    p.add_argument("--scheduler", default=os.environ.get("TAICHIDEM_SCHEDULER"), metavar="ADDRESS",
-                   help="run the samples and shears on a Dask cluster at ADDRESS (tcp://HOST:PORT; "
-                        "default $TAICHIDEM_SCHEDULER) instead of local processes; see docs/cluster.md")
+    add_executor_flags(p, items="the samples and shears",
+                       workers_one="runs them in this process. The timing, collision and precision runs always run here, after them")
     p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=2,
                    help="CPU threads for Taichi in this process (the timing, and the tasks with "
                         "--workers 1) and the precision workers (default 2)")

@@ -34,7 +34,7 @@ import warnings
 from datetime import datetime
 from pathlib import Path
 
-from taichidem.apps.cli import (PRESETS, SERVO_INTERVAL, AppError, Parser, add_runtime_flags,
+from taichidem.apps.cli import (PRESETS, SERVO_INTERVAL, AppError, Parser, add_executor_flags, add_runtime_flags,
                                  add_sample_flags, app_main, check_output, edge_count,
                                  ranged, run_guard, sample_id, seed_list)
 from taichidem.show.capture import GIF_CONSOLIDATION_FRAMES, GIF_FORCE_FACTOR, GIF_HEIGHT
@@ -103,14 +103,8 @@ def build_parser() -> Parser:
                    help="run every sample for each of these seeds, e.g. 1-20 or 1,4,7 (default: "
                         "--seed); more than one seed adds the ensemble table (mean, std, 95 %% "
                         "interval per shape, paired comparisons) to summary.json")
-    p.add_argument("--workers", type=ranged("--workers", 1, None, low_open=False, kind=int), default=None,
-                   help="local worker processes running samples side by side, each Taichi "
-                        "single-threaded (default: one per core, at most one per sample); "
-                        "--workers 1 runs in this process, with checkpoints inside each sample, "
-                        "--gif and --resume from the last checkpoint")
-    p.add_argument("--scheduler", default=os.environ.get("TAICHIDEM_SCHEDULER"), metavar="ADDRESS",
-                   help="run the samples on a Dask cluster at ADDRESS (tcp://HOST:PORT; default "
-                        "$TAICHIDEM_SCHEDULER) instead of local processes; see docs/cluster.md")
+    add_executor_flags(p, items="the samples",
+                       workers_one="runs in this process, with checkpoints inside each sample, --gif and --resume from the last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--resume", metavar="DIR", default=None,
                    help="continue an interrupted run in DIR with its original settings (from "

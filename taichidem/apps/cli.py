@@ -93,6 +93,17 @@ def add_sample_flags(p: argparse.ArgumentParser) -> None:
                    help="random seed of the samples (default 1)")
 
 
+def add_executor_flags(p: argparse.ArgumentParser, *, items: str, workers_one: str) -> None:
+    """--workers and --scheduler (also $TAICHIDEM_SCHEDULER): where ``items`` run
+    (``taichidem.studies.ensemble.open_executor``); ``workers_one`` says what --workers 1 does."""
+    p.add_argument("--workers", type=ranged("--workers", 1, None, low_open=False, kind=int), default=None,
+                   help=f"local worker processes running {items} side by side, each Taichi "
+                        f"single-threaded (default: one per core); --workers 1 {workers_one}")
+    p.add_argument("--scheduler", default=os.environ.get("TAICHIDEM_SCHEDULER"), metavar="ADDRESS",
+                   help=f"run {items} on a Dask cluster at ADDRESS (tcp://HOST:PORT; default "
+                        "$TAICHIDEM_SCHEDULER) instead of local processes; see docs/cluster.md")
+
+
 def add_runtime_flags(p: argparse.ArgumentParser) -> None:
     """--arch and --threads, shared by the apps that start Taichi."""
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu",

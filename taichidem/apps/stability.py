@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-from taichidem.apps.cli import Parser, app_main, check_output, ranged
+from taichidem.apps.cli import Parser, add_executor_flags, app_main, check_output, ranged
 
 COLUMNS = ("case", "invariants checked", "energy error max / min (tol)",
            "max overlap disc / wall", "max dt / critical now", "first unstable factor", "steps",
@@ -71,13 +71,8 @@ def build_parser(case_names) -> Parser:
                    help="skip the search for the first unstable factor")
     p.add_argument("--out", default=None, metavar="PATH",
                    help="also write the table as Markdown to PATH (written once, at the end)")
-    p.add_argument("--workers", type=ranged("--workers", 1, None, low_open=False, kind=int), default=None,
-                   help="local worker processes running the cases side by side, each Taichi "
-                        "single-threaded (default: one per core, at most one per case); "
-                        "--workers 1 runs them one after another in this process")
-    p.add_argument("--scheduler", default=os.environ.get("TAICHIDEM_SCHEDULER"), metavar="ADDRESS",
-                   help="run the cases on the Dask cluster at ADDRESS (tcp://HOST:PORT; default "
-                        "$TAICHIDEM_SCHEDULER) instead of local processes; see docs/cluster.md")
+    add_executor_flags(p, items="the cases",
+                       workers_one="runs them one after another in this process")
     p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=None,
                    help="CPU threads of this process with --workers 1 (default: all cores)")
     return p

@@ -65,6 +65,9 @@ FEATURES = {
     "local_damping": "PFC local damping (F <- F - alpha |F| sign(v); LAMMPS has no such fix)",
     "viscous_damping": "viscous contact damping (taichidem's full dashpot, not exported)",
     "wall_motion": "moving walls (servo or strain control; the exported walls are fixed planes)",
+    "segment_walls": "segment walls (drums, hoppers: not exported; the deck has the four box walls)",
+    "kinematic_bodies": "kinematic or held bodies (not exported as such)",
+    "external_loads": "external forces and torques on bodies",
 }
 TESTED_VERSION = "22 Jul 2025"
 
@@ -116,9 +119,17 @@ def unsupported_features(desc, state) -> dict:
     out = {}
     if desc.local_damping > 0:
         out["local_damping"] = f"{FEATURES['local_damping']}, alpha = {desc.local_damping:g}"
-    if desc.damping_normal > 0 or desc.damping_shear > 0:
+    restitution = [m.restitution for m in desc.materials if m.restitution is not None]
+    if desc.damping_normal > 0 or desc.damping_shear > 0 or restitution:
         out["viscous_damping"] = (f"{FEATURES['viscous_damping']}, zeta_n = {desc.damping_normal:g}, "
-                                  f"zeta_s = {desc.damping_shear:g}")
+                                  f"zeta_s = {desc.damping_shear:g}, material restitution "
+                                  f"{restitution or 'none'}")
+    if desc.segment_walls:
+        out["segment_walls"] = f"{FEATURES['segment_walls']}: {len(desc.segment_walls)} walls"
+    if desc.body_kinematic is not None and np.any(desc.body_kinematic):
+        out["kinematic_bodies"] = f"{FEATURES['kinematic_bodies']}: {int(np.sum(desc.body_kinematic))} bodies"
+    if any(a is not None and np.any(np.asarray(a) != 0) for a in (desc.body_force, desc.body_torque)):
+        out["external_loads"] = FEATURES["external_loads"]
     v = np.asarray(state["wall_velocity"], np.float64)
     if np.any(v != 0):
         moving = ", ".join(f"{WALL_NAMES[k]} {v[k]:+.3g} m/s" for k in range(4) if v[k] != 0)
@@ -127,8 +138,8 @@ def unsupported_features(desc, state) -> dict:
 
 
 def _tables(desc):
-    """Disc-disc (M, M, 3) and disc-wall (M, 4, 3) kn, ks, mu: the engine's own tables (series
-    stiffness, the smaller friction)."""
+    """Disc-disc (M, M, 4) and disc-wall (M, 4, 4) kn, ks, mu, zeta_n: the engine's own tables
+    (series stiffness, the smaller friction)."""
     from taichidem.engine.world import contact_tables  # imports Taichi, starts nothing
     return contact_tables(desc)
 
@@ -464,7 +475,7 @@ def _deck(desc, *, label, step, time_now, dt, walls, wall_style, shift, rigid_id
     add("pair_style granular")
     for a in range(ntypes):
         for b in range(a, ntypes):
-            kn, ks, mu = pair[a, b]
+            kn, ks, mu = pair[a, b, :3]
             tang = f"tangential linear_history {_g(ks)} 0.0 {_g(mu)}" if ks > 0 and mu > 0 else \
                 "tangential linear_nohistory 0.0 0.0"
             add(f"pair_coeff {a + 1} {b + 1} hooke {_g(kn)} 0.0 {tang} damping mass_velocity")
@@ -480,7 +491,7 @@ def _deck(desc, *, label, step, time_now, dt, walls, wall_style, shift, rigid_id
             for t in range(ntypes):
                 if not np.any(desc.disc_material == t):
                     continue
-                kn, ks, mu = wall_t[t, w]
+                kn, ks, mu = wall_t[t, w, :3]
                 tang = f"tangential linear_history {_g(ks)} 0.0 {_g(mu)}" if ks > 0 and mu > 0 else \
                     "tangential linear_nohistory 0.0 0.0"
                 fid = f"wall_{WALL_NAMES[w]}_{t + 1}"
