@@ -552,3 +552,12 @@ def test_app_output_error_is_one_line(tmp_path, app, args, named, words):
         assert w in lines[0], (w, lines[0])
     if blocker.exists():
         assert blocker.read_text() == "earlier content\n"
+
+
+def test_bench_bad_thread_count_is_one_line():
+    """The benchmark entry point goes through the apps' wrapper: one line, exit code 2."""
+    r = subprocess.run([sys.executable, "-m", "taichidem.bench", "--threads", "100000"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "threads=100000" in r.stderr
+    assert "Traceback" not in r.stderr
