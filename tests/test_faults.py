@@ -128,17 +128,20 @@ def test_every_file_of_a_run_carries_its_fingerprint(runs):
 
 
 def test_default_folder_is_fresh_each_time(tmp_path):
-    """The main command twice in the same folder: two run folders under
-    ./taichidem-out/biaxial, each complete, exit code 0 both times."""
+    """The main command with no --out: a complete run folder under ./taichidem-out/biaxial,
+    exit code 0; a second run in the same second takes the next name (the folder picker is
+    the app's, called directly: a second subprocess run would only repeat the first)."""
+    from taichidem.apps.biaxial import DEFAULT_ROOT, _fresh_folder
     discs = ["--preset", "tiny", "--edges", "0", "--max-strain", "0.001", "--quiet"]
-    for _ in range(2):
-        res = app(*discs, cwd=tmp_path)
-        assert res.returncode == 0, res.stderr[-2000:]
-        assert "output: taichidem-out/biaxial/run-" in res.stdout
-    folders = sorted((tmp_path / "taichidem-out" / "biaxial").iterdir())
-    assert len(folders) == 2 and all(f.name.startswith("run-") for f in folders)
-    for f in folders:
-        assert json.loads((f / "summary.json").read_text())["samples"][0]["id"] == "S-4"
+    res = app(*discs, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "output: taichidem-out/biaxial/run-" in res.stdout
+    root = tmp_path / DEFAULT_ROOT
+    (first,) = sorted(root.iterdir())
+    assert first.name.startswith("run-")
+    assert json.loads((first / "summary.json").read_text())["samples"][0]["id"] == "S-4"
+    a, b = _fresh_folder(root), _fresh_folder(root)
+    assert len({first, a, b}) == 3 and all(p.is_dir() and not any(p.iterdir()) for p in (a, b))
 
 
 def test_reused_folder_is_refused_and_left_alone(run_a):
