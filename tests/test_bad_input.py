@@ -554,10 +554,12 @@ def test_app_output_error_is_one_line(tmp_path, app, args, named, words):
         assert blocker.read_text() == "earlier content\n"
 
 
-def test_bench_bad_thread_count_is_one_line():
-    """The benchmark entry point goes through the apps' wrapper: one line, exit code 2."""
+def test_bench_bad_thread_count_is_a_usage_error():
+    """The benchmark refuses a thread count above 4 x the cores as its other flags: the usage
+    line and one error line naming the value and the range, exit code 2, no traceback."""
     r = subprocess.run([sys.executable, "-m", "taichidem.bench", "--threads", "100000"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
-    assert r.stderr.strip().count("\n") == 0 and "threads=100000" in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert "threads=100000" in lines[-1] and "4 x the" in lines[-1]
     assert "Traceback" not in r.stderr

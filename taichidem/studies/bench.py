@@ -205,8 +205,11 @@ def main(argv=None) -> int:
         import tempfile
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
     from taichidem.engine import runtime
-    info = runtime.init(arch=args.arch, precision=args.precision, threads=args.threads,
-                          profile=args.profile)
+    try:
+        info = runtime.init(arch=args.arch, precision=args.precision, threads=args.threads,
+                            profile=args.profile)
+    except ValueError as exc:  # e.g. more threads than 4 x the cores: the usage line and why
+        p.error(str(exc))
     start = None
     if not args.no_startup:
         start = startup()
