@@ -399,3 +399,19 @@ def test_a_new_simulation_reports_no_forces_of_an_earlier_one():
         assert b.description.local_damping == 0.0 and b.effects.local_damping
         with pytest.raises(ValueError, match="local_damping"):
             b.set_local_damping(1.5)
+
+
+def test_segment_contacts_are_reported_across_a_rebuild():
+    """A rebuild keeps each near segment's last contact: the report right after it is the one
+    before it."""
+    walls = [_wall([(0.2, 0.5), (0.8, 0.5)])]
+    x = np.array([0.5, 0.5 + R - 1e-4])
+    desc = _disc_world([x], walls)
+    with td.Simulation(desc, dt=1e-7) as sim:
+        sim.run(1)
+        before = sim.segment_contacts()
+        sim.stepper.rebuild()
+        after = sim.segment_contacts()
+        assert before.contact_count == after.contact_count == 1
+        np.testing.assert_array_equal(before.force, after.force)
+        np.testing.assert_array_equal(before.point, after.point)

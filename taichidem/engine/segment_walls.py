@@ -184,7 +184,8 @@ def place_segments(s: ti.template()):
 @ti.func
 def find_near_segments(s: ti.template()):
     """At a rebuild: for each disc the segments within r + skin of its centre (in segment
-    order), each keeping the shear spring it had with the same segment; the candidate discs in
+    order), each keeping the shear spring and the last step's contact it had with the same
+    segment; the candidate discs in
     index order; the end points the shift test measures from. A disc near more than
     SEGMENT_SLOTS segments sets segment_overflow."""
     n = s.disc_count[None]
@@ -203,11 +204,20 @@ def find_near_segments(s: ti.template()):
         old_count = s.seg_near_count[i]
         old_id = ti.Vector([-1] * SEGMENT_SLOTS, ti.i32)
         old_shear = ti.Vector([0.0] * SEGMENT_SLOTS)
+        # the last step's contact of each slot, kept with its segment (reports and sums read
+        # them until the next step writes them again)
+        old_overlap = ti.Vector([0.0] * SEGMENT_SLOTS)
+        old_vec = ti.Matrix([[0.0] * 6] * SEGMENT_SLOTS)  # force, point, normal
         for k in ti.static(range(SEGMENT_SLOTS)):
             if k < old_count:
                 old_id[k] = s.seg_near[i, k]
                 if ti.static(s.effects.segment_shear):
                     old_shear[k] = s.seg_shear[i, k]
+                old_overlap[k] = s.seg_overlap[i, k]
+                for c in ti.static(range(2)):
+                    old_vec[k, c] = s.seg_force[i, k][c]
+                    old_vec[k, 2 + c] = s.seg_point[i, k][c]
+                    old_vec[k, 4 + c] = s.seg_normal[i, k][c]
         k = 0
         for sg in range(ns):
             a, b = s.seg_a[sg], s.seg_b[sg]
@@ -217,14 +227,19 @@ def find_near_segments(s: ti.template()):
             if d.dot(d) < reach * reach:
                 if k < SEGMENT_SLOTS:
                     s.seg_near[i, k] = sg
+                    h, ov = 0.0, 0.0
+                    v = ti.Vector([0.0] * 6)
+                    for q in ti.static(range(SEGMENT_SLOTS)):
+                        if old_id[q] == sg:
+                            h, ov = old_shear[q], old_overlap[q]
+                            for c in ti.static(range(6)):
+                                v[c] = old_vec[q, c]
                     if ti.static(s.effects.segment_shear):
-                        h = 0.0
-                        for q in ti.static(range(SEGMENT_SLOTS)):
-                            if old_id[q] == sg:
-                                h = old_shear[q]
                         s.seg_shear[i, k] = h
-                    s.seg_overlap[i, k] = 0.0
-                    s.seg_force[i, k] = ti.Vector([0.0, 0.0])
+                    s.seg_overlap[i, k] = ov
+                    s.seg_force[i, k] = ti.Vector([v[0], v[1]])
+                    s.seg_point[i, k] = ti.Vector([v[2], v[3]])
+                    s.seg_normal[i, k] = ti.Vector([v[4], v[5]])
                 else:
                     s.segment_overflow[None] = i + 1
                 k += 1
