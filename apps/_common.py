@@ -39,6 +39,20 @@ def add_contact_flags(p: argparse.ArgumentParser, *, walls: str, wall_friction: 
                    help="kn = ks of particles and walls [N/m] (default 1e6)")
 
 
+def add_output_flags(p: argparse.ArgumentParser, *, gif: str, what: str, small: str,
+                     small_frames: int) -> None:
+    """--frames, --fps, --height, --seed, --out (the GIF, default ``gif``) and --json, as the
+    drum and the hopper take them; ``small`` names their small-size flag."""
+    p.add_argument("--frames", type=count, default=None,
+                   help=f"GIF frames (default 30, or {small_frames} with {small})")
+    p.add_argument("--fps", type=positive, default=10.0, help="GIF frames per second (default 10)")
+    p.add_argument("--height", type=int, default=None,
+                   help=f"GIF height [px] (default 500, or 300 with {small})")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--out", default=gif, help=f"GIF of {what} (default {gif})")
+    p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
+
+
 def report_check(name, measured, expected, tolerance, mode="relative") -> bool:
     """Print one check line and return whether it holds. mode: "relative" (|measured -
     expected| <= tolerance x |expected|), "at-most" (measured <= expected + tolerance) or

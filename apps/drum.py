@@ -48,7 +48,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, add_contact_flags, count, positive, report_check
+from _common import G, add_contact_flags, add_output_flags, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -93,14 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sampling interval in the measurement window [s] (default 0.005)")
     p.add_argument("--torque-tolerance", type=positive, default=0.1,
                    help="relative tolerance of the torque balance (default 0.1)")
-    p.add_argument("--frames", type=count, default=None,
-                   help="GIF frames over the measurement window (default 30, or 6 with --small)")
-    p.add_argument("--fps", type=positive, default=10.0, help="GIF frames per second (default 10)")
-    p.add_argument("--height", type=int, default=None,
-                   help="GIF height [px] (default 500, or 300 with --small)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.add_argument("--out", default="drum.gif", help="GIF of the measurement (default drum.gif)")
-    p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
+    add_output_flags(p, gif="drum.gif", what="the measurement window", small="--small", small_frames=6)
     return p
 
 

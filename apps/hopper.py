@@ -54,7 +54,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, add_contact_flags, count, positive, report_check
+from _common import G, add_contact_flags, add_output_flags, positive, report_check
 
 DENSITY = 2650.0  # solid density rho_s [kg/m^3]
 REPOSE = math.radians(20.0)  # a low angle of repose of discs: sizes the catch pile below
@@ -106,14 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gif-outlet", type=int, default=None,
                    help="which outlet's discharge the GIF shows, an index into --outlets "
                         "(default the middle one)")
-    p.add_argument("--frames", type=count, default=None,
-                   help="GIF frames (default 30, or 5 with --quick)")
-    p.add_argument("--fps", type=positive, default=10.0, help="GIF frames per second (default 10)")
-    p.add_argument("--height", type=int, default=None,
-                   help="GIF height [px] (default 500, or 300 with --quick)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.add_argument("--out", default="hopper.gif", help="GIF of one discharge (default hopper.gif)")
-    p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
+    add_output_flags(p, gif="hopper.gif", what="one discharge", small="--quick", small_frames=5)
     return p
 
 

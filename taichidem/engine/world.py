@@ -289,7 +289,8 @@ class World:
         if not self.effects.segments:
             raise ValueError("this world has no segment walls")
         nw = self.segment_wall_count
-        now = self.segment_state()
+        given = (pivot, angle, velocity, spin)
+        now = self.segment_state() if any(v is None for v in given) else {}
         parts = []
         for name, value, shape in (("pivot", pivot, (nw, 2)), ("angle", angle, (nw,)),
                                    ("velocity", velocity, (nw, 2)), ("spin", spin, (nw,))):
