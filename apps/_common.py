@@ -5,6 +5,8 @@ Every example prints ``check NAME: measured=... expected=... tolerance=... (mode
 and exits with 0 when all its checks hold, 1 otherwise; the tests read those lines.
 """
 import argparse
+import json
+import time
 
 G = 9.81  # standard gravity [m/s^2]
 
@@ -68,3 +70,14 @@ def report_check(name, measured, expected, tolerance, mode="relative") -> bool:
     print(f"check {name}: measured={measured:.6g} expected={expected:.6g} "
           f"tolerance={tolerance:.3g} ({mode}) -> {'ok' if ok else 'FAILED'}")
     return ok
+
+
+def finish(path, result: dict, ok: bool, started: float) -> int:
+    """Write ``result`` as JSON to ``path`` (if given), print the run time since ``started``
+    (time.perf_counter()), and return the exit code: 0 if the checks held, else 1."""
+    if path:
+        with open(path, "w") as fh:
+            json.dump(result, fh, indent=1)
+        print(f"wrote {path}")
+    print(f"run time {time.perf_counter() - started:.1f} s")
+    return 0 if ok else 1

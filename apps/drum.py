@@ -40,7 +40,6 @@ and, with ``--json``, the results as JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -48,7 +47,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, add_contact_flags, add_output_flags, positive, report_check
+from _common import G, add_contact_flags, add_output_flags, finish, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -315,11 +314,7 @@ def main(argv=None) -> int:
                       discs=int(desc.disc_count), bed_mass=total, torque=torque,
                       gravity_moment=moment, dl_dt=dl_dt, box_contacts=box_touches,
                       window_s=duration, ok=bool(ok))
-        with open(args.json, "w") as fh:
-            json.dump(result, fh, indent=1)
-        print(f"wrote {args.json}")
-    print(f"run time {time.perf_counter() - started:.1f} s")
-    return 0 if ok else 1
+    return finish(args.json, result if args.json else {}, ok, started)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,6 @@ Writes a GIF of one discharge with force chains (disc-disc and disc-wall) (``--o
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -54,7 +53,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, add_contact_flags, add_output_flags, positive, report_check
+from _common import G, add_contact_flags, add_output_flags, finish, positive, report_check
 
 DENSITY = 2650.0  # solid density rho_s [kg/m^3]
 REPOSE = math.radians(20.0)  # a low angle of repose of discs: sizes the catch pile below
@@ -428,11 +427,7 @@ def main(argv=None) -> int:
                    mean_diameter=d, phi=phi, rho_b=rho_b, settled_by=why,
                    settle_weight_carried=carried, weight=weight, outlets=results,
                    beverloo=dict(C=C, k=kfit, outlets=len(flowed)), ok=bool(ok))
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=1)
-        print(f"wrote {args.json}")
-    print(f"run time {time.perf_counter() - started:.1f} s")
-    return 0 if ok else 1
+    return finish(args.json, out if args.json else {}, ok, started)
 
 
 if __name__ == "__main__":
