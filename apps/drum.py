@@ -108,7 +108,8 @@ def build_scene(args, drum_radius, shape, omega, segments):
     side = 2.0 * drum_radius + 2.0 * margin
     centre = np.array([drum_radius + margin, drum_radius + margin])
     angle = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
-    points = centre + drum_radius * np.column_stack([np.cos(angle), np.sin(angle)])
+    sin, cos = td.sincos(angle)          # the same bytes on every CPU (np.sin's depend on it)
+    points = centre + drum_radius * np.column_stack([cos, sin])
     drum = td.SegmentWall(points=points, closed=True, kn=kn, ks=kn, friction=args.wall_friction,
                           spin=omega, pivot=tuple(centre), name="drum")
     material = td.Material(density=2650.0, kn=kn, ks=kn, friction=args.friction,
@@ -118,7 +119,7 @@ def build_scene(args, drum_radius, shape, omega, segments):
     lo, hi = sorted(args.edges)
     h = args.element_size or r_max
     target = args.fill * 0.8 * math.pi * drum_radius ** 2
-    apothem = drum_radius * math.cos(math.pi / segments)
+    apothem = drum_radius * float(td.sincos(math.pi / segments)[1])
     pitch = 2.0 * r_max * 1.05
     area, y = 0.0, centre[1] - apothem + 0.5 * pitch
     while area < target:

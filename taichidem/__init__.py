@@ -31,6 +31,8 @@ _NAMES = {
     "SegmentWall": "taichidem.scene",
     "Effects": "taichidem.scene", "WorldDescription": "taichidem.scene",
     "WALL_NAMES": "taichidem.scene",
+    # sin/cos with the same bytes on every CPU (for scene coordinates; np.sin's depend on it)
+    "sincos": "taichidem.scene.exact",
     # shapes, clumps, the builder, samples
     "WorldBuilder": "taichidem.build", "Clump": "taichidem.build",
     "random_polygon": "taichidem.build", "clump_from_polygon": "taichidem.build",

@@ -87,7 +87,10 @@ def _disc_rest(disc_run, **kw):
     return _rest(disc_run.world.desc, disc_run.world.state(), disc_run.stepper.dt, **kw)
 
 
-def _clump_rest(clump_sample, **kw):
+def _clump_rest(clump_sample, *, past_right_wall: float | None = None, **kw):
+    """(world, stepper) of the clump sample as generated, at rest; with ``past_right_wall``
+    the right wall moved in until the right-most disc centre lies that far [m] beyond it, and
+    at least twice as far as any centre lies beyond another wall (the deepest crossing)."""
     from taichidem.engine.stepper import Stepper
     from taichidem.engine.world import World
     desc = clump_sample.description
@@ -95,6 +98,11 @@ def _clump_rest(clump_sample, **kw):
     dt = Stepper(world, safety=0.5).dt
     state = world.state()
     world.destroy()
+    if past_right_wall is not None:
+        pos, walls = state["disc_position"], state["wall_position"]
+        crossed = max(0.0, float(np.max(walls[0] - pos[:, 0])), float(np.max(pos[:, 1] - walls[3])),
+                      float(np.max(walls[2] - pos[:, 1])))
+        walls[1] = pos[:, 0].max() - max(past_right_wall, 2.0 * crossed)
     return _rest(desc, state, dt, **kw)
 
 
@@ -216,11 +224,11 @@ def test_lammps_files_parse_back(clump_sample, tmp_path):
     """The data file gives every disc its position and its unit-thickness mass rho pi r^2; the
     rigid-body file the polygon's mass, centroid and inertia; the velocities are half a step
     ahead (taichidem's first leapfrog step from rest reaches twice them)."""
-    world, stepper = _clump_rest(clump_sample)
+    world, stepper = _clump_rest(clump_sample, past_right_wall=1e-5)
     try:
         ex = lammps.write_lammps(tmp_path / "lmp", stepper)
-        # as generated this sample presses a disc centre past the right wall: the deck has
-        # taichidem's half-plane walls (docs/exports.md), the walls where they are
+        # a disc centre lies past the right wall (placed there): the deck has taichidem's
+        # half-plane walls (docs/exports.md), the walls where they are
         assert ex.walls == "halfplane" and np.all(ex.wall_shift == 0)
         assert any("beyond the right wall" in n for n in ex.notes)
         assert "fix walls all addforce" in ex.deck.read_text() and " wall/gran granular" not in ex.deck.read_text()

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from taichidem.scene.validate import check_range
+from taichidem.scene import exact
 
 from taichidem.build.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon
 from taichidem.build.polygons import (MAX_EDGES, _as_polygon, polygon_area, polygon_centroid, polygon_second_moment,
@@ -51,7 +52,7 @@ class Clump:
     @property
     def extent(self) -> float:
         """Largest distance from the centroid to a point of any disc [m]."""
-        return float(np.max(np.hypot(self.disc_offset[:, 0], self.disc_offset[:, 1])
+        return float(np.max(exact.length(self.disc_offset)
                             + self.disc_radius))
 
 

@@ -66,6 +66,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from taichidem import paper
+from taichidem.scene import exact
 from taichidem.build.polygons import (_as_polygon, _check_convex, _diameter, _interior_angles_deg)
 
 DEFAULT_ELEMENT_SIZE = paper.ELEMENT_SIZE
@@ -124,7 +125,7 @@ def _check_element_size(h, P: np.ndarray) -> float:
 def _boundary_points(P: np.ndarray, h: float):
     """Boundary points (true and pushed out for connectivity), corner index of each vertex."""
     E = np.roll(P, -1, axis=0) - P
-    L = np.hypot(E[:, 0], E[:, 1])
+    L = exact.length(E)
     inward = np.column_stack([-E[:, 1], E[:, 0]]) / L[:, None]
     # the 1e-9 slack keeps an edge of length exactly h (to rounding) in one piece
     segments = np.maximum(1, np.ceil(L / h - 1e-9)).astype(int)
@@ -140,16 +141,16 @@ def _boundary_points(P: np.ndarray, h: float):
 
 def _edge_distance(P: np.ndarray, inward: np.ndarray, X: np.ndarray) -> np.ndarray:
     """Signed distance of points to each edge line (positive inside), shape (len(X), k)."""
-    return X @ inward.T - np.sum(P * inward, axis=1)
+    return (X[:, None, 0] * inward[None, :, 0] + X[:, None, 1] * inward[None, :, 1]) - exact.dot2(P, inward)
 
 
 def _lattice(P: np.ndarray, inward: np.ndarray, h: float) -> np.ndarray:
     E = np.roll(P, -1, axis=0) - P
-    L = np.hypot(E[:, 0], E[:, 1])
+    L = exact.length(E)
     k = int(np.argmax(L))
     ex, ey = E[k] / L[k], inward[k]
     rel = P - P[k]
-    u, v = rel @ ex, rel @ ey
+    u, v = exact.dot2(rel, ex), exact.dot2(rel, ey)
     row = h * math.sqrt(3.0) / 2.0
     rows = np.arange(1, int(v.max() / row) + 1)
     if rows.size == 0:
@@ -179,7 +180,7 @@ def _smooth(X: np.ndarray, fixed: int, P: np.ndarray, inward: np.ndarray, h: flo
             bars = _bars(Delaunay(X).simplices)
             X_tri = X.copy()
         vec = X[bars[:, 0]] - X[bars[:, 1]]
-        length = np.hypot(vec[:, 0], vec[:, 1])
+        length = exact.length(vec)
         rest = _SMOOTHING_SCALE * math.sqrt(float(np.mean(length * length)))
         f = (np.maximum(rest - length, 0.0) / length)[:, None] * vec
         force = np.zeros_like(X)
@@ -192,7 +193,9 @@ def _smooth(X: np.ndarray, fixed: int, P: np.ndarray, inward: np.ndarray, h: flo
             # project back onto the inner offset polygon (sweeps over the edge half-planes);
             # a point still short of it after three sweeps keeps its last position
             for _sweep in range(3):
-                trial = trial - np.minimum(d, 0.0) @ inward
+                dm = np.minimum(d, 0.0)   # summed over the edges in order (no BLAS)
+                trial = trial - np.column_stack([np.sum(dm * inward[None, :, 0], axis=1),
+                                                 np.sum(dm * inward[None, :, 1], axis=1)])
                 d = _edge_distance(P, inward, trial) - _INTERIOR_MARGIN * h
             ok = d.min(axis=1) >= -0.1 * _INTERIOR_MARGIN * h
             trial = np.where(ok[:, None], trial, X[fixed:])
@@ -205,8 +208,8 @@ def _triangle_angles_deg(X: np.ndarray, T: np.ndarray) -> np.ndarray:
     for j in range(3):
         p, q, r = X[T[:, j]], X[T[:, (j + 1) % 3]], X[T[:, (j + 2) % 3]]
         u, v = q - p, r - p
-        out[:, j] = np.degrees(np.arctan2(np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]),
-                                          np.sum(u * v, axis=1)))
+        out[:, j] = np.degrees(exact.atan2(np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]),
+                                           exact.dot2(u, v)))
     return out
 
 
@@ -383,7 +386,7 @@ def mesh_polygon(P, h: float = DEFAULT_ELEMENT_SIZE, *, element_kind: str = "qua
     # its pushed-out neighbours and give Qhull a zero-area sliver: mesh without it
     P = P[_interior_angles_deg(P) < 180.0 - 1e-6]
     E = np.roll(P, -1, axis=0) - P
-    inward = np.column_stack([-E[:, 1], E[:, 0]]) / np.hypot(E[:, 0], E[:, 1])[:, None]
+    inward = np.column_stack([-E[:, 1], E[:, 0]]) / exact.length(E)[:, None]
     B, B_pushed, corner, boundary_count = _boundary_points(P, h)
     interior = _lattice(P, inward, h)
     if boundary_count == P.shape[0] and interior.shape[0] == 0:
@@ -427,13 +430,13 @@ def mesh_quality(mesh: Mesh, polygon) -> dict:
     scale = _diameter(P)
     corner_angle = _interior_angles_deg(P)
     E = np.roll(P, -1, axis=0) - P
-    inward = np.column_stack([-E[:, 1], E[:, 0]]) / np.hypot(E[:, 0], E[:, 1])[:, None]
+    inward = np.column_stack([-E[:, 1], E[:, 0]]) / exact.length(E)[:, None]
     min_angle, max_angle, margin, fit = 360.0, 0.0, np.inf, np.inf
     histogram: dict = {}
     for Q, c, a in zip(mesh.element_vertices, mesh.element_centroid, mesh.element_area):
         ang = _interior_angles_deg(Q)
         # the angle available at each element corner: polygon corner, edge point (180), inside (360)
-        near_corner = np.hypot(*(Q[:, None, :] - P[None, :, :]).transpose(2, 0, 1))
+        near_corner = exact.length(Q[:, None, :] - P[None, :, :])
         on_corner = np.min(near_corner, axis=1) <= 1e-9 * scale
         available = np.where(np.min(np.abs(_edge_distance(P, inward, Q)), axis=1) <= 1e-9 * scale,
                              180.0, 360.0)
@@ -442,7 +445,7 @@ def mesh_quality(mesh: Mesh, polygon) -> dict:
         max_angle = max(max_angle, float(ang.max()))
         margin = min(margin, float(np.min(ang / np.minimum(MIN_ELEMENT_ANGLE_DEG, available))))
         Eq = np.roll(Q, -1, axis=0) - Q
-        Lq = np.hypot(Eq[:, 0], Eq[:, 1])
+        Lq = exact.length(Eq)
         keep = Lq > 0
         dist = np.abs((c - Q)[keep, 0] * Eq[keep, 1] - (c - Q)[keep, 1] * Eq[keep, 0]) / Lq[keep]
         fit = min(fit, float(dist.min() / math.sqrt(a / math.pi)))

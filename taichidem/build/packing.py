@@ -19,6 +19,7 @@ import numpy as np
 
 from taichidem import paper
 from taichidem.build.polygons import MAX_EDGES
+from taichidem.scene import exact
 from taichidem.scene import Material, check_range
 
 PAPER_MATERIAL = Material(density=paper.DISC_DENSITY, kn=paper.DISC_KN, ks=paper.DISC_KS,
@@ -308,10 +309,10 @@ def free_positions(reach, region, occupied_xy, occupied_r, rng: np.random.Genera
             p = rng.uniform(lo, hi)
             if tree is not None:
                 near = tree.query_ball_point(p, rk + r_occ)
-                if near and np.any(np.hypot(*(occupied_xy[near] - p).T) < rk + occupied_r[near]):
+                if near and np.any(exact.length(occupied_xy[near] - p) < rk + occupied_r[near]):
                     continue
             placed = ~np.isnan(out[:k, 0])
-            if np.any(np.hypot(*(out[:k][placed] - p).T) < rk + reach[:k][placed]):
+            if np.any(exact.length(out[:k][placed] - p) < rk + reach[:k][placed]):
                 continue
             out[k] = p
             break

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from taichidem.scene import exact
 from taichidem.scene.validate import check_range
 
 MAX_EDGES = 64
@@ -40,7 +41,7 @@ def _as_polygon(P, name: str = "polygon") -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must have finite coordinates")
     if not _convex_ccw(arr):  # a convex CCW polygon is simple: only others need the O(k^2) test
-        edge = np.hypot(*(np.roll(arr, -1, axis=0) - arr).T)
+        edge = exact.length(np.roll(arr, -1, axis=0) - arr)
         if np.any(edge <= 1e-12 * _diameter(arr)):
             k = int(np.argmin(edge))
             raise ValueError(f"{name} has repeated vertices ({k} and {(k + 1) % len(arr)}: an "
@@ -73,7 +74,7 @@ def _turns(P: np.ndarray):
     E = np.roll(P, -1, axis=0) - P
     En = np.roll(E, -1, axis=0)
     cross = E[:, 0] * En[:, 1] - E[:, 1] * En[:, 0]
-    turning = float(np.sum(np.arctan2(cross, np.sum(E * En, axis=1))))
+    turning = float(np.sum(exact.atan2(cross, exact.dot2(E, En))))
     return E, cross, turning
 
 
@@ -122,7 +123,7 @@ def _interior_angles_deg(P: np.ndarray) -> np.ndarray:
     a = np.roll(P, 1, axis=0) - P
     b = np.roll(P, -1, axis=0) - P
     cross = b[:, 0] * a[:, 1] - b[:, 1] * a[:, 0]
-    ang = np.degrees(np.arctan2(cross, np.sum(a * b, axis=1)))
+    ang = np.degrees(exact.atan2(cross, exact.dot2(a, b)))
     return np.where(ang < 0.0, ang + 360.0, ang)
 
 
@@ -131,7 +132,7 @@ def _check_convex(P: np.ndarray, name: str = "polygon") -> None:
     vertices, every turn to the left, total turning 2 pi: a star whose every turn is to the
     left still fails)."""
     E, cross, turning = _turns(P)
-    L = np.hypot(E[:, 0], E[:, 1])
+    L = exact.length(E)
     diameter = _diameter(P)
     if np.any(L <= 1e-12 * diameter):
         raise ValueError(f"{name} has repeated vertices (an edge shorter than 1e-12 x its size)")
@@ -183,7 +184,8 @@ def random_polygon(n: int, radius: float, rng: np.random.Generator) -> np.ndarra
     theta = 2.0 * math.pi * (1.0 + (2.0 * b - 1.0) * delta) / n
     theta *= 2.0 * math.pi / theta.sum()
     angle = alpha0 + np.cumsum(theta)
-    return np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
+    sin, cos = exact.sincos(angle)
+    return np.column_stack([radius * cos, radius * sin])
 
 
 # --------------------------------------------------------------------------------------------

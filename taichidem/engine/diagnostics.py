@@ -109,7 +109,8 @@ def energy(stepper) -> Energy:
         if w.effects.segment_shear:
             el += 0.5 * float(np.sum(np.where(sc.ks > 0, sc.shear_force ** 2 / sc.ks, 0.0)))
     g = np.asarray(w.desc.gravity, dtype=np.float64)
-    potential = -float(np.sum(m * (state["body_position"] @ g))) if np.any(g != 0) else 0.0
+    height = state["body_position"][:, 0] * g[0] + state["body_position"][:, 1] * g[1]  # no BLAS
+    potential = -float(np.sum(m * height)) if np.any(g != 0) else 0.0
     return Energy(kinetic=kin_t + kin_r, kinetic_translation=kin_t, kinetic_rotation=kin_r, elastic=el,
                   potential=potential, total=kin_t + kin_r + el + potential)
 

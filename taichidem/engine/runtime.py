@@ -1,14 +1,27 @@
 """Taichi start-up: the one place in taichidem that calls ``ti.init``.
 
 Owns: backend selection (names -> Taichi archs, never ``ti.gpu``), precision, thread count,
-the offline kernel cache, and the record of what was started (``runtime_info()``).
+the arithmetic mode (``fast_math``), the offline kernel cache (one folder per CPU kind, since
+Taichi compiles for the host's instruction set: a home folder shared by the machines of a
+cluster must not hand one CPU's kernels to another), the CPU the kernels are compiled for
+(``cpu_info()``) and the record of what was started (``runtime_info()``).
+
+Reproducible by default: ``fast_math=False`` keeps LLVM from reassociating, contracting to FMA
+and assuming no NaN/inf, so every floating-point operation of a kernel is the IEEE operation
+written, whatever instruction set Taichi compiles for on this CPU (AVX-512, AVX2, AVX). With
+the kernels' own ``sin``/``cos`` (``taichidem.engine.exact``) a run gives the same bytes on any
+x86-64 CPU for the same inputs, versions, precision and thread count (docs/reproducibility.md).
+``fast_math=True`` is the opt-in fast mode: results then depend on the CPU.
 Nothing here runs at import time; ``taichidem.init`` is called by apps, tests and benchmarks.
 """
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import os
+import platform
+from functools import lru_cache
 
 _ARCH_NAMES = ("cpu", "cuda", "vulkan", "gpu")
 _PRECISIONS = ("f64", "f32")
@@ -34,13 +47,59 @@ def _reset_detected() -> bool:
     return _state is not None and (impl.get_runtime() is not _program or impl.get_runtime().prog is None)
 
 
+#: CPU flags that decide which vector instructions LLVM compiles the kernels for (its host
+#: detection reads the same CPUID bits); with fast_math off they do not change the results
+ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "bmi2", "avx512f", "avx512dq", "avx512cd",
+             "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile",
+             "asimd", "sve")
+
+
+@lru_cache(maxsize=1)
+def cpu_info() -> dict:
+    """The CPU this process compiles for: ``model`` (the model name), ``vendor``, ``machine``
+    (e.g. x86_64) and ``isa`` (the ``ISA_FLAGS`` it has), from /proc/cpuinfo where there is
+    one."""
+    model = vendor = ""
+    flags: set = set()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key in ("model name", "Model") and not model:
+                    model = value.strip()
+                elif key in ("vendor_id", "CPU implementer") and not vendor:
+                    vendor = value.strip()
+                elif key in ("flags", "Features") and not flags:
+                    flags = set(value.split())
+                    if model:
+                        break
+    except OSError:
+        pass
+    return {"model": model or platform.processor() or "unknown", "vendor": vendor or "unknown",
+            "machine": platform.machine(), "isa": [f for f in ISA_FLAGS if f in flags]}
+
+
+def _cache_folder() -> str:
+    """Taichi's offline-cache folder ($TI_OFFLINE_CACHE_FILE_PATH or its default) / one
+    sub-folder per CPU kind (machine and ISA flags)."""
+    base = os.environ.get("TI_OFFLINE_CACHE_FILE_PATH") or os.path.join(
+        os.path.expanduser("~"), ".cache", "taichi", "ticache")
+    cpu = cpu_info()
+    kind = hashlib.sha256(" ".join([cpu["machine"], *cpu["isa"]]).encode()).hexdigest()[:12]
+    return os.path.join(base, f"taichidem-{cpu['machine']}-{kind}")
+
+
 def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
-         *, quiet: bool = True, debug: bool = False, profile: bool = False) -> dict:
+         *, fast_math: bool = False, quiet: bool = True, debug: bool = False,
+         profile: bool = False) -> dict:
     """Start Taichi once for this process and return what was started.
 
     arch: "cpu" (x64/arm64 LLVM backend), "cuda", "vulkan", or "gpu" (tries cuda then vulkan;
     Taichi falls back to the CPU where neither works). precision: "f64" or "f32" for every float
-    field and kernel. threads: CPU worker threads (None: all cores).
+    field and kernel. threads: CPU worker threads (None: all cores). fast_math: let LLVM
+    reassociate and fuse (faster; the results then depend on the CPU; default off: the same
+    bytes on every x86-64 CPU).
     Calling it again with the same settings is a no-op; with other settings it is an error
     (Taichi cannot be restarted without losing every field).
     """
@@ -54,7 +113,9 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                                 or not 1 <= threads <= limit):
         raise ValueError(f"threads={threads!r} must be an integer in [1, {limit}] (4 x the "
                          f"{os.cpu_count()} cores of this machine) or None")
-    wanted = {"arch": arch, "precision": precision, "threads": threads}
+    if not isinstance(fast_math, bool):
+        raise ValueError(f"fast_math={fast_math!r} must be True or False")
+    wanted = {"arch": arch, "precision": precision, "threads": threads, "fast_math": fast_math}
     if _state is not None and _reset_detected():  # ti.reset() since: start again
         _state = None
     if _state is not None:
@@ -70,8 +131,8 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
     archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan,
              "gpu": [ti.cuda, ti.vulkan]}[arch]
     kwargs = dict(arch=archs, default_fp=ti.f64 if precision == "f64" else ti.f32,
-                  default_ip=ti.i32, offline_cache=True, random_seed=0, debug=debug,
-                  log_level=ti.WARN if quiet else ti.INFO, kernel_profiler=profile)
+                  default_ip=ti.i32, offline_cache=True, offline_cache_file_path=_cache_folder(),
+                  random_seed=0, debug=debug, fast_math=fast_math, log_level=ti.WARN if quiet else ti.INFO, kernel_profiler=profile)
     if threads is not None:
         kwargs["cpu_max_num_threads"] = threads
     # ti.init prints a banner to stdout; apps keep stdout for their own tables.
@@ -79,17 +140,18 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
     with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
         ti.init(**kwargs)
     actual = ti.lang.impl.current_cfg().arch
-    _state = dict(wanted, backend=str(actual).split(".")[-1])
+    _state = dict(wanted, backend=str(actual).split(".")[-1], cpu=cpu_info())
     runtime_generation()
     return dict(_state)
 
 
 def _state_settings() -> dict:
-    return {k: _state[k] for k in ("arch", "precision", "threads")} if _state else {}
+    return {k: _state[k] for k in ("arch", "precision", "threads", "fast_math")} if _state else {}
 
 
 def runtime_info() -> dict | None:
-    """What ``init`` started (arch asked for, backend obtained, precision, threads), or None."""
+    """What ``init`` started (arch asked for, backend obtained, precision, threads, fast_math,
+    the ``cpu`` compiled for), or None."""
     return dict(_state) if _state is not None else None
 
 

@@ -25,6 +25,7 @@ turning drum keeps its shape exactly).
 import taichi as ti
 
 from .contact import cross2, damped_normal, dashpot, spin_velocity, wall_shear
+from .exact import sincos
 from .fields import SEGMENT_SLOTS
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -169,7 +170,7 @@ def place_segments(s: ti.template()):
     for sg in range(s.segment_count[None]):
         w = s.seg_wall[sg]
         th = s.sw_angle[w]
-        c, sn = ti.cos(th), ti.sin(th)
+        sn, c = sincos(th)
         o = s.sw_pivot[w]
         a0, b0 = s.seg_a0[sg], s.seg_b0[sg]
         a = o + ti.Vector([c * a0[0] - sn * a0[1], sn * a0[0] + c * a0[1]])

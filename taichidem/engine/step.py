@@ -41,6 +41,7 @@ damping, rotation or clump code.
 import taichi as ti
 
 from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, wall_shear
+from .exact import sincos
 from .segment_walls import segment_contacts, segment_walls_move
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -314,7 +315,7 @@ def body_move(s: ti.template(), b, dt, damping, g):
     disp2 = 0.0
     if ti.static(s.effects.clumps):
         th = s.body_angle[b]
-        cth, sth = ti.cos(th), ti.sin(th)
+        sth, cth = sincos(th)
         for d in range(d0, d1):
             o = s.disc_offset[d]
             xd = X + ti.Vector([cth * o[0] - sth * o[1], sth * o[0] + cth * o[1]])

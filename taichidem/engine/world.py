@@ -19,6 +19,7 @@ from taichidem.scene.materials import damping_ratio
 from taichidem.scene.validate import check_range
 from taichidem.scene.segments import flatten_segments
 from taichidem.engine import fields, segment_walls
+from taichidem.engine.exact import sincos
 from taichidem.engine.runtime import ensure_init, runtime_generation
 
 
@@ -503,6 +504,6 @@ def _upload_state(s: ti.template(), f: F64, b: ti.i32):
 def _refresh_discs(s: ti.template()):
     for d in range(s.disc_count[None]):
         b = s.disc_body[d]
-        c, sn = ti.cos(s.body_angle[b]), ti.sin(s.body_angle[b])
+        sn, c = sincos(s.body_angle[b])
         o = s.disc_offset[d]
         s.disc_position[d] = s.body_position[b] + ti.Vector([c * o[0] - sn * o[1], sn * o[0] + c * o[1]])

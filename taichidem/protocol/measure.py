@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from taichidem.scene import exact
 from taichidem.scene.validate import check_range
 
 __all__ = [
@@ -179,7 +180,7 @@ def friction_angle(sigma_1, sigma_3):
     total = s1 + s3
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(total > 0.0, (s1 - s3) / np.where(total > 0.0, total, 1.0), np.nan)
-    phi = np.degrees(np.arcsin(np.clip(ratio, -1.0, 1.0)))
+    phi = np.degrees(exact.asin(np.clip(ratio, -1.0, 1.0)))
     return _scalar_or_array(phi)
 
 

@@ -52,6 +52,7 @@ import numpy as np
 
 from taichidem.engine import checkpoint
 from taichidem.record.files import write_text
+from taichidem.scene import exact
 from taichidem.scene.walls import WALL_NAMES
 
 DATA_NAME = "data.lmp"
@@ -180,10 +181,10 @@ def body_loads(desc, pos, rad, body_pos, walls):
     np.add.at(fd, i, -fn[:, None] * n)
     np.add.at(fd, j, fn[:, None] * n)
     ov = rad[:, None] - _wall_gaps(pos, walls)
-    inward = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
     kn_w = wall_t[desc.disc_material][:, :, 0]
     fw = np.where(ov > 0, kn_w * ov, 0.0)
-    fd += fw @ inward
+    fd[:, 0] += fw[:, 0] - fw[:, 1]   # the walls' inward normals +-x, +-y (no BLAS)
+    fd[:, 1] += fw[:, 2] - fw[:, 3]
     starts = desc.body_disc_start[:-1]
     force = np.add.reduceat(fd, starts, axis=0)
     lever = pos - body_pos[desc.disc_body]
@@ -218,7 +219,7 @@ def _space_inertia(desc, b, angle):
     if outline is None or len(outline) < 3:
         return 0.5 * izz, 0.5 * izz, izz, 0.0
     _, jxx, jyy, pxy = _polygon_moments(np.asarray(outline, np.float64))
-    c, s = math.cos(angle), math.sin(angle)
+    s, c = (float(v) for v in exact.sincos(angle))
     # rotate the body-frame second-moment tensor [[iyy, pxy], [pxy, jxx]] (x^2, xy, y^2)
     sxx = c * c * jyy - 2 * c * s * pxy + s * s * jxx       # int x^2 in the world frame
     syy = s * s * jyy + 2 * c * s * pxy + c * c * jxx       # int y^2

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.record.files import AtomicFile, write_text
+from taichidem.scene import exact
 
 SLIDING_TOLERANCE = 1e-9          # relative: |shear| >= mu x normal x (1 - this) is sliding
 CONSOLIDATION_FRAMES = 4          # as generated, two during consolidation, consolidated
@@ -79,7 +80,7 @@ def vtk_frame(stepper) -> dict:
         if o is None:
             continue
         o = np.asarray(o, np.float64)
-        cs, sn = math.cos(bang[b]), math.sin(bang[b])
+        sn, cs = (float(v) for v in exact.sincos(bang[b]))
         placed = np.stack([cs * o[:, 0] - sn * o[:, 1], sn * o[:, 0] + cs * o[:, 1]], axis=1) + bpos[b]
         outlines.append((int(b), placed))
     force_b = np.add.reduceat(now["disc_force"], starts[:-1], axis=0)

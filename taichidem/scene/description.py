@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from taichidem.scene import exact
 from taichidem.scene.effects import Effects
 from taichidem.scene.materials import Material
 from taichidem.scene.validate import check_range
@@ -218,12 +219,12 @@ class WorldDescription:
         bounding radius [m] (B,): the largest distance from its centroid to a disc's edge."""
         scale = float(self.start_scale)
         ang = np.asarray(self.body_angle, dtype=float)[self.disc_body]
-        c, s = np.cos(ang), np.sin(ang)
+        s, c = exact.sincos(ang)
         off = np.asarray(self.disc_offset, dtype=float) * scale
         pos = np.asarray(self.body_position, dtype=float)[self.disc_body] + np.column_stack(
             [c * off[:, 0] - s * off[:, 1], s * off[:, 0] + c * off[:, 1]])
         radius = np.asarray(self.disc_radius, dtype=float) * scale
-        reach = np.maximum.reduceat(np.hypot(off[:, 0], off[:, 1]) + radius,
+        reach = np.maximum.reduceat(exact.length(off) + radius,
                                     np.asarray(self.body_disc_start[:-1], dtype=np.int64))
         return pos, radius, reach
 
@@ -240,7 +241,7 @@ class WorldDescription:
         body = np.asarray(self.disc_body)
         other = body[i] != body[j]
         i, j = i[other], j[other]
-        overlap = radius[i] + radius[j] - np.hypot(*(pos[i] - pos[j]).T)
+        overlap = radius[i] + radius[j] - exact.length(pos[i] - pos[j])
         frac = overlap / np.minimum(reach[body[i]], reach[body[j]])
         if frac.size and float(frac.max()) > MAX_INITIAL_OVERLAP * (1.0 + 1e-9):
             k = int(np.argmax(frac))

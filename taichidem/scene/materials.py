@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from taichidem.scene import exact
 from taichidem.scene.validate import check_range
 
 
@@ -17,7 +18,7 @@ def damping_ratio(e: float) -> float:
     e in (0, 1]: zeta = -ln e / sqrt(pi^2 + ln^2 e), the exact inverse of
     e = exp(-pi zeta / sqrt(1 - zeta^2))."""
     e = check_range("restitution", e, low=0, high=1, low_open=True)
-    ln = math.log(e)
+    ln = exact.log(e)
     return -ln / math.sqrt(math.pi ** 2 + ln * ln)
 
 

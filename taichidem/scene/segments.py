@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from taichidem.scene import exact
 from taichidem.scene.validate import check_range
 
 
@@ -68,7 +69,7 @@ class SegmentWall:
                              f"k >= {need} ({'closed' if self.closed else 'open'} polyline); got "
                              f"shape {np.shape(pts)}")
         ends = np.roll(pts, -1, axis=0) if self.closed else pts[1:]
-        length = np.hypot(*(ends - pts[:len(ends)]).T)
+        length = exact.length(ends - pts[:len(ends)])
         if np.any(length <= 0):
             k = int(np.argmax(length <= 0))
             raise ValueError(f"SegmentWall.points: segment {k} has zero length (points {k} and "
@@ -87,9 +88,9 @@ class SegmentWall:
         if self.servo_force is not None:
             check_range("SegmentWall.servo_force", self.servo_force, low=0, low_open=True)
             d = np.array(_xy("SegmentWall.servo_direction", self.servo_direction))
-            if np.hypot(*d) == 0:
+            if exact.length(d) == 0:
                 raise ValueError("SegmentWall.servo_direction must be a non-zero vector")
-            object.__setattr__(self, "servo_direction", tuple((d / np.hypot(*d)).tolist()))
+            object.__setattr__(self, "servo_direction", tuple((d / exact.length(d)).tolist()))
             if self.spin != 0 or self.velocity != (0.0, 0.0):
                 raise ValueError("SegmentWall: a servo wall moves by its servo; give it no "
                                  "velocity or spin")
@@ -147,7 +148,8 @@ def flatten_segments(walls) -> dict:
 def segment_points(a0, b0, wall, pivot, angle) -> tuple[np.ndarray, np.ndarray]:
     """World end points (S, 2) of every segment, given each wall's pivot (W, 2) [m] and angle
     (W,) [rad] now: p = pivot + R(angle) p0."""
-    c, s = np.cos(angle)[wall], np.sin(angle)[wall]
+    s, c = exact.sincos(angle)
+    s, c = s[wall], c[wall]
 
     def place(p):
         return pivot[wall] + np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]])
@@ -159,7 +161,7 @@ def closest_points(x, a, b, prev, nxt) -> tuple[np.ndarray, np.ndarray]:
     and whether the contact counts (N, S) under the corner rule (module docstring). The same
     rule as the engine's kernel, in numpy, for reports and tests."""
     ab = b - a
-    t = np.einsum("nsk,sk->ns", x[:, None, :] - a[None], ab) / np.einsum("sk,sk->s", ab, ab)
+    t = exact.dot2(x[:, None, :] - a[None], ab[None]) / exact.dot2(ab, ab)
     tc = np.clip(t, 0.0, 1.0)
     p = a[None] + tc[..., None] * ab[None]
     counts = np.ones(t.shape, bool)
@@ -167,6 +169,6 @@ def closest_points(x, a, b, prev, nxt) -> tuple[np.ndarray, np.ndarray]:
     # an end joined to the next segment: the corner is this segment's only while the centre is
     # not over the next segment's face
     q = np.where(nxt >= 0, nxt, 0)
-    tn = np.einsum("nsk,sk->ns", x[:, None, :] - a[q][None], ab[q]) / np.einsum("sk,sk->s", ab[q], ab[q])
+    tn = exact.dot2(x[:, None, :] - a[q][None], ab[q][None]) / exact.dot2(ab[q], ab[q])
     counts &= ~((t >= 1) & (nxt[None] >= 0) & (tn > 0))
     return p, counts
