@@ -140,3 +140,41 @@ def test_unreachable_scheduler_exits_2_naming_it(tmp_path):
                          capture_output=True, text=True, timeout=120, env=env)
     assert res.returncode == 2
     assert "tcp://127.0.0.1:9" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_run_json_records_the_conditions_and_a_fast_math_run_resumes_only_on_its_cpu(tmp_path):
+    """run.json records what decides the bytes (CPU model and instruction-set flags, fast math,
+    precision, versions); --fast-math is a setting (its bytes depend on the CPU), so a resume of
+    a fast-math run on another CPU is refused in one line (exit 2) and nothing is touched, while
+    a default run carries no such condition."""
+    from taichidem.engine.runtime import cpu_info
+    out = tmp_path / "fast"
+    res = run_app("--preset", "tiny", "--edges", "4", "--max-strain", "0.002", "--fast-math",
+                  "--workers", "1", "--out", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr[-2000:]
+    doc = json.loads((out / "run.json").read_text())
+    cond = doc["conditions"]
+    assert doc["settings"]["fast_math"] is True and cond["fast_math"] is True
+    assert cond["cpu"] == cpu_info() and cond["precision"] == "f64"
+    assert {"python", "taichi", "numpy"} <= set(cond) and "python" in doc["code"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["meta"]["conditions"]["fast_math"] is True
+    doc["conditions"]["cpu"] = dict(cond["cpu"], model="Another CPU", isa=["sse4_2"])
+    (out / "run.json").write_text(json.dumps(doc))
+    before = (out / "S-1" / "history.csv").read_bytes()
+    res = run_app("--resume", str(out), timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert "--fast-math" in res.stderr and "Another CPU" in res.stderr
+    assert (out / "S-1" / "history.csv").read_bytes() == before
+    # the same folder made without --fast-math resumes wherever it is (the bytes do not depend on the CPU)
+    plain = tmp_path / "plain"
+    assert run_app("--preset", "tiny", "--edges", "4", "--max-strain", "0.002", "--workers", "1",
+                   "--out", str(plain), "--quiet").returncode == 0
+    doc = json.loads((plain / "run.json").read_text())
+    assert doc["settings"]["fast_math"] is False and doc["conditions"]["fast_math"] is False
+    doc["conditions"]["cpu"] = dict(doc["conditions"]["cpu"], model="Another CPU")
+    (plain / "run.json").write_text(json.dumps(doc))
+    res = run_app("--resume", str(plain), timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]

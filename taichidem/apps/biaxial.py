@@ -158,7 +158,7 @@ def settings_of(args) -> dict:
     """Everything that decides the results of a run (physics and sampling), defaults filled in:
     the fingerprint is taken of this and of the code version. Not in it: --threads (results are
     bitwise equal for any thread count), --quiet, --out and the GIF flags (the GIF only
-    watches)."""
+    watches). --fast-math is in it (its bytes depend on the CPU)."""
     from taichidem.protocol.biaxial import BiaxialSpec
     box = PRESETS[args.preset]
     return dict(preset=args.preset, box=[box["width"], box["height"]], edges=[int(e) for e in args.edges],
@@ -168,7 +168,7 @@ def settings_of(args) -> dict:
                 confining_stress=float(args.confining_stress or BiaxialSpec.confining_stress),
                 max_strain=float(args.max_strain), record_strain=record_strain(args.max_strain),
                 servo_interval=int(args.servo_interval or SERVO_INTERVAL[args.preset]),
-                arch=args.arch)
+                arch=args.arch, fast_math=bool(args.fast_math))
 
 
 def seeds_of(args) -> list[int]:
@@ -353,6 +353,13 @@ def _check_run_identity(folder: Path, doc: dict, settings: dict) -> str:
     if doc.get("settings") != settings or fingerprint(settings, code) != doc["fingerprint"]:
         raise AppError(f"run file {path} is damaged: its fingerprint {doc['fingerprint']} does not "
                        f"match its flags and settings; start again with --out {folder} --overwrite")
+    from taichidem.engine.runtime import cpu_info
+    was = (doc.get("conditions") or {}).get("cpu")
+    if settings.get("fast_math") and was != cpu_info():
+        where = f"{was.get('model')} ({' '.join(was.get('isa', []))})" if isinstance(was, dict) else "an unrecorded CPU"
+        raise AppError(f"run file {path}: this --fast-math run was made on {where}, this is "
+                       f"{cpu_info()['model']} ({' '.join(cpu_info()['isa'])}); fast-math bytes depend on "
+                       f"the CPU: resume it there, or start again with --out {folder} --overwrite")
     return doc["fingerprint"]
 
 
@@ -515,6 +522,7 @@ def run_study(args, *, out: Path, settings: dict, fp: str, plans: dict | None = 
     from taichidem.protocol.measure import HISTORY_COLUMNS
     from taichidem.protocol.preparation import make_sample
     from taichidem.record.files import naming, write_json
+    from taichidem.record.identity import conditions
     from taichidem.record.guard import SimulationError
     from taichidem.record.history import HistoryWriter
     from taichidem.record.summary import write_summary
@@ -530,7 +538,7 @@ def run_study(args, *, out: Path, settings: dict, fp: str, plans: dict | None = 
                 strain_rate=proto.strain_rate,
                 max_strain=proto.max_strain, confining_stress=proto.confining_stress,
                 servo_interval=proto.servo_interval, fingerprint=fp,
-                command=" ".join(["python -m taichidem.apps.biaxial"] + (args.argv or [])))
+                conditions=conditions(), command=" ".join(["python -m taichidem.apps.biaxial"] + (args.argv or [])))
     interrupted = False
     failure = None
     t_all = time.perf_counter()
@@ -668,6 +676,7 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
     from taichidem.build.packing import SampleSpec
     from taichidem.record.history import read_history
     from taichidem.record.summary import write_summary
+    from taichidem.record.identity import conditions
     from taichidem.show import plots
     from taichidem.studies import ensemble
 
@@ -680,7 +689,8 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
     seeds = settings["seeds"]
     tasks = [ensemble.Task(sample_id(e), SampleSpec(edges=e, seed=seed, element_size=settings["element_size"],
                                                     growth_friction=settings["growth_friction"], **preset),
-                           proto, folder=None if len(seeds) > 1 else sample_id(e))
+                           proto, folder=None if len(seeds) > 1 else sample_id(e),
+                           fast_math=settings["fast_math"])
              for seed in seeds for e in settings["edges"]]
     workers = args.workers or min(os.cpu_count() or 1, len(tasks))
     t_all = time.perf_counter()
@@ -716,6 +726,9 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
     meta = dict(settings, fingerprint=fp, executor=str(info) if info else None,
                 workers=info.workers if info else workers,
                 hosts={t.name: d.get("host") for t, d in zip(tasks, done) if d is not None},
+                cpus=sorted({(d.get("conditions") or {}).get("cpu", {}).get("model", "?")
+                             for d in done if d is not None}),
+                conditions=conditions(fast_math=settings["fast_math"], precision="f64", threads=1),
                 wall_time_s=wall, interrupted=interrupted,
                 command=" ".join(["python -m taichidem.apps.biaxial"] + (args.argv or [])))
     if len(seeds) > 1 and entries:
@@ -792,7 +805,7 @@ def _print_table(entries, tables, log):
 
 def _run(argv) -> int:
     from taichidem.record.files import FolderLock, write_json
-    from taichidem.record.identity import code_version, fingerprint
+    from taichidem.record.identity import code_version, conditions, fingerprint
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = [a for a in argv if a != "--overwrite"]
@@ -833,6 +846,8 @@ def _run(argv) -> int:
         fp = fingerprint(settings, code)
         write_json(out / "run.json", dict(format=RUN_FORMAT, argv=args.argv, settings=settings,
                                           code=code, fingerprint=fp,
+                                          conditions=conditions(fast_math=args.fast_math,
+                                                                precision="f64", threads=args.threads),
                                           samples=[sample_id(e) for e in args.edges],
                                           created=datetime.now().isoformat(timespec="seconds")))
     try:
@@ -841,7 +856,7 @@ def _run(argv) -> int:
         if parallel(args):
             return run_tasks_study(args, out=out, settings=settings, fp=fp)
         from taichidem.engine import runtime
-        runtime.init(arch=args.arch, threads=args.threads)
+        runtime.init(arch=args.arch, threads=args.threads, fast_math=args.fast_math)
         from taichidem.protocol import biaxial as protocol
         with warnings.catch_warnings():
             # the protocol's warnings arrive as events too, printed as one line each

@@ -105,11 +105,15 @@ def add_executor_flags(p: argparse.ArgumentParser, *, items: str, workers_one: s
 
 
 def add_runtime_flags(p: argparse.ArgumentParser) -> None:
-    """--arch and --threads, shared by the apps that start Taichi."""
+    """--arch, --threads and --fast-math, shared by the apps that start Taichi."""
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu",
                    help="Taichi backend (default cpu; gpu tries cuda then vulkan)")
     p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=None,
                    help="CPU threads (default: all cores)")
+    p.add_argument("--fast-math", action="store_true",
+                   help="let LLVM reassociate and fuse floating-point operations: faster, but the "
+                        "results then depend on the CPU (default off: the same bytes on every "
+                        "x86-64 CPU; docs/reproducibility.md)")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -2,14 +2,18 @@
 
 Owns: ``code_version()`` (the package version, the ``git rev-parse HEAD`` of the checkout the
 package is imported from when there is one, else a hash of the package's source files, and the
-Taichi and numpy versions, which change results bit for bit) and ``fingerprint(settings, code)``
-(a short hash of the settings that decide a run's results and of the code version). A results
-file that carries a fingerprint belongs to the run with that fingerprint only. No Taichi import.
+Python, Taichi and numpy versions, which change results bit for bit), ``fingerprint(settings,
+code)`` (a short hash of the settings that decide a run's results and of the code version) and
+``conditions()`` (what decides the bytes besides the inputs: the CPU and the instruction-set
+flags the kernels are compiled for, fast math, precision, threads, the versions; run.json, the
+bench's JSON and the study reports carry it). A results file that carries a fingerprint belongs
+to the run with that fingerprint only. No Taichi import.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import platform
 import subprocess
 import sys
 from functools import lru_cache
@@ -56,12 +60,32 @@ def source_hash(package: Path = PACKAGE) -> str:
 @lru_cache(maxsize=1)
 def code_version() -> dict:
     """{"taichidem": version, "git": HEAD or None, "source": hash or None (given when git is
-    not), "taichi": version, "numpy": version}."""
+    not), "python": version, "taichi": version, "numpy": version}."""
     # the root package is loaded before any of its modules: its __version__ is there already
     version = getattr(sys.modules.get("taichidem"), "__version__", None) or _distribution_version("taichidem")
     head = _git_head(PACKAGE)
     return {"taichidem": version, "git": head, "source": None if head else source_hash(),
-            "taichi": _distribution_version("taichi"), "numpy": _distribution_version("numpy")}
+            "python": platform.python_version(), "taichi": _distribution_version("taichi"),
+            "numpy": _distribution_version("numpy")}
+
+
+def conditions(*, fast_math: bool | None = None, precision: str | None = None,
+               threads: int | None = None) -> dict:
+    """What decides a run's bytes besides its inputs and code: ``cpu`` (model, vendor, machine
+    and the instruction-set flags LLVM compiles for, ``taichidem.engine.runtime.cpu_info``),
+    ``fast_math``, ``precision``, ``threads`` (each as given, else as Taichi was started in
+    this process, else taichidem's default), and the Python/Taichi/numpy versions. With
+    fast_math off the CPU does not change the bytes; it is recorded so that a fast-math run
+    can say where it ran."""
+    from taichidem.engine.runtime import cpu_info, runtime_info
+    started = runtime_info() or {}
+    code = code_version()
+    return {"cpu": cpu_info(),
+            "fast_math": bool(started.get("fast_math", False) if fast_math is None else fast_math),
+            "precision": precision or started.get("precision", "f64"),
+            "threads": threads if threads is not None else started.get("threads"),
+            "backend": started.get("backend"),
+            **{k: code[k] for k in ("python", "taichi", "numpy")}}
 
 
 def describe_code(code: dict) -> str:

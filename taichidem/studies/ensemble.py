@@ -45,11 +45,13 @@ QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak p
 @dataclass(frozen=True)
 class Task:
     """One sample run. sample_id: the shape's id (e.g. "S-1"); sample: what sample to make
-    (edges, box, seed, ...); protocol: the biaxial test to run on it."""
+    (edges, box, seed, ...); protocol: the biaxial test to run on it; fast_math: the opt-in
+    CPU-dependent arithmetic (``taichidem.engine.runtime.init``)."""
     sample_id: str
     sample: SampleSpec
     protocol: BiaxialSpec
     folder: str | None = None
+    fast_math: bool = False
 
     @property
     def name(self) -> str:
@@ -67,7 +69,9 @@ class Task:
         task only if its key matches."""
         from taichidem.record.identity import fingerprint
         return fingerprint(json.loads(json.dumps(dict(sample=asdict(self.sample),
-                                                      protocol=asdict(self.protocol)), default=str)))
+                                                      protocol=asdict(self.protocol),
+                                                      **({"fast_math": True} if self.fast_math else {})),
+                                                 default=str)))
 
     def cost(self) -> float:
         """A relative cost estimate for ordering, longest first: the shear steps scale with the
@@ -93,12 +97,19 @@ def where() -> dict:
 def run_task(task: Task, threads: int = 1) -> dict:
     """Run ``task`` in this process (a worker): Taichi started once per process with
     ``threads`` threads, the sample made, the biaxial test run to the end. Returns the summary
-    row (``BiaxialRun.summary``), the history columns, ``where`` it ran (host, pid, worker) and
-    the wall time [s]."""
+    row (``BiaxialRun.summary``), the history columns, ``where`` it ran (host, pid, worker), the
+    ``conditions`` that decided its bytes (``taichidem.record.identity.conditions``: CPU, fast
+    math, versions) and the wall time [s]. A worker started with other arithmetic settings
+    than the task's refuses it (RuntimeError)."""
     from taichidem.engine import runtime
     from taichidem.protocol.biaxial import BiaxialRun
     from taichidem.protocol.preparation import make_sample
-    runtime.ensure_init(threads=threads)
+    from taichidem.record.identity import conditions
+    info = runtime.ensure_init(threads=threads, fast_math=task.fast_math)
+    if info.get("fast_math") != task.fast_math or info.get("precision") != "f64":
+        raise RuntimeError(f"run_task: this worker's Taichi runs with fast_math={info.get('fast_math')}, "
+                           f"precision {info.get('precision')}; the task {task.label} needs "
+                           f"fast_math={task.fast_math}, f64: run it on a fresh worker process")
     t0 = time.perf_counter()
     sample = make_sample(task.sample)
     run = BiaxialRun(sample, task.protocol)
@@ -109,7 +120,7 @@ def run_task(task: Task, threads: int = 1) -> dict:
         table = sample.table_row()
     finally:
         run.destroy()
-    return dict(summary=summary, history=history, table=table, **where(),
+    return dict(summary=summary, history=history, table=table, **where(), conditions=conditions(),
                 wall_time_s=time.perf_counter() - t0)
 
 
