@@ -61,3 +61,13 @@ def sincos(x):
         c = one_minus + (((1.0 - one_minus) - hz) + z * pc)
         sn, cs = _quadrant(s, c, n)
     return sn, cs
+
+
+@ti.kernel
+def probe_sines(x: ti.types.ndarray(), libm: ti.types.ndarray(), exact: ti.types.ndarray()):
+    """libm[i] = ti.sin(x[i]) + ti.cos(x[i]) (the C library's) and exact[i] = the same by
+    ``sincos``: ``python -m taichidem.studies.golden --probe`` compares their bytes across CPUs."""
+    for i in range(x.shape[0]):
+        libm[i] = ti.sin(x[i]) + ti.cos(x[i])
+        s, c = sincos(x[i])
+        exact[i] = s + c
