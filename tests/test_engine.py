@@ -852,31 +852,35 @@ def test_friction_changes_nothing_head_on(head_on):
 # ---- 10. reproducibility -------------------------------------------------------------------
 @pytest.mark.slow
 def test_bitwise_reproducible_across_thread_counts(tmp_path):
-    """Every launch mode gives bitwise the same state on 1 and 2 threads, and the modes agree to
-    1e-11 of the state's scale (they differ only in summation order).
+    """Every launch mode gives bitwise the same state on 1 and 2 threads (600 steps with
+    rebuilds: no float atomics, fixed-order sums, docs/physics.md), and the modes agree to
+    rounding over a few steps: they differ only in the order a disc's contact forces are summed
+    (the serial and parts steps sum each pair once, half list; the parallel step from both
+    sides; the parts step splits the world in 2 parts whatever the thread count).
 
-    324 discs, every effect on, 600 steps with rebuilds; poses, velocities, wall forces
-    (no float atomics, fixed-order sums: docs/physics.md). The serial and parts steps sum each
-    pair once (half list), the parallel step from both sides; the parts step splits the world in
-    2 parts whatever the thread count. Measured: parts 1.2e-12, parallel 2.5e-12 of the scale
-    (spins near 70 rad/s grow the last-bit differences); the previous engine's own batched and
-    parallel steps differed by the same 2.5e-12 on this world, hence 1e-11."""
+    324 discs, every effect on. The modes are compared after 10 steps, before the last-bit
+    differences of the summation order grow (a frictional packing amplifies them by orders of
+    magnitude over hundreds of steps, by an amount that depends on the trajectory): measured
+    2.7e-15 of an element's value at most (AMD EPYC), checked at 1e-12 (a mode that computed
+    another force would differ by far more). The bytes of each mode on a clump sample are
+    golden runs (tests/golden, the clump-steps case)."""
     script = Path(__file__).with_name("_repro_run.py")
-    outs = []
-    for threads in (1, 2):
-        out = tmp_path / f"state_{threads}.npy"
-        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), "600"],
+
+    def run(threads, steps):
+        out = tmp_path / f"state_{threads}_{steps}.npy"
+        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), str(steps)],
                               capture_output=True, text=True, timeout=180)
         assert proc.returncode == 0, proc.stderr[-3000:]
-        outs.append(np.load(out))
-    one, two = outs
+        return np.load(out)
+
+    one, two = run(1, 600), run(2, 600)
     assert np.all(one[:, -1] >= 3)  # rebuild count: the list was rebuilt during the run
     assert np.all(np.isfinite(one))
     assert np.array_equal(one, two)  # every mode, 1 thread against 2
-    scale = np.abs(one[0]).max()
+    short = run(1, 10)
+    scale = np.abs(short[0]).max()
     for k in (1, 2):
-        print(f"mode {k} vs serial: max |difference| / scale =", np.abs(one[k] - one[0]).max() / scale)
-        np.testing.assert_allclose(one[k], one[0], rtol=0, atol=1e-11 * scale)
+        np.testing.assert_allclose(short[k], short[0], rtol=1e-12, atol=1e-14 * scale)
 
 
 # ---- 11. critical time step ------------------------------------------------------------------

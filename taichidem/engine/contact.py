@@ -56,21 +56,33 @@ def damped_normal(overlap, rate, kn, c, meff, dt):
 
 
 @ti.func
-def shear_force(spring_old, tangential_speed, dt, ks, mu, fn_spring, cs):
+def with_sign_of(x, s):
+    """x * sign(s) (x >= 0; 0 where s is 0) as a selection: the same value as the product,
+    without the two comparisons, conversions and multiplication ``ti.math.sign`` costs where
+    fast math is off."""
+    return ti.select(s > 0.0, x, ti.select(s < 0.0, -x, 0.0))
+
+
+@ti.func
+def shear_force(spring_old, tangential_speed, dt, ks, mu, fn_spring, cs, viscous: ti.template()):
     """Incremental shear spring with Coulomb cap.
 
     spring_old: shear spring force from the previous step [N] along the tangent; tangential_speed:
     speed of the other side's contact point relative to this side along the tangent [m/s].
-    Returns (new spring force, total shear force including the dashpot). The cap is mu*Fn with Fn
-    the elastic normal force; while sliding the dashpot is off (PFC)."""
+    Returns (new spring force, total shear force including the dashpot cs, which exists only
+    when ``viscous``). The cap is mu*Fn with Fn the elastic normal force; while sliding the
+    dashpot is off (PFC)."""
     spring = spring_old + ks * tangential_speed * dt
     cap = mu * ti.max(fn_spring, 0.0)
-    total = spring + cs * tangential_speed
+    total = spring
+    if ti.static(viscous):
+        total = spring + cs * tangential_speed
     if ti.abs(spring) >= cap:
-        spring = ti.math.sign(spring) * cap
+        spring = with_sign_of(cap, spring)
         total = spring
-    elif ti.abs(total) > cap:
-        total = ti.math.sign(total) * cap
+    elif ti.static(viscous):
+        if ti.abs(total) > cap:
+            total = with_sign_of(cap, total)
     return spring, total
 
 
@@ -85,7 +97,7 @@ def wall_shear(spring_old, n, vrel, dt, prop, fn_spring, zs, mass, viscous: ti.t
     cs = 0.0
     if ti.static(viscous):
         cs = dashpot(zs, mass, prop[1])
-    spring, ftot = shear_force(spring_old, vrel.dot(t), dt, prop[1], prop[2], fn_spring, cs)
+    spring, ftot = shear_force(spring_old, vrel.dot(t), dt, prop[1], prop[2], fn_spring, cs, viscous)
     return spring, ftot * t, ftot
 
 

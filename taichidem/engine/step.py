@@ -40,7 +40,7 @@ damping, rotation or clump code.
 
 import taichi as ti
 
-from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, wall_shear
+from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, wall_shear, with_sign_of
 from .exact import sincos
 from .segment_walls import segment_contacts, segment_walls_move
 
@@ -133,7 +133,8 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
                     vrel += spin_velocity(s.body_spin[bj], xc - s.body_position[bj]) \
                         - spin_velocity(wi, xc - Xi)
                 else:
-                    vrel += spin_velocity(s.body_spin[bj], (a - dist) * n) - spin_velocity(wi, a * n)
+                    # (wj (a - dist) - wi a) x n: omega x r for both centres' arms along n at once
+                    vrel += spin_velocity(s.body_spin[bj] * (a - dist) - wi * a, n)
             meff = 0.0
             if ti.static(s.effects.viscous):
                 mj = s.body_mass[bj]
@@ -153,8 +154,9 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
                     cs = 0.0
                     if ti.static(s.effects.viscous):
                         cs = dashpot(zs, meff, prop[1])
-                    spring, ftot = shear_force(shear[cur, k], vt, dt, prop[1], prop[2], fn_spring, cs)
-                    f += ftot * t
+                    spring, ftot = shear_force(shear[cur, k], vt, dt, prop[1], prop[2], fn_spring, cs,
+                                               s.effects.viscous)
+                    f = ftot * t
                     tq_i = a * ftot
                     tq_j = (dist - a) * ftot  # the force on j is -ftot t, at (a - dist) n from its centre
                 shear[cur, k] = spring
@@ -258,7 +260,7 @@ def wall_contacts(s: ti.template()):
                             tq += a * ftot
                         s.disc_wall_shear[i][wl] = spring
                 if acts:
-                    f += fn * nw
+                    f[axis] += fn * sgn  # fn * nw without its zero component
                     wf[wl] = fn
             else:
                 if ti.static(s.effects.wall_shear):
@@ -275,19 +277,24 @@ def body_move(s: ti.template(), b, dt, damping, g):
     largest squared displacement of its discs since the last rebuild."""
     m = s.body_mass[b]
     X = s.body_position[b]
-    F = ti.Vector([0.0, 0.0])
-    if ti.static(s.effects.gravity):
-        F = m * g
-    T = 0.0
     d0, d1 = b, b + 1
     if ti.static(s.effects.clumps):
         d0, d1 = s.body_disc_start[b], s.body_disc_start[b + 1]
-    for d in range(d0, d1):
-        fd = s.disc_force[d]
-        F += fd
-        if ti.static(s.effects.rotation):
-            T += s.disc_torque[d]
-            if ti.static(s.effects.clumps):
+    # the sums start from the first disc, not from zero: 0 + x is not folded with fast math off
+    F = s.disc_force[d0]
+    if ti.static(s.effects.gravity):
+        F = m * g + F
+    T = 0.0
+    if ti.static(s.effects.rotation):
+        T = s.disc_torque[d0]
+        if ti.static(s.effects.clumps):
+            T += cross2(s.disc_position[d0] - X, s.disc_force[d0])
+    if ti.static(s.effects.clumps):
+        for d in range(d0 + 1, d1):
+            fd = s.disc_force[d]
+            F += fd
+            if ti.static(s.effects.rotation):
+                T += s.disc_torque[d]
                 T += cross2(s.disc_position[d] - X, fd)
     if ti.static(s.effects.external):
         F += s.body_external_force[b]
@@ -298,7 +305,7 @@ def body_move(s: ti.template(), b, dt, damping, g):
     v = s.body_velocity[b]
     if ti.static(s.effects.local_damping):
         for c in ti.static(range(2)):
-            F[c] -= damping * ti.abs(F[c]) * ti.math.sign(v[c])
+            F[c] -= with_sign_of(damping * ti.abs(F[c]), v[c])
     if free:
         v += F / m * dt
     X += v * dt
@@ -307,7 +314,7 @@ def body_move(s: ti.template(), b, dt, damping, g):
     if ti.static(s.effects.rotation):
         om = s.body_spin[b]
         if ti.static(s.effects.local_damping):
-            T -= damping * ti.abs(T) * ti.math.sign(om)
+            T -= with_sign_of(damping * ti.abs(T), om)
         if free:
             om += T / s.body_inertia[b] * dt
         s.body_spin[b] = om

@@ -8,9 +8,13 @@ of ``--repeats`` timed runs), the time split (``--profile``: contacts, walls, bo
 from Taichi's kernel profiler), the launch modes (``--mode``: serial steps on one thread, the
 world in parts over the threads, parallel loops), the start-up cost of a world
 (``startup``: construction + first 10 steps of a 2.5k-disc clump world, then of a second world
-of the same kind and another size; ``--cold-cache`` compiles without the offline cache), and the
-JSON output (``--json``: one JSON document on stdout, nothing else). Prints figures; asserts
-nothing.
+of the same kind and another size; ``--cold-cache`` compiles without the offline cache), the
+cost of reproducible arithmetic (``--compare-fast-math``: child processes with Taichi's fast
+math off, taichidem's default, and on, interleaved round by round in one run, all timing the
+packings made with fast math off, the median of
+each and their ratio), and the JSON output (``--json``: one JSON document on stdout, nothing
+else, with the ``conditions`` that decide the bytes: CPU, fast math, versions). Prints
+figures; asserts nothing.
 """
 from __future__ import annotations
 
@@ -24,16 +28,26 @@ import time
 
 
 _TILES: dict = {}
+_TILE_FILE: str | None = None   # --tiles: the patches kept in (or taken from) this file
 
 
 def _tile(clumps: bool):
     """A settled 120 x 120 mm patch at porosity 0.17 made by taichidem.protocol.preparation (random hexagon
     clumps of ~22 discs at h = 3 mm, or discs; diameters 10-20 mm), cached per process."""
+    if clumps not in _TILES and _TILE_FILE and os.path.exists(_TILE_FILE):
+        import pickle
+        with open(_TILE_FILE, "rb") as f:
+            _TILES.update(pickle.load(f))
     if clumps not in _TILES:
         from taichidem.build.packing import SampleSpec
         from taichidem.protocol.preparation import make_sample
         spec = SampleSpec(edges=6 if clumps else 0, width=0.12, height=0.12, seed=7)
         _TILES[clumps] = make_sample(spec).description
+        if _TILE_FILE:  # this process's arithmetic made them: later processes time the same packings
+            import pickle
+            with open(_TILE_FILE + ".part", "wb") as f:
+                pickle.dump(_TILES, f)
+            os.replace(_TILE_FILE + ".part", _TILE_FILE)
     return _TILES[clumps]
 
 
@@ -173,6 +187,46 @@ def startup(disc_target: int = 2500) -> dict:
     return out
 
 
+def compare_fast_math(args) -> dict:
+    """Run this benchmark in child processes, fast math off then on, ``args.rounds`` times
+    interleaved (so drift of the machine's speed falls on both alike); return per case and
+    mode the median disc-steps/s of each and the ratio off / on."""
+    import subprocess
+    import tempfile
+    tiles = os.path.join(tempfile.mkdtemp(prefix="taichidem-bench-"), "tiles.pickle")
+    base = [sys.executable, "-m", "taichidem.bench", "--json", "--no-startup", "--repeats", "1",
+            "--tiles", tiles,
+            "--threads", str(args.threads), "--precision", args.precision, "--mode", args.mode,
+            "--sizes", *map(str, args.sizes)]
+    if args.steps:
+        base += ["--steps", str(args.steps)]
+    if args.no_clumps:
+        base.append("--no-clumps")
+    runs: dict = {}
+    conditions = {}
+    for r in range(args.rounds):
+        for fast in (False, True):
+            out = subprocess.run(base + (["--fast-math"] if fast else []), capture_output=True,
+                                 text=True, check=True, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
+            doc = json.loads(out.stdout)
+            conditions[fast] = doc["conditions"]
+            for c in doc["cases"]:
+                by = runs.setdefault((c["name"], c["mode"]), {False: [], True: [], "contacts": {False: [], True: []}})
+                by[fast].append(c["disc_steps_per_s"])
+                by["contacts"][fast].append(c["contacts_per_disc"])
+            if not args.json:
+                print(f"round {r + 1}/{args.rounds}, fast math {'on' if fast else 'off'}: " + ", ".join(
+                    f"{c['name']} {c['mode']} {c['disc_steps_per_s']:.3g}" for c in doc["cases"]), flush=True)
+    cases = []
+    for (name, mode), by in runs.items():
+        off, on = statistics.median(by[False]), statistics.median(by[True])
+        cases.append(dict(name=name, mode=mode, reproducible_disc_steps_per_s=off, fast_math_disc_steps_per_s=on,
+                          ratio=off / on, reproducible_runs=by[False], fast_math_runs=by[True],
+                          contacts_per_disc={"reproducible": statistics.median(by["contacts"][False]),
+                                             "fast_math": statistics.median(by["contacts"][True])}))
+    return dict(rounds=args.rounds, cases=cases, conditions=conditions[False])
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m taichidem.bench",
                                 description="DEM step throughput (disc-steps/s) on dense packings of discs and "
@@ -198,16 +252,42 @@ def main(argv=None) -> int:
     p.add_argument("--cold-cache", action="store_true",
                    help="compile into an empty offline kernel cache (a first run on a fresh machine)")
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
+    p.add_argument("--fast-math", action="store_true",
+                   help="Taichi's fast math on (CPU-dependent results; default off: reproducible)")
+    p.add_argument("--compare-fast-math", action="store_true",
+                   help="measure fast math off and on side by side in child processes (--rounds each, "
+                        "interleaved) and report the medians and their ratio")
+    p.add_argument("--rounds", type=int, default=3, help="rounds of --compare-fast-math (default 3)")
+    p.add_argument("--tiles", default=None, metavar="FILE",
+                   help="take the settled patches from FILE, or make them and keep them there "
+                        "(--compare-fast-math gives every child the patches its first child made, "
+                        "with fast math off: both modes time the same packings)")
     args = p.parse_args(argv)
     if any(s < 1 for s in args.sizes) or args.repeats < 1 or args.threads < 1:
         p.error("--sizes, --repeats and --threads must be positive")
     if args.cold_cache:
         import tempfile
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
+    global _TILE_FILE
+    _TILE_FILE = args.tiles
+    if args.compare_fast_math:
+        if args.rounds < 1:
+            p.error("--rounds must be positive")
+        res = compare_fast_math(args)
+        if args.json:
+            print(json.dumps(res))
+        else:
+            for c in res["cases"]:
+                print(f"{c['name']:>16} {c['mode']:>8}  reproducible {c['reproducible_disc_steps_per_s']:.3g}  "
+                      f"fast math {c['fast_math_disc_steps_per_s']:.3g} disc-steps/s  "
+                      f"ratio {c['ratio']:.3f} (median of {res['rounds']}; contacts/disc "
+                      f"{c['contacts_per_disc']['reproducible']:.2f} and {c['contacts_per_disc']['fast_math']:.2f})")
+        return 0
     from taichidem.engine import runtime
+    from taichidem.record.identity import conditions
     try:
         info = runtime.init(arch=args.arch, precision=args.precision, threads=args.threads,
-                            profile=args.profile)
+                            profile=args.profile, fast_math=args.fast_math)
     except ValueError as exc:  # e.g. more threads than 4 x the cores: the usage line and why
         p.error(str(exc))
     start = None
@@ -236,7 +316,7 @@ def main(argv=None) -> int:
                         print("                  time split: " + ", ".join(
                             f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
     if args.json:
-        print(json.dumps(dict(backend=info["backend"], startup=start, cases=cases)))
+        print(json.dumps(dict(backend=info["backend"], conditions=conditions(), startup=start, cases=cases)))
     return 0
 
 
