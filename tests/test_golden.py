@@ -78,5 +78,6 @@ def test_probe_prints_json_and_the_exact_functions_agree():
                           capture_output=True, text=True, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = json.loads(proc.stdout)
-    assert set(got) == {"numpy_sin_cos", "taichi_sin_cos", "exact_numpy", "exact_kernel"}
+    assert set(got) == {"numpy_sin_cos", "taichi_sin_cos", "exact_numpy", "exact_kernel", "fma_fused", "fast_math"}
+    assert got["fma_fused"] == 0 and got["fast_math"] is False  # taichidem never fuses: fast math off
     assert got["exact_numpy"] == got["exact_kernel"]

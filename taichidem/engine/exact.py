@@ -71,3 +71,11 @@ def probe_sines(x: ti.types.ndarray(), libm: ti.types.ndarray(), exact: ti.types
         libm[i] = ti.sin(x[i]) + ti.cos(x[i])
         s, c = sincos(x[i])
         exact[i] = s + c
+
+
+@ti.kernel
+def probe_fma(a: ti.types.ndarray(), b: ti.types.ndarray(), c: ti.types.ndarray(), out: ti.types.ndarray()):
+    """out[i] = a[i] * b[i] - c[i]: with c = fl(a * b), zero unless the compiler fused the
+    product and the difference into one FMA (``python -m taichidem.studies.golden --probe``)."""
+    for i in range(a.shape[0]):
+        out[i] = a[i] * b[i] - c[i]

@@ -169,12 +169,19 @@ def case_sincos() -> dict:
             "values": {"at_1": repr(float(v["exact_kernel"][1000]))}}
 
 
-def probe() -> dict:
-    """The first 16 hex digits of each ``_sines`` array's digest: run it on two CPUs (or under
-    ``qemu-x86_64 -cpu MODEL``) to see which differ."""
+def probe(*, fast_math: bool = FAST_MATH) -> dict:
+    """The first 16 hex digits of each ``_sines`` array's digest (run it on two CPUs, or under
+    ``qemu-x86_64 -cpu MODEL``, to see which differ) and ``fma_fused``: of 1000 a * b - c with
+    c = fl(a * b) in a kernel, how many came out non-zero (fused into one FMA rounding)."""
     from taichidem.engine import runtime
-    runtime.init("cpu", PRECISION, THREADS, fast_math=FAST_MATH)
-    return {k: digest({"v": v})[:16] for k, v in _sines().items()}
+    from taichidem.engine.exact import probe_fma
+    runtime.init("cpu", PRECISION, THREADS, fast_math=fast_math)
+    out = {k: digest({"v": v})[:16] for k, v in _sines().items()}
+    rng = np.random.default_rng(0)
+    a, b = rng.random(1000), rng.random(1000)
+    r = np.zeros(1000)
+    probe_fma(a, b, a * b, r)
+    return dict(out, fma_fused=int(np.count_nonzero(r)), fast_math=fast_math)
 
 
 CASES = {"biaxial-4": lambda: case_biaxial(4), "biaxial-6": lambda: case_biaxial(6),
@@ -183,10 +190,11 @@ CASES = {"biaxial-4": lambda: case_biaxial(4), "biaxial-6": lambda: case_biaxial
          "sincos": case_sincos}
 
 
-def compute(names=None) -> dict:
-    """The digests of the named cases (default all), with the conditions they were made under."""
+def compute(names=None, *, fast_math: bool = FAST_MATH) -> dict:
+    """The digests of the named cases (default all), made under the golden conditions (with
+    ``fast_math`` on, to see which cases it moves on this CPU)."""
     from taichidem.engine import runtime
-    runtime.init("cpu", PRECISION, THREADS, fast_math=FAST_MATH)
+    runtime.init("cpu", PRECISION, THREADS, fast_math=fast_math)
     return {name: CASES[name]() for name in (names or CASES)}
 
 
@@ -211,14 +219,19 @@ def main(argv=None) -> int:
     p.add_argument("--file", type=Path, default=STORED, help=f"the stored digests (default {STORED})")
     p.add_argument("--write", action="store_true", help="write the digests to --file instead of comparing")
     p.add_argument("--json", action="store_true", help="print the computed digests as JSON")
+    p.add_argument("--fast-math", action="store_true",
+                   help="compute with Taichi's fast math on (to see what it moves on this CPU; "
+                        "never with --write)")
     p.add_argument("--probe", action="store_true",
                    help="print (JSON) the digests of sin + cos by numpy, by Taichi (libm) and by "
                         "taichidem's exact functions, and stop")
     args = p.parse_args(argv)
     if args.probe:
-        print(json.dumps(probe(), indent=1))
+        print(json.dumps(probe(fast_math=args.fast_math), indent=1))
         return 0
-    got = compute(args.case)
+    if args.write and args.fast_math:
+        p.error("--write stores the reproducible digests: drop --fast-math")
+    got = compute(args.case, fast_math=args.fast_math)
     if args.json:
         print(json.dumps(got, indent=1, sort_keys=True))
     if args.write:
