@@ -728,7 +728,9 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
                 hosts={t.name: d.get("host") for t, d in zip(tasks, done) if d is not None},
                 cpus=sorted({(d.get("conditions") or {}).get("cpu", {}).get("model", "?")
                              for d in done if d is not None}),
-                conditions=conditions(fast_math=settings["fast_math"], precision="f64", threads=1),
+                # as a worker recorded them (it started Taichi; this process may not have)
+                conditions=next((d["conditions"] for d in done if d is not None and d.get("conditions")),
+                                conditions(fast_math=settings["fast_math"], precision="f64", threads=1)),
                 wall_time_s=wall, interrupted=interrupted,
                 command=" ".join(["python -m taichidem.apps.biaxial"] + (args.argv or [])))
     if len(seeds) > 1 and entries:

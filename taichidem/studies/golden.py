@@ -79,8 +79,10 @@ def case_biaxial(edges: int) -> dict:
 
 def case_clump_steps() -> dict:
     """The 6-gon tiny sample stepped 1000 steps from rest under gravity in each launch mode
-    (serial, parts in 2, parallel loops: each its own bytes, since the modes sum a disc's
-    contact forces in another order; each mode's bytes do not depend on the thread count)."""
+    (serial, parts in 2, parallel loops), each mode's digest kept: the parallel step sums a
+    disc's contact forces in another order (from both sides of each pair), so its bytes are its
+    own; serial and parts give the same bytes on this sample. No mode's bytes depend on the
+    thread count."""
     from dataclasses import replace
 
     from taichidem.engine import Stepper, World

@@ -97,22 +97,15 @@ def _pm(mean, std):
 
 
 def machine_info(threads) -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        import taichi
-        ti_version = ".".join(str(v) for v in taichi.__version__)
-    except Exception:  # pragma: no cover
-        ti_version = "?"
-    return (f"{cpu}, {os.cpu_count()} logical cores, {threads or 'all'} Taichi threads, "
-            f"Python {platform.python_version()}, Taichi {ti_version} (CPU backend), {platform.system()}")
+    """The machine and what decides the bytes (``taichidem.record.identity.conditions``): CPU
+    model and instruction-set flags, cores, threads, fast math, Python/Taichi/numpy."""
+    from taichidem.record.identity import conditions
+    c = conditions(threads=threads)
+    cpu = c["cpu"]
+    return (f"{cpu['model']} ({' '.join(cpu['isa']) or 'no ISA flags read'}), {os.cpu_count()} logical cores, "
+            f"{threads or 'all'} Taichi threads, fast math {'on' if c['fast_math'] else 'off'}, "
+            f"Python {c['python']}, Taichi {c['taichi']} ({c['backend'] or 'CPU'} backend), numpy {c['numpy']}, "
+            f"{platform.system()}")
 
 
 def _verdict(r: dict) -> str:
