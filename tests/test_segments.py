@@ -415,3 +415,46 @@ def test_segment_contacts_are_reported_across_a_rebuild():
         assert before.contact_count == after.contact_count == 1
         np.testing.assert_array_equal(before.force, after.force)
         np.testing.assert_array_equal(before.point, after.point)
+
+
+@pytest.mark.parametrize("gravity", [(0.0, 0.0), (0.0, -G)], ids=["no-gravity", "gravity"])
+def test_a_centre_exactly_on_a_segment_is_pushed_off_finite(gravity):
+    """A disc whose centre lies exactly on a segment (distance 0: the direction from the contact
+    point to the centre is undefined) is pushed along the segment's normal, against its motion
+    relative to the wall, and every value stays finite; it ends off the segment, its centre on
+    the side it was pushed to. (Before: 0 / 0, NaN positions after a few steps.)"""
+    wall = _wall([(0.2, 0.5), (0.8, 0.5)])
+    desc = _disc_world([(0.5, 0.5)], [wall], gravity=gravity)
+    with td.Simulation(desc) as sim:
+        sim.set_body_motion([0], velocity=(0.0, -0.01))  # moving down into it: pushed back up
+        sim.run(2000)
+        x = sim.bodies().position[0]
+        assert np.all(np.isfinite(x)) and np.all(np.isfinite(sim.bodies().velocity))
+        assert x[1] - 0.5 >= R * (1 - 1e-3 if gravity == (0.0, 0.0) else 0.5)  # above, clear or resting on it
+        assert np.all(np.isfinite(sim.segment_loads().force))
+
+
+def test_insert_refuses_a_disc_on_a_segment_wall():
+    """insert checks the segment walls as well as the discs: a disc centred on a segment (or
+    overlapping one by more than max_overlap x its radius) is refused and nothing is added; one
+    clear of it goes in."""
+    mat = td.Material(density=2650.0, kn=KN, ks=KN, friction=0.5)
+    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(1.2, 1.2))
+    b.add_disc(radius=R, position=(0.5, 0.8))
+    desc = b.finalize(gravity=(0.0, -G), segment_walls=[_wall([(0.2, 0.5), (0.8, 0.5)])])
+    with td.Simulation(desc, reserve=(8, 8)) as sim:
+        sim.run(10)
+        for y, ok in ((0.5, False), (0.5 + 0.5 * R, False), (0.5 + 1.01 * R, True)):
+            new = td.WorldBuilder(materials=[mat])
+            new.add_disc(radius=R, position=(0.3, y))
+            count = sim.world.body_count
+            if ok:
+                sim.insert(new)
+                assert sim.world.body_count == count + 1
+            else:
+                with pytest.raises(ValueError, match="segment wall"):
+                    sim.insert(new)
+                assert sim.world.body_count == count
+        new = td.WorldBuilder(materials=[mat])
+        new.add_disc(radius=R, position=(0.6, 0.5 + 0.5 * R))
+        sim.insert(new, max_overlap=0.6)   # half its radius inside: allowed at 0.6

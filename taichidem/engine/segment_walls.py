@@ -8,7 +8,8 @@ whose effects have ``segments`` (a box-only scene has none of this code).
 
 Contact (docs/physics.md, "Segment walls"): a disc touches segment [a, b] at its closest point p
 (face or end), under the corner rule of ``taichidem.scene.segments``; normal n from p to the disc
-centre, overlap r - |x - p|, the box walls' linear law (kn in series, incremental shear spring
+centre (a centre exactly on the segment: the segment's normal, pointing against the disc's
+motion relative to the wall), overlap r - |x - p|, the box walls' linear law (kn in series, incremental shear spring
 along perp(n) with the Coulomb cap, the same dashpots), the wall's velocity at the contact point
 from its pivot velocity and spin. Each disc keeps up to ``SEGMENT_SLOTS`` near segments (found
 at a rebuild: centre within r + skin of the segment) with a shear spring each; more than that
@@ -79,9 +80,16 @@ def segment_contacts(s: ti.template()):
                 reach = 1.02 * ri
             if counts and dist2 < reach * reach:
                 dist = ti.sqrt(dist2)
-                n = d / dist
-                overlap = ri - dist
                 w = s.seg_wall[sg]
+                n = ti.Vector([0.0, 0.0])
+                if dist > 0.0:
+                    n = d / dist
+                else:  # the centre on the segment: its normal, against the disc's motion relative to the wall
+                    ab = s.seg_b[sg] - s.seg_a[sg]
+                    n = ti.Vector([-ab[1], ab[0]]) / ti.sqrt(ab.dot(ab))
+                    if (vi - s.sw_velocity[w]).dot(n) > 0.0:
+                        n = -n
+                overlap = ri - dist
                 prop = s.segment_table[mi, w]
                 fn_spring = prop[0] * overlap
                 fn = fn_spring
