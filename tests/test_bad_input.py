@@ -563,3 +563,27 @@ def test_bench_bad_thread_count_is_a_usage_error():
     lines = r.stderr.strip().splitlines()
     assert "threads=100000" in lines[-1] and "4 x the" in lines[-1]
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(bodies=[0.7], velocity=(0.1, 0.0)), ["bodies [0.7]", "integer body indices"]),
+    (dict(bodies=[1], velocity=(0.1, 0.0)), ["bodies [1]", "out of range [0, 0]"]),
+    (dict(bodies=[0], velocity=(NAN, 0.0)), ["velocity", "finite"]),
+    (dict(bodies=[0], velocity=(0.1, 0.0, 0.2)), ["velocity", "(k, 2) or (2,)"]),
+    (dict(bodies=[0], spin=[1.0, 2.0]), ["spin", "(k,) or a scalar"]),
+], ids=["fractional-index", "out-of-range", "nan-velocity", "velocity-shape", "spin-shape"])
+def test_set_body_motion_refuses_what_it_cannot_mean(kw, words):
+    """set_body_motion takes integer body indices and finite values of the bodies' shape: a
+    fractional index (0.7 is not body 0), a NaN or a wrong shape is one ValueError naming it, and
+    the state is unchanged."""
+    import taichidem as td
+    with td.Simulation(_disc_at((0.05, 0.0099))) as sim:
+        before = sim.world.state()
+        bodies = kw.pop("bodies")
+        with pytest.raises(ValueError) as info:
+            sim.set_body_motion(bodies, **kw)
+        for w in words:
+            assert w in str(info.value), f"{w!r} not in {str(info.value)!r}"
+        after = sim.world.state()
+        for key in before:
+            np.testing.assert_array_equal(after[key], before[key])

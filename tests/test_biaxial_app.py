@@ -52,13 +52,17 @@ def test_tiny_run_writes_everything(tiny_run):
 @pytest.mark.parametrize("args, word", [
     (["--edges", "2"], "--edges"), (["--strain-rate", "-1"], "--strain-rate"),
     (["--max-strain", "2"], "--max-strain"), (["--element-size", "0"], "--element-size"),
-    (["--preset", "huge"], "--preset"), (["--bogus"], "unrecognized")])
+    (["--preset", "huge"], "--preset"), (["--bogus"], "unrecognized"),
+    (["--edges", "0", "0"], "each edge count once"), (["--seeds", "1-100000000"], "10000"),
+    (["--out", ""], "--out"), (["--threads", str(4 * (os.cpu_count() or 1) + 1)], "--threads"),
+    (["--vtk", "--workers", "2", "--edges", "4", "6"], "--vtk captures frames inside a run"),
+    (["--element-size", "1e-6", "--preset", "tiny"], "element_size")])
 def test_bad_flags_exit_2(args, word, tmp_path):
     """Bad flags stop before any work with exit code 2 and a message naming the flag; the output
     folder is not touched."""
-    res = run_app(*args, "--out", str(tmp_path / "o"), timeout=60)
+    res = run_app("--out", str(tmp_path / "o"), *args, timeout=60)   # a later --out wins
     assert res.returncode == 2
-    assert word in res.stderr
+    assert word in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
 
 
@@ -178,3 +182,31 @@ def test_run_json_records_the_conditions_and_a_fast_math_run_resumes_only_on_its
     (plain / "run.json").write_text(json.dumps(doc))
     res = run_app("--resume", str(plain), timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_resume_on_workers_reruns_a_truncated_or_foreign_history(tmp_path):
+    """A run on workers whose finished sample's history.csv was cut short, or replaced by another
+    run's, is not kept by --resume: the sample runs again (one line names the file) and its
+    history comes back byte for byte; the summary is the uninterrupted run's."""
+    args = ["--preset", "tiny", "--edges", "0", "4", "--max-strain", "0.01", "--workers", "2", "--quiet"]
+    out, other = tmp_path / "r", tmp_path / "other"
+    assert run_app(*args, "--out", str(out)).returncode == 0
+    assert run_app("--preset", "tiny", "--edges", "4", "--max-strain", "0.005", "--workers", "1",
+                   "--quiet", "--out", str(other)).returncode == 0
+    hist = out / "S-1" / "history.csv"
+    good, summary = hist.read_bytes(), (out / "summary.json").read_bytes()
+    for damage in ("truncate", "foreign"):
+        if damage == "truncate":
+            hist.write_bytes(b"".join(good.splitlines(keepends=True)[:4]))
+        else:
+            hist.write_bytes((other / "S-1" / "history.csv").read_bytes())
+        res = run_app("--resume", str(out))
+        assert res.returncode == 0, res.stderr[-2000:]
+        assert "S-1: " in res.stdout and "running it again" in res.stdout, res.stdout
+        assert "finished before, kept" not in res.stdout.split("S-1")[1].split("\n")[0]
+        assert hist.read_bytes() == good, damage
+        def results(text):  # the samples' results, without the run times and where they ran
+            return [{k: v for k, v in e.items() if not k.endswith(("_s", "_per_s")) and k not in ("host",)}
+                    for e in json.loads(text)["samples"]]
+        assert results((out / "summary.json").read_bytes()) == results(summary)

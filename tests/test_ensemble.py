@@ -164,3 +164,60 @@ def test_run_json_records_the_executor_and_where_each_task_ran(tmp_path):
                             "S-4-seed2": dict(host="h2", pid=22, worker="tcp://h2:1", wall_time_s=2.5,
                                               execution=1)}
     assert not list(tmp_path.glob(".*"))  # no temporary file left
+
+
+def _fake_result(task, rows=6, q=1.0e6):
+    """A finished task's result as run_task returns it, without a simulation."""
+    from taichidem.protocol.measure import HISTORY_COLUMNS
+    hist = {c: np.linspace(0.0, 1.0, rows) * (k + 1) for k, c in enumerate(HISTORY_COLUMNS)}
+    hist["step"] = np.arange(rows) * 10
+    return dict(summary=dict(_row(task.sample_id, task.sample.seed, q)), history=hist, table={},
+                host="h", pid=1, wall_time_s=0.1)
+
+
+def test_a_task_record_that_does_not_prove_itself_runs_again(tmp_path):
+    """A finished task folder is reused only when task.json matches its own digest and that of
+    the history.csv beside it: a truncated history, another run's history, an edited value or
+    a missing history each make the task run again (reported through on_damaged), and the
+    result that replaces it is the task's own."""
+    (task,) = _tasks(seeds=(1,))[:1]
+    other = ensemble.Task(task.sample_id, task.sample, BiaxialSpec(max_strain=0.02))
+
+    def damage(kind):
+        folder = tmp_path / kind
+        folder.mkdir()
+        ensemble.write_task(folder, task, _fake_result(task))
+        hist, rec = folder / task.name / "history.csv", folder / task.name / "task.json"
+        assert ensemble.task_state(folder, task)[1] is None and ensemble.task_done(folder, task)
+        if kind == "truncated":
+            hist.write_text("".join(hist.read_text().splitlines(keepends=True)[:4]))
+        elif kind == "swapped":
+            (tmp_path / "elsewhere").mkdir(exist_ok=True)
+            ensemble.write_task(tmp_path / "elsewhere", other, _fake_result(other, rows=9))
+            hist.write_bytes((tmp_path / "elsewhere" / other.name / "history.csv").read_bytes())
+        elif kind == "edited":
+            doc = json.loads(rec.read_text())
+            doc["summary"]["peak_q_Pa"] = 9.9e9
+            rec.write_text(json.dumps(doc))
+        elif kind == "missing":
+            hist.unlink()
+        return folder
+
+    for kind, word in (("truncated", "history.csv"), ("swapped", "history.csv"),
+                       ("edited", "digest"), ("missing", "missing")):
+        folder = damage(kind)
+        data, why = ensemble.task_state(folder, task)
+        assert data is None and word in why, (kind, why)
+        seen, ran = [], []
+
+        def function(t):
+            ran.append(t.name)
+            return _fake_result(t, q=2.0e6)
+
+        (result,) = ensemble.run_tasks([task], folder, None, function=function,
+                                       on_damaged=lambda t, why: seen.append((t.name, why)))
+        assert ran == [task.name] and [n for n, _ in seen] == [task.name], kind
+        assert result["summary"]["peak_q_Pa"] == 2.0e6
+        again, why = ensemble.task_state(folder, task)
+        assert why is None and again["summary"]["peak_q_Pa"] == 2.0e6
+        assert len((folder / task.name / "history.csv").read_text().splitlines()) == 7  # header + 6 rows

@@ -680,10 +680,6 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
     from taichidem.show import plots
     from taichidem.studies import ensemble
 
-    for flag in ("gif", "vtk"):
-        if getattr(args, flag, False):
-            raise AppError(f"--{flag} captures frames inside a run: give --workers 1 (and one seed) "
-                           f"with --{flag}")
     preset = PRESETS[settings["preset"]]
     proto = protocol_of(settings)
     seeds = settings["seeds"]
@@ -710,7 +706,8 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
                 if not reused:
                     ran.append(task.name)
 
-            ensemble.run_tasks(tasks, out, executor, on_done=on_done, workers=workers)
+            ensemble.run_tasks(tasks, out, executor, on_done=on_done, workers=workers,
+                               on_damaged=lambda task, why: log(f"{task.name}: {why}; running it again"))
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -805,12 +802,44 @@ def _print_table(entries, tables, log):
             f"{e['steps']:7d} {num(e.get('steps_per_s')):7.0f} {num(e['wall_time_s']):8.1f}")
 
 
+def _preflight(args) -> None:
+    """Everything that would refuse the run, checked before its folder or any file is made:
+    the runtime settings, the flags that need one process, the extras the flags need."""
+    import importlib.util
+
+    from taichidem.engine import runtime
+    try:
+        runtime.check_settings(args.arch, "f64", args.threads, bool(args.fast_math))
+    except ValueError as exc:
+        raise AppError(f"--threads: {exc}") from None
+    if parallel(args):
+        for flag in ("gif", "vtk"):
+            if getattr(args, flag, False):
+                raise AppError(f"--{flag} captures frames inside a run: give --workers 1 (and one seed) "
+                               f"with --{flag}")
+    if getattr(args, "vtk", False) and importlib.util.find_spec("meshio") is None:
+        raise AppError("--vtk needs meshio: pip install 'taichidem[export]' (or pip install meshio)")
+    if args.scheduler and importlib.util.find_spec("distributed") is None:
+        raise AppError("--scheduler needs Dask's distributed: pip install 'taichidem[cluster]'")
+    from taichidem.build.packing import SampleSpec, check_memory
+    preset = PRESETS[args.preset]
+    for edges in args.edges:  # a sample that cannot fit in memory (a tiny --element-size)
+        check_memory(SampleSpec(edges=edges, seed=seeds_of(args)[0], element_size=args.element_size,
+                                growth_friction=args.growth_friction, **preset))
+
+
 def _run(argv) -> int:
     from taichidem.record.files import FolderLock, write_json
     from taichidem.record.identity import code_version, conditions, fingerprint
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = [a for a in argv if a != "--overwrite"]
+    if len(set(args.edges)) != len(args.edges):
+        twice = sorted({e for e in args.edges if args.edges.count(e) > 1})
+        parser.error(f"--edges: each edge count once (given more than once: {' '.join(map(str, twice))})")
+    if args.out == "" or args.resume == "":
+        parser.error(f"--{'out' if args.out == '' else 'resume'}: give a folder (an empty path would "
+                     "mean the current directory)")
     if args.resume and args.overwrite:
         raise AppError("--resume and --overwrite: choose one (--resume continues the run in DIR, "
                        "--overwrite replaces it with a new one)")
@@ -826,6 +855,7 @@ def _run(argv) -> int:
     if args.resume:
         args, doc = _resumed_args(parser, argv, args)
     settings = settings_of(args)
+    _preflight(args)
     if doc is not None:
         out = Path(args.resume)
         lock = FolderLock(out).acquire()

@@ -70,15 +70,19 @@ def ranged(name, low, high, *, low_open=True, high_open=False, kind=float):
 
 def seed_list(text: str) -> list[int]:
     """``1-20``, ``1,4,7`` or ``3``: the seeds, each an integer >= 0, at most 10,000 of them."""
-    seeds = []
+    seeds: list[int] = []
+    limit = argparse.ArgumentTypeError(f"--seeds {text!r}: 1 to 10000 distinct integers >= 0")
     try:
         for part in text.split(","):
             lo, _, hi = part.partition("-")
-            seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
+            first, last = int(lo), int(hi) if hi else int(lo)
+            if last - first + 1 > 10_000 - len(seeds):   # counted before any list is built
+                raise limit
+            seeds += range(first, last + 1)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--seeds {text!r}: give seeds as 1-20 or 1,4,7") from None
-    if not seeds or min(seeds) < 0 or len(seeds) > 10_000 or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"--seeds {text!r}: 1 to 10000 distinct integers >= 0")
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise limit
     return seeds
 
 

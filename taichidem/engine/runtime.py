@@ -90,6 +90,23 @@ def _cache_folder() -> str:
     return os.path.join(base, f"taichidem-{cpu['machine']}-{kind}")
 
 
+def check_settings(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
+                   fast_math: bool = False) -> None:
+    """ValueError naming the first of ``init``'s settings out of its range (nothing started):
+    apps call it before they write anything."""
+    if arch not in _ARCH_NAMES:
+        raise ValueError(f"arch={arch!r} is not one of {', '.join(_ARCH_NAMES)}")
+    if precision not in _PRECISIONS:
+        raise ValueError(f"precision={precision!r} is not one of {', '.join(_PRECISIONS)}")
+    limit = 4 * (os.cpu_count() or 1)
+    if threads is not None and (not isinstance(threads, int) or isinstance(threads, bool)
+                                or not 1 <= threads <= limit):
+        raise ValueError(f"threads={threads!r} must be an integer in [1, {limit}] (4 x the "
+                         f"{os.cpu_count()} cores of this machine) or None")
+    if not isinstance(fast_math, bool):
+        raise ValueError(f"fast_math={fast_math!r} must be True or False")
+
+
 def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
          *, fast_math: bool = False, quiet: bool = True, debug: bool = False,
          profile: bool = False) -> dict:
@@ -104,17 +121,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
     (Taichi cannot be restarted without losing every field).
     """
     global _state
-    if arch not in _ARCH_NAMES:
-        raise ValueError(f"arch={arch!r} is not one of {', '.join(_ARCH_NAMES)}")
-    if precision not in _PRECISIONS:
-        raise ValueError(f"precision={precision!r} is not one of {', '.join(_PRECISIONS)}")
-    limit = 4 * (os.cpu_count() or 1)
-    if threads is not None and (not isinstance(threads, int) or isinstance(threads, bool)
-                                or not 1 <= threads <= limit):
-        raise ValueError(f"threads={threads!r} must be an integer in [1, {limit}] (4 x the "
-                         f"{os.cpu_count()} cores of this machine) or None")
-    if not isinstance(fast_math, bool):
-        raise ValueError(f"fast_math={fast_math!r} must be True or False")
+    check_settings(arch, precision, threads, fast_math)
     wanted = {"arch": arch, "precision": precision, "threads": threads, "fast_math": fast_math}
     if _state is not None and _reset_detected():  # ti.reset() since: start again
         _state = None

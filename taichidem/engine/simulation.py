@@ -187,9 +187,23 @@ class Simulation:
         with indices ``bodies``: a kinematic body keeps them (a prescribed path is a sequence of
         such settings between runs), a free one starts from them."""
         world = self._live()
-        idx = np.atleast_1d(np.asarray(bodies, dtype=np.int64))
+        given = np.atleast_1d(np.asarray(bodies))
+        if given.size and given.dtype.kind not in "iu":   # 0.7 is not body 0
+            raise ValueError(f"bodies {given.tolist()}: give integer body indices in "
+                             f"[0, {world.body_count - 1}]")
+        idx = given.astype(np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= world.body_count):
             raise ValueError(f"bodies {idx.tolist()} out of range [0, {world.body_count - 1}]")
+        for name, value, shape in (("velocity", velocity, (idx.size, 2)), ("spin", spin, (idx.size,))):
+            if value is None:
+                continue
+            try:
+                arr = np.broadcast_to(np.asarray(value, np.float64), shape)
+            except (ValueError, TypeError):
+                raise ValueError(f"{name}: give {'(k, 2) or (2,)' if name == 'velocity' else '(k,) or a scalar'} "
+                                 f"values for the {idx.size} bodies, got {np.shape(value)}") from None
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name}: every value must be finite")
         now = world.state()
         update = {}
         if velocity is not None:
@@ -210,7 +224,8 @@ class Simulation:
         ``bodies`` is a ``WorldBuilder`` with the scene's materials (or a ``WorldDescription``
         of them), its bodies at their entry positions and velocities. Refused with ValueError,
         nothing added, if a new disc overlaps a disc of another body (present or new) by more
-        than ``max_overlap`` x the smaller radius (default 0: no overlap at all; see
+        than ``max_overlap`` x the smaller radius, or a segment wall by more than ``max_overlap``
+        x its radius (default 0: no overlap at all; see
         ``taichidem.build.free_positions`` for clear places), if it is larger than the largest
         disc the stepper's grid was made for, or if the scene cannot hold them (build it with
         ``reserve=(bodies, discs)``). Returns the new bodies' indices. The step is lowered to
@@ -242,6 +257,20 @@ class Simulation:
                     f"body {int(body[min(i[k], j[k])])} by {excess[k] + max_overlap * min(r[i[k]], r[j[k]]):.4g} m, "
                     f"more than max_overlap={max_overlap:g} x the smaller radius; nothing was "
                     "inserted")
+        if world.desc.segment_walls:  # nor on (or through) a segment wall
+            from taichidem.scene.segments import closest_points, flatten_segments
+            seg = self.stepper.segment_loads().segments
+            fl = flatten_segments(world.desc.segment_walls)
+            new_xy, new_r = xy[first_new:], r[first_new:]
+            p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], fl["prev"], fl["next"])
+            gap = np.hypot(*(new_xy[:, None, :] - p).transpose(2, 0, 1)).min(axis=1)
+            excess = new_r - gap - max_overlap * new_r
+            if excess.max() > 0:
+                k = int(np.argmax(excess))
+                raise ValueError(
+                    f"insert: new body {int(part.disc_body[k])} has a disc whose centre lies "
+                    f"{gap[k]:.4g} m from a segment wall, inside its radius {new_r[k]:.4g} m by more "
+                    f"than max_overlap={max_overlap:g} x the radius; nothing was inserted")
         b0 = world.body_count
         world.append(part)
         self.stepper.parts = self.stepper._partition(self.stepper.parts if self.stepper.mode == "parts" else None)

@@ -14,12 +14,14 @@ shape, and the paired comparison of every two shapes over their common seeds).
 
 Workers return their results to the client, which writes them: a cluster needs no shared file
 system, and a task folder is complete exactly when its ``task.json`` is there (the folder is
-written under a temporary name and renamed at once).
+written under a temporary name and renamed at once) and proves itself: its own digest and that
+of its ``history.csv`` (``task_state``); a folder that fails is run again.
 """
 from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import hashlib
 import json
 import multiprocessing
 import os
@@ -199,15 +201,45 @@ def open_executor(*, workers: int | None = None, scheduler: str | None = None, t
 # ---------------------------------------------------------------------------------------------
 # task folders
 
-def task_done(folder: Path, task: Task) -> dict | None:
-    """The saved result of ``task`` in ``folder`` (its ``task.json``), or None if the task
-    is not done there (no folder, or one written for other settings)."""
+def _record_digest(doc: dict) -> str:
+    """sha256 of a task record's canonical JSON, its own ``record_sha256`` left out."""
+    body = {k: v for k, v in doc.items() if k != "record_sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def task_state(folder: Path, task: Task) -> tuple[dict | None, str | None]:
+    """(the saved result of ``task`` in ``folder``, None) when its folder is complete and
+    proves itself: ``task.json`` for these settings (its key), its own digest
+    (``record_sha256``: an edited value fails it) and the digest of the ``history.csv`` beside
+    it (``history_sha256``: a truncated or swapped history fails it). Otherwise (None, why):
+    why is None where there is no record (a task not run yet), else a phrase naming the file
+    that failed."""
     path = Path(folder) / task.name / "task.json"
     try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if data.get("key") == task.key() else None
+        text = path.read_text()
+    except OSError:
+        return None, None
+    try:
+        data = json.loads(text)
+    except ValueError:
+        return None, f"{path} is not JSON"
+    if not isinstance(data, dict) or data.get("key") != task.key():
+        return None, f"{path} is for other settings"
+    if data.get("record_sha256") != _record_digest(data):
+        return None, f"{path} does not match its digest (edited or damaged)"
+    try:
+        history = hashlib.sha256((path.parent / "history.csv").read_bytes()).hexdigest()
+    except OSError:
+        return None, f"{path.parent / 'history.csv'} is missing"
+    if history != data.get("history_sha256"):
+        return None, f"{path.parent / 'history.csv'} is not the history its task.json recorded (truncated, edited or from another run)"
+    return data, None
+
+
+def task_done(folder: Path, task: Task) -> dict | None:
+    """The saved result of ``task`` in ``folder``, or None if the task is not done there, or
+    its record does not prove itself (``task_state``)."""
+    return task_state(folder, task)[0]
 
 
 def write_task(folder: Path, task: Task, result: dict) -> Path:
@@ -223,10 +255,12 @@ def write_task(folder: Path, task: Task, result: dict) -> Path:
             for row in History.from_columns(result["history"]).rows():
                 writer.write(row)
         info = {k: v for k, v in result.items() if k != "history"}
-        (tmp / "task.json").write_text(json.dumps(to_json(dict(info, key=task.key(), name=task.name,
-                                                                    sample=asdict(task.sample),
-                                                                    protocol=asdict(task.protocol)),
-                                                               "task.json"), indent=1))
+        doc = to_json(dict(info, key=task.key(), name=task.name, sample=asdict(task.sample),
+                           protocol=asdict(task.protocol),
+                           history_sha256=hashlib.sha256((tmp / "history.csv").read_bytes()).hexdigest()),
+                      "task.json")
+        doc["record_sha256"] = _record_digest(doc)
+        (tmp / "task.json").write_text(json.dumps(doc, indent=1))
         if final.exists():
             shutil.rmtree(final)  # a folder of other settings (task_done said no)
         os.replace(tmp, final)
@@ -244,11 +278,13 @@ def clean_partial(folder: Path) -> None:
 
 
 def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, function=run_task,
-              workers: int | None = None) -> list[dict]:
+              workers: int | None = None, on_damaged=None) -> list[dict]:
     """Run every task not already done in ``folder``, longest first, on ``executor``; write
     each result as it arrives; return the results in the order of ``tasks``.
 
-    ``on_done(task, result, reused)`` is called per task (``reused``: found done). A task whose
+    ``on_done(task, result, reused)`` is called per task (``reused``: found done: its record
+    proves itself, ``task_state``); ``on_damaged(task, why)`` for a task whose record is there
+    but fails its checks: it runs again (nothing of a record that fails is kept). A task whose
     worker died (a local process killed: the pool breaks) is submitted again, up to ``retries``
     times, on a fresh pool when the executor is a local one; tasks that finished are never run
     again. A task that raised an exception of its own (bad settings, a simulation error) stops
@@ -265,11 +301,13 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
         folder.mkdir(parents=True, exist_ok=True)
         clean_partial(folder)
         for task in tasks:
-            done = task_done(folder, task)
+            done, why = task_state(folder, task)
             if done is not None:
                 results[task.name] = done
                 if on_done:
                     on_done(task, done, True)
+            elif why is not None and on_damaged is not None:
+                on_damaged(task, why)
     todo = sorted((t for t in tasks if t.name not in results), key=lambda t: -t.cost())
     if executor is None:
         for task in todo:
