@@ -341,6 +341,19 @@ def test_export_app_bad_input(run_folder, tmp_path):
     cases.append((plain, "not of a biaxial run"))
     cases.append((run_folder, "not exported, LAMMPS cannot reproduce: PFC local damping .*alpha = 0.7.*"
                               "--drop-unsupported"))
+    truncated = tmp_path / "truncated"
+    shutil.copytree(run_folder, truncated)
+    whole = (run_folder / "checkpoint.npz").read_bytes()
+    (truncated / "checkpoint.npz").write_bytes(whole[: len(whole) // 2])
+    cases.append((truncated, "checkpoint"))
+    nan = tmp_path / "nan"
+    shutil.copytree(run_folder, nan)
+    with np.load(run_folder / "checkpoint.npz", allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    data["state_disc_position"] = data["state_disc_position"].copy()
+    data["state_disc_position"][3, 0] = np.nan
+    np.savez(nan / "checkpoint.npz", **data)
+    cases.append((nan, "state_disc_position holds 1 non-finite value.*row 3"))
     import re
     for folder, message in cases:
         code, stdout, stderr = _app(folder, "--out", out)
@@ -507,3 +520,18 @@ def test_lammps_reads_the_same_masses(lmp, clump_sample, tmp_path):
         np.testing.assert_array_equal(fin["molecule"], world.desc.disc_body + 1)
     finally:
         world.destroy()
+
+
+def test_writers_refuse_a_non_finite_state(disc_run, tmp_path):
+    """A state with a NaN (a blown-up run, a damaged file) is not written: the VTK frame and the
+    LAMMPS export refuse it with a ValueError naming the array and the row, and write nothing."""
+    frame = vtk.vtk_frame(disc_run)
+    frame["velocity"] = frame["velocity"].copy()
+    frame["velocity"][2, 1] = np.inf
+    with pytest.raises(ValueError, match=r"velocity holds 1 non-finite value.*row 2"):
+        vtk.write_frame(tmp_path / "bad.vtu", frame)
+    assert not list(tmp_path.glob("bad*"))
+    from taichidem.scene.validate import check_finite_arrays
+    with pytest.raises(ValueError, match=r"write_lammps: the state: disc_position .*row 0"):
+        check_finite_arrays({"disc_position": np.array([[np.nan, 0.0]])}, "write_lammps: the state")
+    check_finite_arrays({"disc_position": np.zeros((3, 2)), "body": np.arange(3)}, "fine")  # no error

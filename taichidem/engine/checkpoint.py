@@ -80,13 +80,24 @@ def save(path, stepper=None, meta: dict | None = None, *, data: dict | None = No
 
 
 def load(path) -> dict:
-    """Read a checkpoint file into a dict of arrays; checks format and version."""
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
+    """Read a checkpoint file into a dict of arrays; checks format and version, and that every
+    state array is finite. A file that is not a readable checkpoint (truncated, not a zip,
+    damaged) is a ValueError naming it."""
+    import zipfile
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(exc).__name__}: "
+                         f"{exc})") from None
     if str(data.get("format", "")) != FORMAT:
         raise ValueError(f"{path}: not a taichidem checkpoint")
-    if int(data["version"]) != VERSION:
-        raise ValueError(f"{path}: checkpoint version {int(data['version'])}, this taichidem reads {VERSION}")
+    if "version" not in data or int(data["version"]) != VERSION:
+        raise ValueError(f"{path}: checkpoint version {data.get('version')}, this taichidem reads {VERSION}")
+    from taichidem.scene.validate import check_finite_arrays
+    check_finite_arrays({k: v for k, v in data.items() if k.startswith("state_")}, f"checkpoint {path}")
     return data
 
 

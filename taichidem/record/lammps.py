@@ -296,6 +296,10 @@ def write_lammps(folder, source, *, drop=(), synchronize: bool = True, walls: st
                          "without them)")
     dropped = tuple(k for k in found if k in drop)
 
+    from taichidem.scene.validate import check_finite_arrays
+    check_finite_arrays({k: st[k] for k in ("disc_position", "disc_radius", "body_position", "body_angle",
+                                            "body_velocity", "body_spin", "wall_position") if k in st},
+                        "write_lammps: the state")
     pos = np.asarray(st["disc_position"], np.float64)
     rad = np.asarray(st["disc_radius"], np.float64)
     body_pos = np.asarray(st["body_position"], np.float64)

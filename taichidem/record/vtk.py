@@ -124,6 +124,9 @@ def frame_paths(path) -> dict:
 
 def write_frame(path, frame: dict) -> list[Path]:
     """Write a ``vtk_frame`` to ``path`` and its sibling files; returns the paths written."""
+    from taichidem.scene.validate import check_finite_arrays
+    check_finite_arrays({k: frame[k] for k in ("disc_position", "radius", "velocity", "spin", "walls")
+                         if k in frame}, f"VTK frame {path}")
     meshio = _meshio()
     paths = frame_paths(path)
     contacts = frame["contact_disc"].reshape(-1, 2)
