@@ -867,3 +867,28 @@ def test_overwrite_refuses_a_folder_this_app_did_not_write(tmp_path):
     line = error_line(res.stderr)
     assert str(folder / "run.json") in line and "nothing there is deleted" in line
     assert listing(folder) == before
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_workers_die_with_a_killed_parent(tmp_path):
+    """kill -9 of a --workers 2 run's parent takes its worker processes with it (none goes on
+    computing, holding the terminal, after the client is gone)."""
+    import psutil
+    proc = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", "--preset", "tiny",
+                             "--edges", "4", "6", "--max-strain", "0.15", "--workers", "2", "--quiet",
+                             "--out", str(tmp_path / "run")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
+    parent = psutil.Process(proc.pid)
+    t0 = time.time()
+    workers = []
+    while time.time() - t0 < 120 and len(workers) < 2:
+        workers = [c for c in parent.children(recursive=True) if "spawn_main" in " ".join(c.cmdline())]
+        time.sleep(0.2)
+    assert len(workers) == 2, "the run did not start its two workers"
+    time.sleep(2.0)  # the workers are computing
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, f"orphan workers {[p.pid for p in alive]}"

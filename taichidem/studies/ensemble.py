@@ -129,9 +129,28 @@ def run_task(task: Task, threads: int = 1) -> dict:
 # ---------------------------------------------------------------------------------------------
 # executors
 
-def _worker_start():
+def _worker_start(parent: int | None = None):
     # each worker process is single-threaded in Taichi: the cores are shared out as processes
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    if parent is not None:
+        _die_with(parent)
+
+
+def _die_with(parent: int) -> None:
+    """Linux: have the kernel SIGKILL this worker when the process that started it dies, a kill
+    -9 included (prctl PR_SET_PDEATHSIG), so that no orphan goes on computing, holding the
+    caller's terminal, after its client is gone; if the parent died before this call, exit now.
+    Elsewhere nothing is done (the pool's own shutdown stops the workers of a parent that exits)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 @dataclass(frozen=True)
@@ -191,7 +210,8 @@ def open_executor(*, workers: int | None = None, scheduler: str | None = None, t
         return
     count = workers or os.cpu_count() or 1
     pool = concurrent.futures.ProcessPoolExecutor(
-        max_workers=count, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start)
+        max_workers=count, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start,
+        initargs=(os.getpid(),))
     try:
         yield pool, ExecutorInfo("local", workers=count, slots=count)
     finally:
@@ -337,7 +357,7 @@ def run_tasks(tasks, folder, executor, *, on_done=None, retries: int = 2, functi
             if todo:  # a killed worker broke the local pool for good: go on with a fresh one
                 pool = concurrent.futures.ProcessPoolExecutor(
                     max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_worker_start)
+                    initializer=_worker_start, initargs=(os.getpid(),))
                 own.append(pool)
     finally:
         for extra in own:
