@@ -221,3 +221,39 @@ def test_a_task_record_that_does_not_prove_itself_runs_again(tmp_path):
         again, why = ensemble.task_state(folder, task)
         assert why is None and again["summary"]["peak_q_Pa"] == 2.0e6
         assert len((folder / task.name / "history.csv").read_text().splitlines()) == 7  # header + 6 rows
+
+
+def test_a_service_that_is_not_a_scheduler_is_one_clear_error():
+    """Something listens at the --scheduler address but is not Dask (it answers every connection
+    with an HTTP reply): one ValueError naming the address, no traceback of Dask's internals,
+    within the connection timeout."""
+    import socket
+    import threading
+    import time
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    port = server.getsockname()[1]
+    stop = threading.Event()
+
+    def answer():
+        server.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                continue
+            with conn:
+                conn.sendall(b"\xff" * 64)  # a length prefix of 2^64 - 1 bytes to Dask
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    t0 = time.time()
+    try:
+        with pytest.raises(ValueError, match=rf"tcp://127\.0\.0\.1:{port}"):
+            with ensemble.open_executor(scheduler=f"tcp://127.0.0.1:{port}", timeout=3):
+                pass
+    finally:
+        stop.set()
+        thread.join()
+        server.close()
+    assert time.time() - t0 < 30

@@ -201,6 +201,10 @@ def open_executor(*, workers: int | None = None, scheduler: str | None = None, t
             raise ValueError(f"scheduler {scheduler!r} cannot be reached ({type(exc).__name__}: "
                              f"{str(exc).splitlines()[0] if str(exc) else 'no answer'}); start one "
                              "with 'dask scheduler' and give its tcp://HOST:PORT") from None
+        except Exception as exc:  # something answered, not as a Dask scheduler (garbage, a web server)
+            raise ValueError(f"scheduler {scheduler!r} did not answer as a Dask scheduler "
+                             f"({type(exc).__name__}: {(str(exc).splitlines() or ['?'])[0][:200]}); "
+                             "give the tcp://HOST:PORT that 'dask scheduler' prints") from None
         try:
             now = client.scheduler_info().get("workers", {})
             yield client, ExecutorInfo("dask", workers=len(now), address=scheduler,
