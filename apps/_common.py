@@ -55,6 +55,30 @@ def add_output_flags(p: argparse.ArgumentParser, *, gif: str, what: str, small: 
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
 
 
+def check_outputs(parser: argparse.ArgumentParser, **paths) -> None:
+    """Refuse, before the simulation, an output file that could not be written (flag name ->
+    path; None: not asked for): its folder must exist and be writable, and the path must not be
+    a folder. One line and exit code 2 through ``parser.error``."""
+    import os
+    for flag, path in paths.items():
+        if path is None:
+            continue
+        name = "--" + flag.replace("_", "-")
+        folder = os.path.dirname(os.path.abspath(path))
+        if not path or os.path.isdir(path):
+            parser.error(f"{name} {path!r}: give a file name, not a folder")
+        if not os.path.isdir(folder):
+            parser.error(f"{name} {path}: its folder {folder} does not exist")
+        try:  # a file made and removed there: what a read-only folder or file system refuses
+            import tempfile
+            with tempfile.NamedTemporaryFile(dir=folder, prefix=".taichidem-probe-"):
+                pass
+        except OSError as exc:
+            parser.error(f"{name} {path}: its folder is not writable ({exc.strerror or exc})")
+        if os.path.exists(path) and not os.access(path, os.W_OK):
+            parser.error(f"{name} {path}: the file is not writable")
+
+
 def report_check(name, measured, expected, tolerance, mode="relative") -> bool:
     """Print one check line and return whether it holds. mode: "relative" (|measured -
     expected| <= tolerance x |expected|), "at-most" (measured <= expected + tolerance) or

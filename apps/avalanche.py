@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, count, positive, report_check
+from _common import G, check_outputs, count, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,6 +122,7 @@ def build_scene(args, columns: int, rows: int):
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(parser, out=args.out)
     columns = args.columns or (3 if args.small else 6)
     rows = args.rows or (6 if args.small else 12)
     frames = args.frames or (6 if args.small else 40)

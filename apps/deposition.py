@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, positive, report_check
+from _common import G, check_outputs, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,6 +91,7 @@ def build_scene(args, discs: int):
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(parser, out=args.out)
     discs = args.discs if args.discs is not None else (100 if args.small else 1000)
     max_time = args.max_time if args.max_time is not None else (8.0 if args.small else 20.0)
     if discs < 2:

@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, add_contact_flags, add_output_flags, finish, positive, report_check
+from _common import G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -178,6 +178,7 @@ def axis_angle(bodies, mass, sense):
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(parser, out=args.out, json=args.json)
     drum_radius = args.drum_radius or (0.05 if args.small else 0.1)
     shape = args.shape or ("discs" if args.small else "polygons")
     froude = args.froude or (0.02 if args.small else 0.01)

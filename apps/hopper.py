@@ -53,7 +53,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import G, add_contact_flags, add_output_flags, finish, positive, report_check
+from _common import G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
 
 DENSITY = 2650.0  # solid density rho_s [kg/m^3]
 REPOSE = math.radians(20.0)  # a low angle of repose of discs: sizes the catch pile below
@@ -307,6 +307,7 @@ def beverloo_fit(D, W, rho_b, d):
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(parser, out=args.out, json=args.json)
     quick = args.quick or args.small
     silo_width = args.silo_width or (0.12 if quick else 0.2)
     bed_height = args.bed_height or silo_width

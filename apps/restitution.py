@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 import taichidem as td
-from _common import positive, report_check
+from _common import check_outputs, positive, report_check
 
 
 def restitution(text: str) -> float:
@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(parser, out=args.out)
     steps_per_contact = args.steps_per_contact or (400.0 if args.small else 1000.0)
     started = time.perf_counter()
     e = args.restitution

@@ -189,3 +189,15 @@ def test_bad_flag():
     assert r.returncode == 2 and "unrecognized arguments" in r.stderr
     r = run_app("restitution", "--restitution", "1.5", timeout=60)
     assert r.returncode == 2 and "--restitution" in r.stderr
+
+
+@pytest.mark.parametrize("name", ["drum", "hopper", "restitution", "avalanche", "deposition"])
+def test_an_output_that_cannot_be_written_is_refused_before_the_run(name, tmp_path):
+    """--out in a folder that does not exist, or naming a folder: one line, exit code 2, before
+    any simulation (not after it, with a traceback)."""
+    for out in (tmp_path / "missing" / "x.gif", tmp_path):
+        r = run_app(name, "--out", out, timeout=60)
+        assert r.returncode == 2, (name, out, r.stderr[-1500:])
+        last = r.stderr.strip().splitlines()[-1]   # argparse's usage lines, then its error line
+        assert "error: --out" in last and "Traceback" not in r.stderr, r.stderr
+        assert "check " not in r.stdout  # nothing was simulated
