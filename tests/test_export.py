@@ -351,7 +351,13 @@ def test_export_app_bad_input(run_folder, tmp_path):
     with np.load(run_folder / "checkpoint.npz", allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
     data["state_disc_position"] = data["state_disc_position"].copy()
+    edited = tmp_path / "edited"
+    shutil.copytree(run_folder, edited)
+    np.savez(edited / "checkpoint.npz", **dict(data, json_meta=np.array(str(data["json_meta"]).replace(
+        '"sample_id"', '"step_count": 1000000000000, "sample_id"'))))
+    cases.append((edited, "checkpoint .* is damaged: its arrays do not match the digest"))
     data["state_disc_position"][3, 0] = np.nan
+    data["digest"] = np.array(checkpoint.digest(data))   # a NaN written with a valid digest
     np.savez(nan / "checkpoint.npz", **data)
     cases.append((nan, "state_disc_position holds 1 non-finite value.*row 3"))
     import re

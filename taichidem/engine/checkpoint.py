@@ -1,8 +1,9 @@
 """Checkpoints: the whole state of a world and its stepper in one versioned .npz file.
 
 Owns: ``capture(stepper)`` (a numpy copy of the description and of ``Stepper.state_dict()``:
-everything a step reads), ``save`` (atomic write; the file is a plain numpy ``.npz``),
-``load`` and ``restore`` (a new World + Stepper that continue bit for bit as the
+everything a step reads), ``save`` (atomic write; the file is a plain numpy ``.npz`` holding the
+``digest`` of its arrays; a non-finite state is refused), ``load`` (checks format, version, the
+digest and that the state is finite) and ``restore`` (a new World + Stepper that continue bit for bit as the
 uninterrupted run would). Protocol-level state (phase, reference height, ...) travels as a JSON
 ``meta`` dict chosen by the caller.
 """
@@ -21,7 +22,7 @@ from taichidem.scene.walls import Wall
 from taichidem.scene.description import WorldDescription
 
 FORMAT = "taichidem-checkpoint"
-VERSION = 3
+VERSION = 4   # 4: a digest of the arrays inside the file
 
 _DESC_ARRAYS = ("disc_body", "disc_offset", "disc_radius", "disc_material", "body_disc_start",
                 "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity",
@@ -66,6 +67,9 @@ def save(path, stepper=None, meta: dict | None = None, *, data: dict | None = No
     data = data if data is not None else capture(stepper, meta)
     if meta is not None and data is not None:
         data = dict(data, json_meta=np.array(json.dumps(meta)))
+    from taichidem.scene.validate import check_finite_arrays
+    check_finite_arrays({k: v for k, v in data.items() if k.startswith("state_")}, f"checkpoint {path}")
+    data = dict({k: v for k, v in data.items() if k != "digest"}, digest=np.array(digest(data)))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
@@ -77,6 +81,19 @@ def save(path, stepper=None, meta: dict | None = None, *, data: dict | None = No
             os.unlink(tmp)
         raise
     return path
+
+
+def digest(data: dict) -> str:
+    """sha256 of a checkpoint's arrays (each name, dtype, shape and bytes, by name; its own
+    ``digest`` left out): stored in the file, checked by ``load``, so an edited value (a step
+    count, a position) is a damaged file, not a state to continue."""
+    import hashlib
+    h = hashlib.sha256()
+    for name in sorted(k for k in data if k != "digest"):
+        a = np.ascontiguousarray(data[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def load(path) -> dict:
@@ -96,6 +113,9 @@ def load(path) -> dict:
         raise ValueError(f"{path}: not a taichidem checkpoint")
     if "version" not in data or int(data["version"]) != VERSION:
         raise ValueError(f"{path}: checkpoint version {data.get('version')}, this taichidem reads {VERSION}")
+    if str(data.get("digest", "")) != digest(data):
+        raise ValueError(f"checkpoint {path} is damaged: its arrays do not match the digest it was "
+                         "written with (edited or corrupted)")
     from taichidem.scene.validate import check_finite_arrays
     check_finite_arrays({k: v for k, v in data.items() if k.startswith("state_")}, f"checkpoint {path}")
     return data
