@@ -1,7 +1,8 @@
 """Helper of tests/test_engine.py (thread-count reproducibility): step one random frictional world
 with a given number of CPU threads and save its final state.
 
-Usage: python tests/_repro_run.py THREADS OUT.npy STEPS
+Usage: python tests/_repro_run.py THREADS OUT.npy STEPS [EARLY]
+(with EARLY, the states after EARLY steps go to OUT.early.npy as well)
 Taichi can be started only once per process, so each thread count runs in its own process; each
 process steps the world in every launch mode (serial, parts in 2, parallel) and saves one row per
 mode.
@@ -39,21 +40,30 @@ MODES = ("serial", "parts", "parallel")
 
 def main(argv) -> int:
     threads, out, steps = int(argv[1]), argv[2], int(argv[3])
+    early = int(argv[4]) if len(argv) > 4 else 0
     import taichidem
     taichidem.init(arch="cpu", precision="f64", threads=threads)
     from taichidem.engine import Stepper, World
     desc = build()
-    rows = []
+    rows, early_rows = [], []
+
+    def row(w, s):
+        st = w.state()
+        return np.concatenate([st["body_position"].ravel(), st["body_velocity"].ravel(),
+                               st["body_angle"], st["body_spin"], s.wall_loads().force,
+                               [float(s.rebuild_count)]])
     for mode in MODES:
         w = World(desc)
         s = Stepper(w, safety=0.3, mode=mode, parts=2)
-        s.run(steps)
-        st = w.state()
-        rows.append(np.concatenate([st["body_position"].ravel(), st["body_velocity"].ravel(),
-                                    st["body_angle"], st["body_spin"], s.wall_loads().force,
-                                    [float(s.rebuild_count)]]))
+        if early:
+            s.run(early)
+            early_rows.append(row(w, s))
+        s.run(steps - early)
+        rows.append(row(w, s))
         w.destroy()
     np.save(out, np.array(rows))
+    if early:
+        np.save(out[:-4] + ".early.npy", np.array(early_rows))
     return 0
 
 

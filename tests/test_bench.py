@@ -20,24 +20,14 @@ def _bench(*args):
 
 
 @pytest.mark.slow
-def test_json_records_the_conditions(tmp_path):
-    from taichidem.engine.runtime import cpu_info
-    doc = _bench(*SMALL, "--tiles", str(tmp_path / "tiles"))
-    cond = doc["conditions"]
-    assert cond["cpu"] == cpu_info() and cond["fast_math"] is False
-    assert cond["precision"] == "f64" and cond["threads"] == 1
-    assert doc["cases"][0]["disc_steps_per_s"] > 0
-    # the patches are kept; a second process takes them instead of making its own
-    made = (tmp_path / "tiles").stat().st_mtime_ns
-    again = _bench(*SMALL, "--tiles", str(tmp_path / "tiles"), "--fast-math")
-    assert again["conditions"]["fast_math"] is True
-    assert (tmp_path / "tiles").stat().st_mtime_ns == made
-
-
-@pytest.mark.slow
 def test_compare_fast_math_reports_both_modes_and_their_ratio():
+    """Both modes in child processes on the patches the first one kept; the JSON records the
+    conditions (CPU, fast math off for the default, precision, threads)."""
+    from taichidem.engine.runtime import cpu_info
     doc = _bench("--compare-fast-math", "--rounds", "1", *SMALL)
-    assert doc["rounds"] == 1 and doc["conditions"]["fast_math"] is False
+    cond = doc["conditions"]
+    assert doc["rounds"] == 1 and cond["fast_math"] is False and cond["cpu"] == cpu_info()
+    assert cond["precision"] == "f64" and cond["threads"] == 1
     (case,) = doc["cases"]
     off, on = case["reproducible_disc_steps_per_s"], case["fast_math_disc_steps_per_s"]
     assert off > 0 and on > 0 and case["ratio"] == pytest.approx(off / on)

@@ -185,28 +185,24 @@ def test_run_json_records_the_conditions_and_a_fast_math_run_resumes_only_on_its
 
 
 @pytest.mark.slow
-def test_resume_on_workers_reruns_a_truncated_or_foreign_history(tmp_path):
-    """A run on workers whose finished sample's history.csv was cut short, or replaced by another
-    run's, is not kept by --resume: the sample runs again (one line names the file) and its
-    history comes back byte for byte; the summary is the uninterrupted run's."""
-    args = ["--preset", "tiny", "--edges", "0", "4", "--max-strain", "0.01", "--workers", "2", "--quiet"]
-    out, other = tmp_path / "r", tmp_path / "other"
+def test_resume_on_workers_reruns_a_truncated_history(tmp_path):
+    """A run on workers whose finished sample's history.csv was cut short is not kept by
+    --resume: the sample runs again (one line names the file) and its history comes back byte
+    for byte; the summary is the uninterrupted run's. (A swapped or edited record:
+    tests/test_ensemble.py, the same check.)"""
+    args = ["--preset", "tiny", "--edges", "0", "4", "--max-strain", "0.004", "--workers", "2", "--quiet"]
+    out = tmp_path / "r"
     assert run_app(*args, "--out", str(out)).returncode == 0
-    assert run_app("--preset", "tiny", "--edges", "4", "--max-strain", "0.005", "--workers", "1",
-                   "--quiet", "--out", str(other)).returncode == 0
     hist = out / "S-1" / "history.csv"
     good, summary = hist.read_bytes(), (out / "summary.json").read_bytes()
-    for damage in ("truncate", "foreign"):
-        if damage == "truncate":
-            hist.write_bytes(b"".join(good.splitlines(keepends=True)[:4]))
-        else:
-            hist.write_bytes((other / "S-1" / "history.csv").read_bytes())
-        res = run_app("--resume", str(out))
-        assert res.returncode == 0, res.stderr[-2000:]
-        assert "S-1: " in res.stdout and "running it again" in res.stdout, res.stdout
-        assert "finished before, kept" not in res.stdout.split("S-1")[1].split("\n")[0]
-        assert hist.read_bytes() == good, damage
-        def results(text):  # the samples' results, without the run times and where they ran
-            return [{k: v for k, v in e.items() if not k.endswith(("_s", "_per_s")) and k not in ("host",)}
-                    for e in json.loads(text)["samples"]]
-        assert results((out / "summary.json").read_bytes()) == results(summary)
+    hist.write_bytes(b"".join(good.splitlines(keepends=True)[:4]))
+    res = run_app("--resume", str(out))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "S-1: " in res.stdout and "running it again" in res.stdout, res.stdout
+    assert "finished before, kept" not in res.stdout.split("S-1")[1].split("\n")[0]
+    assert hist.read_bytes() == good
+
+    def results(text):  # the samples' results, without the run times and where they ran
+        return [{k: v for k, v in e.items() if not k.endswith(("_s", "_per_s")) and k not in ("host",)}
+                for e in json.loads(text)["samples"]]
+    assert results((out / "summary.json").read_bytes()) == results(summary)

@@ -866,18 +866,19 @@ def test_bitwise_reproducible_across_thread_counts(tmp_path):
     golden runs (tests/golden, the clump-steps case)."""
     script = Path(__file__).with_name("_repro_run.py")
 
-    def run(threads, steps):
+    def run(threads, steps, *early):
         out = tmp_path / f"state_{threads}_{steps}.npy"
-        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), str(steps)],
+        proc = subprocess.run([sys.executable, str(script), str(threads), str(out), str(steps), *early],
                               capture_output=True, text=True, timeout=180)
         assert proc.returncode == 0, proc.stderr[-3000:]
         return np.load(out)
 
-    one, two = run(1, 600), run(2, 600)
+    one, two = run(1, 600, "10"), run(2, 600, "10")
     assert np.all(one[:, -1] >= 3)  # rebuild count: the list was rebuilt during the run
     assert np.all(np.isfinite(one))
-    assert np.array_equal(one, two)  # every mode, 1 thread against 2
-    short = run(1, 10)
+    assert np.array_equal(one, two)  # every mode, 1 thread against 2 (and after 10 steps too)
+    short = np.load(tmp_path / "state_1_600.early.npy")
+    assert np.array_equal(short, np.load(tmp_path / "state_2_600.early.npy"))
     scale = np.abs(short[0]).max()
     for k in (1, 2):
         np.testing.assert_allclose(short[k], short[0], rtol=1e-12, atol=1e-14 * scale)

@@ -191,10 +191,11 @@ def test_bad_flag():
     assert r.returncode == 2 and "--restitution" in r.stderr
 
 
-@pytest.mark.parametrize("name", ["drum", "hopper", "restitution", "avalanche", "deposition"])
+@pytest.mark.parametrize("name", ["drum", "restitution"])
 def test_an_output_that_cannot_be_written_is_refused_before_the_run(name, tmp_path):
     """--out in a folder that does not exist, or naming a folder: one line, exit code 2, before
-    any simulation (not after it, with a traceback)."""
+    any simulation (not after it, with a traceback). (Every example scene calls the same
+    _common.check_outputs; two of them are run here.)"""
     for out in (tmp_path / "missing" / "x.gif", tmp_path):
         r = run_app(name, "--out", out, timeout=60)
         assert r.returncode == 2, (name, out, r.stderr[-1500:])

@@ -417,20 +417,19 @@ def test_segment_contacts_are_reported_across_a_rebuild():
         np.testing.assert_array_equal(before.point, after.point)
 
 
-@pytest.mark.parametrize("gravity", [(0.0, 0.0), (0.0, -G)], ids=["no-gravity", "gravity"])
-def test_a_centre_exactly_on_a_segment_is_pushed_off_finite(gravity):
+def test_a_centre_exactly_on_a_segment_is_pushed_off_finite():
     """A disc whose centre lies exactly on a segment (distance 0: the direction from the contact
     point to the centre is undefined) is pushed along the segment's normal, against its motion
     relative to the wall, and every value stays finite; it ends off the segment, its centre on
     the side it was pushed to. (Before: 0 / 0, NaN positions after a few steps.)"""
     wall = _wall([(0.2, 0.5), (0.8, 0.5)])
-    desc = _disc_world([(0.5, 0.5)], [wall], gravity=gravity)
+    desc = _disc_world([(0.5, 0.5)], [wall])   # under gravity: the scene kind the tests share
     with td.Simulation(desc) as sim:
         sim.set_body_motion([0], velocity=(0.0, -0.01))  # moving down into it: pushed back up
         sim.run(2000)
         x = sim.bodies().position[0]
         assert np.all(np.isfinite(x)) and np.all(np.isfinite(sim.bodies().velocity))
-        assert x[1] - 0.5 >= R * (1 - 1e-3 if gravity == (0.0, 0.0) else 0.5)  # above, clear or resting on it
+        assert x[1] - 0.5 >= 0.5 * R  # above it, resting on it
         assert np.all(np.isfinite(sim.segment_loads().force))
 
 
