@@ -139,3 +139,23 @@ def test_simulation_refuses_bad_run_arguments():
             sim.run(duration=-1.0)
         with pytest.raises(ValueError, match="duration"):
             sim.run(duration=math.nan)
+
+
+@pytest.mark.parametrize("speed", [0.3, 1.3, 2.0])
+def test_restitution_one_rebounds_elastically_at_the_default_step(speed):
+    """Material(restitution=1.0) asks for restitution-accurate contacts: they take the damped
+    contact's integration (zeta = 0: the spring acts over the part of a step in contact), so a
+    head-on collision rebounds with e = 1 within 0.5 % at the default step, whatever the phase
+    at which the contact begins (before: the plain spring, 0.980-1.028 over these speeds)."""
+    m = td.Material(density=2650.0, kn=1e8, ks=1e8, friction=0.0, restitution=1.0)
+    b = td.WorldBuilder(materials=[m], walls=td.box_walls(1.0, 1.0))
+    b.add_disc(radius=0.01, position=(0.45, 0.5), velocity=(speed, 0.0))
+    b.add_disc(radius=0.015, position=(0.55, 0.5), velocity=(-1.0, 0.0))
+    desc = b.finalize()
+    assert desc.effects().viscous
+    with td.Simulation(desc) as sim:
+        v0 = sim.bodies().velocity.copy()
+        sim.run(duration=0.09)
+        v1 = sim.bodies().velocity
+    ratio = -(v1[1, 0] - v1[0, 0]) / (v0[1, 0] - v0[0, 0])
+    assert ratio == pytest.approx(1.0, rel=0.005)

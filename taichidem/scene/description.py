@@ -92,7 +92,7 @@ class WorldDescription:
             gravity=bool(self.gravity[0] != 0.0 or self.gravity[1] != 0.0),
             friction=friction, wall_shear=wall_shear,
             viscous=bool(self.damping_normal > 0 or self.damping_shear > 0
-                         or any(m.restitution is not None and m.restitution < 1 for m in mats)),
+                         or any(m.restitution is not None for m in mats)),
             local_damping=bool(self.local_damping > 0),
             clumps=clumps,
             # a body turns if a torque can act on it or if it was given a spin to start with
