@@ -524,6 +524,8 @@ OUTPUT_CASES = [
      lambda t: t / "a-file" / "s.md", ["is a file, not a folder"]),
     ("shapes-figure-out-under-file", "shapes_figure", lambda t: ["--out", _blocker(t) / "f3.png"],
      lambda t: t / "a-file" / "f3.png", ["is a file, not a folder"]),
+    ("shapes-figure-out-not-png", "shapes_figure", lambda t: ["--out", t / "figdir"],
+     lambda t: t / "figdir", ["--out", "ending in .png"]),
     ("accuracy-out-under-file", "accuracy", lambda t: ["--quick", "--out", _blocker(t) / "acc"],
      lambda t: t / "a-file" / "acc", ["is a file, not a folder"]),
     ("accuracy-replot-damaged", "accuracy", lambda t: ["--replot", "--out", _damaged_study(t)],

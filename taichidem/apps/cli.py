@@ -223,15 +223,19 @@ def app_main(run, argv=None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
-def check_output(path, *, folder: bool, flag: str = "--out"):
+def check_output(path, *, folder: bool, flag: str = "--out", suffix: str | None = None):
     """Refuse an output ``path`` that cannot be written (``taichidem.record.files.
-    check_writable``) before any work, as an AppError naming ``flag``."""
+    check_writable``), or a file path not ending in ``suffix`` (e.g. ".png": ``--out figdir``
+    is not a picture's name), before any work, as an AppError naming ``flag``."""
     from taichidem.record.files import check_writable
     try:
-        return check_writable(path, folder=folder)
+        checked = check_writable(path, folder=folder)
     except OSError as exc:
         raise AppError(f"{flag} {path}: {exc.strerror}; choose "
                        f"{'a folder' if folder else 'a file in a folder'} you may write to") from None
+    if suffix is not None and not str(path).lower().endswith(suffix):
+        raise AppError(f"{flag} {path}: give a file name ending in {suffix}")
+    return checked
 
 
 # ---------------------------------------------------------------------------------------------

@@ -103,7 +103,7 @@ def main(argv=None) -> int:
 
 def _run(argv) -> int:
     args = build_parser().parse_args(argv)
-    check_output(args.out, folder=False)
+    check_output(args.out, folder=False, suffix=".png")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
     from taichidem import show

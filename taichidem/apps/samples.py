@@ -35,7 +35,7 @@ def _run(argv) -> int:
     args = p.parse_args(argv)
     check_output(args.out, folder=True)
     if args.figure:
-        check_output(args.figure, folder=False, flag="--figure")
+        check_output(args.figure, folder=False, flag="--figure", suffix=".png")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
     from taichidem.show import plots

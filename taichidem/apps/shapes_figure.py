@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(argv) -> int:
     args = _parser().parse_args(argv)
-    check_output(args.out, folder=False)
+    check_output(args.out, folder=False, suffix=".png")
     # a ValueError (e.g. an element size larger than the particle) is one line, exit code 2
     draw(args.out, seed=args.seed, diameter=args.diameter, element_size=args.element_size)
     return 0
