@@ -188,7 +188,7 @@ class Simulation:
         such settings between runs), a free one starts from them."""
         world = self._live()
         given = np.atleast_1d(np.asarray(bodies))
-        if given.size and given.dtype.kind not in "iu":   # 0.7 is not body 0
+        if given.ndim > 1 or (given.size and given.dtype.kind not in "iu"):   # 0.7 is not body 0
             raise ValueError(f"bodies {given.tolist()}: give integer body indices in "
                              f"[0, {world.body_count - 1}]")
         idx = given.astype(np.int64)
