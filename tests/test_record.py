@@ -238,3 +238,18 @@ def test_figures_into_a_new_folder_leave_the_backend_alone(tmp_path):
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert matplotlib.get_backend() == before
+
+
+@pytest.mark.parametrize("column, value", [("q", math.nan), ("eps_a", math.inf), ("phi", -math.inf),
+                                           ("kinetic_energy", math.nan)])
+def test_history_refuses_a_non_finite_state(tmp_path, column, value):
+    """A row with a NaN where the quantity is always defined (q, eps_a, ...) or an infinity
+    anywhere is refused with a ValueError naming the column and the row, and not written; NaN
+    where it means undefined (phi) is written as it is."""
+    path = tmp_path / "h.csv"
+    with HistoryWriter(path, HISTORY_COLUMNS) as writer:
+        writer.write(make_row(0))
+        with pytest.raises(ValueError, match=rf"row 2, column '{column}'"):
+            writer.write(dict(make_row(1), **{column: value}))
+        writer.write(make_row(2))
+    assert read_history(path).row_count == 2

@@ -44,6 +44,10 @@ HISTORY_COLUMNS = (
     "coordination", "kinetic_energy", "lateral_error", "inertial_number",
 )
 
+#: History columns that may be NaN where the quantity is undefined (phi without confining
+#: stress, the inertial number without pressure, ...); every other value a history writes is finite.
+UNDEFINED_COLUMNS = ("phi", "inertial_number", "lateral_error", "coordination")
+
 #: Out-of-plane thickness of the 2D model [m].
 THICKNESS = 1.0
 

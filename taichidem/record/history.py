@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from taichidem.protocol.measure import History
+from taichidem.protocol.measure import UNDEFINED_COLUMNS, History
 from taichidem.record.files import named_os_error, naming, read_json, write_json
 
 
@@ -134,6 +135,13 @@ class HistoryWriter:
         if missing or extra:
             raise ValueError(f"history row for {self.path}: missing columns {missing}, "
                              f"unknown columns {extra}")
+        for c in self.columns:  # a state that blew up is not written: NaN only where undefined
+            v = row[c]
+            if isinstance(v, (float, np.floating)) and not math.isfinite(v) and \
+                    not (math.isnan(v) and c in UNDEFINED_COLUMNS):
+                raise ValueError(f"history {self.path}: row {self.row_count + 1}, column {c!r} is {v!r}; "
+                                 f"only {', '.join(UNDEFINED_COLUMNS)} may be NaN (undefined), "
+                                 "nothing is infinite; the row was not written")
         line = ",".join(_format_value(c, row[c]) for c in self.columns) + "\n"
         # One write call per line: a killed process leaves whole rows behind.
         self._write_line(line)
