@@ -206,3 +206,35 @@ def test_resume_on_workers_reruns_a_truncated_history(tmp_path):
         return [{k: v for k, v in e.items() if not k.endswith(("_s", "_per_s")) and k not in ("host",)}
                 for e in json.loads(text)["samples"]]
     assert results((out / "summary.json").read_bytes()) == results(summary)
+
+
+@pytest.mark.slow
+def test_killed_vtk_run_resumes_its_paraview_series(tmp_path):
+    """A --vtk run killed mid-shear and continued with --resume ends with the uninterrupted
+    run's ParaView series: the same frame files with the same bytes, the same index (before:
+    the series stopped at the kill, exit code 0)."""
+    import signal
+    import time
+    args = ["--preset", "tiny", "--edges", "4", "--max-strain", "0.02", "--strain-rate", "2", "--quiet",
+            "--workers", "1", "--vtk", "--frames", "10"]
+    ref = run_app(*args, "--out", str(tmp_path / "a"))
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    out = tmp_path / "b"
+    proc = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", *args, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    hist = out / "S-1" / "history.csv"
+    t0 = time.time()
+    while time.time() - t0 < 240:
+        if hist.exists() and len(hist.read_text().splitlines()) >= 20:  # past the first checkpoint
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "S-1" / "done.json").exists()
+    res = run_app("--resume", str(out))
+    assert res.returncode == 0, res.stderr[-2000:]
+    a, b = tmp_path / "a" / "S-1" / "vtk", out / "S-1" / "vtk"
+    names = sorted(p.name for p in a.iterdir())
+    assert sorted(p.name for p in b.iterdir()) == names and len(names) > 10
+    for name in names:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name

@@ -566,6 +566,14 @@ def run_study(args, *, out: Path, settings: dict, fp: str, plans: dict | None = 
             if plan["kind"] == "checkpoint":
                 run = BiaxialRun.resume(checkpoint_path)
                 log(f"{sid}: resumed from {checkpoint_path} ({len(run.rows)} history rows kept)")
+                if getattr(args, "vtk", False):  # the series goes on from the checkpoint
+                    from taichidem.record.vtk import VtkCapture
+                    vtk = VtkCapture.resumed(sdir / "vtk", sid, max_strain=proto.max_strain, frames=args.frames,
+                                             stepper=run.stepper,
+                                             eps_a=float(run.rows[-1]["eps_a"]) if run.rows else 0.0)
+                    if vtk.frame_count == 0:
+                        log(f"warning: {sid}: no ParaView frames from before the interruption were "
+                            "found; the series starts at the resumed state")
             else:
                 run = BiaxialRun(make_sample(spec, progress=progress.generation), proto)
                 if getattr(args, "gif", False):

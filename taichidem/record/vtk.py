@@ -204,6 +204,27 @@ class VtkSeries:
         self._write_index()
         return written
 
+    def keep_until(self, time: float) -> int:
+        """Take over the series already in ``folder`` (its ``name.pvd``) up to simulated
+        ``time`` [s]: its frames at or before ``time`` are kept, the files of later ones are
+        removed (a run resumed from a checkpoint at ``time`` writes them again, the same bytes),
+        and the numbering goes on after the kept ones. Returns the frames kept (0 without an
+        index)."""
+        import re
+        try:
+            text = self.path.read_text()
+        except FileNotFoundError:
+            return 0
+        rows = re.findall(r'<DataSet timestep="([^"]+)" group="" part="(\d+)" file="([^"]+)"/>', text)
+        kept = [(float(t), int(part), f) for t, part, f in rows if float(t) <= time]
+        for t, part, f in rows:
+            if float(t) > time:
+                (self.folder / f).unlink(missing_ok=True)
+        self.entries = kept
+        self.frames = sum(1 for _, part, _ in kept if part == 0)
+        self._write_index()
+        return self.frames
+
     def _write_index(self) -> Path:
         rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="{part}" file={_xml.quoteattr(f)}/>'
                          for t, part, f in self.entries)
@@ -247,6 +268,19 @@ class VtkCapture:
     @property
     def frame_count(self) -> int:
         return self.series.frames
+
+    @classmethod
+    def resumed(cls, folder, name: str, *, max_strain: float, frames: int, stepper,
+                eps_a: float) -> "VtkCapture":
+        """The capture of a run resumed from a checkpoint in shear (``stepper`` restored, at
+        axial strain ``eps_a``): the series' frames up to the checkpoint's time are kept
+        (``VtkSeries.keep_until``), the shear frames whose strain has passed are counted, and the
+        run's next frames continue the series as the uninterrupted run would have written them."""
+        cap = cls(folder, name, max_strain=max_strain, frames=frames)
+        cap._consolidated = True
+        cap.series.keep_until(float(vtk_frame(stepper)["time"]))
+        cap.shear_frames = sum(1 for t in cap.targets if eps_a >= t - 1e-9)
+        return cap
 
     def start(self, stepper) -> None:
         """The sample as generated, before the servo starts."""
