@@ -570,7 +570,8 @@ def run_study(args, *, out: Path, settings: dict, fp: str, plans: dict | None = 
                     from taichidem.record.vtk import VtkCapture
                     vtk = VtkCapture.resumed(sdir / "vtk", sid, max_strain=proto.max_strain, frames=args.frames,
                                              stepper=run.stepper,
-                                             eps_a=float(run.rows[-1]["eps_a"]) if run.rows else 0.0)
+                                             eps_a=float(run.rows[-1]["eps_a"]) if run.rows else 0.0,
+                                             eps_before=float(run.rows[-2]["eps_a"]) if len(run.rows) > 1 else None)
                     if vtk.frame_count == 0:
                         log(f"warning: {sid}: no ParaView frames from before the interruption were "
                             "found; the series starts at the resumed state")

@@ -206,8 +206,8 @@ class VtkSeries:
 
     def keep_until(self, time: float) -> int:
         """Take over the series already in ``folder`` (its ``name.pvd``) up to simulated
-        ``time`` [s]: its frames at or before ``time`` are kept, the files of later ones are
-        removed (a run resumed from a checkpoint at ``time`` writes them again, the same bytes),
+        ``time`` [s]: its frames at or before ``time`` are kept, the files of later ones (and
+        temporary files a kill left) are removed (a run resumed from a checkpoint at ``time`` writes them again, the same bytes),
         and the numbering goes on after the kept ones. Returns the frames kept (0 without an
         index)."""
         import re
@@ -217,11 +217,16 @@ class VtkSeries:
             return 0
         rows = re.findall(r'<DataSet timestep="([^"]+)" group="" part="(\d+)" file="([^"]+)"/>', text)
         kept = [(float(t), int(part), f) for t, part, f in rows if float(t) <= time]
-        for t, part, f in rows:
-            if float(t) > time:
-                (self.folder / f).unlink(missing_ok=True)
         self.entries = kept
         self.frames = sum(1 for _, part, _ in kept if part == 0)
+        # every later frame's files go, listed or not (a kill mid-frame leaves some unlisted),
+        # and the temporary files of a write the kill cut short
+        own = re.compile(rf"{re.escape(self.name)}_(\d{{4}})(_walls|_clumps)?\.vtu")
+        for p in self.folder.iterdir():
+            m = own.fullmatch(p.name)
+            if (m and int(m.group(1)) >= self.frames) or \
+                    (p.name.startswith(".") and p.name.endswith(".tmp")):
+                p.unlink(missing_ok=True)
         self._write_index()
         return self.frames
 
@@ -271,15 +276,24 @@ class VtkCapture:
 
     @classmethod
     def resumed(cls, folder, name: str, *, max_strain: float, frames: int, stepper,
-                eps_a: float) -> "VtkCapture":
-        """The capture of a run resumed from a checkpoint in shear (``stepper`` restored, at
-        axial strain ``eps_a``): the series' frames up to the checkpoint's time are kept
-        (``VtkSeries.keep_until``), the shear frames whose strain has passed are counted, and the
-        run's next frames continue the series as the uninterrupted run would have written them."""
+                eps_a: float, eps_before: float | None) -> "VtkCapture":
+        """The capture of a run resumed from a checkpoint in shear (``stepper`` restored, at the
+        history row of axial strain ``eps_a``; ``eps_before``: the row before it, None if none):
+        the series' frames up to the checkpoint's time are kept (``VtkSeries.keep_until``), the
+        shear frames of the rows before are counted, the checkpoint row's own frame is written
+        now from the restored state if the kill came before it was, and the run's next frames
+        continue the series as the uninterrupted run would have written them."""
         cap = cls(folder, name, max_strain=max_strain, frames=frames)
         cap._consolidated = True
-        cap.series.keep_until(float(vtk_frame(stepper)["time"]))
-        cap.shear_frames = sum(1 for t in cap.targets if eps_a >= t - 1e-9)
+        frame = vtk_frame(stepper)
+        t = float(frame["time"])
+        cap.series.keep_until(t)
+        before = -math.inf if eps_before is None else eps_before
+        cap.shear_frames = sum(1 for x in cap.targets if before >= x - 1e-9)
+        if cap.shear_frames < cap.frames and eps_a >= cap.targets[cap.shear_frames] - 1e-9:
+            if not cap.series.entries or cap.series.entries[-1][0] != t:
+                cap.series.append(frame=frame)
+            cap.shear_frames = sum(1 for x in cap.targets if eps_a >= x - 1e-9)
         return cap
 
     def start(self, stepper) -> None:
