@@ -74,27 +74,34 @@ def test_help_explains_flags():
         assert flag in res.stdout
 
 
-@pytest.mark.slow
-def test_killed_run_resumes_bitwise(tmp_path):
-    """A run killed (SIGKILL) mid-shear and continued with --resume DIR writes the same history,
-    bit for bit, as an uninterrupted run; its summary lists the sample once."""
+def _killed_after_rows(args, out, lines):
+    """Run the app with ``args`` into ``out``, SIGKILL it once S-1's history has ``lines``
+    lines (past a checkpoint), and check it left the sample unfinished."""
     import signal
     import time
-    args = ["--preset", "tiny", "--edges", "4", "--max-strain", "0.02", "--strain-rate", "2", "--quiet"]
-    ref = run_app(*args, "--out", str(tmp_path / "a"))
-    assert ref.returncode == 0, ref.stderr[-2000:]
-    out = tmp_path / "b"
     proc = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", *args, "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
     hist = out / "S-1" / "history.csv"
     t0 = time.time()
     while time.time() - t0 < 240:
-        if hist.exists() and len(hist.read_text().splitlines()) >= 14:  # header + 13 rows: past the first checkpoint
+        if hist.exists() and len(hist.read_text().splitlines()) >= lines:
             break
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (out / "S-1" / "done.json").exists()
+    return hist
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_bitwise(tmp_path):
+    """A run killed (SIGKILL) mid-shear and continued with --resume DIR writes the same history,
+    bit for bit, as an uninterrupted run; its summary lists the sample once."""
+    args = ["--preset", "tiny", "--edges", "4", "--max-strain", "0.02", "--strain-rate", "2", "--quiet"]
+    ref = run_app(*args, "--out", str(tmp_path / "a"))
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    out = tmp_path / "b"
+    hist = _killed_after_rows(args, out, 14)  # header + 13 rows: past the first checkpoint
     res = run_app("--resume", str(out))
     assert res.returncode == 0, res.stderr[-2000:]
     assert "resumed from" in res.stdout
@@ -213,24 +220,12 @@ def test_killed_vtk_run_resumes_its_paraview_series(tmp_path):
     """A --vtk run killed mid-shear and continued with --resume ends with the uninterrupted
     run's ParaView series: the same frame files with the same bytes, the same index (before:
     the series stopped at the kill, exit code 0)."""
-    import signal
-    import time
     args = ["--preset", "tiny", "--edges", "4", "--max-strain", "0.02", "--strain-rate", "2", "--quiet",
             "--workers", "1", "--vtk", "--frames", "10"]
     ref = run_app(*args, "--out", str(tmp_path / "a"))
     assert ref.returncode == 0, ref.stderr[-2000:]
     out = tmp_path / "b"
-    proc = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", *args, "--out", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
-    hist = out / "S-1" / "history.csv"
-    t0 = time.time()
-    while time.time() - t0 < 240:
-        if hist.exists() and len(hist.read_text().splitlines()) >= 20:  # past the first checkpoint
-            break
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert not (out / "S-1" / "done.json").exists()
+    _killed_after_rows(args, out, 20)  # past the first checkpoint
     res = run_app("--resume", str(out))
     assert res.returncode == 0, res.stderr[-2000:]
     a, b = tmp_path / "a" / "S-1" / "vtk", out / "S-1" / "vtk"
