@@ -57,26 +57,23 @@ def add_output_flags(p: argparse.ArgumentParser, *, gif: str, what: str, small: 
 
 def check_outputs(parser: argparse.ArgumentParser, **paths) -> None:
     """Refuse, before the simulation, an output file that could not be written (flag name ->
-    path; None: not asked for): its folder must exist and be writable, and the path must not be
-    a folder. One line and exit code 2 through ``parser.error``."""
+    path; None: not asked for): ``td.check_writable`` (a folder given as the file, a folder that
+    is not writable), and its folder must exist (the scenes do not make folders). One line and
+    exit code 2 through ``parser.error``."""
     import os
+
+    import taichidem as td
     for flag, path in paths.items():
         if path is None:
             continue
         name = "--" + flag.replace("_", "-")
         folder = os.path.dirname(os.path.abspath(path))
-        if not path or os.path.isdir(path):
-            parser.error(f"{name} {path!r}: give a file name, not a folder")
         if not os.path.isdir(folder):
             parser.error(f"{name} {path}: its folder {folder} does not exist")
-        try:  # a file made and removed there: what a read-only folder or file system refuses
-            import tempfile
-            with tempfile.NamedTemporaryFile(dir=folder, prefix=".taichidem-probe-"):
-                pass
+        try:
+            td.check_writable(path, folder=False)
         except OSError as exc:
-            parser.error(f"{name} {path}: its folder is not writable ({exc.strerror or exc})")
-        if os.path.exists(path) and not os.access(path, os.W_OK):
-            parser.error(f"{name} {path}: the file is not writable")
+            parser.error(f"{name} {path}: {exc.strerror}")
 
 
 def report_check(name, measured, expected, tolerance, mode="relative") -> bool:

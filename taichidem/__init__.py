@@ -50,6 +50,8 @@ _NAMES = {
     "History": "taichidem.protocol.biaxial",
     # pictures
     "snapshot_of": "taichidem.show", "render_frame": "taichidem.show", "write_png": "taichidem.show",
+    # refuse an output path before any work (what the apps do with their --out)
+    "check_writable": "taichidem.record.files",
     "GifWriter": "taichidem.show",
     # files other tools open: ParaView (.vtu/.pvd), LAMMPS (data file + input deck)
     "save_vtk": "taichidem.record.vtk", "VtkSeries": "taichidem.record.vtk",

@@ -27,7 +27,7 @@ def test_sincos_within_one_ulp(angles):
     s, c = exact.sincos(angles)
     assert _ulps(s, [math.sin(x) for x in angles]).max() <= 1.0
     assert _ulps(c, [math.cos(x) for x in angles]).max() <= 1.0
-    assert exact.sin(0.0) == 0.0 and exact.cos(0.0) == 1.0
+    assert exact.sincos(0.0) == (0.0, 1.0)
 
 
 def test_asin_atan2_log_within_one_ulp():

@@ -21,6 +21,10 @@ Owns the run folder and its identity:
 - the GIF limits (frames <= history rows, an estimated size cap, the free disk space) and the
   run guard on every sample (``taichidem.apps.cli.run_guard``: a blow-up ends the study with
   one line and exit code 1, the summary of what ran kept).
+
+Over 500 lines because the app's contract is checked here end to end: the flags, the checks
+before the disk is touched, the run folder, the resume plan and identity checks, and the two
+ways of running (in this process with checkpoints, or as tasks on workers).
 """
 from __future__ import annotations
 

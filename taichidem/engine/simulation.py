@@ -194,29 +194,26 @@ class Simulation:
         idx = given.astype(np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= world.body_count):
             raise ValueError(f"bodies {idx.tolist()} out of range [0, {world.body_count - 1}]")
+        given_values = {}
         for name, value, shape in (("velocity", velocity, (idx.size, 2)), ("spin", spin, (idx.size,))):
             if value is None:
                 continue
             try:
-                arr = np.broadcast_to(np.asarray(value, np.float64), shape)
+                given_values[name] = np.broadcast_to(np.asarray(value, np.float64), shape)
             except (ValueError, TypeError):
                 raise ValueError(f"{name}: give {'(k, 2) or (2,)' if name == 'velocity' else '(k,) or a scalar'} "
                                  f"values for the {idx.size} bodies, got {np.shape(value)}") from None
-            if not np.all(np.isfinite(arr)):
+            if not np.all(np.isfinite(given_values[name])):
                 raise ValueError(f"{name}: every value must be finite")
+        if "spin" in given_values and not self.effects.rotation and np.any(given_values["spin"] != 0):
+            raise ValueError("spin: the bodies of this scene cannot turn; build it with "
+                             "finalize(effects={'rotation': True})")
         now = world.state()
         update = {}
-        if velocity is not None:
-            v = now["body_velocity"]
-            v[idx] = np.broadcast_to(np.asarray(velocity, np.float64), (idx.size, 2))
-            update["body_velocity"] = v
-        if spin is not None:
-            if not self.effects.rotation and np.any(np.asarray(spin) != 0):
-                raise ValueError("spin: the bodies of this scene cannot turn; build it with "
-                                 "finalize(effects={'rotation': True})")
-            w = now["body_spin"]
-            w[idx] = np.broadcast_to(np.asarray(spin, np.float64), (idx.size,))
-            update["body_spin"] = w
+        for name, value in given_values.items():
+            field = now[f"body_{name}"]
+            field[idx] = value
+            update[f"body_{name}"] = field
         world.set_state(update)
 
     def insert(self, bodies, *, max_overlap: float = 0.0) -> np.ndarray:

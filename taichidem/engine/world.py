@@ -6,6 +6,9 @@ the lease of the field slot that also holds the state), the copies between numpy
 lifetime of the lease (``destroy()``, or when the world is garbage-collected; a world used after
 ``destroy()`` raises ``RuntimeError``). Contact history, neighbour list, step count and time are
 the stepper's ``State`` (``taichidem.engine.state``).
+
+Over 500 lines because the upload and read-back of every kind of field (bodies, discs,
+materials, walls, segment walls, reserve capacity) live beside the lease they belong to.
 """
 
 import math

@@ -39,6 +39,9 @@ The mapping (docs/physics.md is the taichidem side):
   with ``walls="gran"`` the plane is moved outward until every centre is at least
   ``wall_margin`` x its radius inside (``LammpsExport.wall_shift`` [m] per wall; that wall
   loses load), or the export refused (``crossed="refuse"``).
+
+Over 500 lines because the writer and its reader (the cross-check parses what was written) must
+agree on every line of the three files, and the deck's contact law mirrors taichidem's in full.
 """
 from __future__ import annotations
 

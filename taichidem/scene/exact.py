@@ -1,6 +1,6 @@
 """Elementary functions with the same bytes on every x86-64 CPU (numpy side).
 
-Owns: ``sincos``, ``sin``, ``cos``, ``asin``, ``atan2`` (float64 arrays), ``log`` (a float), ``length``
+Owns: ``sincos``, ``asin``, ``atan2`` (float64 arrays), ``log`` (a float), ``length``
 (Euclidean length of 2-vectors) and ``dot2`` (row-wise dot product of 2-vectors), computed from
 IEEE additions, multiplications, divisions, square roots and ``floor`` only. Each of these is correctly rounded on any CPU and in
 any SIMD width, and every expression here is one numpy operation at a time, so no compiler can
@@ -63,16 +63,6 @@ def sincos(x) -> tuple[np.ndarray, np.ndarray]:
     sin = np.choose(q, [s, c, -s, -c])
     cos = np.choose(q, [c, -s, -c, s])
     return sin, cos
-
-
-def sin(x) -> np.ndarray:
-    """sin x [rad], the same bytes on every CPU."""
-    return sincos(x)[0]
-
-
-def cos(x) -> np.ndarray:
-    """cos x [rad], the same bytes on every CPU."""
-    return sincos(x)[1]
 
 
 def dot2(a, b) -> np.ndarray:

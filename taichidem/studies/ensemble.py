@@ -16,6 +16,10 @@ Workers return their results to the client, which writes them: a cluster needs n
 system, and a task folder is complete exactly when its ``task.json`` is there (the folder is
 written under a temporary name and renamed at once) and proves itself: its own digest and that
 of its ``history.csv`` (``task_state``); a folder that fails is run again.
+
+Over 500 lines because a task's whole life is here, from what it is to where it runs, how its
+folder is written and proved, and the statistics of the finished ensemble; the task folders
+would be the piece to split out first.
 """
 from __future__ import annotations
 

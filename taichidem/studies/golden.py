@@ -26,21 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from taichidem.engine.checkpoint import digest  # sha256 of named arrays: name, dtype, shape, bytes
 from taichidem.record.identity import PACKAGE
 
 STORED = PACKAGE.parent / "tests" / "golden" / "runs.json"
 #: the conditions the golden runs are made under (the bytes do not depend on the CPU with these)
 PRECISION, THREADS, FAST_MATH = "f64", 1, False
-
-
-def digest(arrays: dict) -> str:
-    """sha256 of named arrays: per name (sorted), the name, dtype, shape and C-order bytes."""
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 def _description_arrays(desc) -> dict:
