@@ -96,10 +96,11 @@ def test_random_scenes_run_finite_or_are_refused(discs):
         for radius, position, velocity in discs:
             b.add_disc(radius=radius, position=position, velocity=velocity)
         desc = b.finalize(gravity=(0.0, -9.81))
+        sim = td.Simulation(desc)   # refuses, e.g., a radius too small for the box's contact grid
     except ValueError as exc:
         assert str(exc)
         return
-    with td.Simulation(desc) as sim:
+    with sim:
         sim.run(200)
         bodies = sim.bodies()
         assert np.all(np.isfinite(bodies.position)) and np.all(np.isfinite(bodies.velocity))
@@ -114,3 +115,16 @@ def test_set_body_motion_indices_by_example(bodies):
     with td.Simulation(b.finalize()) as sim:
         with pytest.raises(ValueError, match="bodies"):
             sim.set_body_motion(bodies, velocity=(0.0, 0.0))
+
+
+def test_a_radius_too_small_for_its_box_is_refused_before_any_field():
+    """The case Hypothesis found: one disc of radius 1e-70 m in a 0.2 m box asks for a contact
+    grid of ~1e138 cells; it is one ValueError naming disc_radius, and Taichi is still usable."""
+    b = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(0.2, 0.2))
+    b.add_disc(radius=1e-70, position=(0.1, 0.07))
+    with pytest.raises(ValueError, match="disc_radius"):
+        td.Simulation(b.finalize())
+    ok = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(0.2, 0.2))
+    ok.add_disc(radius=0.01, position=(0.1, 0.1))
+    with td.Simulation(ok.finalize()) as sim:
+        sim.run(5)

@@ -84,6 +84,8 @@ def grid_shape(desc: WorldDescription, cell_size: float, margin: float) -> tuple
 
 # grid cells a world reserves: enough for any skin with the default margin (cell size >= 2 r_max)
 GRID_MARGIN = 0.25
+#: largest contact grid a world may ask for (4 bytes a cell and more): 2^25 cells
+MAX_GRID_CELLS = 2 ** 25
 
 
 def kind_of(desc: WorldDescription) -> fields.Kind:
@@ -110,6 +112,10 @@ class World:
         self.kind = kind_of(desc)
         r_max = float(desc.disc_radius.max())
         _, _, nx, ny = grid_shape(desc, 2.0 * r_max, GRID_MARGIN)
+        if nx * ny > MAX_GRID_CELLS:  # refused before any field is made (a half-built field poisons Taichi)
+            raise ValueError(f"disc_radius: the largest radius {r_max:.4g} m is too small for this box: "
+                             f"its contact grid would have {nx * ny:.3g} cells (box / 2 r_max per "
+                             f"side), at most {MAX_GRID_CELLS} are allowed")
         self.segments = flatten_segments(desc.segment_walls)
         self.segment_count = int(self.segments["wall"].size)
         self.segment_wall_count = len(desc.segment_walls)
