@@ -44,6 +44,9 @@ _NAMES = {
     "Contacts": "taichidem.engine.results", "WallContacts": "taichidem.engine.results",
     "WallLoads": "taichidem.engine.results", "Energy": "taichidem.engine.results",
     "SegmentLoads": "taichidem.engine.results", "SegmentContacts": "taichidem.engine.results",
+    # a run that is no longer physical (an error), or one to look at (warnings)
+    "SimulationError": "taichidem.engine.errors", "TunnellingWarning": "taichidem.engine.errors",
+    "DomainWarning": "taichidem.engine.errors",
     # protocols
     "make_sample": "taichidem.protocol.preparation", "Sample": "taichidem.protocol.preparation",
     "BiaxialRun": "taichidem.protocol.biaxial", "BiaxialSpec": "taichidem.protocol.biaxial",

@@ -90,7 +90,7 @@ def test_simulation_saves_and_continues_bit_for_bit(tmp_path):
     b = td.WorldBuilder(materials=[td.Material(friction=0.5)], walls=td.box_walls(0.05, 0.05))
     rng = np.random.default_rng(3)
     for k in range(6):
-        b.add_clump(td.make_particle(6, 0.004, rng), position=(0.01 + 0.006 * k, 0.02 + 0.004 * (k % 2)),
+        b.add_clump(td.make_particle(6, 0.004, rng), position=(0.01 + 0.01 * (k % 3), 0.012 + 0.01 * (k // 3)),
                     velocity=(0.1, -0.2))
     desc = b.finalize(gravity=(0.0, -9.81))
     with td.Simulation(desc) as ref:

@@ -32,3 +32,19 @@ def test_compare_fast_math_reports_both_modes_and_their_ratio():
     off, on = case["reproducible_disc_steps_per_s"], case["fast_math_disc_steps_per_s"]
     assert off > 0 and on > 0 and case["ratio"] == pytest.approx(off / on)
     assert case["reproducible_runs"] == [off] and case["fast_math_runs"] == [on]
+
+
+@pytest.mark.slow
+def test_compare_step_checks_reports_both_builds():
+    """The step with and without its own checks, side by side: each child says which it ran."""
+    doc = _bench("--compare-step-checks", "--rounds", "1", *SMALL)
+    assert doc["compared"] == ["checked", "unchecked"]
+    (case,) = doc["cases"]
+    a, b = case["checked_disc_steps_per_s"], case["unchecked_disc_steps_per_s"]
+    assert a > 0 and b > 0 and case["ratio"] == pytest.approx(a / b)
+    assert case["checked_runs"] == [a] and case["unchecked_runs"] == [b]
+
+
+def test_no_step_checks_is_said_in_the_json():
+    doc = _bench("--no-step-checks", *SMALL)
+    assert doc["step_checks"] is False

@@ -226,9 +226,24 @@ def test_killed_vtk_run_resumes_its_paraview_series(tmp_path):
     assert ref.returncode == 0, ref.stderr[-2000:]
     out = tmp_path / "b"
     _killed_after_rows(args, out, 20)  # past the first checkpoint
+    # a frame from before the checkpoint changed since: it cannot be made again, so the resume
+    # is refused in one line naming it, and nothing is touched
+    import shutil
+    edited = tmp_path / "c"
+    shutil.copytree(out, edited)
+    first = edited / "S-1" / "vtk" / "S-1_0000.vtu"
+    first.write_bytes(first.read_bytes().replace(b"radius", b"RADIUS", 1))
+    def files(folder):  # what the sample holds (a temporary file the kill left may be cleaned)
+        return {p.name: p.read_bytes() for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".")}
+    before = files(edited / "S-1")
+    res = run_app("--resume", str(edited))
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert len(res.stderr.strip().splitlines()) == 1 and "S-1_0000.vtu" in res.stderr
+    assert files(edited / "S-1") == before
     res = run_app("--resume", str(out))
     assert res.returncode == 0, res.stderr[-2000:]
     a, b = tmp_path / "a" / "S-1" / "vtk", out / "S-1" / "vtk"
+    assert (b / "S-1.sha256.json").is_file()
     names = sorted(p.name for p in a.iterdir())
     assert sorted(p.name for p in b.iterdir()) == names and len(names) > 10
     for name in names:

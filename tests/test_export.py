@@ -280,7 +280,7 @@ def test_lammps_refuses_what_it_cannot_reproduce(disc_run, tmp_path):
     b = td.WorldBuilder(materials=[td.Material(friction=0.5)], walls=td.box_walls(0.1, 0.1))
     b.add_disc(radius=0.004, position=(-0.001, 0.05))
     b.add_disc(radius=0.004, position=(0.05, 0.05))
-    with td.Simulation(b.finalize()) as sim:
+    with td.Simulation(b.finalize(), max_overlap=2.0) as sim:  # a scene meant so
         with pytest.raises(ValueError, match="disc 0 .* beyond the left wall"):
             lammps.write_lammps(tmp_path / "b", sim, walls="gran", crossed="refuse")
         assert lammps.write_lammps(tmp_path / "b", sim).walls == "halfplane"

@@ -892,3 +892,41 @@ def test_workers_die_with_a_killed_parent(tmp_path):
     proc.wait()
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, f"orphan workers {[p.pid for p in alive]}"
+
+
+@pytest.mark.slow
+def test_a_run_on_workers_killed_at_random_moments_resumes_to_the_same_bytes(tmp_path):
+    """Crash consistency on workers: a --workers 2 run is SIGKILLed at moments drawn from a
+    fixed-seed sequence (after its run.json exists), resumed and killed again, then resumed to
+    the end; every sample's history.csv is the uninterrupted run's, byte for byte, and so are
+    the summary's results."""
+    args = ["--preset", "tiny", "--edges", "0", "4", "--max-strain", "0.004", "--workers", "2", "--quiet"]
+    t0 = time.time()
+    ref = app(*args, "--out", tmp_path / "ref")
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    span = time.time() - t0
+    out = tmp_path / "run"
+    rng = np.random.default_rng(2026)
+    command = [*args, "--out", str(out)]
+    unfinished = []
+    for delay in rng.uniform(0.1, 0.9, size=2) * span:
+        proc = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", *command],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+        t = time.time()
+        while not (out / "run.json").exists() and proc.poll() is None and time.time() - t < 60:
+            time.sleep(0.01)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        unfinished.append(not (out / "summary.json").exists())
+        command = ["--resume", str(out)]
+    assert unfinished[0], "the first kill came after the run had finished: it tested nothing"
+    res = app("--resume", out)
+    assert res.returncode == 0, res.stderr[-2000:]
+    for sid in ("S-1", "S-4"):  # discs, squares
+        assert (out / sid / "history.csv").read_bytes() == (tmp_path / "ref" / sid / "history.csv").read_bytes(), sid
+
+    def results(path):  # the samples' results, without the run times and where they ran
+        return [{k: v for k, v in e.items() if not k.endswith(("_s", "_per_s")) and k != "host"}
+                for e in json.loads(path.read_text())["samples"]]
+    assert results(out / "summary.json") == results(tmp_path / "ref" / "summary.json")

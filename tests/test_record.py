@@ -120,11 +120,11 @@ def make_sample(i):
             "porosity_consolidated": np.float32(0.165), "peak_q_Pa": 1.6e6, "peak_phi_deg": 30.0,
             "eps_a_at_peak": 0.04, "max_contraction": 0.01, "final_eps_v": -0.02,
             "inertial_number": np.float64(np.nan), "steps": np.int64(250000),
-            "wall_time_s": 12.5, "q_curve": np.array([0.0, 1.0, np.inf])}
+            "wall_time_s": 12.5, "q_curve": np.array([0.0, 1.0, 2.0])}
 
 
 def test_summary_round_trip(tmp_path):
-    """numpy numbers become Python numbers, NaN/inf become null, everything else is kept
+    """numpy numbers become Python numbers, NaN becomes null where undefined, everything else is kept
     (exact: float64 survives JSON via repr; float32 0.165 reads back as its float64 value)."""
     path = tmp_path / "summary.json"
     samples = [make_sample(1), make_sample(2)]
@@ -138,8 +138,24 @@ def test_summary_round_trip(tmp_path):
     assert s["alpha"] == 0.575
     assert s["porosity_consolidated"] == float(np.float32(0.165))
     assert s["inertial_number"] is None
-    assert s["q_curve"] == [0.0, 1.0, None]
+    assert s["q_curve"] == [0.0, 1.0, 2.0]
     assert "NaN" not in path.read_text() and "Infinity" not in path.read_text()
+
+
+@pytest.mark.parametrize("key, value", [("peak_q_Pa", math.nan), ("peak_phi_deg", math.inf),
+                                        ("q_curve", np.array([0.0, np.inf])), ("porosity_consolidated", np.nan)])
+def test_summary_refuses_values_that_are_not_numbers(tmp_path, key, value):
+    """A NaN outside the undefined fields, or any infinity, is refused naming the field, and
+    the summary already there is kept as it was."""
+    path = tmp_path / "summary.json"
+    write_summary(path, [make_sample(1)], {})
+    before = path.read_bytes()
+    bad = dict(make_sample(1), **{key: value})
+    with pytest.raises(ValueError, match=rf"samples\[0\]\.{key}.* is (nan|inf).*nothing was written"):
+        write_summary(path, [bad], {})
+    with pytest.raises(ValueError, match=r"meta\.sigma_0 is nan"):
+        write_summary(path, [make_sample(1)], {"sigma_0": math.nan})
+    assert path.read_bytes() == before
 
 
 def test_validate_summary_names_missing_field():

@@ -55,7 +55,7 @@ def _wall(points, closed=False):
 def _one_step_force(x, walls):
     """The contacts after one step from rest (the shear springs are still unloaded)."""
     desc = _disc_world([x], walls)
-    with td.Simulation(desc, dt=1e-7) as sim:
+    with td.Simulation(desc, dt=1e-7, max_overlap=1.0) as sim:  # any depth: the geometry is tested
         sim.run(1)
         c = sim.segment_contacts()
         return c, sim.segment_loads()
@@ -424,7 +424,9 @@ def test_a_centre_exactly_on_a_segment_is_pushed_off_finite():
     the side it was pushed to. (Before: 0 / 0, NaN positions after a few steps.)"""
     wall = _wall([(0.2, 0.5), (0.8, 0.5)])
     desc = _disc_world([(0.5, 0.5)], [wall])   # under gravity: the scene kind the tests share
-    with td.Simulation(desc) as sim:
+    with pytest.raises(ValueError, match="centre lies 0 m from a segment wall"):
+        td.Simulation(desc)                    # refused unless the scene is meant so
+    with td.Simulation(desc, max_overlap=1.0) as sim:
         sim.set_body_motion([0], velocity=(0.0, -0.01))  # moving down into it: pushed back up
         sim.run(2000)
         x = sim.bodies().position[0]

@@ -13,12 +13,13 @@ import importlib as _importlib
 
 # the public names, each loaded on first use: importing a numpy-only module of the engine
 # (errors, checkpoint, results) does not start or import Taichi
-_NAMES = {"SimulationError": "errors", "init": "runtime", "ensure_init": "runtime",
+_NAMES = {"SimulationError": "errors", "TunnellingWarning": "errors", "DomainWarning": "errors", "init": "runtime", "ensure_init": "runtime",
           "runtime_info": "runtime", "State": "state", "Stepper": "stepper",
           "WallControl": "stepper", "World": "world", "contact_tables": "world", "series": "world"}
 
 __all__ = ["init", "ensure_init", "runtime_info", "World", "State", "Stepper", "WallControl",
-           "contact_tables", "series", "compiled_kernel_count", "SimulationError"]
+           "contact_tables", "series", "compiled_kernel_count", "SimulationError", "TunnellingWarning",
+           "DomainWarning"]
 
 
 def __getattr__(name):

@@ -1,10 +1,11 @@
 """Errors of a run that went wrong physically, shared by the engine and every layer above it.
 
 Owns: ``SimulationError`` (a run stopped because its state is no longer physical: a non-finite
-value, runaway energy, an escaped disc, a negative porosity, crossed platens), raised by the run
-guard (``taichidem.record.guard``) and by the biaxial protocol's row checks
+value, runaway energy, an escaped disc, a negative porosity, crossed platens), raised by the
+step's own checks (``taichidem.engine.stepper``), the run guard (``taichidem.record.guard``) and by the biaxial protocol's row checks
 (``taichidem.protocol.biaxial``). It lives here, in the lowest layer that runs anything, so
-that every layer can raise and catch the same class; ``taichidem.record.guard.SimulationError``
+that every layer can raise and catch the same class (and the two warnings of the step's checks,
+``TunnellingWarning`` and ``DomainWarning``); ``taichidem.record.guard.SimulationError``
 is the same object.
 """
 from __future__ import annotations
@@ -26,3 +27,13 @@ class SimulationError(RuntimeError):
 
 def _rebuild(message, step, body, quantity, checkpoint) -> SimulationError:
     return SimulationError(message, step=step, body=body, quantity=quantity, checkpoint=checkpoint)
+
+
+class TunnellingWarning(UserWarning):
+    """A body (or a boundary) moves too far per step for its contacts to be resolved
+    (``taichidem.engine.Stepper.speed_limit``)."""
+
+
+class DomainWarning(UserWarning):
+    """Discs have left the scene's domain, the box as built with its margin
+    (``taichidem.engine.Stepper.outside_count``)."""

@@ -1,6 +1,7 @@
 """Elementary functions with the same bytes on every x86-64 CPU (Taichi side).
 
-Owns: ``sincos(x)`` as a ``ti.func``, from additions, multiplications and ``floor`` only.
+Owns: ``sincos(x)`` as a ``ti.func``, from additions, multiplications and ``floor`` only, and
+``finite(x)`` (from the bits, whatever the arithmetic mode).
 Taichi lowers ``ti.sin`` / ``ti.cos`` to the C library's ``sin`` / ``cos``, and glibc picks its
 implementation by the CPU (an FMA variant where the CPU has FMA): the last bit of a clump's disc
 positions then depends on the machine, and a trajectory with it. This is the algorithm and the
@@ -79,3 +80,15 @@ def probe_fma(a: ti.types.ndarray(), b: ti.types.ndarray(), c: ti.types.ndarray(
     product and the difference into one FMA (``python -m taichidem.studies.golden --probe``)."""
     for i in range(a.shape[0]):
         out[i] = a[i] * b[i] - c[i]
+
+
+@ti.func
+def finite(x):
+    """Whether x (the default float type) is neither infinite nor NaN, read from its exponent
+    bits: the test holds with fast math on too, where LLVM may fold ``x != x`` to False."""
+    ok = True
+    if ti.static(_is_f32()):
+        ok = (ti.bit_cast(x, ti.i32) >> 23) & 0xFF != 0xFF
+    else:
+        ok = (ti.bit_cast(x, ti.i64) >> 52) & 0x7FF != 0x7FF
+    return ok

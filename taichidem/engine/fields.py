@@ -33,6 +33,8 @@ ROWS_PER_DISC = 8
 MAX_PARTS = 8
 # segments a disc may be near at once (taichidem.engine.segment_walls)
 SEGMENT_SLOTS = 6
+# bad_body / fast_body when no body is flagged
+NO_BODY = 2 ** 31 - 1
 
 
 def capacity(n: int, minimum: int) -> int:
@@ -91,11 +93,19 @@ class Slot:
         self.zeta_s = ti.field(float)
         self.max_disp2 = ti.field(float)
         self.wall_shift = ti.field(float)
+        # the step's own checks (taichidem.engine.step.body_move): the lowest body whose pose
+        # turned non-finite, the lowest body faster than sqrt(speed_limit2) [m/s] (NO_BODY: none),
+        # and the discs outside the contact grid at the last rebuild
+        self.bad_body = ti.field(ti.i32)
+        self.fast_body = ti.field(ti.i32)
+        self.speed_limit2 = ti.field(float)
+        self.outside_count = ti.field(ti.i32)
         self.grid_origin = ti.Vector.field(2, float)
         self.gravity = ti.Vector.field(2, float)
         fb.place(self.disc_count, self.body_count, self.grid_nx, self.grid_ny, self.neighbor_total,
                  self.wall_candidate_total, self.cell_size, self.skin, self.half_skin2, self.half_skin, self.dt,
                  self.local_damping, self.zeta_s, self.max_disp2, self.wall_shift,
+                 self.bad_body, self.fast_body, self.speed_limit2, self.outside_count,
                  self.grid_origin, self.gravity)
         # wall controller (taichidem.engine.stepper.WallControl), applied inside the step
         self.control_mode = ti.field(ti.i32)      # per wall: 0 fixed velocity, 1 stress servo

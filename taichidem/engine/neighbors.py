@@ -59,16 +59,21 @@ def listed(s: ti.template(), half: ti.template(), i, j, d0, d1, pi):
 
 @ti.func
 def sort_cells(s: ti.template(), serial: ti.template()):
-    """Counting sort of the discs into the grid cells."""
+    """Counting sort of the discs into the grid cells; counts the discs outside the grid."""
     n = s.disc_count[None]
     nx, ny = s.grid_nx[None], s.grid_ny[None]
     ti.loop_config(serialize=serial)
     for c in range(nx * ny):
         s.cell_count[c] = 0
+    s.outside_count[None] = 0
+    o, h = s.grid_origin[None], s.cell_size[None]
     ti.loop_config(serialize=serial)
     for i in range(n):
-        cx, cy = cell_of(s, s.disc_position[i])
+        x = s.disc_position[i]
+        cx, cy = cell_of(s, x)
         ti.atomic_add(s.cell_count[cy * nx + cx], 1)
+        if not (o[0] <= x[0] <= o[0] + nx * h and o[1] <= x[1] <= o[1] + ny * h):
+            ti.atomic_add(s.outside_count[None], 1)  # clamped into a border cell: still exact
     # serial scan and scatter: cell contents in disc-index order, independent of threads
     s.cell_start[0] = 0
     ti.loop_config(serialize=True)

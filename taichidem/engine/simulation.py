@@ -19,6 +19,12 @@ from taichidem.engine.world import World
 from taichidem.scene.validate import check_range
 
 
+#: the largest overlap a scene may start with, as a fraction of the smaller radius (disc pairs)
+#: or of the disc's radius (walls): a spring compressed 10 % of a radius already throws the
+#: bodies apart at a good fraction of the contact's own speed
+MAX_START_OVERLAP = 0.1
+
+
 class Simulation:
     """A world built from ``description`` and stepped in time.
 
@@ -28,7 +34,9 @@ class Simulation:
     x the critical step of the contacts now every ``adapt_interval`` steps (as the biaxial
     protocol does). Further keyword options go to ``taichidem.engine.Stepper`` (``skin``: the
     Verlet margin [m], default 0.2 x the largest disc radius; ``mode``, ``parts``,
-    ``allow_unstable_dt``). ``run(steps)`` or ``run(duration=...)`` advances; the report methods
+    ``allow_unstable_dt``). A scene whose discs start overlapping another body, a box wall or a
+    segment wall by more than ``max_overlap`` x the radius (default ``MAX_START_OVERLAP``, 0.1;
+    above 1 a centre may lie past a wall) is refused with ValueError naming the bodies. ``run(steps)`` or ``run(duration=...)`` advances; the report methods
     read the state now. Use it in a ``with`` block, or call ``destroy()``, to give its Taichi
     fields back (the next simulation of the same kind reuses them with kernels compiled).
     After that (or after a Taichi reset, ``ti.reset()``) every method that steps, reports or
@@ -37,13 +45,21 @@ class Simulation:
     """
 
     def __init__(self, description, *, dt=None, safety=0.5, adapt_dt=False, adapt_interval=500,
-                 reserve=(0, 0), **options):
+                 reserve=(0, 0), max_overlap=MAX_START_OVERLAP, **options):
         self.safety = check_range("safety", safety, low=0, high=1, low_open=True)
         self.adapt_dt = bool(adapt_dt)
         self.adapt_interval = check_range("adapt_interval", adapt_interval, low=1, integer=True)
+        check_range("max_overlap", max_overlap, low=0)
         self.world = World(description, reserve=reserve)
         try:
             self.stepper = Stepper(self.world, dt=dt, safety=safety, **options)
+            w = self.world
+            problem = overlap_problem(self.stepper, w.state()["disc_position"], w.radius_np, w.desc.disc_body,
+                                      0, max_overlap, walls=w.state()["wall_position"])
+            if problem:
+                raise ValueError(f"Simulation: {problem} at the start: the contact would throw them apart "
+                                 "far faster than the scene moves; place them apart (taichidem.build."
+                                 "free_positions), or pass a larger max_overlap if the scene is meant so")
         except BaseException:
             self.world.destroy()
             raise
@@ -180,7 +196,13 @@ class Simulation:
         """Segment walls' pivots (W, 2) [m], angles (W,) [rad], pivot velocities (W, 2) [m/s]
         and spins (W,) [rad/s], in the order of the description's ``segment_walls``; those not
         given keep their values."""
-        self._live().set_segment_motion(pivot=pivot, angle=angle, velocity=velocity, spin=spin)
+        world = self._live()
+        world.set_segment_motion(pivot=pivot, angle=angle, velocity=velocity, spin=spin)
+        st = world.segment_state()
+        wall_of = world.segments["wall"]
+        reach = np.hypot(*(st["segments"] - st["pivot"][wall_of][:, None, :]).transpose(2, 0, 1)).max(axis=1)
+        speed = np.hypot(*st["velocity"].T)[wall_of] + np.abs(st["spin"])[wall_of] * reach
+        self.stepper.warn_if_fast(float(speed.max()), "a segment wall")
 
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
@@ -221,8 +243,8 @@ class Simulation:
         ``bodies`` is a ``WorldBuilder`` with the scene's materials (or a ``WorldDescription``
         of them), its bodies at their entry positions and velocities. Refused with ValueError,
         nothing added, if a new disc overlaps a disc of another body (present or new) by more
-        than ``max_overlap`` x the smaller radius, or a segment wall by more than ``max_overlap``
-        x its radius (default 0: no overlap at all; see
+        than ``max_overlap`` x the smaller radius, or a box or segment wall by more than
+        ``max_overlap`` x its radius (default 0: no overlap at all; see
         ``taichidem.build.free_positions`` for clear places), if it is larger than the largest
         disc the stepper's grid was made for, or if the scene cannot hold them (build it with
         ``reserve=(bodies, discs)``). Returns the new bodies' indices. The step is lowered to
@@ -235,39 +257,14 @@ class Simulation:
         if float(part.disc_radius.max()) > r_max:
             raise ValueError(f"insert: disc radius {float(part.disc_radius.max()):.4g} m exceeds the "
                              f"largest radius {r_max:.4g} m this simulation's grid was made for")
-        from scipy.spatial import cKDTree
         now = world.state()
         xy = np.concatenate([now["disc_position"], part._placed()[0]])
         r = np.concatenate([world.radius_np, part.disc_radius])
         body = np.concatenate([world.desc.disc_body, part.disc_body + world.body_count])
-        first_new = world.disc_count
-        pairs = cKDTree(xy).query_pairs(2 * float(r.max()), output_type="ndarray")
-        if pairs.size:
-            i, j = pairs[:, 0], pairs[:, 1]
-            keep = (np.maximum(i, j) >= first_new) & (body[i] != body[j])
-            i, j = i[keep], j[keep]
-            excess = r[i] + r[j] - np.hypot(*(xy[i] - xy[j]).T) - max_overlap * np.minimum(r[i], r[j])
-            if excess.size and excess.max() > 0:
-                k = int(np.argmax(excess))
-                raise ValueError(
-                    f"insert: new body {int(body[max(i[k], j[k])]) - world.body_count} overlaps "
-                    f"body {int(body[min(i[k], j[k])])} by {excess[k] + max_overlap * min(r[i[k]], r[j[k]]):.4g} m, "
-                    f"more than max_overlap={max_overlap:g} x the smaller radius; nothing was "
-                    "inserted")
-        if world.desc.segment_walls:  # nor on (or through) a segment wall
-            from taichidem.scene.segments import closest_points, flatten_segments
-            seg = self.stepper.segment_loads().segments
-            fl = flatten_segments(world.desc.segment_walls)
-            new_xy, new_r = xy[first_new:], r[first_new:]
-            p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], fl["prev"], fl["next"])
-            gap = np.hypot(*(new_xy[:, None, :] - p).transpose(2, 0, 1)).min(axis=1)
-            excess = new_r - gap - max_overlap * new_r
-            if excess.max() > 0:
-                k = int(np.argmax(excess))
-                raise ValueError(
-                    f"insert: new body {int(part.disc_body[k])} has a disc whose centre lies "
-                    f"{gap[k]:.4g} m from a segment wall, inside its radius {new_r[k]:.4g} m by more "
-                    f"than max_overlap={max_overlap:g} x the radius; nothing was inserted")
+        problem = overlap_problem(self.stepper, xy, r, body, world.disc_count, max_overlap,
+                                  body_offset=world.body_count, walls=now["wall_position"])
+        if problem:
+            raise ValueError(f"insert: new {problem}; nothing was inserted")
         b0 = world.body_count
         world.append(part)
         self.stepper.parts = self.stepper._partition(self.stepper.parts if self.stepper.mode == "parts" else None)
@@ -275,6 +272,7 @@ class Simulation:
         crit = self.stepper.critical_dt()
         if self.stepper.dt > crit:
             self.stepper.dt = self.safety * crit
+        self.stepper._set_speed_limit()  # the smallest radius may be a new one
         return np.arange(b0, world.body_count)
 
     def set_local_damping(self, alpha: float) -> None:
@@ -370,3 +368,52 @@ class Simulation:
     def __exit__(self, *exc) -> None:
         if self.world.alive:
             self.destroy()
+
+
+
+def overlap_problem(stepper, xy, r, body, first, max_overlap, *, body_offset=0, walls) -> str | None:
+    """The worst overlap of the discs ``first:`` (centres ``xy``, radii ``r``, bodies ``body``,
+    all discs of the scene) with a disc of another body, a box wall (positions ``walls``: x
+    left, x right, y bottom, y top) or a segment wall beyond ``max_overlap`` x the radius, as a
+    sentence ("body 3 overlaps body 7 by ..."), or None. Bodies are named minus ``body_offset``
+    when they are from ``first:``."""
+    from scipy.spatial import cKDTree
+    new_xy, new_r, new_body = xy[first:], r[first:], body[first:] - body_offset
+    worst, said = 1e-9, None   # beyond max_overlap by more than rounding
+    pairs = cKDTree(xy).query_pairs(2 * float(r.max()), output_type="ndarray")
+    if pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        keep = (np.maximum(i, j) >= first) & (body[i] != body[j])
+        i, j = i[keep], j[keep]
+        small = np.minimum(r[i], r[j])
+        overlap = r[i] + r[j] - np.hypot(*(xy[i] - xy[j]).T)
+        excess = overlap / small - max_overlap
+        if excess.size and excess.max() > worst:
+            k = int(np.argmax(excess))
+            worst = excess[k]
+            a, b = max(i[k], j[k]), min(i[k], j[k])
+            said = (f"body {int(body[a]) - (body_offset if a >= first else 0)} overlaps body "
+                    f"{int(body[b]) - (body_offset if b >= first else 0)} by {overlap[k]:.4g} m "
+                    f"({overlap[k] / small[k]:.3g} x the smaller radius)")
+    gaps = np.stack([new_xy[:, 0] - walls[0], walls[1] - new_xy[:, 0],
+                     new_xy[:, 1] - walls[2], walls[3] - new_xy[:, 1]], axis=1)
+    excess = (new_r[:, None] - gaps) / new_r[:, None] - max_overlap
+    if excess.size and excess.max() > worst:
+        k, wl = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        worst = excess[k, wl]
+        from taichidem.scene.walls import WALL_NAMES
+        said = (f"body {int(new_body[k])} overlaps the {WALL_NAMES[wl]} wall by "
+                f"{new_r[k] - gaps[k, wl]:.4g} m ({(new_r[k] - gaps[k, wl]) / new_r[k]:.3g} x its radius)")
+    if stepper.world.desc.segment_walls:
+        from taichidem.scene.segments import closest_points, flatten_segments
+        seg = stepper.segment_loads().segments
+        fl = flatten_segments(stepper.world.desc.segment_walls)
+        p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], fl["prev"], fl["next"])
+        gap = np.hypot(*(new_xy[:, None, :] - p).transpose(2, 0, 1)).min(axis=1)
+        excess = (new_r - gap) / new_r - max_overlap
+        if excess.max() > worst:
+            k = int(np.argmax(excess))
+            said = (f"body {int(new_body[k])} has a disc whose centre lies {gap[k]:.4g} m from a "
+                    f"segment wall, inside its radius {new_r[k]:.4g} m "
+                    f"({(new_r[k] - gap[k]) / new_r[k]:.3g} x the radius)")
+    return None if said is None else f"{said}, more than max_overlap={max_overlap:g}"

@@ -33,6 +33,13 @@ Segment walls (``taichidem.engine.segment_walls``) add their contacts after the 
 their sums and motion after the box walls' sums. Kinematic bodies keep their velocity and spin;
 external loads are added to a body's force and torque before it is integrated.
 
+Checks: each thread's body loop sums the bodies' poses and keeps their largest speed (one add
+and one max per body, no branch); when the sum is not finite (tested from its bits, so fast
+math cannot remove the test) or the speed is past the tunnelling limit, a second loop finds the
+lowest such body (``bad_body`` / ``fast_body``; the parallel loop tests each body itself), and
+the kernels return it as a flag, so the stepper stops the run at that step (or warns once)
+without reading any field.
+
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is not in
 the compiled kernel. The step of a frictionless, gravity-free disc world contains no shear,
 damping, rotation or clump code.
@@ -41,10 +48,15 @@ damping, rotation or clump code.
 import taichi as ti
 
 from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, wall_shear, with_sign_of
-from .exact import sincos
+from .exact import finite, sincos
+from .fields import NO_BODY
 from .segment_walls import segment_contacts, segment_walls_move
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
+
+#: the step's own checks (``body_move``); only ``python -m taichidem.bench --no-step-checks``
+#: turns them off, before any step compiles, to measure what they cost
+CHECKS = True
 
 # world-axis sign of a wall's inward motion: left, right, bottom, top
 from taichidem.scene.walls import INWARD_SIGN  # noqa: E402  (world-axis sign of an inward wall motion)
@@ -274,7 +286,8 @@ def wall_contacts(s: ti.template()):
 @ti.func
 def body_move(s: ti.template(), b, dt, damping, g):
     """Gather body b's disc forces, damp, integrate (leapfrog), move its discs; returns the
-    largest squared displacement of its discs since the last rebuild."""
+    largest squared displacement of its discs since the last rebuild, ``pose_sum`` and the
+    squared speed (for the step's own checks)."""
     m = s.body_mass[b]
     X = s.body_position[b]
     d0, d1 = b, b + 1
@@ -333,7 +346,31 @@ def body_move(s: ti.template(), b, dt, damping, g):
         s.disc_position[b] = X
         dd = X - s.disc_build_position[b]
         disp2 = dd.dot(dd)
-    return disp2
+    return disp2, pose_sum(s, b), v.dot(v)
+
+
+@ti.func
+def pose_sum(s: ti.template(), b):
+    """x + y (+ angle) of body b: finite exactly when its pose is (a NaN or infinite velocity
+    or spin is one in the pose the step it appears; a sum keeps any NaN or inf)."""
+    X = s.body_position[b]
+    total = X[0] + X[1]
+    if ti.static(s.effects.rotation):
+        total += s.body_angle[b]
+    return total
+
+
+@ti.func
+def flag_bodies(s: ti.template(), lo, hi):
+    """The step's own checks found something among bodies lo..hi-1 (rare): keep the lowest
+    body with a non-finite pose in ``bad_body``, the lowest past the tunnelling speed in
+    ``fast_body``."""
+    for b in range(lo, hi):
+        if not finite(pose_sum(s, b)):
+            ti.atomic_min(s.bad_body[None], b)
+        v = s.body_velocity[b]
+        if v.dot(v) > s.speed_limit2[None]:
+            ti.atomic_min(s.fast_body[None], b)
 
 
 @ti.func
@@ -343,8 +380,17 @@ def bodies_part(s: ti.template(), lo, hi):
     damping = s.local_damping[None]
     g = s.gravity[None]
     far2 = 0.0
+    poses = 0.0   # the sum of every pose: finite exactly when each is
+    fast2 = 0.0   # the largest squared speed
     for b in range(lo, hi):
-        far2 = ti.max(far2, body_move(s, b, dt, damping, g))
+        disp2, pose, v2 = body_move(s, b, dt, damping, g)
+        far2 = ti.max(far2, disp2)
+        if ti.static(CHECKS):  # no branch in the loop: one add and one max per body
+            poses += pose
+            fast2 = ti.max(fast2, v2)
+    if ti.static(CHECKS):
+        if not finite(poses) or fast2 > s.speed_limit2[None]:
+            flag_bodies(s, lo, hi)
     return far2
 
 
@@ -356,7 +402,12 @@ def bodies_parallel(s: ti.template()):
     g = s.gravity[None]
     s.max_disp2[None] = 0.0
     for b in range(s.body_count[None]):
-        disp2 = body_move(s, b, dt, damping, g)
+        disp2, pose, v2 = body_move(s, b, dt, damping, g)
+        if ti.static(CHECKS):
+            if not finite(pose):
+                ti.atomic_min(s.bad_body[None], b)
+            if v2 > s.speed_limit2[None]:
+                ti.atomic_min(s.fast_body[None], b)
         # read first: the shared maximum rarely grows, and a read does not contend
         if disp2 > s.max_disp2[None]:
             ti.atomic_max(s.max_disp2[None], disp2)
@@ -394,20 +445,28 @@ def pack_wall(s: ti.template(), out: ti.template(), wl):
 
 
 @ti.func
-def need_rebuild(s: ti.template()):
-    return ti.cast(s.max_disp2[None] > s.half_skin2[None] or s.wall_shift[None] > s.half_skin[None], ti.i32)
+def flags(s: ti.template()):
+    """Bits: 1, the list must be rebuilt (the skin is used up); 2, a body's pose is not finite
+    (``bad_body``: the run must stop); 4, a body is faster than the tunnelling limit
+    (``fast_body``)."""
+    need = ti.cast(s.max_disp2[None] > s.half_skin2[None] or s.wall_shift[None] > s.half_skin[None], ti.i32)
+    if s.bad_body[None] != NO_BODY:
+        need |= 2
+    if s.fast_body[None] != NO_BODY:
+        need |= 4
+    return need
 
 
 @ti.kernel
 def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32, count: ti.i32,
                step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """Up to ``count`` steps in one launch on one thread, stopping after a step that used up the
-    skin. Returns 2 x steps done + (1 if the list must be rebuilt)."""
+    skin or made a pose non-finite. Returns 8 x steps done + ``flags(s)``."""
     done = 0
     need = 0
     dt = ti.cast(s.dt[None], ti.f64)
     n, nb = s.disc_count[None], s.body_count[None]
-    while done < count and need == 0:
+    while done < count and need & 3 == 0:
         control_walls(s, step0 + done, t0 + done * dt)
         disc_contacts(s, True, nbr, shear, cur, 0, n)
         wall_contacts(s)
@@ -417,16 +476,15 @@ def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: 
         wall_sums(s, out)
         if ti.static(s.effects.segments):
             segment_walls_move(s)
-        need = need_rebuild(s)
+        need = flags(s)
         done += 1
-    return 2 * done + need
+    return 8 * done + need
 
 
 @ti.kernel
 def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
               step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
-    """One step, each part on its own thread (contacts, then bodies). Returns 1 when the list
-    must be rebuilt."""
+    """One step, each part on its own thread (contacts, then bodies). Returns ``flags(s)``."""
     control_walls(s, step0, t0)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
@@ -444,13 +502,13 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
     wall_sums(s, out)
     if ti.static(s.effects.segments):
         segment_walls_move(s)
-    return need_rebuild(s)
+    return flags(s)
 
 
 @ti.kernel
 def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
                  step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
-    """One step, its loops over all threads (full list). Returns 1 when the list must be rebuilt."""
+    """One step, its loops over all threads (full list). Returns ``flags(s)``."""
     control_walls(s, step0, t0)
     disc_contacts(s, False, nbr, shear, cur, 0, s.disc_count[None])
     wall_contacts(s)
@@ -460,7 +518,7 @@ def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur
     wall_sums(s, out)
     if ti.static(s.effects.segments):
         segment_walls_move(s)
-    return need_rebuild(s)
+    return flags(s)
 
 
 @ti.kernel

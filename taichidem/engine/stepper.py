@@ -26,7 +26,7 @@ import numpy as np
 from taichidem.scene.walls import WALL_NAMES
 from taichidem.scene.validate import check_range
 from taichidem.engine import diagnostics, fields, neighbors, step
-from taichidem.engine.errors import SimulationError
+from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
 from taichidem.engine.results import Contacts, Energy, SegmentContacts, SegmentLoads, WallContacts, WallLoads
 from taichidem.engine.state import State
 from taichidem.engine.world import World, grid_shape
@@ -37,6 +37,11 @@ _RUN_PARTS = step.run_parts
 _RUN_PARALLEL = step.run_parallel
 
 MODES = ("serial", "parts", "parallel")
+
+#: a body moving more than this fraction of the smallest radius per step is warned about once
+#: (``Stepper.speed_limit``): at 0.1 an elastic impact at dt = 0.5 x the critical step already
+#: overlaps by ~0.2 r, past where a linear spring models a contact
+TUNNELLING_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -131,6 +136,11 @@ class Stepper:
         self.state = State(world, 0.0)
         self._guard = None
         self._built_version = -1
+        self._warned_fast = self._warned_boundary = False
+        self._outside_warned = 0
+        slot.bad_body[None] = fields.NO_BODY
+        slot.speed_limit2[None] = np.inf
+        slot.fast_body[None] = fields.NO_BODY
         self.set_wall_control(None)
         self.rebuild()
         self.dt_critical = self.critical_dt()
@@ -216,6 +226,67 @@ class Stepper:
         self._live()
         self.state.dt = v
         self.slot.dt[None] = v
+        self._set_speed_limit()
+
+    # ---- the step's own checks ---------------------------------------------------
+    @property
+    def speed_limit(self) -> float:
+        """The tunnelling limit [m/s]: ``TUNNELLING_FRACTION`` x the smallest disc radius / dt. A
+        body faster than this moves more than that fraction of a radius per step, so its
+        contacts overlap far more than the contact law is valid for, and at a few times it bodies
+        pass through each other unseen. The step flags the first such body; ``run`` warns once
+        (``TunnellingWarning``)."""
+        return TUNNELLING_FRACTION * float(self.world.radius_np.min()) / self.state.dt
+
+    def _set_speed_limit(self) -> None:
+        limit = np.inf if self._warned_fast else self.speed_limit
+        self.slot.speed_limit2[None] = limit * limit
+        self.slot.fast_body[None] = fields.NO_BODY
+
+    def warn_if_fast(self, speed: float, what: str) -> None:
+        """Warn (TunnellingWarning, once per stepper) if a boundary set to move at ``speed``
+        [m/s] (``what``: "a wall", "a segment wall") is past the tunnelling limit: it would go
+        through the discs it meets."""
+        if speed > self.speed_limit and not self._warned_boundary:
+            import warnings
+            self._warned_boundary = True
+            warnings.warn(TunnellingWarning(
+                f"{what} at {speed:.4g} m/s is past the tunnelling limit {self.speed_limit:.4g} m/s "
+                f"({TUNNELLING_FRACTION:g} x the smallest radius {float(self.world.radius_np.min()):.4g} m "
+                f"per dt {self.dt:.4g} s): it moves too far per step for its contacts to be resolved "
+                "and may pass through discs; lower dt or the speed (warned once per stepper)"), stacklevel=3)
+
+    def _warn_fast(self) -> None:
+        import warnings
+        b = int(self.slot.fast_body[None])
+        v = self.world.state()["body_velocity"][b]
+        self._warned_fast = True
+        self._set_speed_limit()
+        warnings.warn(TunnellingWarning(
+            f"step {self.step_count}: body {b} moves at {float(np.hypot(*v)):.4g} m/s, above the "
+            f"tunnelling limit {self.speed_limit:.4g} m/s ({TUNNELLING_FRACTION:g} x the smallest "
+            f"radius {float(self.world.radius_np.min()):.4g} m per dt {self.dt:.4g} s): its contacts "
+            "are not resolved and it may pass through other bodies; lower dt or the speed (warned "
+            "once per stepper)"), stacklevel=4)
+
+    def _stop_non_finite(self) -> None:
+        b = int(self.slot.bad_body[None])
+        self.slot.bad_body[None] = fields.NO_BODY  # the state stays as it is: a next run stops again
+        now = self.world.state()
+        x, v, om = now["body_position"][b], now["body_velocity"][b], float(now["body_spin"][b])
+        message = (f"step {self.step_count}: body {b} has a non-finite pose (x={x.tolist()}, "
+                   f"v={v.tolist()}, omega={om}); typical causes: a dt above the critical step "
+                   f"({self.dt:.4g} s now), overlaps far past the radii, forces or speeds set too large")
+        if self._guard is not None:  # it writes its last good state and raises
+            self._guard._fail(self, message, b, "non-finite pose")
+        raise SimulationError(message, step=self.step_count, body=b, quantity="non-finite pose")
+
+    @property
+    def outside_count(self) -> int:
+        """Discs outside the contact grid (the box as built plus its margin) at the last
+        rebuild: they still collide exactly (clamped into border cells), but they have left the
+        scene's domain; ``rebuild`` warns when the count grows (``DomainWarning``)."""
+        return int(self._live().outside_count[None])
 
     def state_dict(self) -> dict:
         """The whole state as numpy arrays (``State.state_dict``)."""
@@ -227,6 +298,7 @@ class Stepper:
         self._live()
         self.state.load_state_dict(d)
         self.slot.dt[None] = self.state.dt
+        self._set_speed_limit()
         self._built_version = self.world.version
         self.pack_walls()
 
@@ -269,12 +341,18 @@ class Stepper:
             raise ValueError(f"wall velocity {list(velocity)!r} must be 4 finite values [m/s]")
         step.set_wall_velocity(self._live(), v)
         self.pack_walls()
+        self.warn_if_fast(float(np.abs(v).max()), "a wall")
 
     def set_wall_control(self, control: WallControl | None) -> None:
         """Let the step drive the walls (``WallControl``), or stop it (None: every wall keeps
         its velocity)."""
         slot = self._live()
         c = control or WallControl()
+        if control is not None:
+            if c.servo:
+                self.warn_if_fast(max(c.velocity_max, c.approach_speed or 0.0), "a servo wall's speed cap")
+            if c.platen_speed is not None:
+                self.warn_if_fast(abs(c.platen_speed), "the platen speed")
         modes = [1 if wl in c.servo else 0 for wl in range(4)]
         if c.platen_speed is not None:
             modes[2] = modes[3] = 2
@@ -331,6 +409,16 @@ class Stepper:
             neighbors.grow_list(slot, self.state.current, self.world.disc_count, int(total * 1.3) + 16)
         self.state.current = new
         self.state.rebuild_count += 1
+        outside = int(slot.outside_count[None])
+        if outside > self._outside_warned:
+            import warnings
+            self._outside_warned = outside
+            warnings.warn(DomainWarning(
+                f"step {self.step_count}: {outside} disc(s) outside the scene's domain (the box as "
+                f"built, {self.grid_origin[0]:.4g}..{self.grid_origin[0] + self.grid_nx * self.cell_size:.4g} m "
+                f"x {self.grid_origin[1]:.4g}..{self.grid_origin[1] + self.grid_ny * self.cell_size:.4g} m "
+                "with its margin): they left the box (Stepper.outside_count; warned when the "
+                "count grows)"), stacklevel=3)
         self._built_version = self.world.version
         self.pack_walls()
         if self.effects.segments and slot.segment_overflow[None]:
@@ -378,17 +466,21 @@ class Stepper:
             if self.mode == "serial":
                 code = _RUN_SERIAL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current, chunk,
                                    st.step_count, st.time, out)
-                done, need = code >> 1, code & 1
+                done, flags = code >> 3, code & 7
             elif self.mode == "parts":
-                done, need = 1, _RUN_PARTS(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
-                                           st.step_count, st.time, out)
+                done, flags = 1, _RUN_PARTS(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                                            st.step_count, st.time, out)
             else:
-                done, need = 1, _RUN_PARALLEL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
-                                              st.step_count, st.time, out)
+                done, flags = 1, _RUN_PARALLEL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                                               st.step_count, st.time, out)
             st.step_count += done
             st.time += done * st.dt
             left -= done
-            if need:
+            if flags & 2:
+                self._stop_non_finite()
+            if flags & 4:
+                self._warn_fast()
+            if flags & 1:
                 self.rebuild()
             if guard is not None and st.step_count % guard.interval == 0:
                 guard.check(self)

@@ -30,8 +30,15 @@ SUMMARY_FIELDS = (
 
 
 
-def to_json(value, where: str):
-    """Plain-Python, strict-JSON form of ``value``: numpy -> Python, NaN/inf -> None."""
+#: summary fields that may be undefined (NaN, written as null): those measured from the history
+#: columns that may be (``taichidem.protocol.measure.UNDEFINED_COLUMNS``)
+UNDEFINED_FIELDS = ("peak_phi_deg", "inertial_number")
+
+
+def to_json(value, where: str, undefined=()):
+    """Plain-Python, strict-JSON form of ``value``: numpy -> Python; NaN -> None under a key in
+    ``undefined`` (at any depth); any other NaN or an infinity is a ValueError naming ``where``
+    and the key: a record holds no value that is not a number."""
     if isinstance(value, Mapping):
         out = {}
         for key, item in value.items():
@@ -39,16 +46,21 @@ def to_json(value, where: str):
                 key = key.item()
             if not isinstance(key, (str, int, float, bool)) and key is not None:
                 raise ValueError(f"{where}: key {key!r} cannot be a JSON object key")
-            out[str(key) if not isinstance(key, str) else key] = to_json(item, f"{where}.{key}")
+            out[str(key) if not isinstance(key, str) else key] = to_json(item, f"{where}.{key}", undefined)
         return out
     if isinstance(value, np.ndarray):
-        return [to_json(v, f"{where}[{i}]") for i, v in enumerate(value.tolist())]
+        return [to_json(v, f"{where}[{i}]", undefined) for i, v in enumerate(value.tolist())]
     if isinstance(value, (list, tuple)):
-        return [to_json(v, f"{where}[{i}]") for i, v in enumerate(value)]
+        return [to_json(v, f"{where}[{i}]", undefined) for i, v in enumerate(value)]
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float):
-        return value if math.isfinite(value) else None
+        if math.isfinite(value):
+            return value
+        if math.isnan(value) and where.rsplit(".", 1)[-1].split("[", 1)[0] in undefined:
+            return None
+        raise ValueError(f"{where} is {value!r}: not a number that can be recorded (only "
+                         f"{', '.join(undefined) or 'no field'} may be undefined here); nothing was written")
     if value is None or isinstance(value, (str, int, bool)):
         return value
     if isinstance(value, os.PathLike):
@@ -79,7 +91,8 @@ def write_summary(path, samples: list[dict], meta: dict) -> Path:
     """Write {"meta": meta, "samples": samples} as JSON to ``path`` atomically; return the path.
 
     samples are checked with ``validate_summary``. numpy scalars and arrays become Python
-    numbers and lists; NaN and +-inf become null (strict JSON has no such numbers). The text
+    numbers and lists; NaN in a sample's ``UNDEFINED_FIELDS`` becomes null; any other NaN or
+    infinity is refused with ValueError, nothing written (strict JSON has no such numbers). The text
     goes to a temporary file in the same folder, is fsynced, then ``os.replace``d over
     ``path``: a reader sees the old file or the new one, never half of one, and no temporary
     file is left behind, even on error.
@@ -88,7 +101,7 @@ def write_summary(path, samples: list[dict], meta: dict) -> Path:
     if not isinstance(meta, Mapping):
         raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
     document = {"meta": to_json(meta, "meta"),
-                "samples": [to_json(s, f"samples[{i}]") for i, s in enumerate(samples)]}
+                "samples": [to_json(s, f"samples[{i}]", UNDEFINED_FIELDS) for i, s in enumerate(samples)]}
     text = json.dumps(document, indent=2, allow_nan=False) + "\n"
     return write_text(path, text)
 

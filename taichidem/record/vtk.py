@@ -5,7 +5,7 @@ Owns: ``vtk_frame`` (the numpy arrays of one frame, read once from a stepper), `
 (one frame now: ``NAME.vtu`` with the discs and contacts, ``NAME_walls.vtu``, and
 ``NAME_clumps.vtu`` with the polygon outlines when the world has clumps), ``VtkSeries`` (frames
 ``name_NNNN*.vtu`` in a folder and the ``name.pvd`` index ParaView opens, rewritten atomically
-after every frame) and ``VtkCapture`` (a series driven by ``taichidem.protocol.biaxial.Event``s,
+after every frame, with a manifest of the frames' sha256) and ``VtkCapture`` (a series driven by ``taichidem.protocol.biaxial.Event``s,
 at the frames of the biaxial app's GIF). docs/exports.md says how to look at them in ParaView.
 
 What a frame holds (SI units, docs/physics.md; the model is 2D, z = 0):
@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem.record.files import AtomicFile, write_text
+from taichidem.record.files import AtomicFile, read_json, write_json, write_text
 from taichidem.scene import exact
 
 SLIDING_TOLERANCE = 1e-9          # relative: |shear| >= mu x normal x (1 - this) is sliding
@@ -100,6 +100,11 @@ def vtk_frame(stepper) -> dict:
 def _xyz(a):
     a = np.asarray(a, np.float64).reshape(-1, 2)
     return np.column_stack([a, np.zeros(len(a))])
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _write_mesh(path: Path, mesh) -> Path:
@@ -179,7 +184,9 @@ class VtkSeries:
     """A time series in ``folder``: ``append(stepper)`` writes frame k as ``name_kkkk.vtu`` (with
     its ``_walls`` and ``_clumps`` siblings) and rewrites ``name.pvd``, the index ParaView
     opens (each frame a timestep, its files the parts 0 discs, 1 walls, 2 clumps), atomically:
-    an interrupted run leaves a valid index of the frames written so far."""
+    an interrupted run leaves a valid index of the frames written so far. Beside it,
+    ``name.sha256.json`` (the manifest, written before the index) holds each frame file's
+    sha256, which ``keep_until`` verifies."""
 
     def __init__(self, folder, name: str):
         self.folder = Path(folder)
@@ -187,8 +194,10 @@ class VtkSeries:
         if not self.name or "/" in self.name or os.sep in self.name:
             raise ValueError(f"VtkSeries name {name!r} must be a plain file name")
         self.entries: list[tuple[float, int, str]] = []  # (time, part, file)
+        self.digests: dict[str, str] = {}                # file -> sha256
         self.frames = 0
         self.path = self.folder / f"{self.name}.pvd"
+        self.manifest = self.folder / f"{self.name}.sha256.json"
 
     def append(self, stepper=None, time: float | None = None, *, frame: dict | None = None) -> list[Path]:
         """Write the next frame from ``stepper`` now (or a ``vtk_frame`` already taken) at
@@ -200,6 +209,7 @@ class VtkSeries:
         written = write_frame(self.folder / f"{self.name}_{self.frames:04d}.vtu", frame)
         for part, p in enumerate(written):
             self.entries.append((t, part, p.name))
+            self.digests[p.name] = _sha256(p)
         self.frames += 1
         self._write_index()
         return written
@@ -217,7 +227,19 @@ class VtkSeries:
             return 0
         rows = re.findall(r'<DataSet timestep="([^"]+)" group="" part="(\d+)" file="([^"]+)"/>', text)
         kept = [(float(t), int(part), f) for t, part, f in rows if float(t) <= time]
+        try:
+            listed = read_json(self.manifest, what="ParaView series manifest").get("files", {})
+        except ValueError as exc:
+            raise ValueError(f"{exc}; the frames before the checkpoint cannot be verified or "
+                             "written again: rerun the sample (--overwrite)") from None
+        for _, _, f in kept:  # a frame written before the checkpoint cannot be made again from it
+            if not (self.folder / f).is_file() or listed.get(f) != _sha256(self.folder / f):
+                raise ValueError(f"{self.folder / f}: a frame of the ParaView series is missing or "
+                                 f"differs from its sha256 in {self.manifest} (changed or damaged "
+                                 "since it was written); it cannot be written again from the "
+                                 "checkpoint: rerun the sample (--overwrite)")
         self.entries = kept
+        self.digests = {f: listed[f] for _, _, f in kept}
         self.frames = sum(1 for _, part, _ in kept if part == 0)
         # every later frame's files go, listed or not (a kill mid-frame leaves some unlisted),
         # and the temporary files of a write the kill cut short
@@ -231,6 +253,8 @@ class VtkSeries:
         return self.frames
 
     def _write_index(self) -> Path:
+        # the manifest first: every frame the index lists has its digest
+        write_json(self.manifest, {"format": 1, "files": self.digests})
         rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="{part}" file={_xml.quoteattr(f)}/>'
                          for t, part, f in self.entries)
         text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'

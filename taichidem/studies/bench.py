@@ -11,8 +11,8 @@ world in parts over the threads, parallel loops), the start-up cost of a world
 of the same kind and another size; ``--cold-cache`` compiles without the offline cache), the
 cost of reproducible arithmetic (``--compare-fast-math``: child processes with Taichi's fast
 math off, taichidem's default, and on, interleaved round by round in one run, all timing the
-packings made with fast math off, the median of
-each and their ratio), and the JSON output (``--json``: one JSON document on stdout, nothing
+packings made with fast math off, the median of each and their ratio), the cost of the step's
+own checks (``--compare-step-checks``, the same with the checks compiled out), and the JSON output (``--json``: one JSON document on stdout, nothing
 else, with the ``conditions`` that decide the bytes: CPU, fast math, versions). Prints
 figures; asserts nothing.
 """
@@ -187,12 +187,19 @@ def startup(disc_target: int = 2500) -> dict:
     return out
 
 
-def compare_fast_math(args) -> dict:
-    """Run this benchmark in child processes, fast math off then on, ``args.rounds`` times
-    interleaved (so drift of the machine's speed falls on both alike); return per case and
-    mode the median disc-steps/s of each and the ratio off / on."""
+#: the side-by-side comparisons: child flag, the names of the runs without and with it
+COMPARISONS = {"fast_math": ("--fast-math", "reproducible", "fast_math"),
+               "step_checks": ("--no-step-checks", "checked", "unchecked")}
+
+
+def compare(args, what: str) -> dict:
+    """Run this benchmark in child processes without and with the flag of ``COMPARISONS[what]``
+    (fast math on; the step's own checks off), ``args.rounds`` times interleaved (so drift of the
+    machine's speed falls on both alike), all timing the packings the first child made; return
+    per case and mode the median disc-steps/s of each and the ratio without / with."""
     import subprocess
     import tempfile
+    flag, without, with_ = COMPARISONS[what]
     tiles = os.path.join(tempfile.mkdtemp(prefix="taichidem-bench-"), "tiles.pickle")
     base = [sys.executable, "-m", "taichidem.bench", "--json", "--no-startup", "--repeats", "1",
             "--tiles", tiles,
@@ -205,26 +212,27 @@ def compare_fast_math(args) -> dict:
     runs: dict = {}
     conditions = {}
     for r in range(args.rounds):
-        for fast in (False, True):
-            out = subprocess.run(base + (["--fast-math"] if fast else []), capture_output=True,
+        for on in (False, True):
+            out = subprocess.run(base + ([flag] if on else []), capture_output=True,
                                  text=True, check=True, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
             doc = json.loads(out.stdout)
-            conditions[fast] = doc["conditions"]
+            conditions[on] = doc["conditions"]
             for c in doc["cases"]:
                 by = runs.setdefault((c["name"], c["mode"]), {False: [], True: [], "contacts": {False: [], True: []}})
-                by[fast].append(c["disc_steps_per_s"])
-                by["contacts"][fast].append(c["contacts_per_disc"])
+                by[on].append(c["disc_steps_per_s"])
+                by["contacts"][on].append(c["contacts_per_disc"])
             if not args.json:
-                print(f"round {r + 1}/{args.rounds}, fast math {'on' if fast else 'off'}: " + ", ".join(
+                print(f"round {r + 1}/{args.rounds}, {with_ if on else without}: " + ", ".join(
                     f"{c['name']} {c['mode']} {c['disc_steps_per_s']:.3g}" for c in doc["cases"]), flush=True)
     cases = []
     for (name, mode), by in runs.items():
-        off, on = statistics.median(by[False]), statistics.median(by[True])
-        cases.append(dict(name=name, mode=mode, reproducible_disc_steps_per_s=off, fast_math_disc_steps_per_s=on,
-                          ratio=off / on, reproducible_runs=by[False], fast_math_runs=by[True],
-                          contacts_per_disc={"reproducible": statistics.median(by["contacts"][False]),
-                                             "fast_math": statistics.median(by["contacts"][True])}))
-    return dict(rounds=args.rounds, cases=cases, conditions=conditions[False])
+        a, b = statistics.median(by[False]), statistics.median(by[True])
+        cases.append({"name": name, "mode": mode, f"{without}_disc_steps_per_s": a,
+                      f"{with_}_disc_steps_per_s": b, "ratio": a / b, f"{without}_runs": by[False],
+                      f"{with_}_runs": by[True],
+                      "contacts_per_disc": {without: statistics.median(by["contacts"][False]),
+                                            with_: statistics.median(by["contacts"][True])}})
+    return dict(rounds=args.rounds, compared=[without, with_], cases=cases, conditions=conditions[False])
 
 
 def main(argv=None) -> int:
@@ -257,7 +265,14 @@ def main(argv=None) -> int:
     p.add_argument("--compare-fast-math", action="store_true",
                    help="measure fast math off and on side by side in child processes (--rounds each, "
                         "interleaved) and report the medians and their ratio")
-    p.add_argument("--rounds", type=int, default=3, help="rounds of --compare-fast-math (default 3)")
+    p.add_argument("--no-step-checks", action="store_true",
+                   help="compile the step without its own checks (non-finite pose, tunnelling speed), "
+                        "to measure what they cost; runs so built stop at no NaN")
+    p.add_argument("--compare-step-checks", action="store_true",
+                   help="measure the step with and without its own checks side by side in child "
+                        "processes (--rounds each, interleaved) and report the medians and their ratio")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="rounds of --compare-fast-math / --compare-step-checks (default 3)")
     p.add_argument("--tiles", default=None, metavar="FILE",
                    help="take the settled patches from FILE, or make them and keep them there "
                         "(--compare-fast-math gives every child the patches its first child made, "
@@ -270,19 +285,24 @@ def main(argv=None) -> int:
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
     global _TILE_FILE
     _TILE_FILE = args.tiles
-    if args.compare_fast_math:
+    what = "fast_math" if args.compare_fast_math else "step_checks" if args.compare_step_checks else None
+    if what:
         if args.rounds < 1:
             p.error("--rounds must be positive")
-        res = compare_fast_math(args)
+        res = compare(args, what)
         if args.json:
             print(json.dumps(res))
         else:
+            a, b = res["compared"]
             for c in res["cases"]:
-                print(f"{c['name']:>16} {c['mode']:>8}  reproducible {c['reproducible_disc_steps_per_s']:.3g}  "
-                      f"fast math {c['fast_math_disc_steps_per_s']:.3g} disc-steps/s  "
+                print(f"{c['name']:>16} {c['mode']:>8}  {a} {c[a + '_disc_steps_per_s']:.3g}  "
+                      f"{b} {c[b + '_disc_steps_per_s']:.3g} disc-steps/s  "
                       f"ratio {c['ratio']:.3f} (median of {res['rounds']}; contacts/disc "
-                      f"{c['contacts_per_disc']['reproducible']:.2f} and {c['contacts_per_disc']['fast_math']:.2f})")
+                      f"{c['contacts_per_disc'][a]:.2f} and {c['contacts_per_disc'][b]:.2f})")
         return 0
+    if args.no_step_checks:
+        from taichidem.engine import step
+        step.CHECKS = False
     from taichidem.engine import runtime
     from taichidem.record.identity import conditions
     try:
@@ -316,7 +336,9 @@ def main(argv=None) -> int:
                         print("                  time split: " + ", ".join(
                             f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
     if args.json:
-        print(json.dumps(dict(backend=info["backend"], conditions=conditions(), startup=start, cases=cases)))
+        from taichidem.engine import step
+        print(json.dumps(dict(backend=info["backend"], conditions=conditions(), step_checks=step.CHECKS,
+                              startup=start, cases=cases)))
     return 0
 
 

@@ -274,7 +274,7 @@ def write_task(folder: Path, task: Task, result: dict) -> Path:
     """Write a finished task's folder (``task.json`` with the summary row, host and wall
     time; ``history.csv``) atomically: under a temporary name, then renamed."""
     from taichidem.record.history import HistoryWriter
-    from taichidem.record.summary import to_json
+    from taichidem.record.summary import UNDEFINED_FIELDS, to_json
     folder = Path(folder)
     final = folder / task.name
     tmp = Path(tempfile.mkdtemp(prefix=f".{task.name}.", dir=folder))
@@ -286,7 +286,7 @@ def write_task(folder: Path, task: Task, result: dict) -> Path:
         doc = to_json(dict(info, key=task.key(), name=task.name, sample=asdict(task.sample),
                            protocol=asdict(task.protocol),
                            history_sha256=hashlib.sha256((tmp / "history.csv").read_bytes()).hexdigest()),
-                      "task.json")
+                      "task.json", UNDEFINED_FIELDS)
         doc["record_sha256"] = _record_digest(doc)
         (tmp / "task.json").write_text(json.dumps(doc, indent=1))
         if final.exists():
