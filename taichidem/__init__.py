@@ -11,7 +11,7 @@ results and save it (docs/api.md has the API in five minutes)::
         print(sim.wall_loads().force, sim.energy().kinetic)
 
 Importing the package starts nothing and does not import Taichi: each name below is loaded on
-first use. Data flows scene -> build -> engine -> protocol -> record -> show -> studies -> apps.
+first use. Data flows scene -> sample -> engine -> protocol -> record -> show -> studies -> apps.
 """
 import importlib as _importlib
 import os as _os
@@ -34,10 +34,10 @@ _NAMES = {
     # sin/cos with the same bytes on every CPU (for scene coordinates; np.sin's depend on it)
     "sincos": "taichidem.scene.exact",
     # shapes, clumps, the builder, samples
-    "WorldBuilder": "taichidem.build", "Clump": "taichidem.build",
-    "random_polygon": "taichidem.build", "clump_from_polygon": "taichidem.build",
-    "disc_clump": "taichidem.build", "make_particle": "taichidem.build",
-    "SampleSpec": "taichidem.build", "PAPER_MATERIAL": "taichidem.build",
+    "WorldBuilder": "taichidem.sample", "Clump": "taichidem.sample",
+    "random_polygon": "taichidem.sample", "clump_from_polygon": "taichidem.sample",
+    "disc_clump": "taichidem.sample", "make_particle": "taichidem.sample",
+    "SampleSpec": "taichidem.sample", "PAPER_MATERIAL": "taichidem.sample",
     # the simulation and what it reports
     "Simulation": "taichidem.engine.simulation", "Bodies": "taichidem.engine.results",
     "Discs": "taichidem.engine.results",

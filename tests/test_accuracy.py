@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from taichidem.studies import accuracy
-from taichidem import build as shapes
-from taichidem.build.clumps import Clump
+from taichidem.sample import clump_from_polygon, mesh_polygon
+from taichidem.sample.clumps import Clump
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,7 +61,7 @@ def test_mesher_tiles_a_square_and_random_polygons_exactly():
     P = np.array([[0, 0], [0.015, 0], [0.015, 0.015], [0, 0.015]], dtype=float)
     polys = [P] + [v for _, _, v in accuracy.shape_polygons(1, seed=3)]
     for Q in polys:
-        m = shapes.mesh_polygon(Q, 0.003)
+        m = mesh_polygon(Q, 0.003)
         e = accuracy.mesh_area_error(m.element_vertices, Q)
         assert e["area_error"] < 1e-12 and abs(e["overlap"]) < 1e-12 and abs(e["outside"]) < 1e-12
 
@@ -85,9 +85,9 @@ def test_disc_clump_outline_error_falls_with_h():
     Hausdorff / r both fall at every halving of h; a regular hexagon's Hausdorff / r too.
     (The hexagon's area error need not: the gaps between equal-area discs do not vanish with h.)"""
     r = 0.0075
-    disc = [accuracy.clump_shape_error(shapes.clump_from_polygon(regular_polygon(64, r), h, circle_radius=r))
+    disc = [accuracy.clump_shape_error(clump_from_polygon(regular_polygon(64, r), h, circle_radius=r))
             for h in (0.006, 0.003, 0.0015)]
-    hexagon = [accuracy.clump_shape_error(shapes.clump_from_polygon(regular_polygon(6, r), h, circle_radius=r))
+    hexagon = [accuracy.clump_shape_error(clump_from_polygon(regular_polygon(6, r), h, circle_radius=r))
                for h in (0.006, 0.003, 0.0015)]
     for a, b in zip(disc, disc[1:]):
         assert b["area_error"] < a["area_error"] and b["hausdorff_r"] < a["hausdorff_r"]

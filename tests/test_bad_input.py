@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 import taichidem
-from taichidem import build as shapes
+from taichidem.sample import clump_from_polygon, make_particle, polygon_area, random_polygon
 from taichidem.protocol.biaxial import BiaxialSpec
-from taichidem.build.packing import SampleSpec
+from taichidem.sample.packing import SampleSpec
 from taichidem.scene.materials import Material
 from taichidem.scene.walls import Wall, box_walls
-from taichidem.build.builder import WorldBuilder
+from taichidem.sample.builder import WorldBuilder
 from taichidem.protocol.servo import WallServo
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
@@ -61,7 +61,7 @@ def _two_discs(distance, r1=0.01, r2=0.01):
 def _clump_on_disc():
     """A hexagon clump (circumscribed radius 10 mm) and a 5 mm disc at its centroid."""
     b = WorldBuilder(walls=box_walls(0.1, 0.1))
-    b.add_clump(shapes.make_particle(6, 0.01, _rng()), position=(0.05, 0.05))
+    b.add_clump(make_particle(6, 0.01, _rng()), position=(0.05, 0.05))
     b.add_disc(radius=0.005, position=(0.05, 0.05))
     return b.finalize()
 
@@ -142,12 +142,12 @@ LIBRARY_CASES = [
      ValueError, ["gain_factor", "0 < gain_factor < 1"]),
     ("servo-zero-velocity-cap", lambda: WallServo(target_stress=8e5, velocity_max=0.0), ValueError,
      ["velocity_max", "(0, inf"]),
-    ("polygon-n-2", lambda: shapes.random_polygon(2, 0.01, _rng()), ValueError, ["n (polygon vertex count)", "[3, inf]"]),
-    ("polygon-negative-radius", lambda: shapes.random_polygon(4, -0.01, _rng()), ValueError,
+    ("polygon-n-2", lambda: random_polygon(2, 0.01, _rng()), ValueError, ["n (polygon vertex count)", "[3, inf]"]),
+    ("polygon-negative-radius", lambda: random_polygon(4, -0.01, _rng()), ValueError,
      ["radius", "(0, inf"]),
-    ("particle-edges-2", lambda: shapes.make_particle(2, 0.01, _rng()), ValueError,
+    ("particle-edges-2", lambda: make_particle(2, 0.01, _rng()), ValueError,
      ["edges", "0", ">= 3"]),
-    ("particle-element-too-big", lambda: shapes.make_particle(4, 0.01, _rng(), h=1.0), ValueError,
+    ("particle-element-too-big", lambda: make_particle(4, 0.01, _rng(), h=1.0), ValueError,
      ["h (element size)", "(0, "]),
     ("builder-material-index", lambda: WorldBuilder(walls=box_walls(0.1, 0.1)).add_disc(
         radius=0.01, position=(0.05, 0.05), material=3), ValueError, ["material=3", "[0, 0]"]),
@@ -174,24 +174,24 @@ LIBRARY_CASES = [
     ("sample-edges-bool", lambda: SampleSpec(edges=True), ValueError, ["edges=True", "0 (discs)"]),
     ("sample-element-size-above-d-min", lambda: SampleSpec(element_size=0.011), ValueError,
      ["element_size=0.011", "(0, 0.01]"]),
-    ("particle-edges-65", lambda: shapes.make_particle(65, 0.01, _rng()), ValueError,
+    ("particle-edges-65", lambda: make_particle(65, 0.01, _rng()), ValueError,
      ["edges", ">= 3 and <= 64", "65"]),
     # ---- issue 13: polygons simple, convex, counter-clockwise ----
-    ("polygon-bow-tie-area", lambda: shapes.polygon_area(BOW_TIE), ValueError,
+    ("polygon-bow-tie-area", lambda: polygon_area(BOW_TIE), ValueError,
      ["polygon must be simple", "edges 0 and 2", "cross"]),
-    ("polygon-bow-tie-clump", lambda: shapes.clump_from_polygon(
+    ("polygon-bow-tie-clump", lambda: clump_from_polygon(
         [(0.0, 0.0), (0.01, 0.01), (0.01, 0.0), (0.0, 0.01)]), ValueError,
      ["polygon must be simple", "cross"]),
-    ("polygon-pentagram-clump", lambda: shapes.clump_from_polygon(_pentagram()), ValueError,
+    ("polygon-pentagram-clump", lambda: clump_from_polygon(_pentagram()), ValueError,
      ["polygon must be simple", "a bow-tie or a star"]),
-    ("polygon-clockwise", lambda: shapes.clump_from_polygon(SQUARE_CW), ValueError,
+    ("polygon-clockwise", lambda: clump_from_polygon(SQUARE_CW), ValueError,
      ["counter-clockwise", "reverse the vertex order"]),
-    ("polygon-reflex", lambda: shapes.clump_from_polygon(DART), ValueError,
+    ("polygon-reflex", lambda: clump_from_polygon(DART), ValueError,
      ["must be convex", "vertex 2"]),
-    ("polygon-repeated-vertex", lambda: shapes.clump_from_polygon(
+    ("polygon-repeated-vertex", lambda: clump_from_polygon(
         [(0.0, 0.0), (0.01, 0.0), (0.01, 0.0), (0.01, 0.01), (0.0, 0.01)]), ValueError,
      ["repeated vertices"]),
-    ("polygon-nan", lambda: shapes.polygon_area([(0.0, 0.0), (NAN, 0.0), (0.0, 1.0)]), ValueError,
+    ("polygon-nan", lambda: polygon_area([(0.0, 0.0), (NAN, 0.0), (0.0, 1.0)]), ValueError,
      ["polygon", "finite coordinates"]),
     # ---- issue 13: state given through the builder ----
     ("builder-nan-offset", lambda: _body(disc_offset=[[NAN, 0.0]]), ValueError,
@@ -395,7 +395,7 @@ def test_simulation_run_rejects_bad_length(kw, words):
 def test_sample_refused_when_memory_is_short(monkeypatch):
     """make_sample refuses, before drawing anything, a spec whose estimated memory exceeds what
     the machine has free (here a 1 MiB machine for the paper's 28 MB sample), naming both."""
-    from taichidem.build import packing
+    from taichidem.sample import packing
     from taichidem.protocol.preparation import make_sample
     spec = SampleSpec(edges=6)
     need = packing.estimate_memory(spec)
@@ -414,7 +414,7 @@ def test_overlap_limit_counts_only_other_bodies():
     of the radius (below MAX_INITIAL_OVERLAP) are accepted; at 60 % refused (LIBRARY_CASES)."""
     from taichidem.scene.description import MAX_INITIAL_OVERLAP
     b = WorldBuilder(walls=box_walls(0.1, 0.1))
-    clump = shapes.make_particle(6, 0.01, _rng(), h=0.002)
+    clump = make_particle(6, 0.01, _rng(), h=0.002)
     assert clump.disc_count > 20   # discs of one clump overlap their neighbours
     b.add_clump(clump, position=(0.05, 0.05))
     b.finalize().validate()

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from taichidem.engine import checkpoint
-from taichidem.build.packing import SampleSpec
+from taichidem.sample.packing import SampleSpec
 from taichidem.protocol.preparation import make_sample
 from taichidem.engine import Stepper
 from taichidem.engine import World

@@ -17,7 +17,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from taichidem.scene.materials import Material
-from taichidem.build.builder import WorldBuilder
+from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.walls import box_walls
 from taichidem.engine import Stepper
 from taichidem.engine import World, series
@@ -411,15 +411,15 @@ def square_clump(n=5):
 @pytest.fixture(scope="module", params=["lattice", "polygon"])
 def clump_stepper(request):
     """One clump in a frictionless 1 m box, spinning at 250 rad/s: the 5 x 5 square above, or a
-    random hexagon of 20 mm circumscribed diameter meshed by taichidem.build at h = 3 mm."""
+    random hexagon of 20 mm circumscribed diameter meshed by taichidem.sample at h = 3 mm."""
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(1.0, 1.0))
     pose = dict(position=(0.5, 0.5), angle=0.3, velocity=(0.3, -0.2), spin=250.0)
     if request.param == "lattice":
         offset, radius, mass, inertia = square_clump()
         b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia, **pose)
     else:
-        from taichidem import build as shapes
-        clump = shapes.clump_from_polygon(shapes.random_polygon(6, 0.01, np.random.default_rng(5)),
+        from taichidem.sample import clump_from_polygon, random_polygon
+        clump = clump_from_polygon(random_polygon(6, 0.01, np.random.default_rng(5)),
                                           0.003)
         b.add_clump(clump, **pose)
     w = World(b.finalize())

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from taichidem.build.packing import SampleSpec
+from taichidem.sample.packing import SampleSpec
 from taichidem.protocol.biaxial import BiaxialSpec
 from taichidem.studies import ensemble
 

@@ -654,7 +654,7 @@ def test_blow_up_ends_with_one_line_exit_1_and_keeps_the_summary(tmp_path, monke
 # The run guard of sample making
 # ---------------------------------------------------------------------------------------------
 def _tiny_spec():
-    from taichidem.build.packing import SampleSpec
+    from taichidem.sample.packing import SampleSpec
     # 7 discs, 4 stages of 50 steps: about 0.3 s once compiled
     return SampleSpec(edges=0, width=0.04, height=0.04, growth_stages=4, growth_steps=50,
                       settle_steps_max=1000, seed=1)

@@ -5,7 +5,7 @@ import pytest
 from taichidem.engine import checkpoint
 from taichidem.record.guard import Guard, SimulationError
 from taichidem.scene.materials import Material
-from taichidem.build.builder import WorldBuilder
+from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.walls import box_walls
 from taichidem.engine import Stepper
 from taichidem.engine import World

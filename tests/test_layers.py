@@ -1,4 +1,4 @@
-"""The package's layers: data flows scene -> build -> engine -> protocol -> record -> show ->
+"""The package's layers: data flows scene -> sample -> engine -> protocol -> record -> show ->
 studies -> apps, and a lower layer never imports a higher one (not even inside a function)."""
 import ast
 from pathlib import Path
@@ -8,7 +8,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "taichidem"
 # rank of each top-level part of the package; paper.py (the paper's numbers) may be read by all,
 # the package root (the public API) and the benchmark entry point sit above everything
-LAYERS = {"paper": 0, "scene": 1, "build": 2, "engine": 3, "protocol": 4, "record": 5, "show": 6,
+LAYERS = {"paper": 0, "scene": 1, "sample": 2, "engine": 3, "protocol": 4, "record": 5, "show": 6,
           "studies": 7, "apps": 8, "bench": 9, "": 9}
 
 

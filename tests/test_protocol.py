@@ -6,10 +6,10 @@ import pytest
 
 from taichidem.protocol import measure
 from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
-from taichidem.build.packing import SampleSpec
+from taichidem.sample.packing import SampleSpec
 from taichidem.protocol.preparation import make_sample
 from taichidem.scene.materials import Material
-from taichidem.build.builder import WorldBuilder
+from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.walls import box_walls
 from taichidem.engine import Stepper
 from taichidem.engine import World

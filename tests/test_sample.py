@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.build.packing import SampleSpec, draw_shapes
+from taichidem.sample.packing import SampleSpec, draw_shapes
 from taichidem.protocol.preparation import make_sample
 
 from taichidem import paper
@@ -107,7 +107,7 @@ def _slot_bytes(**capacities):
 def test_memory_estimate_counts_the_slot_fields():
     """The bytes per disc, body and grid cell that estimate_memory uses are those of the
     engine's field slot: doubling one capacity adds exactly that many bytes per item."""
-    from taichidem.build import packing
+    from taichidem.sample import packing
     base = _slot_bytes()
     assert (_slot_bytes(discs=2048) - base) / 1024 == packing.FIELD_BYTES_PER_DISC
     assert (_slot_bytes(bodies=2048) - base) / 1024 == packing.FIELD_BYTES_PER_BODY
@@ -118,7 +118,7 @@ def test_memory_estimate_counts_the_slot_fields():
 def test_memory_estimate_matches_a_made_sample(small_sample):
     """estimate_counts predicts the small sample's particle and disc counts within 10 %, and
     estimate_memory is at least the fields of its slot plus the measured numpy working set."""
-    from taichidem.build import packing
+    from taichidem.sample import packing
     particles, discs = packing.estimate_counts(small_sample.spec)
     assert abs(particles / small_sample.particle_count - 1) < 0.10
     assert abs(discs / small_sample.disc_count - 1) < 0.10
@@ -129,7 +129,7 @@ def test_memory_estimate_matches_a_made_sample(small_sample):
 def test_memory_estimate_refuses_the_issue_examples():
     """The issue's runaway inputs are refused from the spec alone: h = 1 um asks for about
     2e14 bytes (it grew to 7 GB before dying), the paper's samples for 20-40 MB."""
-    from taichidem.build import packing
+    from taichidem.sample import packing
     assert packing.estimate_memory(SampleSpec(element_size=1e-6)) > 1e14
     for edges in (0, 4, 6, 8):
         assert 0.5e6 < packing.estimate_memory(SampleSpec(edges=edges)) < 40e6
@@ -155,8 +155,8 @@ def test_element_size_up_to_d_min_meshes_thin_triangles():
     """At h = d_min every triangle is meshed, even those narrower than h (meshed at their own
     diameter: the mesher refuses h above a polygon's diameter, which mid-sample was a crash);
     above d_min the spec is refused."""
-    from taichidem.build.packing import draw_particles
-    from taichidem.build.polygons import _diameter
+    from taichidem.sample.packing import draw_particles
+    from taichidem.sample.polygons import _diameter
     spec = SampleSpec(edges=3, width=0.08, height=0.08, element_size=0.01, seed=4)
     clumps, radii = draw_particles(spec, np.random.default_rng(4))
     narrow = [c for c in clumps if _diameter(c.polygon) < spec.element_size]
@@ -169,6 +169,6 @@ def test_element_size_up_to_d_min_meshes_thin_triangles():
 @pytest.mark.parametrize("porosity", [0.12, 0.17, 0.5])
 def test_reachable_porosities_are_accepted(porosity):
     """Porosities from POROSITY_MIN up are accepted (the paper's 0.17 among them)."""
-    from taichidem.build.packing import POROSITY_MIN
+    from taichidem.sample.packing import POROSITY_MIN
     assert POROSITY_MIN == 0.12
     assert SampleSpec(porosity=porosity).porosity == porosity

@@ -298,7 +298,7 @@ def test_segment_checkpoint_continues_bitwise(tmp_path):
 def test_insertion_into_a_running_scene():
     """Bodies added during a run: mass in = mass counted, no overlap at entry (the stated
     bound: none, max_overlap=0), refused bodies add nothing, no new fields (no recompile)."""
-    from taichidem.build import free_positions
+    from taichidem.sample import free_positions
     from taichidem.engine import fields
     mat = td.Material(density=2650.0, kn=KN, ks=KN, friction=0.5)
     hopper = [_wall([(0.1, 0.6), (0.1, 0.4), (0.45, 0.2), (0.55, 0.2), (0.9, 0.4), (0.9, 0.6)])]

@@ -1,4 +1,4 @@
-"""Tests of taichidem.build: random polygons, exact polygon properties, mesher, clumps,
+"""Tests of taichidem.sample: random polygons, exact polygon properties, mesher, clumps,
 outline error, and the Fig. 3 app. Pure numpy/scipy (no Taichi)."""
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from taichidem.build.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon, mesh_quality
-from taichidem.build.clumps import clump_from_polygon, disc_clump, make_particle
-from taichidem.build.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
+from taichidem.sample.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon, mesh_quality
+from taichidem.sample.clumps import clump_from_polygon, disc_clump, make_particle
+from taichidem.sample.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
 from taichidem.studies.accuracy.metrics import polygon_outline_error
 
 H = DEFAULT_ELEMENT_SIZE
@@ -335,7 +335,7 @@ def test_disc_count_stops_changing_with_the_edge_count():
     """The measurement behind MAX_EDGES = 64 (docs/physics.md, "Limits"), small: at h = 3 mm
     and d = 15 mm the mean disc count of 16 random polygons changes by more than 25 % from
     n = 4 to n = 16, and by less than 10 % from n = MAX_EDGES to 2 x MAX_EDGES."""
-    from taichidem.build.polygons import MAX_EDGES
+    from taichidem.sample.polygons import MAX_EDGES
 
     def mean_discs(n):
         rng = np.random.default_rng(100 + n)
@@ -351,7 +351,7 @@ def test_disc_count_stops_changing_with_the_edge_count():
 def test_star_with_only_left_turns_is_not_convex():
     """A pentagram turns left at every vertex (the old convexity test passed it) but winds
     twice: the convexity check names the winding, polygon_area the crossing edges."""
-    from taichidem.build.polygons import _check_convex
+    from taichidem.sample.polygons import _check_convex
     k = np.arange(5)
     star = np.column_stack([np.cos(np.pi / 2 + 4 * np.pi * k / 5), np.sin(np.pi / 2 + 4 * np.pi * k / 5)])
     with pytest.raises(ValueError, match="turns 2 times around"):
@@ -363,7 +363,7 @@ def test_star_with_only_left_turns_is_not_convex():
 def test_random_polygons_stay_valid_and_a_simple_concave_one_has_an_area():
     """Every random polygon of Eq. 1-3 (n = 3..64) passes as simple and convex; a simple
     concave polygon still has its shoelace area (only a clump needs convexity)."""
-    from taichidem.build.polygons import _as_polygon, _check_convex
+    from taichidem.sample.polygons import _as_polygon, _check_convex
     rng = np.random.default_rng(9)
     for n in list(range(3, 13)) + [32, 64]:
         for _ in range(20):

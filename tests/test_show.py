@@ -16,7 +16,7 @@ import pytest
 import taichidem.engine.runtime
 from taichidem.show import frame_count_of, render_frame
 from taichidem.scene.materials import Material
-from taichidem.build.builder import WorldBuilder
+from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.walls import box_walls
 from taichidem.show.snapshot import chain_pairs, snapshot_of
 from _snapshots import synthetic_snapshot  # tests/_snapshots.py

@@ -5,8 +5,8 @@ import warnings
 import numpy as np
 import pytest
 
-from taichidem.build.builder import WorldBuilder
-from taichidem.build.clumps import make_particle
+from taichidem.sample.builder import WorldBuilder
+from taichidem.sample.clumps import make_particle
 from taichidem.engine import Stepper, World
 from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
 from taichidem.engine.stepper import TUNNELLING_FRACTION

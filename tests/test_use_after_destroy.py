@@ -16,7 +16,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from taichidem.build.builder import WorldBuilder
+from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
 

@@ -521,7 +521,7 @@ def run_study(args, *, out: Path, settings: dict, fp: str, plans: dict | None = 
     """Run (or resume, with ``plans`` from ``_sample_plan``) every sample of ``settings`` into
     ``out``; write the summary and figures of what ran, also when interrupted (code 130) or
     stopped by the run guard (the SimulationError is raised again after that)."""
-    from taichidem.build.packing import SampleSpec
+    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.biaxial import BiaxialRun
     from taichidem.protocol.measure import HISTORY_COLUMNS
     from taichidem.protocol.preparation import make_sample
@@ -686,7 +686,7 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
     (one entry per task, the executor and where each task ran in its meta, the ensemble table
     with more than one seed), the figures (Fig. 5 of the first seed, Fig. 6 with 95 %
     intervals) and the provenance into run.json (``_record_provenance``)."""
-    from taichidem.build.packing import SampleSpec
+    from taichidem.sample.packing import SampleSpec
     from taichidem.record.history import read_history
     from taichidem.record.summary import write_summary
     from taichidem.record.identity import conditions
@@ -834,7 +834,7 @@ def _preflight(args) -> None:
         raise AppError("--vtk needs meshio: pip install 'taichidem[export]' (or pip install meshio)")
     if args.scheduler and importlib.util.find_spec("distributed") is None:
         raise AppError("--scheduler needs Dask's distributed: pip install 'taichidem[cluster]'")
-    from taichidem.build.packing import SampleSpec, check_memory
+    from taichidem.sample.packing import SampleSpec, check_memory
     preset = PRESETS[args.preset]
     for edges in args.edges:  # a sample that cannot fit in memory (a tiny --element-size)
         check_memory(SampleSpec(edges=edges, seed=seeds_of(args)[0], element_size=args.element_size,

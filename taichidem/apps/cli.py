@@ -41,7 +41,7 @@ def sample_id(edges: int) -> str:
 
 def edge_count(text: str) -> int:
     """0 (discs) or 3..MAX_EDGES (the library's limit: beyond it a mesh no longer changes)."""
-    from taichidem.build.polygons import MAX_EDGES
+    from taichidem.sample.polygons import MAX_EDGES
     allowed = f"must be 0 (discs) or an integer >= 3 and <= {MAX_EDGES}"
     try:
         n = int(text)

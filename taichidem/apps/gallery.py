@@ -42,7 +42,7 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
                            log=print) -> list:
     """Per edge count: (snapshot after consolidation, sample, consolidation result)."""
     from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
-    from taichidem.build.packing import SampleSpec
+    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
     from taichidem.show import snapshot_of
     out = []

@@ -101,7 +101,7 @@ class Controller:
 
     # -- the sample and its world ---------------------------------------------
     def sample_spec(self, edges: int):
-        from taichidem.build.packing import SampleSpec
+        from taichidem.sample.packing import SampleSpec
         return SampleSpec(edges=int(edges), seed=self.seed, element_size=self.element_size,
                           **PRESETS[self.preset], **self.sample_options)
 

@@ -41,7 +41,7 @@ def _run(argv) -> int:
     from taichidem.show import plots
     from taichidem.record.files import write_json
     from taichidem.record.summary import to_json, output_dir
-    from taichidem.build.packing import SampleSpec
+    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
     runtime.init()
     out = output_dir(Path(args.out))

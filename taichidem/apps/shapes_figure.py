@@ -3,7 +3,7 @@ the clump of discs that stands in for it in the simulation.
 
     python -m taichidem.apps.shapes_figure [--out PATH] [--seed S] [--diameter D] [--element-size H]
 
-Composes ``taichidem.build`` calls only; matplotlib with the Agg backend (no display needed).
+Composes ``taichidem.sample`` calls only; matplotlib with the Agg backend (no display needed).
 The PNG is written atomically (``taichidem.show.plots.save_figure``) after its path is checked;
 failures are one line (``taichidem.apps.cli.app_main``).
 """
@@ -54,15 +54,15 @@ def draw(out: str, *, seed: int = 1, diameter: float = 0.015,
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Polygon
 
-    from taichidem import build as shapes
+    from taichidem.sample import DEFAULT_ELEMENT_SIZE, make_particle
     from taichidem.show.plots import save_figure
 
-    h = shapes.DEFAULT_ELEMENT_SIZE if element_size is None else element_size
+    h = DEFAULT_ELEMENT_SIZE if element_size is None else element_size
     radius = 0.5 * diameter
     rng = np.random.default_rng(seed)
     fig, axes = plt.subplots(1, 4, figsize=(10.0, 3.0), dpi=100)
     for ax, edges in zip(axes, (4, 6, 8, 0)):
-        clump = shapes.make_particle(edges, radius, rng, h)
+        clump = make_particle(edges, radius, rng, h)
         # circle centre in the clump frame: the polygon was drawn about the origin
         centre = -clump.centroid
         mm = 1e3   # drawn in millimetres, so the scale bar reads in mm

@@ -1,7 +1,7 @@
 """Contact laws as small pure Taichi functions (PFC linear model, docs/physics.md).
 
 Owns: the normal spring-dashpot, the incremental shear spring with its Coulomb cap, and the
-relative velocity of two rigid bodies at a contact point. Kernels in ``taichidem.step`` only
+relative velocity of two rigid bodies at a contact point. Kernels in ``taichidem.engine.step`` only
 gather inputs and scatter results; everything physical about one contact is here.
 """
 import taichi as ti

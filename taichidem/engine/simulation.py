@@ -58,7 +58,7 @@ class Simulation:
                                       0, max_overlap, walls=w.state()["wall_position"])
             if problem:
                 raise ValueError(f"Simulation: {problem} at the start: the contact would throw them apart "
-                                 "far faster than the scene moves; place them apart (taichidem.build."
+                                 "far faster than the scene moves; place them apart (taichidem.sample."
                                  "free_positions), or pass a larger max_overlap if the scene is meant so")
         except BaseException:
             self.world.destroy()
@@ -245,7 +245,7 @@ class Simulation:
         nothing added, if a new disc overlaps a disc of another body (present or new) by more
         than ``max_overlap`` x the smaller radius, or a box or segment wall by more than
         ``max_overlap`` x its radius (default 0: no overlap at all; see
-        ``taichidem.build.free_positions`` for clear places), if it is larger than the largest
+        ``taichidem.sample.free_positions`` for clear places), if it is larger than the largest
         disc the stepper's grid was made for, or if the scene cannot hold them (build it with
         ``reserve=(bodies, discs)``). Returns the new bodies' indices. The step is lowered to
         ``safety`` x the critical step if the new bodies need it."""

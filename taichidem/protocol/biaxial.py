@@ -444,7 +444,7 @@ class BiaxialRun:
     @classmethod
     def resume(cls, path) -> "BiaxialRun":
         """The run saved at ``path``, continuing bit for bit (its rows so far included)."""
-        from taichidem.build.packing import SampleSpec
+        from taichidem.sample.packing import SampleSpec
         from taichidem.scene import Material
         data = checkpoint.load(path)
         meta = checkpoint.meta_of(data)

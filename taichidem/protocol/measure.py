@@ -7,7 +7,7 @@ a history. Pure numpy/math on a few scalars; no Taichi.
 Conventions: SI, 2D with unit thickness (stress = force / (length * 1 m)), compression positive.
 Walls are indexed 0 = left, 1 = right, 2 = bottom, 3 = top. sigma_1 is the axial (top/bottom)
 stress, sigma_3 the lateral one. Strains are measured from the wall positions, so they include
-the change of the wall-contact overlaps (docs/physics.md, "wall overlap bias"); the
+the change of the wall-contact overlaps (docs/physics.md, "Units and signs"); the
 reference state is the end of isotropic consolidation.
 """
 from __future__ import annotations

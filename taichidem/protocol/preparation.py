@@ -32,8 +32,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from taichidem.build import WorldBuilder, box_walls
-from taichidem.build.packing import SampleSpec, check_memory, draw_particles, place_circles
+from taichidem.sample import WorldBuilder, box_walls
+from taichidem.sample.packing import SampleSpec, check_memory, draw_particles, place_circles
 from taichidem.scene import WorldDescription
 from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.engine.errors import SimulationError
@@ -167,7 +167,7 @@ def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage
 def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     """Generate a sample (steps 1-4 of the module docstring). ``progress(phase, fraction, info)``
     is called now and then; ``stop()`` returning True aborts with KeyboardInterrupt. A spec
-    whose estimated memory (``taichidem.build.packing.estimate_memory``) exceeds the memory
+    whose estimated memory (``taichidem.sample.packing.estimate_memory``) exceeds the memory
     available is refused with ValueError before anything is drawn. A growth or settling that
     blows up raises SimulationError (``check_growth``)."""
     check_memory(spec)

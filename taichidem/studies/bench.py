@@ -1,4 +1,5 @@
-"""``python -m taichidem.bench``: throughput of the DEM step in disc-steps per second.
+"""The benchmark behind ``python -m taichidem.bench`` (its one entry point): throughput of
+the DEM step in disc-steps per second.
 
 Owns: the benchmark packings (settled patches of discs or of random hexagon clumps of about 22
 discs, made by ``taichidem.protocol.preparation`` and copied side by side to the wanted size, the walls
@@ -39,7 +40,7 @@ def _tile(clumps: bool):
         with open(_TILE_FILE, "rb") as f:
             _TILES.update(pickle.load(f))
     if clumps not in _TILES:
-        from taichidem.build.packing import SampleSpec
+        from taichidem.sample.packing import SampleSpec
         from taichidem.protocol.preparation import make_sample
         spec = SampleSpec(edges=6 if clumps else 0, width=0.12, height=0.12, seed=7)
         _TILES[clumps] = make_sample(spec).description
@@ -58,7 +59,7 @@ def packing(disc_target: int, *, clumps: bool):
     history, local damping 0.7, no gravity. Returns a WorldDescription."""
     import numpy as np
 
-    from taichidem.build.builder import WorldBuilder
+    from taichidem.sample.builder import WorldBuilder
     from taichidem.scene.walls import box_walls
     tile = _tile(clumps)
     per = tile.disc_count
@@ -162,7 +163,7 @@ def startup(disc_target: int = 2500) -> dict:
     three quarters of its bodies (the first destroyed before), each with the field slots and
     compiled kernel instances it added."""
     from taichidem.engine import Stepper, World, compiled_kernel_count, fields
-    from taichidem.build.builder import WorldBuilder
+    from taichidem.sample.builder import WorldBuilder
     first = packing(disc_target, clumps=True)
     b = WorldBuilder(materials=first.materials, walls=first.walls)
     for body in range(int(0.75 * first.body_count)):
@@ -340,7 +341,3 @@ def main(argv=None) -> int:
         print(json.dumps(dict(backend=info["backend"], conditions=conditions(), step_checks=step.CHECKS,
                               startup=start, cases=cases)))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

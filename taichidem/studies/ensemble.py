@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem.build.packing import SampleSpec
+from taichidem.sample.packing import SampleSpec
 from taichidem.protocol.biaxial import BiaxialSpec
 from taichidem.protocol.measure import HISTORY_COLUMNS, History
 

@@ -44,7 +44,7 @@ def _history_arrays(history) -> dict:
 
 
 def _sample(edges: int):
-    from taichidem.build.packing import SampleSpec
+    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
     return make_sample(SampleSpec(edges=edges, width=0.06, height=0.12, seed=1))
 
@@ -93,7 +93,7 @@ def case_clump_steps() -> dict:
 
 def case_drum() -> dict:
     """A 24-segment drum (R = 40 mm) of 60 discs turning at 2 rad/s under gravity, 3000 steps."""
-    from taichidem.build.builder import WorldBuilder
+    from taichidem.sample.builder import WorldBuilder
     from taichidem.engine import Stepper, World
     from taichidem.scene.exact import sincos
     from taichidem.scene.materials import Material

@@ -95,7 +95,7 @@ def shape_polygons(per_edge_count: int, seed: int = 2024, edges=(4, 6, 8),
                    diameter=(0.010, 0.020)) -> list:
     """Fixed set of the paper's random polygons: per edge count, ``per_edge_count`` polygons with
     circumscribed diameter ~ U(diameter). Returns [(edges, r, vertices (n, 2))]."""
-    from taichidem.build.polygons import random_polygon
+    from taichidem.sample.polygons import random_polygon
     rng = np.random.default_rng(seed)
     out = []
     for n in edges:
@@ -108,8 +108,8 @@ def shape_polygons(per_edge_count: int, seed: int = 2024, edges=(4, 6, 8),
 def shape_error_sweep(element_sizes, polygons) -> list[dict]:
     """Per h: mean and max over ``polygons`` of the outline errors, mean discs per clump, mesh
     tiling error (max), and the meshing + measuring time."""
-    from taichidem.build.clumps import clump_from_polygon
-    from taichidem.build.mesher import mesh_polygon
+    from taichidem.sample.clumps import clump_from_polygon
+    from taichidem.sample.mesher import mesh_polygon
     rows = []
     for h in element_sizes:
         t0 = time.perf_counter()
@@ -242,7 +242,7 @@ def _collision_builder(pairs: int, material):
     """The builder of a collision world: frictionless ``material``, walls far away (kn 1e8, so a
     lonely body's critical-step estimate is the disc-disc one), and the centres of ``pairs``
     collision sites on a grid 0.1 m apart (far apart from each other)."""
-    from taichidem.build.builder import WorldBuilder
+    from taichidem.sample.builder import WorldBuilder
     from taichidem.scene.walls import box_walls
     spacing = 0.1
     cols = int(math.ceil(math.sqrt(pairs)))
@@ -268,8 +268,8 @@ def collision_description(pairs: int, seed: int = 5, h: float = 0.003):
     nearest discs COLLISION_GAP apart along x, closing at 2 x COLLISION_SPEED. Body order
     A_0, B_0, A_1, B_1, ... (``_collision_builder``)."""
     from taichidem.scene.materials import Material
-    from taichidem.build.clumps import clump_from_polygon
-    from taichidem.build.polygons import random_polygon
+    from taichidem.sample.clumps import clump_from_polygon
+    from taichidem.sample.polygons import random_polygon
     rng = np.random.default_rng(seed)
     a = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
     b = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
@@ -300,7 +300,7 @@ def damped_collision_description(restitution: float, pairs: int):
     closing at 2 x COLLISION_SPEED; ``CollisionEnsemble.run``'s ``shift`` sets each pair's start
     phase."""
     from taichidem.scene.materials import Material
-    from taichidem.build.clumps import disc_clump
+    from taichidem.sample.clumps import disc_clump
     mat = Material(density=2650.0, kn=1e8, ks=1e8, friction=0.0, restitution=restitution)
     builder, centres = _collision_builder(pairs, mat)
     disc = disc_clump(0.5 * DAMPED_DIAMETER)
@@ -632,8 +632,8 @@ def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,
     then settled to ``settle_ratio`` (``taichidem.protocol.preparation.grow_and_settle``, as
     ``make_sample`` does). Isolates the effect of h from
     the packing lottery of a new sample. Returns a new Sample (real materials, at rest)."""
-    from taichidem.build.builder import WorldBuilder
-    from taichidem.build.clumps import clump_from_polygon, disc_clump
+    from taichidem.sample.builder import WorldBuilder
+    from taichidem.sample.clumps import clump_from_polygon, disc_clump
     from taichidem.protocol.preparation import grow_and_settle
     t0 = time.perf_counter()
     d = sample.description
@@ -915,7 +915,7 @@ def task_count(config: StudyConfig, seeds, knobs=KNOBS) -> int:
 # =============================================================================================
 
 def _sample_spec(cfg: StudyConfig, h: float, seed: int):
-    from taichidem.build.packing import SampleSpec
+    from taichidem.sample.packing import SampleSpec
     return SampleSpec(edges=cfg.edges, width=cfg.width, height=cfg.height, element_size=h,
                       seed=seed, growth_stages=cfg.growth_stages, growth_steps=cfg.growth_steps,
                       settle_steps_max=cfg.settle_steps_max)

@@ -15,8 +15,8 @@ import numpy as np
 
 from taichidem.scene.validate import check_range
 
-from taichidem.build.mesher import _edge_distance
-from taichidem.build.polygons import _as_polygon, _check_convex, _diameter, _shoelace_area
+from taichidem.sample.mesher import _edge_distance
+from taichidem.sample.polygons import _as_polygon, _check_convex, _diameter, _shoelace_area
 
 
 def _merge_intervals(iv):

@@ -3,13 +3,13 @@ the scene builder, packing.
 
 The growth of a packing to full size needs the DEM and lives in ``taichidem.protocol``.
 """
-from taichidem.build.builder import WorldBuilder
-from taichidem.build.clumps import Clump, clump_from_polygon, disc_clump, make_particle
-from taichidem.build.mesher import (DEFAULT_ELEMENT_SIZE, MIN_ELEMENT_ANGLE_DEG, QUAD_ANGLE_RANGE_DEG,
+from taichidem.sample.builder import WorldBuilder
+from taichidem.sample.clumps import Clump, clump_from_polygon, disc_clump, make_particle
+from taichidem.sample.mesher import (DEFAULT_ELEMENT_SIZE, MIN_ELEMENT_ANGLE_DEG, QUAD_ANGLE_RANGE_DEG,
                                     Mesh, mesh_polygon, mesh_quality)
-from taichidem.build.packing import (PAPER_MATERIAL, SampleSpec, draw_particles, draw_shapes,
+from taichidem.sample.packing import (PAPER_MATERIAL, SampleSpec, draw_particles, draw_shapes,
                                      free_positions, place_circles)
-from taichidem.build.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
+from taichidem.sample.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
 from taichidem.scene import box_walls
 
 __all__ = ["WorldBuilder", "Clump", "clump_from_polygon", "disc_clump", "make_particle",

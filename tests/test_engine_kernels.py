@@ -1,4 +1,4 @@
-"""Engine v2: kernels compiled once per kind, the State round trip, the in-kernel wall control,
+"""The step kernels: compiled once per kind, the State round trip, the in-kernel wall control,
 and the three launch modes against each other."""
 import math
 
@@ -7,7 +7,7 @@ import pytest
 
 from taichidem.engine import Stepper, WallControl, World, compiled_kernel_count, fields, step
 from taichidem.scene.materials import Material
-from taichidem.build.builder import WorldBuilder
+from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.walls import box_walls
 from taichidem.protocol.servo import WallServo
 

@@ -97,7 +97,7 @@ class WorldBuilder:
 
     def add_clump(self, clump, *, position, angle=0.0, velocity=(0.0, 0.0), spin=0.0,
                   material=0, kinematic=False) -> int:
-        """Add a clump from ``taichidem.build`` (a Clump: discs about the polygon centroid);
+        """Add a clump from ``taichidem.sample`` (a Clump: discs about the polygon centroid);
         mass and inertia from the polygon itself times the material density."""
         if not all(hasattr(clump, k) for k in ("disc_offset", "disc_radius", "area", "inertia")):
             raise ValueError(f"clump={type(clump).__name__}: add_clump takes a taichidem Clump "

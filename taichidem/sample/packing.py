@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from taichidem import paper
-from taichidem.build.polygons import MAX_EDGES
+from taichidem.sample.clumps import clump_from_polygon, disc_clump
+from taichidem.sample.polygons import MAX_EDGES, _diameter, polygon_area, random_polygon
 from taichidem.scene import exact
 from taichidem.scene import Material, check_range
 
@@ -127,7 +128,6 @@ def _mean_area_ratio(edges: int) -> float:
     if edges == 0:
         return 1.0
     if edges not in _AREA_RATIO:
-        from taichidem.build.polygons import polygon_area, random_polygon
         rng = np.random.default_rng(12345)
         _AREA_RATIO[edges] = float(np.mean([polygon_area(random_polygon(edges, 1.0, rng))
                                             for _ in range(256)])) / math.pi
@@ -215,14 +215,13 @@ def draw_shapes(spec: SampleSpec, rng: np.random.Generator):
     one whose total area is closest to the target. Returns (polygons (k, 2) [m] about the
     circle centre, None for a disc; circumscribed radii [m]; true areas [m^2]). Nothing is
     meshed: the count and the porosity follow from the exact areas alone."""
-    from taichidem import build as shapes
     target = (1.0 - spec.porosity) * spec.width * spec.height
     polygons, radii, areas, total = [], [], [], 0.0
     while True:
         d = rng.uniform(spec.diameter_min, spec.diameter_max)
         if spec.edges:
-            polygon = shapes.random_polygon(int(spec.edges), 0.5 * d, rng)
-            area = shapes.polygon_area(polygon)
+            polygon = random_polygon(int(spec.edges), 0.5 * d, rng)
+            area = polygon_area(polygon)
         else:
             polygon, area = None, math.pi * (0.5 * d) ** 2
         if total + area > target and abs(total + area - target) > abs(total - target):
@@ -241,11 +240,9 @@ def draw_particles(spec: SampleSpec, rng: np.random.Generator):
     ``spec.element_size``; a thin random polygon whose own diameter is smaller than that - one
     in 10^4 random triangles is narrower than a quarter of its circle - is meshed at its own
     diameter instead, as one or two elements). Returns (clumps, circumscribed radii)."""
-    from taichidem import build as shapes
-    from taichidem.build.polygons import _diameter
     polygons, radii, _ = draw_shapes(spec, rng)
-    clumps = [shapes.disc_clump(r) if p is None else
-              shapes.clump_from_polygon(p, min(spec.element_size, _diameter(p)), circle_radius=r)
+    clumps = [disc_clump(r) if p is None else
+              clump_from_polygon(p, min(spec.element_size, _diameter(p)), circle_radius=r)
               for p, r in zip(polygons, radii)]
     return clumps, radii
 

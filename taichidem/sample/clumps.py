@@ -15,8 +15,8 @@ import numpy as np
 from taichidem.scene.validate import check_range
 from taichidem.scene import exact
 
-from taichidem.build.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon
-from taichidem.build.polygons import (MAX_EDGES, _as_polygon, polygon_area, polygon_centroid, polygon_second_moment,
+from taichidem.sample.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon
+from taichidem.sample.polygons import (MAX_EDGES, _as_polygon, polygon_area, polygon_centroid, polygon_second_moment,
                        random_polygon)
 
 @dataclass(frozen=True, eq=False)

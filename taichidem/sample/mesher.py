@@ -1,6 +1,6 @@
 """The mesher: a convex polygon cut into elements of a target size (each becomes one disc).
 
-Owns the "shapes -> clumps" stage of the build (docs/physics.md, paper §2), in plain numpy/scipy:
+Owns the "shapes -> clumps" stage of a sample (docs/physics.md, paper §2), in plain numpy/scipy:
 
 * ``random_polygon``: the paper's random convex n-gon inscribed in a circle (Eq. 1-3).
 * ``polygon_area`` / ``polygon_centroid`` / ``polygon_second_moment``: exact shoelace formulas.
@@ -67,7 +67,7 @@ from scipy.spatial import Delaunay
 
 from taichidem import paper
 from taichidem.scene import exact
-from taichidem.build.polygons import (_as_polygon, _check_convex, _diameter, _interior_angles_deg)
+from taichidem.sample.polygons import (_as_polygon, _check_convex, _diameter, _interior_angles_deg)
 
 DEFAULT_ELEMENT_SIZE = paper.ELEMENT_SIZE
 """Target element size h [m] of the paper (0.003 m)."""
