@@ -36,9 +36,9 @@ import sys
 import time
 
 import numpy as np
+from _common import G, check_outputs, count, positive, report_check
 
 import taichidem as td
-from _common import G, check_outputs, count, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -45,9 +45,9 @@ import sys
 import time
 
 import numpy as np
+from _common import G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
 
 import taichidem as td
-from _common import G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -46,14 +46,15 @@ Writes a GIF of one discharge with force chains (disc-disc and disc-wall) (``--o
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 import time
 
 import numpy as np
+from _common import G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
 
 import taichidem as td
-from _common import G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
 
 DENSITY = 2650.0  # solid density rho_s [kg/m^3]
 REPOSE = math.radians(20.0)  # a low angle of repose of discs: sizes the catch pile below
@@ -188,7 +189,7 @@ def bed_top(positions, radii, geometry, d):
     (a bin of a disc diameter from each wall left out)."""
     edges = np.arange(geometry.x_left + d, geometry.x_right - d + 1e-12, 2 * d)
     tops = []
-    for a, b in zip(edges[:-1], edges[1:]):
+    for a, b in itertools.pairwise(edges):
         sel = (positions[:, 0] >= a) & (positions[:, 0] < b)
         if sel.any():
             tops.append(float(np.max(positions[sel, 1] + radii[sel])))

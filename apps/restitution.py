@@ -36,9 +36,9 @@ import sys
 import time
 
 import numpy as np
+from _common import check_outputs, positive, report_check
 
 import taichidem as td
-from _common import check_outputs, positive, report_check
 
 
 def restitution(text: str) -> float:

@@ -15,8 +15,8 @@ import numpy as np
 def build(seed: int = 7):
     """About 300 discs on a jittered square lattice (slight overlaps, random velocities) in a
     0.15 m box: friction, wall shear, gravity, viscous and local damping all on."""
-    from taichidem.scene.materials import Material
     from taichidem.sample.builder import WorldBuilder
+    from taichidem.scene.materials import Material
     from taichidem.scene.walls import box_walls
     rng = np.random.default_rng(seed)
     b = WorldBuilder(materials=(Material(density=2650.0, kn=1e6, ks=1e6, friction=0.5),

@@ -2,6 +2,7 @@
 measures on shapes with a known answer, the brute-force contact search and the curve
 difference, and the whole study as a subprocess on its tiny configuration."""
 import csv
+import itertools
 import math
 import subprocess
 import sys
@@ -10,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taichidem.studies import accuracy
 from taichidem.sample import clump_from_polygon, mesh_polygon
 from taichidem.sample.clumps import Clump
+from taichidem.studies import accuracy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,10 +90,10 @@ def test_disc_clump_outline_error_falls_with_h():
             for h in (0.006, 0.003, 0.0015)]
     hexagon = [accuracy.clump_shape_error(clump_from_polygon(regular_polygon(6, r), h, circle_radius=r))
                for h in (0.006, 0.003, 0.0015)]
-    for a, b in zip(disc, disc[1:]):
+    for a, b in itertools.pairwise(disc):
         assert b["area_error"] < a["area_error"] and b["hausdorff_r"] < a["hausdorff_r"]
         assert b["disc_count"] > a["disc_count"]
-    for a, b in zip(hexagon, hexagon[1:]):
+    for a, b in itertools.pairwise(hexagon):
         assert b["hausdorff_r"] < a["hausdorff_r"]
 
 
@@ -204,7 +205,7 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     assert len(by_h) >= 2 and by_h[0][1] < by_h[-1][1], by_h
     by_dt = sorted((float(r["value"]), float(r["energy_error"])) for r in rows
                    if r["knob"] == "time_step" and r["energy_error"] and r["test"] == "collision")
-    assert len(by_dt) >= 3 and all(a[1] <= b[1] for a, b in zip(by_dt, by_dt[1:])), by_dt
+    assert len(by_dt) >= 3 and all(a[1] <= b[1] for a, b in itertools.pairwise(by_dt)), by_dt
     damped = [r for r in rows if r["test"] == "damped"]
     assert len(damped) == 3 and sum(r["default"] == "yes" for r in damped) == 1, damped   # N = 8, 16, default
     assert "## 2b. Damped collision" in md and "**Time step with damped contacts**" in md

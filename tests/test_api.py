@@ -26,7 +26,7 @@ def test_every_public_name_resolves():
     for name in td.__all__:
         assert getattr(td, name) is not None, name
     with pytest.raises(AttributeError, match="no_such_name"):
-        td.no_such_name
+        _ = td.no_such_name
 
 
 def _resting_disc(**finalize):

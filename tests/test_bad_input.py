@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 
 import taichidem
-from taichidem.sample import clump_from_polygon, make_particle, polygon_area, random_polygon
 from taichidem.protocol.biaxial import BiaxialSpec
+from taichidem.protocol.servo import WallServo
+from taichidem.sample import clump_from_polygon, make_particle, polygon_area, random_polygon
+from taichidem.sample.builder import WorldBuilder
 from taichidem.sample.packing import SampleSpec
 from taichidem.scene.materials import Material
 from taichidem.scene.walls import Wall, box_walls
-from taichidem.sample.builder import WorldBuilder
-from taichidem.protocol.servo import WallServo
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 NAN = float("nan")
@@ -255,8 +255,7 @@ def test_library_rejects_bad_value(call, error, words):
 @pytest.fixture(scope="module")
 def lone_disc_world():
     """One disc resting on the bottom wall (the smallest world: compiles in about a second)."""
-    from taichidem.engine import Stepper
-    from taichidem.engine import World
+    from taichidem.engine import Stepper, World
     b = WorldBuilder(walls=box_walls(0.1, 0.1))
     b.add_disc(radius=0.01, position=(0.05, 0.0099))
     world = World(b.finalize())
@@ -395,8 +394,8 @@ def test_simulation_run_rejects_bad_length(kw, words):
 def test_sample_refused_when_memory_is_short(monkeypatch):
     """make_sample refuses, before drawing anything, a spec whose estimated memory exceeds what
     the machine has free (here a 1 MiB machine for the paper's 28 MB sample), naming both."""
-    from taichidem.sample import packing
     from taichidem.protocol.preparation import make_sample
+    from taichidem.sample import packing
     spec = SampleSpec(edges=6)
     need = packing.estimate_memory(spec)
     assert 10e6 < need < 100e6   # the paper's hexagon sample: 23k discs in a 32k-disc slot

@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from taichidem.record.summary import SUMMARY_FIELDS
 from taichidem.protocol.measure import HISTORY_COLUMNS
 from taichidem.record.history import read_history
+from taichidem.record.summary import SUMMARY_FIELDS
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 

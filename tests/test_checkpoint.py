@@ -2,11 +2,9 @@
 import numpy as np
 import pytest
 
-from taichidem.engine import checkpoint
-from taichidem.sample.packing import SampleSpec
+from taichidem.engine import Stepper, World, checkpoint
 from taichidem.protocol.preparation import make_sample
-from taichidem.engine import Stepper
-from taichidem.engine import World
+from taichidem.sample.packing import SampleSpec
 
 
 @pytest.fixture(scope="module")

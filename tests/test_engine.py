@@ -16,11 +16,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from taichidem.scene.materials import Material
+from taichidem.engine import Stepper, World, series
 from taichidem.sample.builder import WorldBuilder
+from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
-from taichidem.engine import Stepper
-from taichidem.engine import World, series
 
 R = 0.01                      # disc radius [m]
 RHO = 2650.0                  # density [kg/m^3]
@@ -54,7 +53,7 @@ def contact_duration(t, gap):
     inside = np.nonzero(gap < 0)[0]
     assert inside.size > 0, "no contact happened"
     k0, k1 = inside[0], inside[-1]
-    assert 0 < k0 and k1 < gap.size - 1, "contact not finished within the trace"
+    assert k0 > 0 and k1 < gap.size - 1, "contact not finished within the trace"
     assert np.all(gap[k0:k1 + 1] < 0), "contact opened and closed more than once"
     t_in = t[k0 - 1] + (t[k0] - t[k0 - 1]) * gap[k0 - 1] / (gap[k0 - 1] - gap[k0])
     t_out = t[k1] + (t[k1 + 1] - t[k1]) * gap[k1] / (gap[k1] - gap[k1 + 1])
@@ -177,6 +176,7 @@ def test_damped_restitution_at_the_default_step(e_target):
     sqrt((0.12 + 24 zeta^2) / 0.005) steps at least (docs/physics.md, "Restitution"; the old
     explicit dashpot erred by +8.9 % / -25 % at e = 0.5 / 0.1)."""
     from dataclasses import replace
+
     from taichidem.engine.diagnostics import steps_per_damped_contact
     from taichidem.scene.materials import damping_ratio
     zeta = damping_ratio(e_target)
@@ -335,7 +335,7 @@ def test_oblique_gross_sliding_closed_form(oblique_rebounds):
     v_t/v_n >= 3 mu (1+e) (docs/physics.md). The cap makes each step's tangential impulse mu times its
     normal one, so dv_t holds to round-off; the engine's lever arm is r - overlap/2, about 0.3 %
     shorter than r here, hence 1 % for the spin."""
-    angles, vt0, v, spin = oblique_rebounds
+    _angles, vt0, v, spin = oblique_rebounds
     e = v[:, 1] / OBLIQUE_VN
     sliding = vt0 / OBLIQUE_VN >= 3 * OBLIQUE_MU * (1 + e)
     assert sliding.sum() >= 4 and not sliding[:6].any()
@@ -384,12 +384,12 @@ def test_oblique_reference_limits():
     With a 1e4 x stiffer tangential spring v_t' tends to (2/3) v_t; the spring's leftover
     oscillation impulse shrinks only as Ks^-1/2 (about 2 % here), hence 4 %."""
     vt = 3.0 * OBLIQUE_VN
-    vt_ref, om_ref, vn_ref = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
-                                               ks=OBLIQUE_KS, mu=OBLIQUE_MU)
+    vt_ref, _, vn_ref = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
+                                          ks=OBLIQUE_KS, mu=OBLIQUE_MU)
     assert vn_ref == pytest.approx(OBLIQUE_VN, rel=1e-6)
     assert vt - vt_ref == pytest.approx(2 * OBLIQUE_MU * OBLIQUE_VN, rel=1e-6)
     vt = 0.1 * OBLIQUE_VN
-    vt_ref, om_ref, _ = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
+    vt_ref, _om_ref, _ = oblique_reference(OBLIQUE_VN, vt, m=MASS, r=R, kn=OBLIQUE_KN,
                                           ks=1e4 * OBLIQUE_KN, mu=OBLIQUE_MU)
     assert vt_ref == pytest.approx(2 / 3 * vt, rel=0.04)
 
@@ -593,7 +593,7 @@ def test_incline_rolls_without_slip(incline_run):
 
     docs/physics.md. mu = 0.2 also checks the start: the undamped shear spring overshoots to
     (2/3) m g sin(theta) > mu Fn, so the disc micro-slips at first, then rolls."""
-    th, t, v, om, travel, slip_distance = incline_run
+    th, t, v, _om, travel, slip_distance = incline_run
     for k, mu in enumerate(INCLINE_MU):
         if math.tan(th) > 3 * mu:
             continue

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from taichidem.engine import Stepper, WallControl, World, compiled_kernel_count, fields, step
-from taichidem.scene.materials import Material
-from taichidem.sample.builder import WorldBuilder
-from taichidem.scene.walls import box_walls
 from taichidem.protocol.servo import WallServo
+from taichidem.sample.builder import WorldBuilder
+from taichidem.scene.materials import Material
+from taichidem.scene.walls import box_walls
 
 
 def compiled_instances() -> int:
@@ -191,5 +191,5 @@ def test_gravity_must_be_two_components():
     """A 3-component gravity is refused with a message naming gravity (the model is 2D)."""
     b = WorldBuilder(walls=box_walls(0.2, 0.2))
     b.add_disc(radius=0.01, position=(0.1, 0.1))
-    with pytest.raises(ValueError, match="gravity.*2 components"):
+    with pytest.raises(ValueError, match=r"gravity.*2 components"):
         b.finalize(gravity=(0.0, -9.81, 0.0))

@@ -2,16 +2,15 @@
 scheduler address; the progress lines and the run.json provenance."""
 import json
 import math
-from dataclasses import dataclass
-
 import os
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from taichidem.sample.packing import SampleSpec
 from taichidem.protocol.biaxial import BiaxialSpec
+from taichidem.sample.packing import SampleSpec
 from taichidem.studies import ensemble
 
 TINY = BiaxialSpec(max_strain=0.002, record_strain=0.001, strain_rate=2.0)
@@ -53,8 +52,8 @@ def test_local_cluster_gives_the_in_process_results(tmp_path):
     tasks = _tasks()
     local = [ensemble.run_task(t)["summary"] for t in tasks]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:
-        with ensemble.open_executor(scheduler=cluster.scheduler_address) as (executor, what):
+                                  dashboard_address=None) as cluster, \
+            ensemble.open_executor(scheduler=cluster.scheduler_address) as (executor, what):
             assert "2 workers" in str(what)
             assert (what.kind, what.workers, what.slots) == ("dask", 2, 2)
             assert what.address == cluster.scheduler_address
@@ -98,9 +97,9 @@ def test_killed_worker_task_runs_again_and_finished_ones_do_not(tmp_path, monkey
 def test_unreachable_scheduler_is_one_clear_error():
     """A scheduler address nothing listens on: ValueError naming the address."""
 
-    with pytest.raises(ValueError, match=r"tcp://127\.0\.0\.1:9.*cannot be reached"):
-        with ensemble.open_executor(scheduler="tcp://127.0.0.1:9", timeout=2):
-            pass
+    with pytest.raises(ValueError, match=r"tcp://127\.0\.0\.1:9.*cannot be reached"), \
+            ensemble.open_executor(scheduler="tcp://127.0.0.1:9", timeout=2):
+        pass
 
 
 @dataclass
@@ -210,12 +209,12 @@ def test_a_task_record_that_does_not_prove_itself_runs_again(tmp_path):
         assert data is None and word in why, (kind, why)
         seen, ran = [], []
 
-        def function(t):
+        def function(t, ran=ran):
             ran.append(t.name)
             return _fake_result(t, q=2.0e6)
 
         (result,) = ensemble.run_tasks([task], folder, None, function=function,
-                                       on_damaged=lambda t, why: seen.append((t.name, why)))
+                                       on_damaged=lambda t, why, seen=seen: seen.append((t.name, why)))
         assert ran == [task.name] and [n for n, _ in seen] == [task.name], kind
         assert result["summary"]["peak_q_Pa"] == 2.0e6
         again, why = ensemble.task_state(folder, task)
@@ -249,9 +248,9 @@ def test_a_service_that_is_not_a_scheduler_is_one_clear_error():
     thread.start()
     t0 = time.time()
     try:
-        with pytest.raises(ValueError, match=rf"tcp://127\.0\.0\.1:{port}"):
-            with ensemble.open_executor(scheduler=f"tcp://127.0.0.1:{port}", timeout=3):
-                pass
+        with pytest.raises(ValueError, match=rf"tcp://127\.0\.0\.1:{port}"), \
+                ensemble.open_executor(scheduler=f"tcp://127.0.0.1:{port}", timeout=3):
+            pass
     finally:
         stop.set()
         thread.join()

@@ -75,7 +75,7 @@ def test_restitution_rebound_ratio(tmp_path, e):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     zeta = float(re.search(r"zeta_n = (\S+) \(from e", r.stdout).group(1))
     assert zeta == pytest.approx(-math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2), rel=1e-5)
-    measured, expected, tolerance, mode, verdict = one_check(r.stdout, "rebound ratio")
+    measured, expected, tolerance, _mode, verdict = one_check(r.stdout, "rebound ratio")
     assert (expected, tolerance, verdict) == (e, 0.005, "ok")
     assert abs(measured - e) <= 0.005 * e
 
@@ -87,7 +87,7 @@ def test_restitution_wrong_damping_fails():
     r = run_app("restitution", "--small", "--restitution", 0.5,
                 "--damping-normal", -math.log(0.5) / math.pi)
     assert r.returncode == 1, r.stdout + r.stderr
-    measured, expected, tolerance, mode, verdict = one_check(r.stdout, "rebound ratio")
+    measured, expected, tolerance, _mode, verdict = one_check(r.stdout, "rebound ratio")
     assert verdict == "FAILED" and abs(measured - expected) > tolerance * expected
 
 

@@ -265,7 +265,7 @@ def test_lammps_files_parse_back(clump_sample, tmp_path):
 def test_lammps_refuses_what_it_cannot_reproduce(disc_run, tmp_path):
     """PFC local damping and moving walls are named and refused unless dropped; a disc centre
     beyond a wall moves that wall out (or is refused)."""
-    with pytest.raises(ValueError, match="PFC local damping.*alpha = 0.7"):
+    with pytest.raises(ValueError, match=r"PFC local damping.*alpha = 0\.7"):
         lammps.write_lammps(tmp_path / "a", disc_run)
     with pytest.raises(ValueError, match="not among the features"):
         lammps.write_lammps(tmp_path / "a", disc_run, drop=("gravity",))
@@ -281,7 +281,7 @@ def test_lammps_refuses_what_it_cannot_reproduce(disc_run, tmp_path):
     b.add_disc(radius=0.004, position=(-0.001, 0.05))
     b.add_disc(radius=0.004, position=(0.05, 0.05))
     with td.Simulation(b.finalize(), max_overlap=2.0) as sim:  # a scene meant so
-        with pytest.raises(ValueError, match="disc 0 .* beyond the left wall"):
+        with pytest.raises(ValueError, match=r"disc 0 .* beyond the left wall"):
             lammps.write_lammps(tmp_path / "b", sim, walls="gran", crossed="refuse")
         assert lammps.write_lammps(tmp_path / "b", sim).walls == "halfplane"
         ex = lammps.write_lammps(tmp_path / "b", sim, walls="gran")
@@ -294,6 +294,7 @@ def test_lammps_refuses_what_it_cannot_reproduce(disc_run, tmp_path):
 def _app(*argv):
     import contextlib
     import io
+
     from taichidem.apps import export_lammps
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -362,7 +363,7 @@ def test_export_app_bad_input(run_folder, tmp_path):
     cases.append((nan, "state_disc_position holds 1 non-finite value.*row 3"))
     import re
     for folder, message in cases:
-        code, stdout, stderr = _app(folder, "--out", out)
+        code, _stdout, stderr = _app(folder, "--out", out)
         assert code == 2, (folder, stderr)
         assert stderr.count("\n") == 1 and stderr.startswith("error: "), stderr
         assert re.search(message, stderr), (message, stderr)
@@ -391,7 +392,7 @@ def lmp():
                  f"$TAICHIDEM_LMP unset, no lmp on PATH, none at {', '.join(LMP_INSTALLS)}")
         reason = (f"LAMMPS not found ({where}): the cross-check against LAMMPS is skipped; "
                   "pip install -e '.[lammps]' or set TAICHIDEM_LMP to run it")
-        warnings.warn(reason)
+        warnings.warn(reason, stacklevel=2)
         print(reason)
         pytest.skip(reason)
     return exe
@@ -481,7 +482,7 @@ def test_cross_check_200_steps(lmp, disc_run, clump_sample, tmp_path, which):
         world.destroy()
     assert rows[0][1][3] == 0 and rows[-1][1][3] > 0  # shear springs start empty, then carry load
     worst_f = worst_c = worst_ratio = 0.0
-    for k, (F, C, p, S), (LF, LC, Lp) in rows:
+    for k, (F, C, _p, S), (LF, LC, _Lp) in rows:
         tol = lever * S + 1e-9 * np.abs(F).max()
         dF, dC = np.abs(LF - F).max(), abs(LC - C)
         worst_f, worst_c = max(worst_f, dF / np.abs(F).max()), max(worst_c, dC / C)

@@ -730,15 +730,13 @@ def test_gif_error_in_with_block_leaves_no_file_interrupt_keeps_frames(tmp_path)
     """A with block ended by an error leaves no file; one ended by KeyboardInterrupt writes the
     frames so far (a valid GIF); no temporary file either way."""
     from taichidem.show.gif import GifWriter, frame_count_of
-    with pytest.raises(RuntimeError):
-        with GifWriter(tmp_path / "err.gif") as gif:
-            gif.append(_frame(1))
-            raise RuntimeError("render failed")
-    with pytest.raises(KeyboardInterrupt):
-        with GifWriter(tmp_path / "int.gif") as gif:
-            gif.append(_frame(1))
-            gif.append(_frame(2))
-            raise KeyboardInterrupt
+    with pytest.raises(RuntimeError), GifWriter(tmp_path / "err.gif") as gif:
+        gif.append(_frame(1))
+        raise RuntimeError("render failed")
+    with pytest.raises(KeyboardInterrupt), GifWriter(tmp_path / "int.gif") as gif:
+        gif.append(_frame(1))
+        gif.append(_frame(2))
+        raise KeyboardInterrupt
     assert not (tmp_path / "err.gif").exists()
     assert frame_count_of(tmp_path / "int.gif") == 2
     assert temps(tmp_path) == []
@@ -890,7 +888,7 @@ def test_workers_die_with_a_killed_parent(tmp_path):
     time.sleep(2.0)  # the workers are computing
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    gone, alive = psutil.wait_procs(workers, timeout=10)
+    _gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, f"orphan workers {[p.pid for p in alive]}"
 
 

@@ -19,9 +19,10 @@ import pytest
 from taichidem.studies import golden
 
 
-def _check(prefix=(), **extra):
+def _check(prefix=(), cases=(), **extra):
     env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON", **extra)
-    proc = subprocess.run([*prefix, sys.executable, "-m", "taichidem.studies.golden"],
+    proc = subprocess.run([*prefix, sys.executable, "-m", "taichidem.studies.golden",
+                           *[a for c in cases for a in ("--case", c)]],
                           capture_output=True, text=True, env=env)
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("golden:")]
     return proc.returncode, proc.stdout, lines, proc.stderr
@@ -34,10 +35,19 @@ def test_stored_file_has_every_case():
         assert case["sha256"] and all(len(h) == 64 for h in case["sha256"].values())
 
 
-def test_golden_runs_match_the_stored_digests():
-    rc, out, lines, err = _check()
+# two halves of about equal time, so that the test workers run them side by side
+HALVES = (("app", "biaxial-4", "sincos"), ("biaxial-6", "biaxial-8", "biaxial-0", "clump-steps", "drum"))
+
+
+def test_the_halves_hold_every_case():
+    assert sorted(c for half in HALVES for c in half) == sorted(golden.CASES)
+
+
+@pytest.mark.parametrize("cases", HALVES, ids=["app-and-squares", "the-rest"])
+def test_golden_runs_match_the_stored_digests(cases):
+    rc, out, lines, err = _check(cases=cases)
     assert rc == 0, "golden runs moved:\n" + "\n".join(lines or [err[-3000:]])
-    assert "all match" in out
+    assert f"golden: {len(cases)} cases, all match" in out
 
 
 @pytest.mark.skipif(not os.environ.get("TAICHIDEM_GOLDEN_QEMU") or not shutil.which("qemu-x86_64"),
@@ -46,7 +56,7 @@ def test_golden_runs_match_on_an_emulated_cpu(tmp_path):
     cpu = os.environ["TAICHIDEM_GOLDEN_QEMU"]
     qemu = ("qemu-x86_64", "-cpu", cpu)
     # a cache of its own: the kernels compiled for the emulated CPU are not this CPU's
-    rc, out, lines, err = _check(qemu, TI_OFFLINE_CACHE_FILE_PATH=str(tmp_path / "cache"),
+    rc, _out, lines, err = _check(qemu, TI_OFFLINE_CACHE_FILE_PATH=str(tmp_path / "cache"),
                                  TAICHIDEM_GOLDEN_PREFIX=" ".join(qemu))
     assert rc == 0, f"golden runs differ under qemu -cpu {cpu}:\n" + "\n".join(lines or [err[-3000:]])
 

@@ -2,13 +2,11 @@
 import numpy as np
 import pytest
 
-from taichidem.engine import checkpoint
+from taichidem.engine import Stepper, World, checkpoint
 from taichidem.record.guard import Guard, SimulationError
-from taichidem.scene.materials import Material
 from taichidem.sample.builder import WorldBuilder
+from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
-from taichidem.engine import Stepper
-from taichidem.engine import World
 
 
 def _two_disc_world(velocity):
@@ -57,6 +55,7 @@ def test_nan_is_caught():
 def test_simulation_error_pickles_whole():
     """A worker process's SimulationError reaches the client with its attributes."""
     import pickle
+
     from taichidem.engine.errors import SimulationError
     e = pickle.loads(pickle.dumps(SimulationError("boom", step=7, body=3, quantity="energy")))
     assert (str(e), e.step, e.body, e.quantity, e.checkpoint) == ("boom", 7, 3, "energy", None)

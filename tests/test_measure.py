@@ -4,7 +4,18 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.protocol.measure import HISTORY_COLUMNS, deviatoric, friction_angle, history_row, inertial_number, mean_stress, peak_summary, porosity, strains, wall_stresses
+from taichidem.protocol.measure import (
+    HISTORY_COLUMNS,
+    deviatoric,
+    friction_angle,
+    history_row,
+    inertial_number,
+    mean_stress,
+    peak_summary,
+    porosity,
+    strains,
+    wall_stresses,
+)
 
 # The paper's box after consolidation: W = 0.3 m, H = 0.6 m, centred anywhere.
 X_LEFT, X_RIGHT, Y_BOTTOM, Y_TOP = 0.1, 0.4, -0.2, 0.4

@@ -112,9 +112,8 @@ def test_set_body_motion_indices_by_example(bodies):
     beside the Hypothesis cases above)."""
     b = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(0.2, 0.2))
     b.add_disc(radius=0.01, position=(0.1, 0.1))
-    with td.Simulation(b.finalize()) as sim:
-        with pytest.raises(ValueError, match="bodies"):
-            sim.set_body_motion(bodies, velocity=(0.0, 0.0))
+    with td.Simulation(b.finalize()) as sim, pytest.raises(ValueError, match="bodies"):
+        sim.set_body_motion(bodies, velocity=(0.0, 0.0))
 
 
 def test_a_radius_too_small_for_its_box_is_refused_before_any_field():

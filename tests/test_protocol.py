@@ -4,15 +4,14 @@ import math
 import numpy as np
 import pytest
 
+from taichidem.engine import Stepper, World
 from taichidem.protocol import measure
 from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
-from taichidem.sample.packing import SampleSpec
 from taichidem.protocol.preparation import make_sample
-from taichidem.scene.materials import Material
 from taichidem.sample.builder import WorldBuilder
+from taichidem.sample.packing import SampleSpec
+from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
-from taichidem.engine import Stepper
-from taichidem.engine import World
 
 
 def test_wall_forces_and_stresses_of_a_known_configuration():
@@ -161,6 +160,7 @@ def _events_and_warnings(run, **kw):
     """Run ``run`` to its end (or its first SimulationError); its events, the warnings it gave
     and the error (None if it finished)."""
     import warnings
+
     from taichidem.engine.errors import SimulationError
     events, error = [], None
     with warnings.catch_warnings(record=True) as caught:

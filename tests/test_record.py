@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from taichidem.protocol.measure import HISTORY_COLUMNS, History
-from taichidem.record.summary import SUMMARY_FIELDS, output_dir, read_summary, validate_summary, write_summary
 from taichidem.record.history import HistoryWriter, read_columns, read_history
+from taichidem.record.summary import SUMMARY_FIELDS, output_dir, read_summary, validate_summary, write_summary
 
 
 def make_row(k):

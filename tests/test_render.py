@@ -7,14 +7,15 @@ import pytest
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
-import taichidem  # noqa: E402
-import taichidem.engine.runtime  # noqa: E402
-from taichidem.show.colours import chain_colour, chain_width  # noqa: E402
-from taichidem.show.gif import GifWriter, frame_count_of, write_png  # noqa: E402
-from taichidem.show.layout import default_view, frame_layout_of  # noqa: E402
-from taichidem.show.raster import render_frame  # noqa: E402
-from taichidem.show.snapshot import Snapshot  # noqa: E402
-from _snapshots import synthetic_snapshot  # noqa: E402  (tests/_snapshots.py)
+from _snapshots import synthetic_snapshot
+
+import taichidem
+import taichidem.engine.runtime
+from taichidem.show.colours import chain_colour, chain_width
+from taichidem.show.gif import GifWriter, frame_count_of, write_png
+from taichidem.show.layout import default_view, frame_layout_of
+from taichidem.show.raster import render_frame
+from taichidem.show.snapshot import Snapshot
 
 HEIGHT = 800
 RADIUS = 0.04  # [m]

@@ -4,10 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.sample.packing import SampleSpec, draw_shapes
-from taichidem.protocol.preparation import make_sample
-
 from taichidem import paper
+from taichidem.protocol.preparation import make_sample
+from taichidem.sample.packing import SampleSpec, draw_shapes
 
 PAPER = {n: (row["particles"], row["alpha"]) for n, row in paper.TABLE2.items()}
 
@@ -158,7 +157,7 @@ def test_element_size_up_to_d_min_meshes_thin_triangles():
     from taichidem.sample.packing import draw_particles
     from taichidem.sample.polygons import _diameter
     spec = SampleSpec(edges=3, width=0.08, height=0.08, element_size=0.01, seed=4)
-    clumps, radii = draw_particles(spec, np.random.default_rng(4))
+    clumps, _radii = draw_particles(spec, np.random.default_rng(4))
     narrow = [c for c in clumps if _diameter(c.polygon) < spec.element_size]
     assert narrow and all(c.disc_count >= 1 for c in clumps)
     with pytest.raises(ValueError, match=r"element_size=0.0101 must be in \(0, 0.01\]"):

@@ -298,8 +298,8 @@ def test_segment_checkpoint_continues_bitwise(tmp_path):
 def test_insertion_into_a_running_scene():
     """Bodies added during a run: mass in = mass counted, no overlap at entry (the stated
     bound: none, max_overlap=0), refused bodies add nothing, no new fields (no recompile)."""
-    from taichidem.sample import free_positions
     from taichidem.engine import fields
+    from taichidem.sample import free_positions
     mat = td.Material(density=2650.0, kn=KN, ks=KN, friction=0.5)
     hopper = [_wall([(0.1, 0.6), (0.1, 0.4), (0.45, 0.2), (0.55, 0.2), (0.9, 0.4), (0.9, 0.6)])]
     b = td.WorldBuilder(materials=[mat], walls=td.box_walls(1.2, 1.2))
@@ -309,7 +309,7 @@ def test_insertion_into_a_running_scene():
     with td.Simulation(desc, reserve=(200, 200)) as sim:
         created = fields.pool_info()["created"]
         mass = desc.body_mass.sum()
-        for batch in range(3):
+        for _batch in range(3):
             sim.run(300)
             d = sim.discs()
             pos = free_positions(np.full(20, R), (0.2, 0.45, 0.8, 0.6), d.position, d.radius, rng)

@@ -10,8 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from taichidem.sample.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon, mesh_quality
 from taichidem.sample.clumps import clump_from_polygon, disc_clump, make_particle
+from taichidem.sample.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon, mesh_quality
 from taichidem.sample.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
 from taichidem.studies.accuracy.metrics import polygon_outline_error
 

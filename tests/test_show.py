@@ -12,14 +12,14 @@ import time
 
 import numpy as np
 import pytest
+from _snapshots import synthetic_snapshot  # tests/_snapshots.py
 
 import taichidem.engine.runtime
-from taichidem.show import frame_count_of, render_frame
-from taichidem.scene.materials import Material
 from taichidem.sample.builder import WorldBuilder
+from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
+from taichidem.show import frame_count_of, render_frame
 from taichidem.show.snapshot import chain_pairs, snapshot_of
-from _snapshots import synthetic_snapshot  # tests/_snapshots.py
 
 ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 KN = 1.0e8          # disc stiffness [N/m]; a disc pair is two springs in series: KN / 2
@@ -39,8 +39,7 @@ SQUARE = np.array([[-R, -2 * R], [R, -2 * R], [R, 2 * R], [-R, 2 * R]])  # outli
 def clumps():
     """Two bodies of two discs each (offsets (0, +-R)) with a 2R x 4R rectangle outline, in a
     1 m box far from the walls; ``place`` sets their distance and angles."""
-    from taichidem.engine import Stepper
-    from taichidem.engine import World
+    from taichidem.engine import Stepper, World
     b = WorldBuilder(materials=(Material(density=2650.0, kn=KN, ks=KN, friction=0.5),),
                      walls=box_walls(1.0, 1.0))
     for x in (0.5, 0.6):
@@ -216,8 +215,8 @@ def test_toggling_edges_rebuilds_and_frees_the_world():
     import taichi as ti
 
     from taichidem.apps.interactive import Controller
-    from taichidem.engine import fields
     from taichidem.engine import compiled_kernel_count as compiled_instances
+    from taichidem.engine import fields
     prog = ti.lang.impl.get_runtime().prog
     c = Controller("tiny", 3, 4, sample_options=CHEAP)
     first = {4: c.world.state()["body_position"]}

@@ -250,7 +250,7 @@ def test_cases_on_two_workers_equal_in_process(deep_overlap_scene):
     from taichidem.studies import ensemble
     tasks = [stability.SuiteTask("sliver", factor=False, steps=300),
              stability.SuiteTask("deep_overlap", factor=False, steps=300)]
-    with ensemble.open_executor(workers=2) as (executor, info):
+    with ensemble.open_executor(workers=2) as (executor, _info):
         there = ensemble.run_tasks(tasks, None, executor, function=stability.run_suite_task, workers=2)
     assert len({out["pid"] for out in there} - {os.getpid()}) == 2
     sliver = stability.build_case("sliver")

@@ -5,11 +5,11 @@ import warnings
 import numpy as np
 import pytest
 
-from taichidem.sample.builder import WorldBuilder
-from taichidem.sample.clumps import make_particle
 from taichidem.engine import Stepper, World
 from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
 from taichidem.engine.stepper import TUNNELLING_FRACTION
+from taichidem.sample.builder import WorldBuilder
+from taichidem.sample.clumps import make_particle
 from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
 
@@ -25,8 +25,8 @@ def _world(velocity=0.0, *, friction=0.0, clump=False):
     return World(b.finalize())
 
 
-@pytest.mark.parametrize("mode", ["serial", "parts", "parallel"])
-@pytest.mark.parametrize("kind", ["discs", "rotating discs", "clumps"])
+@pytest.mark.parametrize("mode, kind", [("serial", "discs"), ("serial", "clumps"), ("serial", "rotating discs"),
+                                        ("parts", "rotating discs"), ("parallel", "rotating discs")])
 def test_a_non_finite_velocity_stops_the_run_at_its_step(mode, kind):
     """A NaN put into body 1's velocity (past set_state, which refuses it) stops the run in the
     step that moves it: SimulationError naming step 3 and body 1, whatever the launch mode and

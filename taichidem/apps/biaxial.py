@@ -38,9 +38,22 @@ import warnings
 from datetime import datetime
 from pathlib import Path
 
-from taichidem.apps.cli import (PRESETS, SERVO_INTERVAL, AppError, Parser, add_executor_flags, add_runtime_flags,
-                                 add_sample_flags, app_main, check_output, edge_count,
-                                 ranged, run_guard, sample_id, seed_list)
+from taichidem.apps.cli import (
+    PRESETS,
+    SERVO_INTERVAL,
+    AppError,
+    Parser,
+    add_executor_flags,
+    add_runtime_flags,
+    add_sample_flags,
+    app_main,
+    check_output,
+    edge_count,
+    ranged,
+    run_guard,
+    sample_id,
+    seed_list,
+)
 from taichidem.show.capture import GIF_CONSOLIDATION_FRAMES, GIF_FORCE_FACTOR, GIF_HEIGHT
 
 DEFAULT_ROOT = "./taichidem-out/biaxial"
@@ -521,15 +534,15 @@ def run_study(args, *, out: Path, settings: dict, fp: str, plans: dict | None = 
     """Run (or resume, with ``plans`` from ``_sample_plan``) every sample of ``settings`` into
     ``out``; write the summary and figures of what ran, also when interrupted (code 130) or
     stopped by the run guard (the SimulationError is raised again after that)."""
-    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.biaxial import BiaxialRun
     from taichidem.protocol.measure import HISTORY_COLUMNS
     from taichidem.protocol.preparation import make_sample
     from taichidem.record.files import naming, write_json
-    from taichidem.record.identity import conditions
     from taichidem.record.guard import SimulationError
     from taichidem.record.history import HistoryWriter
+    from taichidem.record.identity import conditions
     from taichidem.record.summary import write_summary
+    from taichidem.sample.packing import SampleSpec
     from taichidem.show import plots
     from taichidem.show.capture import GifCapture
 
@@ -686,10 +699,10 @@ def run_tasks_study(args, *, out: Path, settings: dict, fp: str, log=print) -> i
     (one entry per task, the executor and where each task ran in its meta, the ensemble table
     with more than one seed), the figures (Fig. 5 of the first seed, Fig. 6 with 95 %
     intervals) and the provenance into run.json (``_record_provenance``)."""
-    from taichidem.sample.packing import SampleSpec
     from taichidem.record.history import read_history
-    from taichidem.record.summary import write_summary
     from taichidem.record.identity import conditions
+    from taichidem.record.summary import write_summary
+    from taichidem.sample.packing import SampleSpec
     from taichidem.show import plots
     from taichidem.studies import ensemble
 

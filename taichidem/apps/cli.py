@@ -57,7 +57,7 @@ def ranged(name, low, high, *, low_open=True, high_open=False, kind=float):
         try:
             v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: not a number")
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: not a number") from None
         if not math.isfinite(v) or (v <= low if low_open else v < low) or \
                 (high is not None and (v >= high if high_open else v > high)):
             lo = "(" if low_open else "["
@@ -263,7 +263,7 @@ def run_guard(run, *, checkpoint_path=None):
     bit the unguarded one."""
     from taichidem.record.guard import Guard
     spec = run.spec
-    xl, xr, yb, yt = (float(v) for v in run.world.box())
+    _xl, _xr, yb, yt = (float(v) for v in run.world.box())
     speed = GUARD_SPEED_FACTOR * max(spec.velocity_max, spec.strain_rate * (yt - yb))
     mass = float(run.world.desc.body_mass.sum())
     guard = Guard(energy_limit=0.5 * mass * speed ** 2, checkpoint_path=checkpoint_path)

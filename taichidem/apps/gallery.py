@@ -31,8 +31,18 @@ from pathlib import Path
 import numpy as np
 
 from taichidem import paper
-from taichidem.apps.cli import (PRESETS, Parser, add_runtime_flags, add_sample_flags, app_main,
-                                 check_output, edge_count, ranged, run_guard, sample_id)
+from taichidem.apps.cli import (
+    PRESETS,
+    Parser,
+    add_runtime_flags,
+    add_sample_flags,
+    app_main,
+    check_output,
+    edge_count,
+    ranged,
+    run_guard,
+    sample_id,
+)
 from taichidem.show.capture import frame_view
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"
@@ -42,8 +52,8 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
                            log=print) -> list:
     """Per edge count: (snapshot after consolidation, sample, consolidation result)."""
     from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
-    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
+    from taichidem.sample.packing import SampleSpec
     from taichidem.show import snapshot_of
     out = []
     for edges in edges_list:
@@ -105,8 +115,8 @@ def _run(argv) -> int:
     args = build_parser().parse_args(argv)
     check_output(args.out, folder=False, suffix=".png")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    from taichidem.engine import runtime
     from taichidem import show
+    from taichidem.engine import runtime
     runtime.init(arch=args.arch, threads=args.threads)
     t0 = time.perf_counter()
     shots = consolidated_snapshots(args.edges, preset=args.preset, seed=args.seed,

@@ -46,8 +46,18 @@ from pathlib import Path
 import numpy as np
 
 from taichidem import paper
-from taichidem.apps.cli import (PRESETS, Parser, add_runtime_flags, add_sample_flags, app_main,
-                                 check_output, edge_count, ranged, run_guard, sample_id)
+from taichidem.apps.cli import (
+    PRESETS,
+    Parser,
+    add_runtime_flags,
+    add_sample_flags,
+    app_main,
+    check_output,
+    edge_count,
+    ranged,
+    run_guard,
+    sample_id,
+)
 from taichidem.show.capture import frame_caption, frame_view
 
 DEFAULT_PRESET = "quick"

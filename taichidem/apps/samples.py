@@ -38,11 +38,11 @@ def _run(argv) -> int:
         check_output(args.figure, folder=False, flag="--figure", suffix=".png")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
-    from taichidem.show import plots
-    from taichidem.record.files import write_json
-    from taichidem.record.summary import to_json, output_dir
-    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
+    from taichidem.record.files import write_json
+    from taichidem.record.summary import output_dir, to_json
+    from taichidem.sample.packing import SampleSpec
+    from taichidem.show import plots
     runtime.init()
     out = output_dir(Path(args.out))
     rows, descs, titles = [], [], []

@@ -9,6 +9,7 @@ summary is one line naming it (``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
 
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -69,7 +70,7 @@ def aggregate(runs: list[dict]) -> dict:
     ordered = 0
     for r in runs:
         q = {s["id"]: s["peak_q_Pa"] for s in r["samples"]}
-        if all(k in q for k in ORDER) and all(q[a] > q[b] for a, b in zip(ORDER, ORDER[1:])):
+        if all(k in q for k in ORDER) and all(q[a] > q[b] for a, b in itertools.pairwise(ORDER)):
             ordered += 1
     return dict(settings=settings, runs=[r["folder"] for r in runs],
                 seeds=[r["meta"].get("seed") for r in runs], samples=table,

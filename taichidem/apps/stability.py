@@ -44,7 +44,7 @@ def _safety(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--safety {text!r}: not a number")
+        raise argparse.ArgumentTypeError(f"--safety {text!r}: not a number") from None
     if not (math.isfinite(v) and 0.0 < v <= 4.0):
         raise argparse.ArgumentTypeError(f"--safety {text}: out of range, allowed (0, 4]")
     return v
@@ -159,7 +159,7 @@ def _run(argv) -> int:
     if args.out:
         check_output(args.out, folder=False)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    from taichidem.studies import ensemble   # imports Taichi: after the flags are checked
+    from taichidem.studies import ensemble  # imports Taichi: after the flags are checked
     tasks = [stability.SuiteTask(name, safety=args.safety, quick=args.quick, factor=not args.no_factor)
              for name in dict.fromkeys(chosen)]
     done: dict = {}

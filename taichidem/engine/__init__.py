@@ -17,9 +17,21 @@ _NAMES = {"SimulationError": "errors", "TunnellingWarning": "errors", "DomainWar
           "runtime_info": "runtime", "State": "state", "Stepper": "stepper",
           "WallControl": "stepper", "World": "world", "contact_tables": "world", "series": "world"}
 
-__all__ = ["init", "ensure_init", "runtime_info", "World", "State", "Stepper", "WallControl",
-           "contact_tables", "series", "compiled_kernel_count", "SimulationError", "TunnellingWarning",
-           "DomainWarning"]
+__all__ = [
+    "DomainWarning",
+    "SimulationError",
+    "State",
+    "Stepper",
+    "TunnellingWarning",
+    "WallControl",
+    "World",
+    "compiled_kernel_count",
+    "contact_tables",
+    "ensure_init",
+    "init",
+    "runtime_info",
+    "series",
+]
 
 
 def __getattr__(name):

@@ -13,13 +13,14 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
+from taichidem.scene.description import WorldDescription
 from taichidem.scene.materials import Material
 from taichidem.scene.segments import SegmentWall
 from taichidem.scene.walls import Wall
-from taichidem.scene.description import WorldDescription
 
 FORMAT = "taichidem-checkpoint"
 VERSION = 4   # 4: a digest of the arrays inside the file
@@ -135,7 +136,7 @@ def description_of(data: dict) -> WorldDescription:
         k += c
     kw = {k: data[f"desc_{k}"] for k in _DESC_ARRAYS}
     return WorldDescription(**kw, materials=tuple(Material(**m) for m in scene["materials"]),
-                            walls=tuple(Wall(**wl) for wl in scene["walls"]),
+                            walls=cast("tuple[Wall, Wall, Wall, Wall]", tuple(Wall(**wl) for wl in scene["walls"])),
                             gravity=tuple(scene["gravity"]), local_damping=scene["local_damping"],
                             damping_normal=scene["damping_normal"], damping_shear=scene["damping_shear"],
                             body_outline=tuple(outlines),

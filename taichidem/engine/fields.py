@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import taichi as ti
 
 from taichidem.scene.effects import Effects
+
 from .runtime import runtime_generation
 
 vec2 = ti.types.vector(2, float)

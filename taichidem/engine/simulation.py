@@ -12,12 +12,19 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.engine import checkpoint, diagnostics
-from taichidem.engine.results import (Bodies, Contacts, Discs, Energy, SegmentContacts,
-                                      SegmentLoads, WallContacts, WallLoads)
+from taichidem.engine.results import (
+    Bodies,
+    Contacts,
+    Discs,
+    Energy,
+    SegmentContacts,
+    SegmentLoads,
+    WallContacts,
+    WallLoads,
+)
 from taichidem.engine.stepper import Stepper
 from taichidem.engine.world import World
 from taichidem.scene.validate import check_range
-
 
 #: the largest overlap a scene may start with, as a fraction of the smaller radius (disc pairs)
 #: or of the disc's radius (walls): a spring compressed 10 % of a radius already throws the
@@ -65,7 +72,7 @@ class Simulation:
             raise
 
     @classmethod
-    def load(cls, path) -> "Simulation":
+    def load(cls, path) -> Simulation:
         """The simulation saved at ``path`` (by ``save``), in exactly its saved state: it
         continues bit for bit as the saved run would have."""
         data = checkpoint.load(path)
@@ -94,19 +101,19 @@ class Simulation:
         self._live()
         if (steps is None) == (duration is None):
             raise ValueError("run: give steps or duration, not both")
+        end, remaining = 0.0, 0
         if duration is not None:
-            duration = check_range("duration", duration, low=0)
-            end = self.stepper.time + duration
+            end = self.stepper.time + check_range("duration", duration, low=0)
         else:
-            steps = check_range("steps", steps, low=0, integer=True)
+            remaining = check_range("steps", steps, low=0, integer=True)
         while True:
-            left = steps if duration is None else int(np.ceil((end - self.stepper.time) / self.stepper.dt - 1e-9))
+            left = remaining if duration is None else int(np.ceil((end - self.stepper.time) / self.stepper.dt - 1e-9))
             if left <= 0:
                 return
             chunk = min(left, self.adapt_interval) if self.adapt_dt else left
             self.stepper.run(chunk)
             if duration is None:
-                steps -= chunk
+                remaining -= chunk
             if self.adapt_dt:
                 self.stepper.dt = min(self.stepper.dt, self.safety * self.stepper.critical_dt())
 
@@ -362,7 +369,7 @@ class Simulation:
         self.stepper.destroy()
         self.world.destroy()
 
-    def __enter__(self) -> "Simulation":
+    def __enter__(self) -> Simulation:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -399,7 +406,7 @@ def overlap_problem(stepper, xy, r, body, first, max_overlap, *, body_offset=0, 
                      new_xy[:, 1] - walls[2], walls[3] - new_xy[:, 1]], axis=1)
     excess = (new_r[:, None] - gaps) / new_r[:, None] - max_overlap
     if excess.size and excess.max() > worst:
-        k, wl = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        k, wl = (int(i) for i in np.unravel_index(int(np.argmax(excess)), excess.shape))
         worst = excess[k, wl]
         from taichidem.scene.walls import WALL_NAMES
         said = (f"body {int(new_body[k])} overlaps the {WALL_NAMES[wl]} wall by "

@@ -235,7 +235,7 @@ def wall_contacts(s: ti.template()):
     zs = s.zeta_s[None]
     for c in range(s.wall_candidate_total[None]):
         i = s.wall_candidate[c]
-        bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
+        _bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
         f = ti.Vector([0.0, 0.0])
         tq = 0.0
         wf = ti.Vector([0.0, 0.0, 0.0, 0.0])

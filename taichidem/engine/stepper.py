@@ -23,13 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from taichidem.scene.walls import WALL_NAMES
-from taichidem.scene.validate import check_range
 from taichidem.engine import diagnostics, fields, neighbors, step
 from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
 from taichidem.engine.results import Contacts, Energy, SegmentContacts, SegmentLoads, WallContacts, WallLoads
 from taichidem.engine.state import State
 from taichidem.engine.world import World, grid_shape
+from taichidem.scene.validate import check_range
+from taichidem.scene.walls import WALL_NAMES
 
 # The step and rebuild kernels: plain functions of the slot, compiled once per slot.
 _RUN_SERIAL = step.run_serial

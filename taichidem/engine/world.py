@@ -17,13 +17,13 @@ import weakref
 import numpy as np
 import taichi as ti
 
-from taichidem.scene.description import WorldDescription
-from taichidem.scene.materials import damping_ratio
-from taichidem.scene.validate import check_range
-from taichidem.scene.segments import flatten_segments
 from taichidem.engine import fields, segment_walls
 from taichidem.engine.exact import sincos
 from taichidem.engine.runtime import ensure_init, runtime_generation
+from taichidem.scene.description import WorldDescription
+from taichidem.scene.materials import damping_ratio
+from taichidem.scene.segments import flatten_segments
+from taichidem.scene.validate import check_range
 
 
 def series(k1, k2):

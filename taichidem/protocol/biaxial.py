@@ -42,12 +42,12 @@ import numpy as np
 
 from taichidem import paper
 from taichidem.engine import checkpoint
+from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.engine.errors import SimulationError
 from taichidem.engine.stepper import Stepper, WallControl
 from taichidem.engine.world import World
 from taichidem.protocol import measure
 from taichidem.protocol.measure import History
-from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.protocol.preparation import Sample
 from taichidem.protocol.servo import StrainControl, WallServo
 from taichidem.scene import WorldDescription, check_range
@@ -372,7 +372,7 @@ class BiaxialRun:
             stepper.run(steps)
             self.shear_steps += steps
             self._check_box()
-            width, height = self._lengths()
+            _width, height = self._lengths()
             sh["eps"] = (self.height_ref - height) / self.height_ref
             if sh["eps"] + 1e-12 >= min(sh["next_record"], spec.max_strain):
                 events += self._record()
@@ -407,7 +407,8 @@ class BiaxialRun:
         checks = [e for e in events if e.kind == "consolidated"]
         last = checks[-1] if checks else None
         return Consolidation(converged=self.consolidation_converged, steps=self.consolidation_steps,
-                             stress_error=last.stress_error if last else self.stress_errors(),
+                             stress_error=last.stress_error if last is not None and last.stress_error is not None
+                             else self.stress_errors(),
                              ratio=last.ratio if last else math.nan,
                              porosity=self.porosity_consolidated)
 
@@ -442,7 +443,7 @@ class BiaxialRun:
         return checkpoint.save(path, self.stepper, {**(meta or {}), **self._meta()})
 
     @classmethod
-    def resume(cls, path) -> "BiaxialRun":
+    def resume(cls, path) -> BiaxialRun:
         """The run saved at ``path``, continuing bit for bit (its rows so far included)."""
         from taichidem.sample.packing import SampleSpec
         from taichidem.scene import Material

@@ -24,15 +24,15 @@ from taichidem.scene.validate import check_range
 __all__ = [
     "HISTORY_COLUMNS",
     "History",
-    "wall_stresses",
-    "strains",
     "deviatoric",
-    "mean_stress",
     "friction_angle",
-    "porosity",
-    "inertial_number",
     "history_row",
+    "inertial_number",
+    "mean_stress",
     "peak_summary",
+    "porosity",
+    "strains",
+    "wall_stresses",
 ]
 
 #: Columns of a history row, in file order (docs/physics.md plus servo and rate diagnostics).
@@ -78,13 +78,13 @@ class History:
     inertial_number: np.ndarray
 
     @classmethod
-    def from_rows(cls, rows) -> "History":
+    def from_rows(cls, rows) -> History:
         """From ``history_row`` dicts (an empty list gives an empty history)."""
         return cls(**{c: np.array([r[c] for r in rows], dtype=np.int64 if c == "step" else np.float64)
                       for c in HISTORY_COLUMNS})
 
     @classmethod
-    def from_columns(cls, columns: Mapping) -> "History":
+    def from_columns(cls, columns: Mapping) -> History:
         """From a mapping of column name to sequence (every column of HISTORY_COLUMNS)."""
         missing = [c for c in HISTORY_COLUMNS if c not in columns]
         if missing:
@@ -113,7 +113,8 @@ def _four(name: str, values) -> tuple[float, float, float, float]:
                          f"got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}={arr.tolist()!r} must be finite")
-    return tuple(float(v) for v in arr)
+    left, right, bottom, top = (float(v) for v in arr)
+    return left, right, bottom, top
 
 
 def _scalar_or_array(x: np.ndarray):

@@ -32,13 +32,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from taichidem.sample import WorldBuilder, box_walls
-from taichidem.sample.packing import SampleSpec, check_memory, draw_particles, place_circles
-from taichidem.scene import WorldDescription
 from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.engine.errors import SimulationError
 from taichidem.engine.stepper import Stepper
 from taichidem.engine.world import World
+from taichidem.sample import WorldBuilder, box_walls
+from taichidem.sample.packing import SampleSpec, check_memory, draw_particles, place_circles
+from taichidem.scene import WorldDescription
 
 
 @dataclass

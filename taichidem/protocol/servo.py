@@ -21,16 +21,16 @@ from dataclasses import dataclass
 
 __all__ = [
     "WALL_INWARD_NORMAL",
+    "StrainControl",
+    "WallServo",
     "servo_gain",
     "wall_velocity",
-    "WallServo",
-    "StrainControl",
 ]
 
 from taichidem.scene.validate import check_range
 
 #: Inward unit normal (nx, ny) of each wall, by wall index (left, right, bottom, top).
-from taichidem.scene.walls import WALL_INWARD_NORMAL  # noqa: E402
+from taichidem.scene.walls import WALL_INWARD_NORMAL
 
 #: Out-of-plane thickness of the 2D model [m] (docs/physics.md): stress = force / (length * 1 m).
 THICKNESS = 1.0

@@ -21,7 +21,7 @@ from pathlib import Path
 TEMP_SUFFIX = ".tmp"
 LOCK_NAME = ".taichidem.lock"
 
-_open_temps: "weakref.WeakSet[AtomicFile]" = weakref.WeakSet()
+_open_temps: weakref.WeakSet[AtomicFile] = weakref.WeakSet()
 _umask = None
 
 
@@ -76,10 +76,8 @@ class AtomicFile:
         with naming(self.path):
             fd, name = tempfile.mkstemp(prefix=temp_name(self.path), suffix=TEMP_SUFFIX, dir=folder)
         self.temp = Path(name)
-        try:
+        with contextlib.suppress(AttributeError, OSError):  # no fchmod (Windows): the temp's mode stays
             os.fchmod(fd, _file_mode())
-        except (AttributeError, OSError):  # no fchmod (Windows): the temp's mode stays
-            pass
         self.file = os.fdopen(fd, "wb")
         self.done = False
         _open_temps.add(self)
@@ -105,10 +103,8 @@ class AtomicFile:
             return
         self.done = True
         _open_temps.discard(self)
-        try:
+        with contextlib.suppress(OSError):  # the buffered bytes could not be written: dropped anyway
             self.file.close()
-        except OSError:  # the buffered bytes could not be written: they are dropped anyway
-            pass
         with contextlib.suppress(FileNotFoundError):
             os.unlink(self.temp)
 
@@ -133,9 +129,8 @@ def atomic_write(path):
 
 def write_bytes(path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically."""
-    with atomic_write(path) as f:
-        with naming(path):
-            f.write(data)
+    with atomic_write(path) as f, naming(path):
+        f.write(data)
     return Path(path)
 
 
@@ -171,7 +166,7 @@ def clean_temps(folder, names) -> list[Path]:
     """Delete the temporary files a killed process left in ``folder`` for the files ``names``
     (this module's ``.NAME.*.tmp`` and the checkpoint writer's ``NAME.*.tmp``); returns them."""
     folder = Path(folder)
-    gone = []
+    gone: list[Path] = []
     if not folder.is_dir():
         return gone
     for name in names:
@@ -226,7 +221,7 @@ class FolderLock:
         self.folder = Path(folder)
         self._fd = None
 
-    def acquire(self) -> "FolderLock":
+    def acquire(self) -> FolderLock:
         try:
             import fcntl
         except ImportError:

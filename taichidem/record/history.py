@@ -8,6 +8,7 @@ No Taichi.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -90,12 +91,12 @@ class HistoryWriter:
                     if there != json.loads(json.dumps(sidecar)):
                         raise ValueError(f"cannot append to {self.path}: its sidecar "
                                          f"{sidecar_path(self.path)} holds {there}, not {sidecar}")
-                self._file = open(self.path, "ab", buffering=0)
+                self._file = open(self.path, "ab", buffering=0)  # noqa: SIM115 (the writer owns it until close)
                 self._size = self.path.stat().st_size
             else:
                 if sidecar is not None:
                     write_json(sidecar_path(self.path), sidecar)
-                self._file = open(self.path, "wb", buffering=0)
+                self._file = open(self.path, "wb", buffering=0)  # noqa: SIM115 (the writer owns it until close)
                 self._size = 0
                 self._write_line(header + "\n")
 
@@ -110,6 +111,7 @@ class HistoryWriter:
 
     def _write_line(self, line: str) -> None:
         data = line.encode("utf-8")
+        assert self._file is not None, "write after close"
         fd = self._file.fileno()
         try:
             done = 0
@@ -165,7 +167,7 @@ class HistoryWriter:
     def closed(self) -> bool:
         return self._file is None
 
-    def __enter__(self) -> "HistoryWriter":
+    def __enter__(self) -> HistoryWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -173,10 +175,8 @@ class HistoryWriter:
 
     def __del__(self):
         # A writer dropped without close still leaves a complete file.
-        try:
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:
-            pass
 
 
 def sidecar_path(path) -> Path:

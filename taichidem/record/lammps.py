@@ -342,14 +342,14 @@ def write_lammps(folder, source, *, drop=(), synchronize: bool = True, walls: st
     for w in range(4 if walls == "gran" else 0):
         bad = gaps[:, w] <= 0
         if np.any(bad):
-            k = int(np.argmin(gaps[:, w]))
+            deep = int(np.argmin(gaps[:, w]))
             if crossed == "refuse":
-                raise ValueError(f"disc {k} (radius {rad[k]:.4g} m) has its centre "
-                                 f"{-gaps[k, w]:.4g} m beyond the {WALL_NAMES[w]} wall; LAMMPS's "
+                raise ValueError(f"disc {deep} (radius {rad[deep]:.4g} m) has its centre "
+                                 f"{-gaps[deep, w]:.4g} m beyond the {WALL_NAMES[w]} wall; LAMMPS's "
                                  "wall/gran would push it outward; not exported")
             shift[w] = float(np.max(wall_margin * rad[bad] - gaps[bad, w]))
             notes.append(f"{WALL_NAMES[w]} wall moved {shift[w]:.4g} m outward: "
-                         f"{int(bad.sum())} disc centre(s) had crossed it (deepest {-gaps[k, w]:.4g} m)")
+                         f"{int(bad.sum())} disc centre(s) had crossed it (deepest {-gaps[deep, w]:.4g} m)")
     exported_walls = wall_pos + shift * np.array([-1.0, 1.0, -1.0, 1.0])
 
     # shear history: not in a data file
@@ -422,8 +422,8 @@ def write_lammps(folder, source, *, drop=(), synchronize: bool = True, walls: st
         blines = [f"# rigid bodies by taichidem write_lammps: {label}: id (= molecule) mass xcm ycm "
                   "zcm ixx iyy izz ixy ixz iyz vxcm vycm vzcm lx ly lz ixcm iycm izcm",
                   f"{len(rigid_ids)}"]
-        for b in rigid_ids:
-            ixx, iyy, izz, ixy = _space_inertia(desc, int(b), float(body_ang[b]))
+        for b in rigid_ids.tolist():
+            ixx, iyy, izz, ixy = _space_inertia(desc, b, float(body_ang[b]))
             blines.append(f"{b + 1} {_g(desc.body_mass[b])} {_g(body_pos[b, 0])} {_g(body_pos[b, 1])} 0.0 "
                           f"{_g(ixx)} {_g(iyy)} {_g(izz)} {_g(ixy)} 0.0 0.0 "
                           f"{_g(vel[b, 0])} {_g(vel[b, 1])} 0.0 0.0 0.0 {_g(izz * spin[b])} 0 0 0")
@@ -449,7 +449,7 @@ def _deck(desc, *, label, step, time_now, dt, walls, wall_style, shift, rigid_id
     extent = float(np.max(np.linalg.norm(pos - body_pos[body], axis=1) + rad))
     cutoff = 2.0 * extent + 2.0 * r_max + skin
     width, height = walls[1] - walls[0], walls[3] - walls[2]
-    L = []
+    L: list[str] = []
     add = L.append
     add(f"# LAMMPS input deck by taichidem write_lammps: {label}")
     add(f"# state of taichidem step {step}, t = {time_now!r} s; tested with LAMMPS {TESTED_VERSION}")
@@ -489,7 +489,7 @@ def _deck(desc, *, label, step, time_now, dt, walls, wall_style, shift, rigid_id
             add(f"pair_coeff {a + 1} {b + 1} hooke {_g(kn)} 0.0 {tang} damping mass_velocity")
     add(f"timestep {_g(dt)}")
     add("")
-    sums = {w: [] for w in range(4)}
+    sums: dict[int, list[str]] = {w: [] for w in range(4)}
     if wall_style == "gran":
         add("# walls: fixed wall/gran planes, each material's kn in series with the wall's")
         styles = ("xplane {} NULL", "xplane NULL {}", "yplane {} NULL", "yplane NULL {}")
@@ -560,7 +560,8 @@ def read_lammps_data(path) -> dict:
     position (N, 2) [m], radius [m], mass [kg per m] (4/3 pi r^3 x the density column: what
     read_data gives each atom), velocity (N, 2) [m/s], spin [rad/s], box (xlo, xhi, ylo, yhi)."""
     text = Path(path).read_text().splitlines()
-    sections, cur, box = {}, None, [0.0] * 4
+    sections: dict[str, list] = {}
+    cur, box = None, [0.0] * 4
     for line in text[1:]:
         s = line.split("#")[0].strip()
         if not s:
@@ -577,7 +578,7 @@ def read_lammps_data(path) -> dict:
                 box[2:4] = float(head[0]), float(head[1])
             continue
         sections[cur].append(head)
-    atoms = np.array(sections["Atoms"], dtype=object)
+    atoms = np.array(sections["Atoms"], dtype=np.object_)
     order = np.argsort(atoms[:, 0].astype(np.int64))
     atoms = atoms[order]
     diameter = atoms[:, 5].astype(np.float64)

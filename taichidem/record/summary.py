@@ -16,7 +16,6 @@ import numpy as np
 
 from taichidem.record.files import read_json, write_text
 
-
 #: Per-sample fields of ``summary.json`` (docs/physics.md); a dimensional field carries its unit
 #: in its name, the others are dimensionless: id, edges (polygon edge count n, 0 for discs),
 #: particles, discs, alpha (particle area over circumscribed-circle area), porosity_generated,

@@ -154,12 +154,15 @@ def write_frame(path, frame: dict) -> list[Path]:
                        contacts=[np.asarray(frame["wall_contacts"], np.int64)]))
     out.append(_write_mesh(paths["walls"], walls))
     if frame["outlines"]:
-        pts, blocks, k = [], {}, 0
+        pts: list = []
+        blocks: dict[int, list] = {}
+        k = 0
         for b, poly in frame["outlines"]:
             pts.append(poly)
             blocks.setdefault(len(poly), []).append((b, np.arange(k, k + len(poly))))
             k += len(poly)
-        cells, data = [], {key: [] for key in ("body", "edges", "velocity", "spin", "force")}
+        cells: list = []
+        data: dict[str, list] = {key: [] for key in ("body", "edges", "velocity", "spin", "force")}
         for size in sorted(blocks):
             ids = np.array([b for b, _ in blocks[size]], np.int64)
             cells.append(("polygon", np.stack([v for _, v in blocks[size]])))
@@ -286,8 +289,9 @@ class VtkCapture:
         self.targets = [max_strain * k / frames for k in range(1, frames + 1)]
         self.frames = int(frames)
         self.shear_frames = 0
-        self._initial = None
-        self._kept, self._stride, self._checks = [], 1, 0
+        self._initial: dict | None = None
+        self._kept: list[dict] = []
+        self._stride, self._checks = 1, 0
         self._consolidated = False
 
     @property
@@ -300,7 +304,7 @@ class VtkCapture:
 
     @classmethod
     def resumed(cls, folder, name: str, *, max_strain: float, frames: int, stepper,
-                eps_a: float, eps_before: float | None) -> "VtkCapture":
+                eps_a: float, eps_before: float | None) -> VtkCapture:
         """The capture of a run resumed from a checkpoint in shear (``stepper`` restored, at the
         history row of axial strain ``eps_a``; ``eps_before``: the row before it, None if none):
         the series' frames up to the checkpoint's time are kept (``VtkSeries.keep_until``), the

@@ -6,6 +6,7 @@ cell order of the bodies, which keeps neighbours close in memory).
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
@@ -156,7 +157,7 @@ class WorldBuilder:
             body_spin=np.array([b["spin"] for b in bs]),
             body_edges=np.array([b["edges"] for b in bs], dtype=np.int32),
             body_area=np.array([b["area"] for b in bs]),
-            materials=self.materials, walls=tuple(walls), gravity=tuple(map(float, gravity)),
+            materials=self.materials, walls=tuple(walls), gravity=cast("tuple[float, float]", tuple(map(float, gravity))),
             local_damping=float(local_damping), damping_normal=float(damping_normal),
             damping_shear=float(damping_shear),
             body_outline=tuple(b["outline"] for b in bs),

@@ -12,12 +12,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from taichidem.scene.validate import check_range
-from taichidem.scene import exact
-
 from taichidem.sample.mesher import DEFAULT_ELEMENT_SIZE, mesh_polygon
-from taichidem.sample.polygons import (MAX_EDGES, _as_polygon, polygon_area, polygon_centroid, polygon_second_moment,
-                       random_polygon)
+from taichidem.sample.polygons import (
+    MAX_EDGES,
+    _as_polygon,
+    polygon_area,
+    polygon_centroid,
+    polygon_second_moment,
+    random_polygon,
+)
+from taichidem.scene import exact
+from taichidem.scene.validate import check_range
+
 
 @dataclass(frozen=True, eq=False)
 class Clump:

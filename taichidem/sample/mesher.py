@@ -66,8 +66,8 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from taichidem import paper
+from taichidem.sample.polygons import _as_polygon, _check_convex, _diameter, _interior_angles_deg
 from taichidem.scene import exact
-from taichidem.sample.polygons import (_as_polygon, _check_convex, _diameter, _interior_angles_deg)
 
 DEFAULT_ELEMENT_SIZE = paper.ELEMENT_SIZE
 """Target element size h [m] of the paper (0.003 m)."""
@@ -129,11 +129,13 @@ def _boundary_points(P: np.ndarray, h: float):
     inward = np.column_stack([-E[:, 1], E[:, 0]]) / L[:, None]
     # the 1e-9 slack keeps an edge of length exactly h (to rounding) in one piece
     segments = np.maximum(1, np.ceil(L / h - 1e-9)).astype(int)
-    true_pts, push_pts, corner = [], [], []
+    true_pts: list[np.ndarray] = []
+    push_pts: list[np.ndarray] = []
+    corner: list[int] = []
     for k in range(P.shape[0]):
         t = np.arange(segments[k]) / segments[k]
         pts = P[k] + t[:, None] * E[k]
-        corner.append(sum(len(p) for p in true_pts))
+        corner.append(sum(p.shape[0] for p in true_pts))
         true_pts.append(pts)
         push_pts.append(pts - (_BULGE * L[k] * 4.0 * t * (1.0 - t))[:, None] * inward[k])
     return np.vstack(true_pts), np.vstack(push_pts), np.array(corner), int(segments.sum())
@@ -221,7 +223,7 @@ class _Elements:
         self.T_list = T.tolist()
         self.angle = angle            # (t, 3) triangle angles [deg]
         self.angle_list = angle.tolist()
-        self._outline_cache = {}
+        self._outline_cache: dict = {}
         self.available = available    # angle around each point inside the polygon [deg]
         self.owner = np.arange(len(T))
         self.members = {i: [i] for i in range(len(T))}
@@ -318,9 +320,8 @@ def _repair(el: _Elements, X: np.ndarray, h: float) -> None:
             loop, angles = el.element_outline(e)
             for v, a in zip(loop, angles):
                 ratio = a / el.limit(v)
-                if ratio < 1.0 - 1e-9 and (e, v) not in stuck:
-                    if worst is None or ratio < worst[0]:
-                        worst = (ratio, e, v, a)
+                if ratio < 1.0 - 1e-9 and (e, v) not in stuck and (worst is None or ratio < worst[0]):
+                    worst = (ratio, e, v, a)
         if worst is None:
             return
         _ratio, e, v, a = worst

@@ -20,8 +20,7 @@ import numpy as np
 from taichidem import paper
 from taichidem.sample.clumps import clump_from_polygon, disc_clump
 from taichidem.sample.polygons import MAX_EDGES, _diameter, polygon_area, random_polygon
-from taichidem.scene import exact
-from taichidem.scene import Material, check_range
+from taichidem.scene import Material, check_range, exact
 
 PAPER_MATERIAL = Material(density=paper.DISC_DENSITY, kn=paper.DISC_KN, ks=paper.DISC_KS,
                           friction=paper.DISC_FRICTION)

@@ -134,7 +134,7 @@ def _check_convex(P: np.ndarray, name: str = "polygon") -> None:
     E, cross, turning = _turns(P)
     L = exact.length(E)
     diameter = _diameter(P)
-    if np.any(L <= 1e-12 * diameter):
+    if np.any(1e-12 * diameter >= L):
         raise ValueError(f"{name} has repeated vertices (an edge shorter than 1e-12 x its size)")
     if np.any(cross < -1e-12 * diameter * diameter):
         k = int((np.argmin(cross) + 1) % len(P))

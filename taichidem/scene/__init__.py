@@ -9,5 +9,15 @@ from taichidem.scene.segments import SegmentWall
 from taichidem.scene.validate import check_range
 from taichidem.scene.walls import INWARD_SIGN, WALL_INWARD_NORMAL, WALL_NAMES, Wall, box_walls
 
-__all__ = ["WorldDescription", "Effects", "Material", "SegmentWall", "check_range", "INWARD_SIGN",
-           "WALL_INWARD_NORMAL", "WALL_NAMES", "Wall", "box_walls"]
+__all__ = [
+           "INWARD_SIGN",
+           "WALL_INWARD_NORMAL",
+           "WALL_NAMES",
+           "Effects",
+           "Material",
+           "SegmentWall",
+           "Wall",
+           "WorldDescription",
+           "box_walls",
+           "check_range",
+]

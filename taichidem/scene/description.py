@@ -15,8 +15,8 @@ import numpy as np
 from taichidem.scene import exact
 from taichidem.scene.effects import Effects
 from taichidem.scene.materials import Material
-from taichidem.scene.validate import check_range
 from taichidem.scene.segments import SegmentWall
+from taichidem.scene.validate import check_range
 from taichidem.scene.walls import Wall
 
 MAX_INITIAL_OVERLAP = 0.5
@@ -102,7 +102,7 @@ class WorldDescription:
             kinematic=bool(self.body_kinematic is not None and np.any(self.body_kinematic)),
             external=external)
 
-    def with_options(self, **kw) -> "WorldDescription":
+    def with_options(self, **kw) -> WorldDescription:
         """A copy with scene options replaced (gravity, damping, walls, materials)."""
         out = replace(self, **kw)
         out.validate()

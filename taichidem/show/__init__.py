@@ -7,5 +7,13 @@ from taichidem.show.legend import font
 from taichidem.show.raster import render_frame
 from taichidem.show.snapshot import Snapshot, chain_pairs, snapshot_of
 
-__all__ = ["GifWriter", "Snapshot", "font", "frame_count_of", "render_frame", "write_png",
-           "chain_pairs", "snapshot_of"]
+__all__ = [
+           "GifWriter",
+           "Snapshot",
+           "chain_pairs",
+           "font",
+           "frame_count_of",
+           "render_frame",
+           "snapshot_of",
+           "write_png",
+]

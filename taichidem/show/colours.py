@@ -17,8 +17,18 @@ import functools
 
 import numpy as np
 
-__all__ = ["BACKGROUND", "WALL", "OUTLINE", "TEXT", "CHAIN_ANCHORS", "VALUE_ANCHORS",
-           "chain_colour", "value_colour", "chain_width", "body_fill_colours"]
+__all__ = [
+    "BACKGROUND",
+    "CHAIN_ANCHORS",
+    "OUTLINE",
+    "TEXT",
+    "VALUE_ANCHORS",
+    "WALL",
+    "body_fill_colours",
+    "chain_colour",
+    "chain_width",
+    "value_colour",
+]
 
 BACKGROUND = (255, 255, 255)
 WALL = (40, 40, 48)
@@ -35,7 +45,7 @@ VALUE_ANCHORS = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140],
 _RAMP_ENTRIES = 4096
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _colormap(name: str):
     from matplotlib.colors import LinearSegmentedColormap
     anchors = {"chain": CHAIN_ANCHORS, "value": VALUE_ANCHORS}[name]

@@ -6,6 +6,7 @@ quantiser, and the GIF header, frame and LZW encoding (``PIL.GifImagePlugin.geth
 ``getdata``). Both files are written atomically (``taichidem.record.files``): under a temporary
 name, put in place when complete, so a full disk or a kill never leaves a truncated image.
 """
+import contextlib
 import os
 
 import numpy as np
@@ -13,7 +14,7 @@ import numpy as np
 from taichidem.record.files import AtomicFile, atomic_write, naming
 from taichidem.show.colours import BACKGROUND, OUTLINE, TEXT, WALL, chain_colour
 
-__all__ = ["write_png", "GifWriter", "frame_count_of"]
+__all__ = ["GifWriter", "frame_count_of", "write_png"]
 
 
 def write_png(path, image: np.ndarray) -> None:
@@ -193,10 +194,8 @@ class GifWriter:
             out.discard()
 
     def __del__(self):
-        try:
+        with contextlib.suppress(Exception):
             self.abort()
-        except Exception:
-            pass
 
 
 def _default_reserved_colours() -> np.ndarray:

@@ -12,8 +12,15 @@ import numpy as np
 
 from taichidem.show.snapshot import Snapshot
 
-__all__ = ["FrameLayout", "frame_layout", "frame_layout_of", "default_view", "CAPTION_BAND",
-           "MARGIN", "LEGEND_BAND"]
+__all__ = [
+    "CAPTION_BAND",
+    "LEGEND_BAND",
+    "MARGIN",
+    "FrameLayout",
+    "default_view",
+    "frame_layout",
+    "frame_layout_of",
+]
 
 # Bands around the plot, in units of frame height / 800 (so a larger frame looks the same).
 CAPTION_BAND = 44.0

@@ -41,8 +41,7 @@ import functools
 
 import numpy as np
 
-from taichidem.show.colours import (BACKGROUND, OUTLINE, WALL, body_fill_colours, chain_colour,
-                                    chain_width, value_colour)
+from taichidem.show.colours import BACKGROUND, OUTLINE, WALL, body_fill_colours, chain_colour, chain_width, value_colour
 from taichidem.show.layout import frame_layout_of
 from taichidem.show.legend import draw_legend, format_force
 from taichidem.show.snapshot import Snapshot, chain_lines

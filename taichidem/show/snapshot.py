@@ -19,8 +19,14 @@ import weakref
 
 import numpy as np
 
-__all__ = ["Snapshot", "snapshot_of", "chain_pairs", "segment_chains", "chain_lines",
-           "world_outlines"]
+__all__ = [
+    "Snapshot",
+    "chain_lines",
+    "chain_pairs",
+    "segment_chains",
+    "snapshot_of",
+    "world_outlines",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,7 +107,7 @@ class Snapshot:
 # Per world: (vertices of every polygon in the body frame, concatenated (V, 2); owning body of
 # each vertex (V,); bodies with a polygon; start of each polygon in the vertex list). Static, so
 # computed once per world, not per frame (a paper sample has about 1000 polygons).
-_OUTLINE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_OUTLINE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def chain_pairs(body_i, body_j, normal_force) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +165,7 @@ def segment_chains(body, wall, normal_force, point) -> tuple[np.ndarray, np.ndar
     return pairs.astype(np.int64), force, mean
 
 
-def chain_lines(snapshot: "Snapshot") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def chain_lines(snapshot: Snapshot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every force chain of ``snapshot`` as a line: (end_a (k, 2) [m], end_b (k, 2) [m],
     force (k,) [N]); body pairs first (centroid to centroid), then segment-wall chains (body
     centroid to the contact point)."""

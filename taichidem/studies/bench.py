@@ -27,7 +27,6 @@ import statistics
 import sys
 import time
 
-
 _TILES: dict = {}
 _TILE_FILE: str | None = None   # --tiles: the patches kept in (or taken from) this file
 
@@ -40,8 +39,8 @@ def _tile(clumps: bool):
         with open(_TILE_FILE, "rb") as f:
             _TILES.update(pickle.load(f))
     if clumps not in _TILES:
-        from taichidem.sample.packing import SampleSpec
         from taichidem.protocol.preparation import make_sample
+        from taichidem.sample.packing import SampleSpec
         spec = SampleSpec(edges=6 if clumps else 0, width=0.12, height=0.12, seed=7)
         _TILES[clumps] = make_sample(spec).description
         if _TILE_FILE:  # this process's arithmetic made them: later processes time the same packings

@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem.sample.packing import SampleSpec
 from taichidem.protocol.biaxial import BiaxialSpec
 from taichidem.protocol.measure import HISTORY_COLUMNS, History
+from taichidem.sample.packing import SampleSpec
 
 #: Quantities of the ensemble table: summary field, scale for printing, label.
 QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak phi [deg]"),

@@ -44,8 +44,8 @@ def _history_arrays(history) -> dict:
 
 
 def _sample(edges: int):
-    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
+    from taichidem.sample.packing import SampleSpec
     return make_sample(SampleSpec(edges=edges, width=0.06, height=0.12, seed=1))
 
 
@@ -93,8 +93,8 @@ def case_clump_steps() -> dict:
 
 def case_drum() -> dict:
     """A 24-segment drum (R = 40 mm) of 60 discs turning at 2 rad/s under gravity, 3000 steps."""
-    from taichidem.sample.builder import WorldBuilder
     from taichidem.engine import Stepper, World
+    from taichidem.sample.builder import WorldBuilder
     from taichidem.scene.exact import sincos
     from taichidem.scene.materials import Material
     from taichidem.scene.segments import SegmentWall
@@ -137,7 +137,7 @@ def case_app() -> dict:
             raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr[-2000:]}")
         csv = (out / "S-2" / "history.csv").read_bytes()
         summary = json.loads((out / "summary.json").read_text())
-    peak = [s for s in summary["samples"] if s["id"] == "S-2"][0]["peak_q_Pa"]
+    peak = next(s for s in summary["samples"] if s["id"] == "S-2")["peak_q_Pa"]
     return {"sha256": {"history_csv": hashlib.sha256(csv).hexdigest()},
             "values": {"csv_lines": csv.count(b"\n"), "peak_q_Pa": repr(float(peak))}}
 

@@ -64,21 +64,34 @@ from __future__ import annotations
 import functools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 
 from taichidem import paper
+from taichidem.sample.builder import WorldBuilder
 from taichidem.scene import INWARD_SIGN
 from taichidem.scene.materials import Material
-from taichidem.sample.builder import WorldBuilder
-from taichidem.scene.walls import box_walls
 from taichidem.scene.validate import check_range
+from taichidem.scene.walls import box_walls
 
-__all__ = ["Case", "Tolerances", "BuiltCase", "CASES", "case_names", "build_case", "run_case",
-           "unstable_factor", "settled_sample", "sliver_polygon", "STABILITY_INVARIANTS",
-           "SuiteTask", "run_suite_task", "contact_energy_error"]
+__all__ = [
+    "CASES",
+    "STABILITY_INVARIANTS",
+    "BuiltCase",
+    "Case",
+    "SuiteTask",
+    "Tolerances",
+    "build_case",
+    "case_names",
+    "contact_energy_error",
+    "run_case",
+    "run_suite_task",
+    "settled_sample",
+    "sliver_polygon",
+    "unstable_factor",
+]
 
 STABILITY_INVARIANTS = ("finite", "energy", "contained", "no_tunnelling")
 """The invariants a blow-up breaks (``energy`` counts as unstable only beyond
@@ -176,14 +189,13 @@ class Case:
 @functools.lru_cache(maxsize=4)
 def settled_sample(edges=6, width=0.06, height=0.08, seed=3):
     """A small settled sample (``taichidem.protocol.preparation.make_sample``), made once per process."""
-    from taichidem.sample.packing import SampleSpec
     from taichidem.protocol.preparation import make_sample
+    from taichidem.sample.packing import SampleSpec
     return make_sample(SampleSpec(edges=edges, width=width, height=height, seed=seed))
 
 
 def _world(desc, safety=0.5):
-    from taichidem.engine import Stepper
-    from taichidem.engine import World
+    from taichidem.engine import Stepper, World
     world = World(desc)
     return world, Stepper(world, safety=safety)
 

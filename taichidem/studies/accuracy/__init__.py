@@ -13,16 +13,53 @@ is docs/accuracy.md.
 """
 from taichidem.studies.accuracy.config import CONFIGS, KNOBS, Study, StudyConfig, load_study, save_study
 from taichidem.studies.accuracy.experiments import (
-    StudyTask, damped_collision_sweep, resolution, run_damped_study, run_study, run_study_task,
-    shape_error_sweep, shape_polygons)
+    StudyTask,
+    damped_collision_sweep,
+    resolution,
+    run_damped_study,
+    run_study,
+    run_study_task,
+    shape_error_sweep,
+    shape_polygons,
+)
 from taichidem.studies.accuracy.metrics import (
-    brute_force_contacts, clump_shape_error, curve_difference, mesh_area_error, polygon_outline_error)
+    brute_force_contacts,
+    clump_shape_error,
+    curve_difference,
+    mesh_area_error,
+    polygon_outline_error,
+)
 from taichidem.studies.accuracy.report import (
-    default_sentences, resolution_lines, write_csv, write_figures, write_markdown)
+    default_sentences,
+    resolution_lines,
+    write_csv,
+    write_figures,
+    write_markdown,
+)
 
-__all__ = ["CONFIGS", "KNOBS", "Study", "StudyConfig", "load_study", "save_study", "run_study",
-           "run_damped_study", "damped_collision_sweep",
-           "StudyTask", "run_study_task", "resolution", "resolution_lines",
-           "shape_error_sweep", "shape_polygons", "brute_force_contacts", "clump_shape_error",
-           "curve_difference", "mesh_area_error", "polygon_outline_error", "default_sentences",
-           "write_csv", "write_figures", "write_markdown"]
+__all__ = [
+    "CONFIGS",
+    "KNOBS",
+    "Study",
+    "StudyConfig",
+    "StudyTask",
+    "brute_force_contacts",
+    "clump_shape_error",
+    "curve_difference",
+    "damped_collision_sweep",
+    "default_sentences",
+    "load_study",
+    "mesh_area_error",
+    "polygon_outline_error",
+    "resolution",
+    "resolution_lines",
+    "run_damped_study",
+    "run_study",
+    "run_study_task",
+    "save_study",
+    "shape_error_sweep",
+    "shape_polygons",
+    "write_csv",
+    "write_figures",
+    "write_markdown",
+]

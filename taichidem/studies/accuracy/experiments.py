@@ -79,13 +79,26 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from taichidem.studies.accuracy.config import (
-    COLLISION_DIAMETER, COLLISION_GAP, COLLISION_SPEED, DAMPED_DIAMETER, DEFAULTS, KNOBS,
-    UNSTABLE_ENERGY, UNSTABLE_KINETIC, Study, StudyConfig, is_default)
 from taichidem.studies import ensemble
+from taichidem.studies.accuracy.config import (
+    COLLISION_DIAMETER,
+    COLLISION_GAP,
+    COLLISION_SPEED,
+    DAMPED_DIAMETER,
+    DEFAULTS,
+    KNOBS,
+    UNSTABLE_ENERGY,
+    UNSTABLE_KINETIC,
+    Study,
+    StudyConfig,
+    is_default,
+)
 from taichidem.studies.accuracy.metrics import (
-    brute_force_contacts, clump_shape_error, curve_difference, mesh_area_error)
-
+    brute_force_contacts,
+    clump_shape_error,
+    curve_difference,
+    mesh_area_error,
+)
 
 # =============================================================================================
 # shape errors (knob 1, no Taichi)
@@ -114,7 +127,7 @@ def shape_error_sweep(element_sizes, polygons) -> list[dict]:
     for h in element_sizes:
         t0 = time.perf_counter()
         errs, counts, tiling, skipped = [], [], [], 0
-        for n, r, P in polygons:
+        for _n, r, P in polygons:
             try:
                 clump = clump_from_polygon(P, h, circle_radius=r)
             except ValueError:          # h larger than this polygon's diameter
@@ -267,9 +280,9 @@ def collision_description(pairs: int, seed: int = 5, h: float = 0.003):
     random orientations and a random sideways offset (up to 0.4 x the clump's extent), the
     nearest discs COLLISION_GAP apart along x, closing at 2 x COLLISION_SPEED. Body order
     A_0, B_0, A_1, B_1, ... (``_collision_builder``)."""
-    from taichidem.scene.materials import Material
     from taichidem.sample.clumps import clump_from_polygon
     from taichidem.sample.polygons import random_polygon
+    from taichidem.scene.materials import Material
     rng = np.random.default_rng(seed)
     a = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
     b = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
@@ -299,8 +312,8 @@ def damped_collision_description(restitution: float, pairs: int):
     material restitution e), in the layout of ``collision_description``: COLLISION_GAP apart,
     closing at 2 x COLLISION_SPEED; ``CollisionEnsemble.run``'s ``shift`` sets each pair's start
     phase."""
-    from taichidem.scene.materials import Material
     from taichidem.sample.clumps import disc_clump
+    from taichidem.scene.materials import Material
     mat = Material(density=2650.0, kn=1e8, ks=1e8, friction=0.0, restitution=restitution)
     builder, centres = _collision_builder(pairs, mat)
     disc = disc_clump(0.5 * DAMPED_DIAMETER)
@@ -315,8 +328,7 @@ class CollisionEnsemble:
     contact still acts in the step after (``contact.damped_normal``)."""
 
     def __init__(self, desc):
-        from taichidem.engine import Stepper
-        from taichidem.engine import World
+        from taichidem.engine import Stepper, World
         self.desc = desc
         self.world = World(desc)
         self.stepper = Stepper(self.world, safety=0.5)
@@ -567,8 +579,7 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
     After the first and the last run the contact set is checked against brute force. Returns {key: dict(
     time_per_step_s (median over rounds), steps_per_s, disc_steps_per_s, rebuilds_per_1000,
     rows_per_disc, missed_contacts, contacts_checked, contact_checks, timed_runs, discs)}."""
-    from taichidem.engine import Stepper
-    from taichidem.engine import World
+    from taichidem.engine import Stepper, World
     built = {}
     try:
         for key, (sample, skin_factor) in cases.items():
@@ -586,7 +597,7 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
             built[key] = dict(world=world, stepper=stepper, start=start, dt=stepper.dt, times=[],
                               rebuilds=0, steps=0, missed=0, touching=0, checks=0)
         for rnd in range(rounds):
-            for key, c in built.items():
+            for c in built.values():
                 world, st = c["world"], c["stepper"]
                 st.reset()
                 world.set_state(c["start"])
@@ -632,9 +643,9 @@ def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,
     then settled to ``settle_ratio`` (``taichidem.protocol.preparation.grow_and_settle``, as
     ``make_sample`` does). Isolates the effect of h from
     the packing lottery of a new sample. Returns a new Sample (real materials, at rest)."""
+    from taichidem.protocol.preparation import grow_and_settle
     from taichidem.sample.builder import WorldBuilder
     from taichidem.sample.clumps import clump_from_polygon, disc_clump
-    from taichidem.protocol.preparation import grow_and_settle
     t0 = time.perf_counter()
     d = sample.description
     material = d.materials[0]

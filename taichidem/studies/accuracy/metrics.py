@@ -13,10 +13,9 @@ import math
 
 import numpy as np
 
-from taichidem.scene.validate import check_range
-
 from taichidem.sample.mesher import _edge_distance
 from taichidem.sample.polygons import _as_polygon, _check_convex, _diameter, _shoelace_area
+from taichidem.scene.validate import check_range
 
 
 def _merge_intervals(iv):
@@ -92,7 +91,7 @@ def _outline_loops(arcs: np.ndarray, centers, radii):
     start = _arc_points(arcs, centers, radii, arcs[:, 1])
     end = _arc_points(arcs, centers, radii, arcs[:, 2])
     tree = cKDTree(start)
-    gap, succ = tree.query(end, k=1)
+    _gap, succ = tree.query(end, k=1)
     if np.unique(succ).size != m:            # ties where 3+ circles meet: match one-to-one
         near_gap, near = tree.query(end, k=min(m, 6))
         near_gap, near = near_gap.reshape(m, -1), near.reshape(m, -1)
@@ -160,7 +159,7 @@ def _sup_on_curve(point_of, distance, pieces, spacing):
         if bracket[1] <= bracket[0]:
             continue
         res = minimize_scalar(
-            lambda s: -float(distance(point_of(np.array([q]), np.array([s])))[0]),
+            lambda s, q=q: -float(distance(point_of(np.array([q]), np.array([s])))[0]),
             bounds=bracket, method="bounded",
             options={"xatol": 1e-12 * max(1.0, abs(bracket[1] - bracket[0]))})
         best = max(best, -float(res.fun))
@@ -310,7 +309,7 @@ def polygon_outline_error(polygon, disc_offset, disc_radius, *,
             near = np.argsort(np.hypot(*(centers - x0).T) - radii, kind="stable")[:32]
             c_near, r_near = centers[near], radii[near]
 
-            def objective(x):
+            def objective(x, c_near=c_near, r_near=r_near):
                 x = x.reshape(1, 2)
                 outside = max(0.0, -float(_edge_distance(P, inward, x).min()))
                 # outside P the objective falls off, so the search stays in P

@@ -28,8 +28,15 @@ from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 from taichidem.engine.diagnostics import restitution_error
 from taichidem.record.files import atomic_write, write_text
 from taichidem.studies.accuracy.config import (
-    COLLISION_SPEED, DAMPED_DIAMETER, DEFAULTS, KNOB_TITLES, KNOBS, UNSTABLE_ENERGY, UNSTABLE_KINETIC, Study)
-
+    COLLISION_SPEED,
+    DAMPED_DIAMETER,
+    DEFAULTS,
+    KNOB_TITLES,
+    KNOBS,
+    UNSTABLE_ENERGY,
+    UNSTABLE_KINETIC,
+    Study,
+)
 
 CSV_COLUMNS = [
     "knob", "value", "default", "reference", "seed", "n_seeds", "test", "error", "error_kind",
@@ -748,7 +755,7 @@ def _knob_figures(study: Study, out_dir: Path) -> list[Path]:
     # (f) eps_v and q curves per strain rate (first seed)
     ax = axes[5]
     curves = study.curves.get("strain_rate", {})
-    for k, (rate, (ea, q, ev)) in enumerate(sorted(curves.items())):
+    for k, (rate, (ea, _q, ev)) in enumerate(sorted(curves.items())):
         c = matplotlib.colormaps["viridis"](k / max(1, len(curves) - 1))
         ax.plot(100 * ea, 100 * ev, color=c, label=f"{rate:g} /s")
     ax.set(xlabel="eps_a [%]", ylabel="eps_v [%] (+ contraction)",
