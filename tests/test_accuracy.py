@@ -209,7 +209,10 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     damped = [r for r in rows if r["test"] == "damped"]
     assert len(damped) == 3 and sum(r["default"] == "yes" for r in damped) == 1, damped   # N = 8, 16, default
     assert "## 2b. Damped collision" in md and "**Time step with damped contacts**" in md
+    from PIL import Image
     for name in ("accuracy.png", "accuracy_knobs.png", "accuracy_damped.png"):
-        data = (out / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        with Image.open(out / name) as im:   # a picture with something drawn, not a blank page
+            assert im.format == "PNG" and min(im.size) >= 300, (name, im.size)
+            colours = im.convert("RGB").getcolors(maxcolors=1 << 16)
+            assert colours is None or len(colours) > 20, (name, len(colours or []))
     assert "wall time" in p.stdout

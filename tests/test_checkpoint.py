@@ -10,7 +10,8 @@ from taichidem.sample.packing import SampleSpec
 @pytest.fixture(scope="module")
 def clump_world_desc():
     # small settled clump sample with friction 0.5 (shear history in play)
-    return make_sample(SampleSpec(edges=5, width=0.06, height=0.08, seed=11)).description.with_options(local_damping=0.3)
+    sample = make_sample(SampleSpec(edges=5, width=0.06, height=0.08, seed=11))
+    return sample.description.with_options(local_damping=0.3)
 
 
 def _drive(stepper, steps, chunk=10):

@@ -508,7 +508,8 @@ def test_cross_check_20000_steps(lmp, disc_run, clump_sample, tmp_path, which):
     p_lmp = np.array([L[2] for _, _, L in rows[1:]])
     mean_rel = p_lmp.mean() / p_td.mean() - 1
     print(f"\n{which}, 20000 steps: mean stress over the run {p_td.mean():.1f} Pa (taichidem), "
-          f"{p_lmp.mean():.1f} Pa (LAMMPS): {100 * mean_rel:+.3f} %; at the end {100 * (p_lmp[-1] / p_td[-1] - 1):+.3f} %; "
+          f"{p_lmp.mean():.1f} Pa (LAMMPS): {100 * mean_rel:+.3f} %; "
+          f"at the end {100 * (p_lmp[-1] / p_td[-1] - 1):+.3f} %; "
           f"LAMMPS {t_lmp:.1f} s, taichidem {t_td:.1f} s")
     assert abs(mean_rel) < 0.01
 

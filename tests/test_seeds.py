@@ -43,5 +43,8 @@ def test_runs_with_other_settings_are_refused(tmp_path):
 
 
 def test_missing_summary_exits_2(tmp_path, capsys):
+    """A folder without a summary: exit 2 and one line naming the file it looked for."""
     assert seeds.main([str(tmp_path / "nothing")]) == 2
-    assert "summary.json" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert str(tmp_path / "nothing" / "summary.json") in err, err

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from taichidem.engine import Stepper, World
+from taichidem.engine.checks import TUNNELLING_FRACTION
 from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
-from taichidem.engine.stepper import TUNNELLING_FRACTION
 from taichidem.sample.builder import WorldBuilder
 from taichidem.sample.clumps import make_particle
 from taichidem.scene.materials import Material

@@ -57,7 +57,8 @@ def build_parser() -> Parser:
                         "seed scatter (resolved when the 95 %% interval of the paired difference over "
                         "seeds excludes zero)")
     add_executor_flags(p, items="the samples and shears",
-                       workers_one="runs them in this process. The timing, collision and precision runs always run here, after them")
+                       workers_one="runs them in this process. The timing, collision and precision runs "
+                                   "always run here, after them")
     p.add_argument("--threads", type=ranged("--threads", 1, None, low_open=False, kind=int), default=2,
                    help="CPU threads for Taichi in this process (the timing, and the tasks with "
                         "--workers 1) and the precision workers (default 2)")

@@ -121,7 +121,8 @@ def build_parser() -> Parser:
                         "--seed); more than one seed adds the ensemble table (mean, std, 95 %% "
                         "interval per shape, paired comparisons) to summary.json")
     add_executor_flags(p, items="the samples",
-                       workers_one="runs in this process, with checkpoints inside each sample, --gif and --resume from the last checkpoint")
+                       workers_one="runs in this process, with checkpoints inside each sample, --gif and "
+                                   "--resume from the last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--resume", metavar="DIR", default=None,
                    help="continue an interrupted run in DIR with its original settings (from "

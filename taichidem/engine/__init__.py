@@ -4,7 +4,9 @@ Owns (one job per module): ``runtime`` (the one ``ti.init``), ``fields`` (field 
 capacity classes, reused from world to world), ``world`` (the model of a scene in a slot),
 ``state`` (everything a step changes, with a numpy round trip), ``neighbors`` (grid and Verlet
 list), ``contact`` (contact laws as ti.funcs), ``step`` (the step kernels), ``stepper`` (kernel
-order, time step, wall control), ``diagnostics`` (contacts, energy, critical step in numpy),
+order, time step, wall control), ``control`` (the wall controller's settings), ``checks`` (what
+the step's own checks flag, as errors and warnings), ``diagnostics`` (contacts, energy, critical
+step in numpy),
 ``errors`` (``SimulationError``, raised when a run's state is no longer physical).
 Nothing here imports the protocol, record, show or apps layers; the package's names load on
 first use (the numpy-only modules import no Taichi).
@@ -13,9 +15,10 @@ import importlib as _importlib
 
 # the public names, each loaded on first use: importing a numpy-only module of the engine
 # (errors, checkpoint, results) does not start or import Taichi
-_NAMES = {"SimulationError": "errors", "TunnellingWarning": "errors", "DomainWarning": "errors", "init": "runtime", "ensure_init": "runtime",
+_NAMES = {"SimulationError": "errors", "TunnellingWarning": "errors", "DomainWarning": "errors",
+          "init": "runtime", "ensure_init": "runtime",
           "runtime_info": "runtime", "State": "state", "Stepper": "stepper",
-          "WallControl": "stepper", "World": "world", "contact_tables": "world", "series": "world"}
+          "WallControl": "control", "World": "world", "contact_tables": "world", "series": "world"}
 
 __all__ = [
     "DomainWarning",

@@ -214,7 +214,8 @@ def steps_per_damped_contact(zeta: float, tolerance: float = RESTITUTION_TOLERAN
 
 def damped_contact_step(world) -> tuple[float, float, float]:
     """The step that resolves the shortest damped contact of the scene by
-    ``steps_per_damped_contact(zeta)`` steps: returns (dt [s], zeta, contact duration t_c [s]) of the limiting contact, t_c =
+    ``steps_per_damped_contact(zeta)`` steps: returns (dt [s], zeta, contact duration t_c [s]) of
+    the limiting contact, t_c =
     pi sqrt(m_eff / kn) / sqrt(1 - zeta^2) for the lightest bodies of each material pair (and a
     disc on a wall, m_eff = m); (inf, 0, inf) without damped contacts."""
     desc = world.desc

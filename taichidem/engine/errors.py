@@ -2,7 +2,8 @@
 
 Owns: ``SimulationError`` (a run stopped because its state is no longer physical: a non-finite
 value, runaway energy, an escaped disc, a negative porosity, crossed platens), raised by the
-step's own checks (``taichidem.engine.stepper``), the run guard (``taichidem.record.guard``) and by the biaxial protocol's row checks
+step's own checks (``taichidem.engine.stepper``), the run guard (``taichidem.record.guard``) and by
+the biaxial protocol's row checks
 (``taichidem.protocol.biaxial``). It lives here, in the lowest layer that runs anything, so
 that every layer can raise and catch the same class (and the two warnings of the step's checks,
 ``TunnellingWarning`` and ``DomainWarning``); ``taichidem.record.guard.SimulationError``

@@ -139,7 +139,8 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
              "gpu": [ti.cuda, ti.vulkan]}[arch]
     kwargs = dict(arch=archs, default_fp=ti.f64 if precision == "f64" else ti.f32,
                   default_ip=ti.i32, offline_cache=True, offline_cache_file_path=_cache_folder(),
-                  random_seed=0, debug=debug, fast_math=fast_math, log_level=ti.WARN if quiet else ti.INFO, kernel_profiler=profile)
+                  random_seed=0, debug=debug, fast_math=fast_math, log_level=ti.WARN if quiet else ti.INFO,
+                  kernel_profiler=profile)
     if threads is not None:
         kwargs["cpu_max_num_threads"] = threads
     # ti.init prints a banner to stdout; apps keep stdout for their own tables.

@@ -43,7 +43,8 @@ class Simulation:
     Verlet margin [m], default 0.2 x the largest disc radius; ``mode``, ``parts``,
     ``allow_unstable_dt``). A scene whose discs start overlapping another body, a box wall or a
     segment wall by more than ``max_overlap`` x the radius (default ``MAX_START_OVERLAP``, 0.1;
-    above 1 a centre may lie past a wall) is refused with ValueError naming the bodies. ``run(steps)`` or ``run(duration=...)`` advances; the report methods
+    above 1 a centre may lie past a wall) is refused with ValueError naming the bodies.
+    ``run(steps)`` or ``run(duration=...)`` advances; the report methods
     read the state now. Use it in a ``with`` block, or call ``destroy()``, to give its Taichi
     fields back (the next simulation of the same kind reuses them with kernels compiled).
     After that (or after a Taichi reset, ``ti.reset()``) every method that steps, reports or
@@ -123,7 +124,8 @@ class Simulation:
                   duration: float | None = None, steps: int | None = None,
                   check_interval: int = 100) -> str:
         """Run until the first of these rules holds (PFC's ``model solve``), checked every
-        ``check_interval`` steps (the first check after the first chunk): the unbalanced-force ratio (``unbalanced_ratio``: contacts,
+        ``check_interval`` steps (the first check after the first chunk): the unbalanced-force
+        ratio (``unbalanced_ratio``: contacts,
         gravity and external forces) at or below ``unbalanced``; the kinetic energy at or below
         ``kinetic`` [J per m]; ``duration`` [s] of simulated time or ``steps`` steps from now
         (one of these two is required, so that the run ends). Returns the rule that stopped it:
@@ -279,7 +281,7 @@ class Simulation:
         crit = self.stepper.critical_dt()
         if self.stepper.dt > crit:
             self.stepper.dt = self.safety * crit
-        self.stepper._set_speed_limit()  # the smallest radius may be a new one
+        self.stepper.checks.set_speed_limit()  # the smallest radius may be a new one
         return np.arange(b0, world.body_count)
 
     def set_local_damping(self, alpha: float) -> None:

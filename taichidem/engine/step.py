@@ -15,7 +15,8 @@ only to its own disc; the parallel step's full list has each disc sum its own ro
 atomics anywhere: the sums are the same whatever the thread count (for a given number of parts).
 Row k of disc i keeps the shear spring force [N] along the tangent t = perp(n),
 n = (x_j - x_i)/|x_j - x_i|, of the force on i; in 2D a scalar along the rotating tangent is the
-PFC shear force rotated with the contact normal. Walls: only the discs listed near a wall at the last rebuild are tested. Bodies:
+PFC shear force rotated with the contact normal. Walls: only the discs listed near a wall at the
+last rebuild are tested. Bodies:
 gather over a body's contiguous discs, PFC local damping, leapfrog, disc poses from the body pose.
 Wall sums: one serial loop in candidate order (fixed summation order).
 
@@ -39,6 +40,10 @@ math cannot remove the test) or the speed is past the tunnelling limit, a second
 lowest such body (``bad_body`` / ``fast_body``; the parallel loop tests each body itself), and
 the kernels return it as a flag, so the stepper stops the run at that step (or warns once)
 without reading any field.
+
+Over 500 lines because the whole step reads top to bottom here, one ``ti.func`` per job in the
+order the kernels run them; the contact laws (``contact``), the segment walls
+(``segment_walls``) and the broad phase (``neighbors``) are modules of their own.
 
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is not in
 the compiled kernel. The step of a frictionless, gravity-free disc world contains no shear,

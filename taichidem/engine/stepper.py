@@ -3,7 +3,8 @@ control.
 
 Owns: ``Stepper`` (grid set-up, rebuilds of the neighbour list when the skin is used up, the
 choice of launch mode, the time step with its critical-step check, the run guard hook, the wall
-controller ``WallControl`` that the step applies itself), and the numpy views of the state
+controller ``WallControl`` that the step applies itself; what the step's own checks flag becomes an
+error or a warning in ``taichidem.engine.checks``), and the numpy views of the state
 (``contacts``, ``wall_contacts``, ``energy``, ``critical_dt``: ``taichidem.engine.diagnostics``).
 
 Three launch modes of the same step code (``Stepper(mode=...)``): "serial", many steps per
@@ -16,20 +17,23 @@ times them: on the 2-core CPU of docs/performance.md the serial step was the fas
 and 100k discs (code in a parallel task runs slower per element, and a launch per step costs
 more than a second thread gains), so "serial" is the CPU default and "parts" an option to
 measure on machines with more cores.
+
+Over 500 lines because the three launch modes, the rebuild and the wall controller act on one
+state the stepper owns; what could stand alone already does (the checks, the controller's
+settings ``taichidem.engine.control``, the numpy views ``diagnostics``).
 """
 
 import os
-from dataclasses import dataclass
 
 import numpy as np
 
-from taichidem.engine import diagnostics, fields, neighbors, step
-from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
+from taichidem.engine import checks, diagnostics, fields, neighbors, step
+from taichidem.engine.control import WallControl
+from taichidem.engine.errors import SimulationError
 from taichidem.engine.results import Contacts, Energy, SegmentContacts, SegmentLoads, WallContacts, WallLoads
 from taichidem.engine.state import State
 from taichidem.engine.world import World, grid_shape
 from taichidem.scene.validate import check_range
-from taichidem.scene.walls import WALL_NAMES
 
 # The step and rebuild kernels: plain functions of the slot, compiled once per slot.
 _RUN_SERIAL = step.run_serial
@@ -37,52 +41,6 @@ _RUN_PARTS = step.run_parts
 _RUN_PARALLEL = step.run_parallel
 
 MODES = ("serial", "parts", "parallel")
-
-#: a body moving more than this fraction of the smallest radius per step is warned about once
-#: (``Stepper.speed_limit``): at 0.1 an elastic impact at dt = 0.5 x the critical step already
-#: overlaps by ~0.2 r, past where a linear spring models a contact
-TUNNELLING_FRACTION = 0.1
-
-
-@dataclass(frozen=True)
-class WallControl:
-    """What the step does to the walls by itself.
-
-    servo: wall indices (0 left, 1 right, 2 bottom, 3 top) held at ``target_stress`` [Pa] by the
-    PFC servo (v = G (F_target - F), G = gain_factor / (K_c interval dt), capped at
-    ``velocity_max`` [m/s]; ``approach_speed`` [m/s] inward while a wall has no contact), updated
-    every ``interval`` steps (at step counts that are multiples of it). platen_speed [m/s]: if
-    given, bottom and top move inward at this speed, reached by a linear ramp of ``ramp_time``
-    [s] from ``start_time`` [s]. Walls in neither keep the velocity they were given.
-    """
-    servo: tuple = ()
-    target_stress: float = 0.0
-    gain_factor: float = 0.5
-    velocity_max: float = 1.0
-    approach_speed: float | None = None
-    interval: int = 1
-    platen_speed: float | None = None
-    start_time: float = 0.0
-    ramp_time: float = 0.0
-
-    def __post_init__(self):
-        for wl in self.servo:
-            if wl not in (0, 1, 2, 3):
-                raise ValueError(f"WallControl.servo: wall {wl!r} is not one of 0..3 ({', '.join(WALL_NAMES)})")
-        if self.servo:
-            check_range("WallControl.target_stress", self.target_stress, low=0, low_open=True)
-        check_range("WallControl.gain_factor", self.gain_factor, low=0, high=1, low_open=True, high_open=True)
-        check_range("WallControl.velocity_max", self.velocity_max, low=0, low_open=True)
-        if self.approach_speed is not None:
-            check_range("WallControl.approach_speed", self.approach_speed, low=0, low_open=True)
-        check_range("WallControl.interval", self.interval, low=1, integer=True)
-        if self.platen_speed is not None:
-            check_range("WallControl.platen_speed", self.platen_speed)
-            if {2, 3} & set(self.servo):
-                raise ValueError("WallControl: the platens (walls 2, 3) cannot be servoed and "
-                                 "strain-controlled at once")
-        check_range("WallControl.start_time", self.start_time)
-        check_range("WallControl.ramp_time", self.ramp_time, low=0)
 
 
 class Stepper:
@@ -136,11 +94,7 @@ class Stepper:
         self.state = State(world, 0.0)
         self._guard = None
         self._built_version = -1
-        self._warned_fast = self._warned_boundary = False
-        self._outside_warned = 0
-        slot.bad_body[None] = fields.NO_BODY
-        slot.speed_limit2[None] = np.inf
-        slot.fast_body[None] = fields.NO_BODY
+        self.checks = checks.StepChecks(self)
         self.set_wall_control(None)
         self.rebuild()
         self.dt_critical = self.critical_dt()
@@ -226,60 +180,18 @@ class Stepper:
         self._live()
         self.state.dt = v
         self.slot.dt[None] = v
-        self._set_speed_limit()
+        self.checks.set_speed_limit()
 
-    # ---- the step's own checks ---------------------------------------------------
+    # ---- the step's own checks (taichidem.engine.checks) ----------------------------
     @property
     def speed_limit(self) -> float:
-        """The tunnelling limit [m/s]: ``TUNNELLING_FRACTION`` x the smallest disc radius / dt. A
-        body faster than this moves more than that fraction of a radius per step, so its
-        contacts overlap far more than the contact law is valid for, and at a few times it bodies
-        pass through each other unseen. The step flags the first such body; ``run`` warns once
-        (``TunnellingWarning``)."""
-        return TUNNELLING_FRACTION * float(self.world.radius_np.min()) / self.state.dt
-
-    def _set_speed_limit(self) -> None:
-        limit = np.inf if self._warned_fast else self.speed_limit
-        self.slot.speed_limit2[None] = limit * limit
-        self.slot.fast_body[None] = fields.NO_BODY
+        """The tunnelling limit [m/s] (``taichidem.engine.checks.speed_limit``)."""
+        return checks.speed_limit(self)
 
     def warn_if_fast(self, speed: float, what: str) -> None:
         """Warn (TunnellingWarning, once per stepper) if a boundary set to move at ``speed``
-        [m/s] (``what``: "a wall", "a segment wall") is past the tunnelling limit: it would go
-        through the discs it meets."""
-        if speed > self.speed_limit and not self._warned_boundary:
-            import warnings
-            self._warned_boundary = True
-            warnings.warn(TunnellingWarning(
-                f"{what} at {speed:.4g} m/s is past the tunnelling limit {self.speed_limit:.4g} m/s "
-                f"({TUNNELLING_FRACTION:g} x the smallest radius {float(self.world.radius_np.min()):.4g} m "
-                f"per dt {self.dt:.4g} s): it moves too far per step for its contacts to be resolved "
-                "and may pass through discs; lower dt or the speed (warned once per stepper)"), stacklevel=3)
-
-    def _warn_fast(self) -> None:
-        import warnings
-        b = int(self.slot.fast_body[None])
-        v = self.world.state()["body_velocity"][b]
-        self._warned_fast = True
-        self._set_speed_limit()
-        warnings.warn(TunnellingWarning(
-            f"step {self.step_count}: body {b} moves at {float(np.hypot(*v)):.4g} m/s, above the "
-            f"tunnelling limit {self.speed_limit:.4g} m/s ({TUNNELLING_FRACTION:g} x the smallest "
-            f"radius {float(self.world.radius_np.min()):.4g} m per dt {self.dt:.4g} s): its contacts "
-            "are not resolved and it may pass through other bodies; lower dt or the speed (warned "
-            "once per stepper)"), stacklevel=4)
-
-    def _stop_non_finite(self) -> None:
-        b = int(self.slot.bad_body[None])
-        self.slot.bad_body[None] = fields.NO_BODY  # the state stays as it is: a next run stops again
-        now = self.world.state()
-        x, v, om = now["body_position"][b], now["body_velocity"][b], float(now["body_spin"][b])
-        message = (f"step {self.step_count}: body {b} has a non-finite pose (x={x.tolist()}, "
-                   f"v={v.tolist()}, omega={om}); typical causes: a dt above the critical step "
-                   f"({self.dt:.4g} s now), overlaps far past the radii, forces or speeds set too large")
-        if self._guard is not None:  # it writes its last good state and raises
-            self._guard._fail(self, message, b, "non-finite pose")
-        raise SimulationError(message, step=self.step_count, body=b, quantity="non-finite pose")
+        [m/s] (``what``: "a wall", "a segment wall") is past the tunnelling limit."""
+        self.checks.boundary(speed, what)
 
     @property
     def outside_count(self) -> int:
@@ -298,7 +210,7 @@ class Stepper:
         self._live()
         self.state.load_state_dict(d)
         self.slot.dt[None] = self.state.dt
-        self._set_speed_limit()
+        self.checks.set_speed_limit()
         self._built_version = self.world.version
         self.pack_walls()
 
@@ -409,16 +321,7 @@ class Stepper:
             neighbors.grow_list(slot, self.state.current, self.world.disc_count, int(total * 1.3) + 16)
         self.state.current = new
         self.state.rebuild_count += 1
-        outside = int(slot.outside_count[None])
-        if outside > self._outside_warned:
-            import warnings
-            self._outside_warned = outside
-            warnings.warn(DomainWarning(
-                f"step {self.step_count}: {outside} disc(s) outside the scene's domain (the box as "
-                f"built, {self.grid_origin[0]:.4g}..{self.grid_origin[0] + self.grid_nx * self.cell_size:.4g} m "
-                f"x {self.grid_origin[1]:.4g}..{self.grid_origin[1] + self.grid_ny * self.cell_size:.4g} m "
-                "with its margin): they left the box (Stepper.outside_count; warned when the "
-                "count grows)"), stacklevel=3)
+        self.checks.after_rebuild()
         self._built_version = self.world.version
         self.pack_walls()
         if self.effects.segments and slot.segment_overflow[None]:
@@ -477,9 +380,9 @@ class Stepper:
             st.time += done * st.dt
             left -= done
             if flags & 2:
-                self._stop_non_finite()
+                self.checks.non_finite()
             if flags & 4:
-                self._warn_fast()
+                self.checks.fast_body()
             if flags & 1:
                 self.rebuild()
             if guard is not None and st.step_count % guard.interval == 0:

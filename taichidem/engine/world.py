@@ -231,7 +231,8 @@ class World:
             **{k: np.concatenate([getattr(desc, k), getattr(part, k)]) for k in (
                 "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity",
                 "body_spin", "body_edges", "body_area")},
-            body_outline=tuple(desc.body_outline or (None,) * b0) + tuple(part.body_outline or (None,) * part.body_count),
+            body_outline=tuple(desc.body_outline or (None,) * b0)
+            + tuple(part.body_outline or (None,) * part.body_count),
             body_kinematic=cat("body_kinematic", lambda k: np.zeros(k, bool)),
             body_force=cat("body_force", lambda k: np.zeros((k, 2))),
             body_torque=cat("body_torque", lambda k: np.zeros(k)))

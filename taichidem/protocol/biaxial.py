@@ -29,6 +29,10 @@ platens need to reach it.
 
 A run saved between two chunks (``save_checkpoint``) and resumed (``BiaxialRun.resume``)
 continues bit for bit, its history rows included.
+
+Over 500 lines because the two phases, their events, the sanity checks and the checkpoint share
+the one run object; the measurement (``measure``), the servo law (``servo``) and the sample
+(``preparation``) are modules of their own.
 """
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """Stress and strain bookkeeping of the biaxial test (docs/physics.md).
 
-Owns: ``History`` (a history as typed numpy columns), boundary stresses from wall forces, strains from wall positions, q, the mobilised friction
+Owns: ``History`` (a history as typed numpy columns), boundary stresses from wall forces, strains
+from wall positions, q, the mobilised friction
 angle, porosity, the inertial number, one history row per recorded step, and the peak summary of
 a history. Pure numpy/math on a few scalars; no Taichi.
 

@@ -5,7 +5,8 @@ Owns: ``vtk_frame`` (the numpy arrays of one frame, read once from a stepper), `
 (one frame now: ``NAME.vtu`` with the discs and contacts, ``NAME_walls.vtu``, and
 ``NAME_clumps.vtu`` with the polygon outlines when the world has clumps), ``VtkSeries`` (frames
 ``name_NNNN*.vtu`` in a folder and the ``name.pvd`` index ParaView opens, rewritten atomically
-after every frame, with a manifest of the frames' sha256) and ``VtkCapture`` (a series driven by ``taichidem.protocol.biaxial.Event``s,
+after every frame, with a manifest of the frames' sha256) and ``VtkCapture`` (a series driven by
+``taichidem.protocol.biaxial.Event``s,
 at the frames of the biaxial app's GIF). docs/exports.md says how to look at them in ParaView.
 
 What a frame holds (SI units, docs/physics.md; the model is 2D, z = 0):
@@ -220,7 +221,8 @@ class VtkSeries:
     def keep_until(self, time: float) -> int:
         """Take over the series already in ``folder`` (its ``name.pvd``) up to simulated
         ``time`` [s]: its frames at or before ``time`` are kept, the files of later ones (and
-        temporary files a kill left) are removed (a run resumed from a checkpoint at ``time`` writes them again, the same bytes),
+        temporary files a kill left) are removed (a run resumed from a checkpoint at ``time``
+        writes them again, the same bytes),
         and the numbering goes on after the kept ones. Returns the frames kept (0 without an
         index)."""
         import re

@@ -157,7 +157,8 @@ class WorldBuilder:
             body_spin=np.array([b["spin"] for b in bs]),
             body_edges=np.array([b["edges"] for b in bs], dtype=np.int32),
             body_area=np.array([b["area"] for b in bs]),
-            materials=self.materials, walls=tuple(walls), gravity=cast("tuple[float, float]", tuple(map(float, gravity))),
+            materials=self.materials, walls=tuple(walls),
+            gravity=cast("tuple[float, float]", tuple(map(float, gravity))),  # its length: validate()
             local_damping=float(local_damping), damping_normal=float(damping_normal),
             damping_shear=float(damping_shear),
             body_outline=tuple(b["outline"] for b in bs),

@@ -2,7 +2,8 @@
 
 Owns: ``sincos``, ``asin``, ``atan2`` (float64 arrays), ``log`` (a float), ``length``
 (Euclidean length of 2-vectors) and ``dot2`` (row-wise dot product of 2-vectors), computed from
-IEEE additions, multiplications, divisions, square roots and ``floor`` only. Each of these is correctly rounded on any CPU and in
+IEEE additions, multiplications, divisions, square roots and ``floor`` only. Each of these is
+correctly rounded on any CPU and in
 any SIMD width, and every expression here is one numpy operation at a time, so no compiler can
 fuse or reorder them.
 

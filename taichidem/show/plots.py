@@ -42,8 +42,9 @@ def stress_strain_figures(entries: list[dict], histories: list[dict], out_dir, *
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, ycol, ylabel, scale in (("fig5a_q_vs_eps_a.png", "q", "deviatoric stress q [MPa]", 1e-6),
-                                      ("fig5b_eps_v_vs_eps_a.png", "eps_v", "volumetric strain eps_v [%]\n(+ contraction)", 100.0)):
+    figures = (("fig5a_q_vs_eps_a.png", "q", "deviatoric stress q [MPa]", 1e-6),
+               ("fig5b_eps_v_vs_eps_a.png", "eps_v", "volumetric strain eps_v [%]\n(+ contraction)", 100.0))
+    for name, ycol, ylabel, scale in figures:
         fig = Figure(figsize=(5.2, 3.8))
         ax = fig.subplots()
         for k, (e, h) in enumerate(zip(entries, histories)):

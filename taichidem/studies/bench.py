@@ -13,7 +13,8 @@ of the same kind and another size; ``--cold-cache`` compiles without the offline
 cost of reproducible arithmetic (``--compare-fast-math``: child processes with Taichi's fast
 math off, taichidem's default, and on, interleaved round by round in one run, all timing the
 packings made with fast math off, the median of each and their ratio), the cost of the step's
-own checks (``--compare-step-checks``, the same with the checks compiled out), and the JSON output (``--json``: one JSON document on stdout, nothing
+own checks (``--compare-step-checks``, the same with the checks compiled out), and the JSON output
+(``--json``: one JSON document on stdout, nothing
 else, with the ``conditions`` that decide the bytes: CPU, fast math, versions). Prints
 figures; asserts nothing.
 """
@@ -241,7 +242,8 @@ def main(argv=None) -> int:
                                             "of ~20-disc clumps, friction 0.5 with history.")
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 25000, 100000],
                    help="disc counts (default 1000 25000 100000)")
-    p.add_argument("--steps", type=int, default=None, help="steps per timed run (default: 2e7 disc-steps / size, 200..2000)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="steps per timed run (default: 2e7 disc-steps / size, 200..2000)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per case; the median is reported (default 3)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     p.add_argument("--precision", choices=["f64", "f32"], default="f64")
@@ -315,7 +317,8 @@ def main(argv=None) -> int:
         start = startup()
         if not args.json:
             print(f"start-up: first clump world ({start['first_world_discs']} discs) {start['first_world_s']:.3f} s, "
-                  f"second of its kind ({start['second_world_discs']} discs, {start['second_world_new_kernels']} kernels compiled) {start['second_world_s']:.3f} s "
+                  f"second of its kind ({start['second_world_discs']} discs, "
+                  f"{start['second_world_new_kernels']} kernels compiled) {start['second_world_s']:.3f} s "
                   "(construction + 10 steps)", flush=True)
     cases = []
     for clumps in ([False] if args.no_clumps else [False, True]):

@@ -260,7 +260,8 @@ def task_state(folder: Path, task: Task) -> tuple[dict | None, str | None]:
     except OSError:
         return None, f"{path.parent / 'history.csv'} is missing"
     if history != data.get("history_sha256"):
-        return None, f"{path.parent / 'history.csv'} is not the history its task.json recorded (truncated, edited or from another run)"
+        return None, (f"{path.parent / 'history.csv'} is not the history its task.json recorded "
+                      "(truncated, edited or from another run)")
     return data, None
 
 

@@ -1,6 +1,7 @@
 """Golden runs: a few small reference runs whose exact bytes are stored in the repository.
 
-Owns: the golden cases (taichidem's exact sin + cos; the tiny biaxial preset for 4-, 6-, 8-gons and discs; a clump sample
+Owns: the golden cases (taichidem's exact sin + cos; the tiny biaxial preset for 4-, 6-, 8-gons and
+discs; a clump sample
 stepped 1000 steps in each launch mode; a segment-wall drum; the biaxial app end to end), their
 digests (sha256 of the sample, history and final-state bytes, plus a few values written with
 ``repr`` for a readable diff) and the comparison with the stored file

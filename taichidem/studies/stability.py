@@ -1,7 +1,8 @@
 """The numerical-stability suite: hard cases and the invariants an explicit DEM step must keep.
 
 Owns: the hard cases (``CASES``: name -> ``Case``), each a function building a small scene (a
-``World``, its ``Stepper`` and, for servo cases, the biaxial protocol whose servo drives the walls), the runner ``run_case`` that
+``World``, its ``Stepper`` and, for servo cases, the biaxial protocol whose servo drives the
+walls), the runner ``run_case`` that
 steps a case while checking invariants every few steps, and ``unstable_factor`` that finds the
 first time-step factor (dt / critical step) at which a case breaks; ``SuiteTask`` and
 ``run_suite_task``, one case as a task of ``taichidem.studies.ensemble.run_tasks`` (what the app

@@ -166,7 +166,8 @@ def default_sentences(study: Study) -> list[str]:
             f"{d['discs_per_clump']:.1f} discs per clump) against {agg[h_ref]['wall_time_s']:.1f} s at the finest "
             f"h = {1e3 * h_ref:g} mm, and its peak q is within {_pct(abs(d['dq_rel']))} (peak phi within "
             f"{abs(d['dphi_deg']):.2f} deg) of h = {1e3 * h_ref:g} mm (same packings re-meshed, mean over "
-            f"{n_seeds} seed(s){_resolution(study, 'element_size', DEFAULTS['element_size'])}). Its clump outline differs from the polygon "
+            f"{n_seeds} seed(s){_resolution(study, 'element_size', DEFAULTS['element_size'])}). "
+            "Its clump outline differs from the polygon "
             f"by {_pct(d['area_error'], 1)} of the area (Hausdorff distance {_pct(d['hausdorff_r'], 1)} of r), "
             f"against {_pct(agg[h_ref]['area_error'], 1)} ({_pct(agg[h_ref]['hausdorff_r'], 1)} of r) at "
             f"h = {1e3 * h_ref:g} mm.")
@@ -284,7 +285,8 @@ def damped_sentence(study: Study) -> str:
 
     def per_e(fn):
         return " / ".join(fn(e) for e in es)
-    text = (f"**Time step with damped contacts** (the engine's default: min(0.5 x critical, t_c / N_min), N_min = sqrt((0.12 + 24 zeta^2) / 0.005)) "
+    text = ("**Time step with damped contacts** (the engine's default: min(0.5 x critical, t_c / N_min), "
+            "N_min = sqrt((0.12 + 24 zeta^2) / 0.005)) "
             f"resolves the head-on collision of two {1e3 * DAMPED_DIAMETER:g} mm discs by "
             f"{per_e(lambda e: _g(d[e]['value'], '.3g') if d[e] else 'n/a')} steps per contact at "
             f"e = {' / '.join(f'{e:g}' for e in es)} and gives e within "
@@ -300,7 +302,8 @@ def damped_sentence(study: Study) -> str:
             if any(not r["within_bound"] for r in rows)}
     inside = [e for e in es if e not in over]
     if inside:
-        text += f"; the expected largest error (0.12 + 24 zeta^2) / N^2 holds at every N tried for e = {' and '.join(f'{e:g}' for e in inside)}"
+        values = " and ".join(f"{e:g}" for e in inside)
+        text += f"; the expected largest error (0.12 + 24 zeta^2) / N^2 holds at every N tried for e = {values}"
     for e, r in over.items():
         n_over = sum(not x["within_bound"] for x in by_e[e])
         text += (f"; for e = {e:g} it is exceeded at {n_over} of the {len(by_e[e])} N tried (by up to "
@@ -424,7 +427,8 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
               + (f" ({_pct(scatter)}: the standard deviation over seeds, pooled over h)." if np.isfinite(scatter)
                  else " (not measured with one seed)."), ""]
         L += _table(["knob", "setting", "against", "seeds", "d peak q (mean)", "95 % interval", "verdict"],
-                    [[KNOB_TITLES[r["knob"]], _value(r["knob"], r["value"]) + (" **(default)**" if r["default"] else ""),
+                    [[KNOB_TITLES[r["knob"]],
+                      _value(r["knob"], r["value"]) + (" **(default)**" if r["default"] else ""),
                       _value(r["knob"], r["reference"]), str(r["seeds"]), _pct(r["mean"]), _ci(r), _verdict(r)]
                      for r in res])
         L += [""]
@@ -467,11 +471,13 @@ def _knob_sections(study: Study, figures=()) -> list[str]:
               + (f"sample-to-sample scatter of peak q (std over seeds, pooled over h): {_pct(scatter)}."
                  if np.isfinite(scatter) else "one seed: the scatter is not measured."), ""]
         L += _table(["h [mm]", "discs/clump (shape set)", "discs/clump (sample)", "area error", "area error max",
-                     "of which enclosed gaps", "Hausdorff/r", "Hausdorff/r max", "mesh area error", "peak q [MPa]", "d peak q", "d peak phi [deg]",
+                     "of which enclosed gaps", "Hausdorff/r", "Hausdorff/r max", "mesh area error", "peak q [MPa]",
+                     "d peak q", "d peak phi [deg]",
                      "max |d eps_v|", "porosity (consolidated)", "time/step [ms]", "cost [s]", "measured [s]"],
                     [[f"{1e3 * r['value']:g}" + (" *" if r["default"] else ""), f"{r['discs_per_clump']:.1f}",
                       f"{r['sample_discs_per_clump']:.1f}", _pct(r["area_error"]), _pct(r["area_error_max"]),
-                      _pct(r["hole_fraction"]), _pct(r["hausdorff_r"]), _pct(r["hausdorff_r_max"]), f"{r['mesh_area_error']:.1e}",
+                      _pct(r["hole_fraction"]), _pct(r["hausdorff_r"]), _pct(r["hausdorff_r_max"]),
+                      f"{r['mesh_area_error']:.1e}",
                       f"{r['peak_q'] / 1e6:.3f}", _pm(r["dq_rel"], r["dq_rel_std"]), f"{r['dphi_deg']:+.2f}",
                       f"{100 * r['eps_v_maxdiff']:.3f} %", f"{r['porosity']:.4f}", f"{1e3 * r['time_per_step_s']:.3f}",
                       _g(r.get("wall_time_s", math.nan)), f"{r['shear_time_s']:.1f}"] for r in agg])

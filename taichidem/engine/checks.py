@@ -1,0 +1,105 @@
+"""The step's own checks, Python side: what the kernels flag becomes an error or a warning.
+
+Owns: ``TUNNELLING_FRACTION`` and ``speed_limit`` (the tunnelling limit of a stepper), and
+``StepChecks`` (one per stepper: it arms the kernels' flags, turns a non-finite pose into
+``SimulationError`` naming the step and the body - through the run guard when one is set, so
+that the last good state is written - and gives each warning once: a body past the tunnelling
+limit, a boundary set past it (``TunnellingWarning``), discs outside the contact grid
+(``DomainWarning``)). The kernels' side, and why a sum of poses is the test:
+``taichidem.engine.step``.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from taichidem.engine import fields
+from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
+
+#: a body moving more than this fraction of the smallest radius per step is warned about once
+#: (``speed_limit``): at 0.1 an elastic impact at dt = 0.5 x the critical step already
+#: overlaps by ~0.2 r, past where a linear spring models a contact
+TUNNELLING_FRACTION = 0.1
+
+
+def speed_limit(stepper) -> float:
+    """The tunnelling limit [m/s]: ``TUNNELLING_FRACTION`` x the smallest disc radius / dt. A
+    body faster than this moves more than that fraction of a radius per step, so its contacts
+    overlap far more than the contact law is valid for, and at a few times it bodies pass
+    through each other unseen."""
+    return TUNNELLING_FRACTION * float(stepper.world.radius_np.min()) / stepper.state.dt
+
+
+def _per_step(stepper) -> str:
+    return (f"{TUNNELLING_FRACTION:g} x the smallest radius {float(stepper.world.radius_np.min()):.4g} m "
+            f"per dt {stepper.dt:.4g} s")
+
+
+class StepChecks:
+    """The checks of one stepper: the kernels' flags armed, each warning given once."""
+
+    def __init__(self, stepper):
+        self.stepper = stepper
+        self.warned_fast = self.warned_boundary = False
+        self.outside_warned = 0
+        slot = stepper.slot
+        slot.bad_body[None] = fields.NO_BODY
+        slot.speed_limit2[None] = np.inf
+        slot.fast_body[None] = fields.NO_BODY
+
+    def set_speed_limit(self) -> None:
+        """Arm the kernels' speed test at the limit for the dt now (off once warned)."""
+        limit = np.inf if self.warned_fast else speed_limit(self.stepper)
+        self.stepper.slot.speed_limit2[None] = limit * limit
+        self.stepper.slot.fast_body[None] = fields.NO_BODY
+
+    def boundary(self, speed: float, what: str) -> None:
+        """A boundary (``what``: "a wall", "a segment wall", ...) set to move at ``speed`` [m/s]."""
+        limit = speed_limit(self.stepper)
+        if speed > limit and not self.warned_boundary:
+            self.warned_boundary = True
+            warnings.warn(TunnellingWarning(
+                f"{what} at {speed:.4g} m/s is past the tunnelling limit {limit:.4g} m/s "
+                f"({_per_step(self.stepper)}): it moves too far per step for its contacts to be resolved "
+                "and may pass through discs; lower dt or the speed (warned once per stepper)"), stacklevel=4)
+
+    def fast_body(self) -> None:
+        """The step flagged a body past the tunnelling limit: warn once, then stop testing."""
+        st = self.stepper
+        b = int(st.slot.fast_body[None])
+        v = st.world.state()["body_velocity"][b]
+        self.warned_fast = True
+        limit = speed_limit(st)
+        self.set_speed_limit()
+        warnings.warn(TunnellingWarning(
+            f"step {st.step_count}: body {b} moves at {float(np.hypot(*v)):.4g} m/s, above the "
+            f"tunnelling limit {limit:.4g} m/s ({_per_step(st)}): its contacts are not resolved and it "
+            "may pass through other bodies; lower dt or the speed (warned once per stepper)"), stacklevel=4)
+
+    def non_finite(self) -> None:
+        """The step flagged a non-finite pose: SimulationError naming the step and the body."""
+        st = self.stepper
+        b = int(st.slot.bad_body[None])
+        st.slot.bad_body[None] = fields.NO_BODY  # the state stays as it is: a next run stops again
+        now = st.world.state()
+        x, v, om = now["body_position"][b], now["body_velocity"][b], float(now["body_spin"][b])
+        message = (f"step {st.step_count}: body {b} has a non-finite pose (x={x.tolist()}, "
+                   f"v={v.tolist()}, omega={om}); typical causes: a dt above the critical step "
+                   f"({st.dt:.4g} s now), overlaps far past the radii, forces or speeds set too large")
+        if st.guard is not None:  # it writes its last good state and raises
+            st.guard._fail(st, message, b, "non-finite pose")
+        raise SimulationError(message, step=st.step_count, body=b, quantity="non-finite pose")
+
+    def after_rebuild(self) -> None:
+        """A rebuild counted the discs outside the grid: warn when the count grew."""
+        st = self.stepper
+        outside = int(st.slot.outside_count[None])
+        if outside > self.outside_warned:
+            self.outside_warned = outside
+            (ox, oy), h = st.grid_origin, st.cell_size
+            warnings.warn(DomainWarning(
+                f"step {st.step_count}: {outside} disc(s) outside the scene's domain (the box as "
+                f"built, {ox:.4g}..{ox + st.grid_nx * h:.4g} m x {oy:.4g}..{oy + st.grid_ny * h:.4g} m "
+                "with its margin): they left the box (Stepper.outside_count; warned when the "
+                "count grows)"), stacklevel=4)
