@@ -15,6 +15,7 @@ first use. Data flows scene -> sample -> engine -> protocol -> record -> show ->
 """
 import importlib as _importlib
 import os as _os
+from typing import TYPE_CHECKING
 
 # Taichi prints a banner on stdout when it is imported and checks for a newer version online;
 # apps and `--json` output keep stdout for their own results (set these to override).
@@ -63,6 +64,40 @@ _NAMES = {
     "paper": "taichidem",
 }
 __all__ = sorted(_NAMES) + ["__version__"]
+
+if TYPE_CHECKING:  # what editors and type checkers see: the same names, imported eagerly
+    from taichidem import paper
+    from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
+    from taichidem.engine.results import (
+        Bodies,
+        Contacts,
+        Discs,
+        Energy,
+        SegmentContacts,
+        SegmentLoads,
+        WallContacts,
+        WallLoads,
+    )
+    from taichidem.engine.runtime import init, runtime_info
+    from taichidem.engine.simulation import Simulation
+    from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, History
+    from taichidem.protocol.preparation import Sample, make_sample
+    from taichidem.record.files import check_writable
+    from taichidem.record.lammps import write_lammps
+    from taichidem.record.vtk import VtkSeries, save_vtk
+    from taichidem.sample import (
+        PAPER_MATERIAL,
+        Clump,
+        SampleSpec,
+        WorldBuilder,
+        clump_from_polygon,
+        disc_clump,
+        make_particle,
+        random_polygon,
+    )
+    from taichidem.scene import WALL_NAMES, Effects, Material, SegmentWall, Wall, WorldDescription, box_walls
+    from taichidem.scene.exact import sincos
+    from taichidem.show import GifWriter, render_frame, snapshot_of, write_png
 
 
 def __getattr__(name):

@@ -159,3 +159,17 @@ def test_restitution_one_rebounds_elastically_at_the_default_step(speed):
         v1 = sim.bodies().velocity
     ratio = -(v1[1, 0] - v1[0, 0]) / (v0[1, 0] - v0[0, 0])
     assert ratio == pytest.approx(1.0, rel=0.005)
+
+
+def test_type_checkers_see_every_lazy_name():
+    """The TYPE_CHECKING imports of taichidem/__init__.py (what editors complete after ``td.``)
+    are exactly the lazy names, each from the module it is loaded from."""
+    import ast
+    from pathlib import Path
+    tree = ast.parse(Path(td.__file__).read_text())
+    block = next(n for n in tree.body if isinstance(n, ast.If) and getattr(n.test, "id", "") == "TYPE_CHECKING")
+    seen = {}
+    for node in block.body:
+        for alias in node.names:
+            seen[alias.name] = node.module if alias.name != "paper" else "taichidem"
+    assert seen == td._NAMES
