@@ -29,6 +29,7 @@ ways of running (in this process with checkpoints, or as tasks on workers).
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import math
 import os
 import shutil
@@ -54,6 +55,7 @@ from taichidem.apps.cli import (
     sample_id,
     seed_list,
 )
+from taichidem.record.files import LOCK_NAME, FolderLock, clean_temps, naming, read_json, write_json
 from taichidem.show.capture import GIF_CONSOLIDATION_FRAMES, GIF_FORCE_FACTOR, GIF_HEIGHT
 
 DEFAULT_ROOT = "./taichidem-out/biaxial"
@@ -211,7 +213,6 @@ def protocol_of(settings: dict):
 # The run folder: a new one, a reused one, a resumed one
 # ---------------------------------------------------------------------------------------------
 def _listing(folder: Path) -> list[str]:
-    from taichidem.record.files import LOCK_NAME
     return sorted(p.name + ("/" if p.is_dir() else "") for p in folder.iterdir() if p.name != LOCK_NAME)
 
 
@@ -229,7 +230,6 @@ def _owned_sample_files(sdir: Path) -> tuple[str, ...]:
 
 def _clean_temps(out: Path) -> None:
     """Delete the temporary files of this app's files that a killed run left behind."""
-    from taichidem.record.files import clean_temps
     clean_temps(out, OWNED_FILES)
     for sdir in out.iterdir():
         if sdir.is_dir() and _is_sample_folder(sdir.name):
@@ -299,7 +299,6 @@ def _new_run_folder(args) -> Path:
 
 
 def _ours(path: Path) -> bool:
-    from taichidem.record.files import read_json
     try:
         return read_json(path).get("format") == RUN_FORMAT
     except ValueError:
@@ -307,7 +306,6 @@ def _ours(path: Path) -> bool:
 
 
 def _read_run_file(folder: Path) -> dict:
-    from taichidem.record.files import read_json
     path = folder / "run.json"
     if not folder.is_dir():
         raise AppError(f"--resume {folder}: no such folder; give a folder written by this app")
@@ -419,7 +417,6 @@ def _sample_plan(folder: Path, sid: str, fp: str) -> dict:
     """What --resume does with a sample (kept, continued from its checkpoint, or run again),
     after checking every file of it that is there."""
     from taichidem.engine import checkpoint
-    from taichidem.record.files import read_json
     from taichidem.record.history import read_history
     sdir = folder / sid
     done, ckpt, hist = sdir / "done.json", sdir / "checkpoint.npz", sdir / "history.csv"
@@ -538,7 +535,6 @@ def run_study(args, *, out: Path, settings: dict, fp: str, plans: dict | None = 
     from taichidem.protocol.biaxial import BiaxialRun
     from taichidem.protocol.measure import HISTORY_COLUMNS
     from taichidem.protocol.preparation import make_sample
-    from taichidem.record.files import naming, write_json
     from taichidem.record.guard import SimulationError
     from taichidem.record.history import HistoryWriter
     from taichidem.record.identity import conditions
@@ -793,7 +789,6 @@ def _record_provenance(out: Path, info, session: dict, done: dict) -> None:
     worker processes, slots), when it started, its wall time, whether it was interrupted and
     the tasks it ran; ``tasks``: per finished task the host, pid, Dask worker and wall time it
     ran with (from its task.json) and the session that ran it (an index into executions)."""
-    from taichidem.record.files import read_json, write_json
     path = out / "run.json"
     doc = read_json(path, what="run file")
     executions = list(doc.get("executions", [])) + [dict(session, executor=info.to_json())]
@@ -832,7 +827,6 @@ def _print_table(entries, tables, log):
 def _preflight(args) -> None:
     """Everything that would refuse the run, checked before its folder or any file is made:
     the runtime settings, the flags that need one process, the extras the flags need."""
-    import importlib.util
 
     from taichidem.engine import runtime
     try:
@@ -856,7 +850,6 @@ def _preflight(args) -> None:
 
 
 def _run(argv) -> int:
-    from taichidem.record.files import FolderLock, write_json
     from taichidem.record.identity import code_version, conditions, fingerprint
     parser = build_parser()
     args = parser.parse_args(argv)

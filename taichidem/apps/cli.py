@@ -20,6 +20,7 @@ import signal
 import sys
 
 from taichidem import paper
+from taichidem.record.files import check_writable, discard_open_temps
 
 PRESETS = {
     # box [m]; the particle sizes are the paper's in every preset
@@ -192,7 +193,6 @@ def app_main(run, argv=None) -> int:
     - on every way out, temporary files not yet put in place are deleted.
     With the environment variable TAICHIDEM_TRACEBACK=1 the failures are raised instead.
     """
-    from taichidem.record.files import discard_open_temps
     from taichidem.record.guard import SimulationError
     argv = list(sys.argv[1:] if argv is None else argv)
     previous = None
@@ -227,7 +227,6 @@ def check_output(path, *, folder: bool, flag: str = "--out", suffix: str | None 
     """Refuse an output ``path`` that cannot be written (``taichidem.record.files.
     check_writable``), or a file path not ending in ``suffix`` (e.g. ".png": ``--out figdir``
     is not a picture's name), before any work, as an AppError naming ``flag``."""
-    from taichidem.record.files import check_writable
     try:
         checked = check_writable(path, folder=folder)
     except OSError as exc:

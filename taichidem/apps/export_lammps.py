@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from taichidem.apps.cli import AppError, Parser, app_main, check_output
+from taichidem.record.files import read_json
 
 
 def main(argv=None) -> int:
@@ -73,7 +74,6 @@ def _load_sample(sample: Path, *, unfinished: bool):
     """(checkpoint data, its meta) of a biaxial sample folder, or AppError saying what it lacks."""
     from taichidem.apps.biaxial import DONE_FORMAT
     from taichidem.engine import checkpoint
-    from taichidem.record.files import read_json
     if not sample.is_dir():
         raise AppError(f"{sample}: not a folder (give a sample folder of a biaxial run, e.g. "
                        "taichidem-out/biaxial/S-2)")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from taichidem import paper
 from taichidem.apps.cli import PRESETS, Parser, add_sample_flags, app_main, check_output, edge_count, sample_id
+from taichidem.record.files import write_json
 
 PAPER_TABLE2 = paper.TABLE2
 
@@ -39,7 +40,6 @@ def _run(argv) -> int:
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichidem.engine import runtime
     from taichidem.protocol.preparation import make_sample
-    from taichidem.record.files import write_json
     from taichidem.record.summary import output_dir, to_json
     from taichidem.sample.packing import SampleSpec
     from taichidem.show import plots

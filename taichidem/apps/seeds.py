@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.apps.cli import Parser, app_main, check_output
+from taichidem.record.files import write_json
 
 QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak phi [deg]"),
               ("max_contraction", 100.0, "max contraction [%]"), ("final_eps_v", 100.0, "final eps_v [%]"),
@@ -99,7 +100,6 @@ def main(argv=None) -> int:
 
 
 def _run(argv) -> int:
-    from taichidem.record.files import write_json
     p = Parser(prog="python -m taichidem.apps.seeds",
                description="Mean, standard deviation and range over seeds of the peak values "
                            "of several taichidem.apps.biaxial runs.")

@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 from taichidem.apps.cli import Parser, add_executor_flags, app_main, check_output, ranged
+from taichidem.record.files import write_text
 
 COLUMNS = ("case", "invariants checked", "energy error max / min (tol)",
            "max overlap disc / wall", "max dt / critical now", "first unstable factor", "steps",
@@ -147,7 +148,6 @@ def _line(res: dict, factor: dict | None) -> str:
 
 
 def _run(argv) -> int:
-    from taichidem.record.files import write_text
     from taichidem.studies import stability
     names = stability.case_names()
     parser = build_parser(names)

@@ -9,9 +9,11 @@ uninterrupted run would). Protocol-level state (phase, reference height, ...) tr
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import cast
 
@@ -20,6 +22,7 @@ import numpy as np
 from taichidem.scene.description import WorldDescription
 from taichidem.scene.materials import Material
 from taichidem.scene.segments import SegmentWall
+from taichidem.scene.validate import check_finite_arrays
 from taichidem.scene.walls import Wall
 
 FORMAT = "taichidem-checkpoint"
@@ -68,7 +71,6 @@ def save(path, stepper=None, meta: dict | None = None, *, data: dict | None = No
     data = data if data is not None else capture(stepper, meta)
     if meta is not None and data is not None:
         data = dict(data, json_meta=np.array(json.dumps(meta)))
-    from taichidem.scene.validate import check_finite_arrays
     check_finite_arrays({k: v for k, v in data.items() if k.startswith("state_")}, f"checkpoint {path}")
     data = dict({k: v for k, v in data.items() if k != "digest"}, digest=np.array(digest(data)))
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -88,7 +90,6 @@ def digest(data: dict) -> str:
     """sha256 of a checkpoint's arrays (each name, dtype, shape and bytes, by name; its own
     ``digest`` left out): stored in the file, checked by ``load``, so an edited value (a step
     count, a position) is a damaged file, not a state to continue."""
-    import hashlib
     h = hashlib.sha256()
     for name in sorted(k for k in data if k != "digest"):
         a = np.ascontiguousarray(data[name])
@@ -101,7 +102,6 @@ def load(path) -> dict:
     """Read a checkpoint file into a dict of arrays; checks format and version, and that every
     state array is finite. A file that is not a readable checkpoint (truncated, not a zip,
     damaged) is a ValueError naming it."""
-    import zipfile
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
@@ -117,7 +117,6 @@ def load(path) -> dict:
     if str(data.get("digest", "")) != digest(data):
         raise ValueError(f"checkpoint {path} is damaged: its arrays do not match the digest it was "
                          "written with (edited or corrupted)")
-    from taichidem.scene.validate import check_finite_arrays
     check_finite_arrays({k: v for k, v in data.items() if k.startswith("state_")}, f"checkpoint {path}")
     return data
 

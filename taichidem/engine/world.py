@@ -13,6 +13,7 @@ materials, walls, segment walls, reserve capacity) live beside the lease they be
 
 import math
 import weakref
+from dataclasses import replace
 
 import numpy as np
 import taichi as ti
@@ -220,7 +221,6 @@ class World:
             a = default(desc.body_count) if a is None else a
             p = default(part.body_count) if p is None else p
             return np.concatenate([a, p])
-        from dataclasses import replace
         merged = replace(
             desc,
             disc_body=np.concatenate([desc.disc_body, part.disc_body + b0]).astype(np.int32),
@@ -268,7 +268,6 @@ class World:
         if not self.effects.local_damping:
             raise ValueError("local damping was not compiled into this scene: build it with "
                              "local_damping > 0 or finalize(effects={'local_damping': True})")
-        from dataclasses import replace
         forced = dict(self.desc.effects_forced, local_damping=True)
         self.desc = replace(self.desc, local_damping=alpha, effects_forced=tuple(sorted(forced.items())))
         slot.local_damping[None] = alpha

@@ -56,6 +56,7 @@ import numpy as np
 from taichidem.engine import checkpoint
 from taichidem.record.files import write_text
 from taichidem.scene import exact
+from taichidem.scene.validate import check_finite_arrays
 from taichidem.scene.walls import WALL_NAMES
 
 DATA_NAME = "data.lmp"
@@ -299,7 +300,6 @@ def write_lammps(folder, source, *, drop=(), synchronize: bool = True, walls: st
                          "without them)")
     dropped = tuple(k for k in found if k in drop)
 
-    from taichidem.scene.validate import check_finite_arrays
     check_finite_arrays({k: st[k] for k in ("disc_position", "disc_radius", "body_position", "body_angle",
                                             "body_velocity", "body_spin", "wall_position") if k in st},
                         "write_lammps: the state")

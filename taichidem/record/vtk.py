@@ -31,8 +31,10 @@ under a temporary name and moved in place.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import re
 import xml.sax.saxutils as _xml
 from pathlib import Path
 
@@ -40,6 +42,7 @@ import numpy as np
 
 from taichidem.record.files import AtomicFile, read_json, write_json, write_text
 from taichidem.scene import exact
+from taichidem.scene.validate import check_finite_arrays
 
 SLIDING_TOLERANCE = 1e-9          # relative: |shear| >= mu x normal x (1 - this) is sliding
 CONSOLIDATION_FRAMES = 4          # as generated, two during consolidation, consolidated
@@ -104,7 +107,6 @@ def _xyz(a):
 
 
 def _sha256(path: Path) -> str:
-    import hashlib
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
@@ -130,7 +132,6 @@ def frame_paths(path) -> dict:
 
 def write_frame(path, frame: dict) -> list[Path]:
     """Write a ``vtk_frame`` to ``path`` and its sibling files; returns the paths written."""
-    from taichidem.scene.validate import check_finite_arrays
     check_finite_arrays({k: frame[k] for k in ("disc_position", "radius", "velocity", "spin", "walls")
                          if k in frame}, f"VTK frame {path}")
     meshio = _meshio()
@@ -225,7 +226,6 @@ class VtkSeries:
         writes them again, the same bytes),
         and the numbering goes on after the kept ones. Returns the frames kept (0 without an
         index)."""
-        import re
         try:
             text = self.path.read_text()
         except FileNotFoundError:

@@ -26,7 +26,10 @@ import math
 import os
 import statistics
 import sys
+import tempfile
 import time
+
+from taichidem.scene.walls import box_walls
 
 _TILES: dict = {}
 _TILE_FILE: str | None = None   # --tiles: the patches kept in (or taken from) this file
@@ -60,7 +63,6 @@ def packing(disc_target: int, *, clumps: bool):
     import numpy as np
 
     from taichidem.sample.builder import WorldBuilder
-    from taichidem.scene.walls import box_walls
     tile = _tile(clumps)
     per = tile.disc_count
     nx = max(1, int(round(math.sqrt(disc_target / per))))
@@ -199,7 +201,6 @@ def compare(args, what: str) -> dict:
     machine's speed falls on both alike), all timing the packings the first child made; return
     per case and mode the median disc-steps/s of each and the ratio without / with."""
     import subprocess
-    import tempfile
     flag, without, with_ = COMPARISONS[what]
     tiles = os.path.join(tempfile.mkdtemp(prefix="taichidem-bench-"), "tiles.pickle")
     base = [sys.executable, "-m", "taichidem.bench", "--json", "--no-startup", "--repeats", "1",

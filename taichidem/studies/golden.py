@@ -23,12 +23,18 @@ import os
 import subprocess
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from taichidem.engine.checkpoint import digest  # sha256 of named arrays: name, dtype, shape, bytes
 from taichidem.record.identity import PACKAGE
+from taichidem.scene import exact
+from taichidem.scene.exact import sincos
+from taichidem.scene.materials import Material
+from taichidem.scene.segments import SegmentWall
+from taichidem.scene.walls import box_walls
 
 STORED = PACKAGE.parent / "tests" / "golden" / "runs.json"
 #: the conditions the golden runs are made under (the bytes do not depend on the CPU with these)
@@ -75,7 +81,6 @@ def case_clump_steps() -> dict:
     disc's contact forces in another order (from both sides of each pair), so its bytes are its
     own; serial and parts give the same bytes on this sample. No mode's bytes depend on the
     thread count."""
-    from dataclasses import replace
 
     from taichidem.engine import Stepper, World
     desc = replace(_sample(6).description, gravity=np.array([0.0, -9.81]))
@@ -96,10 +101,6 @@ def case_drum() -> dict:
     """A 24-segment drum (R = 40 mm) of 60 discs turning at 2 rad/s under gravity, 3000 steps."""
     from taichidem.engine import Stepper, World
     from taichidem.sample.builder import WorldBuilder
-    from taichidem.scene.exact import sincos
-    from taichidem.scene.materials import Material
-    from taichidem.scene.segments import SegmentWall
-    from taichidem.scene.walls import box_walls
     R, c = 0.04, 0.042
     s, co = sincos(np.arange(24) * (2.0 * np.pi / 24))
     drum = SegmentWall(points=tuple(map(tuple, np.column_stack([c + R * co, c + R * s]))), closed=True, kn=1e6,
@@ -147,7 +148,6 @@ def _sines() -> dict:
     """sin(x) + cos(x) at 100001 points of [0, 100]: by numpy, by Taichi's ti.sin/ti.cos (the
     C library's) and by taichidem's exact sincos (numpy and kernel)."""
     from taichidem.engine.exact import probe_sines
-    from taichidem.scene import exact
     x = np.linspace(0.0, 100.0, 100001)
     libm, kern = np.zeros_like(x), np.zeros_like(x)
     probe_sines(x, libm, kern)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from taichidem.paper import ELEMENT_SIZE
+from taichidem.record.files import atomic_write
 
 KNOBS = ("element_size", "time_step", "strain_rate", "precision", "skin")
 """The five knobs, in report order (the ``knob`` column of accuracy.csv)."""
@@ -132,7 +133,6 @@ class Study:
 def save_study(study: Study, path) -> Path:
     """Pickle the study's data (config, seeds, rows, curves, facts) for ``--replot``, atomically
     (``taichidem.record.files.atomic_write``)."""
-    from taichidem.record.files import atomic_write
     data = dict(config=study.config, seeds=study.seeds, threads=study.threads, rows=study.rows,
                 curves=study.curves, facts={k: v for k, v in study.facts.items()})
     with atomic_write(path) as f:

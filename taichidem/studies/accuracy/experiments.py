@@ -79,6 +79,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from taichidem.scene.materials import Material
+from taichidem.scene.walls import box_walls
 from taichidem.studies import ensemble
 from taichidem.studies.accuracy.config import (
     COLLISION_DIAMETER,
@@ -256,7 +258,6 @@ def _collision_builder(pairs: int, material):
     lonely body's critical-step estimate is the disc-disc one), and the centres of ``pairs``
     collision sites on a grid 0.1 m apart (far apart from each other)."""
     from taichidem.sample.builder import WorldBuilder
-    from taichidem.scene.walls import box_walls
     spacing = 0.1
     cols = int(math.ceil(math.sqrt(pairs)))
     size = spacing * (cols + 1)
@@ -282,7 +283,6 @@ def collision_description(pairs: int, seed: int = 5, h: float = 0.003):
     A_0, B_0, A_1, B_1, ... (``_collision_builder``)."""
     from taichidem.sample.clumps import clump_from_polygon
     from taichidem.sample.polygons import random_polygon
-    from taichidem.scene.materials import Material
     rng = np.random.default_rng(seed)
     a = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
     b = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
@@ -313,7 +313,6 @@ def damped_collision_description(restitution: float, pairs: int):
     closing at 2 x COLLISION_SPEED; ``CollisionEnsemble.run``'s ``shift`` sets each pair's start
     phase."""
     from taichidem.sample.clumps import disc_clump
-    from taichidem.scene.materials import Material
     mat = Material(density=2650.0, kn=1e8, ks=1e8, friction=0.0, restitution=restitution)
     builder, centres = _collision_builder(pairs, mat)
     disc = disc_clump(0.5 * DAMPED_DIAMETER)
