@@ -31,9 +31,13 @@ def speed_limit(stepper) -> float:
     return TUNNELLING_FRACTION * float(stepper.world.radius_np.min()) / stepper.state.dt
 
 
-def _per_step(stepper) -> str:
-    return (f"{TUNNELLING_FRACTION:g} x the smallest radius {float(stepper.world.radius_np.min()):.4g} m "
-            f"per dt {stepper.dt:.4g} s")
+def _warn_tunnelling(stepper, head: str, limit: float) -> None:
+    """One TunnellingWarning, ``head`` saying what moves how fast ("a wall at 2000 m/s is")."""
+    warnings.warn(TunnellingWarning(
+        f"{head} past the tunnelling limit {limit:.4g} m/s "
+        f"({TUNNELLING_FRACTION:g} x the smallest radius {float(stepper.world.radius_np.min()):.4g} m "
+        f"per dt {stepper.dt:.4g} s): its contacts are not resolved and it may pass through the "
+        "bodies it meets; lower dt or the speed (warned once per stepper)"), stacklevel=5)
 
 
 class StepChecks:
@@ -59,10 +63,7 @@ class StepChecks:
         limit = speed_limit(self.stepper)
         if speed > limit and not self.warned_boundary:
             self.warned_boundary = True
-            warnings.warn(TunnellingWarning(
-                f"{what} at {speed:.4g} m/s is past the tunnelling limit {limit:.4g} m/s "
-                f"({_per_step(self.stepper)}): it moves too far per step for its contacts to be resolved "
-                "and may pass through discs; lower dt or the speed (warned once per stepper)"), stacklevel=4)
+            _warn_tunnelling(self.stepper, f"{what} at {speed:.4g} m/s is", limit)
 
     def fast_body(self) -> None:
         """The step flagged a body past the tunnelling limit: warn once, then stop testing."""
@@ -72,10 +73,7 @@ class StepChecks:
         self.warned_fast = True
         limit = speed_limit(st)
         self.set_speed_limit()
-        warnings.warn(TunnellingWarning(
-            f"step {st.step_count}: body {b} moves at {float(np.hypot(*v)):.4g} m/s, above the "
-            f"tunnelling limit {limit:.4g} m/s ({_per_step(st)}): its contacts are not resolved and it "
-            "may pass through other bodies; lower dt or the speed (warned once per stepper)"), stacklevel=4)
+        _warn_tunnelling(st, f"step {st.step_count}: body {b} moves at {float(np.hypot(*v)):.4g} m/s,", limit)
 
     def non_finite(self) -> None:
         """The step flagged a non-finite pose: SimulationError naming the step and the body."""
@@ -88,7 +86,7 @@ class StepChecks:
                    f"v={v.tolist()}, omega={om}); typical causes: a dt above the critical step "
                    f"({st.dt:.4g} s now), overlaps far past the radii, forces or speeds set too large")
         if st.guard is not None:  # it writes its last good state and raises
-            st.guard._fail(st, message, b, "non-finite pose")
+            st.guard.fail(st, message, b, "non-finite pose")
         raise SimulationError(message, step=st.step_count, body=b, quantity="non-finite pose")
 
     def after_rebuild(self) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from taichidem.engine.results import Contacts, Energy, SegmentContacts, WallContacts
+from taichidem.scene.walls import wall_gaps
 
 
 def contacts(stepper, state=None) -> Contacts:
@@ -47,7 +48,7 @@ def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
     pos = state["disc_position"]
     rad = w.radius_np
     wp = state["wall_position"]
-    gaps = np.stack([pos[:, 0] - wp[0], wp[1] - pos[:, 0], pos[:, 1] - wp[2], wp[3] - pos[:, 1]], axis=1)
+    gaps = wall_gaps(pos, wp)
     ov = rad[:, None] - gaps
     disc, wall = np.nonzero(ov > 0)
     wt = w.wall_table

@@ -24,7 +24,9 @@ from taichidem.engine.results import (
 )
 from taichidem.engine.stepper import Stepper
 from taichidem.engine.world import World
+from taichidem.scene.segments import closest_points
 from taichidem.scene.validate import check_range
+from taichidem.scene.walls import WALL_NAMES, wall_gaps
 
 #: the largest overlap a scene may start with, as a fraction of the smaller radius (disc pairs)
 #: or of the disc's radius (walls): a spring compressed 10 % of a radius already throws the
@@ -61,9 +63,9 @@ class Simulation:
         self.world = World(description, reserve=reserve)
         try:
             self.stepper = Stepper(self.world, dt=dt, safety=safety, **options)
-            w = self.world
-            problem = overlap_problem(self.stepper, w.state()["disc_position"], w.radius_np, w.desc.disc_body,
-                                      0, max_overlap, walls=w.state()["wall_position"])
+            w, now = self.world, self.world.state()
+            problem = overlap_problem(self.stepper, now["disc_position"], w.radius_np, w.desc.disc_body,
+                                      0, max_overlap, walls=now["wall_position"])
             if problem:
                 raise ValueError(f"Simulation: {problem} at the start: the contact would throw them apart "
                                  "far faster than the scene moves; place them apart (taichidem.sample."
@@ -211,7 +213,7 @@ class Simulation:
         wall_of = world.segments["wall"]
         reach = np.hypot(*(st["segments"] - st["pivot"][wall_of][:, None, :]).transpose(2, 0, 1)).max(axis=1)
         speed = np.hypot(*st["velocity"].T)[wall_of] + np.abs(st["spin"])[wall_of] * reach
-        self.stepper.warn_if_fast(float(speed.max()), "a segment wall")
+        self.stepper.checks.boundary(float(speed.max()), "a segment wall")
 
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
@@ -281,7 +283,6 @@ class Simulation:
         crit = self.stepper.critical_dt()
         if self.stepper.dt > crit:
             self.stepper.dt = self.safety * crit
-        self.stepper.checks.set_speed_limit()  # the smallest radius may be a new one
         return np.arange(b0, world.body_count)
 
     def set_local_damping(self, alpha: float) -> None:
@@ -379,7 +380,6 @@ class Simulation:
             self.destroy()
 
 
-
 def overlap_problem(stepper, xy, r, body, first, max_overlap, *, body_offset=0, walls) -> str | None:
     """The worst overlap of the discs ``first:`` (centres ``xy``, radii ``r``, bodies ``body``,
     all discs of the scene) with a disc of another body, a box wall (positions ``walls``: x
@@ -404,19 +404,16 @@ def overlap_problem(stepper, xy, r, body, first, max_overlap, *, body_offset=0, 
             said = (f"body {int(body[a]) - (body_offset if a >= first else 0)} overlaps body "
                     f"{int(body[b]) - (body_offset if b >= first else 0)} by {overlap[k]:.4g} m "
                     f"({overlap[k] / small[k]:.3g} x the smaller radius)")
-    gaps = np.stack([new_xy[:, 0] - walls[0], walls[1] - new_xy[:, 0],
-                     new_xy[:, 1] - walls[2], walls[3] - new_xy[:, 1]], axis=1)
+    gaps = wall_gaps(new_xy, walls)
     excess = (new_r[:, None] - gaps) / new_r[:, None] - max_overlap
     if excess.size and excess.max() > worst:
         k, wl = (int(i) for i in np.unravel_index(int(np.argmax(excess)), excess.shape))
         worst = excess[k, wl]
-        from taichidem.scene.walls import WALL_NAMES
         said = (f"body {int(new_body[k])} overlaps the {WALL_NAMES[wl]} wall by "
                 f"{new_r[k] - gaps[k, wl]:.4g} m ({(new_r[k] - gaps[k, wl]) / new_r[k]:.3g} x its radius)")
     if stepper.world.desc.segment_walls:
-        from taichidem.scene.segments import closest_points, flatten_segments
         seg = stepper.segment_loads().segments
-        fl = flatten_segments(stepper.world.desc.segment_walls)
+        fl = stepper.world.segments
         p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], fl["prev"], fl["next"])
         gap = np.hypot(*(new_xy[:, None, :] - p).transpose(2, 0, 1)).min(axis=1)
         excess = (new_r - gap) / new_r - max_overlap

@@ -9,6 +9,10 @@ compiled once per slot (``taichidem.engine.fields``):
   each part's contacts and bodies on one thread (the CPU mode for large worlds);
 - ``run_parallel``: one step per launch, every loop over all threads (the GPU mode).
 
+Over 500 lines because the whole step reads top to bottom here, one ``ti.func`` per job in the
+order the kernels run them; the contact laws (``contact``), the segment walls
+(``segment_walls``) and the broad phase (``neighbors``) are modules of their own.
+
 Contacts: serial and parts steps use a half list - a pair within a part is computed once and
 added to both discs in row order, a pair across parts is listed on both sides and each side adds
 only to its own disc; the parallel step's full list has each disc sum its own rows. No float
@@ -40,10 +44,6 @@ math cannot remove the test) or the speed is past the tunnelling limit, a second
 lowest such body (``bad_body`` / ``fast_body``; the parallel loop tests each body itself), and
 the kernels return it as a flag, so the stepper stops the run at that step (or warns once)
 without reading any field.
-
-Over 500 lines because the whole step reads top to bottom here, one ``ti.func`` per job in the
-order the kernels run them; the contact laws (``contact``), the segment walls
-(``segment_walls``) and the broad phase (``neighbors``) are modules of their own.
 
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is not in
 the compiled kernel. The step of a frictionless, gravity-free disc world contains no shear,

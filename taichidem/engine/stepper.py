@@ -188,11 +188,6 @@ class Stepper:
         """The tunnelling limit [m/s] (``taichidem.engine.checks.speed_limit``)."""
         return checks.speed_limit(self)
 
-    def warn_if_fast(self, speed: float, what: str) -> None:
-        """Warn (TunnellingWarning, once per stepper) if a boundary set to move at ``speed``
-        [m/s] (``what``: "a wall", "a segment wall") is past the tunnelling limit."""
-        self.checks.boundary(speed, what)
-
     @property
     def outside_count(self) -> int:
         """Discs outside the contact grid (the box as built plus its margin) at the last
@@ -253,7 +248,7 @@ class Stepper:
             raise ValueError(f"wall velocity {list(velocity)!r} must be 4 finite values [m/s]")
         step.set_wall_velocity(self._live(), v)
         self.pack_walls()
-        self.warn_if_fast(float(np.abs(v).max()), "a wall")
+        self.checks.boundary(float(np.abs(v).max()), "a wall")
 
     def set_wall_control(self, control: WallControl | None) -> None:
         """Let the step drive the walls (``WallControl``), or stop it (None: every wall keeps
@@ -262,9 +257,9 @@ class Stepper:
         c = control or WallControl()
         if control is not None:
             if c.servo:
-                self.warn_if_fast(max(c.velocity_max, c.approach_speed or 0.0), "a servo wall's speed cap")
+                self.checks.boundary(max(c.velocity_max, c.approach_speed or 0.0), "a servo wall's speed cap")
             if c.platen_speed is not None:
-                self.warn_if_fast(abs(c.platen_speed), "the platen speed")
+                self.checks.boundary(abs(c.platen_speed), "the platen speed")
         modes = [1 if wl in c.servo else 0 for wl in range(4)]
         if c.platen_speed is not None:
             modes[2] = modes[3] = 2
@@ -322,6 +317,8 @@ class Stepper:
         self.state.current = new
         self.state.rebuild_count += 1
         self.checks.after_rebuild()
+        if self._built_version != self.world.version and self.state.dt > 0:
+            self.checks.set_speed_limit()  # radii or bodies set from outside: the limit may move
         self._built_version = self.world.version
         self.pack_walls()
         if self.effects.segments and slot.segment_overflow[None]:

@@ -8,6 +8,10 @@ consolidation ended) and ``coordination_number``. The batch CLI, the live window
 and the stability suite all drive this one machine; what they do with the events (write a CSV
 row, draw a frame, check an overshoot) is theirs.
 
+Over 500 lines because the two phases, their events, the sanity checks and the checkpoint share
+the one run object; the measurement (``measure``), the servo law (``servo``) and the sample
+(``preparation``) are modules of their own.
+
 Consolidation: all four walls servo to sigma_0; a check every ``check_interval`` steps, until
 every wall is within ``stress_tolerance`` of its target and the assembly is in equilibrium
 (PFC's mean unbalanced-force ratio below ``equilibrium_ratio``) or ``consolidation_steps_max``.
@@ -29,10 +33,6 @@ platens need to reach it.
 
 A run saved between two chunks (``save_checkpoint``) and resumed (``BiaxialRun.resume``)
 continues bit for bit, its history rows included.
-
-Over 500 lines because the two phases, their events, the sanity checks and the checkpoint share
-the one run object; the measurement (``measure``), the servo law (``servo``) and the sample
-(``preparation``) are modules of their own.
 """
 from __future__ import annotations
 

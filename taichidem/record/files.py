@@ -4,6 +4,7 @@ Owns: ``AtomicFile`` and ``atomic_write`` (a temporary file in the target's fold
 then ``os.replace``d over the target: a reader sees the old file or the new one, never part of
 one; the temporary file is removed on every exit path that Python sees, and by ``clean_temps``
 the next time the folder is used after a ``kill -9``), ``write_text`` / ``write_json``,
+``file_sha256``,
 ``named_os_error`` (an ``OSError`` that names the file the user asked for, not a temporary
 one), ``check_writable`` (refuse an output path before any work), and ``FolderLock`` (one
 process per results folder; the lock goes with the process, even a killed one). No Taichi.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import json
 import os
 import tempfile
@@ -125,6 +127,11 @@ def atomic_write(path):
         out.discard()
         raise
     out.commit()
+
+
+def file_sha256(path) -> str:
+    """The sha256 of a file's bytes (hex): what a run's records hold to prove their files."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def write_bytes(path, data: bytes) -> Path:

@@ -1,11 +1,13 @@
 """The run guard: stop a run that has gone wrong, say what and where, keep the last good state.
 
 Owns: ``Guard`` (checked by ``Stepper.run`` every ``interval`` steps, cheaply, from numpy copies
-of body state): non-finite positions or velocities, runaway kinetic energy (above ``energy_limit``
-or ``energy_growth`` x the largest value seen at a good check), and escaped discs (a disc centre
-outside the walls by more than ``escape_margin``). On failure it writes the last good state
-(kept in memory at each good check) to ``checkpoint_path`` when one is given, and raises
-``SimulationError`` naming the step, the body and the quantity.
+of body state): non-finite positions or velocities (the step stops at one itself, every step,
+through ``fail`` here: ``taichidem.engine.checks``; the guard sees a state changed between
+chunks), runaway kinetic energy (above ``energy_limit`` or ``energy_growth`` x the largest
+value seen at a good check) and escaped discs (a disc centre outside the walls by more than
+``escape_margin``). On failure it writes
+the last good state (kept in memory at each good check) to ``checkpoint_path`` when one is
+given, and raises ``SimulationError`` naming the step, the body and the quantity.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from taichidem.engine.errors import SimulationError
+from taichidem.scene.walls import wall_gaps
 
 __all__ = ["Guard", "SimulationError"]
 
@@ -43,34 +46,37 @@ class Guard:
         now = w.state()
         x, v, om = now["body_position"], now["body_velocity"], now["body_spin"]
         step = stepper.step_count
+        # the step stops at a non-finite pose itself; this sees a state changed between chunks
         bad = ~np.isfinite(x).all(axis=1) | ~np.isfinite(v).all(axis=1) | ~np.isfinite(om)
         if bad.any():
             b = int(np.argmax(bad))
             what = "position" if not np.isfinite(x[b]).all() else "velocity"
-            self._fail(stepper, f"step {step}: body {b} has a non-finite {what} "
-                                f"(x={x[b].tolist()}, v={v[b].tolist()}, omega={float(om[b])})", b, what)
+            self.fail(stepper, f"step {step}: body {b} has a non-finite {what} "
+                               f"(x={x[b].tolist()}, v={v[b].tolist()}, omega={float(om[b])})", b, what)
         ke_b = 0.5 * desc.body_mass * np.einsum("ij,ij->i", v, v) + 0.5 * desc.body_inertia * om ** 2
         ke = float(ke_b.sum())
         limit = min(self.energy_limit, self.energy_growth * self.kinetic_max if self.kinetic_max > 0 else math.inf)
         if ke > limit:
             b = int(np.argmax(ke_b))
-            self._fail(stepper, f"step {step}: kinetic energy {ke:.4g} J/m exceeds the limit {limit:.4g} J/m "
+            self.fail(stepper, f"step {step}: kinetic energy {ke:.4g} J/m exceeds the limit {limit:.4g} J/m "
                                 f"(fastest body {b}: |v| = {float(np.linalg.norm(v[b])):.4g} m/s)", b,
                        "kinetic energy")
         xl, xr, yb, yt = now["wall_position"]
         margin = self.escape_margin if self.escape_margin is not None else 2 * float(desc.disc_radius.max())
         d = now["disc_position"]
-        out = (d[:, 0] < xl - margin) | (d[:, 0] > xr + margin) | (d[:, 1] < yb - margin) | (d[:, 1] > yt + margin)
+        out = (wall_gaps(d, now["wall_position"]) < -margin).any(axis=1)
         if out.any():
             k = int(np.argmax(out))
             b = int(desc.disc_body[k])
-            self._fail(stepper, f"step {step}: disc {k} of body {b} escaped the box at {d[k].tolist()} "
+            self.fail(stepper, f"step {step}: disc {k} of body {b} escaped the box at {d[k].tolist()} "
                                 f"(walls x {xl:.4g}..{xr:.4g}, y {yb:.4g}..{yt:.4g})", b, "escaped disc")
         self.kinetic_max = max(self.kinetic_max, ke)
         if self.keep_last_good:
             self.last_good = checkpoint.capture(stepper)
 
-    def _fail(self, stepper, message, body, quantity):
+    def fail(self, stepper, message, body, quantity):
+        """Stop the run: write the last good state (if kept and a path is given) and raise
+        SimulationError with ``message`` naming ``body`` and ``quantity``."""
         from taichidem.engine import checkpoint
         path = None
         if self.checkpoint_path is not None and self.last_good is not None:

@@ -7,6 +7,9 @@ of a state LAMMPS's granular styles cannot reproduce), ``read_lammps_data`` (the
 parsed back) and ``read_walls_table`` (the deck's wall-force output). docs/exports.md says how
 to run the deck and how it compares with taichidem.
 
+Over 500 lines because the writer and its reader (the cross-check parses what was written) must
+agree on every line of the three files, and the deck's contact law mirrors taichidem's in full.
+
 The mapping (docs/physics.md is the taichidem side):
 - Discs are LAMMPS spheres of unit-thickness mass, ``atom_style hybrid sphere molecular``
   (the molecule id is the taichidem body + 1, the atom type the material + 1). read_data makes
@@ -39,9 +42,6 @@ The mapping (docs/physics.md is the taichidem side):
   with ``walls="gran"`` the plane is moved outward until every centre is at least
   ``wall_margin`` x its radius inside (``LammpsExport.wall_shift`` [m] per wall; that wall
   loses load), or the export refused (``crossed="refuse"``).
-
-Over 500 lines because the writer and its reader (the cross-check parses what was written) must
-agree on every line of the three files, and the deck's contact law mirrors taichidem's in full.
 """
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ from taichidem.engine import checkpoint
 from taichidem.record.files import write_text
 from taichidem.scene import exact
 from taichidem.scene.validate import check_finite_arrays
-from taichidem.scene.walls import WALL_NAMES
+from taichidem.scene.walls import WALL_NAMES, wall_gaps
 
 DATA_NAME = "data.lmp"
 BODIES_NAME = "bodies.txt"
@@ -169,12 +169,6 @@ def _normal_forces(desc, pos, rad, pair):
     return i, j, d / dist[:, None], overlap, kn * overlap
 
 
-def _wall_gaps(pos, walls):
-    """Signed distance [m] of each disc centre inside each wall (N, 4): > 0 inside the box."""
-    return np.stack([pos[:, 0] - walls[0], walls[1] - pos[:, 0], pos[:, 1] - walls[2],
-                     walls[3] - pos[:, 1]], axis=1)
-
-
 def body_loads(desc, pos, rad, body_pos, walls):
     """Force (B, 2) [N] and torque about the centroid (B,) [N m] on each body from the normal
     springs of its disc-disc and disc-wall contacts at these positions (no shear springs: the
@@ -184,7 +178,7 @@ def body_loads(desc, pos, rad, body_pos, walls):
     fd = np.zeros_like(pos)
     np.add.at(fd, i, -fn[:, None] * n)
     np.add.at(fd, j, fn[:, None] * n)
-    ov = rad[:, None] - _wall_gaps(pos, walls)
+    ov = rad[:, None] - wall_gaps(pos, walls)
     kn_w = wall_t[desc.disc_material][:, :, 0]
     fw = np.where(ov > 0, kn_w * ov, 0.0)
     fd[:, 0] += fw[:, 0] - fw[:, 1]   # the walls' inward normals +-x, +-y (no BLAS)
@@ -331,7 +325,7 @@ def write_lammps(folder, source, *, drop=(), synchronize: bool = True, walls: st
     notes = []
 
     # walls a centre has crossed (or lies on): half-plane walls, or wall/gran planes moved out
-    gaps = _wall_gaps(pos, wall_pos)
+    gaps = wall_gaps(pos, wall_pos)
     if walls == "auto":
         walls = "halfplane" if np.any(gaps <= 0) and not wall_friction else "gran"
         if walls == "halfplane":

@@ -34,7 +34,7 @@ SUMMARY_FIELDS = (
 UNDEFINED_FIELDS = ("peak_phi_deg", "inertial_number")
 
 
-def to_json(value, where: str, undefined=()):
+def to_json(value, where: str, undefined=(), *, nan_ok: bool = False):
     """Plain-Python, strict-JSON form of ``value``: numpy -> Python; NaN -> None under a key in
     ``undefined`` (at any depth); any other NaN or an infinity is a ValueError naming ``where``
     and the key: a record holds no value that is not a number."""
@@ -45,18 +45,19 @@ def to_json(value, where: str, undefined=()):
                 key = key.item()
             if not isinstance(key, (str, int, float, bool)) and key is not None:
                 raise ValueError(f"{where}: key {key!r} cannot be a JSON object key")
-            out[str(key) if not isinstance(key, str) else key] = to_json(item, f"{where}.{key}", undefined)
+            out[str(key) if not isinstance(key, str) else key] = to_json(
+                item, f"{where}.{key}", undefined, nan_ok=key in undefined)
         return out
     if isinstance(value, np.ndarray):
-        return [to_json(v, f"{where}[{i}]", undefined) for i, v in enumerate(value.tolist())]
+        value = value.tolist()
     if isinstance(value, (list, tuple)):
-        return [to_json(v, f"{where}[{i}]", undefined) for i, v in enumerate(value)]
+        return [to_json(v, f"{where}[{i}]", undefined, nan_ok=nan_ok) for i, v in enumerate(value)]
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float):
         if math.isfinite(value):
             return value
-        if math.isnan(value) and where.rsplit(".", 1)[-1].split("[", 1)[0] in undefined:
+        if nan_ok and math.isnan(value):
             return None
         raise ValueError(f"{where} is {value!r}: not a number that can be recorded (only "
                          f"{', '.join(undefined) or 'no field'} may be undefined here); nothing was written")

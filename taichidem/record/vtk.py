@@ -31,7 +31,6 @@ under a temporary name and moved in place.
 """
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import re
@@ -40,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem.record.files import AtomicFile, read_json, write_json, write_text
+from taichidem.record.files import AtomicFile, file_sha256, read_json, write_json, write_text
 from taichidem.scene import exact
 from taichidem.scene.validate import check_finite_arrays
 
@@ -104,10 +103,6 @@ def vtk_frame(stepper) -> dict:
 def _xyz(a):
     a = np.asarray(a, np.float64).reshape(-1, 2)
     return np.column_stack([a, np.zeros(len(a))])
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _write_mesh(path: Path, mesh) -> Path:
@@ -214,7 +209,7 @@ class VtkSeries:
         written = write_frame(self.folder / f"{self.name}_{self.frames:04d}.vtu", frame)
         for part, p in enumerate(written):
             self.entries.append((t, part, p.name))
-            self.digests[p.name] = _sha256(p)
+            self.digests[p.name] = file_sha256(p)
         self.frames += 1
         self._write_index()
         return written
@@ -238,7 +233,7 @@ class VtkSeries:
             raise ValueError(f"{exc}; the frames before the checkpoint cannot be verified or "
                              "written again: rerun the sample (--overwrite)") from None
         for _, _, f in kept:  # a frame written before the checkpoint cannot be made again from it
-            if not (self.folder / f).is_file() or listed.get(f) != _sha256(self.folder / f):
+            if not (self.folder / f).is_file() or listed.get(f) != file_sha256(self.folder / f):
                 raise ValueError(f"{self.folder / f}: a frame of the ParaView series is missing or "
                                  f"differs from its sha256 in {self.manifest} (changed or damaged "
                                  "since it was written); it cannot be written again from the "

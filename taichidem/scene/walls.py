@@ -1,11 +1,14 @@
 """Walls: four axis-aligned kinematic walls of a box (PFC wall properties).
 
 Owns: ``WALL_NAMES`` (indices 0..3), ``WALL_INWARD_NORMAL`` / ``INWARD_SIGN`` (the one statement of
-which way is "into the box" for each wall), ``Wall`` and ``box_walls``.
+which way is "into the box" for each wall), ``Wall``, ``box_walls`` and ``wall_gaps`` (how far
+each disc centre is inside each wall).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from taichidem import paper
 from taichidem.scene.validate import check_range
@@ -52,3 +55,10 @@ def box_walls(width: float, height: float, *, kn_lateral=paper.WALL_KN_LATERAL,
     check_range("y0", y0)
     return (Wall(x0, kn_lateral, ks, friction), Wall(x0 + width, kn_lateral, ks, friction),
             Wall(y0, kn_platen, ks, friction), Wall(y0 + height, kn_platen, ks, friction))
+
+
+def wall_gaps(xy, walls) -> np.ndarray:
+    """Signed distance [m] of each disc centre ``xy`` (N, 2) inside each box wall at
+    ``walls`` (x left, x right, y bottom, y top): (N, 4), > 0 inside the box."""
+    return np.stack([xy[:, 0] - walls[0], walls[1] - xy[:, 0], xy[:, 1] - walls[2],
+                     walls[3] - xy[:, 1]], axis=1)

@@ -42,6 +42,7 @@ import numpy as np
 
 from taichidem.protocol.biaxial import BiaxialSpec
 from taichidem.protocol.measure import HISTORY_COLUMNS, History
+from taichidem.record.files import file_sha256
 from taichidem.sample.packing import SampleSpec
 
 #: Quantities of the ensemble table: summary field, scale for printing, label.
@@ -256,7 +257,7 @@ def task_state(folder: Path, task: Task) -> tuple[dict | None, str | None]:
     if data.get("record_sha256") != _record_digest(data):
         return None, f"{path} does not match its digest (edited or damaged)"
     try:
-        history = hashlib.sha256((path.parent / "history.csv").read_bytes()).hexdigest()
+        history = file_sha256(path.parent / "history.csv")
     except OSError:
         return None, f"{path.parent / 'history.csv'} is missing"
     if history != data.get("history_sha256"):
@@ -286,7 +287,7 @@ def write_task(folder: Path, task: Task, result: dict) -> Path:
         info = {k: v for k, v in result.items() if k != "history"}
         doc = to_json(dict(info, key=task.key(), name=task.name, sample=asdict(task.sample),
                            protocol=asdict(task.protocol),
-                           history_sha256=hashlib.sha256((tmp / "history.csv").read_bytes()).hexdigest()),
+                           history_sha256=file_sha256(tmp / "history.csv")),
                       "task.json", UNDEFINED_FIELDS)
         doc["record_sha256"] = _record_digest(doc)
         (tmp / "task.json").write_text(json.dumps(doc, indent=1))

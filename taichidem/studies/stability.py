@@ -8,6 +8,10 @@ first time-step factor (dt / critical step) at which a case breaks; ``SuiteTask`
 ``run_suite_task``, one case as a task of ``taichidem.studies.ensemble.run_tasks`` (what the app
 submits to local worker processes or a Dask cluster).
 
+Over 500 lines because each hard case is a scene built here beside the invariants and the
+runner that judge it, so that a case reads with its checks; cases and runner are the two
+modules it would split into.
+
 Invariants checked by ``run_case`` at every check (every ``check_every`` steps and at the end):
 
 * ``finite``: every body position, velocity and spin is finite.

@@ -12,6 +12,10 @@ process); the per-seed aggregation, the resolution of each knob's effect against
 scatter (``resolution``) and the cost of every row. The report of the full study:
 docs/accuracy.md.
 
+Over 500 lines because the five knobs' sweeps share the runs they are made of (the biaxial
+shear, the interleaved timing, the collision ensemble); a split by knob needs those runs in a
+module of their own first.
+
 The knobs and what each error is measured against (the "reference"):
 
 1. Element size h (mesh of the polygons into discs). Shape: the clump outline against the true

@@ -10,6 +10,10 @@ accuracy_damped.png, the damped collision's restitution error against steps per 
 (``taichidem.record.files``: a reader, or a kill, never meets half a file). Figures are
 ``matplotlib.figure.Figure`` objects drawn off-screen (no pyplot, no backend chosen). The report
 of the full study: docs/accuracy.md.
+
+
+Over 500 lines because every knob's section, table and figure is written here from one
+``Study``, sharing the formatting helpers; a split by knob follows the experiments'.
 """
 from __future__ import annotations
 
