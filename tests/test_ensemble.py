@@ -146,14 +146,14 @@ def test_run_json_records_the_executor_and_where_each_task_ran(tmp_path):
     """The biaxial app's provenance: run.json (rewritten atomically, its other keys kept) gains
     one execution per session (executor, workers, the tasks it ran) and, per finished task,
     host, pid, Dask worker, wall time and the session that ran it; a resumed session adds one."""
-    from taichidem.apps.biaxial import _record_provenance
+    from taichidem.studies.biaxial import record_provenance
     (tmp_path / "run.json").write_text(json.dumps(dict(format="x", fingerprint="f")))
     done = {"S-4-seed1": dict(host="h1", pid=11, worker=None, wall_time_s=1.5)}
     local = ensemble.ExecutorInfo("local", workers=2, slots=2)
-    _record_provenance(tmp_path, local, dict(started="t0", ran=["S-4-seed1"]), done)
+    record_provenance(tmp_path, local, dict(started="t0", ran=["S-4-seed1"]), done)
     done["S-4-seed2"] = dict(host="h2", pid=22, worker="tcp://h2:1", wall_time_s=2.5)
     dask = ensemble.ExecutorInfo("dask", workers=4, slots=4, address="tcp://s:8786")
-    _record_provenance(tmp_path, dask, dict(started="t1", ran=["S-4-seed2"]), done)
+    record_provenance(tmp_path, dask, dict(started="t1", ran=["S-4-seed2"]), done)
     doc = json.loads((tmp_path / "run.json").read_text())
     assert (doc["format"], doc["fingerprint"]) == ("x", "f")
     assert [e["executor"]["kind"] for e in doc["executions"]] == ["local", "dask"]

@@ -305,11 +305,11 @@ def _app(*argv):
 @pytest.fixture(scope="module")
 def run_folder(disc_run, tmp_path_factory):
     """A biaxial app's sample folder S-4 with the consolidated run's checkpoint and done.json."""
-    from taichidem.apps.biaxial import DONE_FORMAT
+    from taichidem.studies.biaxial import RUN_FOLDER
     sdir = tmp_path_factory.mktemp("run") / "S-4"
     sdir.mkdir()
     disc_run.save_checkpoint(sdir / "checkpoint.npz", meta=dict(fingerprint="f0", sample_id="S-4"))
-    (sdir / "done.json").write_text(json.dumps(dict(format=DONE_FORMAT, fingerprint="f0", id="S-4", rows=1)))
+    (sdir / "done.json").write_text(json.dumps(dict(format=RUN_FOLDER.done_format, fingerprint="f0", id="S-4", rows=1)))
     return sdir
 
 

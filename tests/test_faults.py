@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from taichidem.apps import biaxial
+from taichidem.apps.cli import AppError
 from taichidem.engine import checkpoint
 from taichidem.protocol.measure import HISTORY_COLUMNS
 from taichidem.record.files import LOCK_NAME, FolderLock
@@ -131,7 +132,8 @@ def test_default_folder_is_fresh_each_time(tmp_path):
     """The main command with no --out: a complete run folder under ./taichidem-out/biaxial,
     exit code 0; a second run in the same second takes the next name (the folder picker is
     the app's, called directly: a second subprocess run would only repeat the first)."""
-    from taichidem.apps.biaxial import DEFAULT_ROOT, _fresh_folder
+    from taichidem.apps.biaxial import DEFAULT_ROOT
+    from taichidem.studies.biaxial import RUN_FOLDER
     discs = ["--preset", "tiny", "--edges", "0", "--max-strain", "0.001", "--quiet"]
     res = app(*discs, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
@@ -140,7 +142,7 @@ def test_default_folder_is_fresh_each_time(tmp_path):
     (first,) = sorted(root.iterdir())
     assert first.name.startswith("run-")
     assert json.loads((first / "summary.json").read_text())["samples"][0]["id"] == "S-4"
-    a, b = _fresh_folder(root), _fresh_folder(root)
+    a, b = RUN_FOLDER.fresh(root), RUN_FOLDER.fresh(root)
     assert len({first, a, b}) == 3 and all(p.is_dir() and not any(p.iterdir()) for p in (a, b))
 
 
@@ -609,14 +611,14 @@ def test_gif_limits(tmp_path, args, words):
 def test_gif_needs_the_free_disk_space(tmp_path, monkeypatch):
     """--large-gif lifts the size cap, not the free disk space: GIFs estimated above it are
     refused, naming the folder and its free space."""
-    import argparse
     from collections import namedtuple
+
+    from taichidem.studies.biaxial import check_gif
     usage = namedtuple("usage", "total used free")
     monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 10**6, 10**6))
-    args = argparse.Namespace(frames=400, large_gif=True)
     settings = dict(max_strain=0.5, record_strain=0.001, edges=[4, 6])
-    with pytest.raises(biaxial.AppError, match=r"about 121 MB, .* has 1 MB free"):
-        biaxial._check_gif(args, settings, tmp_path / "o")
+    with pytest.raises(ValueError, match=r"about 121 MB, .* has 1 MB free"):
+        check_gif(settings, tmp_path / "o", frames=400, large=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -805,7 +807,7 @@ def _raise(exc):
      ["error: strain_rate=-1 out of range, allowed (0, 100] second line"]),
     (OSError(errno.EROFS, "Read-only file system", "/x/summary.json"), 2,
      ["error: /x/summary.json: Read-only file system [errno 30]", "read-only"]),
-    (biaxial.AppError("--out X is not empty"), 2, ["error: --out X is not empty"]),
+    (AppError("--out X is not empty"), 2, ["error: --out X is not empty"]),
 ], ids=["value-error", "os-error", "app-error"])
 def test_app_main_one_line_per_failure(capsys, exc, code, words):
     """app_main turns a user-caused failure into one line on stderr and exit code 2."""

@@ -6,9 +6,10 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "taichidem"
-# rank of each top-level part of the package; paper.py (the paper's numbers) may be read by all,
+# rank of each top-level part of the package; paper.py (the paper's numbers) and presets.py (the
+# boxes the apps offer, from the paper's numbers) may be read by all,
 # the package root (the public API) and the benchmark entry point sit above everything
-LAYERS = {"paper": 0, "scene": 1, "sample": 2, "engine": 3, "protocol": 4, "record": 5, "show": 6,
+LAYERS = {"paper": 0, "presets": 0, "scene": 1, "sample": 2, "engine": 3, "protocol": 4, "record": 5, "show": 6,
           "studies": 7, "apps": 8, "bench": 9, "": 9}
 
 
@@ -97,3 +98,17 @@ def test_no_import_cycles():
     for name in sorted(graph):
         if name not in state:
             visit(name, [name])
+
+
+def test_modules_are_small_or_say_why():
+    """No module over 500 lines without its reason in its docstring ("Over 500 lines because
+    ..."), and every app of the package under 300 lines: an app composes library calls."""
+    long = []
+    for path in FILES:
+        lines = path.read_text().count("\n")
+        doc = ast.get_docstring(ast.parse(path.read_text())) or ""
+        if lines > 500 and "Over 500 lines because" not in doc:
+            long.append(f"{path.relative_to(PACKAGE.parent)}: {lines} lines, no reason in its docstring")
+        if path.parent.name == "apps" and lines >= 300:
+            long.append(f"{path.relative_to(PACKAGE.parent)}: an app of {lines} lines (under 300)")
+    assert not long, "\n".join(long)

@@ -162,7 +162,7 @@ def test_app_gif_has_consolidation_and_shear_frames(tmp_path):
     frames, 800 px high, all one size."""
     from PIL import Image
 
-    from taichidem.apps.biaxial import GIF_CONSOLIDATION_FRAMES, GIF_HEIGHT
+    from taichidem.show.capture import GIF_CONSOLIDATION_FRAMES, GIF_HEIGHT
     res = subprocess.run([sys.executable, "-m", "taichidem.apps.biaxial", "--preset", "tiny",
                           "--edges", "4", "--max-strain", "0.005", "--gif", "--frames", "5",
                           "--fps", "5", "--out", str(tmp_path), "--quiet"],
@@ -214,9 +214,9 @@ def test_toggling_edges_rebuilds_and_frees_the_world():
     controller with that edge count and seed (exact equality)."""
     import taichi as ti
 
-    from taichidem.apps.interactive import Controller
     from taichidem.engine import compiled_kernel_count as compiled_instances
     from taichidem.engine import fields
+    from taichidem.show.live import Controller
     prog = ti.lang.impl.get_runtime().prog
     c = Controller("tiny", 3, 4, sample_options=CHEAP)
     first = {4: c.world.state()["body_position"]}
@@ -251,8 +251,8 @@ def test_controller_runs_the_protocol_and_handles_keys(tmp_path):
     """Advanced to the end, the controller's history rows equal BiaxialRun.consolidate() +
     shear() on the same sample bit for bit; space pauses, s writes a PNG, g/g writes a GIF of
     the frames in between, the window image is the frame plus a status band."""
-    from taichidem.apps.interactive import Controller
     from taichidem.protocol.biaxial import BiaxialRun
+    from taichidem.show.live import Controller
     c = Controller("tiny", 1, 4, max_strain=0.003, out=tmp_path)
     try:
         gif = c.toggle_recording()

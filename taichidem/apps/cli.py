@@ -1,14 +1,14 @@
-"""What the apps share: flags, names, the one way they fail, and the run guard they attach.
+"""What the apps share: flags and the one way they fail.
 
-Owns: ``PRESETS`` (the boxes the apps offer), ``SERVO_INTERVAL`` per preset, the paper's sample
-ids, ``ranged`` / ``edge_count`` / ``seed_list`` (``--seeds 1-20`` or ``1,4,7``) argument types
-and ``Parser`` (a bad flag is one line naming the flag and the allowed range, exit code 2), the
-flag groups ``add_sample_flags`` and
-``add_runtime_flags``; ``app_main`` (every app's ``main`` goes through it: a user-caused failure
-is one line ``error: ...`` and exit code 2, a run stopped by the run guard one line and exit
-code 1, Ctrl-C and SIGTERM exit code 130 after the app has kept what it had; no traceback),
-``AppError`` (a failure an app finds itself), ``check_output`` (an output path refused before
-any work) and ``run_guard`` (the run guard of ``taichidem.record.guard`` for a biaxial run).
+Owns: ``ranged`` / ``edge_count`` / ``seed_list`` (``--seeds 1-20`` or ``1,4,7``) argument
+types and ``Parser`` (a bad flag is one line naming the flag and the allowed range, exit code
+2), the flag groups ``add_sample_flags``, ``add_executor_flags`` and ``add_runtime_flags``;
+``app_main`` (every app's ``main`` goes through it: a user-caused failure is one line
+``error: ...`` and exit code 2, a run stopped by the run guard one line and exit code 1, Ctrl-C
+and SIGTERM exit code 130 after the app has kept what it had; no traceback), ``AppError`` (a
+failure an app finds itself) and ``check_output`` (an output path refused before any work).
+The boxes and sample ids are ``taichidem.presets``'; the run guard the apps attach is
+``taichidem.record.guard.run_guard``.
 """
 from __future__ import annotations
 
@@ -21,23 +21,6 @@ import sys
 
 from taichidem import paper
 from taichidem.record.files import check_writable, discard_open_temps
-
-PRESETS = {
-    # box [m]; the particle sizes are the paper's in every preset
-    "paper": dict(width=paper.BOX_WIDTH, height=paper.BOX_HEIGHT),
-    "quick": dict(width=0.1, height=0.2),
-    "tiny": dict(width=0.06, height=0.12),   # smoke tests: a few dozen particles
-}
-# Steps between servo updates per preset. Every step for the paper preset: with an update every
-# 10 steps the lateral walls lag behind the dilating sample and sigma_3 runs 2-5 % above
-# sigma_0 (measured, README); every step holds it within ~0.6 % on average for ~12-17 % more
-# time. The quick preset keeps 10 (each update is a kernel launch: 2.2x the time there).
-SERVO_INTERVAL = {"paper": 1, "quick": 10, "tiny": 10}
-PAPER_IDS = {4: "S-1", 6: "S-2", 8: "S-3", 0: "S-4"}
-
-
-def sample_id(edges: int) -> str:
-    return PAPER_IDS.get(edges, f"S-n{edges}")
 
 
 def edge_count(text: str) -> int:
@@ -235,42 +218,3 @@ def check_output(path, *, folder: bool, flag: str = "--out", suffix: str | None 
     if suffix is not None and not str(path).lower().endswith(suffix):
         raise AppError(f"{flag} {path}: give a file name ending in {suffix}")
     return checked
-
-
-# ---------------------------------------------------------------------------------------------
-# The run guard of the apps
-# ---------------------------------------------------------------------------------------------
-#: Kinetic energy limit: the whole sample moving at this many times the fastest wall the
-#: protocol drives (the servo's speed cap or the platens' strain-rate speed); a quasi-static
-#: test stays orders of magnitude below it.
-GUARD_SPEED_FACTOR = 10.0
-
-
-def run_guard(run, *, checkpoint_path=None):
-    """The run guard (``taichidem.record.guard.Guard``) of a ``BiaxialRun``, as a function
-    ``check(*ignored) -> False`` to call between the run's chunks: pass it as
-    ``run.run(stop=check)`` or ``consolidate(on_event=check)``, or call it after ``advance()``.
-    A non-finite state, a disc escaped through a wall or a runaway kinetic energy raises
-    SimulationError naming step, body and quantity; the last good state goes to
-    ``checkpoint_path`` when given. ``check.guard`` is the Guard.
-
-    Checked between chunks (every consolidation check, every history row) rather than set as
-    ``run.stepper.guard``: the stepper hook splits ``Stepper.run`` at the guard's interval, and
-    the time summed per piece then differs from the unsplit run's in the last bit (measured on a
-    tiny run: t = 0.010690991243462282 against ...284 s at the fourth row), which the platen
-    ramp turns into other results. Between chunks the guard only reads: a guarded run is bit for
-    bit the unguarded one."""
-    from taichidem.record.guard import Guard
-    spec = run.spec
-    _xl, _xr, yb, yt = (float(v) for v in run.world.box())
-    speed = GUARD_SPEED_FACTOR * max(spec.velocity_max, spec.strain_rate * (yt - yb))
-    mass = float(run.world.desc.body_mass.sum())
-    guard = Guard(energy_limit=0.5 * mass * speed ** 2, checkpoint_path=checkpoint_path)
-    guard.start(run.stepper)
-
-    def check(*ignored) -> bool:
-        guard.check(run.stepper)
-        return False
-
-    check.guard = guard
-    return check

@@ -72,8 +72,8 @@ def _run(argv) -> int:
 
 def _load_sample(sample: Path, *, unfinished: bool):
     """(checkpoint data, its meta) of a biaxial sample folder, or AppError saying what it lacks."""
-    from taichidem.apps.biaxial import DONE_FORMAT
     from taichidem.engine import checkpoint
+    from taichidem.studies.biaxial import RUN_FOLDER
     if not sample.is_dir():
         raise AppError(f"{sample}: not a folder (give a sample folder of a biaxial run, e.g. "
                        "taichidem-out/biaxial/S-2)")
@@ -98,7 +98,7 @@ def _load_sample(sample: Path, *, unfinished: bool):
             doc = read_json(done, what="sample record")
         except ValueError as exc:
             raise AppError(str(exc)) from None
-        if doc.get("format") != DONE_FORMAT:
+        if doc.get("format") != RUN_FOLDER.done_format:
             raise AppError(f"{done}: not a finished-sample record of the biaxial app")
         fp = meta.get("fingerprint")
         if fp is not None and doc.get("fingerprint") not in (None, fp):

@@ -18,7 +18,7 @@ The committed assets are re-made with:
 
 (the first two take about a minute each on 2 CPU cores, the paper one several minutes).
 The PNG is written atomically after its path is checked up front; each consolidation runs under
-the run guard (``taichidem.apps.cli.run_guard``); failures are one line
+the run guard (``taichidem.record.guard.run_guard``); failures are one line
 (``taichidem.apps.cli.app_main``).
 """
 from __future__ import annotations
@@ -31,18 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from taichidem import paper
-from taichidem.apps.cli import (
-    PRESETS,
-    Parser,
-    add_runtime_flags,
-    add_sample_flags,
-    app_main,
-    check_output,
-    edge_count,
-    ranged,
-    run_guard,
-    sample_id,
-)
+from taichidem.apps.cli import Parser, add_runtime_flags, add_sample_flags, app_main, check_output, edge_count, ranged
+from taichidem.presets import PRESETS, sample_id
+from taichidem.record.guard import run_guard
 from taichidem.show.capture import frame_view
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"

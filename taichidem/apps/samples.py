@@ -13,7 +13,8 @@ import sys
 from pathlib import Path
 
 from taichidem import paper
-from taichidem.apps.cli import PRESETS, Parser, add_sample_flags, app_main, check_output, edge_count, sample_id
+from taichidem.apps.cli import Parser, add_sample_flags, app_main, check_output, edge_count
+from taichidem.presets import PRESETS, sample_id
 from taichidem.record.files import write_json
 
 PAPER_TABLE2 = paper.TABLE2

@@ -7,7 +7,8 @@ chunks), runaway kinetic energy (above ``energy_limit`` or ``energy_growth`` x t
 value seen at a good check) and escaped discs (a disc centre outside the walls by more than
 ``escape_margin``). On failure it writes
 the last good state (kept in memory at each good check) to ``checkpoint_path`` when one is
-given, and raises ``SimulationError`` naming the step, the body and the quantity.
+given, and raises ``SimulationError`` naming the step, the body and the quantity. ``run_guard``
+attaches one to a ``BiaxialRun``, checked between its chunks (as every app runs it).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import numpy as np
 from taichidem.engine.errors import SimulationError
 from taichidem.scene.walls import wall_gaps
 
-__all__ = ["Guard", "SimulationError"]
+__all__ = ["Guard", "SimulationError", "run_guard"]
 
 
 @dataclass
@@ -88,3 +89,41 @@ class Guard:
 def _step_of(data) -> int:
     from taichidem.engine.checkpoint import step_count_of
     return step_count_of(data)
+
+
+# ---------------------------------------------------------------------------------------------
+# The guard of a biaxial run, as the apps attach it
+# ---------------------------------------------------------------------------------------------
+#: Kinetic energy limit: the whole sample moving at this many times the fastest wall the
+#: protocol drives (the servo's speed cap or the platens' strain-rate speed); a quasi-static
+#: test stays orders of magnitude below it.
+GUARD_SPEED_FACTOR = 10.0
+
+
+def run_guard(run, *, checkpoint_path=None):
+    """The run guard (``taichidem.record.guard.Guard``) of a ``BiaxialRun``, as a function
+    ``check(*ignored) -> False`` to call between the run's chunks: pass it as
+    ``run.run(stop=check)`` or ``consolidate(on_event=check)``, or call it after ``advance()``.
+    A non-finite state, a disc escaped through a wall or a runaway kinetic energy raises
+    SimulationError naming step, body and quantity; the last good state goes to
+    ``checkpoint_path`` when given. ``check.guard`` is the Guard.
+
+    Checked between chunks (every consolidation check, every history row) rather than set as
+    ``run.stepper.guard``: the stepper hook splits ``Stepper.run`` at the guard's interval, and
+    the time summed per piece then differs from the unsplit run's in the last bit (measured on a
+    tiny run: t = 0.010690991243462282 against ...284 s at the fourth row), which the platen
+    ramp turns into other results. Between chunks the guard only reads: a guarded run is bit for
+    bit the unguarded one."""
+    spec = run.spec
+    _xl, _xr, yb, yt = (float(v) for v in run.world.box())
+    speed = GUARD_SPEED_FACTOR * max(spec.velocity_max, spec.strain_rate * (yt - yb))
+    mass = float(run.world.desc.body_mass.sum())
+    guard = Guard(energy_limit=0.5 * mass * speed ** 2, checkpoint_path=checkpoint_path)
+    guard.start(run.stepper)
+
+    def check(*ignored) -> bool:
+        guard.check(run.stepper)
+        return False
+
+    check.guard = guard
+    return check

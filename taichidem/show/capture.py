@@ -16,6 +16,13 @@ from taichidem.show.snapshot import snapshot_of
 GIF_HEIGHT = 800                # frame height [px]
 GIF_CONSOLIDATION_FRAMES = 4    # as generated, two during consolidation, consolidated (eps_a = 0)
 GIF_FORCE_FACTOR = 3.0          # force scale = this x the largest chain force when consolidated
+#: Bytes per 800-px GIF frame, for the size estimate: 141 kB measured on the paper preset's
+#: hexagons (assets/biaxial_paper.gif: 1.70 MB, 12 frames), 63 kB on the quick preset's
+#: (assets/biaxial_quick.gif: 1.75 MB, 28 frames); rounded up to the larger.
+GIF_FRAME_BYTES = 150_000
+#: Largest estimated GIF per sample without --large-gif: 50 MB, where GitHub starts warning
+#: about a file and most image viewers and browsers slow to a crawl.
+GIF_SIZE_CAP = 50_000_000
 
 
 def frame_view(box, max_strain: float, pad: float = 0.02) -> tuple:
