@@ -105,3 +105,13 @@ def wall_shear(spring_old, n, vrel, dt, prop, fn_spring, zs, mass, viscous: ti.t
 def dashpot(zeta, mass_eff, k):
     """Dashpot coefficient [N s/m] for critical damping ratio zeta: c = 2 zeta sqrt(m_eff k)."""
     return 2.0 * zeta * ti.sqrt(mass_eff * k)
+
+
+@ti.func
+def servo_dashpot(prop, mass, dt):
+    """How much a disc's damped wall contact (prop = kn, ks, mu, zeta_n) answers a change of the
+    wall's speed at once [N s/m]: its dashpot c = 2 zeta_n sqrt(m kn) through the implicit step
+    of ``damped_normal``, c / (1 + c dt / (2 m)). A servo that leaves this out overshoots
+    every step by C / (K dt) of its correction (docs/physics.md, "Wall servo")."""
+    c = dashpot(prop[3], mass, prop[0])
+    return c / (1.0 + 0.5 * c * dt / mass)

@@ -18,11 +18,11 @@ class WallControl:
     """What the step does to the walls by itself.
 
     servo: wall indices (0 left, 1 right, 2 bottom, 3 top) held at ``target_stress`` [Pa] by the
-    PFC servo (v = G (F_target - F), G = gain_factor / (K_c interval dt), capped at
-    ``velocity_max`` [m/s]; ``approach_speed`` [m/s] inward while a wall has no contact), updated
-    every ``interval`` steps (at step counts that are multiples of it). platen_speed [m/s]: if
-    given, bottom and top move inward at this speed, reached by a linear ramp of ``ramp_time``
-    [s] from ``start_time`` [s]. Walls in neither keep the velocity they were given.
+    PFC servo (v = G (F_target - F), G = gain_factor / (K_c interval dt + C_c) with C_c the
+    contacts' dashpots, capped at ``velocity_max`` [m/s]; ``approach_speed`` [m/s] inward while
+    a wall has no contact), updated every ``interval`` steps (at step counts that are multiples
+    of it). platen_speed [m/s]: if given, bottom and top move inward at this speed, reached by a
+    linear ramp of ``ramp_time`` [s] from ``start_time`` [s]. Walls in neither keep the velocity they were given.
     """
     servo: tuple = ()
     target_stress: float = 0.0

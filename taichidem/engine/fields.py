@@ -160,10 +160,12 @@ class Slot:
         self.wall_velocity = ti.field(float)    # along the wall's axis, world sign [m/s]
         self.wall_force = ti.field(float)       # summed normal contact force [N] (last step)
         self.wall_stiffness = ti.field(float)   # summed normal contact stiffness [N/m]
+        self.wall_damping = ti.field(float)     # summed dashpots of the contacts (servo_dashpot) [N s/m]
         self.wall_contacts = ti.field(ti.i32)   # number of disc contacts
         self.wall_build_position = ti.field(float)
         fb.dense(ti.i, 4).place(self.wall_position, self.wall_velocity, self.wall_force,
-                                self.wall_stiffness, self.wall_contacts, self.wall_build_position)
+                                self.wall_stiffness, self.wall_damping, self.wall_contacts,
+                                self.wall_build_position)
         # grid and neighbour list
         self.cell_count = ti.field(ti.i32)
         self.cell_fill = ti.field(ti.i32)
@@ -215,11 +217,12 @@ class Slot:
         self.sw_force = ti.Vector.field(2, float)   # force of the discs on the wall [N]
         self.sw_torque = ti.field(float)            # their moment about the pivot [N m]
         self.sw_stiffness = ti.field(float)         # summed kn (n . servo_dir)^2 [N/m]
+        self.sw_damping = ti.field(float)           # summed dashpots (n . servo_dir)^2 [N s/m]
         self.sw_contacts = ti.field(ti.i32)
         fb.dense(ti.i, W).place(self.sw_pivot, self.sw_velocity, self.sw_angle, self.sw_spin,
                                 self.sw_mode, self.sw_servo_force, self.sw_servo_speed,
                                 self.sw_servo_dir, self.sw_force, self.sw_torque,
-                                self.sw_stiffness, self.sw_contacts)
+                                self.sw_stiffness, self.sw_damping, self.sw_contacts)
         self.segment_table = ti.Vector.field(4, float)   # kn, ks, mu, zeta_n per material and segment wall
         fb.dense(ti.ij, (M, W)).place(self.segment_table)
         # per disc: the segments it is near (found at a rebuild) and each contact's last step

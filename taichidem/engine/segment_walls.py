@@ -18,14 +18,15 @@ segments per disc at a rebuild (cost discs x segments per rebuild, not per step)
 
 Sums and motion (one serial loop, fixed order): the force of the discs on each wall, its moment
 about the pivot, the contact count and the normal stiffness along the servo direction; then each
-wall moves: a servo wall at v = G (F_target - F) / (K dt) along its direction, G = 0.5, capped
+wall moves: a servo wall at v = G (F_target - F) / (K dt + C) along its direction, G = 0.5
+(C the contacts' dashpots along the direction, ``contact.servo_dashpot``: 0 undamped), capped
 at its servo speed (at that speed towards the particles while it has no contact), the others at
 their velocity and spin; end points are placed from the pivot and angle (p = pivot + R p0, so a
 turning drum keeps its shape exactly).
 """
 import taichi as ti
 
-from .contact import cross2, damped_normal, dashpot, spin_velocity, wall_shear
+from .contact import cross2, damped_normal, dashpot, servo_dashpot, spin_velocity, wall_shear
 from .exact import sincos
 from .fields import SEGMENT_SLOTS
 
@@ -140,6 +141,7 @@ def segment_walls_move(s: ti.template()):
         s.sw_force[w] = ti.Vector([0.0, 0.0])
         s.sw_torque[w] = 0.0
         s.sw_stiffness[w] = 0.0
+        s.sw_damping[w] = 0.0
         s.sw_contacts[w] = 0
     ti.loop_config(serialize=True)
     for c in range(s.segment_candidate_total[None]):
@@ -151,7 +153,13 @@ def segment_walls_move(s: ti.template()):
                 s.sw_force[w] = s.sw_force[w] + fw
                 s.sw_torque[w] = s.sw_torque[w] + cross2(s.seg_point[i, k] - s.sw_pivot[w], fw)
                 nd = s.seg_normal[i, k].dot(s.sw_servo_dir[w])
-                s.sw_stiffness[w] = s.sw_stiffness[w] + s.segment_table[s.disc_material[i], w][0] * nd * nd
+                prop = s.segment_table[s.disc_material[i], w]
+                s.sw_stiffness[w] = s.sw_stiffness[w] + prop[0] * nd * nd
+                if ti.static(s.effects.viscous):
+                    bi = i
+                    if ti.static(s.effects.clumps):
+                        bi = s.disc_body[i]
+                    s.sw_damping[w] = s.sw_damping[w] + servo_dashpot(prop, s.body_mass[bi], dt) * nd * nd
                 s.sw_contacts[w] = s.sw_contacts[w] + 1
     ti.loop_config(serialize=True)
     for w in range(nw):
@@ -161,7 +169,8 @@ def segment_walls_move(s: ti.template()):
             vmax = s.sw_servo_speed[w]
             v = vmax
             if s.sw_stiffness[w] > 0.0:
-                v = SERVO_GAIN * (s.sw_servo_force[w] - load) / (s.sw_stiffness[w] * dt)
+                # the dashpots answer a change of wall speed at once: K dt + C (0 undamped)
+                v = SERVO_GAIN * (s.sw_servo_force[w] - load) / (s.sw_stiffness[w] * dt + s.sw_damping[w])
                 v = ti.min(vmax, ti.max(-vmax, v))
             s.sw_velocity[w] = v * d
         s.sw_pivot[w] = s.sw_pivot[w] + s.sw_velocity[w] * dt

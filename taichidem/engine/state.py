@@ -34,7 +34,8 @@ class State:
     def state_dict(self) -> dict:
         """Numpy copies of the whole state: ``body_*`` and ``wall_*`` as ``World.state()``, plus
         ``disc_radius``, ``disc_offset`` (they change during sample growth), ``wall_stiffness``,
-        ``wall_contacts``, ``disc_wall_shear`` (N, 4) [N], the neighbour list ``list_start``,
+        ``wall_damping`` (the servo's dashpot sum, 0 undamped), ``wall_contacts``,
+        ``disc_wall_shear`` (N, 4) [N], the neighbour list ``list_start``,
         ``list_disc``, ``list_shear`` [N], ``list_build_position`` (N, 2) [m],
         ``wall_candidate``, ``wall_build_position``, ``wall_shift`` [m], and the scalars
         ``step_count``, ``time`` [s], ``dt`` [s], ``rebuild_count``."""
@@ -44,11 +45,12 @@ class State:
         out = w.download()
         out["disc_radius"] = w.radius_np.copy()
         out["disc_offset"] = w.offset_np.copy()
-        extra = np.empty(4 * n + 8, np.float64)
+        extra = np.empty(4 * n + 12, np.float64)
         _download_extra(slot, extra)
         out["disc_wall_shear"] = extra[:4 * n].reshape(n, 4)
         out["wall_stiffness"] = extra[4 * n:4 * n + 4].copy()
-        out["wall_contacts"] = extra[4 * n + 4:].astype(np.int64)
+        out["wall_contacts"] = extra[4 * n + 4:4 * n + 8].astype(np.int64)
+        out["wall_damping"] = extra[4 * n + 8:].copy()
         start, disc, shear = neighbors.rows_to_numpy(slot, self.current, n)
         build = np.empty(2 * n, np.float64)
         cand = np.empty(n, np.int32)
@@ -94,8 +96,9 @@ class State:
         w.set_state({k: d[k] for k in w.STATE_FIELDS})
         if total > slot.list_capacity:
             slot.alloc_list(int(total * 1.3) + 16)
+        damping = d.get("wall_damping", np.zeros(4))  # a state from before the servo saw dashpots
         extra = np.concatenate([np.ravel(d["disc_wall_shear"]), d["wall_stiffness"],
-                                np.asarray(d["wall_contacts"], np.float64)]).astype(np.float64)
+                                np.asarray(d["wall_contacts"], np.float64), damping]).astype(np.float64)
         pos = np.ascontiguousarray(np.ravel(d["disc_position"]), np.float64)
         force = np.ascontiguousarray(d["wall_force"], np.float64)
         _upload_extra(slot, extra, pos, force)
@@ -143,6 +146,7 @@ def _download_extra(s: ti.template(), f: F64):
     for wl in range(4):
         f[4 * n + wl] = ti.cast(s.wall_stiffness[wl], ti.f64)
         f[4 * n + 4 + wl] = ti.cast(s.wall_contacts[wl], ti.f64)
+        f[4 * n + 8 + wl] = ti.cast(s.wall_damping[wl], ti.f64)
 
 
 @ti.kernel
@@ -157,4 +161,5 @@ def _upload_extra(s: ti.template(), f: F64, pos: F64, force: F64):
     for wl in range(4):
         s.wall_stiffness[wl] = ti.cast(f[4 * n + wl], float)
         s.wall_contacts[wl] = ti.cast(f[4 * n + 4 + wl], ti.i32)
+        s.wall_damping[wl] = ti.cast(f[4 * n + 8 + wl], float)
         s.wall_force[wl] = ti.cast(force[wl], float)

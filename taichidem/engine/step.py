@@ -25,8 +25,9 @@ gather over a body's contiguous discs, PFC local damping, leapfrog, disc poses f
 Wall sums: one serial loop in candidate order (fixed summation order).
 
 Wall control (``control_mode`` per wall, set by the stepper): 1 = stress servo, the PFC law
-v = G (F_target - F), G = alpha_s / (K_c k dt), capped, every k steps from the sums of the step
-before (``taichidem.protocol.servo`` has the same law in numpy, and a test holds them equal);
+v = G (F_target - F), G = alpha_s / (K_c k dt + C_c), capped, every k steps from the sums of the
+step before (C_c the contacts' dashpots, ``contact.servo_dashpot``, summed only where contacts
+are viscous) (``taichidem.protocol.servo`` has the same law in numpy, and a test holds them equal);
 2 = platen, inward at the strain-control speed with its start-up ramp; 0 = the velocity set.
 
 Field updates are written ``x[i] = x[i] + v``, never ``x[i] += v``: Taichi compiles ``+=`` on a
@@ -52,7 +53,16 @@ damping, rotation or clump code.
 
 import taichi as ti
 
-from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, wall_shear, with_sign_of
+from .contact import (
+    cross2,
+    damped_normal,
+    dashpot,
+    servo_dashpot,
+    shear_force,
+    spin_velocity,
+    wall_shear,
+    with_sign_of,
+)
 from .exact import finite, sincos
 from .fields import NO_BODY
 from .segment_walls import segment_contacts, segment_walls_move
@@ -86,7 +96,8 @@ def control_walls(s: ti.template(), step_index, t):
                     if error > 0.0:
                         v = s.control_approach[None]
                 else:
-                    v = s.control_gain[None] / (kc * (dt * k)) * error
+                    # the dashpots answer a change of wall speed at once: K k dt + C (0 undamped)
+                    v = s.control_gain[None] / (kc * (dt * k) + s.wall_damping[wl]) * error
                     vmax = s.control_vmax[None]
                     v = ti.min(vmax, ti.max(-vmax, v))
                 s.wall_velocity[wl] = INWARD_SIGN[wl] * v
@@ -425,15 +436,22 @@ def wall_sums(s: ti.template(), out: ti.template()):
     dt = s.dt[None]
     ti.loop_config(serialize=True)
     for wl in range(4):
-        fs, ks, cs = 0.0, 0.0, 0
+        fs, ks, ds, cs = 0.0, 0.0, 0.0, 0
         for c in range(s.wall_candidate_total[None]):
             fw = s.candidate_wall_force[c][wl]
             if fw != 0.0:
+                i = s.wall_candidate[c]
                 fs += fw
-                ks += s.wall_table[s.disc_material[s.wall_candidate[c]], wl][0]
+                ks += s.wall_table[s.disc_material[i], wl][0]
+                if ti.static(s.effects.viscous):
+                    bi = i
+                    if ti.static(s.effects.clumps):
+                        bi = s.disc_body[i]
+                    ds += servo_dashpot(s.wall_table[s.disc_material[i], wl], s.body_mass[bi], dt)
                 cs += 1
         s.wall_force[wl] = fs
         s.wall_stiffness[wl] = ks
+        s.wall_damping[wl] = ds
         s.wall_contacts[wl] = cs
         s.wall_position[wl] = s.wall_position[wl] + s.wall_velocity[wl] * dt
         pack_wall(s, out, wl)

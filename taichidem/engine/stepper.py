@@ -509,6 +509,7 @@ def _clear_history(s: ti.template()):
     for wl in range(4):
         s.wall_force[wl] = 0.0
         s.wall_stiffness[wl] = 0.0
+        s.wall_damping[wl] = 0.0
         s.wall_contacts[wl] = 0
     if ti.static(s.effects.segments):
         for i in range(n):

@@ -11,9 +11,10 @@ moves into the sample (compressing it) and negative when it backs away. Walls ar
 turns an inward speed into the wall's (vx, vy) in the world frame.
 
 Why the gain works: in contact, one step of inward speed v changes the wall force by about
-K_c v dt. With v = G (F_target - F) and G = alpha_s / (K_c dt) the force error obeys
-e_{k+1} = (1 - alpha_s) e_k: it decays monotonically for 0 < alpha_s < 1, decays while changing
-sign for 1 < alpha_s < 2, and grows for alpha_s > 2. Hence the public range 0 < alpha_s < 1.
+K_c v dt, plus C_c v at once where the contacts have dashpots. With v = G (F_target - F) and
+G = alpha_s / (K_c dt + C_c) the force error obeys e_{k+1} = (1 - alpha_s) e_k (undamped): it
+decays monotonically for 0 < alpha_s < 1, decays while changing sign for 1 < alpha_s < 2, and
+grows for alpha_s > 2. Hence the public range 0 < alpha_s < 1.
 """
 from __future__ import annotations
 
@@ -45,26 +46,32 @@ def _check_gain_factor(gain_factor) -> float:
     return a
 
 
-def _gain(gain_factor: float, contact_stiffness: float, dt: float) -> float:
-    """G = alpha_s / (K_c dt) without any check (tests use it to probe alpha_s >= 1)."""
-    return gain_factor / (contact_stiffness * dt)
+def _gain(gain_factor: float, contact_stiffness: float, dt: float, contact_damping: float = 0.0) -> float:
+    """G = alpha_s / (K_c dt + C_c) without any check (tests use it to probe alpha_s >= 1)."""
+    return gain_factor / (contact_stiffness * dt + contact_damping)
 
 
-def servo_gain(gain_factor: float, contact_stiffness: float, dt: float) -> float:
-    """Servo gain G = alpha_s / (K_c dt) [m/(s N)] of the PFC wall servo (docs/physics.md).
+def servo_gain(gain_factor: float, contact_stiffness: float, dt: float, contact_damping: float = 0.0) -> float:
+    """Servo gain G = alpha_s / (K_c dt + C_c) [m/(s N)] of the PFC wall servo (docs/physics.md).
 
     gain_factor: alpha_s, dimensionless, 0 < alpha_s < 1 (fraction of the force error removed
     per step). contact_stiffness: K_c [N/m], sum of the normal stiffnesses of the wall's
-    contacts, > 0. dt: time step [s], > 0.
+    contacts, > 0. dt: time step [s], > 0. contact_damping: C_c [N s/m], >= 0, the sum of the
+    contacts' dashpots (``taichidem.engine.contact.servo_dashpot``; 0 undamped, PFC's law):
+    a dashpot answers a change of wall speed within the step, so a gain that leaves it out
+    corrects C_c / (K_c dt) too much each step and, past 1, locks into a period-2 cycle at
+    +-velocity_max.
     """
     a = _check_gain_factor(gain_factor)
     k = check_range("contact_stiffness", contact_stiffness, low=0, low_open=True)
     h = check_range("dt", dt, low=0, low_open=True)
-    return _gain(a, k, h)
+    c = check_range("contact_damping", contact_damping, low=0)
+    return _gain(a, k, h, c)
 
 
 def _inward_velocity(target_force: float, force: float, contact_stiffness: float, dt: float,
-                     gain_factor: float, velocity_max: float, approach_speed: float) -> float:
+                     gain_factor: float, velocity_max: float, approach_speed: float,
+                     contact_damping: float = 0.0) -> float:
     """Servo law without input checks: the body of ``WallServo.inward_velocity``.
 
     Kept separate so tests can run the discrete loop with alpha_s outside the public range.
@@ -74,7 +81,7 @@ def _inward_velocity(target_force: float, force: float, contact_stiffness: float
         # No contact: the gain is undefined (K_c = 0), so the wall closes in at a fixed speed
         # until it touches; it never backs away from nothing.
         return approach_speed if error > 0.0 else 0.0
-    v = _gain(gain_factor, contact_stiffness, dt) * error
+    v = _gain(gain_factor, contact_stiffness, dt, contact_damping) * error
     return min(velocity_max, max(-velocity_max, v))
 
 
@@ -135,19 +142,21 @@ class WallServo:
         return float(self.target_stress) * length * THICKNESS
 
     def inward_velocity(self, force: float, wall_length: float, contact_stiffness: float,
-                        dt: float) -> float:
+                        dt: float, contact_damping: float = 0.0) -> float:
         """Inward wall speed [m/s] for this step: G (F_target - F), capped to +-velocity_max.
 
         force: measured normal force on the wall [N], >= 0 (compressive). wall_length: current
         wall length [m], > 0. contact_stiffness: K_c [N/m], >= 0 (0: no contact, the wall then
-        approaches at ``approach_speed``). dt: time step [s], > 0.
+        approaches at ``approach_speed``). dt: time step [s], > 0. contact_damping: C_c
+        [N s/m], >= 0, the contacts' dashpots (``servo_gain``).
         Positive result: the wall moves into the sample (force too low); negative: it backs off.
         """
         f = check_range("force", force, low=0)
         k = check_range("contact_stiffness", contact_stiffness, low=0)
         h = check_range("dt", dt, low=0, low_open=True)
+        c = check_range("contact_damping", contact_damping, low=0)
         return _inward_velocity(self.target_force(wall_length), f, k, h, float(self.gain_factor),
-                                float(self.velocity_max), self.approach_speed)
+                                float(self.velocity_max), self.approach_speed, c)
 
     def stress_error(self, force: float, wall_length: float) -> float:
         """Signed relative stress error (sigma_wall - sigma_target) / sigma_target, dimensionless.
