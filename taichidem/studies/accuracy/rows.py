@@ -1,0 +1,73 @@
+"""The rows of the knobs' tables: the per-seed aggregation every knob shares.
+
+Owns: ``shear_of`` (one seed's shear of a knob's setting from the task results),
+``record_peaks`` (the peaks of every run into the study's curves), ``aggregate`` (one table row:
+mean +- standard deviation over seeds of the paired difference against the same seed's
+reference, medians of costs), ``pooled_scatter`` (the sample-to-sample scatter of peak q,
+standard deviation over seeds pooled over the settings), ``mean`` and ``median``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from taichidem.studies import ensemble
+from taichidem.studies.accuracy.config import (
+    Study,
+    is_default,
+)
+
+
+def mean(xs):
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.mean(xs)) if xs else math.nan
+
+
+def median(xs):
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.median(xs)) if xs else math.nan
+
+
+def pooled_scatter(per_seed: dict) -> float:
+    """Sample-to-sample scatter of peak q: the standard deviation over seeds at each setting,
+    pooled over the settings (root mean variance), relative to the mean peak q; NaN for 1 seed."""
+    var, means = [], []
+    for rows in per_seed.values():
+        q = [r["peak_q"] for r in rows]
+        if len(q) > 1:
+            var.append(np.var(q, ddof=1))
+            means.append(np.mean(q))
+    return float(math.sqrt(np.mean(var)) / np.mean(means)) if var else math.nan
+
+
+def aggregate(study: Study, knob: str, per_seed: dict, ref_value, keys_mean, keys_median):
+    """Rows seed="all" from per-seed rows {value: [row, ...]}: means of keys_mean (and the
+    standard deviation over seeds of the paired differences, ``ensemble.interval``), medians of
+    keys_median. Returns the pooled sample-to-sample scatter of peak q."""
+    scatter = pooled_scatter(per_seed)
+    for value, rows in per_seed.items():
+        if not rows:
+            continue
+        agg = dict(seed="all", n_seeds=len(rows), reference=value == ref_value)
+        for k in keys_mean:
+            agg[k] = mean([r.get(k) for r in rows])
+        for k in keys_median:
+            agg[k] = median([r.get(k) for r in rows])
+        agg["dq_rel_std"] = ensemble.interval([r["dq_rel"] for r in rows])["std"] if len(rows) > 1 else math.nan
+        agg["abs_dq_rel"] = mean([abs(r["dq_rel"]) for r in rows])
+        agg["q_scatter_rel"] = scatter
+        study.add(knob, value, **agg)
+    return scatter
+
+
+def shear_of(res: dict, knob: str, value, seed):
+    """The shear of ``seed``'s consolidated sample with ``knob`` = ``value`` (the default run
+    at the knob's default), or None if it did not run."""
+    return res.get(("default", None, seed) if is_default(knob, value) else (knob, value, seed))
+
+
+def record_peaks(study: Study, knob: str, runs: dict) -> None:
+    """{value: {seed: result}} -> study.facts["peak_q"][knob] = {value: {seed: peak q}}."""
+    study.facts.setdefault("peak_q", {})[knob] = {v: {s: r["peak_q"] for s, r in by_seed.items()}
+                                                  for v, by_seed in runs.items()}

@@ -1,0 +1,317 @@
+"""The accuracy study that chains the five knobs: its tasks, the resolution of each knob's effect, the costs.
+
+Owns: ``run_study``; the study's sample making and shears as tasks (``StudyTask``,
+``run_study_task``, ``run_tasks_of``, ``task_count``: run through ``taichidem.studies.ensemble``
+on local worker processes or a Dask cluster); ``resolution`` (whether each setting's paired
+difference in peak q is resolved against the seed scatter); ``apply_costs`` (the cost of every
+row). The knobs: ``element_size``, ``time_step``, ``strain_rate``, ``precision``, ``skin`` (each
+module says what its error is measured against); the runs they share: ``runs``; the per-seed
+rows: ``rows``. The report of the full study: docs/accuracy.md.
+
+Seeds. Every shear of a sample (each h, rate, time-step safety and skin, and f32 against f64)
+runs for every seed, each seed's runs against the same seed's reference (same packing). The h
+and rate tables report mean +- standard deviation over seeds of the paired difference, and the
+sample-to-sample scatter of peak q (standard deviation over seeds, pooled over the settings);
+``resolution`` says for every knob and setting whether the paired difference in peak q is
+resolved against the seed scatter: its 95 % confidence interval over seeds (Student's t,
+``taichidem.studies.ensemble.interval``) excludes zero. The time-step, skin and precision tables
+show the first seed (the timing, the collision and stability tests are seed-free or one-seed).
+
+Where the runs run. Making the samples (one task per seed), the element-size runs (one per seed
+and h) and the shears of the consolidated samples (one per seed and setting) are tasks of
+``taichidem.studies.ensemble.run_tasks``: on local worker processes (one per core, each Taichi
+single-threaded), a Dask cluster, or one after another in this process; results are bitwise the
+same. The collision ensemble, the interleaved timing and the precision workers run here, after
+the tasks, on an otherwise idle machine (they time things).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from taichidem.studies import ensemble
+from taichidem.studies.accuracy.config import (
+    DEFAULTS,
+    KNOBS,
+    Study,
+    StudyConfig,
+    is_default,
+)
+from taichidem.studies.accuracy.element_size import element_size_rows
+from taichidem.studies.accuracy.precision import run_precision
+from taichidem.studies.accuracy.runs import (
+    biaxial,
+    biaxial_spec,
+    interleaved_timing,
+    remesh_sample,
+    sample_spec,
+    shape_error_sweep,
+    shape_polygons,
+)
+from taichidem.studies.accuracy.skin import skin_key, skin_rows
+from taichidem.studies.accuracy.strain_rate import strain_rate_rows
+from taichidem.studies.accuracy.time_step import packing_stability, run_time_step
+
+
+@dataclass
+class StudyTask:
+    """One run of the study, a task of ``taichidem.studies.ensemble.run_tasks``: ``kind``
+    "sample" (make the seed's sample at the default h), "remesh" (that packing re-meshed at
+    h = ``value``, consolidated and sheared) or "shear" (the seed's consolidated sample sheared
+    with ``knob`` = ``value``; knob "default": the default run). ``inputs``: what the run needs
+    (specs, samples); ``weight``: its relative cost, for the order (longest first)."""
+    kind: str
+    knob: str
+    value: object
+    seed: int
+    inputs: dict = field(default_factory=dict, repr=False)
+    weight: float = 1.0
+
+    @property
+    def key(self) -> tuple:
+        return (self.knob, self.value, self.seed)
+
+    @property
+    def name(self) -> str:
+        """Knob (or "sample"), value and seed, e.g. ``strain_rate-1-seed2``."""
+        return self.knob + ("" if self.value is None else f"-{self.value:g}") + f"-seed{self.seed}"
+
+    def cost(self) -> float:
+        return self.weight
+
+
+def run_study_task(task: StudyTask) -> dict:
+    """What a worker does for a ``StudyTask`` (Taichi single-threaded unless this process
+    started it already): returns value (the Sample made, or ``biaxial``'s result, with the
+    consolidated sample for "remesh" only), ``ensemble.where`` it ran and its wall time [s]."""
+    from taichidem.engine import runtime
+    from taichidem.protocol.preparation import make_sample
+    runtime.ensure_init(threads=1)
+    t0 = time.perf_counter()
+    i = task.inputs
+    if task.kind == "sample":
+        value = make_sample(i["spec"])
+    elif task.kind == "remesh":
+        sample = remesh_sample(i["sample"], task.value, settle_steps_max=i["settle_steps_max"])
+        regrow = time.perf_counter() - t0
+        value = dict(biaxial(sample, i["spec"]), regrow_time_s=regrow)
+    else:
+        stability = i.get("stability")
+        value = biaxial(i["sample"], i["spec"], skin_factor=i.get("skin_factor"),
+                        check_every=i.get("check_every", 0),
+                        after=None if stability is None else
+                        (lambda run: packing_stability(run.stepper, *stability)))
+        value.pop("consolidated")
+    return dict(value=value, **ensemble.where(), wall_time_s=time.perf_counter() - t0)
+
+
+def _shear_plan(cfg: StudyConfig, seeds, knobs) -> list[tuple]:
+    """The shears of the consolidated samples: (knob, value, seed, inputs without the sample,
+    weight ~ shear steps relative to the default run)."""
+    plan = []
+    for seed in seeds:
+        stability = (cfg.stability_fractions, cfg.stability_steps) \
+            if seed == seeds[0] and "time_step" in knobs else None
+        plan.append(("default", None, seed, dict(spec=biaxial_spec(cfg), check_every=cfg.check_every,
+                                                 stability=stability), 1.0))
+        if "strain_rate" in knobs:
+            plan += [("strain_rate", r, seed, dict(spec=biaxial_spec(cfg, rate=r)), DEFAULTS["strain_rate"] / r)
+                     for r in cfg.strain_rates if not is_default("strain_rate", r)]
+        if "time_step" in knobs:
+            plan += [("time_step", f, seed, dict(spec=biaxial_spec(cfg, safety=f)), DEFAULTS["time_step"] / f)
+                     for f in cfg.safeties if not is_default("time_step", f)]
+        if "skin" in knobs and cfg.skin_biaxial:
+            plan += [("skin", f, seed, dict(spec=biaxial_spec(cfg), skin_factor=f,
+                                            check_every=cfg.check_every), 1.0)
+                     for f in cfg.skins if not is_default("skin", f)]
+    return plan
+
+
+def run_tasks_of(study: Study, res: dict, executor, progress, *, knobs=KNOBS, workers=None, bar=None) -> None:
+    """Every sample and shear of the study that depends on the seed, as tasks on ``executor``
+    (None: here, one after another), in three rounds: the samples (one per seed), the
+    element-size runs (one per seed and h), the shears of the default-h consolidated samples.
+    Fills ``res`` as results arrive: {("sample", None, seed): Sample, ("element_size", h,
+    seed): result, ("default", None, seed): result, (knob, value, seed): result}; an
+    interruption leaves what finished. ``bar``: an ``ensemble.Progress`` (its lines for each
+    finished task)."""
+    cfg = study.config
+    seeds = study.seeds
+    hs = sorted(cfg.element_sizes, reverse=True)
+
+    def round_of(tasks, what):
+        progress(f"{what}: {len(tasks)} tasks")
+
+        def on_done(task, result, reused):
+            if bar is not None:
+                bar.finished(task, result, reused)
+            res[task.key] = result["value"]
+            study.facts.setdefault("tasks", {})[task.name] = {k: result[k] for k in ("host", "pid", "worker",
+                                                                                      "wall_time_s")}
+
+        ensemble.run_tasks(tasks, None, executor, on_done=on_done, function=run_study_task, workers=workers)
+
+    round_of([StudyTask("sample", "sample", None, s, dict(spec=sample_spec(cfg, DEFAULTS["element_size"], s)))
+              for s in seeds], f"samples at h = {1e3 * DEFAULTS['element_size']:g} mm")
+    round_of([StudyTask("remesh", "element_size", h, s,
+                        dict(sample=res[("sample", None, s)], spec=biaxial_spec(cfg),
+                             settle_steps_max=cfg.settle_steps_max), 1.0 + DEFAULTS["element_size"] / h)
+              for s in seeds for h in hs], "element_size: re-meshed, consolidated and sheared")
+    round_of([StudyTask("shear", knob, value, s,
+                        dict(inputs, sample=res[("element_size", DEFAULTS["element_size"], s)]["consolidated"]),
+                        weight)
+              for knob, value, s, inputs, weight in _shear_plan(cfg, seeds, knobs)],
+             "shears of the consolidated samples (default, strain rates, time-step safeties, skins)")
+
+
+def task_count(config: StudyConfig, seeds, knobs=KNOBS) -> int:
+    """How many tasks ``run_tasks_of`` runs (for the progress bar)."""
+    return len(seeds) * (1 + len(config.element_sizes)) + len(_shear_plan(config, tuple(seeds), knobs))
+
+
+#: Each knob's reference setting (what its paired differences are taken against).
+REFERENCES = dict(element_size=min, strain_rate=min, time_step=min, skin=min, precision=lambda values: "f64")
+
+
+def resolution(study: Study) -> list[dict]:
+    """For every knob and setting with peak q of the same seeds as its reference
+    (``study.facts["peak_q"]``): the paired relative difference in peak q over seeds, its mean,
+    standard deviation and 95 % confidence interval (``ensemble.interval``), whether that
+    interval excludes zero (``ensemble.resolved``), and whether |mean| is below the
+    sample-to-sample scatter of peak q. One seed: no interval, not resolved."""
+    out = []
+    scatter = study.facts.get("q_scatter_rel", math.nan)
+    for knob in KNOBS:
+        by_value = study.facts.get("peak_q", {}).get(knob)
+        if not by_value:
+            continue
+        ref_value = REFERENCES[knob](list(by_value))
+        ref = by_value[ref_value]
+        for value, q in by_value.items():
+            seeds = [s for s in study.seeds if s in q and s in ref]
+            if value == ref_value or not seeds:
+                continue
+            iv = ensemble.interval([(q[s] - ref[s]) / ref[s] for s in seeds])
+            out.append(dict(knob=knob, value=value, reference=ref_value, default=is_default(knob, value),
+                            seeds=len(seeds), mean=iv["mean"], std=iv["std"], ci95=iv["ci95"],
+                            resolved=len(seeds) > 1 and ensemble.resolved(iv),
+                            below_scatter=bool(abs(iv["mean"]) < scatter) if np.isfinite(scatter) else None))
+    return out
+
+
+def apply_costs(study: Study, timing: dict) -> None:
+    """Cost of every shear = its steps x the interleaved median time per step of its world
+    (wall_time_s); the measured single-run time stays in shear_time_s. The rate and time-step
+    runs use the default world; the collision rows get wall s per simulated s of the default
+    world at their dt fraction."""
+    default = timing[("element_size", DEFAULTS["element_size"])]["time_per_step_s"]
+    dtc = study.facts.get("packing_dt_critical", math.nan)
+    prec = {r["value"]: r for r in study.select("precision")}
+    for row in study.rows:
+        knob = row["knob"]
+        if knob == "element_size":
+            t = timing[("element_size", row["value"])]
+            row["time_per_step_s"] = t["time_per_step_s"]
+            row["disc_steps_per_s"] = t["disc_steps_per_s"]
+        elif knob == "skin":
+            t = timing[skin_key(row["value"])]
+        elif knob == "precision" and row["value"] == "f32" and "f64" in prec:
+            t = dict(time_per_step_s=default / row["speedup"])
+        else:
+            t = dict(time_per_step_s=default)
+        if row.get("test") == "collision":
+            row["wall_per_sim_s"] = row["wall_time_s"] = default / (row["value"] * dtc)
+            row["cost_kind"] = "wall s per simulated s of the study sample at this dt"
+        elif np.isfinite(row.get("shear_steps", math.nan)):
+            row["wall_time_s"] = row["shear_steps"] * t["time_per_step_s"]
+            row["cost_kind"] = "shear cost [s] = shear steps x interleaved median time per step"
+            if row.get("sim_time_s"):
+                row["wall_per_sim_s"] = row["wall_time_s"] / row["sim_time_s"]
+
+
+def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KNOBS,
+              executor=None, info=None, workers=None, quiet=False) -> Study:
+    """All five knobs. ``seeds``: the seeds (default 1..config.seeds). The samples and shears
+    run as tasks on ``executor`` and its ``info`` (``taichidem.studies.ensemble.open_executor``'s;
+    None: here, one after another; ``workers``: a fresh local pool's size after a worker died),
+    with one progress bar (on stderr; ``quiet``: none) and one line per finished task; then,
+    here, the collision ensemble, the interleaved timing and the precision workers. The
+    executor and where each task ran go to ``facts["executor"]`` and ``facts["tasks"]``.
+    Interrupted (Ctrl-C): the rows of what finished, and ``facts["interrupted"]``."""
+    seeds = tuple(int(s) for s in seeds) if seeds else tuple(range(1, config.seeds + 1))
+    info = info or ensemble.IN_PROCESS
+    study = Study(config=config, seeds=seeds, threads=threads, log=log)
+    study.facts["executor"] = info.to_json()
+    t_start = time.perf_counter()
+
+    def progress(msg):
+        text = f"[accuracy {time.perf_counter() - t_start:7.1f} s] {msg}"
+        if bar is not None:  # while the bar shows: above it, on stderr
+            bar.write(text)
+        else:
+            log(text)
+
+    bar = None
+    study.facts["started"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    res: dict = {}
+    try:
+        progress("element_size: shape errors")
+        hs = sorted(config.element_sizes, reverse=True)
+        shape = {r["element_size"]: r for r in shape_error_sweep(hs, shape_polygons(config.shape_polygons))}
+        bar = ensemble.Progress(task_count(config, seeds, knobs), info.slots, quiet=quiet, desc="accuracy runs",
+                                file=sys.stderr)
+        try:
+            run_tasks_of(study, res, executor, progress, knobs=knobs, workers=workers, bar=bar)
+        finally:
+            bar.close()
+            bar = None
+    except KeyboardInterrupt:
+        study.facts["interrupted"] = True
+    try:
+        if res:
+            element_size_rows(study, res, shape)
+            default = res.get(("default", None, seeds[0]))
+            if default is not None:
+                study.facts["default_run"] = {k: v for k, v in default.items() if np.isscalar(v)}
+            if "strain_rate" in knobs:
+                strain_rate_rows(study, res)
+        if not study.facts.get("interrupted"):
+            consolidated = {s: res[("element_size", DEFAULTS["element_size"], s)]["consolidated"] for s in seeds}
+            if "time_step" in knobs:
+                run_time_step(study, res, progress)
+            cases = {("element_size", h): (res[("element_size", h, seeds[0])]["consolidated"], None) for h in hs}
+            # the default world twice: how far two identical worlds timed alike differ (noise floor)
+            if config.timing_repeat:
+                cases[("repeat", DEFAULTS["element_size"])] = cases[("element_size", DEFAULTS["element_size"])]
+            if "skin" in knobs:
+                cases.update({("skin", f): (consolidated[seeds[0]], f) for f in config.skins
+                              if not is_default("skin", f)})
+            progress(f"interleaved timing of {len(cases)} worlds ({config.timing_rounds} rounds of "
+                     f"{config.timing_steps} steps)")
+            timing = interleaved_timing(cases, steps=config.timing_steps, rounds=config.timing_rounds,
+                                        strain_rate=DEFAULTS["strain_rate"])
+            study.facts["timing"] = timing
+            if config.timing_repeat:
+                a = timing[("element_size", DEFAULTS["element_size"])]["time_per_step_s"]
+                b = timing[("repeat", DEFAULTS["element_size"])]["time_per_step_s"]
+                study.facts["timing_noise"] = abs(a - b) / min(a, b)
+            if "skin" in knobs:
+                skin_rows(study, res, timing)
+            if "precision" in knobs:
+                run_precision(study, consolidated, progress)
+    except KeyboardInterrupt:
+        study.facts["interrupted"] = True
+    study.facts["resolution"] = resolution(study)
+    if "timing" in study.facts:
+        apply_costs(study, study.facts["timing"])
+    else:
+        for row in study.rows:
+            if np.isfinite(row.get("shear_time_s", math.nan)):
+                row["wall_time_s"] = row["shear_time_s"]
+                row["cost_kind"] = "measured single-run shear wall time [s]"
+    study.facts["wall_time_s"] = time.perf_counter() - t_start
+    return study
