@@ -112,3 +112,114 @@ def test_modules_are_small_or_say_why():
         if path.parent.name == "apps" and lines >= 300:
             long.append(f"{path.relative_to(PACKAGE.parent)}: an app of {lines} lines (under 300)")
     assert not long, "\n".join(long)
+
+
+# ---------------------------------------------------------------------------------------------
+# Imports inside functions: only those that defer a heavy library or break a cycle
+# ---------------------------------------------------------------------------------------------
+#: libraries slow to import (Taichi, matplotlib, scipy) or optional (the extras)
+HEAVY = {"taichi", "matplotlib", "scipy", "distributed", "meshio"}
+
+
+def _lazy_names(tree) -> dict:
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "_NAMES" for t in node.targets):
+            return ast.literal_eval(node.value)
+    return {}
+
+
+def _is_type_checking(node) -> bool:
+    return isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING"
+
+
+class _Graph:
+    """The package's import graph, statically: what importing a module loads."""
+
+    def __init__(self):
+        self.files = {_module_name(p): p for p in FILES}
+        self.trees = {m: ast.parse(p.read_text(), str(p)) for m, p in self.files.items()}
+        self.lazy = {m: _lazy_names(t) for m, t in self.trees.items()}
+        self._closure = {}
+
+    def targets(self, module: str, node) -> set:
+        """Modules an import statement loads: taichidem modules, or an external package."""
+        if isinstance(node, ast.Import):
+            out = set()
+            for a in node.names:
+                parts = a.name.split(".")
+                out |= {".".join(parts[:k]) for k in range(1, len(parts) + 1)} if parts[0] == "taichidem" \
+                    else {parts[0]}
+            return out
+        base = node.module or ""
+        if node.level:
+            parts = (module if self.files[module].name == "__init__.py" else module.rpartition(".")[0]).split(".")
+            base = ".".join(parts[:len(parts) - node.level + 1] + ([node.module] if node.module else []))
+        if not base.startswith("taichidem"):
+            return {base.split(".")[0]}
+        parts = base.split(".")
+        out = {".".join(parts[:k]) for k in range(1, len(parts) + 1)}
+        for a in node.names:
+            lazy = self.lazy.get(base, {}).get(a.name)
+            out.add(f"{base}.{a.name}" if f"{base}.{a.name}" in self.files
+                    else (lazy if lazy and lazy.startswith("taichidem") else f"{base}.{lazy}") if lazy else base)
+        return {m for m in out if m in self.files or not m.startswith("taichidem")}
+
+    def module_level(self, nodes):
+        for node in nodes:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                yield node
+            elif isinstance(node, ast.If) and not _is_type_checking(node):
+                yield from self.module_level(node.body + node.orelse)
+            elif isinstance(node, ast.Try):
+                yield from self.module_level(node.body + node.orelse + node.finalbody
+                                             + [s for h in node.handlers for s in h.body])
+
+    def closure(self, module: str) -> set:
+        if module not in self._closure:
+            seen, todo = set(), [module]
+            while todo:
+                m = todo.pop()
+                if m not in seen:
+                    seen.add(m)
+                    if m in self.files:
+                        for node in self.module_level(self.trees[m].body):
+                            todo.extend(self.targets(m, node))
+            self._closure[module] = seen
+        return self._closure[module]
+
+    def inside_functions(self, module: str):
+        """Imports in a function body, not under a try (optional or platform modules)."""
+        def walk(node, inside):
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, (ast.Import, ast.ImportFrom)):
+                    if inside:
+                        yield child
+                elif not (_is_type_checking(child) or isinstance(child, ast.Try)):
+                    yield from walk(child, inside or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)))
+        yield from walk(self.trees[module], False)
+
+
+def test_imports_inside_functions_defer_a_heavy_library_or_break_a_cycle():
+    """An import inside a function is there for a reason: it loads a heavy or optional library
+    (HEAVY) that importing its module does not, or its module imports this one (a cycle);
+    any other belongs at the top of the module (docs/contributing.md)."""
+    g = _Graph()
+    movable = []
+    for module in g.files:
+        mine = g.closure(module) & HEAVY
+        for node in g.inside_functions(module):
+            targets = g.targets(module, node)
+            brings = set().union(*(g.closure(t) & HEAVY if t in g.files else {t} & HEAVY for t in targets))
+            cycle = any(t in g.files and module in g.closure(t) for t in targets)
+            if not (brings - mine or cycle):
+                movable.append(f"{g.files[module].relative_to(PACKAGE.parent)}:{node.lineno} {ast.unparse(node)}")
+    assert not movable, "move to the top of the module:\n" + "\n".join(movable)
+
+
+def test_the_import_graph_sees_taichi_where_it_is():
+    """The rule above rests on the static graph: it finds Taichi behind the step and not behind
+    the scene layer or the public package root (which loads its names lazily)."""
+    g = _Graph()
+    assert "taichi" in g.closure("taichidem.engine.step")
+    assert "taichi" in g.closure("taichidem.protocol.biaxial")
+    assert not g.closure("taichidem.scene") & HEAVY and not g.closure("taichidem") & HEAVY

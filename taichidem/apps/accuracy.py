@@ -24,7 +24,9 @@ import sys
 from pathlib import Path
 
 from taichidem.apps.cli import AppError, Parser, add_executor_flags, app_main, check_output, ranged, seed_list
+from taichidem.engine import runtime
 from taichidem.record.files import FolderLock, clean_temps
+from taichidem.record.summary import output_dir
 
 DEFAULT_OUT = "./taichidem-out/accuracy"
 #: What the study writes into --out (their temporaries are deleted when --out is used again).
@@ -75,8 +77,6 @@ def _run(argv) -> int:
     args = parser.parse_args(argv)
     check_output(args.out, folder=True)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    from taichidem.engine import runtime
-    from taichidem.record.summary import output_dir
     from taichidem.studies import accuracy
 
     name = "tiny" if args.tiny else "quick" if args.quick else "full"

@@ -21,6 +21,7 @@ import sys
 
 from taichidem import paper
 from taichidem.record.files import check_writable, discard_open_temps
+from taichidem.record.guard import SimulationError
 
 
 def edge_count(text: str) -> int:
@@ -176,7 +177,6 @@ def app_main(run, argv=None) -> int:
     - on every way out, temporary files not yet put in place are deleted.
     With the environment variable TAICHIDEM_TRACEBACK=1 the failures are raised instead.
     """
-    from taichidem.record.guard import SimulationError
     argv = list(sys.argv[1:] if argv is None else argv)
     previous = None
     try:

@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 
 from taichidem.apps.cli import AppError, Parser, app_main, check_output
+from taichidem.engine import checkpoint
+from taichidem.record import lammps
 from taichidem.record.files import read_json
 
 
@@ -48,8 +50,6 @@ def _run(argv) -> int:
     sample = Path(args.sample)
     data, meta = _load_sample(sample, unfinished=args.unfinished)
     check_output(args.out, folder=True)
-    from taichidem.engine import checkpoint
-    from taichidem.record import lammps
     found = lammps.unsupported_features(checkpoint.description_of(data), checkpoint.state_of(data))
     if found and not args.drop_unsupported:
         raise AppError(f"{sample}: not exported, LAMMPS cannot reproduce: " + "; ".join(found.values())
@@ -72,7 +72,6 @@ def _run(argv) -> int:
 
 def _load_sample(sample: Path, *, unfinished: bool):
     """(checkpoint data, its meta) of a biaxial sample folder, or AppError saying what it lacks."""
-    from taichidem.engine import checkpoint
     from taichidem.studies.biaxial import RUN_FOLDER
     if not sample.is_dir():
         raise AppError(f"{sample}: not a folder (give a sample folder of a biaxial run, e.g. "

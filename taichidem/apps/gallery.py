@@ -30,10 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem import paper
+from taichidem import paper, show
 from taichidem.apps.cli import Parser, add_runtime_flags, add_sample_flags, app_main, check_output, edge_count, ranged
+from taichidem.engine import runtime
 from taichidem.presets import PRESETS, sample_id
 from taichidem.record.guard import run_guard
+from taichidem.show import snapshot_of
 from taichidem.show.capture import frame_view
 
 DEFAULT_OUT = "./taichidem-out/gallery.png"
@@ -45,7 +47,6 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
     from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
     from taichidem.protocol.preparation import make_sample
     from taichidem.sample.packing import SampleSpec
-    from taichidem.show import snapshot_of
     out = []
     for edges in edges_list:
         t0 = time.perf_counter()
@@ -69,7 +70,6 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
 
 def gallery_image(snapshots, *, view, height: int = 800, gap: int = 8) -> np.ndarray:
     """The snapshots drawn side by side (RGB uint8), one force scale for all, ``gap`` px apart."""
-    from taichidem import show
     forces = [s.contact_force.max() for s in snapshots if s.contact_force.size]
     scale = float(max(forces)) if forces and max(forces) > 0 else None
     panels = [show.render_frame(s, height=height, view=view, force_scale=scale) for s in snapshots]
@@ -106,8 +106,6 @@ def _run(argv) -> int:
     args = build_parser().parse_args(argv)
     check_output(args.out, folder=False, suffix=".png")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    from taichidem import show
-    from taichidem.engine import runtime
     runtime.init(arch=args.arch, threads=args.threads)
     t0 = time.perf_counter()
     shots = consolidated_snapshots(args.edges, preset=args.preset, seed=args.seed,

@@ -42,8 +42,10 @@ import sys
 import time
 
 import numpy as np
+import taichi as ti
 
 from taichidem.apps.cli import Parser, add_runtime_flags, add_sample_flags, app_main, check_output, edge_count, ranged
+from taichidem.engine import runtime
 from taichidem.presets import PRESETS
 from taichidem.show.live import DEFAULT_OUT, DEFAULT_PRESET, Controller
 
@@ -104,9 +106,7 @@ def run_window(settings, *, preset_given: bool = True) -> int:
         print(f"error: {problem}: the interactive app needs a window; {NO_DISPLAY_HINT}", file=sys.stderr)
         return 2
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    from taichidem.engine import runtime
     runtime.init(arch=settings.arch, threads=settings.threads)
-    import taichi as ti
 
     preset = settings.preset if preset_given else DEFAULT_PRESET
     edges = settings.edges[0] if isinstance(settings.edges, (list, tuple)) else settings.edges

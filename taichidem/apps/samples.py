@@ -14,8 +14,10 @@ from pathlib import Path
 
 from taichidem import paper
 from taichidem.apps.cli import Parser, add_sample_flags, app_main, check_output, edge_count
+from taichidem.engine import runtime
 from taichidem.presets import PRESETS, sample_id
 from taichidem.record.files import write_json
+from taichidem.record.summary import output_dir, to_json
 
 PAPER_TABLE2 = paper.TABLE2
 
@@ -39,9 +41,7 @@ def _run(argv) -> int:
     if args.figure:
         check_output(args.figure, folder=False, flag="--figure", suffix=".png")
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    from taichidem.engine import runtime
     from taichidem.protocol.preparation import make_sample
-    from taichidem.record.summary import output_dir, to_json
     from taichidem.sample.packing import SampleSpec
     from taichidem.show import plots
     runtime.init()

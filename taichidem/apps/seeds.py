@@ -18,6 +18,7 @@ import numpy as np
 
 from taichidem.apps.cli import Parser, app_main, check_output
 from taichidem.record.files import write_json
+from taichidem.record.summary import read_summary
 
 QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak phi [deg]"),
               ("max_contraction", 100.0, "max contraction [%]"), ("final_eps_v", 100.0, "final eps_v [%]"),
@@ -29,7 +30,6 @@ SETTING_DEFAULTS = dict(servo_interval=10, growth_friction=0.0)  # for summaries
 
 def load(dirs) -> list[dict]:
     """The summary of each run folder (``DIR/summary.json``), with the folder it came from."""
-    from taichidem.record.summary import read_summary
     runs = []
     for d in dirs:
         path = Path(d) / "summary.json"

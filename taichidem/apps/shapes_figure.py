@@ -13,6 +13,8 @@ import argparse
 import os
 import sys
 
+import numpy as np
+
 from taichidem.apps.cli import Parser, app_main, check_output
 
 DEFAULT_OUT = os.path.join("assets", "fig3_shapes.png")
@@ -50,7 +52,6 @@ def draw(out: str, *, seed: int = 1, diameter: float = 0.015,
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle, Polygon
 

@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 from taichidem.apps.cli import Parser, add_executor_flags, app_main, check_output, ranged
+from taichidem.engine import runtime
 from taichidem.record.files import write_text
 
 COLUMNS = ("case", "invariants checked", "energy error max / min (tol)",
@@ -170,7 +171,6 @@ def _run(argv) -> int:
     try:
         with _executor(args, len(tasks)) as (executor, info):
             if executor is None:
-                from taichidem.engine import runtime
                 runtime.init(threads=args.threads)
             print(f"{len(tasks)} cases on {info}", flush=True)
             progress = ensemble.Progress(len(tasks), info.slots, desc="cases",

@@ -11,6 +11,7 @@ polynomials with a pi/2 split whose first part has 8 bits (n x part exact for |n
 With ``fast_math`` off (taichidem's default) LLVM neither fuses nor reorders these operations.
 """
 import taichi as ti
+import taichi.lang.impl as impl
 
 from taichidem.scene import exact as _np
 
@@ -21,7 +22,6 @@ _F32_C = (2.443315711809948e-5, -1.388731625493765e-3, 4.166664568298827e-2)
 
 
 def _is_f32() -> bool:
-    import taichi.lang.impl as impl
     return impl.get_runtime().default_fp == ti.f32
 
 

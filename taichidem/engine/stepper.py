@@ -24,6 +24,7 @@ settings ``taichidem.engine.control``, the numpy views ``diagnostics``).
 """
 
 import os
+import warnings
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from taichidem.engine import checks, diagnostics, fields, neighbors, step
 from taichidem.engine.control import WallControl
 from taichidem.engine.errors import SimulationError
 from taichidem.engine.results import Contacts, Energy, SegmentContacts, SegmentLoads, WallContacts, WallLoads
+from taichidem.engine.runtime import runtime_info
 from taichidem.engine.state import State
 from taichidem.engine.world import World, grid_shape
 from taichidem.scene.validate import check_range
@@ -110,7 +112,6 @@ class Stepper:
                     f"(sqrt(m/K) over bodies and contacts); use a smaller dt or pass "
                     f"allow_unstable_dt=True")
             if dt > damped_dt * (1 + 1e-9):
-                import warnings
                 err = diagnostics.restitution_error(zeta, tc / dt)
                 warnings.warn(
                     f"dt={dt:.4g} s resolves the shortest damped contact (zeta {zeta:.3g}, "
@@ -125,7 +126,6 @@ class Stepper:
         if self.mode != "parts":
             parts = 1
         elif parts is None:
-            from taichidem.engine.runtime import runtime_info
             parts = (runtime_info() or {}).get("threads") or (os.cpu_count() or 1)
         parts = check_range("parts", parts, low=1, high=fields.MAX_PARTS, integer=True)
         starts = self.world.desc.body_disc_start
@@ -426,7 +426,6 @@ def _choose_mode(mode) -> str:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not one of {', '.join(MODES)}")
         return mode
-    from taichidem.engine.runtime import runtime_info
     info = runtime_info() or {}
     if info.get("backend", "x64") not in ("x64", "arm64"):
         return "parallel"

@@ -54,6 +54,7 @@ from taichidem.protocol import measure
 from taichidem.protocol.measure import History
 from taichidem.protocol.preparation import Sample
 from taichidem.protocol.servo import StrainControl, WallServo
+from taichidem.sample.packing import SampleSpec
 from taichidem.scene import Material, WorldDescription, check_range
 
 PHASES = ("consolidate", "shear", "done")
@@ -449,7 +450,6 @@ class BiaxialRun:
     @classmethod
     def resume(cls, path) -> BiaxialRun:
         """The run saved at ``path``, continuing bit for bit (its rows so far included)."""
-        from taichidem.sample.packing import SampleSpec
         data = checkpoint.load(path)
         meta = checkpoint.meta_of(data)
         world, stepper = checkpoint.restore(data)

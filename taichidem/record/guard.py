@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from taichidem.engine import checkpoint
+from taichidem.engine.checkpoint import step_count_of
 from taichidem.engine.errors import SimulationError
 from taichidem.scene.walls import wall_gaps
 
@@ -36,12 +38,10 @@ class Guard:
 
     def start(self, stepper) -> None:
         """Take the state the guard is attached in as the first good state."""
-        from taichidem.engine import checkpoint
         if self.keep_last_good:
             self.last_good = checkpoint.capture(stepper)
 
     def check(self, stepper) -> None:
-        from taichidem.engine import checkpoint
         w = stepper.world
         desc = w.desc
         now = w.state()
@@ -78,7 +78,6 @@ class Guard:
     def fail(self, stepper, message, body, quantity):
         """Stop the run: write the last good state (if kept and a path is given) and raise
         SimulationError with ``message`` naming ``body`` and ``quantity``."""
-        from taichidem.engine import checkpoint
         path = None
         if self.checkpoint_path is not None and self.last_good is not None:
             path = checkpoint.save(self.checkpoint_path, data=self.last_good)
@@ -87,7 +86,6 @@ class Guard:
 
 
 def _step_of(data) -> int:
-    from taichidem.engine.checkpoint import step_count_of
     return step_count_of(data)
 
 

@@ -20,6 +20,8 @@ from functools import lru_cache
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from taichidem.engine.runtime import cpu_info, runtime_info
+
 PACKAGE = Path(__file__).resolve().parents[1]
 
 
@@ -77,7 +79,6 @@ def conditions(*, fast_math: bool | None = None, precision: str | None = None,
     this process, else taichidem's default), and the Python/Taichi/numpy versions. With
     fast_math off the CPU does not change the bytes; it is recorded so that a fast-math run
     can say where it ran."""
-    from taichidem.engine.runtime import cpu_info, runtime_info
     started = runtime_info() or {}
     code = code_version()
     return {"cpu": cpu_info(),

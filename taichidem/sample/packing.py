@@ -16,6 +16,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from taichidem import paper
 from taichidem.sample.clumps import clump_from_polygon, disc_clump
@@ -287,7 +288,6 @@ def free_positions(reach, region, occupied_xy, occupied_r, rng: np.random.Genera
     ``occupied_r`` (n,) and of each other (no overlap at all): the placement for inserting
     particles into a running scene (``Simulation.insert``). Returns (k, 2), NaN rows for bodies
     that found no free place in ``attempts`` tries (a full region)."""
-    from scipy.spatial import cKDTree
     reach = np.atleast_1d(np.asarray(reach, np.float64))
     x0, y0, x1, y1 = (float(v) for v in region)
     if not (x1 > x0 and y1 > y0):

@@ -10,6 +10,7 @@ import contextlib
 import os
 
 import numpy as np
+from PIL import GifImagePlugin, Image
 
 from taichidem.record.files import AtomicFile, atomic_write, naming
 from taichidem.show.colours import BACKGROUND, OUTLINE, TEXT, WALL, chain_colour
@@ -20,7 +21,6 @@ __all__ = ["GifWriter", "frame_count_of", "write_png"]
 def write_png(path, image: np.ndarray) -> None:
     """Write an RGB image, shape (H, W, 3), uint8, to ``path`` as PNG (lossless), atomically:
     on any failure ``path`` keeps what it had and no temporary file is left."""
-    from PIL import Image
     picture = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8), "RGB")
     with atomic_write(path) as f, naming(path):
         picture.save(f, format="PNG")
@@ -28,7 +28,6 @@ def write_png(path, image: np.ndarray) -> None:
 
 def frame_count_of(path) -> int:
     """Number of frames in an image file (1 for a PNG)."""
-    from PIL import Image
     with Image.open(os.fspath(path)) as im:
         return int(getattr(im, "n_frames", 1))
 
@@ -106,7 +105,6 @@ class GifWriter:
     def append(self, image: np.ndarray) -> None:
         """Add one RGB frame, shape (H, W, 3), uint8 (the file is opened by the first frame
         when the writer is not used in a ``with`` block; then call ``close()``)."""
-        from PIL import GifImagePlugin, Image
         self._open()
         image = np.ascontiguousarray(image, dtype=np.uint8)
         if image.ndim != 3 or image.shape[2] != 3:
@@ -145,7 +143,6 @@ class GifWriter:
         self.frame_count += 1
 
     def _make_palette(self, rgb):
-        from PIL import Image
         free = 256 - len(self._reserved)
         adaptive = rgb.quantize(colors=free, method=Image.Quantize.MEDIANCUT)
         colours = np.asarray(adaptive.getpalette()[:3 * free], np.uint8).reshape(-1, 3)

@@ -11,6 +11,7 @@ import importlib.util
 import os
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from taichidem.show.colours import TEXT, chain_colour, value_colour
 from taichidem.show.layout import LEGEND_BAND, FrameLayout
@@ -22,7 +23,6 @@ __all__ = ["draw_legend", "font", "force_unit", "format_force", "nice_ticks"]
 def font(size: int):
     """A Pillow font of ``size`` px: DejaVu Sans, or Pillow's default where matplotlib's copy is
     missing."""
-    from PIL import ImageFont
     # DejaVu Sans (shipped with matplotlib) has Greek letters and sub/superscripts for captions
     # such as "ε_a" and "σ₃"; Pillow's own default font is the fallback.
     spec = importlib.util.find_spec("matplotlib")
@@ -74,7 +74,6 @@ def draw_legend(image: np.ndarray, layout: FrameLayout, unit: float, *, force_sc
     ``rule_text`` under it; the value bar (``value_range`` = (vmin, vmax), or None for none) is
     titled ``value_label``; ``caption`` goes above the plot, smaller where it would not fit.
     """
-    from PIL import Image, ImageDraw
 
     top = int(layout.plot_top + 34 * unit)
     bottom = int(layout.height - 92 * unit)

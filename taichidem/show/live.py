@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw
+from taichi.ui.gui import GUI
 
 from taichidem import paper
 from taichidem.presets import PRESETS, sample_id
@@ -251,7 +252,6 @@ class Controller:
 
     def handle_key(self, key: str):
         """Apply one key (as ``ti.GUI`` names it); returns "quit" for Esc / window close."""
-        from taichi.ui.gui import GUI
         if key in (GUI.ESCAPE, GUI.EXIT):
             return "quit"
         if key in EDGE_KEYS:

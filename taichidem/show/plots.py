@@ -13,7 +13,9 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
 
 from taichidem.record.files import atomic_write, naming
 
@@ -101,8 +103,6 @@ def peak_figures(entries: list[dict], out_dir, *, dpi=110) -> list[Path]:
 
 def sample_figure(descriptions: list, titles: list[str], path, *, dpi=110) -> Path:
     """Fig. 4: the samples side by side, each particle as its polygon (or disc) outline."""
-    from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Circle, Polygon
     fig = Figure(figsize=(2.2 * len(descriptions), 4.2))
     axes = np.atleast_1d(fig.subplots(1, len(descriptions)))
     for ax, desc, title in zip(axes, descriptions, titles):

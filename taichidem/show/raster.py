@@ -41,6 +41,7 @@ import functools
 
 import numpy as np
 
+from taichidem.engine.runtime import ensure_init
 from taichidem.show.colours import BACKGROUND, OUTLINE, WALL, body_fill_colours, chain_colour, chain_width, value_colour
 from taichidem.show.layout import frame_layout_of
 from taichidem.show.legend import draw_legend, format_force
@@ -265,7 +266,6 @@ _INDEX_LIMIT = 1 << _LAYER_SHIFT
 
 @functools.lru_cache(maxsize=1)
 def _kernels():
-    from taichidem.engine.runtime import ensure_init
     ensure_init()
     import taichi as ti
 

@@ -24,11 +24,17 @@ import argparse
 import json
 import math
 import os
+import pickle
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 
+import numpy as np
+
+from taichidem.engine import runtime
+from taichidem.record.identity import conditions
 from taichidem.scene.walls import box_walls
 
 _TILES: dict = {}
@@ -39,7 +45,6 @@ def _tile(clumps: bool):
     """A settled 120 x 120 mm patch at porosity 0.17 made by taichidem.protocol.preparation (random hexagon
     clumps of ~22 discs at h = 3 mm, or discs; diameters 10-20 mm), cached per process."""
     if clumps not in _TILES and _TILE_FILE and os.path.exists(_TILE_FILE):
-        import pickle
         with open(_TILE_FILE, "rb") as f:
             _TILES.update(pickle.load(f))
     if clumps not in _TILES:
@@ -48,7 +53,6 @@ def _tile(clumps: bool):
         spec = SampleSpec(edges=6 if clumps else 0, width=0.12, height=0.12, seed=7)
         _TILES[clumps] = make_sample(spec).description
         if _TILE_FILE:  # this process's arithmetic made them: later processes time the same packings
-            import pickle
             with open(_TILE_FILE + ".part", "wb") as f:
                 pickle.dump(_TILES, f)
             os.replace(_TILE_FILE + ".part", _TILE_FILE)
@@ -60,7 +64,6 @@ def packing(disc_target: int, *, clumps: bool):
     (the walls between copies removed: the packing stays confined at the patch's stress), inside
     walls around the whole. Friction 0.5 with
     history, local damping 0.7, no gravity. Returns a WorldDescription."""
-    import numpy as np
 
     from taichidem.sample.builder import WorldBuilder
     tile = _tile(clumps)
@@ -200,7 +203,6 @@ def compare(args, what: str) -> dict:
     (fast math on; the step's own checks off), ``args.rounds`` times interleaved (so drift of the
     machine's speed falls on both alike), all timing the packings the first child made; return
     per case and mode the median disc-steps/s of each and the ratio without / with."""
-    import subprocess
     flag, without, with_ = COMPARISONS[what]
     tiles = os.path.join(tempfile.mkdtemp(prefix="taichidem-bench-"), "tiles.pickle")
     base = [sys.executable, "-m", "taichidem.bench", "--json", "--no-startup", "--repeats", "1",
@@ -284,7 +286,6 @@ def main(argv=None) -> int:
     if any(s < 1 for s in args.sizes) or args.repeats < 1 or args.threads < 1:
         p.error("--sizes, --repeats and --threads must be positive")
     if args.cold_cache:
-        import tempfile
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
     global _TILE_FILE
     _TILE_FILE = args.tiles
@@ -306,8 +307,6 @@ def main(argv=None) -> int:
     if args.no_step_checks:
         from taichidem.engine import step
         step.CHECKS = False
-    from taichidem.engine import runtime
-    from taichidem.record.identity import conditions
     try:
         info = runtime.init(arch=args.arch, precision=args.precision, threads=args.threads,
                             profile=args.profile, fast_math=args.fast_math)

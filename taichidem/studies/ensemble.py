@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import ctypes
 import hashlib
 import json
 import multiprocessing
@@ -39,10 +40,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import stats  # slow to import: only when needed
+from tqdm import tqdm
 
-from taichidem.protocol.biaxial import BiaxialSpec
+from taichidem.engine import runtime
+from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
 from taichidem.protocol.measure import HISTORY_COLUMNS, History
+from taichidem.protocol.preparation import make_sample
 from taichidem.record.files import file_sha256
+from taichidem.record.history import HistoryWriter
+from taichidem.record.identity import conditions, fingerprint
+from taichidem.record.summary import UNDEFINED_FIELDS, to_json
 from taichidem.sample.packing import SampleSpec
 
 #: Quantities of the ensemble table: summary field, scale for printing, label.
@@ -75,7 +83,6 @@ class Task:
         """The fingerprint (``taichidem.record.identity``) of everything that determines the
         task's result: both specs and the code version. A finished task folder counts for this
         task only if its key matches."""
-        from taichidem.record.identity import fingerprint
         return fingerprint(json.loads(json.dumps(dict(sample=asdict(self.sample),
                                                       protocol=asdict(self.protocol),
                                                       **({"fast_math": True} if self.fast_math else {})),
@@ -109,10 +116,6 @@ def run_task(task: Task, threads: int = 1) -> dict:
     ``conditions`` that decided its bytes (``taichidem.record.identity.conditions``: CPU, fast
     math, versions) and the wall time [s]. A worker started with other arithmetic settings
     than the task's refuses it (RuntimeError)."""
-    from taichidem.engine import runtime
-    from taichidem.protocol.biaxial import BiaxialRun
-    from taichidem.protocol.preparation import make_sample
-    from taichidem.record.identity import conditions
     info = runtime.ensure_init(threads=threads, fast_math=task.fast_math)
     if info.get("fast_math") != task.fast_math or info.get("precision") != "f64":
         raise RuntimeError(f"run_task: this worker's Taichi runs with fast_math={info.get('fast_math')}, "
@@ -149,7 +152,6 @@ def _die_with(parent: int) -> None:
     Elsewhere nothing is done (the pool's own shutdown stops the workers of a parent that exits)."""
     if not sys.platform.startswith("linux"):
         return
-    import ctypes
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):
@@ -275,8 +277,6 @@ def task_done(folder: Path, task: Task) -> dict | None:
 def write_task(folder: Path, task: Task, result: dict) -> Path:
     """Write a finished task's folder (``task.json`` with the summary row, host and wall
     time; ``history.csv``) atomically: under a temporary name, then renamed."""
-    from taichidem.record.history import HistoryWriter
-    from taichidem.record.summary import UNDEFINED_FIELDS, to_json
     folder = Path(folder)
     final = folder / task.name
     tmp = Path(tempfile.mkdtemp(prefix=f".{task.name}.", dir=folder))
@@ -412,7 +412,6 @@ class Progress:
 
     def __init__(self, total: int, slots: int, *, quiet: bool = False, desc: str = "tasks",
                  detail=None, file=None):
-        from tqdm import tqdm
         # the bar on stderr, the lines on ``file`` (default stdout)
         self.slots, self.detail, self.file = max(int(slots), 1), detail, file or sys.stdout
         self.bar = tqdm(total=total, desc=desc, unit="task", disable=quiet, file=sys.stderr)
@@ -464,7 +463,6 @@ def interval(values) -> dict:
     std = float(np.std(values, ddof=1)) if n > 1 else 0.0
     half = float("nan")
     if n > 1:
-        from scipy import stats  # slow to import: only when needed
         half = float(stats.t.ppf(0.975, n - 1) * std / np.sqrt(n))
     return dict(n=int(n), mean=mean, std=std, ci95=[mean - half, mean + half], values=values.tolist())
 

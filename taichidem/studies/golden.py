@@ -28,7 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from taichidem.engine import runtime
 from taichidem.engine.checkpoint import digest  # sha256 of named arrays: name, dtype, shape, bytes
+from taichidem.protocol.measure import HISTORY_COLUMNS
 from taichidem.record.identity import PACKAGE
 from taichidem.scene import exact
 from taichidem.scene.exact import sincos
@@ -46,7 +48,6 @@ def _description_arrays(desc) -> dict:
 
 
 def _history_arrays(history) -> dict:
-    from taichidem.protocol.measure import HISTORY_COLUMNS
     return {k: np.asarray(getattr(history, k)) for k in HISTORY_COLUMNS}
 
 
@@ -167,7 +168,6 @@ def probe(*, fast_math: bool = FAST_MATH) -> dict:
     """The first 16 hex digits of each ``_sines`` array's digest (run it on two CPUs, or under
     ``qemu-x86_64 -cpu MODEL``, to see which differ) and ``fma_fused``: of 1000 a * b - c with
     c = fl(a * b) in a kernel, how many came out non-zero (fused into one FMA rounding)."""
-    from taichidem.engine import runtime
     from taichidem.engine.exact import probe_fma
     runtime.init("cpu", PRECISION, THREADS, fast_math=fast_math)
     out = {k: digest({"v": v})[:16] for k, v in _sines().items()}
@@ -187,7 +187,6 @@ CASES = {"biaxial-4": lambda: case_biaxial(4), "biaxial-6": lambda: case_biaxial
 def compute(names=None, *, fast_math: bool = FAST_MATH) -> dict:
     """The digests of the named cases (default all), made under the golden conditions (with
     ``fast_math`` on, to see which cases it moves on this CPU)."""
-    from taichidem.engine import runtime
     runtime.init("cpu", PRECISION, THREADS, fast_math=fast_math)
     return {name: CASES[name]() for name in (names or CASES)}
 

@@ -75,7 +75,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from taichidem import paper
+from taichidem.engine import runtime
 from taichidem.sample.builder import WorldBuilder
+from taichidem.sample.clumps import clump_from_polygon, make_particle
+from taichidem.sample.packing import SampleSpec
 from taichidem.scene import INWARD_SIGN
 from taichidem.scene.materials import Material
 from taichidem.scene.validate import check_range
@@ -195,7 +198,6 @@ class Case:
 def settled_sample(edges=6, width=0.06, height=0.08, seed=3):
     """A small settled sample (``taichidem.protocol.preparation.make_sample``), made once per process."""
     from taichidem.protocol.preparation import make_sample
-    from taichidem.sample.packing import SampleSpec
     return make_sample(SampleSpec(edges=edges, width=width, height=height, seed=seed))
 
 
@@ -274,7 +276,6 @@ def _fine_clump():
     """Four hexagons (circumscribed diameter 20 mm) meshed at h = 2 mm: discs about 1/10 of the
     particle across (mean radius 0.97 mm), 86 per clump; thrown at each other and at the walls at 1.8 m/s, spinning
     at 200 rad/s, undamped, frictionless: a face contact engages ten or more disc pairs."""
-    from taichidem.sample.clumps import make_particle
     rng = np.random.default_rng(11)
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(0.07, 0.07))
     spots = [(0.018, 0.018), (0.052, 0.018), (0.018, 0.052), (0.052, 0.052)]
@@ -290,7 +291,6 @@ def _sliver():
     its base, with a 2.7 deg tip, meshed at the paper's h = 3 mm into 7 discs of 0.25-0.9 mm;
     spinning at 400 rad/s (tip speed 4 m/s) 1 mm above the bottom wall and falling onto it at
     1 m/s, in a 40 mm box: it strikes the walls tip first."""
-    from taichidem.sample.clumps import clump_from_polygon
     clump = clump_from_polygon(sliver_polygon(), 0.003)
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(0.04, 0.04))
     b.add_clump(clump, position=(0.02, 1e-3 + clump.extent), angle=0.0, velocity=(0.3, -1.0),
@@ -325,7 +325,6 @@ def _impact(kn: float, corner: bool):
     parallel to the wall) or corner first (its farthest disc pointing at the wall), in a 60 mm
     box whose four walls are all that stiff: it bounces between walls about ten times in 1000
     steps. Undamped, frictionless."""
-    from taichidem.sample.clumps import make_particle
     rng = np.random.default_rng(5)
     c = make_particle(6, 0.01, rng)
     b = WorldBuilder(materials=(Material(kn=kn, ks=kn, friction=0.0),),
@@ -898,7 +897,6 @@ def run_suite_task(task: SuiteTask) -> dict:
     (``unstable_factor``), its scene destroyed. Returns dict(result=``run_case``'s dict,
     factor=``unstable_factor``'s or None, host, pid, worker (``ensemble.where``), wall_time_s).
     The numbers do not depend on the process or its thread count."""
-    from taichidem.engine import runtime
     from taichidem.studies.ensemble import where
     runtime.ensure_init(threads=1)
     t0 = time.perf_counter()

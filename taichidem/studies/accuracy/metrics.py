@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.optimize import minimize, minimize_scalar
+from scipy.spatial import cKDTree
 
 from taichidem.sample.mesher import _edge_distance
 from taichidem.sample.polygons import _as_polygon, _check_convex, _diameter, _shoelace_area
@@ -85,7 +87,6 @@ def _arc_area_terms(arcs: np.ndarray, centers, radii) -> np.ndarray:
 def _outline_loops(arcs: np.ndarray, centers, radii):
     """Group the union's outline arcs into closed loops: each arc's end is the start of the
     arc whose start point lies nearest (one-to-one, nearest pairs first)."""
-    from scipy.spatial import cKDTree
 
     m = arcs.shape[0]
     start = _arc_points(arcs, centers, radii, arcs[:, 1])
@@ -138,7 +139,6 @@ def _sup_on_curve(point_of, distance, pieces, spacing):
     maximisation on the bracket around each, so the result is a lower bound on the supremum,
     short of it by at most spacing / 2 (the distance is 1-Lipschitz) and in practice exact.
     """
-    from scipy.optimize import minimize_scalar
 
     ids, params = [], []
     for q, (lo, hi, length) in enumerate(pieces):
@@ -215,7 +215,6 @@ def polygon_outline_error(polygon, disc_offset, disc_radius, *,
     Nelder-Mead.
     Each is a lower bound of the supremum and in practice exact to ~1e-12 relative.
     """
-    from scipy.optimize import minimize
 
     P = _as_polygon(polygon)
     _check_convex(P)

@@ -18,6 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from taichidem.engine import Stepper, World, runtime
 from taichidem.studies.accuracy.config import (
     Study,
 )
@@ -32,6 +33,7 @@ from taichidem.studies.accuracy.runs import (
     collision_description,
     collision_sweep,
 )
+from taichidem.studies.bench import packing
 
 _bench: dict = {}
 """In a precision worker process: the benchmark world and stepper ``precision_start`` built,
@@ -55,7 +57,6 @@ def precision_start(job: dict) -> dict:
     ``precision_time``. Returns the results: precision, collision, biaxial (one per sample,
     without the consolidated sample), bench_discs, bench_steps, and bench_times (empty: the
     caller appends the ``precision_time`` results)."""
-    from taichidem.engine import Stepper, World, runtime
     runtime.init(arch="cpu", precision=job["precision"], threads=job.get("threads"))
     out = dict(precision=job["precision"], bench_times=[])
     c = job["collision"]
@@ -105,7 +106,6 @@ def run_precision(study: Study, consolidated: dict, progress) -> None:
     seed = seeds[0]
     job = dict(threads=study.threads)
     if cfg.bench_discs:
-        from taichidem.studies.bench import packing
         progress(f"precision: benchmark packing of about {cfg.bench_discs} discs")
         job["bench"] = dict(desc=packing(cfg.bench_discs, clumps=True), steps=cfg.bench_steps)
     else:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.record.files import write_text
+from taichidem.record.identity import conditions
 from taichidem.studies.accuracy.config import (
     COLLISION_SPEED,
     DAMPED_DIAMETER,
@@ -103,7 +104,6 @@ def _pm(mean, std):
 def machine_info(threads) -> str:
     """The machine and what decides the bytes (``taichidem.record.identity.conditions``): CPU
     model and instruction-set flags, cores, threads, fast math, Python/Taichi/numpy."""
-    from taichidem.record.identity import conditions
     c = conditions(threads=threads)
     cpu = c["cpu"]
     return (f"{cpu['model']} ({' '.join(cpu['isa']) or 'no ISA flags read'}), {os.cpu_count()} logical cores, "

@@ -21,6 +21,14 @@ from dataclasses import replace
 
 import numpy as np
 
+from taichidem.engine import Stepper, World
+from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
+from taichidem.protocol.preparation import grow_and_settle
+from taichidem.sample.builder import WorldBuilder
+from taichidem.sample.clumps import clump_from_polygon, disc_clump
+from taichidem.sample.mesher import mesh_polygon
+from taichidem.sample.packing import SampleSpec
+from taichidem.sample.polygons import random_polygon
 from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
 from taichidem.studies.accuracy.config import (
@@ -41,7 +49,6 @@ def shape_polygons(per_edge_count: int, seed: int = 2024, edges=(4, 6, 8),
                    diameter=(0.010, 0.020)) -> list:
     """Fixed set of the paper's random polygons: per edge count, ``per_edge_count`` polygons with
     circumscribed diameter ~ U(diameter). Returns [(edges, r, vertices (n, 2))]."""
-    from taichidem.sample.polygons import random_polygon
     rng = np.random.default_rng(seed)
     out = []
     for n in edges:
@@ -54,8 +61,6 @@ def shape_polygons(per_edge_count: int, seed: int = 2024, edges=(4, 6, 8),
 def shape_error_sweep(element_sizes, polygons) -> list[dict]:
     """Per h: mean and max over ``polygons`` of the outline errors, mean discs per clump, mesh
     tiling error (max), and the meshing + measuring time."""
-    from taichidem.sample.clumps import clump_from_polygon
-    from taichidem.sample.mesher import mesh_polygon
     rows = []
     for h in element_sizes:
         t0 = time.perf_counter()
@@ -113,7 +118,6 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
     ``check_every`` history rows and at the end). Returns the results and the timings (check time
     excluded), plus ``consolidated``: the consolidated Sample, and ``after``: what
     ``after(run)`` returned, called at the end of the shear (before the run is freed)."""
-    from taichidem.protocol.biaxial import BiaxialRun
 
     holder: dict = {}
     checks = dict(missed=0, touching=0, checks=0, time=0.0)
@@ -180,7 +184,6 @@ def collision_builder(pairs: int, material):
     """The builder of a collision world: frictionless ``material``, walls far away (kn 1e8, so a
     lonely body's critical-step estimate is the disc-disc one), and the centres of ``pairs``
     collision sites on a grid 0.1 m apart (far apart from each other)."""
-    from taichidem.sample.builder import WorldBuilder
     spacing = 0.1
     cols = int(math.ceil(math.sqrt(pairs)))
     size = spacing * (cols + 1)
@@ -204,8 +207,6 @@ def collision_description(pairs: int, seed: int = 5, h: float = 0.003):
     random orientations and a random sideways offset (up to 0.4 x the clump's extent), the
     nearest discs COLLISION_GAP apart along x, closing at 2 x COLLISION_SPEED. Body order
     A_0, B_0, A_1, B_1, ... (``collision_builder``)."""
-    from taichidem.sample.clumps import clump_from_polygon
-    from taichidem.sample.polygons import random_polygon
     rng = np.random.default_rng(seed)
     a = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
     b = clump_from_polygon(random_polygon(6, 0.5 * COLLISION_DIAMETER, rng), h)
@@ -236,7 +237,6 @@ class CollisionEnsemble:
     contact still acts in the step after (``contact.damped_normal``)."""
 
     def __init__(self, desc):
-        from taichidem.engine import Stepper, World
         self.desc = desc
         self.world = World(desc)
         self.stepper = Stepper(self.world, safety=0.5)
@@ -354,7 +354,6 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
     After the first and the last run the contact set is checked against brute force. Returns {key: dict(
     time_per_step_s (median over rounds), steps_per_s, disc_steps_per_s, rebuilds_per_1000,
     rows_per_disc, missed_contacts, contacts_checked, contact_checks, timed_runs, discs)}."""
-    from taichidem.engine import Stepper, World
     built = {}
     try:
         for key, (sample, skin_factor) in cases.items():
@@ -418,9 +417,6 @@ def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,
     then settled to ``settle_ratio`` (``taichidem.protocol.preparation.grow_and_settle``, as
     ``make_sample`` does). Isolates the effect of h from
     the packing lottery of a new sample. Returns a new Sample (real materials, at rest)."""
-    from taichidem.protocol.preparation import grow_and_settle
-    from taichidem.sample.builder import WorldBuilder
-    from taichidem.sample.clumps import clump_from_polygon, disc_clump
     t0 = time.perf_counter()
     d = sample.description
     material = d.materials[0]
@@ -450,14 +446,12 @@ def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,
 
 
 def sample_spec(cfg: StudyConfig, h: float, seed: int):
-    from taichidem.sample.packing import SampleSpec
     return SampleSpec(edges=cfg.edges, width=cfg.width, height=cfg.height, element_size=h,
                       seed=seed, growth_stages=cfg.growth_stages, growth_steps=cfg.growth_steps,
                       settle_steps_max=cfg.settle_steps_max)
 
 
 def biaxial_spec(cfg: StudyConfig, *, rate=None, safety=None):
-    from taichidem.protocol.biaxial import BiaxialSpec
     return BiaxialSpec(strain_rate=DEFAULTS["strain_rate"] if rate is None else rate,
                        safety=DEFAULTS["time_step"] if safety is None else safety,
                        max_strain=cfg.max_strain, record_strain=cfg.record_strain)

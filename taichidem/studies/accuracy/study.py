@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from taichidem.engine import runtime
+from taichidem.protocol.preparation import make_sample
 from taichidem.studies import ensemble
 from taichidem.studies.accuracy.config import (
     DEFAULTS,
@@ -88,8 +90,6 @@ def run_study_task(task: StudyTask) -> dict:
     """What a worker does for a ``StudyTask`` (Taichi single-threaded unless this process
     started it already): returns value (the Sample made, or ``biaxial``'s result, with the
     consolidated sample for "remesh" only), ``ensemble.where`` it ran and its wall time [s]."""
-    from taichidem.engine import runtime
-    from taichidem.protocol.preparation import make_sample
     runtime.ensure_init(threads=1)
     t0 = time.perf_counter()
     i = task.inputs

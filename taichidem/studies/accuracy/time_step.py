@@ -24,6 +24,8 @@ import time
 
 import numpy as np
 
+from taichidem.engine import diagnostics
+from taichidem.sample.clumps import disc_clump
 from taichidem.scene.materials import Material
 from taichidem.studies.accuracy.config import (
     COLLISION_GAP,
@@ -46,7 +48,6 @@ def damped_collision_description(restitution: float, pairs: int):
     material restitution e), in the layout of ``collision_description``: COLLISION_GAP apart,
     closing at 2 x COLLISION_SPEED; ``CollisionEnsemble.run``'s ``shift`` sets each pair's start
     phase."""
-    from taichidem.sample.clumps import disc_clump
     mat = Material(density=2650.0, kn=1e8, ks=1e8, friction=0.0, restitution=restitution)
     builder, centres = collision_builder(pairs, mat)
     disc = disc_clump(0.5 * DAMPED_DIAMETER)
@@ -68,7 +69,6 @@ def damped_collision_sweep(restitution: float, steps_per_contact, phases: int) -
     (per phase), e_error_max / e_error_mean (|e / restitution - 1| over phases), e_error_signed
     (the phase with the largest |error|, signed), e_bound (``diagnostics.restitution_error``),
     steps, wall_s)."""
-    from taichidem.engine import diagnostics
     ens = CollisionEnsemble(damped_collision_description(restitution, phases))
     try:
         _, zeta, tc = diagnostics.damped_contact_step(ens.world)
