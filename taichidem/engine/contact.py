@@ -108,6 +108,47 @@ def dashpot(zeta, mass_eff, k):
 
 
 @ti.func
+def wall_contact(overlap, n, ri, vwall, vi, r_c, wi, mass, prop, spring_old, dt, zs,
+                 viscous: ti.template(), shear: ti.template(), rotation: ti.template()):
+    """The contact law of a disc on a wall, box or segment (docs/physics.md, "Walls"): the
+    wall's kn, ks, mu, zeta_n in series / min with the disc's (``prop``), the wall rigid (the
+    dashpots use the disc's mass). overlap [m] (> the gate where ``viscous``), n the unit normal
+    from the wall to the disc centre, ri the disc radius, vwall the wall's velocity at the contact
+    point, vi and wi the disc's body velocity and spin, r_c the contact point relative to the
+    body centre (read only with ``rotation``), spring_old the contact's shear spring [N].
+    Returns (acts: whether the contact acts this step, fn: the normal force [N] along n, fs: the
+    shear force vector on the disc [N], torque: its moment about the disc centre [N m], the new
+    shear spring [N]; 0 when the contact does not act)."""
+    fn_spring = prop[0] * overlap
+    fn = fn_spring
+    acts = True  # without damping the overlap test of the caller is the contact
+    fs = ti.Vector([0.0, 0.0])
+    torque = 0.0
+    spring = 0.0
+    if ti.static(viscous or shear):
+        a = ri - 0.5 * overlap
+        vrel = vwall - vi
+        if ti.static(rotation):
+            vrel -= spin_velocity(wi, r_c)
+        if ti.static(viscous):
+            acts, fn, fn_spring = damped_normal(overlap, vrel.dot(n), prop[0], dashpot(prop[3], mass, prop[0]),
+                                                mass, dt)
+        if ti.static(shear):
+            if acts:
+                spring, fs, ftot = wall_shear(spring_old, n, vrel, dt, prop, fn_spring, zs, mass, viscous)
+                torque = a * ftot
+    return acts, fn, fs, torque, spring
+
+
+@ti.func
+def servo_velocity(gain, error, stiffness, dt_servo, damping, vmax):
+    """The PFC servo law of a wall in contact: v = gain / (K dt_servo + C) x error [m/s], capped
+    at +-vmax (``taichidem.protocol.servo`` has it in numpy; C = 0 without viscous contacts)."""
+    v = gain / (stiffness * dt_servo + damping) * error
+    return ti.min(vmax, ti.max(-vmax, v))
+
+
+@ti.func
 def servo_dashpot(prop, mass, dt):
     """How much a disc's damped wall contact (prop = kn, ks, mu, zeta_n) answers a change of the
     wall's speed at once [N s/m]: its dashpot c = 2 zeta_n sqrt(m kn) through the implicit step

@@ -9,8 +9,9 @@ whose effects have ``segments`` (a box-only scene has none of this code).
 Contact (docs/physics.md, "Segment walls"): a disc touches segment [a, b] at its closest point p
 (face or end), under the corner rule of ``taichidem.scene.segments``; normal n from p to the disc
 centre (a centre exactly on the segment: the segment's normal, pointing against the disc's
-motion relative to the wall), overlap r - |x - p|, the box walls' linear law (kn in series, incremental shear spring
-along perp(n) with the Coulomb cap, the same dashpots), the wall's velocity at the contact point
+motion relative to the wall), overlap r - |x - p|, and the box walls' law itself
+(``contact.wall_contact``: kn in series, incremental shear spring along perp(n) with the Coulomb
+cap, the same dashpots), the wall's velocity at the contact point
 from its pivot velocity and spin. Each disc keeps up to ``SEGMENT_SLOTS`` near segments (found
 at a rebuild: centre within r + skin of the segment) with a shear spring each; more than that
 stops the run with a message (segments much shorter than a disc). The search is a loop over all
@@ -26,7 +27,7 @@ turning drum keeps its shape exactly).
 """
 import taichi as ti
 
-from .contact import cross2, damped_normal, dashpot, servo_dashpot, spin_velocity, wall_shear
+from .contact import cross2, servo_dashpot, servo_velocity, spin_velocity, wall_contact
 from .exact import sincos
 from .fields import SEGMENT_SLOTS
 
@@ -91,27 +92,19 @@ def segment_contacts(s: ti.template()):
                     if (vi - s.sw_velocity[w]).dot(n) > 0.0:
                         n = -n
                 overlap = ri - dist
-                prop = s.segment_table[mi, w]
-                fn_spring = prop[0] * overlap
-                fn = fn_spring
-                a = ri - 0.5 * overlap
-                xc = xi - a * n
-                acts = True  # without damping the distance test above is the contact
-                if ti.static(s.effects.viscous or s.effects.segment_shear):
-                    vrel = s.sw_velocity[w] + spin_velocity(s.sw_spin[w], xc - s.sw_pivot[w]) - vi
-                    if ti.static(s.effects.rotation):
-                        vrel -= spin_velocity(wi, xc - Xi)
-                    if ti.static(s.effects.viscous):
-                        acts, fn, fn_spring = damped_normal(
-                            overlap, vrel.dot(n), prop[0], dashpot(prop[3], massi, prop[0]), massi, dt)
-                    if ti.static(s.effects.segment_shear):
-                        spring = 0.0
-                        if acts:
-                            spring, fsh, ftot = wall_shear(s.seg_shear[i, k], n, vrel, dt, prop,
-                                                           fn_spring, zs, massi, s.effects.viscous)
-                            fk += fsh
-                            tq += a * ftot
-                        s.seg_shear[i, k] = spring
+                xc = xi - (ri - 0.5 * overlap) * n
+                vwall = s.sw_velocity[w] + spin_velocity(s.sw_spin[w], xc - s.sw_pivot[w])
+                spring_old = 0.0
+                if ti.static(s.effects.segment_shear):
+                    spring_old = s.seg_shear[i, k]
+                acts, fn, fsh, tqw, spring = wall_contact(
+                    overlap, n, ri, vwall, vi, xc - Xi, wi, massi, s.segment_table[mi, w], spring_old, dt, zs,
+                    s.effects.viscous, s.effects.segment_shear, s.effects.rotation)
+                if ti.static(s.effects.segment_shear):
+                    if acts:
+                        fk += fsh
+                        tq += tqw
+                    s.seg_shear[i, k] = spring
                 if acts:
                     fk += fn * n
                     s.seg_point[i, k] = xc
@@ -168,10 +161,9 @@ def segment_walls_move(s: ti.template()):
             load = -s.sw_force[w].dot(d)  # the discs push back against the servo direction
             vmax = s.sw_servo_speed[w]
             v = vmax
-            if s.sw_stiffness[w] > 0.0:
-                # the dashpots answer a change of wall speed at once: K dt + C (0 undamped)
-                v = SERVO_GAIN * (s.sw_servo_force[w] - load) / (s.sw_stiffness[w] * dt + s.sw_damping[w])
-                v = ti.min(vmax, ti.max(-vmax, v))
+            if s.sw_stiffness[w] > 0.0:  # the box walls' law (contact.servo_velocity), every step
+                v = servo_velocity(SERVO_GAIN, s.sw_servo_force[w] - load, s.sw_stiffness[w], dt, s.sw_damping[w],
+                                   vmax)
             s.sw_velocity[w] = v * d
         s.sw_pivot[w] = s.sw_pivot[w] + s.sw_velocity[w] * dt
         s.sw_angle[w] = s.sw_angle[w] + s.sw_spin[w] * dt

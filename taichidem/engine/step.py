@@ -20,7 +20,8 @@ atomics anywhere: the sums are the same whatever the thread count (for a given n
 Row k of disc i keeps the shear spring force [N] along the tangent t = perp(n),
 n = (x_j - x_i)/|x_j - x_i|, of the force on i; in 2D a scalar along the rotating tangent is the
 PFC shear force rotated with the contact normal. Walls: only the discs listed near a wall at the
-last rebuild are tested. Bodies:
+last rebuild are tested, each contact by the one law of every wall, box or segment
+(``contact.wall_contact``; the servo law of both is ``contact.servo_velocity``). Bodies:
 gather over a body's contiguous discs, PFC local damping, leapfrog, disc poses from the body pose.
 Wall sums: one serial loop in candidate order (fixed summation order).
 
@@ -58,9 +59,10 @@ from .contact import (
     damped_normal,
     dashpot,
     servo_dashpot,
+    servo_velocity,
     shear_force,
     spin_velocity,
-    wall_shear,
+    wall_contact,
     with_sign_of,
 )
 from .exact import finite, sincos
@@ -95,11 +97,9 @@ def control_walls(s: ti.template(), step_index, t):
                 if kc <= 0.0:  # no contact: close in at a fixed speed, never back away from nothing
                     if error > 0.0:
                         v = s.control_approach[None]
-                else:
-                    # the dashpots answer a change of wall speed at once: K k dt + C (0 undamped)
-                    v = s.control_gain[None] / (kc * (dt * k) + s.wall_damping[wl]) * error
-                    vmax = s.control_vmax[None]
-                    v = ti.min(vmax, ti.max(-vmax, v))
+                else:  # the dashpots answer a change of wall speed at once: K k dt + C (0 undamped)
+                    v = servo_velocity(s.control_gain[None], error, kc, dt * k, s.wall_damping[wl],
+                                       s.control_vmax[None])
                 s.wall_velocity[wl] = INWARD_SIGN[wl] * v
             elif mode == 2:
                 speed = s.platen_speed[None]
@@ -265,28 +265,20 @@ def wall_contacts(s: ti.template()):
             if overlap > gate:
                 nw = ti.Vector([0.0, 0.0])
                 nw[axis] = sgn  # force direction on the disc
-                prop = s.wall_table[mi, wl]
-                fn_spring = prop[0] * overlap
-                fn = fn_spring
-                acts = True  # without damping the overlap test above is the contact
-                if ti.static(s.effects.viscous or s.effects.wall_shear):
-                    a = ri - 0.5 * overlap
-                    vwall = ti.Vector([0.0, 0.0])
-                    vwall[axis] = s.wall_velocity[wl]
-                    vrel = vwall - vi
-                    if ti.static(s.effects.rotation):
-                        vrel -= spin_velocity(wi, -a * nw + xi - Xi)
-                    if ti.static(s.effects.viscous):
-                        acts, fn, fn_spring = damped_normal(
-                            overlap, vrel.dot(nw), prop[0], dashpot(prop[3], massi, prop[0]), massi, dt)
-                    if ti.static(s.effects.wall_shear):
-                        spring = 0.0
-                        if acts:
-                            spring, fsh, ftot = wall_shear(s.disc_wall_shear[i][wl], nw, vrel, dt, prop,
-                                                           fn_spring, zs, massi, s.effects.viscous)
-                            f += fsh
-                            tq += a * ftot
-                        s.disc_wall_shear[i][wl] = spring
+                vwall = ti.Vector([0.0, 0.0])
+                vwall[axis] = s.wall_velocity[wl]
+                spring_old = 0.0
+                if ti.static(s.effects.wall_shear):
+                    spring_old = s.disc_wall_shear[i][wl]
+                acts, fn, fsh, tqw, spring = wall_contact(
+                    overlap, nw, ri, vwall, vi, -(ri - 0.5 * overlap) * nw + xi - Xi, wi, massi,
+                    s.wall_table[mi, wl], spring_old, dt, zs, s.effects.viscous, s.effects.wall_shear,
+                    s.effects.rotation)
+                if ti.static(s.effects.wall_shear):
+                    if acts:
+                        f += fsh
+                        tq += tqw
+                    s.disc_wall_shear[i][wl] = spring
                 if acts:
                     f[axis] += fn * sgn  # fn * nw without its zero component
                     wf[wl] = fn
