@@ -11,7 +11,7 @@ results and save it (docs/api.md has the API in five minutes)::
         print(sim.wall_loads().force, sim.energy().kinetic)
 
 Importing the package starts nothing and does not import Taichi: each name below is loaded on
-first use. Data flows scene -> sample -> engine -> protocol -> record -> show -> studies -> apps.
+first use. Data flows scene -> sample -> engine -> measure and protocol -> record -> show -> studies -> apps.
 """
 import importlib as _importlib
 import os as _os
@@ -48,6 +48,9 @@ _NAMES = {
     # a run that is no longer physical (an error), or one to look at (warnings)
     "SimulationError": "taichidem.engine.errors", "TunnellingWarning": "taichidem.engine.errors",
     "DomainWarning": "taichidem.engine.errors",
+    # measures of a state: stress in a region, coordination numbers, contact fabric
+    "stress": "taichidem.measure", "coordination": "taichidem.measure", "fabric": "taichidem.measure",
+    "contact_forces": "taichidem.measure",
     # protocols
     "make_sample": "taichidem.protocol.preparation", "Sample": "taichidem.protocol.preparation",
     "BiaxialRun": "taichidem.protocol.biaxial", "BiaxialSpec": "taichidem.protocol.biaxial",
@@ -80,6 +83,7 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
     )
     from taichidem.engine.runtime import init, runtime_info
     from taichidem.engine.simulation import Simulation
+    from taichidem.measure import contact_forces, coordination, fabric, stress
     from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, History
     from taichidem.protocol.preparation import Sample, make_sample
     from taichidem.record.files import check_writable

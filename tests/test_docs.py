@@ -36,7 +36,8 @@ def test_python_examples_run(name, tmp_path):
 REFERENCE_START = "<!-- public names: generated from the docstrings by `python tests/test_docs.py --write` -->"
 REFERENCE_END = "<!-- end of public names -->"
 GROUPS = [("scene", "A scene as data"), ("sample", "Shapes, clumps, samples"),
-          ("engine", "Run: the runtime, the simulation and what it reports"), ("protocol", "Protocols"),
+          ("engine", "Run: the runtime, the simulation and what it reports"),
+          ("measure", "Measures of a state"), ("protocol", "Protocols"),
           ("record", "Files"), ("show", "Pictures"), ("", "The paper")]
 
 

@@ -9,7 +9,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "taichidem"
 # rank of each top-level part of the package; paper.py (the paper's numbers) and presets.py (the
 # boxes the apps offer, from the paper's numbers) may be read by all,
 # the package root (the public API) and the benchmark entry point sit above everything
-LAYERS = {"paper": 0, "presets": 0, "scene": 1, "sample": 2, "engine": 3, "protocol": 4, "record": 5, "show": 6,
+LAYERS = {"paper": 0, "presets": 0, "scene": 1, "sample": 2, "engine": 3, "measure": 4, "protocol": 4,
+          "record": 5, "show": 6,
           "studies": 7, "apps": 8, "bench": 9, "": 9}
 
 
