@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from taichidem.scene.validate import check_range
 from taichidem.scene.walls import WALL_INWARD_NORMAL
 
 __all__ = ["ContactForces", "Coordination", "Fabric", "contact_forces", "coordination", "fabric", "stress"]
@@ -121,7 +122,7 @@ def stress(source, region=None, *, kinetic: bool = True) -> np.ndarray:
     state = world.state()
     x0, x1, y0, y1 = region if region is not None else world.box()
     area = (x1 - x0) * (y1 - y0)
-    if not area > 0:
+    if not (x1 > x0 and y1 > y0 and np.isfinite(area)):
         raise ValueError(f"stress: region {region!r} must have x1 > x0 and y1 > y0 (an area > 0)")
     centre = state["body_position"]
     inside = (centre[:, 0] >= x0) & (centre[:, 0] <= x1) & (centre[:, 1] >= y0) & (centre[:, 1] <= y1)
@@ -148,6 +149,7 @@ def coordination(source, *, minimum: int = 2) -> Coordination:
 
 def coordination_of(body_a, body_b, body_count: int, *, minimum: int = 2) -> Coordination:
     """``coordination`` from contact pairs (a body id, or a negative wall id, on each side)."""
+    check_range("minimum", minimum, low=1, integer=True)
     a, b = np.asarray(body_a, np.int64), np.asarray(body_b, np.int64)
     bodies = (a >= 0) & (b >= 0) & (a != b)
     pairs = np.unique(np.sort(np.column_stack([a[bodies], b[bodies]]), axis=1), axis=0).reshape(-1, 2)

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import taichidem as td
 from taichidem import measure
@@ -145,3 +147,28 @@ def test_measures_of_a_settled_packing(settled):
     assert sigma[0, 0] > 0 and sigma[1, 1] > 0
     loads = settled.wall_loads()
     assert loads.force[1] > loads.force[0]
+
+
+@settings(max_examples=60, deadline=None)
+@given(x0=st.floats(-1, 1), dx=st.floats(-1, 0), y0=st.floats(-1, 1), dy=st.floats(-1, 1))
+def test_a_region_without_area_is_refused(gas, x0, dx, y0, dy):
+    """A region whose x1 is not above x0 (or y1 not above y0, or not finite) is refused, naming
+    the region; nothing else is computed."""
+    with pytest.raises(ValueError, match="region"):
+        measure.stress(gas, (x0, x0 + dx, y0, y0 + dy))
+
+
+@settings(max_examples=40, deadline=None)
+@given(minimum=st.one_of(st.integers(max_value=0), st.floats(0.1, 5).filter(lambda v: v != int(v))))
+def test_a_rattler_threshold_below_one_or_fractional_is_refused(minimum):
+    with pytest.raises(ValueError, match="minimum"):
+        measure.coordination_of([0], [1], 2, minimum=minimum)
+
+
+@pytest.fixture(scope="module")
+def gas():
+    mat = td.Material(density=2650.0, kn=1e6, ks=1e6, friction=0.0)
+    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(W, H))
+    b.add_disc(radius=0.003, position=(0.05, 0.05), velocity=(0.01, 0.0))
+    with td.Simulation(b.finalize()) as sim:
+        yield sim
