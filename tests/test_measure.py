@@ -1,174 +1,171 @@
-"""Measures of a granular state against known answers: the force on every disc rebuilt from the
-contact tables (it pins their sign conventions), the stress of a box at rest against its walls,
-the kinetic stress of a gas, coordination numbers and fabric of hand-made contact sets."""
+"""Stress/strain bookkeeping of the biaxial test on hand-made configurations (no Taichi)."""
 import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-import taichidem as td
-from taichidem import measure
+from taichidem.protocol.measure import (
+    HISTORY_COLUMNS,
+    deviatoric,
+    friction_angle,
+    history_row,
+    inertial_number,
+    mean_stress,
+    peak_summary,
+    porosity,
+    strains,
+    wall_stresses,
+)
 
-W, H = 0.1, 0.1
-
-
-def _packing(*, gravity=(0.0, 0.0), friction=0.5, wall_friction=None, n=60, seed=3, scale=1.0):
-    rng = np.random.default_rng(seed)
-    mat = td.Material(density=2650.0, kn=1e6, ks=1e6, friction=friction)
-    mu_w = friction if wall_friction is None else wall_friction
-    walls = td.box_walls(W, H, kn_lateral=1e6, kn_platen=1e6, ks=1e6 if mu_w else 0.0, friction=mu_w)
-    b = td.WorldBuilder(materials=[mat], walls=walls)
-    cols = 8
-    for k in range(n):
-        r = float(rng.uniform(0.0040, 0.0052)) * scale
-        b.add_disc(radius=r, position=(0.008 + (k % cols) * 0.012, 0.008 + (k // cols) * 0.012))
-    return b.finalize(gravity=gravity, local_damping=0.7)
+# The paper's box after consolidation: W = 0.3 m, H = 0.6 m, centred anywhere.
+X_LEFT, X_RIGHT, Y_BOTTOM, Y_TOP = 0.1, 0.4, -0.2, 0.4
 
 
-@pytest.fixture(scope="module")
-def settled():
-    """A frictional packing at rest under gravity tilted by 20 degrees (shear forces on the
-    floor, the walls and between discs), settled to an unbalanced ratio of 1e-7."""
-    g = 9.81
-    th = math.radians(20.0)
-    with td.Simulation(_packing(gravity=(g * math.sin(th), -g * math.cos(th)))) as sim:
-        sim.run_until(unbalanced=1e-7, steps=400_000, check_interval=2000)
-        yield sim
+def test_isotropic_wall_stresses():
+    """240 kN on top/bottom of a 0.3 m wide box and 480 kN on the 0.6 m high sides are
+    sigma_1 = sigma_3 = 0.8 MPa (1e-12 relative: a few float operations)."""
+    s1, s3 = wall_stresses([480e3, 480e3, 240e3, 240e3], X_LEFT, X_RIGHT, Y_BOTTOM, Y_TOP)
+    assert s1 == pytest.approx(0.8e6, rel=1e-12)
+    assert s3 == pytest.approx(0.8e6, rel=1e-12)
+    assert deviatoric(s1, s3) == pytest.approx(0.0, abs=1e-6)
+    assert friction_angle(s1, s3) == pytest.approx(0.0, abs=1e-12)
 
 
-def test_the_contact_tables_rebuild_every_discs_force(settled):
-    """Summing contact_forces per disc (the force on body a, its opposite on body b) gives the
-    force the step applied to each disc (Discs.force): normal and shear, disc-disc and wall
-    contacts, with the documented signs. At rest positions do not move between the step and
-    the tables, so they agree to 1e-9 of the largest force."""
-    cf = measure.contact_forces(settled)
-    discs = settled.discs()
-    assert settled.world.desc.body_count == discs.disc_count  # plain discs: body = disc
-    total = np.zeros_like(discs.force)
-    np.add.at(total, cf.body_a, cf.force)
-    inner = cf.body_b >= 0
-    np.add.at(total, cf.body_b[inner], -cf.force[inner])
-    scale = np.abs(discs.force).max()
-    assert np.abs(cf.force).max() > 0 and (cf.body_b < 0).sum() > 5
-    assert np.abs(total - discs.force).max() < 1e-9 * scale, np.abs(total - discs.force).max() / scale
-    walls = settled.wall_contacts()
-    assert np.abs(walls.shear_force).max() > 1e-3 * np.abs(walls.normal_force).max()  # friction acts
+def test_thirty_degree_state():
+    """sigma_3 = 0.8 MPa with q = 1.6 MPa (720 kN per platen) is phi = 30 deg
+    (1e-12 deg: sin 30 = 1/2 is exact, asin adds round-off only)."""
+    s1, s3 = wall_stresses([480e3, 480e3, 720e3, 720e3], X_LEFT, X_RIGHT, Y_BOTTOM, Y_TOP)
+    assert deviatoric(s1, s3) == pytest.approx(1.6e6, rel=1e-12)
+    assert mean_stress(s1, s3) == pytest.approx(1.6e6, rel=1e-12)
+    assert friction_angle(s1, s3) == pytest.approx(30.0, abs=1e-12)
 
 
-def test_stress_of_a_box_at_rest_is_its_walls_stress():
-    """No gravity, four frictionless servo walls pressing a frictional packing to 20 kPa, at
-    rest: the Love-Weber stress over the box is the walls' mean stress, sigma_xx = (F_left +
-    F_right) / (2 H), sigma_yy likewise over W, to 1e-6 (the remaining imbalance), symmetric.
-    (Walls with friction add the moments of their shear tractions: then the box's stress is
-    the walls' traction average, not F / H.)"""
-    from taichidem.engine.control import WallControl
-    with td.Simulation(_packing(friction=0.3, wall_friction=0.0)) as sim:
-        sim.stepper.set_wall_control(WallControl(servo=(0, 1, 2, 3), target_stress=2e4, velocity_max=0.05))
-        sim.run_until(unbalanced=1e-6, steps=400_000, check_interval=2000)
-        sigma = measure.stress(sim)
-        loads = sim.wall_loads()
-        x0, x1, y0, y1 = sim.box()
-        sxx = (loads.force[0] + loads.force[1]) / 2 / (y1 - y0)
-        syy = (loads.force[2] + loads.force[3]) / 2 / (x1 - x0)
-        assert sxx == pytest.approx(2e4, rel=1e-2) and syy == pytest.approx(2e4, rel=1e-2)
-        assert sigma[0, 0] == pytest.approx(sxx, rel=1e-6)
-        assert sigma[1, 1] == pytest.approx(syy, rel=1e-6)
-        assert abs(sigma[0, 1] - sigma[1, 0]) < 1e-6 * sxx  # the bodies' moments balance
-        # a region holding no body has no stress; a region must have an area
-        assert np.all(measure.stress(sim, (x0, x0 + 1e-4, y0, y0 + 1e-4)) == 0.0)
-        with pytest.raises(ValueError, match="region"):
-            measure.stress(sim, (0.05, 0.05, 0.0, 0.1))
+def test_unequal_opposite_walls_are_averaged():
+    """Opposite walls with different forces give their mean over the current length (exact)."""
+    s1, s3 = wall_stresses([400e3, 560e3, 200e3, 280e3], 0.0, 0.3, 0.0, 0.6)
+    assert s1 == pytest.approx((200e3 + 280e3) / 0.6, rel=1e-15)
+    assert s3 == pytest.approx((400e3 + 560e3) / 1.2, rel=1e-15)
 
 
-def test_kinetic_stress_of_a_gas():
-    """Discs apart, each moving: the stress is the kinetic part alone, (1/A) sum m v' v'^T
-    with v' the velocity less the mass-weighted mean, exactly (to rounding)."""
-    rng = np.random.default_rng(9)
-    mat = td.Material(density=2650.0, kn=1e6, ks=1e6, friction=0.0)
-    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(W, H))
-    v = rng.normal(0.0, 0.01, (9, 2))
-    for k in range(9):
-        b.add_disc(radius=0.003 + 0.0005 * (k % 3), position=(0.02 + 0.03 * (k % 3), 0.02 + 0.03 * (k // 3)),
-                   velocity=tuple(v[k]))
-    with td.Simulation(b.finalize()) as sim:
-        m = sim.world.desc.body_mass
-        vv = sim.bodies().velocity
-        vp = vv - (m[:, None] * vv).sum(0) / m.sum()
-        want = np.einsum("k,ki,kj->ij", m, vp, vp) / (W * H)
-        assert measure.contact_forces(sim).contact_count == 0
-        np.testing.assert_allclose(measure.stress(sim), want, rtol=1e-12, atol=0)
-        assert np.all(measure.stress(sim, kinetic=False) == 0.0)
+def test_friction_angle_guards():
+    """No confinement (s1 + s3 <= 0) gives NaN; a ratio past 1 is clipped to 90 deg; arrays work
+    element by element (1e-12 deg)."""
+    assert math.isnan(friction_angle(0.0, 0.0))
+    assert math.isnan(friction_angle(-1.0, 0.5))
+    assert friction_angle(1.0, -1e-18) == pytest.approx(90.0, abs=1e-12)
+    phi = friction_angle(np.array([3.0, 1.0, 0.0]), np.array([1.0, 1.0, 0.0]))
+    assert phi.shape == (3,)
+    assert phi[0] == pytest.approx(30.0, abs=1e-12) and phi[1] == 0.0 and math.isnan(phi[2])
 
 
-def test_coordination_of_hand_made_contacts():
-    """A triangle of bodies 0-1-2 (with 0 and 1 touching at two discs), body 3 hanging on 2,
-    body 4 alone, body 5 on a wall and on 2: Z = 2 x 5 / 6; the rattlers are 3 (one contact)
-    and 4 (none); Z_m = 2 x 4 / 4 over bodies 0, 1, 2, 5 (5 keeps its wall contact)."""
-    a = np.array([0, 1, 0, 1, 2, 3, 5, 5])
-    b = np.array([1, 0, 2, 2, 3, 2, 2, -1])   # 0-1 twice (two disc contacts), 5 on wall 0 (-1)
-    z = measure.coordination_of(a, b, 6)
-    assert z.number == pytest.approx(2 * 5 / 6)
-    assert list(z.rattlers) == [3, 4]
-    assert z.mechanical == pytest.approx(2 * 4 / 4)
-    # a chain of three: the ends are rattlers, then the middle one too: nothing left
-    chain = measure.coordination_of([0, 1], [1, 2], 3)
-    assert chain.number == pytest.approx(4 / 3) and math.isnan(chain.mechanical) and len(chain.rattlers) == 3
-    # the same chain between two walls holds: every body has two contacts
-    held = measure.coordination_of([0, 0, 1, 2], [-1, 1, 2, -2], 3)
-    assert held.mechanical == pytest.approx(4 / 3) and held.rattlers.size == 0
+def test_strains_of_known_rectangle():
+    """A 0.6 x 0.3 m box shortened to 0.57 m and widened to 0.306 m has eps_a = 5 % and
+    eps_v = 1 - 0.57*0.306/0.18 = 3.1 % (1e-12: exact arithmetic up to round-off)."""
+    eps_a, eps_v = strains(0.57, 0.306, 0.6, 0.3)
+    assert eps_a == pytest.approx(0.05, abs=1e-12)
+    assert eps_v == pytest.approx(1.0 - 0.57 * 0.306 / 0.18, abs=1e-12)
+    assert eps_v == pytest.approx(0.031, abs=1e-12)
+    # Dilatancy: the area grows, eps_v < 0.
+    assert strains(0.57, 0.33, 0.6, 0.3)[1] < 0.0
 
 
-def test_fabric_of_hand_made_normals():
-    """All normals along one line: tensor diag(1, 0), anisotropy 2, direction that line; normals
-    evenly spread over half a turn (either sign): isotropic, I/2 and anisotropy 0."""
-    f = measure.fabric_of([[1.0, 0.0], [-1.0, 0.0], [1.0, 0.0]])
-    np.testing.assert_allclose(f.tensor, [[1.0, 0.0], [0.0, 0.0]])
-    assert f.anisotropy == pytest.approx(2.0) and f.direction == pytest.approx(0.0, abs=1e-12)
-    th = np.pi * np.arange(12) / 12 + 0.3
-    iso = measure.fabric_of(np.column_stack([np.cos(th), np.sin(th)]) * np.where(np.arange(12) % 2, 1, -1)[:, None])
-    np.testing.assert_allclose(iso.tensor, np.eye(2) / 2, atol=1e-15)
-    assert iso.anisotropy == pytest.approx(0.0, abs=1e-14) and iso.contact_count == 12
-    tilted = measure.fabric_of([[math.cos(1.0), math.sin(1.0)]] * 3 + [[1.0, 0.0]])
-    assert 0.0 < tilted.direction < 1.0 and tilted.anisotropy < 2.0
-    assert math.isnan(measure.fabric_of(np.zeros((0, 2))).anisotropy)
+def test_porosity():
+    """Solid area 0.1494 m^2 in a 0.6 x 0.3 m box is porosity 0.17, the paper's (1e-12)."""
+    assert porosity(0.18 * 0.83, 0.6, 0.3) == pytest.approx(0.17, abs=1e-12)
 
 
-def test_measures_of_a_settled_packing(settled):
-    """On a real packing: every body with contacts counts, Z_m >= Z over the bodies kept, the
-    fabric is a unit-trace tensor, the stress symmetric to its imbalance; gravity tilted right
-    loads the right wall more than the left."""
-    z = measure.coordination(settled)
-    fab = measure.fabric(settled)
-    assert 2.0 < z.number < 6.0 and z.mechanical >= z.number - 1e-12
-    assert np.trace(fab.tensor) == pytest.approx(1.0) and 0.0 <= fab.anisotropy <= 2.0
-    sigma = measure.stress(settled)
-    assert sigma[0, 0] > 0 and sigma[1, 1] > 0
-    loads = settled.wall_loads()
-    assert loads.force[1] > loads.force[0]
+def test_inertial_number_of_the_paper():
+    """eps_dot = 1.16 /s, d = 15 mm, rho = 2650, p = 0.8 MPa is I = 1.0e-3, the quasi-static
+    limit of docs/physics.md (formula to 1e-12 relative, value to 1 %)."""
+    i = inertial_number(1.16, 0.015, 2650.0, 0.8e6)
+    assert i == pytest.approx(1.16 * 0.015 * math.sqrt(2650.0 / 0.8e6), rel=1e-12)
+    assert i == pytest.approx(1.0e-3, rel=0.01)
+    assert inertial_number(1.16, 0.015, 2650.0, 0.0) == math.inf
+    assert inertial_number(0.0, 0.015, 2650.0, 0.0) == 0.0
 
 
-@settings(max_examples=60, deadline=None)
-@given(x0=st.floats(-1, 1), dx=st.floats(-1, 0), y0=st.floats(-1, 1), dy=st.floats(-1, 1))
-def test_a_region_without_area_is_refused(gas, x0, dx, y0, dy):
-    """A region whose x1 is not above x0 (or y1 not above y0, or not finite) is refused, naming
-    the region; nothing else is computed."""
-    with pytest.raises(ValueError, match="region"):
-        measure.stress(gas, (x0, x0 + dx, y0, y0 + dy))
+def test_history_row():
+    """A row built from raw wall positions and forces has every column and the values of the
+    hand calculation: 30 deg state, 5 % axial strain, 1 % lateral servo error (1e-12)."""
+    # Box shortened from 0.6 to 0.57 m; lateral forces 0.8 MPa * 0.57 m, one 1 % high.
+    f_lat = 0.8e6 * 0.57
+    row = history_row(step=1200, time=0.012, wall_position=[0.0, 0.3, 0.015, 0.585],
+                      wall_force=[f_lat, 1.01 * f_lat, 720e3, 720e3], height_ref=0.6,
+                      width_ref=0.3, solid_area=0.1494, coordination=3.9,
+                      kinetic_energy=2.5e-3, strain_rate=0.1, mean_diameter=0.015,
+                      density=2650.0, target_lateral_stress=0.8e6)
+    assert tuple(row) == HISTORY_COLUMNS
+    assert row["step"] == 1200 and isinstance(row["step"], int)
+    assert row["eps_a"] == pytest.approx(0.05, abs=1e-12)
+    assert row["eps_v"] == pytest.approx(0.05, abs=1e-12)
+    assert row["sigma_1"] == pytest.approx(2.4e6, rel=1e-12)
+    assert row["sigma_3"] == pytest.approx(0.8e6 * 2.01 / 2, rel=1e-12)
+    assert row["q"] == pytest.approx(row["sigma_1"] - row["sigma_3"], rel=1e-12)
+    assert row["lateral_error"] == pytest.approx(0.01, abs=1e-12)
+    assert row["porosity"] == pytest.approx(1 - 0.1494 / (0.57 * 0.3), abs=1e-12)
+    p = 0.5 * (row["sigma_1"] + row["sigma_3"])
+    assert row["inertial_number"] == pytest.approx(0.1 * 0.015 * math.sqrt(2650 / p), rel=1e-12)
+    assert row["phi"] == pytest.approx(friction_angle(row["sigma_1"], row["sigma_3"]), rel=1e-15)
 
 
-@settings(max_examples=40, deadline=None)
-@given(minimum=st.one_of(st.integers(max_value=0), st.floats(0.1, 5).filter(lambda v: v != int(v))))
-def test_a_rattler_threshold_below_one_or_fractional_is_refused(minimum):
-    with pytest.raises(ValueError, match="minimum"):
-        measure.coordination_of([0], [1], 2, minimum=minimum)
+def synthetic_curve():
+    """A peak-and-soften shear curve: q peaks at 1.6 MPa at eps_a = 4 %, eps_v contracts to
+    1 % then dilates to -2 %."""
+    eps_a = np.linspace(0.0, 0.15, 151)
+    q = 1.6e6 * (eps_a / 0.04) * np.exp(1.0 - eps_a / 0.04)
+    eps_v = 0.01 * np.sin(np.pi * eps_a / 0.04) * (eps_a < 0.04) - 0.02 * (eps_a - 0.04) / 0.11 * (
+        eps_a >= 0.04)
+    s3 = 0.8e6
+    rows = []
+    for k, (ea, qk, ev) in enumerate(zip(eps_a, q, eps_v)):
+        s1 = s3 + qk
+        rows.append({"step": k, "eps_a": ea, "eps_v": ev, "sigma_1": s1, "sigma_3": s3, "q": qk,
+                     "phi": friction_angle(s1, s3), "inertial_number": 1e-4 * (1 + ea)})
+    return rows
 
 
-@pytest.fixture(scope="module")
-def gas():
-    mat = td.Material(density=2650.0, kn=1e6, ks=1e6, friction=0.0)
-    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(W, H))
-    b.add_disc(radius=0.003, position=(0.05, 0.05), velocity=(0.01, 0.0))
-    with td.Simulation(b.finalize()) as sim:
-        yield sim
+def test_peak_summary():
+    """peak_summary finds the synthetic peak: q 1.6 MPa at 4 %, phi 30 deg, contraction 1 %,
+    final eps_v -2 %, max I at the end (1e-12: the peak lies on a sample point)."""
+    rows = synthetic_curve()
+    summary = peak_summary(rows)
+    assert summary["peak_q"] == pytest.approx(1.6e6, rel=1e-12)
+    assert summary["eps_a_at_peak"] == pytest.approx(0.04, abs=1e-12)
+    assert summary["peak_phi"] == pytest.approx(30.0, abs=1e-9)
+    assert summary["max_contraction"] == pytest.approx(0.01, abs=1e-12)
+    assert summary["final_eps_v"] == pytest.approx(-0.02, abs=1e-12)
+    assert summary["max_inertial_number"] == pytest.approx(1.15e-4, rel=1e-12)
+    # The same from a dict of column arrays (what read_history returns).
+    columns = {name: np.array([r[name] for r in rows]) for name in rows[0]}
+    assert peak_summary(columns) == summary
+
+
+@pytest.mark.parametrize("call, name", [
+    (lambda: wall_stresses([1, 1, 1], 0, 1, 0, 1), "wall_force"),
+    (lambda: wall_stresses([1, -1, 1, 1], 0, 1, 0, 1), "wall_force"),
+    (lambda: wall_stresses([1, 1, 1, 1], 1, 1, 0, 1), "x_right - x_left"),
+    (lambda: wall_stresses([1, 1, 1, 1], 0, 1, 1, 0), "y_top - y_bottom"),
+    (lambda: strains(0.0, 0.3, 0.6, 0.3), "height"),
+    (lambda: strains(0.6, 0.3, 0.6, -0.3), "width_ref"),
+    (lambda: porosity(-1.0, 0.6, 0.3), "solid_area"),
+    (lambda: porosity(0.1, 0.6, 0.0), "width"),
+    (lambda: inertial_number(0.1, 0.0, 2650, 1e5), "mean_diameter"),
+    (lambda: inertial_number(0.1, 0.015, -1, 1e5), "density"),
+    (lambda: inertial_number(math.nan, 0.015, 2650, 1e5), "strain_rate"),
+    (lambda: history_row(step=-1, time=0, wall_position=[0, 1, 0, 1], wall_force=[0] * 4,
+                         height_ref=1, width_ref=1, solid_area=0.5, coordination=0,
+                         kinetic_energy=0, strain_rate=0, mean_diameter=0.01, density=1,
+                         target_lateral_stress=1), "step"),
+    (lambda: history_row(step=0, time=0, wall_position=[0, 1, 0, 1], wall_force=[0] * 4,
+                         height_ref=1, width_ref=1, solid_area=0.5, coordination=0,
+                         kinetic_energy=0, strain_rate=0, mean_diameter=0.01, density=1,
+                         target_lateral_stress=0), "target_lateral_stress"),
+    (lambda: peak_summary([]), "empty"),
+    (lambda: peak_summary([{"q": 1.0}]), "phi"),
+    (lambda: peak_summary({"eps_a": [0.1]}), "q"),
+    (lambda: wall_stresses(["a", 1, 1, 1], 0, 1, 0, 1), "wall_force"),
+])
+def test_bad_input(call, name):
+    """Each invalid argument raises ValueError naming the parameter (message check, exact)."""
+    with pytest.raises(ValueError, match=name):
+        call()
