@@ -46,14 +46,23 @@ def own_range(s: ti.template(), i):
 
 @ti.func
 def listed(s: ti.template(), half: ti.template(), i, j, d0, d1, pi):
-    """Whether disc j gets a row of disc i (before the distance test): another body, and in a
-    half list j > i or j in another part. Decided from indices first, loads only if needed."""
+    """Whether disc j gets a row of disc i (before the distance test): another body, not both
+    bodies kinematic (a contact between two held or driven bodies moves nothing, so it is not a
+    contact), and in a half list j > i or j in another part. Decided from indices first, loads
+    only if needed."""
     ok = False
     if j < d0 or j >= d1:
         ok = True
         if ti.static(half):
             if j < i:
                 ok = s.disc_part[j] != pi
+        if ti.static(s.effects.kinematic):
+            if ok:
+                bi, bj = i, j
+                if ti.static(s.effects.clumps):
+                    bi, bj = s.disc_body[i], s.disc_body[j]
+                if s.body_kinematic[bi] != 0 and s.body_kinematic[bj] != 0:
+                    ok = False
     return ok
 
 

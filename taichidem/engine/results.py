@@ -47,7 +47,8 @@ class Discs:
 
 @dataclass(frozen=True)
 class Contacts:
-    """Disc-disc contacts now, each touching pair once (``disc_i < disc_j``).
+    """Disc-disc contacts now, each touching pair once (``disc_i < disc_j``); two discs of one
+    clump, or of two kinematic bodies, are never a contact.
 
     disc_i, disc_j: disc indices, shape (contact_count,) int64. body_i, body_j: their bodies.
     normal: unit normal from disc i to disc j, shape (contact_count, 2).
