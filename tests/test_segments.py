@@ -459,3 +459,35 @@ def test_insert_refuses_a_disc_on_a_segment_wall():
         new = td.WorldBuilder(materials=[mat])
         new.add_disc(radius=R, position=(0.6, 0.5 + 0.5 * R))
         sim.insert(new, max_overlap=0.6)   # half its radius inside: allowed at 0.6
+
+
+def test_a_feed_of_larger_discs_needs_max_radius_and_then_rests_on_the_bed():
+    """insert refuses a disc larger than the grid was made for, naming max_radius; with
+    max_radius given it takes discs twice the scene's largest, and they come to rest on the
+    bed (contacts found through the grid: a missed contact would let them sink through)."""
+    from taichidem.sample import free_positions
+    mat = td.Material(density=2650.0, kn=KN, ks=KN, friction=0.5)
+    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(0.3, 0.3))
+    for k in range(15):  # a bed of touching discs from wall to wall
+        b.add_disc(radius=R, position=(R + 2 * R * k, R))
+    desc = b.finalize(gravity=(0.0, -G), local_damping=0.7)
+    big = td.WorldBuilder(materials=[mat])
+    big.add_disc(radius=2 * R, position=(0.1, 0.1))
+    with td.Simulation(desc, reserve=(20, 20)) as sim:
+        with pytest.raises(ValueError, match="max_radius"):
+            sim.insert(big)
+        assert sim.world.body_count == 15
+    with pytest.raises(ValueError, match="max_radius"):
+        td.Simulation(desc, max_radius=-1.0)
+    with td.Simulation(desc, reserve=(20, 20), max_radius=2 * R) as sim:
+        rng = np.random.default_rng(4)
+        d = sim.discs()
+        pos = free_positions(np.full(4, 2 * R), (0.03, 0.06, 0.25, 0.2), d.position, d.radius, rng)
+        feed = td.WorldBuilder(materials=[mat])
+        for p in pos[~np.isnan(pos[:, 0])]:
+            feed.add_disc(radius=2 * R, position=tuple(p))
+        added = sim.insert(feed)
+        assert len(added) >= 2
+        sim.run_until(unbalanced=1e-4, steps=200_000, check_interval=1000)
+        y = sim.bodies().position[added, 1]
+        assert np.all(y > 2.5 * R), y   # on the bed of small discs (y ~ 3.8 R), not through it (2 R)

@@ -41,13 +41,14 @@ class Simulation:
     critical step is that of the contacts at the start, so a scene whose contacts form later
     (a deposition, an impact) should pass ``adapt_dt=True``: ``run`` then lowers dt to ``safety``
     x the critical step of the contacts now every ``adapt_interval`` steps (as the biaxial
-    protocol does). Further keyword options go to ``taichidem.engine.Stepper`` (``skin``: the
-    Verlet margin [m], default 0.2 x the largest disc radius; ``mode``, ``parts``,
-    ``allow_unstable_dt``). A scene whose discs start overlapping another body, a box wall or a
-    segment wall by more than ``max_overlap`` x the radius (default ``MAX_START_OVERLAP``, 0.1;
-    above 1 a centre may lie past a wall) is refused with ValueError naming the bodies.
-    ``run(steps)`` or ``run(duration=...)`` advances; the report methods
-    read the state now. Use it in a ``with`` block, or call ``destroy()``, to give its Taichi
+    protocol does). Further keyword options go to ``taichidem.engine.Stepper``
+    (``max_radius``: the largest disc radius the run will hold, for a feed that inserts larger
+    discs than the scene starts with; ``skin``: the Verlet margin [m], default 0.2 x the largest
+    disc radius; ``mode``, ``parts``, ``allow_unstable_dt``). A scene whose discs start
+    overlapping another body, a box wall or a segment wall by more than ``max_overlap`` x the
+    radius (default ``MAX_START_OVERLAP``, 0.1; above 1 a centre may lie past a wall) is refused
+    with ValueError naming the bodies. ``run(steps)`` or ``run(duration=...)`` advances; the
+    report methods read the state now. Use it in a ``with`` block, or call ``destroy()``, to give its Taichi
     fields back (the next simulation of the same kind reuses them with kernels compiled).
     After that (or after a Taichi reset, ``ti.reset()``) every method that steps, reports or
     saves raises RuntimeError; the plain numbers ``time``, ``step_count``, ``dt`` and the
@@ -267,7 +268,8 @@ class Simulation:
         r_max = self.stepper._r_max
         if float(part.disc_radius.max()) > r_max:
             raise ValueError(f"insert: disc radius {float(part.disc_radius.max()):.4g} m exceeds the "
-                             f"largest radius {r_max:.4g} m this simulation's grid was made for")
+                             f"largest radius {r_max:.4g} m this simulation's grid was made for; "
+                             f"build it with max_radius= the largest radius the feed will insert")
         now = world.state()
         xy = np.concatenate([now["disc_position"], part._placed()[0]])
         r = np.concatenate([world.radius_np, part.disc_radius])

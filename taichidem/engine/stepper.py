@@ -51,8 +51,10 @@ class Stepper:
     restitution within 0.5 % (``diagnostics.damped_contact_step``; a larger dt given is warned
     about with the error it may cause).
 
-    skin [m]: Verlet skin (default 0.2 x the largest disc radius). A dt above the critical step
-    is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks).
+    max_radius [m]: the largest disc radius the run will hold (default: the largest of the
+    scene; give the largest radius a feed will insert): it sizes the contact grid and the
+    default skin. skin [m]: Verlet skin (default 0.2 x the largest disc radius). A dt above the
+    critical step is refused unless ``allow_unstable_dt`` (the accuracy study needs to find where it breaks).
     mode: "serial", "parts" or "parallel" (module docstring); default "serial" on the CPU,
     "parallel" elsewhere.
     parts: pieces of
@@ -61,7 +63,7 @@ class Stepper:
 
     def __init__(self, world: World, *, dt=None, safety: float = 0.5, skin=None,
                  allow_unstable_dt: bool = False, grid_margin: float = 0.25, mode=None,
-                 parts=None):
+                 parts=None, max_radius=None):
         slot = world.check_alive()
         if dt is not None:  # before the world is taken over (a refused stepper leaves it alone)
             check_range("dt", dt, low=0, low_open=True)
@@ -72,6 +74,8 @@ class Stepper:
         desc = world.desc
         # the description's radii bound the radii of the run (sample growth starts smaller)
         r_max = float(max(desc.disc_radius.max(), world.radius_np.max()))
+        if max_radius is not None:
+            r_max = max(r_max, check_range("max_radius", max_radius, low=0, low_open=True))
         self._r_max = r_max
         self.skin = check_range("skin", skin, low=0, low_open=True) if skin is not None else 0.2 * r_max
         check_range("safety", safety, low=0, high=1, low_open=True)
