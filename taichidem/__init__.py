@@ -50,7 +50,7 @@ _NAMES = {
     "DomainWarning": "taichidem.engine.errors",
     # measures of a state: stress in a region, coordination numbers, contact fabric
     "stress": "taichidem.measure", "coordination": "taichidem.measure", "fabric": "taichidem.measure",
-    "contact_forces": "taichidem.measure",
+    "contact_forces": "taichidem.measure", "coarse_grain": "taichidem.measure",
     # protocols
     "make_sample": "taichidem.protocol.preparation", "Sample": "taichidem.protocol.preparation",
     "BiaxialRun": "taichidem.protocol.biaxial", "BiaxialSpec": "taichidem.protocol.biaxial",
@@ -83,7 +83,7 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
     )
     from taichidem.engine.runtime import init, runtime_info
     from taichidem.engine.simulation import Simulation
-    from taichidem.measure import contact_forces, coordination, fabric, stress
+    from taichidem.measure import coarse_grain, contact_forces, coordination, fabric, stress
     from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, History
     from taichidem.protocol.preparation import Sample, make_sample
     from taichidem.record.files import check_writable

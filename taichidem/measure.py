@@ -4,8 +4,9 @@ Owns: ``contact_forces`` (every contact of a state as one table: the two bodies,
 point, the unit normal from the first body to the second, the elastic force on the first; walls
 have negative ids), ``stress`` (the Love-Weber average stress tensor of the bodies whose centroids lie
 in a region, with its kinetic part), ``coordination`` (the mean number of contacts per body,
-and the mechanical one with the rattlers removed) and ``fabric`` (the fabric tensor of the
-contact normals, its anisotropy and principal direction). Each reads a state through the
+and the mechanical one with the rattlers removed), ``fabric`` (the fabric tensor of the
+contact normals, its anisotropy and principal direction) and ``coarse_grain`` (density, solid
+fraction, velocity and stress as fields on a grid, through a Gaussian kernel). Each reads a state through the
 methods both engine handles offer (``contacts``, ``wall_contacts``, ``segment_contacts`` and
 ``world``): pass a ``Simulation``, or a ``BiaxialRun``'s ``stepper``.
 
@@ -18,6 +19,7 @@ Contacts between the discs of one clump do not exist (a clump is rigid).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +27,8 @@ import numpy as np
 from taichidem.scene.validate import check_range
 from taichidem.scene.walls import WALL_INWARD_NORMAL
 
-__all__ = ["ContactForces", "Coordination", "Fabric", "contact_forces", "coordination", "fabric", "stress"]
+__all__ = ["ContactForces", "Coordination", "Fabric", "Fields", "coarse_grain", "contact_forces", "coordination",
+           "fabric", "stress"]
 
 #: the "body" of box wall k in ContactForces is -1 - k, that of segment s is SEGMENT_BASE - s
 SEGMENT_BASE = -5
@@ -122,7 +125,7 @@ def stress(source, region=None, *, kinetic: bool = True) -> np.ndarray:
     state = world.state()
     x0, x1, y0, y1 = region if region is not None else world.box()
     area = (x1 - x0) * (y1 - y0)
-    if not (x1 > x0 and y1 > y0 and np.isfinite(area)):
+    if not (x1 > x0 and y1 > y0 and 0.0 < area < math.inf):  # an area too small for floats too
         raise ValueError(f"stress: region {region!r} must have x1 > x0 and y1 > y0 (an area > 0)")
     centre = state["body_position"]
     inside = (centre[:, 0] >= x0) & (centre[:, 0] <= x1) & (centre[:, 1] >= y0) & (centre[:, 1] <= y1)
@@ -188,3 +191,76 @@ def fabric_of(normals) -> Fabric:
     major = vectors[:, 1]
     return Fabric(tensor=tensor, anisotropy=float(2.0 * (values[1] - values[0])),
                   direction=float(np.arctan2(major[1], major[0]) % np.pi), contact_count=int(n.shape[0]))
+
+
+@dataclass(frozen=True)
+class Fields:
+    """Coarse-grained fields on the grid points x (nx,) [m] and y (ny,) [m] (arrays indexed
+    [iy, ix]): density [kg/m^3] (mass per area of the plane, per m of thickness), solid_fraction [-],
+    velocity (ny, nx, 2) [m/s] (NaN where no mass is near), stress (ny, nx, 2, 2) [Pa],
+    compression positive, contact and kinetic parts; width: the kernel's [m]."""
+    x: np.ndarray
+    y: np.ndarray
+    density: np.ndarray
+    solid_fraction: np.ndarray
+    velocity: np.ndarray
+    stress: np.ndarray
+    width: float
+
+
+#: Gauss-Legendre points and weights on [0, 1] for the kernel along a branch vector
+_GAUSS_S = 0.5 + 0.5 * np.array([-math.sqrt(3 / 5), 0.0, math.sqrt(3 / 5)])
+_GAUSS_W = np.array([5 / 18, 8 / 18, 5 / 18])
+
+
+def _kernel(gx, gy, points, width):
+    """phi(x_grid - p) of a 2D Gaussian of standard deviation ``width`` (unit integral), for
+    grid points (ny, nx) and points (k, 2): shape (k, ny, nx)."""
+    dx = gx[None, None, :] - points[:, 0, None, None]
+    dy = gy[None, :, None] - points[:, 1, None, None]
+    return np.exp(-(dx * dx + dy * dy) / (2 * width * width)) / (2 * math.pi * width * width)
+
+
+def coarse_grain(source, cells=(20, 20), *, width=None, region=None) -> Fields:
+    """Fields of ``source`` now on an nx x ny grid of points spanning ``region`` (x0, x1, y0,
+    y1) [m] (default: the box), by a Gaussian kernel phi of standard deviation ``width`` [m]
+    (default: the mean disc diameter): density rho = sum m_p phi(x - x_p), solid fraction
+    sum A_p phi(x - x_p) (A_p the particle's true area), velocity = momentum / rho, and the
+    stress (compression positive) = -sum_c f_c (x_c - x_p)^T int_0^1 phi(x - x_p - s (x_c -
+    x_p)) ds over each contact's two branch halves (a wall contact: its one) plus the kinetic
+    sum m_p v'_p v'_p^T phi(x - x_p), v'_p = v_p - v(x). Integrated over the plane, each field
+    gives the sum it smooths (the stress: A x ``stress``, whose kinetic part takes the
+    velocities against the region's mean instead). Cost: grid points x (bodies + 6 contacts)
+    kernel values, held in memory at once."""
+    world = source.world
+    nx, ny = (int(check_range("cells", c, low=1, integer=True)) for c in cells)
+    x0, x1, y0, y1 = region if region is not None else world.box()
+    if not (x1 > x0 and y1 > y0 and 0.0 < (x1 - x0) * (y1 - y0) < math.inf):
+        raise ValueError(f"coarse_grain: region {region!r} must have x1 > x0 and y1 > y0")
+    w = float(check_range("width", width, low=0, low_open=True)) if width is not None \
+        else float(2.0 * world.radius_np.mean())
+    state = world.state()
+    gx = np.linspace(x0, x1, nx) if nx > 1 else np.array([(x0 + x1) / 2])
+    gy = np.linspace(y0, y1, ny) if ny > 1 else np.array([(y0 + y1) / 2])
+    centre, vel = state["body_position"], state["body_velocity"]
+    mass, area = world.desc.body_mass, world.desc.body_area
+    phi = _kernel(gx, gy, centre, w)                                  # (B, ny, nx)
+    rho = np.einsum("b,byx->yx", mass, phi)
+    momentum = np.einsum("b,bi,byx->yxi", mass, vel, phi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.where(rho[..., None] > 0, momentum / rho[..., None], np.nan)
+    sigma = np.zeros((ny, nx, 2, 2))
+    cf = contact_forces(source)
+    for side, sign in ((cf.body_a, 1.0), (cf.body_b, -1.0)):
+        keep = side >= 0
+        base = centre[side[keep]]
+        arm = cf.point[keep] - base
+        f = sign * cf.force[keep]
+        line = sum(wq * _kernel(gx, gy, base + sq * arm, w) for sq, wq in zip(_GAUSS_S, _GAUSS_W))
+        sigma -= np.einsum("ki,kj,kyx->yxij", f, arm, line)
+    # kinetic part, v' against the field at each point: sum m phi v v^T - rho v(x) v(x)^T
+    vloc = np.nan_to_num(v)
+    sigma += np.einsum("b,byx,bi,bj->yxij", mass, phi, vel, vel) - rho[..., None, None] * np.einsum(
+        "yxi,yxj->yxij", vloc, vloc)
+    return Fields(x=gx, y=gy, density=rho, solid_fraction=np.einsum("b,byx->yx", area, phi), velocity=v,
+                  stress=sigma, width=w)

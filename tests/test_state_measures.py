@@ -172,3 +172,44 @@ def gas():
     b.add_disc(radius=0.003, position=(0.05, 0.05), velocity=(0.01, 0.0))
     with td.Simulation(b.finalize()) as sim:
         yield sim
+
+
+def test_coarse_grained_fields_integrate_to_the_sums_they_smooth(settled):
+    """On a grid reaching 5 kernel widths past the box, the fields summed over the grid cells
+    give the total mass, the particles' total area and A x the Love-Weber stress of the box
+    (to 1e-4: the Gaussian's tail and the quadrature), and the velocity of bodies at rest is
+    ~0; the box's middle has a solid fraction between 0.6 and 0.95."""
+    x0, x1, y0, y1 = settled.box()
+    w = 0.01
+    pad = 5 * w
+    n = 121
+    f = measure.coarse_grain(settled, (n, n), width=w, region=(x0 - pad, x1 + pad, y0 - pad, y1 + pad))
+    cell = (f.x[1] - f.x[0]) * (f.y[1] - f.y[0])
+    desc = settled.world.desc
+    assert f.density.sum() * cell == pytest.approx(desc.body_mass.sum(), rel=1e-4)
+    assert f.solid_fraction.sum() * cell == pytest.approx(desc.body_area.sum(), rel=1e-4)
+    area = (x1 - x0) * (y1 - y0)
+    want = measure.stress(settled) * area
+    got = f.stress.sum(axis=(0, 1)) * cell
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-4 * np.abs(want).max())
+    assert np.nanmax(np.abs(f.velocity)) < 1e-3
+    mid = f.solid_fraction[np.abs(f.y - 0.03).argmin(), np.abs(f.x - 0.05).argmin()]
+    assert 0.6 < mid < 0.95, mid
+
+
+def test_coarse_grained_velocity_of_a_translating_gas_is_its_velocity():
+    """Bodies all moving at u: the velocity field is u wherever there is mass (to rounding) and
+    the kinetic stress is zero (no fluctuation about the local velocity)."""
+    mat = td.Material(density=2650.0, kn=1e6, ks=1e6, friction=0.0)
+    b = td.WorldBuilder(materials=[mat], walls=td.box_walls(W, H))
+    for k in range(9):
+        b.add_disc(radius=0.003, position=(0.02 + 0.03 * (k % 3), 0.02 + 0.03 * (k // 3)), velocity=(0.02, -0.01))
+    with td.Simulation(b.finalize()) as sim:
+        f = measure.coarse_grain(sim, (15, 15), width=0.01)
+        with pytest.raises(ValueError, match="width"):
+            measure.coarse_grain(sim, (5, 5), width=0.0)
+        with pytest.raises(ValueError, match="cells"):
+            measure.coarse_grain(sim, (0, 5))
+    np.testing.assert_allclose(f.velocity[..., 0], 0.02, rtol=1e-12)
+    np.testing.assert_allclose(f.velocity[..., 1], -0.01, rtol=1e-12)
+    assert np.abs(f.stress).max() < 1e-12 * 2650 * 0.02 ** 2
