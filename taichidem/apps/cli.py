@@ -20,7 +20,7 @@ import signal
 import sys
 
 from taichidem import paper
-from taichidem.record.files import check_writable, discard_open_temps
+from taichidem.record.files import discard_open_temps, writable_or_refuse
 from taichidem.record.guard import SimulationError
 
 
@@ -208,13 +208,9 @@ def app_main(run, argv=None) -> int:
 
 def check_output(path, *, folder: bool, flag: str = "--out", suffix: str | None = None):
     """Refuse an output ``path`` that cannot be written (``taichidem.record.files.
-    check_writable``), or a file path not ending in ``suffix`` (e.g. ".png": ``--out figdir``
-    is not a picture's name), before any work, as an AppError naming ``flag``."""
-    try:
-        checked = check_writable(path, folder=folder)
-    except OSError as exc:
-        raise AppError(f"{flag} {path}: {exc.strerror}; choose "
-                       f"{'a folder' if folder else 'a file in a folder'} you may write to") from None
+    writable_or_refuse``: a ValueError), or a file path not ending in ``suffix`` (e.g. ".png":
+    ``--out figdir`` is not a picture's name: an AppError), before any work, naming ``flag``."""
+    checked = writable_or_refuse(path, folder=folder, flag=flag)
     if suffix is not None and not str(path).lower().endswith(suffix):
         raise AppError(f"{flag} {path}: give a file name ending in {suffix}")
     return checked

@@ -128,11 +128,11 @@ class Simulation:
                   check_interval: int = 100) -> str:
         """Run until the first of these rules holds (PFC's ``model solve``), checked every
         ``check_interval`` steps (the first check after the first chunk): the unbalanced-force
-        ratio (``unbalanced_ratio``: contacts,
-        gravity and external forces) at or below ``unbalanced``; the kinetic energy at or below
-        ``kinetic`` [J per m]; ``duration`` [s] of simulated time or ``steps`` steps from now
-        (one of these two is required, so that the run ends). Returns the rule that stopped it:
-        "unbalanced", "kinetic", "duration" or "steps"."""
+        ratio (``unbalanced_ratio``: contacts, gravity and external forces) at or below
+        ``unbalanced``; the kinetic energy at or below ``kinetic`` [J per m]; ``duration`` [s]
+        of simulated time or ``steps`` steps from now (one of these two is required, so that the
+        run ends). Returns the rule that stopped it: "unbalanced", "kinetic", "duration" or
+        "steps"."""
         self._live()
         if duration is None and steps is None:
             raise ValueError("run_until: give duration= [s] or steps= as well, so that the run "

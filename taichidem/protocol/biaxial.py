@@ -64,6 +64,12 @@ QUASI_STATIC_I = 1e-3
 (docs/physics.md); a history row above it is warned about once per run."""
 
 
+def record_strain_for(max_strain: float) -> float:
+    """The axial strain between history rows of a test to ``max_strain``: 0.1 %, or a fifth of a
+    shorter test (so that it still has five rows)."""
+    return min(0.001, max_strain / 5)
+
+
 class InertialNumberWarning(RuntimeWarning):
     """A history row's inertial number is above ``QUASI_STATIC_I``: the test is not quasi-static
     (the stresses carry inertia); the message names the strain rate that keeps I below."""

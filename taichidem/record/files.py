@@ -216,6 +216,16 @@ def check_writable(path, *, folder: bool) -> Path:
     return path
 
 
+def writable_or_refuse(path, *, folder: bool, flag: str) -> Path:
+    """``check_writable``, its OSError turned into one ValueError naming ``flag`` and the fix
+    (what the apps print for an ``--out`` they cannot write to)."""
+    try:
+        return check_writable(path, folder=folder)
+    except OSError as exc:
+        raise ValueError(f"{flag} {path}: {exc.strerror}; choose "
+                         f"{'a folder' if folder else 'a file in a folder'} you may write to") from None
+
+
 class FolderLock:
     """An exclusive lock on a results folder for as long as this process uses it.
 

@@ -12,8 +12,10 @@ writes at the top and in each sample folder) with what a study does with one:
 - ``sample_plan``: per sample, kept (``done.json`` and a history of as many rows), continued
   from its checkpoint (whose rows the history begins with) or run again, after checking every
   file of it that is there.
-Every refusal is a ``RunFolderError`` (a ValueError: an app prints it as one line and exits
-with code 2) naming the file and the fix; nothing is deleted or written before it.
+Every refusal is a ValueError (``RunFolderError`` for what is in the folder,
+``taichidem.record.files.writable_or_refuse`` for a folder that cannot be written; an app prints
+it as one line and exits with code 2) naming the file and the fix; nothing is deleted or
+written before it.
 """
 from __future__ import annotations
 
@@ -26,7 +28,8 @@ import numpy as np
 
 from taichidem.engine import checkpoint
 from taichidem.engine.runtime import cpu_info
-from taichidem.record.files import LOCK_NAME, check_writable, clean_temps, read_json
+from taichidem.presets import PAPER_IDS
+from taichidem.record.files import LOCK_NAME, clean_temps, read_json, writable_or_refuse
 from taichidem.record.history import read_columns, read_history, read_history_meta
 from taichidem.record.identity import code_version, describe_code, fingerprint
 
@@ -44,24 +47,17 @@ def one_line_short(exc, limit: int = 120) -> str:
 
 
 def is_sample_folder(name: str) -> bool:
-    """S-1..S-4, S-nN, or a task folder of a run on workers: either with -seedN."""
+    """A sample id (``taichidem.presets.sample_id``: S-1..S-4, S-nN), or a task folder of a run
+    on workers: a sample id with -seedN."""
     base, _, seed = name.partition("-seed")
     if seed:
         return seed.isdigit() and is_sample_folder(base)
-    return name.startswith("S-") and (name[2:] in ("1", "2", "3", "4")
-                                      or (name[2:3] == "n" and name[3:].isdigit()))
+    return name in PAPER_IDS.values() or (name.startswith("S-n") and name[3:].isdigit())
 
 
 def listing(folder: Path) -> list[str]:
     """What is in ``folder`` (folders with a trailing /), its lock file left out."""
     return sorted(p.name + ("/" if p.is_dir() else "") for p in folder.iterdir() if p.name != LOCK_NAME)
-
-
-def _writable(path: Path, flag: str) -> None:
-    try:
-        check_writable(path, folder=True)
-    except OSError as exc:
-        raise RunFolderError(f"{flag} {path}: {exc.strerror}; choose a folder you may write to") from None
 
 
 @dataclass(frozen=True)
@@ -76,7 +72,7 @@ class RunFolder:
     # -- a new run ---------------------------------------------------------------------------
     def fresh(self, root: Path) -> Path:
         """A new folder root/run-YYYYmmdd-HHMMSS (or -2, -3, ...), created here (claimed atomically)."""
-        _writable(root, "--out")
+        writable_or_refuse(root, folder=True, flag="--out")
         root.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now().strftime("run-%Y%m%d-%H%M%S")
         for k in range(1, 1000):
@@ -91,7 +87,7 @@ class RunFolder:
         ``out`` if new or empty, or (``overwrite``) one of this layout's. Refused otherwise."""
         if out is None:
             return self.fresh(default_root)
-        _writable(out, "--out")
+        writable_or_refuse(out, folder=True, flag="--out")
         if out.is_dir():
             there = listing(out)
             if there and not overwrite:

@@ -21,7 +21,7 @@ from taichi.ui.gui import GUI
 
 from taichidem import paper
 from taichidem.presets import PRESETS, sample_id
-from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
+from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, record_strain_for
 from taichidem.protocol.preparation import make_sample
 from taichidem.record.guard import run_guard
 from taichidem.sample.packing import SampleSpec
@@ -66,7 +66,7 @@ class Controller:
         self.sample_options = dict(sample_options or {})
         self.samples = {} if sample_cache is None else sample_cache
         self.log = log or (lambda line: None)
-        self.spec = BiaxialSpec(max_strain=max_strain, record_strain=min(0.001, max_strain / 5),
+        self.spec = BiaxialSpec(max_strain=max_strain, record_strain=record_strain_for(max_strain),
                                 **({"strain_rate": strain_rate} if strain_rate else {}))
         box = PRESETS[preset]
         self.view = frame_view((0.0, box["width"], 0.0, box["height"]), max_strain)

@@ -4,7 +4,7 @@ Owns: the study's run folder layout (``RUN_FOLDER``: ``run.json``, ``summary.jso
 paper's Fig. 5-6 at the top, ``S-x/history.csv`` (+ ``history.json``), ``checkpoint.npz``,
 ``done.json``, ``last_good.npz`` and ``task.json`` per sample; ``taichidem.record.runs``
 creates, clears and checks it), the protocol of the settings (``protocol_of``; history rows
-every ``record_strain``), the GIF limits checked before any work (``check_gif``), and the two
+every ``record_strain_for`` of the protocol), the GIF limits checked before any work (``check_gif``), and the two
 ways of running a study:
 - ``run_in_process``: sample after sample in this process, a checkpoint after consolidation
   and every ``CHECKPOINT_ROWS`` history rows (a resume continues bit for bit), the run guard
@@ -31,7 +31,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from taichidem.presets import PRESETS, SERVO_INTERVAL, sample_id
-from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, InertialNumberWarning
+from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, InertialNumberWarning, record_strain_for
 from taichidem.protocol.measure import HISTORY_COLUMNS
 from taichidem.protocol.preparation import make_sample
 from taichidem.record.files import naming, read_json, write_json
@@ -68,14 +68,9 @@ class Watch:
     command: str = ""
 
 
-def record_strain(max_strain: float) -> float:
-    """Axial strain between history rows: 0.1 %, or a fifth of a shorter test."""
-    return min(0.001, max_strain / 5)
-
-
 def shear_rows(max_strain: float) -> int:
     """History rows of the shear (after the eps_a = 0 row)."""
-    return int(math.floor(max_strain / record_strain(max_strain) + 1e-9))
+    return int(math.floor(max_strain / record_strain_for(max_strain) + 1e-9))
 
 
 def protocol_of(settings: dict) -> BiaxialSpec:
@@ -97,7 +92,7 @@ def settings_of(args) -> dict:
                 growth_friction=float(args.growth_friction),
                 strain_rate=float(args.strain_rate or BiaxialSpec.strain_rate),
                 confining_stress=float(args.confining_stress or BiaxialSpec.confining_stress),
-                max_strain=float(args.max_strain), record_strain=record_strain(args.max_strain),
+                max_strain=float(args.max_strain), record_strain=record_strain_for(args.max_strain),
                 servo_interval=int(args.servo_interval or SERVO_INTERVAL[args.preset]),
                 arch=args.arch, fast_math=bool(args.fast_math))
 
