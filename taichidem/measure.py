@@ -83,11 +83,12 @@ def _wall_rows(disc_pos, radius, disc_body, wall_id, overlap, fn, fs, normal):
     return disc_body, np.asarray(wall_id, np.int64), point, -normal, force
 
 
-def contact_forces(source) -> ContactForces:
+def contact_forces(source, state=None) -> ContactForces:
     """All contacts of ``source`` (a Simulation or a Stepper) now: disc-disc contacts between
-    different bodies, box-wall and segment-wall contacts (see the module docstring)."""
+    different bodies, box-wall and segment-wall contacts (see the module docstring).
+    ``state``: its ``world.state()`` of now, if already read."""
     world = source.world
-    state = world.state()
+    state = state or world.state()
     pos, radius = state["disc_position"], world.radius_np
     body = world.desc.disc_body.astype(np.int64)
     c = source.contacts()
@@ -129,7 +130,7 @@ def stress(source, region=None, *, kinetic: bool = True) -> np.ndarray:
         raise ValueError(f"stress: region {region!r} must have x1 > x0 and y1 > y0 (an area > 0)")
     centre = state["body_position"]
     inside = (centre[:, 0] >= x0) & (centre[:, 0] <= x1) & (centre[:, 1] >= y0) & (centre[:, 1] <= y1)
-    cf = contact_forces(source)
+    cf = contact_forces(source, state)
     sigma = np.zeros((2, 2))
     for side, sign in ((cf.body_a, 1.0), (cf.body_b, -1.0)):  # b feels -force
         keep = (side >= 0) & inside[np.maximum(side, 0)]
@@ -250,7 +251,7 @@ def coarse_grain(source, cells=(20, 20), *, width=None, region=None) -> Fields:
     with np.errstate(invalid="ignore", divide="ignore"):
         v = np.where(rho[..., None] > 0, momentum / rho[..., None], np.nan)
     sigma = np.zeros((ny, nx, 2, 2))
-    cf = contact_forces(source)
+    cf = contact_forces(source, state)
     for side, sign in ((cf.body_a, 1.0), (cf.body_b, -1.0)):
         keep = side >= 0
         base = centre[side[keep]]

@@ -110,7 +110,7 @@ def dashpot(zeta, mass_eff, k):
 @ti.func
 def wall_contact(overlap, n, ri, vwall, vi, r_c, wi, mass, prop, spring_old, dt, zs,
                  viscous: ti.template(), shear: ti.template(), rotation: ti.template()):
-    """The contact law of a disc on a wall, box or segment (docs/physics.md, "Walls"): the
+    """The contact law of a disc on a wall, box or segment (docs/physics.md, "Contacts"): the
     wall's kn, ks, mu, zeta_n in series / min with the disc's (``prop``), the wall rigid (the
     dashpots use the disc's mass). overlap [m] (> the gate where ``viscous``), n the unit normal
     from the wall to the disc centre, ri the disc radius, vwall the wall's velocity at the contact
@@ -153,6 +153,6 @@ def servo_dashpot(prop, mass, dt):
     """How much a disc's damped wall contact (prop = kn, ks, mu, zeta_n) answers a change of the
     wall's speed at once [N s/m]: its dashpot c = 2 zeta_n sqrt(m kn) through the implicit step
     of ``damped_normal``, c / (1 + c dt / (2 m)). A servo that leaves this out overshoots
-    every step by C / (K dt) of its correction (docs/physics.md, "Wall servo")."""
+    every step by C / (K dt) of its correction (docs/physics.md, "Walls, servo and the biaxial test")."""
     c = dashpot(prop[3], mass, prop[0])
     return c / (1.0 + 0.5 * c * dt / mass)
