@@ -7,8 +7,8 @@ in a region, with its kinetic part), ``coordination`` (the mean number of contac
 and the mechanical one with the rattlers removed), ``fabric`` (the fabric tensor of the
 contact normals, its anisotropy and principal direction) and ``coarse_grain`` (density, solid
 fraction, velocity and stress as fields on a grid, through a Gaussian kernel). Each reads a state through the
-methods both engine handles offer (``contacts``, ``wall_contacts``, ``segment_contacts`` and
-``world``): pass a ``Simulation``, or a ``BiaxialRun``'s ``stepper``.
+methods the engine handle offers (``contacts``, ``wall_contacts``, ``segment_contacts`` and
+``world``): pass a ``Simulation``, or a ``BiaxialRun``'s ``simulation``.
 
 Conventions (docs/physics.md, "Measures"): SI units, 2D with unit thickness, stresses positive
 in compression. A disc-disc contact's force on disc i is ``shear_force`` x t - ``normal_force``
@@ -84,7 +84,7 @@ def _wall_rows(disc_pos, radius, disc_body, wall_id, overlap, fn, fs, normal):
 
 
 def contact_forces(source, state=None) -> ContactForces:
-    """All contacts of ``source`` (a Simulation or a Stepper) now: disc-disc contacts between
+    """All contacts of ``source`` (a Simulation) now: disc-disc contacts between
     different bodies, box-wall and segment-wall contacts (see the module docstring).
     ``state``: its ``world.state()`` of now, if already read."""
     world = source.world

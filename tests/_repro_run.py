@@ -43,7 +43,7 @@ def main(argv) -> int:
     early = int(argv[4]) if len(argv) > 4 else 0
     import taichidem
     taichidem.init(arch="cpu", precision="f64", threads=threads)
-    from taichidem.engine import Stepper, World
+    from taichidem.engine import Simulation
     desc = build()
     rows, early_rows = [], []
 
@@ -53,8 +53,8 @@ def main(argv) -> int:
                                st["body_angle"], st["body_spin"], s.wall_loads().force,
                                [float(s.rebuild_count)]])
     for mode in MODES:
-        w = World(desc)
-        s = Stepper(w, safety=0.3, mode=mode, parts=2)
+        s = Simulation(desc, safety=0.3, mode=mode, parts=2, max_overlap=None)
+        w = s.world
         if early:
             s.run(early)
             early_rows.append(row(w, s))

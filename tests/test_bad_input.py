@@ -255,14 +255,13 @@ def test_library_rejects_bad_value(call, error, words):
 @pytest.fixture(scope="module")
 def lone_disc_world():
     """One disc resting on the bottom wall (the smallest world: compiles in about a second)."""
-    from taichidem.engine import Stepper, World
+    from taichidem.engine import Simulation
     b = WorldBuilder(walls=box_walls(0.1, 0.1))
     b.add_disc(radius=0.01, position=(0.05, 0.0099))
-    world = World(b.finalize())
-    stepper = Stepper(world)
-    yield world, stepper
-    stepper.destroy()
-    world.destroy()
+    sim = Simulation(b.finalize())
+    world = sim.world
+    yield world, sim
+    sim.destroy()
 
 
 @pytest.mark.parametrize("kw, words", [
@@ -272,13 +271,13 @@ def lone_disc_world():
     (dict(safety=1.5), ["safety=1.5", "(0, 1]"]),
     (dict(skin=-0.001), ["skin=-0.001", "(0, inf]"]),
 ], ids=["dt-zero", "dt-negative", "dt-above-critical", "safety-above-1", "skin-negative"])
-def test_stepper_rejects_bad_time_step(lone_disc_world, kw, words):
-    """Stepper refuses dt <= 0, dt above the critical step (unless allow_unstable_dt), a safety
+def test_simulation_rejects_bad_time_step(lone_disc_world, kw, words):
+    """Simulation refuses dt <= 0, dt above the critical step (unless allow_unstable_dt), a safety
     factor outside (0, 1] and a negative skin, with a ValueError naming the value and range."""
-    from taichidem.engine import Stepper
+    from taichidem.engine import Simulation
     world, _ = lone_disc_world
     with pytest.raises(ValueError) as info:
-        Stepper(world, **kw)
+        Simulation(world.desc, **kw)
     for w in words:
         assert w in str(info.value), f"{w!r} not in {str(info.value)!r}"
 
@@ -286,10 +285,10 @@ def test_stepper_rejects_bad_time_step(lone_disc_world, kw, words):
 def test_dt_above_critical_allowed_explicitly(lone_disc_world):
     """allow_unstable_dt=True overrides the refusal (the stability study needs it): dt is used
     as given."""
-    from taichidem.engine import Stepper
-    world, stepper = lone_disc_world
-    s2 = Stepper(world, dt=2 * stepper.dt_critical, allow_unstable_dt=True)
-    assert s2.dt == 2 * stepper.dt_critical
+    from taichidem.engine import Simulation
+    world, sim = lone_disc_world
+    s2 = Simulation(world.desc, dt=2 * sim.dt_critical, allow_unstable_dt=True)
+    assert s2.dt == 2 * sim.dt_critical
     s2.destroy()
 
 
@@ -300,7 +299,7 @@ def _state_of(world, **changes):
     return st
 
 
-# (id, call(world, stepper), words): state set through the API after construction
+# (id, call(world, sim), words): state set through the API after construction
 STATE_CASES = [
     ("dt-setter-negative", lambda w, s: setattr(s, "dt", -1e-6), ["dt=-1e-06", "(0, inf]"]),
     ("dt-setter-zero", lambda w, s: setattr(s, "dt", 0.0), ["dt=0.0", "(0, inf]"]),
@@ -345,29 +344,28 @@ STATE_CASES = [
 
 @pytest.fixture(scope="module")
 def api_world():
-    """One disc on the bottom wall, its own World and Stepper (no other test makes a Stepper on
-    it, which would take the world over)."""
-    from taichidem.engine import Stepper, World
-    world = World(_disc_at((0.05, 0.0099)))
-    stepper = Stepper(world)
-    stepper.run(3)
-    yield world, stepper
-    world.destroy()
+    """One disc on the bottom wall, its own Simulation."""
+    from taichidem.engine import Simulation
+    sim = Simulation(_disc_at((0.05, 0.0099)))
+    world = sim.world
+    sim.run(3)
+    yield world, sim
+    sim.destroy()
 
 
 @pytest.mark.parametrize("call, words", [c[1:] for c in STATE_CASES], ids=[c[0] for c in STATE_CASES])
 def test_state_set_through_the_api_is_validated(api_world, call, words):
-    """A bad time step, step count, wall velocity or state given to a live World or Stepper
+    """A bad time step, step count, wall velocity or state given to a live Simulation or its World
     raises ValueError naming the value and what is allowed, and changes nothing: the state,
     dt and step count after the refusal are bitwise those before it."""
-    world, stepper = api_world
-    before, dt, steps = world.state(), stepper.dt, stepper.step_count
+    world, sim = api_world
+    before, dt, steps = world.state(), sim.dt, sim.step_count
     with pytest.raises(ValueError) as info:
-        call(world, stepper)
+        call(world, sim)
     for w in words:
         assert w in str(info.value), f"{w!r} not in {str(info.value)!r}"
     after = world.state()
-    assert stepper.dt == dt and stepper.step_count == steps
+    assert sim.dt == dt and sim.step_count == steps
     for key in before:
         assert np.array_equal(before[key], after[key]), key
 

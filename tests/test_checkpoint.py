@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from taichidem.engine import Stepper, World, checkpoint
+from taichidem.engine import Simulation, checkpoint
 from taichidem.protocol.preparation import make_sample
 from taichidem.sample.packing import SampleSpec
 
@@ -14,35 +14,33 @@ def clump_world_desc():
     return sample.description.with_options(local_damping=0.3)
 
 
-def _drive(stepper, steps, chunk=10):
+def _drive(sim, steps, chunk=10):
     # walls closing in, so wall motion, shear history and rebuilds all happen
-    stepper.set_wall_velocity([0.02, -0.02, 0.02, -0.02])
+    sim.set_wall_velocity([0.02, -0.02, 0.02, -0.02])
     for _ in range(steps // chunk):
-        stepper.run(chunk)
+        sim.run(chunk)
 
 
 @pytest.mark.slow
 def test_resumed_run_is_bitwise_identical(clump_world_desc, tmp_path):
-    """Run A: 600 steps straight. Run B: 300 steps, checkpoint to disk, restore into a new world,
+    """Run A: 600 steps straight. Run B: 300 steps, checkpoint to disk, restore into a new simulation,
     300 more. Positions, angles, velocities and shear springs are bitwise equal."""
-    wa = World(clump_world_desc)
-    sa = Stepper(wa, safety=0.5, skin=2e-5)
+    sa = Simulation(clump_world_desc, safety=0.5, skin=2e-5, max_overlap=None)
+    wa = sa.world
     _drive(sa, 600)
     ref = wa.state()
     ref_shear = checkpoint.capture(sa)["state_list_shear"]
     assert sa.rebuild_count > 2 and np.any(ref_shear != 0)
 
-    wb = World(clump_world_desc)
-    sb = Stepper(wb, safety=0.5, skin=2e-5)
+    sb = Simulation(clump_world_desc, safety=0.5, skin=2e-5, max_overlap=None)
     _drive(sb, 300)
     path = checkpoint.save(tmp_path / "run.npz", sb, meta={"phase": "test"})
     sb.destroy()
-    wb.destroy()
     data = checkpoint.load(path)
     assert checkpoint.meta_of(data) == {"phase": "test"}
-    wc, sc = checkpoint.restore(data)
+    sc = checkpoint.restore(data)
     _drive(sc, 300)
-    got = wc.state()
+    got = sc.world.state()
     for key in ("body_position", "body_angle", "body_velocity", "body_spin", "disc_position", "wall_position"):
         assert np.array_equal(got[key], ref[key]), key
     assert sc.step_count == sa.step_count

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from taichidem.engine import Stepper, World, series
+from taichidem.engine import Simulation, series
 from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.materials import Material
 from taichidem.scene.walls import box_walls
@@ -33,18 +33,18 @@ def report(name, **values):
     print(f"\n[{name}] " + ", ".join(f"{k}={v:.4g}" for k, v in values.items()))
 
 
-def reset(stepper):
+def reset(sim):
     """Put a world back in its described initial state, with no contact history."""
-    stepper.reset()
+    sim.reset()
 
 
-def trace_positions(stepper, steps):
+def trace_positions(sim, steps):
     """Disc positions after each of ``steps`` steps, shape (steps + 1, disc_count, 2), and times."""
-    rows = [stepper.world.state()["disc_position"]]
+    rows = [sim.world.state()["disc_position"]]
     for _ in range(steps):
-        stepper.run(1)
-        rows.append(stepper.world.state()["disc_position"])
-    return np.arange(steps + 1) * stepper.dt, np.array(rows)
+        sim.run(1)
+        rows.append(sim.world.state()["disc_position"])
+    return np.arange(steps + 1) * sim.dt, np.array(rows)
 
 
 def contact_duration(t, gap):
@@ -114,8 +114,7 @@ def head_on_builder(material, *, wall_discs=True):
 @pytest.fixture(scope="module")
 def head_on():
     """The head-on pair and the two wall-impact discs: frictionless, undamped, gravity-free."""
-    w = World(head_on_builder(FRICTIONLESS).finalize())
-    return Stepper(w, safety=0.05)
+    return Simulation(head_on_builder(FRICTIONLESS).finalize(), safety=0.05)
 
 
 # ---- 1. head-on elastic impact ---------------------------------------------------------------
@@ -185,9 +184,9 @@ def test_damped_restitution_at_the_default_step(e_target):
     tc_exact = math.pi / (w0 * math.sqrt(1 - zeta ** 2))
     for shift in (0.0, 0.37, 0.71):  # of the closing distance 2 m/s x dt
         b = head_on_builder(replace(FRICTIONLESS, restitution=e_target), wall_discs=False)
-        w = World(b.finalize())
+        s = Simulation(b.finalize())
+        w = s.world
         try:
-            s = Stepper(w)
             assert tc_exact / s.dt >= steps_per_damped_contact(zeta) * (1 - 1e-9)
             st = w.state()
             st["body_position"][1, 0] += shift * 2.0 * s.dt
@@ -207,13 +206,11 @@ def test_damped_restitution_at_the_default_step(e_target):
 def test_damped_step_override_is_warned_about():
     """A dt above the damped-contact rule is allowed but warned about, naming the error."""
     from dataclasses import replace
-    w = World(head_on_builder(replace(FRICTIONLESS, restitution=0.1), wall_discs=False).finalize())
-    try:
-        dt_default = Stepper(w).dt
-        with pytest.warns(UserWarning, match=r"restitution may be off by up to [0-9.]+ %"):
-            Stepper(w, dt=4 * dt_default)
-    finally:
-        w.destroy()
+    desc = head_on_builder(replace(FRICTIONLESS, restitution=0.1), wall_discs=False).finalize()
+    with Simulation(desc) as sim:
+        dt_default = sim.dt
+    with pytest.warns(UserWarning, match=r"restitution may be off by up to [0-9.]+ %"):
+        Simulation(desc, dt=4 * dt_default).destroy()
 
 
 # ---- 3. disc-wall normal impact ---------------------------------------------------------------
@@ -320,10 +317,10 @@ def oblique_rebounds():
     vt0 = OBLIQUE_VN * np.tan(np.radians(OBLIQUE_ANGLES))
     for k, vt in enumerate(vt0):
         b.add_disc(radius=R, position=(0.05 + 0.08 * k, R + 1e-5), velocity=(vt, -OBLIQUE_VN))
-    w = World(b.finalize())
-    assert w.effects.wall_shear and w.effects.rotation
     tc = math.pi * math.sqrt(MASS / OBLIQUE_KN)
-    s = Stepper(w, dt=tc / 500)
+    s = Simulation(b.finalize(), dt=tc / 500)
+    w = s.world
+    assert w.effects.wall_shear and w.effects.rotation
     s.run(700)
     assert s.wall_contacts().disc.size == 0, "some disc is still on the wall"
     return np.array(OBLIQUE_ANGLES), vt0, w.state()["body_velocity"], w.state()["body_spin"]
@@ -422,10 +419,10 @@ def clump_stepper(request):
         clump = clump_from_polygon(random_polygon(6, 0.01, np.random.default_rng(5)),
                                           0.003)
         b.add_clump(clump, **pose)
-    w = World(b.finalize())
-    assert w.effects.clumps and not w.effects.friction
-    assert w.disc_count >= 20
-    return Stepper(w, safety=0.1)
+    s = Simulation(b.finalize(), safety=0.1)
+    assert s.effects.clumps and not s.effects.friction
+    assert s.world.disc_count >= 20
+    return s
 
 
 def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
@@ -476,7 +473,7 @@ def test_clump_wall_impact_conserves_energy(clump_stepper):
     """Frictionless undamped off-centre clump-wall impact: total energy conserved within 0.5 %.
 
     A tilted clump hits the bottom wall at a corner (its spin changes); kinetic + elastic energy
-    (Stepper.energy) after the impact against before; the leapfrog's loss is O((w dt)^2)."""
+    (Simulation.energy) after the impact against before; the leapfrog's loss is O((w dt)^2)."""
     s = clump_stepper
     w = s.world
     angle = 0.4
@@ -518,9 +515,9 @@ def test_frictional_clump_collision_conserves_momentum():
                position=(0.465, 0.5), angle=0.2, velocity=(0.5, 0.0), spin=5.0)
     b.add_body(disc_offset=offset, disc_radius=radius, mass=mass, inertia=inertia,
                position=(0.535, 0.515), angle=-0.5, velocity=(-0.5, 0.1), spin=-3.0)
-    w = World(b.finalize())
+    s = Simulation(b.finalize(), safety=0.3)
+    w = s.world
     assert w.effects.clumps and w.effects.friction
-    s = Stepper(w, safety=0.3)
 
     def momenta():
         x, v, om = w.state()["body_position"], w.state()["body_velocity"], w.state()["body_spin"]
@@ -568,8 +565,8 @@ def incline_run():
     sink = MASS * G * math.cos(th) / series(1e8, 1e8)  # equilibrium overlap: no normal bounce
     for k in range(len(mats)):
         b.add_disc(radius=R, position=(0.1 + 0.3 * k, R - sink), material=k)
-    w = World(b.finalize(gravity=(G * math.sin(th), -G * math.cos(th))))
-    s = Stepper(w, safety=0.2)
+    s = Simulation(b.finalize(gravity=(G * math.sin(th), -G * math.cos(th))), safety=0.2)
+    w = s.world
     t, v, om = [], [], []
     for _ in range(int(0.06 / s.dt / 10)):
         s.run(10)
@@ -657,15 +654,15 @@ def broad_phase_packing(seed):
 
 @pytest.fixture(scope="module")
 def broad_phase_stepper():
-    w = World(broad_phase_packing(1))
-    assert w.effects.clumps and w.effects.friction
-    return Stepper(w, safety=0.3)
+    s = Simulation(broad_phase_packing(1), safety=0.3, max_overlap=None)
+    assert s.effects.clumps and s.effects.friction
+    return s
 
 
-def load_packing(stepper, desc):
-    """A stepper on another packing, in the slot of the one given (which is destroyed)."""
-    stepper.world.destroy()
-    return Stepper(World(desc), safety=0.3)
+def load_packing(sim, desc):
+    """A sim on another packing, in the slot of the one given (which is destroyed)."""
+    sim.world.destroy()
+    return Simulation(desc, safety=0.3, max_overlap=None)
 
 
 def brute_force_pairs(w):
@@ -726,9 +723,9 @@ def test_shear_history_survives_rebuilds():
     for k in range(1024):  # bystanders, 6 mm apart, first 2 mm in radius (no contacts)
         b.add_disc(radius=0.002, position=(0.6 + 0.006 * (k % 32), 0.6 + 0.006 * (k // 32)),
                    density=heavy)
-    w = World(b.finalize())
     dt = 1e-5
-    s = Stepper(w, dt=dt, skin=2e-4)
+    s = Simulation(b.finalize(), dt=dt, skin=2e-4)
+    w = s.world
     capacity0 = s.neighbor_capacity
     ks = series(1e8, 1e8)
     hist = {(a, bb): [], (a, cc): []}
@@ -816,7 +813,7 @@ def test_gravity_changes_only_vertical_motion(head_on):
     reset(s0)
     s0.run(250)
     desc = s0.world.desc.with_options(gravity=(0.0, -G))
-    s1 = Stepper(World(desc), dt=s0.dt)
+    s1 = Simulation(desc, dt=s0.dt)
     assert s1.effects.names_on() == ["gravity"]
     s1.run(250)
     p0, p1 = s0.world.state()["body_position"], s1.world.state()["body_position"]
@@ -835,7 +832,7 @@ def test_friction_changes_nothing_head_on(head_on):
     s0 = head_on
     reset(s0)
     mat = Material(density=RHO, kn=1e8, ks=1e8, friction=0.5)
-    s1 = Stepper(World(s0.world.desc.with_options(materials=(mat,))), dt=s0.dt)
+    s1 = Simulation(s0.world.desc.with_options(materials=(mat,)), dt=s0.dt)
     assert set(s1.effects.names_on()) == {"friction", "rotation"}
     for _ in range(5):
         s0.run(10)
@@ -895,7 +892,7 @@ def test_critical_dt_guard(head_on):
     assert s.critical_dt() == pytest.approx(math.sqrt(MASS / kmax), rel=1e-12)
     crit = s.dt_critical
     with pytest.raises(ValueError, match="dt"):
-        Stepper(s.world, dt=2 * crit)
-    s2 = Stepper(s.world, dt=2 * crit, allow_unstable_dt=True)
+        Simulation(s.world.desc, dt=2 * crit)
+    s2 = Simulation(s.world.desc, dt=2 * crit, allow_unstable_dt=True)
     assert s2.dt == 2 * crit
     s2.destroy()

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.engine import Stepper, WallControl, World, compiled_kernel_count, fields, step
+from taichidem.engine import Simulation, WallControl, compiled_kernel_count, fields, step
 from taichidem.protocol.servo import WallServo
 from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.materials import Material
@@ -41,15 +41,15 @@ def pile(count: int, seed: int, *, clumps: bool = False, friction: float = 0.5):
 def test_second_world_of_a_kind_compiles_nothing():
     """A second world of the same kind and another size, after the first is destroyed, takes the
     first one's slot and compiles no kernel (counted over every engine kernel's instances)."""
-    w1 = World(pile(300, 1, clumps=True))
-    s1 = Stepper(w1, safety=0.3)
+    s1 = Simulation(pile(300, 1, clumps=True), safety=0.3)
+    w1 = s1.world
     s1.run(50)
     s1.energy()
     s1.state_dict()
     w1.destroy()
     before, slots = compiled_instances(), fields.pool_info()["created"]
-    w2 = World(pile(420, 2, clumps=True))
-    s2 = Stepper(w2, safety=0.3)
+    s2 = Simulation(pile(420, 2, clumps=True), safety=0.3)
+    w2 = s2.world
     s2.run(50)
     s2.energy()
     s2.state_dict()
@@ -60,26 +60,13 @@ def test_second_world_of_a_kind_compiles_nothing():
 
 
 def test_destroyed_world_raises():
-    """Using a world, or a stepper on it, after destroy() raises RuntimeError (no crash)."""
-    w = World(pile(20, 3))
-    s = Stepper(w)
+    """Using a simulation after its world was destroyed raises RuntimeError (no crash)."""
+    s = Simulation(pile(20, 3))
+    w = s.world
     w.destroy()
     for call in (w.state, lambda: s.run(1), s.state_dict, lambda: w.set_state({})):
         with pytest.raises(RuntimeError, match="destroyed"):
             call()
-
-
-def test_second_stepper_takes_the_world_over():
-    """A world is driven by one stepper: after a second Stepper is made on it, the first raises
-    RuntimeError (they would share its neighbour list and wall settings), the second runs."""
-    w = World(pile(30, 8))
-    s1 = Stepper(w)
-    s1.run(5)
-    s2 = Stepper(w)
-    with pytest.raises(RuntimeError, match="another Stepper"):
-        s1.run(1)
-    s2.run(5)
-    w.destroy()
 
 
 @pytest.mark.parametrize("mode", ["serial", "parts", "parallel"])
@@ -87,15 +74,15 @@ def test_state_dict_round_trip_continues_bit_for_bit(mode):
     """state_dict() -> a new world -> load_state_dict() continues bit for bit: 200 + 300 steps
     equal 500 straight (poses, velocities, shear springs), through rebuilds."""
     desc = pile(200, 4, clumps=True)
-    wa = World(desc)
-    sa = Stepper(wa, safety=0.4, mode=mode, parts=2)
+    sa = Simulation(desc, safety=0.4, mode=mode, parts=2)
+    wa = sa.world
     sa.run(200)
     saved = sa.state_dict()
     sa.run(300)
     ref = sa.state_dict()
     wa.destroy()
-    wb = World(desc)
-    sb = Stepper(wb, safety=0.4, mode=mode, parts=2)
+    sb = Simulation(desc, safety=0.4, mode=mode, parts=2)
+    wb = sb.world
     sb.load_state_dict(saved)
     sb.run(300)
     got = sb.state_dict()
@@ -108,8 +95,8 @@ def test_state_dict_round_trip_continues_bit_for_bit(mode):
 
 def test_reset_is_the_description():
     """reset() puts a world back in its description with no history: the same 300 steps again."""
-    w = World(pile(150, 5))
-    s = Stepper(w, safety=0.4)
+    s = Simulation(pile(150, 5), safety=0.4)
+    w = s.world
     s.run(300)
     first = s.state_dict()
     s.reset()
@@ -129,8 +116,8 @@ def test_modes_agree():
     desc = pile(300, 6, clumps=True)
     out = {}
     for mode in ("serial", "parts", "parallel"):
-        w = World(desc)
-        s = Stepper(w, dt=2e-5, mode=mode, parts=2)
+        s = Simulation(desc, dt=2e-5, mode=mode, parts=2)
+        w = s.world
         s.run(600)
         st = w.state()
         out[mode] = np.concatenate([st["body_position"].ravel(), st["body_velocity"].ravel(),
@@ -147,8 +134,8 @@ def test_in_kernel_servo_is_the_numpy_law():
     """The servo applied inside the step sets each wall's velocity to WallServo's law
     (G (F_target - F), capped, from the last step's sums) to 1e-12, every step."""
     from taichidem.studies.bench import packing
-    w = World(packing(1000, clumps=False))  # a dense packing against its walls
-    s = Stepper(w, safety=0.4)
+    s = Simulation(packing(1000, clumps=False), safety=0.4, max_overlap=None)  # dense, against its walls
+    w = s.world
     target = 2e5
     servo = WallServo(target_stress=target, gain_factor=0.5, velocity_max=0.05)
     s.set_wall_control(WallControl(servo=(0, 1, 2, 3), target_stress=target, gain_factor=0.5,
@@ -178,8 +165,8 @@ def test_frictionless_spinning_disc_turns():
     b.add_disc(radius=0.01, position=(0.1, 0.1), spin=3.0)
     desc = b.finalize()
     assert desc.effects().rotation and not desc.effects().friction
-    w = World(desc)
-    s = Stepper(w, dt=5e-5)
+    s = Simulation(desc, dt=5e-5)
+    w = s.world
     s.run(1000)
     st = w.state()
     assert st["body_spin"][0] == 3.0

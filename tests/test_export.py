@@ -63,41 +63,37 @@ def clump_sample():
 
 
 def _rest(desc, state, dt, *, friction=None):
-    """(world, stepper) of ``desc`` at the positions of ``state`` (a World.state()), at rest:
+    """(world, sim) of ``desc`` at the positions of ``state`` (a World.state()), at rest:
     no velocity, no spin, empty shear springs, walls fixed, no damping (friction replaced if
     given)."""
-    from taichidem.engine.stepper import Stepper
-    from taichidem.engine.world import World
+    from taichidem.engine.simulation import Simulation
     desc = desc.with_options(local_damping=0.0)
     if friction is not None:
         desc = desc.with_options(materials=tuple(dataclasses.replace(m, friction=friction)
                                                  for m in desc.materials))
         if friction == 0 and desc.disc_count == desc.body_count:
             desc = desc.with_options(effects_forced=(("rotation", False),))
-    world = World(desc)
-    stepper = Stepper(world, dt=dt, allow_unstable_dt=True)
+    sim = Simulation(desc, dt=dt, allow_unstable_dt=True, max_overlap=None)  # a packed sample
+    world = sim.world
     world.set_state(dict(body_position=state["body_position"], body_angle=state["body_angle"],
                          body_velocity=np.zeros_like(state["body_velocity"]),
                          body_spin=np.zeros_like(state["body_spin"]),
                          wall_position=state["wall_position"], wall_velocity=np.zeros(4)))
-    return world, stepper
+    return world, sim
 
 
 def _disc_rest(disc_run, **kw):
-    return _rest(disc_run.world.desc, disc_run.world.state(), disc_run.stepper.dt, **kw)
+    return _rest(disc_run.simulation.world.desc, disc_run.simulation.world.state(), disc_run.simulation.dt, **kw)
 
 
 def _clump_rest(clump_sample, *, past_right_wall: float | None = None, **kw):
-    """(world, stepper) of the clump sample as generated, at rest; with ``past_right_wall``
+    """(world, sim) of the clump sample as generated, at rest; with ``past_right_wall``
     the right wall moved in until the right-most disc centre lies that far [m] beyond it, and
     at least twice as far as any centre lies beyond another wall (the deepest crossing)."""
-    from taichidem.engine.stepper import Stepper
-    from taichidem.engine.world import World
+    from taichidem.engine.simulation import Simulation
     desc = clump_sample.description
-    world = World(desc)
-    dt = Stepper(world, safety=0.5).dt
-    state = world.state()
-    world.destroy()
+    with Simulation(desc, safety=0.5, max_overlap=None) as probe:
+        dt, state = probe.dt, probe.world.state()
     if past_right_wall is not None:
         pos, walls = state["disc_position"], state["wall_position"]
         crossed = max(0.0, float(np.max(walls[0] - pos[:, 0])), float(np.max(pos[:, 1] - walls[3])),
@@ -110,8 +106,8 @@ def _clump_rest(clump_sample, *, past_right_wall: float | None = None, **kw):
 def test_vtk_frame_reads_back_equal_to_the_state(disc_run, tmp_path):
     """meshio reads the discs and walls files back: one point per disc, one line per contact,
     four wall lines; every field finite and equal to the state's."""
-    st = disc_run.stepper
-    written = td_save = vtk.save_vtk(tmp_path / "frame.vtu", disc_run)
+    st = disc_run.simulation
+    written = td_save = vtk.save_vtk(tmp_path / "frame.vtu", disc_run.simulation)
     assert [p.name for p in td_save] == ["frame.vtu", "frame_walls.vtu"]  # no clumps: no clumps file
     m = meshio.read(written[0])
     now = st.world.state()
@@ -149,13 +145,13 @@ def test_vtk_frame_reads_back_equal_to_the_state(disc_run, tmp_path):
 def test_vtk_clump_outlines_in_world_coordinates(clump_sample, tmp_path):
     """The clumps file has one polygon per clump, its vertices the polygon moved to the body's
     pose (area = the body's true area), its fields the body's; disc velocities include spin."""
-    world, stepper = _clump_rest(clump_sample)
+    world, sim = _clump_rest(clump_sample)
     try:
         rng = np.random.default_rng(3)
         s = world.state()
         spin = rng.normal(0, 5.0, world.body_count)
         world.set_state(dict(body_velocity=rng.normal(0, 0.1, (world.body_count, 2)), body_spin=spin))
-        paths = vtk.save_vtk(tmp_path / "c.vtu", stepper)
+        paths = vtk.save_vtk(tmp_path / "c.vtu", sim)
         assert [p.name for p in paths] == ["c.vtu", "c_walls.vtu", "c_clumps.vtu"]
         now = world.state()
         m = meshio.read(paths[2])
@@ -190,11 +186,11 @@ def test_vtk_capture_follows_the_gif_frames(tmp_path):
                                                check_interval=250))
     try:
         cap = vtk.VtkCapture(tmp_path / "vtk", "S-4", max_strain=0.002, frames=2)
-        cap.start(run.stepper)
+        cap.start(run.simulation)
         seen = []
 
         def on_event(event):
-            cap.on_event(event, run.stepper)
+            cap.on_event(event, run.simulation)
             if cap.frame_count:
                 root = ET.parse(cap.path).getroot()  # a valid index after every event
                 seen.append(len(root.find("Collection")))
@@ -212,7 +208,7 @@ def test_vtk_capture_follows_the_gif_frames(tmp_path):
         assert all(e.get("part") in ("0", "1") for e in entries)  # discs and walls: no clumps
         for e in entries:
             f = tmp_path / "vtk" / e.get("file")
-            assert meshio.read(f).points.shape[0] in (run.world.disc_count, 8)
+            assert meshio.read(f).points.shape[0] in (run.simulation.world.disc_count, 8)
         assert seen == sorted(seen)
         assert not list((tmp_path / "vtk").glob("*.tmp"))
     finally:
@@ -224,9 +220,9 @@ def test_lammps_files_parse_back(clump_sample, tmp_path):
     """The data file gives every disc its position and its unit-thickness mass rho pi r^2; the
     rigid-body file the polygon's mass, centroid and inertia; the velocities are half a step
     ahead (taichidem's first leapfrog step from rest reaches twice them)."""
-    world, stepper = _clump_rest(clump_sample, past_right_wall=1e-5)
+    world, sim = _clump_rest(clump_sample, past_right_wall=1e-5)
     try:
-        ex = lammps.write_lammps(tmp_path / "lmp", stepper)
+        ex = lammps.write_lammps(tmp_path / "lmp", sim)
         # a disc centre lies past the right wall (placed there): the deck has taichidem's
         # half-plane walls (docs/exports.md), the walls where they are
         assert ex.walls == "halfplane" and np.all(ex.wall_shift == 0)
@@ -248,7 +244,7 @@ def test_lammps_files_parse_back(clump_sample, tmp_path):
         np.testing.assert_array_equal(rows[:, 7], desc.body_inertia)                  # izz
         np.testing.assert_allclose(rows[:, 5] + rows[:, 6], desc.body_inertia, rtol=1e-12)  # planar
         v_half = rows[:, 11:13]
-        stepper.run(1)
+        sim.run(1)
         v1 = world.state()["body_velocity"]
         np.testing.assert_allclose(2 * v_half, v1, rtol=1e-10, atol=1e-12 * np.abs(v1).max())
         np.testing.assert_allclose(2 * rows[:, 16] / desc.body_inertia, world.state()["body_spin"],
@@ -266,10 +262,10 @@ def test_lammps_refuses_what_it_cannot_reproduce(disc_run, tmp_path):
     """PFC local damping and moving walls are named and refused unless dropped; a disc centre
     beyond a wall moves that wall out (or is refused)."""
     with pytest.raises(ValueError, match=r"PFC local damping.*alpha = 0\.7"):
-        lammps.write_lammps(tmp_path / "a", disc_run)
+        lammps.write_lammps(tmp_path / "a", disc_run.simulation)
     with pytest.raises(ValueError, match="not among the features"):
-        lammps.write_lammps(tmp_path / "a", disc_run, drop=("gravity",))
-    ex = lammps.write_lammps(tmp_path / "a", disc_run, drop=tuple(lammps.FEATURES))
+        lammps.write_lammps(tmp_path / "a", disc_run.simulation, drop=("gravity",))
+    ex = lammps.write_lammps(tmp_path / "a", disc_run.simulation, drop=tuple(lammps.FEATURES))
     assert "local_damping" in ex.dropped and any("dropped: PFC local damping" in n for n in ex.notes)
     assert ex.shear_dropped > 0 and any("shear springs not exported" in n for n in ex.notes)
     assert "# note: dropped: PFC local damping" in ex.deck.read_text()
@@ -414,23 +410,23 @@ def _run_lammps(exe, folder, steps, every, *, ranks=1):
     return time.perf_counter() - t0
 
 
-def _measure(stepper):
+def _measure(sim):
     """Wall forces (4,), summed normal force, mean stress, sum |shear| of the state now."""
-    s = stepper.world.state()
-    wc = stepper.wall_contacts(s)
+    s = sim.world.state()
+    wc = sim.wall_contacts(s)
     force = np.bincount(wc.wall, weights=wc.normal_force, minlength=4)
-    c = stepper.contacts(s)
+    c = sim.contacts(s)
     wp = s["wall_position"]
     p = 0.25 * ((force[2] + force[3]) / (wp[1] - wp[0]) + (force[0] + force[1]) / (wp[3] - wp[2]))
     return force, float(c.normal_force.sum()), p, float(np.abs(c.shear_force).sum())
 
 
-def _cross_check(exe, world, stepper, folder, steps, every, *, ranks=1, walls="auto"):
-    """Both codes ``steps`` steps from the stepper's state; per sample: (step, taichidem
+def _cross_check(exe, world, sim, folder, steps, every, *, ranks=1, walls="auto"):
+    """Both codes ``steps`` steps from the sim's state; per sample: (step, taichidem
     (F, C, p, S), LAMMPS (F, C, p)); and the wall-clock times."""
-    ex = lammps.write_lammps(folder, stepper, steps=steps, every=every, walls=walls)
+    ex = lammps.write_lammps(folder, sim, steps=steps, every=every, walls=walls)
     if np.any(ex.wall_shift > 0):  # a wall moved out past a crossed centre: taichidem takes it too
-        stepper.world.set_state(dict(wall_position=ex.wall_position))
+        sim.world.set_state(dict(wall_position=ex.wall_position))
     t_lmp = _run_lammps(exe, folder, steps, every, ranks=ranks)
     table = lammps.read_walls_table(Path(folder) / lammps.WALLS_TABLE)
     index = {int(k): i for i, k in enumerate(table["step"])}
@@ -439,19 +435,19 @@ def _cross_check(exe, world, stepper, folder, steps, every, *, ranks=1, walls="a
     k = 0
     while True:
         i = index[k]
-        rows.append((k, _measure(stepper), (table["force"][i], table["contacts"][i], table["mean_stress"][i])))
+        rows.append((k, _measure(sim), (table["force"][i], table["contacts"][i], table["mean_stress"][i])))
         if k >= steps:
             break
-        stepper.run(every)
+        sim.run(every)
         k += every
     t_td = time.perf_counter() - t0
     return rows, t_lmp, t_td
 
 
-def _lever_fraction(stepper):
+def _lever_fraction(sim):
     """Force-weighted mean of overlap / (2 r) over the disc-disc contacts now."""
-    c = stepper.contacts()
-    r = np.minimum(stepper.world.radius_np[c.disc_i], stepper.world.radius_np[c.disc_j])
+    c = sim.contacts()
+    r = np.minimum(sim.world.radius_np[c.disc_i], sim.world.radius_np[c.disc_j])
     return float(np.sum(c.normal_force * c.overlap / (2 * r)) / np.sum(c.normal_force))
 
 
@@ -464,9 +460,9 @@ def test_cross_check_200_steps(lmp, disc_run, clump_sample, tmp_path, which):
     make = (lambda **kw: _disc_rest(disc_run, **kw)) if which == "discs" else \
         (lambda **kw: _clump_rest(clump_sample, **kw))
     ranks = 2 if which == "clumps" else 1
-    world, stepper = make(friction=0.0)
+    world, sim = make(friction=0.0)
     try:
-        rows, _, _ = _cross_check(lmp, world, stepper, tmp_path / "frictionless", 200, 20, ranks=ranks)
+        rows, _, _ = _cross_check(lmp, world, sim, tmp_path / "frictionless", 200, 20, ranks=ranks)
     finally:
         world.destroy()
     rel = max(max(np.abs(L[0] - T[0]).max() / np.abs(T[0]).max(), abs(L[1] - T[1]) / T[1])
@@ -474,10 +470,10 @@ def test_cross_check_200_steps(lmp, disc_run, clump_sample, tmp_path, which):
     limit = 1e-11 if which == "discs" else 1e-6
     print(f"\n{which}, friction off, 200 steps: largest relative difference {rel:.2e} (limit {limit:g})")
     assert rel < limit
-    world, stepper = make()
+    world, sim = make()
     try:
-        lever = _lever_fraction(stepper)
-        rows, t_lmp, t_td = _cross_check(lmp, world, stepper, tmp_path / "friction", 200, 20, ranks=ranks)
+        lever = _lever_fraction(sim)
+        rows, t_lmp, t_td = _cross_check(lmp, world, sim, tmp_path / "friction", 200, 20, ranks=ranks)
     finally:
         world.destroy()
     assert rows[0][1][3] == 0 and rows[-1][1][3] > 0  # shear springs start empty, then carry load
@@ -499,9 +495,9 @@ def test_cross_check_200_steps(lmp, disc_run, clump_sample, tmp_path, which):
 def test_cross_check_20000_steps(lmp, disc_run, clump_sample, tmp_path, which):
     """20,000 steps from rest: the mean stress averaged over the run (every 100 steps) agrees
     within 1 %."""
-    world, stepper = (_disc_rest(disc_run) if which == "discs" else _clump_rest(clump_sample))
+    world, sim = (_disc_rest(disc_run) if which == "discs" else _clump_rest(clump_sample))
     try:
-        rows, t_lmp, t_td = _cross_check(lmp, world, stepper, tmp_path / "long", 20000, 100)
+        rows, t_lmp, t_td = _cross_check(lmp, world, sim, tmp_path / "long", 20000, 100)
     finally:
         world.destroy()
     p_td = np.array([T[2] for _, T, _ in rows[1:]])
@@ -517,9 +513,9 @@ def test_cross_check_20000_steps(lmp, disc_run, clump_sample, tmp_path, which):
 @pytest.mark.slow
 def test_lammps_reads_the_same_masses(lmp, clump_sample, tmp_path):
     """LAMMPS's read_data gives each disc taichidem's unit-thickness mass and position."""
-    world, stepper = _clump_rest(clump_sample)
+    world, sim = _clump_rest(clump_sample)
     try:
-        ex = lammps.write_lammps(tmp_path / "m", stepper, steps=0)
+        ex = lammps.write_lammps(tmp_path / "m", sim, steps=0)
         _run_lammps(lmp, ex.folder, 0, 1)
         fin = lammps.read_final_dump(ex.folder / lammps.FINAL_DUMP)
         np.testing.assert_allclose(fin["mass"], world.desc.materials[0].density * np.pi * world.radius_np ** 2,
@@ -533,7 +529,7 @@ def test_lammps_reads_the_same_masses(lmp, clump_sample, tmp_path):
 def test_writers_refuse_a_non_finite_state(disc_run, tmp_path):
     """A state with a NaN (a blown-up run, a damaged file) is not written: the VTK frame and the
     LAMMPS export refuse it with a ValueError naming the array and the row, and write nothing."""
-    frame = vtk.vtk_frame(disc_run)
+    frame = vtk.vtk_frame(disc_run.simulation)
     frame["velocity"] = frame["velocity"].copy()
     frame["velocity"][2, 1] = np.inf
     with pytest.raises(ValueError, match=r"velocity holds 1 non-finite value.*row 2"):

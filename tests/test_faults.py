@@ -635,7 +635,7 @@ def test_blow_up_ends_with_one_line_exit_1_and_keeps_the_summary(tmp_path, monke
     def shear_then_break(self):
         events = real(self)
         if len(self.rows) == 3:
-            self.world.slot.body_velocity[2] = [np.nan, 0.0]
+            self.simulation.world.slot.body_velocity[2] = [np.nan, 0.0]
         return events
     monkeypatch.setattr(BiaxialRun, "_shear_interval", shear_then_break)
     out = tmp_path / "run"
@@ -669,10 +669,10 @@ def test_sample_that_blows_up_is_one_line_naming_step_body_quantity(monkeypatch,
     sample; through the apps' wrapper it is one line and exit code 1."""
     from taichidem.apps.cli import app_main
     from taichidem.engine.errors import SimulationError
-    from taichidem.engine.stepper import Stepper
+    from taichidem.engine.simulation import Simulation
     from taichidem.protocol.preparation import make_sample
-    real = Stepper.critical_dt
-    monkeypatch.setattr(Stepper, "critical_dt", lambda self: 8.0 * real(self))
+    real = Simulation.critical_dt
+    monkeypatch.setattr(Simulation, "critical_dt", lambda self: 8.0 * real(self))
     with pytest.raises(SimulationError) as info:
         make_sample(_tiny_spec())
     err = info.value
@@ -689,13 +689,13 @@ def test_sample_guard_only_reads(monkeypatch):
     from taichidem.protocol import preparation
     real, calls = preparation.check_growth, []
 
-    def counted(stepper, **kw):
+    def counted(sim, **kw):
         calls.append(kw["where"])
-        real(stepper, **kw)
+        real(sim, **kw)
     monkeypatch.setattr(preparation, "check_growth", counted)
     guarded = preparation.make_sample(_tiny_spec())
     assert calls[:4] == [f"growth stage {k} of 4" for k in range(1, 5)] and "settling" in calls
-    monkeypatch.setattr(preparation, "check_growth", lambda stepper, **kw: None)
+    monkeypatch.setattr(preparation, "check_growth", lambda sim, **kw: None)
     bare = preparation.make_sample(_tiny_spec())
     a, b = guarded.description, bare.description
     for name in ("body_position", "body_angle", "disc_radius", "disc_offset"):

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.engine import Stepper, World
+from taichidem.engine import Simulation
 from taichidem.protocol import measure
 from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
 from taichidem.protocol.preparation import make_sample
@@ -24,8 +24,8 @@ def test_wall_forces_and_stresses_of_a_known_configuration():
     b = WorldBuilder(materials=(Material(kn=1e8, ks=1e8, friction=0.0),), walls=walls)
     b.add_disc(radius=r, position=(r - d_lat, r - d_pl))
     b.add_disc(radius=r, position=(width - r + d_lat, height - r + d_pl))
-    w = World(b.finalize())
-    s = Stepper(w, dt=1e-9)
+    s = Simulation(b.finalize(), dt=1e-9)
+    w = s.world
     s.run(1)
     sums = s.wall_loads()
     k_lat, k_pl = 1e8 * 3e7 / 1.3e8, 1e8 * 3e8 / 4e8
@@ -55,7 +55,7 @@ def tiny_test(tiny_sample):
 
     def on_event(event):
         if event.kind == "row":
-            seen.append((event.row, run.stepper.wall_loads().force.copy(), run.world.box()))
+            seen.append((event.row, run.simulation.wall_loads().force.copy(), run.simulation.world.box()))
 
     consolidation = run.consolidate(on_event=on_event)
     history = run.shear(on_event=on_event)
@@ -185,7 +185,7 @@ def test_last_row_at_max_strain_whatever_the_servo_interval(tiny_sample, interva
     try:
         run.shear()
         eps = run.history().eps_a
-        per_step = spec.strain_rate * run.stepper.dt
+        per_step = spec.strain_rate * run.simulation.dt
         assert run.phase == "done" and 0.0 <= eps[-1] - max_strain <= per_step * (1 + 1e-6)
         assert np.all(eps[:-1] < max_strain) and np.all(np.diff(eps) > 0)
     finally:
@@ -207,7 +207,7 @@ def test_too_fast_shear_stops_at_negative_porosity(tiny_sample):
         assert isinstance(error, GuardError) and error.quantity == "porosity"
         msg = str(error)
         assert f"step {error.step}" in msg and "porosity -" in msg and "outside (0, 1)" in msg
-        assert "lower strain_rate = 100 /s" in msg and error.step == run.stepper.step_count
+        assert "lower strain_rate = 100 /s" in msg and error.step == run.simulation.step_count
         assert all(0.0 < r["porosity"] < 1.0 for r in run.rows)
         warned = [e for e in events if e.kind == "warning"]
         assert len(warned) == 1 and len(caught) == 1 and caught[0].category is InertialNumberWarning
@@ -226,8 +226,8 @@ def test_crossed_platens_stop_the_run(tiny_sample):
     run = BiaxialRun(tiny_sample, BiaxialSpec(max_strain=0.01, record_strain=0.001, strain_rate=1.0))
     try:
         run.consolidate()
-        run.stepper.set_wall_control(None)
-        run.stepper.set_wall_velocity([0.0, 0.0, 1000.0, -1000.0])
+        run.simulation.set_wall_control(None)
+        run.simulation.set_wall_velocity([0.0, 0.0, 1000.0, -1000.0])
         from taichidem.engine.errors import SimulationError
         with pytest.raises(SimulationError) as info:
             run.advance()

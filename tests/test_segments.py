@@ -410,7 +410,7 @@ def test_segment_contacts_are_reported_across_a_rebuild():
     with td.Simulation(desc, dt=1e-7) as sim:
         sim.run(1)
         before = sim.segment_contacts()
-        sim.stepper.rebuild()
+        sim.rebuild()
         after = sim.segment_contacts()
         assert before.contact_count == after.contact_count == 1
         np.testing.assert_array_equal(before.force, after.force)

@@ -39,7 +39,7 @@ def _bed(restitution, damping_normal, cap):
 def test_servo_holds_its_target_on_damped_contacts(wall, restitution, damping_normal):
     with td.Simulation(_bed(restitution, damping_normal, cap=wall == "segment")) as sim:
         if wall == "box":
-            sim.stepper.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH,
+            sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH,
                                                      velocity_max=SPEED))
         sim.run(duration=0.8)
         loads = []

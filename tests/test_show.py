@@ -39,34 +39,34 @@ SQUARE = np.array([[-R, -2 * R], [R, -2 * R], [R, 2 * R], [-R, 2 * R]])  # outli
 def clumps():
     """Two bodies of two discs each (offsets (0, +-R)) with a 2R x 4R rectangle outline, in a
     1 m box far from the walls; ``place`` sets their distance and angles."""
-    from taichidem.engine import Stepper, World
+    from taichidem.engine import Simulation
     b = WorldBuilder(materials=(Material(density=2650.0, kn=KN, ks=KN, friction=0.5),),
                      walls=box_walls(1.0, 1.0))
     for x in (0.5, 0.6):
         b.add_body(disc_offset=[[0.0, R], [0.0, -R]], disc_radius=[R, R], mass=1.0, inertia=1e-4,
                    position=(x, 0.5), edges=4, outline=SQUARE)
-    world = World(b.finalize())
-    stepper = Stepper(world)
-    yield world, stepper
-    stepper.destroy()
+    sim = Simulation(b.finalize())
+    world = sim.world
+    yield world, sim
+    sim.destroy()
     world.destroy()
 
 
-def place(world, stepper, gap_x, angles=(0.0, 0.0)):
+def place(world, sim, gap_x, angles=(0.0, 0.0)):
     """Centres gap_x apart along x: with gap_x < 2R the facing discs touch pairwise (top-top,
     bottom-bottom); the diagonal pairs (distance >= 2.2 R) never do."""
     world.set_state(dict(body_position=np.array([[0.5, 0.5], [0.5 + gap_x, 0.5]]),
                          body_angle=np.asarray(angles, dtype=np.float64)))
-    stepper.rebuild()
+    sim.rebuild()
 
 
 def test_two_clumps_give_one_chain_with_the_summed_force(clumps):
     """Two clumps touching at two disc pairs give ONE chain row (bodies 0-1) whose force is the
     sum of both pairs' kn x overlap = 2 x (KN/2) x 1 mm = 1e5 N (rel. 1e-9: f64 round-off of
     the positions)."""
-    world, stepper = clumps
-    place(world, stepper, 2 * R - OVERLAP)
-    snap = snapshot_of(stepper, caption="two clumps")
+    world, sim = clumps
+    place(world, sim, 2 * R - OVERLAP)
+    snap = snapshot_of(sim, caption="two clumps")
     assert snap.contact_body.tolist() == [[0, 1]]
     assert snap.contact_force[0] == pytest.approx(2 * 0.5 * KN * OVERLAP, rel=1e-9)
     assert snap.caption == "two clumps"
@@ -76,9 +76,9 @@ def test_two_clumps_give_one_chain_with_the_summed_force(clumps):
 
 def test_no_contacts_no_chain_rows(clumps):
     """Two clumps 1 mm apart: the snapshot has no chain rows (shapes (0, 2) and (0,))."""
-    world, stepper = clumps
-    place(world, stepper, 2 * R + OVERLAP)
-    snap = snapshot_of(stepper)
+    world, sim = clumps
+    place(world, sim, 2 * R + OVERLAP)
+    snap = snapshot_of(sim)
     assert snap.contact_body.shape == (0, 2)
     assert snap.contact_force.shape == (0,)
 
@@ -86,10 +86,10 @@ def test_no_contacts_no_chain_rows(clumps):
 def test_outlines_are_rotated_and_moved_to_the_body(clumps):
     """A body's outline in the snapshot is its body-frame outline rotated by the body angle and
     moved to its centroid (1e-12 m: f64 round-off)."""
-    world, stepper = clumps
+    world, sim = clumps
     angle = np.array([math.pi / 2, 0.3])
-    place(world, stepper, 0.1, angle)
-    snap = snapshot_of(stepper, chains=False)
+    place(world, sim, 0.1, angle)
+    snap = snapshot_of(sim, chains=False)
     for b in range(2):
         c, s = math.cos(angle[b]), math.sin(angle[b])
         expected = SQUARE @ np.array([[c, s], [-s, c]]) + snap.body_position[b]
@@ -219,21 +219,21 @@ def test_toggling_edges_rebuilds_and_frees_the_world():
     from taichidem.show.live import Controller
     prog = ti.lang.impl.get_runtime().prog
     c = Controller("tiny", 3, 4, sample_options=CHEAP)
-    first = {4: c.world.state()["body_position"]}
+    first = {4: c.simulation.world.state()["body_position"]}
     for n in (6, 8, 0, 4):  # every sample generated once (generation builds and frees worlds too)
         c.set_edges(n)
-        first.setdefault(n, c.world.state()["body_position"])
+        first.setdefault(n, c.simulation.world.state()["body_position"])
     table, live = prog.get_snode_tree_size(), live_trees()
     slots, kernels = fields.pool_info()["created"], compiled_instances()
     in_use = fields.pool_info()["in_use"]  # this controller's world and other tests' worlds
     cycle = (6, 8, 0, 4)
     for k in range(SWITCHES):
-        old_world = c.world
+        old_sim = c.simulation
         c.set_edges(cycle[k % 4])
-        assert c.world is not old_world and c.edges == cycle[k % 4]
-        assert not old_world.alive
+        assert c.simulation is not old_sim and c.edges == cycle[k % 4]
+        assert not old_sim.alive
         assert fields.pool_info()["in_use"] == in_use
-        np.testing.assert_array_equal(c.world.state()["body_position"], first[c.edges])
+        np.testing.assert_array_equal(c.simulation.world.state()["body_position"], first[c.edges])
     assert (prog.get_snode_tree_size(), live_trees()) == (table, live)
     assert (fields.pool_info()["created"], compiled_instances()) == (slots, kernels)
     assert c.build_count == 5 + SWITCHES
@@ -241,8 +241,8 @@ def test_toggling_edges_rebuilds_and_frees_the_world():
     assert fields.pool_info()["in_use"] == in_use - 1
     for n in (4, 6, 8, 0):  # fresh starts: own cache, so the sample is generated again
         fresh = Controller("tiny", 3, n, sample_options=CHEAP)
-        np.testing.assert_array_equal(fresh.world.state()["body_position"], first[n])
-        assert fresh.run.world.desc.body_edges[0] == n
+        np.testing.assert_array_equal(fresh.simulation.world.state()["body_position"], first[n])
+        assert fresh.run.simulation.world.desc.body_edges[0] == n
         fresh.destroy()
 
 

@@ -196,12 +196,12 @@ def test_guard_stops_unstable_run(deep_overlap_scene):
     from taichidem.record.guard import Guard, SimulationError
     scene = deep_overlap_scene
     scene.reset(4.0)
-    e0 = scene.stepper.energy().total
+    e0 = scene.sim.energy().total
     guard = Guard(interval=20, energy_limit=2.0 * e0, keep_last_good=False)
     with pytest.raises(SimulationError) as info:
         for _ in range(20):
-            scene.stepper.run(20)
-            guard.check(scene.stepper)
+            scene.sim.run(20)
+            guard.check(scene.sim)
     assert "step" in str(info.value) and info.value.quantity in (
         "kinetic energy", "position", "velocity", "escaped disc")
 

@@ -65,7 +65,7 @@ def test_stress_of_a_box_at_rest_is_its_walls_stress():
     the walls' traction average, not F / H.)"""
     from taichidem.engine.control import WallControl
     with td.Simulation(_packing(friction=0.3, wall_friction=0.0)) as sim:
-        sim.stepper.set_wall_control(WallControl(servo=(0, 1, 2, 3), target_stress=2e4, velocity_max=0.05))
+        sim.set_wall_control(WallControl(servo=(0, 1, 2, 3), target_stress=2e4, velocity_max=0.05))
         sim.run_until(unbalanced=1e-6, steps=400_000, check_interval=2000)
         sigma = measure.stress(sim)
         loads = sim.wall_loads()

@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from taichidem.engine import Stepper, World
+from taichidem.engine import Simulation
 from taichidem.engine.checks import TUNNELLING_FRACTION
 from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
 from taichidem.sample.builder import WorldBuilder
@@ -22,7 +22,7 @@ def _world(velocity=0.0, *, friction=0.0, clump=False):
         b.add_clump(make_particle(6, 0.012, np.random.default_rng(0)), position=(0.05, 0.15))
     else:
         b.add_disc(radius=0.01, position=(0.05, 0.15))
-    return World(b.finalize())
+    return b.finalize()
 
 
 @pytest.mark.parametrize("mode, kind", [("serial", "discs"), ("serial", "clumps"), ("serial", "rotating discs"),
@@ -31,8 +31,8 @@ def test_a_non_finite_velocity_stops_the_run_at_its_step(mode, kind):
     """A NaN put into body 1's velocity (past set_state, which refuses it) stops the run in the
     step that moves it: SimulationError naming step 3 and body 1, whatever the launch mode and
     the effects; the steps after it are not taken, and a next run stops again at once."""
-    w = _world(friction=0.5 if kind != "discs" else 0.0, clump=kind == "clumps")
-    s = Stepper(w, safety=0.2, mode=mode)
+    s = Simulation(_world(friction=0.5 if kind != "discs" else 0.0, clump=kind == "clumps"), safety=0.2, mode=mode)
+    w = s.world
     s.run(2)
     w.slot.body_velocity[1] = [0.0, np.nan]
     with pytest.raises(SimulationError) as info:
@@ -47,8 +47,8 @@ def test_a_non_finite_velocity_stops_the_run_at_its_step(mode, kind):
 
 def test_a_non_finite_spin_of_a_lone_disc_stops_the_run():
     """A lone disc's spin moves no disc centre: it is tested on its own."""
-    w = _world(friction=0.5)
-    s = Stepper(w, safety=0.2)
+    s = Simulation(_world(friction=0.5), safety=0.2)
+    w = s.world
     w.slot.body_spin[0] = np.inf
     with pytest.raises(SimulationError, match="body 0 has a non-finite pose"):
         s.run(4)
@@ -57,8 +57,8 @@ def test_a_non_finite_spin_of_a_lone_disc_stops_the_run():
 def test_a_body_past_the_tunnelling_limit_is_warned_about_once():
     """A disc fired at 3 x the limit: one TunnellingWarning naming body 0 and the limit, however
     long the run; a slow disc gives none."""
-    w = _world()
-    s = Stepper(w, safety=0.2)
+    s = Simulation(_world(), safety=0.2)
+    w = s.world
     limit = s.speed_limit
     assert limit == pytest.approx(TUNNELLING_FRACTION * 0.01 / s.dt)
     with warnings.catch_warnings(record=True) as seen:
@@ -77,8 +77,7 @@ def test_a_body_past_the_tunnelling_limit_is_warned_about_once():
 def test_discs_leaving_the_domain_are_counted():
     """A disc driven out through the wall (dt 3 x critical, 500 m/s) leaves the grid: counted by
     outside_count and warned about with DomainWarning."""
-    w = _world(500.0)
-    s = Stepper(w, dt=3 * 1.2e-4, allow_unstable_dt=True)
+    s = Simulation(_world(500.0), dt=3 * 1.2e-4, allow_unstable_dt=True)
     assert s.outside_count == 0
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
@@ -119,7 +118,7 @@ def test_a_body_inserted_at_1e9_m_per_s_is_warned_about_and_counted_out():
         with pytest.warns(TunnellingWarning, match="body 2 moves at 1e\\+09 m/s"), \
                 pytest.warns(DomainWarning, match="1 disc\\(s\\) outside the scene's domain"):
             sim.run(50)
-        assert sim.stepper.outside_count == 1
+        assert sim.outside_count == 1
 
 
 @pytest.mark.parametrize("case", ["disc", "box wall", "segment wall"])

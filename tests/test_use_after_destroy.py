@@ -1,9 +1,9 @@
-"""Using a World, Stepper, Simulation or BiaxialRun after ``destroy()`` - or after a Taichi
+"""Using a Simulation (or its World) or a BiaxialRun after ``destroy()`` - or after a Taichi
 runtime reset (``ti.reset()``, then ``taichidem.init()`` again) - raises a clear RuntimeError,
 never a segmentation fault.
 
 Each probe calls one public method of a dead object and checks the error type and that the
-message says what happened (destroyed / reset / another stepper) and what to do instead. The
+message says what happened (destroyed / reset) and what to do instead. The
 reset probes run in a subprocess (a reset in the test process would take every other test's
 fields with it): it prints one JSON line per probe, and a crash there (rc 139) fails the test.
 """
@@ -13,7 +13,6 @@ import subprocess
 import sys
 import textwrap
 
-import numpy as np
 import pytest
 
 from taichidem.sample.builder import WorldBuilder
@@ -25,46 +24,48 @@ ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 
 def small_scene():
     """Nine discs resting in a 60 x 60 mm box, with friction and local damping: the same slot
-    kind for the World, Stepper, Simulation and BiaxialRun probes (one compilation)."""
+    kind for the Simulation and BiaxialRun probes (one compilation)."""
     b = WorldBuilder(materials=(Material(friction=0.5),), walls=box_walls(0.06, 0.06))
     for k in range(9):
         b.add_disc(radius=0.008, position=(0.012 + 0.018 * (k % 3), 0.0119 + 0.018 * (k // 3)))
     return b.finalize(local_damping=0.7)
 
 
-def _world_and_stepper():
-    from taichidem.engine import Stepper, World
-    world = World(small_scene())
-    return world, Stepper(world)
-
-
-def stepper_calls(stepper, saved):
-    """name -> call of every public Stepper method and property that touches the fields."""
+def simulation_calls(sim, saved, folder):
+    """name -> call of every public Simulation method and property that touches the fields."""
     from taichidem.engine import WallControl
     from taichidem.record.guard import Guard
     return {
-        "run": lambda: stepper.run(10),
-        "dt-setter": lambda: setattr(stepper, "dt", 1e-7),
-        "set_wall_velocity": lambda: stepper.set_wall_velocity([0.0, 0.0, 0.0, 0.0]),
-        "set_wall_control": lambda: stepper.set_wall_control(WallControl(servo=(0,), target_stress=1e5)),
-        "wall_loads": lambda: stepper.wall_loads(),
-        "contacts": lambda: stepper.contacts(),
-        "wall_contacts": lambda: stepper.wall_contacts(),
-        "energy": lambda: stepper.energy(),
-        "critical_dt": lambda: stepper.critical_dt(),
-        "state_dict": lambda: stepper.state_dict(),
-        "load_state_dict": lambda: stepper.load_state_dict(saved),
-        "rebuild": lambda: stepper.rebuild(),
-        "reset": lambda: stepper.reset(),
-        "neighbor_rows": lambda: stepper.neighbor_rows(),
-        "neighbor_total": lambda: stepper.neighbor_total,
-        "pack_walls": lambda: stepper.pack_walls(),
-        "guard-setter": lambda: setattr(stepper, "guard", Guard(interval=10)),
+        "run-steps": lambda: sim.run(10),
+        "run-duration": lambda: sim.run(duration=1e-4),
+        "run_until": lambda: sim.run_until(steps=10),
+        "dt-setter": lambda: setattr(sim, "dt", 1e-7),
+        "save": lambda: sim.save(folder / "after.npz"),
+        "bodies": lambda: sim.bodies(),
+        "discs": lambda: sim.discs(),
+        "set_wall_velocity": lambda: sim.set_wall_velocity([0.0, 0.0, 0.0, 0.0]),
+        "set_wall_control": lambda: sim.set_wall_control(WallControl(servo=(0,), target_stress=1e5)),
+        "set_body_motion": lambda: sim.set_body_motion([0], velocity=(0.0, 0.0)),
+        "wall_loads": lambda: sim.wall_loads(),
+        "contacts": lambda: sim.contacts(),
+        "wall_contacts": lambda: sim.wall_contacts(),
+        "energy": lambda: sim.energy(),
+        "unbalanced_ratio": lambda: sim.unbalanced_ratio(),
+        "critical_dt": lambda: sim.critical_dt(),
+        "box": lambda: sim.box(),
+        "state_dict": lambda: sim.state_dict(),
+        "load_state_dict": lambda: sim.load_state_dict(saved),
+        "rebuild": lambda: sim.rebuild(),
+        "reset": lambda: sim.reset(),
+        "neighbor_rows": lambda: sim.neighbor_rows(),
+        "neighbor_total": lambda: sim.neighbor_total,
+        "outside_count": lambda: sim.outside_count,
+        "pack_walls": lambda: sim.pack_walls(),
+        "guard-setter": lambda: setattr(sim, "guard", Guard(interval=10)),
     }
 
 
 def world_calls(world, state):
-    from taichidem.engine import Stepper
     return {
         "World.state": lambda: world.state(),
         "World.download": lambda: world.download(),
@@ -72,7 +73,6 @@ def world_calls(world, state):
         "World.box": lambda: world.box(),
         "World.set_disc_radius": lambda: world.set_disc_radius(world.desc.disc_radius),
         "World.refresh_discs": lambda: world.refresh_discs(),
-        "Stepper(destroyed world)": lambda: Stepper(world),
     }
 
 
@@ -84,137 +84,54 @@ def assert_runtime_error(call, *words):
         assert w in msg, f"{w!r} not in {msg!r}"
 
 
-# ---- World and Stepper ----------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def destroyed_world():
-    """A world and its stepper that ran 20 steps, then world.destroy()."""
-    world, stepper = _world_and_stepper()
-    stepper.run(20)
-    saved, state = stepper.state_dict(), world.state()
-    world.destroy()
-    return world, stepper, saved, state
-
-
-STEPPER_NAMES = list(stepper_calls(None, None))
+# ---- Simulation -----------------------------------------------------------------------------
+SIMULATION_NAMES = list(simulation_calls(None, None, None))
 WORLD_NAMES = list(world_calls(None, None))
 
 
-@pytest.mark.parametrize("name", STEPPER_NAMES)
-def test_stepper_after_world_destroy(destroyed_world, name):
-    """Every Stepper method on a destroyed world: RuntimeError saying the World was destroyed
-    and to build a new one."""
-    world, stepper, saved, _ = destroyed_world
-    assert not world.alive and not stepper.alive
-    assert_runtime_error(stepper_calls(stepper, saved)[name], "World was destroyed",
-                         "build a new World")
-
-
-@pytest.mark.parametrize("name", WORLD_NAMES)
-def test_world_after_destroy(destroyed_world, name):
-    """Every World method after destroy(), and a new Stepper on it: RuntimeError."""
-    world, _, _, state = destroyed_world
-    assert_runtime_error(world_calls(world, state)[name], "World was destroyed", "build a new World")
-
-
-def test_destroy_twice_is_harmless(destroyed_world):
-    """destroy() again does nothing (no error, no double release of the slot)."""
-    from taichidem.engine import fields
-    world, stepper, _, _ = destroyed_world
-    before = fields.pool_info()["in_use"]
-    world.destroy()
-    stepper.destroy()
-    assert fields.pool_info()["in_use"] == before
-
-
-@pytest.fixture(scope="module")
-def destroyed_stepper():
-    """A stepper destroyed while its world lives on."""
-    world, stepper = _world_and_stepper()
-    stepper.run(5)
-    saved = stepper.state_dict()
-    stepper.destroy()
-    yield world, stepper, saved
-    world.destroy()
-
-
-@pytest.mark.parametrize("name", STEPPER_NAMES)
-def test_stepper_after_its_destroy(destroyed_stepper, name):
-    """Every method of a Stepper after Stepper.destroy() (its world still alive): RuntimeError
-    saying this Stepper was destroyed."""
-    world, stepper, saved = destroyed_stepper
-    assert world.alive and not stepper.alive
-    assert_runtime_error(stepper_calls(stepper, saved)[name], "Stepper was destroyed",
-                         "make a new Stepper")
-
-
-def test_world_outlives_its_destroyed_stepper(destroyed_stepper):
-    """A destroyed stepper leaves its world usable: a new Stepper on it steps."""
-    from taichidem.engine import Stepper
-    world, _, _ = destroyed_stepper
-    fresh = Stepper(world)
-    fresh.run(5)
-    assert fresh.step_count == 5 and np.all(np.isfinite(world.state()["body_position"]))
-    fresh.destroy()
-
-
-@pytest.mark.parametrize("name", ["run", "contacts", "state_dict", "set_wall_velocity"])
-def test_replaced_stepper(name):
-    """A stepper whose world was taken by a newer Stepper: RuntimeError naming the other one."""
-    from taichidem.engine import Stepper
-    world, old = _world_and_stepper()
-    try:
-        saved = old.state_dict()
-        new = Stepper(world)
-        assert_runtime_error(stepper_calls(old, saved)[name], "another Stepper", "use that one")
-        new.run(3)  # the new one is unaffected
-    finally:
-        world.destroy()
-
-
-# ---- Simulation -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def closed_simulation(tmp_path_factory):
-    """A Simulation after its with block (which destroyed it)."""
+    """A Simulation that ran 10 steps, after its with block (which destroyed it)."""
     from taichidem.engine.simulation import Simulation
     with Simulation(small_scene()) as sim:
         sim.run(10)
         time, steps, dt = sim.time, sim.step_count, sim.dt
-    return sim, (time, steps, dt), tmp_path_factory.mktemp("sim")
+        saved, state = sim.state_dict(), sim.world.state()
+    return sim, (time, steps, dt), saved, state, tmp_path_factory.mktemp("sim")
 
 
-SIMULATION_CALLS = {
-    "run-steps": lambda s, p: s.run(10),
-    "run-duration": lambda s, p: s.run(duration=1e-4),
-    "save": lambda s, p: s.save(p / "after.npz"),
-    "bodies": lambda s, p: s.bodies(),
-    "discs": lambda s, p: s.discs(),
-    "contacts": lambda s, p: s.contacts(),
-    "wall_contacts": lambda s, p: s.wall_contacts(),
-    "wall_loads": lambda s, p: s.wall_loads(),
-    "energy": lambda s, p: s.energy(),
-    "unbalanced_ratio": lambda s, p: s.unbalanced_ratio(),
-    "critical_dt": lambda s, p: s.critical_dt(),
-    "set_wall_velocity": lambda s, p: s.set_wall_velocity([0.0, 0.0, 0.0, 0.0]),
-    "box": lambda s, p: s.box(),
-    "dt-setter": lambda s, p: setattr(s, "dt", 1e-7),
-}
-
-
-@pytest.mark.parametrize("name", list(SIMULATION_CALLS))
+@pytest.mark.parametrize("name", SIMULATION_NAMES)
 def test_simulation_after_destroy(closed_simulation, name):
     """Every Simulation method that steps, reports or saves after its with block: RuntimeError
     saying it can no longer be used because it was destroyed; nothing is written."""
-    sim, _, folder = closed_simulation
+    sim, _, saved, _, folder = closed_simulation
     assert not sim.alive
-    assert_runtime_error(lambda: SIMULATION_CALLS[name](sim, folder), "Simulation can no longer be used",
+    assert_runtime_error(simulation_calls(sim, saved, folder)[name], "Simulation can no longer be used",
                          "destroyed", "build a new Simulation")
     assert not (folder / "after.npz").exists()
+
+
+@pytest.mark.parametrize("name", WORLD_NAMES)
+def test_world_after_destroy(closed_simulation, name):
+    """Every method of the destroyed simulation's World: RuntimeError."""
+    sim, _, _, state, _ = closed_simulation
+    assert_runtime_error(world_calls(sim.world, state)[name], "World was destroyed", "build a new World")
+
+
+def test_destroy_twice_is_harmless(closed_simulation):
+    """destroy() again does nothing (no error, no double release of the slot)."""
+    from taichidem.engine import fields
+    sim = closed_simulation[0]
+    before = fields.pool_info()["in_use"]
+    sim.destroy()
+    sim.world.destroy()
+    assert fields.pool_info()["in_use"] == before
 
 
 def test_simulation_numbers_stay_readable(closed_simulation):
     """The plain numbers of a destroyed Simulation (time, step_count, dt, description) stay
     what they were: they are Python copies, not fields."""
-    sim, (time, steps, dt), _ = closed_simulation
+    sim, (time, steps, dt), _, _, _ = closed_simulation
     assert (sim.time, sim.step_count, sim.dt) == (time, steps, dt) and steps == 10
     assert sim.description.body_count == 9
 
@@ -222,7 +139,7 @@ def test_simulation_numbers_stay_readable(closed_simulation):
 def test_snapshot_of_destroyed_simulation(closed_simulation):
     """taichidem.snapshot_of on a destroyed Simulation: RuntimeError, not a crash."""
     from taichidem.show.snapshot import snapshot_of
-    sim, _, _ = closed_simulation
+    sim = closed_simulation[0]
     assert_runtime_error(lambda: snapshot_of(sim), "destroyed")
     assert_runtime_error(lambda: snapshot_of(sim, chains=False), "destroyed")
 
@@ -259,7 +176,7 @@ def test_biaxial_run_after_destroy(destroyed_run, name):
 
 
 def test_biaxial_checkpoint_after_destroy(destroyed_run):
-    """save_checkpoint after destroy(): RuntimeError (the stepper was destroyed) and no file."""
+    """save_checkpoint after destroy(): RuntimeError (the simulation was destroyed) and no file."""
     run, _, folder = destroyed_run
     assert_runtime_error(lambda: run.save_checkpoint(folder / "late.npz"), "destroyed")
     assert not (folder / "late.npz").exists()
@@ -278,25 +195,23 @@ RESET_SCRIPT = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     import taichi as ti
     import taichidem
-    from test_use_after_destroy import small_scene, stepper_calls, world_calls, SIMULATION_CALLS, RUN_CALLS
+    from test_use_after_destroy import small_scene, simulation_calls, world_calls, RUN_CALLS
     from taichidem.engine.simulation import Simulation
     from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
     from taichidem.show.snapshot import snapshot_of
     from pathlib import Path
     taichidem.init(arch="cpu", threads=1)
-    world_sim = Simulation(small_scene())
-    world, stepper = world_sim.world, world_sim.stepper
-    stepper.run(5)
-    saved, state = stepper.state_dict(), world.state()
+    sim = Simulation(small_scene())
+    sim.run(5)
+    saved, state = sim.state_dict(), sim.world.state()
     run = BiaxialRun(small_scene(), BiaxialSpec(confining_stress=1e5, check_interval=50))
     ti.reset()
     taichidem.init(arch="cpu", threads=1)
     folder = Path({folder!r})
-    calls = dict(stepper_calls(stepper, saved))
-    calls.update(world_calls(world, state))
-    calls.update({{"Simulation." + k: (lambda f=f: f(world_sim, folder)) for k, f in SIMULATION_CALLS.items()}})
+    calls = {{"Simulation." + k: f for k, f in simulation_calls(sim, saved, folder).items()}}
+    calls.update(world_calls(sim.world, state))
     calls.update({{"BiaxialRun." + k: (lambda f=f: f(run, folder)) for k, f in RUN_CALLS.items()}})
-    calls["snapshot_of"] = lambda: snapshot_of(world_sim)
+    calls["snapshot_of"] = lambda: snapshot_of(sim)
     for name, call in calls.items():
         try:
             call()
@@ -326,7 +241,7 @@ def after_reset(tmp_path_factory):
     return res, probes, folder
 
 
-RESET_NAMES = (STEPPER_NAMES + WORLD_NAMES + ["Simulation." + k for k in SIMULATION_CALLS]
+RESET_NAMES = (["Simulation." + k for k in SIMULATION_NAMES] + WORLD_NAMES
                + ["BiaxialRun." + k for k in RUN_CALLS] + ["snapshot_of"])
 
 

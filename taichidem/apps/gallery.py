@@ -58,7 +58,7 @@ def consolidated_snapshots(edges_list, *, preset: str, seed: int, element_size: 
             label = "discs" if edges == 0 else f"n = {edges}"
             caption = (f"{sample_id(edges)} ({label}): consolidated at "
                        f"{run.spec.confining_stress / 1e6:g} MPa, porosity {result.porosity:.3f}")
-            snapshot = snapshot_of(run.stepper, caption=caption)
+            snapshot = snapshot_of(run.simulation, caption=caption)
         finally:
             run.destroy()
         out.append((snapshot, sample, result))

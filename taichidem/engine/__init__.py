@@ -3,10 +3,11 @@
 Owns (one job per module): ``runtime`` (the one ``ti.init``), ``fields`` (field slots in
 capacity classes, reused from world to world), ``world`` (the model of a scene in a slot),
 ``state`` (everything a step changes, with a numpy round trip), ``neighbors`` (grid and Verlet
-list), ``contact`` (contact laws as ti.funcs), ``step`` (the step kernels), ``stepper`` (kernel
-order, time step, wall control), ``control`` (the wall controller's settings), ``checks`` (what
-the step's own checks flag, as errors and warnings), ``diagnostics`` (contacts, energy, critical
-step in numpy),
+list), ``contact`` (contact laws as ti.funcs), ``step`` (the step kernels), ``simulation`` (the
+one handle on a run: the model, the state it owns, kernel order, time step, wall control),
+``settings`` (launch modes and the kernels that write a run's settings into its slot),
+``control`` (the wall controller's settings), ``checks`` (what the step's own checks flag, as
+errors and warnings), ``diagnostics`` (contacts, energy, critical step in numpy),
 ``errors`` (``SimulationError``, raised when a run's state is no longer physical).
 Nothing here imports the protocol, record, show or apps layers; the package's names load on
 first use (the numpy-only modules import no Taichi).
@@ -17,14 +18,14 @@ import importlib as _importlib
 # (errors, checkpoint, results) does not start or import Taichi
 _NAMES = {"SimulationError": "errors", "TunnellingWarning": "errors", "DomainWarning": "errors",
           "init": "runtime", "ensure_init": "runtime",
-          "runtime_info": "runtime", "State": "state", "Stepper": "stepper",
+          "runtime_info": "runtime", "State": "state", "Simulation": "simulation",
           "WallControl": "control", "World": "world", "contact_tables": "world", "series": "world"}
 
 __all__ = [
     "DomainWarning",
+    "Simulation",
     "SimulationError",
     "State",
-    "Stepper",
     "TunnellingWarning",
     "WallControl",
     "World",
@@ -49,9 +50,9 @@ def __getattr__(name):
 def compiled_kernel_count() -> int:
     """Compiled instances of every engine kernel in this process (one per field slot and
     compile-time argument set): a world that compiles nothing leaves it unchanged."""
-    from taichidem.engine import neighbors, state, step, stepper, world
+    from taichidem.engine import neighbors, settings, state, step, world
     total = 0
-    for mod in (world, state, neighbors, step, stepper):
+    for mod in (world, state, neighbors, step, settings):
         for obj in vars(mod).values():
             kernel = getattr(obj, "_primal", None)
             total += len(getattr(kernel, "compiled_kernels", ()))

@@ -1,11 +1,11 @@
-"""Checkpoints: the whole state of a world and its stepper in one versioned .npz file.
+"""Checkpoints: the whole state of a simulation in one versioned .npz file.
 
-Owns: ``capture(stepper)`` (a numpy copy of the description and of ``Stepper.state_dict()``:
-everything a step reads), ``save`` (atomic write; the file is a plain numpy ``.npz`` holding the
-``digest`` of its arrays; a non-finite state is refused), ``load`` (checks format, version, the
-digest and that the state is finite) and ``restore`` (a new World + Stepper that continue bit for bit as the
-uninterrupted run would). Protocol-level state (phase, reference height, ...) travels as a JSON
-``meta`` dict chosen by the caller.
+Owns: ``capture(sim)`` (a numpy copy of the description and of ``Simulation.state_dict()``:
+everything a step reads, and the simulation's settings), ``save`` (atomic write; the file is a
+plain numpy ``.npz`` holding the ``digest`` of its arrays; a non-finite state is refused),
+``load`` (checks format, version, the digest and that the state is finite) and ``restore`` (a
+new ``Simulation`` that continues bit for bit as the uninterrupted run would). Protocol-level
+state (phase, reference height, ...) travels as a JSON ``meta`` dict chosen by the caller.
 """
 from __future__ import annotations
 
@@ -34,10 +34,10 @@ _DESC_ARRAYS = ("disc_body", "disc_offset", "disc_radius", "disc_material", "bod
 _DESC_OPTIONAL = ("body_kinematic", "body_force", "body_torque")
 
 
-def capture(stepper, meta: dict | None = None) -> dict:
-    """A numpy copy of the full state (no file): the description, ``Stepper.state_dict()``
-    under ``state_*`` keys, the stepper's settings and the caller's ``meta``."""
-    desc = stepper.world.desc
+def capture(sim, meta: dict | None = None) -> dict:
+    """A numpy copy of the full state (no file): the description, ``Simulation.state_dict()``
+    under ``state_*`` keys, the simulation's settings and the caller's ``meta``."""
+    desc = sim.world.desc
     out = {f"desc_{k}": getattr(desc, k) for k in _DESC_ARRAYS}
     outlines = [o if o is not None else np.zeros((0, 2)) for o in desc.body_outline] or []
     out["desc_outline_count"] = np.array([o.shape[0] for o in outlines], dtype=np.int64)
@@ -52,10 +52,12 @@ def capture(stepper, meta: dict | None = None) -> dict:
                  effects_forced=[list(item) for item in desc.effects_forced],
                  start_scale=desc.start_scale,
                  segment_walls=[sw.as_dict() for sw in desc.segment_walls])
-    settings = dict(skin=stepper.skin, cell_size=stepper.cell_size, grid_nx=stepper.grid_nx,
-                    grid_ny=stepper.grid_ny, mode=stepper.mode, parts=stepper.parts,
-                    reserve=[stepper.slot.body_capacity, stepper.slot.disc_capacity])
-    out.update({f"state_{k}": v for k, v in stepper.state_dict().items()})
+    settings = dict(skin=sim.skin, cell_size=sim.cell_size, grid_nx=sim.grid_nx,
+                    grid_ny=sim.grid_ny, mode=sim.mode, parts=sim.parts,
+                    reserve=[sim.slot.body_capacity, sim.slot.disc_capacity],
+                    max_radius=sim._r_max, safety=sim.safety, adapt_dt=sim.adapt_dt,
+                    adapt_interval=sim.adapt_interval)
+    out.update({f"state_{k}": v for k, v in sim.state_dict().items()})
     out["json_scene"] = np.array(json.dumps(scene))
     out["json_stepper"] = np.array(json.dumps(settings))
     out["json_meta"] = np.array(json.dumps(meta or {}))
@@ -64,11 +66,11 @@ def capture(stepper, meta: dict | None = None) -> dict:
     return out
 
 
-def save(path, stepper=None, meta: dict | None = None, *, data: dict | None = None) -> Path:
-    """Write a checkpoint (of ``stepper`` now, or of captured ``data``) atomically: a crash never
+def save(path, sim=None, meta: dict | None = None, *, data: dict | None = None) -> Path:
+    """Write a checkpoint (of the simulation ``sim`` now, or of captured ``data``) atomically: a crash never
     leaves a half-written file in place of a good one."""
     path = Path(path)
-    data = data if data is not None else capture(stepper, meta)
+    data = data if data is not None else capture(sim, meta)
     if meta is not None and data is not None:
         data = dict(data, json_meta=np.array(json.dumps(meta)))
     check_finite_arrays({k: v for k, v in data.items() if k.startswith("state_")}, f"checkpoint {path}")
@@ -154,7 +156,7 @@ def _segment_wall(d: dict) -> SegmentWall:
 
 
 def state_of(data: dict) -> dict:
-    """The ``Stepper.state_dict()`` saved in a checkpoint."""
+    """The ``Simulation.state_dict()`` saved in a checkpoint."""
     return {k[len("state_"):]: v for k, v in data.items() if k.startswith("state_")}
 
 
@@ -163,16 +165,24 @@ def step_count_of(data: dict) -> int:
 
 
 def restore(data: dict):
-    """A new (World, Stepper) in exactly the saved state."""
-    from taichidem.engine.stepper import Stepper
-    from taichidem.engine.world import World
+    """A new ``Simulation`` in exactly the saved state."""
+    from taichidem.engine.simulation import Simulation
     desc = description_of(data)
     settings = json.loads(str(data["json_stepper"]))
-    world = World(desc, reserve=tuple(settings.get("reserve", (0, 0))))
-    stepper = Stepper(world, dt=float(data["state_dt"]), skin=settings["skin"], allow_unstable_dt=True,
-                      mode=settings["mode"], parts=settings["parts"])
-    if (stepper.grid_nx, stepper.grid_ny, stepper.cell_size) != \
-            (settings["grid_nx"], settings["grid_ny"], settings["cell_size"]):
-        raise ValueError("checkpoint grid does not match (was it written by another taichidem version?)")
-    stepper.load_state_dict(state_of(data))
-    return world, stepper
+    # files from before the settings moved into json_stepper kept them in meta["simulation"]
+    older = meta_of(data).get("simulation", {})
+    timing = {k: settings.get(k, older.get(k, default))
+              for k, default in (("safety", 0.5), ("adapt_dt", False), ("adapt_interval", 500))}
+    sim = Simulation(desc, reserve=tuple(settings.get("reserve", (0, 0))), dt=float(data["state_dt"]),
+                     skin=settings["skin"], allow_unstable_dt=True, mode=settings["mode"],
+                     parts=settings["parts"], max_radius=settings.get("max_radius"), max_overlap=None,
+                     **timing)
+    try:
+        if (sim.grid_nx, sim.grid_ny, sim.cell_size) != \
+                (settings["grid_nx"], settings["grid_ny"], settings["cell_size"]):
+            raise ValueError("checkpoint grid does not match (was it written by another taichidem version?)")
+        sim.load_state_dict(state_of(data))
+    except BaseException:
+        sim.destroy()
+        raise
+    return sim

@@ -1,7 +1,8 @@
 """The step's own checks, Python side: what the kernels flag becomes an error or a warning.
 
-Owns: ``TUNNELLING_FRACTION`` and ``speed_limit`` (the tunnelling limit of a stepper), and
-``StepChecks`` (one per stepper: it arms the kernels' flags, turns a non-finite pose into
+Owns: ``TUNNELLING_FRACTION`` and ``speed_limit`` (the tunnelling limit of a simulation),
+``overlap_problem`` (the worst overlap of a scene's start or of an insert), and
+``StepChecks`` (one per simulation: it arms the kernels' flags, turns a non-finite pose into
 ``SimulationError`` naming the step and the body - through the run guard when one is set, so
 that the last good state is written - and gives each warning once: a body past the tunnelling
 limit, a boundary set past it (``TunnellingWarning``), discs outside the contact grid
@@ -16,6 +17,8 @@ import numpy as np
 
 from taichidem.engine import fields
 from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
+from taichidem.scene.segments import closest_points
+from taichidem.scene.walls import WALL_NAMES, wall_gaps
 
 #: a body moving more than this fraction of the smallest radius per step is warned about once
 #: (``speed_limit``): at 0.1 an elastic impact at dt = 0.5 x the critical step already
@@ -23,51 +26,51 @@ from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWa
 TUNNELLING_FRACTION = 0.1
 
 
-def speed_limit(stepper) -> float:
+def speed_limit(sim) -> float:
     """The tunnelling limit [m/s]: ``TUNNELLING_FRACTION`` x the smallest disc radius / dt. A
     body faster than this moves more than that fraction of a radius per step, so its contacts
     overlap far more than the contact law is valid for, and at a few times it bodies pass
     through each other unseen."""
-    return TUNNELLING_FRACTION * float(stepper.world.radius_np.min()) / stepper.state.dt
+    return TUNNELLING_FRACTION * float(sim.world.radius_np.min()) / sim.state.dt
 
 
-def _warn_tunnelling(stepper, head: str, limit: float) -> None:
+def _warn_tunnelling(sim, head: str, limit: float) -> None:
     """One TunnellingWarning, ``head`` saying what moves how fast ("a wall at 2000 m/s is")."""
     warnings.warn(TunnellingWarning(
         f"{head} past the tunnelling limit {limit:.4g} m/s "
-        f"({TUNNELLING_FRACTION:g} x the smallest radius {float(stepper.world.radius_np.min()):.4g} m "
-        f"per dt {stepper.dt:.4g} s): its contacts are not resolved and it may pass through the "
-        "bodies it meets; lower dt or the speed (warned once per stepper)"), stacklevel=5)
+        f"({TUNNELLING_FRACTION:g} x the smallest radius {float(sim.world.radius_np.min()):.4g} m "
+        f"per dt {sim.dt:.4g} s): its contacts are not resolved and it may pass through the "
+        "bodies it meets; lower dt or the speed (warned once per simulation)"), stacklevel=5)
 
 
 class StepChecks:
-    """The checks of one stepper: the kernels' flags armed, each warning given once."""
+    """The checks of one simulation: the kernels' flags armed, each warning given once."""
 
-    def __init__(self, stepper):
-        self.stepper = stepper
+    def __init__(self, sim):
+        self.sim = sim
         self.warned_fast = self.warned_boundary = False
         self.outside_warned = 0
-        slot = stepper.slot
+        slot = sim.slot
         slot.bad_body[None] = fields.NO_BODY
         slot.speed_limit2[None] = np.inf
         slot.fast_body[None] = fields.NO_BODY
 
     def set_speed_limit(self) -> None:
         """Arm the kernels' speed test at the limit for the dt now (off once warned)."""
-        limit = np.inf if self.warned_fast else speed_limit(self.stepper)
-        self.stepper.slot.speed_limit2[None] = limit * limit
-        self.stepper.slot.fast_body[None] = fields.NO_BODY
+        limit = np.inf if self.warned_fast else speed_limit(self.sim)
+        self.sim.slot.speed_limit2[None] = limit * limit
+        self.sim.slot.fast_body[None] = fields.NO_BODY
 
     def boundary(self, speed: float, what: str) -> None:
         """A boundary (``what``: "a wall", "a segment wall", ...) set to move at ``speed`` [m/s]."""
-        limit = speed_limit(self.stepper)
+        limit = speed_limit(self.sim)
         if speed > limit and not self.warned_boundary:
             self.warned_boundary = True
-            _warn_tunnelling(self.stepper, f"{what} at {speed:.4g} m/s is", limit)
+            _warn_tunnelling(self.sim, f"{what} at {speed:.4g} m/s is", limit)
 
     def fast_body(self) -> None:
         """The step flagged a body past the tunnelling limit: warn once, then stop testing."""
-        st = self.stepper
+        st = self.sim
         b = int(st.slot.fast_body[None])
         v = st.world.state()["body_velocity"][b]
         self.warned_fast = True
@@ -77,7 +80,7 @@ class StepChecks:
 
     def non_finite(self) -> None:
         """The step flagged a non-finite pose: SimulationError naming the step and the body."""
-        st = self.stepper
+        st = self.sim
         b = int(st.slot.bad_body[None])
         st.slot.bad_body[None] = fields.NO_BODY  # the state stays as it is: a next run stops again
         now = st.world.state()
@@ -91,7 +94,7 @@ class StepChecks:
 
     def after_rebuild(self) -> None:
         """A rebuild counted the discs outside the grid: warn when the count grew."""
-        st = self.stepper
+        st = self.sim
         outside = int(st.slot.outside_count[None])
         if outside > self.outside_warned:
             self.outside_warned = outside
@@ -99,5 +102,50 @@ class StepChecks:
             warnings.warn(DomainWarning(
                 f"step {st.step_count}: {outside} disc(s) outside the scene's domain (the box as "
                 f"built, {ox:.4g}..{ox + st.grid_nx * h:.4g} m x {oy:.4g}..{oy + st.grid_ny * h:.4g} m "
-                "with its margin): they left the box (Stepper.outside_count; warned when the "
+                "with its margin): they left the box (Simulation.outside_count; warned when the "
                 "count grows)"), stacklevel=4)
+
+
+def overlap_problem(sim, xy, r, body, first, max_overlap, *, body_offset=0, walls) -> str | None:
+    """The worst overlap of the discs ``first:`` (centres ``xy``, radii ``r``, bodies ``body``,
+    all discs of the scene) with a disc of another body, a box wall (positions ``walls``: x
+    left, x right, y bottom, y top) or a segment wall beyond ``max_overlap`` x the radius, as a
+    sentence ("body 3 overlaps body 7 by ..."), or None. Bodies are named minus ``body_offset``
+    when they are from ``first:``."""
+    from scipy.spatial import cKDTree
+    new_xy, new_r, new_body = xy[first:], r[first:], body[first:] - body_offset
+    worst, said = 1e-9, None   # beyond max_overlap by more than rounding
+    pairs = cKDTree(xy).query_pairs(2 * float(r.max()), output_type="ndarray")
+    if pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        keep = (np.maximum(i, j) >= first) & (body[i] != body[j])
+        i, j = i[keep], j[keep]
+        small = np.minimum(r[i], r[j])
+        overlap = r[i] + r[j] - np.hypot(*(xy[i] - xy[j]).T)
+        excess = overlap / small - max_overlap
+        if excess.size and excess.max() > worst:
+            k = int(np.argmax(excess))
+            worst = excess[k]
+            a, b = max(i[k], j[k]), min(i[k], j[k])
+            said = (f"body {int(body[a]) - (body_offset if a >= first else 0)} overlaps body "
+                    f"{int(body[b]) - (body_offset if b >= first else 0)} by {overlap[k]:.4g} m "
+                    f"({overlap[k] / small[k]:.3g} x the smaller radius)")
+    gaps = wall_gaps(new_xy, walls)
+    excess = (new_r[:, None] - gaps) / new_r[:, None] - max_overlap
+    if excess.size and excess.max() > worst:
+        k, wl = (int(i) for i in np.unravel_index(int(np.argmax(excess)), excess.shape))
+        worst = excess[k, wl]
+        said = (f"body {int(new_body[k])} overlaps the {WALL_NAMES[wl]} wall by "
+                f"{new_r[k] - gaps[k, wl]:.4g} m ({(new_r[k] - gaps[k, wl]) / new_r[k]:.3g} x its radius)")
+    if sim.world.desc.segment_walls:
+        seg = sim.segment_loads().segments
+        fl = sim.world.segments
+        p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], fl["prev"], fl["next"])
+        gap = np.hypot(*(new_xy[:, None, :] - p).transpose(2, 0, 1)).min(axis=1)
+        excess = (new_r - gap) / new_r - max_overlap
+        if excess.max() > worst:
+            k = int(np.argmax(excess))
+            said = (f"body {int(new_body[k])} has a disc whose centre lies {gap[k]:.4g} m from a "
+                    f"segment wall, inside its radius {new_r[k]:.4g} m "
+                    f"({(new_r[k] - gap[k]) / new_r[k]:.3g} x the radius)")
+    return None if said is None else f"{said}, more than max_overlap={max_overlap:g}"

@@ -2,7 +2,7 @@
 
 Owns: ``WallControl`` (which walls a stress servo holds, at what target, gain, speed cap and
 update interval; the platens' strain-controlled speed and its start-up ramp), checked when it is
-made. The stepper hands it to the step kernel (``Stepper.set_wall_control``), which applies the
+made. The simulation hands it to the step kernel (``Simulation.set_wall_control``), which applies the
 law itself (``taichidem.engine.step``, "Wall control").
 """
 from __future__ import annotations

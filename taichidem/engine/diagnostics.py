@@ -1,4 +1,4 @@
-"""What a stepper's state means, computed in numpy off the hot path.
+"""What a simulation's state means, computed in numpy off the hot path.
 
 Owns: the disc-disc contacts now (each pair once), the disc-wall contacts, the disc-segment
 contacts of the last step, the energies, PFC's
@@ -13,12 +13,12 @@ from taichidem.engine.results import Contacts, Energy, SegmentContacts, WallCont
 from taichidem.scene.walls import wall_gaps
 
 
-def contacts(stepper, state=None) -> Contacts:
+def contacts(sim, state=None) -> Contacts:
     """Disc-disc contacts now, each pair once (i < j): disc indices, bodies, normal n (i->j),
     overlap [m], elastic normal force [N], shear spring force [N], kn, ks [N/m], contact point
     [m]. ``state``: ``World.state()`` of now, if already read."""
-    w = stepper.world
-    start, nbr, shear = stepper.neighbor_rows()
+    w = sim.world
+    start, nbr, shear = sim.neighbor_rows()
     i = np.repeat(np.arange(w.disc_count, dtype=np.int64), np.diff(start))
     pos = (state or w.state())["disc_position"]
     rad = w.radius_np
@@ -40,10 +40,10 @@ def contacts(stepper, state=None) -> Contacts:
                     kn=kn, ks=w.pair_table[mat[i], mat[j], 1], point=point)
 
 
-def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
+def wall_contacts(sim, state=None, wall_shear=None) -> WallContacts:
     """Disc-wall contacts now: disc index, wall index, overlap [m], normal force [N], kn, ks
     [N/m], shear spring force [N]."""
-    w = stepper.world
+    w = sim.world
     state = state or w.state()
     pos = state["disc_position"]
     rad = w.radius_np
@@ -55,7 +55,7 @@ def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
     kn = wt[w.desc.disc_material[disc], wall, 0]
     if w.effects.wall_shear:
         if wall_shear is None:
-            wall_shear = stepper.state.state_dict()["disc_wall_shear"]
+            wall_shear = sim.state.state_dict()["disc_wall_shear"]
         shear = wall_shear[disc, wall]
     else:
         shear = np.zeros(disc.size)
@@ -64,10 +64,10 @@ def wall_contacts(stepper, state=None, wall_shear=None) -> WallContacts:
                         ks=wt[w.desc.disc_material[disc], wall, 1], shear_force=shear)
 
 
-def segment_contacts(stepper) -> SegmentContacts:
+def segment_contacts(sim) -> SegmentContacts:
     """Disc-segment contacts of the last step (as the step computed them)."""
     from taichidem.engine import segment_walls
-    w = stepper.world
+    w = sim.world
     if not w.effects.segments:
         z = np.zeros(0)
         return SegmentContacts(disc=z.astype(np.int64), segment=z.astype(np.int64), overlap=z,
@@ -87,19 +87,19 @@ def segment_contacts(stepper) -> SegmentContacts:
                            ks=table[:, 1], shear_force=f[:, 7])
 
 
-def energy(stepper) -> Energy:
+def energy(sim) -> Energy:
     """Kinetic (translation + rotation), elastic (normal + shear springs) and gravitational
     potential energy [J per m]."""
-    w = stepper.world
+    w = sim.world
     m = w.desc.body_mass
     state = w.state()
     v = state["body_velocity"]
     om = state["body_spin"]
     kin_t = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v)))
     kin_r = 0.5 * float(np.sum(w.desc.body_inertia * om ** 2))
-    c = contacts(stepper, state)
-    wc = wall_contacts(stepper, state)
-    sc = segment_contacts(stepper)
+    c = contacts(sim, state)
+    wc = wall_contacts(sim, state)
+    sc = segment_contacts(sim)
     el = 0.5 * float(np.sum(c.kn * c.overlap ** 2)) + 0.5 * float(np.sum(wc.kn * wc.overlap ** 2)) \
         + 0.5 * float(np.sum(sc.kn * sc.overlap ** 2))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -116,12 +116,12 @@ def energy(stepper) -> Energy:
                   potential=potential, total=kin_t + kin_r + el + potential)
 
 
-def unbalanced_ratio(stepper) -> float:
+def unbalanced_ratio(sim) -> float:
     """PFC's equilibrium ratio: mean |unbalanced body force| (contact forces, gravity and
     external forces) over the free bodies (kinematic ones are moved whatever their load) / mean
     contact normal force (disc, wall and segment contacts); with no contact 0 if no force acts,
     inf if one does (a body in free fall is not at rest)."""
-    w = stepper.world
+    w = sim.world
     desc = w.desc
     now = w.state()
     fb = np.add.reduceat(now["disc_force"], desc.body_disc_start[:-1], axis=0)
@@ -132,9 +132,9 @@ def unbalanced_ratio(stepper) -> float:
         fb = fb + w.external_force
     if w.effects.kinematic:
         fb = fb[~np.asarray(desc.body_kinematic, bool)]
-    allf = np.concatenate([contacts(stepper, now).normal_force,
-                           wall_contacts(stepper, now).normal_force,
-                           segment_contacts(stepper).normal_force])
+    allf = np.concatenate([contacts(sim, now).normal_force,
+                           wall_contacts(sim, now).normal_force,
+                           segment_contacts(sim).normal_force])
     unbalanced = float(np.mean(np.linalg.norm(fb, axis=1))) if fb.shape[0] else 0.0
     if allf.size == 0 or not np.any(allf):
         # no contact: at rest only if nothing pulls on the bodies (a falling body is not)
@@ -142,16 +142,16 @@ def unbalanced_ratio(stepper) -> float:
     return unbalanced / float(np.mean(allf))
 
 
-def critical_dt(stepper) -> float:
+def critical_dt(sim) -> float:
     """Critical step [s]: min over bodies of sqrt(m/K_t) and sqrt(I/K_r) (docs/physics.md), K_t
     the summed stiffness max(kn, ks) of the body's current contacts (disc and wall), K_r the same
     times the squared lever arm to the centroid. A body with no contact counts one contact of
     the stiffest pair its material can form, at its outermost disc."""
-    w = stepper.world
+    w = sim.world
     desc = w.desc
     state = w.state()
-    c = contacts(stepper, state)
-    wc = wall_contacts(stepper, state, wall_shear=np.zeros((w.disc_count, 4)))
+    c = contacts(sim, state)
+    wc = wall_contacts(sim, state, wall_shear=np.zeros((w.disc_count, 4)))
     pos_b = state["body_position"]
     pos_d = state["disc_position"]
     B = w.body_count
@@ -168,7 +168,7 @@ def critical_dt(stepper) -> float:
     lever = pos_d[wc.disc] - pos_b[bw]
     reach = np.linalg.norm(lever, axis=1) + desc.disc_radius[wc.disc]
     np.add.at(kr, bw, kw * reach ** 2)
-    sc = segment_contacts(stepper)
+    sc = segment_contacts(sim)
     ks_ = np.maximum(sc.kn, sc.ks)
     bs = desc.disc_body[sc.disc]
     np.add.at(kt, bs, ks_)

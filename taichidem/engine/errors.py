@@ -2,7 +2,7 @@
 
 Owns: ``SimulationError`` (a run stopped because its state is no longer physical: a non-finite
 value, runaway energy, an escaped disc, a negative porosity, crossed platens), raised by the
-step's own checks (``taichidem.engine.stepper``), the run guard (``taichidem.record.guard``) and by
+step's own checks (``taichidem.engine.simulation``), the run guard (``taichidem.record.guard``) and by
 the biaxial protocol's row checks
 (``taichidem.protocol.biaxial``). It lives here, in the lowest layer that runs anything, so
 that every layer can raise and catch the same class (and the two warnings of the step's checks,
@@ -32,9 +32,9 @@ def _rebuild(message, step, body, quantity, checkpoint) -> SimulationError:
 
 class TunnellingWarning(UserWarning):
     """A body (or a boundary) moves too far per step for its contacts to be resolved
-    (``taichidem.engine.Stepper.speed_limit``)."""
+    (``taichidem.engine.Simulation.speed_limit``)."""
 
 
 class DomainWarning(UserWarning):
     """Discs have left the scene's domain, the box as built with its margin
-    (``taichidem.engine.Stepper.outside_count``)."""
+    (``taichidem.engine.Simulation.outside_count``)."""

@@ -1,6 +1,6 @@
 """Taichi fields of the engine, allocated in capacity classes and reused from world to world.
 
-Owns: ``Slot`` (every field one world and its stepper use: static disc and body data, the
+Owns: ``Slot`` (every field one world and its simulation use: static disc and body data, the
 state, the grid, the neighbour list, the wall sums, the wall controller's settings, and the
 scalars that say how much of each array is live), the pool of slots (``lease`` / ``release``)
 and the kind of a slot (``Kind``: the compile-time switches).
@@ -108,7 +108,7 @@ class Slot:
                  self.local_damping, self.zeta_s, self.max_disp2, self.wall_shift,
                  self.bad_body, self.fast_body, self.speed_limit2, self.outside_count,
                  self.grid_origin, self.gravity)
-        # wall controller (taichidem.engine.stepper.WallControl), applied inside the step
+        # wall controller (taichidem.engine.control.WallControl), applied inside the step
         self.control_mode = ti.field(ti.i32)      # per wall: 0 fixed velocity, 1 stress servo
         self.control_target = ti.field(float)     # servo target stress [Pa]
         fb.dense(ti.i, 4).place(self.control_mode, self.control_target)

@@ -1,17 +1,33 @@
-"""The simulation a user drives: a world and its stepper behind one small object.
+"""The simulation: the one handle on a running scene - a model built once, the state it owns,
+and the step that advances it.
 
-Owns: ``Simulation`` (build from a ``WorldDescription``, step by steps or by simulated time,
-optionally lowering dt as contacts stiffen, report bodies, discs, contacts, wall loads, energy
-and the unbalanced-force ratio as typed objects, move the walls, save to and load from a
-checkpoint file). Units and signs: ``taichidem.engine.results``.
+Owns: ``Simulation`` - built from a ``WorldDescription`` (the model: ``world``, a
+``taichidem.engine.world.World`` in a slot of Taichi fields; the state: ``state``, a
+``taichidem.engine.state.State``), it owns the grid set-up, rebuilds of the neighbour list when
+the skin is used up, the launch mode, the time step with its critical-step check (optionally
+lowered as contacts stiffen), the run guard hook and the wall controller (``WallControl``) the
+step applies itself; it reports bodies, discs, contacts, wall loads, energy and the
+unbalanced-force ratio as typed objects (``taichidem.engine.results``; computed by
+``taichidem.engine.diagnostics``), moves walls and bodies, inserts bodies, and saves to and
+loads from a checkpoint file. The library (protocols, studies, records, pictures), the apps and
+a user's script all drive a run through it. What the step's own checks flag becomes an error or
+a warning in ``taichidem.engine.checks``; the launch modes and the small kernels that write the
+settings into the slot are ``taichidem.engine.settings``.
+
+Over 500 lines because every public method of a run lives on the one handle; each is a few
+lines that call the module doing the work.
 """
 from __future__ import annotations
 
+import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from taichidem.engine import checkpoint, diagnostics
+from taichidem.engine import checkpoint, checks, diagnostics, fields, neighbors, settings, step
+from taichidem.engine.control import WallControl
+from taichidem.engine.errors import SimulationError
 from taichidem.engine.results import (
     Bodies,
     Contacts,
@@ -22,104 +38,213 @@ from taichidem.engine.results import (
     WallContacts,
     WallLoads,
 )
-from taichidem.engine.stepper import Stepper
-from taichidem.engine.world import World
-from taichidem.scene.segments import closest_points
+from taichidem.engine.runtime import runtime_info
+from taichidem.engine.state import State
+from taichidem.engine.world import World, grid_shape
 from taichidem.scene.validate import check_range
-from taichidem.scene.walls import WALL_NAMES, wall_gaps
+
+__all__ = ["MAX_START_OVERLAP", "Simulation", "WallControl"]
 
 #: the largest overlap a scene may start with, as a fraction of the smaller radius (disc pairs)
 #: or of the disc's radius (walls): a spring compressed 10 % of a radius already throws the
 #: bodies apart at a good fraction of the contact's own speed
 MAX_START_OVERLAP = 0.1
 
+# The step kernels: plain functions of the slot, compiled once per slot.
+_RUN_SERIAL = step.run_serial
+_RUN_PARTS = step.run_parts
+_RUN_PARALLEL = step.run_parallel
+
 
 class Simulation:
     """A world built from ``description`` and stepped in time.
 
-    dt: time step [s] (default ``safety`` x the critical step, which must stay below 1); the
-    critical step is that of the contacts at the start, so a scene whose contacts form later
-    (a deposition, an impact) should pass ``adapt_dt=True``: ``run`` then lowers dt to ``safety``
+    dt: time step [s] (default ``safety`` x the critical step, which must stay below 1, and
+    with damped contacts at most the step that resolves each by enough steps to keep its
+    restitution within 0.5 %, ``diagnostics.damped_contact_step``; a larger dt given is warned
+    about with the error it may cause; a dt above the critical step is refused unless
+    ``allow_unstable_dt``, as the accuracy study needs to find where it breaks). The critical
+    step is that of the contacts at the start, so a scene whose contacts form later (a
+    deposition, an impact) should pass ``adapt_dt=True``: ``run`` then lowers dt to ``safety``
     x the critical step of the contacts now every ``adapt_interval`` steps (as the biaxial
-    protocol does). Further keyword options go to ``taichidem.engine.Stepper``
-    (``max_radius``: the largest disc radius the run will hold, for a feed that inserts larger
-    discs than the scene starts with; ``skin``: the Verlet margin [m], default 0.2 x the largest
-    disc radius; ``mode``, ``parts``, ``allow_unstable_dt``). A scene whose discs start
-    overlapping another body, a box wall or a segment wall by more than ``max_overlap`` x the
-    radius (default ``MAX_START_OVERLAP``, 0.1; above 1 a centre may lie past a wall) is refused
+    protocol does).
+
+    reserve: (bodies, discs) the scene must be able to hold for ``insert``. max_radius [m]: the
+    largest disc radius the run will hold (default: the largest of the scene; give the largest
+    radius a feed will insert): it sizes the contact grid and the default skin. skin [m]:
+    Verlet skin (default 0.2 x the largest disc radius). mode: "serial", "parts" or "parallel"
+    (``taichidem.engine.settings``); default "serial" on the CPU, "parallel" elsewhere. parts:
+    pieces of the "parts" mode (default: the thread count, at most fields.MAX_PARTS); results
+    depend on the number of parts, never on the number of threads.
+
+    A scene whose discs start overlapping another body, a box wall or a segment wall by more
+    than ``max_overlap`` x the radius (default ``MAX_START_OVERLAP``, 0.1; above 1 a centre may
+    lie past a wall; None: not checked, for a protocol that places its own bodies) is refused
     with ValueError naming the bodies. ``run(steps)`` or ``run(duration=...)`` advances; the
-    report methods read the state now. Use it in a ``with`` block, or call ``destroy()``, to give its Taichi
-    fields back (the next simulation of the same kind reuses them with kernels compiled).
-    After that (or after a Taichi reset, ``ti.reset()``) every method that steps, reports or
-    saves raises RuntimeError; the plain numbers ``time``, ``step_count``, ``dt`` and the
-    ``description`` stay readable.
+    report methods read the state now. Use it in a ``with`` block, or call ``destroy()``, to
+    give its Taichi fields back (the next simulation of the same kind reuses them with kernels
+    compiled). After that (or after a Taichi reset, ``ti.reset()``) every method that steps,
+    reports or saves raises RuntimeError; the plain numbers ``time``, ``step_count``, ``dt`` and
+    the ``description`` stay readable.
     """
 
     def __init__(self, description, *, dt=None, safety=0.5, adapt_dt=False, adapt_interval=500,
-                 reserve=(0, 0), max_overlap=MAX_START_OVERLAP, **options):
+                 reserve=(0, 0), max_overlap: float | None = MAX_START_OVERLAP, skin=None,
+                 allow_unstable_dt: bool = False, grid_margin: float = 0.25, mode=None,
+                 parts=None, max_radius=None):
         self.safety = check_range("safety", safety, low=0, high=1, low_open=True)
         self.adapt_dt = bool(adapt_dt)
         self.adapt_interval = check_range("adapt_interval", adapt_interval, low=1, integer=True)
-        check_range("max_overlap", max_overlap, low=0)
-        self.world = World(description, reserve=reserve)
+        if max_overlap is not None:
+            check_range("max_overlap", max_overlap, low=0)
+        if dt is not None:  # before any field is taken
+            check_range("dt", dt, low=0, low_open=True)
+        if skin is not None:
+            check_range("skin", skin, low=0, low_open=True)
+        check_range("grid_margin", grid_margin, low=0)
+        mode = settings.choose_mode(mode)
+        world = World(description, reserve=reserve)
         try:
-            self.stepper = Stepper(self.world, dt=dt, safety=safety, **options)
-            w, now = self.world, self.world.state()
-            problem = overlap_problem(self.stepper, now["disc_position"], w.radius_np, w.desc.disc_body,
-                                      0, max_overlap, walls=now["wall_position"])
-            if problem:
-                raise ValueError(f"Simulation: {problem} at the start: the contact would throw them apart "
-                                 "far faster than the scene moves; place them apart (taichidem.sample."
-                                 "free_positions), or pass a larger max_overlap if the scene is meant so")
+            self._setup(world, dt=dt, skin=skin, allow_unstable_dt=allow_unstable_dt,
+                        grid_margin=grid_margin, mode=mode, parts=parts, max_radius=max_radius)
+            if max_overlap is not None:
+                now = world.state()
+                problem = checks.overlap_problem(self, now["disc_position"], world.radius_np,
+                                                 world.desc.disc_body, 0, max_overlap,
+                                                 walls=now["wall_position"])
+                if problem:
+                    raise ValueError(f"Simulation: {problem} at the start: the contact would throw them "
+                                     "apart far faster than the scene moves; place them apart (taichidem."
+                                     "sample.free_positions), or pass a larger max_overlap if the scene is "
+                                     "meant so")
         except BaseException:
-            self.world.destroy()
+            world.destroy()
             raise
+
+    def _setup(self, world: World, *, dt, skin, allow_unstable_dt, grid_margin, mode, parts,
+               max_radius) -> None:
+        slot = world.check_alive()
+        safety = self.safety
+        self.world = world
+        self.slot = slot
+        self.world = world
+        self.slot = slot
+        self.effects = world.effects
+        self.mode = mode
+        desc = world.desc
+        # the description's radii bound the radii of the run (sample growth starts smaller)
+        r_max = float(max(desc.disc_radius.max(), world.radius_np.max()))
+        if max_radius is not None:
+            r_max = max(r_max, check_range("max_radius", max_radius, low=0, low_open=True))
+        self._r_max = r_max
+        self.skin = check_range("skin", skin, low=0, low_open=True) if skin is not None else 0.2 * r_max
+        check_range("grid_margin", grid_margin, low=0)
+        # cells at least 2 r_max + skin; larger if the slot has fewer cells (still exact: a
+        # larger cell only lists more candidates)
+        self.cell_size = 2.0 * r_max + self.skin
+        ox, oy, nx, ny = grid_shape(desc, self.cell_size, grid_margin)
+        while nx * ny > slot.cell_capacity:
+            self.cell_size *= 1.25
+            ox, oy, nx, ny = grid_shape(desc, self.cell_size, grid_margin)
+        self.grid_nx, self.grid_ny = nx, ny
+        self.grid_origin = (ox, oy)
+        self._wall_buf = np.zeros(20, np.float64)  # force, stiffness, contacts, position, velocity
+        self._destroyed = False
+        settings.set_params(slot, self)
+        settings.clear_history(slot)
+        self.parts = self._partition(parts)
+        self.state = State(world, 0.0)
+        self._guard = None
+        self._built_version = -1
+        self.checks = checks.StepChecks(self)
+        self.set_wall_control(None)
+        self.rebuild()
+        self.dt_critical = self.critical_dt()
+        damped_dt, zeta, tc = (diagnostics.damped_contact_step(world) if self.effects.viscous
+                               else (np.inf, 0.0, np.inf))
+        if dt is None:
+            dt = min(safety * self.dt_critical, damped_dt)
+        else:
+            check_range("dt", dt, low=0, low_open=True)
+            if dt > self.dt_critical and not allow_unstable_dt:
+                raise ValueError(
+                    f"dt={dt:.4g} s exceeds the critical time step {self.dt_critical:.4g} s "
+                    f"(sqrt(m/K) over bodies and contacts); use a smaller dt or pass "
+                    f"allow_unstable_dt=True")
+            if dt > damped_dt * (1 + 1e-9):
+                err = diagnostics.restitution_error(zeta, tc / dt)
+                warnings.warn(
+                    f"dt={dt:.4g} s resolves the shortest damped contact (zeta {zeta:.3g}, "
+                    f"duration {tc:.4g} s) by {tc / dt:.1f} steps: its restitution may be off "
+                    f"by up to {100 * err:.2g} % (the default step, {damped_dt:.4g} s, keeps it "
+                    f"under 0.5 %)", stacklevel=3)
+        self.dt = float(dt)
+
+    def _partition(self, parts) -> int:
+        """Split the discs into ``parts`` contiguous ranges of about equal size at body
+        boundaries (one part outside the parts mode)."""
+        if self.mode != "parts":
+            parts = 1
+        elif parts is None:
+            parts = (runtime_info() or {}).get("threads") or (os.cpu_count() or 1)
+        parts = check_range("parts", parts, low=1, high=fields.MAX_PARTS, integer=True)
+        starts = self.world.desc.body_disc_start
+        n = self.world.disc_count
+        cuts = [0]
+        for p in range(1, parts):
+            b = int(np.searchsorted(starts, p * n / parts))
+            cuts.append(min(max(b, cuts[-1]), self.world.body_count))
+        cuts.append(self.world.body_count)
+        body_cut = np.array(cuts, np.int32)
+        disc_cut = starts[body_cut].astype(np.int32)
+        part_of = np.repeat(np.arange(parts, dtype=np.int32), np.diff(disc_cut))
+        settings.set_parts(self.slot, parts, np.resize(disc_cut, fields.MAX_PARTS + 1),
+                           np.resize(body_cut, fields.MAX_PARTS + 1), np.ascontiguousarray(part_of))
+        return parts
 
     @classmethod
     def load(cls, path) -> Simulation:
         """The simulation saved at ``path`` (by ``save``), in exactly its saved state: it
         continues bit for bit as the saved run would have."""
-        data = checkpoint.load(path)
-        world, stepper = checkpoint.restore(data)
-        self = cls.__new__(cls)
-        self.world, self.stepper = world, stepper
-        settings = checkpoint.meta_of(data).get("simulation", {})
-        self.safety = settings.get("safety", 0.5)
-        self.adapt_dt = settings.get("adapt_dt", False)
-        self.adapt_interval = settings.get("adapt_interval", 500)
-        return self
+        return checkpoint.restore(checkpoint.load(path))
 
     def save(self, path, *, meta: dict | None = None) -> Path:
         """Write the whole state (description, bodies, walls, neighbour list, contact history,
-        step, time) to ``path``, a plain numpy ``.npz`` file, atomically. ``meta``: a JSON-able
-        dict kept with it (``taichidem.engine.checkpoint.meta_of``; its key "simulation" holds the
-        time-step settings)."""
+        step, time, the time-step settings) to ``path``, a plain numpy ``.npz`` file,
+        atomically. ``meta``: a JSON-able dict kept with it
+        (``taichidem.engine.checkpoint.meta_of``)."""
         self._live()
-        settings = dict(safety=self.safety, adapt_dt=self.adapt_dt, adapt_interval=self.adapt_interval)
-        return checkpoint.save(path, self.stepper, dict(meta or {}, simulation=settings))
+        return checkpoint.save(path, self, meta)
 
-    # -- time ---------------------------------------------------------------------------
-    def run(self, steps: int | None = None, *, duration: float | None = None) -> None:
-        """Advance ``steps`` steps, or as many as cover ``duration`` [s] of simulated time
-        (the last step may end past it by less than one dt)."""
+    # ---- time -------------------------------------------------------------------
+    def run(self, steps: int | None = None, *, duration: float | None = None,
+            wall_velocity=None) -> None:
+        """Advance ``steps`` steps, or as many as cover ``duration`` [s] of simulated time (the
+        last step may end past it by less than one dt), rebuilding the neighbour list whenever
+        the skin is used up; ``wall_velocity`` (4 values, as ``set_wall_velocity``) is set
+        first if given. With a ``guard`` (taichidem.record.guard.Guard) set, it checks the state
+        every guard.interval steps and stops the run with SimulationError when something has
+        gone wrong."""
         self._live()
         if (steps is None) == (duration is None):
             raise ValueError("run: give steps or duration, not both")
         end, remaining = 0.0, 0
         if duration is not None:
-            end = self.stepper.time + check_range("duration", duration, low=0)
+            end = self.time + check_range("duration", duration, low=0)
         else:
             remaining = check_range("steps", steps, low=0, integer=True)
+        if wall_velocity is not None:
+            self.set_wall_velocity(wall_velocity)
         while True:
-            left = remaining if duration is None else int(np.ceil((end - self.stepper.time) / self.stepper.dt - 1e-9))
+            left = remaining if duration is None else int(np.ceil((end - self.time) / self.dt - 1e-9))
             if left <= 0:
                 return
             chunk = min(left, self.adapt_interval) if self.adapt_dt else left
-            self.stepper.run(chunk)
+            self._advance(chunk)
             if duration is None:
                 remaining -= chunk
             if self.adapt_dt:
-                self.stepper.dt = min(self.stepper.dt, self.safety * self.stepper.critical_dt())
+                self.dt = min(self.dt, self.safety * self.critical_dt())
 
     STOP_RULES = ("unbalanced", "kinetic", "duration", "steps")
 
@@ -163,92 +288,208 @@ class Simulation:
             if kinetic is not None and self.energy().kinetic <= kinetic:
                 return "kinetic"
 
-    @property
-    def dt(self) -> float:
-        """Time step [s]."""
-        return self.stepper.dt
+    # ---- the step ---------------------------------------------------------------
+    def _advance(self, steps: int) -> None:
+        """``steps`` steps in as few launches as the mode and the guard allow (``run``)."""
+        slot = self._live()
+        if self._built_version != self.world.version:  # state set from outside since the last build
+            self.rebuild()
+        st = self.state
+        guard = self._guard
+        out = self._wall_buf
+        left = steps
+        while left > 0:
+            chunk = left
+            if guard is not None:
+                chunk = min(chunk, guard.interval - st.step_count % guard.interval)
+            if self.mode == "serial":
+                code = _RUN_SERIAL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current, chunk,
+                                   st.step_count, st.time, out)
+                done, flags = code >> 3, code & 7
+            elif self.mode == "parts":
+                done, flags = 1, _RUN_PARTS(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                                            st.step_count, st.time, out)
+            else:
+                done, flags = 1, _RUN_PARALLEL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                                               st.step_count, st.time, out)
+            st.step_count += done
+            st.time += done * st.dt
+            left -= done
+            if flags & 2:
+                self.checks.non_finite()
+            if flags & 4:
+                self.checks.fast_body()
+            if flags & 1:
+                self.rebuild()
+            if guard is not None and st.step_count % guard.interval == 0:
+                guard.check(self)
 
-    @dt.setter
-    def dt(self, value: float) -> None:
-        self._live()
-        self.stepper.dt = value
+    # ---- state ----------------------------------------------------------------
+    @property
+    def step_count(self) -> int:
+        """Steps taken."""
+        return self.state.step_count
 
     @property
     def time(self) -> float:
-        """Simulated time since the start [s]."""
-        return self.stepper.time
+        """Simulated time [s]."""
+        return self.state.time
 
     @property
-    def step_count(self) -> int:
-        return self.stepper.step_count
+    def rebuild_count(self) -> int:
+        return self.state.rebuild_count
+
+    @property
+    def dt(self) -> float:
+        """Time step [s] (> 0, finite)."""
+        return self.state.dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        v = check_range("dt", value, low=0, low_open=True)
+        self._live()
+        self.state.dt = v
+        self.slot.dt[None] = v
+        self.checks.set_speed_limit()
+
+    # ---- the step's own checks (taichidem.engine.checks) ----------------------------
+    @property
+    def speed_limit(self) -> float:
+        """The tunnelling limit [m/s] (``taichidem.engine.checks.speed_limit``)."""
+        return checks.speed_limit(self)
+
+    @property
+    def outside_count(self) -> int:
+        """Discs outside the contact grid (the box as built plus its margin) at the last
+        rebuild: they still collide exactly (clamped into border cells), but they have left the
+        scene's domain; ``rebuild`` warns when the count grows (``DomainWarning``)."""
+        return int(self._live().outside_count[None])
+
+    def state_dict(self) -> dict:
+        """The whole state as numpy arrays (``State.state_dict``)."""
+        self._live()
+        return self.state.state_dict()
+
+    def load_state_dict(self, d: dict) -> None:
+        """Continue from ``state_dict()`` output: bit for bit as the run it came from."""
+        self._live()
+        self.state.load_state_dict(d)
+        self.slot.dt[None] = self.state.dt
+        self.checks.set_speed_limit()
+        self._built_version = self.world.version
+        self.pack_walls()
+
+    def reset(self) -> None:
+        """Back to the world's description: poses, velocities, walls, radii; no history; step 0."""
+        self._live()
+        desc = self.world.desc
+        self.world.set_disc_radius(desc.disc_radius * desc.start_scale,
+                                   desc.disc_offset * desc.start_scale)
+        self.world.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
+                              body_velocity=desc.body_velocity, body_spin=desc.body_spin,
+                              wall_position=np.array([wl.position for wl in desc.walls]),
+                              wall_velocity=np.array([wl.velocity for wl in desc.walls])))
+        settings.clear_history(self.slot)
+        self.world._upload_segments()
+        self.state.step_count, self.state.time = 0, 0.0
+        self.rebuild()
 
     @property
     def description(self):
         """The ``WorldDescription`` the simulation was built from (its initial state)."""
         return self.world.desc
 
+    # ---- guard --------------------------------------------------------------
     @property
-    def effects(self):
-        """The compile-time effects of the step (``taichidem.scene.Effects``)."""
-        return self.world.effects
+    def guard(self):
+        """The run guard (taichidem.record.guard.Guard) or None; setting one records the current state
+        as its first good state."""
+        return self._guard
 
-    def critical_dt(self) -> float:
-        """The critical time step now [s] (min over bodies of sqrt(m/K) and sqrt(I/K_r))."""
-        self._live()
-        return self.stepper.critical_dt()
+    @guard.setter
+    def guard(self, value) -> None:
+        if value is not None:
+            self._live()
+        self._guard = value
+        if value is not None:
+            value.start(self)
 
-    # -- walls --------------------------------------------------------------------------
+    # ---- walls ----------------------------------------------------------------
     def set_wall_velocity(self, velocity) -> None:
-        """Wall velocities (4,) [m/s] along each wall's axis, world sign (left, right, bottom,
-        top); the walls keep them until changed."""
+        """Wall velocities along their axes [m/s], world sign (4 finite values). Walls under a
+        ``WallControl`` are set again by it at its next update."""
+        v = np.array([float(x) for x in velocity], np.float64)
+        if v.shape != (4,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"wall velocity {list(velocity)!r} must be 4 finite values [m/s]")
+        step.set_wall_velocity(self._live(), v)
+        self.pack_walls()
+        self.checks.boundary(float(np.abs(v).max()), "a wall")
+
+    def set_wall_control(self, control: WallControl | None) -> None:
+        """Let the step drive the walls (``WallControl``), or stop it (None: every wall keeps
+        its velocity)."""
+        slot = self._live()
+        c = control or WallControl()
+        if control is not None:
+            if c.servo:
+                self.checks.boundary(max(c.velocity_max, c.approach_speed or 0.0), "a servo wall's speed cap")
+            if c.platen_speed is not None:
+                self.checks.boundary(abs(c.platen_speed), "the platen speed")
+        modes = [1 if wl in c.servo else 0 for wl in range(4)]
+        if c.platen_speed is not None:
+            modes[2] = modes[3] = 2
+        settings.set_control(slot, np.array(modes, np.int32),
+                     np.array([c.target_stress] * 4, np.float64),
+                     c.interval if control is not None else 0, c.gain_factor, c.velocity_max,
+                     c.approach_speed if c.approach_speed is not None else c.velocity_max,
+                     c.platen_speed or 0.0, c.start_time, c.ramp_time)
+
+    def pack_walls(self) -> None:
+        """Refresh what ``wall_sums`` returns from the world's wall fields."""
+        step.pack_walls(self._live(), self._wall_buf)
+
+    def wall_loads(self) -> WallLoads:
+        """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
+        contact stiffness [N/m], contact count, and the wall positions [m] and velocities [m/s]
+        now (``taichidem.engine.results.WallLoads``)."""
         self._live()
-        self.stepper.set_wall_velocity(velocity)
+        v = self._wall_buf.copy()
+        return WallLoads(force=v[0:4], stiffness=v[4:8], contact_count=v[8:12].astype(np.int64),
+                         position=v[12:16], velocity=v[16:20])
+
+    def segment_loads(self) -> SegmentLoads:
+        """Per segment wall after the last step: force and torque of the discs on it, contacts,
+        and its pose and motion now (``taichidem.engine.results.SegmentLoads``)."""
+        self._live()
+        st = self.world.segment_state()
+        return SegmentLoads(force=st["force"], torque=st["torque"], contact_count=st["contacts"],
+                            pivot=st["pivot"], angle=st["angle"], velocity=st["velocity"],
+                            spin=st["spin"], segments=st["segments"])
+
+    def segment_contacts(self) -> SegmentContacts:
+        self._live()
+        return diagnostics.segment_contacts(self)
+
+    segment_contacts.__doc__ = diagnostics.segment_contacts.__doc__
 
     def set_segment_motion(self, *, pivot=None, angle=None, velocity=None, spin=None) -> None:
         """Segment walls' pivots (W, 2) [m], angles (W,) [rad], pivot velocities (W, 2) [m/s]
         and spins (W,) [rad/s], in the order of the description's ``segment_walls``; those not
         given keep their values."""
-        world = self._live()
+        world = self._live_world()
         world.set_segment_motion(pivot=pivot, angle=angle, velocity=velocity, spin=spin)
         st = world.segment_state()
         wall_of = world.segments["wall"]
         reach = np.hypot(*(st["segments"] - st["pivot"][wall_of][:, None, :]).transpose(2, 0, 1)).max(axis=1)
         speed = np.hypot(*st["velocity"].T)[wall_of] + np.abs(st["spin"])[wall_of] * reach
-        self.stepper.checks.boundary(float(speed.max()), "a segment wall")
+        self.checks.boundary(float(speed.max()), "a segment wall")
 
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
         with indices ``bodies``: a kinematic body keeps them (a prescribed path is a sequence of
         such settings between runs), a free one starts from them."""
-        world = self._live()
-        given = np.atleast_1d(np.asarray(bodies))
-        if given.ndim > 1 or (given.size and given.dtype.kind not in "iu"):   # 0.7 is not body 0
-            raise ValueError(f"bodies {given.tolist()}: give integer body indices in "
-                             f"[0, {world.body_count - 1}]")
-        idx = given.astype(np.int64)
-        if idx.size and (idx.min() < 0 or idx.max() >= world.body_count):
-            raise ValueError(f"bodies {idx.tolist()} out of range [0, {world.body_count - 1}]")
-        given_values = {}
-        for name, value, shape in (("velocity", velocity, (idx.size, 2)), ("spin", spin, (idx.size,))):
-            if value is None:
-                continue
-            try:
-                given_values[name] = np.broadcast_to(np.asarray(value, np.float64), shape)
-            except (ValueError, TypeError):
-                raise ValueError(f"{name}: give {'(k, 2) or (2,)' if name == 'velocity' else '(k,) or a scalar'} "
-                                 f"values for the {idx.size} bodies, got {np.shape(value)}") from None
-            if not np.all(np.isfinite(given_values[name])):
-                raise ValueError(f"{name}: every value must be finite")
-        if "spin" in given_values and not self.effects.rotation and np.any(given_values["spin"] != 0):
-            raise ValueError("spin: the bodies of this scene cannot turn; build it with "
-                             "finalize(effects={'rotation': True})")
-        now = world.state()
-        update = {}
-        for name, value in given_values.items():
-            field = now[f"body_{name}"]
-            field[idx] = value
-            update[f"body_{name}"] = field
-        world.set_state(update)
+        self._live()
+        self.world.set_body_motion(bodies, velocity=velocity, spin=spin)
 
     def insert(self, bodies, *, max_overlap: float = 0.0) -> np.ndarray:
         """Add bodies to the running scene (a hopper fed from above) without recompiling:
@@ -258,14 +499,14 @@ class Simulation:
         than ``max_overlap`` x the smaller radius, or a box or segment wall by more than
         ``max_overlap`` x its radius (default 0: no overlap at all; see
         ``taichidem.sample.free_positions`` for clear places), if it is larger than the largest
-        disc the stepper's grid was made for, or if the scene cannot hold them (build it with
+        disc the grid was made for, or if the scene cannot hold them (build it with
         ``reserve=(bodies, discs)``). Returns the new bodies' indices. The step is lowered to
         ``safety`` x the critical step if the new bodies need it."""
-        world = self._live()
+        world = self._live_world()
         check_range("max_overlap", max_overlap, low=0, high=1)
         part = bodies.finalize(walls=world.desc.walls) if hasattr(bodies, "finalize") else bodies
         part.validate()
-        r_max = self.stepper._r_max
+        r_max = self._r_max
         if float(part.disc_radius.max()) > r_max:
             raise ValueError(f"insert: disc radius {float(part.disc_radius.max()):.4g} m exceeds the "
                              f"largest radius {r_max:.4g} m this simulation's grid was made for; "
@@ -274,49 +515,106 @@ class Simulation:
         xy = np.concatenate([now["disc_position"], part._placed()[0]])
         r = np.concatenate([world.radius_np, part.disc_radius])
         body = np.concatenate([world.desc.disc_body, part.disc_body + world.body_count])
-        problem = overlap_problem(self.stepper, xy, r, body, world.disc_count, max_overlap,
+        problem = checks.overlap_problem(self, xy, r, body, world.disc_count, max_overlap,
                                   body_offset=world.body_count, walls=now["wall_position"])
         if problem:
             raise ValueError(f"insert: new {problem}; nothing was inserted")
         b0 = world.body_count
         world.append(part)
-        self.stepper.parts = self.stepper._partition(self.stepper.parts if self.stepper.mode == "parts" else None)
-        self.stepper.rebuild()  # the list, wall candidates and near segments take in the new discs
-        crit = self.stepper.critical_dt()
-        if self.stepper.dt > crit:
-            self.stepper.dt = self.safety * crit
+        self.parts = self._partition(self.parts if self.mode == "parts" else None)
+        self.rebuild()  # the list, wall candidates and near segments take in the new discs
+        crit = self.critical_dt()
+        if self.dt > crit:
+            self.dt = self.safety * crit
         return np.arange(b0, world.body_count)
 
     def set_local_damping(self, alpha: float) -> None:
         """PFC local damping coefficient in [0, 1) from now on (e.g. damped to fill a hopper,
         undamped to discharge it); the scene must have been built with local damping (or
         ``finalize(effects={'local_damping': True})``)."""
-        self._live().set_local_damping(alpha)
+        self._live_world().set_local_damping(alpha)
 
     def set_external_load(self, force, torque=None) -> None:
         """External force (B, 2) [N per m] and torque (B,) [N m per m] on every body (a scene
         built with them, or with ``finalize(effects={'external': True})``), kept until changed."""
-        self._live().set_external_load(force, torque)
+        self._live_world().set_external_load(force, torque)
 
-    # -- reports ------------------------------------------------------------------------
-    def segment_loads(self) -> SegmentLoads:
+    # ---- neighbour list -------------------------------------------------------
+    def rebuild(self) -> None:
+        """Rebuild the grid and the neighbour list; contact history follows its disc pairs."""
+        slot = self._live()
+        if self.world.radius_np.max() > self._r_max:
+            raise ValueError(f"disc radii grew to {self.world.radius_np.max():.4g} m, above the "
+                             f"{self._r_max:.4g} m this simulation's grid was made for; build it "
+                             "with max_radius= the largest radius")
+        new = 1 - self.state.current
+        serial, half = self.mode == "serial", self.mode != "parallel"
+        while True:
+            if not serial:
+                neighbors.count_rows(slot, serial, half, new)
+            total = neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
+                                        self.state.current, new, slot.list_capacity)
+            if total <= slot.list_capacity:
+                break
+            neighbors.grow_list(slot, self.state.current, self.world.disc_count, int(total * 1.3) + 16)
+        self.state.current = new
+        self.state.rebuild_count += 1
+        self.checks.after_rebuild()
+        if self._built_version != self.world.version and self.state.dt > 0:
+            self.checks.set_speed_limit()  # radii or bodies set from outside: the limit may move
+        self._built_version = self.world.version
+        self.pack_walls()
+        if self.effects.segments and slot.segment_overflow[None]:
+            d = int(slot.segment_overflow[None]) - 1
+            raise SimulationError(
+                f"disc {d} is within r + skin of more than {fields.SEGMENT_SLOTS} segments at step "
+                f"{self.step_count}; segment walls need segments no shorter than about a disc "
+                "diameter (join short ones)", step=self.step_count,
+                body=int(self.world.desc.disc_body[d]), quantity="segments near a disc")
+
+    @property
+    def neighbor_capacity(self) -> int:
+        return self.slot.list_capacity
+
+    @property
+    def neighbor_total(self) -> int:
+        """Rows in the current neighbour list."""
+        return int(self._live().neighbor_total[None])
+
+    def neighbor_rows(self):
+        """The current neighbour list (numpy, one kernel launch): row starts per disc (n + 1),
+        then the neighbour disc and the shear spring force [N] of each row."""
+        return neighbors.rows_to_numpy(self._live(), self.state.current, self.world.disc_count)
+
+    # ---- numpy views (not on the hot path) --------------------------------------
+    def contacts(self, state=None) -> Contacts:
         self._live()
-        return self.stepper.segment_loads()
+        return diagnostics.contacts(self, state)
 
-    def segment_contacts(self) -> SegmentContacts:
+    def wall_contacts(self, state=None) -> WallContacts:
         self._live()
-        return self.stepper.segment_contacts()
+        return diagnostics.wall_contacts(self, state)
 
-    segment_loads.__doc__ = SegmentLoads.__doc__
-    segment_contacts.__doc__ = SegmentContacts.__doc__
+    def energy(self) -> Energy:
+        self._live()
+        return diagnostics.energy(self)
+
+    def critical_dt(self) -> float:
+        self._live()
+        return diagnostics.critical_dt(self)
+
+    contacts.__doc__ = diagnostics.contacts.__doc__
+    wall_contacts.__doc__ = diagnostics.wall_contacts.__doc__
+    energy.__doc__ = diagnostics.energy.__doc__
+    critical_dt.__doc__ = diagnostics.critical_dt.__doc__
 
     def bodies(self) -> Bodies:
-        s = self._live().state()
+        s = self._live_world().state()
         return Bodies(position=s["body_position"], angle=s["body_angle"],
                       velocity=s["body_velocity"], spin=s["body_spin"])
 
     def discs(self) -> Discs:
-        s = self._live().state()
+        s = self._live_world().state()
         return Discs(position=s["disc_position"], radius=self.world.radius_np.copy(),
                      body=self.world.desc.disc_body.astype(np.int64), force=s["disc_force"])
 
@@ -324,104 +622,48 @@ class Simulation:
         """PFC's equilibrium ratio now: mean |unbalanced body force| (contacts and gravity) over
         the mean contact normal force; a packing at rest is below about 1e-2."""
         self._live()
-        return diagnostics.unbalanced_ratio(self.stepper)
-
-    def contacts(self) -> Contacts:
-        self._live()
-        return self.stepper.contacts()
-
-    def wall_contacts(self) -> WallContacts:
-        self._live()
-        return self.stepper.wall_contacts()
-
-    def wall_loads(self) -> WallLoads:
-        self._live()
-        return self.stepper.wall_loads()
-
-    def energy(self) -> Energy:
-        self._live()
-        return self.stepper.energy()
+        return diagnostics.unbalanced_ratio(self)
 
     def box(self) -> tuple[float, float, float, float]:
         """Wall positions now (x_left, x_right, y_bottom, y_top) [m]."""
-        return self._live().box()
+        return self._live_world().box()
 
     bodies.__doc__ = Bodies.__doc__
     discs.__doc__ = Discs.__doc__
-    contacts.__doc__ = Contacts.__doc__
-    wall_contacts.__doc__ = WallContacts.__doc__
-    wall_loads.__doc__ = WallLoads.__doc__
-    energy.__doc__ = Energy.__doc__
 
-    # -- lifetime -----------------------------------------------------------------------
-    @property
-    def alive(self) -> bool:
-        """True until ``destroy()`` (and while the Taichi runtime it was built in runs)."""
-        return self.stepper.alive
-
-    def _live(self) -> World:
-        """The world, or RuntimeError if this simulation was destroyed (``destroy()``, the end
+    # ---- lifetime ---------------------------------------------------------------
+    def _live(self):
+        """The slot, or RuntimeError if this simulation was destroyed (``destroy()``, the end
         of its ``with`` block) or the Taichi runtime was reset since it was built."""
+        if self._destroyed:
+            raise RuntimeError("this Simulation can no longer be used (it was destroyed: Simulation."
+                               "destroy(), or the end of its with block); build a new Simulation, or "
+                               "Simulation.load a saved one")
         try:
-            self.stepper._live()
+            return self.world.check_alive()
         except RuntimeError as exc:
             raise RuntimeError(f"this Simulation can no longer be used ({exc}); build a new "
                                "Simulation, or Simulation.load a saved one") from None
+
+    def _live_world(self) -> World:
+        self._live()
         return self.world
 
+    @property
+    def alive(self) -> bool:
+        """True until ``destroy()`` (and while the Taichi runtime it was built in runs)."""
+        return not self._destroyed and self.world.alive
+
     def destroy(self) -> None:
-        """Give the Taichi fields back; the object is unusable afterwards."""
-        self.stepper.destroy()
+        """Give the Taichi fields back; any later use raises RuntimeError. Calling it again
+        does nothing."""
+        self._guard = None
+        self._destroyed = True
         self.world.destroy()
 
     def __enter__(self) -> Simulation:
         return self
 
     def __exit__(self, *exc) -> None:
-        if self.world.alive:
+        if self.alive:
             self.destroy()
-
-
-def overlap_problem(stepper, xy, r, body, first, max_overlap, *, body_offset=0, walls) -> str | None:
-    """The worst overlap of the discs ``first:`` (centres ``xy``, radii ``r``, bodies ``body``,
-    all discs of the scene) with a disc of another body, a box wall (positions ``walls``: x
-    left, x right, y bottom, y top) or a segment wall beyond ``max_overlap`` x the radius, as a
-    sentence ("body 3 overlaps body 7 by ..."), or None. Bodies are named minus ``body_offset``
-    when they are from ``first:``."""
-    from scipy.spatial import cKDTree
-    new_xy, new_r, new_body = xy[first:], r[first:], body[first:] - body_offset
-    worst, said = 1e-9, None   # beyond max_overlap by more than rounding
-    pairs = cKDTree(xy).query_pairs(2 * float(r.max()), output_type="ndarray")
-    if pairs.size:
-        i, j = pairs[:, 0], pairs[:, 1]
-        keep = (np.maximum(i, j) >= first) & (body[i] != body[j])
-        i, j = i[keep], j[keep]
-        small = np.minimum(r[i], r[j])
-        overlap = r[i] + r[j] - np.hypot(*(xy[i] - xy[j]).T)
-        excess = overlap / small - max_overlap
-        if excess.size and excess.max() > worst:
-            k = int(np.argmax(excess))
-            worst = excess[k]
-            a, b = max(i[k], j[k]), min(i[k], j[k])
-            said = (f"body {int(body[a]) - (body_offset if a >= first else 0)} overlaps body "
-                    f"{int(body[b]) - (body_offset if b >= first else 0)} by {overlap[k]:.4g} m "
-                    f"({overlap[k] / small[k]:.3g} x the smaller radius)")
-    gaps = wall_gaps(new_xy, walls)
-    excess = (new_r[:, None] - gaps) / new_r[:, None] - max_overlap
-    if excess.size and excess.max() > worst:
-        k, wl = (int(i) for i in np.unravel_index(int(np.argmax(excess)), excess.shape))
-        worst = excess[k, wl]
-        said = (f"body {int(new_body[k])} overlaps the {WALL_NAMES[wl]} wall by "
-                f"{new_r[k] - gaps[k, wl]:.4g} m ({(new_r[k] - gaps[k, wl]) / new_r[k]:.3g} x its radius)")
-    if stepper.world.desc.segment_walls:
-        seg = stepper.segment_loads().segments
-        fl = stepper.world.segments
-        p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], fl["prev"], fl["next"])
-        gap = np.hypot(*(new_xy[:, None, :] - p).transpose(2, 0, 1)).min(axis=1)
-        excess = (new_r - gap) / new_r - max_overlap
-        if excess.max() > worst:
-            k = int(np.argmax(excess))
-            said = (f"body {int(new_body[k])} has a disc whose centre lies {gap[k]:.4g} m from a "
-                    f"segment wall, inside its radius {new_r[k]:.4g} m "
-                    f"({(new_r[k] - gap[k]) / new_r[k]:.3g} x the radius)")
-    return None if said is None else f"{said}, more than max_overlap={max_overlap:g}"

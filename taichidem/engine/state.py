@@ -21,7 +21,7 @@ FORMAT_VERSION = 3
 
 
 class State:
-    """Live state of one stepper's world (read it with ``state_dict()``)."""
+    """Live state of one simulation's world (read it with ``state_dict()``)."""
 
     def __init__(self, world, dt: float):
         self.world = world

@@ -25,7 +25,7 @@ last rebuild are tested, each contact by the one law of every wall, box or segme
 gather over a body's contiguous discs, PFC local damping, leapfrog, disc poses from the body pose.
 Wall sums: one serial loop in candidate order (fixed summation order).
 
-Wall control (``control_mode`` per wall, set by the stepper): 1 = stress servo, the PFC law
+Wall control (``control_mode`` per wall, set by the simulation): 1 = stress servo, the PFC law
 v = G (F_target - F), G = alpha_s / (K_c k dt + C_c), capped, every k steps from the sums of the
 step before (C_c the contacts' dashpots, ``contact.servo_dashpot``, summed only where contacts
 are viscous) (``taichidem.protocol.servo`` has the same law in numpy, and a test holds them equal);
@@ -44,7 +44,7 @@ Checks: each thread's body loop sums the bodies' poses and keeps their largest s
 and one max per body, no branch); when the sum is not finite (tested from its bits, so fast
 math cannot remove the test) or the speed is past the tunnelling limit, a second loop finds the
 lowest such body (``bad_body`` / ``fast_body``; the parallel loop tests each body itself), and
-the kernels return it as a flag, so the stepper stops the run at that step (or warns once)
+the kernels return it as a flag, so the simulation stops the run at that step (or warns once)
 without reading any field.
 
 Effects (``taichidem.scene.Effects``) are compile-time switches: a branch that is off is not in

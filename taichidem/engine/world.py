@@ -5,7 +5,7 @@ the lease of the field slot that also holds the state), the copies between numpy
 (static data up once; ``state()`` down and ``set_state()`` up, each one kernel launch), and the
 lifetime of the lease (``destroy()``, or when the world is garbage-collected; a world used after
 ``destroy()`` raises ``RuntimeError``). Contact history, neighbour list, step count and time are
-the stepper's ``State`` (``taichidem.engine.state``).
+the simulation's ``State`` (``taichidem.engine.state``).
 
 Over 500 lines because the upload and read-back of every kind of field (bodies, discs,
 materials, walls, segment walls, reserve capacity) live beside the lease they belong to.
@@ -126,8 +126,7 @@ class World:
                                  max(self.segment_count, 1), max(self.segment_wall_count, 1))
         self._generation = runtime_generation()
         self._finalizer = weakref.finalize(self, fields.release, self.slot)
-        self.version = 0  # bumped whenever state is set from outside (steppers then rebuild)
-        self.stepper_token = None  # the Stepper driving this world (the last one made)
+        self.version = 0  # bumped whenever state is set from outside (the simulation then rebuilds)
         self.pair_table, self.wall_table = contact_tables(desc)
         # current radii and offsets (set_disc_radius); a radius expansion starts them shrunk
         self.radius_np = np.array(desc.disc_radius, np.float64) * desc.start_scale
@@ -159,7 +158,7 @@ class World:
 
     def destroy(self) -> None:
         """Give the fields back to the pool now (also done when the world is garbage-collected).
-        Any later use of this world, or of a stepper on it, raises RuntimeError."""
+        Any later use of this world, or of the simulation on it, raises RuntimeError."""
         self._finalizer()
 
     # ---- numpy <-> fields -------------------------------------------------
@@ -346,9 +345,9 @@ class World:
         [m], ``body_angle`` (B,) [rad], ``body_velocity`` (B, 2) [m/s], ``body_spin`` (B,)
         [rad/s], ``wall_position`` (4,) [m], ``wall_velocity`` (4,) [m/s], ``disc_position``
         (N, 2) [m], ``disc_force`` (N, 2) [N] (contact force sum of the last step). The wall
-        forces are ``Stepper.wall_loads().force``."""
+        forces are ``Simulation.wall_loads().force``."""
         out = self.download()
-        del out["wall_force"]  # one place for wall loads: Stepper.wall_loads()
+        del out["wall_force"]  # one place for wall loads: Simulation.wall_loads()
         return out
 
     def download(self) -> dict:
@@ -392,9 +391,41 @@ class World:
                       self.body_count)
         _refresh_discs(slot)
 
+    def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
+        """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
+        with indices ``bodies`` (``Simulation.set_body_motion``)."""
+        given = np.atleast_1d(np.asarray(bodies))
+        if given.ndim > 1 or (given.size and given.dtype.kind not in "iu"):   # 0.7 is not body 0
+            raise ValueError(f"bodies {given.tolist()}: give integer body indices in "
+                             f"[0, {self.body_count - 1}]")
+        idx = given.astype(np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.body_count):
+            raise ValueError(f"bodies {idx.tolist()} out of range [0, {self.body_count - 1}]")
+        given_values = {}
+        for name, value, shape in (("velocity", velocity, (idx.size, 2)), ("spin", spin, (idx.size,))):
+            if value is None:
+                continue
+            try:
+                given_values[name] = np.broadcast_to(np.asarray(value, np.float64), shape)
+            except (ValueError, TypeError):
+                raise ValueError(f"{name}: give {'(k, 2) or (2,)' if name == 'velocity' else '(k,) or a scalar'} "
+                                 f"values for the {idx.size} bodies, got {np.shape(value)}") from None
+            if not np.all(np.isfinite(given_values[name])):
+                raise ValueError(f"{name}: every value must be finite")
+        if "spin" in given_values and not self.effects.rotation and np.any(given_values["spin"] != 0):
+            raise ValueError("spin: the bodies of this scene cannot turn; build it with "
+                             "finalize(effects={'rotation': True})")
+        now = self.state()
+        update = {}
+        for name, value in given_values.items():
+            field = now[f"body_{name}"]
+            field[idx] = value
+            update[f"body_{name}"] = field
+        self.set_state(update)
+
     def set_disc_radius(self, radius: np.ndarray, offset=None) -> None:
         """Change disc radii [m] (and body-frame offsets [m]) in place, e.g. for radius
-        expansion. A stepper rebuilds its neighbour list before its next step."""
+        expansion. The simulation rebuilds its neighbour list before its next step."""
         slot = self.check_alive()
         radius = np.asarray(radius, np.float64)
         if radius.shape != (self.disc_count,) or not np.all(np.isfinite(radius)) or np.any(radius <= 0):

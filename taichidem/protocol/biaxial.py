@@ -46,10 +46,10 @@ import numpy as np
 
 from taichidem import paper
 from taichidem.engine import checkpoint
+from taichidem.engine.control import WallControl
 from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.engine.errors import SimulationError
-from taichidem.engine.stepper import Stepper, WallControl
-from taichidem.engine.world import World
+from taichidem.engine.simulation import Simulation
 from taichidem.protocol import measure
 from taichidem.protocol.measure import History
 from taichidem.protocol.preparation import Sample
@@ -142,15 +142,15 @@ class Consolidation:
     porosity: float
 
 
-def coordination_number(stepper) -> float:
+def coordination_number(sim) -> float:
     """Mean particle-particle contacts per particle (a clump pair touching at several disc pairs
     counts once)."""
-    c = stepper.contacts()
+    c = sim.contacts()
     if c.contact_count == 0:
         return 0.0
     pairs = np.unique(np.stack([np.minimum(c.body_i, c.body_j),
                                 np.maximum(c.body_i, c.body_j)], axis=1), axis=0)
-    return 2.0 * pairs.shape[0] / stepper.world.body_count
+    return 2.0 * pairs.shape[0] / sim.world.body_count
 
 
 class BiaxialRun:
@@ -161,7 +161,8 @@ class BiaxialRun:
     replaces the description's). mean_diameter [m] and density [kg/m^3] enter only the inertial
     number: by default the sample's (mean of d_min and d_max; its material), or, for a
     description, the mean area-equivalent body diameter and the mass-weighted density.
-    stepper_options: further ``Stepper`` options (``skin``, ``mode``, ``parts``).
+    simulation_options: further ``Simulation`` options (``skin``, ``mode``, ``parts``). The run's
+    ``simulation`` is the engine handle (its reports, ``save_vtk``, ``snapshot_of``).
 
     Drive it with ``advance()`` (one consolidation check or one history row interval; returns the
     chunk's events) until ``phase == "done"``, or with ``consolidate()`` / ``shear()`` /
@@ -169,7 +170,7 @@ class BiaxialRun:
     """
 
     def __init__(self, assembly, spec: BiaxialSpec | None = None, *, mean_diameter=None,
-                 density=None, stepper_options: dict | None = None):
+                 density=None, simulation_options: dict | None = None):
         spec = spec or BiaxialSpec()
         if isinstance(assembly, Sample):
             sample, desc = assembly, assembly.description
@@ -184,25 +185,20 @@ class BiaxialRun:
                              "WorldDescription")
         check_range("mean_diameter", mean_diameter, low=0, low_open=True)
         check_range("density", density, low=0, low_open=True)
-        world = World(desc.with_options(local_damping=spec.local_damping))
-        try:
-            stepper = Stepper(world, safety=spec.safety, **(stepper_options or {}))
-        except BaseException:
-            world.destroy()
-            raise
-        self._setup(sample, spec, world, stepper, float(mean_diameter), float(density))
+        simulation = Simulation(desc.with_options(local_damping=spec.local_damping), safety=spec.safety,
+                                max_overlap=None, **(simulation_options or {}))
+        self._setup(sample, spec, simulation, float(mean_diameter), float(density))
         self._enter("consolidate")
 
-    def _setup(self, sample, spec, world, stepper, mean_diameter, density):
+    def _setup(self, sample, spec, simulation, mean_diameter, density):
         self.sample = sample
         self.spec = spec
-        self.world = world
-        self.stepper = stepper
+        self.simulation = simulation
         self.mean_diameter = mean_diameter
         self.density = density
         self.phase = "consolidate"
         self.rows: list[dict] = []
-        self.solid_area = float(np.sum(world.desc.body_area))
+        self.solid_area = float(np.sum(simulation.world.desc.body_area))
         self.height_ref = self.width_ref = None
         self.porosity_consolidated = math.nan
         self.consolidation_steps = 0
@@ -217,24 +213,24 @@ class BiaxialRun:
 
     # -- measures ------------------------------------------------------------------------
     def _lengths(self):
-        xl, xr, yb, yt = self.stepper.wall_loads().position
+        xl, xr, yb, yt = self.simulation.wall_loads().position
         return xr - xl, yt - yb
 
     def stress_errors(self) -> np.ndarray:
         """Signed relative error (sigma - sigma_0) / sigma_0 of each wall now, shape (4,)."""
         self._live()
-        force = self.stepper.wall_loads().force
+        force = self.simulation.wall_loads().force
         width, height = self._lengths()
         return np.array([self.servo.stress_error(float(force[wi]), height if wi < 2 else width)
                          for wi in range(4)])
 
     def _row(self) -> dict:
-        e = self.stepper.energy()
+        e = self.simulation.energy()
         return measure.history_row(
-            step=int(self.stepper.step_count), time=float(self.stepper.time),
-            wall_position=self.world.box(), wall_force=np.maximum(self.stepper.wall_loads().force, 0.0),
+            step=int(self.simulation.step_count), time=float(self.simulation.time),
+            wall_position=self.simulation.world.box(), wall_force=np.maximum(self.simulation.wall_loads().force, 0.0),
             height_ref=self.height_ref, width_ref=self.width_ref, solid_area=self.solid_area,
-            coordination=coordination_number(self.stepper), kinetic_energy=e.kinetic,
+            coordination=coordination_number(self.simulation), kinetic_energy=e.kinetic,
             strain_rate=self.spec.strain_rate, mean_diameter=self.mean_diameter, density=self.density,
             target_lateral_stress=self.spec.confining_stress)
 
@@ -246,9 +242,9 @@ class BiaxialRun:
         """SimulationError unless the walls enclose a box (left < right, bottom < top) whose
         porosity 1 - A_solid / (W H) lies in (0, 1): crossed platens or a box smaller than the
         particles' own area are not a packing any more (docs/physics.md)."""
-        stepper = self.stepper
-        xl, xr, yb, yt = (float(v) for v in stepper.wall_loads().position)
-        step = int(stepper.step_count)
+        sim = self.simulation
+        xl, xr, yb, yt = (float(v) for v in sim.wall_loads().position)
+        step = int(sim.step_count)
         where = f"step {step}" + (f" (eps_a = {100 * self._shear['eps']:.3g} %)"
                                   if self._shear is not None else " (consolidation)")
         if not (yt > yb and xr > xl):
@@ -292,7 +288,7 @@ class BiaxialRun:
     def _record(self) -> list:
         """Append a history row of the state now; its events ("row", maybe "warning")."""
         self.rows.append(self._row())
-        events = [Event("row", self.stepper.step_count, row=self.rows[-1])]
+        events = [Event("row", self.simulation.step_count, row=self.rows[-1])]
         return events + self._inertial_warning(self.rows[-1])
 
     def _live(self) -> None:
@@ -302,7 +298,7 @@ class BiaxialRun:
                                "stay readable (rows, history(), summary()); start a new run or "
                                "BiaxialRun.resume a checkpoint")
         try:
-            self.stepper._live()
+            self.simulation._live()
         except RuntimeError as exc:
             raise RuntimeError(f"this BiaxialRun can no longer be used ({exc}); start a new run "
                                "or BiaxialRun.resume a checkpoint") from None
@@ -311,21 +307,21 @@ class BiaxialRun:
     def _enter(self, phase: str) -> None:
         """Set the walls for ``phase``: all four servoed (consolidate), lateral servo + platens
         at the strain rate (shear), all at rest (done)."""
-        spec, stepper = self.spec, self.stepper
+        spec, sim = self.spec, self.simulation
         self.phase = phase
-        stepper.set_wall_velocity(np.zeros(4))
+        sim.set_wall_velocity(np.zeros(4))
         if phase == "done":
-            stepper.set_wall_control(None)
+            sim.set_wall_control(None)
             return
         servo = self.servo
         common = dict(target_stress=servo.target_stress, gain_factor=servo.gain_factor,
                       velocity_max=servo.velocity_max, approach_speed=servo.approach_speed,
                       interval=spec.servo_interval)
         if phase == "consolidate":
-            stepper.set_wall_control(WallControl(servo=(0, 1, 2, 3), **common))
+            sim.set_wall_control(WallControl(servo=(0, 1, 2, 3), **common))
         else:
             control = StrainControl(ramp_strain=spec.ramp_strain)
-            stepper.set_wall_control(WallControl(
+            sim.set_wall_control(WallControl(
                 servo=(0, 1), platen_speed=control.platen_speed(spec.strain_rate, self.height_ref),
                 start_time=self._shear["t_start"], ramp_time=control.ramp_time(spec.strain_rate),
                 **common))
@@ -345,42 +341,42 @@ class BiaxialRun:
             self.wall_time += time.perf_counter() - t0
 
     def _consolidation_check(self) -> list[Event]:
-        spec, stepper = self.spec, self.stepper
-        stepper.run(spec.check_interval)
+        spec, sim = self.spec, self.simulation
+        sim.run(spec.check_interval)
         self.consolidation_steps += spec.check_interval
         self._check_box()
-        stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
+        sim.dt = min(sim.dt, spec.safety * sim.critical_dt())
         err = self.stress_errors()
-        ratio = unbalanced_ratio(stepper)
-        events = [Event("check", stepper.step_count, stress_error=err, ratio=ratio)]
+        ratio = unbalanced_ratio(sim)
+        events = [Event("check", sim.step_count, stress_error=err, ratio=ratio)]
         converged = bool(np.all(np.abs(err) <= spec.stress_tolerance) and ratio <= spec.equilibrium_ratio)
         if converged or self.consolidation_steps >= spec.consolidation_steps_max:
-            stepper.set_wall_control(None)
-            stepper.set_wall_velocity(np.zeros(4))
+            sim.set_wall_control(None)
+            sim.set_wall_velocity(np.zeros(4))
             width, height = self._lengths()
             self.height_ref, self.width_ref = height, width
             self.porosity_consolidated = measure.porosity(self.solid_area, height, width)
             self.consolidation_converged = converged
-            events.append(Event("consolidated", stepper.step_count, stress_error=err, ratio=ratio))
-            self._shear = dict(t_start=stepper.time, next_record=spec.record_strain, eps=0.0)
+            events.append(Event("consolidated", sim.step_count, stress_error=err, ratio=ratio))
+            self._shear = dict(t_start=sim.time, next_record=spec.record_strain, eps=0.0)
             events += self._record()
             self._enter("shear")
         return events
 
     def _shear_interval(self) -> list[Event]:
-        spec, stepper, sh = self.spec, self.stepper, self._shear
+        spec, sim, sh = self.spec, self.simulation, self._shear
         events = []
         if sh["eps"] < spec.max_strain - 1e-12:
             # steps to the next record strain at full speed (the ramp only slows it), a whole
             # number of servo intervals
-            per_step = spec.strain_rate * stepper.dt
+            per_step = spec.strain_rate * sim.dt
             steps = max(spec.servo_interval, int(round((sh["next_record"] - sh["eps"]) / per_step)))
             steps = int(math.ceil(steps / spec.servo_interval)) * spec.servo_interval
             # ... but never past max_strain: the platens stop within one step of it (the
             # in-step servo updates at multiples of the interval, whatever a chunk's length)
             to_end = max(1, int(math.ceil((spec.max_strain - sh["eps"]) / per_step - 1e-9)))
             steps = min(steps, to_end)
-            stepper.run(steps)
+            sim.run(steps)
             self.shear_steps += steps
             self._check_box()
             _width, height = self._lengths()
@@ -388,10 +384,10 @@ class BiaxialRun:
             if sh["eps"] + 1e-12 >= min(sh["next_record"], spec.max_strain):
                 events += self._record()
                 sh["next_record"] += spec.record_strain
-                stepper.dt = min(stepper.dt, spec.safety * stepper.critical_dt())
+                sim.dt = min(sim.dt, spec.safety * sim.critical_dt())
         if sh["eps"] >= spec.max_strain - 1e-12:
             self._enter("done")
-            events.append(Event("done", stepper.step_count))
+            events.append(Event("done", sim.step_count))
         return events
 
     def run(self, *, until: str = "done", on_event=None, stop=None) -> list[Event]:
@@ -451,22 +447,22 @@ class BiaxialRun:
         ``path`` (a plain numpy ``.npz``); ``BiaxialRun.resume(path)`` continues it. ``meta``:
         the caller's JSON-able entries (e.g. a run fingerprint) merged into the saved meta, read
         back with ``checkpoint.meta_of(checkpoint.load(path))``."""
-        return checkpoint.save(path, self.stepper, {**(meta or {}), **self._meta()})
+        return checkpoint.save(path, self.simulation, {**(meta or {}), **self._meta()})
 
     @classmethod
     def resume(cls, path) -> BiaxialRun:
         """The run saved at ``path``, continuing bit for bit (its rows so far included)."""
         data = checkpoint.load(path)
         meta = checkpoint.meta_of(data)
-        world, stepper = checkpoint.restore(data)
+        simulation = checkpoint.restore(data)
         sample = None
         if meta["sample"] is not None:
             info = dict(meta["sample"])
             sspec = dict(info.pop("spec"))
             sspec["material"] = Material(**sspec["material"])
-            sample = Sample(spec=SampleSpec(**sspec), description=world.desc, **info)
+            sample = Sample(spec=SampleSpec(**sspec), description=simulation.world.desc, **info)
         self = cls.__new__(cls)
-        self._setup(sample, BiaxialSpec(**meta["protocol"]), world, stepper,
+        self._setup(sample, BiaxialSpec(**meta["protocol"]), simulation,
                     meta["mean_diameter"], meta["density"])
         for k in ("height_ref", "width_ref", "porosity_consolidated", "consolidation_steps",
                   "shear_steps", "consolidation_converged", "wall_time"):
@@ -485,9 +481,9 @@ class BiaxialRun:
         s = self.sample
         generation_time = s.generation_time if s else 0.0
         nan = math.nan
-        return dict(id=sample_id, edges=s.spec.edges if s else int(np.max(self.world.desc.body_edges)),
-                    particles=self.world.body_count,
-                    discs=self.world.disc_count, alpha=s.alpha if s else nan,
+        return dict(id=sample_id, edges=s.spec.edges if s else int(np.max(self.simulation.world.desc.body_edges)),
+                    particles=self.simulation.world.body_count,
+                    discs=self.simulation.world.disc_count, alpha=s.alpha if s else nan,
                     porosity_generated=s.porosity if s else nan,
                     porosity_consolidated=self.porosity_consolidated,
                     peak_q_Pa=peaks.get("peak_q", nan), peak_phi_deg=peaks.get("peak_phi", nan),
@@ -495,11 +491,11 @@ class BiaxialRun:
                     max_contraction=peaks.get("max_contraction", nan),
                     final_eps_v=peaks.get("final_eps_v", nan),
                     inertial_number=peaks.get("max_inertial_number", nan),
-                    steps=int(self.stepper.step_count), wall_time_s=self.wall_time + generation_time,
+                    steps=int(self.simulation.step_count), wall_time_s=self.wall_time + generation_time,
                     generation_time_s=generation_time, simulation_time_s=self.wall_time,
-                    steps_per_s=int(self.stepper.step_count) / self.wall_time if self.wall_time > 0 else nan,
+                    steps_per_s=int(self.simulation.step_count) / self.wall_time if self.wall_time > 0 else nan,
                     consolidation_steps=self.consolidation_steps, shear_steps=self.shear_steps,
-                    dt_s=self.stepper.dt, strain_rate_per_s=self.spec.strain_rate,
+                    dt_s=self.simulation.dt, strain_rate_per_s=self.spec.strain_rate,
                     max_strain=self.spec.max_strain,
                     element_size_m=s.spec.element_size if s else nan,
                     seed=s.spec.seed if s else None,
@@ -510,5 +506,4 @@ class BiaxialRun:
         ``stress_errors`` and ``save_checkpoint`` raise RuntimeError; ``rows``, ``history()``
         and ``summary()`` stay readable."""
         self._destroyed = True
-        self.stepper.destroy()
-        self.world.destroy()
+        self.simulation.destroy()

@@ -34,8 +34,7 @@ import numpy as np
 
 from taichidem.engine.diagnostics import unbalanced_ratio
 from taichidem.engine.errors import SimulationError
-from taichidem.engine.stepper import Stepper
-from taichidem.engine.world import World
+from taichidem.engine.simulation import Simulation
 from taichidem.sample import WorldBuilder, box_walls
 from taichidem.sample.packing import SampleSpec, check_memory, draw_particles, place_circles
 from taichidem.scene import WorldDescription
@@ -77,16 +76,16 @@ def growth_energy_limit(desc: WorldDescription) -> float:
     return 0.5 * k * float(desc.disc_radius.max()) ** 2 * int(desc.disc_count)
 
 
-def check_growth(stepper, *, energy_limit: float, where: str) -> None:
+def check_growth(sim, *, energy_limit: float, where: str) -> None:
     """The sample's run guard: SimulationError, naming ``where`` (the phase), the step, the
     body and the quantity, if a body's position, velocity or spin is not finite,
     the kinetic energy exceeds ``energy_limit`` [J/m] (``growth_energy_limit``), or a disc
     centre is beyond a wall by more than the largest disc diameter (the checks and their order
     of ``taichidem.record.guard``). Reads the state only."""
-    desc = stepper.world.desc
-    now = stepper.world.state()
+    desc = sim.world.desc
+    now = sim.world.state()
     x, v, om = now["body_position"], now["body_velocity"], now["body_spin"]
-    head = f"sample generation, {where}, step {stepper.step_count}"
+    head = f"sample generation, {where}, step {sim.step_count}"
     bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(om))
     if bad.any():
         b = int(np.argmax(bad))
@@ -94,14 +93,14 @@ def check_growth(stepper, *, energy_limit: float, where: str) -> None:
         raise SimulationError(f"{head}: body {b} has a non-finite {what} (x={x[b].tolist()}, "
                               f"v={v[b].tolist()}, omega={float(om[b])}); the time step or the "
                               "stiffness is beyond what the step can integrate",
-                              step=stepper.step_count, body=b, quantity=what)
+                              step=sim.step_count, body=b, quantity=what)
     ke_b = 0.5 * desc.body_mass * np.einsum("ij,ij->i", v, v) + 0.5 * desc.body_inertia * om ** 2
     if float(ke_b.sum()) > energy_limit:
         b = int(np.argmax(ke_b))
         raise SimulationError(f"{head}: kinetic energy {float(ke_b.sum()):.4g} J/m exceeds the "
                               f"limit {energy_limit:.4g} J/m of any growth (fastest body {b}: "
                               f"|v| = {float(np.linalg.norm(v[b])):.4g} m/s)",
-                              step=stepper.step_count, body=b, quantity="kinetic energy")
+                              step=sim.step_count, body=b, quantity="kinetic energy")
     xl, xr, yb, yt = now["wall_position"]
     d = now["disc_position"]
     margin = 2.0 * float(desc.disc_radius.max())
@@ -111,7 +110,7 @@ def check_growth(stepper, *, energy_limit: float, where: str) -> None:
         b = int(desc.disc_body[k])
         raise SimulationError(f"{head}: disc {k} of body {b} escaped the box at {d[k].tolist()} "
                               f"(walls x {xl:.4g}..{xr:.4g}, y {yb:.4g}..{yt:.4g})",
-                              step=stepper.step_count, body=b, quantity="escaped disc")
+                              step=sim.step_count, body=b, quantity="escaped disc")
 
 
 def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage_steps: int,
@@ -125,43 +124,43 @@ def grow_and_settle(desc: WorldDescription, *, scale0: float, stages: int, stage
     contact network is stiffer than the loose one). ``progress(phase, fraction, info)`` is
     called after each stage and chunk; ``stop()`` returning True aborts with KeyboardInterrupt.
     The state is checked after each stage and chunk (``check_growth``: SimulationError on a
-    blow-up). Returns (``World.state()`` at the end, growth steps, settling steps, final ratio)."""
-    world, stepper = World(desc), None
+    blow-up). Returns (the bodies' and discs' state at the end as ``World.state()`` gives it,
+    growth steps, settling steps, final ratio)."""
     limit = growth_energy_limit(desc)
+    # the run starts at scale0: its first time step is that of the shrunk packing
+    start = desc if desc.start_scale == scale0 else desc.with_options(start_scale=scale0)
+    sim = Simulation(start, safety=safety, max_overlap=None)
+    world = sim.world
     try:
         full_radius, full_offset = desc.disc_radius.copy(), desc.disc_offset.copy()
-        world.set_disc_radius(full_radius * scale0, full_offset * scale0)
-        stepper = Stepper(world, safety=safety)
         steps = 0
         for k in range(1, stages + 1):
             s = scale0 + (1.0 - scale0) * k / stages
             world.set_disc_radius(full_radius * s, full_offset * s)
-            stepper.rebuild()
-            stepper.dt = min(stepper.dt, safety * stepper.critical_dt())
-            stepper.run(stage_steps)
+            sim.rebuild()
+            sim.dt = min(sim.dt, safety * sim.critical_dt())
+            sim.run(stage_steps)
             steps += stage_steps
-            check_growth(stepper, energy_limit=limit, where=f"growth stage {k} of {stages}")
+            check_growth(sim, energy_limit=limit, where=f"growth stage {k} of {stages}")
             if progress:
                 progress("grow", k / stages, dict(scale=s, steps=steps))
             if stop and stop():
                 raise KeyboardInterrupt
-        ratio = unbalanced_ratio(stepper)
+        ratio = unbalanced_ratio(sim)
         settle = 0
         while ratio > settle_ratio and settle < settle_steps_max:
-            stepper.dt = min(stepper.dt, safety * stepper.critical_dt())
-            stepper.run(500)
+            sim.dt = min(sim.dt, safety * sim.critical_dt())
+            sim.run(500)
             settle += 500
-            check_growth(stepper, energy_limit=limit, where="settling")
-            ratio = unbalanced_ratio(stepper)
+            check_growth(sim, energy_limit=limit, where="settling")
+            ratio = unbalanced_ratio(sim)
             if progress:
                 progress("settle", min(1.0, settle / settle_steps_max), dict(ratio=ratio, steps=steps + settle))
             if stop and stop():
                 raise KeyboardInterrupt
         return world.state(), steps, settle, ratio
     finally:
-        if stepper is not None:
-            stepper.destroy()
-        world.destroy()
+        sim.destroy()
 
 
 def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:

@@ -1,6 +1,6 @@
 """The run guard: stop a run that has gone wrong, say what and where, keep the last good state.
 
-Owns: ``Guard`` (checked by ``Stepper.run`` every ``interval`` steps, cheaply, from numpy copies
+Owns: ``Guard`` (checked by ``Simulation.run`` every ``interval`` steps, cheaply, from numpy copies
 of body state): non-finite positions or velocities (the step stops at one itself, every step,
 through ``fail`` here: ``taichidem.engine.checks``; the guard sees a state changed between
 chunks), runaway kinetic energy (above ``energy_limit`` or ``energy_growth`` x the largest
@@ -36,30 +36,30 @@ class Guard:
     last_good: dict | None = field(default=None, repr=False)
     kinetic_max: float = 0.0
 
-    def start(self, stepper) -> None:
+    def start(self, sim) -> None:
         """Take the state the guard is attached in as the first good state."""
         if self.keep_last_good:
-            self.last_good = checkpoint.capture(stepper)
+            self.last_good = checkpoint.capture(sim)
 
-    def check(self, stepper) -> None:
-        w = stepper.world
+    def check(self, sim) -> None:
+        w = sim.world
         desc = w.desc
         now = w.state()
         x, v, om = now["body_position"], now["body_velocity"], now["body_spin"]
-        step = stepper.step_count
+        step = sim.step_count
         # the step stops at a non-finite pose itself; this sees a state changed between chunks
         bad = ~np.isfinite(x).all(axis=1) | ~np.isfinite(v).all(axis=1) | ~np.isfinite(om)
         if bad.any():
             b = int(np.argmax(bad))
             what = "position" if not np.isfinite(x[b]).all() else "velocity"
-            self.fail(stepper, f"step {step}: body {b} has a non-finite {what} "
+            self.fail(sim, f"step {step}: body {b} has a non-finite {what} "
                                f"(x={x[b].tolist()}, v={v[b].tolist()}, omega={float(om[b])})", b, what)
         ke_b = 0.5 * desc.body_mass * np.einsum("ij,ij->i", v, v) + 0.5 * desc.body_inertia * om ** 2
         ke = float(ke_b.sum())
         limit = min(self.energy_limit, self.energy_growth * self.kinetic_max if self.kinetic_max > 0 else math.inf)
         if ke > limit:
             b = int(np.argmax(ke_b))
-            self.fail(stepper, f"step {step}: kinetic energy {ke:.4g} J/m exceeds the limit {limit:.4g} J/m "
+            self.fail(sim, f"step {step}: kinetic energy {ke:.4g} J/m exceeds the limit {limit:.4g} J/m "
                                 f"(fastest body {b}: |v| = {float(np.linalg.norm(v[b])):.4g} m/s)", b,
                        "kinetic energy")
         xl, xr, yb, yt = now["wall_position"]
@@ -69,20 +69,20 @@ class Guard:
         if out.any():
             k = int(np.argmax(out))
             b = int(desc.disc_body[k])
-            self.fail(stepper, f"step {step}: disc {k} of body {b} escaped the box at {d[k].tolist()} "
+            self.fail(sim, f"step {step}: disc {k} of body {b} escaped the box at {d[k].tolist()} "
                                 f"(walls x {xl:.4g}..{xr:.4g}, y {yb:.4g}..{yt:.4g})", b, "escaped disc")
         self.kinetic_max = max(self.kinetic_max, ke)
         if self.keep_last_good:
-            self.last_good = checkpoint.capture(stepper)
+            self.last_good = checkpoint.capture(sim)
 
-    def fail(self, stepper, message, body, quantity):
+    def fail(self, sim, message, body, quantity):
         """Stop the run: write the last good state (if kept and a path is given) and raise
         SimulationError with ``message`` naming ``body`` and ``quantity``."""
         path = None
         if self.checkpoint_path is not None and self.last_good is not None:
             path = checkpoint.save(self.checkpoint_path, data=self.last_good)
             message += f"; last good state (step {int(_step_of(self.last_good))}) written to {path}"
-        raise SimulationError(message, step=stepper.step_count, body=body, quantity=quantity, checkpoint=path)
+        raise SimulationError(message, step=sim.step_count, body=body, quantity=quantity, checkpoint=path)
 
 
 def _step_of(data) -> int:
@@ -107,20 +107,20 @@ def run_guard(run, *, checkpoint_path=None):
     ``checkpoint_path`` when given. ``check.guard`` is the Guard.
 
     Checked between chunks (every consolidation check, every history row) rather than set as
-    ``run.stepper.guard``: the stepper hook splits ``Stepper.run`` at the guard's interval, and
+    ``run.simulation.guard``: the sim hook splits ``Simulation.run`` at the guard's interval, and
     the time summed per piece then differs from the unsplit run's in the last bit (measured on a
     tiny run: t = 0.010690991243462282 against ...284 s at the fourth row), which the platen
     ramp turns into other results. Between chunks the guard only reads: a guarded run is bit for
     bit the unguarded one."""
     spec = run.spec
-    _xl, _xr, yb, yt = (float(v) for v in run.world.box())
+    _xl, _xr, yb, yt = (float(v) for v in run.simulation.world.box())
     speed = GUARD_SPEED_FACTOR * max(spec.velocity_max, spec.strain_rate * (yt - yb))
-    mass = float(run.world.desc.body_mass.sum())
+    mass = float(run.simulation.world.desc.body_mass.sum())
     guard = Guard(energy_limit=0.5 * mass * speed ** 2, checkpoint_path=checkpoint_path)
-    guard.start(run.stepper)
+    guard.start(run.simulation)
 
     def check(*ignored) -> bool:
-        guard.check(run.stepper)
+        guard.check(run.simulation)
         return False
 
     check.guard = guard

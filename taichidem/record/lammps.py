@@ -1,7 +1,7 @@
 """A taichidem state as a LAMMPS run: data file, rigid-body file and input deck.
 
 Owns: ``write_lammps`` (a folder with ``data.lmp``, ``bodies.txt`` and ``in.deck`` for the state
-of a stepper, a ``Simulation`` / ``BiaxialRun`` holding one, or a checkpoint), ``LammpsExport``
+of a ``Simulation`` or a checkpoint), ``LammpsExport``
 (what was written and what was changed or dropped on the way), ``unsupported_features`` (what
 of a state LAMMPS's granular styles cannot reproduce), ``read_lammps_data`` (the data file
 parsed back) and ``read_walls_table`` (the deck's wall-force output). docs/exports.md says how
@@ -105,18 +105,17 @@ class LammpsExport:
 
 # ---- the state, from whatever holds one --------------------------------------------------
 def _snapshot(source) -> dict:
-    """(description, state dict) of a stepper / Simulation / BiaxialRun, a checkpoint path
+    """(description, state dict) of a Simulation, a checkpoint path
     or a loaded checkpoint dict (a checkpoint is read with numpy: no Taichi runtime is started)."""
     if isinstance(source, (str, os.PathLike)):
         source = checkpoint.load(source)
     if isinstance(source, dict):
         return dict(desc=checkpoint.description_of(source), state=checkpoint.state_of(source),
                     meta=checkpoint.meta_of(source))
-    stepper = getattr(source, "stepper", source)
-    if not hasattr(stepper, "state_dict") or not hasattr(stepper, "world"):
-        raise ValueError(f"write_lammps: {type(source).__name__} is not a stepper, a Simulation, "
-                         "a BiaxialRun or a checkpoint")
-    return dict(desc=stepper.world.desc, state=stepper.state_dict(), meta={})
+    if not hasattr(source, "state_dict") or not hasattr(source, "world"):
+        raise ValueError(f"write_lammps: {type(source).__name__} is not a Simulation (a BiaxialRun's "
+                         "is its .simulation) or a checkpoint")
+    return dict(desc=source.world.desc, state=source.state_dict(), meta={})
 
 
 def unsupported_features(desc, state) -> dict:
@@ -257,7 +256,7 @@ def write_lammps(folder, source, *, drop=(), synchronize: bool = True, walls: st
     wall forces [N], the summed disc-disc normal force [N], the mean stress [Pa]) and, at the
     end, ``final.dump`` (id, molecule, mass, radius, x, y, vx, vy, spin).
 
-    source: a Stepper, a Simulation or BiaxialRun, a checkpoint file or a loaded checkpoint.
+    source: a Simulation (a BiaxialRun's ``simulation``), a checkpoint file or a loaded checkpoint.
     drop: names of ``FEATURES`` to leave out; a state with one not named raises ValueError
     naming each (LAMMPS would run another model). synchronize: velocities half a step
     forward (module docstring). walls: "gran" (``fix wall/gran`` planes), "halfplane"

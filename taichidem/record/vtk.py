@@ -1,7 +1,7 @@
 """A taichidem state as VTK files for ParaView: one frame, a time series, and the frames of a
 biaxial run.
 
-Owns: ``vtk_frame`` (the numpy arrays of one frame, read once from a stepper), ``save_vtk``
+Owns: ``vtk_frame`` (the numpy arrays of one frame, read once from a sim), ``save_vtk``
 (one frame now: ``NAME.vtu`` with the discs and contacts, ``NAME_walls.vtu``, and
 ``NAME_clumps.vtu`` with the polygon outlines when the world has clumps), ``VtkSeries`` (frames
 ``name_NNNN*.vtu`` in a folder and the ``name.pvd`` index ParaView opens, rewritten atomically
@@ -56,12 +56,11 @@ def _meshio():
     return meshio
 
 
-def vtk_frame(stepper) -> dict:
-    """Everything one frame draws, as numpy copies of ``stepper``'s state now (a ``Stepper``,
-    or a ``Simulation`` / ``BiaxialRun`` holding one): the keys of the module docstring's
+def vtk_frame(sim) -> dict:
+    """Everything one frame draws, as numpy copies of ``sim``'s state now (a ``Simulation``; a
+    ``BiaxialRun``'s is its ``simulation``): the keys of the module docstring's
     fields plus ``time`` [s] and ``step``."""
-    stepper = getattr(stepper, "stepper", stepper)
-    w = stepper.world
+    w = sim.world
     desc = w.desc
     now = w.state()
     pos = now["disc_position"]
@@ -70,11 +69,11 @@ def vtk_frame(stepper) -> dict:
     bvel, bspin = now["body_velocity"], now["body_spin"]
     lever = pos - bpos[body]
     vel = bvel[body] + bspin[body][:, None] * np.stack([-lever[:, 1], lever[:, 0]], axis=1)
-    c = stepper.contacts(now)
+    c = sim.contacts(now)
     mat = np.asarray(desc.disc_material, np.int64)
     mu = w.pair_table[mat[c.disc_i], mat[c.disc_j], 2]
     sliding = np.abs(c.shear_force) >= mu * c.normal_force * (1.0 - SLIDING_TOLERANCE)
-    loads = stepper.wall_loads()
+    loads = sim.wall_loads()
     outlines = []
     starts = desc.body_disc_start
     clumps = np.flatnonzero(np.diff(starts) > 1)
@@ -87,7 +86,7 @@ def vtk_frame(stepper) -> dict:
         placed = np.stack([cs * o[:, 0] - sn * o[:, 1], sn * o[:, 0] + cs * o[:, 1]], axis=1) + bpos[b]
         outlines.append((int(b), placed))
     force_b = np.add.reduceat(now["disc_force"], starts[:-1], axis=0)
-    return dict(time=float(stepper.time), step=int(stepper.step_count),
+    return dict(time=float(sim.time), step=int(sim.step_count),
                 disc_position=pos, radius=w.radius_np.copy(), body=body, material=mat,
                 velocity=vel, spin=bspin[body], contact_force=now["disc_force"],
                 contact_disc=np.stack([c.disc_i, c.disc_j], axis=1).astype(np.int64),
@@ -173,15 +172,15 @@ def write_frame(path, frame: dict) -> list[Path]:
     return out
 
 
-def save_vtk(path, stepper) -> list[Path]:
-    """Write the state of ``stepper`` now (a ``Stepper``, ``Simulation`` or ``BiaxialRun``) as
+def save_vtk(path, sim) -> list[Path]:
+    """Write the state of ``sim`` now (a ``Simulation``) as
     ``path`` (``NAME.vtu``: discs and contacts), ``NAME_walls.vtu`` and, with clumps,
     ``NAME_clumps.vtu`` (module docstring); returns the paths written."""
-    return write_frame(path, vtk_frame(stepper))
+    return write_frame(path, vtk_frame(sim))
 
 
 class VtkSeries:
-    """A time series in ``folder``: ``append(stepper)`` writes frame k as ``name_kkkk.vtu`` (with
+    """A time series in ``folder``: ``append(sim)`` writes frame k as ``name_kkkk.vtu`` (with
     its ``_walls`` and ``_clumps`` siblings) and rewrites ``name.pvd``, the index ParaView
     opens (each frame a timestep, its files the parts 0 discs, 1 walls, 2 clumps), atomically:
     an interrupted run leaves a valid index of the frames written so far. Beside it,
@@ -199,10 +198,10 @@ class VtkSeries:
         self.path = self.folder / f"{self.name}.pvd"
         self.manifest = self.folder / f"{self.name}.sha256.json"
 
-    def append(self, stepper=None, time: float | None = None, *, frame: dict | None = None) -> list[Path]:
-        """Write the next frame from ``stepper`` now (or a ``vtk_frame`` already taken) at
+    def append(self, sim=None, time: float | None = None, *, frame: dict | None = None) -> list[Path]:
+        """Write the next frame from ``sim`` now (or a ``vtk_frame`` already taken) at
         ``time`` [s] (default: the frame's simulated time); returns the files written."""
-        frame = frame if frame is not None else vtk_frame(stepper)
+        frame = frame if frame is not None else vtk_frame(sim)
         t = float(frame["time"] if time is None else time)
         if not math.isfinite(t):
             raise ValueError(f"VtkSeries.append: time {t!r} must be finite")
@@ -271,7 +270,7 @@ class VtkCapture:
     generated (``start``), two states during consolidation (at about 1/3 and 2/3 of the checks),
     the consolidated state (the eps_a = 0 row), then ``frames`` shear frames, frame k at the
     first history row with eps_a >= k / frames x max_strain. Feed it the run's events with
-    ``on_event(event, stepper)``; ``close()`` finishes the index. A consolidation of one or two
+    ``on_event(event, sim)``; ``close()`` finishes the index. A consolidation of one or two
     checks gives fewer than ``CONSOLIDATION_FRAMES`` frames (a state is never written twice,
     where the GIF repeats one to keep its frame count). Consolidation frames are held
     in memory (at most 17, thinned as the GIF's) until the run is consolidated; the others are
@@ -300,9 +299,9 @@ class VtkCapture:
         return self.series.frames
 
     @classmethod
-    def resumed(cls, folder, name: str, *, max_strain: float, frames: int, stepper,
+    def resumed(cls, folder, name: str, *, max_strain: float, frames: int, sim,
                 eps_a: float, eps_before: float | None) -> VtkCapture:
-        """The capture of a run resumed from a checkpoint in shear (``stepper`` restored, at the
+        """The capture of a run resumed from a checkpoint in shear (``sim`` restored, at the
         history row of axial strain ``eps_a``; ``eps_before``: the row before it, None if none):
         the series' frames up to the checkpoint's time are kept (``VtkSeries.keep_until``), the
         shear frames of the rows before are counted, the checkpoint row's own frame is written
@@ -310,7 +309,7 @@ class VtkCapture:
         continue the series as the uninterrupted run would have written them."""
         cap = cls(folder, name, max_strain=max_strain, frames=frames)
         cap._consolidated = True
-        frame = vtk_frame(stepper)
+        frame = vtk_frame(sim)
         t = float(frame["time"])
         cap.series.keep_until(t)
         before = -math.inf if eps_before is None else eps_before
@@ -321,16 +320,16 @@ class VtkCapture:
             cap.shear_frames = sum(1 for x in cap.targets if eps_a >= x - 1e-9)
         return cap
 
-    def start(self, stepper) -> None:
+    def start(self, sim) -> None:
         """The sample as generated, before the servo starts."""
-        self._initial = vtk_frame(stepper)
+        self._initial = vtk_frame(sim)
 
-    def on_event(self, event, stepper) -> None:
+    def on_event(self, event, sim) -> None:
         """Take what ``event`` (a ``taichidem.protocol.biaxial.Event``) calls for."""
         if event.kind == "check":
             self._checks += 1
             if (self._checks - 1) % self._stride == 0:
-                self._kept.append(vtk_frame(stepper))
+                self._kept.append(vtk_frame(sim))
                 if len(self._kept) > 16:
                     self._kept, self._stride = self._kept[::2], 2 * self._stride
             return
@@ -339,7 +338,7 @@ class VtkCapture:
         eps = float(event.row["eps_a"])
         if not self._consolidated:  # the eps_a = 0 row: consolidated
             self._consolidated = True
-            final = vtk_frame(stepper)
+            final = vtk_frame(sim)
             during = self._kept[:-1]  # the last check is the consolidated state itself
             picks = [during[int(round(f * (len(during) - 1)))] for f in (1 / 3, 2 / 3)] if during else []
             last = None
@@ -350,7 +349,7 @@ class VtkCapture:
             self._kept = []
             return
         if self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
-            self.series.append(stepper)
+            self.series.append(sim)
             self.shear_frames += 1
             while self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
                 self.shear_frames += 1

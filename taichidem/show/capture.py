@@ -2,7 +2,7 @@
 
 Owns: ``frame_view`` (one fixed world rectangle for every frame of a run), ``frame_caption``,
 and ``GifCapture``, which turns the test's events (``taichidem.protocol.biaxial.Event``) into
-the frames of one GIF file. It reads the stepper through snapshots only.
+the frames of one GIF file. It reads the sim through snapshots only.
 """
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ class GifCapture:
     """One sample's GIF: GIF_CONSOLIDATION_FRAMES frames of consolidation, then ``frames``
     frames of shearing, so a finished run's file has exactly GIF_CONSOLIDATION_FRAMES + frames.
 
-    Feed it the run's events (``on_event(event, stepper)``) after ``start(stepper)``.
+    Feed it the run's events (``on_event(event, sim)``) after ``start(sim)``.
     Consolidation: the state as generated (``start``), two states during consolidation and the
     consolidated state (the eps_a = 0 history row). The checks seen are thinned to at most 16
     snapshots (keep every stride-th, double the stride when full), so memory stays bounded and the
@@ -85,12 +85,12 @@ class GifCapture:
         self.frame_count += 1
         self.render_time += time.perf_counter() - t0
 
-    def start(self, stepper) -> None:
+    def start(self, sim) -> None:
         """The sample as generated, before the servo starts."""
-        self._initial = snapshot_of(stepper, caption=frame_caption(self.sid, self.edges,
+        self._initial = snapshot_of(sim, caption=frame_caption(self.sid, self.edges,
                                                                    note="as generated"))
 
-    def on_event(self, event, stepper) -> None:
+    def on_event(self, event, sim) -> None:
         """Take what ``event`` calls for: a consolidation check is kept for the middle frames,
         the eps_a = 0 row starts the file, later rows give the shear frames."""
         if event.kind == "check":
@@ -98,7 +98,7 @@ class GifCapture:
             if (self._checks - 1) % self._stride == 0:
                 note = (f"consolidating to {self.confining_stress / 1e6:g} MPa: step {event.step}, "
                         f"stress error {100 * float(abs(event.stress_error).max()):.1f} %")
-                self._kept.append(snapshot_of(stepper, caption=frame_caption(self.sid, self.edges,
+                self._kept.append(snapshot_of(sim, caption=frame_caption(self.sid, self.edges,
                                                                              note=note)))
                 if len(self._kept) > 16:
                     self._kept, self._stride = self._kept[::2], 2 * self._stride
@@ -107,7 +107,7 @@ class GifCapture:
             return
         eps, q = float(event.row["eps_a"]), float(event.row["q"])
         if self._writer is None:  # the eps_a = 0 row: consolidated
-            final = snapshot_of(stepper, caption=frame_caption(self.sid, self.edges, eps_a=eps, q=q,
+            final = snapshot_of(sim, caption=frame_caption(self.sid, self.edges, eps_a=eps, q=q,
                                                                note="consolidated"))
             force = final.contact_force
             self.force_scale = GIF_FORCE_FACTOR * float(force.max()) if force.size and force.max() > 0 else None
@@ -123,7 +123,7 @@ class GifCapture:
             self._kept = []
             return
         if self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
-            self._append(snapshot_of(stepper, caption=frame_caption(self.sid, self.edges, eps_a=eps, q=q)))
+            self._append(snapshot_of(sim, caption=frame_caption(self.sid, self.edges, eps_a=eps, q=q)))
             self.shear_frames += 1
             while self.shear_frames < self.frames and eps >= self.targets[self.shear_frames] - 1e-9:
                 self.shear_frames += 1  # a row past several targets: one frame (rows are finer)

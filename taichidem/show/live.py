@@ -114,16 +114,13 @@ class Controller:
 
     def _free(self) -> None:
         if self.run is not None:
-            self.run.destroy()  # the world's and the stepper's field trees
+            self.run.destroy()  # the simulation's field slot goes back to the pool
             self.run = None
 
     @property
-    def world(self):
-        return self.run.world
-
-    @property
-    def stepper(self):
-        return self.run.stepper
+    def simulation(self):
+        """The running test's engine handle (a new one after each edge-count switch)."""
+        return self.run.simulation
 
     @property
     def sample_id(self) -> str:
@@ -173,7 +170,7 @@ class Controller:
         in the fixed view; cached until the state changes. The force scale is the largest chain
         force seen since the (re)start, so it never shrinks during a test."""
         if self._frame is None:
-            snapshot = snapshot_of(self.stepper, caption=self.caption())
+            snapshot = snapshot_of(self.simulation, caption=self.caption())
             if snapshot.contact_force.size:
                 self.force_scale = max(self.force_scale, float(snapshot.contact_force.max()))
             self._frame = render_frame(snapshot, height=self.height, view=self.view,

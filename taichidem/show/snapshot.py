@@ -1,9 +1,9 @@
-"""Force-chain capture: the ``Snapshot`` a frame is drawn from, and how one is taken of a stepper.
+"""Force-chain capture: the ``Snapshot`` a frame is drawn from, and how one is taken of a sim.
 
 Owns: the ``Snapshot`` dataclass (numpy arrays only; the rasteriser, taichidem.show.raster,
 reads nothing else), the copy of what a frame draws from the Taichi fields (disc and body poses,
 walls, segment walls), the polygon outlines placed in world coordinates, and the force chains:
-the disc-disc contacts of the stepper's neighbour list grouped into one row per body pair, and
+the disc-disc contacts of the sim's neighbour list grouped into one row per body pair, and
 the disc-segment contacts grouped into one row per (body, segment wall) pair.
 
 Force-chain capture is an effect in the sense of docs/physics.md, and one that is off costs nothing:
@@ -217,32 +217,31 @@ def world_outlines(world, body_position: np.ndarray, body_angle: np.ndarray) -> 
     return tuple(out)
 
 
-def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
+def snapshot_of(sim, *, caption: str = "", chains: bool = True,
                 body_value=None) -> Snapshot:
-    """The state of ``stepper``'s world now (a ``Stepper``, or a ``Simulation`` / ``BiaxialRun``
-    holding one), as a ``Snapshot`` of numpy copies.
+    """The state of ``sim``'s world now (a ``Simulation``; a ``BiaxialRun``'s
+    is its ``simulation``), as a ``Snapshot`` of numpy copies.
 
     Discs: positions [m] and radii [m] from the fields (radii can change during growth), body of
     each disc. Bodies: centroids [m], edge counts, polygon outlines in world coordinates. Walls:
     the current inner faces [m]; segment walls (a scene with them): the end points of every
     segment now [m]. Force chains (``chains=True``): one row per body pair in contact, with the
     sum of the elastic normal forces kn x overlap [N] of its disc pairs (a clump pair touching
-    at three disc pairs is one chain), from ``stepper.contacts()``, and one row per (body,
-    segment wall) in contact from ``stepper.segment_contacts()`` (the last step's contacts),
+    at three disc pairs is one chain), from ``sim.contacts()``, and one row per (body,
+    segment wall) in contact from ``sim.segment_contacts()`` (the last step's contacts),
     with the sum of their elastic normal forces, drawn from the body's centroid to the
     force-weighted mean contact point; with ``chains=False`` no contact is read and the
     snapshot has no chain rows.
     body_value: optional per-body values for ``render_frame(color_by="value")``.
     Cost: a few field copies and numpy work; nothing is recorded during the steps.
     """
-    stepper = getattr(stepper, "stepper", stepper)
-    w = stepper.world
+    w = sim.world
     desc = w.desc
     now = w.state()
     body_position = now["body_position"]
     body_angle = now["body_angle"]
     if chains:
-        c = stepper.contacts(now)
+        c = sim.contacts(now)
         pairs, force = chain_pairs(c.body_i, c.body_j, c.normal_force)
     else:
         pairs, force = np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
@@ -250,7 +249,7 @@ def snapshot_of(stepper, *, caption: str = "", chains: bool = True,
     if getattr(w, "segment_count", 0) and w.effects.segments:
         segments = np.array(w.segment_state()["segments"], dtype=np.float64).reshape(-1, 2, 2)
         if chains:
-            sc = stepper.segment_contacts()
+            sc = sim.segment_contacts()
             body = np.asarray(desc.disc_body, dtype=np.int64)[sc.disc]
             wall = np.asarray(w.segments["wall"], dtype=np.int64)[sc.segment]
             seg_pairs, seg_force, seg_point = segment_chains(body, wall, sc.normal_force, sc.point)

@@ -128,37 +128,36 @@ def time_split(run) -> dict:
 
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
              precision: str, profile: bool = False, mode: str = "serial") -> dict:
-    from taichidem.engine import Stepper, World
+    from taichidem.engine import Simulation
     desc = packing(disc_target, clumps=clumps)
-    world = World(desc)
-    stepper = Stepper(world, safety=0.3, mode=mode)
-    stepper.run(1000)  # compile, and let the seams between copies relax
+    sim = Simulation(desc, safety=0.3, mode=mode, max_overlap=None)
+    sim.run(1000)  # compile, and let the seams between copies relax
     times = []
     for _ in range(repeats):
-        r0 = stepper.rebuild_count
+        r0 = sim.rebuild_count
         t0 = time.perf_counter()
-        stepper.run(steps)
+        sim.run(steps)
         times.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     for _ in range(5):
-        stepper.rebuild()
+        sim.rebuild()
     rebuild_s = (time.perf_counter() - t0) / 5
-    rebuilds_per_run = (stepper.rebuild_count - 5 - r0)
+    rebuilds_per_run = (sim.rebuild_count - 5 - r0)
     med = statistics.median(times)
-    c = stepper.contacts()
+    c = sim.contacts()
     out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}", discs=desc.disc_count,
-               mode=mode, parts=stepper.parts,
+               mode=mode, parts=sim.parts,
                bodies=desc.body_count, clumps=clumps, threads=threads, precision=precision,
                steps=steps, disc_steps_per_s=desc.disc_count * steps / med,
                steps_per_s=steps / med, median_s=med,
                rebuilds_per_run=rebuilds_per_run, rebuild_s=rebuild_s,
                rebuild_share=min(1.0, rebuilds_per_run * rebuild_s / med),
                contacts_per_disc=2 * len(c.disc_i) / desc.disc_count,
-               rows_per_disc=stepper.neighbor_total / desc.disc_count, dt=stepper.dt)
+               rows_per_disc=sim.neighbor_total / desc.disc_count, dt=sim.dt)
     if profile:
-        out["time_split"] = time_split(lambda: stepper.run(steps))
-    stepper.destroy()
-    world.destroy()
+        out["time_split"] = time_split(lambda: sim.run(steps))
+    sim.destroy()
+    sim.destroy()
     return out
 
 
@@ -167,7 +166,7 @@ def startup(disc_target: int = 2500) -> dict:
     steps: the first world of its kind in this process, then a second one of the same kind with
     three quarters of its bodies (the first destroyed before), each with the field slots and
     compiled kernel instances it added."""
-    from taichidem.engine import Stepper, World, compiled_kernel_count, fields
+    from taichidem.engine import Simulation, compiled_kernel_count, fields
     from taichidem.sample.builder import WorldBuilder
     first = packing(disc_target, clumps=True)
     b = WorldBuilder(materials=first.materials, walls=first.walls)
@@ -182,14 +181,13 @@ def startup(disc_target: int = 2500) -> dict:
     for key, desc in (("first_world", first), ("second_world", second)):
         created, kernels = fields.pool_info()["created"], compiled_kernel_count()
         t0 = time.perf_counter()
-        world = World(desc)
-        stepper = Stepper(world, safety=0.3)
-        stepper.run(10)
+        sim = Simulation(desc, safety=0.3, max_overlap=None)
+        sim.run(10)
         out[f"{key}_s"] = time.perf_counter() - t0
         out[f"{key}_discs"] = desc.disc_count
         out[f"{key}_new_slots"] = fields.pool_info()["created"] - created
         out[f"{key}_new_kernels"] = compiled_kernel_count() - kernels
-        world.destroy()
+        sim.destroy()
     return out
 
 

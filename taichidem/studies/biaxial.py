@@ -268,7 +268,7 @@ def _run_sample(spec: SampleSpec, sdir: Path, plan: dict, proto: BiaxialSpec, fp
             log(f"{sid}: resumed from {checkpoint_path} ({len(run.rows)} history rows kept)")
             if watch.vtk:  # the series goes on from the checkpoint
                 vtk = VtkCapture.resumed(sdir / "vtk", sid, max_strain=proto.max_strain, frames=watch.frames,
-                                         stepper=run.stepper,
+                                         sim=run.simulation,
                                          eps_a=float(run.rows[-1]["eps_a"]) if run.rows else 0.0,
                                          eps_before=float(run.rows[-2]["eps_a"]) if len(run.rows) > 1 else None)
                 if vtk.frame_count == 0:
@@ -280,10 +280,10 @@ def _run_sample(spec: SampleSpec, sdir: Path, plan: dict, proto: BiaxialSpec, fp
                 gif = GifCapture(sdir / f"{sid}.gif", sid=sid, edges=spec.edges,
                                  box=(0.0, spec.width, 0.0, spec.height), max_strain=proto.max_strain,
                                  frames=watch.frames, fps=watch.fps, confining_stress=proto.confining_stress)
-                gif.start(run.stepper)
+                gif.start(run.simulation)
             if watch.vtk:
                 vtk = VtkCapture(sdir / "vtk", sid, max_strain=proto.max_strain, frames=watch.frames)
-                vtk.start(run.stepper)
+                vtk.start(run.simulation)
         guard = run_guard(run, checkpoint_path=sdir / "last_good.npz")
         # the history file holds exactly the rows of the run (a resumed run's kept rows)
         writer = HistoryWriter(sdir / "history.csv", HISTORY_COLUMNS, meta=identity)
@@ -303,9 +303,9 @@ def _run_sample(spec: SampleSpec, sdir: Path, plan: dict, proto: BiaxialSpec, fp
                 with naming(checkpoint_path):
                     run.save_checkpoint(checkpoint_path, meta=identity)
             if gif is not None:
-                gif.on_event(event, run.stepper)
+                gif.on_event(event, run.simulation)
             if vtk is not None:
-                vtk.on_event(event, run.stepper)
+                vtk.on_event(event, run.simulation)
 
         run.run(on_event=on_event, stop=guard)
     except KeyboardInterrupt:

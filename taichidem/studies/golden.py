@@ -64,7 +64,7 @@ def case_biaxial(edges: int) -> dict:
     run = BiaxialRun(sample, BiaxialSpec(max_strain=0.01, servo_interval=10, record_strain=0.002))
     run.run()
     hist = run.history()
-    state = run.world.state()
+    state = run.simulation.world.state()
     summary = run.summary(f"S-{edges}")
     run.destroy()
     return {"sha256": {"sample": digest(_description_arrays(sample.description)),
@@ -83,24 +83,23 @@ def case_clump_steps() -> dict:
     own; serial and parts give the same bytes on this sample. No mode's bytes depend on the
     thread count."""
 
-    from taichidem.engine import Stepper, World
+    from taichidem.engine import Simulation
     desc = replace(_sample(6).description, gravity=np.array([0.0, -9.81]))
     out = {}
     for mode in ("serial", "parts", "parallel"):
-        world = World(desc)
-        stepper = Stepper(world, safety=0.3, mode=mode, parts=2)
-        stepper.run(1000)
-        state = world.state()
+        sim = Simulation(desc, safety=0.3, mode=mode, parts=2, max_overlap=None)
+        sim.run(1000)
+        state = sim.world.state()
         out[mode] = (digest(state), repr(float(state["body_position"][0, 1])),
-                     repr(float(stepper.wall_loads().force[2])))
-        world.destroy()
+                     repr(float(sim.wall_loads().force[2])))
+        sim.destroy()
     return {"sha256": {f"state_{m}": v[0] for m, v in out.items()},
             "values": {"body0_y": out["serial"][1], "bottom_force": out["serial"][2]}}
 
 
 def case_drum() -> dict:
     """A 24-segment drum (R = 40 mm) of 60 discs turning at 2 rad/s under gravity, 3000 steps."""
-    from taichidem.engine import Stepper, World
+    from taichidem.engine import Simulation
     from taichidem.sample.builder import WorldBuilder
     R, c = 0.04, 0.042
     s, co = sincos(np.arange(24) * (2.0 * np.pi / 24))
@@ -114,12 +113,11 @@ def case_drum() -> dict:
         x, y = c - 0.025 + 0.0075 * (i % 7), c - 0.03 + 0.0075 * (i // 7)
         b.add_disc(radius=float(rng.uniform(0.0025, 0.0035)), position=(x, y))
     desc = b.finalize(gravity=(0.0, -9.81), segment_walls=(drum,))
-    world = World(desc)
-    stepper = Stepper(world, safety=0.3)
-    stepper.run(3000)
-    state = world.state()
-    torque = float(stepper.segment_loads().torque[0])
-    world.destroy()
+    sim = Simulation(desc, safety=0.3, max_overlap=None)  # the scene starts with discs in the drum wall
+    sim.run(3000)
+    state = sim.world.state()
+    torque = float(sim.segment_loads().torque[0])
+    sim.destroy()
     return {"sha256": {"state": digest(state)},
             "values": {"disc0_x": repr(float(state["body_position"][0, 0])), "torque": repr(torque)}}
 

@@ -1,7 +1,7 @@
 """The numerical-stability suite: hard cases and the invariants an explicit DEM step must keep.
 
 Owns: the hard cases (``CASES``: name -> ``Case``), each a function building a small scene (a
-``World``, its ``Stepper`` and, for servo cases, the biaxial protocol whose servo drives the
+``Simulation`` and, for servo cases, the biaxial protocol whose servo drives the
 walls), the runner ``run_case`` that
 steps a case while checking invariants every few steps, and ``unstable_factor`` that finds the
 first time-step factor (dt / critical step) at which a case breaks; ``SuiteTask`` and
@@ -15,7 +15,7 @@ modules it would split into.
 Invariants checked by ``run_case`` at every check (every ``check_every`` steps and at the end):
 
 * ``finite``: every body position, velocity and spin is finite.
-* ``energy``: total energy (kinetic + spring energy, ``Stepper.energy``) never exceeds what the
+* ``energy``: total energy (kinetic + spring energy, ``Simulation.energy``) never exceeds what the
   scene put in, E_in = E_0 + W_walls, by more than the case's relative tolerance. W_walls is the
   work of moving walls on the discs, integrated over every servo interval as
   sum_w F_w * u_w * dt (trapezoid of the wall force over the interval, u_w the inward speed).
@@ -59,7 +59,7 @@ Where the energy tolerances come from (docs/stability.md, "Where the tolerances 
   at 0.125: with few collisions a run samples few onset phases, and the constant scatters
   between runs (0.045-0.24 over ten safeties 0.1-0.6, with no trend); stated with the case.
 
-Time step: every case runs at dt = safety x the critical step of ``Stepper.critical_dt`` at the
+Time step: every case runs at dt = safety x the critical step of ``Simulation.critical_dt`` at the
 start (min over bodies of sqrt(m/K_t), sqrt(I/K_r)); the servo cases also shrink dt to
 safety x critical every ``CONSOLIDATION_CHECK`` steps as ``taichidem.protocol`` does. A safety
 factor above 1 sets dt past the critical step (as ``allow_unstable_dt=True`` does).
@@ -138,7 +138,7 @@ class Tolerances:
 
 @dataclass
 class BuiltCase:
-    """A built case: the world and stepper, plus optional hooks.
+    """A built case: its simulation, plus optional hooks.
 
     servo: the ``BiaxialRun`` whose wall control drives the walls (its consolidation servo, set
     inside the step), or None for fixed walls; its wall stresses are read every ``control_every``
@@ -149,8 +149,7 @@ class BuiltCase:
     wall. ``probe`` is the dict of one run's measurements.
     ``reset()`` puts the world back in its built state (no recompilation), so one scene serves
     many runs (``unstable_factor``)."""
-    world: object
-    stepper: object
+    sim: object
     servo: object = None
     control_every: int = 0
     adapt_dt: bool = False
@@ -162,20 +161,19 @@ class BuiltCase:
     dt_critical: float = 0.0
 
     def __post_init__(self):
-        self._initial = self.world.state()
-        self.dt_critical = float(self.stepper.dt_critical)
+        self._initial = self.sim.world.state()
+        self.dt_critical = float(self.sim.dt_critical)
 
     def reset(self, safety: float) -> None:
         """Back to the built state, with dt = safety x the critical step at the start."""
-        w, s = self.world, self.stepper
+        w, s = self.sim.world, self.sim
         s.reset()  # no contact history: the last run's shear springs must not carry over
         w.set_state({k: self._initial[k] for k in w.STATE_FIELDS})
         s.rebuild()
         s.dt = safety * self.dt_critical
 
     def destroy(self) -> None:
-        self.stepper.destroy()
-        self.world.destroy()
+        self.sim.destroy()
 
 
 @dataclass(frozen=True)
@@ -202,9 +200,9 @@ def settled_sample(edges=6, width=0.06, height=0.08, seed=3):
 
 
 def _world(desc, safety=0.5):
-    from taichidem.engine import Stepper, World
-    world = World(desc)
-    return world, Stepper(world, safety=safety)
+    """The case's simulation; its start is not checked for overlaps (some cases start so)."""
+    from taichidem.engine import Simulation
+    return Simulation(desc, safety=safety, max_overlap=None)
 
 
 def _walls_like(desc, *, kn_lateral, kn_platen, ks=0.0, friction=0.0):
@@ -233,7 +231,7 @@ def shaken_sample(*, material: Material, kn_lateral=3.0e7, kn_platen=3.0e8, spee
     desc = d.with_options(materials=(material,), local_damping=0.0,
                           walls=_walls_like(d, kn_lateral=kn_lateral, kn_platen=kn_platen),
                           body_velocity=vel, body_spin=om)
-    return BuiltCase(*_world(desc))
+    return BuiltCase(_world(desc))
 
 
 def sliver_polygon(radius=0.01, b=(0.999, 0.999, 0.03), alpha0=0.0) -> np.ndarray:
@@ -283,7 +281,7 @@ def _fine_clump():
     for k, (p, v) in enumerate(zip(spots, vels)):
         c = make_particle(6, 0.01, rng, h=0.002)
         b.add_clump(c, position=p, angle=0.3 * k, velocity=v, spin=(-1) ** k * 200.0)
-    return BuiltCase(*_world(b.finalize()))
+    return BuiltCase(_world(b.finalize()))
 
 
 def _sliver():
@@ -295,7 +293,7 @@ def _sliver():
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(0.04, 0.04))
     b.add_clump(clump, position=(0.02, 1e-3 + clump.extent), angle=0.0, velocity=(0.3, -1.0),
                 spin=400.0)
-    return BuiltCase(*_world(b.finalize()))
+    return BuiltCase(_world(b.finalize()))
 
 
 def _deep_overlap():
@@ -316,7 +314,7 @@ def _deep_overlap():
     b.add_disc(radius=0.003, position=(0.02 + 0.006 + 0.003 - 0.3 * 0.003, 0.02))
     b.add_disc(radius=0.005, position=(0.7 * 0.005, 0.09))      # 30 % into the left wall
     b.add_disc(radius=0.004, position=(0.08, 0.7 * 0.004))      # 30 % into the bottom wall
-    return BuiltCase(*_world(b.finalize()))
+    return BuiltCase(_world(b.finalize()))
 
 
 def _impact(kn: float, corner: bool):
@@ -340,7 +338,7 @@ def _impact(kn: float, corner: bool):
     cth, sth = math.cos(angle), math.sin(angle)
     reach = float(np.max(cth * c.disc_offset[:, 0] - sth * c.disc_offset[:, 1] + c.disc_radius))
     b.add_clump(c, position=(0.06 - reach - 5e-4, 0.03), angle=angle, velocity=(20.0, 3.0))
-    scene = BuiltCase(*_world(b.finalize()))
+    scene = BuiltCase(_world(b.finalize()))
     scene.tunnelling = corner
     return scene
 
@@ -351,10 +349,10 @@ def _wall_stresses(world, force):
     return np.array([force[0] / height, force[1] / height, force[2] / width, force[3] / width])
 
 
-def _initial_wall_forces(stepper) -> np.ndarray:
+def _initial_wall_forces(sim) -> np.ndarray:
     """Normal force on each wall [N] of the state now, from its contacts (before any step has
     summed them)."""
-    wc = stepper.wall_contacts()
+    wc = sim.wall_contacts()
     force = np.zeros(4)
     np.add.at(force, wc.wall, wc.normal_force)
     return force
@@ -382,7 +380,7 @@ def _servo_scene(target, *, prestress=None, overshoot_bound=None, reach_tol=0.01
         pre = _servo_run(desc, prestress)
         try:
             pre.consolidate()
-            state = pre.world.state()
+            state = pre.simulation.world.state()
             walls = tuple(replace(wl, position=float(p))
                           for wl, p in zip(desc.walls, state["wall_position"]))
             desc = desc.with_options(walls=walls, body_position=state["body_position"],
@@ -392,10 +390,10 @@ def _servo_scene(target, *, prestress=None, overshoot_bound=None, reach_tol=0.01
         finally:
             pre.destroy()
     run = _servo_run(desc, target)
-    world, stepper = run.world, run.stepper
-    start = _wall_stresses(world, _initial_wall_forces(stepper))
+    sim = run.simulation
+    start = _wall_stresses(sim.world, _initial_wall_forces(sim))
     targets = np.full(4, float(target))
-    scene = BuiltCase(world, stepper, servo=run, control_every=SERVO_INTERVAL, adapt_dt=True)
+    scene = BuiltCase(sim, servo=run, control_every=SERVO_INTERVAL, adapt_dt=True)
     scene.data.update(targets=targets, initial_stress=start)
 
     def finish(scene, probe):
@@ -429,7 +427,7 @@ def _settled_long():
     generation), paper material, PFC local damping 0.7, fixed walls: nothing may move."""
     sample = settled_sample(**PACKING_SPEC)
     desc = sample.description.with_options(local_damping=0.7)
-    scene = BuiltCase(*_world(desc))
+    scene = BuiltCase(_world(desc))
     x0 = desc.body_position.copy()
     d_mean = 0.015
     # a settled packing creeps by much less than its overlaps (~0.1 mm) while the last
@@ -437,7 +435,7 @@ def _settled_long():
     drift_bound, late_bound, ke_bound = 1e-4 * d_mean, 1e-9, 1e-12
 
     def on_check(scene, probe, step):
-        x = scene.world.state()["body_position"]
+        x = scene.sim.world.state()["body_position"]
         probe["drift_max"] = max(probe.get("drift_max", 0.0),
                                  float(np.max(np.linalg.norm(x - x0, axis=1))))
         probe.setdefault("positions", {})[step] = x
@@ -578,14 +576,14 @@ def build_case(name: str) -> BuiltCase:
 # --------------------------------------------------------------------------------------------
 # the runner
 
-def _energy_parts(stepper):
-    e = stepper.energy()
+def _energy_parts(sim):
+    e = sim.energy()
     return e.elastic, e.kinetic
 
 
 def _geometry(scene, probe):
     """Finite state, containment and overlaps now; updates the probe."""
-    w, s = scene.world, scene.stepper
+    w, s = scene.sim.world, scene.sim
     x = w.state()["body_position"]
     v = w.state()["body_velocity"]
     om = w.state()["body_spin"]
@@ -613,7 +611,7 @@ def _geometry(scene, probe):
 
 
 def _run_scene(scene: BuiltCase, case: Case, *, safety, steps, check_every, stop_on_failure):
-    s = scene.stepper
+    s = scene.sim
     tol = case.tolerances
     probe: dict = {}
     failures: dict = {}
@@ -689,7 +687,7 @@ def _run_scene(scene: BuiltCase, case: Case, *, safety, steps, check_every, stop
             # the wall stresses the servo acts on now (before the first step: from the contacts)
             wall_force = s.wall_loads().force if n > 0 else _initial_wall_forces(s)
             targets = np.full(4, scene.servo.spec.confining_stress)
-            rel = (_wall_stresses(scene.world, np.maximum(wall_force, 0.0)) - targets) / targets
+            rel = (_wall_stresses(scene.sim.world, np.maximum(wall_force, 0.0)) - targets) / targets
             probe["stress_rel_max"] = max(probe.get("stress_rel_max", -math.inf), float(np.max(rel)))
             probe["stress_rel_last"] = rel
         if scene.adapt_dt and n > 0 and n % CONSOLIDATION_CHECK == 0:
@@ -791,7 +789,7 @@ def unstable_factor(name: str, *, low: float = 0.25, high: float = 4.0, steps: i
     Sweeps factors low * 2^(k/2) up to ``high``, then bisects ``refine`` times (geometrically)
     between the last stable and the first unstable factor. Each try runs ``steps`` steps
     (default: the case's quick count) and stops at its first blow-up. One scene serves every try.
-    Each try sets ``Stepper.dt`` directly to factor x the critical step (past it where the
+    Each try sets ``Simulation.dt`` directly to factor x the critical step (past it where the
     factor exceeds 1, which ``allow_unstable_dt=True`` permits at construction).
     Returns dict(case, factor: first unstable factor (inf if none up to ``high``), stable: the
     largest stable factor below it, energy_factor: first factor of the sweep whose energy broke

@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from taichidem.engine import Stepper, World, runtime
+from taichidem.engine import Simulation, runtime
 from taichidem.studies.accuracy.config import (
     Study,
 )
@@ -36,7 +36,7 @@ from taichidem.studies.accuracy.runs import (
 from taichidem.studies.bench import packing
 
 _bench: dict = {}
-"""In a precision worker process: the benchmark world and stepper ``precision_start`` built,
+"""In a precision worker process: the benchmark simulation ``precision_start`` built,
 which the ``precision_time`` calls run."""
 
 
@@ -74,11 +74,10 @@ def precision_start(job: dict) -> dict:
             r.pop("consolidated")
             out["biaxial"].append(r)
     b = job["bench"]
-    world = World(b["desc"])
-    stepper = Stepper(world, safety=0.3)
-    stepper.run(200)             # compile, and let the seams of the copied patch relax
-    _bench.update(world=world, stepper=stepper, steps=b["steps"])
-    out["bench_discs"] = int(world.disc_count)
+    sim = Simulation(b["desc"], safety=0.3, max_overlap=None)
+    sim.run(200)             # compile, and let the seams of the copied patch relax
+    _bench.update(sim=sim, steps=b["steps"])
+    out["bench_discs"] = int(sim.world.disc_count)
     out["bench_steps"] = b["steps"]
     return out
 
@@ -87,7 +86,7 @@ def precision_time() -> float:
     """In a precision worker, after ``precision_start``: the wall time [s] of one run of the
     benchmark world (bench steps steps)."""
     t0 = time.perf_counter()
-    _bench["stepper"].run(_bench["steps"])
+    _bench["sim"].run(_bench["steps"])
     return time.perf_counter() - t0
 
 

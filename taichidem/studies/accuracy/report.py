@@ -323,7 +323,7 @@ def _damped_section(study: Study, figures=()) -> list[str]:
          f"k/{phases} of the distance it closes in a step, so that its contact begins k/{phases} of a step later. "
          "Error: |e_measured / e - 1|, the largest and the mean over the phases (signed: of the phase with the "
          "largest). Bound: the engine's expected largest error (0.12 + 24 zeta^2) / N^2 "
-         "(`taichidem.engine.diagnostics.restitution_error`). * the engine's default step (a Stepper without dt: "
+         "(`taichidem.engine.diagnostics.restitution_error`). * the engine's default step (a Simulation without dt: "
          "min(0.5 x critical, t_c / N_min), N_min = sqrt((0.12 + 24 zeta^2) / 0.005) steps per contact). "
          "Cost: N steps per contact, so at a fixed simulated time the wall time is proportional to N (the runs' own "
          "wall times are not reported: the study measures cost by interleaved timing, not by single short runs).",
@@ -551,7 +551,7 @@ def _knob_sections(study: Study, figures=()) -> list[str]:
     if skin:
         cfg = study.config
         L += ["## 5. Neighbour-list skin", "",
-              f"Speed: one stepper per skin (x the largest disc radius) on the consolidated sample (seed "
+              f"Speed: one simulation per skin (x the largest disc radius) on the consolidated sample (seed "
               f"{study.seeds[0]}), platens closing at {DEFAULTS['strain_rate']:g} /s, lateral walls fixed, "
               f"{cfg.timing_steps} steps from the same state, {cfg.timing_rounds} interleaved round(s) "
               "together with the element-size worlds, median. "

@@ -4,7 +4,7 @@ Owns: the biaxial consolidate-and-shear (``biaxial``, the one place that drives 
 the re-meshed packing (``remesh_sample``: the same polygons at the same poses at another element
 size), the shape-error sweep and its polygons (``shape_error_sweep``, ``shape_polygons``; no
 Taichi), the collision ensemble (``CollisionEnsemble``, ``collision_sweep``), the interleaved
-timing of several worlds (``interleaved_timing``), the brute-force check of a stepper's contact
+timing of several worlds (``interleaved_timing``), the brute-force check of a simulation's contact
 set (``missed_contacts``), and the sample and protocol of a study's settings (``sample_spec``,
 ``biaxial_spec``).
 
@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from taichidem.engine import Stepper, World
+from taichidem.engine import Simulation
 from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
 from taichidem.protocol.preparation import grow_and_settle
 from taichidem.sample.builder import WorldBuilder
@@ -86,11 +86,11 @@ def shape_error_sweep(element_sizes, polygons) -> list[dict]:
     return rows
 
 
-def missed_contacts(stepper) -> tuple[int, int]:
+def missed_contacts(sim) -> tuple[int, int]:
     """(missed, touching): disc pairs that touch by the brute force but are absent from the
-    stepper's contact set (its neighbour list rows), and the number of touching pairs."""
-    w = stepper.world
-    c = stepper.contacts()
+    simulation's contact set (its neighbour list rows), and the number of touching pairs."""
+    w = sim.world
+    c = sim.contacts()
     n = w.disc_count
     listed = np.sort(np.minimum(c.disc_i, c.disc_j).astype(np.int64) * n
                      + np.maximum(c.disc_i, c.disc_j))
@@ -103,7 +103,7 @@ def consolidated_sample(run):
     """The sample of a consolidated BiaxialRun, as a Sample whose description holds the
     consolidated poses, velocities and wall positions (walls at rest). Shear springs are not part
     of a description: a run from it re-consolidates briefly (one check interval) to rebuild them."""
-    st = run.world.state()
+    st = run.simulation.world.state()
     walls = tuple(replace(wl, position=float(p), velocity=0.0)
                   for wl, p in zip(run.sample.description.walls, st["wall_position"]))
     f64 = {k: np.asarray(st[k], dtype=np.float64)
@@ -124,7 +124,7 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
 
     def check():
         t0 = time.perf_counter()
-        m, k = missed_contacts(holder["run"].stepper)
+        m, k = missed_contacts(holder["run"].simulation)
         checks["missed"] += m
         checks["touching"] += k
         checks["checks"] += 1
@@ -136,7 +136,7 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
             check()
 
     r_max = float(sample.description.disc_radius.max())
-    run = BiaxialRun(sample, spec, stepper_options=None if skin_factor is None
+    run = BiaxialRun(sample, spec, simulation_options=None if skin_factor is None
                      else dict(skin=skin_factor * r_max))
     holder["run"] = run
     try:
@@ -144,7 +144,7 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
         cons = run.consolidate(on_event=on_event)
         t1 = time.perf_counter()
         cons_sample = consolidated_sample(run)
-        st = run.stepper
+        st = run.simulation
         steps0, time0, rebuilds0 = st.step_count, st.time, st.rebuild_count
         checks_before = checks["time"]
         t2 = time.perf_counter()
@@ -164,11 +164,11 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
             consolidation_converged=bool(cons.converged),
             shear_time_s=shear_time, shear_steps=int(steps), sim_time_s=float(st.time - time0),
             time_per_step_s=shear_time / max(steps, 1),
-            disc_steps_per_s=run.world.disc_count * steps / max(shear_time, 1e-12),
+            disc_steps_per_s=run.simulation.world.disc_count * steps / max(shear_time, 1e-12),
             steps_per_s=steps / max(shear_time, 1e-12),
             rebuilds=int(st.rebuild_count - rebuilds0),
-            rows_per_disc=st.neighbor_total / run.world.disc_count,
-            dt_s=float(st.dt), skin_m=float(st.skin), r_max=r_max, discs=int(run.world.disc_count),
+            rows_per_disc=st.neighbor_total / run.simulation.world.disc_count,
+            dt_s=float(st.dt), skin_m=float(st.skin), r_max=r_max, discs=int(run.simulation.world.disc_count),
             particles=int(run.sample.particle_count),
             discs_per_clump=float(run.sample.mean_discs_per_clump),
             porosity=float(run.porosity_consolidated),
@@ -232,22 +232,22 @@ def collision_description(pairs: int, seed: int = 5, h: float = 0.003):
 
 
 class CollisionEnsemble:
-    """The collision world and one stepper, reset between runs (one compile for every dt).
+    """The collision world and its simulation, reset between runs (one compile for every dt).
     With damped contacts a run goes on for ``tail`` steps after every pair has parted: such a
     contact still acts in the step after (``contact.damped_normal``)."""
 
     def __init__(self, desc):
         self.desc = desc
-        self.world = World(desc)
-        self.stepper = Stepper(self.world, safety=0.5)
+        self.sim = Simulation(desc, safety=0.5, max_overlap=None)
+        self.world = self.sim.world
         self.pairs = desc.body_count // 2
         self.nd = int(desc.body_disc_start[1])                     # discs of clump A
         self.rad = desc.disc_radius.reshape(self.pairs, -1)
         self.mass = desc.body_mass.reshape(self.pairs, 2)
         self.inertia = desc.body_inertia.reshape(self.pairs, 2)
-        self.dt_lonely = self.stepper.dt_critical
+        self.dt_lonely = self.sim.dt_critical
         self.dt_critical = self.dt_lonely
-        self.dt_default = self.stepper.dt                          # the engine's default step
+        self.dt_default = self.sim.dt                          # the engine's default step
         self.tail = 2 if self.world.effects.viscous else 0
 
     def reset(self, shift=None):
@@ -263,7 +263,7 @@ class CollisionEnsemble:
                                   body_velocity=d.body_velocity, body_spin=d.body_spin,
                                   wall_position=np.array([wl.position for wl in d.walls]),
                                   wall_velocity=np.zeros(4)))
-        self.stepper.rebuild()
+        self.sim.rebuild()
 
     def _kinetic(self) -> np.ndarray:
         v = self.world.state()["body_velocity"].astype(np.float64).reshape(self.pairs, 2, 2)
@@ -280,10 +280,10 @@ class CollisionEnsemble:
     def run(self, fraction: float, *, calibrate: bool = False, shift=None) -> dict:
         """Run every collision at dt = fraction x dt_critical until all pairs have separated
         (at most 200 critical steps), from ``reset(shift)``. With ``calibrate``, dt_critical
-        becomes the smallest engine estimate (Stepper.critical_dt) met during this run's
+        becomes the smallest engine estimate (Simulation.critical_dt) met during this run's
         contacts."""
         self.reset(shift)
-        s = self.stepper
+        s = self.sim
         s.dt = fraction * self.dt_critical
         e0 = self._kinetic()
         worst = np.full(self.pairs, -np.inf)
@@ -326,8 +326,7 @@ class CollisionEnsemble:
                     spin=self.world.state()["body_spin"].astype(np.float64))
 
     def destroy(self):
-        self.stepper.destroy()
-        self.world.destroy()
+        self.sim.destroy()
 
 
 def collision_sweep(pairs: int, fractions) -> tuple[list[dict], float]:
@@ -346,8 +345,8 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
                        safety: float = 0.5) -> dict:
     """Time per step of several worlds measured the same way, interleaved in time.
 
-    cases: {key: (sample, skin_factor or None)}. Each case: its own World (friction, local
-    damping 0.7) and Stepper (dt = safety x critical, skin = skin_factor x the largest disc
+    cases: {key: (sample, skin_factor or None)}. Each case: its own Simulation (friction, local
+    damping 0.7, dt = safety x critical, skin = skin_factor x the largest disc
     radius, default 0.2), platens closing at ``strain_rate`` (lateral walls fixed) so that discs
     move and lists get rebuilt; ``steps`` steps from the same state per run, ``rounds`` rounds
     (case 1, 2, ..., 1, 2, ...), so load changes of a shared machine fall on every case alike.
@@ -358,21 +357,21 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
     try:
         for key, (sample, skin_factor) in cases.items():
             desc = sample.description.with_options(local_damping=0.7)
-            world = World(desc)
             r_max = float(desc.disc_radius.max())
-            stepper = Stepper(world, safety=safety,
-                              skin=None if skin_factor is None else skin_factor * r_max)
-            stepper.run(20)      # compile before timing (the state is reset before each run)
+            sim = Simulation(desc, safety=safety, max_overlap=None,
+                             skin=None if skin_factor is None else skin_factor * r_max)
+            world = sim.world
+            sim.run(20)      # compile before timing (the state is reset before each run)
             v = 0.5 * strain_rate * (desc.walls[3].position - desc.walls[2].position)
             start = dict(body_position=desc.body_position, body_angle=desc.body_angle,
                          body_velocity=desc.body_velocity, body_spin=desc.body_spin,
                          wall_position=np.array([wl.position for wl in desc.walls]),
                          wall_velocity=np.array([0.0, 0.0, v, -v]))
-            built[key] = dict(world=world, stepper=stepper, start=start, dt=stepper.dt, times=[],
+            built[key] = dict(world=world, sim=sim, start=start, dt=sim.dt, times=[],
                               rebuilds=0, steps=0, missed=0, touching=0, checks=0)
         for rnd in range(rounds):
             for c in built.values():
-                world, st = c["world"], c["stepper"]
+                world, st = c["world"], c["sim"]
                 st.reset()
                 world.set_state(c["start"])
                 st.dt = c["dt"]
@@ -398,12 +397,11 @@ def interleaved_timing(cases: dict, *, steps: int, rounds: int, strain_rate: flo
                             rebuilds_per_1000=1000 * c["rebuilds"] / c["steps"],
                             rows_per_disc=c["rows_per_disc"], missed_contacts=c["missed"],
                             contacts_checked=c["touching"], contact_checks=c["checks"],
-                            timed_runs=len(c["times"]), skin_m=float(c["stepper"].skin))
+                            timed_runs=len(c["times"]), skin_m=float(c["sim"].skin))
         return out
     finally:
         for c in built.values():
-            c["stepper"].destroy()
-            c["world"].destroy()
+            c["sim"].destroy()
 
 
 def remesh_sample(sample, h: float, *, scale0: float = 0.9, stages: int = 10,

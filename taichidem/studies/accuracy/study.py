@@ -104,7 +104,7 @@ def run_study_task(task: StudyTask) -> dict:
         value = biaxial(i["sample"], i["spec"], skin_factor=i.get("skin_factor"),
                         check_every=i.get("check_every", 0),
                         after=None if stability is None else
-                        (lambda run: packing_stability(run.stepper, *stability)))
+                        (lambda run: packing_stability(run.simulation, *stability)))
         value.pop("consolidated")
     return dict(value=value, **ensemble.where(), wall_time_s=time.perf_counter() - t0)
 

@@ -5,7 +5,7 @@ Owns: ``run_time_step`` (the collision ensemble, the packing stability test
 (``damped_collision_description``, ``damped_collision_sweep``, ``error_order``,
 ``damped_collision_rows``) and ``run_damped_study`` (the damped collisions alone).
 
-Time step as a fraction of the critical step (``Stepper.critical_dt``, the engine's own
+Time step as a fraction of the critical step (``Simulation.critical_dt``, the engine's own
 estimate). An ensemble of frictionless, undamped hexagon-clump collisions (off-centre, so the
 clumps spin up): kinetic energy after against before (analytic reference: exact conservation),
 largest overlap against the finest step; the dense study packing (end of the default shear, the
@@ -145,31 +145,31 @@ def run_damped_study(config: StudyConfig, *, threads=2, log=print) -> Study:
     return study
 
 
-def packing_stability(stepper, fractions, steps: int) -> tuple[list[dict], float]:
-    """Run the packing of ``stepper`` (as it stands: dense, loaded, with the damping of its
+def packing_stability(sim, fractions, steps: int) -> tuple[list[dict], float]:
+    """Run the packing of ``sim`` (as it stands: dense, loaded, with the damping of its
     scene) ``steps`` steps from its current state at dt = fraction x its critical step (engine
     estimate on that state), for each fraction from the same state (shear springs reset).
     Unstable: non-finite, or kinetic energy (checked every 100 steps) above UNSTABLE_KINETIC x
     the initial elastic energy. Returns (runs, critical step [s])."""
-    world = stepper.world
+    world = sim.world
     start = {k: v for k, v in world.state().items() if k in world.STATE_FIELDS}
     start["wall_velocity"] = np.zeros(4)
-    dtc = stepper.critical_dt()
+    dtc = sim.critical_dt()
     out = []
     for f in fractions:
-        stepper.reset()  # no shear springs carried over from the last fraction
+        sim.reset()  # no shear springs carried over from the last fraction
         world.set_state(start)
-        stepper.rebuild()
-        e0 = stepper.energy()
-        ov0 = float(stepper.contacts().overlap.max())
-        stepper.dt = f * dtc
+        sim.rebuild()
+        e0 = sim.energy()
+        ov0 = float(sim.contacts().overlap.max())
+        sim.dt = f * dtc
         ok = True
         ratio = 0.0
         t0 = time.perf_counter()
         for _ in range(max(1, steps // 100)):
-            stepper.run(100)
+            sim.run(100)
             with np.errstate(all="ignore"):
-                kinetic = stepper.energy().kinetic
+                kinetic = sim.energy().kinetic
             if not np.isfinite(kinetic):
                 ok = False
                 break
@@ -178,7 +178,7 @@ def packing_stability(stepper, fractions, steps: int) -> tuple[list[dict], float
         if not ok:
             ratio = math.inf
         with np.errstate(all="ignore"):
-            ov1 = float(stepper.contacts().overlap.max()) if ok else math.inf
+            ov1 = float(sim.contacts().overlap.max()) if ok else math.inf
         out.append(dict(fraction=f, dt_s=f * dtc, stable=bool(ok and ratio < UNSTABLE_KINETIC),
                         kinetic_ratio=ratio, overlap_growth=ov1 / ov0, wall_s=wall))
     return out, dtc
