@@ -39,6 +39,8 @@ _NAMES = {
     "random_polygon": "taichidem.sample", "clump_from_polygon": "taichidem.sample",
     "disc_clump": "taichidem.sample", "make_particle": "taichidem.sample",
     "SampleSpec": "taichidem.sample", "PAPER_MATERIAL": "taichidem.sample",
+    # particle files of other codes (CSV, LAMMPS data and dump) as a scene
+    "read_particles": "taichidem.sample.readers", "builder_from": "taichidem.sample.readers",
     # the simulation and what it reports
     "Simulation": "taichidem.engine.simulation", "Bodies": "taichidem.engine.results",
     "Discs": "taichidem.engine.results",
@@ -99,6 +101,7 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
         make_particle,
         random_polygon,
     )
+    from taichidem.sample.readers import builder_from, read_particles
     from taichidem.scene import WALL_NAMES, Effects, Material, SegmentWall, Wall, WorldDescription, box_walls
     from taichidem.scene.exact import sincos
     from taichidem.show import GifWriter, render_frame, snapshot_of, write_png

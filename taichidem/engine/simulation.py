@@ -218,13 +218,21 @@ class Simulation:
 
     # ---- time -------------------------------------------------------------------
     def run(self, steps: int | None = None, *, duration: float | None = None,
-            wall_velocity=None) -> None:
+            wall_velocity=None, observe=None, every: int | None = None,
+            interval: float | None = None) -> None:
         """Advance ``steps`` steps, or as many as cover ``duration`` [s] of simulated time (the
         last step may end past it by less than one dt), rebuilding the neighbour list whenever
         the skin is used up; ``wall_velocity`` (4 values, as ``set_wall_velocity``) is set
         first if given. With a ``guard`` (taichidem.record.guard.Guard) set, it checks the state
         every guard.interval steps and stops the run with SimulationError when something has
-        gone wrong."""
+        gone wrong.
+
+        observe: a function called with the simulation every ``every`` steps, or at the first
+        step at or past each ``interval`` [s] of simulated time from now (t0 + k interval, k = 1,
+        2, ...; one call per step at most), for sampling a run without a hand loop. Observing
+        does not change the trajectory: the steps are the same, in launches cut at the
+        observations (with ``adapt_dt`` the time step is still lowered every
+        ``adapt_interval`` steps, whatever the observations)."""
         self._live()
         if (steps is None) == (duration is None):
             raise ValueError("run: give steps or duration, not both")
@@ -233,18 +241,33 @@ class Simulation:
             end = self.time + check_range("duration", duration, low=0)
         else:
             remaining = check_range("steps", steps, low=0, integer=True)
+        next_step, every, next_time, interval = _observation_plan(self, observe, every, interval)
         if wall_velocity is not None:
             self.set_wall_velocity(wall_velocity)
+        since_adapt = 0
         while True:
             left = remaining if duration is None else int(np.ceil((end - self.time) / self.dt - 1e-9))
             if left <= 0:
                 return
-            chunk = min(left, self.adapt_interval) if self.adapt_dt else left
+            chunk = min(left, self.adapt_interval - since_adapt) if self.adapt_dt else left
+            if next_step is not None:
+                chunk = min(chunk, next_step - self.step_count)
+            if next_time is not None:
+                chunk = min(chunk, max(1, int(np.ceil((next_time - self.time) / self.dt - 1e-9))))
             self._advance(chunk)
             if duration is None:
                 remaining -= chunk
-            if self.adapt_dt:
+            since_adapt += chunk
+            if self.adapt_dt and since_adapt >= self.adapt_interval:
                 self.dt = min(self.dt, self.safety * self.critical_dt())
+                since_adapt = 0
+            if next_step is not None and self.step_count >= next_step:
+                next_step += every
+                observe(self)
+            elif next_time is not None and self.time >= next_time * (1 - 1e-12):
+                while next_time <= self.time * (1 + 1e-12):
+                    next_time += interval
+                observe(self)
 
     STOP_RULES = ("unbalanced", "kinetic", "duration", "steps")
 
@@ -667,3 +690,23 @@ class Simulation:
     def __exit__(self, *exc) -> None:
         if self.alive:
             self.destroy()
+
+
+def _observation_plan(sim, observe, every, interval):
+    """``run``'s observer settings checked: (the step of the first observation, every) or
+    (None, None), then (its time [s], interval) or (None, None); ValueError naming a bad one."""
+    if observe is None:
+        if every is not None or interval is not None:
+            raise ValueError("run: every= and interval= say when to call observe=; give observe= "
+                             "(a function of the simulation) as well")
+        return None, None, None, None
+    if not callable(observe):
+        raise ValueError(f"observe={observe!r} must be a function called with the simulation")
+    if (every is None) == (interval is None):
+        raise ValueError("run: observe= needs every= (steps, an integer >= 1) or interval= "
+                         "(seconds of simulated time, > 0), one of the two")
+    if every is not None:
+        every = check_range("every", every, low=1, integer=True)
+        return sim.step_count + every, every, None, None
+    interval = check_range("interval", interval, low=0, low_open=True)
+    return None, None, sim.time + interval, interval
