@@ -39,6 +39,7 @@ _NAMES = {
     "random_polygon": "taichidem.sample", "clump_from_polygon": "taichidem.sample",
     "disc_clump": "taichidem.sample", "make_particle": "taichidem.sample",
     "SampleSpec": "taichidem.sample", "PAPER_MATERIAL": "taichidem.sample",
+    "SizeDistribution": "taichidem.sample",
     # particle files of other codes (CSV, LAMMPS data and dump) as a scene
     "read_particles": "taichidem.sample.readers", "builder_from": "taichidem.sample.readers",
     # the simulation and what it reports
@@ -95,6 +96,7 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
         PAPER_MATERIAL,
         Clump,
         SampleSpec,
+        SizeDistribution,
         WorldBuilder,
         clump_from_polygon,
         disc_clump,

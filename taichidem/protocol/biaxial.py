@@ -55,6 +55,7 @@ from taichidem.protocol.measure import History
 from taichidem.protocol.preparation import Sample
 from taichidem.protocol.servo import StrainControl, WallServo
 from taichidem.sample.packing import SampleSpec
+from taichidem.sample.sizes import SizeDistribution
 from taichidem.scene import Material, WorldDescription, check_range
 
 PHASES = ("consolidate", "shear", "done")
@@ -460,6 +461,8 @@ class BiaxialRun:
             info = dict(meta["sample"])
             sspec = dict(info.pop("spec"))
             sspec["material"] = Material(**sspec["material"])
+            if "sizes" in sspec:   # a checkpoint from before sizes could be chosen has none
+                sspec["sizes"] = SizeDistribution.from_dict(sspec["sizes"])
             sample = Sample(spec=SampleSpec(**sspec), description=simulation.world.desc, **info)
         self = cls.__new__(cls)
         self._setup(sample, BiaxialSpec(**meta["protocol"]), simulation,

@@ -22,6 +22,7 @@ from taichidem.sample.packing import (
                                     place_circles,
 )
 from taichidem.sample.polygons import polygon_area, polygon_centroid, polygon_second_moment, random_polygon
+from taichidem.sample.sizes import SizeDistribution
 from taichidem.scene import box_walls
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
                                     "Clump",
                                     "Mesh",
                                     "SampleSpec",
+                                    "SizeDistribution",
                                     "WorldBuilder",
                                     "box_walls",
                                     "clump_from_polygon",

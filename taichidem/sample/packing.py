@@ -1,6 +1,7 @@
 """Packing: what sample to make and where its particles start (numpy only).
 
-Owns: ``SampleSpec`` (box, edge count, diameter range, porosity, element size, seed) and the
+Owns: ``SampleSpec`` (box, edge count, diameter range and size distribution, porosity, element
+size, seed) and the
 limits it enforces before any sample is drawn (``POROSITY_MIN``, ``MAX_EDGES``, h <= d_min;
 docs/physics.md, "Limits"), ``estimate_memory`` (bytes a sample will take, from the spec
 alone) and ``available_memory`` (what the machine has free), ``PAPER_MATERIAL`` (Table 1), the
@@ -21,6 +22,7 @@ from scipy.spatial import cKDTree
 from taichidem import paper
 from taichidem.sample.clumps import clump_from_polygon, disc_clump
 from taichidem.sample.polygons import MAX_EDGES, _diameter, polygon_area, random_polygon
+from taichidem.sample.sizes import UNIFORM, SizeDistribution
 from taichidem.scene import Material, check_range, exact
 
 PAPER_MATERIAL = Material(density=paper.DISC_DENSITY, kn=paper.DISC_KN, ks=paper.DISC_KS,
@@ -57,8 +59,9 @@ class SampleSpec:
     edges: int = 4                 # polygon edge count n >= 3, or 0 for discs
     width: float = paper.BOX_WIDTH
     height: float = paper.BOX_HEIGHT
-    diameter_min: float = paper.DIAMETER_MIN  # circumscribed diameter range, uniform by number
+    diameter_min: float = paper.DIAMETER_MIN  # circumscribed diameter range [m] ...
     diameter_max: float = paper.DIAMETER_MAX
+    sizes: SizeDistribution = UNIFORM  # ... and how the diameters spread in it (the paper's: uniform)
     porosity: float = paper.POROSITY
     element_size: float = paper.ELEMENT_SIZE  # mesh target size h
     seed: int = 1
@@ -96,6 +99,9 @@ class SampleSpec:
             check_range("element_size", self.element_size, low=0, high=self.diameter_min,
                         low_open=True)
         check_range("seed", self.seed, low=0, integer=True)
+        if not isinstance(self.sizes, SizeDistribution):
+            raise ValueError(f"sizes={self.sizes!r} must be a taichidem.sample.SizeDistribution")
+        self.sizes.check(self.diameter_min, self.diameter_max)
         if self.diameter_max > min(self.width, self.height):
             raise ValueError(f"width={self.width!r}, height={self.height!r}: the box is smaller than a "
                              f"particle; allowed: width and height >= diameter_max={self.diameter_max:g} m")
@@ -138,9 +144,8 @@ _AREA_RATIO: dict = {}
 
 
 def _mean_particle_area(spec: SampleSpec) -> float:
-    """Mean true particle area [m^2]: alpha_n pi E[d^2] / 4 with d ~ U(d_min, d_max)."""
-    a, b = spec.diameter_min, spec.diameter_max
-    mean_d2 = (a * a + a * b + b * b) / 3.0
+    """Mean true particle area [m^2]: alpha_n pi E[d^2] / 4, d by number of ``spec.sizes``."""
+    mean_d2 = spec.sizes.mean_square(spec.diameter_min, spec.diameter_max)
     return _mean_area_ratio(int(spec.edges)) * math.pi * mean_d2 / 4.0
 
 
@@ -218,7 +223,7 @@ def draw_shapes(spec: SampleSpec, rng: np.random.Generator):
     target = (1.0 - spec.porosity) * spec.width * spec.height
     polygons, radii, areas, total = [], [], [], 0.0
     while True:
-        d = rng.uniform(spec.diameter_min, spec.diameter_max)
+        d = spec.sizes.draw(rng, spec.diameter_min, spec.diameter_max)
         if spec.edges:
             polygon = random_polygon(int(spec.edges), 0.5 * d, rng)
             area = polygon_area(polygon)
