@@ -46,6 +46,7 @@ def simulation_calls(sim, saved, folder):
         "set_wall_velocity": lambda: sim.set_wall_velocity([0.0, 0.0, 0.0, 0.0]),
         "set_wall_control": lambda: sim.set_wall_control(WallControl(servo=(0,), target_stress=1e5)),
         "set_body_motion": lambda: sim.set_body_motion([0], velocity=(0.0, 0.0)),
+        "set_segment_servo": lambda: sim.set_segment_servo(0, force=1.0),
         "wall_loads": lambda: sim.wall_loads(),
         "contacts": lambda: sim.contacts(),
         "wall_contacts": lambda: sim.wall_contacts(),

@@ -290,6 +290,17 @@ def upload_segments(s: ti.template(), f: F64, ints: I32, ns: ti.i32, nw: ti.i32,
 
 
 @ti.kernel
+def set_servo(s: ti.template(), f: F64, modes: I32, nw: ti.i32):
+    """Each wall's servo force [N per m], direction (unit), speed cap [m/s] (4 values per wall)
+    and mode (1: force servo, 0: the wall keeps its velocity)."""
+    for w in range(nw):
+        s.sw_servo_force[w] = ti.cast(f[4 * w], float)
+        s.sw_servo_dir[w] = ti.Vector([ti.cast(f[4 * w + 1], float), ti.cast(f[4 * w + 2], float)])
+        s.sw_servo_speed[w] = ti.cast(f[4 * w + 3], float)
+        s.sw_mode[w] = modes[w]
+
+
+@ti.kernel
 def set_motion(s: ti.template(), f: F64, nw: ti.i32):
     """Pivot [m], angle [rad], velocity [m/s], spin [rad/s] of each wall (6 values per wall),
     then the end points placed from them."""

@@ -507,6 +507,59 @@ class Simulation:
         speed = np.hypot(*st["velocity"].T)[wall_of] + np.abs(st["spin"])[wall_of] * reach
         self.checks.boundary(float(speed.max()), "a segment wall")
 
+    def set_segment_servo(self, wall, *, force=None, direction=None, speed=None,
+                          off: bool = False) -> None:
+        """Change a segment wall's force servo between runs: ``wall`` its index in the
+        description's ``segment_walls`` or its name; ``force`` [N per m of thickness] held along
+        the unit ``direction`` (the way the wall moves into the particles), at most ``speed``
+        [m/s]; settings not given keep their values (a wall without a servo needs force and
+        direction to get one). ``off=True`` stops the servo: the wall then stays at rest until
+        moved, and a later call with none of the settings, or some, starts it again. Kept in
+        checkpoints; ``reset()`` brings back the description's."""
+        world = self._live_world()
+        walls = world.desc.segment_walls
+        names = [sw.name for sw in walls]
+        if isinstance(wall, str):
+            if wall not in names:
+                raise ValueError(f"wall={wall!r}: no segment wall of that name; the names are "
+                                 f"{[n for n in names if n]}")
+            k = names.index(wall)
+        elif isinstance(wall, (int, np.integer)) and not isinstance(wall, bool) and 0 <= wall < len(walls):
+            k = int(wall)
+        else:
+            raise ValueError(f"wall={wall!r}: give a segment wall's index in [0, {len(walls) - 1}] "
+                             "or its name" if walls else "wall: this scene has no segment walls")
+        settings, on = world.segment_servo.copy(), world.segment_servo_on.copy()
+        if off:
+            if any(v is not None for v in (force, direction, speed)):
+                raise ValueError("set_segment_servo: off=True stops the servo; give no force, "
+                                 "direction or speed with it")
+            on[k] = False
+            world.set_segment_servo(settings, on)
+            velocity = world.segment_state()["velocity"]
+            velocity[k] = 0.0
+            world.set_segment_motion(velocity=velocity)
+            return
+        if force is not None:
+            settings[k, 0] = check_range("force", force, low=0, low_open=True)
+        if direction is not None:
+            try:
+                d = np.asarray(direction, np.float64)
+            except (TypeError, ValueError):
+                d = np.zeros(0)
+            norm = float(np.hypot(*d)) if d.shape == (2,) and np.all(np.isfinite(d)) else 0.0
+            if norm == 0.0:
+                raise ValueError(f"direction={direction!r} must be a finite, non-zero (x, y) vector")
+            settings[k, 1:3] = d / norm
+        if speed is not None:
+            settings[k, 3] = check_range("speed", speed, low=0, low_open=True)
+        if settings[k, 0] <= 0.0 or not np.any(settings[k, 1:3]):
+            raise ValueError(f"set_segment_servo: segment wall {k} never had a servo; give force= [N per m] "
+                             "and direction= (x, y) to start one")
+        on[k] = True
+        world.set_segment_servo(settings, on)
+        self.checks.boundary(float(settings[k, 3]), "a segment wall's servo speed cap")
+
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
         with indices ``bodies``: a kinematic body keeps them (a prescribed path is a sequence of

@@ -66,6 +66,7 @@ class State:
             seg = w.segment_state()
             out["segment_motion"] = np.column_stack([seg["pivot"], seg["angle"], seg["velocity"],
                                                      seg["spin"]])
+            out["segment_servo"] = np.column_stack([w.segment_servo, w.segment_servo_on])
             ints = np.empty((SEGMENT_SLOTS + 1) * n, np.int32)
             hist = np.empty(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
             segment_walls.read_history(slot, ints, hist)
@@ -111,6 +112,9 @@ class State:
                               int(cand.size), np.ascontiguousarray(d["wall_build_position"], np.float64),
                               float(d["wall_shift"]))
         if w.effects.segments:
+            if "segment_servo" in d:   # a state from before the servos could change has the description's
+                servo = np.asarray(d["segment_servo"], np.float64)
+                w.set_segment_servo(servo[:, :4], servo[:, 4] != 0)
             m = np.asarray(d["segment_motion"], np.float64)
             w.set_segment_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
             segment_walls.write_history(slot, np.ascontiguousarray(d["segment_near"], np.int32),

@@ -185,6 +185,10 @@ class World:
                                       self.segment_wall_count, self.material_count)
         self.set_segment_motion(pivot=seg["pivot"], angle=np.zeros(len(sw)),
                                 velocity=[wl.velocity for wl in sw], spin=[wl.spin for wl in sw])
+        # the servos' settings now (force, direction x, y, speed cap; mode), changed by set_segment_servo
+        self.segment_servo = np.array([[wl.servo_force or 0.0, *(wl.servo_direction or (0.0, 0.0)),
+                                        wl.servo_speed] for wl in sw], np.float64)
+        self.segment_servo_on = np.array([wl.servo_force is not None for wl in sw])
 
     def _upload_body_extras(self, desc: WorldDescription) -> None:
         if self.effects.kinematic:
@@ -309,6 +313,16 @@ class World:
             parts.append(arr.reshape(nw, -1))
         self.version += 1
         segment_walls.set_motion(slot, np.ascontiguousarray(np.hstack(parts).ravel()), nw)
+
+    def set_segment_servo(self, settings: np.ndarray, on: np.ndarray) -> None:
+        """The segment walls' servo settings (W, 4): force [N per m], direction (x, y, unit),
+        speed cap [m/s]; ``on`` (W,): which walls the servo drives (the others keep their
+        velocity). Checked by ``Simulation.set_segment_servo``."""
+        slot = self.check_alive()
+        self.segment_servo = np.array(settings, np.float64).reshape(self.segment_wall_count, 4)
+        self.segment_servo_on = np.array(on, bool).reshape(self.segment_wall_count)
+        segment_walls.set_servo(slot, np.ascontiguousarray(self.segment_servo.ravel()),
+                                self.segment_servo_on.astype(np.int32), self.segment_wall_count)
 
     def segment_state(self) -> dict:
         """Segment walls now: ``pivot`` (W, 2) [m], ``angle`` (W,) [rad], ``velocity`` (W, 2)
