@@ -406,7 +406,7 @@ def square_clump(n=5):
 
 
 @pytest.fixture(scope="module", params=["lattice", "polygon"])
-def clump_stepper(request):
+def clump_sim(request):
     """One clump in a frictionless 1 m box, spinning at 250 rad/s: the 5 x 5 square above, or a
     random hexagon of 20 mm circumscribed diameter meshed by taichidem.sample at h = 3 mm."""
     b = WorldBuilder(materials=(FRICTIONLESS,), walls=box_walls(1.0, 1.0))
@@ -425,13 +425,13 @@ def clump_stepper(request):
     return s
 
 
-def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
+def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_sim):
     """A spinning 20+-disc clump in free flight: momenta conserved, rigid to 1e-12 (round-off).
 
     Linear momentum and spin exactly constant (no force acts); angular momentum within the
     round-off of the position updates, steps x eps x m |x| |v|; pairwise disc distances within
     1e-12 relative, after more than a full turn."""
-    s = clump_stepper
+    s = clump_sim
     reset(s)
     w = s.world
     m, inertia = float(w.desc.body_mass[0]), float(w.desc.body_inertia[0])
@@ -469,12 +469,12 @@ def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_stepper):
     assert np.max(np.abs(d1 - d_exact) / d_exact) < 1e-12
 
 
-def test_clump_wall_impact_conserves_energy(clump_stepper):
+def test_clump_wall_impact_conserves_energy(clump_sim):
     """Frictionless undamped off-centre clump-wall impact: total energy conserved within 0.5 %.
 
     A tilted clump hits the bottom wall at a corner (its spin changes); kinetic + elastic energy
     (Simulation.energy) after the impact against before; the leapfrog's loss is O((w dt)^2)."""
-    s = clump_stepper
+    s = clump_sim
     w = s.world
     angle = 0.4
     c, sn = math.cos(angle), math.sin(angle)
@@ -653,7 +653,7 @@ def broad_phase_packing(seed):
 
 
 @pytest.fixture(scope="module")
-def broad_phase_stepper():
+def broad_phase_sim():
     s = Simulation(broad_phase_packing(1), safety=0.3, max_overlap=None)
     assert s.effects.clumps and s.effects.friction
     return s
@@ -676,12 +676,12 @@ def brute_force_pairs(w):
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
-def test_broad_phase_equals_brute_force(broad_phase_stepper, seed):
+def test_broad_phase_equals_brute_force(broad_phase_sim, seed):
     """contacts() equals the brute-force contact set exactly; same-body pairs never appear.
 
     Random packings with size ratio 1:10 and clumps, at the start and after motion through
     several rebuilds; same-body pairs are absent even from the neighbour rows."""
-    s = load_packing(broad_phase_stepper, broad_phase_packing(seed))
+    s = load_packing(broad_phase_sim, broad_phase_packing(seed))
     w = s.world
     body = w.desc.disc_body
     rebuilds0 = s.rebuild_count

@@ -539,3 +539,13 @@ def test_writers_refuse_a_non_finite_state(disc_run, tmp_path):
     with pytest.raises(ValueError, match=r"write_lammps: the state: disc_position .*row 0"):
         check_finite_arrays({"disc_position": np.array([[np.nan, 0.0]])}, "write_lammps: the state")
     check_finite_arrays({"disc_position": np.zeros((3, 2)), "body": np.arange(3)}, "fine")  # no error
+
+
+def test_a_biaxial_run_is_not_taken_for_its_simulation(disc_run, tmp_path):
+    """save_vtk, snapshot_of and write_lammps take a Simulation: a BiaxialRun given instead is
+    refused with one ValueError that names its .simulation, and nothing is written."""
+    for call in (lambda: vtk.save_vtk(tmp_path / "f.vtu", disc_run), lambda: td.snapshot_of(disc_run),
+                 lambda: lammps.write_lammps(tmp_path / "l", disc_run)):
+        with pytest.raises(ValueError, match=r"is not a Simulation \(a BiaxialRun's is"):
+            call()
+    assert not any(tmp_path.iterdir())

@@ -92,6 +92,32 @@ def test_observing_does_not_change_the_trajectory(monkeypatch):
         assert np.array_equal(out[True][key], out[False][key]), key
 
 
+def test_a_short_run_still_checks_dt_at_its_end(monkeypatch):
+    """With adapt_dt, a run shorter than adapt_interval checks dt once, at its end (as
+    run_until's chunks rely on), observed or not."""
+    real, checks = td.Simulation.critical_dt, []
+
+    def counted(self):
+        checks.append(self.step_count)
+        return real(self)
+    monkeypatch.setattr(td.Simulation, "critical_dt", counted)
+    with td.Simulation(pile(), adapt_dt=True, adapt_interval=500) as sim:
+        checks.clear()
+        sim.run(200)
+        sim.run(120, observe=lambda s: None, every=50)
+    assert checks == [200, 320]
+
+
+def test_an_interval_below_the_clocks_resolution_observes_every_step(fall):
+    """interval = 1e-20 s at t > 0 (below the clock's resolution): one call per step, no hang."""
+    sim = fall
+    sim.reset()
+    sim.run(3)
+    calls = []
+    sim.run(5, observe=lambda s: calls.append(s.step_count), interval=1e-20)
+    assert calls == [4, 5, 6, 7, 8]
+
+
 BAD = [
     (dict(observe=print), "every= (steps"),
     (dict(observe=print, every=5, interval=0.1), "one of the two"),

@@ -117,8 +117,8 @@ def test_strains_are_the_wall_displacements(tiny_test):
 
 @pytest.mark.slow
 def test_interrupted_run_resumes_bitwise(tiny_sample, tiny_test, tmp_path):
-    """A run saved after 3 history rows and resumed from its checkpoint (in a new World and
-    Stepper) produces the same history, bit for bit, as the uninterrupted run."""
+    """A run saved after 3 history rows and resumed from its checkpoint (in a new Simulation)
+    produces the same history, bit for bit, as the uninterrupted run."""
     b = BiaxialRun(tiny_sample, SHORT)
     b.run(stop=lambda: len(b.rows) >= 3)
     assert b.phase == "shear" and len(b.rows) == 3

@@ -1,6 +1,6 @@
 """Particle files of other codes (issue 24): CSV tables, LAMMPS data files and dumps read into a
 scene. Known answers: a LAMMPS export read back gives the state it was written from; a molecule
-of two discs becomes the rigid body LAMMPS's fix rigid makes of it; a scaled dump is unscaled
+of two discs becomes one rigid body of their summed mass and inertia; a scaled dump is unscaled
 by its box. Bad files are refused with one ValueError naming the line or column."""
 import math
 
@@ -141,6 +141,14 @@ def test_a_scaled_dump_is_unscaled_by_its_box(tmp_path):
     assert last.box == (0.0, 0.4, 0.0, 0.1)
 
 
+def test_molecule_zero_marks_free_discs(tmp_path):
+    """LAMMPS's molecule 0 is no molecule: its discs stay single bodies under rigid=True."""
+    path = tmp_path / "p.csv"
+    path.write_text("id,x,y,radius,mol\n1,0.02,0.02,0.004,0\n2,0.04,0.02,0.004,0\n"
+                    "3,0.06,0.02,0.004,5\n4,0.066,0.02,0.004,5\n")
+    assert td.builder_from(td.read_particles(path), rigid=True).finalize().body_count == 3
+
+
 BAD = [
     ("empty.csv", "", "empty"),
     ("nohead.csv", "x,y\n0.1,0.1\n", "no radius (or diameter) column"),
@@ -153,6 +161,13 @@ BAD = [
     ("style.data", "title\n\n1 atoms\n0 1 xlo xhi\n0 1 ylo yhi\n\nAtoms # full\n\n1 1 1 0 0.5 0.5 0\n",
      "atom style 'full' is not read"),
     ("frames.dump", DUMP, "frame=5: the dump has 2 frame(s)"),
+    ("inf-id.csv", "id,x,y,r\ninf,0,0,1\n", "the id column must hold integers"),
+    ("long.csv", "x,y,radius\n0.1,0.1,0.01,7\n", "line 2: 4 values, 3 expected"),
+    ("box.data", "title\n\n1 atoms\nabc 1 xlo xhi\n0 1 ylo yhi\n\nAtoms # sphere\n\n1 1 0.1 1 0.5 0.5 0\n",
+     "line 4: 'abc 1 xlo xhi': two numbers expected"),
+    ("velocity.data", "title\n\n1 atoms\n0 1 xlo xhi\n0 1 ylo yhi\n\nAtoms # sphere\n\n1 1 0.1 1 0.5 0.5 0\n"
+     "\nVelocities\n\ninf 0 0 0 0 0 0\n", "Velocities ids must be integers"),
+    ("onebox.dump", DUMP.replace("0.0 0.2\n", "0.0\n"), "no readable 'ITEM: BOX BOUNDS'"),
 ]
 
 
@@ -161,7 +176,7 @@ def test_bad_files_are_refused_in_one_line(tmp_path, name, text, words):
     path = tmp_path / name
     path.write_text(text)
     with pytest.raises(ValueError) as info:
-        td.read_particles(path, frame=5)
+        td.read_particles(path, frame={"frames.dump": 5, "onebox.dump": 0}.get(name, -1))
     assert words in str(info.value)
     assert "\n" not in str(info.value)
 

@@ -192,7 +192,7 @@ def test_bad_gif_flags_exit_2(args, word, tmp_path):
 # The controller (no window)
 # ---------------------------------------------------------------------------------------------
 CHEAP = dict(growth_stages=4, growth_steps=50, settle_steps_max=0)  # toggling never steps
-# Issue 5 asks for 50 switches. Each one builds a World and a Stepper, and Taichi compiles the
+# Issue 5 asks for 50 switches. Each one builds a Simulation, and Taichi compiles the
 # ~35 kernels of their new fields: about 1.2 CPU-s per switch with a warm offline cache, 5 CPU-s
 # cold (measured, taichi 1.7.4 CPU). The invariants below are exact after every switch, so a
 # leak of one tree per switch fails at the first; fewer switches would still catch it.

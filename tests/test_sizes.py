@@ -63,10 +63,11 @@ def test_sieve_draws_pass_each_sieve_as_the_curve_says():
 
 
 @pytest.mark.parametrize("sizes", [SizeDistribution(), LOGNORMAL, SIEVE], ids=["uniform", "lognormal", "sieve"])
-def test_mean_square_is_the_draws(sizes):
-    """E[d^2] by number, as the particle count uses it, within 1 % of 20 000 draws' mean (the
-    draws' relative standard error is below 0.3 %)."""
+def test_mean_and_mean_square_are_the_draws(sizes):
+    """E[d] (the inertial number's mean diameter) and E[d^2] (the particle count's) by number,
+    within 1 % of 20 000 draws' means (the draws' relative standard errors are below 0.3 %)."""
     d = draws(sizes)
+    assert sizes.mean(D_MIN, D_MAX) == pytest.approx(float(np.mean(d)), rel=0.01)
     assert sizes.mean_square(D_MIN, D_MAX) == pytest.approx(float(np.mean(d ** 2)), rel=0.01)
 
 

@@ -164,16 +164,17 @@ def step_count_of(data: dict) -> int:
     return int(data["state_step_count"])
 
 
-def restore(data: dict):
-    """A new ``Simulation`` in exactly the saved state."""
+def restore(data: dict, cls=None):
+    """A new ``Simulation`` (or ``cls``, a subclass) in exactly the saved state."""
     from taichidem.engine.simulation import Simulation
+    cls = cls or Simulation
     desc = description_of(data)
     settings = json.loads(str(data["json_stepper"]))
     # files from before the settings moved into json_stepper kept them in meta["simulation"]
     older = meta_of(data).get("simulation", {})
     timing = {k: settings.get(k, older.get(k, default))
               for k, default in (("safety", 0.5), ("adapt_dt", False), ("adapt_interval", 500))}
-    sim = Simulation(desc, reserve=tuple(settings.get("reserve", (0, 0))), dt=float(data["state_dt"]),
+    sim = cls(desc, reserve=tuple(settings.get("reserve", (0, 0))), dt=float(data["state_dt"]),
                      skin=settings["skin"], allow_unstable_dt=True, mode=settings["mode"],
                      parts=settings["parts"], max_radius=settings.get("max_radius"), max_overlap=None,
                      **timing)

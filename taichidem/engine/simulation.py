@@ -127,8 +127,6 @@ class Simulation:
         safety = self.safety
         self.world = world
         self.slot = slot
-        self.world = world
-        self.slot = slot
         self.effects = world.effects
         self.mode = mode
         desc = world.desc
@@ -206,7 +204,7 @@ class Simulation:
     def load(cls, path) -> Simulation:
         """The simulation saved at ``path`` (by ``save``), in exactly its saved state: it
         continues bit for bit as the saved run would have."""
-        return checkpoint.restore(checkpoint.load(path))
+        return checkpoint.restore(checkpoint.load(path), cls)
 
     def save(self, path, *, meta: dict | None = None) -> Path:
         """Write the whole state (description, bodies, walls, neighbour list, contact history,
@@ -230,9 +228,12 @@ class Simulation:
         observe: a function called with the simulation every ``every`` steps, or at the first
         step at or past each ``interval`` [s] of simulated time from now (t0 + k interval, k = 1,
         2, ...; one call per step at most), for sampling a run without a hand loop. Observing
-        does not change the trajectory: the steps are the same, in launches cut at the
-        observations (with ``adapt_dt`` the time step is still lowered every
-        ``adapt_interval`` steps, whatever the observations)."""
+        does not change the steps: they are the same, in launches cut at the observations
+        (with ``adapt_dt`` the time step is still lowered every
+        ``adapt_interval`` steps and at the end, whatever the observations). The clock
+        (``time``) is summed launch by launch, so a run cut at observations may differ from an
+        uncut one in the clock's last bit, which only a platen ramp reads (a run guard's
+        interval cuts launches alike)."""
         self._live()
         if (steps is None) == (duration is None):
             raise ValueError("run: give steps or duration, not both")
@@ -242,6 +243,7 @@ class Simulation:
         else:
             remaining = check_range("steps", steps, low=0, integer=True)
         next_step, every, next_time, interval = _observation_plan(self, observe, every, interval)
+        t0, k = self.time, 1   # time observations at t0 + k interval
         if wall_velocity is not None:
             self.set_wall_velocity(wall_velocity)
         since_adapt = 0
@@ -258,15 +260,21 @@ class Simulation:
             if duration is None:
                 remaining -= chunk
             since_adapt += chunk
-            if self.adapt_dt and since_adapt >= self.adapt_interval:
+            finished = (remaining if duration is None else
+                        int(np.ceil((end - self.time) / self.dt - 1e-9))) <= 0
+            # dt follows the contacts every adapt_interval steps and at the end of a run, as
+            # without observers (an observation's cut is not a check)
+            if self.adapt_dt and (since_adapt >= self.adapt_interval or finished):
                 self.dt = min(self.dt, self.safety * self.critical_dt())
                 since_adapt = 0
             if next_step is not None and self.step_count >= next_step:
                 next_step += every
                 observe(self)
             elif next_time is not None and self.time >= next_time * (1 - 1e-12):
-                while next_time <= self.time * (1 + 1e-12):
-                    next_time += interval
+                k = int(np.floor((self.time - t0) / interval)) + 1
+                next_time = t0 + k * interval
+                if next_time <= self.time:   # an interval below the clock's resolution here
+                    next_time = t0 + (k + 1) * interval
                 observe(self)
 
     STOP_RULES = ("unbalanced", "kinetic", "duration", "steps")
@@ -529,19 +537,19 @@ class Simulation:
         else:
             raise ValueError(f"wall={wall!r}: give a segment wall's index in [0, {len(walls) - 1}] "
                              "or its name" if walls else "wall: this scene has no segment walls")
-        settings, on = world.segment_servo.copy(), world.segment_servo_on.copy()
+        servo, on = world.segment_servo.copy(), world.segment_servo_on.copy()
         if off:
             if any(v is not None for v in (force, direction, speed)):
                 raise ValueError("set_segment_servo: off=True stops the servo; give no force, "
                                  "direction or speed with it")
             on[k] = False
-            world.set_segment_servo(settings, on)
+            world.set_segment_servo(servo, on)
             velocity = world.segment_state()["velocity"]
             velocity[k] = 0.0
             world.set_segment_motion(velocity=velocity)
             return
         if force is not None:
-            settings[k, 0] = check_range("force", force, low=0, low_open=True)
+            servo[k, 0] = check_range("force", force, low=0, low_open=True)
         if direction is not None:
             try:
                 d = np.asarray(direction, np.float64)
@@ -550,15 +558,15 @@ class Simulation:
             norm = float(np.hypot(*d)) if d.shape == (2,) and np.all(np.isfinite(d)) else 0.0
             if norm == 0.0:
                 raise ValueError(f"direction={direction!r} must be a finite, non-zero (x, y) vector")
-            settings[k, 1:3] = d / norm
+            servo[k, 1:3] = d / norm
         if speed is not None:
-            settings[k, 3] = check_range("speed", speed, low=0, low_open=True)
-        if settings[k, 0] <= 0.0 or not np.any(settings[k, 1:3]):
+            servo[k, 3] = check_range("speed", speed, low=0, low_open=True)
+        if servo[k, 0] <= 0.0 or not np.any(servo[k, 1:3]):
             raise ValueError(f"set_segment_servo: segment wall {k} never had a servo; give force= [N per m] "
                              "and direction= (x, y) to start one")
         on[k] = True
-        world.set_segment_servo(settings, on)
-        self.checks.boundary(float(settings[k, 3]), "a segment wall's servo speed cap")
+        world.set_segment_servo(servo, on)
+        self.checks.boundary(float(servo[k, 3]), "a segment wall's servo speed cap")
 
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies

@@ -112,9 +112,14 @@ class State:
                               int(cand.size), np.ascontiguousarray(d["wall_build_position"], np.float64),
                               float(d["wall_shift"]))
         if w.effects.segments:
-            if "segment_servo" in d:   # a state from before the servos could change has the description's
+            if "segment_servo" in d:
                 servo = np.asarray(d["segment_servo"], np.float64)
                 w.set_segment_servo(servo[:, :4], servo[:, 4] != 0)
+            else:   # a state from before the servos could change: the description's settings
+                sw = w.desc.segment_walls
+                w.set_segment_servo(np.array([[x.servo_force or 0.0, *(x.servo_direction or (0.0, 0.0)),
+                                               x.servo_speed] for x in sw], np.float64),
+                                    np.array([x.servo_force is not None for x in sw]))
             m = np.asarray(d["segment_motion"], np.float64)
             w.set_segment_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
             segment_walls.write_history(slot, np.ascontiguousarray(d["segment_near"], np.int32),

@@ -160,7 +160,7 @@ class BiaxialRun:
     assembly: a ``Sample`` (``taichidem.make_sample``) or any ``WorldDescription`` whose four walls
     enclose the particles. spec: the protocol (default ``BiaxialSpec()``; its ``local_damping``
     replaces the description's). mean_diameter [m] and density [kg/m^3] enter only the inertial
-    number: by default the sample's (mean of d_min and d_max; its material), or, for a
+    number: by default the sample's (the mean diameter of its size distribution; its material), or, for a
     description, the mean area-equivalent body diameter and the mass-weighted density.
     simulation_options: further ``Simulation`` options (``skin``, ``mode``, ``parts``). The run's
     ``simulation`` is the engine handle (its reports, ``save_vtk``, ``snapshot_of``).
@@ -175,7 +175,8 @@ class BiaxialRun:
         spec = spec or BiaxialSpec()
         if isinstance(assembly, Sample):
             sample, desc = assembly, assembly.description
-            mean_diameter = mean_diameter or 0.5 * (sample.spec.diameter_min + sample.spec.diameter_max)
+            mean_diameter = mean_diameter or sample.spec.sizes.mean(sample.spec.diameter_min,
+                                                                    sample.spec.diameter_max)
             density = density or sample.spec.material.density
         elif isinstance(assembly, WorldDescription):
             sample, desc = None, assembly
@@ -199,7 +200,7 @@ class BiaxialRun:
         self.density = density
         self.phase = "consolidate"
         self.rows: list[dict] = []
-        self.solid_area = float(np.sum(simulation.world.desc.body_area))
+        self.solid_area = float(np.sum(simulation.description.body_area))
         self.height_ref = self.width_ref = None
         self.porosity_consolidated = math.nan
         self.consolidation_steps = 0
@@ -229,7 +230,7 @@ class BiaxialRun:
         e = self.simulation.energy()
         return measure.history_row(
             step=int(self.simulation.step_count), time=float(self.simulation.time),
-            wall_position=self.simulation.world.box(), wall_force=np.maximum(self.simulation.wall_loads().force, 0.0),
+            wall_position=self.simulation.box(), wall_force=np.maximum(self.simulation.wall_loads().force, 0.0),
             height_ref=self.height_ref, width_ref=self.width_ref, solid_area=self.solid_area,
             coordination=coordination_number(self.simulation), kinetic_energy=e.kinetic,
             strain_rate=self.spec.strain_rate, mean_diameter=self.mean_diameter, density=self.density,
@@ -463,7 +464,7 @@ class BiaxialRun:
             sspec["material"] = Material(**sspec["material"])
             if "sizes" in sspec:   # a checkpoint from before sizes could be chosen has none
                 sspec["sizes"] = SizeDistribution.from_dict(sspec["sizes"])
-            sample = Sample(spec=SampleSpec(**sspec), description=simulation.world.desc, **info)
+            sample = Sample(spec=SampleSpec(**sspec), description=simulation.description, **info)
         self = cls.__new__(cls)
         self._setup(sample, BiaxialSpec(**meta["protocol"]), simulation,
                     meta["mean_diameter"], meta["density"])
@@ -484,9 +485,9 @@ class BiaxialRun:
         s = self.sample
         generation_time = s.generation_time if s else 0.0
         nan = math.nan
-        return dict(id=sample_id, edges=s.spec.edges if s else int(np.max(self.simulation.world.desc.body_edges)),
-                    particles=self.simulation.world.body_count,
-                    discs=self.simulation.world.disc_count, alpha=s.alpha if s else nan,
+        return dict(id=sample_id, edges=s.spec.edges if s else int(np.max(self.simulation.description.body_edges)),
+                    particles=self.simulation.description.body_count,
+                    discs=self.simulation.description.disc_count, alpha=s.alpha if s else nan,
                     porosity_generated=s.porosity if s else nan,
                     porosity_consolidated=self.porosity_consolidated,
                     peak_q_Pa=peaks.get("peak_q", nan), peak_phi_deg=peaks.get("peak_phi", nan),

@@ -113,9 +113,9 @@ def run_guard(run, *, checkpoint_path=None):
     ramp turns into other results. Between chunks the guard only reads: a guarded run is bit for
     bit the unguarded one."""
     spec = run.spec
-    _xl, _xr, yb, yt = (float(v) for v in run.simulation.world.box())
+    _xl, _xr, yb, yt = (float(v) for v in run.simulation.box())
     speed = GUARD_SPEED_FACTOR * max(spec.velocity_max, spec.strain_rate * (yt - yb))
-    mass = float(run.simulation.world.desc.body_mass.sum())
+    mass = float(run.simulation.description.body_mass.sum())
     guard = Guard(energy_limit=0.5 * mass * speed ** 2, checkpoint_path=checkpoint_path)
     guard.start(run.simulation)
 

@@ -60,6 +60,9 @@ def vtk_frame(sim) -> dict:
     """Everything one frame draws, as numpy copies of ``sim``'s state now (a ``Simulation``; a
     ``BiaxialRun``'s is its ``simulation``): the keys of the module docstring's
     fields plus ``time`` [s] and ``step``."""
+    if not hasattr(sim, "contacts") or not hasattr(sim, "world"):
+        raise ValueError(f"vtk_frame: {type(sim).__name__} is not a Simulation (a BiaxialRun's is "
+                         "its .simulation)")
     w = sim.world
     desc = w.desc
     now = w.state()

@@ -11,9 +11,10 @@ Masses: a file's mass column is taken as the disc's mass per metre of thickness,
 and a LAMMPS export of it (``taichidem.record.lammps``) mean by mass; a LAMMPS data file holds a
 density column, of which LAMMPS's read_data makes 4/3 pi r^3 x density, and that is read here
 too. Without a mass the disc gets its material's density x pi r^2. A rigid body made of a
-molecule's discs has their summed mass, their mass-weighted centre as its centroid and the sum
-of m (r^2 / 2 + |x - c|^2) as its inertia: what LAMMPS's ``fix rigid`` computes from its atoms
-(the overlaps of a clump's discs count twice; a taichidem clump carries its polygon's mass).
+molecule's discs has their summed mass and their mass-weighted centre as its centroid, as
+LAMMPS's ``fix rigid`` computes them from its atoms (the overlaps of a clump's discs count twice;
+a taichidem clump carries its polygon's mass), and the sum of m (r^2 / 2 + |x - c|^2) as its
+inertia, each disc's own m r^2 / 2 (fix rigid counts a sphere's, 2/5 m r^2).
 
 The readers are written here (the csv module and numpy parse the lines): no maintained library
 reads LAMMPS data files and dumps into numpy without also installing LAMMPS itself.
@@ -78,12 +79,14 @@ class Particles:
         return len(self.id)
 
 
-def _numbers(rows, names, where):
-    """The rows (lists of strings) as a float array, or ValueError naming the line and column."""
+def _numbers(rows, names, where, *, trailing=0):
+    """The rows (lists of strings) as a float array, or ValueError naming the line and column;
+    ``trailing``: values a row may carry after the named ones (a data file's image flags)."""
     out = np.empty((len(rows), len(names)))
     for i, (line_no, row) in enumerate(rows):
-        if len(row) < len(names):
-            raise ValueError(f"{where}, line {line_no}: {len(row)} values, {len(names)} expected "
+        if len(row) not in (len(names), len(names) + trailing):
+            more = f" (or {len(names) + trailing})" if trailing else ""
+            raise ValueError(f"{where}, line {line_no}: {len(row)} values, {len(names)}{more} expected "
                              f"({' '.join(names)})")
         for j, name in enumerate(names):
             try:
@@ -107,26 +110,24 @@ def _table(columns: dict, where: str, box=None) -> Particles:
     else:
         raise ValueError(f"{where}: no radius (or diameter) column; the columns allowed are "
                          f"{', '.join(sorted(COLUMNS))}")
-    ids = columns.get("id", np.arange(1, n + 1))
-    if np.any(ids != np.round(ids)):
-        raise ValueError(f"{where}: ids must be integers")
-
-    def integers(name):
-        value = columns.get(name)
+    def integers(name, value):
         if value is None:
             return None
-        if np.any(value != np.round(value)):
-            raise ValueError(f"{where}: the {name} column must hold integers")
+        if not (np.all(np.isfinite(value)) and np.all(value == np.round(value))
+                and np.all(np.abs(value) < 2.0 ** 53)):
+            raise ValueError(f"{where}: the {name} column must hold integers (finite, below 2^53)")
         return value.astype(np.int64)
+    ids = integers("id", columns.get("id", np.arange(1, n + 1, dtype=np.float64)))
     order = np.argsort(ids, kind="stable")
 
     def pick(a):
         return None if a is None else a[order]
     has_v = "vx" in columns or "vy" in columns
     velocity = np.column_stack([columns.get("vx", np.zeros(n)), columns.get("vy", np.zeros(n))]) if has_v else None
-    return Particles(id=ids.astype(np.int64)[order], position=np.column_stack([columns["x"], columns["y"]])[order],
+    return Particles(id=ids[order], position=np.column_stack([columns["x"], columns["y"]])[order],
                      radius=radius[order], mass=pick(columns.get("mass")), velocity=pick(velocity),
-                     spin=pick(columns.get("spin")), body=pick(integers("body")), type=pick(integers("type")),
+                     spin=pick(columns.get("spin")), body=pick(integers("body", columns.get("body"))),
+                     type=pick(integers("type", columns.get("type"))),
                      box=box, source=where)
 
 
@@ -188,10 +189,13 @@ def read_lammps_data(path, *, style: str | None = None) -> Particles:
                 style = " ".join(comment.split())
             continue
         if section is None:
-            if line.endswith("xlo xhi"):
-                box[0:2] = float(head[0]), float(head[1])
-            elif line.endswith("ylo yhi"):
-                box[2:4] = float(head[0]), float(head[1])
+            for key, at in (("xlo xhi", 0), ("ylo yhi", 2)):
+                if line.endswith(key):
+                    try:
+                        box[at:at + 2] = float(head[0]), float(head[1])
+                    except (ValueError, IndexError):
+                        raise ValueError(f"{where}, line {k}: {line!r}: two numbers expected before "
+                                         f"{key!r}") from None
         elif section == "Atoms":
             atoms.append((k, head))
         elif section == "Velocities":
@@ -208,7 +212,7 @@ def read_lammps_data(path, *, style: str | None = None) -> Particles:
     if not atoms:
         raise ValueError(f"{where}: no Atoms section")
     cols = ("id", "type") + DATA_STYLES[style]
-    a = _numbers(atoms, cols, where)
+    a = _numbers(atoms, cols, where, trailing=3)   # three image flags may follow
     c = {name: a[:, j] for j, name in enumerate(cols)}
     columns = dict(id=c["id"], type=c["type"], x=c["x"], y=c["y"], diameter=c["diameter"],
                    mass=4.0 / 3.0 * math.pi * (0.5 * c["diameter"]) ** 3 * c["density"])
@@ -216,6 +220,10 @@ def read_lammps_data(path, *, style: str | None = None) -> Particles:
         columns["body"] = c["molecule"]
     if velocities:
         v = _numbers(velocities, ("id", "vx", "vy", "vz", "wx", "wy", "wz"), where)
+        if not (np.all(np.isfinite(v[:, 0])) and np.all(np.abs(v[:, 0]) < 2.0 ** 53)):
+            raise ValueError(f"{where}: Velocities ids must be integers (finite, below 2^53)")
+        if not (np.all(np.isfinite(c["id"])) and np.all(np.abs(c["id"]) < 2.0 ** 53)):
+            raise ValueError(f"{where}: Atoms ids must be integers (finite, below 2^53)")
         by_id = {int(i): row for i, row in zip(v[:, 0], v)}
         missing = [int(i) for i in c["id"] if int(i) not in by_id]
         if missing:
@@ -246,8 +254,8 @@ def read_lammps_dump(path, *, frame: int = -1) -> Particles:
     try:
         kb = next(i for i, s in enumerate(block) if s.startswith("ITEM: BOX BOUNDS"))
         ka = next(i for i, s in enumerate(block) if s.startswith("ITEM: ATOMS"))
-        bx, by = (float(v) for v in block[kb + 1].split()[:2]), (float(v) for v in block[kb + 2].split()[:2])
-        box = (*bx, *by)
+        bx, by = block[kb + 1].split(), block[kb + 2].split()
+        box = (float(bx[0]), float(bx[1]), float(by[0]), float(by[1]))
     except (StopIteration, IndexError, ValueError):
         raise ValueError(f"{where}: frame {frame} has no readable 'ITEM: BOX BOUNDS' and 'ITEM: ATOMS' "
                          "lines") from None
@@ -292,7 +300,8 @@ def read_particles(path, *, frame: int = -1, style: str | None = None) -> Partic
 def builder_from(particles: Particles, *, materials=(Material(),), walls=None, rigid: bool = False,
                  kinematic=None) -> WorldBuilder:
     """A ``WorldBuilder`` of ``particles``: one disc body each (``rigid=False``), or one rigid body
-    per ``body`` (molecule) id (``rigid=True``; discs without one stay single). Material: the
+    per ``body`` (molecule) id (``rigid=True``; discs without one, or with molecule 0 or below,
+    LAMMPS's free atoms, stay single). Material: the
     file's type - 1 (LAMMPS types are 1-based) when there is more than one material, else 0.
     Walls: given, or a box at the file's box (a LAMMPS box, which an export pads: give the
     scene's walls to have them back), or (a CSV) one enclosing every disc with the largest radius
@@ -321,12 +330,15 @@ def builder_from(particles: Particles, *, materials=(Material(),), walls=None, r
     mass = p.mass if p.mass is not None else rho * math.pi * p.radius ** 2
     groups: list[np.ndarray]
     if rigid and p.body is not None:
-        _, first, inverse = np.unique(p.body, return_index=True, return_inverse=True)
+        # molecule 0 (or below) marks a free atom in LAMMPS: each such disc is a body of its own
+        key = np.where(p.body > 0, p.body, -1 - np.arange(p.count))
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
         groups = [np.flatnonzero(inverse == g) for g in np.argsort(first, kind="stable")]
     else:
         groups = [np.array([k]) for k in range(p.count)]
     for g in groups:
-        ident = int(p.body[g[0]]) if rigid and p.body is not None else int(p.id[g[0]])
+        body_of = p.body if rigid and p.body is not None else None
+        ident = int(body_of[g[0]]) if body_of is not None and body_of[g[0]] > 0 else int(p.id[g[0]])
         m = mass[g]
         total = float(m.sum())
         c = (m[:, None] * p.position[g]).sum(axis=0) / total

@@ -2,7 +2,8 @@
 
 Owns: ``SizeDistribution`` (the circumscribed diameters of a sample's particles within the
 spec's [diameter_min, diameter_max], with ``draw`` (one diameter from the sample's random
-stream), ``mean_square`` (E[d^2] by number, for the particle count before anything is drawn)
+stream), ``mean`` and ``mean_square`` (E[d] and E[d^2] by number: the inertial number's
+mean diameter, the particle count before anything is drawn)
 and ``check`` (one ValueError naming the setting and what is allowed)) and ``UNIFORM`` (the
 paper's, the default).
 
@@ -126,6 +127,25 @@ class SizeDistribution:
             d = float(min(max(math.exp(x), d_min), d_max))
             if rng.uniform(0.0, 1.0) < (d_min / d) ** 2:
                 return d
+
+    def mean(self, d_min: float, d_max: float) -> float:
+        """E[d] [m] by number (the mean diameter of the inertial number)."""
+        if self.kind == "uniform":
+            return 0.5 * (d_min + d_max)
+        if self.kind == "lognormal":
+            mu, s = self._log_params()
+            a, b = math.log(d_min), math.log(d_max)
+            inside = _phi((b - mu) / s) - _phi((a - mu) / s)
+            shifted = _phi((b - mu - s * s) / s) - _phi((a - mu - s * s) / s)
+            return math.exp(mu + 0.5 * s * s) * shifted / inside
+        # E_n[d] = E_area[d^-1] / E_area[d^-2], each stretch as in mean_square
+        inv1 = inv2 = 0.0
+        for (d0, f0), (d1, f1) in zip(self.sieve, self.sieve[1:]):
+            if f1 > f0:
+                slope = (f1 - f0) / math.log(d1 / d0)
+                inv1 += slope * (1.0 / d0 - 1.0 / d1)
+                inv2 += slope * (d0 ** -2 - d1 ** -2) / 2.0
+        return inv1 / inv2
 
     def mean_square(self, d_min: float, d_max: float) -> float:
         """E[d^2] [m^2] by number."""

@@ -235,6 +235,9 @@ def snapshot_of(sim, *, caption: str = "", chains: bool = True,
     body_value: optional per-body values for ``render_frame(color_by="value")``.
     Cost: a few field copies and numpy work; nothing is recorded during the steps.
     """
+    if not hasattr(sim, "contacts") or not hasattr(sim, "world"):
+        raise ValueError(f"snapshot_of: {type(sim).__name__} is not a Simulation (a BiaxialRun's is "
+                         "its .simulation)")
     w = sim.world
     desc = w.desc
     now = w.state()
