@@ -3,7 +3,8 @@
 Owns: backend selection (names -> Taichi archs, never ``ti.gpu``), precision, thread count,
 the arithmetic mode (``fast_math``), the offline kernel cache (one folder per CPU kind, since
 Taichi compiles for the host's instruction set: a home folder shared by the machines of a
-cluster must not hand one CPU's kernels to another), the CPU the kernels are compiled for
+cluster must not hand one CPU's kernels to another; a lock a killed process left in it is
+cleared, ``clear_stale_lock``), the CPU the kernels are compiled for
 (``cpu_info()``) and the record of what was started (``runtime_info()``).
 
 Reproducible by default: ``fast_math=False`` keeps LLVM from reassociating, contracting to FMA
@@ -21,6 +22,7 @@ import hashlib
 import io
 import os
 import platform
+import time
 from functools import lru_cache
 
 _ARCH_NAMES = ("cpu", "cuda", "vulkan", "gpu")
@@ -90,6 +92,25 @@ def _cache_folder() -> str:
     return os.path.join(base, f"taichidem-{cpu['machine']}-{kind}")
 
 
+#: a Taichi offline-cache lock older than this [s] is taken as left by a killed process
+STALE_LOCK_AGE = 60.0
+
+
+def clear_stale_lock(folder: str, age: float = STALE_LOCK_AGE) -> bool:
+    """Remove ``folder``/ticache.lock if it is older than ``age`` seconds; True if removed.
+    Taichi holds the lock only while it reads or writes the cache index (well under a second);
+    a process killed meanwhile (a SIGKILL, a crash) leaves it, and every later process then
+    warns on stderr that the lock failed and does not update the cache."""
+    lock = os.path.join(folder, "ticache.lock")
+    try:
+        if time.time() - os.path.getmtime(lock) > age:
+            os.remove(lock)
+            return True
+    except OSError:   # no lock, or another process removed it first
+        pass
+    return False
+
+
 def check_settings(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                    fast_math: bool = False) -> None:
     """ValueError naming the first of ``init``'s settings out of its range (nothing started):
@@ -137,8 +158,10 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
 
     archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan,
              "gpu": [ti.cuda, ti.vulkan]}[arch]
+    cache = _cache_folder()
+    clear_stale_lock(cache)
     kwargs = dict(arch=archs, default_fp=ti.f64 if precision == "f64" else ti.f32,
-                  default_ip=ti.i32, offline_cache=True, offline_cache_file_path=_cache_folder(),
+                  default_ip=ti.i32, offline_cache=True, offline_cache_file_path=cache,
                   random_seed=0, debug=debug, fast_math=fast_math, log_level=ti.WARN if quiet else ti.INFO,
                   kernel_profiler=profile)
     if threads is not None:
