@@ -30,6 +30,8 @@ _NAMES = {
     # scenes as data
     "Material": "taichidem.scene", "Wall": "taichidem.scene", "box_walls": "taichidem.scene",
     "SegmentWall": "taichidem.scene",
+    # motion as a function of time (segment walls, held bodies), computed in the step
+    "Motion": "taichidem.scene", "Sine": "taichidem.scene", "Table": "taichidem.scene",
     "Effects": "taichidem.scene", "WorldDescription": "taichidem.scene",
     "WALL_NAMES": "taichidem.scene",
     # sin/cos with the same bytes on every CPU (for scene coordinates; np.sin's depend on it)
@@ -104,7 +106,18 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
         random_polygon,
     )
     from taichidem.sample.readers import builder_from, read_particles
-    from taichidem.scene import WALL_NAMES, Effects, Material, SegmentWall, Wall, WorldDescription, box_walls
+    from taichidem.scene import (
+        WALL_NAMES,
+        Effects,
+        Material,
+        Motion,
+        SegmentWall,
+        Sine,
+        Table,
+        Wall,
+        WorldDescription,
+        box_walls,
+    )
     from taichidem.scene.exact import sincos
     from taichidem.show import GifWriter, render_frame, snapshot_of, write_png
 

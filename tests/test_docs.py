@@ -51,6 +51,15 @@ def _summary(obj) -> str:
     return first.rstrip(".") + "."
 
 
+def _public(td, name):
+    """The object behind ``td.name``, from the module ``_NAMES`` loads it from (``td.show``
+    may resolve to the callable package ``taichidem.show`` once that is imported)."""
+    import importlib
+    if name == "paper":
+        return td.paper
+    return getattr(importlib.import_module(td._NAMES[name]), name)
+
+
 def reference() -> str:
     """The section of docs/api.md that lists every public name with its docstring's summary,
     grouped by the layer that owns it."""
@@ -61,7 +70,7 @@ def reference() -> str:
                  and td._NAMES[n].split(".")[1:2] == ([layer] if layer else [])]
         if names:
             lines += [f"**{title}**", ""]
-            lines += [f"- `td.{n}`: {_summary(getattr(td, n))}" for n in names]
+            lines += [f"- `td.{n}`: {_summary(_public(td, n))}" for n in names]
             lines.append("")
     return "\n".join(lines + [REFERENCE_END])
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from taichidem.scene.description import WorldDescription
 from taichidem.scene.materials import Material
+from taichidem.scene.motion import Motion
 from taichidem.scene.segments import SegmentWall
 from taichidem.scene.validate import check_finite_arrays
 from taichidem.scene.walls import Wall
@@ -51,7 +52,8 @@ def capture(sim, meta: dict | None = None) -> dict:
                  damping_shear=desc.damping_shear,
                  effects_forced=[list(item) for item in desc.effects_forced],
                  start_scale=desc.start_scale,
-                 segment_walls=[sw.as_dict() for sw in desc.segment_walls])
+                 segment_walls=[sw.as_dict() for sw in desc.segment_walls],
+                 body_motion=[[int(b), m.as_dict()] for b, m in desc.body_motion])
     settings = dict(skin=sim.skin, cell_size=sim.cell_size, grid_nx=sim.grid_nx,
                     grid_ny=sim.grid_ny, mode=sim.mode, parts=sim.parts,
                     reserve=[sim.slot.body_capacity, sim.slot.disc_capacity],
@@ -143,16 +145,9 @@ def description_of(data: dict) -> WorldDescription:
                             body_outline=tuple(outlines),
                             effects_forced=tuple((str(k), bool(v)) for k, v in scene.get("effects_forced", ())),
                             start_scale=float(scene.get("start_scale", 1.0)),
-                            segment_walls=tuple(_segment_wall(d) for d in scene.get("segment_walls", ())),
+                            segment_walls=tuple(SegmentWall.from_dict(d) for d in scene.get("segment_walls", ())),
+                            body_motion=tuple((int(b), Motion.from_dict(m)) for b, m in scene.get("body_motion", ())),
                             **{k: data[f"desc_{k}"] for k in _DESC_OPTIONAL if f"desc_{k}" in data})
-
-
-def _segment_wall(d: dict) -> SegmentWall:
-    d = dict(d)
-    for k in ("velocity", "pivot", "servo_direction"):
-        if d.get(k) is not None:
-            d[k] = tuple(d[k])
-    return SegmentWall(**d)
 
 
 def state_of(data: dict) -> dict:

@@ -61,13 +61,14 @@ class Slot:
     that leases it."""
 
     def __init__(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int,
-                 segments: int = 1, segment_walls: int = 1):
+                 segments: int = 1, segment_walls: int = 1, movers: int = 1, knots: int = 1):
         self.kind = kind
         self.effects = kind.effects
         self.multi_material = kind.multi_material
         self.disc_capacity, self.body_capacity = discs, bodies
         self.cell_capacity, self.material_capacity = cells, materials
         self.segment_capacity, self.segment_wall_capacity = segments, segment_walls
+        self.mover_capacity, self.knot_capacity = movers, knots
         self.in_use = False
         D, B, C, M = discs, bodies, cells, materials
         fb = ti.FieldsBuilder()
@@ -184,6 +185,7 @@ class Slot:
         soa(D, self.wall_candidate, self.candidate_wall_force)
         self._segment_fields(fb, D, M, segments, segment_walls)
         self._body_extras(fb, B)
+        self._motion_fields(fb, movers, knots)
         self._tree = fb.finalize()
         self._list_tree = None
         self.list_capacity = 0
@@ -245,6 +247,24 @@ class Slot:
         fb.dense(ti.i, B if self.effects.external else 1).place(self.body_external_force,
                                                                 self.body_external_torque)
 
+    def _motion_fields(self, fb, movers, knots) -> None:
+        """Walls and held bodies moved by functions of time (taichidem.engine.motion); one
+        element each without them."""
+        if not self.effects.motion:
+            movers = knots = 1
+        self.mover_count = ti.field(ti.i32)
+        # the motion clock: step k is at clock_time + (k - clock_step) dt (engine.state.State.set_clock)
+        self.clock_time, self.clock_step = ti.field(ti.f64), ti.field(ti.i64)
+        fb.place(self.mover_count, self.clock_time, self.clock_step)
+        self.mv_target, self.mv_mode = ti.field(ti.i32), ti.field(ti.i32)  # wall w, or -1 - body; by position
+        fb.dense(ti.i, movers).place(self.mv_target, self.mv_mode)
+        # per component (x, y, angle of each mover): kind, parameters, its knots
+        self.mv_kind, self.mv_start, self.mv_knots = ti.field(ti.i32), ti.field(ti.i32), ti.field(ti.i32)
+        self.mv_param = ti.Vector.field(4, float)
+        fb.dense(ti.i, 3 * movers).place(self.mv_kind, self.mv_start, self.mv_knots, self.mv_param)
+        self.mv_knot = ti.Vector.field(3, float)   # time, value, integral from 0
+        fb.dense(ti.i, knots).place(self.mv_knot)
+
     def alloc_list(self, rows: int) -> None:
         """(Re)allocate the two neighbour-list buffers for ``rows`` rows each. Old contents are
         dropped: callers rebuild (or load) the list afterwards. A new list means new kernels for
@@ -260,10 +280,11 @@ class Slot:
         self.list_capacity = rows
 
     def fits(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int,
-             segments: int = 1, segment_walls: int = 1) -> bool:
+             segments: int = 1, segment_walls: int = 1, movers: int = 1, knots: int = 1) -> bool:
         return (self.kind == kind and discs <= self.disc_capacity and bodies <= self.body_capacity
                 and cells <= self.cell_capacity and materials <= self.material_capacity
-                and segments <= self.segment_capacity and segment_walls <= self.segment_wall_capacity)
+                and segments <= self.segment_capacity and segment_walls <= self.segment_wall_capacity
+                and movers <= self.mover_capacity and knots <= self.knot_capacity)
 
     def size(self) -> int:
         return self.disc_capacity + self.body_capacity + self.cell_capacity
@@ -274,20 +295,21 @@ _created = 0
 
 
 def lease(kind: Kind, discs: int, bodies: int, cells: int, materials: int,
-          segments: int = 1, segment_walls: int = 1) -> Slot:
+          segments: int = 1, segment_walls: int = 1, movers: int = 1, knots: int = 1) -> Slot:
     """A free slot of this kind that fits (the smallest), or a new one in the capacity class of
     the request. The slot is marked in use until ``release``."""
     global _created
     generation = runtime_generation()
     _pool[:] = [s for s in _pool if s.generation == generation]  # drop slots of a reset runtime
     free = [s for s in _pool if not s.in_use
-            and s.fits(kind, discs, bodies, cells, materials, segments, segment_walls)]
+            and s.fits(kind, discs, bodies, cells, materials, segments, segment_walls, movers, knots)]
     if free:
         slot = min(free, key=Slot.size)
     else:
         slot = Slot(kind, capacity(discs, _MIN_DISCS), capacity(bodies, _MIN_DISCS),
                     capacity(cells, _MIN_CELLS), capacity(materials, _MIN_MATERIALS),
-                    capacity(segments, 16), capacity(segment_walls, 4))
+                    capacity(segments, 16), capacity(segment_walls, 4), capacity(movers, 4),
+                    capacity(knots, 64))
         slot.generation = generation
         _pool.append(slot)
         _created += 1

@@ -423,6 +423,7 @@ class Simulation:
         settings.clear_history(self.slot)
         self.world._upload_segments()
         self.state.step_count, self.state.time = 0, 0.0
+        self.state.set_clock(0.0, 0)
         self.rebuild()
 
     @property
@@ -508,6 +509,10 @@ class Simulation:
         and spins (W,) [rad/s], in the order of the description's ``segment_walls``; those not
         given keep their values."""
         world = self._live_world()
+        timed = [w for w, wl in enumerate(world.desc.segment_walls) if wl.motion.timed]
+        if timed and (velocity is not None or spin is not None):
+            raise ValueError(f"set_segment_motion: segment wall(s) {timed} move by a function of time "
+                             "(their velocity and spin are computed each step); set pivot or angle only")
         world.set_segment_motion(pivot=pivot, angle=angle, velocity=velocity, spin=spin)
         st = world.segment_state()
         wall_of = world.segments["wall"]
@@ -571,8 +576,16 @@ class Simulation:
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
         with indices ``bodies``: a kinematic body keeps them (a prescribed path is a sequence of
-        such settings between runs), a free one starts from them."""
+        such settings between runs), a free one starts from them. A body moved by a function of
+        time (``add_disc(..., motion=td.Motion(...))``) is refused: its step computes them."""
         self._live()
+        timed = {b for b, _ in self.world.desc.body_motion}
+        given = np.atleast_1d(np.asarray(bodies))
+        hit = sorted(timed & {int(b) for b in given.ravel() if np.issubdtype(type(b), np.integer)}) \
+            if given.dtype.kind in "iu" else []
+        if hit:
+            raise ValueError(f"set_body_motion: body(ies) {hit} move by a function of time (their "
+                             "velocity and spin are computed each step)")
         self.world.set_body_motion(bodies, velocity=velocity, spin=spin)
 
     def insert(self, bodies, *, max_overlap: float = 0.0) -> np.ndarray:

@@ -26,10 +26,35 @@ class State:
     def __init__(self, world, dt: float):
         self.world = world
         self.step_count = 0        # steps taken
-        self.time = 0.0            # simulated time [s]
-        self.dt = float(dt)        # time step [s]
+        self.time = 0.0            # simulated time [s], summed launch by launch
+        self._dt = float(dt)       # time step [s]
         self.current = 0           # neighbour-list buffer in use
         self.rebuild_count = 0     # neighbour-list rebuilds so far
+        self.set_clock(0.0, 0)
+
+    @property
+    def dt(self) -> float:
+        """Time step [s]; a new value restarts the motion clock here (``set_clock``)."""
+        return self._dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        value = float(value)
+        if value != self._dt:
+            self._dt = value
+            self.set_clock(self.time, self.step_count)
+
+    def set_clock(self, time: float, step: int) -> None:
+        """The motion clock's origin: functions of time (``taichidem.engine.motion``) read the
+        time of step k as time + (k - step) dt, the same bytes however a run is cut into
+        launches and checkpoints (``time`` itself is summed per launch and may differ in its
+        last bit)."""
+        self.clock = (float(time), int(step))
+        w = self.world
+        if w.effects.motion:
+            slot = w.check_alive()
+            slot.clock_time[None] = self.clock[0]
+            slot.clock_step[None] = self.clock[1]
 
     def state_dict(self) -> dict:
         """Numpy copies of the whole state: ``body_*`` and ``wall_*`` as ``World.state()``, plus
@@ -61,6 +86,7 @@ class State:
                    wall_build_position=wall_build, wall_shift=np.float64(slot.wall_shift[None]),
                    step_count=np.int64(self.step_count), time=np.float64(self.time),
                    dt=np.float64(self.dt), rebuild_count=np.int64(self.rebuild_count),
+                   clock=np.array([self.clock[0], float(self.clock[1])], np.float64),
                    format_version=np.int64(FORMAT_VERSION))
         if w.effects.segments:
             seg = w.segment_state()
@@ -133,6 +159,8 @@ class State:
         self.time = float(d["time"])
         self.dt = float(d["dt"])
         self.rebuild_count = int(d["rebuild_count"])
+        clock = d.get("clock")   # a state from before the motion clock: it starts here
+        self.set_clock(*((float(clock[0]), int(clock[1])) if clock is not None else (self.time, self.step_count)))
 
 
 _KEYS = ("body_position", "body_angle", "body_velocity", "body_spin", "wall_position",

@@ -67,6 +67,7 @@ from .contact import (
 )
 from .exact import finite, sincos
 from .fields import NO_BODY
+from .motion import apply_motion
 from .segment_walls import segment_contacts, segment_walls_move
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -483,6 +484,8 @@ def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: 
     n, nb = s.disc_count[None], s.body_count[None]
     while done < count and need & 3 == 0:
         control_walls(s, step0 + done, t0 + done * dt)
+        if ti.static(s.effects.motion):
+            apply_motion(s, step0 + done)
         disc_contacts(s, True, nbr, shear, cur, 0, n)
         wall_contacts(s)
         if ti.static(s.effects.segments):
@@ -501,6 +504,8 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
               step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """One step, each part on its own thread (contacts, then bodies). Returns ``flags(s)``."""
     control_walls(s, step0, t0)
+    if ti.static(s.effects.motion):
+        apply_motion(s, step0)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
         disc_contacts(s, True, nbr, shear, cur, s.part_disc_start[p], s.part_disc_start[p + 1])
@@ -525,6 +530,8 @@ def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur
                  step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """One step, its loops over all threads (full list). Returns ``flags(s)``."""
     control_walls(s, step0, t0)
+    if ti.static(s.effects.motion):
+        apply_motion(s, step0)
     disc_contacts(s, False, nbr, shear, cur, 0, s.disc_count[None])
     wall_contacts(s)
     if ti.static(s.effects.segments):

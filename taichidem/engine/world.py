@@ -18,11 +18,12 @@ from dataclasses import replace
 import numpy as np
 import taichi as ti
 
-from taichidem.engine import fields, segment_walls
+from taichidem.engine import fields, motion, segment_walls
 from taichidem.engine.exact import sincos
 from taichidem.engine.runtime import ensure_init, runtime_generation
 from taichidem.scene.description import WorldDescription
 from taichidem.scene.materials import damping_ratio
+from taichidem.scene.motion import pack_motions
 from taichidem.scene.segments import flatten_segments
 from taichidem.scene.validate import check_range
 
@@ -55,6 +56,17 @@ def contact_tables(desc: WorldDescription):
             wall[a, w] = (series(ma.kn, wl.kn), series(ma.ks, wl.ks), min(ma.friction, wl.friction),
                           _zeta(desc, ma))
     return pair, wall
+
+
+def motions_of(desc: WorldDescription) -> dict:
+    """The movers of ``desc`` (segment walls with a function of time, in wall order, then the
+    held bodies of ``body_motion``) as ``pack_motions`` arrays, with ``target`` (M,): the wall
+    index, or -1 - the body index."""
+    walls = [(w, wl.motion) for w, wl in enumerate(desc.segment_walls) if wl.motion.timed]
+    movers = walls + [(-1 - int(b), m) for b, m in desc.body_motion]
+    out = pack_motions([m for _, m in movers])
+    out["target"] = np.array([t for t, _ in movers], np.int32)
+    return out
 
 
 def segment_table(desc: WorldDescription) -> np.ndarray:
@@ -122,8 +134,10 @@ class World:
         self.segment_wall_count = len(desc.segment_walls)
         rb, rd = (check_range("reserve bodies", reserve[0], low=0, integer=True),
                   check_range("reserve discs", reserve[1], low=0, integer=True))
+        self.motions = motions_of(desc)
         self.slot = fields.lease(self.kind, max(n, rd), max(b, rb), nx * ny, m,
-                                 max(self.segment_count, 1), max(self.segment_wall_count, 1))
+                                 max(self.segment_count, 1), max(self.segment_wall_count, 1),
+                                 max(len(self.motions["target"]), 1), max(len(self.motions["knot"]), 1))
         self._generation = runtime_generation()
         self._finalizer = weakref.finalize(self, fields.release, self.slot)
         self.version = 0  # bumped whenever state is set from outside (the simulation then rebuilds)
@@ -136,6 +150,13 @@ class World:
         _clear_discs(self.slot, 0, n)  # a reused slot holds the last world's forces
         self._upload_segments()
         self._upload_body_extras(desc)
+        if self.effects.motion:
+            mv = self.motions
+            ints = np.concatenate([np.column_stack([mv["target"], mv["mode"]]).ravel(),
+                                   np.column_stack([mv["kind"], mv["start"], mv["count"]]).ravel()])
+            flo = np.concatenate([mv["param"].ravel(), mv["knot"].ravel()])
+            motion.upload_motion(self.slot, np.ascontiguousarray(ints, np.int32),
+                                 np.ascontiguousarray(flo, np.float64), len(mv["target"]), len(mv["knot"]))
         self.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
                             body_velocity=desc.body_velocity, body_spin=desc.body_spin,
                             wall_position=np.array([w.position for w in desc.walls]),
@@ -174,7 +195,8 @@ class World:
         if not self.effects.segments:
             return
         sw, seg = self.desc.segment_walls, self.segments
-        per_wall = [[*seg["pivot"][w], *wl.velocity, wl.spin, wl.servo_force or 0.0,
+        start = [wl.motion.velocity_at(0.0) for wl in sw]   # (vx, vy, spin) at t = 0
+        per_wall = [[*seg["pivot"][w], *start[w], wl.servo_force or 0.0,
                      *(wl.servo_direction or (0.0, 0.0)), wl.servo_speed] for w, wl in enumerate(sw)]
         flo = np.concatenate([np.column_stack([seg["a0"], seg["b0"]]).ravel(),
                               np.ravel(per_wall), self.segment_table.ravel()])
@@ -184,7 +206,7 @@ class World:
                                       np.ascontiguousarray(ints, np.int32), self.segment_count,
                                       self.segment_wall_count, self.material_count)
         self.set_segment_motion(pivot=seg["pivot"], angle=np.zeros(len(sw)),
-                                velocity=[wl.velocity for wl in sw], spin=[wl.spin for wl in sw])
+                                velocity=[v[:2] for v in start], spin=[v[2] for v in start])
         # the servos' settings now (force, direction x, y, speed cap; mode), changed by set_segment_servo
         self.segment_servo = np.array([[wl.servo_force or 0.0, *(wl.servo_direction or (0.0, 0.0)),
                                         wl.servo_speed] for wl in sw], np.float64)
@@ -239,6 +261,9 @@ class World:
             body_kinematic=cat("body_kinematic", lambda k: np.zeros(k, bool)),
             body_force=cat("body_force", lambda k: np.zeros((k, 2))),
             body_torque=cat("body_torque", lambda k: np.zeros(k)))
+        if part.body_motion:
+            raise ValueError("insert: a body moved by a function of time must be in the scene from "
+                             "the start (its motion is compiled with the scene)")
         if kind_of(merged) != self.kind:
             raise ValueError(
                 f"insert: the new bodies need effects this simulation was not compiled with "

@@ -11,6 +11,7 @@ from typing import cast
 import numpy as np
 
 from taichidem.scene import Material, WorldDescription, check_range
+from taichidem.scene.motion import Motion
 
 
 class WorldBuilder:
@@ -28,7 +29,7 @@ class WorldBuilder:
 
     def add_body(self, *, disc_offset, disc_radius, mass, inertia, position, angle=0.0,
                  velocity=(0.0, 0.0), spin=0.0, material=0, edges=0, area=None, outline=None,
-                 kinematic=False) -> int:
+                 kinematic=False, motion=None) -> int:
         """Add a rigid body made of discs (offsets in the body frame about its centroid [m]).
 
         disc_offset (k, 2) [m] finite, disc_radius (k,) [m] positive and finite, mass [kg/m] and
@@ -37,7 +38,10 @@ class WorldBuilder:
         area [m^2] positive (default: the sum of the disc areas), outline (m, 2) [m] polygon
         vertices in the body frame or None; kinematic: the body moves at its velocity and spin
         whatever the forces on it (held in place with both zero; change them with
-        ``Simulation.set_body_motion``). A bad value raises ValueError naming it."""
+        ``Simulation.set_body_motion``); motion: a ``td.Motion`` for a kinematic body, its
+        velocity and spin or its displacement and rotation as functions of time, computed in the
+        step (a constant velocity is the same as ``velocity``/``spin``). A bad value raises
+        ValueError naming it."""
         try:
             off = np.asarray(disc_offset, dtype=np.float64)
             rad = np.atleast_1d(np.asarray(disc_radius, dtype=np.float64))
@@ -74,16 +78,28 @@ class WorldBuilder:
                     not np.all(np.isfinite(outline)):
                 raise ValueError(f"outline must be (m, 2) finite polygon vertices with m >= 3 [m] "
                                  f"or None; got shape {outline.shape}")
+        if motion is not None:
+            if not isinstance(motion, Motion):
+                raise ValueError(f"motion={motion!r} must be a td.Motion (or None)")
+            if not kinematic:
+                raise ValueError("motion: a prescribed motion drives a held body; add it with "
+                                 "kinematic=True")
+            if np.any(vel != 0) or spin != 0:
+                raise ValueError("motion: give the body's velocity and spin in its Motion, not beside it")
+            if not motion.timed:
+                vel = np.array(motion.velocity, np.float64)
+                spin = motion.spin
+                motion = None
         self._bodies.append(dict(off=off, rad=rad, mass=float(mass), inertia=float(inertia),
                                  pos=pos, angle=float(angle),
                                  vel=vel, spin=float(spin),
                                  mat=int(material), edges=int(edges),
                                  area=float(area) if area is not None else float(np.sum(np.pi * rad ** 2)),
-                                 outline=outline, kinematic=bool(kinematic)))
+                                 outline=outline, kinematic=bool(kinematic), motion=motion))
         return len(self._bodies) - 1
 
     def add_disc(self, *, radius, position, density=None, velocity=(0.0, 0.0), spin=0.0,
-                 material=0, kinematic=False) -> int:
+                 material=0, kinematic=False, motion=None) -> int:
         """Add a free disc: a body with one disc (mass rho*pi*r^2, inertia m r^2 / 2)."""
         check_range("radius", radius, low=0, low_open=True)
         if not (isinstance(material, (int, np.integer)) and 0 <= material < len(self.materials)):
@@ -94,10 +110,10 @@ class WorldBuilder:
         return self.add_body(disc_offset=[[0.0, 0.0]], disc_radius=[radius], mass=m,
                              inertia=0.5 * m * radius ** 2, position=position, velocity=velocity,
                              spin=spin, material=material, edges=0, area=math.pi * radius ** 2,
-                             kinematic=kinematic)
+                             kinematic=kinematic, motion=motion)
 
     def add_clump(self, clump, *, position, angle=0.0, velocity=(0.0, 0.0), spin=0.0,
-                  material=0, kinematic=False) -> int:
+                  material=0, kinematic=False, motion=None) -> int:
         """Add a clump from ``taichidem.sample`` (a Clump: discs about the polygon centroid);
         mass and inertia from the polygon itself times the material density."""
         if not all(hasattr(clump, k) for k in ("disc_offset", "disc_radius", "area", "inertia")):
@@ -111,7 +127,7 @@ class WorldBuilder:
                              mass=rho * clump.area, inertia=rho * clump.inertia,
                              position=position, angle=angle, velocity=velocity, spin=spin,
                              material=material, edges=clump.edges, area=clump.area,
-                             outline=clump.polygon, kinematic=kinematic)
+                             outline=clump.polygon, kinematic=kinematic, motion=motion)
 
     def finalize(self, *, gravity=(0.0, 0.0), local_damping=0.0, damping_normal=0.0,
                  damping_shear=0.0, walls=None, spatial_sort=False, effects=None,
@@ -165,7 +181,8 @@ class WorldBuilder:
             effects_forced=tuple(sorted((effects or {}).items())),
             start_scale=check_range("start_scale", start_scale, low=0, high=1, low_open=True),
             segment_walls=tuple(segment_walls),
-            body_kinematic=np.array([b["kinematic"] for b in bs]) if any(b["kinematic"] for b in bs) else None)
+            body_kinematic=np.array([b["kinematic"] for b in bs]) if any(b["kinematic"] for b in bs) else None,
+            body_motion=tuple((k, b["motion"]) for k, b in enumerate(bs) if b["motion"] is not None))
         desc.validate()
         return desc
 

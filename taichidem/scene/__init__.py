@@ -5,6 +5,7 @@ Nothing here imports Taichi; every user-facing value is validated here (``check_
 from taichidem.scene.description import WorldDescription
 from taichidem.scene.effects import Effects
 from taichidem.scene.materials import Material
+from taichidem.scene.motion import Motion, Sine, Table
 from taichidem.scene.segments import SegmentWall
 from taichidem.scene.validate import check_range
 from taichidem.scene.walls import INWARD_SIGN, WALL_INWARD_NORMAL, WALL_NAMES, Wall, box_walls
@@ -15,7 +16,10 @@ __all__ = [
            "WALL_NAMES",
            "Effects",
            "Material",
+           "Motion",
            "SegmentWall",
+           "Sine",
+           "Table",
            "Wall",
            "WorldDescription",
            "box_walls",

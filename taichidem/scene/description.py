@@ -15,6 +15,7 @@ import numpy as np
 from taichidem.scene import exact
 from taichidem.scene.effects import Effects
 from taichidem.scene.materials import Material
+from taichidem.scene.motion import Motion, is_function
 from taichidem.scene.segments import SegmentWall
 from taichidem.scene.validate import check_range
 from taichidem.scene.walls import Wall
@@ -61,6 +62,8 @@ class WorldDescription:
     #                              spin whatever the forces (a held body: both zero), or None
     body_force: np.ndarray | None = None   # (body_count, 2) external force [N per m], or None
     body_torque: np.ndarray | None = None  # (body_count,) external torque [N m per m], or None
+    body_motion: tuple = ()      # (body index, Motion) of each held body moved by a function of
+    #                              time (taichidem.scene.motion), in body order
 
     @property
     def disc_count(self) -> int:
@@ -88,6 +91,7 @@ class WorldDescription:
             any(m.friction > 0 and m.ks > 0 for m in mats)
         external = any(a is not None and np.any(np.asarray(a) != 0)
                        for a in (self.body_force, self.body_torque))
+        turns = any(is_function(m.components[2]) or m.components[2] != 0.0 for _, m in self.body_motion)
         return Effects(
             gravity=bool(self.gravity[0] != 0.0 or self.gravity[1] != 0.0),
             friction=friction, wall_shear=wall_shear,
@@ -96,11 +100,12 @@ class WorldDescription:
             local_damping=bool(self.local_damping > 0),
             clumps=clumps,
             # a body turns if a torque can act on it or if it was given a spin to start with
-            rotation=bool(friction or wall_shear or segment_shear or clumps or np.any(self.body_spin != 0)
+            rotation=bool(friction or wall_shear or segment_shear or clumps or np.any(self.body_spin != 0) or turns
                           or (self.body_torque is not None and np.any(np.asarray(self.body_torque) != 0))),
             segments=bool(self.segment_walls), segment_shear=segment_shear,
             kinematic=bool(self.body_kinematic is not None and np.any(self.body_kinematic)),
-            external=external)
+            external=external,
+            motion=bool(self.body_motion) or any(w.motion.timed for w in self.segment_walls))
 
     def with_options(self, **kw) -> WorldDescription:
         """A copy with scene options replaced (gravity, damping, walls, materials)."""
@@ -154,6 +159,7 @@ class WorldDescription:
         if self.body_kinematic is not None and np.shape(self.body_kinematic) != (b,):
             raise ValueError(f"body_kinematic has shape {np.shape(self.body_kinematic)}; expected "
                              f"({b},): one True/False per body, or None")
+        self._validate_body_motion(b)
         for name, shape in (("body_force", (b, 2)), ("body_torque", (b,))):
             arr = getattr(self, name)
             if arr is not None and (np.shape(arr) != shape or not np.all(np.isfinite(arr))):
@@ -213,6 +219,23 @@ class WorldDescription:
                              f"{pos[d].tolist()}, outside the box x {xl:g}..{xr:g} m, "
                              f"y {yb:g}..{yt:g} m")
         self._check_overlaps(pos, radius, reach)
+
+    def _validate_body_motion(self, b: int) -> None:
+        """body_motion: (index, Motion) pairs of distinct held bodies, in body order."""
+        held = np.zeros(b, bool) if self.body_kinematic is None else np.asarray(self.body_kinematic, bool)
+        last = -1
+        for item in self.body_motion:
+            if not (isinstance(item, tuple) and len(item) == 2 and isinstance(item[1], Motion)
+                    and isinstance(item[0], (int, np.integer)) and not isinstance(item[0], bool)):
+                raise ValueError(f"body_motion={item!r}: each entry is (body index, Motion)")
+            k = int(item[0])
+            if not last < k < b:
+                raise ValueError(f"body_motion: body {k} must be in [0, {b - 1}], each once, in "
+                                 f"increasing order")
+            if not held[k]:
+                raise ValueError(f"body_motion: body {k} is not kinematic; a motion drives a held "
+                                 f"body (add it with kinematic=True)")
+            last = k
 
     def _placed(self):
         """Disc centres [m] (N, 2) and radii [m] (N,) at ``start_scale``, and each body's

@@ -1,7 +1,8 @@
 """Effects: the compile-time switches of the step (an effect that is off costs nothing).
 
 Owns: ``Effects`` (gravity, friction, wall shear, viscous damping, local damping, clumps,
-rotation, segment walls and their shear, kinematic bodies, external loads), derived from a
+rotation, segment walls and their shear, kinematic bodies, external loads, motion as
+a function of time), derived from a
 description by ``WorldDescription.effects()``.
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ class Effects:
     segment_shear: bool = False     # disc-segment shear springs (some segment wall has friction and ks)
     kinematic: bool = False         # some body moves as prescribed (or is held), whatever the forces
     external: bool = False          # external forces / torques on bodies
+    motion: bool = False            # some segment wall or held body moves by a function of time
 
     def names_on(self) -> list[str]:
         return [k for k, v in self.__dict__.items() if v]

@@ -2,7 +2,9 @@
 bodies - a drum, a hopper, an inclined chute, a footing, a shear box half.
 
 Owns: ``SegmentWall`` (points, closed or not, kn, ks, friction, and a prescribed motion:
-velocity of its pivot, spin about the pivot, or a force servo along a direction) with its
+velocity of its pivot and spin about the pivot, or displacement and rotation from the start,
+each a number or a function of time (``taichidem.scene.motion``), or a force servo along a
+direction) with its
 validation, and ``flatten_segments`` (the segments of all segment walls as numpy arrays: end
 points relative to their wall's pivot, the wall of each segment, and the segment joined at each
 end, which decides who owns a shared corner: docs/physics.md, "Segment walls").
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from taichidem.scene import exact
+from taichidem.scene.motion import Motion
 from taichidem.scene.validate import check_range
 
 
@@ -41,9 +44,12 @@ class SegmentWall:
     kn, ks [N/m], friction [-]: the wall's contact properties (in series with the disc's, as
     the box walls). Motion, rigid: ``velocity`` (vx, vy) [m/s] of the pivot and ``spin``
     [rad/s] about the pivot (counter-clockwise positive; default pivot: the mean of the points),
-    or a force servo: ``servo_force`` [N per m of thickness] held along the unit
-    ``servo_direction`` (the direction the wall moves to push into the particles; the load is
-    the particles' force on the wall against it), at most ``servo_speed`` [m/s]. ``name``: a
+    each a number or a function of time (``td.Sine``, ``td.Table``); or by position:
+    ``displacement`` (dx, dy) [m] of the pivot from its start and ``rotation`` [rad], functions
+    of time that are 0 at t = 0 (``taichidem.scene.motion.Motion``); or a force servo:
+    ``servo_force`` [N per m of thickness] held along the unit ``servo_direction`` (the
+    direction the wall moves to push into the particles; the load is the particles' force on
+    the wall against it), at most ``servo_speed`` [m/s]. ``name``: a
     label for reports."""
     points: tuple
     closed: bool = False
@@ -53,6 +59,8 @@ class SegmentWall:
     velocity: tuple = (0.0, 0.0)
     spin: float = 0.0
     pivot: tuple | None = None
+    displacement: tuple | None = None
+    rotation: object = None
     servo_force: float | None = None
     servo_direction: tuple | None = None
     servo_speed: float = 1.0
@@ -78,8 +86,13 @@ class SegmentWall:
         check_range("SegmentWall.kn", self.kn, low=0, low_open=True)
         check_range("SegmentWall.ks", self.ks, low=0)
         check_range("SegmentWall.friction", self.friction, low=0)
-        object.__setattr__(self, "velocity", _xy("SegmentWall.velocity", self.velocity))
-        check_range("SegmentWall.spin", self.spin)
+        try:
+            motion = Motion(velocity=self.velocity, spin=self.spin, displacement=self.displacement,
+                            rotation=self.rotation)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("Motion", "SegmentWall")) from None
+        for k in ("velocity", "spin", "displacement", "rotation"):
+            object.__setattr__(self, k, getattr(motion, k))
         if self.pivot is not None:
             object.__setattr__(self, "pivot", _xy("SegmentWall.pivot", self.pivot))
         if (self.servo_force is None) != (self.servo_direction is None):
@@ -91,9 +104,9 @@ class SegmentWall:
             if exact.length(d) == 0:
                 raise ValueError("SegmentWall.servo_direction must be a non-zero vector")
             object.__setattr__(self, "servo_direction", tuple((d / exact.length(d)).tolist()))
-            if self.spin != 0 or self.velocity != (0.0, 0.0):
+            if motion.timed or self.spin != 0 or self.velocity != (0.0, 0.0):
                 raise ValueError("SegmentWall: a servo wall moves by its servo; give it no "
-                                 "velocity or spin")
+                                 "velocity, spin, displacement or rotation")
         check_range("SegmentWall.servo_speed", self.servo_speed, low=0, low_open=True)
 
     @property
@@ -107,8 +120,26 @@ class SegmentWall:
             return self.pivot
         return tuple(np.mean(np.asarray(self.points), axis=0).tolist())
 
+    @property
+    def motion(self) -> Motion:
+        """The wall's prescribed motion (a servo wall: at rest until its servo moves it)."""
+        return Motion(velocity=self.velocity, spin=self.spin, displacement=self.displacement,
+                      rotation=self.rotation)
+
     def as_dict(self) -> dict:
-        return dict(self.__dict__, points=[list(p) for p in self.points])
+        return dict(self.__dict__, points=[list(p) for p in self.points], **self.motion.as_dict())
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SegmentWall:
+        """The inverse of ``as_dict`` (a checkpoint's scene)."""
+        d = dict(d)
+        motion = Motion.from_dict(d)
+        for k in ("velocity", "spin", "displacement", "rotation"):
+            d[k] = getattr(motion, k)
+        for k in ("pivot", "servo_direction"):
+            if d.get(k) is not None:
+                d[k] = tuple(d[k])
+        return cls(**d)
 
 
 def flatten_segments(walls) -> dict:
