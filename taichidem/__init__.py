@@ -65,6 +65,8 @@ _NAMES = {
     # refuse an output path before any work (what the apps do with their --out)
     "check_writable": "taichidem.record.files",
     "GifWriter": "taichidem.show",
+    # a viewer for any scene: td.show(sim) (python -m taichidem.view plays saved frames)
+    "show": "taichidem.show.window",
     # files other tools open: ParaView (.vtu/.pvd), LAMMPS (data file + input deck)
     "save_vtk": "taichidem.record.vtk", "VtkSeries": "taichidem.record.vtk",
     "write_lammps": "taichidem.record.lammps",
@@ -120,6 +122,7 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
     )
     from taichidem.scene.exact import sincos
     from taichidem.show import GifWriter, render_frame, snapshot_of, write_png
+    from taichidem.show.window import show
 
 
 def __getattr__(name):
