@@ -34,66 +34,19 @@ with code 2; ``--out`` is checked before that. Esc ends it with code 0, Ctrl-C o
 from __future__ import annotations
 
 import argparse
-import contextlib
-import ctypes
-import ctypes.util
 import os
 import sys
 import time
 
-import numpy as np
 import taichi as ti
 
 from taichidem.apps.cli import Parser, add_runtime_flags, add_sample_flags, app_main, check_output, edge_count, ranged
 from taichidem.engine import runtime
 from taichidem.presets import PRESETS
 from taichidem.show.live import DEFAULT_OUT, DEFAULT_PRESET, Controller
+from taichidem.show.window import display_problem, quiet_stderr, to_gui
 
 NO_DISPLAY_HINT = "use --gif (python -m taichidem.apps.biaxial --gif) to write the animation off-screen"
-
-
-# ---------------------------------------------------------------------------------------------
-# The window
-# ---------------------------------------------------------------------------------------------
-def display_problem() -> str | None:
-    """Why no window can open here (no $DISPLAY, or its X server refuses), or None."""
-    name = os.environ.get("DISPLAY", "")
-    if not name:
-        return "no display ($DISPLAY is not set)"
-    path = ctypes.util.find_library("X11")
-    if path is None:
-        return None  # let ti.GUI try
-    try:
-        x11 = ctypes.CDLL(path)
-        x11.XOpenDisplay.restype = ctypes.c_void_p
-        x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
-        x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
-        handle = x11.XOpenDisplay(name.encode())
-    except OSError:
-        return None
-    if not handle:
-        return f"no display (cannot open X display {name!r})"
-    x11.XCloseDisplay(handle)
-    return None
-
-
-@contextlib.contextmanager
-def _quiet_stderr():
-    """Silence file descriptor 2 (Taichi's C++ logger writes there, around Python)."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as sink:
-            os.dup2(sink.fileno(), 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-
-
-def _to_gui(image: np.ndarray) -> np.ndarray:
-    # ti.GUI wants img[x, y] with y from the bottom
-    return np.ascontiguousarray(image[::-1].transpose(1, 0, 2))
 
 
 def run_window(settings, *, preset_given: bool = True) -> int:
@@ -119,7 +72,7 @@ def run_window(settings, *, preset_given: bool = True) -> int:
     image = controller.window_image()
     title = f"taichidem biaxial live (pid {os.getpid()})"
     try:
-        with _quiet_stderr():
+        with quiet_stderr():
             gui = ti.GUI(title, res=(image.shape[1], image.shape[0]), background_color=0xFFFFFF)
     except RuntimeError as exc:
         controller.destroy()
@@ -139,7 +92,7 @@ def run_window(settings, *, preset_given: bool = True) -> int:
                 break
             idle = controller.paused or controller.done
             image = controller.tick()
-            gui.set_image(_to_gui(image))
+            gui.set_image(to_gui(image))
             gui.show()
             if idle:
                 time.sleep(0.03)
