@@ -52,7 +52,7 @@ _NAMES = {
     "SegmentLoads": "taichidem.engine.results", "SegmentContacts": "taichidem.engine.results",
     # a run that is no longer physical (an error), or one to look at (warnings)
     "SimulationError": "taichidem.engine.errors", "TunnellingWarning": "taichidem.engine.errors",
-    "DomainWarning": "taichidem.engine.errors",
+    "DomainWarning": "taichidem.engine.errors", "ServoWarning": "taichidem.engine.errors",
     # measures of a state: stress in a region, coordination numbers, contact fabric
     "stress": "taichidem.measure", "coordination": "taichidem.measure", "fabric": "taichidem.measure",
     "contact_forces": "taichidem.measure", "coarse_grain": "taichidem.measure",
@@ -77,7 +77,7 @@ __all__ = sorted(_NAMES) + ["__version__"]
 
 if TYPE_CHECKING:  # what editors and type checkers see: the same names, imported eagerly
     from taichidem import paper
-    from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
+    from taichidem.engine.errors import DomainWarning, ServoWarning, SimulationError, TunnellingWarning
     from taichidem.engine.results import (
         Bodies,
         Contacts,

@@ -97,3 +97,25 @@ def test_bad_servo_settings_are_refused_and_change_nothing(settled, kw, words):
         sim.set_segment_servo(**kw)
     assert words in str(info.value)
     assert np.array_equal(sim.state_dict()["segment_servo"], before)
+
+
+def test_a_servo_too_slow_for_its_target_is_warned_once():
+    """A bed settling under the cap's servo gives no ServoWarning (the servo is at its cap only
+    while it closes a contact). Set to 20 x the load at 0.1 mm/s, the cap cannot follow: one
+    ServoWarning naming the wall, its cap and the fix, and no second one as the run goes on;
+    set again (a healthy target and speed), it is quiet."""
+    import warnings
+    with td.Simulation(bed()) as sim, warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        sim.run(duration=0.6)
+        assert not [w for w in seen if issubclass(w.category, td.ServoWarning)]
+        sim.set_segment_servo("cap", force=20 * TARGET, speed=1e-4)
+        sim.run(3000)
+        sim.run(3000)
+        servo = [w for w in seen if issubclass(w.category, td.ServoWarning)]
+        assert len(servo) == 1, [str(w.message) for w in servo]
+        text = str(servo[0].message)
+        assert "segment wall 0 ('cap')" in text and "0.0001 m/s" in text and "speed=" in text
+        sim.set_segment_servo("cap", force=TARGET, speed=SPEED)
+        sim.run(duration=0.3)
+        assert len([w for w in seen if issubclass(w.category, td.ServoWarning)]) == 1

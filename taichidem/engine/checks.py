@@ -6,7 +6,9 @@ Owns: ``TUNNELLING_FRACTION`` and ``speed_limit`` (the tunnelling limit of a sim
 ``SimulationError`` naming the step and the body - through the run guard when one is set, so
 that the last good state is written - and gives each warning once: a body past the tunnelling
 limit, a boundary set past it (``TunnellingWarning``), discs outside the contact grid
-(``DomainWarning``)). The kernels' side, and why a sum of poses is the test:
+(``DomainWarning``), a segment wall's servo at its speed cap in at least ``SATURATION_SHARE``
+of ``SATURATION_WINDOW`` steps in contact (``ServoWarning``, once per wall and setting)). The
+kernels' side, and why a sum of poses is the test:
 ``taichidem.engine.step``.
 """
 from __future__ import annotations
@@ -15,8 +17,8 @@ import warnings
 
 import numpy as np
 
-from taichidem.engine import fields
-from taichidem.engine.errors import DomainWarning, SimulationError, TunnellingWarning
+from taichidem.engine import fields, segment_walls
+from taichidem.engine.errors import DomainWarning, ServoWarning, SimulationError, TunnellingWarning
 from taichidem.scene.segments import closest_points
 from taichidem.scene.walls import WALL_NAMES, wall_gaps
 
@@ -24,6 +26,10 @@ from taichidem.scene.walls import WALL_NAMES, wall_gaps
 #: (``speed_limit``): at 0.1 an elastic impact at dt = 0.5 x the critical step already
 #: overlaps by ~0.2 r, past where a linear spring models a contact
 TUNNELLING_FRACTION = 0.1
+#: a segment wall's servo at its speed cap in this share of its last SATURATION_WINDOW steps in
+#: contact is warned about: it cannot follow its target (a healthy servo reaches the cap only
+#: for the first steps of a contact, while it closes a large error)
+SATURATION_SHARE, SATURATION_WINDOW = 0.5, 1000
 
 
 def speed_limit(sim) -> float:
@@ -51,6 +57,12 @@ class StepChecks:
         self.warned_fast = self.warned_boundary = False
         self.outside_warned = 0
         slot = sim.slot
+        walls = sim.world.segment_wall_count if sim.effects.segments else 0
+        self.servo_window = np.zeros((walls, 2), np.int64)   # steps in contact, at the cap
+        self.servo_warned = np.zeros(walls, bool)
+        self._servo_counts = np.zeros(2 * max(walls, 1), np.int32)
+        if walls:
+            segment_walls.take_servo_counts(slot, self._servo_counts)   # a reused slot's counts
         slot.bad_body[None] = fields.NO_BODY
         slot.speed_limit2[None] = np.inf
         slot.fast_body[None] = fields.NO_BODY
@@ -91,6 +103,36 @@ class StepChecks:
         if st.guard is not None:  # it writes its last good state and raises
             st.guard.fail(st, message, b, "non-finite pose")
         raise SimulationError(message, step=st.step_count, body=b, quantity="non-finite pose")
+
+    def servo_saturation(self) -> None:
+        """Add the servo counts of the steps just run; warn once (per wall, until its servo is
+        set again) where a servo was at its speed cap in SATURATION_SHARE of a window of
+        SATURATION_WINDOW steps in contact."""
+        if not len(self.servo_window):
+            return
+        sim = self.sim
+        segment_walls.take_servo_counts(sim.slot, self._servo_counts)
+        self.servo_window += self._servo_counts[:2 * len(self.servo_window)].reshape(-1, 2)
+        for w in np.flatnonzero(self.servo_window[:, 0] >= SATURATION_WINDOW):
+            steps, capped = (int(v) for v in self.servo_window[w])
+            self.servo_window[w] = 0
+            if capped < SATURATION_SHARE * steps or self.servo_warned[w]:
+                continue
+            self.servo_warned[w] = True
+            wall = sim.world.desc.segment_walls[w]
+            force, _, _, speed = sim.world.segment_servo[w]
+            name = f" ({wall.name!r})" if wall.name else ""
+            warnings.warn(ServoWarning(
+                f"step {sim.step_count}: segment wall {w}{name}: its force servo ran at its speed cap "
+                f"{speed:.4g} m/s in {capped} of its last {steps} steps in contact: it cannot hold its "
+                f"target {force:.4g} N/m at that speed (raise it: set_segment_servo({w}, speed=...); "
+                "warned once per wall and setting)"), stacklevel=4)
+
+    def servo_changed(self, wall: int) -> None:
+        """A wall's servo was set again: its window starts anew and it may be warned about again."""
+        if len(self.servo_window):
+            self.servo_window[wall] = 0
+            self.servo_warned[wall] = False
 
     def after_rebuild(self) -> None:
         """A rebuild counted the discs outside the grid: warn when the count grew."""

@@ -38,3 +38,8 @@ class TunnellingWarning(UserWarning):
 class DomainWarning(UserWarning):
     """Discs have left the scene's domain, the box as built with its margin
     (``taichidem.engine.Simulation.outside_count``)."""
+
+
+class ServoWarning(UserWarning):
+    """A segment wall's force servo ran at its speed cap most of the time it touched the
+    particles: it cannot hold its target at that speed (``SegmentWall.servo_speed``)."""

@@ -221,10 +221,13 @@ class Slot:
         self.sw_stiffness = ti.field(float)         # summed kn (n . servo_dir)^2 [N/m]
         self.sw_damping = ti.field(float)           # summed dashpots (n . servo_dir)^2 [N s/m]
         self.sw_contacts = ti.field(ti.i32)
+        # steps the servo ran in contact, and at its speed cap, since the host last looked
+        self.sw_servo_steps, self.sw_capped_steps = ti.field(ti.i32), ti.field(ti.i32)
         fb.dense(ti.i, W).place(self.sw_pivot, self.sw_velocity, self.sw_angle, self.sw_spin,
                                 self.sw_mode, self.sw_servo_force, self.sw_servo_speed,
                                 self.sw_servo_dir, self.sw_force, self.sw_torque,
-                                self.sw_stiffness, self.sw_damping, self.sw_contacts)
+                                self.sw_stiffness, self.sw_damping, self.sw_contacts,
+                                self.sw_servo_steps, self.sw_capped_steps)
         self.segment_table = ti.Vector.field(4, float)   # kn, ks, mu, zeta_n per material and segment wall
         fb.dense(ti.ij, (M, W)).place(self.segment_table)
         # per disc: the segments it is near (found at a rebuild) and each contact's last step

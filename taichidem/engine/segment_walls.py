@@ -21,7 +21,8 @@ Sums and motion (one serial loop, fixed order): the force of the discs on each w
 about the pivot, the contact count and the normal stiffness along the servo direction; then each
 wall moves: a servo wall at v = G (F_target - F) / (K dt + C) along its direction, G = 0.5
 (C the contacts' dashpots along the direction, ``contact.servo_dashpot``: 0 undamped), capped
-at its servo speed (at that speed towards the particles while it has no contact), the others at
+at its servo speed (at that speed towards the particles while it has no contact; the steps in
+contact and those at the cap are counted for the saturation warning, ``checks.StepChecks``), the others at
 their velocity and spin; end points are placed from the pivot and angle (p = pivot + R p0, so a
 turning drum keeps its shape exactly).
 """
@@ -164,6 +165,9 @@ def segment_walls_move(s: ti.template()):
             if s.sw_stiffness[w] > 0.0:  # the box walls' law (contact.servo_velocity), every step
                 v = servo_velocity(SERVO_GAIN, s.sw_servo_force[w] - load, s.sw_stiffness[w], dt, s.sw_damping[w],
                                    vmax)
+                s.sw_servo_steps[w] = s.sw_servo_steps[w] + 1   # in contact: the saturation test's count
+                if ti.abs(v) >= vmax:
+                    s.sw_capped_steps[w] = s.sw_capped_steps[w] + 1
             s.sw_velocity[w] = v * d
         s.sw_pivot[w] = s.sw_pivot[w] + s.sw_velocity[w] * dt
         s.sw_angle[w] = s.sw_angle[w] + s.sw_spin[w] * dt
@@ -322,6 +326,17 @@ def read_walls(s: ti.template(), f: F64):
                           s.sw_torque[w], s.sw_stiffness[w], ti.cast(s.sw_contacts[w], float)])
         for c in ti.static(range(11)):
             f[11 * w + c] = ti.cast(vals[c], ti.f64)
+
+
+@ti.kernel
+def take_servo_counts(s: ti.template(), out: I32):
+    """Per wall the steps its servo ran in contact and those at its speed cap since the last
+    call (2 ints per wall), then both set back to 0."""
+    for w in range(s.segment_wall_count[None]):
+        out[2 * w] = s.sw_servo_steps[w]
+        out[2 * w + 1] = s.sw_capped_steps[w]
+        s.sw_servo_steps[w] = 0
+        s.sw_capped_steps[w] = 0
 
 
 @ti.kernel

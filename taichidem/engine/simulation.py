@@ -354,6 +354,7 @@ class Simulation:
                 self.rebuild()
             if guard is not None and st.step_count % guard.interval == 0:
                 guard.check(self)
+        self.checks.servo_saturation()
 
     # ---- state ----------------------------------------------------------------
     @property
@@ -571,6 +572,7 @@ class Simulation:
                              "and direction= (x, y) to start one")
         on[k] = True
         world.set_segment_servo(servo, on)
+        self.checks.servo_changed(k)
         self.checks.boundary(float(servo[k, 3]), "a segment wall's servo speed cap")
 
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
