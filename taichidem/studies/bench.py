@@ -274,6 +274,9 @@ def main(argv=None) -> int:
     p.add_argument("--compare-step-checks", action="store_true",
                    help="measure the step with and without its own checks side by side in child "
                         "processes (--rounds each, interleaved) and report the medians and their ratio")
+    p.add_argument("--motion", action="store_true",
+                   help="what a timed motion costs: a 2000-disc bed under a still cap and under a "
+                        "sine-moved one, --rounds interleaved rounds (taichidem.studies.motion_bench)")
     p.add_argument("--rounds", type=int, default=3,
                    help="rounds of --compare-fast-math / --compare-step-checks (default 3)")
     p.add_argument("--tiles", default=None, metavar="FILE",
@@ -287,6 +290,20 @@ def main(argv=None) -> int:
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
     global _TILE_FILE
     _TILE_FILE = args.tiles
+    if args.motion:
+        if args.rounds < 1:
+            p.error("--rounds must be positive")
+        runtime.init(arch=args.arch, precision=args.precision, threads=args.threads)
+        from taichidem.studies.motion_bench import motion_cost
+        res = motion_cost(rounds=args.rounds)
+        if args.json:
+            print(json.dumps(dict(res, backend=runtime.runtime_info())))
+        else:
+            med = res["median_s_per_step"]
+            print(f"2000-disc bed, cap still {med['still'] * 1e6:.1f} us/step, sine-moved "
+                  f"{med['sine'] * 1e6:.1f} us/step: ratio {res['ratio_sine_over_still']:.3f} "
+                  f"(median of {res['rounds']} interleaved rounds' ratios)")
+        return 0
     what = "fast_math" if args.compare_fast_math else "step_checks" if args.compare_step_checks else None
     if what:
         if args.rounds < 1:
