@@ -386,6 +386,12 @@ class Simulation:
 
     # ---- the step's own checks (taichidem.engine.checks) ----------------------------
     @property
+    def max_radius(self) -> float:
+        """The largest disc radius [m] the contact grid was made for (``max_radius=`` at
+        construction, or the scene's largest): ``insert`` refuses larger ones."""
+        return float(self._r_max)
+
+    @property
     def speed_limit(self) -> float:
         """The tunnelling limit [m/s] (``taichidem.engine.checks.speed_limit``)."""
         return checks.speed_limit(self)

@@ -1,0 +1,145 @@
+"""Feeding a running scene: an inlet that pours bodies in at a rate and waits for room.
+
+Owns: ``Inlet`` (a region, a rate in bodies per second of simulated time, the sizes and shape
+of what it pours, its entry velocity, an optional total), called as an observer of
+``Simulation.run``: each call inserts (``Simulation.insert``, no recompiling) the bodies due
+since the last, each at a random place in the region clear of every disc there
+(``taichidem.sample.free_positions``); a body that finds no room waits for a later call, as
+LAMMPS's ``fix pour`` or PFC's ``ball generate`` would (the feed is then slower than its rate,
+and ``waiting`` says by how much). The grid must be made for the largest body the inlet pours
+(``Simulation(..., max_radius=inlet.max_radius)``, checked at the first call), and the scene must
+hold what it pours (``reserve=``: beyond it ``insert`` refuses, naming it).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from taichidem import paper
+from taichidem.sample.builder import WorldBuilder
+from taichidem.sample.clumps import DEFAULT_ELEMENT_SIZE, make_particle
+from taichidem.sample.packing import free_positions
+from taichidem.sample.sizes import SizeDistribution
+from taichidem.scene.validate import check_range
+
+
+class Inlet:
+    """Pour bodies into ``region`` (x0, y0, x1, y1) [m] at ``rate`` [bodies/s] from
+    ``start`` [s] of simulated time: discs (``edges=0``) or the paper's random ``edges``-gon
+    clumps (element size ``element_size`` [m]), circumscribed diameters in ``diameter`` (d_min,
+    d_max) [m] drawn by ``sizes`` (a ``td.SizeDistribution``, default uniform by number), of
+    material ``material``, entering at ``velocity`` (vx, vy) [m/s]; at most ``total`` bodies
+    (None: no limit). ``seed`` fixes the sizes, shapes and places.
+
+    Use it as an observer: ``sim.run(duration=1.0, observe=inlet, interval=0.01)``. Each call
+    inserts the bodies due by then (rate x elapsed time, less what it inserted) where they fit;
+    the others wait. ``inserted`` (bodies so far), ``waiting`` (due but not placed at the last
+    call) and ``indices`` (their body indices) report it."""
+
+    def __init__(self, region, rate: float, *, diameter=(paper.DIAMETER_MIN, paper.DIAMETER_MAX), edges: int = 0,
+                 sizes: SizeDistribution | None = None, velocity=(0.0, 0.0), material: int = 0,
+                 start: float = 0.0, total: int | None = None, element_size: float = DEFAULT_ELEMENT_SIZE,
+                 seed: int = 0):
+        try:
+            x0, y0, x1, y1 = (float(v) for v in region)
+        except (TypeError, ValueError):
+            raise ValueError(f"Inlet.region={region!r} must be (x0, y0, x1, y1) [m]") from None
+        if not (all(map(math.isfinite, (x0, y0, x1, y1))) and x1 > x0 and y1 > y0):
+            raise ValueError(f"Inlet.region={tuple(region)!r} must be finite (x0, y0, x1, y1) with "
+                             "x1 > x0 and y1 > y0 [m]")
+        self.region = (x0, y0, x1, y1)
+        self.rate = check_range("Inlet.rate", rate, low=0, low_open=True)
+        try:
+            d_min, d_max = (float(v) for v in diameter)
+        except (TypeError, ValueError):
+            raise ValueError(f"Inlet.diameter={diameter!r} must be (d_min, d_max) [m]") from None
+        check_range("Inlet.diameter min", d_min, low=0, low_open=True)
+        check_range("Inlet.diameter max", d_max, low=d_min)
+        if d_max > min(x1 - x0, y1 - y0):
+            raise ValueError(f"Inlet.diameter max {d_max:g} m does not fit in the region "
+                             f"({x1 - x0:g} x {y1 - y0:g} m)")
+        self.diameter = (d_min, d_max)
+        self.element_size = check_range("Inlet.element_size", element_size, low=0, low_open=True)
+        make_particle(edges, 0.5 * d_max, np.random.default_rng(0), element_size)   # edges valid
+        self.edges = int(edges)
+        self.sizes = sizes if sizes is not None else SizeDistribution()
+        if not isinstance(self.sizes, SizeDistribution):
+            raise ValueError(f"Inlet.sizes={sizes!r} must be a td.SizeDistribution")
+        try:
+            vx, vy = (float(v) for v in velocity)
+        except (TypeError, ValueError):
+            raise ValueError(f"Inlet.velocity={velocity!r} must be (vx, vy) [m/s]") from None
+        self.velocity = (check_range("Inlet.velocity x", vx), check_range("Inlet.velocity y", vy))
+        self.material = check_range("Inlet.material", material, low=0, integer=True)
+        self.start = check_range("Inlet.start", start, low=0)
+        self.total = None if total is None else check_range("Inlet.total", total, low=0, integer=True)
+
+        self.rng = np.random.default_rng(check_range("Inlet.seed", seed, low=0, integer=True))
+        self.inserted = 0
+        self.waiting = 0
+        self.indices: list[int] = []
+        self._next = None   # the particle drawn for the next place (kept while it waits)
+        self._checked = False
+
+    @property
+    def max_radius(self) -> float:
+        """The largest radius [m] the inlet pours: the Simulation's ``max_radius`` at least."""
+        return 0.5 * self.diameter[1]
+
+    def due(self, time: float) -> int:
+        """Bodies due by ``time`` [s]: rate x (time - start), at most ``total``, less those inserted."""
+        n = math.floor(self.rate * max(0.0, time - self.start) + 1e-9)
+        if self.total is not None:
+            n = min(n, self.total)
+        return max(0, n - self.inserted)
+
+    def _check(self, sim) -> None:
+        r_max = sim.max_radius
+        if self.max_radius > r_max * (1 + 1e-12):
+            raise ValueError(f"Inlet: it pours radii up to {self.max_radius:.4g} m, larger than the largest "
+                             f"{r_max:.4g} m this simulation's grid was made for: build it with "
+                             f"max_radius=inlet.max_radius")
+        if self.edges and not sim.effects.clumps:
+            raise ValueError(f"Inlet: it pours {self.edges}-gon clumps into a scene compiled without "
+                             "clumps: build the scene with finalize(effects={'clumps': True})")
+        if self.material >= len(sim.description.materials):
+            raise ValueError(f"Inlet.material={self.material} out of range [0, "
+                             f"{len(sim.description.materials) - 1}] (the scene's materials)")
+        self._checked = True
+
+    def _particle(self):
+        d = self.sizes.draw(self.rng, *self.diameter)
+        return make_particle(self.edges, 0.5 * d, self.rng, self.element_size)
+
+    def __call__(self, sim) -> int:
+        """Insert the bodies due by ``sim.time`` where they find room; returns how many."""
+        if not self._checked:
+            self._check(sim)
+        due = self.due(sim.time)
+        if due == 0:
+            self.waiting = 0
+            return 0
+        discs = sim.discs()
+        builder = WorldBuilder(materials=sim.description.materials)
+        xy, r = discs.position, discs.radius
+        placed = 0
+        for _ in range(due):
+            clump = self._next if self._next is not None else self._particle()
+            reach = float(np.max(np.hypot(*clump.disc_offset.T) + clump.disc_radius))
+            x0, y0, x1, y1 = self.region
+            at = free_positions([reach], (x0, y0, x1, y1), xy, r, self.rng, attempts=50)[0]
+            if not np.all(np.isfinite(at)):
+                self._next = clump   # no room: it waits, and so do the ones behind it
+                break
+            self._next = None
+            builder.add_clump(clump, position=tuple(at), velocity=self.velocity, material=self.material)
+            xy = np.concatenate([xy, at[None, :]])   # its bounding circle keeps the next ones clear
+            r = np.concatenate([r, [reach]])
+            placed += 1
+        if placed:
+            new = sim.insert(builder)
+            self.indices.extend(int(b) for b in new)
+            self.inserted += placed
+        self.waiting = due - placed
+        return placed

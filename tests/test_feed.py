@@ -1,0 +1,114 @@
+"""The inlet (taichidem.protocol.feed): bodies poured at a rate, each where it finds room, the
+rest waiting; sizes and shapes as declared; the grid and capacity checked first; bad settings
+refused naming the parameter."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import taichidem as td
+
+BOX = 0.2
+
+
+def _sim(inlet, *, reserve=(400, 400), max_radius=None, effects=None):
+    b = td.WorldBuilder(materials=[td.Material(friction=0.3, restitution=0.3)], walls=td.box_walls(BOX, BOX))
+    b.add_disc(radius=0.004, position=(0.1, 0.004))
+    return td.Simulation(b.finalize(gravity=(0.0, -9.81), effects=effects), reserve=reserve,
+                         max_radius=inlet.max_radius if max_radius is None else max_radius)
+
+
+def test_pours_at_its_rate_inside_its_region_at_its_sizes():
+    """200 discs/s for 0.25 s, observed every 0.01 s into an open region: 50 bodies, none
+    waiting, each entered inside the region with a diameter in [6, 10] mm and the inlet's
+    velocity; the run then keeps every overlap small (nothing was placed on anything)."""
+    inlet = td.Inlet((0.02, 0.12, 0.18, 0.19), 200.0, diameter=(0.006, 0.010), velocity=(0.0, -0.5), seed=3)
+    entered = {}
+
+    def look(sim):
+        inlet(sim)
+        b = sim.bodies()
+        for k in inlet.indices:
+            entered.setdefault(k, (b.position[k].copy(), b.velocity[k].copy()))
+    with _sim(inlet) as sim:
+        sim.run(duration=0.25 + 1e-9, observe=look, interval=0.01)
+        assert inlet.inserted == 50 and inlet.waiting == 0
+        r = sim.discs().radius[inlet.indices]
+        assert r.min() >= 0.003 and r.max() <= 0.005
+        c = sim.contacts()
+        assert (c.overlap / np.minimum(sim.discs().radius[c.disc_i], sim.discs().radius[c.disc_j])).max() < 0.1
+    for pos, vel in entered.values():
+        assert 0.02 <= pos[0] <= 0.18 and 0.12 <= pos[1] <= 0.19
+        assert vel[0] == 0.0 and vel[1] == pytest.approx(-0.5, abs=0.05)
+
+
+def test_a_full_region_makes_the_feed_wait_and_it_catches_up():
+    """A region two discs wide fed at 400 discs/s: it cannot take them as fast as they are due,
+    so bodies wait (never an overlap refused); as gravity clears the region the debt is paid,
+    and with total=30 the inlet stops at 30."""
+    inlet = td.Inlet((0.09, 0.17, 0.11, 0.19), 400.0, diameter=(0.008, 0.009), total=30, seed=1)
+    waited = []
+
+    def feed(sim):
+        inlet(sim)
+        waited.append(inlet.waiting)
+    with _sim(inlet) as sim:
+        sim.run(duration=1.0, observe=feed, interval=0.005)
+        assert max(waited) > 5
+        assert inlet.inserted == 30 and inlet.waiting == 0
+        assert sim.bodies().body_count == 31
+
+
+def test_polygon_clumps_of_the_paper():
+    """Hexagon clumps poured into a disc scene compiled with clumps; without: refused, naming it."""
+    inlet = td.Inlet((0.02, 0.1, 0.18, 0.19), 100.0, edges=6, diameter=(0.012, 0.016), seed=2)
+    with _sim(inlet) as sim, pytest.raises(ValueError, match="effects=\\{'clumps': True\\}"):
+        inlet(sim)
+    with _sim(inlet, reserve=(50, 2000), effects={"clumps": True}) as sim:
+        sim.run(duration=0.1 + 1e-9, observe=inlet, interval=0.02)
+        assert inlet.inserted == 10
+        assert set(sim.description.body_edges[inlet.indices].tolist()) == {6}
+
+
+def test_the_grid_is_checked_naming_the_setting():
+    """A grid made for smaller discs than the inlet pours: refused at the first call, naming
+    max_radius (beyond the reserve, insert's own refusal names reserve=)."""
+    inlet = td.Inlet((0.02, 0.1, 0.18, 0.19), 100.0, diameter=(0.006, 0.012))
+    with _sim(inlet, max_radius=0.004) as sim, pytest.raises(ValueError, match=r"max_radius=inlet\.max_radius"):
+        sim.run(duration=0.02, observe=inlet, interval=0.01)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(region=(0.1, 0.1, 0.0, 0.2)), "Inlet.region"),
+    (dict(region="here"), "Inlet.region"),
+    (dict(rate=0.0), "Inlet.rate"),
+    (dict(rate=-1.0), "Inlet.rate"),
+    (dict(diameter=(0.01, 0.005)), "Inlet.diameter max"),
+    (dict(diameter=(0.0, 0.01)), "Inlet.diameter min"),
+    (dict(diameter=(0.01, 0.5)), "does not fit"),
+    (dict(edges=2), "edges must be 0"),
+    (dict(total=-1), "Inlet.total"),
+    (dict(velocity=(0.0, math.inf)), "Inlet.velocity y"),
+    (dict(sizes="lognormal"), "Inlet.sizes"),
+])
+def test_bad_settings_are_refused(kw, words):
+    args = dict(region=(0.0, 0.0, 0.1, 0.1), rate=10.0)
+    args.update(kw)
+    with pytest.raises(ValueError, match=words):
+        td.Inlet(args.pop("region"), args.pop("rate"), **args)
+
+
+@settings(max_examples=100, deadline=None)
+@given(region=st.tuples(*[st.floats(allow_nan=True, allow_infinity=True)] * 4),
+       rate=st.floats(allow_nan=True, allow_infinity=True))
+def test_any_region_and_rate_is_an_inlet_or_one_value_error(region, rate):
+    try:
+        inlet = td.Inlet(region, rate, diameter=(1e-3, 2e-3))
+    except ValueError as exc:
+        assert "Inlet." in str(exc)
+        return
+    x0, y0, x1, y1 = inlet.region
+    assert x1 > x0 and y1 > y0 and inlet.rate > 0 and math.isfinite(inlet.rate)
+    assert inlet.due(0.0) == 0
