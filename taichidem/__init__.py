@@ -61,7 +61,7 @@ _NAMES = {
     "BiaxialRun": "taichidem.protocol.biaxial", "BiaxialSpec": "taichidem.protocol.biaxial",
     "History": "taichidem.protocol.biaxial",
     # pouring bodies into a running scene at a rate (an observer of Simulation.run)
-    "Inlet": "taichidem.protocol.feed",
+    "Inlet": "taichidem.protocol.feed", "Outlet": "taichidem.protocol.feed",
     # pictures
     "snapshot_of": "taichidem.show", "render_frame": "taichidem.show", "write_png": "taichidem.show",
     # refuse an output path before any work (what the apps do with their --out)
@@ -94,7 +94,7 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
     from taichidem.engine.simulation import Simulation
     from taichidem.measure import coarse_grain, contact_forces, coordination, fabric, stress
     from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, History
-    from taichidem.protocol.feed import Inlet
+    from taichidem.protocol.feed import Inlet, Outlet
     from taichidem.protocol.preparation import Sample, make_sample
     from taichidem.record.files import check_writable
     from taichidem.record.lammps import write_lammps

@@ -112,3 +112,83 @@ def test_any_region_and_rate_is_an_inlet_or_one_value_error(region, rate):
     x0, y0, x1, y1 = inlet.region
     assert x1 > x0 and y1 > y0 and inlet.rate > 0 and math.isfinite(inlet.rate)
     assert inlet.due(0.0) == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Removal and the outlet
+# ---------------------------------------------------------------------------------------------
+def _bed_with_a_loner():
+    """A frictional bed of 40 discs on the floor (local damping: it settles) and, added in the
+    middle of them, one disc resting alone in the right corner, far from all (body 20)."""
+    b = td.WorldBuilder(materials=[td.Material(friction=0.5, restitution=0.4)], walls=td.box_walls(BOX, BOX))
+    rng = np.random.default_rng(4)
+    for k in range(40):
+        if k == 20:
+            b.add_disc(radius=0.004, position=(0.195, 0.004))
+        b.add_disc(radius=float(rng.uniform(0.003, 0.004)),
+                   position=(0.006 + (k % 10) * 0.0078, 0.005 + (k // 10) * 0.0078))
+    return b.finalize(gravity=(0.0, -9.81), local_damping=0.7)
+
+
+def test_removing_a_body_that_touches_nothing_leaves_the_rest_on_their_bytes(tmp_path):
+    """Body 20 rests alone in a corner: taken out after 0.15 s, the other 40 go on bit for
+    bit as in the run that kept it (renumbered: every pair keeps its shear spring, every row its
+    order); a checkpoint of the shrunk scene continues bit for bit too."""
+    desc = _bed_with_a_loner()
+    with td.Simulation(desc, mode="serial") as kept:
+        kept.run(duration=0.15)
+        kept.run(3000)
+        want = kept.bodies()
+        others = np.arange(41) != 20
+        want_pos, want_spin = want.position[others], want.spin[others]
+    with td.Simulation(desc, mode="serial") as sim:
+        sim.run(duration=0.15)
+        assert sim.contacts().body_i.size > 30   # a bed in contact, with shear history
+        sim.remove([20])
+        assert sim.bodies().body_count == 40 and sim.description.body_count == 40
+        path = sim.save(tmp_path / "shrunk.npz")
+        sim.run(3000)
+        got = sim.bodies()
+        assert np.array_equal(got.position, want_pos) and np.array_equal(got.spin, want_spin)
+    with td.Simulation.load(path) as again:
+        again.run(3000)
+        assert np.array_equal(again.bodies().position, want_pos)
+
+
+@pytest.mark.parametrize("bodies, words", [
+    (list(range(41)), "at least one body"),
+    ([41], "out of range"),
+    ([-1], "out of range"),
+    ([0.5], "integer body indices"),
+])
+def test_bad_removals_are_refused_and_change_nothing(bodies, words):
+    with td.Simulation(_bed_with_a_loner()) as sim:
+        before = sim.bodies().position.copy()
+        with pytest.raises(ValueError, match=words):
+            sim.remove(bodies)
+        assert np.array_equal(sim.bodies().position, before)
+
+
+def test_outlet_takes_out_what_falls_into_it():
+    """Ten discs dropped from 2..11 cm above an outlet band at the floor, a held disc in a
+    corner: each is taken out once it reaches the band (removed 10, mass 10 m, the scene left
+    with the held disc); the first goes at the free-fall time sqrt(2 h / g) within the
+    observation interval."""
+    b = td.WorldBuilder(materials=[td.Material(restitution=0.5)], walls=td.box_walls(BOX, BOX))
+    b.add_disc(radius=0.004, position=(0.19, 0.19), kinematic=True)
+    heights = 0.02 + 0.01 * np.arange(10)
+    for k, h in enumerate(heights):
+        b.add_disc(radius=0.004, position=(0.02 + 0.015 * k, 0.01 + h))
+    desc = b.finalize(gravity=(0.0, -9.81))
+    outlet = td.Outlet((0.0, 0.0, BOX, 0.01))
+    with td.Simulation(desc) as sim:
+        sim.run(duration=0.4, observe=outlet, interval=0.002)
+        assert outlet.removed == 10 and sim.bodies().body_count == 1
+        assert outlet.mass == pytest.approx(float(desc.body_mass[1:].sum()), rel=1e-12)
+        assert outlet.log[0][0] == pytest.approx(math.sqrt(2 * heights[0] / 9.81), abs=0.0025)
+        assert sum(n for _, n, _ in outlet.log) == 10
+
+
+def test_outlet_region_is_checked():
+    with pytest.raises(ValueError, match=r"Outlet\.region"):
+        td.Outlet((0.0, 0.1, 0.1, 0.0))

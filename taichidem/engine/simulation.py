@@ -40,6 +40,7 @@ from taichidem.engine.results import (
 )
 from taichidem.engine.runtime import runtime_info
 from taichidem.engine.state import State
+from taichidem.engine.state import shrink as shrink_state
 from taichidem.engine.world import World, grid_shape
 from taichidem.scene.validate import check_range
 
@@ -632,6 +633,29 @@ class Simulation:
         if self.dt > crit:
             self.dt = self.safety * crit
         return np.arange(b0, world.body_count)
+
+    def remove(self, bodies) -> None:
+        """Take the bodies with indices ``bodies`` out of the running scene (an outlet, a trimmed
+        sample) without recompiling: the others are renumbered in their order and go on with
+        their state and contact history (a pair of two kept bodies keeps its shear spring), as
+        if the removed ones had vanished between two steps. A body moved by a function of time
+        cannot be removed; removing every body is refused."""
+        world = self._live_world()
+        given = np.atleast_1d(np.asarray(bodies))
+        if given.ndim > 1 or (given.size and given.dtype.kind not in "iu"):
+            raise ValueError(f"remove: bodies {given.tolist()!r}: give integer body indices in "
+                             f"[0, {world.body_count - 1}]")
+        idx = np.unique(given.astype(np.int64))
+        if idx.size == 0:
+            return
+        if idx[0] < 0 or idx[-1] >= world.body_count:
+            raise ValueError(f"remove: body index out of range [0, {world.body_count - 1}]: {idx.tolist()}")
+        if self._built_version != world.version:
+            self.rebuild()
+        saved = self.state_dict()
+        keep_b, keep_d = world.remove(idx)
+        self.load_state_dict(shrink_state(saved, keep_b, keep_d))
+        self.parts = self._partition(self.parts if self.mode == "parts" else None)
 
     def set_local_damping(self, alpha: float) -> None:
         """PFC local damping coefficient in [0, 1) from now on (e.g. damped to fill a hopper,

@@ -163,6 +163,38 @@ class State:
         self.set_clock(*((float(clock[0]), int(clock[1])) if clock is not None else (self.time, self.step_count)))
 
 
+def shrink(d: dict, keep_b: np.ndarray, keep_d: np.ndarray) -> dict:
+    """A ``state_dict`` without the bodies and discs not kept (``World.remove``): per-body and
+    per-disc arrays filtered, the neighbour list's rows of removed discs (either end) dropped and
+    the others renumbered, so every remaining pair keeps its shear spring; the same for the wall
+    candidates and the discs' segment slots."""
+    n = keep_d.size
+    renumber = np.cumsum(keep_d) - 1
+    out = dict(d)
+    for k in ("body_position", "body_angle", "body_velocity", "body_spin", "external_force", "external_torque"):
+        if k in d:
+            out[k] = np.asarray(d[k])[keep_b]
+    for k in ("disc_position", "disc_force", "disc_radius", "disc_offset", "disc_wall_shear", "list_build_position"):
+        if k in d:
+            out[k] = np.asarray(d[k])[keep_d]
+    start = np.asarray(d["list_start"], np.int64)
+    disc = np.asarray(d["list_disc"], np.int64)
+    owner = np.repeat(np.arange(n), np.diff(start))
+    row = keep_d[owner] & keep_d[disc]
+    counts = np.bincount(renumber[owner[row]], minlength=int(keep_d.sum()))
+    out["list_start"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    out["list_disc"] = renumber[disc[row]].astype(np.int32)
+    out["list_shear"] = np.asarray(d["list_shear"])[row]
+    cand = np.asarray(d["wall_candidate"], np.int64)
+    out["wall_candidate"] = renumber[cand[keep_d[cand]]].astype(np.int32)
+    if "segment_near" in d:
+        K = SEGMENT_SLOTS
+        out["segment_near"] = np.asarray(d["segment_near"]).reshape(n, K + 1)[keep_d].ravel()
+        hist = np.asarray(d["segment_history"])
+        out["segment_history"] = np.concatenate([hist[:K * n].reshape(n, K)[keep_d].ravel(), hist[K * n:]])
+    return out
+
+
 _KEYS = ("body_position", "body_angle", "body_velocity", "body_spin", "wall_position",
          "wall_velocity", "wall_force", "disc_position", "disc_radius", "disc_offset",
          "disc_wall_shear", "wall_stiffness", "wall_contacts", "list_start", "list_disc",

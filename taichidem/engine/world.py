@@ -151,12 +151,7 @@ class World:
         self._upload_segments()
         self._upload_body_extras(desc)
         if self.effects.motion:
-            mv = self.motions
-            ints = np.concatenate([np.column_stack([mv["target"], mv["mode"]]).ravel(),
-                                   np.column_stack([mv["kind"], mv["start"], mv["count"]]).ravel()])
-            flo = np.concatenate([mv["param"].ravel(), mv["knot"].ravel()])
-            motion.upload_motion(self.slot, np.ascontiguousarray(ints, np.int32),
-                                 np.ascontiguousarray(flo, np.float64), len(mv["target"]), len(mv["knot"]))
+            self._upload_motion()
         self.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
                             body_velocity=desc.body_velocity, body_spin=desc.body_spin,
                             wall_position=np.array([w.position for w in desc.walls]),
@@ -211,6 +206,15 @@ class World:
         self.segment_servo = np.array([[wl.servo_force or 0.0, *(wl.servo_direction or (0.0, 0.0)),
                                         wl.servo_speed] for wl in sw], np.float64)
         self.segment_servo_on = np.array([wl.servo_force is not None for wl in sw])
+
+    def _upload_motion(self) -> None:
+        """The movers of ``self.motions`` (``motions_of``) into the slot."""
+        mv = self.motions
+        ints = np.concatenate([np.column_stack([mv["target"], mv["mode"]]).ravel(),
+                               np.column_stack([mv["kind"], mv["start"], mv["count"]]).ravel()])
+        flo = np.concatenate([mv["param"].ravel(), mv["knot"].ravel()])
+        motion.upload_motion(self.slot, np.ascontiguousarray(ints, np.int32),
+                             np.ascontiguousarray(flo, np.float64), len(mv["target"]), len(mv["knot"]))
 
     def _upload_body_extras(self, desc: WorldDescription) -> None:
         if self.effects.kinematic:
@@ -286,6 +290,62 @@ class World:
             body_velocity=np.concatenate([now["body_velocity"], part.body_velocity]),
             body_spin=np.concatenate([now["body_spin"], part.body_spin]),
             wall_position=now["wall_position"], wall_velocity=now["wall_velocity"]))
+
+    def remove(self, gone) -> tuple[np.ndarray, np.ndarray]:
+        """Take the bodies with indices ``gone`` out of the world (``Simulation.remove``): the
+        description, the static fields and the kinematic flags, external loads and timed
+        motions shrink to the others (renumbered in their order), in the same slot and kind
+        (an effect the scene no longer needs stays compiled in). Returns the masks of the bodies
+        and the discs kept; the state is the caller's to shrink and load."""
+        self.check_alive()
+        desc = self.desc
+        keep_b = np.ones(self.body_count, bool)
+        keep_b[np.asarray(gone, np.int64)] = False
+        if not keep_b.any():
+            raise ValueError("remove: a world needs at least one body; this would remove all "
+                             f"{self.body_count}")
+        timed = sorted({int(b) for b, _ in desc.body_motion} - set(np.flatnonzero(keep_b).tolist()))
+        if timed:
+            raise ValueError(f"remove: body(ies) {timed} move by a function of time (compiled with the "
+                             "scene); they cannot be removed")
+        keep_d = keep_b[desc.disc_body]
+        renumber = np.cumsum(keep_b) - 1
+        start = np.zeros(int(keep_b.sum()) + 1, np.int32)
+        start[1:] = np.cumsum(np.diff(desc.body_disc_start)[keep_b])
+
+        def per_body(a):
+            return None if a is None else np.asarray(a)[keep_b]
+        shrunk = replace(
+            desc,
+            disc_body=renumber[desc.disc_body[keep_d]].astype(np.int32),
+            disc_offset=desc.disc_offset[keep_d], disc_radius=desc.disc_radius[keep_d],
+            disc_material=desc.disc_material[keep_d].astype(np.int32), body_disc_start=start,
+            **{k: np.asarray(getattr(desc, k))[keep_b] for k in (
+                "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity",
+                "body_spin", "body_edges", "body_area")},
+            body_outline=tuple(o for o, k in zip(desc.body_outline, keep_b, strict=True) if k)
+            if desc.body_outline else (),
+            body_kinematic=per_body(desc.body_kinematic), body_force=per_body(desc.body_force),
+            body_torque=per_body(desc.body_torque),
+            body_motion=tuple((int(renumber[b]), m) for b, m in desc.body_motion))
+        lost = {k: v for k, v in self.effects.__dict__.items() if getattr(shrunk.effects(), k) != v}
+        if lost:   # the slot's kind stays: what the scene no longer calls for stays compiled in
+            shrunk = replace(shrunk, effects_forced=tuple(sorted(dict(shrunk.effects_forced, **lost).items())))
+        if shrunk.body_kinematic is None and self.effects.kinematic:
+            shrunk = replace(shrunk, body_kinematic=np.zeros(shrunk.body_count, bool))
+        self.desc, self.disc_count, self.body_count = shrunk, int(keep_d.sum()), int(keep_b.sum())
+        self.radius_np, self.offset_np = self.radius_np[keep_d], self.offset_np[keep_d]
+        self._upload_static(shrunk)
+        slot = self.slot
+        if self.effects.kinematic:
+            _upload_kinematic(slot, np.ascontiguousarray(shrunk.body_kinematic, np.int32))
+        if self.effects.external:
+            self.set_external_load(self.external_force[keep_b], self.external_torque[keep_b])
+        if self.effects.motion:
+            self.motions = motions_of(shrunk)
+            self._upload_motion()
+        self.version += 1
+        return keep_b, keep_d
 
     def set_local_damping(self, alpha: float) -> None:
         """PFC local damping coefficient in [0, 1) from now on (a scene built with local

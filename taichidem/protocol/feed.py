@@ -1,4 +1,5 @@
-"""Feeding a running scene: an inlet that pours bodies in at a rate and waits for room.
+"""Feeding and draining a running scene: an inlet that pours bodies in at a rate and waits
+for room, an outlet that takes out what reaches it and counts it.
 
 Owns: ``Inlet`` (a region, a rate in bodies per second of simulated time, the sizes and shape
 of what it pours, its entry velocity, an optional total), called as an observer of
@@ -8,7 +9,9 @@ since the last, each at a random place in the region clear of every disc there
 LAMMPS's ``fix pour`` or PFC's ``ball generate`` would (the feed is then slower than its rate,
 and ``waiting`` says by how much). The grid must be made for the largest body the inlet pours
 (``Simulation(..., max_radius=inlet.max_radius)``, checked at the first call), and the scene must
-hold what it pours (``reserve=``: beyond it ``insert`` refuses, naming it).
+hold what it pours (``reserve=``: beyond it ``insert`` refuses, naming it). ``Outlet`` (a
+region): each call removes (``Simulation.remove``) the free bodies whose centroid is in it and
+adds them to its count, mass and log (time, bodies, mass), for a discharge rate.
 """
 from __future__ import annotations
 
@@ -35,7 +38,8 @@ class Inlet:
     Use it as an observer: ``sim.run(duration=1.0, observe=inlet, interval=0.01)``. Each call
     inserts the bodies due by then (rate x elapsed time, less what it inserted) where they fit;
     the others wait. ``inserted`` (bodies so far), ``waiting`` (due but not placed at the last
-    call) and ``indices`` (their body indices) report it."""
+    call) and ``indices`` (their body indices, as they were given: a later ``Simulation.remove``
+shifts those past a removed body down) report it."""
 
     def __init__(self, region, rate: float, *, diameter=(paper.DIAMETER_MIN, paper.DIAMETER_MAX), edges: int = 0,
                  sizes: SizeDistribution | None = None, velocity=(0.0, 0.0), material: int = 0,
@@ -143,3 +147,42 @@ class Inlet:
             self.inserted += placed
         self.waiting = due - placed
         return placed
+
+
+class Outlet:
+    """Take out the free bodies whose centroid lies in ``region`` (x0, y0, x1, y1) [m] (held
+    bodies stay). Use it as an observer (``observe=outlet, interval=...``, or both with an
+    inlet: ``observe=lambda sim: (inlet(sim), outlet(sim))``). ``removed`` (bodies so far),
+    ``mass`` [kg per m] and ``log`` (one (time [s], bodies, mass) row per call that removed
+    any) report it. Body indices of the scene shift down past each removed one."""
+
+    def __init__(self, region):
+        try:
+            x0, y0, x1, y1 = (float(v) for v in region)
+        except (TypeError, ValueError):
+            raise ValueError(f"Outlet.region={region!r} must be (x0, y0, x1, y1) [m]") from None
+        if not (all(map(math.isfinite, (x0, y0, x1, y1))) and x1 > x0 and y1 > y0):
+            raise ValueError(f"Outlet.region={tuple(region)!r} must be finite (x0, y0, x1, y1) with "
+                             "x1 > x0 and y1 > y0 [m]")
+        self.region = (x0, y0, x1, y1)
+        self.removed = 0
+        self.mass = 0.0
+        self.log: list[tuple[float, int, float]] = []
+
+    def __call__(self, sim) -> int:
+        """Remove the free bodies now in the region; returns how many."""
+        x0, y0, x1, y1 = self.region
+        p = sim.bodies().position
+        inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+        held = sim.description.body_kinematic
+        if held is not None:
+            inside &= ~np.asarray(held, bool)
+        gone = np.flatnonzero(inside)
+        if gone.size == 0 or gone.size == p.shape[0]:
+            return 0
+        mass = float(np.sum(sim.description.body_mass[gone]))
+        sim.remove(gone)
+        self.removed += int(gone.size)
+        self.mass += mass
+        self.log.append((float(sim.time), int(gone.size), mass))
+        return int(gone.size)
