@@ -3,16 +3,13 @@ window under Xvfb (everything headless; the window test needs Xvfb and xdotool).
 import gc
 import math
 import os
-import queue
-import shutil
 import subprocess
 import sys
-import threading
-import time
 
 import numpy as np
 import pytest
 from _snapshots import synthetic_snapshot  # tests/_snapshots.py
+from _xwindow import find_window, free_display, lines_until, needs_xvfb, pump, start_xvfb, stop
 
 import taichidem.engine.runtime
 from taichidem.sample.builder import WorldBuilder
@@ -305,75 +302,29 @@ def test_no_display_says_so_in_one_line(display, tmp_path):
     assert "display" in lines[0] and "--gif" in lines[0]
 
 
-def _free_display() -> int:
-    for n in range(140, 240):
-        if not os.path.exists(f"/tmp/.X11-unix/X{n}") and not os.path.exists(f"/tmp/.X{n}-lock"):
-            return n
-    pytest.skip("no free X display number in :140-:239")
-
-
-def _lines_until(lines: "queue.Queue", word: str, timeout: float, seen: list) -> str:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        try:
-            line = lines.get(timeout=0.2)
-        except queue.Empty:
-            continue
-        if line is None:
-            break
-        seen.append(line)
-        if word in line:
-            return line
-    raise AssertionError(f"no line with {word!r} within {timeout} s; output so far: {seen[-20:]}")
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
-                    reason="needs Xvfb and xdotool (apt-get install xvfb xdotool) to drive a real window")
+@needs_xvfb
 def test_window_switches_to_hexagons_on_key_6(tmp_path):
     """Under Xvfb, the key '6' sent by xdotool to the app's window switches the sample to
     hexagons (the app prints 'sample: S-2 n=6'), and Esc quits with exit code 0."""
-    n = _free_display()
-    xvfb = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    n = free_display(140, 240)
+    xvfb = start_xvfb(n)
     app = None
     try:
-        for _ in range(100):
-            if os.path.exists(f"/tmp/.X11-unix/X{n}"):
-                break
-            time.sleep(0.05)
         env = dict(ENV, DISPLAY=f":{n}")
         app = subprocess.Popen([sys.executable, "-m", "taichidem.apps.biaxial", "--interactive",
                                 "--preset", "tiny", "--edges", "4", "--max-strain", "0.01",
                                 "--threads", "2", "--out", str(tmp_path)],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        lines: queue.Queue = queue.Queue()
-
-        def pump():
-            for line in app.stdout:
-                lines.put(line.rstrip("\n"))
-            lines.put(None)
-        threading.Thread(target=pump, daemon=True).start()
+        lines = pump(app)
         seen: list = []
-        assert "n=4" in _lines_until(lines, "sample:", 180, seen)
-        _lines_until(lines, "window:", 120, seen)
-        window = None
-        for _ in range(150):  # the window may be mapped a little after it is created
-            found = subprocess.run(["xdotool", "search", "--name", f"pid {app.pid}"], env=env,
-                                   capture_output=True, text=True, timeout=30)
-            if found.stdout.split():
-                window = found.stdout.split()[0]
-                break
-            time.sleep(0.2)
-        assert window, f"no window named 'pid {app.pid}' on :{n}"
+        assert "n=4" in lines_until(lines, "sample:", 180, seen)
+        lines_until(lines, "window:", 120, seen)
+        window = find_window(f"pid {app.pid}", env)
         subprocess.run(["xdotool", "key", "--window", window, "6"], env=env, check=True, timeout=30)
-        assert "sample: S-2 n=6" in _lines_until(lines, "sample:", 180, seen)
+        assert "sample: S-2 n=6" in lines_until(lines, "sample:", 180, seen)
         subprocess.run(["xdotool", "key", "--window", window, "Escape"], env=env, check=True,
                        timeout=30)
         assert app.wait(timeout=120) == 0, seen[-20:]
     finally:
-        if app is not None and app.poll() is None:
-            app.kill()
-            app.wait()
-        xvfb.terminate()
-        xvfb.wait(timeout=30)
+        stop(app, xvfb)

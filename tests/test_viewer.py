@@ -2,16 +2,14 @@
 modes, click-to-inspect, saved series played back as they were, the app's refusals, and a real
 window under Xvfb answering a click."""
 import os
-import queue
-import shutil
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 
 import numpy as np
 import pytest
+from _xwindow import find_window, free_display, lines_until, needs_xvfb, pump, start_xvfb, stop
 
 import taichidem as td
 from taichidem.show.viewer import COLOUR_MODES, Viewer, frame_of, read_frame, recorded_series
@@ -179,13 +177,6 @@ def test_show_without_a_display_says_so(sim, monkeypatch):
         td.show(sim, steps=10)
 
 
-def _free_display() -> int:
-    for n in range(240, 340):
-        if not os.path.exists(f"/tmp/.X11-unix/X{n}") and not os.path.exists(f"/tmp/.X{n}-lock"):
-            return n
-    pytest.skip("no free X display number in :240-:339")
-
-
 SHOW_SCRIPT = textwrap.dedent('''
     import sys
     sys.path.insert(0, {tests!r})
@@ -205,69 +196,31 @@ SHOW_SCRIPT = textwrap.dedent('''
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
-                    reason="needs Xvfb and xdotool (apt-get install xvfb xdotool) to drive a real window")
+@needs_xvfb
 def test_show_window_answers_a_click_and_escape(tmp_path):
     """Under Xvfb, td.show opens a window; a click on body 0 (paused first, so it stays there)
     prints 'inspect: body 0', and Esc closes it (the script goes on)."""
-    n = _free_display()
-    xvfb = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    n = free_display(240, 340)
+    xvfb = start_xvfb(n)
     app = None
     try:
-        for _ in range(100):
-            if os.path.exists(f"/tmp/.X11-unix/X{n}"):
-                break
-            time.sleep(0.05)
         env = dict(ENV, DISPLAY=f":{n}")
         script = tmp_path / "show.py"
         script.write_text(SHOW_SCRIPT.format(tests=os.path.dirname(__file__)))
         app = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True, env=env, cwd=tmp_path)
-        lines: queue.Queue = queue.Queue()
-
-        def pump():
-            for line in app.stdout:
-                lines.put(line.rstrip("\n"))
-            lines.put(None)
-        threading.Thread(target=pump, daemon=True).start()
+        lines = pump(app)
         seen: list = []
-
-        def until(word, timeout):
-            end = time.monotonic() + timeout
-            while time.monotonic() < end:
-                try:
-                    line = lines.get(timeout=0.2)
-                except queue.Empty:
-                    continue
-                if line is None:
-                    break
-                seen.append(line)
-                if word in line:
-                    return line
-            raise AssertionError(f"no line with {word!r}; output: {seen[-20:]}")
-        col, row = (int(v) for v in until("pixel:", 180).split()[1:3])
-        until("window:", 120)
-        window = None
-        for _ in range(150):
-            found = subprocess.run(["xdotool", "search", "--name", f"pid {app.pid}"], env=env,
-                                   capture_output=True, text=True, timeout=30)
-            if found.stdout.split():
-                window = found.stdout.split()[0]
-                break
-            time.sleep(0.2)
-        assert window, f"no window named 'pid {app.pid}'"
+        col, row = (int(v) for v in lines_until(lines, "pixel:", 180, seen).split()[1:3])
+        lines_until(lines, "window:", 120, seen)
+        window = find_window(f"pid {app.pid}", env)
         subprocess.run(["xdotool", "key", "--window", window, "space"], env=env, check=True, timeout=30)
         time.sleep(0.5)
         subprocess.run(["xdotool", "mousemove", "--window", window, str(col), str(row), "click", "1"],
                        env=env, check=True, timeout=30)
-        assert "inspect: body 0 " in until("inspect:", 60)
+        assert "inspect: body 0 " in lines_until(lines, "inspect:", 60, seen)
         subprocess.run(["xdotool", "key", "--window", window, "Escape"], env=env, check=True, timeout=30)
-        until("closed", 60)
+        lines_until(lines, "closed", 60, seen)
         assert app.wait(timeout=60) == 0, seen[-20:]
     finally:
-        if app is not None and app.poll() is None:
-            app.kill()
-            app.wait()
-        xvfb.terminate()
-        xvfb.wait(timeout=30)
+        stop(app, xvfb)

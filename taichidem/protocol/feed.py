@@ -27,6 +27,18 @@ from taichidem.sample.sizes import SizeDistribution
 from taichidem.scene.validate import check_range
 
 
+def _region(name: str, region) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) [m], finite, x1 > x0 and y1 > y0; ValueError naming ``name``."""
+    try:
+        x0, y0, x1, y1 = (float(v) for v in region)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={region!r} must be (x0, y0, x1, y1) [m]") from None
+    if not (all(map(math.isfinite, (x0, y0, x1, y1))) and x1 > x0 and y1 > y0):
+        raise ValueError(f"{name}={tuple(region)!r} must be finite (x0, y0, x1, y1) with x1 > x0 "
+                         "and y1 > y0 [m]")
+    return x0, y0, x1, y1
+
+
 class Inlet:
     """Pour bodies into ``region`` (x0, y0, x1, y1) [m] at ``rate`` [bodies/s] from
     ``start`` [s] of simulated time: discs (``edges=0``) or the paper's random ``edges``-gon
@@ -45,14 +57,8 @@ shifts those past a removed body down) report it."""
                  sizes: SizeDistribution | None = None, velocity=(0.0, 0.0), material: int = 0,
                  start: float = 0.0, total: int | None = None, element_size: float = DEFAULT_ELEMENT_SIZE,
                  seed: int = 0):
-        try:
-            x0, y0, x1, y1 = (float(v) for v in region)
-        except (TypeError, ValueError):
-            raise ValueError(f"Inlet.region={region!r} must be (x0, y0, x1, y1) [m]") from None
-        if not (all(map(math.isfinite, (x0, y0, x1, y1))) and x1 > x0 and y1 > y0):
-            raise ValueError(f"Inlet.region={tuple(region)!r} must be finite (x0, y0, x1, y1) with "
-                             "x1 > x0 and y1 > y0 [m]")
-        self.region = (x0, y0, x1, y1)
+        self.region = _region("Inlet.region", region)
+        x0, y0, x1, y1 = self.region
         self.rate = check_range("Inlet.rate", rate, low=0, low_open=True)
         try:
             d_min, d_max = (float(v) for v in diameter)
@@ -157,14 +163,7 @@ class Outlet:
     any) report it. Body indices of the scene shift down past each removed one."""
 
     def __init__(self, region):
-        try:
-            x0, y0, x1, y1 = (float(v) for v in region)
-        except (TypeError, ValueError):
-            raise ValueError(f"Outlet.region={region!r} must be (x0, y0, x1, y1) [m]") from None
-        if not (all(map(math.isfinite, (x0, y0, x1, y1))) and x1 > x0 and y1 > y0):
-            raise ValueError(f"Outlet.region={tuple(region)!r} must be finite (x0, y0, x1, y1) with "
-                             "x1 > x0 and y1 > y0 [m]")
-        self.region = (x0, y0, x1, y1)
+        self.region = _region("Outlet.region", region)
         self.removed = 0
         self.mass = 0.0
         self.log: list[tuple[float, int, float]] = []
