@@ -249,7 +249,7 @@ def test_controller_runs_the_protocol_and_handles_keys(tmp_path):
     shear() on the same sample bit for bit; space pauses, s writes a PNG, g/g writes a GIF of
     the frames in between, the window image is the frame plus a status band."""
     from taichidem.protocol.biaxial import BiaxialRun
-    from taichidem.show.live import Controller
+    from taichidem.show.live import Controller, curve_colour
     c = Controller("tiny", 1, 4, max_strain=0.003, out=tmp_path)
     try:
         gif = c.toggle_recording()
@@ -265,12 +265,35 @@ def test_controller_runs_the_protocol_and_handles_keys(tmp_path):
         assert frame_count_of(gif) == 1 + c.chunks
         assert c.handle_key(" ") is None and c.paused
         image = c.window_image()
-        assert image.shape[0] == c.frame().shape[0] + 44 and image.shape[1] == c.frame().shape[1]
+        panel_width = round(0.55 * c.frame().shape[0])
+        assert image.shape[0] == c.frame().shape[0] + 44
+        assert image.shape[1] == c.frame().shape[1] + panel_width
+        eps_a, q, eps_v = c.curves[4]   # the live curves are the test's history rows
+        for column, key in ((eps_a, "eps_a"), (q, "q"), (eps_v, "eps_v")):
+            assert column.tolist() == [r[key] for r in c.run.rows], key
+        panel = image[:c.frame().shape[0], c.frame().shape[1]:]
+        assert np.all(panel == curve_colour(4), axis=2).sum() > 50   # its line is drawn
         c.handle_key("s")
         assert len(list(tmp_path.glob("live-S-1-*.png"))) == 1
         assert c.handle_key("Escape") == "quit"
     finally:
         c.destroy()
+
+
+def test_curves_panel_draws_one_line_per_edge_count():
+    """Synthetic q and eps_v curves for n = 4 and discs: both colours are drawn, in each of the
+    two plots (upper half: q, lower half: eps_v), and an empty curve draws nothing."""
+    from taichidem.show.live import curve_colour, curves_panel
+    e = np.linspace(0.0, 0.05, 30)
+    curves = {4: (e, 2e6 * np.sqrt(e / 0.05), -0.5 * e + 8 * e ** 2),
+              0: (e, 1e6 * np.sqrt(e / 0.05), -0.2 * e),
+              6: (np.zeros(0), np.zeros(0), np.zeros(0))}
+    img = curves_panel(curves, height=400, width=220, max_strain=0.05)
+    assert img.shape == (400, 220, 3)
+    for edges in (4, 0):
+        hit = np.all(img == curve_colour(edges), axis=2)
+        assert hit[:200].sum() > 30 and hit[200:].sum() > 30, edges
+    assert not np.all(img == curve_colour(6), axis=2).any()
 
 
 def test_gallery_puts_panels_side_by_side():

@@ -8,7 +8,8 @@ already compiled), the test advanced one chunk at a time under the run guard
 (``taichidem.record.guard.run_guard``), the frames (``taichidem.show.render_frame`` in a fixed
 view, with a force scale that only grows during a test, reset at every restart, so chains do
 not flicker), the status lines below the frame, PNG saving and GIF recording. ``EDGE_KEYS``
-and ``KEYS_LINE`` are the keys it answers to.
+and ``KEYS_LINE`` are the keys it answers to; ``curves_panel`` draws the live q - eps_a and eps_v -
+eps_a curves beside the frame, one line per edge count tested (``Controller.curves``).
 """
 from __future__ import annotations
 
@@ -35,6 +36,64 @@ DEFAULT_PRESET = "quick"
 DEFAULT_OUT = "./taichidem-out/interactive"
 EDGE_KEYS = {"3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "8": 8, "9": 9, "0": 0}
 KEYS_LINE = "keys: 4 6 8 0=discs, 3 5 7 9: edges | space pause | r restart | s PNG | g GIF | Esc quit"
+
+
+# ---- the live curves beside the frame ------------------------------------------------------
+CURVE_COLOURS = ((205, 70, 50), (45, 110, 200), (40, 150, 80), (110, 110, 110), (150, 80, 170),
+                 (210, 150, 30), (30, 160, 170), (120, 70, 40))
+
+
+def curve_colour(edges: int) -> tuple:
+    """One colour per edge count (the paper's 4, 6, 8 and discs first)."""
+    order = {4: 0, 6: 1, 8: 2, 0: 3}
+    return CURVE_COLOURS[order.get(edges, 4 + edges % 4)]
+
+
+def curves_panel(curves: dict, *, height: int, width: int, max_strain: float) -> np.ndarray:
+    """Two plots stacked, q [MPa] and eps_v [%] against eps_a [%], one line per edge count of
+    ``curves`` ({edges: (eps_a, q [Pa], eps_v)} arrays), on axes from 0 to ``max_strain``; RGB."""
+    img = Image.new("RGB", (width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(img)
+    unit = height / 800.0
+    face = font(max(9, round(12 * unit)))
+    pad_l, pad_r, pad_t, gap = round(58 * unit), round(12 * unit), round(30 * unit), round(40 * unit)
+    pad_b = round(52 * unit)   # the eps_a label and the legend
+    plot_h = (height - pad_t - pad_b - gap) // 2
+    x_hi = 100.0 * max_strain
+    q_all = [c[1] / 1e6 for c in curves.values() if len(c[0])]
+    v_all = [100.0 * c[2] for c in curves.values() if len(c[0])]
+    q_hi = max([float(np.max(q)) for q in q_all] + [0.1]) * 1.1
+    v_lo = min([float(np.min(v)) for v in v_all] + [-0.1]) * 1.1
+    v_hi = max([float(np.max(v)) for v in v_all] + [0.1]) * 1.1
+    for k, (label, lo, hi, col) in enumerate((("q [MPa]", 0.0, q_hi, 1), ("eps_v [%]", v_lo, v_hi, 2))):
+        top = pad_t + k * (plot_h + gap)
+        box = (pad_l, top, width - pad_r, top + plot_h)
+        draw.rectangle(box, outline=(60, 60, 66))
+        draw.text((pad_l, top - round(18 * unit)), label, fill=(20, 20, 24), font=face)
+        for v, y in ((lo, box[3]), (hi, box[1])):
+            draw.text((round(4 * unit), y - round(7 * unit)), f"{v:.2g}", fill=(90, 90, 100), font=face)
+        if lo < 0 < hi:
+            y0 = box[3] - (0 - lo) / (hi - lo) * plot_h
+            draw.line([(box[0], y0), (box[2], y0)], fill=(200, 200, 205))
+        for edges, c in curves.items():
+            if len(c[0]) < 2:
+                continue
+            ys = c[col] / 1e6 if col == 1 else 100.0 * c[col]
+            xs = box[0] + np.clip(100.0 * c[0] / x_hi, 0, 1) * (box[2] - box[0])
+            ys = box[3] - np.clip((ys - lo) / (hi - lo), 0, 1) * plot_h
+            draw.line(list(zip(xs.tolist(), ys.tolist(), strict=True)), fill=curve_colour(edges),
+                      width=max(1, round(2 * unit)))
+    bottom = pad_t + 2 * plot_h + gap
+    draw.text((pad_l, bottom + round(4 * unit)), f"eps_a [%] 0 .. {x_hi:.3g}", fill=(90, 90, 100), font=face)
+    x = pad_l
+    for edges in sorted((e for e, c in curves.items() if len(c[0])), key=lambda e: (e == 0, e)):
+        name = "discs" if edges == 0 else f"n={edges}"
+        y = bottom + round(22 * unit)
+        draw.line([(x, y + round(7 * unit)), (x + round(16 * unit), y + round(7 * unit))],
+                  fill=curve_colour(edges), width=max(1, round(3 * unit)))
+        draw.text((x + round(20 * unit), y), name, fill=(20, 20, 24), font=face)
+        x += round(20 * unit) + round(draw.textlength(name, font=face)) + round(12 * unit)
+    return np.asarray(img)
 
 
 class Controller:
@@ -76,6 +135,7 @@ class Controller:
         self.paused = False
         self.recording = None       # (GifWriter, path) while recording
         self._saved = 0
+        self.curves: dict = {}      # edges -> (eps_a, q, eps_v) of its last test, for the panel
         self.set_edges(edges)
 
     # -- the sample and its world ---------------------------------------------
@@ -109,6 +169,7 @@ class Controller:
         self.force_scale = 0.0
         self.stress_error = math.nan
         self._frame = None
+        self.curves[self.edges] = (np.zeros(0), np.zeros(0), np.zeros(0))   # this test's, from its start
         self.log(f"sample: {self.sample_id} n={self.edges} ({sample.particle_count} particles, "
                  f"{sample.disc_count} discs, seed {self.seed}, {self.preset} preset)")
 
@@ -148,6 +209,8 @@ class Controller:
         self._guard()
         self.chunks += 1
         self._frame = None
+        rows = self.run.rows
+        self.curves[self.edges] = tuple(np.array([r[k] for r in rows], np.float64) for k in ("eps_a", "q", "eps_v"))
         return self.phase
 
     @property
@@ -189,8 +252,13 @@ class Controller:
         return text
 
     def window_image(self) -> np.ndarray:
-        """The frame with a band below it: the status line and the key line."""
+        """The frame with the live curves beside it (q and eps_v against eps_a, one line per
+        edge count tested, ``curves_panel``) and a band below: the status line and the key
+        line."""
         frame = self.frame()
+        panel = curves_panel(self.curves, height=frame.shape[0], width=round(0.55 * frame.shape[0]),
+                             max_strain=self.spec.max_strain)
+        frame = np.concatenate([frame, panel], axis=1)
         unit = frame.shape[0] / 800.0
         band = round(44 * unit)
         image = np.full((frame.shape[0] + band, frame.shape[1], 3), 255, np.uint8)
