@@ -224,3 +224,25 @@ def test_show_window_answers_a_click_and_escape(tmp_path):
         assert app.wait(timeout=60) == 0, seen[-20:]
     finally:
         stop(app, xvfb)
+
+
+def test_segment_walls_go_into_the_frames_and_come_back(tmp_path):
+    """A scene with a segment wall (a vee floor) writes NAME_segments.vtu, one line cell per
+    segment with its wall's index, as part 2 of the series; the viewer reads the segments back
+    where the simulation has them."""
+    meshio = pytest.importorskip("meshio")
+    b = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(0.2, 0.1))
+    b.add_disc(radius=0.005, position=(0.05, 0.06))
+    floor = td.SegmentWall(points=[(0.01, 0.04), (0.1, 0.02), (0.19, 0.04)], name="vee")
+    with td.Simulation(b.finalize(gravity=(0.0, -9.81), segment_walls=[floor])) as sim:
+        sim.run(100)
+        series = td.VtkSeries(tmp_path, "vee")
+        written = series.append(sim)
+        series.close()
+        want = sim.segment_loads().segments
+    assert [p.name for p in written] == ["vee_0000.vtu", "vee_0000_walls.vtu", "vee_0000_segments.vtu"]
+    assert 'part="2" file="vee_0000_segments.vtu"' in (tmp_path / "vee.pvd").read_text()
+    mesh = meshio.read(written[2])
+    assert mesh.cells[0].data.shape == (2, 2) and mesh.cell_data["wall"][0].tolist() == [0, 0]
+    assert np.allclose(read_frame(written[0]).snapshot.segments, want, rtol=0, atol=1e-15)
+    assert list(recorded_series(tmp_path)) == ["vee"]

@@ -24,7 +24,9 @@ What a frame holds (SI units, docs/physics.md; the model is 2D, z = 0):
   ``contacts``.
 - clumps file: each clump's polygon outline in world coordinates as a polygon cell, with
   ``body``, ``edges``, ``velocity``, ``spin`` and ``force`` (its discs' contact forces summed).
-Three files rather than one: a point of a polygon outline or a wall end would need a radius, a
+- segments file (a scene with segment walls): each segment now as a line cell, with ``wall``
+  (its segment wall's index) and ``force`` [N] (the force of the discs on that wall).
+Separate files rather than one: a point of a polygon outline or a wall end would need a radius, a
 velocity, ... of its own in a single file's point data, where these files' fields all mean what
 they say. meshio writes the .vtu files (``pip install taichidem[export]``); each file is written
 under a temporary name and moved in place.
@@ -89,7 +91,13 @@ def vtk_frame(sim) -> dict:
         placed = np.stack([cs * o[:, 0] - sn * o[:, 1], sn * o[:, 0] + cs * o[:, 1]], axis=1) + bpos[b]
         outlines.append((int(b), placed))
     force_b = np.add.reduceat(now["disc_force"], starts[:-1], axis=0)
-    return dict(time=float(sim.time), step=int(sim.step_count),
+    segments = {}
+    if w.effects.segments and w.segment_count:
+        seg = sim.segment_loads()
+        segments = dict(segments=np.asarray(seg.segments, np.float64).reshape(-1, 2, 2),
+                        segment_wall=np.asarray(w.segments["wall"], np.int64),
+                        segment_wall_force=np.asarray(seg.force, np.float64))
+    return dict(**segments, time=float(sim.time), step=int(sim.step_count),
                 disc_position=pos, radius=w.radius_np.copy(), body=body, material=mat,
                 velocity=vel, spin=bspin[body], contact_force=now["disc_force"],
                 contact_disc=np.stack([c.disc_i, c.disc_j], axis=1).astype(np.int64),
@@ -120,16 +128,16 @@ def _write_mesh(path: Path, mesh) -> Path:
 
 
 def frame_paths(path) -> dict:
-    """The files of one frame written to ``path`` (``NAME.vtu``): discs, walls, clumps."""
+    """The files of one frame written to ``path`` (``NAME.vtu``): discs, walls, clumps, segments."""
     path = Path(path)
     stem = path.name[:-4] if path.name.endswith(".vtu") else path.name
     return dict(discs=path.with_name(stem + ".vtu"), walls=path.with_name(stem + "_walls.vtu"),
-                clumps=path.with_name(stem + "_clumps.vtu"))
+                clumps=path.with_name(stem + "_clumps.vtu"), segments=path.with_name(stem + "_segments.vtu"))
 
 
 def write_frame(path, frame: dict) -> list[Path]:
     """Write a ``vtk_frame`` to ``path`` and its sibling files; returns the paths written."""
-    check_finite_arrays({k: frame[k] for k in ("disc_position", "radius", "velocity", "spin", "walls")
+    check_finite_arrays({k: frame[k] for k in ("disc_position", "radius", "velocity", "spin", "walls", "segments")
                          if k in frame}, f"VTK frame {path}")
     meshio = _meshio()
     paths = frame_paths(path)
@@ -172,20 +180,29 @@ def write_frame(path, frame: dict) -> list[Path]:
             data["force"].append(_xyz(frame["body_force"][ids]))
         clumps = meshio.Mesh(_xyz(np.concatenate(pts)), cells, cell_data=data)
         out.append(_write_mesh(paths["clumps"], clumps))
+    if frame.get("segments") is not None and len(frame["segments"]):
+        ends = np.asarray(frame["segments"], np.float64).reshape(-1, 2)
+        wall = np.asarray(frame["segment_wall"], np.int64)
+        segments = meshio.Mesh(
+            _xyz(ends), [("line", np.arange(ends.shape[0]).reshape(-1, 2))],
+            cell_data=dict(wall=[wall], force=[_xyz(np.asarray(frame["segment_wall_force"])[wall])]))
+        out.append(_write_mesh(paths["segments"], segments))
     return out
 
 
 def save_vtk(path, sim) -> list[Path]:
     """Write the state of ``sim`` now (a ``Simulation``) as
-    ``path`` (``NAME.vtu``: discs and contacts), ``NAME_walls.vtu`` and, with clumps,
-    ``NAME_clumps.vtu`` (module docstring); returns the paths written."""
+    ``path`` (``NAME.vtu``: discs and contacts), ``NAME_walls.vtu``, with clumps
+    ``NAME_clumps.vtu`` and with segment walls ``NAME_segments.vtu`` (module docstring);
+    returns the paths written."""
     return write_frame(path, vtk_frame(sim))
 
 
 class VtkSeries:
     """A time series in ``folder``: ``append(sim)`` writes frame k as ``name_kkkk.vtu`` (with
-    its ``_walls`` and ``_clumps`` siblings) and rewrites ``name.pvd``, the index ParaView
-    opens (each frame a timestep, its files the parts 0 discs, 1 walls, 2 clumps), atomically:
+    its ``_walls``, ``_clumps`` and ``_segments`` siblings) and rewrites ``name.pvd``, the index
+    ParaView opens (each frame a timestep, its files the parts 0 discs, 1 walls, then clumps and
+    segments where the scene has them), atomically:
     an interrupted run leaves a valid index of the frames written so far. Beside it,
     ``name.sha256.json`` (the manifest, written before the index) holds each frame file's
     sha256, which ``keep_until`` verifies."""
@@ -245,7 +262,7 @@ class VtkSeries:
         self.frames = sum(1 for _, part, _ in kept if part == 0)
         # every later frame's files go, listed or not (a kill mid-frame leaves some unlisted),
         # and the temporary files of a write the kill cut short
-        own = re.compile(rf"{re.escape(self.name)}_(\d{{4}})(_walls|_clumps)?\.vtu")
+        own = re.compile(rf"{re.escape(self.name)}_(\d{{4}})(_walls|_clumps|_segments)?\.vtu")
         for p in self.folder.iterdir():
             m = own.fullmatch(p.name)
             if (m and int(m.group(1)) >= self.frames) or \

@@ -79,12 +79,11 @@ def recorded_series(folder) -> dict[str, list[tuple[float, Path]]]:
         raise ValueError(f"{root}: not a folder (give a run folder, or any folder holding .pvd series)")
     out = {}
     for pvd in sorted(root.rglob("*.pvd")):
-        try:
+        try:   # part 0 of each timestep is its discs file (taichidem.record.vtk.VtkSeries)
             rows = [(float(d.get("timestep", "nan")), pvd.parent / d.get("file", ""))
-                    for d in ET.parse(pvd).getroot().iter("DataSet")]
+                    for d in ET.parse(pvd).getroot().iter("DataSet") if d.get("part", "0") == "0"]
         except (ET.ParseError, OSError, ValueError) as exc:
             raise ValueError(f"{pvd}: not a readable ParaView series ({exc})") from None
-        rows = [(t, p) for t, p in rows if not (p.name.endswith("_walls.vtu") or p.name.endswith("_clumps.vtu"))]
         if rows:
             out[str(pvd.relative_to(root).with_suffix(""))] = sorted(rows, key=lambda r: r[0])
     if not out:
@@ -94,8 +93,8 @@ def recorded_series(folder) -> dict[str, list[tuple[float, Path]]]:
 
 
 def read_frame(path, time: float = math.nan, label: str = "") -> Frame:
-    """A frame saved by ``taichidem.record.vtk`` (its discs file ``path``, with the walls and
-    clumps files beside it), read with meshio. A file that is missing or not such a frame is a
+    """A frame saved by ``taichidem.record.vtk`` (its discs file ``path``, with the walls,
+    clumps and segments files beside it), read with meshio. A file that is missing or not such a frame is a
     ValueError naming it."""
     meshio = _meshio()
     path = Path(path)
@@ -145,6 +144,9 @@ def read_frame(path, time: float = math.nan, label: str = "") -> Frame:
     if files["walls"].exists():
         pos = np.asarray(_read_vtu(meshio, files["walls"]).cell_data["position"][0], np.float64)
         walls = tuple(float(p) for p in pos[:4])
+    segments = None
+    if files["segments"].exists():
+        segments = np.asarray(_read_vtu(meshio, files["segments"]).points, np.float64)[:, :2].reshape(-1, 2, 2)
     pairs = np.sort(body[link], axis=1) if link.size else np.zeros((0, 2), np.int64)
     keep = pairs[:, 0] != pairs[:, 1] if pairs.size else np.zeros(0, bool)
     pairs, normal = pairs[keep], normal[keep]
@@ -157,7 +159,7 @@ def read_frame(path, time: float = math.nan, label: str = "") -> Frame:
         force = np.zeros(0)
     snap = Snapshot(disc_position=xy, disc_radius=radius, disc_body=body, body_position=centroid,
                     body_edges=edges, body_outline=tuple(outlines), walls=walls, contact_body=pairs,
-                    contact_force=force)
+                    contact_force=force, segments=segments)
     n, f = _per_body(count, pairs, force)
     return Frame(snap, velocity, spin, n, f, float(time), label or path.name)
 
