@@ -169,3 +169,22 @@ def test_bad_input(call, name):
     """Each invalid argument raises ValueError naming the parameter (message check, exact)."""
     with pytest.raises(ValueError, match=name):
         call()
+
+
+def test_body_forces_are_their_discs_summed_and_carry_a_resting_clump():
+    """Bodies.force is per body (a clump one row): the sum of its discs' Discs.force; a square
+    clump settled on the floor carries its weight, m g upward within 0.5 %."""
+    import taichidem as td
+    sq = td.clump_from_polygon(np.array([[-0.01, -0.01], [0.01, -0.01], [0.01, 0.01], [-0.01, 0.01]]), 0.005)
+    b = td.WorldBuilder(materials=[td.Material(friction=0.5)], walls=td.box_walls(0.1, 0.1))
+    b.add_clump(sq, position=(0.05, 0.0115))
+    b.add_disc(radius=0.004, position=(0.02, 0.0041))
+    desc = b.finalize(gravity=(0.0, -9.81), local_damping=0.7)
+    with td.Simulation(desc) as sim:
+        sim.run(duration=0.3)
+        bodies, discs = sim.bodies(), sim.discs()
+        assert bodies.force.shape == (2, 2)
+        for k in range(2):
+            assert np.allclose(bodies.force[k], discs.force[discs.body == k].sum(axis=0), rtol=1e-12, atol=0)
+        weight = desc.body_mass[0] * 9.81
+        assert bodies.force[0, 1] == pytest.approx(weight, rel=5e-3)

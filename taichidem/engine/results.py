@@ -16,14 +16,17 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Bodies:
-    """Body state now. position: centroid (body_count, 2) [m]; angle (body_count,) [rad],
-    counter-clockwise; velocity (body_count, 2) [m/s]; spin: angular velocity (body_count,)
-    [rad/s], counter-clockwise positive. Velocities are the leapfrog step's, half a step behind
-    the positions."""
+    """Body state now, indexed by body (a clump is one row; ``Discs`` is indexed by disc, and
+    ``Discs.body`` maps a disc to its body). position: centroid (body_count, 2) [m]; angle
+    (body_count,) [rad], counter-clockwise; velocity (body_count, 2) [m/s]; spin: angular
+    velocity (body_count,) [rad/s], counter-clockwise positive; force: the contact force on the
+    body in the last step (body_count, 2) [N per m], the sum of its discs' ``Discs.force``.
+    Velocities are the leapfrog step's, half a step behind the positions."""
     position: np.ndarray
     angle: np.ndarray
     velocity: np.ndarray
     spin: np.ndarray
+    force: np.ndarray
 
     @property
     def body_count(self) -> int:
@@ -32,9 +35,11 @@ class Bodies:
 
 @dataclass(frozen=True)
 class Discs:
-    """Disc state now. position: centre (disc_count, 2) [m] (from its body's pose); radius
-    (disc_count,) [m]; body: the body each disc belongs to (int64); force: the sum of the contact
-    forces on the disc in the last step (disc_count, 2) [N]."""
+    """Disc state now, indexed by disc: in a scene of clumps a disc index is not a body index
+    (``body`` maps one to the other; ``Bodies`` has the per-body numbers). position: centre
+    (disc_count, 2) [m] (from its body's pose); radius (disc_count,) [m]; body: the body each
+    disc belongs to (int64); force: the sum of the contact forces on the disc in the last step
+    (disc_count, 2) [N]."""
     position: np.ndarray
     radius: np.ndarray
     body: np.ndarray

@@ -739,8 +739,10 @@ class Simulation:
 
     def bodies(self) -> Bodies:
         s = self._live_world().state()
+        start = self.world.desc.body_disc_start
         return Bodies(position=s["body_position"], angle=s["body_angle"],
-                      velocity=s["body_velocity"], spin=s["body_spin"])
+                      velocity=s["body_velocity"], spin=s["body_spin"],
+                      force=np.add.reduceat(s["disc_force"], start[:-1], axis=0))
 
     def discs(self) -> Discs:
         s = self._live_world().state()
