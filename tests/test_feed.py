@@ -143,9 +143,11 @@ def test_removing_a_body_that_touches_nothing_leaves_the_rest_on_their_bytes(tmp
         want_pos, want_spin = want.position[others], want.spin[others]
     with td.Simulation(desc, mode="serial") as sim:
         sim.run(duration=0.15)
-        assert sim.contacts().body_i.size > 30   # a bed in contact, with shear history
+        assert sim.contacts().body_i.size > 30
+        force_before = sim.discs().force[np.arange(41) != 20]   # a bed in contact, with shear history
         sim.remove([20])
         assert sim.bodies().body_count == 40 and sim.description.body_count == 40
+        assert np.array_equal(sim.discs().force, force_before)   # the last step's, renumbered
         path = sim.save(tmp_path / "shrunk.npz")
         sim.run(3000)
         got = sim.bodies()
@@ -192,3 +194,19 @@ def test_outlet_takes_out_what_falls_into_it():
 def test_outlet_region_is_checked():
     with pytest.raises(ValueError, match=r"Outlet\.region"):
         td.Outlet((0.0, 0.1, 0.1, 0.0))
+
+
+def test_the_inlet_keeps_clear_of_segment_walls_and_the_box():
+    """A region crossed by a hopper side and reaching past the box: every body is placed clear
+    of both (insert refuses nothing) and inside the box; a region wholly outside it is refused."""
+    b = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(BOX, BOX))
+    b.add_disc(radius=0.004, position=(0.15, 0.004))
+    side = td.SegmentWall(points=[(0.0, 0.19), (0.09, 0.10)])
+    inlet = td.Inlet((0.02, 0.10, 0.25, 0.19), 300.0, diameter=(0.006, 0.008), seed=5)
+    desc = b.finalize(gravity=(0.0, -9.81), segment_walls=[side])
+    with td.Simulation(desc, reserve=(400, 400), max_radius=inlet.max_radius) as sim:
+        sim.run(duration=0.1 + 1e-9, observe=inlet, interval=0.01)
+        assert inlet.inserted == 30
+    with td.Simulation(desc, reserve=(400, 400), max_radius=inlet.max_radius) as sim, \
+            pytest.raises(ValueError, match="outside the box"):
+        td.Inlet((0.3, 0.0, 0.4, 0.1), 10.0, diameter=(0.006, 0.008))(sim)

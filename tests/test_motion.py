@@ -164,6 +164,8 @@ def test_set_motion_of_a_timed_mover_is_refused():
         with pytest.raises(ValueError, match="function of time"):
             sim.set_segment_motion(spin=[0.0])
         sim.set_body_motion([0], velocity=(0.0, 0.1))   # the free disc may be set
+        with pytest.raises(ValueError, match="function of time; a servo"):
+            sim.set_segment_servo(0, force=10.0, direction=(0.0, 1.0), speed=0.5)
 
 
 finite = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -200,3 +202,11 @@ def test_motions_round_trip_through_their_dicts():
     for m in (Motion(velocity=(Sine(0.1, 2.0, 0.3, 0.05), 0.5), spin=Table((0.0, 1.0), (0.0, 2.0))),
               Motion(displacement=(0.0, Table((0.0, 1.0), (0.0, 0.3))), rotation=Sine(0.2, 1.0))):
         assert Motion.from_dict(m.as_dict()) == m
+
+
+def test_a_table_starting_before_zero_integrates_from_zero():
+    """Knots at -1 s and 1 s (v from 0 to 2 m/s): v(t) = 1 + t, so the integral from 0 is
+    t + t^2 / 2 (0.625 at 0.5 s, 0 at 0, -0.375 at -0.5 s), and past the last knot it grows at 2."""
+    tab = Table((-1.0, 1.0), (0.0, 2.0))
+    for t, want in ((0.0, 0.0), (0.5, 0.625), (-0.5, -0.375), (1.0, 1.5), (2.0, 3.5)):
+        assert tab.integral(t) == pytest.approx(want, abs=1e-15), t

@@ -145,7 +145,8 @@ def test_view_app_writes_pngs_without_a_window(tmp_path):
     assert "3 frames" in res.stdout
 
 
-@pytest.mark.parametrize("case", ["no series", "not a folder", "bad colour", "no display", "damaged"])
+@pytest.mark.parametrize("case", ["no series", "not a folder", "bad colour", "no display", "damaged",
+                                  "damaged walls"])
 def test_view_app_refuses_in_one_line(case, tmp_path):
     """Bad input is one line naming it and exit code 2, no traceback."""
     env = {k: v for k, v in ENV.items() if k != "DISPLAY"}
@@ -156,18 +157,19 @@ def test_view_app_refuses_in_one_line(case, tmp_path):
         args = [tmp_path / "nothing"]
     elif case == "bad colour":
         args += ["--colour", "rainbow"]
-    elif case in ("no display", "damaged"):
+    elif case in ("no display", "damaged", "damaged walls"):
         _series(tmp_path)
-        if case == "damaged":
+        if case.startswith("damaged"):
             first = recorded_series(folder)["S-1/frames"][0][1]
-            first.write_bytes(b"not a vtu file")
+            (first.with_name(first.stem + "_walls.vtu") if case == "damaged walls" else first).write_bytes(b"<VTK")
             args += ["--png", tmp_path / "png"]
     res = _app(*args, env=env)
     assert res.returncode == 2, res.stdout + res.stderr
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
     want = {"no series": "no ParaView series", "not a folder": "not a folder", "bad colour": "--colour",
-            "no display": "--png", "damaged": "not a taichidem VTK frame"}[case]
+            "no display": "--png", "damaged": "not a taichidem VTK frame",
+            "damaged walls": "a file beside it is not a taichidem VTK frame part"}[case]
     assert want in lines[0], lines[0]
 
 
@@ -228,7 +230,7 @@ def test_show_window_answers_a_click_and_escape(tmp_path):
 
 def test_segment_walls_go_into_the_frames_and_come_back(tmp_path):
     """A scene with a segment wall (a vee floor) writes NAME_segments.vtu, one line cell per
-    segment with its wall's index, as part 2 of the series; the viewer reads the segments back
+    segment with its wall's index, as part 3 of the series; the viewer reads the segments back
     where the simulation has them."""
     meshio = pytest.importorskip("meshio")
     b = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(0.2, 0.1))
@@ -241,7 +243,7 @@ def test_segment_walls_go_into_the_frames_and_come_back(tmp_path):
         series.close()
         want = sim.segment_loads().segments
     assert [p.name for p in written] == ["vee_0000.vtu", "vee_0000_walls.vtu", "vee_0000_segments.vtu"]
-    assert 'part="2" file="vee_0000_segments.vtu"' in (tmp_path / "vee.pvd").read_text()
+    assert 'part="3" file="vee_0000_segments.vtu"' in (tmp_path / "vee.pvd").read_text()
     mesh = meshio.read(written[2])
     assert mesh.cells[0].data.shape == (2, 2) and mesh.cell_data["wall"][0].tolist() == [0, 0]
     assert np.allclose(read_frame(written[0]).snapshot.segments, want, rtol=0, atol=1e-15)

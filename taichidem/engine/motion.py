@@ -36,7 +36,7 @@ def _table(s: ti.template(), ch, t, by_position):
     if t <= first_k[0]:
         out = first_k[1]
         if by_position == 0:
-            out = first_k[1] * t
+            out = first_k[2] + first_k[1] * (t - first_k[0])
     elif t >= last_k[0]:
         out = last_k[1]
         if by_position == 0:

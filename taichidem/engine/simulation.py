@@ -577,6 +577,9 @@ class Simulation:
         if servo[k, 0] <= 0.0 or not np.any(servo[k, 1:3]):
             raise ValueError(f"set_segment_servo: segment wall {k} never had a servo; give force= [N per m] "
                              "and direction= (x, y) to start one")
+        if world.desc.segment_walls[k].motion.timed:
+            raise ValueError(f"set_segment_servo: segment wall {k} moves by a function of time; a "
+                             "servo would fight it (give the wall either, at construction)")
         on[k] = True
         world.set_segment_servo(servo, on)
         self.checks.servo_changed(k)

@@ -129,6 +129,8 @@ class State:
         pos = np.ascontiguousarray(np.ravel(d["disc_position"]), np.float64)
         force = np.ascontiguousarray(d["wall_force"], np.float64)
         _upload_extra(slot, extra, pos, force)
+        if "disc_force" in d and np.shape(d["disc_force"]) == (n, 2):   # the last step's, as reported
+            _upload_disc_force(slot, np.ascontiguousarray(np.ravel(d["disc_force"]), np.float64))
         cand = np.asarray(d["wall_candidate"], np.int32)
         neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.current, start,
                               np.ascontiguousarray(d["list_disc"], np.int32),
@@ -216,6 +218,12 @@ def _download_extra(s: ti.template(), f: F64):
         f[4 * n + wl] = ti.cast(s.wall_stiffness[wl], ti.f64)
         f[4 * n + 4 + wl] = ti.cast(s.wall_contacts[wl], ti.f64)
         f[4 * n + 8 + wl] = ti.cast(s.wall_damping[wl], ti.f64)
+
+
+@ti.kernel
+def _upload_disc_force(s: ti.template(), f: F64):
+    for i in range(s.disc_count[None]):
+        s.disc_force[i] = ti.Vector([ti.cast(f[2 * i], float), ti.cast(f[2 * i + 1], float)])
 
 
 @ti.kernel

@@ -4,8 +4,8 @@ for room, an outlet that takes out what reaches it and counts it.
 Owns: ``Inlet`` (a region, a rate in bodies per second of simulated time, the sizes and shape
 of what it pours, its entry velocity, an optional total), called as an observer of
 ``Simulation.run``: each call inserts (``Simulation.insert``, no recompiling) the bodies due
-since the last, each at a random place in the region clear of every disc there
-(``taichidem.sample.free_positions``); a body that finds no room waits for a later call, as
+since the last, each at a random place in the region (within the box) clear of every disc and
+segment wall there (``taichidem.sample.free_positions``); a body that finds no room waits for a later call, as
 LAMMPS's ``fix pour`` or PFC's ``ball generate`` would (the feed is then slower than its rate,
 and ``waiting`` says by how much). The grid must be made for the largest body the inlet pours
 (``Simulation(..., max_radius=inlet.max_radius)``, checked at the first call), and the scene must
@@ -37,6 +37,20 @@ def _region(name: str, region) -> tuple[float, float, float, float]:
         raise ValueError(f"{name}={tuple(region)!r} must be finite (x0, y0, x1, y1) with x1 > x0 "
                          "and y1 > y0 [m]")
     return x0, y0, x1, y1
+
+
+def _occupied(sim, discs, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """What a new body must stay clear of: the discs, and each segment wall as a row of discs
+    of radius spacing / 2 every ``spacing`` along it (so that a point clear of them is clear of
+    the segment by as much)."""
+    xy, r = [discs.position], [discs.radius]
+    if sim.effects.segments:
+        for a, b in sim.segment_loads().segments:
+            k = int(np.ceil(float(np.hypot(*(b - a))) / spacing)) + 1
+            t = np.linspace(0.0, 1.0, k)[:, None]
+            xy.append(a + t * (b - a))
+            r.append(np.full(k, 0.5 * spacing * 1.0001))
+    return np.concatenate(xy), np.concatenate(r)
 
 
 class Inlet:
@@ -110,6 +124,11 @@ shifts those past a removed body down) report it."""
             raise ValueError(f"Inlet: it pours radii up to {self.max_radius:.4g} m, larger than the largest "
                              f"{r_max:.4g} m this simulation's grid was made for: build it with "
                              f"max_radius=inlet.max_radius")
+        xl, xr, yb, yt = sim.box()
+        x0, y0, x1, y1 = self.region
+        if min(x1, xr) <= max(x0, xl) or min(y1, yt) <= max(y0, yb):
+            raise ValueError(f"Inlet.region={self.region!r} lies outside the box "
+                             f"({xl:g}..{xr:g} x {yb:g}..{yt:g} m)")
         if self.edges and not sim.effects.clumps:
             raise ValueError(f"Inlet: it pours {self.edges}-gon clumps into a scene compiled without "
                              "clumps: build the scene with finalize(effects={'clumps': True})")
@@ -132,13 +151,15 @@ shifts those past a removed body down) report it."""
             return 0
         discs = sim.discs()
         builder = WorldBuilder(materials=sim.description.materials)
-        xy, r = discs.position, discs.radius
+        xy, r = _occupied(sim, discs, 0.25 * self.diameter[0])
+        xl, xr, yb, yt = sim.box()
+        x0, y0, x1, y1 = self.region
+        inside = (max(x0, xl), max(y0, yb), min(x1, xr), min(y1, yt))   # the region within the box
         placed = 0
         for _ in range(due):
             clump = self._next if self._next is not None else self._particle()
             reach = float(np.max(np.hypot(*clump.disc_offset.T) + clump.disc_radius))
-            x0, y0, x1, y1 = self.region
-            at = free_positions([reach], (x0, y0, x1, y1), xy, r, self.rng, attempts=50)[0]
+            at = free_positions([reach], inside, xy, r, self.rng, attempts=50)[0]
             if not np.all(np.isfinite(at)):
                 self._next = clump   # no room: it waits, and so do the ones behind it
                 break

@@ -45,6 +45,8 @@ from taichidem.record.files import AtomicFile, file_sha256, read_json, write_jso
 from taichidem.scene import exact
 from taichidem.scene.validate import check_finite_arrays
 
+#: the part number of each file of a frame in a series' index (the discs file: 0)
+PARTS = ((1, "_walls.vtu"), (2, "_clumps.vtu"), (3, "_segments.vtu"))
 SLIDING_TOLERANCE = 1e-9          # relative: |shear| >= mu x normal x (1 - this) is sliding
 CONSOLIDATION_FRAMES = 4          # as generated, two during consolidation, consolidated
 
@@ -201,8 +203,8 @@ def save_vtk(path, sim) -> list[Path]:
 class VtkSeries:
     """A time series in ``folder``: ``append(sim)`` writes frame k as ``name_kkkk.vtu`` (with
     its ``_walls``, ``_clumps`` and ``_segments`` siblings) and rewrites ``name.pvd``, the index
-    ParaView opens (each frame a timestep, its files the parts 0 discs, 1 walls, then clumps and
-    segments where the scene has them), atomically:
+    ParaView opens (each frame a timestep, its files the parts 0 discs, 1 walls, 2 clumps and 3
+    segments, those a frame has), atomically:
     an interrupted run leaves a valid index of the frames written so far. Beside it,
     ``name.sha256.json`` (the manifest, written before the index) holds each frame file's
     sha256, which ``keep_until`` verifies."""
@@ -226,7 +228,8 @@ class VtkSeries:
         if not math.isfinite(t):
             raise ValueError(f"VtkSeries.append: time {t!r} must be finite")
         written = write_frame(self.folder / f"{self.name}_{self.frames:04d}.vtu", frame)
-        for part, p in enumerate(written):
+        for p in written:   # each kind of file keeps its part number in every frame
+            part = next((k for k, suffix in PARTS if p.name.endswith(suffix)), 0)
             self.entries.append((t, part, p.name))
             self.digests[p.name] = file_sha256(p)
         self.frames += 1

@@ -38,7 +38,7 @@ class Sine:
 
     def __post_init__(self):
         check_range("Sine.amplitude", self.amplitude)
-        check_range("Sine.frequency", self.frequency, low=0, low_open=True)
+        check_range("Sine.frequency", self.frequency, low=0, high=1e12, low_open=True)
         check_range("Sine.phase", self.phase)
         check_range("Sine.offset", self.offset)
         for k in ("amplitude", "frequency", "phase", "offset"):
@@ -83,32 +83,47 @@ class Table:
             k = int(np.argmax(np.diff(t) <= 0))
             raise ValueError(f"Table.times must increase strictly; times[{k}]={t[k]!r} and "
                              f"times[{k + 1}]={t[k + 1]!r}")
+        with np.errstate(all="ignore"):
+            slope = np.diff(v) / np.diff(t)
+            area = 0.5 * (np.abs(v[1:]) + np.abs(v[:-1])) * np.diff(t)
+        if not (np.all(np.isfinite(slope)) and np.isfinite(area.sum()) and np.isfinite(v * t).all()):
+            k = int(np.argmax(~np.isfinite(slope))) if slope.size else 0
+            raise ValueError(f"Table: the values are too large for their times (the slope or the "
+                             f"integral is not finite near times[{k}]={t[k]!r})")
         object.__setattr__(self, "times", tuple(t.tolist()))
         object.__setattr__(self, "values", tuple(v.tolist()))
 
     def value(self, t: float) -> float:
         return float(np.interp(t, self.times, self.values))
 
-    def cumulative(self) -> np.ndarray:
-        """The integral of ``value`` from 0 to each knot's time (a first time below 0 counts
-        from 0 all the same: the value before it is the first value)."""
+    def _knot_integrals(self) -> np.ndarray:
+        """The integral of ``value`` from the first knot's time to each knot's (trapezoids)."""
         t, v = np.asarray(self.times), np.asarray(self.values)
-        c = np.empty_like(t)
-        c[0] = v[0] * t[0]
-        c[1:] = c[0] + np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))
-        return c
+        f = np.zeros_like(t)
+        f[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))
+        return f
 
-    def integral(self, t: float) -> float:
-        """The integral of ``value`` from 0 to t (t >= 0)."""
-        times, v, c = np.asarray(self.times), np.asarray(self.values), self.cumulative()
+    def _from_first(self, t: float, f: np.ndarray) -> float:
+        """The integral of ``value`` from the first knot's time to t (``f``: ``_knot_integrals``)."""
+        times, v = np.asarray(self.times), np.asarray(self.values)
         if t <= times[0]:
-            return float(v[0] * t)
+            return float(v[0] * (t - times[0]))
         if t >= times[-1]:
-            return float(c[-1] + v[-1] * (t - times[-1]))
+            return float(f[-1] + v[-1] * (t - times[-1]))
         k = int(np.searchsorted(times, t, side="right")) - 1
         h = t - times[k]
         slope = (v[k + 1] - v[k]) / (times[k + 1] - times[k])
-        return float(c[k] + v[k] * h + 0.5 * slope * h * h)
+        return float(f[k] + v[k] * h + 0.5 * slope * h * h)
+
+    def cumulative(self) -> np.ndarray:
+        """The integral of ``value`` from 0 to each knot's time (negative for a knot before 0)."""
+        f = self._knot_integrals()
+        return f - self._from_first(0.0, f)
+
+    def integral(self, t: float) -> float:
+        """The integral of ``value`` from 0 to t."""
+        f = self._knot_integrals()
+        return self._from_first(t, f) - self._from_first(0.0, f)
 
     def as_dict(self) -> dict:
         return dict(kind="table", times=list(self.times), values=list(self.values))

@@ -126,27 +126,31 @@ def read_frame(path, time: float = math.nan, label: str = "") -> Frame:
     edges = np.zeros(count, np.int64)
     outlines: list = [None] * count
     files = frame_paths(path)
-    if files["clumps"].exists():   # clumps: outline, edges, body velocity and spin per polygon cell
-        mesh = _read_vtu(meshio, files["clumps"])
-        points = np.asarray(mesh.points, np.float64)[:, :2]
-        for k, block in enumerate(mesh.cells):
-            ids = np.asarray(mesh.cell_data["body"][k], np.int64)
-            vel = np.asarray(mesh.cell_data["velocity"][k], np.float64)[:, :2]
-            spins = np.asarray(mesh.cell_data["spin"][k], np.float64)
-            for j, cell in enumerate(block.data):
-                b = int(ids[j])
-                outlines[b] = points[np.asarray(cell)]
-                edges[b] = len(cell)
-                centroid[b] = _polygon_centroid(outlines[b])   # the engine's: the polygon's
-                velocity[b], spin[b] = vel[j], spins[j]
     walls = (float(xy[:, 0].min() - radius.max()), float(xy[:, 0].max() + radius.max()),
              float(xy[:, 1].min() - radius.max()), float(xy[:, 1].max() + radius.max()))
-    if files["walls"].exists():
-        pos = np.asarray(_read_vtu(meshio, files["walls"]).cell_data["position"][0], np.float64)
-        walls = tuple(float(p) for p in pos[:4])
-    segments = None
-    if files["segments"].exists():
-        segments = np.asarray(_read_vtu(meshio, files["segments"]).points, np.float64)[:, :2].reshape(-1, 2, 2)
+    try:
+        if files["clumps"].exists():   # clumps: outline, edges, body velocity and spin per polygon cell
+            mesh = _read_vtu(meshio, files["clumps"])
+            points = np.asarray(mesh.points, np.float64)[:, :2]
+            for k, block in enumerate(mesh.cells):
+                ids = np.asarray(mesh.cell_data["body"][k], np.int64)
+                vel = np.asarray(mesh.cell_data["velocity"][k], np.float64)[:, :2]
+                spins = np.asarray(mesh.cell_data["spin"][k], np.float64)
+                for j, cell in enumerate(block.data):
+                    b = int(ids[j])
+                    outlines[b] = points[np.asarray(cell)]
+                    edges[b] = len(cell)
+                    centroid[b] = _polygon_centroid(outlines[b])   # the engine's: the polygon's
+                    velocity[b], spin[b] = vel[j], spins[j]
+        if files["walls"].exists():
+            pos = np.asarray(_read_vtu(meshio, files["walls"]).cell_data["position"][0], np.float64)
+            walls = tuple(float(p) for p in pos[:4])
+        segments = None
+        if files["segments"].exists():
+            segments = np.asarray(_read_vtu(meshio, files["segments"]).points, np.float64)[:, :2].reshape(-1, 2, 2)
+    except (OSError, KeyError, IndexError, ValueError, RuntimeError, ET.ParseError, meshio.ReadError) as exc:
+        raise ValueError(f"{path}: a file beside it is not a taichidem VTK frame part "
+                         f"({type(exc).__name__}: {exc})") from None
     pairs = np.sort(body[link], axis=1) if link.size else np.zeros((0, 2), np.int64)
     keep = pairs[:, 0] != pairs[:, 1] if pairs.size else np.zeros(0, bool)
     pairs, normal = pairs[keep], normal[keep]
