@@ -67,7 +67,7 @@ _NAMES = {
     # refuse an output path before any work (what the apps do with their --out)
     "check_writable": "taichidem.record.files",
     "GifWriter": "taichidem.show",
-    # a viewer for any scene: td.show(sim) (python -m taichidem.view plays saved frames)
+    # a viewer for any scene: td.show(sim) (python -m taichidem.apps.view plays saved frames)
     "show": "taichidem.show.window",
     # files other tools open: ParaView (.vtu/.pvd), LAMMPS (data file + input deck)
     "save_vtk": "taichidem.record.vtk", "VtkSeries": "taichidem.record.vtk",

@@ -1,4 +1,4 @@
-"""The viewer (taichidem.show.viewer, taichidem.show.window, python -m taichidem.view): colour
+"""The viewer (taichidem.show.viewer, taichidem.show.window, python -m taichidem.apps.view): colour
 modes, click-to-inspect, saved series played back as they were, the app's refusals, and a real
 window under Xvfb answering a click."""
 import os
@@ -132,7 +132,7 @@ def test_saved_series_play_back_as_they_were(tmp_path):
 
 
 def _app(*args, env=None, timeout=300):
-    return subprocess.run([sys.executable, "-m", "taichidem.view", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "taichidem.apps.view", *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, env=env or ENV)
 
 

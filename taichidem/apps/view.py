@@ -1,4 +1,4 @@
-"""``python -m taichidem.view RUN_FOLDER``: the frames a run saved, in a window or as PNGs.
+"""``python -m taichidem.apps.view RUN_FOLDER``: the frames a run saved, in a window or as PNGs.
 
 Plays every ParaView series (``*.pvd``, searched under the folder: the biaxial app writes them
 with ``--vtk``, a script with ``td.VtkSeries``) in a ``ti.GUI`` window: keys c (colour mode:
@@ -23,7 +23,7 @@ from taichidem.show.window import PlaybackSource, display_problem, window_loop
 
 
 def build_parser() -> Parser:
-    p = Parser(prog="python -m taichidem.view", description=__doc__.split("\n\n")[0])
+    p = Parser(prog="python -m taichidem.apps.view", description=__doc__.split("\n\n")[0])
     p.add_argument("folder", help="a run folder (or any folder holding .pvd series)")
     p.add_argument("--series", default=None, help="the series to start with (its path under the folder, "
                    "without .pvd; default the first)")

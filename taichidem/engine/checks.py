@@ -108,9 +108,9 @@ class StepChecks:
         """Add the servo counts of the steps just run; warn once (per wall, until its servo is
         set again) where a servo was at its speed cap in SATURATION_SHARE of a window of
         SATURATION_WINDOW steps in contact."""
-        if not len(self.servo_window):
-            return
         sim = self.sim
+        if not len(self.servo_window) or not sim.world.segment_servo_on.any():
+            return   # no servo on: no count to read
         segment_walls.take_servo_counts(sim.slot, self._servo_counts)
         self.servo_window += self._servo_counts[:2 * len(self.servo_window)].reshape(-1, 2)
         for w in np.flatnonzero(self.servo_window[:, 0] >= SATURATION_WINDOW):

@@ -591,9 +591,8 @@ class Simulation:
         such settings between runs), a free one starts from them. A body moved by a function of
         time (``add_disc(..., motion=td.Motion(...))``) is refused: its step computes them."""
         self._live()
-        timed = {b for b, _ in self.world.desc.body_motion}
-        given = np.atleast_1d(np.asarray(bodies))
-        hit = sorted(timed & {int(b) for b in given.ravel() if np.issubdtype(type(b), np.integer)}) \
+        given = np.atleast_1d(np.asarray(bodies))   # World.set_body_motion refuses what is not indices
+        hit = sorted({b for b, _ in self.world.desc.body_motion} & set(given.ravel().tolist())) \
             if given.dtype.kind in "iu" else []
         if hit:
             raise ValueError(f"set_body_motion: body(ies) {hit} move by a function of time (their "

@@ -180,8 +180,7 @@ class Motion:
         vel = _pair("Motion.velocity", self.velocity)
         spin = component("Motion.spin", self.spin)
         if by_position:
-            if any(c != 0.0 for c in (*vel, spin) if not is_function(c)) or \
-                    any(is_function(c) for c in (*vel, spin)):
+            if any(is_function(c) or c != 0.0 for c in (*vel, spin)):
                 raise ValueError("Motion: give a velocity and spin, or a displacement and rotation "
                                  "(by position), not both")
             disp = _pair("Motion.displacement", self.displacement if self.displacement is not None

@@ -7,7 +7,7 @@ back from its ``.vtu`` files, ``taichidem.record.vtk``), and ``Viewer``: the ima
 a colour mode (``COLOUR_MODES``: contact force chains, speed, spin, body, shape), the body under
 a pixel (click-to-inspect: id, edges, radius, position, velocity, spin, contacts and their
 force), the status lines under the image and the keys it answers to (``KEYS_LINE``). The window
-loops around it are ``taichidem.show.window`` (``td.show``) and ``python -m taichidem.view``.
+loops around it are ``taichidem.show.window`` (``td.show``) and ``python -m taichidem.apps.view``.
 """
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from taichidem.record.vtk import _meshio, frame_paths
+from taichidem.sample.polygons import polygon_centroid
 from taichidem.show.layout import frame_layout, frame_layout_of
 from taichidem.show.legend import font
 from taichidem.show.raster import render_frame
@@ -140,7 +141,7 @@ def read_frame(path, time: float = math.nan, label: str = "") -> Frame:
                     b = int(ids[j])
                     outlines[b] = points[np.asarray(cell)]
                     edges[b] = len(cell)
-                    centroid[b] = _polygon_centroid(outlines[b])   # the engine's: the polygon's
+                    centroid[b] = polygon_centroid(outlines[b])   # the engine's: the polygon's
                     velocity[b], spin[b] = vel[j], spins[j]
         if files["walls"].exists():
             pos = np.asarray(_read_vtu(meshio, files["walls"]).cell_data["position"][0], np.float64)
@@ -202,15 +203,6 @@ def _inside_convex(v: np.ndarray, p) -> bool:
     e = np.roll(v, -1, axis=0) - v
     cross = e[:, 0] * (p[1] - v[:, 1]) - e[:, 1] * (p[0] - v[:, 0])
     return bool(np.all(cross >= 0) or np.all(cross <= 0))
-
-
-def _polygon_centroid(v: np.ndarray) -> np.ndarray:
-    x, y = v[:, 0], v[:, 1]
-    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
-    area = cross.sum() / 2.0
-    if abs(area) < 1e-300:
-        return v.mean(axis=0)
-    return np.array([((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()]) / (6.0 * area)
 
 
 # ---- the viewer -----------------------------------------------------------------------------

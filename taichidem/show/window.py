@@ -1,4 +1,4 @@
-"""The viewer's window: ``td.show(sim)`` live, and the loop ``python -m taichidem.view`` plays
+"""The viewer's window: ``td.show(sim)`` live, and the loop ``python -m taichidem.apps.view`` plays
 saved frames in.
 
 Owns: ``show`` (a live ``Simulation`` in a ``ti.GUI`` window, stepped between frames),
