@@ -48,3 +48,29 @@ def test_servo_holds_its_target_on_damped_contacts(wall, restitution, damping_no
             loads.append(sim.wall_loads().force[3] if wall == "box" else sim.segment_loads().force[0, 1])
     loads = np.array(loads)
     assert np.abs(loads / TARGET - 1.0).max() < 5e-3, loads
+
+
+def test_a_box_servo_that_cannot_follow_is_warned_once():
+    """The box walls' stress servo has the segment servo's saturation warning: the top wall
+    closing in on the bed at its cap is quiet; once it holds its target, the floor pushes the
+    bed up at twice the cap's 1 mm/s, and one ServoWarning names the wall, its cap and the fix
+    (none again as the run goes on); with the floor at rest and the servo set again, it is quiet."""
+    import warnings
+    with td.Simulation(_bed(0.5, 0.0, cap=False)) as sim, warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=SPEED))
+        sim.run(duration=0.6)
+        assert not [w for w in seen if issubclass(w.category, td.ServoWarning)]
+        sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=1e-3))
+        sim.run(duration=0.05)
+        sim.set_wall_velocity([0.0, 0.0, 2e-3, 0.0])
+        sim.run(3000)
+        sim.run(3000)
+        servo = [w for w in seen if issubclass(w.category, td.ServoWarning)]
+        assert len(servo) == 1, [str(w.message) for w in servo]
+        text = str(servo[0].message)
+        assert "the top wall" in text and "0.001 m/s" in text and "velocity_max" in text
+        sim.set_wall_velocity([0.0, 0.0, 0.0, 0.0])
+        sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=SPEED))
+        sim.run(duration=0.3)
+        assert len([w for w in seen if issubclass(w.category, td.ServoWarning)]) == 1

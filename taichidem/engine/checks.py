@@ -6,8 +6,9 @@ Owns: ``TUNNELLING_FRACTION`` and ``speed_limit`` (the tunnelling limit of a sim
 ``SimulationError`` naming the step and the body - through the run guard when one is set, so
 that the last good state is written - and gives each warning once: a body past the tunnelling
 limit, a boundary set past it (``TunnellingWarning``), discs outside the contact grid
-(``DomainWarning``), a segment wall's servo at its speed cap in at least ``SATURATION_SHARE``
-of ``SATURATION_WINDOW`` steps in contact (``ServoWarning``, once per wall and setting)). The
+(``DomainWarning``), a box wall's stress servo or a segment wall's force servo at its speed
+cap in at least ``SATURATION_SHARE`` of ``SATURATION_WINDOW`` steps in contact
+(``ServoWarning``, once per wall and setting)). The
 kernels' side, and why a sum of poses is the test:
 ``taichidem.engine.step``.
 """
@@ -17,7 +18,7 @@ import warnings
 
 import numpy as np
 
-from taichidem.engine import fields, segment_walls
+from taichidem.engine import fields, segment_walls, step
 from taichidem.engine.errors import DomainWarning, ServoWarning, SimulationError, TunnellingWarning
 from taichidem.scene.segments import closest_points
 from taichidem.scene.walls import WALL_NAMES, wall_gaps
@@ -26,8 +27,8 @@ from taichidem.scene.walls import WALL_NAMES, wall_gaps
 #: (``speed_limit``): at 0.1 an elastic impact at dt = 0.5 x the critical step already
 #: overlaps by ~0.2 r, past where a linear spring models a contact
 TUNNELLING_FRACTION = 0.1
-#: a segment wall's servo at its speed cap in this share of its last SATURATION_WINDOW steps in
-#: contact is warned about: it cannot follow its target (a healthy servo reaches the cap only
+#: a servo wall (box or segment) at its speed cap in this share of its last SATURATION_WINDOW
+#: steps in contact is warned about: it cannot follow its target (a healthy servo reaches the cap only
 #: for the first steps of a contact, while it closes a large error)
 SATURATION_SHARE, SATURATION_WINDOW = 0.5, 1000
 
@@ -63,6 +64,12 @@ class StepChecks:
         self._servo_counts = np.zeros(2 * max(walls, 1), np.int32)
         if walls:
             segment_walls.take_servo_counts(slot, self._servo_counts)   # a reused slot's counts
+        # the box walls' stress servo (WallControl): the same test, per wall
+        self.box_servo = None   # (target stress [Pa], speed cap [m/s], servo walls) while one is on
+        self.box_window = np.zeros((4, 2), np.int64)
+        self.box_warned = np.zeros(4, bool)
+        self._box_counts = np.zeros(8, np.int32)
+        step.take_control_counts(slot, self._box_counts)
         slot.bad_body[None] = fields.NO_BODY
         slot.speed_limit2[None] = np.inf
         slot.fast_body[None] = fields.NO_BODY
@@ -109,6 +116,8 @@ class StepChecks:
         set again) where a servo was at its speed cap in SATURATION_SHARE of a window of
         SATURATION_WINDOW steps in contact."""
         sim = self.sim
+        if self.box_servo is not None:
+            self._box_saturation()
         if not len(self.servo_window) or not sim.world.segment_servo_on.any():
             return   # no servo on: no count to read
         segment_walls.take_servo_counts(sim.slot, self._servo_counts)
@@ -127,6 +136,32 @@ class StepChecks:
                 f"{speed:.4g} m/s in {capped} of its last {steps} steps in contact: it cannot hold its "
                 f"target {force:.4g} N/m at that speed (raise it: set_segment_servo({w}, speed=...); "
                 "warned once per wall and setting)"), stacklevel=4)
+
+    def _box_saturation(self) -> None:
+        """``servo_saturation`` for the box walls under a ``WallControl`` stress servo."""
+        sim = self.sim
+        step.take_control_counts(sim.slot, self._box_counts)
+        self.box_window += self._box_counts.reshape(4, 2)
+        stress, speed, walls = self.box_servo
+        for w in np.flatnonzero(self.box_window[:, 0] >= SATURATION_WINDOW):
+            steps, capped = (int(v) for v in self.box_window[w])
+            self.box_window[w] = 0
+            if capped < SATURATION_SHARE * steps or self.box_warned[w] or w not in walls:
+                continue
+            self.box_warned[w] = True
+            warnings.warn(ServoWarning(
+                f"step {sim.step_count}: the {WALL_NAMES[w]} wall: its stress servo ran at its speed "
+                f"cap {speed:.4g} m/s in {capped} of its last {steps} steps in contact: it cannot hold "
+                f"its target {stress:.4g} Pa at that speed (raise WallControl.velocity_max, in the biaxial "
+                "test BiaxialSpec.velocity_max; warned once per wall and setting)"), stacklevel=4)
+
+    def box_servo_changed(self, control) -> None:
+        """A ``WallControl`` was set (None: none): the box walls' windows start anew."""
+        step.take_control_counts(self.sim.slot, self._box_counts)
+        self.box_window[:] = 0
+        self.box_warned[:] = False
+        self.box_servo = None if control is None or not control.servo else (
+            control.target_stress, control.velocity_max, tuple(control.servo))
 
     def servo_changed(self, wall: int) -> None:
         """A wall's servo was set again: its window starts anew and it may be warned about again."""

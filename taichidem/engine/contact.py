@@ -149,6 +149,23 @@ def servo_velocity(gain, error, stiffness, dt_servo, damping, vmax):
 
 
 @ti.func
+def servo_phase(phase, error, target):
+    """A servo's phase after an update with force error ``error`` on its ``target`` force: 0
+    none seen yet, +-1 the sign of the errors so far (it is closing on its target), 2 it has
+    crossed its target once or come within 0.5 % of it (it is holding it). Only a holding servo
+    at its speed cap is one that cannot follow; closing in at the cap is what the cap is for."""
+    sign = 1
+    if error <= 0.0:
+        sign = -1
+    out = phase
+    if phase != 2:
+        out = sign
+        if phase == -sign or ti.abs(error) <= 0.005 * ti.abs(target):
+            out = 2
+    return out
+
+
+@ti.func
 def servo_dashpot(prop, mass, dt):
     """How much a disc's damped wall contact (prop = kn, ks, mu, zeta_n) answers a change of the
     wall's speed at once [N s/m]: its dashpot c = 2 zeta_n sqrt(m kn) through the implicit step

@@ -41,5 +41,7 @@ class DomainWarning(UserWarning):
 
 
 class ServoWarning(UserWarning):
-    """A segment wall's force servo ran at its speed cap most of the time it touched the
-    particles: it cannot hold its target at that speed (``SegmentWall.servo_speed``)."""
+    """A wall's servo (a box wall's stress servo, ``WallControl.velocity_max``, or a segment
+    wall's force servo, ``SegmentWall.servo_speed``) ran at its speed cap most of the time it
+    touched the particles after it had reached its target: it cannot hold the target at that
+    speed."""

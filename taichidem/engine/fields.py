@@ -164,9 +164,13 @@ class Slot:
         self.wall_damping = ti.field(float)     # summed dashpots of the contacts (servo_dashpot) [N s/m]
         self.wall_contacts = ti.field(ti.i32)   # number of disc contacts
         self.wall_build_position = ti.field(float)
+        # steps a stress servo wall ran in contact, and at its speed cap, since the host last looked
+        self.control_steps, self.control_capped = ti.field(ti.i32), ti.field(ti.i32)
+        self.control_phase = ti.field(ti.i32)   # contact.servo_phase: only a holding servo is counted
         fb.dense(ti.i, 4).place(self.wall_position, self.wall_velocity, self.wall_force,
                                 self.wall_stiffness, self.wall_damping, self.wall_contacts,
-                                self.wall_build_position)
+                                self.wall_build_position, self.control_steps, self.control_capped,
+                                self.control_phase)
         # grid and neighbour list
         self.cell_count = ti.field(ti.i32)
         self.cell_fill = ti.field(ti.i32)
@@ -223,11 +227,12 @@ class Slot:
         self.sw_contacts = ti.field(ti.i32)
         # steps the servo ran in contact, and at its speed cap, since the host last looked
         self.sw_servo_steps, self.sw_capped_steps = ti.field(ti.i32), ti.field(ti.i32)
+        self.sw_servo_phase = ti.field(ti.i32)   # contact.servo_phase: only a holding servo is counted
         fb.dense(ti.i, W).place(self.sw_pivot, self.sw_velocity, self.sw_angle, self.sw_spin,
                                 self.sw_mode, self.sw_servo_force, self.sw_servo_speed,
                                 self.sw_servo_dir, self.sw_force, self.sw_torque,
                                 self.sw_stiffness, self.sw_damping, self.sw_contacts,
-                                self.sw_servo_steps, self.sw_capped_steps)
+                                self.sw_servo_steps, self.sw_capped_steps, self.sw_servo_phase)
         self.segment_table = ti.Vector.field(4, float)   # kn, ks, mu, zeta_n per material and segment wall
         fb.dense(ti.ij, (M, W)).place(self.segment_table)
         # per disc: the segments it is near (found at a rebuild) and each contact's last step

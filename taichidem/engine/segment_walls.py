@@ -28,7 +28,7 @@ turning drum keeps its shape exactly).
 """
 import taichi as ti
 
-from .contact import cross2, servo_dashpot, servo_velocity, spin_velocity, wall_contact
+from .contact import cross2, servo_dashpot, servo_phase, servo_velocity, spin_velocity, wall_contact
 from .exact import sincos
 from .fields import SEGMENT_SLOTS
 
@@ -165,9 +165,12 @@ def segment_walls_move(s: ti.template()):
             if s.sw_stiffness[w] > 0.0:  # the box walls' law (contact.servo_velocity), every step
                 v = servo_velocity(SERVO_GAIN, s.sw_servo_force[w] - load, s.sw_stiffness[w], dt, s.sw_damping[w],
                                    vmax)
-                s.sw_servo_steps[w] = s.sw_servo_steps[w] + 1   # in contact: the saturation test's count
-                if ti.abs(v) >= vmax:
-                    s.sw_capped_steps[w] = s.sw_capped_steps[w] + 1
+                phase = servo_phase(s.sw_servo_phase[w], s.sw_servo_force[w] - load, s.sw_servo_force[w])
+                s.sw_servo_phase[w] = phase
+                if phase == 2:   # holding its target, in contact: the saturation test's counts
+                    s.sw_servo_steps[w] = s.sw_servo_steps[w] + 1
+                    if ti.abs(v) >= vmax:
+                        s.sw_capped_steps[w] = s.sw_capped_steps[w] + 1
             s.sw_velocity[w] = v * d
         s.sw_pivot[w] = s.sw_pivot[w] + s.sw_velocity[w] * dt
         s.sw_angle[w] = s.sw_angle[w] + s.sw_spin[w] * dt
@@ -288,6 +291,7 @@ def upload_segments(s: ti.template(), f: F64, ints: I32, ns: ti.i32, nw: ti.i32,
         s.sw_servo_speed[w] = ti.cast(f[o + 8], float)
         s.sw_mode[w] = ints[3 * ns + w]
         s.sw_angle[w] = 0.0
+        s.sw_servo_phase[w] = 0
     for p, w in ti.ndrange(m, nw):
         for c in ti.static(range(4)):
             s.segment_table[p, w][c] = ti.cast(f[4 * ns + 9 * nw + (p * nw + w) * 4 + c], float)
@@ -302,6 +306,7 @@ def set_servo(s: ti.template(), f: F64, modes: I32, nw: ti.i32):
         s.sw_servo_dir[w] = ti.Vector([ti.cast(f[4 * w + 1], float), ti.cast(f[4 * w + 2], float)])
         s.sw_servo_speed[w] = ti.cast(f[4 * w + 3], float)
         s.sw_mode[w] = modes[w]
+        s.sw_servo_phase[w] = 0
 
 
 @ti.kernel

@@ -80,6 +80,7 @@ def set_control(s: ti.template(), modes: I32, target: F64, interval: ti.i32, gai
     for wl in range(4):
         s.control_mode[wl] = modes[wl]
         s.control_target[wl] = target[wl]
+        s.control_phase[wl] = 0
     s.control_interval[None] = interval
     s.control_gain[None] = gain
     s.control_vmax[None] = vmax

@@ -483,6 +483,7 @@ class Simulation:
                      c.interval if control is not None else 0, c.gain_factor, c.velocity_max,
                      c.approach_speed if c.approach_speed is not None else c.velocity_max,
                      c.platen_speed or 0.0, c.start_time, c.ramp_time)
+        self.checks.box_servo_changed(control)
 
     def pack_walls(self) -> None:
         """Refresh what ``wall_sums`` returns from the world's wall fields."""

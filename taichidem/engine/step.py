@@ -59,6 +59,7 @@ from .contact import (
     damped_normal,
     dashpot,
     servo_dashpot,
+    servo_phase,
     servo_velocity,
     shear_force,
     spin_velocity,
@@ -71,6 +72,7 @@ from .motion import apply_motion
 from .segment_walls import segment_contacts, segment_walls_move
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
+I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 
 #: the step's own checks (``body_move``); only ``python -m taichidem.bench --no-step-checks``
 #: turns them off, before any step compiles, to measure what they cost
@@ -101,6 +103,12 @@ def control_walls(s: ti.template(), step_index, t):
                 else:  # the dashpots answer a change of wall speed at once: K k dt + C (0 undamped)
                     v = servo_velocity(s.control_gain[None], error, kc, dt * k, s.wall_damping[wl],
                                        s.control_vmax[None])
+                    phase = servo_phase(s.control_phase[wl], error, s.control_target[wl] * length)
+                    s.control_phase[wl] = phase
+                    if phase == 2:   # holding its target: the saturation test's counts
+                        s.control_steps[wl] = s.control_steps[wl] + k
+                        if ti.abs(v) >= s.control_vmax[None]:
+                            s.control_capped[wl] = s.control_capped[wl] + k
                 s.wall_velocity[wl] = INWARD_SIGN[wl] * v
             elif mode == 2:
                 speed = s.platen_speed[None]
@@ -554,3 +562,14 @@ def set_wall_velocity(s: ti.template(), velocity: F64):
     for wl in ti.static(range(4)):
         s.wall_velocity[wl] = ti.cast(velocity[wl], float)
 
+
+
+@ti.kernel
+def take_control_counts(s: ti.template(), out: I32):
+    """Per box wall the steps its stress servo ran in contact and those at its speed cap since
+    the last call (2 ints per wall), then both set back to 0."""
+    for wl in ti.static(range(4)):
+        out[2 * wl] = s.control_steps[wl]
+        out[2 * wl + 1] = s.control_capped[wl]
+        s.control_steps[wl] = 0
+        s.control_capped[wl] = 0
