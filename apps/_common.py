@@ -1,8 +1,9 @@
 """What the example scenes share: range-checked flag types, the contact flags of the scenes
-with walls, and the one-line report of a check.
+with walls, and the one-line reports of a check and of a comparison with a published value.
 
 Every example prints ``check NAME: measured=... expected=... tolerance=... (mode) -> ok|FAILED``
-and exits with 0 when all its checks hold, 1 otherwise; the tests read those lines.
+and exits with 0 when all its checks hold, 1 otherwise; the tests read those lines. A
+comparison with a published value (``compare NAME: ...``) is printed, not checked.
 """
 import argparse
 import json
@@ -91,6 +92,17 @@ def report_check(name, measured, expected, tolerance, mode="relative") -> bool:
     print(f"check {name}: measured={measured:.6g} expected={expected:.6g} "
           f"tolerance={tolerance:.3g} ({mode}) -> {'ok' if ok else 'FAILED'}")
     return ok
+
+
+def report_compare(name, measured, published, note) -> float:
+    """Print one comparison with a published value, ``compare NAME: measured=... published=...
+    difference=+x.x % (note)``, and return the relative difference. A comparison is not a check:
+    the scene is not the published one (``note`` says how it differs), and nothing is tuned to
+    it; it does not change the exit code."""
+    difference = (measured - published) / abs(published)
+    print(f"compare {name}: measured={measured:.6g} published={published:.6g} "
+          f"difference={100 * difference:+.1f} % ({note})")
+    return difference
 
 
 def finish(path, result: dict, ok: bool, started: float) -> int:

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,7 +176,57 @@ def test_hopper_discharge_and_beverloo_fit(tmp_path):
     assert re.search(r"Beverloo 2D fit over 2 outlets: .* C = \S+, k = \S+", r.stdout)
 
 
-@pytest.mark.parametrize("name", ["deposition", "restitution", "avalanche", "drum", "hopper"])
+COMPARE = re.compile(r"^compare (?P<name>.+?): measured=(?P<measured>\S+) published=(?P<published>\S+) "
+                     r"difference=(?P<difference>\S+) % \((?P<note>.+)\)$", re.M)
+
+
+def test_shear_box_holds_its_stress_and_balances(tmp_path):
+    """A small direct shear box: the cap holds 20 kPa within 1 % (mean over the shear), the
+    horizontal forces on the frame and the lower half balance within 5 % of the shear force,
+    no disc leaves the box; the residual stress ratio of frictional discs (0.4) lies in
+    (0.15, 0.6) and is compared (not checked) with da Cruz et al.'s mu(I)."""
+    out, result = tmp_path / "box.png", tmp_path / "box.json"
+    r = run_app("shear_box", "--small", "--out", out, "--json", result)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "local_damping", "rotation",
+                                    "segments"}
+    res = json.loads(result.read_text())
+    assert abs(sum(res["sigma"]) / len(res["sigma"]) / 2e4 - 1) <= 0.01
+    balance = one_check(r.stdout, "frame and lower half")
+    assert 0 <= balance[0] <= 0.05
+    discs = one_check(r.stdout, "discs in the box")
+    assert discs[0] == discs[1] == res["discs"]
+    assert 0.15 < res["residual_ratio"] < 0.6 and res["peak_ratio"] >= res["residual_ratio"]
+    (hit,) = COMPARE.finditer(r.stdout)
+    assert float(hit["published"]) == pytest.approx(0.26 + 1.1 * res["inertial_number"], rel=1e-5)
+    assert float(hit["difference"]) == pytest.approx(100 * res["difference"], abs=0.06)
+    assert out.stat().st_size > 1000
+
+
+def test_chute_momentum_balance_and_flux(tmp_path):
+    """A short chute at 22 degrees fed by an inlet: the window's -sigma_xy / sigma_yy equals
+    tan(22 deg) within 10 % (steady uniform flow), outflow = inflow within 10 %, no disc lost,
+    and the velocity grows with height through the flow (a sheared layer, not a plug); the bulk
+    inertial number is compared (not checked) with da Cruz et al.'s."""
+    result = tmp_path / "chute.json"
+    r = run_app("chute", "--small", "--json", result)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "rotation", "kinematic"}
+    res = json.loads(result.read_text())
+    tan = math.tan(math.radians(22.0))
+    assert abs(res["stress_ratio"] - tan) <= 0.1 * tan
+    assert abs(res["outflow"] - res["inflow"]) <= 0.1 * res["inflow"]
+    lost = one_check(r.stdout, "inserted = in the chute")
+    assert lost[0] == lost[1] > 0
+    y, u = map(np.asarray, (res["profile"]["y"], res["profile"]["u"]))
+    inside = (y > 0) & (y < 0.8 * res["depth"])
+    assert np.all(np.diff(u[inside]) > 0), u[inside]
+    assert res["published"] == pytest.approx((tan - 0.26) / 1.1, rel=1e-9)
+    assert math.isfinite(res["inertial_number"]) and res["inertial_number"] > 0
+
+
+@pytest.mark.parametrize("name", ["deposition", "restitution", "avalanche", "drum", "hopper",
+                                  "shear_box", "chute"])
 def test_help(name):
     r = run_app(name, "--help", timeout=60)
     assert r.returncode == 0, r.stderr
