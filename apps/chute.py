@@ -119,9 +119,9 @@ def main(argv=None) -> int:
     for k in range(int(length / (2 * r_base)) + 1):
         builder.add_disc(radius=r_base, position=((2 * k + 1) * r_base, y0), kinematic=True)
     desc = builder.finalize(gravity=(G * math.sin(theta), -G * math.cos(theta)))
-    inlet = td.Inlet((0.5 * d, y0 + 16 * d, 12 * d, y0 + 26 * d), rate,
+    inlet = td.Inlet((0.5 * d, 12 * d, y0 + 16 * d, y0 + 26 * d), rate,
                      diameter=(0.8 * d, 1.2 * d), velocity=(0.3, -0.3), seed=args.seed)
-    outlet = td.Outlet((x_end + 0.5 * d, 0.0, box_w, box_h))
+    outlet = td.Outlet((x_end + 0.5 * d, box_w, 0.0, box_h))
     win = (0.5 * length, 0.8 * length)                   # the measuring window's x range
     width = win[1] - win[0]
     bins = np.arange(0, 30) * d + y0                     # bin edges [m] above the base's centres

@@ -12,7 +12,8 @@ shear force on the sample is the normal push of the moving frame:
 
 Discs of radii uniform in [0.8, 1.2] x ``--radius`` (the +-20 % polydispersity of da Cruz et
 al.) start on a jittered loose lattice with small random velocities, fall under gravity and are
-consolidated by the cap at ``--prepare-friction`` with local damping 0.7, until the cap carries
+consolidated by the cap (a servo capped at 0.2 m/s, 0.05 m/s while shearing) at
+``--prepare-friction`` with local damping 0.7, until the cap carries
 its target within 1 % at the unbalanced-force ratio ``--settle``; the box is then rebuilt
 without gravity (the normal stress is far above the sample's weight) with its shear plane at the middle of the
 consolidated sample (the springs start from the overlaps) and sheared without local damping
@@ -32,7 +33,7 @@ interparticle friction 0.4 and +-20 % polydispersity: mu(I) = mu_min + b I with 
 and b ~ 1.1, at the box's inertial number I = (v / (10 d)) d / sqrt(sigma / rho) (a shear band
 ten diameters thick). A direct shear box is not a plane shear cell: the band is set by the box,
 the stress in it is not uniform, and the frame's ends push on it. Measured (seed 1, AMD EPYC):
-the default box 0.333 (+27.7 %, peak 0.447), ``--small`` 0.342 (+31 %). Nothing is tuned to it.
+the default box 0.321 (+23.1 %, peak 0.447), ``--small`` 0.312 (+19.7 %). Nothing is tuned to it.
 
     python apps/shear_box.py --small --out /tmp/shear_box.png
 """
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
                                        (x0 + length, y0 + fill_top)], kn=args.stiffness, name="box")
     start = centres + [x0 + 0.05 * d, y0 + 0.05 * d]
     try:
-        desc = scene(args, box, radii, start, [container, cap(args, x0, length, reach, y0 + fill_top, 0.05)],
+        desc = scene(args, box, radii, start, [container, cap(args, x0, length, reach, y0 + fill_top, 0.2)],
                      friction=args.prepare_friction, gravity=9.81, velocities=velocities)
     except ValueError as exc:
         parser.error(str(exc))

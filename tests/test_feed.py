@@ -24,7 +24,7 @@ def test_pours_at_its_rate_inside_its_region_at_its_sizes():
     """200 discs/s for 0.25 s, observed every 0.01 s into an open region: 50 bodies, none
     waiting, each entered inside the region with a diameter in [6, 10] mm and the inlet's
     velocity; the run then keeps every overlap small (nothing was placed on anything)."""
-    inlet = td.Inlet((0.02, 0.12, 0.18, 0.19), 200.0, diameter=(0.006, 0.010), velocity=(0.0, -0.5), seed=3)
+    inlet = td.Inlet((0.02, 0.18, 0.12, 0.19), 200.0, diameter=(0.006, 0.010), velocity=(0.0, -0.5), seed=3)
     entered = {}
 
     def look(sim):
@@ -48,7 +48,7 @@ def test_a_full_region_makes_the_feed_wait_and_it_catches_up():
     """A region two discs wide fed at 400 discs/s: it cannot take them as fast as they are due,
     so bodies wait (never an overlap refused); as gravity clears the region the debt is paid,
     and with total=30 the inlet stops at 30."""
-    inlet = td.Inlet((0.09, 0.17, 0.11, 0.19), 400.0, diameter=(0.008, 0.009), total=30, seed=1)
+    inlet = td.Inlet((0.09, 0.11, 0.17, 0.19), 400.0, diameter=(0.008, 0.009), total=30, seed=1)
     waited = []
 
     def feed(sim):
@@ -63,7 +63,7 @@ def test_a_full_region_makes_the_feed_wait_and_it_catches_up():
 
 def test_polygon_clumps_of_the_paper():
     """Hexagon clumps poured into a disc scene compiled with clumps; without: refused, naming it."""
-    inlet = td.Inlet((0.02, 0.1, 0.18, 0.19), 100.0, edges=6, diameter=(0.012, 0.016), seed=2)
+    inlet = td.Inlet((0.02, 0.18, 0.1, 0.19), 100.0, edges=6, diameter=(0.012, 0.016), seed=2)
     with _sim(inlet) as sim, pytest.raises(ValueError, match="effects=\\{'clumps': True\\}"):
         inlet(sim)
     with _sim(inlet, reserve=(50, 2000), effects={"clumps": True}) as sim:
@@ -75,13 +75,13 @@ def test_polygon_clumps_of_the_paper():
 def test_the_grid_is_checked_naming_the_setting():
     """A grid made for smaller discs than the inlet pours: refused at the first call, naming
     max_radius (beyond the reserve, insert's own refusal names reserve=)."""
-    inlet = td.Inlet((0.02, 0.1, 0.18, 0.19), 100.0, diameter=(0.006, 0.012))
+    inlet = td.Inlet((0.02, 0.18, 0.1, 0.19), 100.0, diameter=(0.006, 0.012))
     with _sim(inlet, max_radius=0.004) as sim, pytest.raises(ValueError, match=r"max_radius=inlet\.max_radius"):
         sim.run(duration=0.02, observe=inlet, interval=0.01)
 
 
 @pytest.mark.parametrize("kw, words", [
-    (dict(region=(0.1, 0.1, 0.0, 0.2)), "Inlet.region"),
+    (dict(region=(0.1, 0.0, 0.1, 0.2)), "Inlet.region"),
     (dict(region="here"), "Inlet.region"),
     (dict(rate=0.0), "Inlet.rate"),
     (dict(rate=-1.0), "Inlet.rate"),
@@ -94,7 +94,7 @@ def test_the_grid_is_checked_naming_the_setting():
     (dict(sizes="lognormal"), "Inlet.sizes"),
 ])
 def test_bad_settings_are_refused(kw, words):
-    args = dict(region=(0.0, 0.0, 0.1, 0.1), rate=10.0)
+    args = dict(region=(0.0, 0.1, 0.0, 0.1), rate=10.0)
     args.update(kw)
     with pytest.raises(ValueError, match=words):
         td.Inlet(args.pop("region"), args.pop("rate"), **args)
@@ -109,7 +109,7 @@ def test_any_region_and_rate_is_an_inlet_or_one_value_error(region, rate):
     except ValueError as exc:
         assert "Inlet." in str(exc)
         return
-    x0, y0, x1, y1 = inlet.region
+    x0, x1, y0, y1 = inlet.region
     assert x1 > x0 and y1 > y0 and inlet.rate > 0 and math.isfinite(inlet.rate)
     assert inlet.due(0.0) == 0
 
@@ -182,7 +182,7 @@ def test_outlet_takes_out_what_falls_into_it():
     for k, h in enumerate(heights):
         b.add_disc(radius=0.004, position=(0.02 + 0.015 * k, 0.01 + h))
     desc = b.finalize(gravity=(0.0, -9.81))
-    outlet = td.Outlet((0.0, 0.0, BOX, 0.01))
+    outlet = td.Outlet((0.0, BOX, 0.0, 0.01))
     with td.Simulation(desc) as sim:
         sim.run(duration=0.4, observe=outlet, interval=0.002)
         assert outlet.removed == 10 and sim.bodies().body_count == 1
@@ -202,11 +202,11 @@ def test_the_inlet_keeps_clear_of_segment_walls_and_the_box():
     b = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(BOX, BOX))
     b.add_disc(radius=0.004, position=(0.15, 0.004))
     side = td.SegmentWall(points=[(0.0, 0.19), (0.09, 0.10)])
-    inlet = td.Inlet((0.02, 0.10, 0.25, 0.19), 300.0, diameter=(0.006, 0.008), seed=5)
+    inlet = td.Inlet((0.02, 0.25, 0.10, 0.19), 300.0, diameter=(0.006, 0.008), seed=5)
     desc = b.finalize(gravity=(0.0, -9.81), segment_walls=[side])
     with td.Simulation(desc, reserve=(400, 400), max_radius=inlet.max_radius) as sim:
         sim.run(duration=0.1 + 1e-9, observe=inlet, interval=0.01)
         assert inlet.inserted == 30
     with td.Simulation(desc, reserve=(400, 400), max_radius=inlet.max_radius) as sim, \
             pytest.raises(ValueError, match="outside the box"):
-        td.Inlet((0.3, 0.0, 0.4, 0.1), 10.0, diameter=(0.006, 0.008))(sim)
+        td.Inlet((0.3, 0.4, 0.0, 0.1), 10.0, diameter=(0.006, 0.008))(sim)

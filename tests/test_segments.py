@@ -312,7 +312,7 @@ def test_insertion_into_a_running_scene():
         for _batch in range(3):
             sim.run(300)
             d = sim.discs()
-            pos = free_positions(np.full(20, R), (0.2, 0.45, 0.8, 0.6), d.position, d.radius, rng)
+            pos = free_positions(np.full(20, R), (0.2, 0.8, 0.45, 0.6), d.position, d.radius, rng)
             new = td.WorldBuilder(materials=[mat])
             for p in pos[~np.isnan(pos[:, 0])]:
                 new.add_disc(radius=R, position=tuple(p), velocity=(0.0, -0.5))
@@ -482,7 +482,7 @@ def test_a_feed_of_larger_discs_needs_max_radius_and_then_rests_on_the_bed():
     with td.Simulation(desc, reserve=(20, 20), max_radius=2 * R) as sim:
         rng = np.random.default_rng(4)
         d = sim.discs()
-        pos = free_positions(np.full(4, 2 * R), (0.03, 0.06, 0.25, 0.2), d.position, d.radius, rng)
+        pos = free_positions(np.full(4, 2 * R), (0.03, 0.25, 0.06, 0.2), d.position, d.radius, rng)
         feed = td.WorldBuilder(materials=[mat])
         for p in pos[~np.isnan(pos[:, 0])]:
             feed.add_disc(radius=2 * R, position=tuple(p))

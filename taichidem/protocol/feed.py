@@ -28,15 +28,16 @@ from taichidem.scene.validate import check_range
 
 
 def _region(name: str, region) -> tuple[float, float, float, float]:
-    """(x0, y0, x1, y1) [m], finite, x1 > x0 and y1 > y0; ValueError naming ``name``."""
+    """(x0, x1, y0, y1) [m] (the order of ``Simulation.box`` and ``td.stress``), finite,
+    x1 > x0 and y1 > y0; ValueError naming ``name``."""
     try:
-        x0, y0, x1, y1 = (float(v) for v in region)
+        x0, x1, y0, y1 = (float(v) for v in region)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}={region!r} must be (x0, y0, x1, y1) [m]") from None
-    if not (all(map(math.isfinite, (x0, y0, x1, y1))) and x1 > x0 and y1 > y0):
-        raise ValueError(f"{name}={tuple(region)!r} must be finite (x0, y0, x1, y1) with x1 > x0 "
+        raise ValueError(f"{name}={region!r} must be (x0, x1, y0, y1) [m]") from None
+    if not (all(map(math.isfinite, (x0, x1, y0, y1))) and x1 > x0 and y1 > y0):
+        raise ValueError(f"{name}={tuple(region)!r} must be finite (x0, x1, y0, y1) with x1 > x0 "
                          "and y1 > y0 [m]")
-    return x0, y0, x1, y1
+    return x0, x1, y0, y1
 
 
 def _occupied(sim, discs, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +55,7 @@ def _occupied(sim, discs, spacing: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Inlet:
-    """Pour bodies into ``region`` (x0, y0, x1, y1) [m] at ``rate`` [bodies/s] from
+    """Pour bodies into ``region`` (x0, x1, y0, y1) [m] at ``rate`` [bodies/s] from
     ``start`` [s] of simulated time: discs (``edges=0``) or the paper's random ``edges``-gon
     clumps (element size ``element_size`` [m]), circumscribed diameters in ``diameter`` (d_min,
     d_max) [m] drawn by ``sizes`` (a ``td.SizeDistribution``, default uniform by number), of
@@ -72,7 +73,7 @@ shifts those past a removed body down) report it."""
                  start: float = 0.0, total: int | None = None, element_size: float = DEFAULT_ELEMENT_SIZE,
                  seed: int = 0):
         self.region = _region("Inlet.region", region)
-        x0, y0, x1, y1 = self.region
+        x0, x1, y0, y1 = self.region
         self.rate = check_range("Inlet.rate", rate, low=0, low_open=True)
         try:
             d_min, d_max = (float(v) for v in diameter)
@@ -125,7 +126,7 @@ shifts those past a removed body down) report it."""
                              f"{r_max:.4g} m this simulation's grid was made for: build it with "
                              f"max_radius=inlet.max_radius")
         xl, xr, yb, yt = sim.box()
-        x0, y0, x1, y1 = self.region
+        x0, x1, y0, y1 = self.region
         if min(x1, xr) <= max(x0, xl) or min(y1, yt) <= max(y0, yb):
             raise ValueError(f"Inlet.region={self.region!r} lies outside the box "
                              f"({xl:g}..{xr:g} x {yb:g}..{yt:g} m)")
@@ -153,8 +154,8 @@ shifts those past a removed body down) report it."""
         builder = WorldBuilder(materials=sim.description.materials)
         xy, r = _occupied(sim, discs, 0.25 * self.diameter[0])
         xl, xr, yb, yt = sim.box()
-        x0, y0, x1, y1 = self.region
-        inside = (max(x0, xl), max(y0, yb), min(x1, xr), min(y1, yt))   # the region within the box
+        x0, x1, y0, y1 = self.region
+        inside = (max(x0, xl), min(x1, xr), max(y0, yb), min(y1, yt))   # the region within the box
         placed = 0
         for _ in range(due):
             clump = self._next if self._next is not None else self._particle()
@@ -177,7 +178,7 @@ shifts those past a removed body down) report it."""
 
 
 class Outlet:
-    """Take out the free bodies whose centroid lies in ``region`` (x0, y0, x1, y1) [m] (held
+    """Take out the free bodies whose centroid lies in ``region`` (x0, x1, y0, y1) [m] (held
     bodies stay). Use it as an observer (``observe=outlet, interval=...``, or both with an
     inlet: ``observe=lambda sim: (inlet(sim), outlet(sim))``). ``removed`` (bodies so far),
     ``mass`` [kg per m] and ``log`` (one (time [s], bodies, mass) row per call that removed
@@ -191,7 +192,7 @@ class Outlet:
 
     def __call__(self, sim) -> int:
         """Remove the free bodies now in the region; returns how many."""
-        x0, y0, x1, y1 = self.region
+        x0, x1, y0, y1 = self.region
         p = sim.bodies().position
         inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
         held = sim.description.body_kinematic

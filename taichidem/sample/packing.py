@@ -289,14 +289,14 @@ def place_circles(radii: np.ndarray, width: float, height: float, rng: np.random
 def free_positions(reach, region, occupied_xy, occupied_r, rng: np.random.Generator, *,
                    attempts: int = 200) -> np.ndarray:
     """Positions for bodies of bounding radii ``reach`` (k,) [m] at random in ``region``
-    (x0, y0, x1, y1) [m], clear of the discs at ``occupied_xy`` (n, 2) with radii
+    (x0, x1, y0, y1) [m], clear of the discs at ``occupied_xy`` (n, 2) with radii
     ``occupied_r`` (n,) and of each other (no overlap at all): the placement for inserting
     particles into a running scene (``Simulation.insert``). Returns (k, 2), NaN rows for bodies
     that found no free place in ``attempts`` tries (a full region)."""
     reach = np.atleast_1d(np.asarray(reach, np.float64))
-    x0, y0, x1, y1 = (float(v) for v in region)
+    x0, x1, y0, y1 = (float(v) for v in region)
     if not (x1 > x0 and y1 > y0):
-        raise ValueError(f"region={tuple(region)!r} must be (x0, y0, x1, y1) with x1 > x0, y1 > y0 [m]")
+        raise ValueError(f"region={tuple(region)!r} must be (x0, x1, y0, y1) with x1 > x0, y1 > y0 [m]")
     occupied_xy = np.asarray(occupied_xy, np.float64).reshape(-1, 2)
     occupied_r = np.asarray(occupied_r, np.float64).reshape(-1)
     tree = cKDTree(occupied_xy) if occupied_xy.size else None
