@@ -30,7 +30,8 @@ periodic plane shear (the flow still develops along it, the base and the surface
 layer); the comparison says how far this flow is from the law. Nothing is tuned to it.
 Measured (seed 1, AMD EPYC): the default chute (80 d, 2500 discs/s asked, 2172 placed) flows
 11.1 d deep with -sigma_xy / sigma_yy = 0.396 (tan 22 deg = 0.404) and a bulk I of 0.195 against
-0.131 (+48.7 %); ``--small`` 9.7 d deep, I = 0.203 (+55 %). So at mu = 0.404 this flow runs
+0.131 (+48.7 %; seeds 2 and 3: 0.190 and 0.193, +44.7 % and +47.5 %, stress ratios 0.423 and
+0.405); ``--small`` 9.7 d deep, I = 0.203 (+55 %). So at mu = 0.404 this flow runs
 faster than the law says: its mu(I) lies below da Cruz et al.'s. Not found out yet why; the
 candidates are a layer only 10 d deep (thin flows near h_stop depart from a local mu(I); GDR
 MiDi, Eur. Phys. J. E 14, 341, 2004), restitution 0.5, and I taken with sigma_yy.

@@ -33,7 +33,9 @@ interparticle friction 0.4 and +-20 % polydispersity: mu(I) = mu_min + b I with 
 and b ~ 1.1, at the box's inertial number I = (v / (10 d)) d / sqrt(sigma / rho) (a shear band
 ten diameters thick). A direct shear box is not a plane shear cell: the band is set by the box,
 the stress in it is not uniform, and the frame's ends push on it. Measured (seed 1, AMD EPYC):
-the default box 0.321 (+23.1 %, peak 0.447), ``--small`` 0.312 (+19.7 %). Nothing is tuned to it.
+the default box 0.321 (+23.1 %, peak 0.447), ``--small`` 0.312 (+19.7 %); seeds 2 and 3 of the
+default box 0.369 and 0.342 (+41 %, +31 %). The box reads higher than the plane shear law at
+every seed tried. Nothing is tuned to it.
 
     python apps/shear_box.py --small --out /tmp/shear_box.png
 """

@@ -210,3 +210,56 @@ def test_the_inlet_keeps_clear_of_segment_walls_and_the_box():
     with td.Simulation(desc, reserve=(400, 400), max_radius=inlet.max_radius) as sim, \
             pytest.raises(ValueError, match="outside the box"):
         td.Inlet((0.3, 0.4, 0.0, 0.1), 10.0, diameter=(0.006, 0.008))(sim)
+
+
+def test_a_pour_saved_with_its_inlet_and_outlet_goes_on_bit_for_bit(tmp_path):
+    """A pour into a region too narrow for its rate (bodies wait, one particle drawn and waiting
+    for room at the save), with an outlet band at the floor: saved at 0.2 s with the inlet's and
+    the outlet's state in the checkpoint's meta, and continued for 0.2 s in a new simulation
+    with new objects of the same settings, it ends on the bytes of the run that went on, with
+    the same counts. Without the inlet's state the new inlet owes every body since t = 0 at
+    once: the trap this closes."""
+    def feeders():
+        return (td.Inlet((0.09, 0.11, 0.17, 0.19), 400.0, diameter=(0.008, 0.009), seed=1),
+                td.Outlet((0.0, BOX, 0.0, 0.02)))
+
+    def both(inlet, outlet):
+        return lambda sim: (inlet(sim), outlet(sim))
+
+    inlet, outlet = feeders()
+    path = tmp_path / "pour.npz"
+    with _sim(inlet) as sim:
+        sim.run(duration=0.2, observe=both(inlet, outlet), interval=0.005)
+        assert inlet.waiting > 0 and inlet._next is not None
+        sim.save(path, meta={"inlet": inlet.state_dict(), "outlet": outlet.state_dict()})
+        sim.run(duration=0.2, observe=both(inlet, outlet), interval=0.005)
+        expected = sim.state_dict()
+        counts = (inlet.inserted, inlet.waiting, outlet.removed, outlet.mass)
+    from taichidem.engine import checkpoint
+    meta = checkpoint.meta_of(checkpoint.load(path))
+    again, out_again = feeders()
+    again.load_state_dict(meta["inlet"])
+    out_again.load_state_dict(meta["outlet"])
+    with td.Simulation.load(path) as sim:
+        sim.run(duration=0.2, observe=both(again, out_again), interval=0.005)
+        got = sim.state_dict()
+    assert (again.inserted, again.waiting, out_again.removed, out_again.mass) == counts
+    assert set(got) == set(expected)
+    for key in expected:
+        assert np.array_equal(np.asarray(got[key]), np.asarray(expected[key])), key
+    fresh, _ = feeders()
+    assert fresh.due(0.2) == 80 > meta["inlet"]["inserted"]
+
+
+@pytest.mark.parametrize("damage, words", [
+    ({}, "entry 'inserted' is missing"),
+    (dict(inserted=-1), "inserted"),
+    (dict(rng={"bit_generator": "nothing"}), "random generator state is damaged"),
+])
+def test_a_damaged_inlet_state_is_refused_and_changes_nothing(damage, words):
+    inlet = td.Inlet((0.0, 0.1, 0.0, 0.1), 10.0, diameter=(1e-3, 2e-3), seed=4)
+    good = inlet.state_dict()
+    d = {} if not damage else dict(good, **damage)
+    with pytest.raises(ValueError, match=words):
+        inlet.load_state_dict(d)
+    assert inlet.state_dict() == good

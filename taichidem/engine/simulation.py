@@ -80,8 +80,10 @@ class Simulation:
 
     A scene whose discs start overlapping another body, a box wall or a segment wall by more
     than ``max_overlap`` x the radius (default ``MAX_START_OVERLAP``, 0.1; above 1 a centre may
-    lie past a wall; None: not checked, for a protocol that places its own bodies) is refused
-    with ValueError naming the bodies. ``run(steps)`` or ``run(duration=...)`` advances; the
+    lie past a wall; None: not checked, nor the description's own limit of overlaps between
+    bodies, for a protocol that places its own bodies and for a checkpoint, whose bodies may
+    have entered at different times at the same place) is refused with ValueError naming the
+    bodies. ``run(steps)`` or ``run(duration=...)`` advances; the
     report methods read the state now. Use it in a ``with`` block, or call ``destroy()``, to
     give its Taichi fields back (the next simulation of the same kind reuses them with kernels
     compiled). After that (or after a Taichi reset, ``ti.reset()``) every method that steps,
@@ -104,7 +106,7 @@ class Simulation:
             check_range("skin", skin, low=0, low_open=True)
         check_range("grid_margin", grid_margin, low=0)
         mode = settings.choose_mode(mode)
-        world = World(description, reserve=reserve)
+        world = World(description, reserve=reserve, start_overlaps=max_overlap is not None)
         try:
             self._setup(world, dt=dt, skin=skin, allow_unstable_dt=allow_unstable_dt,
                         grid_margin=grid_margin, mode=mode, parts=parts, max_radius=max_radius)

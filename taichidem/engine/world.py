@@ -112,11 +112,14 @@ class World:
     STATE_FIELDS = ("body_position", "body_angle", "body_velocity", "body_spin",
                     "wall_position", "wall_velocity")
 
-    def __init__(self, desc: WorldDescription, *, reserve: tuple[int, int] = (0, 0)):
+    def __init__(self, desc: WorldDescription, *, reserve: tuple[int, int] = (0, 0),
+                 start_overlaps: bool = True):
         """``reserve``: (bodies, discs) the world must be able to hold, for bodies inserted
-        during a run (``append``) without new fields or kernels."""
+        during a run (``append``) without new fields or kernels. ``start_overlaps=False``: the
+        description's limit of overlaps between bodies is not checked (``Simulation``'s
+        ``max_overlap=None``)."""
         ensure_init()
-        desc.validate()
+        desc.validate(overlaps=start_overlaps)
         self.desc = desc
         self.disc_count = n = desc.disc_count
         self.body_count = b = desc.body_count

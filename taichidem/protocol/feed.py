@@ -11,11 +11,15 @@ and ``waiting`` says by how much). The grid must be made for the largest body th
 (``Simulation(..., max_radius=inlet.max_radius)``, checked at the first call), and the scene must
 hold what it pours (``reserve=``: beyond it ``insert`` refuses, naming it). ``Outlet`` (a
 region): each call removes (``Simulation.remove``) the free bodies whose centroid is in it and
-adds them to its count, mass and log (time, bodies, mass), for a discharge rate.
+adds them to its count, mass and log (time, bodies, mass), for a discharge rate. Both keep
+what they have done in ``state_dict()`` (JSON-able, for a checkpoint's meta) and continue from
+it with ``load_state_dict``.
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -105,12 +109,52 @@ shifts those past a removed body down) report it."""
         self.waiting = 0
         self.indices: list[int] = []
         self._next = None   # the particle drawn for the next place (kept while it waits)
+        self._drawn_from: Mapping[str, Any] | None = None   # the generator's state before that particle was drawn
         self._checked = False
 
     @property
     def max_radius(self) -> float:
         """The largest radius [m] the inlet pours: the Simulation's ``max_radius`` at least."""
         return 0.5 * self.diameter[1]
+
+    def state_dict(self) -> dict:
+        """What the inlet has done, as JSON-able values: bodies inserted, waiting, their
+        indices, its random generator (and, for a particle drawn that still waits for room, the
+        generator before it was drawn). A checkpoint carries it in its meta
+        (``sim.save(path, meta={"inlet": inlet.state_dict()})``); an inlet made with the same
+        settings then continues from it (``load_state_dict``) as this one would, bit for bit."""
+        return dict(inserted=self.inserted, waiting=self.waiting, indices=list(self.indices),
+                    rng=self.rng.bit_generator.state,
+                    drawn_from=self._drawn_from if self._next is not None else None)
+
+    def load_state_dict(self, d: dict) -> None:
+        """Continue from ``state_dict()`` output (the inlet's settings are its own: make it
+        with the settings of the inlet that wrote ``d``). ValueError naming a missing or wrong
+        entry, and the inlet is left as it was."""
+        if not isinstance(d, dict):
+            raise ValueError(f"Inlet.load_state_dict: {type(d).__name__} is not an Inlet.state_dict()")
+        for key in ("inserted", "waiting", "indices", "rng", "drawn_from"):
+            if key not in d:
+                raise ValueError(f"Inlet.load_state_dict: entry {key!r} is missing (not an Inlet.state_dict())")
+        inserted = check_range("Inlet state inserted", d["inserted"], low=0, integer=True)
+        waiting = check_range("Inlet state waiting", d["waiting"], low=0, integer=True)
+        indices = [check_range("Inlet state indices", k, low=0, integer=True) for k in d["indices"]]
+        rng = np.random.default_rng(0)
+        try:
+            rng.bit_generator.state = d["rng"]
+            drawn = None
+            if d["drawn_from"] is not None:   # draw the waiting particle again, from where it was drawn
+                rng.bit_generator.state = d["drawn_from"]
+                self.rng, saved = rng, self.rng
+                try:
+                    drawn = self._particle()
+                finally:
+                    self.rng = saved
+                rng.bit_generator.state = d["rng"]
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ValueError(f"Inlet.load_state_dict: its random generator state is damaged ({exc})") from None
+        self.rng, self._next, self._drawn_from = rng, drawn, d["drawn_from"]
+        self.inserted, self.waiting, self.indices = inserted, waiting, indices
 
     def due(self, time: float) -> int:
         """Bodies due by ``time`` [s]: rate x (time - start), at most ``total``, less those inserted."""
@@ -158,7 +202,11 @@ shifts those past a removed body down) report it."""
         inside = (max(x0, xl), min(x1, xr), max(y0, yb), min(y1, yt))   # the region within the box
         placed = 0
         for _ in range(due):
-            clump = self._next if self._next is not None else self._particle()
+            if self._next is None:
+                self._drawn_from = self.rng.bit_generator.state
+                clump = self._particle()
+            else:
+                clump = self._next
             reach = float(np.max(np.hypot(*clump.disc_offset.T) + clump.disc_radius))
             at = free_positions([reach], inside, xy, r, self.rng, attempts=50)[0]
             if not np.all(np.isfinite(at)):
@@ -189,6 +237,20 @@ class Outlet:
         self.removed = 0
         self.mass = 0.0
         self.log: list[tuple[float, int, float]] = []
+
+    def state_dict(self) -> dict:
+        """What the outlet has counted, as JSON-able values (``Inlet.state_dict``)."""
+        return dict(removed=self.removed, mass=self.mass, log=[list(row) for row in self.log])
+
+    def load_state_dict(self, d: dict) -> None:
+        """Continue counting from ``state_dict()`` output; ValueError naming a wrong entry."""
+        try:
+            removed = check_range("Outlet state removed", d["removed"], low=0, integer=True)
+            mass = check_range("Outlet state mass", d["mass"], low=0)
+            log = [(float(t), int(n), float(m)) for t, n, m in d["log"]]
+        except (TypeError, KeyError) as exc:
+            raise ValueError(f"Outlet.load_state_dict: not an Outlet.state_dict() ({exc!r})") from None
+        self.removed, self.mass, self.log = removed, mass, log
 
     def __call__(self, sim) -> int:
         """Remove the free bodies now in the region; returns how many."""

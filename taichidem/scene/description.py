@@ -113,11 +113,12 @@ class WorldDescription:
         out.validate()
         return out
 
-    def validate(self) -> None:
+    def validate(self, *, overlaps: bool = True) -> None:
         """Raise ValueError naming the field and what is allowed unless the description is one
         the engine can run: sizes that agree, finite values, positive radii, masses and inertias,
         walls that enclose the bodies, no two bodies overlapping by more than
-        ``MAX_INITIAL_OVERLAP`` of the smaller bounding radius (at ``start_scale``)."""
+        ``MAX_INITIAL_OVERLAP`` of the smaller bounding radius (at ``start_scale``; not checked
+        with ``overlaps=False``: a checkpoint's bodies entered at different times)."""
         n, b = self.disc_count, self.body_count
         names = set(Effects.__dataclass_fields__)
         for item in self.effects_forced:
@@ -218,7 +219,8 @@ class WorldDescription:
             raise ValueError(f"body_position: disc {d} of body {int(self.disc_body[d])} is at "
                              f"{pos[d].tolist()}, outside the box x {xl:g}..{xr:g} m, "
                              f"y {yb:g}..{yt:g} m")
-        self._check_overlaps(pos, radius, reach)
+        if overlaps:
+            self._check_overlaps(pos, radius, reach)
 
     def _validate_body_motion(self, b: int) -> None:
         """body_motion: (index, Motion) pairs of distinct held bodies, in body order."""
