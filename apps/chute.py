@@ -19,8 +19,8 @@ height).
 Checks (known answers of a steady uniform flow): the window's shear to normal stress ratio
 -sigma_xy / sigma_yy equals tan(theta) within 10 % (momentum balance down the slope: the base
 carries the weight's component along it); the outflow rate equals the inflow rate within 10 %
-over the measurement (nothing piles up or drains); no disc is lost (inserted = in the chute +
-taken out).
+over the measurement (nothing piles up or drains); no disc fell through the base (below its
+centre line upstream of its end) or left the box.
 
 Compared (printed, not checked): the bulk I with the one da Cruz, Emam, Prochnow, Roux &
 Chevoir, Phys. Rev. E 72, 021309 (2005) give for mu = tan(theta): their plane shear of 2D discs
@@ -128,7 +128,9 @@ def main(argv=None) -> int:
     bins = np.arange(0, 30) * d + y0                     # bin edges [m] above the base's centres
     mom, mass_bins, weight_above = np.zeros(len(bins) - 1), np.zeros(len(bins) - 1), []
     heights, sxy, syy, counts = [], [], [], []
-    with td.Simulation(desc, adapt_dt=True, max_radius=0.6 * d) as sim:
+    # room for as many discs as the box could hold at all (the smallest, packed at 0.9)
+    room = int(0.9 * box_w * box_h / (math.pi * (0.8 * args.radius) ** 2))
+    with td.Simulation(desc, adapt_dt=True, max_radius=0.6 * d, reserve=(room, room)) as sim:
         print("effects:", ", ".join(sim.effects.names_on()))
 
         def feed(s):
@@ -157,7 +159,13 @@ def main(argv=None) -> int:
         t_measured = sim.time - t_start
         out_rate = (outlet.removed - out_start) / t_measured
         in_rate = (inlet.inserted - in_start) / t_measured
-        in_chute = int((~np.asarray(sim.description.body_kinematic, bool)).sum())
+        free = ~np.asarray(sim.description.body_kinematic, bool)
+        in_chute = int(free.sum())
+        x, y = sim.bodies().position[free].T
+        # a disc below the base's centre line upstream of its end fell through it; one outside
+        # the box or not finite left the scene
+        fell = int(np.sum(~(np.isfinite(x) & np.isfinite(y)) | ((x < x_end) & (y < y0))
+                          | (x < 0) | (x > box_w) | (y < 0) | (y > box_h)))
         steps = sim.step_count
         snapshot = td.snapshot_of(sim, caption=f"{args.angle:g} degrees, t = {sim.time:.2f} s") \
             if args.out else None
@@ -186,8 +194,7 @@ def main(argv=None) -> int:
     ratio = float(np.mean(sxy) / np.mean(syy))
     ok = report_check("window -sigma_xy / sigma_yy = tan(theta)", ratio, math.tan(theta), 0.1)
     ok &= report_check("outflow rate = inflow rate [discs/s]", out_rate, in_rate, 0.1)
-    ok &= report_check("inserted = in the chute + taken out", inlet.inserted,
-                       in_chute + outlet.removed, 0.0)
+    ok &= report_check("discs through the base or out of the box", fell, 0, 0, "at-most")
     ok &= len(bulk) >= 2
     published = (math.tan(theta) - MU_MIN) / B_SLOPE
     difference = report_compare("bulk I with da Cruz et al. 2005 at mu = tan(theta)", inertial,
@@ -195,7 +202,8 @@ def main(argv=None) -> int:
     if snapshot is not None:
         td.write_png(args.out, td.render_frame(snapshot, height=300))
         print(f"wrote {args.out}")
-    result = dict(angle=args.angle, depth=h, inflow=in_rate, outflow=out_rate,
+    result = dict(angle=args.angle, depth=h, inflow=in_rate, outflow=out_rate, fell=fell,
+                  inserted=inlet.inserted, removed=outlet.removed, in_chute=in_chute,
                   stress_ratio=ratio, inertial_number=inertial, published=published,
                   difference=difference, profile=dict(y=centre.tolist(), u=np.nan_to_num(u).tolist()),
                   ok=bool(ok))

@@ -3,11 +3,11 @@
 The box is built of segment walls (``td.SegmentWall``), all frictionless, so that the only
 shear force on the sample is the normal push of the moving frame:
 
-- the lower half: a U of height h (the shear plane at its top), fixed, with a flange from its
-  right corner outwards, the floor of the gap the frame opens there;
+- the lower half: a U of height h (the shear plane at its top), fixed, and a fixed flange (its
+  own wall) from its right corner outwards: the floor of the gap the frame opens there;
 - the upper half: a frame of two vertical walls that moves right at ``--speed``, the left one
-  with a flange inwards over the gap it opens on the left (no disc can leave through the shear
-  plane);
+  with a flange outwards that covers the part of the lower half the frame uncovers (no disc
+  can leave through the shear plane);
 - a cap wider than the box by the largest displacement, a force servo at ``--stress`` x L.
 
 Discs of radii uniform in [0.8, 1.2] x ``--radius`` (the +-20 % polydispersity of da Cruz et
@@ -19,9 +19,12 @@ without gravity (the normal stress is far above the sample's weight) with its sh
 consolidated sample (the springs start from the overlaps) and sheared without local damping
 (only the contacts' dashpots, ``--restitution``).
 
-Measured every 0.2 % of L of displacement: the shear stress tau = -(F_x of the frame) / L, the
-normal stress sigma = cap load / L and the cap's height (dilatancy). The residual stress ratio is
-the mean tau / sigma over the last ``--residual`` of the displacement.
+Measured every 0.2 % of L of displacement delta, on the shear plane where the halves overlap
+(length L - delta, the area correction of a direct shear test): the shear stress
+tau = -(F_x of the frame) / (L - delta) and the normal stress sigma = (cap load - flange load) /
+(L - delta) (the upper half's discs over the right gap rest on the flange, not on the lower
+half), and the cap's height (dilatancy). The residual stress ratio is the mean tau / sigma over
+the last ``--residual`` of the displacement.
 
 Checks: the cap holds ``--stress`` within 1 % (mean over the shear); the horizontal forces on
 the frame and on the lower half balance within 5 % of the shear force (quasi-static: no net
@@ -32,10 +35,12 @@ Prochnow, Roux & Chevoir, Phys. Rev. E 72, 021309 (2005), plane shear of 2D disc
 interparticle friction 0.4 and +-20 % polydispersity: mu(I) = mu_min + b I with mu_min = 0.26
 and b ~ 1.1, at the box's inertial number I = (v / (10 d)) d / sqrt(sigma / rho) (a shear band
 ten diameters thick). A direct shear box is not a plane shear cell: the band is set by the box,
-the stress in it is not uniform, and the frame's ends push on it. Measured (seed 1, AMD EPYC):
-the default box 0.321 (+23.1 %, peak 0.447), ``--small`` 0.312 (+19.7 %); seeds 2 and 3 of the
-default box 0.369 and 0.342 (+41 %, +31 %). The box reads higher than the plane shear law at
-every seed tried. Nothing is tuned to it.
+the stress in it is not uniform, and the frame's ends push on it. Measured (AMD EPYC): the
+default box 0.355 at seed 1 (+36.2 %, peak 0.454), 0.375 and 0.369 at seeds 2 and 3 (+43.9 %,
++41.5 %); ``--small`` 0.320 (+22.8 %). Without the flange's share of the cap load taken out of
+sigma, seed 1 read 0.321 (so the discs over the gap carry about a tenth of the cap load at
+10-15 % of L; the flange was then part of the lower wall, a slightly other trajectory). The
+box reads higher than the plane shear law at every seed tried. Nothing is tuned to it.
 
     python apps/shear_box.py --small --out /tmp/shear_box.png
 """
@@ -193,13 +198,14 @@ def main(argv=None) -> int:
     h = y0 + 0.5 * sample_h                   # the shear plane
     gap = 0.1 * 0.8 * args.radius             # the frame's bottom above the shear plane
     xr = x0 + length
-    lower = td.SegmentWall(points=[(x0, h), (x0, y0), (xr, y0), (xr, h), (xr + reach, h)],
-                           kn=args.stiffness, name="lower")
+    lower = td.SegmentWall(points=[(x0, h), (x0, y0), (xr, y0), (xr, h)], kn=args.stiffness,
+                           name="lower")
+    flange = td.SegmentWall(points=[(xr, h), (xr + reach, h)], kn=args.stiffness, name="flange")
     frame_left = td.SegmentWall(points=[(x0 - reach, h + gap), (x0, h + gap), (x0, box[1] - d)],
                                 kn=args.stiffness, name="frame left")
     frame_right = td.SegmentWall(points=[(xr, h + gap), (xr, box[1] - d)], kn=args.stiffness,
                                  name="frame right")
-    walls = [lower, frame_left, frame_right, cap(args, x0, length, reach, top, 0.05)]
+    walls = [lower, flange, frame_left, frame_right, cap(args, x0, length, reach, top, 0.05)]
     desc = scene(args, box, radii, settled, walls, friction=args.friction)
 
     # 2. shear
@@ -211,20 +217,22 @@ def main(argv=None) -> int:
     with td.Simulation(desc, adapt_dt=True) as sim:
         sim.set_local_damping(0.0)
         sim.run_until(unbalanced=args.settle, duration=0.5, check_interval=500)
-        sim.set_segment_motion(velocity=[[0, 0], [args.speed, 0], [args.speed, 0], [0, 0]])
-        cap_start = float(sim.segment_loads().pivot[3, 1])
+        sim.set_segment_motion(velocity=[[0, 0], [0, 0], [args.speed, 0], [args.speed, 0], [0, 0]])
+        start = sim.segment_loads().pivot
         for _ in range(samples):
             sim.run(duration=travel / args.speed / samples)
             loads = sim.segment_loads()
-            f = loads.force
-            rows.append((-(f[1, 0] + f[2, 0]) / length, f[3, 1] / length, f[0, 0] / length,
-                         float(loads.pivot[3, 1]) - cap_start))
+            f = loads.force     # of the discs on each wall
+            overlap = length - float(loads.pivot[2, 0] - start[2, 0])   # L - delta
+            rows.append((-(f[2, 0] + f[3, 0]) / overlap, (f[4, 1] + f[1, 1]) / overlap,
+                         f[4, 1] / length, (f[0, 0] + f[1, 0]) / overlap,
+                         float(loads.pivot[4, 1] - start[4, 1])))
         displacement = np.arange(1, samples + 1) * travel / samples
         position = sim.bodies().position
         steps = sim.step_count
         snapshot = td.snapshot_of(sim, caption=f"displacement {travel * 1e3:.3g} mm") if args.out else None
     data = np.array(rows)
-    tau, sigma, lower_tau, rise = data.T
+    tau, sigma, cap_stress, lower_tau, rise = data.T
     ratio = tau / sigma
     late = displacement >= (1.0 - args.residual) * travel
     residual = float(ratio[late].mean())
@@ -238,7 +246,7 @@ def main(argv=None) -> int:
     print(f"peak tau/sigma {ratio[peak]:.4f} at {displacement[peak] * 1e3:.3g} mm; residual "
           f"(last {100 * args.residual:.3g} %) {residual:.4f}; da Cruz et al. 2005 at this I: "
           f"{MU_MIN:g} + {B_SLOPE:g} x {inertial:.3g} = {MU_MIN + B_SLOPE * inertial:.4f}")
-    ok = report_check("cap holds the normal stress [Pa]", float(sigma.mean()), args.stress, 0.01)
+    ok = report_check("cap holds the normal stress [Pa]", float(cap_stress.mean()), args.stress, 0.01)
     imbalance = abs(float((tau - lower_tau).mean())) / abs(float(tau.mean()))
     ok &= report_check("frame and lower half: horizontal forces balance (share of tau)",
                        imbalance, 0.0, 0.05, "at-most")
@@ -254,6 +262,7 @@ def main(argv=None) -> int:
     result = dict(discs=int(len(radii)), mass=float(mass.sum()), length=length, sample_height=sample_h,
                   stress=args.stress, speed=args.speed, inertial_number=inertial,
                   displacement=displacement.tolist(), tau=tau.tolist(), sigma=sigma.tolist(),
+                  cap_stress=cap_stress.tolist(),
                   cap_rise=rise.tolist(), peak_ratio=float(ratio[peak]), residual_ratio=residual,
                   published=MU_MIN + B_SLOPE * inertial, difference=difference,
                   ok=bool(ok))

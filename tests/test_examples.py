@@ -191,7 +191,7 @@ def test_shear_box_holds_its_stress_and_balances(tmp_path):
     assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "local_damping", "rotation",
                                     "segments"}
     res = json.loads(result.read_text())
-    assert abs(sum(res["sigma"]) / len(res["sigma"]) / 2e4 - 1) <= 0.01
+    assert abs(sum(res["cap_stress"]) / len(res["cap_stress"]) / 2e4 - 1) <= 0.01
     balance = one_check(r.stdout, "frame and lower half")
     assert 0 <= balance[0] <= 0.05
     discs = one_check(r.stdout, "discs in the box")
@@ -205,7 +205,8 @@ def test_shear_box_holds_its_stress_and_balances(tmp_path):
 
 def test_chute_momentum_balance_and_flux(tmp_path):
     """A short chute at 22 degrees fed by an inlet: the window's -sigma_xy / sigma_yy equals
-    tan(22 deg) within 10 % (steady uniform flow), outflow = inflow within 10 %, no disc lost,
+    tan(22 deg) within 10 % (steady uniform flow), outflow = inflow within 10 %, no disc through
+    the base or out of the box,
     and the velocity grows with height through the flow (a sheared layer, not a plug); the bulk
     inertial number is compared (not checked) with da Cruz et al.'s."""
     result = tmp_path / "chute.json"
@@ -216,8 +217,9 @@ def test_chute_momentum_balance_and_flux(tmp_path):
     tan = math.tan(math.radians(22.0))
     assert abs(res["stress_ratio"] - tan) <= 0.1 * tan
     assert abs(res["outflow"] - res["inflow"]) <= 0.1 * res["inflow"]
-    lost = one_check(r.stdout, "inserted = in the chute")
-    assert lost[0] == lost[1] > 0
+    fell = one_check(r.stdout, "discs through the base")
+    assert fell[0] == res["fell"] == 0
+    assert res["inserted"] == res["in_chute"] + res["removed"] and res["removed"] > 0
     y, u = map(np.asarray, (res["profile"]["y"], res["profile"]["u"]))
     inside = (y > 0) & (y < 0.8 * res["depth"])
     assert np.all(np.diff(u[inside]) > 0), u[inside]

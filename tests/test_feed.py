@@ -255,6 +255,7 @@ def test_a_pour_saved_with_its_inlet_and_outlet_goes_on_bit_for_bit(tmp_path):
     ({}, "entry 'inserted' is missing"),
     (dict(inserted=-1), "inserted"),
     (dict(rng={"bit_generator": "nothing"}), "random generator state is damaged"),
+    (dict(indices=None), r"Inlet\.load_state_dict"),
 ])
 def test_a_damaged_inlet_state_is_refused_and_changes_nothing(damage, words):
     inlet = td.Inlet((0.0, 0.1, 0.0, 0.1), 10.0, diameter=(1e-3, 2e-3), seed=4)
@@ -263,3 +264,12 @@ def test_a_damaged_inlet_state_is_refused_and_changes_nothing(damage, words):
     with pytest.raises(ValueError, match=words):
         inlet.load_state_dict(d)
     assert inlet.state_dict() == good
+
+
+@pytest.mark.parametrize("damage", [{}, dict(log=[[0.1, 2]]), dict(log=[["t", 1, 0.5]]), dict(removed=1.5)])
+def test_a_damaged_outlet_state_is_refused_and_changes_nothing(damage):
+    outlet = td.Outlet((0.0, 0.1, 0.0, 0.1))
+    good = outlet.state_dict()
+    with pytest.raises(ValueError, match=r"Outlet\.load_state_dict"):
+        outlet.load_state_dict({} if not damage else dict(good, **damage))
+    assert outlet.state_dict() == good

@@ -171,7 +171,7 @@ def restore(data: dict, cls=None):
               for k, default in (("safety", 0.5), ("adapt_dt", False), ("adapt_interval", 500))}
     sim = cls(desc, reserve=tuple(settings.get("reserve", (0, 0))), dt=float(data["state_dt"]),
                      skin=settings["skin"], allow_unstable_dt=True, mode=settings["mode"],
-                     parts=settings["parts"], max_radius=settings.get("max_radius"), max_overlap=None,
+                     parts=settings["parts"], max_radius=settings.get("max_radius"), check_start=False,
                      **timing)
     try:
         if (sim.grid_nx, sim.grid_ny, sim.cell_size) != \

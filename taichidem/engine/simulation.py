@@ -80,21 +80,21 @@ class Simulation:
 
     A scene whose discs start overlapping another body, a box wall or a segment wall by more
     than ``max_overlap`` x the radius (default ``MAX_START_OVERLAP``, 0.1; above 1 a centre may
-    lie past a wall; None: not checked, nor the description's own limit of overlaps between
-    bodies, for a protocol that places its own bodies and for a checkpoint, whose bodies may
-    have entered at different times at the same place) is refused with ValueError naming the
-    bodies. ``run(steps)`` or ``run(duration=...)`` advances; the
-    report methods read the state now. Use it in a ``with`` block, or call ``destroy()``, to
-    give its Taichi fields back (the next simulation of the same kind reuses them with kernels
-    compiled). After that (or after a Taichi reset, ``ti.reset()``) every method that steps,
-    reports or saves raises RuntimeError; the plain numbers ``time``, ``step_count``, ``dt`` and
-    the ``description`` stay readable.
+    lie past a wall; None: not checked, for a protocol that places its own bodies) is refused
+    with ValueError naming the bodies. ``check_start=False`` checks no overlap of the start at
+    all, not even the description's own limit between bodies: for a checkpoint, whose bodies
+    may have entered at one place at different times (``taichidem.engine.checkpoint.restore``).
+    ``run(steps)`` or ``run(duration=...)`` advances; the report methods read the state now.
+    Use it in a ``with`` block, or call ``destroy()``, to give its Taichi fields back (the next
+    simulation of the same kind reuses them with kernels compiled). After that (or after a
+    Taichi reset, ``ti.reset()``) every method that steps, reports or saves raises RuntimeError;
+    the plain numbers ``time``, ``step_count``, ``dt`` and the ``description`` stay readable.
     """
 
     def __init__(self, description, *, dt=None, safety=0.5, adapt_dt=False, adapt_interval=500,
                  reserve=(0, 0), max_overlap: float | None = MAX_START_OVERLAP, skin=None,
                  allow_unstable_dt: bool = False, grid_margin: float = 0.25, mode=None,
-                 parts=None, max_radius=None):
+                 parts=None, max_radius=None, check_start: bool = True):
         self.safety = check_range("safety", safety, low=0, high=1, low_open=True)
         self.adapt_dt = bool(adapt_dt)
         self.adapt_interval = check_range("adapt_interval", adapt_interval, low=1, integer=True)
@@ -106,11 +106,11 @@ class Simulation:
             check_range("skin", skin, low=0, low_open=True)
         check_range("grid_margin", grid_margin, low=0)
         mode = settings.choose_mode(mode)
-        world = World(description, reserve=reserve, start_overlaps=max_overlap is not None)
+        world = World(description, reserve=reserve, start_overlaps=check_start)
         try:
             self._setup(world, dt=dt, skin=skin, allow_unstable_dt=allow_unstable_dt,
                         grid_margin=grid_margin, mode=mode, parts=parts, max_radius=max_radius)
-            if max_overlap is not None:
+            if max_overlap is not None and check_start:
                 now = world.state()
                 problem = checks.overlap_problem(self, now["disc_position"], world.radius_np,
                                                  world.desc.disc_body, 0, max_overlap,

@@ -563,7 +563,6 @@ def set_wall_velocity(s: ti.template(), velocity: F64):
         s.wall_velocity[wl] = ti.cast(velocity[wl], float)
 
 
-
 @ti.kernel
 def take_control_counts(s: ti.template(), out: I32):
     """Per box wall the steps its stress servo ran in contact and those at its speed cap since

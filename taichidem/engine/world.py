@@ -117,7 +117,7 @@ class World:
         """``reserve``: (bodies, discs) the world must be able to hold, for bodies inserted
         during a run (``append``) without new fields or kernels. ``start_overlaps=False``: the
         description's limit of overlaps between bodies is not checked (``Simulation``'s
-        ``max_overlap=None``)."""
+        ``check_start=False``)."""
         ensure_init()
         desc.validate(overlaps=start_overlaps)
         self.desc = desc

@@ -136,9 +136,12 @@ shifts those past a removed body down) report it."""
         for key in ("inserted", "waiting", "indices", "rng", "drawn_from"):
             if key not in d:
                 raise ValueError(f"Inlet.load_state_dict: entry {key!r} is missing (not an Inlet.state_dict())")
-        inserted = check_range("Inlet state inserted", d["inserted"], low=0, integer=True)
-        waiting = check_range("Inlet state waiting", d["waiting"], low=0, integer=True)
-        indices = [check_range("Inlet state indices", k, low=0, integer=True) for k in d["indices"]]
+        try:
+            inserted = check_range("Inlet state inserted", d["inserted"], low=0, integer=True)
+            waiting = check_range("Inlet state waiting", d["waiting"], low=0, integer=True)
+            indices = [check_range("Inlet state indices", k, low=0, integer=True) for k in d["indices"]]
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"Inlet.load_state_dict: {exc}") from None
         rng = np.random.default_rng(0)
         try:
             rng.bit_generator.state = d["rng"]
@@ -248,7 +251,7 @@ class Outlet:
             removed = check_range("Outlet state removed", d["removed"], low=0, integer=True)
             mass = check_range("Outlet state mass", d["mass"], low=0)
             log = [(float(t), int(n), float(m)) for t, n, m in d["log"]]
-        except (TypeError, KeyError) as exc:
+        except (TypeError, KeyError, ValueError) as exc:
             raise ValueError(f"Outlet.load_state_dict: not an Outlet.state_dict() ({exc!r})") from None
         self.removed, self.mass, self.log = removed, mass, log
 
