@@ -74,3 +74,24 @@ def test_a_box_servo_that_cannot_follow_is_warned_once():
         sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=SPEED))
         sim.run(duration=0.3)
         assert len([w for w in seen if issubclass(w.category, td.ServoWarning)]) == 1
+
+
+def test_the_steps_own_warnings_print_as_one_line():
+    """one_line_warnings (the apps and their workers call it): a ServoWarning prints as
+    ``warning: ServoWarning: ...`` without the engine's file and source line; another warning
+    keeps Python's format; a second call changes nothing."""
+    import warnings
+
+    from taichidem.engine.errors import one_line_warnings
+    saved = warnings.formatwarning
+    try:
+        one_line_warnings()
+        first = warnings.formatwarning
+        one_line_warnings()
+        assert warnings.formatwarning is first
+        text = warnings.formatwarning(td.ServoWarning("the top wall ..."), td.ServoWarning, "step.py", 7)
+        assert text == "warning: ServoWarning: the top wall ...\n"
+        other = warnings.formatwarning(UserWarning("x"), UserWarning, "mine.py", 3)
+        assert "mine.py:3" in other and other.startswith("mine.py")
+    finally:
+        warnings.formatwarning = saved

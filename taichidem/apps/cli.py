@@ -20,6 +20,7 @@ import signal
 import sys
 
 from taichidem import paper
+from taichidem.engine.errors import one_line_warnings
 from taichidem.record.files import discard_open_temps, writable_or_refuse
 from taichidem.record.guard import SimulationError
 
@@ -174,7 +175,8 @@ def app_main(run, argv=None) -> int:
     - Ctrl-C or SIGTERM (a handler raises KeyboardInterrupt in the main thread): the app keeps
       what it has (its own handler) and the code is 130; one reaching here prints
       ``interrupted``;
-    - on every way out, temporary files not yet put in place are deleted.
+    - on every way out, temporary files not yet put in place are deleted;
+    - the step's own warnings print as one line (``taichidem.engine.errors.one_line_warnings``).
     With the environment variable TAICHIDEM_TRACEBACK=1 the failures are raised instead.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -184,6 +186,7 @@ def app_main(run, argv=None) -> int:
     except ValueError:  # not the main thread: leave signals alone
         previous = None
     debug = os.environ.get("TAICHIDEM_TRACEBACK", "") not in ("", "0")
+    one_line_warnings()
     try:
         return run(argv)
     except KeyboardInterrupt:

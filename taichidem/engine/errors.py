@@ -5,11 +5,13 @@ value, runaway energy, an escaped disc, a negative porosity, crossed platens), r
 step's own checks (``taichidem.engine.simulation``), the run guard (``taichidem.record.guard``) and by
 the biaxial protocol's row checks
 (``taichidem.protocol.biaxial``). It lives here, in the lowest layer that runs anything, so
-that every layer can raise and catch the same class (and the two warnings of the step's checks,
-``TunnellingWarning`` and ``DomainWarning``); ``taichidem.record.guard.SimulationError``
-is the same object.
+that every layer can raise and catch the same class (and the warnings of the step's checks,
+``TunnellingWarning``, ``DomainWarning`` and ``ServoWarning``, with ``one_line_warnings``, which
+prints them as one line); ``taichidem.record.guard.SimulationError`` is the same object.
 """
 from __future__ import annotations
+
+import warnings
 
 
 class SimulationError(RuntimeError):
@@ -45,3 +47,25 @@ class ServoWarning(UserWarning):
     wall's force servo, ``SegmentWall.servo_speed``) ran at its speed cap most of the time it
     touched the particles after it had reached its target: it cannot hold the target at that
     speed."""
+
+
+_OWN_WARNINGS = (TunnellingWarning, DomainWarning, ServoWarning)
+
+
+def one_line_warnings() -> None:
+    """Print the step's own warnings (``TunnellingWarning``, ``DomainWarning``, ``ServoWarning``)
+    as one line, ``warning: ServoWarning: ...``, without the file and source line Python adds
+    (they point into the engine, not at the caller's scene); every other warning keeps Python's
+    format. The apps and their worker processes call it; a script may. Calling it again changes
+    nothing."""
+    previous = warnings.formatwarning
+    if getattr(previous, "taichidem_one_line", False):
+        return
+
+    def formatwarning(message, category, filename, lineno, line=None):
+        if issubclass(category, _OWN_WARNINGS):
+            return f"warning: {category.__name__}: {message}\n"
+        return previous(message, category, filename, lineno, line)
+
+    formatwarning.taichidem_one_line = True  # type: ignore[attr-defined]
+    warnings.formatwarning = formatwarning

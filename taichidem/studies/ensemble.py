@@ -44,6 +44,7 @@ from scipy import stats  # slow to import: only when needed
 from tqdm import tqdm
 
 from taichidem.engine import runtime
+from taichidem.engine.errors import one_line_warnings
 from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
 from taichidem.protocol.measure import HISTORY_COLUMNS, History
 from taichidem.protocol.preparation import make_sample
@@ -141,6 +142,7 @@ def run_task(task: Task, threads: int = 1) -> dict:
 def _worker_start(parent: int | None = None):
     # each worker process is single-threaded in Taichi: the cores are shared out as processes
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    one_line_warnings()   # as the app that started the workers prints them
     if parent is not None:
         _die_with(parent)
 
