@@ -10,6 +10,11 @@ import json
 import time
 
 G = 9.81  # standard gravity [m/s^2]
+DENSITY = 2650.0  # solid density rho_s of the scenes' grains (quartz) [kg/m^3]
+#: mu(I) = MU_MIN + B_SLOPE I of 2D discs at interparticle friction 0.4 and +-20 % polydispersity
+#: (da Cruz, Emam, Prochnow, Roux & Chevoir, Phys. Rev. E 72, 021309, 2005): the published law
+#: the shear box and the chute compare with
+MU_MIN, B_SLOPE = 0.26, 1.1
 
 
 def positive(text: str) -> float:
@@ -17,6 +22,22 @@ def positive(text: str) -> float:
     value = float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def non_negative(text: str) -> float:
+    """A flag value >= 0 (a friction coefficient)."""
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def restitution(text: str) -> float:
+    """A coefficient of restitution in (0, 1] (1: no dashpot)."""
+    value = float(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in (0, 1]")
     return value
 
 
@@ -31,11 +52,11 @@ def count(text: str) -> int:
 def add_contact_flags(p: argparse.ArgumentParser, *, walls: str, wall_friction: float) -> None:
     """--friction, --wall-friction, --restitution and --stiffness, as the drum and the hopper
     take them (``walls`` names the walls in the help)."""
-    p.add_argument("--friction", type=float, default=0.5,
+    p.add_argument("--friction", type=non_negative, default=0.5,
                    help="particle-particle friction coefficient (default 0.5)")
     p.add_argument("--wall-friction", type=positive, default=wall_friction,
                    help=f"{walls} friction coefficient; they get ks = kn (default {wall_friction:g})")
-    p.add_argument("--restitution", type=positive, default=0.5,
+    p.add_argument("--restitution", type=restitution, default=0.5,
                    help="coefficient of restitution e of the normal contacts, in (0, 1]: a "
                         "viscous dashpot with zeta from e (default 0.5; 1: no dashpot)")
     p.add_argument("--stiffness", type=positive, default=1.0e6,

@@ -46,12 +46,21 @@ import sys
 import time
 
 import numpy as np
-from _common import G, check_outputs, finish, positive, report_check, report_compare
+from _common import (
+    B_SLOPE,
+    DENSITY,
+    MU_MIN,
+    G,
+    check_outputs,
+    finish,
+    non_negative,
+    positive,
+    report_check,
+    report_compare,
+    restitution,
+)
 
 import taichidem as td
-
-DENSITY = 2650.0             # solid density rho_s [kg/m^3]
-MU_MIN, B_SLOPE = 0.26, 1.1  # da Cruz et al. 2005, interparticle friction 0.4
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,9 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="chute length in mean diameters (default 80, or 40 with --small)")
     p.add_argument("--rate", type=positive, default=None,
                    help="inflow [discs/s] (default 2500, or 1500 with --small)")
-    p.add_argument("--friction", type=float, default=0.4,
+    p.add_argument("--friction", type=non_negative, default=0.4,
                    help="disc-disc and disc-base friction coefficient (default 0.4, as da Cruz et al.)")
-    p.add_argument("--restitution", type=positive, default=0.5,
+    p.add_argument("--restitution", type=restitution, default=0.5,
                    help="restitution of the contacts' dashpots, in (0, 1] (default 0.5)")
     p.add_argument("--stiffness", type=positive, default=1.0e6,
                    help="kn = ks [N/m] (default 1e6: kn / (sigma_yy at the base x 1 m) ~ 2000)")
@@ -93,10 +102,6 @@ def main(argv=None) -> int:
     check_outputs(parser, out=args.out, json=args.json)
     if not 14.6 < args.angle < 40.0:
         parser.error("--angle must be in (14.6, 40) degrees")
-    if args.friction < 0:
-        parser.error("--friction must be >= 0")
-    if args.restitution > 1:
-        parser.error("--restitution must be in (0, 1]")
     d = 2.0 * args.radius
     length = (args.length or (40.0 if args.small else 80.0)) * d
     if length < 20 * d:

@@ -28,7 +28,7 @@ import sys
 import time
 
 import numpy as np
-from _common import G, check_outputs, positive, report_check
+from _common import G, check_outputs, non_negative, positive, report_check
 
 import taichidem as td
 
@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--radius", type=positive, nargs=2, default=(0.0035, 0.005),
                    metavar=("MIN", "MAX"), help="disc radii drawn uniformly in [MIN, MAX] [m] "
                    "(default 0.0035 0.005)")
-    p.add_argument("--friction", type=float, default=0.5,
+    p.add_argument("--friction", type=non_negative, default=0.5,
                    help="disc-disc friction coefficient mu (default 0.5; walls are frictionless)")
     p.add_argument("--stiffness", type=positive, default=1.0e6,
                    help="normal and shear stiffness kn = ks of discs and walls [N/m] (default "
@@ -98,8 +98,6 @@ def main(argv=None) -> int:
         parser.error("--discs must be at least 2")
     if not 0.0 <= args.local_damping < 1.0:
         parser.error("--local-damping must be in [0, 1)")
-    if args.friction < 0:
-        parser.error("--friction must be >= 0")
     if args.height < 100:
         parser.error("--height must be >= 100 px")
     started = time.perf_counter()

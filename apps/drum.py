@@ -192,10 +192,6 @@ def main(argv=None) -> int:
         parser.error("--omega must be a finite non-zero spin [rad/s]")
     if height_px < 100:
         parser.error("--height must be >= 100 px")
-    if args.friction < 0:
-        parser.error("--friction must be >= 0")
-    if args.restitution > 1:
-        parser.error("--restitution must be in (0, 1]")
     if min(args.edges) < 3:
         parser.error("--edges must be >= 3")
     if args.fill >= 0.6:

@@ -52,11 +52,10 @@ import sys
 import time
 
 import numpy as np
-from _common import G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
+from _common import DENSITY, G, add_contact_flags, add_output_flags, check_outputs, finish, positive, report_check
 
 import taichidem as td
 
-DENSITY = 2650.0  # solid density rho_s [kg/m^3]
 REPOSE = math.radians(20.0)  # a low angle of repose of discs: sizes the catch pile below
 
 
@@ -319,10 +318,6 @@ def main(argv=None) -> int:
     lo, hi = args.window
     if height_px < 100:
         parser.error("--height must be >= 100 px")
-    if args.friction < 0:
-        parser.error("--friction must be >= 0")
-    if args.restitution > 1:
-        parser.error("--restitution must be in (0, 1]")
     if not 0 <= lo < hi <= args.stop <= 0.95:
         parser.error("--window LO HI and --stop need 0 <= LO < HI <= STOP <= 0.95")
     if min(ratios) < 2:

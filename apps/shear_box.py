@@ -52,12 +52,21 @@ import sys
 import time
 
 import numpy as np
-from _common import check_outputs, count, finish, positive, report_check, report_compare
+from _common import (
+    B_SLOPE,
+    DENSITY,
+    MU_MIN,
+    check_outputs,
+    count,
+    finish,
+    non_negative,
+    positive,
+    report_check,
+    report_compare,
+    restitution,
+)
 
 import taichidem as td
-
-DENSITY = 2650.0             # solid density [kg/m^3]
-MU_MIN, B_SLOPE = 0.26, 1.1  # da Cruz et al. 2005, interparticle friction 0.4
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,12 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shear displacement as a share of L (default 0.15, or 0.1 with --small)")
     p.add_argument("--residual", type=positive, default=0.4,
                    help="residual part: the last share of the displacement (default 0.4)")
-    p.add_argument("--friction", type=float, default=0.4,
+    p.add_argument("--friction", type=non_negative, default=0.4,
                    help="disc-disc friction coefficient (default 0.4, as da Cruz et al.)")
-    p.add_argument("--prepare-friction", type=float, default=0.1,
+    p.add_argument("--prepare-friction", type=non_negative, default=0.1,
                    help="disc-disc friction while the sample is consolidated (default 0.1: a "
                         "dense sample; the shear runs at --friction)")
-    p.add_argument("--restitution", type=positive, default=0.5,
+    p.add_argument("--restitution", type=restitution, default=0.5,
                    help="restitution of the contacts' dashpots, in (0, 1] (default 0.5)")
     p.add_argument("--stiffness", type=positive, default=2.0e7,
                    help="kn = ks of the discs [N/m] (default 2e7: kn / (sigma x 1 m) = 1000)")
@@ -144,10 +153,6 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     check_outputs(parser, out=args.out, json=args.json)
-    if args.friction < 0 or args.prepare_friction < 0:
-        parser.error("--friction and --prepare-friction must be >= 0")
-    if args.restitution > 1:
-        parser.error("--restitution must be in (0, 1]")
     if args.residual >= 1:
         parser.error("--residual must be in (0, 1)")
     d = 2.0 * args.radius
@@ -213,6 +218,7 @@ def main(argv=None) -> int:
     samples = args.samples or max(10, int(round(travel / step)))
     rho_sigma = math.sqrt(args.stress / DENSITY)
     inertial = args.speed / (10.0 * d) * d / rho_sigma
+    published = MU_MIN + B_SLOPE * inertial
     rows = []
     with td.Simulation(desc, adapt_dt=True) as sim:
         sim.set_local_damping(0.0)
@@ -245,7 +251,7 @@ def main(argv=None) -> int:
               f"{ratio[k]:11.4f} {rise[k] * 1e3:15.4f}")
     print(f"peak tau/sigma {ratio[peak]:.4f} at {displacement[peak] * 1e3:.3g} mm; residual "
           f"(last {100 * args.residual:.3g} %) {residual:.4f}; da Cruz et al. 2005 at this I: "
-          f"{MU_MIN:g} + {B_SLOPE:g} x {inertial:.3g} = {MU_MIN + B_SLOPE * inertial:.4f}")
+          f"{MU_MIN:g} + {B_SLOPE:g} x {inertial:.3g} = {published:.4f}")
     ok = report_check("cap holds the normal stress [Pa]", float(cap_stress.mean()), args.stress, 0.01)
     imbalance = abs(float((tau - lower_tau).mean())) / abs(float(tau.mean()))
     ok &= report_check("frame and lower half: horizontal forces balance (share of tau)",
@@ -254,7 +260,7 @@ def main(argv=None) -> int:
     inside = np.isfinite(x) & np.isfinite(y) & (x > x0) & (x < xr + travel) & (y > y0) & (y < top + d)
     ok &= report_check("discs in the box", int(inside.sum()), len(radii), 0.0)
     difference = report_compare("residual tau/sigma with da Cruz et al. 2005 mu(I)", residual,
-                                MU_MIN + B_SLOPE * inertial,
+                                published,
                                 "a direct shear box, not their plane shear cell")
     if snapshot is not None:
         td.write_png(args.out, td.render_frame(snapshot, height=400))
@@ -264,7 +270,7 @@ def main(argv=None) -> int:
                   displacement=displacement.tolist(), tau=tau.tolist(), sigma=sigma.tolist(),
                   cap_stress=cap_stress.tolist(),
                   cap_rise=rise.tolist(), peak_ratio=float(ratio[peak]), residual_ratio=residual,
-                  published=MU_MIN + B_SLOPE * inertial, difference=difference,
+                  published=published, difference=difference,
                   ok=bool(ok))
     return finish(args.json, result, ok, started)
 

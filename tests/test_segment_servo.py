@@ -97,29 +97,3 @@ def test_bad_servo_settings_are_refused_and_change_nothing(settled, kw, words):
         sim.set_segment_servo(**kw)
     assert words in str(info.value)
     assert np.array_equal(sim.state_dict()["segment_servo"], before)
-
-
-def test_a_servo_that_cannot_follow_is_warned_once():
-    """A bed settling under the cap's servo gives no ServoWarning: the servo runs at its cap
-    while it closes in on the bed, which is what the cap is for. Once it holds its target, the
-    floor (a box wall) pushes the bed up at twice the cap's 1 mm/s: the cap cannot follow, and one
-    ServoWarning names the wall, its cap and the fix, and no second one as the run goes on; with
-    the floor at rest and the servo set again, it is quiet."""
-    import warnings
-    with td.Simulation(bed()) as sim, warnings.catch_warnings(record=True) as seen:
-        warnings.simplefilter("always")
-        sim.run(duration=0.6)
-        assert not [w for w in seen if issubclass(w.category, td.ServoWarning)]
-        sim.set_segment_servo("cap", speed=1e-3)
-        sim.run(duration=0.05)
-        sim.set_wall_velocity([0.0, 0.0, 2e-3, 0.0])
-        sim.run(3000)
-        sim.run(3000)
-        servo = [w for w in seen if issubclass(w.category, td.ServoWarning)]
-        assert len(servo) == 1, [str(w.message) for w in servo]
-        text = str(servo[0].message)
-        assert "segment wall 0 ('cap')" in text and "0.001 m/s" in text and "speed=" in text
-        sim.set_wall_velocity([0.0, 0.0, 0.0, 0.0])
-        sim.set_segment_servo("cap", force=TARGET, speed=SPEED)
-        sim.run(duration=0.3)
-        assert len([w for w in seen if issubclass(w.category, td.ServoWarning)]) == 1

@@ -28,7 +28,7 @@ def _bed(restitution, damping_normal, cap):
                    position=(0.0045 + (k % 12) * 0.0076, 0.004 + (k // 12) * 0.0076))
     segments = []
     if cap:
-        segments = [td.SegmentWall(points=[(0.0005, 0.044), (WIDTH - 0.0005, 0.044)], kn=1e7,
+        segments = [td.SegmentWall(points=[(0.0005, 0.044), (WIDTH - 0.0005, 0.044)], kn=1e7, name="cap",
                                    servo_force=TARGET, servo_direction=(0.0, -1.0), servo_speed=SPEED)]
     return b.finalize(gravity=(0.0, -9.81), damping_normal=damping_normal, segment_walls=segments)
 
@@ -50,30 +50,43 @@ def test_servo_holds_its_target_on_damped_contacts(wall, restitution, damping_no
     assert np.abs(loads / TARGET - 1.0).max() < 5e-3, loads
 
 
-def test_a_box_servo_that_cannot_follow_is_warned_once():
-    """The box walls' stress servo has the segment servo's saturation warning: the top wall
-    closing in on the bed at its cap is quiet; once it holds its target, the floor pushes the
-    bed up at twice the cap's 1 mm/s, and one ServoWarning names the wall, its cap and the fix
-    (none again as the run goes on); with the floor at rest and the servo set again, it is quiet."""
+@pytest.mark.parametrize("wall", ["box", "segment"])
+def test_a_servo_that_cannot_follow_is_warned_once(wall):
+    """The box top wall's stress servo and a segment cap's force servo: a bed settling under it
+    gives no ServoWarning (the servo runs at its cap while it closes in on the bed, which is
+    what the cap is for). Once it holds its target, the floor pushes the bed up at twice the
+    cap's 1 mm/s: the wall cannot follow, and one ServoWarning names the wall, its cap and the
+    fix (none again as the run goes on); with the floor at rest and the servo set again, it is
+    quiet."""
     import warnings
-    with td.Simulation(_bed(0.5, 0.0, cap=False)) as sim, warnings.catch_warnings(record=True) as seen:
+
+    def servo(sim, speed):
+        if wall == "box":
+            sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=speed))
+        else:
+            sim.set_segment_servo("cap", force=TARGET, speed=speed)
+
+    def warned():
+        return [w for w in seen if issubclass(w.category, td.ServoWarning)]
+    with td.Simulation(_bed(0.5, 0.0, cap=wall == "segment")) as sim, \
+            warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
-        sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=SPEED))
+        servo(sim, SPEED)
         sim.run(duration=0.6)
-        assert not [w for w in seen if issubclass(w.category, td.ServoWarning)]
-        sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=1e-3))
+        assert not warned()
+        servo(sim, 1e-3)
         sim.run(duration=0.05)
         sim.set_wall_velocity([0.0, 0.0, 2e-3, 0.0])
         sim.run(3000)
         sim.run(3000)
-        servo = [w for w in seen if issubclass(w.category, td.ServoWarning)]
-        assert len(servo) == 1, [str(w.message) for w in servo]
-        text = str(servo[0].message)
-        assert "the top wall" in text and "0.001 m/s" in text and "velocity_max" in text
+        assert len(warned()) == 1, [str(w.message) for w in warned()]
+        text = str(warned()[0].message)
+        named = ("the top wall", "velocity_max") if wall == "box" else ("segment wall 0 ('cap')", "speed=")
+        assert named[0] in text and "0.001 m/s" in text and named[1] in text
         sim.set_wall_velocity([0.0, 0.0, 0.0, 0.0])
-        sim.set_wall_control(WallControl(servo=(3,), target_stress=TARGET / WIDTH, velocity_max=SPEED))
+        servo(sim, SPEED)
         sim.run(duration=0.3)
-        assert len([w for w in seen if issubclass(w.category, td.ServoWarning)]) == 1
+        assert len(warned()) == 1
 
 
 def test_the_steps_own_warnings_print_as_one_line():

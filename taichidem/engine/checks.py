@@ -65,7 +65,7 @@ class StepChecks:
         if walls:
             segment_walls.take_servo_counts(slot, self._servo_counts)   # a reused slot's counts
         # the box walls' stress servo (WallControl): the same test, per wall
-        self.box_servo = None   # (target stress [Pa], speed cap [m/s], servo walls) while one is on
+        self.box_servo = None   # (target stress [Pa], speed cap [m/s]) while one is on
         self.box_window = np.zeros((4, 2), np.int64)
         self.box_warned = np.zeros(4, bool)
         self._box_counts = np.zeros(8, np.int32)
@@ -142,11 +142,11 @@ class StepChecks:
         sim = self.sim
         step.take_control_counts(sim.slot, self._box_counts)
         self.box_window += self._box_counts.reshape(4, 2)
-        stress, speed, walls = self.box_servo
+        stress, speed = self.box_servo   # only servo walls count steps (step.control_walls)
         for w in np.flatnonzero(self.box_window[:, 0] >= SATURATION_WINDOW):
             steps, capped = (int(v) for v in self.box_window[w])
             self.box_window[w] = 0
-            if capped < SATURATION_SHARE * steps or self.box_warned[w] or w not in walls:
+            if capped < SATURATION_SHARE * steps or self.box_warned[w]:
                 continue
             self.box_warned[w] = True
             warnings.warn(ServoWarning(
@@ -161,7 +161,7 @@ class StepChecks:
         self.box_window[:] = 0
         self.box_warned[:] = False
         self.box_servo = None if control is None or not control.servo else (
-            control.target_stress, control.velocity_max, tuple(control.servo))
+            control.target_stress, control.velocity_max)
 
     def servo_changed(self, wall: int) -> None:
         """A wall's servo was set again: its window starts anew and it may be warned about again."""

@@ -144,16 +144,11 @@ shifts those past a removed body down) report it."""
             raise ValueError(f"Inlet.load_state_dict: {exc}") from None
         rng = np.random.default_rng(0)
         try:
-            rng.bit_generator.state = d["rng"]
             drawn = None
             if d["drawn_from"] is not None:   # draw the waiting particle again, from where it was drawn
                 rng.bit_generator.state = d["drawn_from"]
-                self.rng, saved = rng, self.rng
-                try:
-                    drawn = self._particle()
-                finally:
-                    self.rng = saved
-                rng.bit_generator.state = d["rng"]
+                drawn = self._particle(rng)
+            rng.bit_generator.state = d["rng"]
         except (TypeError, ValueError, KeyError) as exc:
             raise ValueError(f"Inlet.load_state_dict: its random generator state is damaged ({exc})") from None
         self.rng, self._next, self._drawn_from = rng, drawn, d["drawn_from"]
@@ -185,9 +180,9 @@ shifts those past a removed body down) report it."""
                              f"{len(sim.description.materials) - 1}] (the scene's materials)")
         self._checked = True
 
-    def _particle(self):
-        d = self.sizes.draw(self.rng, *self.diameter)
-        return make_particle(self.edges, 0.5 * d, self.rng, self.element_size)
+    def _particle(self, rng: np.random.Generator):
+        d = self.sizes.draw(rng, *self.diameter)
+        return make_particle(self.edges, 0.5 * d, rng, self.element_size)
 
     def __call__(self, sim) -> int:
         """Insert the bodies due by ``sim.time`` where they find room; returns how many."""
@@ -207,7 +202,7 @@ shifts those past a removed body down) report it."""
         for _ in range(due):
             if self._next is None:
                 self._drawn_from = self.rng.bit_generator.state
-                clump = self._particle()
+                clump = self._particle(self.rng)
             else:
                 clump = self._next
             reach = float(np.max(np.hypot(*clump.disc_offset.T) + clump.disc_radius))
