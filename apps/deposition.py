@@ -129,10 +129,10 @@ def main(argv=None) -> int:
         print(f"settle rule: kinetic / (M |g| d_mean) = {ratio:.3g} < {args.settle_ratio:g}: "
               f"{'settled' if settled else 'NOT settled'} at t = {sim.time:.3f} s "
               f"({sim.step_count} steps)")
-        loads = sim.wall_loads()
-        bottom = float(loads.force[2])
-        print(f"wall forces [N/m]: left {loads.force[0]:.4g}, right {loads.force[1]:.4g}, "
-              f"bottom {bottom:.6g}, top {loads.force[3]:.4g}")
+        force = sim.wall_loads().box_force
+        bottom = float(force[2])
+        print(f"wall forces [N/m]: left {force[0]:.4g}, right {force[1]:.4g}, "
+              f"bottom {bottom:.6g}, top {force[3]:.4g}")
         snapshot = td.snapshot_of(sim, caption=f"{discs} discs settled, t = {sim.time:.2f} s")
         td.write_png(args.out, td.render_frame(snapshot, height=args.height))
         print(f"wrote {args.out}")

@@ -26,7 +26,7 @@ the Froude number Fr = omega^2 R / g (rolling regime about 1e-4 to 1e-2, cascadi
 The physical checks (per metre of thickness, docs/physics.md "Units and signs"):
 
 - angular momentum balance about the drum's axis: the mean torque of the bed on the drum
-  (``Simulation.segment_loads().torque``, sampled) equals the mean gravity moment of the bed
+  (``Simulation.wall_loads().segment_walls.torque``, sampled) equals the mean gravity moment of the bed
   about the axis, -M g (x_G - x_c), minus the bed's rate of change of angular momentum over the
   window (dL/dt, small in the steady regime), within ``--torque-tolerance`` (default 10 %: the
   torque is sampled, not integrated, and the contact forces ring);
@@ -243,14 +243,14 @@ def main(argv=None) -> int:
         try:
             while True:
                 t = sim.time
-                bodies, discs, loads = sim.bodies(), sim.discs(), sim.segment_loads()
+                bodies, discs, loads = sim.bodies(), sim.discs(), sim.wall_loads()
                 if not np.all(np.isfinite(bodies.position)):
                     print("the simulation blew up (non-finite positions)")
                     return 1
                 touching = np.zeros(desc.body_count, bool)
                 c = sim.contacts()
                 touching[c.body_i] = touching[c.body_j] = True
-                touching[desc.disc_body[sim.segment_contacts().disc]] = True
+                touching[desc.disc_body[sim.wall_contacts().segment_walls.disc]] = True
                 a_surface = surface_angle(discs, touching[desc.disc_body], centre, drum_radius,
                                           bin_width, sense)
                 a_axis = axis_angle(bodies, mass, sense)
@@ -261,8 +261,8 @@ def main(argv=None) -> int:
                                          - arm[:, 1] * bodies.velocity[:, 0])).sum()
                                 + (inertia * bodies.spin).sum())
                 rows.append((t - start, np.nan if a_surface is None else a_surface, a_axis,
-                             float(loads.torque[0]), moment, ang_mom))
-                box_touches += int(sim.wall_loads().contact_count.sum())
+                             float(loads.segment_walls.torque[0]), moment, ang_mom))
+                box_touches += int(loads.contact_count[:4].sum())
                 while next_frame < frames and t >= frame_times[next_frame] - 1e-9:
                     caption = (f"t = {t:.2f} s, {(t / turn):.2f} turns, surface "
                                + (f"{a_surface:.1f} deg" if a_surface is not None else "-"))

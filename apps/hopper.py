@@ -353,7 +353,7 @@ def main(argv=None) -> int:
         why = sim.run_until(unbalanced=args.settle_unbalanced, duration=args.settle_time,
                             check_interval=500)
         ratio = sim.unbalanced_ratio()
-        carried = -float(sim.segment_loads().force[:, 1].sum())
+        carried = -float(sim.wall_loads().segment_walls.force[:, 1].sum())
         settled = sim.bodies().position
         print(f"settle: stopped by {why} at t = {sim.time:.3f} s ({sim.step_count} steps), "
               f"unbalanced ratio {ratio:.3g}")

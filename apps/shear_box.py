@@ -187,12 +187,12 @@ def main(argv=None) -> int:
         why = "time"   # the cap closes in at its speed cap, then the sample settles
         while sim.time < 5.0:
             sim.run(duration=0.01)
-            load = float(sim.segment_loads().force[1, 1])
+            load = float(sim.wall_loads().segment_walls.force[1, 1])
             if abs(load / (args.stress * length) - 1) < 0.01 and sim.unbalanced_ratio() <= args.settle:
                 why = "unbalanced"
                 break
         settled = sim.bodies().position
-        top = float(sim.segment_loads().pivot[1, 1])
+        top = float(sim.wall_loads().segment_walls.pivot[1, 1])
         print(f"{len(radii)} discs (d = {d * 1e3:.3g} mm) consolidated at {args.stress:g} Pa: "
               f"stopped by {why} at t = {sim.time:.3f} s ({sim.step_count} steps), sample height "
               f"{(top - y0) * 1e3:.4g} mm")
@@ -224,10 +224,10 @@ def main(argv=None) -> int:
         sim.set_local_damping(0.0)
         sim.run_until(unbalanced=args.settle, duration=0.5, check_interval=500)
         sim.set_segment_motion(velocity=[[0, 0], [0, 0], [args.speed, 0], [args.speed, 0], [0, 0]])
-        start = sim.segment_loads().pivot
+        start = sim.wall_loads().segment_walls.pivot
         for _ in range(samples):
             sim.run(duration=travel / args.speed / samples)
-            loads = sim.segment_loads()
+            loads = sim.wall_loads().segment_walls
             f = loads.force     # of the discs on each wall
             overlap = length - float(loads.pivot[2, 0] - start[2, 0])   # L - delta
             rows.append((-(f[2, 0] + f[3, 0]) / overlap, (f[4, 1] + f[1, 1]) / overlap,

@@ -8,7 +8,7 @@ results and save it (docs/api.md has the API in five minutes)::
     b.add_disc(radius=0.005, position=(0.1, 0.1))
     with td.Simulation(b.finalize(gravity=(0.0, -9.81))) as sim:
         sim.run(duration=0.1)
-        print(sim.wall_loads().force, sim.energy().kinetic)
+        print(sim.wall_loads().box_force, sim.energy().kinetic)
 
 Importing the package starts nothing and does not import Taichi: each name below is loaded on
 first use. Data flows scene -> sample -> engine -> measure and protocol -> record -> show -> studies -> apps.
@@ -49,7 +49,6 @@ _NAMES = {
     "Discs": "taichidem.engine.results",
     "Contacts": "taichidem.engine.results", "WallContacts": "taichidem.engine.results",
     "WallLoads": "taichidem.engine.results", "Energy": "taichidem.engine.results",
-    "SegmentLoads": "taichidem.engine.results", "SegmentContacts": "taichidem.engine.results",
     # a run that is no longer physical (an error), or one to look at (warnings)
     "SimulationError": "taichidem.engine.errors", "TunnellingWarning": "taichidem.engine.errors",
     "DomainWarning": "taichidem.engine.errors", "ServoWarning": "taichidem.engine.errors",
@@ -85,8 +84,6 @@ if TYPE_CHECKING:  # what editors and type checkers see: the same names, importe
         Contacts,
         Discs,
         Energy,
-        SegmentContacts,
-        SegmentLoads,
         WallContacts,
         WallLoads,
     )

@@ -6,8 +6,8 @@ have negative ids), ``stress`` (the Love-Weber average stress tensor of the bodi
 in a region, with its kinetic part), ``coordination`` (the mean number of contacts per body,
 and the mechanical one with the rattlers removed), ``fabric`` (the fabric tensor of the
 contact normals, its anisotropy and principal direction) and ``coarse_grain`` (density, solid
-fraction, velocity and stress as fields on a grid, through a Gaussian kernel). Each reads a state through the
-methods the engine handle offers (``contacts``, ``wall_contacts``, ``segment_contacts`` and
+fraction, velocity and stress as fields on a grid, through a Gaussian kernel). Each reads a
+state through the methods the engine handle offers (``contacts``, ``wall_contacts`` and
 ``world``): pass a ``Simulation``, or a ``BiaxialRun``'s ``simulation``.
 
 Conventions (docs/physics.md, "Measures"): SI units, 2D with unit thickness, stresses positive
@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from taichidem.scene.validate import check_range
-from taichidem.scene.walls import WALL_INWARD_NORMAL
 
 __all__ = ["ContactForces", "Coordination", "Fabric", "Fields", "coarse_grain", "contact_forces", "coordination",
            "fabric", "stress"]
@@ -96,15 +95,10 @@ def contact_forces(source, state=None) -> ContactForces:
     rows = [(c.body_i, c.body_j, c.point, c.normal,
              c.shear_force[:, None] * t - c.normal_force[:, None] * c.normal)]
     w = source.wall_contacts()
-    if w.contact_count:
-        n = np.asarray(WALL_INWARD_NORMAL, np.float64)[w.wall]
-        rows.append(_wall_rows(pos[w.disc], radius[w.disc], body[w.disc], -1 - w.wall, w.overlap,
-                               w.normal_force, w.shear_force, n))
-    if world.effects.segments:
-        s = source.segment_contacts()
-        if s.disc.size:
-            rows.append(_wall_rows(pos[s.disc], radius[s.disc], body[s.disc], SEGMENT_BASE - s.segment,
-                                   s.overlap, s.normal_force, s.shear_force, s.normal))
+    if w.contact_count:   # box walls -1..-4, segment s of the segment walls SEGMENT_BASE - s
+        ids = np.where(w.wall < 4, -1 - w.wall, SEGMENT_BASE - (w.segment - 4))
+        rows.append(_wall_rows(pos[w.disc], radius[w.disc], body[w.disc], ids, w.overlap,
+                               w.normal_force, w.shear_force, w.normal))
     a, b, p, n, f = (np.concatenate(parts) for parts in zip(*rows))
     return ContactForces(body_a=a.astype(np.int64), body_b=b.astype(np.int64), point=p.reshape(-1, 2),
                          normal=n.reshape(-1, 2), force=f.reshape(-1, 2))

@@ -50,7 +50,7 @@ def main(argv) -> int:
     def row(w, s):
         st = w.state()
         return np.concatenate([st["body_position"].ravel(), st["body_velocity"].ravel(),
-                               st["body_angle"], st["body_spin"], s.wall_loads().force,
+                               st["body_angle"], st["body_spin"], s.wall_loads().box_force,
                                [float(s.rebuild_count)]])
     for mode in MODES:
         s = Simulation(desc, safety=0.3, mode=mode, parts=2, max_overlap=None)

@@ -48,8 +48,8 @@ def test_resting_disc_presses_its_weight_on_the_floor():
         weight = desc.body_mass[0] * 9.81
         loads = sim.wall_loads()
         assert isinstance(loads, td.WallLoads)
-        assert loads.force[2] == pytest.approx(weight, rel=1e-6)
-        assert loads.force[[0, 1, 3]].tolist() == [0.0, 0.0, 0.0]
+        assert loads.box_force[2] == pytest.approx(weight, rel=1e-6)
+        assert loads.box_force[[0, 1, 3]].tolist() == [0.0, 0.0, 0.0]
         assert loads.contact_count.tolist() == [0, 0, 1, 0]
         wc = sim.wall_contacts()
         k_series = 1e7 * 1e8 / (1e7 + 1e8)  # disc kn in series with the platen's kn

@@ -772,7 +772,7 @@ def test_effects_off_code_is_not_run(head_on):
     s, w = head_on, head_on.world
     reset(s)
     s.run(600)
-    clean = (w.state()["body_position"], w.state()["body_velocity"], s.wall_loads().force)
+    clean = (w.state()["body_position"], w.state()["body_velocity"], s.wall_loads().box_force)
     reset(s)
     nan = float("nan")
     f = w.slot
@@ -780,7 +780,7 @@ def test_effects_off_code_is_not_run(head_on):
     f.local_damping[None] = nan
     f.zeta_s[None] = nan
     f.neighbor_shear.fill(nan)
-    f.disc_wall_shear.fill(nan)
+    f.seg_shear.fill(nan)
     f.disc_torque.fill(nan)
     f.disc_offset.fill(nan)
     f.body_spin.fill(nan)
@@ -789,7 +789,7 @@ def test_effects_off_code_is_not_run(head_on):
     try:
         r0 = s.rebuild_count
         s.run(600)
-        poisoned = (w.state()["body_position"], w.state()["body_velocity"], s.wall_loads().force)
+        poisoned = (w.state()["body_position"], w.state()["body_velocity"], s.wall_loads().box_force)
         assert s.rebuild_count - r0 >= 1
         for a, b in zip(clean, poisoned):
             assert np.array_equal(a, b)

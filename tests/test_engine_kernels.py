@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from taichidem.engine import Simulation, WallControl, compiled_kernel_count, fields, step
+from taichidem.engine import Simulation, WallControl, compiled_kernel_count, fields
 from taichidem.protocol.servo import WallServo
 from taichidem.sample.builder import WorldBuilder
 from taichidem.scene.materials import Material
-from taichidem.scene.walls import box_walls
+from taichidem.scene.walls import INWARD_SIGN, box_walls
 
 
 def compiled_instances() -> int:
@@ -87,7 +87,7 @@ def test_state_dict_round_trip_continues_bit_for_bit(mode):
     sb.run(300)
     got = sb.state_dict()
     assert got["rebuild_count"] > saved["rebuild_count"] + 2
-    for key in ("body_position", "body_velocity", "body_angle", "body_spin", "list_shear", "wall_force"):
+    for key in ("body_position", "body_velocity", "body_angle", "body_spin", "list_shear", "wall_sums"):
         assert np.array_equal(got[key], ref[key]), key
     assert got["step_count"] == ref["step_count"] and got["time"] == ref["time"]
     wb.destroy()
@@ -145,14 +145,14 @@ def test_in_kernel_servo_is_the_numpy_law():
         before = s.wall_loads()
         s.run(1)
         after = s.wall_loads()
-        width = before.position[1] - before.position[0]
-        height = before.position[3] - before.position[2]
+        width = before.box_position[1] - before.box_position[0]
+        height = before.box_position[3] - before.box_position[2]
         for wl in range(4):
             length = height if wl < 2 else width
-            v = servo.inward_velocity(float(before.force[wl]), length,
+            v = servo.inward_velocity(float(before.box_force[wl]), length,
                                       float(before.stiffness[wl]), s.dt)
-            expected = step.INWARD_SIGN[wl] * v
-            assert after.velocity[wl] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+            expected = INWARD_SIGN[wl] * v
+            assert after.box_velocity[wl] == pytest.approx(expected, rel=1e-12, abs=1e-15)
             checked += before.stiffness[wl] > 0
     assert checked > 120  # most updates were made in contact (156 of 160 here)
     w.destroy()

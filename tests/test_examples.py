@@ -118,8 +118,7 @@ def test_drum_dynamic_angle_of_repose(tmp_path):
     out, result = tmp_path / "drum.gif", tmp_path / "drum.json"
     r = run_app("drum", "--small", "--out", out, "--json", result)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "rotation", "segments",
-                                    "segment_shear"}
+    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "rotation", "wall_shear"}
     with Image.open(out) as im:
         assert im.format == "GIF" and im.n_frames == 6
     res = json.loads(result.read_text())
@@ -148,7 +147,7 @@ def test_hopper_discharge_and_beverloo_fit(tmp_path):
     r = run_app("hopper", "--quick", "--out", out, "--json", result)
     assert r.returncode == 0, r.stdout + r.stderr
     assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "local_damping",
-                                    "rotation", "segments", "segment_shear"}
+                                    "rotation", "wall_shear"}
     with Image.open(out) as im:
         assert im.format == "GIF" and im.n_frames == 5
     res = json.loads(result.read_text())
@@ -188,8 +187,7 @@ def test_shear_box_holds_its_stress_and_balances(tmp_path):
     out, result = tmp_path / "box.png", tmp_path / "box.json"
     r = run_app("shear_box", "--small", "--out", out, "--json", result)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "local_damping", "rotation",
-                                    "segments"}
+    assert effects_of(r.stdout) == {"gravity", "friction", "viscous", "local_damping", "rotation"}
     res = json.loads(result.read_text())
     assert abs(sum(res["cap_stress"]) / len(res["cap_stress"]) / 2e4 - 1) <= 0.01
     balance = one_check(r.stdout, "frame and lower half")

@@ -134,7 +134,7 @@ def test_vtk_frame_reads_back_equal_to_the_state(disc_run, tmp_path):
     assert np.any(c.shear_force != 0)  # a consolidated frictional sample has shear springs
     w = meshio.read(written[1])
     assert w.cells[0].type == "line" and w.cells[0].data.shape == (4, 2)
-    np.testing.assert_array_equal(w.cell_data["force"][0], st.wall_loads().force)
+    np.testing.assert_array_equal(w.cell_data["force"][0], st.wall_loads().box_force)
     np.testing.assert_array_equal(w.cell_data["position"][0], now["wall_position"])
     xl, xr, yb, yt = now["wall_position"]
     ends = w.points[w.cells[0].data][:, :, :2]

@@ -35,7 +35,7 @@ def _observed(desc, steps, every):
     rows = []
 
     def look(sim):
-        seg = sim.segment_loads()
+        seg = sim.wall_loads().segment_walls
         bodies = sim.bodies()
         rows.append((sim.time, seg.pivot[0].copy(), float(seg.angle[0]),
                      bodies.position[-1].copy(), float(bodies.angle[-1])))
@@ -107,13 +107,13 @@ def test_checkpoint_continues_a_timed_motion_bit_for_bit(tmp_path):
                   body_motion=Motion(velocity=(0.0, Sine(0.2, 3.0)), spin=Table((0.0, 0.3), (1.0, -1.0))))
     with td.Simulation(desc, dt=DT) as sim:
         sim.run(3000)
-        whole = (sim.segment_loads().pivot.copy(), sim.bodies().position.copy(), sim.bodies().angle.copy())
+        whole = (sim.wall_loads().segment_walls.pivot.copy(), sim.bodies().position.copy(), sim.bodies().angle.copy())
     with td.Simulation(desc, dt=DT) as sim:
         sim.run(1234)
         path = sim.save(tmp_path / "half.npz")
     with td.Simulation.load(path) as sim:
         sim.run(3000 - 1234)
-        again = (sim.segment_loads().pivot, sim.bodies().position, sim.bodies().angle)
+        again = (sim.wall_loads().segment_walls.pivot, sim.bodies().position, sim.bodies().angle)
     for a, b in zip(whole, again, strict=True):
         assert np.array_equal(a, b)
 

@@ -30,10 +30,10 @@ def test_wall_forces_and_stresses_of_a_known_configuration():
     sums = s.wall_loads()
     k_lat, k_pl = 1e8 * 3e7 / 1.3e8, 1e8 * 3e8 / 4e8
     expected = np.array([k_lat * d_lat, k_lat * d_lat, k_pl * d_pl, k_pl * d_pl])
-    assert np.allclose(sums.force, expected, rtol=1e-9)
+    assert np.allclose(sums.box_force, expected, rtol=1e-9)
     assert list(sums.contact_count) == [1, 1, 1, 1]
     assert np.allclose(sums.stiffness, [k_lat, k_lat, k_pl, k_pl], rtol=1e-12)
-    s1, s3 = measure.wall_stresses(sums.force, *w.box())
+    s1, s3 = measure.wall_stresses(sums.box_force, *w.box())
     assert math.isclose(s1, k_pl * d_pl / width, rel_tol=1e-9)
     assert math.isclose(s3, k_lat * d_lat / height, rel_tol=1e-9)
 
@@ -55,7 +55,7 @@ def tiny_test(tiny_sample):
 
     def on_event(event):
         if event.kind == "row":
-            seen.append((event.row, run.simulation.wall_loads().force.copy(), run.simulation.world.box()))
+            seen.append((event.row, run.simulation.wall_loads().box_force.copy(), run.simulation.world.box()))
 
     consolidation = run.consolidate(on_event=on_event)
     history = run.shear(on_event=on_event)

@@ -33,13 +33,13 @@ def test_a_new_target_is_held(settled, tmp_path):
     1800 N/m within 0.5 % at each of 10 samples over 0.1 s; saved there, the checkpoint goes on
     bit for bit as the run does (the new target travels with it)."""
     sim = settled
-    assert sim.segment_loads().force[0, 1] == pytest.approx(TARGET, rel=5e-3)
+    assert sim.wall_loads().segment_walls.force[0, 1] == pytest.approx(TARGET, rel=5e-3)
     sim.set_segment_servo("cap", force=1.5 * TARGET)
     sim.run(duration=0.5)
     loads = []
     for _ in range(10):
         sim.run(duration=0.01)
-        loads.append(sim.segment_loads().force[0, 1])
+        loads.append(sim.wall_loads().segment_walls.force[0, 1])
     assert np.abs(np.array(loads) / (1.5 * TARGET) - 1.0).max() < 5e-3, loads
     path = sim.save(tmp_path / "cap.npz")
     sim.run(500)
@@ -47,7 +47,7 @@ def test_a_new_target_is_held(settled, tmp_path):
     with td.Simulation.load(path) as again:
         again.run(500)
         got = again.state_dict()
-    for key in ("body_position", "body_velocity", "segment_motion", "segment_servo"):
+    for key in ("body_position", "body_velocity", "wall_motion", "wall_control_f", "wall_control_i"):
         assert np.array_equal(got[key], ref[key]), key
 
 
@@ -55,14 +55,14 @@ def test_off_stops_the_wall(settled):
     """off=True: the cap is at rest and stays where it is through a run."""
     sim = settled
     sim.set_segment_servo(0, off=True)
-    before = sim.segment_loads().pivot.copy()
+    before = sim.wall_loads().segment_walls.pivot.copy()
     sim.run(200)
-    loads = sim.segment_loads()
+    loads = sim.wall_loads().segment_walls
     assert np.array_equal(loads.velocity, np.zeros((1, 2)))
     assert np.array_equal(loads.pivot, before)
     sim.set_segment_servo(0, force=TARGET)   # on again, with its direction and speed kept
     sim.run(duration=0.3)
-    assert sim.segment_loads().force[0, 1] == pytest.approx(TARGET, rel=0.02)
+    assert sim.wall_loads().segment_walls.force[0, 1] == pytest.approx(TARGET, rel=0.02)
 
 
 def test_a_wall_without_a_servo_needs_force_and_direction():
@@ -73,7 +73,9 @@ def test_a_wall_without_a_servo_needs_force_and_direction():
         with pytest.raises(ValueError, match="never had a servo; give force="):
             sim.set_segment_servo(1, force=100.0)
         sim.set_segment_servo(1, force=100.0, direction=(0.0, -2.0), speed=0.01)
-        assert sim.state_dict()["segment_servo"][1].tolist() == [100.0, 0.0, -1.0, 0.01, 1.0]
+        state = sim.state_dict()   # wall 5: the second segment wall, after the box's four
+        assert state["wall_control_f"][5, :5].tolist() == [100.0, 0.0, -1.0, 0.01, 0.01]
+        assert state["wall_control_i"][5, 0] == 1   # a force servo
 
 
 BAD = [
@@ -92,8 +94,9 @@ BAD = [
 @pytest.mark.parametrize("kw, words", BAD, ids=[w for _, w in BAD])
 def test_bad_servo_settings_are_refused_and_change_nothing(settled, kw, words):
     sim = settled
-    before = sim.state_dict()["segment_servo"]
+    before = sim.state_dict()
     with pytest.raises(ValueError) as info:
         sim.set_segment_servo(**kw)
     assert words in str(info.value)
-    assert np.array_equal(sim.state_dict()["segment_servo"], before)
+    after = sim.state_dict()
+    assert all(np.array_equal(after[k], before[k]) for k in ("wall_control_f", "wall_control_i"))

@@ -38,12 +38,12 @@ def test_disc_on_tilted_segment_rolls_or_slides(theta_deg, mu, rolls):
     p = np.array([0.1 + 0.2 * math.cos(th), 0.1 + 0.8 * math.sin(th)])
     x0 = p + (R - delta) * np.array([math.sin(th), math.cos(th)])
     desc = _disc_world([x0], [wall], friction=mu)
-    assert desc.effects().segments and desc.effects().segment_shear
+    assert desc.effects().wall_shear
     with td.Simulation(desc) as sim:
         sim.run(4000)
         s = (sim.bodies().position[0] - x0) @ np.array([math.cos(th), -math.sin(th)])
         a = 2 * s / sim.time ** 2
-        assert sim.segment_contacts().contact_count == 1
+        assert sim.wall_contacts().segment_walls.contact_count == 1
     expect = 2 / 3 * G * math.sin(th) if rolls else G * (math.sin(th) - mu * math.cos(th))
     assert a == pytest.approx(expect, rel=2e-3)
 
@@ -53,12 +53,13 @@ def _wall(points, closed=False):
 
 
 def _one_step_force(x, walls):
-    """The contacts after one step from rest (the shear springs are still unloaded)."""
+    """The contacts at the start (the shear springs unloaded) and the wall sums of one step from
+    there."""
     desc = _disc_world([x], walls)
     with td.Simulation(desc, dt=1e-7, max_overlap=1.0) as sim:  # any depth: the geometry is tested
+        c = sim.wall_contacts().segment_walls
         sim.run(1)
-        c = sim.segment_contacts()
-        return c, sim.segment_loads()
+        return c, sim.wall_loads().segment_walls
 
 
 def test_disc_on_a_free_end_gets_the_end_point_force():
@@ -151,12 +152,12 @@ def test_drum_contact_point_velocity():
     dt = 1e-7
     with td.Simulation(desc, dt=dt) as sim:
         sim.run(1)
-        c = sim.segment_contacts()
+        c = sim.wall_contacts().segment_walls
         assert c.contact_count == 1
         rho = np.linalg.norm(c.point[0] - centre)
         assert abs(c.shear_force[0]) == pytest.approx(ks / 2 * omega * rho * dt, rel=1e-6)
         # the drum turned omega dt about its centre
-        assert sim.segment_loads().angle[0] == pytest.approx(omega * dt, rel=1e-12)
+        assert sim.wall_loads().segment_walls.angle[0] == pytest.approx(omega * dt, rel=1e-12)
 
 
 def test_hopper_at_rest_carries_the_weight():
@@ -173,9 +174,9 @@ def test_hopper_at_rest_carries_the_weight():
         why = sim.run_until(unbalanced=1e-8, steps=400_000, check_interval=500)
         assert why == "unbalanced"
         weight = desc.body_mass.sum() * G
-        fy = sim.segment_loads().force[0, 1]
+        fy = sim.wall_loads().segment_walls.force[0, 1]
         assert -fy == pytest.approx(weight, rel=1e-6)
-        assert np.all(sim.wall_loads().contact_count == 0)  # the box carries nothing
+        assert np.all(sim.wall_loads().contact_count[:4] == 0)  # the box carries nothing
 
 
 def test_box_of_segments_is_the_box():
@@ -205,12 +206,19 @@ def test_box_of_segments_is_the_box():
     assert np.max(np.abs(a - b)) < 1e-9 * 0.25
 
 
-def test_box_only_scene_compiles_no_segment_code():
-    desc = _disc_world([(0.5, 0.5)], [])
-    assert not desc.effects().segments
-    with td.Simulation(desc) as sim:
-        assert sim.world.slot.seg_near.shape == (1, 6)  # one element: nothing allocated
-        assert sim.segment_contacts().contact_count == 0
+def test_the_box_is_four_walls_of_the_one_wall_system():
+    """A box-only scene has four walls, each one segment with its exact inward normal, and a disc
+    on the floor is a contact of wall 2 in the one contact table (no segment wall of its own)."""
+    desc = _disc_world([(0.5, R - 1e-4)], [])
+    with td.Simulation(desc, max_overlap=1.0) as sim:
+        loads = sim.wall_loads()
+        assert loads.names == ("left", "right", "bottom", "top") and loads.segments.shape == (4, 2, 2)
+        normal = sim.world.segments["n0"]
+        assert normal.tolist() == [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]
+        c = sim.wall_contacts()
+        assert c.wall.tolist() == [2] and c.normal.tolist() == [[0.0, 1.0]]
+        assert c.overlap[0] == pytest.approx(1e-4, rel=1e-9)
+        assert c.segment_walls.contact_count == 0 and c.box.contact_count == 1
 
 
 def test_kinematic_body_keeps_its_motion_and_a_held_body_stays():
@@ -288,11 +296,11 @@ def test_segment_checkpoint_continues_bitwise(tmp_path):
         a.run(700)
         a.save(tmp_path / "drum.npz")
         a.run(700)
-        want = a.bodies().position, a.segment_loads().force
+        want = a.bodies().position, a.wall_loads().segment_walls.force
     with td.Simulation.load(tmp_path / "drum.npz") as b:
         b.run(700)
         assert np.array_equal(b.bodies().position, want[0])
-        assert np.array_equal(b.segment_loads().force, want[1])
+        assert np.array_equal(b.wall_loads().segment_walls.force, want[1])
 
 
 def test_insertion_into_a_running_scene():
@@ -356,10 +364,10 @@ def test_servo_segment_wall_holds_its_force():
     desc = b.finalize(gravity=(0.0, -G), local_damping=0.7, segment_walls=[platen], walls=walls)
     with td.Simulation(desc) as sim:
         sim.run_until(unbalanced=1e-6, steps=200_000, check_interval=1000)
-        load = sim.segment_loads()
+        load = sim.wall_loads().segment_walls
         assert load.force[0, 1] == pytest.approx(target, rel=1e-3)  # the discs push it up
         weight = desc.body_mass.sum() * G
-        assert sim.wall_loads().force[2] == pytest.approx(target + weight, rel=1e-3)
+        assert sim.wall_loads().box_force[2] == pytest.approx(target + weight, rel=1e-3)
         assert load.contact_count[0] == 12
 
 
@@ -409,9 +417,9 @@ def test_segment_contacts_are_reported_across_a_rebuild():
     desc = _disc_world([x], walls)
     with td.Simulation(desc, dt=1e-7) as sim:
         sim.run(1)
-        before = sim.segment_contacts()
+        before = sim.wall_contacts().segment_walls
         sim.rebuild()
-        after = sim.segment_contacts()
+        after = sim.wall_contacts().segment_walls
         assert before.contact_count == after.contact_count == 1
         np.testing.assert_array_equal(before.force, after.force)
         np.testing.assert_array_equal(before.point, after.point)
@@ -420,19 +428,20 @@ def test_segment_contacts_are_reported_across_a_rebuild():
 def test_a_centre_exactly_on_a_segment_is_pushed_off_finite():
     """A disc whose centre lies exactly on a segment (distance 0: the direction from the contact
     point to the centre is undefined) is pushed along the segment's normal, against its motion
-    relative to the wall, and every value stays finite; it ends off the segment, its centre on
-    the side it was pushed to. (Before: 0 / 0, NaN positions after a few steps.)"""
+    relative to the wall (thrown up, off it), and every value stays finite. (Before: 0 / 0, NaN
+    positions after a few steps.)"""
     wall = _wall([(0.2, 0.5), (0.8, 0.5)])
     desc = _disc_world([(0.5, 0.5)], [wall])   # under gravity: the scene kind the tests share
     with pytest.raises(ValueError, match="centre lies 0 m from a segment wall"):
         td.Simulation(desc)                    # refused unless the scene is meant so
     with td.Simulation(desc, max_overlap=1.0) as sim:
         sim.set_body_motion([0], velocity=(0.0, -0.01))  # moving down into it: pushed back up
-        sim.run(2000)
-        x = sim.bodies().position[0]
-        assert np.all(np.isfinite(x)) and np.all(np.isfinite(sim.bodies().velocity))
-        assert x[1] - 0.5 >= 0.5 * R  # above it, resting on it
-        assert np.all(np.isfinite(sim.segment_loads().force))
+        sim.run(20)
+        x, v = sim.bodies().position[0], sim.bodies().velocity[0]
+        assert x[1] - 0.5 >= 0.5 * R and v[1] > 0   # thrown up, off the segment
+        sim.run(2000)   # on through its flight (the box's lid, its fall back)
+        assert np.all(np.isfinite(sim.bodies().position)) and np.all(np.isfinite(sim.bodies().velocity))
+        assert np.all(np.isfinite(sim.wall_loads().segment_walls.force))
 
 
 def test_insert_refuses_a_disc_on_a_segment_wall():

@@ -45,7 +45,7 @@ def test_servo_holds_its_target_on_damped_contacts(wall, restitution, damping_no
         loads = []
         for _ in range(20):
             sim.run(duration=0.01)
-            loads.append(sim.wall_loads().force[3] if wall == "box" else sim.segment_loads().force[0, 1])
+            loads.append(sim.wall_loads().box_force[3] if wall == "box" else sim.wall_loads().segment_walls.force[0, 1])
     loads = np.array(loads)
     assert np.abs(loads / TARGET - 1.0).max() < 5e-3, loads
 

@@ -134,8 +134,8 @@ def test_segment_wall_snapshot_draws_the_wall_and_its_chain():
                        dt=1e-7) as sim:
         sim.run(1)
         snap = snapshot_of(sim)
-        contacts = sim.segment_contacts()
-        np.testing.assert_array_equal(snap.segments, sim.segment_loads().segments)
+        contacts = sim.wall_contacts().segment_walls
+        np.testing.assert_array_equal(snap.segments, sim.wall_loads().segment_walls.segments)
         np.testing.assert_allclose(snap.segments[0], [a, b], atol=1e-12)
     assert snap.contact_count == 0 and snap.segment_contact_count == 1
     assert snap.segment_contact_body.tolist() == [0]

@@ -70,8 +70,8 @@ def test_stress_of_a_box_at_rest_is_its_walls_stress():
         sigma = measure.stress(sim)
         loads = sim.wall_loads()
         x0, x1, y0, y1 = sim.box()
-        sxx = (loads.force[0] + loads.force[1]) / 2 / (y1 - y0)
-        syy = (loads.force[2] + loads.force[3]) / 2 / (x1 - x0)
+        sxx = (loads.box_force[0] + loads.box_force[1]) / 2 / (y1 - y0)
+        syy = (loads.box_force[2] + loads.box_force[3]) / 2 / (x1 - x0)
         assert sxx == pytest.approx(2e4, rel=1e-2) and syy == pytest.approx(2e4, rel=1e-2)
         assert sigma[0, 0] == pytest.approx(sxx, rel=1e-6)
         assert sigma[1, 1] == pytest.approx(syy, rel=1e-6)
@@ -146,7 +146,7 @@ def test_measures_of_a_settled_packing(settled):
     sigma = measure.stress(settled)
     assert sigma[0, 0] > 0 and sigma[1, 1] > 0
     loads = settled.wall_loads()
-    assert loads.force[1] > loads.force[0]
+    assert loads.box_force[1] > loads.box_force[0]
 
 
 @settings(max_examples=60, deadline=None)

@@ -69,7 +69,8 @@ def simulation_calls(sim, saved, folder):
 def world_calls(world, state):
     return {
         "World.state": lambda: world.state(),
-        "World.download": lambda: world.download(),
+        "World.wall_state": lambda: world.wall_state(),
+        "World.set_wall_motion": lambda: world.set_wall_motion(spin=[0.0] * world.wall_count),
         "World.set_state": lambda: world.set_state(state),
         "World.box": lambda: world.box(),
         "World.set_disc_radius": lambda: world.set_disc_radius(world.desc.disc_radius),

@@ -241,7 +241,7 @@ def test_segment_walls_go_into_the_frames_and_come_back(tmp_path):
         series = td.VtkSeries(tmp_path, "vee")
         written = series.append(sim)
         series.close()
-        want = sim.segment_loads().segments
+        want = sim.wall_loads().segment_walls.segments
     assert [p.name for p in written] == ["vee_0000.vtu", "vee_0000_walls.vtu", "vee_0000_segments.vtu"]
     assert 'part="3" file="vee_0000_segments.vtu"' in (tmp_path / "vee.pvd").read_text()
     mesh = meshio.read(written[2])

@@ -3,7 +3,8 @@
 Owns (one job per module): ``runtime`` (the one ``ti.init``), ``fields`` (field slots in
 capacity classes, reused from world to world), ``world`` (the model of a scene in a slot),
 ``state`` (everything a step changes, with a numpy round trip), ``neighbors`` (grid and Verlet
-list), ``contact`` (contact laws as ti.funcs), ``step`` (the step kernels), ``simulation`` (the
+list), ``contact`` (contact laws as ti.funcs), ``walls`` (the one wall system: every wall's
+contacts, control, sums and motion), ``step`` (the step kernels), ``simulation`` (the
 one handle on a run: the model, the state it owns, kernel order, time step, wall control),
 ``settings`` (launch modes and the kernels that write a run's settings into its slot),
 ``control`` (the wall controller's settings), ``checks`` (what the step's own checks flag, as
@@ -50,9 +51,9 @@ def __getattr__(name):
 def compiled_kernel_count() -> int:
     """Compiled instances of every engine kernel in this process (one per field slot and
     compile-time argument set): a world that compiles nothing leaves it unchanged."""
-    from taichidem.engine import neighbors, settings, state, step, world
+    from taichidem.engine import neighbors, settings, state, step, walls, world
     total = 0
-    for mod in (world, state, neighbors, step, settings):
+    for mod in (world, state, neighbors, step, settings, walls):
         for obj in vars(mod).values():
             kernel = getattr(obj, "_primal", None)
             total += len(getattr(kernel, "compiled_kernels", ()))

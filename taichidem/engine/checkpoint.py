@@ -27,7 +27,7 @@ from taichidem.scene.validate import check_finite_arrays
 from taichidem.scene.walls import Wall
 
 FORMAT = "taichidem-checkpoint"
-VERSION = 4   # 4: a digest of the arrays inside the file
+VERSION = 5   # 4: a digest of the arrays inside the file; 5: one wall system (every wall's state)
 
 _DESC_ARRAYS = ("disc_body", "disc_offset", "disc_radius", "disc_material", "body_disc_start",
                 "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity",

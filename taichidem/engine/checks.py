@@ -6,11 +6,10 @@ Owns: ``TUNNELLING_FRACTION`` and ``speed_limit`` (the tunnelling limit of a sim
 ``SimulationError`` naming the step and the body - through the run guard when one is set, so
 that the last good state is written - and gives each warning once: a body past the tunnelling
 limit, a boundary set past it (``TunnellingWarning``), discs outside the contact grid
-(``DomainWarning``), a box wall's stress servo or a segment wall's force servo at its speed
-cap in at least ``SATURATION_SHARE`` of ``SATURATION_WINDOW`` steps in contact
+(``DomainWarning``), a wall's servo (a box wall's stress servo, a segment wall's force servo)
+at its speed cap in at least ``SATURATION_SHARE`` of ``SATURATION_WINDOW`` steps holding its target
 (``ServoWarning``, once per wall and setting)). The
-kernels' side, and why a sum of poses is the test:
-``taichidem.engine.step``.
+kernels' side, and why a sum of poses is the test: ``taichidem.engine.step``.
 """
 from __future__ import annotations
 
@@ -18,8 +17,9 @@ import warnings
 
 import numpy as np
 
-from taichidem.engine import fields, segment_walls, step
+from taichidem.engine import fields, walls
 from taichidem.engine.errors import DomainWarning, ServoWarning, SimulationError, TunnellingWarning
+from taichidem.engine.world import BOX_WALLS
 from taichidem.scene.segments import closest_points
 from taichidem.scene.walls import WALL_NAMES, wall_gaps
 
@@ -58,18 +58,11 @@ class StepChecks:
         self.warned_fast = self.warned_boundary = False
         self.outside_warned = 0
         slot = sim.slot
-        walls = sim.world.segment_wall_count if sim.effects.segments else 0
-        self.servo_window = np.zeros((walls, 2), np.int64)   # steps in contact, at the cap
-        self.servo_warned = np.zeros(walls, bool)
-        self._servo_counts = np.zeros(2 * max(walls, 1), np.int32)
-        if walls:
-            segment_walls.take_servo_counts(slot, self._servo_counts)   # a reused slot's counts
-        # the box walls' stress servo (WallControl): the same test, per wall
-        self.box_servo = None   # (target stress [Pa], speed cap [m/s]) while one is on
-        self.box_window = np.zeros((4, 2), np.int64)
-        self.box_warned = np.zeros(4, bool)
-        self._box_counts = np.zeros(8, np.int32)
-        step.take_control_counts(slot, self._box_counts)
+        nw = sim.world.wall_count
+        self.servo_window = np.zeros((nw, 2), np.int64)   # steps holding its target, at the cap
+        self.servo_warned = np.zeros(nw, bool)
+        self._servo_counts = np.zeros(2 * nw, np.int32)
+        walls.take_servo_counts(slot, self._servo_counts)   # a reused slot's counts
         slot.bad_body[None] = fields.NO_BODY
         slot.speed_limit2[None] = np.inf
         slot.fast_body[None] = fields.NO_BODY
@@ -114,60 +107,42 @@ class StepChecks:
     def servo_saturation(self) -> None:
         """Add the servo counts of the steps just run; warn once (per wall, until its servo is
         set again) where a servo was at its speed cap in SATURATION_SHARE of a window of
-        SATURATION_WINDOW steps in contact."""
+        SATURATION_WINDOW steps holding its target."""
         sim = self.sim
-        if self.box_servo is not None:
-            self._box_saturation()
-        if not len(self.servo_window) or not sim.world.segment_servo_on.any():
+        world = sim.world
+        f, i = world.control
+        if not np.any(i[:, 0] == 1):
             return   # no servo on: no count to read
-        segment_walls.take_servo_counts(sim.slot, self._servo_counts)
-        self.servo_window += self._servo_counts[:2 * len(self.servo_window)].reshape(-1, 2)
+        walls.take_servo_counts(sim.slot, self._servo_counts)
+        self.servo_window += self._servo_counts.reshape(-1, 2)
         for w in np.flatnonzero(self.servo_window[:, 0] >= SATURATION_WINDOW):
             steps, capped = (int(v) for v in self.servo_window[w])
             self.servo_window[w] = 0
             if capped < SATURATION_SHARE * steps or self.servo_warned[w]:
                 continue
             self.servo_warned[w] = True
-            wall = sim.world.desc.segment_walls[w]
-            force, _, _, speed = sim.world.segment_servo[w]
-            name = f" ({wall.name!r})" if wall.name else ""
+            target, speed = float(f[w, 0]), float(f[w, 3])
+            if w < BOX_WALLS:
+                head, what = f"the {WALL_NAMES[w]} wall: its stress servo", f"{target:.4g} Pa"
+                fix = "raise WallControl.velocity_max, in the biaxial test BiaxialSpec.velocity_max"
+            else:
+                k = w - BOX_WALLS
+                name = world.desc.segment_walls[k].name
+                head = f"segment wall {k}{f' ({name!r})' if name else ''}: its force servo"
+                what, fix = f"{target:.4g} N/m", f"raise it: set_segment_servo({k}, speed=...)"
             warnings.warn(ServoWarning(
-                f"step {sim.step_count}: segment wall {w}{name}: its force servo ran at its speed cap "
-                f"{speed:.4g} m/s in {capped} of its last {steps} steps in contact: it cannot hold its "
-                f"target {force:.4g} N/m at that speed (raise it: set_segment_servo({w}, speed=...); "
-                "warned once per wall and setting)"), stacklevel=4)
+                f"step {sim.step_count}: {head} ran at its speed cap {speed:.4g} m/s in {capped} of its "
+                f"last {steps} steps holding its target: it cannot hold its target {what} at that speed "
+                f"({fix}; warned once per wall and setting)"), stacklevel=4)
 
-    def _box_saturation(self) -> None:
-        """``servo_saturation`` for the box walls under a ``WallControl`` stress servo."""
-        sim = self.sim
-        step.take_control_counts(sim.slot, self._box_counts)
-        self.box_window += self._box_counts.reshape(4, 2)
-        stress, speed = self.box_servo   # only servo walls count steps (step.control_walls)
-        for w in np.flatnonzero(self.box_window[:, 0] >= SATURATION_WINDOW):
-            steps, capped = (int(v) for v in self.box_window[w])
-            self.box_window[w] = 0
-            if capped < SATURATION_SHARE * steps or self.box_warned[w]:
-                continue
-            self.box_warned[w] = True
-            warnings.warn(ServoWarning(
-                f"step {sim.step_count}: the {WALL_NAMES[w]} wall: its stress servo ran at its speed "
-                f"cap {speed:.4g} m/s in {capped} of its last {steps} steps in contact: it cannot hold "
-                f"its target {stress:.4g} Pa at that speed (raise WallControl.velocity_max, in the biaxial "
-                "test BiaxialSpec.velocity_max; warned once per wall and setting)"), stacklevel=4)
-
-    def box_servo_changed(self, control) -> None:
-        """A ``WallControl`` was set (None: none): the box walls' windows start anew."""
-        step.take_control_counts(self.sim.slot, self._box_counts)
-        self.box_window[:] = 0
-        self.box_warned[:] = False
-        self.box_servo = None if control is None or not control.servo else (
-            control.target_stress, control.velocity_max)
-
-    def servo_changed(self, wall: int) -> None:
-        """A wall's servo was set again: its window starts anew and it may be warned about again."""
-        if len(self.servo_window):
-            self.servo_window[wall] = 0
-            self.servo_warned[wall] = False
+    def servo_changed(self, walls_set) -> None:
+        """The servos of ``walls_set`` (wall indices) were set again: their windows start anew
+        and they may be warned about again."""
+        walls.take_servo_counts(self.sim.slot, self._servo_counts)
+        self.servo_window += self._servo_counts.reshape(-1, 2)
+        for w in walls_set:
+            self.servo_window[w] = 0
+            self.servo_warned[w] = False
 
     def after_rebuild(self) -> None:
         """A rebuild counted the discs outside the grid: warn when the count grew."""
@@ -215,9 +190,10 @@ def overlap_problem(sim, xy, r, body, first, max_overlap, *, body_offset=0, wall
         said = (f"body {int(new_body[k])} overlaps the {WALL_NAMES[wl]} wall by "
                 f"{new_r[k] - gaps[k, wl]:.4g} m ({(new_r[k] - gaps[k, wl]) / new_r[k]:.3g} x its radius)")
     if sim.world.desc.segment_walls:
-        seg = sim.segment_loads().segments
+        seg = sim.wall_loads().segments[BOX_WALLS:]
         fl = sim.world.segments
-        p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], fl["prev"], fl["next"])
+        prev, nxt = (np.where(fl[k][BOX_WALLS:] >= 0, fl[k][BOX_WALLS:] - BOX_WALLS, -1) for k in ("prev", "next"))
+        p, _ = closest_points(new_xy, seg[:, 0], seg[:, 1], prev, nxt)
         gap = np.hypot(*(new_xy[:, None, :] - p).transpose(2, 0, 1)).min(axis=1)
         excess = (new_r - gap) / new_r - max_overlap
         if excess.max() > worst:

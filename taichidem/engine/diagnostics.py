@@ -1,7 +1,7 @@
 """What a simulation's state means, computed in numpy off the hot path.
 
-Owns: the disc-disc contacts now (each pair once), the disc-wall contacts, the disc-segment
-contacts of the last step, the energies, PFC's
+Owns: the disc-disc contacts now (each pair once), the disc-wall contacts now (every wall), the
+energies, PFC's
 unbalanced-force ratio, and the critical time step (min over bodies of sqrt(m/K_t) and
 sqrt(I/K_r) from their current contacts). Each reads one state download and one list export.
 """
@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from taichidem.engine.results import Contacts, Energy, SegmentContacts, WallContacts
-from taichidem.scene.walls import wall_gaps
+from taichidem.engine import walls
+from taichidem.engine.fields import SEGMENT_SLOTS
+from taichidem.engine.results import Contacts, Energy, WallContacts
 
 
 def contacts(sim, state=None) -> Contacts:
@@ -40,51 +41,26 @@ def contacts(sim, state=None) -> Contacts:
                     kn=kn, ks=w.pair_table[mat[i], mat[j], 1], point=point)
 
 
-def wall_contacts(sim, state=None, wall_shear=None) -> WallContacts:
-    """Disc-wall contacts now: disc index, wall index, overlap [m], normal force [N], kn, ks
-    [N/m], shear spring force [N]."""
+def wall_contacts(sim) -> WallContacts:
+    """Disc-wall contacts now (at the discs' positions now, overlap > 0), every wall: disc, wall
+    and segment index, overlap [m], normal from the wall to the disc, contact point [m] (in the
+    middle of the overlap), the elastic force on the disc (kn x overlap along the normal and the
+    shear spring along the tangent) [N], normal force kn x overlap [N], kn, ks [N/m], shear
+    spring force [N]."""
     w = sim.world
-    state = state or w.state()
-    pos = state["disc_position"]
-    rad = w.radius_np
-    wp = state["wall_position"]
-    gaps = wall_gaps(pos, wp)
-    ov = rad[:, None] - gaps
-    disc, wall = np.nonzero(ov > 0)
-    wt = w.wall_table
-    kn = wt[w.desc.disc_material[disc], wall, 0]
-    if w.effects.wall_shear:
-        if wall_shear is None:
-            wall_shear = sim.state.state_dict()["disc_wall_shear"]
-        shear = wall_shear[disc, wall]
-    else:
-        shear = np.zeros(disc.size)
-    return WallContacts(disc=disc.astype(np.int64), wall=wall.astype(np.int64), overlap=ov[disc, wall],
-                        normal_force=kn * ov[disc, wall], kn=kn,
-                        ks=wt[w.desc.disc_material[disc], wall, 1], shear_force=shear)
-
-
-def segment_contacts(sim) -> SegmentContacts:
-    """Disc-segment contacts of the last step (as the step computed them)."""
-    from taichidem.engine import segment_walls
-    w = sim.world
-    if not w.effects.segments:
-        z = np.zeros(0)
-        return SegmentContacts(disc=z.astype(np.int64), segment=z.astype(np.int64), overlap=z,
-                               normal=np.zeros((0, 2)), point=np.zeros((0, 2)), force=np.zeros((0, 2)),
-                               normal_force=z, kn=z, ks=z, shear_force=z)
-    from taichidem.engine.fields import SEGMENT_SLOTS
     cap = SEGMENT_SLOTS * w.disc_count
     ints = np.empty(2 * cap, np.int32)
-    f = np.empty(8 * cap, np.float64)
-    k = segment_walls.read_contacts(w.slot, ints, f)
+    f = np.empty(6 * cap, np.float64)
+    k = walls.contacts_now(w.slot, ints, f)
     ints = ints[:2 * k].reshape(k, 2).astype(np.int64)
-    f = f[:8 * k].reshape(k, 8)
+    f = f[:6 * k].reshape(k, 6)
     disc, seg = ints[:, 0], ints[:, 1]
-    table = w.segment_table[w.desc.disc_material[disc], w.segments["wall"][seg]]
-    return SegmentContacts(disc=disc, segment=seg, overlap=f[:, 0], normal=f[:, 1:3], point=f[:, 3:5],
-                           force=f[:, 5:7], normal_force=table[:, 0] * f[:, 0], kn=table[:, 0],
-                           ks=table[:, 1], shear_force=f[:, 7])
+    wall = w.segments["wall"][seg].astype(np.int64)
+    table = w.wall_table[w.desc.disc_material[disc], wall]
+    normal, fn, fs = f[:, 1:3], table[:, 0] * f[:, 0], f[:, 5]
+    force = fn[:, None] * normal + fs[:, None] * np.column_stack([normal[:, 1], -normal[:, 0]])
+    return WallContacts(disc=disc, wall=wall, segment=seg, overlap=f[:, 0], normal=normal, point=f[:, 3:5],
+                        force=force, normal_force=fn, kn=table[:, 0], ks=table[:, 1], shear_force=fs)
 
 
 def energy(sim) -> Energy:
@@ -98,17 +74,13 @@ def energy(sim) -> Energy:
     kin_t = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v)))
     kin_r = 0.5 * float(np.sum(w.desc.body_inertia * om ** 2))
     c = contacts(sim, state)
-    wc = wall_contacts(sim, state)
-    sc = segment_contacts(sim)
-    el = 0.5 * float(np.sum(c.kn * c.overlap ** 2)) + 0.5 * float(np.sum(wc.kn * wc.overlap ** 2)) \
-        + 0.5 * float(np.sum(sc.kn * sc.overlap ** 2))
+    wc = wall_contacts(sim)
+    el = 0.5 * float(np.sum(c.kn * c.overlap ** 2)) + 0.5 * float(np.sum(wc.kn * wc.overlap ** 2))
     with np.errstate(divide="ignore", invalid="ignore"):
         if w.effects.friction:
             el += 0.5 * float(np.sum(np.where(c.ks > 0, c.shear_force ** 2 / c.ks, 0.0)))
         if w.effects.wall_shear:
             el += 0.5 * float(np.sum(np.where(wc.ks > 0, wc.shear_force ** 2 / wc.ks, 0.0)))
-        if w.effects.segment_shear:
-            el += 0.5 * float(np.sum(np.where(sc.ks > 0, sc.shear_force ** 2 / sc.ks, 0.0)))
     g = np.asarray(w.desc.gravity, dtype=np.float64)
     height = state["body_position"][:, 0] * g[0] + state["body_position"][:, 1] * g[1]  # no BLAS
     potential = -float(np.sum(m * height)) if np.any(g != 0) else 0.0
@@ -132,9 +104,7 @@ def unbalanced_ratio(sim) -> float:
         fb = fb + w.external_force
     if w.effects.kinematic:
         fb = fb[~np.asarray(desc.body_kinematic, bool)]
-    allf = np.concatenate([contacts(sim, now).normal_force,
-                           wall_contacts(sim, now).normal_force,
-                           segment_contacts(sim).normal_force])
+    allf = np.concatenate([contacts(sim, now).normal_force, wall_contacts(sim).normal_force])
     unbalanced = float(np.mean(np.linalg.norm(fb, axis=1))) if fb.shape[0] else 0.0
     if allf.size == 0 or not np.any(allf):
         # no contact: at rest only if nothing pulls on the bodies (a falling body is not)
@@ -145,13 +115,14 @@ def unbalanced_ratio(sim) -> float:
 def critical_dt(sim) -> float:
     """Critical step [s]: min over bodies of sqrt(m/K_t) and sqrt(I/K_r) (docs/physics.md), K_t
     the summed stiffness max(kn, ks) of the body's current contacts (disc and wall), K_r the same
-    times the squared lever arm to the centroid. A body with no contact counts one contact of
+    times the squared lever arm to the centroid (of a wall contact: the distance from the centroid
+    to the far side of the disc, an upper bound). A body with no contact counts one contact of
     the stiffest pair its material can form, at its outermost disc."""
     w = sim.world
     desc = w.desc
     state = w.state()
     c = contacts(sim, state)
-    wc = wall_contacts(sim, state, wall_shear=np.zeros((w.disc_count, 4)))
+    wc = wall_contacts(sim)
     pos_b = state["body_position"]
     pos_d = state["disc_position"]
     B = w.body_count
@@ -168,15 +139,8 @@ def critical_dt(sim) -> float:
     lever = pos_d[wc.disc] - pos_b[bw]
     reach = np.linalg.norm(lever, axis=1) + desc.disc_radius[wc.disc]
     np.add.at(kr, bw, kw * reach ** 2)
-    sc = segment_contacts(sim)
-    ks_ = np.maximum(sc.kn, sc.ks)
-    bs = desc.disc_body[sc.disc]
-    np.add.at(kt, bs, ks_)
-    lever = sc.point - pos_b[bs]
-    np.add.at(kr, bs, ks_ * np.einsum("ij,ij->i", lever, lever))
     pair, wall = w.pair_table, w.wall_table
-    kmax_mat = np.maximum.reduce([pair.max(axis=(1, 2)), wall.max(axis=(1, 2)),
-                                  w.segment_table.max(axis=(1, 2))])
+    kmax_mat = np.maximum.reduce([pair.max(axis=(1, 2)), wall.max(axis=(1, 2))])
     mat_b = desc.disc_material[desc.body_disc_start[:-1]]
     reach_d = np.linalg.norm(desc.disc_offset, axis=1) + desc.disc_radius
     reach_b = np.maximum.reduceat(reach_d, desc.body_disc_start[:-1])
@@ -242,8 +206,6 @@ def damped_contact_step(world) -> tuple[float, float, float]:
     for a, ma in light.items():
         for b, mb in light.items():
             consider(world.pair_table[a, b, 0], world.pair_table[a, b, 3], ma * mb / (ma + mb))
-        for w in range(4):
+        for w in range(world.wall_count):
             consider(world.wall_table[a, w, 0], world.wall_table[a, w, 3], ma)
-        for w in range(world.segment_wall_count):
-            consider(world.segment_table[a, w, 0], world.segment_table[a, w, 3], ma)
     return best

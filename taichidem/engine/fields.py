@@ -32,7 +32,7 @@ _MIN_DISCS, _MIN_CELLS, _MIN_MATERIALS = 1024, 4096, 2
 ROWS_PER_DISC = 8
 # most threads one world is split over (parts mode)
 MAX_PARTS = 8
-# segments a disc may be near at once (taichidem.engine.segment_walls)
+# segments a disc may be near at once (taichidem.engine.walls)
 SEGMENT_SLOTS = 6
 # bad_body / fast_body when no body is flagged
 NO_BODY = 2 ** 31 - 1
@@ -109,19 +109,6 @@ class Slot:
                  self.local_damping, self.zeta_s, self.max_disp2, self.wall_shift,
                  self.bad_body, self.fast_body, self.speed_limit2, self.outside_count,
                  self.grid_origin, self.gravity)
-        # wall controller (taichidem.engine.control.WallControl), applied inside the step
-        self.control_mode = ti.field(ti.i32)      # per wall: 0 fixed velocity, 1 stress servo
-        self.control_target = ti.field(float)     # servo target stress [Pa]
-        fb.dense(ti.i, 4).place(self.control_mode, self.control_target)
-        self.control_interval = ti.field(ti.i32)  # steps between servo updates
-        self.control_gain = ti.field(float)       # alpha_s
-        self.control_vmax = ti.field(float)       # speed cap [m/s]
-        self.control_approach = ti.field(float)   # inward speed with no contact [m/s]
-        self.platen_speed = ti.field(float)       # full inward platen speed [m/s]
-        self.platen_t0 = ti.field(float)          # time shearing began [s]
-        self.platen_ramp = ti.field(float)        # ramp duration [s]
-        fb.place(self.control_interval, self.control_gain, self.control_vmax, self.control_approach,
-                 self.platen_speed, self.platen_t0, self.platen_ramp)
         # parts: contiguous disc ranges (at body boundaries) stepped by one thread each
         self.part_count = ti.field(ti.i32)
         fb.place(self.part_count)
@@ -143,34 +130,16 @@ class Slot:
         fb.dense(ti.i, B + 1).place(self.body_disc_start)
         self.pair_table = ti.Vector.field(4, float)      # kn, ks, mu, zeta_n per material pair
         fb.dense(ti.ij, (M, M)).place(self.pair_table)
-        self.wall_table = ti.Vector.field(4, float)      # kn, ks, mu, zeta_n per material and wall
-        fb.dense(ti.ij, (M, 4)).place(self.wall_table)
         # state
         self.disc_position = ti.Vector.field(2, float)   # world position [m]
         self.disc_force = ti.Vector.field(2, float)      # contact force sum [N]
         self.disc_torque = ti.field(float)               # moment of contact forces about the disc centre [N m]
         soa(D, self.disc_position, self.disc_force, self.disc_torque)
-        self.disc_wall_shear = ti.Vector.field(4, float)  # wall shear springs [N]
-        fb.dense(ti.i, D if kind.effects.wall_shear else 1).place(self.disc_wall_shear)
         self.body_position = ti.Vector.field(2, float)
         self.body_velocity = ti.Vector.field(2, float)
         self.body_angle = ti.field(float)
         self.body_spin = ti.field(float)
         soa(B, self.body_position, self.body_velocity, self.body_angle, self.body_spin)
-        self.wall_position = ti.field(float)    # x of left/right, y of bottom/top [m]
-        self.wall_velocity = ti.field(float)    # along the wall's axis, world sign [m/s]
-        self.wall_force = ti.field(float)       # summed normal contact force [N] (last step)
-        self.wall_stiffness = ti.field(float)   # summed normal contact stiffness [N/m]
-        self.wall_damping = ti.field(float)     # summed dashpots of the contacts (servo_dashpot) [N s/m]
-        self.wall_contacts = ti.field(ti.i32)   # number of disc contacts
-        self.wall_build_position = ti.field(float)
-        # steps a stress servo wall ran in contact, and at its speed cap, since the host last looked
-        self.control_steps, self.control_capped = ti.field(ti.i32), ti.field(ti.i32)
-        self.control_phase = ti.field(ti.i32)   # contact.servo_phase: only a holding servo is counted
-        fb.dense(ti.i, 4).place(self.wall_position, self.wall_velocity, self.wall_force,
-                                self.wall_stiffness, self.wall_damping, self.wall_contacts,
-                                self.wall_build_position, self.control_steps, self.control_capped,
-                                self.control_phase)
         # grid and neighbour list
         self.cell_count = ti.field(ti.i32)
         self.cell_fill = ti.field(ti.i32)
@@ -183,11 +152,7 @@ class Slot:
         soa(D, self.cell_disc, self.neighbor_count, self.disc_build_position)
         self.neighbor_start = ti.field(ti.i32)  # two buffers: current and previous list
         fb.dense(ti.ij, (2, D + 1)).place(self.neighbor_start)
-        # discs that may touch a wall before the next rebuild, in disc-index order
-        self.wall_candidate = ti.field(ti.i32)
-        self.candidate_wall_force = ti.Vector.field(4, float)  # normal force from each wall [N]
-        soa(D, self.wall_candidate, self.candidate_wall_force)
-        self._segment_fields(fb, D, M, segments, segment_walls)
+        self._wall_fields(fb, D, M, segments, segment_walls)
         self._body_extras(fb, B)
         self._motion_fields(fb, movers, knots)
         self._tree = fb.finalize()
@@ -195,56 +160,65 @@ class Slot:
         self.list_capacity = 0
         self.alloc_list(ROWS_PER_DISC * D)
 
-    def _segment_fields(self, fb, D, M, S, W) -> None:
-        """Segment walls (taichidem.engine.segment_walls); one element each without them."""
-        e = self.effects
-        if not e.segments:
-            D = M = S = W = 1
+    def _wall_fields(self, fb, D, M, S, W) -> None:
+        """Walls (taichidem.engine.walls): S segments of W walls, the box walls first."""
         K = SEGMENT_SLOTS
         self.segment_count = ti.field(ti.i32)
-        self.segment_wall_count = ti.field(ti.i32)
-        self.segment_candidate_total = ti.field(ti.i32)
+        self.wall_count = ti.field(ti.i32)
         self.segment_overflow = ti.field(ti.i32)   # 1 + a disc near more than K segments, or 0
-        fb.place(self.segment_count, self.segment_wall_count, self.segment_candidate_total,
-                 self.segment_overflow)
-        # per segment: end points relative to the wall's pivot, now, and at the last rebuild
+        fb.place(self.segment_count, self.wall_count, self.segment_overflow)
+        # per segment: end points relative to the wall's pivot, now, and at the last rebuild;
+        # its unit normal (left of a -> b) at the start and now
         self.seg_a0, self.seg_b0 = ti.Vector.field(2, float), ti.Vector.field(2, float)
         self.seg_a, self.seg_b = ti.Vector.field(2, float), ti.Vector.field(2, float)
         self.seg_a_build, self.seg_b_build = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.seg_n0, self.seg_n = ti.Vector.field(2, float), ti.Vector.field(2, float)
         self.seg_wall, self.seg_prev, self.seg_next = ti.field(ti.i32), ti.field(ti.i32), ti.field(ti.i32)
         fb.dense(ti.i, S).place(self.seg_a0, self.seg_b0, self.seg_a, self.seg_b, self.seg_a_build,
-                                self.seg_b_build, self.seg_wall, self.seg_prev, self.seg_next)
-        # per segment wall: motion (pivot, angle, velocity, spin; servo) and the last step's sums
-        self.sw_pivot, self.sw_velocity = ti.Vector.field(2, float), ti.Vector.field(2, float)
-        self.sw_angle, self.sw_spin = ti.field(float), ti.field(float)
-        self.sw_mode = ti.field(ti.i32)             # 0 prescribed motion, 1 force servo
-        self.sw_servo_force, self.sw_servo_speed = ti.field(float), ti.field(float)
-        self.sw_servo_dir = ti.Vector.field(2, float)
-        self.sw_force = ti.Vector.field(2, float)   # force of the discs on the wall [N]
-        self.sw_torque = ti.field(float)            # their moment about the pivot [N m]
-        self.sw_stiffness = ti.field(float)         # summed kn (n . servo_dir)^2 [N/m]
-        self.sw_damping = ti.field(float)           # summed dashpots (n . servo_dir)^2 [N s/m]
-        self.sw_contacts = ti.field(ti.i32)
-        # steps the servo ran in contact, and at its speed cap, since the host last looked
-        self.sw_servo_steps, self.sw_capped_steps = ti.field(ti.i32), ti.field(ti.i32)
-        self.sw_servo_phase = ti.field(ti.i32)   # contact.servo_phase: only a holding servo is counted
-        fb.dense(ti.i, W).place(self.sw_pivot, self.sw_velocity, self.sw_angle, self.sw_spin,
-                                self.sw_mode, self.sw_servo_force, self.sw_servo_speed,
-                                self.sw_servo_dir, self.sw_force, self.sw_torque,
-                                self.sw_stiffness, self.sw_damping, self.sw_contacts,
-                                self.sw_servo_steps, self.sw_capped_steps, self.sw_servo_phase)
-        self.segment_table = ti.Vector.field(4, float)   # kn, ks, mu, zeta_n per material and segment wall
-        fb.dense(ti.ij, (M, W)).place(self.segment_table)
-        # per disc: the segments it is near (found at a rebuild) and each contact's last step
-        self.seg_near_count, self.seg_candidate = ti.field(ti.i32), ti.field(ti.i32)
-        fb.dense(ti.i, D).place(self.seg_near_count, self.seg_candidate)
+                                self.seg_b_build, self.seg_n0, self.seg_n, self.seg_wall, self.seg_prev,
+                                self.seg_next)
+        # per wall: motion (pivot, angle, velocity, spin), one- or two-sided, control, the last step's sums
+        self.wall_pivot, self.wall_velocity = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.wall_angle, self.wall_spin = ti.field(float), ti.field(float)
+        self.wall_sided = ti.field(ti.i32)           # 1: one-sided (the box walls)
+        self.wall_mode = ti.field(ti.i32)            # 0 velocity (or motion), 1 force servo, 2 platen
+        self.wall_interval = ti.field(ti.i32)        # steps between control updates
+        self.wall_lag = ti.field(ti.i32)             # 1: control from the sums of the step before (PFC's)
+        self.wall_span = ti.Vector.field(3, ti.i32)  # walls a, b, axis: their distance scales the target (a < 0: none)
+        self.wall_target = ti.field(float)           # servo target: force per m, or stress [Pa] with a span
+        self.wall_dir = ti.Vector.field(2, float)    # servo / platen direction (unit, into the particles)
+        self.wall_vmax = ti.field(float)             # servo speed cap, or the platen speed [m/s]
+        self.wall_approach = ti.field(float)         # servo speed with no contact [m/s]
+        self.wall_gain = ti.field(float)             # servo gain G
+        self.wall_ramp, self.wall_t0 = ti.field(float), ti.field(float)  # platen ramp [s] from t0 [s]
+        self.wall_force = ti.Vector.field(2, float)  # force of the discs on the wall [N]
+        self.wall_torque = ti.field(float)           # their moment about the pivot [N m]
+        self.wall_stiffness = ti.field(float)        # summed kn (n . dir)^2 [N/m]
+        self.wall_damping = ti.field(float)          # summed dashpots (n . dir)^2 [N s/m]
+        self.wall_contacts = ti.field(ti.i32)
+        # steps the servo held its target, and those at its speed cap, since the host last looked
+        self.wall_servo_steps, self.wall_capped_steps = ti.field(ti.i32), ti.field(ti.i32)
+        self.wall_phase = ti.field(ti.i32)   # contact.servo_phase: only a holding servo is counted
+        fb.dense(ti.i, W).place(self.wall_pivot, self.wall_velocity, self.wall_angle, self.wall_spin,
+                                self.wall_sided, self.wall_mode, self.wall_interval, self.wall_lag, self.wall_span,
+                                self.wall_target, self.wall_dir, self.wall_vmax, self.wall_approach,
+                                self.wall_gain, self.wall_ramp, self.wall_t0, self.wall_force,
+                                self.wall_torque, self.wall_stiffness, self.wall_damping,
+                                self.wall_contacts, self.wall_servo_steps, self.wall_capped_steps,
+                                self.wall_phase)
+        self.wall_table = ti.Vector.field(4, float)   # kn, ks, mu, zeta_n per material and wall
+        fb.dense(ti.ij, (M, W)).place(self.wall_table)
+        # per disc: the segments it is near (found at a rebuild) and each contact's last step;
+        # the discs near a wall, in disc-index order
+        self.seg_near_count, self.wall_candidate = ti.field(ti.i32), ti.field(ti.i32)
+        fb.dense(ti.i, D).place(self.seg_near_count, self.wall_candidate)
         self.seg_near, self.seg_overlap = ti.field(ti.i32), ti.field(float)
         self.seg_force, self.seg_point = ti.Vector.field(2, float), ti.Vector.field(2, float)
         self.seg_normal = ti.Vector.field(2, float)
         fb.dense(ti.ij, (D, K)).place(self.seg_near, self.seg_overlap, self.seg_force,
                                       self.seg_point, self.seg_normal)
         self.seg_shear = ti.field(float)           # shear spring [N] along perp(n)
-        fb.dense(ti.ij, (D, K) if e.segment_shear else (1, 1)).place(self.seg_shear)
+        fb.dense(ti.ij, (D, K) if self.effects.wall_shear else (1, 1)).place(self.seg_shear)
 
     def _body_extras(self, fb, B) -> None:
         """Kinematic flags and external loads of bodies; one element each without them."""
@@ -316,7 +290,7 @@ def lease(kind: Kind, discs: int, bodies: int, cells: int, materials: int,
     else:
         slot = Slot(kind, capacity(discs, _MIN_DISCS), capacity(bodies, _MIN_DISCS),
                     capacity(cells, _MIN_CELLS), capacity(materials, _MIN_MATERIALS),
-                    capacity(segments, 16), capacity(segment_walls, 4), capacity(movers, 4),
+                    capacity(segments, 16), capacity(segment_walls, 8), capacity(movers, 4),
                     capacity(knots, 64))
         slot.generation = generation
         _pool.append(slot)

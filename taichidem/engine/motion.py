@@ -97,9 +97,8 @@ def apply_motion(s: ti.template(), step: ti.i64):
             v[c] = (_displacement(s, ch, t1, mode) - _displacement(s, ch, t0, mode)) / dt
         target = s.mv_target[m]
         if target >= 0:
-            if ti.static(s.effects.segments):
-                s.sw_velocity[target] = ti.Vector([v[0], v[1]])
-                s.sw_spin[target] = v[2]
+            s.wall_velocity[target] = ti.Vector([v[0], v[1]])
+            s.wall_spin[target] = v[2]
         else:
             b = -1 - target
             s.body_velocity[b] = ti.Vector([v[0], v[1]])

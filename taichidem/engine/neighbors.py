@@ -6,9 +6,8 @@ the discs j of other bodies with |x_j - x_i| < r_i + r_j + skin, in a fixed orde
 for the parallel step, which computes each pair from both sides; for the serial and parts steps
 a half list - j > i, or j in another part - whose pairs within a part are computed once and added
 to both discs, and whose pairs across parts are computed from both sides), the remap of
-each row's shear history from the previous list at a rebuild, the wall candidates (discs whose
-centre is within r + skin of a wall; the segments near each disc, ``segment_walls``), and the
-export of the list to numpy.
+each row's shear history from the previous list at a rebuild (then the wall segments near each
+disc, ``walls.find_near_segments``), and the export of the list to numpy.
 
 The list has two buffers (``cur`` and ``1 - cur``): a rebuild writes the other one while it reads
 the history from the current one, then they swap. ``serial`` (a compile-time switch) runs every
@@ -18,7 +17,7 @@ loop on one thread, as the batched step does.
 import numpy as np
 import taichi as ti
 
-from .segment_walls import find_near_segments
+from .walls import find_near_segments
 
 I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -186,33 +185,12 @@ def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr:
 @ti.func
 def finish_build(s: ti.template()):
     n = s.disc_count[None]
-    skin = s.skin[None]
     ti.loop_config(serialize=True)
     for i in range(n):
         s.disc_build_position[i] = s.disc_position[i]
-    # wall candidates: discs move at most skin/2 and walls at most skin/2 before the next
-    # rebuild, so a disc farther than r + skin from every wall cannot touch one before then
-    s.wall_candidate_total[None] = 0
-    ti.loop_config(serialize=True)
-    for i in range(n):
-        xi = s.disc_position[i]
-        reach = s.disc_radius[i] + skin
-        near = False
-        for wl in ti.static(range(4)):
-            if (1.0 - 2.0 * (wl % 2)) * (xi[wl // 2] - s.wall_position[wl]) < reach:
-                near = True
-        if near:
-            s.wall_candidate[s.wall_candidate_total[None]] = i
-            s.wall_candidate_total[None] = s.wall_candidate_total[None] + 1
-        else:
-            if ti.static(s.effects.wall_shear):
-                s.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])
-    ti.loop_config(serialize=True)
-    for wl in range(4):
-        s.wall_build_position[wl] = s.wall_position[wl]
-    s.wall_shift[None] = 0.0
-    if ti.static(s.effects.segments):
-        find_near_segments(s)
+    # the discs near each wall segment: discs move at most skin/2 and walls at most skin/2
+    # before the next rebuild, so a disc farther than r + skin from a segment cannot touch it
+    find_near_segments(s)
 
 
 @ti.kernel
@@ -228,9 +206,8 @@ def export_rows(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur:
 
 @ti.kernel
 def import_rows(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
-                start: I32, disc: I32, sh: F64, build: F64, cand: I32, cand_total: ti.i32,
-                wall_build: F64, wall_shift: ti.f64):
-    """Load a list (rows, history, build positions, wall candidates) into buffer ``cur``."""
+                start: I32, disc: I32, sh: F64, build: F64):
+    """Load a list (rows, history, build positions) into buffer ``cur``."""
     n = s.disc_count[None]
     for i in range(n + 1):
         s.neighbor_start[cur, i] = start[i]
@@ -239,40 +216,24 @@ def import_rows(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur:
         shear[cur, k] = ti.cast(sh[k], float)
     for i in range(n):
         s.disc_build_position[i] = ti.Vector([ti.cast(build[2 * i], float), ti.cast(build[2 * i + 1], float)])
-    for c in range(cand_total):
-        s.wall_candidate[c] = cand[c]
-    s.wall_candidate_total[None] = cand_total
     s.neighbor_total[None] = start[n]
-    for wl in range(4):
-        s.wall_build_position[wl] = ti.cast(wall_build[wl], float)
-    s.wall_shift[None] = ti.cast(wall_shift, float)
 
 
 @ti.kernel
-def export_build(s: ti.template(), build: F64, cand: I32, wall_build: F64) -> ti.i32:
-    n = s.disc_count[None]
-    for i in range(n):
+def export_build(s: ti.template(), build: F64):
+    for i in range(s.disc_count[None]):
         for c in ti.static(range(2)):
             build[2 * i + c] = ti.cast(s.disc_build_position[i][c], ti.f64)
-    for c in range(s.wall_candidate_total[None]):
-        cand[c] = s.wall_candidate[c]
-    for wl in range(4):
-        wall_build[wl] = ti.cast(s.wall_build_position[wl], ti.f64)
-    return s.wall_candidate_total[None]
 
 
 def grow_list(slot, cur: int, disc_count: int, rows: int) -> None:
     """Reallocate the slot's list buffers for ``rows`` rows, keeping buffer ``cur`` (its rows,
-    shear history, build positions and wall candidates)."""
+    shear history and build positions; the walls' near lists are fields of their own)."""
     start, disc, shear = rows_to_numpy(slot, cur, disc_count)
     build = np.empty(2 * disc_count, np.float64)
-    cand = np.empty(max(disc_count, 1), np.int32)
-    wall_build = np.empty(4, np.float64)
-    k = export_build(slot, build, cand, wall_build)
-    shift = float(slot.wall_shift[None])
+    export_build(slot, build)
     slot.alloc_list(rows)
-    import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear, build, cand, k,
-                wall_build, shift)
+    import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear, build)
 
 
 def rows_to_numpy(slot, cur: int, disc_count: int):

@@ -1,17 +1,20 @@
 """What a simulation reports, as small typed objects of numpy arrays with their units.
 
 Owns: ``Bodies`` and ``Discs`` (the state of each), ``Contacts`` (disc-disc contacts now),
-``WallContacts`` (disc-wall contacts now), ``WallLoads`` (per-wall sums the step keeps),
-``Energy``. Conventions (docs/physics.md): SI units;
+``WallContacts`` (disc-wall contacts of the last step), ``WallLoads`` (per-wall sums the step
+keeps), ``Energy``. Conventions (docs/physics.md): SI units;
 the model is 2D with unit thickness, so a force is [N] per 1 m of thickness, an energy [J] per
-1 m; walls are indexed 0..3 = left, right, bottom, top; a normal force is positive in
-compression (contacts never pull: an overlap of zero or less is no contact).
+1 m; walls are indexed 0..3 = the box's left, right, bottom, top, then 4.. = the segment walls;
+a normal force is positive in compression (contacts never pull: an overlap of zero or less is
+no contact).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from taichidem.scene.walls import WALL_INWARD_NORMAL
 
 
 @dataclass(frozen=True)
@@ -81,13 +84,19 @@ class Contacts:
 
 @dataclass(frozen=True)
 class WallContacts:
-    """Disc-wall contacts now. disc, wall: indices, shape (contact_count,) int64 (wall 0..3 =
-    left, right, bottom, top). overlap [m] (> 0), normal_force = kn x overlap [N] (pushing the
-    wall outwards), kn, ks [N/m], shear_force: the wall shear spring's force [N] (zero without
-    wall friction)."""
+    """Disc-wall contacts of the last step, every wall (the box walls 0..3 = left, right, bottom,
+    top, then the segment walls 4..): disc, wall and segment index (int64, shape (k,)), overlap [m],
+    unit normal from the wall to the disc centre (k, 2), contact point (k, 2) [m], force on the
+    disc (k, 2) [N] (normal and shear, dashpots included), normal_force = kn x overlap [N] (the
+    elastic part, pushing the wall away), kn, ks [N/m], shear_force: the shear spring's force [N]
+    (0 without wall friction). ``box`` and ``segment_walls``: the contacts of either kind alone."""
     disc: np.ndarray
     wall: np.ndarray
+    segment: np.ndarray
     overlap: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+    force: np.ndarray
     normal_force: np.ndarray
     kn: np.ndarray
     ks: np.ndarray
@@ -97,22 +106,89 @@ class WallContacts:
     def contact_count(self) -> int:
         return int(self.disc.shape[0])
 
+    @property
+    def box(self) -> WallContacts:
+        """The contacts with the box walls alone (wall 0..3)."""
+        return self._where(self.wall < 4, 0)
+
+    @property
+    def segment_walls(self) -> WallContacts:
+        """The contacts with the segment walls alone, their wall and segment indices counted
+        among the segment walls (wall k = the description's ``segment_walls[k]``)."""
+        return self._where(self.wall >= 4, 4)
+
+    def _where(self, keep: np.ndarray, base: int) -> WallContacts:
+        rows = {k: getattr(self, k)[keep] for k in self.__dataclass_fields__}
+        rows["wall"], rows["segment"] = rows["wall"] - base, rows["segment"] - base
+        return WallContacts(**rows)
+
 
 @dataclass(frozen=True)
 class WallLoads:
-    """Per-wall sums of the last step, shape (4,) each, walls left, right, bottom, top.
+    """Per wall after the last step, every wall of the one wall system in the order of ``names``:
+    the box walls (left, right, bottom, top), then the description's segment walls.
 
-    force: total normal force the discs press on the wall with [N per m], positive outwards
-    (compression), elastic and dashpot parts. stiffness: summed normal stiffness of its contacts
-    [N/m] (the servo's K_c). contact_count: its disc contacts (int64). position: wall position
-    along its axis [m] (x for left/right, y for bottom/top). velocity: wall velocity along its axis
-    [m/s], world sign (the left wall moving right is positive).
-    """
+    force: (W, 2) force the discs exert on the wall [N per m] (normal and shear, with dashpots).
+    torque: (W,) their moment about the wall's pivot [N m per m], counter-clockwise positive.
+    stiffness: (W,) summed normal stiffness of its contacts along its control direction [N/m]
+    (the servo's K; a box wall's is along its normal). contact_count: (W,) disc contacts (int64).
+    pivot: (W, 2) [m] and angle: (W,) [rad, from the start] of each wall now; velocity: (W, 2)
+    [m/s] of its pivot; spin: (W,) [rad/s]. segments: (S, 2, 2) the end points of the walls'
+    segments now [m] and segment_wall: (S,) the wall of each (int64).
+
+    The box walls read along their axes: ``box_force`` (4,) the normal force on each [N per m],
+    positive in compression; ``box_position`` (4,) x left, x right, y bottom, y top [m];
+    ``box_velocity`` (4,) [m/s], world sign (the left wall moving right is positive).
+    ``segment_walls``: the same loads of the segment walls alone (index k = the description's
+    ``segment_walls[k]``)."""
+    names: tuple
     force: np.ndarray
+    torque: np.ndarray
     stiffness: np.ndarray
     contact_count: np.ndarray
-    position: np.ndarray
+    pivot: np.ndarray
+    angle: np.ndarray
     velocity: np.ndarray
+    spin: np.ndarray
+    segments: np.ndarray
+    segment_wall: np.ndarray
+
+    @property
+    def box_force(self) -> np.ndarray:
+        inward = np.array(WALL_INWARD_NORMAL)
+        return -(self.force[:4, 0] * inward[:, 0] + self.force[:4, 1] * inward[:, 1])
+
+    @property
+    def box_position(self) -> np.ndarray:
+        return np.array([self.pivot[0, 0], self.pivot[1, 0], self.pivot[2, 1], self.pivot[3, 1]])
+
+    @property
+    def box_velocity(self) -> np.ndarray:
+        return np.array([self.velocity[0, 0], self.velocity[1, 0], self.velocity[2, 1], self.velocity[3, 1]])
+
+    @property
+    def segment_walls(self) -> WallLoads:
+        return self.rows(slice(4, None))
+
+    def rows(self, walls: slice) -> WallLoads:
+        """The loads of the walls ``walls`` (a slice of the wall indices), their segments with them."""
+        idx = np.arange(len(self.names))[walls]
+        keep = np.isin(self.segment_wall, idx)
+        renumber = np.full(len(self.names), -1)
+        renumber[idx] = np.arange(idx.size)
+        return WallLoads(names=tuple(self.names[k] for k in idx), force=self.force[idx],
+                         torque=self.torque[idx], stiffness=self.stiffness[idx],
+                         contact_count=self.contact_count[idx], pivot=self.pivot[idx], angle=self.angle[idx],
+                         velocity=self.velocity[idx], spin=self.spin[idx], segments=self.segments[keep],
+                         segment_wall=renumber[self.segment_wall[keep]])
+
+    def index(self, wall) -> int:
+        """The index of a wall given by its name or its index."""
+        if isinstance(wall, str):
+            if wall not in self.names:
+                raise ValueError(f"wall={wall!r}: no wall of that name; the names are {list(self.names)}")
+            return self.names.index(wall)
+        return int(wall)
 
 
 @dataclass(frozen=True)
@@ -127,45 +203,3 @@ class Energy:
     elastic: float
     potential: float
     total: float
-
-
-@dataclass(frozen=True)
-class SegmentLoads:
-    """Per segment wall (in the order of ``WorldDescription.segment_walls``), after the last step.
-
-    force: (W, 2) force the discs exert on the wall [N per m] (normal and shear, with dashpots).
-    torque: (W,) their moment about the wall's pivot [N m per m], counter-clockwise positive.
-    contact_count: (W,) disc contacts (int64). pivot: (W, 2) [m] and angle: (W,) [rad, from the
-    start] of each wall now; velocity: (W, 2) [m/s] of its pivot; spin: (W,) [rad/s].
-    segments: (S, 2, 2) the end points of every segment now [m].
-    """
-    force: np.ndarray
-    torque: np.ndarray
-    contact_count: np.ndarray
-    pivot: np.ndarray
-    angle: np.ndarray
-    velocity: np.ndarray
-    spin: np.ndarray
-    segments: np.ndarray
-
-
-@dataclass(frozen=True)
-class SegmentContacts:
-    """Disc-segment contacts of the last step: disc and segment index (int64), overlap [m],
-    unit normal from the wall to the disc centre (k, 2), contact point (k, 2) [m], force on the
-    disc (k, 2) [N] (normal and shear, dashpots included), elastic normal force kn x overlap [N],
-    kn, ks [N/m], shear spring force [N] (0 without segment shear)."""
-    disc: np.ndarray
-    segment: np.ndarray
-    overlap: np.ndarray
-    normal: np.ndarray
-    point: np.ndarray
-    force: np.ndarray
-    normal_force: np.ndarray
-    kn: np.ndarray
-    ks: np.ndarray
-    shear_force: np.ndarray
-
-    @property
-    def contact_count(self) -> int:
-        return int(self.disc.shape[0])

@@ -75,38 +75,18 @@ def set_parts(s: ti.template(), parts: ti.i32, disc_cut: I32, body_cut: I32, par
 
 
 @ti.kernel
-def set_control(s: ti.template(), modes: I32, target: F64, interval: ti.i32, gain: ti.f64, vmax: ti.f64,
-                 approach: ti.f64, platen: ti.f64, t0: ti.f64, ramp: ti.f64):
-    for wl in range(4):
-        s.control_mode[wl] = modes[wl]
-        s.control_target[wl] = target[wl]
-        s.control_phase[wl] = 0
-    s.control_interval[None] = interval
-    s.control_gain[None] = gain
-    s.control_vmax[None] = vmax
-    s.control_approach[None] = approach
-    s.platen_speed[None] = platen
-    s.platen_t0[None] = t0
-    s.platen_ramp[None] = ramp
-
-
-@ti.kernel
 def clear_history(s: ti.template()):
-    """Both list buffers empty, no wall candidates or wall shear springs, zero wall sums."""
+    """Both list buffers empty, no discs near a wall (nor their springs), zero wall sums."""
     n = s.disc_count[None]
     for c in range(2 * (n + 1)):
         s.neighbor_start[c // (n + 1), c % (n + 1)] = 0
     s.wall_candidate_total[None] = 0
     s.wall_shift[None] = 0.0
-    if ti.static(s.effects.wall_shear):
-        for i in range(n):
-            s.disc_wall_shear[i] = ti.Vector([0.0, 0.0, 0.0, 0.0])
-    for wl in range(4):
-        s.wall_force[wl] = 0.0
-        s.wall_stiffness[wl] = 0.0
-        s.wall_damping[wl] = 0.0
-        s.wall_contacts[wl] = 0
-    if ti.static(s.effects.segments):
-        for i in range(n):
-            s.seg_near_count[i] = 0
-        s.segment_candidate_total[None] = 0
+    for i in range(n):
+        s.seg_near_count[i] = 0
+    for w in range(s.wall_count[None]):
+        s.wall_force[w] = ti.Vector([0.0, 0.0])
+        s.wall_torque[w] = 0.0
+        s.wall_stiffness[w] = 0.0
+        s.wall_damping[w] = 0.0
+        s.wall_contacts[w] = 0

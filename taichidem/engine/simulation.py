@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem.engine import checkpoint, checks, diagnostics, fields, neighbors, settings, step
+from taichidem.engine import checkpoint, checks, diagnostics, fields, neighbors, settings, step, walls
 from taichidem.engine.control import WallControl
 from taichidem.engine.errors import SimulationError
 from taichidem.engine.results import (
@@ -33,15 +33,13 @@ from taichidem.engine.results import (
     Contacts,
     Discs,
     Energy,
-    SegmentContacts,
-    SegmentLoads,
     WallContacts,
     WallLoads,
 )
 from taichidem.engine.runtime import runtime_info
 from taichidem.engine.state import State
 from taichidem.engine.state import shrink as shrink_state
-from taichidem.engine.world import World, grid_shape
+from taichidem.engine.world import BOX_WALLS, World, default_control, grid_shape, unpack_walls
 from taichidem.scene.validate import check_range
 
 __all__ = ["MAX_START_OVERLAP", "Simulation", "WallControl"]
@@ -149,7 +147,7 @@ class Simulation:
             ox, oy, nx, ny = grid_shape(desc, self.cell_size, grid_margin)
         self.grid_nx, self.grid_ny = nx, ny
         self.grid_origin = (ox, oy)
-        self._wall_buf = np.zeros(20, np.float64)  # force, stiffness, contacts, position, velocity
+        self._wall_buf = np.zeros(walls.PACKED * world.wall_count, np.float64)  # walls.pack_wall, per wall
         self._destroyed = False
         settings.set_params(slot, self)
         settings.clear_history(slot)
@@ -158,6 +156,7 @@ class Simulation:
         self._guard = None
         self._built_version = -1
         self.checks = checks.StepChecks(self)
+        self._control: WallControl | None = None
         self.set_wall_control(None)
         self.rebuild()
         self.dt_critical = self.critical_dt()
@@ -431,7 +430,8 @@ class Simulation:
                               wall_position=np.array([wl.position for wl in desc.walls]),
                               wall_velocity=np.array([wl.velocity for wl in desc.walls])))
         settings.clear_history(self.slot)
-        self.world._upload_segments()
+        self.world.upload_walls()
+        self.set_wall_control(self._control)
         self.state.step_count, self.state.time = 0, 0.0
         self.state.set_clock(0.0, 0)
         self.rebuild()
@@ -458,62 +458,61 @@ class Simulation:
 
     # ---- walls ----------------------------------------------------------------
     def set_wall_velocity(self, velocity) -> None:
-        """Wall velocities along their axes [m/s], world sign (4 finite values). Walls under a
-        ``WallControl`` are set again by it at its next update."""
+        """Box wall velocities along their axes [m/s], world sign (4 finite values). Walls under
+        a ``WallControl`` are set again by it at its next update."""
         v = np.array([float(x) for x in velocity], np.float64)
         if v.shape != (4,) or not np.all(np.isfinite(v)):
             raise ValueError(f"wall velocity {list(velocity)!r} must be 4 finite values [m/s]")
-        step.set_wall_velocity(self._live(), v)
+        world = self._live_world()
+        now = world.wall_state()["velocity"]
+        now[:BOX_WALLS] = 0.0
+        for w in range(BOX_WALLS):
+            now[w, w // 2] = v[w]
+        world.set_wall_motion(velocity=now)
         self.pack_walls()
         self.checks.boundary(float(np.abs(v).max()), "a wall")
 
     def set_wall_control(self, control: WallControl | None) -> None:
-        """Let the step drive the walls (``WallControl``), or stop it (None: every wall keeps
-        its velocity)."""
-        slot = self._live()
+        """Let the step drive the box walls (``WallControl``), or stop it (None: every box wall
+        keeps its velocity). The segment walls' servos are ``set_segment_servo``'s."""
+        world = self._live_world()
         c = control or WallControl()
         if control is not None:
             if c.servo:
                 self.checks.boundary(max(c.velocity_max, c.approach_speed or 0.0), "a servo wall's speed cap")
             if c.platen_speed is not None:
                 self.checks.boundary(abs(c.platen_speed), "the platen speed")
-        modes = [1 if wl in c.servo else 0 for wl in range(4)]
+        f, i = (a.copy() for a in world.control)
+        f[:BOX_WALLS], i[:BOX_WALLS] = (a[:BOX_WALLS] for a in default_control(world.desc))
+        for w in c.servo:   # a stress on the wall's length: the span between the other two walls
+            f[w, 0], f[w, 3], f[w, 5] = c.target_stress, c.velocity_max, c.gain_factor
+            f[w, 4] = c.approach_speed if c.approach_speed is not None else c.velocity_max
+            i[w] = (1, c.interval, *((2, 3, 1) if w < 2 else (0, 1, 0)), 1)
         if c.platen_speed is not None:
-            modes[2] = modes[3] = 2
-        settings.set_control(slot, np.array(modes, np.int32),
-                     np.array([c.target_stress] * 4, np.float64),
-                     c.interval if control is not None else 0, c.gain_factor, c.velocity_max,
-                     c.approach_speed if c.approach_speed is not None else c.velocity_max,
-                     c.platen_speed or 0.0, c.start_time, c.ramp_time)
-        self.checks.box_servo_changed(control)
+            for w in (2, 3):
+                f[w, 3], f[w, 6], f[w, 7] = c.platen_speed, c.ramp_time, c.start_time
+                i[w, :2] = (2, c.interval)
+        world.set_control(f, i)
+        self._control = control
+        self.checks.servo_changed(range(BOX_WALLS))
 
     def pack_walls(self) -> None:
-        """Refresh what ``wall_sums`` returns from the world's wall fields."""
-        step.pack_walls(self._live(), self._wall_buf)
+        """Refresh what ``wall_loads`` returns from the world's wall fields."""
+        walls.pack_walls(self._live(), self._wall_buf)
 
     def wall_loads(self) -> WallLoads:
-        """Per wall (left, right, bottom, top) after the last step: normal force [N], summed
-        contact stiffness [N/m], contact count, and the wall positions [m] and velocities [m/s]
-        now (``taichidem.engine.results.WallLoads``)."""
-        self._live()
-        v = self._wall_buf.copy()
-        return WallLoads(force=v[0:4], stiffness=v[4:8], contact_count=v[8:12].astype(np.int64),
-                         position=v[12:16], velocity=v[16:20])
-
-    def segment_loads(self) -> SegmentLoads:
-        """Per segment wall after the last step: force and torque of the discs on it, contacts,
-        and its pose and motion now (``taichidem.engine.results.SegmentLoads``)."""
-        self._live()
-        st = self.world.segment_state()
-        return SegmentLoads(force=st["force"], torque=st["torque"], contact_count=st["contacts"],
-                            pivot=st["pivot"], angle=st["angle"], velocity=st["velocity"],
-                            spin=st["spin"], segments=st["segments"])
-
-    def segment_contacts(self) -> SegmentContacts:
-        self._live()
-        return diagnostics.segment_contacts(self)
-
-    segment_contacts.__doc__ = diagnostics.segment_contacts.__doc__
+        """Every wall after the last step (the box walls, then the segment walls): the force and
+        torque of the discs on it, its stiffness and contacts, and its pose and motion now
+        (``taichidem.engine.results.WallLoads``; ``box_force``, ``box_position``,
+        ``box_velocity`` read the box walls along their axes)."""
+        world = self._live_world()
+        st = unpack_walls(self._wall_buf, world.wall_count)
+        pts = np.empty(4 * world.segment_count, np.float64)
+        walls.read_segments(self.slot, pts)
+        return WallLoads(names=world.wall_names, force=st["force"], torque=st["torque"],
+                         stiffness=st["stiffness"], contact_count=st["contacts"], pivot=st["pivot"],
+                         angle=st["angle"], velocity=st["velocity"], spin=st["spin"],
+                         segments=pts.reshape(-1, 2, 2), segment_wall=world.segments["wall"].astype(np.int64))
 
     def set_segment_motion(self, *, pivot=None, angle=None, velocity=None, spin=None) -> None:
         """Segment walls' pivots (W, 2) [m], angles (W,) [rad], pivot velocities (W, 2) [m/s]
@@ -524,10 +523,24 @@ class Simulation:
         if timed and (velocity is not None or spin is not None):
             raise ValueError(f"set_segment_motion: segment wall(s) {timed} move by a function of time "
                              "(their velocity and spin are computed each step); set pivot or angle only")
-        world.set_segment_motion(pivot=pivot, angle=angle, velocity=velocity, spin=spin)
-        st = world.segment_state()
-        wall_of = world.segments["wall"]
-        reach = np.hypot(*(st["segments"] - st["pivot"][wall_of][:, None, :]).transpose(2, 0, 1)).max(axis=1)
+        if not world.desc.segment_walls:
+            raise ValueError("set_segment_motion: this scene has no segment walls")
+        now = world.wall_state()
+        nw = len(world.desc.segment_walls)
+        for name, value, shape in (("pivot", pivot, (nw, 2)), ("angle", angle, (nw,)),
+                                   ("velocity", velocity, (nw, 2)), ("spin", spin, (nw,))):
+            if value is None:
+                continue
+            arr = np.asarray(value, np.float64)
+            if arr.shape != shape or not np.all(np.isfinite(arr)):
+                raise ValueError(f"segment walls: {name} must be {shape} finite values")
+            now[name][BOX_WALLS:] = arr
+        world.set_wall_motion(pivot=now["pivot"], angle=now["angle"], velocity=now["velocity"], spin=now["spin"])
+        self.pack_walls()
+        st = world.wall_state()
+        wall_of = world.segments["wall"][BOX_WALLS:]
+        seg = st["segments"][BOX_WALLS:]
+        reach = np.hypot(*(seg - st["pivot"][wall_of][:, None, :]).transpose(2, 0, 1)).max(axis=1)
         speed = np.hypot(*st["velocity"].T)[wall_of] + np.abs(st["spin"])[wall_of] * reach
         self.checks.boundary(float(speed.max()), "a segment wall")
 
@@ -541,31 +554,33 @@ class Simulation:
         moved, and a later call with none of the settings, or some, starts it again. Kept in
         checkpoints; ``reset()`` brings back the description's."""
         world = self._live_world()
-        walls = world.desc.segment_walls
-        names = [sw.name for sw in walls]
+        segment_walls = world.desc.segment_walls
+        names = [sw.name for sw in segment_walls]
         if isinstance(wall, str):
             if wall not in names:
                 raise ValueError(f"wall={wall!r}: no segment wall of that name; the names are "
                                  f"{[n for n in names if n]}")
             k = names.index(wall)
-        elif isinstance(wall, (int, np.integer)) and not isinstance(wall, bool) and 0 <= wall < len(walls):
+        elif isinstance(wall, (int, np.integer)) and not isinstance(wall, bool) and 0 <= wall < len(segment_walls):
             k = int(wall)
         else:
-            raise ValueError(f"wall={wall!r}: give a segment wall's index in [0, {len(walls) - 1}] "
-                             "or its name" if walls else "wall: this scene has no segment walls")
-        servo, on = world.segment_servo.copy(), world.segment_servo_on.copy()
+            raise ValueError(f"wall={wall!r}: give a segment wall's index in [0, {len(segment_walls) - 1}] "
+                             "or its name" if segment_walls else "wall: this scene has no segment walls")
+        w = BOX_WALLS + k
+        f, i = (a.copy() for a in world.control)
         if off:
             if any(v is not None for v in (force, direction, speed)):
                 raise ValueError("set_segment_servo: off=True stops the servo; give no force, "
                                  "direction or speed with it")
-            on[k] = False
-            world.set_segment_servo(servo, on)
-            velocity = world.segment_state()["velocity"]
-            velocity[k] = 0.0
-            world.set_segment_motion(velocity=velocity)
+            i[w, 0] = 0
+            world.set_control(f, i)
+            velocity = world.wall_state()["velocity"]
+            velocity[w] = 0.0
+            world.set_wall_motion(velocity=velocity)
+            self.pack_walls()
             return
         if force is not None:
-            servo[k, 0] = check_range("force", force, low=0, low_open=True)
+            f[w, 0] = check_range("force", force, low=0, low_open=True)
         if direction is not None:
             try:
                 d = np.asarray(direction, np.float64)
@@ -574,19 +589,19 @@ class Simulation:
             norm = float(np.hypot(*d)) if d.shape == (2,) and np.all(np.isfinite(d)) else 0.0
             if norm == 0.0:
                 raise ValueError(f"direction={direction!r} must be a finite, non-zero (x, y) vector")
-            servo[k, 1:3] = d / norm
+            f[w, 1:3] = d / norm
         if speed is not None:
-            servo[k, 3] = check_range("speed", speed, low=0, low_open=True)
-        if servo[k, 0] <= 0.0 or not np.any(servo[k, 1:3]):
+            f[w, 3] = f[w, 4] = check_range("speed", speed, low=0, low_open=True)
+        if f[w, 0] <= 0.0 or not np.any(f[w, 1:3]):
             raise ValueError(f"set_segment_servo: segment wall {k} never had a servo; give force= [N per m] "
                              "and direction= (x, y) to start one")
-        if world.desc.segment_walls[k].motion.timed:
+        if segment_walls[k].motion.timed:
             raise ValueError(f"set_segment_servo: segment wall {k} moves by a function of time; a "
                              "servo would fight it (give the wall either, at construction)")
-        on[k] = True
-        world.set_segment_servo(servo, on)
-        self.checks.servo_changed(k)
-        self.checks.boundary(float(servo[k, 3]), "a segment wall's servo speed cap")
+        i[w, 0] = 1
+        world.set_control(f, i)
+        self.checks.servo_changed([w])
+        self.checks.boundary(float(f[w, 3]), "a segment wall's servo speed cap")
 
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
@@ -698,7 +713,7 @@ class Simulation:
             self.checks.set_speed_limit()  # radii or bodies set from outside: the limit may move
         self._built_version = self.world.version
         self.pack_walls()
-        if self.effects.segments and slot.segment_overflow[None]:
+        if slot.segment_overflow[None]:
             d = int(slot.segment_overflow[None]) - 1
             raise SimulationError(
                 f"disc {d} is within r + skin of more than {fields.SEGMENT_SLOTS} segments at step "
@@ -725,9 +740,9 @@ class Simulation:
         self._live()
         return diagnostics.contacts(self, state)
 
-    def wall_contacts(self, state=None) -> WallContacts:
+    def wall_contacts(self) -> WallContacts:
         self._live()
-        return diagnostics.wall_contacts(self, state)
+        return diagnostics.wall_contacts(self)
 
     def energy(self) -> Energy:
         self._live()

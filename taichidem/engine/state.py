@@ -2,8 +2,8 @@
 
 Owns: ``State`` - step count, time [s], time step [s] and which neighbour-list buffer is
 current, over the arrays kept in the world's slot (body poses and velocities, disc positions,
-wall positions, velocities and last sums, the neighbour list with its shear history and build
-positions, the wall candidates, the wall shear springs) - with ``state_dict()`` (numpy copies,
+every wall's pose, velocity, last sums and control, the neighbour list with its shear history
+and build positions, the segments near each disc with their shear springs) - with ``state_dict()`` (numpy copies,
 float64) and ``load_state_dict()`` (bitwise: a run continued from a state dict takes the same
 steps as the uninterrupted one), and ``reset()`` (back to the world's description).
 """
@@ -11,13 +11,13 @@ steps as the uninterrupted one), and ``reset()`` (back to the world's descriptio
 import numpy as np
 import taichi as ti
 
-from . import neighbors, segment_walls
+from . import neighbors, walls
 from .fields import SEGMENT_SLOTS
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4   # 4: one wall system (every wall's motion, sums and control)
 
 
 class State:
@@ -57,46 +57,40 @@ class State:
             slot.clock_step[None] = self.clock[1]
 
     def state_dict(self) -> dict:
-        """Numpy copies of the whole state: ``body_*`` and ``wall_*`` as ``World.state()``, plus
-        ``disc_radius``, ``disc_offset`` (they change during sample growth), ``wall_stiffness``,
-        ``wall_damping`` (the servo's dashpot sum, 0 undamped), ``wall_contacts``,
-        ``disc_wall_shear`` (N, 4) [N], the neighbour list ``list_start``,
-        ``list_disc``, ``list_shear`` [N], ``list_build_position`` (N, 2) [m],
-        ``wall_candidate``, ``wall_build_position``, ``wall_shift`` [m], and the scalars
-        ``step_count``, ``time`` [s], ``dt`` [s], ``rebuild_count``."""
+        """Numpy copies of the whole state: ``body_*``, ``wall_position``, ``wall_velocity`` and
+        ``disc_*`` as ``World.state()``, plus ``disc_radius``, ``disc_offset`` (they change during
+        sample growth), every wall's ``wall_motion`` (W, 6: pivot, angle, velocity, spin),
+        ``wall_sums`` (W, 6: the last step's force, torque, stiffness, contacts, damping, which
+        the next step's servo reads) and ``wall_control_f`` / ``wall_control_i`` (its control,
+        ``World.set_control``), the discs' near segments ``segment_near`` and their shear
+        springs and the segments' build end points ``segment_history``, the neighbour list
+        ``list_start``, ``list_disc``, ``list_shear`` [N], ``list_build_position`` (N, 2) [m],
+        ``wall_shift`` [m], and the scalars ``step_count``, ``time`` [s], ``dt`` [s],
+        ``rebuild_count``."""
         w = self.world
         slot = w.check_alive()
         n = w.disc_count
-        out = w.download()
+        out = w.state()
         out["disc_radius"] = w.radius_np.copy()
         out["disc_offset"] = w.offset_np.copy()
-        extra = np.empty(4 * n + 12, np.float64)
-        _download_extra(slot, extra)
-        out["disc_wall_shear"] = extra[:4 * n].reshape(n, 4)
-        out["wall_stiffness"] = extra[4 * n:4 * n + 4].copy()
-        out["wall_contacts"] = extra[4 * n + 4:4 * n + 8].astype(np.int64)
-        out["wall_damping"] = extra[4 * n + 8:].copy()
+        ws = w.wall_state()
+        out["wall_motion"] = np.column_stack([ws["pivot"], ws["angle"], ws["velocity"], ws["spin"]])
+        out["wall_sums"] = np.column_stack([ws["force"], ws["torque"], ws["stiffness"], ws["contacts"],
+                                            ws["damping"]]).astype(np.float64)
+        out["wall_control_f"], out["wall_control_i"] = w.control[0].copy(), w.control[1].copy()
         start, disc, shear = neighbors.rows_to_numpy(slot, self.current, n)
         build = np.empty(2 * n, np.float64)
-        cand = np.empty(n, np.int32)
-        wall_build = np.empty(4, np.float64)
-        total = neighbors.export_build(slot, build, cand, wall_build)
+        neighbors.export_build(slot, build)
+        ints = np.empty((SEGMENT_SLOTS + 1) * n, np.int32)
+        hist = np.empty(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
+        walls.read_history(slot, ints, hist)
         out.update(list_start=start, list_disc=disc, list_shear=shear,
-                   list_build_position=build.reshape(n, 2), wall_candidate=cand[:total].copy(),
-                   wall_build_position=wall_build, wall_shift=np.float64(slot.wall_shift[None]),
+                   list_build_position=build.reshape(n, 2), segment_near=ints, segment_history=hist,
+                   wall_shift=np.float64(slot.wall_shift[None]),
                    step_count=np.int64(self.step_count), time=np.float64(self.time),
                    dt=np.float64(self.dt), rebuild_count=np.int64(self.rebuild_count),
                    clock=np.array([self.clock[0], float(self.clock[1])], np.float64),
                    format_version=np.int64(FORMAT_VERSION))
-        if w.effects.segments:
-            seg = w.segment_state()
-            out["segment_motion"] = np.column_stack([seg["pivot"], seg["angle"], seg["velocity"],
-                                                     seg["spin"]])
-            out["segment_servo"] = np.column_stack([w.segment_servo, w.segment_servo_on])
-            ints = np.empty((SEGMENT_SLOTS + 1) * n, np.int32)
-            hist = np.empty(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
-            segment_walls.read_history(slot, ints, hist)
-            out["segment_near"], out["segment_history"] = ints, hist
         if w.effects.external:
             out["external_force"], out["external_torque"] = w.external_force.copy(), w.external_torque.copy()
         return out
@@ -108,53 +102,39 @@ class State:
         slot = w.check_alive()
         n = w.disc_count
         missing = [k for k in _KEYS if k not in d]
-        if missing:
-            raise ValueError(f"load_state_dict: missing {missing}")
-        if int(d["format_version"]) != FORMAT_VERSION:
+        if "format_version" in d and int(d["format_version"]) != FORMAT_VERSION:
             raise ValueError(f"load_state_dict: state format {int(d['format_version'])}, this "
                              f"taichidem reads {FORMAT_VERSION}")
+        if missing:
+            raise ValueError(f"load_state_dict: missing {missing}")
         start = np.asarray(d["list_start"], np.int32)
-        if start.shape != (n + 1,) or np.asarray(d["body_position"]).shape != (w.body_count, 2):
+        if start.shape != (n + 1,) or np.asarray(d["body_position"]).shape != (w.body_count, 2) \
+                or np.shape(d["wall_motion"]) != (w.wall_count, 6):
             raise ValueError(f"load_state_dict: the state is of another world (list of "
                              f"{start.size - 1} discs, {np.asarray(d['body_position']).shape[0]} "
-                             f"bodies; this world has {n} discs, {w.body_count} bodies)")
+                             f"bodies, {np.shape(d['wall_motion'])[0]} walls; this world has {n} discs, "
+                             f"{w.body_count} bodies, {w.wall_count} walls)")
         total = int(start[-1])
         w.set_disc_radius(np.asarray(d["disc_radius"], np.float64), np.asarray(d["disc_offset"], np.float64))
-        w.set_state({k: d[k] for k in w.STATE_FIELDS})
+        w.set_state({k: d[k] for k in w.STATE_FIELDS[:4]})
         if total > slot.list_capacity:
             slot.alloc_list(int(total * 1.3) + 16)
-        damping = d.get("wall_damping", np.zeros(4))  # a state from before the servo saw dashpots
-        extra = np.concatenate([np.ravel(d["disc_wall_shear"]), d["wall_stiffness"],
-                                np.asarray(d["wall_contacts"], np.float64), damping]).astype(np.float64)
-        pos = np.ascontiguousarray(np.ravel(d["disc_position"]), np.float64)
-        force = np.ascontiguousarray(d["wall_force"], np.float64)
-        _upload_extra(slot, extra, pos, force)
+        _upload_positions(slot, np.ascontiguousarray(np.ravel(d["disc_position"]), np.float64))
         if "disc_force" in d and np.shape(d["disc_force"]) == (n, 2):   # the last step's, as reported
             _upload_disc_force(slot, np.ascontiguousarray(np.ravel(d["disc_force"]), np.float64))
-        cand = np.asarray(d["wall_candidate"], np.int32)
         neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.current, start,
                               np.ascontiguousarray(d["list_disc"], np.int32),
                               np.ascontiguousarray(d["list_shear"], np.float64),
-                              np.ascontiguousarray(np.ravel(d["list_build_position"]), np.float64),
-                              np.ascontiguousarray(np.resize(cand, max(cand.size, 1)), np.int32),
-                              int(cand.size), np.ascontiguousarray(d["wall_build_position"], np.float64),
-                              float(d["wall_shift"]))
-        if w.effects.segments:
-            if "segment_servo" in d:
-                servo = np.asarray(d["segment_servo"], np.float64)
-                w.set_segment_servo(servo[:, :4], servo[:, 4] != 0)
-            else:   # a state from before the servos could change: the description's settings
-                sw = w.desc.segment_walls
-                w.set_segment_servo(np.array([[x.servo_force or 0.0, *(x.servo_direction or (0.0, 0.0)),
-                                               x.servo_speed] for x in sw], np.float64),
-                                    np.array([x.servo_force is not None for x in sw]))
-            m = np.asarray(d["segment_motion"], np.float64)
-            w.set_segment_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
-            segment_walls.write_history(slot, np.ascontiguousarray(d["segment_near"], np.int32),
-                                        np.ascontiguousarray(d["segment_history"], np.float64))
-            # set_segment_motion placed the end points from the saved poses; the wall shift
-            # since the last rebuild is the one saved (wall_shift above)
-            slot.wall_shift[None] = float(d["wall_shift"])
+                              np.ascontiguousarray(np.ravel(d["list_build_position"]), np.float64))
+        w.set_control(np.asarray(d["wall_control_f"], np.float64), np.asarray(d["wall_control_i"], np.int64))
+        m = np.asarray(d["wall_motion"], np.float64)
+        w.set_wall_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
+        w.set_wall_sums(np.asarray(d["wall_sums"], np.float64))
+        walls.write_history(slot, np.ascontiguousarray(d["segment_near"], np.int32),
+                            np.ascontiguousarray(d["segment_history"], np.float64))
+        # set_wall_motion placed the end points from the saved poses; the wall shift since the
+        # last rebuild is the one saved
+        slot.wall_shift[None] = float(d["wall_shift"])
         if w.effects.external:
             w.set_external_load(d["external_force"], d["external_torque"])
         self.step_count = int(d["step_count"])
@@ -176,7 +156,7 @@ def shrink(d: dict, keep_b: np.ndarray, keep_d: np.ndarray) -> dict:
     for k in ("body_position", "body_angle", "body_velocity", "body_spin", "external_force", "external_torque"):
         if k in d:
             out[k] = np.asarray(d[k])[keep_b]
-    for k in ("disc_position", "disc_force", "disc_radius", "disc_offset", "disc_wall_shear", "list_build_position"):
+    for k in ("disc_position", "disc_force", "disc_radius", "disc_offset", "list_build_position"):
         if k in d:
             out[k] = np.asarray(d[k])[keep_d]
     start = np.asarray(d["list_start"], np.int64)
@@ -187,37 +167,17 @@ def shrink(d: dict, keep_b: np.ndarray, keep_d: np.ndarray) -> dict:
     out["list_start"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     out["list_disc"] = renumber[disc[row]].astype(np.int32)
     out["list_shear"] = np.asarray(d["list_shear"])[row]
-    cand = np.asarray(d["wall_candidate"], np.int64)
-    out["wall_candidate"] = renumber[cand[keep_d[cand]]].astype(np.int32)
-    if "segment_near" in d:
-        K = SEGMENT_SLOTS
-        out["segment_near"] = np.asarray(d["segment_near"]).reshape(n, K + 1)[keep_d].ravel()
-        hist = np.asarray(d["segment_history"])
-        out["segment_history"] = np.concatenate([hist[:K * n].reshape(n, K)[keep_d].ravel(), hist[K * n:]])
+    K = SEGMENT_SLOTS
+    out["segment_near"] = np.asarray(d["segment_near"]).reshape(n, K + 1)[keep_d].ravel()
+    hist = np.asarray(d["segment_history"])
+    out["segment_history"] = np.concatenate([hist[:K * n].reshape(n, K)[keep_d].ravel(), hist[K * n:]])
     return out
 
 
-_KEYS = ("body_position", "body_angle", "body_velocity", "body_spin", "wall_position",
-         "wall_velocity", "wall_force", "disc_position", "disc_radius", "disc_offset",
-         "disc_wall_shear", "wall_stiffness", "wall_contacts", "list_start", "list_disc",
-         "list_shear", "list_build_position", "wall_candidate", "wall_build_position",
-         "wall_shift", "step_count", "time", "dt", "rebuild_count", "format_version")
-
-
-@ti.kernel
-def _download_extra(s: ti.template(), f: F64):
-    n = s.disc_count[None]
-    if ti.static(s.effects.wall_shear):
-        for i in range(n):
-            for c in ti.static(range(4)):
-                f[4 * i + c] = ti.cast(s.disc_wall_shear[i][c], ti.f64)
-    else:
-        for i in range(4 * n):
-            f[i] = 0.0
-    for wl in range(4):
-        f[4 * n + wl] = ti.cast(s.wall_stiffness[wl], ti.f64)
-        f[4 * n + 4 + wl] = ti.cast(s.wall_contacts[wl], ti.f64)
-        f[4 * n + 8 + wl] = ti.cast(s.wall_damping[wl], ti.f64)
+_KEYS = ("body_position", "body_angle", "body_velocity", "body_spin", "disc_position", "disc_radius",
+         "disc_offset", "wall_motion", "wall_sums", "wall_control_f", "wall_control_i", "segment_near",
+         "segment_history", "list_start", "list_disc", "list_shear", "list_build_position", "wall_shift",
+         "step_count", "time", "dt", "rebuild_count", "format_version")
 
 
 @ti.kernel
@@ -227,16 +187,6 @@ def _upload_disc_force(s: ti.template(), f: F64):
 
 
 @ti.kernel
-def _upload_extra(s: ti.template(), f: F64, pos: F64, force: F64):
-    n = s.disc_count[None]
-    if ti.static(s.effects.wall_shear):
-        for i in range(n):
-            for c in ti.static(range(4)):
-                s.disc_wall_shear[i][c] = ti.cast(f[4 * i + c], float)
-    for i in range(n):
+def _upload_positions(s: ti.template(), pos: F64):
+    for i in range(s.disc_count[None]):
         s.disc_position[i] = ti.Vector([ti.cast(pos[2 * i], float), ti.cast(pos[2 * i + 1], float)])
-    for wl in range(4):
-        s.wall_stiffness[wl] = ti.cast(f[4 * n + wl], float)
-        s.wall_contacts[wl] = ti.cast(f[4 * n + 4 + wl], ti.i32)
-        s.wall_damping[wl] = ti.cast(f[4 * n + 8 + wl], float)
-        s.wall_force[wl] = ti.cast(force[wl], float)

@@ -9,9 +9,9 @@ compiled once per slot (``taichidem.engine.fields``):
   each part's contacts and bodies on one thread (the CPU mode for large worlds);
 - ``run_parallel``: one step per launch, every loop over all threads (the GPU mode).
 
-Over 500 lines because the whole step reads top to bottom here, one ``ti.func`` per job in the
-order the kernels run them; the contact laws (``contact``), the segment walls
-(``segment_walls``) and the broad phase (``neighbors``) are modules of their own.
+The contact laws (``contact``), the walls (``walls``: the box walls and the segment walls are one
+system, with one contact kernel, one servo and one set of sums) and the broad phase
+(``neighbors``) are modules of their own.
 
 Contacts: serial and parts steps use a half list - a pair within a part is computed once and
 added to both discs in row order, a pair across parts is listed on both sides and each side adds
@@ -20,25 +20,19 @@ atomics anywhere: the sums are the same whatever the thread count (for a given n
 Row k of disc i keeps the shear spring force [N] along the tangent t = perp(n),
 n = (x_j - x_i)/|x_j - x_i|, of the force on i; in 2D a scalar along the rotating tangent is the
 PFC shear force rotated with the contact normal. Walls: only the discs listed near a wall at the
-last rebuild are tested, each contact by the one law of every wall, box or segment
-(``contact.wall_contact``; the servo law of both is ``contact.servo_velocity``). Bodies:
-gather over a body's contiguous discs, PFC local damping, leapfrog, disc poses from the body pose.
-Wall sums: one serial loop in candidate order (fixed summation order).
-
-Wall control (``control_mode`` per wall, set by the simulation): 1 = stress servo, the PFC law
-v = G (F_target - F), G = alpha_s / (K_c k dt + C_c), capped, every k steps from the sums of the
-step before (C_c the contacts' dashpots, ``contact.servo_dashpot``, summed only where contacts
-are viscous) (``taichidem.protocol.servo`` has the same law in numpy, and a test holds them equal);
-2 = platen, inward at the strain-control speed with its start-up ramp; 0 = the velocity set.
+last rebuild are tested (``walls.wall_contacts``). Bodies: gather over a body's contiguous discs,
+PFC local damping, leapfrog, disc poses from the body pose. Wall sums: one serial loop in
+candidate order (fixed summation order). Wall control (``walls.control_walls``) sets the servo
+and platen walls' velocities at the start of a step from the sums of the step before, or after
+the sums of the step itself (per wall: ``walls``, "Control").
 
 Field updates are written ``x[i] = x[i] + v``, never ``x[i] += v``: Taichi compiles ``+=`` on a
 field as an atomic (a compare-and-swap loop for floats) unless it can prove the index private to
 the thread, and in the parallel and parts kernels it cannot; each update here is race-free by
 construction (one writer per disc, body and wall), so a plain load and store is exact.
 
-Segment walls (``taichidem.engine.segment_walls``) add their contacts after the box walls' and
-their sums and motion after the box walls' sums. Kinematic bodies keep their velocity and spin;
-external loads are added to a body's force and torque before it is integrated.
+Kinematic bodies keep their velocity and spin; external loads are added to a body's force and
+torque before it is integrated.
 
 Checks: each thread's body loop sums the bodies' poses and keeps their largest speed (one add
 and one max per body, no branch); when the sum is not finite (tested from its bits, so fast
@@ -54,69 +48,18 @@ damping, rotation or clump code.
 
 import taichi as ti
 
-from .contact import (
-    cross2,
-    damped_normal,
-    dashpot,
-    servo_dashpot,
-    servo_phase,
-    servo_velocity,
-    shear_force,
-    spin_velocity,
-    wall_contact,
-    with_sign_of,
-)
+from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, with_sign_of
 from .exact import finite, sincos
 from .fields import NO_BODY
 from .motion import apply_motion
-from .segment_walls import segment_contacts, segment_walls_move
+from .walls import control_walls, wall_contacts, walls_move
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
-I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 
 #: the step's own checks (``body_move``); only ``python -m taichidem.bench --no-step-checks``
 #: turns them off, before any step compiles, to measure what they cost
 CHECKS = True
 
-# world-axis sign of a wall's inward motion: left, right, bottom, top
-from taichidem.scene.walls import INWARD_SIGN  # noqa: E402  (world-axis sign of an inward wall motion)
-
-
-@ti.func
-def control_walls(s: ti.template(), step_index, t):
-    """Set the controlled walls' velocities for the coming steps (every control_interval steps)."""
-    k = s.control_interval[None]
-    if k > 0 and step_index % k == 0:
-        dt = s.dt[None]
-        width = s.wall_position[1] - s.wall_position[0]
-        height = s.wall_position[3] - s.wall_position[2]
-        for wl in ti.static(range(4)):
-            mode = s.control_mode[wl]
-            if mode == 1:
-                length = height if wl < 2 else width
-                error = s.control_target[wl] * length * 1.0 - s.wall_force[wl]
-                kc = s.wall_stiffness[wl]
-                v = 0.0
-                if kc <= 0.0:  # no contact: close in at a fixed speed, never back away from nothing
-                    if error > 0.0:
-                        v = s.control_approach[None]
-                else:  # the dashpots answer a change of wall speed at once: K k dt + C (0 undamped)
-                    v = servo_velocity(s.control_gain[None], error, kc, dt * k, s.wall_damping[wl],
-                                       s.control_vmax[None])
-                    phase = servo_phase(s.control_phase[wl], error, s.control_target[wl] * length)
-                    s.control_phase[wl] = phase
-                    if phase == 2:   # holding its target: the saturation test's counts
-                        s.control_steps[wl] = s.control_steps[wl] + k
-                        if ti.abs(v) >= s.control_vmax[None]:
-                            s.control_capped[wl] = s.control_capped[wl] + k
-                s.wall_velocity[wl] = INWARD_SIGN[wl] * v
-            elif mode == 2:
-                speed = s.platen_speed[None]
-                ramp = s.platen_ramp[None]
-                tau = t - s.platen_t0[None] + 0.5 * dt
-                if tau < ramp:
-                    speed = speed * (tau / ramp)
-                s.wall_velocity[wl] = INWARD_SIGN[wl] * speed
 
 
 @ti.func
@@ -253,54 +196,6 @@ def disc_contacts(s: ti.template(), half: ti.template(), nbr: ti.template(), she
 
 
 @ti.func
-def wall_contacts(s: ti.template()):
-    """Add the wall forces to the wall candidates' discs; keep each candidate's normal force
-    from each wall for the wall sums."""
-    dt = s.dt[None]
-    zs = s.zeta_s[None]
-    for c in range(s.wall_candidate_total[None]):
-        i = s.wall_candidate[c]
-        _bi, mi, ri, xi, Xi, vi, wi, massi = disc_state(s, i)
-        f = ti.Vector([0.0, 0.0])
-        tq = 0.0
-        wf = ti.Vector([0.0, 0.0, 0.0, 0.0])
-        gate = 0.0
-        if ti.static(s.effects.viscous):  # a damped contact also acts in the step it begins in
-            gate = -0.02 * ri
-        for wl in ti.static(range(4)):
-            axis = wl // 2
-            sgn = 1.0 - 2.0 * (wl % 2)  # +1 left/bottom (normal +axis), -1 right/top
-            overlap = ri - sgn * (xi[axis] - s.wall_position[wl])
-            if overlap > gate:
-                nw = ti.Vector([0.0, 0.0])
-                nw[axis] = sgn  # force direction on the disc
-                vwall = ti.Vector([0.0, 0.0])
-                vwall[axis] = s.wall_velocity[wl]
-                spring_old = 0.0
-                if ti.static(s.effects.wall_shear):
-                    spring_old = s.disc_wall_shear[i][wl]
-                acts, fn, fsh, tqw, spring = wall_contact(
-                    overlap, nw, ri, vwall, vi, -(ri - 0.5 * overlap) * nw + xi - Xi, wi, massi,
-                    s.wall_table[mi, wl], spring_old, dt, zs, s.effects.viscous, s.effects.wall_shear,
-                    s.effects.rotation)
-                if ti.static(s.effects.wall_shear):
-                    if acts:
-                        f += fsh
-                        tq += tqw
-                    s.disc_wall_shear[i][wl] = spring
-                if acts:
-                    f[axis] += fn * sgn  # fn * nw without its zero component
-                    wf[wl] = fn
-            else:
-                if ti.static(s.effects.wall_shear):
-                    s.disc_wall_shear[i][wl] = 0.0
-        s.disc_force[i] = s.disc_force[i] + f
-        if ti.static(s.effects.rotation):
-            s.disc_torque[i] = s.disc_torque[i] + tq
-        s.candidate_wall_force[c] = wf
-
-
-@ti.func
 def body_move(s: ti.template(), b, dt, damping, g):
     """Gather body b's disc forces, damp, integrate (leapfrog), move its discs; returns the
     largest squared displacement of its discs since the last rebuild, ``pose_sum`` and the
@@ -431,44 +326,6 @@ def bodies_parallel(s: ti.template()):
 
 
 @ti.func
-def wall_sums(s: ti.template(), out: ti.template()):
-    """Fixed-order sums of the normal forces and stiffnesses on each wall, then the walls move.
-    ``out`` gets force [N], stiffness [N/m], contacts and position [m] of each wall."""
-    dt = s.dt[None]
-    ti.loop_config(serialize=True)
-    for wl in range(4):
-        fs, ks, ds, cs = 0.0, 0.0, 0.0, 0
-        for c in range(s.wall_candidate_total[None]):
-            fw = s.candidate_wall_force[c][wl]
-            if fw != 0.0:
-                i = s.wall_candidate[c]
-                fs += fw
-                ks += s.wall_table[s.disc_material[i], wl][0]
-                if ti.static(s.effects.viscous):
-                    bi = i
-                    if ti.static(s.effects.clumps):
-                        bi = s.disc_body[i]
-                    ds += servo_dashpot(s.wall_table[s.disc_material[i], wl], s.body_mass[bi], dt)
-                cs += 1
-        s.wall_force[wl] = fs
-        s.wall_stiffness[wl] = ks
-        s.wall_damping[wl] = ds
-        s.wall_contacts[wl] = cs
-        s.wall_position[wl] = s.wall_position[wl] + s.wall_velocity[wl] * dt
-        pack_wall(s, out, wl)
-        s.wall_shift[None] = ti.max(s.wall_shift[None], ti.abs(s.wall_position[wl] - s.wall_build_position[wl]))
-
-
-@ti.func
-def pack_wall(s: ti.template(), out: ti.template(), wl):
-    out[wl] = ti.cast(s.wall_force[wl], ti.f64)
-    out[4 + wl] = ti.cast(s.wall_stiffness[wl], ti.f64)
-    out[8 + wl] = ti.cast(s.wall_contacts[wl], ti.f64)
-    out[12 + wl] = ti.cast(s.wall_position[wl], ti.f64)
-    out[16 + wl] = ti.cast(s.wall_velocity[wl], ti.f64)
-
-
-@ti.func
 def flags(s: ti.template()):
     """Bits: 1, the list must be rebuilt (the skin is used up); 2, a body's pose is not finite
     (``bad_body``: the run must stop); 4, a body is faster than the tunnelling limit
@@ -491,17 +348,13 @@ def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: 
     dt = ti.cast(s.dt[None], ti.f64)
     n, nb = s.disc_count[None], s.body_count[None]
     while done < count and need & 3 == 0:
-        control_walls(s, step0 + done, t0 + done * dt)
+        control_walls(s, step0 + done, t0 + done * dt, 1)
         if ti.static(s.effects.motion):
             apply_motion(s, step0 + done)
         disc_contacts(s, True, nbr, shear, cur, 0, n)
         wall_contacts(s)
-        if ti.static(s.effects.segments):
-            segment_contacts(s)
         s.max_disp2[None] = bodies_part(s, 0, nb)
-        wall_sums(s, out)
-        if ti.static(s.effects.segments):
-            segment_walls_move(s)
+        walls_move(s, out, step0 + done, t0 + done * dt)
         need = flags(s)
         done += 1
     return 8 * done + need
@@ -511,15 +364,13 @@ def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: 
 def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
               step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """One step, each part on its own thread (contacts, then bodies). Returns ``flags(s)``."""
-    control_walls(s, step0, t0)
+    control_walls(s, step0, t0, 1)
     if ti.static(s.effects.motion):
         apply_motion(s, step0)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
         disc_contacts(s, True, nbr, shear, cur, s.part_disc_start[p], s.part_disc_start[p + 1])
     wall_contacts(s)
-    if ti.static(s.effects.segments):
-        segment_contacts(s)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
         s.part_disp2[p] = bodies_part(s, s.part_body_start[p], s.part_body_start[p + 1])
@@ -527,9 +378,7 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
     ti.loop_config(serialize=True)
     for p in range(s.part_count[None]):
         s.max_disp2[None] = ti.max(s.max_disp2[None], s.part_disp2[p])
-    wall_sums(s, out)
-    if ti.static(s.effects.segments):
-        segment_walls_move(s)
+    walls_move(s, out, step0, t0)
     return flags(s)
 
 
@@ -537,38 +386,11 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
 def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
                  step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """One step, its loops over all threads (full list). Returns ``flags(s)``."""
-    control_walls(s, step0, t0)
+    control_walls(s, step0, t0, 1)
     if ti.static(s.effects.motion):
         apply_motion(s, step0)
     disc_contacts(s, False, nbr, shear, cur, 0, s.disc_count[None])
     wall_contacts(s)
-    if ti.static(s.effects.segments):
-        segment_contacts(s)
     bodies_parallel(s)
-    wall_sums(s, out)
-    if ti.static(s.effects.segments):
-        segment_walls_move(s)
+    walls_move(s, out, step0, t0)
     return flags(s)
-
-
-@ti.kernel
-def pack_walls(s: ti.template(), out: F64):
-    for wl in ti.static(range(4)):
-        pack_wall(s, out, wl)
-
-
-@ti.kernel
-def set_wall_velocity(s: ti.template(), velocity: F64):
-    for wl in ti.static(range(4)):
-        s.wall_velocity[wl] = ti.cast(velocity[wl], float)
-
-
-@ti.kernel
-def take_control_counts(s: ti.template(), out: I32):
-    """Per box wall the steps its stress servo ran in contact and those at its speed cap since
-    the last call (2 ints per wall), then both set back to 0."""
-    for wl in ti.static(range(4)):
-        out[2 * wl] = s.control_steps[wl]
-        out[2 * wl + 1] = s.control_capped[wl]
-        s.control_steps[wl] = 0
-        s.control_capped[wl] = 0

@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 import taichi as ti
 
-from taichidem.engine import fields, motion, segment_walls
+from taichidem.engine import fields, motion, walls
 from taichidem.engine.exact import sincos
 from taichidem.engine.runtime import ensure_init, runtime_generation
 from taichidem.scene.description import WorldDescription
@@ -26,6 +26,7 @@ from taichidem.scene.materials import damping_ratio
 from taichidem.scene.motion import pack_motions
 from taichidem.scene.segments import flatten_segments
 from taichidem.scene.validate import check_range
+from taichidem.scene.walls import WALL_INWARD_NORMAL, WALL_NAMES
 
 
 def series(k1, k2):
@@ -43,14 +44,16 @@ def _zeta(desc: WorldDescription, *materials) -> float:
 def contact_tables(desc: WorldDescription):
     """Disc-disc and disc-wall contact properties from the materials and walls (docs/physics.md):
     stiffness in series, friction = min of the two, normal damping ratio from the restitution.
-    Returns (pair (M,M,4), wall (M,4,4)) with columns kn, ks, mu, zeta_n."""
-    mats, walls = desc.materials, desc.walls
+    Returns (pair (M,M,4), wall (M,W,4)) with columns kn, ks, mu, zeta_n; the walls are the box
+    walls, then the segment walls (``wall_geometry``)."""
+    mats = desc.materials
+    walls = (*desc.walls, *desc.segment_walls)
     pair = np.zeros((len(mats), len(mats), 4))
     for a, ma in enumerate(mats):
         for b, mb in enumerate(mats):
             pair[a, b] = (series(ma.kn, mb.kn), series(ma.ks, mb.ks), min(ma.friction, mb.friction),
                           _zeta(desc, ma, mb))
-    wall = np.zeros((len(mats), 4, 4))
+    wall = np.zeros((len(mats), len(walls), 4))
     for a, ma in enumerate(mats):
         for w, wl in enumerate(walls):
             wall[a, w] = (series(ma.kn, wl.kn), series(ma.ks, wl.ks), min(ma.friction, wl.friction),
@@ -58,27 +61,89 @@ def contact_tables(desc: WorldDescription):
     return pair, wall
 
 
+#: the box walls are walls 0..3 of the one wall system (left, right, bottom, top)
+BOX_WALLS = 4
+
+
+def wall_geometry(desc: WorldDescription) -> dict:
+    """Every wall of ``desc`` as segments (``taichidem.engine.walls``): the four box walls
+    first, one segment each, long enough past the box that every contact is a face contact,
+    directed so that the normal left of a -> b points into the box; then the segment walls.
+    ``flatten_segments`` arrays (``a0``, ``b0`` relative to the pivot, ``wall``, ``prev``,
+    ``next``, ``pivot``) plus ``n0`` (S, 2), each segment's unit normal at the start, and
+    ``sided`` (W,), 1 for a one-sided wall (the box's)."""
+    xl, xr, yb, yt = (float(w.position) for w in desc.walls)
+    m = max(xr - xl, yt - yb)
+    ym, xm = 0.5 * (yb + yt), 0.5 * (xl + xr)
+    box = [((xl, yt + m), (xl, yb - m), (xl, ym)), ((xr, yb - m), (xr, yt + m), (xr, ym)),
+           ((xl - m, yb), (xr + m, yb), (xm, yb)), ((xr + m, yt), (xl - m, yt), (xm, yt))]
+    user = flatten_segments(desc.segment_walls)
+    pivot = np.array([p for _, _, p in box] + user["pivot"].tolist(), np.float64).reshape(-1, 2)
+    a0 = np.concatenate([np.array([a for a, _, _ in box]) - pivot[:4], user["a0"]])
+    b0 = np.concatenate([np.array([b for _, b, _ in box]) - pivot[:4], user["b0"]])
+    ab = b0 - a0
+    n0 = np.column_stack([-ab[:, 1], ab[:, 0]]) / np.sqrt(ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1])[:, None]
+    shift = lambda k: np.where(k >= 0, k + BOX_WALLS, k)  # noqa: E731
+    return dict(a0=a0, b0=b0, n0=n0, pivot=pivot,
+                wall=np.concatenate([np.arange(BOX_WALLS), user["wall"] + BOX_WALLS]).astype(np.int32),
+                prev=np.concatenate([[-1] * BOX_WALLS, shift(user["prev"])]).astype(np.int32),
+                next=np.concatenate([[-1] * BOX_WALLS, shift(user["next"])]).astype(np.int32),
+                sided=np.array([1] * BOX_WALLS + [0] * len(desc.segment_walls), np.int32))
+
+
+def wall_names(desc: WorldDescription) -> tuple[str, ...]:
+    """The walls' names in the order of the one wall system: the box walls, then each segment
+    wall's name (or ``segment k``)."""
+    return (*WALL_NAMES, *(sw.name or f"segment {k}" for k, sw in enumerate(desc.segment_walls)))
+
+
+def default_control(desc: WorldDescription) -> tuple[np.ndarray, np.ndarray]:
+    """Each wall's control rows (``walls.set_control``) as the description gives them: the box
+    walls without control (their direction the inward normal; their servo, once one is set,
+    reads the sums of the step before, as PFC's), the segment walls with their force servo where
+    they have one (gain ``SEGMENT_SERVO_GAIN``, every step, from the sums of the step itself)."""
+    nw = BOX_WALLS + len(desc.segment_walls)
+    f = np.zeros((nw, 8))
+    i = np.zeros((nw, 6), np.int64)
+    f[:BOX_WALLS, 1:3] = WALL_INWARD_NORMAL
+    i[:, 1] = 1
+    i[:, 2:4] = -1
+    i[:BOX_WALLS, 5] = 1   # the box walls' servo reads the step before (PFC's), the segment walls' this step
+    for k, sw in enumerate(desc.segment_walls):
+        w = BOX_WALLS + k
+        f[w, 3] = f[w, 4] = sw.servo_speed
+        f[w, 5] = SEGMENT_SERVO_GAIN
+        if sw.servo_force is not None:
+            f[w, 0], f[w, 1:3] = sw.servo_force, sw.servo_direction
+            i[w, 0] = 1
+    return f, i
+
+
+#: G of a segment wall's force servo: half the step that would cancel the error
+SEGMENT_SERVO_GAIN = 0.5
+
+
+def box_axis(v: np.ndarray) -> np.ndarray:
+    """The box walls' components along their axes (x left, x right, y bottom, y top) of a
+    per-wall (W, 2) array (pivots, velocities)."""
+    return np.array([v[0, 0], v[1, 0], v[2, 1], v[3, 1]], np.float64)
+
+
+def unpack_walls(f: np.ndarray, nw: int) -> dict:
+    """The ``walls.pack_wall`` values of ``nw`` walls as ``World.wall_state`` arrays (copies)."""
+    f = np.array(f[:walls.PACKED * nw], np.float64).reshape(nw, walls.PACKED)
+    return dict(pivot=f[:, 0:2], angle=f[:, 2], velocity=f[:, 3:5], spin=f[:, 5], force=f[:, 6:8],
+                torque=f[:, 8], stiffness=f[:, 9], contacts=f[:, 10].astype(np.int64), damping=f[:, 11])
+
+
 def motions_of(desc: WorldDescription) -> dict:
     """The movers of ``desc`` (segment walls with a function of time, in wall order, then the
     held bodies of ``body_motion``) as ``pack_motions`` arrays, with ``target`` (M,): the wall
     index, or -1 - the body index."""
-    walls = [(w, wl.motion) for w, wl in enumerate(desc.segment_walls) if wl.motion.timed]
+    walls = [(BOX_WALLS + w, wl.motion) for w, wl in enumerate(desc.segment_walls) if wl.motion.timed]
     movers = walls + [(-1 - int(b), m) for b, m in desc.body_motion]
     out = pack_motions([m for _, m in movers])
     out["target"] = np.array([t for t, _ in movers], np.int32)
-    return out
-
-
-def segment_table(desc: WorldDescription) -> np.ndarray:
-    """Disc-segment contact properties (M, W, 4) per material and segment wall, as the box
-    walls': kn and ks in series, friction the min of the two, zeta_n from the disc's
-    restitution."""
-    mats, walls = desc.materials, desc.segment_walls
-    out = np.zeros((len(mats), max(len(walls), 1), 4))
-    for a, ma in enumerate(mats):
-        for w, sw in enumerate(walls):
-            out[a, w] = (series(ma.kn, sw.kn), series(ma.ks, sw.ks), min(ma.friction, sw.friction),
-                         _zeta(desc, ma))
     return out
 
 
@@ -132,14 +197,15 @@ class World:
             raise ValueError(f"disc_radius: the largest radius {r_max:.4g} m is too small for this box: "
                              f"its contact grid would have {nx * ny:.3g} cells (box / 2 r_max per "
                              f"side), at most {MAX_GRID_CELLS} are allowed")
-        self.segments = flatten_segments(desc.segment_walls)
+        self.segments = wall_geometry(desc)
         self.segment_count = int(self.segments["wall"].size)
-        self.segment_wall_count = len(desc.segment_walls)
+        self.wall_count = BOX_WALLS + len(desc.segment_walls)
+        self.wall_names = wall_names(desc)
         rb, rd = (check_range("reserve bodies", reserve[0], low=0, integer=True),
                   check_range("reserve discs", reserve[1], low=0, integer=True))
         self.motions = motions_of(desc)
         self.slot = fields.lease(self.kind, max(n, rd), max(b, rb), nx * ny, m,
-                                 max(self.segment_count, 1), max(self.segment_wall_count, 1),
+                                 self.segment_count, self.wall_count,
                                  max(len(self.motions["target"]), 1), max(len(self.motions["knot"]), 1))
         self._generation = runtime_generation()
         self._finalizer = weakref.finalize(self, fields.release, self.slot)
@@ -148,10 +214,9 @@ class World:
         # current radii and offsets (set_disc_radius); a radius expansion starts them shrunk
         self.radius_np = np.array(desc.disc_radius, np.float64) * desc.start_scale
         self.offset_np = np.array(desc.disc_offset, np.float64) * desc.start_scale
-        self.segment_table = segment_table(desc)
         self._upload_static(desc)
         _clear_discs(self.slot, 0, n)  # a reused slot holds the last world's forces
-        self._upload_segments()
+        self.upload_walls()
         self._upload_body_extras(desc)
         if self.effects.motion:
             self._upload_motion()
@@ -184,31 +249,26 @@ class World:
     def _upload_static(self, desc: WorldDescription) -> None:
         n, b, m = self.disc_count, self.body_count, self.material_count
         flo = np.concatenate([self.radius_np, np.ravel(self.offset_np), desc.body_mass,
-                              desc.body_inertia, self.pair_table.ravel(), self.wall_table.ravel()])
+                              desc.body_inertia, self.pair_table.ravel()])
         ints = np.concatenate([desc.disc_body, desc.disc_material, desc.body_disc_start]).astype(np.int32)
         _upload_static(self.slot, np.ascontiguousarray(flo, np.float64), ints, n, b, m)
 
-    def _upload_segments(self) -> None:
-        """Segments, segment walls and their contact table into the slot (nothing without)."""
-        if not self.effects.segments:
-            return
-        sw, seg = self.desc.segment_walls, self.segments
-        start = [wl.motion.velocity_at(0.0) for wl in sw]   # (vx, vy, spin) at t = 0
-        per_wall = [[*seg["pivot"][w], *start[w], wl.servo_force or 0.0,
-                     *(wl.servo_direction or (0.0, 0.0)), wl.servo_speed] for w, wl in enumerate(sw)]
-        flo = np.concatenate([np.column_stack([seg["a0"], seg["b0"]]).ravel(),
-                              np.ravel(per_wall), self.segment_table.ravel()])
-        ints = np.concatenate([np.column_stack([seg["wall"], seg["prev"], seg["next"]]).ravel(),
-                               [1 if wl.servo_force is not None else 0 for wl in sw]])
-        segment_walls.upload_segments(self.slot, np.ascontiguousarray(flo, np.float64),
-                                      np.ascontiguousarray(ints, np.int32), self.segment_count,
-                                      self.segment_wall_count, self.material_count)
-        self.set_segment_motion(pivot=seg["pivot"], angle=np.zeros(len(sw)),
-                                velocity=[v[:2] for v in start], spin=[v[2] for v in start])
-        # the servos' settings now (force, direction x, y, speed cap; mode), changed by set_segment_servo
-        self.segment_servo = np.array([[wl.servo_force or 0.0, *(wl.servo_direction or (0.0, 0.0)),
-                                        wl.servo_speed] for wl in sw], np.float64)
-        self.segment_servo_on = np.array([wl.servo_force is not None for wl in sw])
+    def upload_walls(self) -> None:
+        """Every wall as the description gives it: its segments, pivot, contact table, motion
+        at t = 0 and control (``default_control``)."""
+        seg, nw = self.segments, self.wall_count
+        flo = np.concatenate([np.column_stack([seg["a0"], seg["b0"], seg["n0"]]).ravel(),
+                              seg["pivot"].ravel(), self.wall_table.ravel()])
+        ints = np.concatenate([np.column_stack([seg["wall"], seg["prev"], seg["next"]]).ravel(), seg["sided"]])
+        walls.upload_walls(self.slot, np.ascontiguousarray(flo, np.float64), np.ascontiguousarray(ints, np.int32),
+                           self.segment_count, nw, self.material_count)
+        start = np.zeros((nw, 3))
+        for w, wl in enumerate(self.desc.walls):
+            start[w, w // 2] = wl.velocity
+        for k, sw in enumerate(self.desc.segment_walls):
+            start[BOX_WALLS + k] = sw.motion.velocity_at(0.0)   # (vx, vy, spin) at t = 0
+        self.set_wall_motion(pivot=seg["pivot"], angle=np.zeros(nw), velocity=start[:, :2], spin=start[:, 2])
+        self.set_control(*default_control(self.desc))
 
     def _upload_motion(self) -> None:
         """The movers of ``self.motions`` (``motions_of``) into the slot."""
@@ -382,78 +442,74 @@ class World:
         _upload_external(slot, np.ascontiguousarray(force.ravel()), np.ascontiguousarray(torque))
         self.external_force, self.external_torque = force.copy(), torque.copy()
 
-    def set_segment_motion(self, *, pivot=None, angle=None, velocity=None, spin=None) -> None:
-        """Set the segment walls' pivots (W, 2) [m], angles (W,) [rad] from their start,
-        velocities (W, 2) [m/s] and spins (W,) [rad/s]; those not given keep their values. A
-        servo wall's velocity is set by its servo again at the next step."""
+    def set_wall_motion(self, *, pivot=None, angle=None, velocity=None, spin=None) -> None:
+        """Set the walls' pivots (W, 2) [m], angles (W,) [rad] from their start, velocities
+        (W, 2) [m/s] and spins (W,) [rad/s], in the order of ``wall_names``; those not given keep
+        their values. A servo or platen wall's velocity is set by its control again at its next
+        update. A new pivot or angle makes the simulation rebuild its lists before its next step."""
         slot = self.check_alive()
-        if not self.effects.segments:
-            raise ValueError("this world has no segment walls")
-        nw = self.segment_wall_count
+        nw = self.wall_count
         given = (pivot, angle, velocity, spin)
-        now = self.segment_state() if any(v is None for v in given) else {}
+        now = self.wall_state() if any(v is None for v in given) else {}
         parts = []
         for name, value, shape in (("pivot", pivot, (nw, 2)), ("angle", angle, (nw,)),
                                    ("velocity", velocity, (nw, 2)), ("spin", spin, (nw,))):
             arr = now[name] if value is None else np.asarray(value, np.float64)
             if arr.shape != shape or not np.all(np.isfinite(arr)):
-                raise ValueError(f"segment walls: {name} must be {shape} finite values")
+                raise ValueError(f"walls: {name} must be {shape} finite values")
             parts.append(arr.reshape(nw, -1))
-        self.version += 1
-        segment_walls.set_motion(slot, np.ascontiguousarray(np.hstack(parts).ravel()), nw)
+        if pivot is not None or angle is not None:  # a wall moved: the near lists are built anew
+            self.version += 1
+        walls.set_motion(slot, np.ascontiguousarray(np.hstack(parts).ravel()), nw)
 
-    def set_segment_servo(self, settings: np.ndarray, on: np.ndarray) -> None:
-        """The segment walls' servo settings (W, 4): force [N per m], direction (x, y, unit),
-        speed cap [m/s]; ``on`` (W,): which walls the servo drives (the others keep their
-        velocity). Checked by ``Simulation.set_segment_servo``."""
+    def set_control(self, f: np.ndarray, i: np.ndarray) -> None:
+        """Every wall's control (``walls.set_control``): (W, 8) floats - target, direction (x,
+        y), speed cap or platen speed, approach speed, gain, ramp, start time - and (W, 6) ints -
+        mode (0 none, 1 force servo, 2 platen), interval, span walls a, b and axis, lag (1: from
+        the sums of the step before). Checked by
+        ``Simulation.set_wall_control`` and ``Simulation.set_segment_servo``; kept in
+        ``control`` (a checkpoint saves it)."""
         slot = self.check_alive()
-        self.segment_servo = np.array(settings, np.float64).reshape(self.segment_wall_count, 4)
-        self.segment_servo_on = np.array(on, bool).reshape(self.segment_wall_count)
-        segment_walls.set_servo(slot, np.ascontiguousarray(self.segment_servo.ravel()),
-                                self.segment_servo_on.astype(np.int32), self.segment_wall_count)
+        self.control = (np.array(f, np.float64).reshape(self.wall_count, 8),
+                        np.array(i, np.int64).reshape(self.wall_count, 6))
+        walls.set_control(slot, np.ascontiguousarray(self.control[0].ravel()),
+                          np.ascontiguousarray(self.control[1].ravel(), np.int32), self.wall_count)
 
-    def segment_state(self) -> dict:
-        """Segment walls now: ``pivot`` (W, 2) [m], ``angle`` (W,) [rad], ``velocity`` (W, 2)
-        [m/s], ``spin`` (W,) [rad/s], and the last step's ``force`` (W, 2) [N] of the discs on
-        each wall, ``torque`` (W,) [N m] about its pivot, ``stiffness`` (W,) [N/m] along the
-        servo direction, ``contacts`` (W,); ``segments`` (S, 2, 2) end points [m]."""
+    def set_wall_sums(self, sums: np.ndarray) -> None:
+        """The last step's sums of every wall (W, 6: force x, y, torque, stiffness, contacts,
+        damping), as ``wall_state`` reads them (a checkpoint restores them: the next step's
+        servo reads them)."""
+        walls.set_sums(self.check_alive(), np.ascontiguousarray(np.ravel(sums), np.float64), self.wall_count)
+
+    def wall_state(self) -> dict:
+        """Every wall now (``wall_names`` order): ``pivot`` (W, 2) [m], ``angle`` (W,) [rad],
+        ``velocity`` (W, 2) [m/s], ``spin`` (W,) [rad/s], and the last step's sums: ``force``
+        (W, 2) [N] of the discs on each wall, ``torque`` (W,) [N m] about its pivot,
+        ``stiffness`` (W,) [N/m] and ``damping`` (W,) [N s/m] along its control direction,
+        ``contacts`` (W,); ``segments`` (S, 2, 2) end points [m]."""
         slot = self.check_alive()
-        nw, ns = self.segment_wall_count, self.segment_count
-        if nw == 0:
-            z = np.zeros((0, 2))
-            return dict(pivot=z, angle=np.zeros(0), velocity=z, spin=np.zeros(0), force=z,
-                        torque=np.zeros(0), stiffness=np.zeros(0), contacts=np.zeros(0, np.int64),
-                        segments=np.zeros((0, 2, 2)))
-        f = np.empty(11 * nw, np.float64)
-        segment_walls.read_walls(slot, f)
-        f = f.reshape(nw, 11)
+        nw, ns = self.wall_count, self.segment_count
+        f = np.empty(walls.PACKED * nw, np.float64)
+        walls.pack_walls(slot, f)
         pts = np.empty(4 * ns, np.float64)
-        segment_walls.read_segments(slot, pts)
-        return dict(pivot=f[:, 0:2], angle=f[:, 2], velocity=f[:, 3:5], spin=f[:, 5],
-                    force=f[:, 6:8], torque=f[:, 8], stiffness=f[:, 9],
-                    contacts=f[:, 10].astype(np.int64), segments=pts.reshape(ns, 2, 2))
+        walls.read_segments(slot, pts)
+        return unpack_walls(f, nw) | dict(segments=pts.reshape(ns, 2, 2))
 
     def _layout(self):
         b, n = self.body_count, self.disc_count
         sizes = dict(body_position=2 * b, body_angle=b, body_velocity=2 * b, body_spin=b,
-                     wall_position=4, wall_velocity=4, wall_force=4, disc_position=2 * n,
-                     disc_force=2 * n)
+                     disc_position=2 * n, disc_force=2 * n)
         shapes = dict(body_position=(b, 2), body_velocity=(b, 2), disc_position=(n, 2),
                       disc_force=(n, 2))
         return sizes, shapes
 
     def state(self) -> dict:
-        """Copies of the state now (numpy, float64, one kernel launch): ``body_position`` (B, 2)
-        [m], ``body_angle`` (B,) [rad], ``body_velocity`` (B, 2) [m/s], ``body_spin`` (B,)
-        [rad/s], ``wall_position`` (4,) [m], ``wall_velocity`` (4,) [m/s], ``disc_position``
-        (N, 2) [m], ``disc_force`` (N, 2) [N] (contact force sum of the last step). The wall
-        forces are ``Simulation.wall_loads().force``."""
-        out = self.download()
-        del out["wall_force"]  # one place for wall loads: Simulation.wall_loads()
-        return out
-
-    def download(self) -> dict:
-        """``state()`` plus ``wall_force`` (4,) [N], the raw field a checkpoint keeps."""
+        """Copies of the state now (numpy, float64): ``body_position`` (B, 2) [m],
+        ``body_angle`` (B,) [rad], ``body_velocity`` (B, 2) [m/s], ``body_spin`` (B,) [rad/s],
+        ``wall_position`` (4,) [m] and ``wall_velocity`` (4,) [m/s] of the box walls along their
+        axes (x left, x right, y bottom, y top; world sign), ``disc_position`` (N, 2) [m],
+        ``disc_force`` (N, 2) [N] (contact force sum of the last step). Every wall's pose and
+        sums are ``wall_state()``; its loads ``Simulation.wall_loads()``."""
         slot = self.check_alive()
         sizes, shapes = self._layout()
         flat = np.empty(sum(sizes.values()), np.float64)
@@ -462,16 +518,21 @@ class World:
         for name, size in sizes.items():
             out[name] = flat[k:k + size].reshape(shapes.get(name, (size,)))
             k += size
+        ws = self.wall_state()
+        out["wall_position"] = box_axis(ws["pivot"])
+        out["wall_velocity"] = box_axis(ws["velocity"])
         return out
 
     def set_state(self, state: dict) -> None:
         """Set body/wall state from numpy arrays (the ``STATE_FIELDS`` given; the others keep
         their values; ``state()`` output is accepted, its derived arrays ignored) and refresh
-        disc positions from body poses."""
+        disc positions from body poses. ``wall_position`` / ``wall_velocity`` move the box
+        walls along their axes."""
         slot = self.check_alive()
         sizes, _ = self._layout()
+        sizes = dict(sizes, wall_position=4, wall_velocity=4)
         # what state() returns may come back: its derived arrays are recomputed, not set
-        unknown = sorted(set(state) - set(self.STATE_FIELDS) - {"disc_position", "disc_force", "wall_force"})
+        unknown = sorted(set(state) - set(self.STATE_FIELDS) - {"disc_position", "disc_force"})
         if unknown:
             raise ValueError(f"set_state: unknown fields {unknown}; allowed {list(self.STATE_FIELDS)}")
         given = [k for k in self.STATE_FIELDS if k in state]
@@ -484,14 +545,20 @@ class World:
         for k in given:
             if not np.all(np.isfinite(parts[k])):
                 raise ValueError(f"set_state: {k} has non-finite values; every value must be finite")
-        walls = parts["wall_position"]
-        if not (walls[0] < walls[1] and walls[2] < walls[3]):
-            raise ValueError(f"set_state: wall_position {walls.tolist()} must have left < right "
+        box = parts["wall_position"]
+        if not (box[0] < box[1] and box[2] < box[3]):
+            raise ValueError(f"set_state: wall_position {box.tolist()} must have left < right "
                              "and bottom < top")
         self.version += 1
-        _upload_state(slot, np.concatenate([parts[k] for k in self.STATE_FIELDS]),
-                      self.body_count)
+        _upload_state(slot, np.concatenate([parts[k] for k in self.STATE_FIELDS[:4]]), self.body_count)
         _refresh_discs(slot)
+        if "wall_position" in given or "wall_velocity" in given:
+            ws = self.wall_state()
+            for w in range(BOX_WALLS):
+                ws["pivot"][w, w // 2] = parts["wall_position"][w]
+                ws["velocity"][w] = 0.0
+                ws["velocity"][w, w // 2] = parts["wall_velocity"][w]
+            self.set_wall_motion(pivot=ws["pivot"], velocity=ws["velocity"])
 
     def set_body_motion(self, bodies, *, velocity=None, spin=None) -> None:
         """Set the velocity (k, 2) or (2,) [m/s] and/or spin (k,) or scalar [rad/s] of the bodies
@@ -573,9 +640,6 @@ def _upload_static(s: ti.template(), f: F64, i: I32, n: ti.i32, b: ti.i32, m: ti
     for p, q in ti.ndrange(m, m):
         for c in ti.static(range(4)):
             s.pair_table[p, q][c] = ti.cast(f[3 * n + 2 * b + (p * m + q) * 4 + c], float)
-    for p, q in ti.ndrange(m, 4):
-        for c in ti.static(range(4)):
-            s.wall_table[p, q][c] = ti.cast(f[3 * n + 2 * b + m * m * 4 + (p * 4 + q) * 4 + c], float)
 
 
 @ti.kernel
@@ -593,14 +657,11 @@ def _upload_external(s: ti.template(), force: F64, torque: F64):
 
 @ti.kernel
 def _clear_discs(s: ti.template(), d0: ti.i32, d1: ti.i32):
-    """No forces, wall springs or near segments for discs d0..d1-1 (new in the slot)."""
+    """No forces or near segments (nor their springs) for discs d0..d1-1 (new in the slot)."""
     for d in range(d0, d1):
         s.disc_force[d] = ti.Vector([0.0, 0.0])
         s.disc_torque[d] = 0.0
-        if ti.static(s.effects.wall_shear):
-            s.disc_wall_shear[d] = ti.Vector([0.0, 0.0, 0.0, 0.0])
-        if ti.static(s.effects.segments):
-            s.seg_near_count[d] = 0
+        s.seg_near_count[d] = 0
 
 
 @ti.kernel
@@ -619,14 +680,10 @@ def _download_state(s: ti.template(), f: F64):
             f[3 * b + 2 * k + c] = ti.cast(s.body_velocity[k][c], ti.f64)
         f[2 * b + k] = ti.cast(s.body_angle[k], ti.f64)
         f[5 * b + k] = ti.cast(s.body_spin[k], ti.f64)
-    for w in range(4):
-        f[6 * b + w] = ti.cast(s.wall_position[w], ti.f64)
-        f[6 * b + 4 + w] = ti.cast(s.wall_velocity[w], ti.f64)
-        f[6 * b + 8 + w] = ti.cast(s.wall_force[w], ti.f64)
     for d in range(n):
         for c in ti.static(range(2)):
-            f[6 * b + 12 + 2 * d + c] = ti.cast(s.disc_position[d][c], ti.f64)
-            f[6 * b + 12 + 2 * n + 2 * d + c] = ti.cast(s.disc_force[d][c], ti.f64)
+            f[6 * b + 2 * d + c] = ti.cast(s.disc_position[d][c], ti.f64)
+            f[6 * b + 2 * n + 2 * d + c] = ti.cast(s.disc_force[d][c], ti.f64)
 
 
 @ti.kernel
@@ -637,9 +694,6 @@ def _upload_state(s: ti.template(), f: F64, b: ti.i32):
             s.body_velocity[k][c] = ti.cast(f[3 * b + 2 * k + c], float)
         s.body_angle[k] = ti.cast(f[2 * b + k], float)
         s.body_spin[k] = ti.cast(f[5 * b + k], float)
-    for w in range(4):
-        s.wall_position[w] = ti.cast(f[6 * b + w], float)
-        s.wall_velocity[w] = ti.cast(f[6 * b + 4 + w], float)
 
 
 @ti.kernel

@@ -215,13 +215,13 @@ class BiaxialRun:
 
     # -- measures ------------------------------------------------------------------------
     def _lengths(self):
-        xl, xr, yb, yt = self.simulation.wall_loads().position
+        xl, xr, yb, yt = self.simulation.wall_loads().box_position
         return xr - xl, yt - yb
 
     def stress_errors(self) -> np.ndarray:
         """Signed relative error (sigma - sigma_0) / sigma_0 of each wall now, shape (4,)."""
         self._live()
-        force = self.simulation.wall_loads().force
+        force = self.simulation.wall_loads().box_force
         width, height = self._lengths()
         return np.array([self.servo.stress_error(float(force[wi]), height if wi < 2 else width)
                          for wi in range(4)])
@@ -230,7 +230,7 @@ class BiaxialRun:
         e = self.simulation.energy()
         return measure.history_row(
             step=int(self.simulation.step_count), time=float(self.simulation.time),
-            wall_position=self.simulation.box(), wall_force=np.maximum(self.simulation.wall_loads().force, 0.0),
+            wall_position=self.simulation.box(), wall_force=np.maximum(self.simulation.wall_loads().box_force, 0.0),
             height_ref=self.height_ref, width_ref=self.width_ref, solid_area=self.solid_area,
             coordination=coordination_number(self.simulation), kinetic_energy=e.kinetic,
             strain_rate=self.spec.strain_rate, mean_diameter=self.mean_diameter, density=self.density,
@@ -245,7 +245,7 @@ class BiaxialRun:
         porosity 1 - A_solid / (W H) lies in (0, 1): crossed platens or a box smaller than the
         particles' own area are not a packing any more (docs/physics.md)."""
         sim = self.simulation
-        xl, xr, yb, yt = (float(v) for v in sim.wall_loads().position)
+        xl, xr, yb, yt = (float(v) for v in sim.wall_loads().box_position)
         step = int(sim.step_count)
         where = f"step {step}" + (f" (eps_a = {100 * self._shear['eps']:.3g} %)"
                                   if self._shear is not None else " (consolidation)")

@@ -49,8 +49,8 @@ def _occupied(sim, discs, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     of radius spacing / 2 every ``spacing`` along it (so that a point clear of them is clear of
     the segment by as much)."""
     xy, r = [discs.position], [discs.radius]
-    if sim.effects.segments:
-        for a, b in sim.segment_loads().segments:
+    if sim.world.desc.segment_walls:
+        for a, b in sim.wall_loads().segment_walls.segments:
             k = int(np.ceil(float(np.hypot(*(b - a))) / spacing)) + 1
             t = np.linspace(0.0, 1.0, k)[:, None]
             xy.append(a + t * (b - a))

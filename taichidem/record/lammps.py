@@ -365,7 +365,8 @@ def write_lammps(folder, source, *, drop=(), synchronize: bool = True, walls: st
             shear_ratio = float(np.sum(sh[touch]) / fn_sum)
             notes.append(f"shear springs not exported (a data file holds no pair history): "
                          f"sum |Fs| = {100 * shear_ratio:.2f} % of sum Fn starts at zero")
-    if "disc_wall_shear" in st and np.any(np.asarray(st["disc_wall_shear"]) != 0):
+    slots = np.size(st["segment_near"]) // max(n, 1) - 1   # the wall slots per disc, then each slot's spring
+    if np.any(np.asarray(st["segment_history"])[:slots * n] != 0):
         notes.append("wall shear springs not exported (start at zero)")
     for k in dropped:
         notes.append(f"dropped: {found[k]}")

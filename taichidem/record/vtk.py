@@ -94,10 +94,10 @@ def vtk_frame(sim) -> dict:
         outlines.append((int(b), placed))
     force_b = np.add.reduceat(now["disc_force"], starts[:-1], axis=0)
     segments = {}
-    if w.effects.segments and w.segment_count:
-        seg = sim.segment_loads()
+    if w.desc.segment_walls:
+        seg = loads.segment_walls
         segments = dict(segments=np.asarray(seg.segments, np.float64).reshape(-1, 2, 2),
-                        segment_wall=np.asarray(w.segments["wall"], np.int64),
+                        segment_wall=np.asarray(seg.segment_wall, np.int64),
                         segment_wall_force=np.asarray(seg.force, np.float64))
     return dict(**segments, time=float(sim.time), step=int(sim.step_count),
                 disc_position=pos, radius=w.radius_np.copy(), body=body, material=mat,
@@ -106,8 +106,8 @@ def vtk_frame(sim) -> dict:
                 contact_body=np.stack([c.body_i, c.body_j], axis=1).astype(np.int64),
                 normal_force=c.normal_force, shear_force=c.shear_force, overlap=c.overlap,
                 sliding=sliding.astype(np.int64),
-                walls=now["wall_position"], wall_force=loads.force, wall_velocity=now["wall_velocity"],
-                wall_contacts=loads.contact_count,
+                walls=now["wall_position"], wall_force=loads.box_force, wall_velocity=now["wall_velocity"],
+                wall_contacts=loads.contact_count[:4],
                 outlines=outlines, body_edges=np.asarray(desc.body_edges, np.int64),
                 body_velocity=bvel, body_spin=bspin, body_force=force_b)
 

@@ -1,8 +1,7 @@
 """Effects: the compile-time switches of the step (an effect that is off costs nothing).
 
 Owns: ``Effects`` (gravity, friction, wall shear, viscous damping, local damping, clumps,
-rotation, segment walls and their shear, kinematic bodies, external loads, motion as
-a function of time), derived from a
+rotation, kinematic bodies, external loads, motion as a function of time), derived from a
 description by ``WorldDescription.effects()``.
 """
 from __future__ import annotations
@@ -15,13 +14,11 @@ class Effects:
     """Compile-time switches of the step: each False branch is removed from the kernels."""
     gravity: bool = False
     friction: bool = False          # disc-disc shear springs with history and Coulomb cap
-    wall_shear: bool = False        # disc-wall shear springs (some wall has friction and ks)
+    wall_shear: bool = False        # disc-wall shear springs (some wall, box or segment, has friction and ks)
     viscous: bool = False           # viscous normal/shear contact damping
     local_damping: bool = False     # PFC local (non-viscous) damping
     clumps: bool = False            # some body has several discs: disc poses from body rotation
     rotation: bool = False          # bodies turn (friction, wall shear or clumps)
-    segments: bool = False          # segment walls (taichidem.scene.segments)
-    segment_shear: bool = False     # disc-segment shear springs (some segment wall has friction and ks)
     kinematic: bool = False         # some body moves as prescribed (or is held), whatever the forces
     external: bool = False          # external forces / torques on bodies
     motion: bool = False            # some segment wall or held body moves by a function of time

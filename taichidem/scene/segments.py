@@ -7,7 +7,7 @@ each a number or a function of time (``taichidem.scene.motion``), or a force ser
 direction) with its
 validation, and ``flatten_segments`` (the segments of all segment walls as numpy arrays: end
 points relative to their wall's pivot, the wall of each segment, and the segment joined at each
-end, which decides who owns a shared corner: docs/physics.md, "Segment walls").
+end, which decides who owns a shared corner: docs/physics.md, "Walls: one system").
 
 A disc touches a segment at the segment's closest point to the disc centre (face or end). At a
 corner shared by two segments of one polyline, the corner point is one contact: it belongs to

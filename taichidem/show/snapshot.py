@@ -228,7 +228,7 @@ def snapshot_of(sim, *, caption: str = "", chains: bool = True,
     segment now [m]. Force chains (``chains=True``): one row per body pair in contact, with the
     sum of the elastic normal forces kn x overlap [N] of its disc pairs (a clump pair touching
     at three disc pairs is one chain), from ``sim.contacts()``, and one row per (body,
-    segment wall) in contact from ``sim.segment_contacts()`` (the last step's contacts),
+    segment wall) in contact from ``sim.wall_contacts()``,
     with the sum of their elastic normal forces, drawn from the body's centroid to the
     force-weighted mean contact point; with ``chains=False`` no contact is read and the
     snapshot has no chain rows.
@@ -249,13 +249,12 @@ def snapshot_of(sim, *, caption: str = "", chains: bool = True,
     else:
         pairs, force = np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
     segments = seg_body = seg_point = seg_force = None
-    if getattr(w, "segment_count", 0) and w.effects.segments:
-        segments = np.array(w.segment_state()["segments"], dtype=np.float64).reshape(-1, 2, 2)
+    if desc.segment_walls:
+        segments = np.array(w.wall_state()["segments"][4:], dtype=np.float64).reshape(-1, 2, 2)
         if chains:
-            sc = sim.segment_contacts()
+            sc = sim.wall_contacts().segment_walls   # the box walls are drawn as the box
             body = np.asarray(desc.disc_body, dtype=np.int64)[sc.disc]
-            wall = np.asarray(w.segments["wall"], dtype=np.int64)[sc.segment]
-            seg_pairs, seg_force, seg_point = segment_chains(body, wall, sc.normal_force, sc.point)
+            seg_pairs, seg_force, seg_point = segment_chains(body, sc.wall, sc.normal_force, sc.point)
             seg_body = seg_pairs[:, 0]
         else:
             seg_body, seg_point, seg_force = (np.zeros(0, np.int64), np.zeros((0, 2)),

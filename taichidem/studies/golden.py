@@ -91,7 +91,7 @@ def case_clump_steps() -> dict:
         sim.run(1000)
         state = sim.world.state()
         out[mode] = (digest(state), repr(float(state["body_position"][0, 1])),
-                     repr(float(sim.wall_loads().force[2])))
+                     repr(float(sim.wall_loads().box_force[2])))
         sim.destroy()
     return {"sha256": {f"state_{m}": v[0] for m, v in out.items()},
             "values": {"body0_y": out["serial"][1], "bottom_force": out["serial"][2]}}
@@ -116,7 +116,7 @@ def case_drum() -> dict:
     sim = Simulation(desc, safety=0.3, max_overlap=None)  # the scene starts with discs in the drum wall
     sim.run(3000)
     state = sim.world.state()
-    torque = float(sim.segment_loads().torque[0])
+    torque = float(sim.wall_loads().segment_walls.torque[0])
     sim.destroy()
     return {"sha256": {"state": digest(state)},
             "values": {"disc0_x": repr(float(state["body_position"][0, 0])), "torque": repr(torque)}}

@@ -353,8 +353,9 @@ def _initial_wall_forces(sim) -> np.ndarray:
     """Normal force on each wall [N] of the state now, from its contacts (before any step has
     summed them)."""
     wc = sim.wall_contacts()
+    box = wc.wall < 4
     force = np.zeros(4)
-    np.add.at(force, wc.wall, wc.normal_force)
+    np.add.at(force, wc.wall[box], wc.normal_force[box])
     return force
 
 
@@ -685,7 +686,7 @@ def _run_scene(scene: BuiltCase, case: Case, *, safety, steps, check_every, stop
         # 3. wall control and time-step update, as the protocol does them
         if moving and n % scene.control_every == 0:
             # the wall stresses the servo acts on now (before the first step: from the contacts)
-            wall_force = s.wall_loads().force if n > 0 else _initial_wall_forces(s)
+            wall_force = s.wall_loads().box_force if n > 0 else _initial_wall_forces(s)
             targets = np.full(4, scene.servo.spec.confining_stress)
             rel = (_wall_stresses(scene.sim.world, np.maximum(wall_force, 0.0)) - targets) / targets
             probe["stress_rel_max"] = max(probe.get("stress_rel_max", -math.inf), float(np.max(rel)))
@@ -706,8 +707,8 @@ def _run_scene(scene: BuiltCase, case: Case, *, safety, steps, check_every, stop
         s.run(k)
         if moving:
             loads = s.wall_loads()  # the velocities the servo held during these k steps
-            f_new = loads.force
-            inward = np.array(INWARD_SIGN) * loads.velocity
+            f_new = loads.box_force
+            inward = np.array(INWARD_SIGN) * loads.box_velocity
             work += float(np.sum(0.5 * (force + f_new) * inward)) * k * s.dt
             force = f_new
         n += k
