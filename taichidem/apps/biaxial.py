@@ -80,6 +80,10 @@ def build_parser() -> Parser:
                    help="particle friction while the samples are grown to the target porosity, in "
                         "[0, 10] (default 0: the densest random packing; shearing always uses the "
                         "paper's 0.5)")
+    p.add_argument("--rolling-friction", type=ranged("--rolling-friction", 0.0, 10.0, low_open=False),
+                   default=0.0, metavar="MU_R",
+                   help="the particles' rolling friction mu_r, in [0, 10] (default 0: no rolling "
+                        "resistance; the walls have none; growth runs without it)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help=f"output folder; it must be new or empty (or see --overwrite, --resume). "
                         f"Default: a new folder {DEFAULT_ROOT}/run-YYYYmmdd-HHMMSS for every run "
@@ -183,7 +187,7 @@ def _preflight(args, study) -> None:
     preset = PRESETS[args.preset]
     for edges in args.edges:  # a sample that cannot fit in memory (a tiny --element-size)
         check_memory(SampleSpec(edges=edges, seed=study.seeds_of(args)[0], element_size=args.element_size,
-                                growth_friction=args.growth_friction, **preset))
+                                growth_friction=args.growth_friction, **preset))  # the material: no matter
 
 
 def _run(argv) -> int:

@@ -141,6 +141,42 @@ def wall_contact(overlap, n, ri, vwall, vi, r_c, wi, mass, prop, spring_old, dt,
 
 
 @ti.func
+def rolling_moment(moment_old, rolling_rate, dt, kr, cap, cr):
+    """The rolling resistance of a contact (PFC's rrlinear, Ai et al.'s type C elastic-plastic
+    spring-dashpot; docs/physics.md, "Rolling resistance"): the rolling spring's moment [N m]
+    turns by -k_r x the relative rolling rotation (rolling_rate = omega_i - omega_j [rad/s])
+    over dt, capped at ``cap`` = mu_r R_eff F_n; the dashpot cr [N m s/rad] adds -cr x
+    rolling_rate while the spring is below its cap (off while the moment is fully mobilised,
+    as the shear dashpot while sliding). Returns (new spring moment, total moment on side i);
+    side j feels minus it. A cap of 0 gives moments of size 0: no rolling resistance."""
+    spring = moment_old - kr * rolling_rate * dt
+    total = spring
+    if ti.abs(spring) >= cap:
+        spring = with_sign_of(cap, spring)
+        total = spring
+    else:
+        total = spring - cr * rolling_rate
+        if ti.abs(total) > cap:
+            total = with_sign_of(cap, total)
+    return spring, total
+
+
+@ti.func
+def rolling_constants(rp, ks, reff, inertia):
+    """k_r [N m/rad] and the rolling dashpot c_r [N m s/rad] of a contact: rp = (mu_r, k_r
+    given or 0, eta_r) of its materials, ks its shear stiffness, reff its R_eff [m], inertia its
+    effective moment of inertia about the contact [kg m^2] (Ai et al.: 1 / I_r = sum over its
+    sides of 1 / (I + m r^2)). k_r = k_s R_eff^2 where not given; c_r = 2 eta_r sqrt(I_r k_r)."""
+    kr = rp[1]
+    if kr <= 0.0:
+        kr = ks * reff * reff
+    cr = 0.0
+    if rp[2] > 0.0:
+        cr = 2.0 * rp[2] * ti.sqrt(inertia * kr)
+    return kr, cr
+
+
+@ti.func
 def servo_velocity(gain, error, stiffness, dt_servo, damping, vmax):
     """The PFC servo law of a wall in contact: v = gain / (K dt_servo + C) x error [m/s], capped
     at +-vmax (``taichidem.protocol.servo`` has it in numpy; C = 0 without viscous contacts)."""

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from taichidem.engine import walls
+from taichidem.engine import neighbors, walls
 from taichidem.engine.fields import SEGMENT_SLOTS
 from taichidem.engine.results import Contacts, Energy, WallContacts
+from taichidem.engine.world import rolling_tables
 
 
 def contacts(sim, state=None) -> Contacts:
@@ -19,17 +20,17 @@ def contacts(sim, state=None) -> Contacts:
     overlap [m], elastic normal force [N], shear spring force [N], kn, ks [N/m], contact point
     [m]. ``state``: ``World.state()`` of now, if already read."""
     w = sim.world
-    start, nbr, shear = sim.neighbor_rows()
+    start, nbr, shear, roll = neighbors.rows_to_numpy(w.slot, sim.state.current, w.disc_count, rolling=True)
     i = np.repeat(np.arange(w.disc_count, dtype=np.int64), np.diff(start))
     pos = (state or w.state())["disc_position"]
     rad = w.radius_np
     keep = i < nbr
-    i, j, shear = i[keep], nbr[keep].astype(np.int64), shear[keep]
+    i, j, shear, roll = i[keep], nbr[keep].astype(np.int64), shear[keep], roll[keep]
     d = pos[j] - pos[i]
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
     overlap = rad[i] + rad[j] - dist
     touch = overlap > 0
-    i, j, d, dist, overlap, shear = i[touch], j[touch], d[touch], dist[touch], overlap[touch], shear[touch]
+    i, j, d, dist, overlap, shear, roll = (a[touch] for a in (i, j, d, dist, overlap, shear, roll))
     n = d / dist[:, None]
     mat = w.desc.disc_material
     kn = w.pair_table[mat[i], mat[j], 0]
@@ -38,7 +39,7 @@ def contacts(sim, state=None) -> Contacts:
     return Contacts(disc_i=i, disc_j=j, body_i=body[i].astype(np.int64), body_j=body[j].astype(np.int64),
                     normal=n, overlap=overlap, normal_force=kn * overlap,
                     shear_force=shear if w.effects.friction else 0 * shear,
-                    kn=kn, ks=w.pair_table[mat[i], mat[j], 1], point=point)
+                    kn=kn, ks=w.pair_table[mat[i], mat[j], 1], point=point, rolling_moment=roll)
 
 
 def wall_contacts(sim) -> WallContacts:
@@ -50,17 +51,18 @@ def wall_contacts(sim) -> WallContacts:
     w = sim.world
     cap = SEGMENT_SLOTS * w.disc_count
     ints = np.empty(2 * cap, np.int32)
-    f = np.empty(6 * cap, np.float64)
+    f = np.empty(7 * cap, np.float64)
     k = walls.contacts_now(w.slot, ints, f)
     ints = ints[:2 * k].reshape(k, 2).astype(np.int64)
-    f = f[:6 * k].reshape(k, 6)
+    f = f[:7 * k].reshape(k, 7)
     disc, seg = ints[:, 0], ints[:, 1]
     wall = w.segments["wall"][seg].astype(np.int64)
     table = w.wall_table[w.desc.disc_material[disc], wall]
     normal, fn, fs = f[:, 1:3], table[:, 0] * f[:, 0], f[:, 5]
     force = fn[:, None] * normal + fs[:, None] * np.column_stack([normal[:, 1], -normal[:, 0]])
     return WallContacts(disc=disc, wall=wall, segment=seg, overlap=f[:, 0], normal=normal, point=f[:, 3:5],
-                        force=force, normal_force=fn, kn=table[:, 0], ks=table[:, 1], shear_force=fs)
+                        force=force, normal_force=fn, kn=table[:, 0], ks=table[:, 1], shear_force=fs,
+                        rolling_moment=f[:, 6])
 
 
 def energy(sim) -> Energy:
@@ -81,11 +83,32 @@ def energy(sim) -> Energy:
             el += 0.5 * float(np.sum(np.where(c.ks > 0, c.shear_force ** 2 / c.ks, 0.0)))
         if w.effects.wall_shear:
             el += 0.5 * float(np.sum(np.where(wc.ks > 0, wc.shear_force ** 2 / wc.ks, 0.0)))
+        if w.effects.rolling:
+            el += rolling_energy(sim, c, wc)
     g = np.asarray(w.desc.gravity, dtype=np.float64)
     height = state["body_position"][:, 0] * g[0] + state["body_position"][:, 1] * g[1]  # no BLAS
     potential = -float(np.sum(m * height)) if np.any(g != 0) else 0.0
     return Energy(kinetic=kin_t + kin_r, kinetic_translation=kin_t, kinetic_rotation=kin_r, elastic=el,
                   potential=potential, total=kin_t + kin_r + el + potential)
+
+
+def rolling_stiffness(sim, c: Contacts, wc: WallContacts) -> tuple[np.ndarray, np.ndarray]:
+    """k_r [N m/rad] of the disc-disc contacts ``c`` and the wall contacts ``wc`` (given, or
+    k_s R_eff^2; ``contact.rolling_constants``)."""
+    w = sim.world
+    mat, r = w.desc.disc_material, w.radius_np
+    pair, wall = rolling_tables(w.desc)
+    reff = r[c.disc_i] * r[c.disc_j] / (r[c.disc_i] + r[c.disc_j])
+    kr = pair[mat[c.disc_i], mat[c.disc_j], 1]
+    kw = wall[mat[wc.disc], wc.wall, 1]
+    return np.where(kr > 0, kr, c.ks * reff ** 2), np.where(kw > 0, kw, wc.ks * r[wc.disc] ** 2)
+
+
+def rolling_energy(sim, c: Contacts, wc: WallContacts) -> float:
+    """The rolling springs' energy M^2 / (2 k_r) [J per m] of the contacts ``c`` and ``wc``."""
+    kr, kw = rolling_stiffness(sim, c, wc)
+    return 0.5 * float(np.sum(np.where(kr > 0, c.rolling_moment ** 2 / kr, 0.0))) \
+        + 0.5 * float(np.sum(np.where(kw > 0, wc.rolling_moment ** 2 / kw, 0.0)))
 
 
 def unbalanced_ratio(sim) -> float:
@@ -116,8 +139,9 @@ def critical_dt(sim) -> float:
     """Critical step [s]: min over bodies of sqrt(m/K_t) and sqrt(I/K_r) (docs/physics.md), K_t
     the summed stiffness max(kn, ks) of the body's current contacts (disc and wall), K_r the same
     times the squared lever arm to the centroid (of a wall contact: the distance from the centroid
-    to the far side of the disc, an upper bound). A body with no contact counts one contact of
-    the stiffest pair its material can form, at its outermost disc."""
+    to the far side of the disc, an upper bound; with rolling resistance plus each contact's k_r).
+    A body with no contact counts one contact of the stiffest pair its material can form, at its
+    outermost disc."""
     w = sim.world
     desc = w.desc
     state = w.state()
@@ -139,6 +163,11 @@ def critical_dt(sim) -> float:
     lever = pos_d[wc.disc] - pos_b[bw]
     reach = np.linalg.norm(lever, axis=1) + desc.disc_radius[wc.disc]
     np.add.at(kr, bw, kw * reach ** 2)
+    if w.effects.rolling:   # the rolling springs turn the bodies too
+        kr_pair, kr_wall = rolling_stiffness(sim, c, wc)
+        for bodies in (c.body_i, c.body_j):
+            np.add.at(kr, bodies, kr_pair)
+        np.add.at(kr, bw, kr_wall)
     pair, wall = w.pair_table, w.wall_table
     kmax_mat = np.maximum.reduce([pair.max(axis=(1, 2)), wall.max(axis=(1, 2))])
     mat_b = desc.disc_material[desc.body_disc_start[:-1]]

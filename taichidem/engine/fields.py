@@ -219,6 +219,13 @@ class Slot:
                                       self.seg_point, self.seg_normal)
         self.seg_shear = ti.field(float)           # shear spring [N] along perp(n)
         fb.dense(ti.ij, (D, K) if self.effects.wall_shear else (1, 1)).place(self.seg_shear)
+        self.seg_roll = ti.field(float)            # rolling spring's moment [N m]
+        fb.dense(ti.ij, (D, K) if self.effects.rolling else (1, 1)).place(self.seg_roll)
+        # rolling resistance (mu_r, k_r given or 0, eta_r) per material pair and per material and wall
+        self.roll_table = ti.Vector.field(3, float)
+        fb.dense(ti.ij, (M, M) if self.effects.rolling else (1, 1)).place(self.roll_table)
+        self.wall_roll_table = ti.Vector.field(3, float)
+        fb.dense(ti.ij, (M, W) if self.effects.rolling else (1, 1)).place(self.wall_roll_table)
 
     def _body_extras(self, fb, B) -> None:
         """Kinematic flags and external loads of bodies; one element each without them."""
@@ -253,9 +260,11 @@ class Slot:
         this slot (the list fields are kernel arguments), once per growth."""
         fb = ti.FieldsBuilder()
         self.neighbor_disc = ti.field(ti.i32)
+        # per row the shear spring [N] of buffer 0 and 1 and, with rolling resistance, the
+        # rolling spring's moment [N m] of buffer 0 and 1 at 2 and 3
         self.neighbor_shear = ti.field(float)
         fb.dense(ti.ij, (2, rows)).place(self.neighbor_disc)
-        fb.dense(ti.ij, (2, rows)).place(self.neighbor_shear)
+        fb.dense(ti.ij, (4 if self.effects.rolling else 2, rows)).place(self.neighbor_shear)
         old, self._list_tree = self._list_tree, fb.finalize()
         if old is not None:
             old.destroy()

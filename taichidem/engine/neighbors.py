@@ -125,12 +125,16 @@ def scan_disc(s: ti.template(), half: ti.template(), write: ti.template(), nbr: 
                             if ti.static(write):
                                 if k < capacity:
                                     nbr[new, k] = j
-                                    if ti.static(s.effects.friction):
-                                        h = 0.0
+                                    if ti.static(s.effects.friction or s.effects.rolling):
+                                        h, hr = 0.0, 0.0
                                         for p in range(o0, o1):
                                             if nbr[old, p] == j:
                                                 h = shear[old, p]
+                                                if ti.static(s.effects.rolling):
+                                                    hr = shear[2 + old, p]
                                         shear[new, k] = h
+                                        if ti.static(s.effects.rolling):
+                                            shear[2 + new, k] = hr
                             k += 1
     return k
 
@@ -195,25 +199,33 @@ def finish_build(s: ti.template()):
 
 @ti.kernel
 def export_rows(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
-                start: I32, disc: I32, sh: F64):
+                start: I32, disc: I32, sh: F64, roll: F64):
+    """Buffer ``cur`` into numpy: row starts, neighbour discs, shear springs and (with rolling
+    resistance; else 0) rolling springs."""
     n = s.disc_count[None]
     for i in range(n + 1):
         start[i] = s.neighbor_start[cur, i]
     for k in range(s.neighbor_start[cur, n]):
         disc[k] = nbr[cur, k]
         sh[k] = ti.cast(shear[cur, k], ti.f64)
+        r = 0.0
+        if ti.static(s.effects.rolling):
+            r = shear[2 + cur, k]
+        roll[k] = ti.cast(r, ti.f64)
 
 
 @ti.kernel
 def import_rows(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
-                start: I32, disc: I32, sh: F64, build: F64):
-    """Load a list (rows, history, build positions) into buffer ``cur``."""
+                start: I32, disc: I32, sh: F64, roll: F64, build: F64):
+    """Load a list (rows, shear and rolling history, build positions) into buffer ``cur``."""
     n = s.disc_count[None]
     for i in range(n + 1):
         s.neighbor_start[cur, i] = start[i]
     for k in range(start[n]):
         nbr[cur, k] = disc[k]
         shear[cur, k] = ti.cast(sh[k], float)
+        if ti.static(s.effects.rolling):
+            shear[2 + cur, k] = ti.cast(roll[k], float)
     for i in range(n):
         s.disc_build_position[i] = ti.Vector([ti.cast(build[2 * i], float), ti.cast(build[2 * i + 1], float)])
     s.neighbor_total[None] = start[n]
@@ -229,19 +241,23 @@ def export_build(s: ti.template(), build: F64):
 def grow_list(slot, cur: int, disc_count: int, rows: int) -> None:
     """Reallocate the slot's list buffers for ``rows`` rows, keeping buffer ``cur`` (its rows,
     shear history and build positions; the walls' near lists are fields of their own)."""
-    start, disc, shear = rows_to_numpy(slot, cur, disc_count)
+    start, disc, shear, roll = rows_to_numpy(slot, cur, disc_count, rolling=True)
     build = np.empty(2 * disc_count, np.float64)
     export_build(slot, build)
     slot.alloc_list(rows)
-    import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear, build)
+    import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear, roll, build)
 
 
-def rows_to_numpy(slot, cur: int, disc_count: int):
+def rows_to_numpy(slot, cur: int, disc_count: int, *, rolling: bool = False):
     """The list in buffer ``cur`` as numpy: row starts (disc_count + 1), then the neighbour disc
-    and the shear spring force [N] of each row."""
+    and the shear spring force [N] of each row (``rolling``: and its rolling spring's moment
+    [N m], 0 without rolling resistance)."""
     start = np.empty(disc_count + 1, np.int32)
     disc = np.empty(slot.list_capacity, np.int32)
     shear = np.empty(slot.list_capacity, np.float64)
-    export_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear)
+    roll = np.empty(slot.list_capacity, np.float64)
+    export_rows(slot, slot.neighbor_disc, slot.neighbor_shear, cur, start, disc, shear, roll)
     total = int(start[-1])
+    if rolling:
+        return start, disc[:total], shear[:total], roll[:total]
     return start, disc[:total], shear[:total]

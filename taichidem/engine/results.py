@@ -64,6 +64,7 @@ class Contacts:
     (the dashpot of viscous damping is not included). shear_force: the shear spring's force [N]
     along the tangent (zero without friction). kn, ks: contact stiffnesses [N/m].
     point: contact point, shape (contact_count, 2) [m], in the middle of the overlap.
+    rolling_moment: the rolling spring's moment on disc i [N m] (zero without rolling resistance).
     """
     disc_i: np.ndarray
     disc_j: np.ndarray
@@ -76,6 +77,7 @@ class Contacts:
     kn: np.ndarray
     ks: np.ndarray
     point: np.ndarray
+    rolling_moment: np.ndarray
 
     @property
     def contact_count(self) -> int:
@@ -89,7 +91,8 @@ class WallContacts:
     unit normal from the wall to the disc centre (k, 2), contact point (k, 2) [m], force on the
     disc (k, 2) [N] (normal and shear, dashpots included), normal_force = kn x overlap [N] (the
     elastic part, pushing the wall away), kn, ks [N/m], shear_force: the shear spring's force [N]
-    (0 without wall friction). ``box`` and ``segment_walls``: the contacts of either kind alone."""
+    (0 without wall friction), rolling_moment: the rolling spring's moment on the disc [N m] (0
+    without rolling resistance). ``box`` and ``segment_walls``: the contacts of either kind alone."""
     disc: np.ndarray
     wall: np.ndarray
     segment: np.ndarray
@@ -101,6 +104,7 @@ class WallContacts:
     kn: np.ndarray
     ks: np.ndarray
     shear_force: np.ndarray
+    rolling_moment: np.ndarray
 
     @property
     def contact_count(self) -> int:

@@ -17,7 +17,7 @@ from .fields import SEGMENT_SLOTS
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 
-FORMAT_VERSION = 4   # 4: one wall system (every wall's motion, sums and control)
+FORMAT_VERSION = 5   # 4: one wall system (every wall's motion, sums and control); 5: rolling springs
 
 
 class State:
@@ -62,9 +62,11 @@ class State:
         sample growth), every wall's ``wall_motion`` (W, 6: pivot, angle, velocity, spin),
         ``wall_sums`` (W, 6: the last step's force, torque, stiffness, contacts, damping, which
         the next step's servo reads) and ``wall_control_f`` / ``wall_control_i`` (its control,
-        ``World.set_control``), the discs' near segments ``segment_near`` and their shear
-        springs and the segments' build end points ``segment_history``, the neighbour list
-        ``list_start``, ``list_disc``, ``list_shear`` [N], ``list_build_position`` (N, 2) [m],
+        ``World.set_control``), the discs' near segments ``segment_near``, their shear springs
+        and the segments' build end points ``segment_history``, their rolling springs
+        ``segment_roll``, the neighbour list
+        ``list_start``, ``list_disc``, ``list_shear`` [N], ``list_roll`` [N m] (the rows' rolling
+        springs, 0 without rolling resistance), ``list_build_position`` (N, 2) [m],
         ``wall_shift`` [m], and the scalars ``step_count``, ``time`` [s], ``dt`` [s],
         ``rebuild_count``."""
         w = self.world
@@ -78,14 +80,16 @@ class State:
         out["wall_sums"] = np.column_stack([ws["force"], ws["torque"], ws["stiffness"], ws["contacts"],
                                             ws["damping"]]).astype(np.float64)
         out["wall_control_f"], out["wall_control_i"] = w.control[0].copy(), w.control[1].copy()
-        start, disc, shear = neighbors.rows_to_numpy(slot, self.current, n)
+        start, disc, shear, roll = neighbors.rows_to_numpy(slot, self.current, n, rolling=True)
         build = np.empty(2 * n, np.float64)
         neighbors.export_build(slot, build)
         ints = np.empty((SEGMENT_SLOTS + 1) * n, np.int32)
         hist = np.empty(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
-        walls.read_history(slot, ints, hist)
-        out.update(list_start=start, list_disc=disc, list_shear=shear,
+        roll_w = np.empty(SEGMENT_SLOTS * n, np.float64)
+        walls.read_history(slot, ints, hist, roll_w)
+        out.update(list_start=start, list_disc=disc, list_shear=shear, list_roll=roll,
                    list_build_position=build.reshape(n, 2), segment_near=ints, segment_history=hist,
+                   segment_roll=roll_w,
                    wall_shift=np.float64(slot.wall_shift[None]),
                    step_count=np.int64(self.step_count), time=np.float64(self.time),
                    dt=np.float64(self.dt), rebuild_count=np.int64(self.rebuild_count),
@@ -125,13 +129,15 @@ class State:
         neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.current, start,
                               np.ascontiguousarray(d["list_disc"], np.int32),
                               np.ascontiguousarray(d["list_shear"], np.float64),
+                              np.ascontiguousarray(d["list_roll"], np.float64),
                               np.ascontiguousarray(np.ravel(d["list_build_position"]), np.float64))
         w.set_control(np.asarray(d["wall_control_f"], np.float64), np.asarray(d["wall_control_i"], np.int64))
         m = np.asarray(d["wall_motion"], np.float64)
         w.set_wall_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
         w.set_wall_sums(np.asarray(d["wall_sums"], np.float64))
         walls.write_history(slot, np.ascontiguousarray(d["segment_near"], np.int32),
-                            np.ascontiguousarray(d["segment_history"], np.float64))
+                            np.ascontiguousarray(d["segment_history"], np.float64),
+                            np.ascontiguousarray(d["segment_roll"], np.float64))
         # set_wall_motion placed the end points from the saved poses; the wall shift since the
         # last rebuild is the one saved
         slot.wall_shift[None] = float(d["wall_shift"])
@@ -167,16 +173,19 @@ def shrink(d: dict, keep_b: np.ndarray, keep_d: np.ndarray) -> dict:
     out["list_start"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     out["list_disc"] = renumber[disc[row]].astype(np.int32)
     out["list_shear"] = np.asarray(d["list_shear"])[row]
+    out["list_roll"] = np.asarray(d["list_roll"])[row]
     K = SEGMENT_SLOTS
     out["segment_near"] = np.asarray(d["segment_near"]).reshape(n, K + 1)[keep_d].ravel()
     hist = np.asarray(d["segment_history"])
     out["segment_history"] = np.concatenate([hist[:K * n].reshape(n, K)[keep_d].ravel(), hist[K * n:]])
+    out["segment_roll"] = np.asarray(d["segment_roll"]).reshape(n, K)[keep_d].ravel()
     return out
 
 
 _KEYS = ("body_position", "body_angle", "body_velocity", "body_spin", "disc_position", "disc_radius",
          "disc_offset", "wall_motion", "wall_sums", "wall_control_f", "wall_control_i", "segment_near",
-         "segment_history", "list_start", "list_disc", "list_shear", "list_build_position", "wall_shift",
+         "segment_history", "segment_roll", "list_start", "list_disc", "list_shear", "list_roll", "list_build_position",
+         "wall_shift",
          "step_count", "time", "dt", "rebuild_count", "format_version")
 
 

@@ -48,7 +48,16 @@ damping, rotation or clump code.
 
 import taichi as ti
 
-from .contact import cross2, damped_normal, dashpot, shear_force, spin_velocity, with_sign_of
+from .contact import (
+    cross2,
+    damped_normal,
+    dashpot,
+    rolling_constants,
+    rolling_moment,
+    shear_force,
+    spin_velocity,
+    with_sign_of,
+)
 from .exact import finite, sincos
 from .fields import NO_BODY
 from .motion import apply_motion
@@ -78,7 +87,8 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
                wi, massi, dt, zs, prop0):
     """The contact of row k (disc i with disc j = nbr[cur, k]): returns (touching, j, force on i
     [N], torque on i about its centre [N m], torque on j about its centre [N m]); updates the
-    row's shear spring (0 once the pair is apart). With viscous damping a contact also acts in
+    row's shear spring and, with rolling resistance, its rolling spring (``shear[2 + cur, k]``;
+    both 0 once the pair is apart). With viscous damping a contact also acts in
     the step it begins or ends in (``contact.damped_normal``): pairs up to 2 % of the radius
     sum apart are looked at."""
     j = nbr[cur, k]
@@ -101,7 +111,7 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
         fn_spring = prop[0] * overlap
         fn = fn_spring
         acts = True  # without damping the distance test above is the contact
-        if ti.static(s.effects.viscous or s.effects.friction):
+        if ti.static(s.effects.viscous or s.effects.friction or s.effects.rolling):
             bj = j
             if ti.static(s.effects.clumps):
                 bj = s.disc_body[j]
@@ -140,12 +150,30 @@ def pair_force(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur, 
                     tq_i = a * ftot
                     tq_j = (dist - a) * ftot  # the force on j is -ftot t, at (a - dist) n from its centre
                 shear[cur, k] = spring
+            if ti.static(s.effects.rolling):
+                mspring = 0.0
+                if acts:
+                    rp = s.roll_table[0, 0]
+                    if ti.static(s.multi_material):
+                        rp = s.roll_table[mi, s.disc_material[j]]
+                    rj = s.disc_radius[j]
+                    reff = ri * rj / rsum
+                    ii = s.body_inertia[bi] + massi * ri * ri
+                    ij = s.body_inertia[bj] + s.body_mass[bj] * rj * rj
+                    kr, cr = rolling_constants(rp, prop[1], reff, ii * ij / (ii + ij))
+                    mspring, moment = rolling_moment(shear[2 + cur, k], wi - s.body_spin[bj], dt, kr,
+                                                     rp[0] * reff * ti.max(fn_spring, 0.0), cr)
+                    tq_i += moment
+                    tq_j -= moment
+                shear[2 + cur, k] = mspring
         if acts:
             f -= fn * n
         touching = acts
     else:
         if ti.static(s.effects.friction):
             shear[cur, k] = 0.0
+        if ti.static(s.effects.rolling):
+            shear[2 + cur, k] = 0.0
     return touching, j, f, tq_i, tq_j
 
 

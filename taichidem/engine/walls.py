@@ -52,7 +52,16 @@ the last rebuild goes into ``wall_shift``.
 """
 import taichi as ti
 
-from .contact import cross2, servo_dashpot, servo_phase, servo_velocity, spin_velocity, wall_contact
+from .contact import (
+    cross2,
+    rolling_constants,
+    rolling_moment,
+    servo_dashpot,
+    servo_phase,
+    servo_velocity,
+    spin_velocity,
+    wall_contact,
+)
 from .exact import sincos
 from .fields import SEGMENT_SLOTS
 
@@ -194,6 +203,16 @@ def wall_contacts(s: ti.template()):
                         fk += fsh
                         tq += tqw
                     s.seg_shear[i, k] = spring
+                if ti.static(s.effects.rolling):
+                    mspring = 0.0
+                    if acts:
+                        rp = s.wall_roll_table[mi, w]
+                        prop = s.wall_table[mi, w]
+                        kr, cr = rolling_constants(rp, prop[1], ri, s.body_inertia[bi] + massi * ri * ri)
+                        mspring, moment = rolling_moment(s.seg_roll[i, k], wi - s.wall_spin[w], dt, kr,
+                                                         rp[0] * ri * ti.max(prop[0] * overlap, 0.0), cr)
+                        tq += moment
+                    s.seg_roll[i, k] = mspring
                 if acts:
                     fk += fn * n
                     s.seg_point[i, k] = xc
@@ -203,6 +222,8 @@ def wall_contacts(s: ti.template()):
             else:
                 if ti.static(s.effects.wall_shear):
                     s.seg_shear[i, k] = 0.0
+                if ti.static(s.effects.rolling):
+                    s.seg_roll[i, k] = 0.0
             s.seg_force[i, k] = fk
             s.seg_overlap[i, k] = overlap
             f += fk
@@ -311,6 +332,7 @@ def find_near_segments(s: ti.template()):
         old_count = s.seg_near_count[i]
         old_id = ti.Vector([-1] * SEGMENT_SLOTS, ti.i32)
         old_shear = ti.Vector([0.0] * SEGMENT_SLOTS)
+        old_roll = ti.Vector([0.0] * SEGMENT_SLOTS)
         # the last step's contact of each slot, kept with its segment (reports and sums read
         # them until the next step writes them again)
         old_overlap = ti.Vector([0.0] * SEGMENT_SLOTS)
@@ -320,6 +342,8 @@ def find_near_segments(s: ti.template()):
                 old_id[k] = s.seg_near[i, k]
                 if ti.static(s.effects.wall_shear):
                     old_shear[k] = s.seg_shear[i, k]
+                if ti.static(s.effects.rolling):
+                    old_roll[k] = s.seg_roll[i, k]
                 old_overlap[k] = s.seg_overlap[i, k]
                 for c in ti.static(range(2)):
                     old_vec[k, c] = s.seg_force[i, k][c]
@@ -342,15 +366,17 @@ def find_near_segments(s: ti.template()):
             if near:
                 if k < SEGMENT_SLOTS:
                     s.seg_near[i, k] = sg
-                    h, ov = 0.0, 0.0
+                    h, hr, ov = 0.0, 0.0, 0.0
                     v = ti.Vector([0.0] * 6)
                     for q in ti.static(range(SEGMENT_SLOTS)):
                         if old_id[q] == sg:
-                            h, ov = old_shear[q], old_overlap[q]
+                            h, hr, ov = old_shear[q], old_roll[q], old_overlap[q]
                             for c in ti.static(range(6)):
                                 v[c] = old_vec[q, c]
                     if ti.static(s.effects.wall_shear):
                         s.seg_shear[i, k] = h
+                    if ti.static(s.effects.rolling):
+                        s.seg_roll[i, k] = hr
                     s.seg_overlap[i, k] = ov
                     s.seg_force[i, k] = ti.Vector([v[0], v[1]])
                     s.seg_point[i, k] = ti.Vector([v[2], v[3]])
@@ -399,6 +425,18 @@ def upload_walls(s: ti.template(), f: F64, ints: I32, ns: ti.i32, nw: ti.i32, m:
     for p, w in ti.ndrange(m, nw):
         for c in ti.static(range(4)):
             s.wall_table[p, w][c] = ti.cast(f[6 * ns + 2 * nw + (p * nw + w) * 4 + c], float)
+
+
+@ti.kernel
+def upload_rolling(s: ti.template(), f: F64, m: ti.i32, nw: ti.i32):
+    """The rolling resistance tables (mu_r, k_r given or 0, eta_r): per material pair (m x m),
+    then per material and wall (m x nw)."""
+    for p, q in ti.ndrange(m, m):
+        for c in ti.static(range(3)):
+            s.roll_table[p, q][c] = ti.cast(f[(p * m + q) * 3 + c], float)
+    for p, w in ti.ndrange(m, nw):
+        for c in ti.static(range(3)):
+            s.wall_roll_table[p, w][c] = ti.cast(f[3 * m * m + (p * nw + w) * 3 + c], float)
 
 
 @ti.kernel
@@ -475,7 +513,8 @@ def read_segments(s: ti.template(), f: F64):
 @ti.kernel
 def contacts_now(s: ti.template(), ints: I32, f: F64) -> ti.i32:
     """The disc-wall contacts at the discs' positions now (overlap > 0), in candidate order:
-    disc, segment (2 ints); overlap, normal (2), point (2), shear spring (6 floats)."""
+    disc, segment (2 ints); overlap, normal (2), point (2), shear spring, rolling spring (7
+    floats)."""
     k_out = 0
     ti.loop_config(serialize=True)
     for c in range(s.wall_candidate_total[None]):
@@ -490,22 +529,25 @@ def contacts_now(s: ti.template(), ints: I32, f: F64) -> ti.i32:
             if counts and dist < ri:
                 overlap = ri - dist
                 xc = xi - (ri - 0.5 * overlap) * n
-                sh = 0.0
+                sh, hr = 0.0, 0.0
                 if ti.static(s.effects.wall_shear):
                     sh = s.seg_shear[i, k]
+                if ti.static(s.effects.rolling):
+                    hr = s.seg_roll[i, k]
                 ints[2 * k_out] = i
                 ints[2 * k_out + 1] = sg
-                vals = ti.Vector([overlap, n[0], n[1], xc[0], xc[1], sh])
-                for q in ti.static(range(6)):
-                    f[6 * k_out + q] = ti.cast(vals[q], ti.f64)
+                vals = ti.Vector([overlap, n[0], n[1], xc[0], xc[1], sh, hr])
+                for q in ti.static(range(7)):
+                    f[7 * k_out + q] = ti.cast(vals[q], ti.f64)
                 k_out += 1
     return k_out
 
 
 @ti.kernel
-def read_history(s: ti.template(), ints: I32, f: F64) -> ti.i32:
-    """For a checkpoint: per disc its near count and segment ids (1 + K ints) and shear springs
-    (K floats); the segment build end points (4 per segment) after them in ``f``; returns the
+def read_history(s: ti.template(), ints: I32, f: F64, roll: F64) -> ti.i32:
+    """For a checkpoint: per disc its near count and segment ids (1 + K ints), shear springs
+    (K floats) and rolling springs (K floats in ``roll``, 0 without rolling resistance); the
+    segment build end points (4 per segment) after the shear springs in ``f``; returns the
     candidate count."""
     n = s.disc_count[None]
     K = ti.static(SEGMENT_SLOTS)
@@ -513,10 +555,13 @@ def read_history(s: ti.template(), ints: I32, f: F64) -> ti.i32:
         ints[(K + 1) * i] = s.seg_near_count[i]
         for k in ti.static(range(K)):
             ints[(K + 1) * i + 1 + k] = s.seg_near[i, k]
-            h = 0.0
+            h, hr = 0.0, 0.0
             if ti.static(s.effects.wall_shear):
                 h = s.seg_shear[i, k]
+            if ti.static(s.effects.rolling):
+                hr = s.seg_roll[i, k]
             f[K * i + k] = ti.cast(h, ti.f64)
+            roll[K * i + k] = ti.cast(hr, ti.f64)
     for sg in range(s.segment_count[None]):
         for c in ti.static(range(2)):
             f[K * n + 4 * sg + c] = ti.cast(s.seg_a_build[sg][c], ti.f64)
@@ -525,7 +570,7 @@ def read_history(s: ti.template(), ints: I32, f: F64) -> ti.i32:
 
 
 @ti.kernel
-def write_history(s: ti.template(), ints: I32, f: F64):
+def write_history(s: ti.template(), ints: I32, f: F64, roll: F64):
     """The inverse of ``read_history``; the candidate list is rebuilt from the near counts in
     disc order (as the rebuild writes it)."""
     n = s.disc_count[None]
@@ -536,6 +581,8 @@ def write_history(s: ti.template(), ints: I32, f: F64):
             s.seg_near[i, k] = ints[(K + 1) * i + 1 + k]
             if ti.static(s.effects.wall_shear):
                 s.seg_shear[i, k] = ti.cast(f[K * i + k], float)
+            if ti.static(s.effects.rolling):
+                s.seg_roll[i, k] = ti.cast(roll[K * i + k], float)
     for sg in range(s.segment_count[None]):
         s.seg_a_build[sg] = ti.Vector([ti.cast(f[K * n + 4 * sg], float), ti.cast(f[K * n + 4 * sg + 1], float)])
         s.seg_b_build[sg] = ti.Vector([ti.cast(f[K * n + 4 * sg + 2], float), ti.cast(f[K * n + 4 * sg + 3], float)])

@@ -61,6 +61,27 @@ def contact_tables(desc: WorldDescription):
     return pair, wall
 
 
+def rolling_tables(desc: WorldDescription):
+    """Rolling resistance per material pair (M, M, 3) and per material and wall (M, W, 3):
+    mu_r, k_r [N m/rad] given (0: k_s R_eff^2 per contact), eta_r (``Material``: a pair takes the
+    smaller mu_r and eta_r and the softer given k_r; a wall contact the smaller mu_r of the disc
+    and the wall, the disc's k_r and eta_r)."""
+    mats = desc.materials
+    walls = (*desc.walls, *desc.segment_walls)
+    pair = np.zeros((len(mats), len(mats), 3))
+    for a, ma in enumerate(mats):
+        for b, mb in enumerate(mats):
+            given = [k for k in (ma.rolling_stiffness, mb.rolling_stiffness) if k is not None]
+            pair[a, b] = (min(ma.rolling_friction, mb.rolling_friction), min(given) if given else 0.0,
+                          min(ma.rolling_damping, mb.rolling_damping))
+    wall = np.zeros((len(mats), len(walls), 3))
+    for a, ma in enumerate(mats):
+        for w, wl in enumerate(walls):
+            wall[a, w] = (min(ma.rolling_friction, wl.rolling_friction), ma.rolling_stiffness or 0.0,
+                          ma.rolling_damping)
+    return pair, wall
+
+
 #: the box walls are walls 0..3 of the one wall system (left, right, bottom, top)
 BOX_WALLS = 4
 
@@ -269,6 +290,10 @@ class World:
             start[BOX_WALLS + k] = sw.motion.velocity_at(0.0)   # (vx, vy, spin) at t = 0
         self.set_wall_motion(pivot=seg["pivot"], angle=np.zeros(nw), velocity=start[:, :2], spin=start[:, 2])
         self.set_control(*default_control(self.desc))
+        if self.effects.rolling:
+            pair, wall = rolling_tables(self.desc)
+            walls.upload_rolling(self.slot, np.ascontiguousarray(np.concatenate([pair.ravel(), wall.ravel()])),
+                                 self.material_count, nw)
 
     def _upload_motion(self) -> None:
         """The movers of ``self.motions`` (``motions_of``) into the slot."""

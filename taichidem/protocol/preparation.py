@@ -10,7 +10,8 @@ Method (documented, deterministic for a seed):
 2. Place their circumscribed circles, largest first, at random without overlap at a reduced scale
    s0 (random sequential addition on a grid), each polygon at a random orientation.
 3. Radius expansion (as PFC): scale every clump (disc offsets and radii) from s0 to 1 in stages,
-   cycling the DEM between stages with friction off (``growth_friction``, default 0) and local
+   cycling the DEM between stages with friction off (``growth_friction``, default 0; no rolling
+   resistance) and local
    damping, walls fixed. Mass and inertia stay at their full-size values, so only geometry
    changes. Frictionless growth gives the densest random packing at the target porosity; a
    frictional one stays looser once stressed (a looser sample contracts more when sheared).
@@ -179,7 +180,7 @@ def make_sample(spec: SampleSpec, *, progress=None, stop=None) -> Sample:
     scale0 = min(1.0, math.sqrt(0.42 / circle_fraction))
     centres = place_circles(radii, spec.width, spec.height, rng, scale=scale0)
 
-    grow_mat = replace(spec.material, friction=spec.growth_friction)
+    grow_mat = replace(spec.material, friction=spec.growth_friction, rolling_friction=0.0)
     walls = box_walls(spec.width, spec.height, kn_lateral=spec.wall_kn_lateral,
                       kn_platen=spec.wall_kn_platen)
     b = WorldBuilder(materials=(grow_mat,), walls=walls)

@@ -73,6 +73,8 @@ FEATURES = {
     "segment_walls": "segment walls (drums, hoppers: not exported; the deck has the four box walls)",
     "kinematic_bodies": "kinematic or held bodies (not exported as such)",
     "external_loads": "external forces and torques on bodies",
+    "rolling_resistance": ("rolling resistance (PFC's rrlinear law; pair granular's rolling sds is not "
+                           "cross-checked against it, so it is not exported)"),
 }
 TESTED_VERSION = "22 Jul 2025"
 
@@ -134,6 +136,9 @@ def unsupported_features(desc, state) -> dict:
         out["kinematic_bodies"] = f"{FEATURES['kinematic_bodies']}: {int(np.sum(desc.body_kinematic))} bodies"
     if any(a is not None and np.any(np.asarray(a) != 0) for a in (desc.body_force, desc.body_torque)):
         out["external_loads"] = FEATURES["external_loads"]
+    mu_r = sorted({m.rolling_friction for m in desc.materials if m.rolling_friction > 0})
+    if mu_r:
+        out["rolling_resistance"] = f"{FEATURES['rolling_resistance']}: mu_r = {', '.join(f'{v:g}' for v in mu_r)}"
     v = np.asarray(state["wall_velocity"], np.float64)
     if np.any(v != 0):
         moving = ", ".join(f"{WALL_NAMES[k]} {v[k]:+.3g} m/s" for k in range(4) if v[k] != 0)
@@ -142,8 +147,8 @@ def unsupported_features(desc, state) -> dict:
 
 
 def _tables(desc):
-    """Disc-disc (M, M, 4) and disc-wall (M, 4, 4) kn, ks, mu, zeta_n: the engine's own tables
-    (series stiffness, the smaller friction)."""
+    """Disc-disc (M, M, 4) and disc-wall (M, W, 4; the box walls first) kn, ks, mu, zeta_n: the
+    engine's own tables (series stiffness, the smaller friction)."""
     from taichidem.engine.world import contact_tables  # imports Taichi, starts nothing
     return contact_tables(desc)
 

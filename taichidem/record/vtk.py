@@ -18,7 +18,8 @@ What a frame holds (SI units, docs/physics.md; the model is 2D, z = 0):
   (centre to centre) with ``normal_force`` [N], ``shear_force`` [N] (signed, along the tangent
   of the normal from the lower disc index), ``sliding`` (1 where |shear| >= mu x normal, within
   1e-9 relative: at the Coulomb cap; a frictionless contact counts as sliding), ``overlap``
-  [m] and the two ``body`` ids.
+  [m], ``rolling_moment`` [N m] (the rolling spring's moment on the lower disc index, 0 without
+  rolling resistance) and the two ``body`` ids.
 - walls file: the four walls (left, right, bottom, top) as line cells spanning the box, with
   ``wall``, ``force`` [N] (compression positive), ``position`` [m], ``velocity`` [m/s] and
   ``contacts``.
@@ -105,6 +106,7 @@ def vtk_frame(sim) -> dict:
                 contact_disc=np.stack([c.disc_i, c.disc_j], axis=1).astype(np.int64),
                 contact_body=np.stack([c.body_i, c.body_j], axis=1).astype(np.int64),
                 normal_force=c.normal_force, shear_force=c.shear_force, overlap=c.overlap,
+                rolling_moment=c.rolling_moment,
                 sliding=sliding.astype(np.int64),
                 walls=now["wall_position"], wall_force=loads.box_force, wall_velocity=now["wall_velocity"],
                 wall_contacts=loads.contact_count[:4],
@@ -151,6 +153,7 @@ def write_frame(path, frame: dict) -> list[Path]:
                         contact_force=_xyz(frame["contact_force"])),
         cell_data=dict(normal_force=[frame["normal_force"]], shear_force=[frame["shear_force"]],
                        sliding=[frame["sliding"]], overlap=[frame["overlap"]],
+                       rolling_moment=[frame["rolling_moment"]],
                        body_i=[frame["contact_body"][:, 0]], body_j=[frame["contact_body"][:, 1]]))
     out = [_write_mesh(paths["discs"], discs)]
     xl, xr, yb, yt = (float(v) for v in frame["walls"])

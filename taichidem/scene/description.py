@@ -87,6 +87,7 @@ class WorldDescription:
         wall_shear = any(w.friction > 0 and w.ks > 0 for w in (*self.walls, *self.segment_walls)) and \
             any(m.friction > 0 and m.ks > 0 for m in mats)
         clumps = bool(np.any(np.diff(self.body_disc_start) > 1))
+        rolling = any(m.rolling_friction > 0 for m in mats)
         external = any(a is not None and np.any(np.asarray(a) != 0)
                        for a in (self.body_force, self.body_torque))
         turns = any(is_function(m.components[2]) or m.components[2] != 0.0 for _, m in self.body_motion)
@@ -98,11 +99,12 @@ class WorldDescription:
             local_damping=bool(self.local_damping > 0),
             clumps=clumps,
             # a body turns if a torque can act on it or if it was given a spin to start with
-            rotation=bool(friction or wall_shear or clumps or np.any(self.body_spin != 0) or turns
+            rotation=bool(friction or wall_shear or rolling or clumps or np.any(self.body_spin != 0) or turns
                           or (self.body_torque is not None and np.any(np.asarray(self.body_torque) != 0))),
             kinematic=bool(self.body_kinematic is not None and np.any(self.body_kinematic)),
             external=external,
-            motion=bool(self.body_motion) or any(w.motion.timed for w in self.segment_walls))
+            motion=bool(self.body_motion) or any(w.motion.timed for w in self.segment_walls),
+            rolling=rolling)
 
     def with_options(self, **kw) -> WorldDescription:
         """A copy with scene options replaced (gravity, damping, walls, materials)."""

@@ -1,7 +1,8 @@
 """Effects: the compile-time switches of the step (an effect that is off costs nothing).
 
 Owns: ``Effects`` (gravity, friction, wall shear, viscous damping, local damping, clumps,
-rotation, kinematic bodies, external loads, motion as a function of time), derived from a
+rotation, kinematic bodies, external loads, motion as a function of time, rolling resistance),
+derived from a
 description by ``WorldDescription.effects()``.
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ class Effects:
     kinematic: bool = False         # some body moves as prescribed (or is held), whatever the forces
     external: bool = False          # external forces / torques on bodies
     motion: bool = False            # some segment wall or held body moves by a function of time
+    rolling: bool = False           # rolling resistance (some material has rolling_friction > 0)
 
     def names_on(self) -> list[str]:
         return [k for k, v in self.__dict__.items() if v]

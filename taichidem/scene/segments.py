@@ -65,6 +65,7 @@ class SegmentWall:
     servo_direction: tuple | None = None
     servo_speed: float = 1.0
     name: str = ""
+    rolling_friction: float = 0.0
 
     def __post_init__(self):
         try:
@@ -86,6 +87,7 @@ class SegmentWall:
         check_range("SegmentWall.kn", self.kn, low=0, low_open=True)
         check_range("SegmentWall.ks", self.ks, low=0)
         check_range("SegmentWall.friction", self.friction, low=0)
+        check_range("SegmentWall.rolling_friction", self.rolling_friction, low=0)
         try:
             motion = Motion(velocity=self.velocity, spin=self.spin, displacement=self.displacement,
                             rotation=self.rotation)

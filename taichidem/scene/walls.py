@@ -25,12 +25,14 @@ INWARD_SIGN = (1.0, -1.0, 1.0, -1.0)
 @dataclass(frozen=True)
 class Wall:
     """One axis-aligned wall (PFC wall properties): position [m] along its axis, kn, ks [N/m],
-    friction [-], velocity [m/s] along its axis (world sign)."""
+    friction [-], velocity [m/s] along its axis (world sign), rolling_friction mu_r [-] (a disc
+    contact takes the smaller of the disc's and the wall's; ``Material``)."""
     position: float
     kn: float = 1.0e8
     ks: float = 0.0
     friction: float = 0.0
     velocity: float = 0.0
+    rolling_friction: float = 0.0
 
     def __post_init__(self):
         check_range("wall.position", self.position)
@@ -38,6 +40,7 @@ class Wall:
         check_range("wall.ks", self.ks, low=0)
         check_range("wall.friction", self.friction, low=0)
         check_range("wall.velocity", self.velocity)
+        check_range("wall.rolling_friction", self.rolling_friction, low=0)
 
 
 def box_walls(width: float, height: float, *, kn_lateral=paper.WALL_KN_LATERAL,

@@ -30,12 +30,25 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from taichidem.engine import runtime
 from taichidem.record.identity import conditions
 from taichidem.scene.walls import box_walls
+
+
+def _non_negative(text: str) -> float:
+    """A flag value >= 0 (the rolling friction)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a number") from None
+    if not value >= 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text}: out of range, allowed [0, inf)")
+    return value
+
 
 _TILES: dict = {}
 _TILE_FILE: str | None = None   # --tiles: the patches kept in (or taken from) this file
@@ -59,11 +72,12 @@ def _tile(clumps: bool):
     return _TILES[clumps]
 
 
-def packing(disc_target: int, *, clumps: bool):
+def packing(disc_target: int, *, clumps: bool, rolling_friction: float = 0.0):
     """A dense packing of about ``disc_target`` discs: copies of one settled patch side by side
     (the walls between copies removed: the packing stays confined at the patch's stress), inside
     walls around the whole. Friction 0.5 with
-    history, local damping 0.7, no gravity. Returns a WorldDescription."""
+    history, local damping 0.7, no gravity; ``rolling_friction`` > 0: the discs' mu_r (the
+    rolling resistance law compiled in). Returns a WorldDescription."""
 
     from taichidem.sample.builder import WorldBuilder
     tile = _tile(clumps)
@@ -73,8 +87,8 @@ def packing(disc_target: int, *, clumps: bool):
     count = nx * ny
     size = tile.walls[1].position - tile.walls[0].position
     pitch = size
-    b = WorldBuilder(materials=tile.materials,
-                     walls=box_walls(nx * pitch, ny * pitch, kn_lateral=1e8, kn_platen=1e8))
+    mats = tuple(replace(m, rolling_friction=rolling_friction) for m in tile.materials)
+    b = WorldBuilder(materials=mats, walls=box_walls(nx * pitch, ny * pitch, kn_lateral=1e8, kn_platen=1e8))
     k = 0
     for j in range(ny):
         for i in range(nx):
@@ -127,9 +141,9 @@ def time_split(run) -> dict:
 
 
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
-             precision: str, profile: bool = False, mode: str = "serial") -> dict:
+             precision: str, profile: bool = False, mode: str = "serial", rolling_friction: float = 0.0) -> dict:
     from taichidem.engine import Simulation
-    desc = packing(disc_target, clumps=clumps)
+    desc = packing(disc_target, clumps=clumps, rolling_friction=rolling_friction)
     sim = Simulation(desc, safety=0.3, mode=mode, max_overlap=None)
     sim.run(1000)  # compile, and let the seams between copies relax
     times = []
@@ -145,7 +159,8 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
     rebuilds_per_run = (sim.rebuild_count - 5 - r0)
     med = statistics.median(times)
     c = sim.contacts()
-    out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}", discs=desc.disc_count,
+    rolling = f"-rolling{rolling_friction:g}" if rolling_friction else ""
+    out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}{rolling}", discs=desc.disc_count,
                mode=mode, parts=sim.parts,
                bodies=desc.body_count, clumps=clumps, threads=threads, precision=precision,
                steps=steps, disc_steps_per_s=desc.disc_count * steps / med,
@@ -250,6 +265,8 @@ def main(argv=None) -> int:
     p.add_argument("--precision", choices=["f64", "f32"], default="f64")
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu")
     p.add_argument("--no-clumps", action="store_true", help="discs only")
+    p.add_argument("--rolling-friction", type=_non_negative, default=0.0, metavar="MU_R",
+                   help="the discs' rolling friction mu_r (default 0: the rolling law compiled out)")
     p.add_argument("--mode", choices=["serial", "parts", "parallel", "cpu", "all"], default="cpu",
                    help="step kernels: serial (many steps per launch on one thread), parts (one launch "
                         "per step, the world split over the threads), parallel (one launch per step, loops "
@@ -343,7 +360,7 @@ def main(argv=None) -> int:
                 steps = args.steps or int(min(2000, max(200, 2e7 / n)))
                 cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
                                       threads=args.threads, precision=args.precision, profile=args.profile,
-                                      mode=mode))
+                                      mode=mode, rolling_friction=args.rolling_friction))
                 if not args.json:
                     c = cases[-1]
                     print(f"{c['name']:>16} {c['mode']:>8}  bodies={c['bodies']:>6}  "

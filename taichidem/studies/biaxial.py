@@ -24,7 +24,7 @@ import shutil
 import sys
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime
 from pathlib import Path
 
@@ -41,7 +41,7 @@ from taichidem.record.identity import conditions
 from taichidem.record.runs import RunFolder, one_line_short
 from taichidem.record.summary import write_summary
 from taichidem.record.vtk import VtkCapture
-from taichidem.sample.packing import SampleSpec
+from taichidem.sample.packing import PAPER_MATERIAL, SampleSpec
 from taichidem.show.capture import GIF_CONSOLIDATION_FRAMES, GIF_FRAME_BYTES, GIF_SIZE_CAP, GifCapture
 from taichidem.studies import ensemble
 
@@ -90,11 +90,17 @@ def settings_of(args) -> dict:
     return dict(preset=args.preset, box=[box["width"], box["height"]], edges=[int(e) for e in args.edges],
                 seed=int(args.seed), seeds=seeds_of(args), element_size=float(args.element_size),
                 growth_friction=float(args.growth_friction),
+                rolling_friction=float(getattr(args, "rolling_friction", 0.0)),
                 strain_rate=float(args.strain_rate or BiaxialSpec.strain_rate),
                 confining_stress=float(args.confining_stress or BiaxialSpec.confining_stress),
                 max_strain=float(args.max_strain), record_strain=record_strain_for(args.max_strain),
                 servo_interval=int(args.servo_interval or SERVO_INTERVAL[args.preset]),
                 arch=args.arch, fast_math=bool(args.fast_math))
+
+
+def material_of(settings: dict):
+    """The particles' material of a run: the paper's, with the run's rolling friction (0: none)."""
+    return replace(PAPER_MATERIAL, rolling_friction=float(settings.get("rolling_friction", 0.0)))
 
 
 def seeds_of(args) -> list[int]:
@@ -201,7 +207,7 @@ def run_in_process(settings: dict, out: Path, fp: str, *, plans: dict | None = N
             log(f"{sid}: finished before, kept")
             continue
         spec = SampleSpec(edges=edges, seed=settings["seed"], element_size=settings["element_size"],
-                          growth_friction=settings["growth_friction"], **preset)
+                          growth_friction=settings["growth_friction"], material=material_of(settings), **preset)
         with warnings.catch_warnings():
             # the protocol's warnings arrive as events too, printed as one line each
             warnings.simplefilter("ignore", InertialNumberWarning)
@@ -344,7 +350,8 @@ def run_as_tasks(settings: dict, out: Path, fp: str, *, workers: int | None = No
     proto = protocol_of(settings)
     seeds = settings["seeds"]
     tasks = [ensemble.Task(sample_id(e), SampleSpec(edges=e, seed=seed, element_size=settings["element_size"],
-                                                    growth_friction=settings["growth_friction"], **preset),
+                                                    growth_friction=settings["growth_friction"],
+                                                    material=material_of(settings), **preset),
                            proto, folder=None if len(seeds) > 1 else sample_id(e),
                            fast_math=settings["fast_math"])
              for seed in seeds for e in settings["edges"]]
