@@ -1,7 +1,8 @@
 """Matplotlib figures of a biaxial study (the paper's Fig. 4-6 equivalents), written as PNG.
 
 Owns: Fig. 5a (q vs eps_a), Fig. 5b (eps_v vs eps_a), Fig. 6a (peak q per sample), Fig. 6b
-(peak phi per sample) and Fig. 4 (the samples drawn from their descriptions). Reads plain
+(peak phi per sample), Fig. 4 (the samples drawn from their descriptions) and the rolling study's
+figure (peak q and phi of discs against mu_r beside the clumps' bands). Reads plain
 numpy/dict data only; never touches Taichi. Figures are ``matplotlib.figure.Figure`` objects
 drawn off-screen (no pyplot, no backend chosen at import: the caller's matplotlib stays as it
 was); each function creates the folder it writes to. Every PNG is written atomically
@@ -128,4 +129,36 @@ def sample_figure(descriptions: list, titles: list[str], path, *, dpi=110) -> Pa
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return save_figure(fig, path, dpi=dpi)
+
+
+def rolling_figure(groups: dict, mu_r, shapes, path, *, dpi=110) -> Path:
+    """Peak q and peak phi of the rolling-resistance study (``taichidem.studies.rolling``): the
+    disc groups ``D-mu<mu_r>`` against mu_r with their 95 % intervals, and each clump sample
+    S-k of ``shapes`` as a band (its 95 % interval) across the plot."""
+    fig = Figure(figsize=(9.0, 3.6))
+    axes = fig.subplots(1, 2)
+    ids = {4: "S-1", 6: "S-2", 8: "S-3"}
+    for ax, key, scale, label in ((axes[0], "peak_q_Pa", 1e-6, "peak deviatoric stress [MPa]"),
+                                  (axes[1], "peak_phi_deg", 1.0, "peak friction angle [deg]")):
+        mus = [m for m in mu_r if f"D-mu{m:g}" in groups]
+        mean = np.array([groups[f"D-mu{m:g}"][key]["mean"] for m in mus]) * scale
+        ci = np.array([groups[f"D-mu{m:g}"][key]["ci95"] for m in mus], np.float64) * scale
+        err = np.nan_to_num(np.abs(np.stack([mean - ci[:, 0], ci[:, 1] - mean])), nan=0.0) if len(mus) else None
+        ax.errorbar(mus, mean, yerr=err, fmt="o-", color=COLORS[0], capsize=3, label="discs")
+        for n in shapes:
+            sid = ids.get(n, f"S-n{n}")
+            if sid not in groups:
+                continue
+            lo, hi = (scale * v for v in groups[sid][key]["ci95"])
+            m = scale * groups[sid][key]["mean"]
+            color = COLORS.get(n, "#8e44ad")
+            ax.axhline(m, color=color, lw=1.2, label=f"{sid} ({n}-gons)")
+            if np.isfinite(lo) and np.isfinite(hi):
+                ax.axhspan(lo, hi, color=color, alpha=0.15)
+        ax.set_xlabel("rolling friction mu_r of the discs")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
     return save_figure(fig, path, dpi=dpi)
