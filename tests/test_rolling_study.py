@@ -14,7 +14,7 @@ ENV = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
 
 
 def _group(mean, half, n=5):
-    iv = dict(n=n, mean=mean, std=half, ci95=[mean - half, mean + half], values=[mean] * n)
+    iv = dict(n=n, mean=mean, std=half, ci95=[mean - half, mean + half], values=[mean] * n, median=mean)
     return {k: iv for k, _, _ in rolling.VALUES}
 
 
@@ -32,6 +32,7 @@ def test_matches_interpolate_the_discs_onto_the_clumps():
     assert got["S-1"]["peak_q_Pa"]["mu_r"] != got["S-1"]["peak_q_Pa"]["mu_r"]   # NaN: never reached
     text = rolling.report(table, got, mus)
     assert "S-2: discs match its peak q at mu_r = 0.3 (its 95 % interval: mu_r in [0.25, 0.35])" in text
+    assert "S-1: discs match its peak q at mu_r = none up to 0.5 (its 95 % interval: mu_r in [> 0.5, > 0.5])" in text
 
 
 def run_app(*args, timeout=300):

@@ -87,6 +87,8 @@ def groups(rows: list[dict]) -> dict:
     for gid in dict.fromkeys(r["id"] for r in rows):
         mine = [r for r in rows if r["id"] == gid]
         out[gid] = {k: ensemble.interval([float(r[k]) for r in mine]) for k, _, _ in VALUES}
+        # the median wall time: a worker's first run of a kind also compiles its kernels
+        out[gid]["wall_time_s"]["median"] = float(np.median([float(r["wall_time_s"]) for r in mine]))
     return out
 
 
@@ -102,7 +104,8 @@ def _crossing(mu: np.ndarray, y: np.ndarray, target: float) -> float:
 def matches(table: dict, mu_r=MU_R, shapes=SHAPES) -> dict:
     """For each clump sample and each of peak q and peak phi: the mu_r at which the discs'
     mean equals the clumps' mean, and the mu_r at which the discs' mean meets the two ends of
-    the clumps' 95 % interval (the matched mu_r's range); NaN where the discs never reach it."""
+    the clumps' 95 % interval (the matched mu_r's range); NaN where the discs never reach it
+    (the report says "> the largest mu_r")."""
     mu = np.array([m for m in mu_r if disc_id(m) in table], np.float64)
     out: dict = {}
     for n in shapes:
@@ -138,18 +141,20 @@ def report(table: dict, match: dict, mu_r=MU_R) -> str:
     for sid, by in match.items():
         for key, label in (("peak_q_Pa", "peak q"), ("peak_phi_deg", "peak phi")):
             m = by[key]
-            lines.append(f"{sid}: discs match its {label} at mu_r = {m['mu_r']:.3g} "
-                         f"(its 95 % interval: mu_r in [{m['range'][0]:.3g}, {m['range'][1]:.3g}])")
+            lo, hi = (f"{v:.3g}" if math.isfinite(v) else f"> {max(mu_r):g}" for v in m["range"])
+            at = f"{m['mu_r']:.3g}" if math.isfinite(m["mu_r"]) else f"none up to {max(mu_r):g}"
+            lines.append(f"{sid}: discs match its {label} at mu_r = {at} (its 95 % interval: mu_r in [{lo}, {hi}])")
         m = by["peak_q_Pa"]["mu_r"]
         if math.isfinite(m):
             d = table[disc_id(nearest(m, mu_r))]
             c = table[sid]
-            speed = c["wall_time_s"]["mean"] / d["wall_time_s"]["mean"]
+            speed = c["wall_time_s"]["median"] / d["wall_time_s"]["median"]
             pct = {k: (100 * d[k]["mean"], 100 * c[k]["mean"]) for k in ("max_contraction", "final_eps_v")}
             lines.append(f"  at mu_r = {nearest(m, mu_r):g}: max contraction {pct['max_contraction'][0]:.3g} % "
                          f"(clumps {pct['max_contraction'][1]:.3g} %), final eps_v {pct['final_eps_v'][0]:.3g} % "
                          f"({pct['final_eps_v'][1]:.3g} %), coordination {d['coordination_at_peak']['mean']:.3g} "
                          f"({c['coordination_at_peak']['mean']:.3g}), anisotropy "
                          f"{d['anisotropy_end']['mean']:.3g} ({c['anisotropy_end']['mean']:.3g}); "
-                         f"a disc run takes 1/{speed:.3g} of a clump run's wall time")
+                         f"a disc run takes 1/{speed:.3g} of a clump run's wall time (medians "
+                         f"{d['wall_time_s']['median']:.3g} s and {c['wall_time_s']['median']:.3g} s)")
     return "\n".join(lines)
