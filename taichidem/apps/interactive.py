@@ -111,7 +111,8 @@ def build_parser() -> Parser:
         description="The biaxial test live in a window, with force chains (needs a display; "
                     "without one, use python -m taichidem.apps.biaxial --gif).\n\n"
                     "keys: 4 6 8 0 switch to squares, hexagons, octagons, discs; 3 5 7 9 other edge "
-                    "counts;\n      space pause; r restart; s save a PNG; g start/stop a GIF; Esc quit")
+                    "counts;\n      m the discs whose rolling friction matches the n-gons shown "
+                    "(docs/rolling.md);\n      space pause; r restart; s save a PNG; g start/stop a GIF; Esc quit")
     p.add_argument("--edges", type=edge_count, default=4, metavar="N",
                    help="edge count to start with, 0 meaning discs (default 4)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,

@@ -7,13 +7,16 @@ old world's field slot with ``destroy()`` and builds the new one, whose pooled k
 already compiled), the test advanced one chunk at a time under the run guard
 (``taichidem.record.guard.run_guard``), the frames (``taichidem.show.render_frame`` in a fixed
 view, with a force scale that only grows during a test, reset at every restart, so chains do
-not flicker), the status lines below the frame, PNG saving and GIF recording. ``EDGE_KEYS``
+not flicker), the status lines below the frame, PNG saving and GIF recording; key m swaps the
+n-gons shown for the discs whose rolling friction matches them (``match``, docs/rolling.md).
+``EDGE_KEYS``
 and ``KEYS_LINE`` are the keys it answers to; ``curves_panel`` draws the live q - eps_a and eps_v -
 eps_a curves beside the frame, one line per edge count tested (``Controller.curves``).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,11 +24,11 @@ from PIL import Image, ImageDraw
 from taichi.ui.gui import GUI
 
 from taichidem import paper
-from taichidem.presets import PRESETS, sample_id
+from taichidem.presets import PRESETS, ROLLING_MATCH, sample_id
 from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec, record_strain_for
 from taichidem.protocol.preparation import make_sample
 from taichidem.record.guard import run_guard
-from taichidem.sample.packing import SampleSpec
+from taichidem.sample.packing import PAPER_MATERIAL, SampleSpec
 from taichidem.show.capture import frame_caption, frame_view
 from taichidem.show.gif import GifWriter, write_png
 from taichidem.show.legend import font
@@ -35,7 +38,8 @@ from taichidem.show.snapshot import snapshot_of
 DEFAULT_PRESET = "quick"
 DEFAULT_OUT = "./taichidem-out/interactive"
 EDGE_KEYS = {"3": 3, "4": 4, "5": 5, "6": 6, "7": 7, "8": 8, "9": 9, "0": 0}
-KEYS_LINE = "keys: 4 6 8 0=discs, 3 5 7 9: edges | space pause | r restart | s PNG | g GIF | Esc quit"
+KEYS_LINE = ("keys: 4 6 8 0=discs, 3 5 7 9: edges | m matched discs | space pause | r restart | s PNG | "
+             "g GIF | Esc quit")
 
 
 # ---- the live curves beside the frame ------------------------------------------------------
@@ -44,8 +48,9 @@ CURVE_COLOURS = ((205, 70, 50), (45, 110, 200), (40, 150, 80), (110, 110, 110), 
 
 
 def curve_colour(edges: int) -> tuple:
-    """One colour per edge count (the paper's 4, 6, 8 and discs first)."""
-    order = {4: 0, 6: 1, 8: 2, 0: 3}
+    """One colour per edge count (the paper's 4, 6, 8 and discs first; -n: the discs that match
+    the n-gons, ``Controller.match``)."""
+    order = {4: 0, 6: 1, 8: 2, 0: 3, -4: 4, -6: 5, -8: 6}
     return CURVE_COLOURS[order.get(edges, 4 + edges % 4)]
 
 
@@ -87,7 +92,7 @@ def curves_panel(curves: dict, *, height: int, width: int, max_strain: float) ->
     draw.text((pad_l, bottom + round(4 * unit)), f"eps_a [%] 0 .. {x_hi:.3g}", fill=(90, 90, 100), font=face)
     x = pad_l
     for edges in sorted((e for e, c in curves.items() if len(c[0])), key=lambda e: (e == 0, e)):
-        name = "discs" if edges == 0 else f"n={edges}"
+        name = "discs" if edges == 0 else f"n={edges}" if edges > 0 else f"discs ~ n={-edges}"
         y = bottom + round(22 * unit)
         draw.line([(x, y + round(7 * unit)), (x + round(16 * unit), y + round(7 * unit))],
                   fill=curve_colour(edges), width=max(1, round(3 * unit)))
@@ -140,8 +145,12 @@ class Controller:
 
     # -- the sample and its world ---------------------------------------------
     def sample_spec(self, edges: int):
+        options = dict(self.sample_options)
+        if edges == 0 and self.matched:   # the discs with the rolling friction that matches the n-gons
+            options["material"] = replace(options.get("material", PAPER_MATERIAL),
+                                          rolling_friction=ROLLING_MATCH[self.matched])
         return SampleSpec(edges=int(edges), seed=self.seed, element_size=self.element_size,
-                          **PRESETS[self.preset], **self.sample_options)
+                          **PRESETS[self.preset], **options)
 
     def sample_for(self, edges: int):
         """The generated sample (numpy only) for ``edges`` and this seed, from the cache."""
@@ -156,7 +165,25 @@ class Controller:
         if edges != 0 and (not isinstance(edges, (int, np.integer)) or edges < 3):
             raise ValueError(f"edges={edges!r} must be 0 (discs) or an integer >= 3")
         self.edges = int(edges)
+        self.matched = None
         self.restart()
+
+    def match(self) -> bool:
+        """Switch from the n-gons shown (4, 6 or 8) to discs with the rolling friction that
+        matches their peak q (``taichidem.presets.ROLLING_MATCH``, docs/rolling.md); False (and
+        nothing changes) for any other sample."""
+        if self.edges not in ROLLING_MATCH:
+            self.log(f"m: matched discs exist for n = {', '.join(map(str, ROLLING_MATCH))} only")
+            return False
+        n = self.edges
+        self.edges, self.matched = 0, n
+        self.restart()
+        return True
+
+    @property
+    def curve_key(self) -> int:
+        """The key of this test's curves: its edge count, -n for the discs matched to n-gons."""
+        return -self.matched if self.matched else self.edges
 
     def restart(self) -> None:
         """Start the test again from the generated sample (a new world: the old one is freed)."""
@@ -169,8 +196,9 @@ class Controller:
         self.force_scale = 0.0
         self.stress_error = math.nan
         self._frame = None
-        self.curves[self.edges] = (np.zeros(0), np.zeros(0), np.zeros(0))   # this test's, from its start
-        self.log(f"sample: {self.sample_id} n={self.edges} ({sample.particle_count} particles, "
+        self.curves[self.curve_key] = (np.zeros(0), np.zeros(0), np.zeros(0))   # this test's, from its start
+        rolling = f" mu_r={ROLLING_MATCH[self.matched]:g} (matches n={self.matched})" if self.matched else ""
+        self.log(f"sample: {self.sample_id} n={self.edges}{rolling} ({sample.particle_count} particles, "
                  f"{sample.disc_count} discs, seed {self.seed}, {self.preset} preset)")
 
     def _free(self) -> None:
@@ -185,7 +213,7 @@ class Controller:
 
     @property
     def sample_id(self) -> str:
-        return sample_id(self.edges)
+        return sample_id(self.edges) + (f" mu_r={ROLLING_MATCH[self.matched]:g}" if self.matched else "")
 
     @property
     def eps_a(self) -> float:
@@ -210,7 +238,8 @@ class Controller:
         self.chunks += 1
         self._frame = None
         rows = self.run.rows
-        self.curves[self.edges] = tuple(np.array([r[k] for r in rows], np.float64) for k in ("eps_a", "q", "eps_v"))
+        self.curves[self.curve_key] = tuple(np.array([r[k] for r in rows], np.float64)
+                                            for k in ("eps_a", "q", "eps_v"))
         return self.phase
 
     @property
@@ -280,7 +309,7 @@ class Controller:
     def save_png(self, path=None) -> Path:
         self._saved += 1
         path = Path(path) if path else self.out / (
-            f"live-{self.sample_id}-{self._saved:03d}-eps{100 * self.eps_a:05.2f}.png")
+            f"live-{self.sample_id.replace(' ', '-')}-{self._saved:03d}-eps{100 * self.eps_a:05.2f}.png")
         path.parent.mkdir(parents=True, exist_ok=True)
         write_png(path, self.frame())
         self.log(f"png: {path}")
@@ -325,6 +354,8 @@ class Controller:
             self.paused = not self.paused
         elif key in ("r", "R"):
             self.restart()
+        elif key in ("m", "M"):
+            self.match()
         elif key in ("s", "S"):
             self.save_png()
         elif key in ("g", "G"):
