@@ -10,10 +10,10 @@ Over 500 lines because the whole wall system reads here, step parts and their lo
 read-back kernels beside each other (the fields they share are ``fields.Slot._wall_fields``).
 
 Walls (``World`` builds them): walls 0..3 are the box walls (left, right, bottom, top), each one
-segment, one-sided (a disc is pushed to the box side even where its centre has crossed the wall
-line, as PFC's box walls) and long enough that every contact with it is a face contact (the
-box's size beyond the other walls on each side); walls 4.. are the description's segment walls
-in order, two-sided.
+segment, one-sided: a half-plane, the line through its segment with the box on its left (a
+disc is pushed to the box side even where its centre has crossed the line, as PFC's box walls,
+and at any distance along it: the segment's ends only place the line); walls 4.. are the
+description's segment walls in order, two-sided, with their ends and corners.
 
 Contact (docs/physics.md, "Walls: one system"): a disc touches segment [a, b] on its face (the projection of
 its centre falls inside the segment) or at an end, under the corner rule of
@@ -100,7 +100,9 @@ def _geometry(s: ti.template(), sg, w, x, v):
     """A disc centre x moving at v against segment sg of wall w: whether a contact counts
     (corner rule), the distance of the centre from the wall (a one-sided face: signed, < 0
     behind it) and the unit normal from the wall to the disc (module docstring, "Contact")."""
-    region, counts = _face(s, sg, x)
+    region, counts = 1, True   # a one-sided wall is a half-plane: its segment's line, all face
+    if s.wall_sided[w] == 0:
+        region, counts = _face(s, sg, x)
     n = s.seg_n[sg]
     dist = 0.0
     if region == 1:
@@ -351,7 +353,9 @@ def find_near_segments(s: ti.template()):
                     old_vec[k, 4 + c] = s.seg_normal[i, k][c]
         k = 0
         for sg in range(ns):
-            region, _counts = _face(s, sg, xi)
+            region = 1   # a one-sided wall (a box wall) is a half-plane: its face everywhere
+            if s.wall_sided[s.seg_wall[sg]] == 0:
+                region, _counts = _face(s, sg, xi)
             near = False
             if region == 1:
                 dn = (xi - s.seg_a[sg]).dot(s.seg_n[sg])

@@ -88,8 +88,9 @@ BOX_WALLS = 4
 
 def wall_geometry(desc: WorldDescription) -> dict:
     """Every wall of ``desc`` as segments (``taichidem.engine.walls``): the four box walls
-    first, one segment each, long enough past the box that every contact is a face contact,
-    directed so that the normal left of a -> b points into the box; then the segment walls.
+    first, one segment each (one-sided walls: half-planes, the segment places the line; it
+    reaches the box's size past the other walls, for pictures), directed so that the normal left
+    of a -> b points into the box; then the segment walls.
     ``flatten_segments`` arrays (``a0``, ``b0`` relative to the pivot, ``wall``, ``prev``,
     ``next``, ``pivot``) plus ``n0`` (S, 2), each segment's unit normal at the start, and
     ``sided`` (W,), 1 for a one-sided wall (the box's)."""
