@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from taichidem.apps.cli import Parser, app_main, check_output, edge_count, ranged, seed_list
-from taichidem.presets import PRESETS
+from taichidem.presets import PRESETS, sample_id
 from taichidem.record.files import write_json
 from taichidem.record.summary import UNDEFINED_FIELDS, to_json
 from taichidem.studies import ensemble
@@ -63,20 +63,20 @@ def _run(argv) -> int:
     tasks = study.tasks(preset=args.preset, seeds=args.seeds, mu_r=args.mu_r, shapes=args.shapes,
                         strain_rate=args.strain_rate, max_strain=args.max_strain)
     print(f"{len(tasks)} runs: discs at mu_r {', '.join(f'{m:g}' for m in args.mu_r)} and "
-          f"{', '.join(t.sample_id for t in tasks[len(args.mu_r):len(args.mu_r) + len(args.shapes)])}, "
+          f"{', '.join(sample_id(n) for n in args.shapes)}, "
           f"seeds {args.seeds[0]}..{args.seeds[-1]} ({len(args.seeds)}), preset {args.preset}", flush=True)
     t0 = time.perf_counter()
 
     def done(task, result, reused):
         s = result["summary"]
         print(f"  {task.label}: peak q {s['peak_q_Pa'] / 1e6:.4g} MPa, peak phi {s['peak_phi_deg']:.3g} deg, "
-              f"{s['run_wall_time_s']:.1f} s", flush=True)
+              f"{result['wall_time_s']:.1f} s", flush=True)
 
     with ensemble.open_executor(workers=args.workers, scheduler=args.scheduler) as (executor, info):
         print(f"on {info.kind}: {info.slots} slots", flush=True)
         results = ensemble.run_tasks(tasks, None, executor, on_done=done, function=study.run_rolling_task,
                                      workers=args.workers)
-    rows = [r["summary"] for r in results]
+    rows = [study.row_of(r) for r in results]
     table = study.groups(rows)
     match = study.matches(table, args.mu_r, args.shapes)
     print(study.report(table, match, args.mu_r))

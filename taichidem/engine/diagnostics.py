@@ -12,7 +12,6 @@ import numpy as np
 from taichidem.engine import neighbors, walls
 from taichidem.engine.fields import SEGMENT_SLOTS
 from taichidem.engine.results import Contacts, Energy, WallContacts
-from taichidem.engine.world import rolling_tables
 
 
 def contacts(sim, state=None) -> Contacts:
@@ -97,7 +96,7 @@ def rolling_stiffness(sim, c: Contacts, wc: WallContacts) -> tuple[np.ndarray, n
     k_s R_eff^2; ``contact.rolling_constants``)."""
     w = sim.world
     mat, r = w.desc.disc_material, w.radius_np
-    pair, wall = rolling_tables(w.desc)
+    pair, wall = w.roll_tables
     reff = r[c.disc_i] * r[c.disc_j] / (r[c.disc_i] + r[c.disc_j])
     kr = pair[mat[c.disc_i], mat[c.disc_j], 1]
     kw = wall[mat[wc.disc], wc.wall, 1]

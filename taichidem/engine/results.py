@@ -186,14 +186,6 @@ class WallLoads:
                          velocity=self.velocity[idx], spin=self.spin[idx], segments=self.segments[keep],
                          segment_wall=renumber[self.segment_wall[keep]])
 
-    def index(self, wall) -> int:
-        """The index of a wall given by its name or its index."""
-        if isinstance(wall, str):
-            if wall not in self.names:
-                raise ValueError(f"wall={wall!r}: no wall of that name; the names are {list(self.names)}")
-            return self.names.index(wall)
-        return int(wall)
-
 
 @dataclass(frozen=True)
 class Energy:

@@ -233,6 +233,7 @@ class World:
         self._finalizer = weakref.finalize(self, fields.release, self.slot)
         self.version = 0  # bumped whenever state is set from outside (the simulation then rebuilds)
         self.pair_table, self.wall_table = contact_tables(desc)
+        self.roll_tables = rolling_tables(desc)   # (pair, wall): mu_r, k_r given or 0, eta_r
         # current radii and offsets (set_disc_radius); a radius expansion starts them shrunk
         self.radius_np = np.array(desc.disc_radius, np.float64) * desc.start_scale
         self.offset_np = np.array(desc.disc_offset, np.float64) * desc.start_scale
@@ -292,8 +293,7 @@ class World:
         self.set_wall_motion(pivot=seg["pivot"], angle=np.zeros(nw), velocity=start[:, :2], spin=start[:, 2])
         self.set_control(*default_control(self.desc))
         if self.effects.rolling:
-            pair, wall = rolling_tables(self.desc)
-            walls.upload_rolling(self.slot, np.ascontiguousarray(np.concatenate([pair.ravel(), wall.ravel()])),
+            walls.upload_rolling(self.slot, np.ascontiguousarray(np.concatenate([t.ravel() for t in self.roll_tables])),
                                  self.material_count, nw)
 
     def _upload_motion(self) -> None:
@@ -476,7 +476,7 @@ class World:
         slot = self.check_alive()
         nw = self.wall_count
         given = (pivot, angle, velocity, spin)
-        now = self.wall_state() if any(v is None for v in given) else {}
+        now = self._walls_now() if any(v is None for v in given) else {}
         parts = []
         for name, value, shape in (("pivot", pivot, (nw, 2)), ("angle", angle, (nw,)),
                                    ("velocity", velocity, (nw, 2)), ("spin", spin, (nw,))):
@@ -513,13 +513,15 @@ class World:
         (W, 2) [N] of the discs on each wall, ``torque`` (W,) [N m] about its pivot,
         ``stiffness`` (W,) [N/m] and ``damping`` (W,) [N s/m] along its control direction,
         ``contacts`` (W,); ``segments`` (S, 2, 2) end points [m]."""
-        slot = self.check_alive()
-        nw, ns = self.wall_count, self.segment_count
-        f = np.empty(walls.PACKED * nw, np.float64)
-        walls.pack_walls(slot, f)
-        pts = np.empty(4 * ns, np.float64)
-        walls.read_segments(slot, pts)
-        return unpack_walls(f, nw) | dict(segments=pts.reshape(ns, 2, 2))
+        pts = np.empty(4 * self.segment_count, np.float64)
+        walls.read_segments(self.check_alive(), pts)
+        return self._walls_now() | dict(segments=pts.reshape(-1, 2, 2))
+
+    def _walls_now(self) -> dict:
+        """``wall_state`` without the end points (one launch)."""
+        f = np.empty(walls.PACKED * self.wall_count, np.float64)
+        walls.pack_walls(self.check_alive(), f)
+        return unpack_walls(f, self.wall_count)
 
     def _layout(self):
         b, n = self.body_count, self.disc_count
@@ -544,7 +546,7 @@ class World:
         for name, size in sizes.items():
             out[name] = flat[k:k + size].reshape(shapes.get(name, (size,)))
             k += size
-        ws = self.wall_state()
+        ws = self._walls_now()
         out["wall_position"] = box_axis(ws["pivot"])
         out["wall_velocity"] = box_axis(ws["velocity"])
         return out
@@ -579,7 +581,7 @@ class World:
         _upload_state(slot, np.concatenate([parts[k] for k in self.STATE_FIELDS[:4]]), self.body_count)
         _refresh_discs(slot)
         if "wall_position" in given or "wall_velocity" in given:
-            ws = self.wall_state()
+            ws = self._walls_now()
             for w in range(BOX_WALLS):
                 ws["pivot"][w, w // 2] = parts["wall_position"][w]
                 ws["velocity"][w] = 0.0

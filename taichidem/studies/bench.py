@@ -36,18 +36,16 @@ import numpy as np
 
 from taichidem.engine import runtime
 from taichidem.record.identity import conditions
+from taichidem.scene.validate import check_range
 from taichidem.scene.walls import box_walls
 
 
 def _non_negative(text: str) -> float:
-    """A flag value >= 0 (the rolling friction)."""
+    """A flag value >= 0 (the rolling friction), checked as the scene checks its numbers."""
     try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: not a number") from None
-    if not value >= 0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text}: out of range, allowed [0, inf)")
-    return value
+        return float(check_range("--rolling-friction", float(text), low=0))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 _TILES: dict = {}

@@ -110,13 +110,15 @@ def where() -> dict:
     return dict(host=socket.gethostname(), pid=os.getpid(), worker=worker)
 
 
-def run_task(task: Task, threads: int = 1) -> dict:
+def run_task(task: Task, threads: int = 1, measures=None) -> dict:
     """Run ``task`` in this process (a worker): Taichi started once per process with
     ``threads`` threads, the sample made, the biaxial test run to the end. Returns the summary
-    row (``BiaxialRun.summary``), the history columns, ``where`` it ran (host, pid, worker), the
-    ``conditions`` that decided its bytes (``taichidem.record.identity.conditions``: CPU, fast
-    math, versions) and the wall time [s]. A worker started with other arithmetic settings
-    than the task's refuses it (RuntimeError)."""
+    row (``BiaxialRun.summary``; with ``measures``, an importable function of the finished
+    ``BiaxialRun``, the dict it returns added to it), the history columns, ``where`` it ran
+    (host, pid, worker), the ``conditions`` that decided its bytes
+    (``taichidem.record.identity.conditions``: CPU, fast math, versions) and the wall time [s].
+    A worker started with other arithmetic settings than the task's refuses it
+    (RuntimeError)."""
     info = runtime.ensure_init(threads=threads, fast_math=task.fast_math)
     if info.get("fast_math") != task.fast_math or info.get("precision") != "f64":
         raise RuntimeError(f"run_task: this worker's Taichi runs with fast_math={info.get('fast_math')}, "
@@ -128,6 +130,8 @@ def run_task(task: Task, threads: int = 1) -> dict:
     try:
         run.run()
         summary = run.summary(task.sample_id)
+        if measures is not None:
+            summary.update(measures(run))
         history = {c: getattr(run.history(), c).tolist() for c in HISTORY_COLUMNS}
         table = sample.table_row()
     finally:

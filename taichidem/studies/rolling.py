@@ -3,8 +3,8 @@ paper's clumps of n-gons, and what the discs save in time (docs/rolling.md).
 
 Owns: ``tasks`` (disc samples at each mu_r and the clump samples S-1..S-3, every one at each
 seed, all at the same box, porosity, stress and protocol), ``run_rolling_task`` (what a worker
-does: ``ensemble.run_task``'s run, plus the coordination number at the peak and the fabric
-anisotropy of the contact normals at the end of shearing), ``groups`` (per group the 95 %
+does: ``ensemble.run_task`` with the fabric anisotropy of the contact normals at the end of
+shearing), ``row_of`` (a result's summary with the coordination number at the peak), ``groups`` (per group the 95 %
 intervals of its peak q, peak phi, dilatancy, coordination, anisotropy and wall time),
 ``matches`` (for each clump sample the mu_r at which the discs' mean peak q, and peak phi, equal
 its mean, with the mu_r range over which the discs' mean lies inside its 95 % interval, by
@@ -13,16 +13,14 @@ linear interpolation between the mu_r of the study) and ``report`` (the tables a
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 
-from taichidem.engine import runtime
 from taichidem.measure import fabric
 from taichidem.presets import PRESETS, SERVO_INTERVAL, sample_id
-from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
-from taichidem.protocol.preparation import make_sample
+from taichidem.protocol.biaxial import BiaxialSpec
 from taichidem.sample.packing import PAPER_MATERIAL, SampleSpec
 from taichidem.studies import ensemble
 
@@ -60,25 +58,23 @@ def tasks(*, preset: str, seeds, mu_r=MU_R, shapes=SHAPES, strain_rate: float | 
     return out
 
 
-def run_rolling_task(task: ensemble.Task, threads: int = 1) -> dict:
-    """``ensemble.run_task`` of ``task`` plus, in its summary, the coordination number at the
-    peak of q (from the history) and the fabric anisotropy of the body contact normals at the
-    end of shearing (``taichidem.measure.fabric``)."""
-    runtime.ensure_init(threads=threads, fast_math=task.fast_math)
-    t0 = time.perf_counter()
-    run = BiaxialRun(make_sample(task.sample), task.protocol)
-    try:
-        run.run()
-        summary = run.summary(task.sample_id)
-        hist = run.history()
-        anisotropy = float(fabric(run.simulation).anisotropy)
-    finally:
-        run.destroy()
-    q = np.asarray(hist.q)
-    k = int(np.nanargmax(q)) if q.size and np.any(np.isfinite(q)) else None
-    summary.update(coordination_at_peak=float(hist.coordination[k]) if k is not None else math.nan,
-                   anisotropy_end=anisotropy, run_wall_time_s=time.perf_counter() - t0)
-    return dict(summary=summary, **ensemble.where(), wall_time_s=time.perf_counter() - t0)
+def end_measures(run) -> dict:
+    """What the study adds to a run's summary (``ensemble.run_task``'s ``measures``): the
+    fabric anisotropy of the body contact normals at the end of shearing."""
+    return dict(anisotropy_end=float(fabric(run.simulation).anisotropy))
+
+
+#: what a worker runs per task: ``ensemble.run_task`` with ``end_measures``
+run_rolling_task = partial(ensemble.run_task, measures=end_measures)
+
+
+def row_of(result: dict) -> dict:
+    """A finished task's summary with the coordination number at the peak of q (from its
+    history)."""
+    q = np.asarray(result["history"]["q"], np.float64)
+    coordination = np.asarray(result["history"]["coordination"], np.float64)
+    k = int(np.nanargmax(q)) if np.any(np.isfinite(q)) else None
+    return dict(result["summary"], coordination_at_peak=float(coordination[k]) if k is not None else math.nan)
 
 
 def groups(rows: list[dict]) -> dict:
