@@ -148,6 +148,7 @@ def test_resolution_against_the_seed_scatter_known_answers():
 
 
 # ---- the damped collision ------------------------------------------------------------------------
+@pytest.mark.slow
 def test_damped_collision_error_at_the_default_step_and_second_order():
     """The study's damped head-on collision, e = 0.5, two start phases: at the engine's default
     step (sqrt((0.12 + 24 zeta^2) / 0.005) = 15.7 steps per contact, the critical step being

@@ -85,6 +85,7 @@ def test_adapt_dt_follows_the_contacts_that_form():
             assert (sim.dt <= limit) if adapt else (sim.dt > limit)
 
 
+@pytest.mark.slow
 def test_simulation_saves_and_continues_bit_for_bit(tmp_path):
     """A simulation saved mid-flight and loaded continues exactly as the uninterrupted one."""
     b = td.WorldBuilder(materials=[td.Material(friction=0.5)], walls=td.box_walls(0.05, 0.05))
@@ -107,6 +108,7 @@ def test_simulation_saves_and_continues_bit_for_bit(tmp_path):
     np.testing.assert_array_equal(got.spin, want.spin)
 
 
+@pytest.mark.slow
 def test_effects_can_be_forced():
     """A frictionless disc has no rotation effect; forcing rotation on compiles it, a forced-off
     gravity drops gravity from the step (the disc stays where it is), unknown names are refused."""
@@ -129,6 +131,7 @@ def test_effects_can_be_forced():
         b2.finalize(effects={"clumps": False})
 
 
+@pytest.mark.slow
 def test_simulation_refuses_bad_run_arguments():
     """run() takes steps or a non-negative duration, not both and not neither."""
     with td.Simulation(_resting_disc()) as sim:

@@ -264,6 +264,7 @@ def lone_disc_world():
     sim.destroy()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kw, words", [
     (dict(dt=0.0), ["dt=0", "(0, inf]"]),
     (dict(dt=-1e-6), ["dt=-1e-06", "(0, inf]"]),
@@ -353,6 +354,7 @@ def api_world():
     sim.destroy()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("call, words", [c[1:] for c in STATE_CASES], ids=[c[0] for c in STATE_CASES])
 def test_state_set_through_the_api_is_validated(api_world, call, words):
     """A bad time step, step count, wall velocity or state given to a live Simulation or its World

@@ -45,6 +45,7 @@ def test_compare_step_checks_reports_both_builds():
     assert case["checked_runs"] == [a] and case["unchecked_runs"] == [b]
 
 
+@pytest.mark.slow
 def test_no_step_checks_is_said_in_the_json():
     doc = _bench("--no-step-checks", *SMALL)
     assert doc["step_checks"] is False

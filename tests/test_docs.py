@@ -15,6 +15,7 @@ def _blocks(name):
     return re.findall(r"```python\n(.*?)```", (ROOT / name).read_text(), re.S)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["README.md", "docs/api.md"])
 def test_python_examples_run(name, tmp_path):
     """Every ```python block of the page runs to the end, one after another in one process,

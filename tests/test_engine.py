@@ -165,6 +165,7 @@ def test_head_on_contact_seen_by_contacts_each_step(head_on):
 
 
 # ---- 2. damped impact ----------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("e_target", [0.9, 0.5, 0.1])
 def test_damped_restitution_at_the_default_step(e_target):
     """A material's restitution e gives that rebound at the default step, within 0.5 % (the
@@ -326,6 +327,7 @@ def oblique_rebounds():
     return np.array(OBLIQUE_ANGLES), vt0, w.state()["body_velocity"], w.state()["body_spin"]
 
 
+@pytest.mark.slow
 def test_oblique_gross_sliding_closed_form(oblique_rebounds):
     """Gross sliding: dv_t = mu (1+e) v_n within 1e-9, d(omega) = 2 mu (1+e) v_n / r within 1 %.
 
@@ -425,6 +427,7 @@ def clump_sim(request):
     return s
 
 
+@pytest.mark.slow
 def test_clump_free_flight_is_rigid_and_conserves_momentum(clump_sim):
     """A spinning 20+-disc clump in free flight: momenta conserved, rigid to 1e-12 (round-off).
 
@@ -502,6 +505,7 @@ def test_clump_wall_impact_conserves_energy(clump_sim):
     assert abs(e1.total / e0 - 1) < 0.005
 
 
+@pytest.mark.slow
 def test_frictional_clump_collision_conserves_momentum():
     """Frictional off-centre clump-clump collision: linear and angular momentum kept to 1e-12.
 
@@ -585,6 +589,7 @@ def _slope(t, y):
     return np.polyfit(t[half:], y[half:], 1)[0]
 
 
+@pytest.mark.slow
 def test_incline_rolls_without_slip(incline_run):
     """tan(theta) <= 3 mu: rolls, a = (2/3) g sin(theta) within 1 %, slip < 1e-4 of distance rolled.
 
@@ -675,6 +680,7 @@ def brute_force_pairs(w):
     return pair_set(i[hit], j[hit])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
 def test_broad_phase_equals_brute_force(broad_phase_sim, seed):
     """contacts() equals the brute-force contact set exactly; same-body pairs never appear.
@@ -704,6 +710,7 @@ def test_broad_phase_equals_brute_force(broad_phase_sim, seed):
 
 
 # ---- 8. contact history across rebuilds --------------------------------------------------
+@pytest.mark.slow
 def test_shear_history_survives_rebuilds():
     """Shear history survives rebuilds and a reallocation: each step adds Ks u dt within 1e-3.
 
@@ -804,6 +811,7 @@ def test_effects_off_code_is_not_run(head_on):
         reset(s)
 
 
+@pytest.mark.slow
 def test_gravity_changes_only_vertical_motion(head_on):
     """Gravity on changes only vertical motion: x bitwise equal, v_y = -g t within 1e-12.
 
@@ -825,6 +833,7 @@ def test_gravity_changes_only_vertical_motion(head_on):
     assert v1[2, 1] != v0[2, 1]
 
 
+@pytest.mark.slow
 def test_friction_changes_nothing_head_on(head_on):
     """Friction on changes nothing in normal impacts: positions and velocities bitwise equal.
 
@@ -882,6 +891,7 @@ def test_bitwise_reproducible_across_thread_counts(tmp_path):
 
 
 # ---- 11. critical time step ------------------------------------------------------------------
+@pytest.mark.slow
 def test_critical_dt_guard(head_on):
     """dt above the critical step raises ValueError naming dt; allow_unstable_dt=True overrides.
 

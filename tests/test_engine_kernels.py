@@ -38,6 +38,7 @@ def pile(count: int, seed: int, *, clumps: bool = False, friction: float = 0.5):
     return b.finalize(local_damping=0.1, spatial_sort=True)
 
 
+@pytest.mark.slow
 def test_second_world_of_a_kind_compiles_nothing():
     """A second world of the same kind and another size, after the first is destroyed, takes the
     first one's slot and compiles no kernel (counted over every engine kernel's instances)."""
@@ -59,6 +60,7 @@ def test_second_world_of_a_kind_compiles_nothing():
     w2.destroy()
 
 
+@pytest.mark.slow
 def test_destroyed_world_raises():
     """Using a simulation after its world was destroyed raises RuntimeError (no crash)."""
     s = Simulation(pile(20, 3))
@@ -130,6 +132,7 @@ def test_modes_agree():
         assert diff < 1e-12
 
 
+@pytest.mark.slow
 def test_in_kernel_servo_is_the_numpy_law():
     """The servo applied inside the step sets each wall's velocity to WallServo's law
     (G (F_target - F), capped, from the last step's sums) to 1e-12, every step."""
@@ -158,6 +161,7 @@ def test_in_kernel_servo_is_the_numpy_law():
     w.destroy()
 
 
+@pytest.mark.slow
 def test_frictionless_spinning_disc_turns():
     """A frictionless disc given an initial spin turns: its angle grows as omega t (to 1e-12),
     its spin stays (no torque acts) - rotation is switched on by the initial state too."""

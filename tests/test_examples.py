@@ -50,6 +50,7 @@ def one_check(stdout, prefix):
     return hits[0]
 
 
+@pytest.mark.slow
 def test_deposition_bottom_wall_carries_the_weight(tmp_path):
     out = tmp_path / "deposition.png"
     r = run_app("deposition", "--small", "--out", out)
@@ -67,6 +68,7 @@ def test_deposition_bottom_wall_carries_the_weight(tmp_path):
     assert "settled" in r.stdout and "NOT settled" not in r.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("e", [0.3])
 def test_restitution_rebound_ratio(tmp_path, e):
     out = tmp_path / "restitution.png"
@@ -92,6 +94,7 @@ def test_restitution_wrong_damping_fails():
     assert verdict == "FAILED" and abs(measured - expected) > tolerance * expected
 
 
+@pytest.mark.slow
 def test_avalanche_energy_and_rest(tmp_path):
     from PIL import Image
     out = tmp_path / "avalanche.gif"
@@ -110,6 +113,7 @@ def test_avalanche_energy_and_rest(tmp_path):
     assert drop > 0
 
 
+@pytest.mark.slow
 def test_drum_dynamic_angle_of_repose(tmp_path):
     """A small drum of discs at Fr = 0.02: a finite dynamic angle of repose between 5 and 60 deg
     (discs without rolling resistance: about 20-25 deg), the drum's torque balancing the bed's
@@ -138,6 +142,7 @@ def test_drum_dynamic_angle_of_repose(tmp_path):
     assert one_check(r.stdout, "disc contacts with the box walls")[0] == 0
 
 
+@pytest.mark.slow
 def test_hopper_discharge_and_beverloo_fit(tmp_path):
     """A small silo, two outlet widths (7 and 10 d): the settled bed's weight on the walls, every
     disc accounted for (out + in = total), a positive flow rate growing with D and of the
@@ -179,6 +184,7 @@ COMPARE = re.compile(r"^compare (?P<name>.+?): measured=(?P<measured>\S+) publis
                      r"difference=(?P<difference>\S+) % \((?P<note>.+)\)$", re.M)
 
 
+@pytest.mark.slow
 def test_shear_box_holds_its_stress_and_balances(tmp_path):
     """A small direct shear box: the cap holds 20 kPa within 1 % (mean over the shear), the
     horizontal forces on the frame and the lower half balance within 5 % of the shear force,
@@ -201,6 +207,7 @@ def test_shear_box_holds_its_stress_and_balances(tmp_path):
     assert out.stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_chute_momentum_balance_and_flux(tmp_path):
     """A short chute at 22 degrees fed by an inlet: the window's -sigma_xy / sigma_yy equals
     tan(22 deg) within 10 % (steady uniform flow), outflow = inflow within 10 %, no disc through

@@ -142,6 +142,7 @@ def test_vtk_frame_reads_back_equal_to_the_state(disc_run, tmp_path):
     np.testing.assert_array_equal(ends[3], [[xl, yt], [xr, yt]])   # top wall
 
 
+@pytest.mark.slow
 def test_vtk_clump_outlines_in_world_coordinates(clump_sample, tmp_path):
     """The clumps file has one polygon per clump, its vertices the polygon moved to the body's
     pose (area = the body's true area), its fields the body's; disc velocities include spin."""

@@ -128,6 +128,7 @@ def test_every_file_of_a_run_carries_its_fingerprint(runs):
     assert prints[0] != prints[1]
 
 
+@pytest.mark.slow
 def test_default_folder_is_fresh_each_time(tmp_path):
     """The main command with no --out: a complete run folder under ./taichidem-out/biaxial,
     exit code 0; a second run in the same second takes the next name (the folder picker is
@@ -178,6 +179,7 @@ def test_issue_reproduction_seed_2_never_takes_seed_1s_results(run_a):
     assert again["meta"]["seed"] == 1 and again["samples"] == summary["samples"]
 
 
+@pytest.mark.slow
 def test_overwrite_deletes_only_what_the_app_wrote(run_a):
     """--overwrite replaces the earlier run: its files go (run.json, summary, figures, the
     sample's files), a file of the user's in the folder and in the sample folder stays, and
@@ -336,6 +338,7 @@ def test_resume_refuses_damaged_or_foreign_file(runs, run_a, finished, damage, n
     assert listing(run_a) == before
 
 
+@pytest.mark.slow
 def test_resume_of_unfinished_run_continues_bitwise(runs, unfinished_a):
     """The same folder undamaged (killed after its checkpoint): --resume continues from the
     checkpoint and ends with the uninterrupted run's history, bit for bit."""
@@ -481,6 +484,7 @@ class FullDisk:
 needs_proc = pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc/self/fd")
 
 
+@pytest.mark.slow
 @needs_proc
 @pytest.mark.parametrize("match, room, named", [
     ("run.json", 0, "run.json"),

@@ -20,6 +20,7 @@ def _sim(inlet, *, reserve=(400, 400), max_radius=None, effects=None):
                          max_radius=inlet.max_radius if max_radius is None else max_radius)
 
 
+@pytest.mark.slow
 def test_pours_at_its_rate_inside_its_region_at_its_sizes():
     """200 discs/s for 0.25 s, observed every 0.01 s into an open region: 50 bodies, none
     waiting, each entered inside the region with a diameter in [6, 10] mm and the inlet's
@@ -61,6 +62,7 @@ def test_a_full_region_makes_the_feed_wait_and_it_catches_up():
         assert sim.bodies().body_count == 31
 
 
+@pytest.mark.slow
 def test_polygon_clumps_of_the_paper():
     """Hexagon clumps poured into a disc scene compiled with clumps; without: refused, naming it."""
     inlet = td.Inlet((0.02, 0.18, 0.1, 0.19), 100.0, edges=6, diameter=(0.012, 0.016), seed=2)
@@ -130,6 +132,7 @@ def _bed_with_a_loner():
     return b.finalize(gravity=(0.0, -9.81), local_damping=0.7)
 
 
+@pytest.mark.slow
 def test_removing_a_body_that_touches_nothing_leaves_the_rest_on_their_bytes(tmp_path):
     """Body 20 rests alone in a corner: taken out after 0.15 s, the other 40 go on bit for
     bit as in the run that kept it (renumbered: every pair keeps its shear spring, every row its
@@ -171,6 +174,7 @@ def test_bad_removals_are_refused_and_change_nothing(bodies, words):
         assert np.array_equal(sim.bodies().position, before)
 
 
+@pytest.mark.slow
 def test_outlet_takes_out_what_falls_into_it():
     """Ten discs dropped from 2..11 cm above an outlet band at the floor, a held disc in a
     corner: each is taken out once it reaches the band (removed 10, mass 10 m, the scene left
@@ -196,6 +200,7 @@ def test_outlet_region_is_checked():
         td.Outlet((0.0, 0.1, 0.1, 0.0))
 
 
+@pytest.mark.slow
 def test_the_inlet_keeps_clear_of_segment_walls_and_the_box():
     """A region crossed by a hopper side and reaching past the box: every body is placed clear
     of both (insert refuses nothing) and inside the box; a region wholly outside it is refused."""
@@ -212,6 +217,7 @@ def test_the_inlet_keeps_clear_of_segment_walls_and_the_box():
         td.Inlet((0.3, 0.4, 0.0, 0.1), 10.0, diameter=(0.006, 0.008))(sim)
 
 
+@pytest.mark.slow
 def test_a_pour_saved_with_its_inlet_and_outlet_goes_on_bit_for_bit(tmp_path):
     """A pour into a region too narrow for its rate (bodies wait, one particle drawn and waiting
     for room at the save), with an outlet band at the floor: saved at 0.2 s with the inlet's and

@@ -43,6 +43,7 @@ def test_the_halves_hold_every_case():
     assert sorted(c for half in HALVES for c in half) == sorted(golden.CASES)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cases", HALVES, ids=["app-and-squares", "the-rest"])
 def test_golden_runs_match_the_stored_digests(cases):
     rc, out, lines, err = _check(cases=cases)

@@ -31,6 +31,7 @@ def test_tunnelling_disc_is_caught_with_checkpoint(tmp_path):
     assert np.isfinite(data["state_body_velocity"]).all()
 
 
+@pytest.mark.slow
 def test_runaway_energy_is_caught():
     """Kinetic energy above the stated limit stops the run with 'kinetic energy' in the message."""
     s = Simulation(_two_disc_world(1.0), safety=0.2)
@@ -39,6 +40,7 @@ def test_runaway_energy_is_caught():
         s.run(50)
 
 
+@pytest.mark.slow
 def test_nan_is_caught():
     """A non-finite velocity stops the run at the next check, naming the body and the non-finite value."""
     s = Simulation(_two_disc_world(0.0), safety=0.2)

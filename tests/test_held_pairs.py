@@ -6,6 +6,7 @@ contacts of ~200 N against the grains' ~0.5 N, so the unbalanced ratio of a bed 
 fell below 1e-3 and ``run_until(unbalanced=1e-3)`` stopped it early.
 """
 import numpy as np
+import pytest
 
 import taichidem as td
 from taichidem.studies.accuracy.metrics import brute_force_contacts
@@ -26,6 +27,7 @@ def _bed(*, floor_overlap=0.4, grains=12):
     return b.finalize(gravity=(0.0, -9.81), local_damping=0.5)
 
 
+@pytest.mark.slow
 def test_held_pairs_are_not_contacts():
     """The contact list is the brute-force one less the pairs of two held bodies, which the
     floor has many of; held-free contacts stay."""

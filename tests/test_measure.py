@@ -171,6 +171,7 @@ def test_bad_input(call, name):
         call()
 
 
+@pytest.mark.slow
 def test_body_forces_are_their_discs_summed_and_carry_a_resting_clump():
     """Bodies.force is per body (a clump one row): the sum of its discs' Discs.force; a square
     clump settled on the floor carries its weight, m g upward within 0.5 %."""

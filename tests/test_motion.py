@@ -44,6 +44,7 @@ def _observed(desc, steps, every):
     return rows
 
 
+@pytest.mark.slow
 def test_sine_displacement_of_a_wall_follows_the_closed_form():
     """x(t) = 0.02 sin(2 pi 5 t), y(t) = 0.01 (1 - cos(2 pi 3 t)) by position over 13 000 steps:
     the pivot at every observation is the closed form within 1e-12 m (no drift with steps)."""
@@ -82,6 +83,7 @@ def test_held_body_follows_its_motion():
         assert abs(ang - rot.value(t)) < 1e-12, (t, ang, rot.value(t))
 
 
+@pytest.mark.slow
 def test_moving_wall_pushes_a_disc_at_its_prescribed_speed():
     """A flat wall moved up by a velocity table (0 -> 0.2 m/s over 0.05 s, then held) lifts a
     disc resting on it against no gravity: once the disc is carried, its speed is the wall's

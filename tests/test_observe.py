@@ -67,6 +67,7 @@ def test_an_interval_shorter_than_dt_calls_once_per_step(fall):
     assert calls == list(range(1, 21))
 
 
+@pytest.mark.slow
 def test_observing_does_not_change_the_trajectory(monkeypatch):
     """A falling pile with adapt_dt, observed every 7 steps, ends bit for bit where the same run
     unobserved ends, and its time step was checked as often (every adapt_interval steps)."""

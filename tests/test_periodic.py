@@ -31,6 +31,7 @@ def _cell_world(bodies, *, width=0.1, height=0.1, shear_rate=0.0, pressure=None,
     return b.finalize()
 
 
+@pytest.mark.slow
 def test_disc_crossing_each_boundary_keeps_momentum_and_energy():
     """One disc alone, moving diagonally: after crossing the right and the top boundary many
     times its velocity is the same bytes, its energy the same, and its position the straight
@@ -129,6 +130,7 @@ def test_a_lattice_in_the_mean_shear_flow_stays_in_it():
         assert sim.cell().strain == pytest.approx(2.0, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_dilute_gas_stress_is_kinetic_plus_enskog():
     """An elastic gas at area fraction 0.05 in a periodic cell: the kinetic stress is
     sum m v v / A of the bodies (1e-12), and the collisional part of the pressure, time
@@ -178,6 +180,7 @@ def _dense_cell(seed=1, n=120, *, pressure=1e5, shear_rate=0.0, clumps=False):
                        restitution=0.5, clumps=cl, max_strain_rate=20.0)
 
 
+@pytest.mark.slow
 def test_the_servo_holds_the_cell_at_its_pressure():
     """A gas compressed by the servo to 1e5 Pa settles into a packing whose sigma_yy is the
     target within 1 % (averaged over the last 2000 steps); compressed along y alone, its
@@ -195,6 +198,7 @@ def test_the_servo_holds_the_cell_at_its_pressure():
         assert sim.cell().size[1] < 0.08
 
 
+@pytest.mark.slow
 def test_checkpoint_of_a_sheared_cell_continues_bit_for_bit(tmp_path):
     """A sheared cell of discs and clumps under the pressure servo, saved and restored halfway,
     ends in the same bytes as the run straight through (positions, velocities, the cell)."""
@@ -211,6 +215,7 @@ def test_checkpoint_of_a_sheared_cell_continues_bit_for_bit(tmp_path):
         assert np.array_equal(whole[k], part[k]), k
 
 
+@pytest.mark.slow
 def test_parts_mode_sums_the_cell_stress_from_every_part():
     """The parts mode (2 parts) gives the serial mode's cell stress (1e-9 relative: the sums
     are taken in another order)."""

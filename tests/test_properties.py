@@ -86,6 +86,7 @@ FINITE = st.floats(-1e3, 1e3, allow_nan=False)
 ANY = st.one_of(FINITE, st.sampled_from([float("nan"), float("inf"), -float("inf"), 0.0, -1e-3]))
 
 
+@pytest.mark.slow
 @given(st.lists(st.tuples(st.floats(1e-3, 2e-2) | ANY,
                           st.tuples(st.floats(0.0, 0.2), st.floats(0.0, 0.2)) | st.tuples(ANY, ANY),
                           st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0)) | st.tuples(ANY, ANY)),

@@ -134,6 +134,7 @@ def test_interrupted_run_resumes_bitwise(tiny_sample, tiny_test, tmp_path):
     c.destroy()
 
 
+@pytest.mark.slow
 def test_biaxial_run_takes_a_plain_description():
     """A WorldDescription is a valid assembly: the inertial-number inputs come from it (mean
     area-equivalent diameter, mass-weighted density), and anything else is refused."""

@@ -36,6 +36,7 @@ def exported(tmp_path_factory):
     return folder, discs, bodies, desc
 
 
+@pytest.mark.slow
 def test_lammps_export_reads_back(exported):
     """read_lammps_data of taichidem's export: every disc's position and radius bit for bit, the
     molecule = body + 1, the type = material + 1, a free disc's mass, velocity and spin those of

@@ -40,6 +40,7 @@ def _disc_on_floor(mu_r, *, rolling_stiffness=None, friction=0.9, wall_mu_r=None
     return b.finalize(gravity=(0.0, -G), segment_walls=seg), m
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ratio, rolls", [(0.7, False), (1.4, True)])
 def test_a_disc_on_a_slope_stays_below_mu_r_and_rolls_above(ratio, rolls):
     """tan(theta) = ratio x mu_r: at rest (it settles within 1 % of a radius) for ratio < 1, and
@@ -119,6 +120,7 @@ def _pile(mu_r, forced=None):
     return b.finalize(gravity=(0.0, -G), local_damping=0.3, effects=forced)
 
 
+@pytest.mark.slow
 def test_mu_r_zero_is_bitwise_the_law_compiled_out():
     """mu_r = 0 with the rolling law compiled in runs on the bytes of the run without it."""
     out = []

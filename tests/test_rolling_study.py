@@ -40,6 +40,7 @@ def run_app(*args, timeout=300):
                           text=True, timeout=timeout, env=ENV)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, words", [
     (["--mu-r", "-0.1"], ["--mu-r", "[0.0, 10.0]"]),
     (["--shapes", "0"], ["--shapes", "[3, 12]"]),
@@ -54,6 +55,7 @@ def test_bad_flags_are_one_line_and_exit_2(args, words):
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_a_tiny_study_writes_its_table_and_figure(tmp_path):
     """Two disc groups and S-1 at one seed in the tiny box to 1 % strain: every group's
     intervals, the matching lines, rolling.json and a figure."""

@@ -93,14 +93,7 @@ def _slot_bytes(**capacities):
     caps = dict(discs=1024, bodies=1024, cells=4096, materials=2)
     caps.update(capacities)
     slot = fields.Slot(kind, caps["discs"], caps["bodies"], caps["cells"], caps["materials"])
-    from taichi.lang.field import Field
-    from taichi.lang.matrix import MatrixField
-    from taichi.lang.util import to_numpy_type
-
-    def nbytes(f):
-        items = int(np.prod(f.shape)) * (f.n * f.m if isinstance(f, MatrixField) else 1)
-        return items * np.dtype(to_numpy_type(f.dtype)).itemsize
-    return sum(nbytes(f) for f in vars(slot).values() if isinstance(f, Field))
+    return slot.nbytes()
 
 
 def test_memory_estimate_counts_the_slot_fields():

@@ -28,6 +28,7 @@ def settled():
         yield sim
 
 
+@pytest.mark.slow
 def test_a_new_target_is_held(settled, tmp_path):
     """The cap at 1200 N/m, then set to 1800 N/m by name between runs: after 0.5 s it carries
     1800 N/m within 0.5 % at each of 10 samples over 0.1 s; saved there, the checkpoint goes on

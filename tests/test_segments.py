@@ -23,6 +23,7 @@ def _disc_world(positions, segment_walls, *, gravity=(0.0, -G), friction=0.5, ks
     return b.finalize(gravity=gravity, segment_walls=segment_walls, **finalize)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("theta_deg, mu, rolls", [(20.0, 0.5, True), (30.0, 0.1, False)])
 def test_disc_on_tilted_segment_rolls_or_slides(theta_deg, mu, rolls):
     """A disc released on a tilted segment: (2/3) g sin(theta) when tan(theta) <= 3 mu (rolling
@@ -128,6 +129,7 @@ def test_closest_point_rule_numpy_matches_engine():
         assert sorted(c.segment.tolist()) == sorted(np.flatnonzero(expected[k]).tolist())
 
 
+@pytest.mark.slow
 def test_drum_contact_point_velocity():
     """A disc at rest on the inside of a drum turning at omega: in the first step the shear
     spring grows by ks* omega rho dt, rho the distance of the contact point from the axis (the
@@ -160,6 +162,7 @@ def test_drum_contact_point_velocity():
         assert sim.wall_loads().segment_walls.angle[0] == pytest.approx(omega * dt, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_hopper_at_rest_carries_the_weight():
     """A bed at rest in a hopper with a closed outlet: the segment walls carry its weight, to
     1e-6 relative (the rest of the unbalanced force)."""
@@ -221,6 +224,7 @@ def test_the_box_is_four_walls_of_the_one_wall_system():
         assert c.segment_walls.contact_count == 0 and c.box.contact_count == 1
 
 
+@pytest.mark.slow
 def test_kinematic_body_keeps_its_motion_and_a_held_body_stays():
     """A kinematic disc pushed by others keeps its velocity; a held one (zero velocity) stays
     put under gravity; free discs fall at g."""
@@ -244,6 +248,7 @@ def test_kinematic_body_keeps_its_motion_and_a_held_body_stays():
         assert sim.bodies().velocity[1] == pytest.approx([0.0, 0.2])
 
 
+@pytest.mark.slow
 def test_external_force_accelerates_a_body():
     b = td.WorldBuilder(materials=[td.Material()], walls=td.box_walls(1.0, 1.0))
     b.add_disc(radius=R, position=(0.5, 0.5))
@@ -371,6 +376,7 @@ def test_servo_segment_wall_holds_its_force():
         assert load.contact_count[0] == 12
 
 
+@pytest.mark.slow
 def test_bounce_on_a_segment_has_the_materials_restitution():
     """A disc dropped on a tilted segment rebounds with e of its material along the normal
     (damped contacts on segment walls; the default step: within 0.5 %)."""
@@ -389,6 +395,7 @@ def test_bounce_on_a_segment_has_the_materials_restitution():
     assert v @ n == pytest.approx(e * 1.0, rel=5e-3)
 
 
+@pytest.mark.slow
 def test_a_new_simulation_reports_no_forces_of_an_earlier_one():
     """Fields are reused from world to world: a new simulation starts with no forces."""
     def scene(y):

@@ -55,6 +55,7 @@ def test_bad_flags_exit_2_with_one_line(flag):
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) <= 2
 
 
+@pytest.mark.slow
 def test_app_writes_its_report(tmp_path):
     p = subprocess.run([sys.executable, "-m", "taichidem.apps.shear", "--inertial", "0.2", "--seeds", "1",
                         "--count", "60", "--strain", "0.9", "--workers", "1", "--out", str(tmp_path)],

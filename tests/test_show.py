@@ -57,6 +57,7 @@ def place(world, sim, gap_x, angles=(0.0, 0.0)):
     sim.rebuild()
 
 
+@pytest.mark.slow
 def test_two_clumps_give_one_chain_with_the_summed_force(clumps):
     """Two clumps touching at two disc pairs give ONE chain row (bodies 0-1) whose force is the
     sum of both pairs' kn x overlap = 2 x (KN/2) x 1 mm = 1e5 N (rel. 1e-9: f64 round-off of
@@ -243,6 +244,7 @@ def test_toggling_edges_rebuilds_and_frees_the_world():
         fresh.destroy()
 
 
+@pytest.mark.slow
 def test_key_m_puts_the_matched_discs_beside_the_n_gons():
     """m on hexagons: discs with the rolling friction that matches S-2 (docs/rolling.md), their
     curves under their own key; 0 back to plain discs; m on discs changes nothing."""

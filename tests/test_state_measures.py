@@ -38,6 +38,7 @@ def settled():
         yield sim
 
 
+@pytest.mark.slow
 def test_the_contact_tables_rebuild_every_discs_force(settled):
     """Summing contact_forces per disc (the force on body a, its opposite on body b) gives the
     force the step applied to each disc (Discs.force): normal and shear, disc-disc and wall

@@ -247,6 +247,7 @@ RESET_NAMES = (["Simulation." + k for k in SIMULATION_NAMES] + WORLD_NAMES
                + ["BiaxialRun." + k for k in RUN_CALLS] + ["snapshot_of"])
 
 
+@pytest.mark.slow
 def test_reset_process_did_not_crash(after_reset):
     """The process that used every object after ti.reset() exits 0 (no segfault: rc 139 before)
     and a new Simulation steps after the reset."""

@@ -110,6 +110,7 @@ def _series(tmp_path):
     return frames
 
 
+@pytest.mark.slow
 def test_saved_series_play_back_as_they_were(tmp_path):
     """A VtkSeries of three frames is found under the run folder with its times, and each frame
     read back has the simulation's disc positions, radii, body velocities and spins (clumps from
@@ -145,6 +146,7 @@ def test_view_app_writes_pngs_without_a_window(tmp_path):
     assert "3 frames" in res.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["no series", "not a folder", "bad colour", "no display", "damaged",
                                   "damaged walls"])
 def test_view_app_refuses_in_one_line(case, tmp_path):

@@ -18,7 +18,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import taichi as ti
+from taichi.lang.field import Field
+from taichi.lang.matrix import MatrixField
+from taichi.lang.util import to_numpy_type
 
 from taichidem.scene.effects import Effects
 
@@ -28,8 +32,10 @@ vec2 = ti.types.vector(2, float)
 
 # smallest capacities: small worlds share a class (a 2-disc test and a 900-disc one alike)
 _MIN_DISCS, _MIN_CELLS, _MIN_MATERIALS = 1024, 4096, 2
-# neighbour rows per disc allocated up front (dense packings use 3-8)
-ROWS_PER_DISC = 8
+# neighbour rows per disc allocated up front: a dense packing's half list (serial and parts
+# modes) uses 2.5-3.5; the full list of the parallel mode and loose or polydisperse scenes grow
+# the list at their first rebuild (``neighbors.grow_list``)
+ROWS_PER_DISC = 4
 # most threads one world is split over (parts mode)
 MAX_PARTS = 8
 # segments a disc may be near at once (taichidem.engine.walls)
@@ -303,6 +309,14 @@ class Slot:
 
     def size(self) -> int:
         return self.disc_capacity + self.body_capacity + self.cell_capacity
+
+    def nbytes(self) -> int:
+        """Bytes of every array of this slot (its neighbour list included), counted from the
+        fields themselves."""
+        def nbytes(f) -> int:
+            items = int(np.prod(f.shape)) * (f.n * f.m if isinstance(f, MatrixField) else 1)
+            return items * np.dtype(to_numpy_type(f.dtype)).itemsize
+        return sum(nbytes(f) for f in vars(self).values() if isinstance(f, Field))
 
 
 _pool: list[Slot] = []

@@ -38,13 +38,14 @@ the smaller disc radius (deepest 0.15-0.85 radius); at 0.10 a clump's disc sinks
 into another particle (n = 4: 1.25, n = 6: 1.0), which is interpenetration, not packing."""
 
 # Bytes per item of the engine's field slot (taichidem.engine.fields.Slot, float64, wall shear
-# on; counted field by field, and a test holds them to the slot): per disc of capacity 74 floats
-# (radius, offset 2, position 2, force 2, torque, build position 2, neighbour rows 2 x 8 shear
-# springs; 6 wall slots of overlap, force 2, point 2, normal 2 and shear spring) and 31 int32
-# (body, material, part, cell, neighbour count, list starts 2, neighbour rows 2 x 8, the wall
+# on; counted field by field, and a test holds them to the slot): per disc of capacity 66 floats
+# (radius, offset 2, position 2, force 2, torque, build position 2, neighbour rows 2 x 4 shear
+# springs; 6 wall slots of overlap, force 2, point 2, normal 2 and shear spring) and 23 int32
+# (body, material, part, cell, neighbour count, list starts 2, neighbour rows 2 x 4, the wall
 # near count and candidate, 6 wall slots' segment); per body 8 floats and 1 int32; per grid cell
-# 3 int32. Capacities are powers of two (fields.capacity).
-FIELD_BYTES_PER_DISC = 74 * 8 + 31 * 4
+# 3 int32. Capacities are powers of two (fields.capacity); a list that outgrows its 4 rows per
+# disc grows (taichidem.engine.neighbors.grow_list).
+FIELD_BYTES_PER_DISC = 66 * 8 + 23 * 4
 FIELD_BYTES_PER_BODY = 8 * 8 + 4
 FIELD_BYTES_PER_CELL = 3 * 4
 HOST_BYTES_PER_DISC = 640

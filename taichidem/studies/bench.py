@@ -7,7 +7,8 @@ between copies removed; friction 0.5 with shear history, PFC local damping 0.7 a
 biaxial app), the timing (after a 1000-step relaxation of the seams and compilation, the median
 of ``--repeats`` timed runs), the time split (``--profile``: contacts, walls, bodies, rebuilds,
 from Taichi's kernel profiler), the launch modes (``--mode``: serial steps on one thread, the
-world in parts over the threads, parallel loops), the start-up cost of a world
+world in parts over the threads, parallel loops), whether the thread pool runs a loop's tasks
+at the same time (``--thread-probe``: ``taichidem.studies.thread_probe``), the start-up cost of a world
 (``startup``: construction + first 10 steps of a 2.5k-disc clump world, then of a second world
 of the same kind and another size; ``--cold-cache`` compiles without the offline cache), the
 cost of reproducible arithmetic (``--compare-fast-math``: child processes with Taichi's fast
@@ -138,12 +139,26 @@ def time_split(run) -> dict:
     return {k: v / whole for k, v in sorted(totals.items(), key=lambda kv: -kv[1])}
 
 
+def resident_bytes() -> int:
+    """This process's resident memory now [bytes] (``/proc/self/statm``; 0 where there is none)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
              precision: str, profile: bool = False, mode: str = "serial", rolling_friction: float = 0.0) -> dict:
+    """One timed case. Memory: the resident bytes the case added (from before its packing is
+    built to after the relaxation: description, world, fields and kernels) per disc, and the
+    field slot's bytes per disc."""
     from taichidem.engine import Simulation
+    rss0 = resident_bytes()
     desc = packing(disc_target, clumps=clumps, rolling_friction=rolling_friction)
     sim = Simulation(desc, safety=0.3, mode=mode, max_overlap=None)
     sim.run(1000)  # compile, and let the seams between copies relax
+    rss_added = resident_bytes() - rss0
     times = []
     for _ in range(repeats):
         r0 = sim.rebuild_count
@@ -166,7 +181,9 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
                rebuilds_per_run=rebuilds_per_run, rebuild_s=rebuild_s,
                rebuild_share=min(1.0, rebuilds_per_run * rebuild_s / med),
                contacts_per_disc=2 * len(c.disc_i) / desc.disc_count,
-               rows_per_disc=sim.neighbor_total / desc.disc_count, dt=sim.dt)
+               rows_per_disc=sim.neighbor_total / desc.disc_count, dt=sim.dt,
+               rss_added_per_disc=rss_added / desc.disc_count,
+               field_bytes_per_disc=sim.slot.nbytes() / desc.disc_count)
     if profile:
         out["time_split"] = time_split(lambda: sim.run(steps))
     sim.destroy()
@@ -292,6 +309,9 @@ def main(argv=None) -> int:
     p.add_argument("--motion", action="store_true",
                    help="what a timed motion costs: a 2000-disc bed under a still cap and under a "
                         "sine-moved one, --rounds interleaved rounds (taichidem.studies.motion_bench)")
+    p.add_argument("--thread-probe", action="store_true",
+                   help="whether the tasks of one parallel loop run at the same time on this machine "
+                        "(taichidem.studies.thread_probe: the parts mode is such a loop)")
     p.add_argument("--rounds", type=int, default=3,
                    help="rounds of --compare-fast-math / --compare-step-checks (default 3)")
     p.add_argument("--tiles", default=None, metavar="FILE",
@@ -318,6 +338,17 @@ def main(argv=None) -> int:
             print(f"2000-disc bed, cap still {med['still'] * 1e6:.1f} us/step, sine-moved "
                   f"{med['sine'] * 1e6:.1f} us/step: ratio {res['ratio_sine_over_still']:.3f} "
                   f"(median of {res['rounds']} interleaved rounds' ratios)")
+        return 0
+    if args.thread_probe:
+        runtime.init(arch=args.arch, precision=args.precision, threads=args.threads)
+        from taichidem.studies.thread_probe import probe
+        res = probe(tasks=args.threads if args.threads >= 2 else 2)
+        if args.json:
+            print(json.dumps(dict(res, backend=runtime.runtime_info())))
+        else:
+            for r in res["rows"]:
+                print(f"{res['tasks']} tasks of {r['task_us']:.0f} us: overlapped in {r['overlapped_launches']} of "
+                      f"{r['launches']} launches; launch / (tasks x task) {r['launch_over_serial']:.2f}")
         return 0
     what = "fast_math" if args.compare_fast_math else "step_checks" if args.compare_step_checks else None
     if what:
@@ -364,7 +395,8 @@ def main(argv=None) -> int:
                     print(f"{c['name']:>16} {c['mode']:>8}  bodies={c['bodies']:>6}  "
                           f"{c['disc_steps_per_s']:.3g} disc-steps/s  "
                           f"{c['steps_per_s']:.0f} steps/s  contacts/disc={c['contacts_per_disc']:.2f}  "
-                          f"rebuild share={c['rebuild_share']:.1%}", flush=True)
+                          f"rebuild share={c['rebuild_share']:.1%}  memory {c['rss_added_per_disc']:.0f} B/disc "
+                          f"(fields {c['field_bytes_per_disc']:.0f})", flush=True)
                     if args.profile:
                         print("                  time split: " + ", ".join(
                             f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
