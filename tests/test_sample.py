@@ -104,6 +104,12 @@ def test_memory_estimate_counts_the_slot_fields():
     assert (_slot_bytes(discs=2048) - base) / 1024 == packing.FIELD_BYTES_PER_DISC
     assert (_slot_bytes(bodies=2048) - base) / 1024 == packing.FIELD_BYTES_PER_BODY
     assert (_slot_bytes(cells=8192) - base) / 4096 == packing.FIELD_BYTES_PER_CELL
+    from taichidem.engine import fields
+    from taichidem.scene.effects import Effects
+    on = Effects(friction=True, wall_shear=True, rotation=True)
+    assert (fields.field_bytes(fields.WallSlots(on, 2048)) - fields.field_bytes(fields.WallSlots(on, 1024))) \
+        / 1024 == packing.FIELD_BYTES_PER_WALL_CANDIDATE
+    assert fields.wall_slot_capacity(1 << 20) == 32768 and fields.wall_slot_capacity(1024) == 1024
 
 
 @pytest.mark.slow

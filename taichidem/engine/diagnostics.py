@@ -60,7 +60,7 @@ def wall_contacts(sim) -> WallContacts:
     cap = SEGMENT_SLOTS * w.disc_count
     ints = np.empty(2 * cap, np.int32)
     f = np.empty(7 * cap, np.float64)
-    k = walls.contacts_now(w.slot, ints, f)
+    k = walls.contacts_now(w.slot, w.slot.wall_slots, ints, f)
     ints = ints[:2 * k].reshape(k, 2).astype(np.int64)
     f = f[:7 * k].reshape(k, 7)
     disc, seg = ints[:, 0], ints[:, 1]

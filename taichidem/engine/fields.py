@@ -169,7 +169,6 @@ class Slot:
 
     def _wall_fields(self, fb, D, M, S, W) -> None:
         """Walls (taichidem.engine.walls): S segments of W walls, the box walls first."""
-        K = SEGMENT_SLOTS
         self.segment_count = ti.field(ti.i32)
         self.wall_count = ti.field(ti.i32)
         self.segment_overflow = ti.field(ti.i32)   # 1 + a disc near more than K segments, or 0
@@ -215,19 +214,11 @@ class Slot:
                                 self.wall_phase)
         self.wall_table = ti.Vector.field(4, float)   # kn, ks, mu, zeta_n per material and wall
         fb.dense(ti.ij, (M, W)).place(self.wall_table)
-        # per disc: the segments it is near (found at a rebuild) and each contact's last step;
-        # the discs near a wall, in disc-index order
-        self.seg_near_count, self.wall_candidate = ti.field(ti.i32), ti.field(ti.i32)
-        fb.dense(ti.i, D).place(self.seg_near_count, self.wall_candidate)
-        self.seg_near, self.seg_overlap = ti.field(ti.i32), ti.field(float)
-        self.seg_force, self.seg_point = ti.Vector.field(2, float), ti.Vector.field(2, float)
-        self.seg_normal = ti.Vector.field(2, float)
-        fb.dense(ti.ij, (D, K)).place(self.seg_near, self.seg_overlap, self.seg_force,
-                                      self.seg_point, self.seg_normal)
-        self.seg_shear = ti.field(float)           # shear spring [N] along perp(n)
-        fb.dense(ti.ij, (D, K) if self.effects.wall_shear else (1, 1)).place(self.seg_shear)
-        self.seg_roll = ti.field(float)            # rolling spring's moment [N m]
-        fb.dense(ti.ij, (D, K) if self.effects.rolling else (1, 1)).place(self.seg_roll)
+        # the discs near a wall and their contacts: WallSlots (two buffers, the current one
+        # wall_buf), grown at a rebuild that needs more (wall_needed: the candidates it found)
+        self.wall_buf, self.wall_needed = ti.field(ti.i32), ti.field(ti.i32)
+        fb.place(self.wall_buf, self.wall_needed)
+        self.wall_slots = WallSlots(self.effects, wall_slot_capacity(D))
         # rolling resistance (mu_r, k_r given or 0, eta_r) per material pair and per material and wall
         self.roll_table = ti.Vector.field(3, float)
         fb.dense(ti.ij, (M, M) if self.effects.rolling else (1, 1)).place(self.roll_table)
@@ -300,6 +291,23 @@ class Slot:
             old.destroy()
         self.list_capacity = rows
 
+    def grow_wall_slots(self, capacity: int) -> None:
+        """A WallSlots store of ``capacity`` candidates, holding what the present one holds (both
+        buffers). A new store means new kernels for this slot (it is a kernel argument), once per
+        growth."""
+        old = self.wall_slots
+        new = WallSlots(self.effects, capacity)
+        for name, f in old.fields().items():
+            a = f.to_numpy()
+            b = getattr(new, name).to_numpy()
+            if a.shape[1:2] == (old.capacity,):   # (2, C, ...): the candidates' axis grows
+                b[:, :old.capacity] = a
+            else:                                 # a (1, 1, 1) stand-in of an effect that is off
+                b[...] = a
+            getattr(new, name).from_numpy(b)
+        old.destroy()
+        self.wall_slots = new
+
     def fits(self, kind: Kind, discs: int, bodies: int, cells: int, materials: int,
              segments: int = 1, segment_walls: int = 1, movers: int = 1, knots: int = 1) -> bool:
         return (self.kind == kind and discs <= self.disc_capacity and bodies <= self.body_capacity
@@ -311,12 +319,56 @@ class Slot:
         return self.disc_capacity + self.body_capacity + self.cell_capacity
 
     def nbytes(self) -> int:
-        """Bytes of every array of this slot (its neighbour list included), counted from the
-        fields themselves."""
-        def nbytes(f) -> int:
-            items = int(np.prod(f.shape)) * (f.n * f.m if isinstance(f, MatrixField) else 1)
-            return items * np.dtype(to_numpy_type(f.dtype)).itemsize
-        return sum(nbytes(f) for f in vars(self).values() if isinstance(f, Field))
+        """Bytes of every array of this slot (its neighbour list and wall slots included),
+        counted from the fields themselves."""
+        return field_bytes(self) + field_bytes(self.wall_slots)
+
+
+def field_bytes(obj) -> int:
+    """Bytes of the Taichi fields that are attributes of ``obj``."""
+    def nbytes(f) -> int:
+        items = int(np.prod(f.shape)) * (f.n * f.m if isinstance(f, MatrixField) else 1)
+        return items * np.dtype(to_numpy_type(f.dtype)).itemsize
+    return sum(nbytes(f) for f in vars(obj).values() if isinstance(f, Field))
+
+
+def wall_slot_capacity(disc_capacity: int) -> int:
+    """Wall candidates a slot of ``disc_capacity`` discs starts with: every disc up to 1024, a
+    32nd of them beyond (a box's walls touch a few percent of a large packing); more are added at
+    the rebuild that needs them (``Slot.grow_wall_slots``)."""
+    return max(1024, disc_capacity // 32)
+
+
+@ti.data_oriented
+class WallSlots:
+    """The discs near a wall (the wall candidates, in disc-index order) and, per candidate, up
+    to SEGMENT_SLOTS segments it is near, each with its contact of the last step (overlap, force,
+    point, normal) and its springs (shear, rolling). Two buffers, as the neighbour list: a
+    rebuild reads the current one (``Slot.wall_buf``) and writes the other. Kept for the
+    candidates only, not for every disc: a large packing touches its walls with a few percent
+    of its discs."""
+
+    def __init__(self, effects: Effects, capacity: int):
+        K, C = SEGMENT_SLOTS, capacity
+        self.capacity = C
+        fb = ti.FieldsBuilder()
+        self.disc, self.count = ti.field(ti.i32), ti.field(ti.i32)   # the candidate's disc, its segments
+        fb.dense(ti.ij, (2, C)).place(self.disc, self.count)
+        self.near, self.overlap = ti.field(ti.i32), ti.field(float)
+        self.force, self.point = ti.Vector.field(2, float), ti.Vector.field(2, float)
+        self.normal = ti.Vector.field(2, float)
+        fb.dense(ti.ijk, (2, C, K)).place(self.near, self.overlap, self.force, self.point, self.normal)
+        self.shear = ti.field(float)     # shear spring [N] along perp(n)
+        fb.dense(ti.ijk, (2, C, K) if effects.wall_shear else (1, 1, 1)).place(self.shear)
+        self.roll = ti.field(float)      # rolling spring's moment [N m]
+        fb.dense(ti.ijk, (2, C, K) if effects.rolling else (1, 1, 1)).place(self.roll)
+        self._tree = fb.finalize()
+
+    def fields(self) -> dict:
+        return {k: v for k, v in vars(self).items() if isinstance(v, Field)}
+
+    def destroy(self) -> None:
+        self._tree.destroy()
 
 
 _pool: list[Slot] = []

@@ -194,7 +194,7 @@ def count_rows(s: ti.template(), serial: ti.template(), half: ti.template(), new
 
 @ti.kernel
 def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr: ti.template(),
-              shear: ti.template(), old: ti.i32, new: ti.i32, capacity: ti.i32) -> ti.i32:
+              shear: ti.template(), ws: ti.template(), old: ti.i32, new: ti.i32, capacity: ti.i32) -> ti.i32:
     """Write the rows into buffer ``new``, each row's shear history taken from the same disc
     pair in buffer ``old`` (0 for a new pair); then the wall candidates and the build positions
     the skin test measures from. Parallel: at the offsets ``count_rows`` counted. Serial: the
@@ -218,19 +218,19 @@ def fill_rows(s: ti.template(), serial: ti.template(), half: ti.template(), nbr:
     if ti.static(serial):
         s.neighbor_start[new, n] = total
     if total <= capacity:
-        finish_build(s)
+        finish_build(s, ws)
     return total
 
 
 @ti.func
-def finish_build(s: ti.template()):
+def finish_build(s: ti.template(), ws: ti.template()):
     n = s.disc_count[None]
     ti.loop_config(serialize=True)
     for i in range(n):
         s.disc_build_position[i] = s.disc_position[i]
     # the discs near each wall segment: discs move at most skin/2 and walls at most skin/2
     # before the next rebuild, so a disc farther than r + skin from a segment cannot touch it
-    find_near_segments(s)
+    find_near_segments(s, ws)
 
 
 @ti.kernel

@@ -82,8 +82,6 @@ def clear_history(s: ti.template()):
         s.neighbor_start[c // (n + 1), c % (n + 1)] = 0
     s.wall_candidate_total[None] = 0
     s.wall_shift[None] = 0.0
-    for i in range(n):
-        s.seg_near_count[i] = 0
     for w in range(s.wall_count[None]):
         s.wall_force[w] = ti.Vector([0.0, 0.0])
         s.wall_torque[w] = 0.0

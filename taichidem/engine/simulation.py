@@ -353,14 +353,15 @@ class Simulation:
             if guard is not None:
                 chunk = min(chunk, guard.interval - st.step_count % guard.interval)
             if self.mode == "serial":
-                code = _RUN_SERIAL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current, chunk,
+                code = _RUN_SERIAL(slot, slot.neighbor_disc, slot.neighbor_shear, slot.wall_slots, st.current, chunk,
                                    st.step_count, st.time, out)
                 done, flags = code >> 3, code & 7
             elif self.mode == "parts":
-                done, flags = 1, _RUN_PARTS(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                done, flags = 1, _RUN_PARTS(slot, slot.neighbor_disc, slot.neighbor_shear, slot.wall_slots, st.current,
                                             st.step_count, st.time, out)
             else:
-                done, flags = 1, _RUN_PARALLEL(slot, slot.neighbor_disc, slot.neighbor_shear, st.current,
+                done, flags = 1, _RUN_PARALLEL(slot, slot.neighbor_disc, slot.neighbor_shear, slot.wall_slots,
+                                               st.current,
                                                st.step_count, st.time, out)
             st.step_count += done
             st.time += done * st.dt
@@ -758,10 +759,13 @@ class Simulation:
             if not serial:
                 neighbors.count_rows(slot, serial, half, new)
             total = neighbors.fill_rows(slot, serial, half, slot.neighbor_disc, slot.neighbor_shear,
-                                        self.state.current, new, slot.list_capacity)
-            if total <= slot.list_capacity:
+                                        slot.wall_slots, self.state.current, new, slot.list_capacity)
+            if total > slot.list_capacity:
+                neighbors.grow_list(slot, self.state.current, self.world.disc_count, int(total * 1.3) + 16)
+            elif slot.wall_needed[None] > slot.wall_slots.capacity:   # more discs near a wall than it has room for
+                slot.grow_wall_slots(fields.capacity(int(slot.wall_needed[None] * 1.3), slot.wall_slots.capacity))
+            else:
                 break
-            neighbors.grow_list(slot, self.state.current, self.world.disc_count, int(total * 1.3) + 16)
         self.state.current = new
         self.state.rebuild_count += 1
         self.checks.after_rebuild()

@@ -11,7 +11,7 @@ steps as the uninterrupted one), and ``reset()`` (back to the world's descriptio
 import numpy as np
 import taichi as ti
 
-from . import cell, neighbors, walls
+from . import cell, fields, neighbors, walls
 from .fields import SEGMENT_SLOTS
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
@@ -92,7 +92,7 @@ class State:
         ints = np.empty((SEGMENT_SLOTS + 1) * n, np.int32)
         hist = np.empty(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
         roll_w = np.empty(SEGMENT_SLOTS * n, np.float64)
-        walls.read_history(slot, ints, hist, roll_w)
+        walls.read_history(slot, slot.wall_slots, ints, hist, roll_w)
         out.update(list_start=start, list_disc=disc, list_shear=shear, list_roll=roll,
                    list_build_position=build.reshape(n, 2), segment_near=ints, segment_history=hist,
                    segment_roll=roll_w,
@@ -148,7 +148,10 @@ class State:
         m = np.asarray(d["wall_motion"], np.float64)
         w.set_wall_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
         w.set_wall_sums(np.asarray(d["wall_sums"], np.float64))
-        walls.write_history(slot, np.ascontiguousarray(d["segment_near"], np.int32),
+        near = np.ascontiguousarray(d["segment_near"], np.int32)
+        if walls.history_candidates(near) > slot.wall_slots.capacity:
+            slot.grow_wall_slots(fields.capacity(walls.history_candidates(near), slot.wall_slots.capacity))
+        walls.write_history(slot, slot.wall_slots, near,
                             np.ascontiguousarray(d["segment_history"], np.float64),
                             np.ascontiguousarray(d["segment_roll"], np.float64))
         # set_wall_motion placed the end points from the saved poses; the wall shift since the

@@ -429,7 +429,8 @@ def flags(s: ti.template()):
 
 
 @ti.kernel
-def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32, count: ti.i32,
+def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), ws: ti.template(), cur: ti.i32,
+               count: ti.i32,
                step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """Up to ``count`` steps in one launch on one thread, stopping after a step that used up the
     skin or made a pose non-finite. Returns 8 x steps done + ``flags(s)``."""
@@ -444,18 +445,18 @@ def run_serial(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: 
         sums = disc_contacts(s, True, nbr, shear, cur, 0, n)
         if ti.static(s.effects.periodic):
             s.part_stress[0] = sums
-        wall_contacts(s)
+        wall_contacts(s, ws)
         s.max_disp2[None] = bodies_part(s, 0, nb, 0)
         if ti.static(s.effects.periodic):
             cell.cell_move(s, s.dt[None])
-        walls_move(s, out, step0 + done, t0 + done * dt)
+        walls_move(s, ws, out, step0 + done, t0 + done * dt)
         need = flags(s)
         done += 1
     return 8 * done + need
 
 
 @ti.kernel
-def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
+def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), ws: ti.template(), cur: ti.i32,
               step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """One step, each part on its own thread (contacts, then bodies). Returns ``flags(s)``."""
     control_walls(s, step0, t0, 1)
@@ -466,7 +467,7 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
         sums = disc_contacts(s, True, nbr, shear, cur, s.part_disc_start[p], s.part_disc_start[p + 1])
         if ti.static(s.effects.periodic):
             s.part_stress[p] = sums
-    wall_contacts(s)
+    wall_contacts(s, ws)
     ti.loop_config(block_dim=1)
     for p in range(s.part_count[None]):
         s.part_disp2[p] = bodies_part(s, s.part_body_start[p], s.part_body_start[p + 1], p)
@@ -476,19 +477,19 @@ def run_parts(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: t
         s.max_disp2[None] = ti.max(s.max_disp2[None], s.part_disp2[p])
     if ti.static(s.effects.periodic):
         cell.cell_move(s, s.dt[None])
-    walls_move(s, out, step0, t0)
+    walls_move(s, ws, out, step0, t0)
     return flags(s)
 
 
 @ti.kernel
-def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), cur: ti.i32,
+def run_parallel(s: ti.template(), nbr: ti.template(), shear: ti.template(), ws: ti.template(), cur: ti.i32,
                  step0: ti.i64, t0: ti.f64, out: F64) -> ti.i32:
     """One step, its loops over all threads (full list). Returns ``flags(s)``."""
     control_walls(s, step0, t0, 1)
     if ti.static(s.effects.motion):
         apply_motion(s, step0)
     disc_contacts(s, False, nbr, shear, cur, 0, s.disc_count[None])
-    wall_contacts(s)
+    wall_contacts(s, ws)
     bodies_parallel(s)
-    walls_move(s, out, step0, t0)
+    walls_move(s, ws, out, step0, t0)
     return flags(s)

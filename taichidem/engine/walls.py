@@ -7,7 +7,8 @@ Owns: the ``ti.func`` parts of the step for walls (``control_walls`` at the star
 sums and contacts back.
 
 Over 500 lines because the whole wall system reads here, step parts and their load and
-read-back kernels beside each other (the fields they share are ``fields.Slot._wall_fields``).
+read-back kernels beside each other (the fields they share are ``fields.Slot._wall_fields`` and
+the discs' wall slots ``fields.WallSlots``, a kernel argument ``ws``).
 
 Walls (``World`` builds them): walls 0..3 are the box walls (left, right, bottom, top), each one
 segment, one-sided: a half-plane, the line through its segment with the box on its left (a
@@ -24,10 +25,11 @@ its motion relative to the wall); at an end the normal is from the end point to 
 axis-aligned box wall's normal and distance are then exact (n = (1, 0), (x - a) . n the
 coordinate difference), the same bytes as an axis test. The law is ``contact.wall_contact`` (kn,
 ks in series with the disc's, the Coulomb cap, the dashpots), with the wall's velocity at the
-contact point from its pivot velocity and spin. Each disc keeps up to ``SEGMENT_SLOTS`` near
-segments, found at a rebuild (centre within r + skin of a segment; a one-sided face at any depth
-behind it), with a shear spring each; more than that stops the run (segments much shorter than a
-disc).
+contact point from its pivot velocity and spin. Each disc near a wall (a wall candidate) keeps
+up to ``SEGMENT_SLOTS`` near segments, found at a rebuild (centre within r + skin of a segment; a
+one-sided face at any depth behind it), with a shear spring each; more than that stops the run
+(segments much shorter than a disc). The slots are kept for the candidates only, in two buffers
+that a rebuild swaps, and grow when a rebuild finds more candidates than they hold.
 
 Control (mode per wall, set by ``Simulation.set_wall_control`` for the box walls and by the
 segment walls' servo settings): every ``interval`` steps, from the sums of the step before (the
@@ -50,6 +52,7 @@ velocity dt, angle += spin dt) and its end points and normals are placed from th
 (p = pivot + R p0, so a turning drum keeps its shape exactly); the largest end point shift since
 the last rebuild goes into ``wall_shift``.
 """
+import numpy as np
 import taichi as ti
 
 from .contact import (
@@ -167,13 +170,15 @@ def control_walls(s: ti.template(), step_index, t, lagged):
 
 
 @ti.func
-def wall_contacts(s: ti.template()):
+def wall_contacts(s: ti.template(), ws: ti.template()):
     """Add the wall contact forces to the discs near walls (one writer per disc) and keep each
-    contact's force, point, normal and overlap for the sums and the reports."""
+    contact's force, point, normal and overlap for the sums and the reports (``ws``: the slot's
+    ``fields.WallSlots``, buffer ``s.wall_buf``)."""
     dt = s.dt[None]
     zs = s.zeta_s[None]
+    b = s.wall_buf[None]
     for c in range(s.wall_candidate_total[None]):
-        i = s.wall_candidate[c]
+        i = ws.disc[b, c]
         bi = i
         if ti.static(s.effects.clumps):
             bi = s.disc_body[i]
@@ -184,8 +189,8 @@ def wall_contacts(s: ti.template()):
         reach = ri
         if ti.static(s.effects.viscous):  # a damped contact also acts in the step it begins in
             reach = 1.02 * ri
-        for k in range(s.seg_near_count[i]):
-            sg = s.seg_near[i, k]
+        for k in range(ws.count[b, c]):
+            sg = ws.near[b, c, k]
             w = s.seg_wall[sg]
             counts, dist, n = _geometry(s, sg, w, xi, vi)
             fk = ti.Vector([0.0, 0.0])
@@ -196,7 +201,7 @@ def wall_contacts(s: ti.template()):
                 vwall = s.wall_velocity[w] + spin_velocity(s.wall_spin[w], xc - s.wall_pivot[w])
                 spring_old = 0.0
                 if ti.static(s.effects.wall_shear):
-                    spring_old = s.seg_shear[i, k]
+                    spring_old = ws.shear[b, c, k]
                 acts, fn, fsh, tqw, spring = wall_contact(
                     overlap, n, ri, vwall, vi, xc - Xi, wi, massi, s.wall_table[mi, w], spring_old, dt, zs,
                     s.effects.viscous, s.effects.wall_shear, s.effects.rotation)
@@ -204,30 +209,30 @@ def wall_contacts(s: ti.template()):
                     if acts:
                         fk += fsh
                         tq += tqw
-                    s.seg_shear[i, k] = spring
+                    ws.shear[b, c, k] = spring
                 if ti.static(s.effects.rolling):
                     mspring = 0.0
                     if acts:
                         rp = s.wall_roll_table[mi, w]
                         prop = s.wall_table[mi, w]
                         kr, cr = rolling_constants(rp, prop[1], ri, s.body_inertia[bi] + massi * ri * ri)
-                        mspring, moment = rolling_moment(s.seg_roll[i, k], wi - s.wall_spin[w], dt, kr,
+                        mspring, moment = rolling_moment(ws.roll[b, c, k], wi - s.wall_spin[w], dt, kr,
                                                          rp[0] * ri * ti.max(prop[0] * overlap, 0.0), cr)
                         tq += moment
-                    s.seg_roll[i, k] = mspring
+                    ws.roll[b, c, k] = mspring
                 if acts:
                     fk += fn * n
-                    s.seg_point[i, k] = xc
-                    s.seg_normal[i, k] = n
+                    ws.point[b, c, k] = xc
+                    ws.normal[b, c, k] = n
                 else:
                     overlap = 0.0
             else:
                 if ti.static(s.effects.wall_shear):
-                    s.seg_shear[i, k] = 0.0
+                    ws.shear[b, c, k] = 0.0
                 if ti.static(s.effects.rolling):
-                    s.seg_roll[i, k] = 0.0
-            s.seg_force[i, k] = fk
-            s.seg_overlap[i, k] = overlap
+                    ws.roll[b, c, k] = 0.0
+            ws.force[b, c, k] = fk
+            ws.overlap[b, c, k] = overlap
             f += fk
         s.disc_force[i] = s.disc_force[i] + f
         if ti.static(s.effects.rotation):
@@ -235,7 +240,7 @@ def wall_contacts(s: ti.template()):
 
 
 @ti.func
-def walls_move(s: ti.template(), out: ti.template(), step_index, t):
+def walls_move(s: ti.template(), ws: ti.template(), out: ti.template(), step_index, t):
     """Fixed-order sums per wall, the control of the walls that read this step's sums, then
     each wall's motion, its segments' end points and the packed output (``pack_wall``)."""
     dt = s.dt[None]
@@ -247,16 +252,17 @@ def walls_move(s: ti.template(), out: ti.template(), step_index, t):
         s.wall_stiffness[w] = 0.0
         s.wall_damping[w] = 0.0
         s.wall_contacts[w] = 0
+    b = s.wall_buf[None]
     ti.loop_config(serialize=True)
     for c in range(s.wall_candidate_total[None]):
-        i = s.wall_candidate[c]
-        for k in range(s.seg_near_count[i]):
-            if s.seg_force[i, k].dot(s.seg_force[i, k]) > 0.0:  # touching this step
-                w = s.seg_wall[s.seg_near[i, k]]
-                fw = -s.seg_force[i, k]
+        i = ws.disc[b, c]
+        for k in range(ws.count[b, c]):
+            if ws.force[b, c, k].dot(ws.force[b, c, k]) > 0.0:  # touching this step
+                w = s.seg_wall[ws.near[b, c, k]]
+                fw = -ws.force[b, c, k]
                 s.wall_force[w] = s.wall_force[w] + fw
-                s.wall_torque[w] = s.wall_torque[w] + cross2(s.seg_point[i, k] - s.wall_pivot[w], fw)
-                nd = s.seg_normal[i, k].dot(s.wall_dir[w])
+                s.wall_torque[w] = s.wall_torque[w] + cross2(ws.point[b, c, k] - s.wall_pivot[w], fw)
+                nd = ws.normal[b, c, k].dot(s.wall_dir[w])
                 prop = s.wall_table[s.disc_material[i], w]
                 s.wall_stiffness[w] = s.wall_stiffness[w] + prop[0] * nd * nd
                 if ti.static(s.effects.viscous):
@@ -311,30 +317,37 @@ def place_segments(s: ti.template()):
 
 
 @ti.func
-def find_near_segments(s: ti.template()):
+def find_near_segments(s: ti.template(), ws: ti.template()):
     """At a rebuild: for each disc the segments within r + skin of its centre (in segment
     order; a one-sided face at any depth behind it), each keeping the shear spring and the last
     step's contact it had with the same segment; the candidate discs in index order; the end
-    points the shift test measures from. A disc near more than SEGMENT_SLOTS segments sets
-    segment_overflow. A periodic cell has no walls (its box walls are its outline): no disc is
-    near one."""
+    points the shift test measures from. Reads the candidates of buffer ``s.wall_buf`` of
+    ``ws`` (a ``fields.WallSlots``) and writes the other, which becomes the current one; when
+    ``ws`` has room for fewer candidates than were found, nothing of the walls changes and
+    ``s.wall_needed`` says how many (grow, then rebuild again). A disc near more than
+    SEGMENT_SLOTS segments sets segment_overflow. A periodic cell has no walls (its box walls are
+    its outline): no disc is near one."""
     n = s.disc_count[None]
     if ti.static(s.effects.periodic):
         n = 0
     skin = s.skin[None]
     ns = s.segment_count[None]
-    ti.loop_config(serialize=True)
-    for sg in range(ns):
-        s.seg_a_build[sg] = s.seg_a[sg]
-        s.seg_b_build[sg] = s.seg_b[sg]
-    s.wall_shift[None] = 0.0
-    s.wall_candidate_total[None] = 0
+    bo = s.wall_buf[None]
+    bn = 1 - bo
+    old_total = s.wall_candidate_total[None]
+    room = ws.capacity
     s.segment_overflow[None] = 0
+    oc = 0      # the old buffer's candidate at or after disc i (both in disc order)
+    found = 0   # candidates found so far
     ti.loop_config(serialize=True)
     for i in range(n):
         xi = s.disc_position[i]
         reach = s.disc_radius[i] + skin
-        old_count = s.seg_near_count[i]
+        while oc < old_total and ws.disc[bo, oc] < i:
+            oc += 1
+        old_count = 0
+        if oc < old_total and ws.disc[bo, oc] == i:
+            old_count = ws.count[bo, oc]
         old_id = ti.Vector([-1] * SEGMENT_SLOTS, ti.i32)
         old_shear = ti.Vector([0.0] * SEGMENT_SLOTS)
         old_roll = ti.Vector([0.0] * SEGMENT_SLOTS)
@@ -344,16 +357,16 @@ def find_near_segments(s: ti.template()):
         old_vec = ti.Matrix([[0.0] * 6] * SEGMENT_SLOTS)  # force, point, normal
         for k in ti.static(range(SEGMENT_SLOTS)):
             if k < old_count:
-                old_id[k] = s.seg_near[i, k]
+                old_id[k] = ws.near[bo, oc, k]
                 if ti.static(s.effects.wall_shear):
-                    old_shear[k] = s.seg_shear[i, k]
+                    old_shear[k] = ws.shear[bo, oc, k]
                 if ti.static(s.effects.rolling):
-                    old_roll[k] = s.seg_roll[i, k]
-                old_overlap[k] = s.seg_overlap[i, k]
+                    old_roll[k] = ws.roll[bo, oc, k]
+                old_overlap[k] = ws.overlap[bo, oc, k]
                 for c in ti.static(range(2)):
-                    old_vec[k, c] = s.seg_force[i, k][c]
-                    old_vec[k, 2 + c] = s.seg_point[i, k][c]
-                    old_vec[k, 4 + c] = s.seg_normal[i, k][c]
+                    old_vec[k, c] = ws.force[bo, oc, k][c]
+                    old_vec[k, 2 + c] = ws.point[bo, oc, k][c]
+                    old_vec[k, 4 + c] = ws.normal[bo, oc, k][c]
         k = 0
         for sg in range(ns):
             region = 1   # a one-sided wall (a box wall) is a half-plane: its face everywhere
@@ -371,8 +384,8 @@ def find_near_segments(s: ti.template()):
                     d = xi - s.seg_b[sg]
                 near = d.dot(d) < reach * reach
             if near:
-                if k < SEGMENT_SLOTS:
-                    s.seg_near[i, k] = sg
+                if k < SEGMENT_SLOTS and found < room:
+                    ws.near[bn, found, k] = sg
                     h, hr, ov = 0.0, 0.0, 0.0
                     v = ti.Vector([0.0] * 6)
                     for q in ti.static(range(SEGMENT_SLOTS)):
@@ -381,21 +394,30 @@ def find_near_segments(s: ti.template()):
                             for c in ti.static(range(6)):
                                 v[c] = old_vec[q, c]
                     if ti.static(s.effects.wall_shear):
-                        s.seg_shear[i, k] = h
+                        ws.shear[bn, found, k] = h
                     if ti.static(s.effects.rolling):
-                        s.seg_roll[i, k] = hr
-                    s.seg_overlap[i, k] = ov
-                    s.seg_force[i, k] = ti.Vector([v[0], v[1]])
-                    s.seg_point[i, k] = ti.Vector([v[2], v[3]])
-                    s.seg_normal[i, k] = ti.Vector([v[4], v[5]])
-                else:
+                        ws.roll[bn, found, k] = hr
+                    ws.overlap[bn, found, k] = ov
+                    ws.force[bn, found, k] = ti.Vector([v[0], v[1]])
+                    ws.point[bn, found, k] = ti.Vector([v[2], v[3]])
+                    ws.normal[bn, found, k] = ti.Vector([v[4], v[5]])
+                elif k >= SEGMENT_SLOTS:
                     s.segment_overflow[None] = i + 1
                 k += 1
-        k = ti.min(k, SEGMENT_SLOTS)
-        s.seg_near_count[i] = k
         if k > 0:
-            s.wall_candidate[s.wall_candidate_total[None]] = i
-            s.wall_candidate_total[None] = s.wall_candidate_total[None] + 1
+            if found < room:
+                ws.disc[bn, found] = i
+                ws.count[bn, found] = ti.min(k, SEGMENT_SLOTS)
+            found += 1
+    s.wall_needed[None] = found
+    if found <= room:
+        ti.loop_config(serialize=True)
+        for sg in range(ns):
+            s.seg_a_build[sg] = s.seg_a[sg]
+            s.seg_b_build[sg] = s.seg_b[sg]
+        s.wall_shift[None] = 0.0
+        s.wall_candidate_total[None] = found
+        s.wall_buf[None] = bn
 
 
 # ---- kernels: load and read back ---------------------------------------------------------
@@ -518,29 +540,30 @@ def read_segments(s: ti.template(), f: F64):
 
 
 @ti.kernel
-def contacts_now(s: ti.template(), ints: I32, f: F64) -> ti.i32:
+def contacts_now(s: ti.template(), ws: ti.template(), ints: I32, f: F64) -> ti.i32:
     """The disc-wall contacts at the discs' positions now (overlap > 0), in candidate order:
     disc, segment (2 ints); overlap, normal (2), point (2), shear spring, rolling spring (7
     floats)."""
     k_out = 0
+    b = s.wall_buf[None]
     ti.loop_config(serialize=True)
     for c in range(s.wall_candidate_total[None]):
-        i = s.wall_candidate[c]
+        i = ws.disc[b, c]
         bi = i
         if ti.static(s.effects.clumps):
             bi = s.disc_body[i]
         xi, ri = s.disc_position[i], s.disc_radius[i]
-        for k in range(s.seg_near_count[i]):
-            sg = s.seg_near[i, k]
+        for k in range(ws.count[b, c]):
+            sg = ws.near[b, c, k]
             counts, dist, n = _geometry(s, sg, s.seg_wall[sg], xi, s.body_velocity[bi])
             if counts and dist < ri:
                 overlap = ri - dist
                 xc = xi - (ri - 0.5 * overlap) * n
                 sh, hr = 0.0, 0.0
                 if ti.static(s.effects.wall_shear):
-                    sh = s.seg_shear[i, k]
+                    sh = ws.shear[b, c, k]
                 if ti.static(s.effects.rolling):
-                    hr = s.seg_roll[i, k]
+                    hr = ws.roll[b, c, k]
                 ints[2 * k_out] = i
                 ints[2 * k_out + 1] = sg
                 vals = ti.Vector([overlap, n[0], n[1], xc[0], xc[1], sh, hr])
@@ -551,24 +574,33 @@ def contacts_now(s: ti.template(), ints: I32, f: F64) -> ti.i32:
 
 
 @ti.kernel
-def read_history(s: ti.template(), ints: I32, f: F64, roll: F64) -> ti.i32:
-    """For a checkpoint: per disc its near count and segment ids (1 + K ints), shear springs
-    (K floats) and rolling springs (K floats in ``roll``, 0 without rolling resistance); the
-    segment build end points (4 per segment) after the shear springs in ``f``; returns the
-    candidate count."""
+def read_history(s: ti.template(), ws: ti.template(), ints: I32, f: F64, roll: F64) -> ti.i32:
+    """For a checkpoint: per disc its near count and segment ids (1 + K ints; 0 past the count),
+    shear springs (K floats) and rolling springs (K floats in ``roll``, 0 without rolling
+    resistance); the segment build end points (4 per segment) after the shear springs in ``f``;
+    returns the candidate count."""
     n = s.disc_count[None]
     K = ti.static(SEGMENT_SLOTS)
-    for i in range(n):
-        ints[(K + 1) * i] = s.seg_near_count[i]
+    b = s.wall_buf[None]
+    for i in range((K + 1) * n):
+        ints[i] = 0
+    for i in range(K * n):
+        f[i] = 0.0
+        roll[i] = 0.0
+    for c in range(s.wall_candidate_total[None]):
+        i = ws.disc[b, c]
+        count = ws.count[b, c]
+        ints[(K + 1) * i] = count
         for k in ti.static(range(K)):
-            ints[(K + 1) * i + 1 + k] = s.seg_near[i, k]
-            h, hr = 0.0, 0.0
-            if ti.static(s.effects.wall_shear):
-                h = s.seg_shear[i, k]
-            if ti.static(s.effects.rolling):
-                hr = s.seg_roll[i, k]
-            f[K * i + k] = ti.cast(h, ti.f64)
-            roll[K * i + k] = ti.cast(hr, ti.f64)
+            if k < count:
+                ints[(K + 1) * i + 1 + k] = ws.near[b, c, k]
+                h, hr = 0.0, 0.0
+                if ti.static(s.effects.wall_shear):
+                    h = ws.shear[b, c, k]
+                if ti.static(s.effects.rolling):
+                    hr = ws.roll[b, c, k]
+                f[K * i + k] = ti.cast(h, ti.f64)
+                roll[K * i + k] = ti.cast(hr, ti.f64)
     for sg in range(s.segment_count[None]):
         for c in ti.static(range(2)):
             f[K * n + 4 * sg + c] = ti.cast(s.seg_a_build[sg][c], ti.f64)
@@ -577,25 +609,37 @@ def read_history(s: ti.template(), ints: I32, f: F64, roll: F64) -> ti.i32:
 
 
 @ti.kernel
-def write_history(s: ti.template(), ints: I32, f: F64, roll: F64):
-    """The inverse of ``read_history``; the candidate list is rebuilt from the near counts in
-    disc order (as the rebuild writes it)."""
+def write_history(s: ti.template(), ws: ti.template(), ints: I32, f: F64, roll: F64):
+    """The inverse of ``read_history``, into the current buffer (``ws`` must have room for
+    every disc with a near count: ``history_candidates``); the candidates in disc order (as the
+    rebuild writes them), with no contact of a last step."""
     n = s.disc_count[None]
     K = ti.static(SEGMENT_SLOTS)
-    for i in range(n):
-        s.seg_near_count[i] = ints[(K + 1) * i]
-        for k in ti.static(range(K)):
-            s.seg_near[i, k] = ints[(K + 1) * i + 1 + k]
-            if ti.static(s.effects.wall_shear):
-                s.seg_shear[i, k] = ti.cast(f[K * i + k], float)
-            if ti.static(s.effects.rolling):
-                s.seg_roll[i, k] = ti.cast(roll[K * i + k], float)
+    b = s.wall_buf[None]
     for sg in range(s.segment_count[None]):
         s.seg_a_build[sg] = ti.Vector([ti.cast(f[K * n + 4 * sg], float), ti.cast(f[K * n + 4 * sg + 1], float)])
         s.seg_b_build[sg] = ti.Vector([ti.cast(f[K * n + 4 * sg + 2], float), ti.cast(f[K * n + 4 * sg + 3], float)])
-    s.wall_candidate_total[None] = 0
+    c = 0
     ti.loop_config(serialize=True)
     for i in range(n):
-        if s.seg_near_count[i] > 0:
-            s.wall_candidate[s.wall_candidate_total[None]] = i
-            s.wall_candidate_total[None] = s.wall_candidate_total[None] + 1
+        count = ints[(K + 1) * i]
+        if count > 0:
+            ws.disc[b, c] = i
+            ws.count[b, c] = count
+            for k in ti.static(range(K)):
+                ws.near[b, c, k] = ints[(K + 1) * i + 1 + k]
+                ws.overlap[b, c, k] = 0.0
+                ws.force[b, c, k] = ti.Vector([0.0, 0.0])
+                ws.point[b, c, k] = ti.Vector([0.0, 0.0])
+                ws.normal[b, c, k] = ti.Vector([0.0, 0.0])
+                if ti.static(s.effects.wall_shear):
+                    ws.shear[b, c, k] = ti.cast(f[K * i + k], float)
+                if ti.static(s.effects.rolling):
+                    ws.roll[b, c, k] = ti.cast(roll[K * i + k], float)
+            c += 1
+    s.wall_candidate_total[None] = c
+
+
+def history_candidates(ints) -> int:
+    """The candidates a ``read_history`` array holds (discs with a near count)."""
+    return int(np.count_nonzero(np.asarray(ints)[::SEGMENT_SLOTS + 1]))

@@ -704,11 +704,11 @@ def _upload_external(s: ti.template(), force: F64, torque: F64):
 
 @ti.kernel
 def _clear_discs(s: ti.template(), d0: ti.i32, d1: ti.i32):
-    """No forces or near segments (nor their springs) for discs d0..d1-1 (new in the slot)."""
+    """No forces for discs d0..d1-1 (new in the slot; the next rebuild finds the segments
+    they are near)."""
     for d in range(d0, d1):
         s.disc_force[d] = ti.Vector([0.0, 0.0])
         s.disc_torque[d] = 0.0
-        s.seg_near_count[d] = 0
 
 
 @ti.kernel

@@ -38,14 +38,16 @@ the smaller disc radius (deepest 0.15-0.85 radius); at 0.10 a clump's disc sinks
 into another particle (n = 4: 1.25, n = 6: 1.0), which is interpenetration, not packing."""
 
 # Bytes per item of the engine's field slot (taichidem.engine.fields.Slot, float64, wall shear
-# on; counted field by field, and a test holds them to the slot): per disc of capacity 66 floats
+# on; counted field by field, and a test holds them to the slot): per disc of capacity 18 floats
 # (radius, offset 2, position 2, force 2, torque, build position 2, neighbour rows 2 x 4 shear
-# springs; 6 wall slots of overlap, force 2, point 2, normal 2 and shear spring) and 23 int32
-# (body, material, part, cell, neighbour count, list starts 2, neighbour rows 2 x 4, the wall
-# near count and candidate, 6 wall slots' segment); per body 8 floats and 1 int32; per grid cell
-# 3 int32. Capacities are powers of two (fields.capacity); a list that outgrows its 4 rows per
-# disc grows (taichidem.engine.neighbors.grow_list).
-FIELD_BYTES_PER_DISC = 66 * 8 + 23 * 4
+# springs) and 15 int32 (body, material, part, cell, neighbour count, list starts 2, neighbour
+# rows 2 x 4); per wall candidate (fields.WallSlots, two buffers; a slot starts with
+# fields.wall_slot_capacity of them) its disc and segment count, and 6 wall slots of a segment,
+# an overlap, a force 2, a point 2, a normal 2 and a shear spring; per body 8 floats and 1 int32;
+# per grid cell 3 int32. Capacities are powers of two (fields.capacity); a list that outgrows its
+# 4 rows per disc grows (taichidem.engine.neighbors.grow_list), and so do the wall slots.
+FIELD_BYTES_PER_DISC = 18 * 8 + 15 * 4
+FIELD_BYTES_PER_WALL_CANDIDATE = 2 * (2 * 4 + 6 * (8 * 8 + 4))
 FIELD_BYTES_PER_BODY = 8 * 8 + 4
 FIELD_BYTES_PER_CELL = 3 * 4
 HOST_BYTES_PER_DISC = 640
@@ -177,6 +179,7 @@ def estimate_memory(spec: SampleSpec) -> int:
     if not math.isfinite(discs * cells) or discs > 2 ** 62 or cells > 2 ** 62:
         return 2 ** 63 - 1
     return int(FIELD_BYTES_PER_DISC * _capacity(discs, 1024) + HOST_BYTES_PER_DISC * discs
+               + FIELD_BYTES_PER_WALL_CANDIDATE * max(1024, _capacity(discs, 1024) // 32)
                + FIELD_BYTES_PER_BODY * _capacity(particles, 1024)
                + FIELD_BYTES_PER_CELL * _capacity(cells, 4096))
 
