@@ -566,6 +566,22 @@ def test_bench_bad_thread_count_is_a_usage_error():
     assert "Traceback" not in r.stderr
 
 
+def test_bench_on_a_gpu_that_is_not_there_says_so():
+    """``--arch cuda`` runs on CUDA, or, where Taichi finds no CUDA device (it would fall back to
+    the CPU), is one error line naming the arch, exit code 2: never CPU figures under a GPU
+    request."""
+    r = subprocess.run([sys.executable, "-m", "taichidem.bench", "--arch", "cuda", "--sizes", "200",
+                        "--no-clumps", "--mode", "parallel", "--repeats", "1", "--steps", "20",
+                        "--no-startup", "--json"], capture_output=True, text=True, timeout=300)
+    if r.returncode == 0:
+        import json
+        assert json.loads(r.stdout)["backend"] == "cuda"
+    else:
+        assert r.returncode == 2, r.stderr
+        assert "arch='cuda'" in r.stderr.strip().splitlines()[-1] and "no cuda device" in r.stderr
+        assert "Traceback" not in r.stderr
+
+
 @pytest.mark.parametrize("kw, words", [
     (dict(bodies=[0.7], velocity=(0.1, 0.0)), ["bodies [0.7]", "integer body indices"]),
     (dict(bodies=[1], velocity=(0.1, 0.0)), ["bodies [1]", "out of range [0, 0]"]),

@@ -134,7 +134,9 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
     """Start Taichi once for this process and return what was started.
 
     arch: "cpu" (x64/arm64 LLVM backend), "cuda", "vulkan", or "gpu" (tries cuda then vulkan;
-    Taichi falls back to the CPU where neither works). precision: "f64" or "f32" for every float
+    Taichi falls back to the CPU where neither works). "cuda" or "vulkan" where Taichi finds no
+    such device is a ValueError naming it (Taichi would run on the CPU, and figures asked of the
+    GPU would be the CPU's). precision: "f64" or "f32" for every float
     field and kernel. threads: CPU worker threads (None: all cores). fast_math: let LLVM
     reassociate and fuse (faster; the results then depend on the CPU; default off: the same
     bytes on every x86-64 CPU).
@@ -170,8 +172,11 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
     sink = io.StringIO()
     with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
         ti.init(**kwargs)
-    actual = ti.lang.impl.current_cfg().arch
-    _state = dict(wanted, backend=str(actual).split(".")[-1], cpu=cpu_info())
+    backend = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+    if arch in ("cuda", "vulkan") and backend != arch:
+        raise ValueError(f"arch={arch!r}: Taichi found no {arch} device on this machine (it would run "
+                         f"on the CPU, {backend}); use arch 'cpu', or 'gpu' to take a GPU where there is one")
+    _state = dict(wanted, backend=backend, cpu=cpu_info())
     runtime_generation()
     return dict(_state)
 

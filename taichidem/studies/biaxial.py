@@ -353,7 +353,7 @@ def run_as_tasks(settings: dict, out: Path, fp: str, *, workers: int | None = No
                                                     growth_friction=settings["growth_friction"],
                                                     material=material_of(settings), **preset),
                            proto, folder=None if len(seeds) > 1 else sample_id(e),
-                           fast_math=settings["fast_math"])
+                           fast_math=settings["fast_math"], arch=settings.get("arch", "cpu"))
              for seed in seeds for e in settings["edges"]]
     workers = workers or min(os.cpu_count() or 1, len(tasks))
     t_all = time.perf_counter()

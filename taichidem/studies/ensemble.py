@@ -63,12 +63,14 @@ QUANTITIES = (("peak_q_Pa", 1e-6, "peak q [MPa]"), ("peak_phi_deg", 1.0, "peak p
 class Task:
     """One sample run. sample_id: the shape's id (e.g. "S-1"); sample: what sample to make
     (edges, box, seed, ...); protocol: the biaxial test to run on it; fast_math: the opt-in
-    CPU-dependent arithmetic (``taichidem.engine.runtime.init``)."""
+    CPU-dependent arithmetic (``taichidem.engine.runtime.init``); arch: the Taichi backend its
+    worker starts (``runtime.init``; the key holds it unless it is "cpu")."""
     sample_id: str
     sample: SampleSpec
     protocol: BiaxialSpec
     folder: str | None = None
     fast_math: bool = False
+    arch: str = "cpu"
 
     @property
     def name(self) -> str:
@@ -86,7 +88,8 @@ class Task:
         task only if its key matches."""
         return fingerprint(json.loads(json.dumps(dict(sample=asdict(self.sample),
                                                       protocol=asdict(self.protocol),
-                                                      **({"fast_math": True} if self.fast_math else {})),
+                                                      **({"fast_math": True} if self.fast_math else {}),
+                                                      **({"arch": self.arch} if self.arch != "cpu" else {})),
                                                  default=str)))
 
     def cost(self) -> float:
@@ -119,11 +122,11 @@ def run_task(task: Task, threads: int = 1, measures=None) -> dict:
     (``taichidem.record.identity.conditions``: CPU, fast math, versions) and the wall time [s].
     A worker started with other arithmetic settings than the task's refuses it
     (RuntimeError)."""
-    info = runtime.ensure_init(threads=threads, fast_math=task.fast_math)
-    if info.get("fast_math") != task.fast_math or info.get("precision") != "f64":
-        raise RuntimeError(f"run_task: this worker's Taichi runs with fast_math={info.get('fast_math')}, "
-                           f"precision {info.get('precision')}; the task {task.label} needs "
-                           f"fast_math={task.fast_math}, f64: run it on a fresh worker process")
+    info = runtime.ensure_init(arch=task.arch, threads=threads, fast_math=task.fast_math)
+    if info.get("fast_math") != task.fast_math or info.get("precision") != "f64" or info.get("arch") != task.arch:
+        raise RuntimeError(f"run_task: this worker's Taichi runs with arch {info.get('arch')}, fast_math="
+                           f"{info.get('fast_math')}, precision {info.get('precision')}; the task {task.label} "
+                           f"needs arch {task.arch}, fast_math={task.fast_math}, f64: run it on a fresh worker process")
     t0 = time.perf_counter()
     sample = make_sample(task.sample)
     run = BiaxialRun(sample, task.protocol)
