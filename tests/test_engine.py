@@ -787,7 +787,7 @@ def test_effects_off_code_is_not_run(head_on):
     f.local_damping[None] = nan
     f.zeta_s[None] = nan
     f.neighbor_shear.fill(nan)
-    f.seg_shear.fill(nan)
+    f.wall_slots.shear.fill(nan)
     f.disc_torque.fill(nan)
     f.disc_offset.fill(nan)
     f.body_spin.fill(nan)
