@@ -57,7 +57,7 @@ def wall_contacts(sim) -> WallContacts:
     shear spring along the tangent) [N], normal force kn x overlap [N], kn, ks [N/m], shear
     spring force [N]."""
     w = sim.world
-    cap = SEGMENT_SLOTS * w.disc_count
+    cap = SEGMENT_SLOTS * max(int(w.slot.wall_candidate_total[None]), 1)
     ints = np.empty(2 * cap, np.int32)
     f = np.empty(7 * cap, np.float64)
     k = walls.contacts_now(w.slot, w.slot.wall_slots, ints, f)

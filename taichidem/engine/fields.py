@@ -2,8 +2,9 @@
 
 Owns: ``Slot`` (every field one world and its simulation use: static disc and body data, the
 state, the grid, the neighbour list, the wall sums, the wall controller's settings, and the
-scalars that say how much of each array is live), the pool of slots (``lease`` / ``release``)
-and the kind of a slot (``Kind``: the compile-time switches).
+scalars that say how much of each array is live), ``WallSlots`` (the wall contacts of the discs
+near a wall, a store of its own that grows), the pool of slots (``lease`` / ``release``) and the
+kind of a slot (``Kind``: the compile-time switches).
 
 Why slots: a Taichi kernel that reads fields is compiled for those very fields, so kernels
 specialised on one world's fields compile anew for every world (about 35 kernels, 1-3 s). Kernels

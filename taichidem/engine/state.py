@@ -89,9 +89,9 @@ class State:
             cell.read_cell(slot, out["cell"])
         build = np.empty(2 * n, np.float64)
         neighbors.export_build(slot, build)
-        ints = np.empty((SEGMENT_SLOTS + 1) * n, np.int32)
-        hist = np.empty(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
-        roll_w = np.empty(SEGMENT_SLOTS * n, np.float64)
+        ints = np.zeros((SEGMENT_SLOTS + 1) * n, np.int32)   # discs away from the walls: none near
+        hist = np.zeros(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
+        roll_w = np.zeros(SEGMENT_SLOTS * n, np.float64)
         walls.read_history(slot, slot.wall_slots, ints, hist, roll_w)
         out.update(list_start=start, list_disc=disc, list_shear=shear, list_roll=roll,
                    list_build_position=build.reshape(n, 2), segment_near=ints, segment_history=hist,
@@ -149,8 +149,9 @@ class State:
         w.set_wall_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
         w.set_wall_sums(np.asarray(d["wall_sums"], np.float64))
         near = np.ascontiguousarray(d["segment_near"], np.int32)
-        if walls.history_candidates(near) > slot.wall_slots.capacity:
-            slot.grow_wall_slots(fields.capacity(walls.history_candidates(near), slot.wall_slots.capacity))
+        candidates = walls.history_candidates(near)
+        if candidates > slot.wall_slots.capacity:
+            slot.grow_wall_slots(fields.capacity(candidates, slot.wall_slots.capacity))
         walls.write_history(slot, slot.wall_slots, near,
                             np.ascontiguousarray(d["segment_history"], np.float64),
                             np.ascontiguousarray(d["segment_roll"], np.float64))

@@ -575,18 +575,13 @@ def contacts_now(s: ti.template(), ws: ti.template(), ints: I32, f: F64) -> ti.i
 
 @ti.kernel
 def read_history(s: ti.template(), ws: ti.template(), ints: I32, f: F64, roll: F64) -> ti.i32:
-    """For a checkpoint: per disc its near count and segment ids (1 + K ints; 0 past the count),
-    shear springs (K floats) and rolling springs (K floats in ``roll``, 0 without rolling
-    resistance); the segment build end points (4 per segment) after the shear springs in ``f``;
-    returns the candidate count."""
+    """For a checkpoint: per disc its near count and segment ids (1 + K ints), shear springs
+    (K floats) and rolling springs (K floats in ``roll``, 0 without rolling resistance); the
+    segment build end points (4 per segment) after the shear springs in ``f``; returns the
+    candidate count. Writes the candidates' entries only: the caller passes zeroed arrays."""
     n = s.disc_count[None]
     K = ti.static(SEGMENT_SLOTS)
     b = s.wall_buf[None]
-    for i in range((K + 1) * n):
-        ints[i] = 0
-    for i in range(K * n):
-        f[i] = 0.0
-        roll[i] = 0.0
     for c in range(s.wall_candidate_total[None]):
         i = ws.disc[b, c]
         count = ws.count[b, c]
