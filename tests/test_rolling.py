@@ -146,10 +146,14 @@ def test_rolling_springs_continue_bit_for_bit_through_a_checkpoint(tmp_path):
         sim.run(4000)
         want = sim.state_dict()
         c = sim.contacts()
+        v = np.hypot(*sim.bodies().velocity.T)
     reff = desc.disc_radius[c.disc_i] * desc.disc_radius[c.disc_j] / (desc.disc_radius[c.disc_i]
                                                                        + desc.disc_radius[c.disc_j])
     assert np.any(c.rolling_moment != 0)
-    assert np.all(np.abs(c.rolling_moment) <= 0.1 * reff * c.normal_force * (1 + 1e-9) + 1e-15)
+    # the last step capped each spring at the normal force of the positions it started from: the
+    # overlap then was at most (|v_i| + |v_j|) dt larger than now (discs: leapfrog drift v dt)
+    fn_step = c.normal_force + c.kn * (v[c.body_i] + v[c.body_j]) * 5e-5
+    assert np.all(np.abs(c.rolling_moment) <= 0.1 * reff * fn_step * (1 + 1e-9) + 1e-15)
     with td.Simulation.load(path) as again:
         again.run(4000)
         got = again.state_dict()

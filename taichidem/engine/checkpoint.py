@@ -60,7 +60,7 @@ def capture(sim, meta: dict | None = None) -> dict:
                     grid_ny=sim.grid_ny, mode=sim.mode, parts=sim.parts,
                     reserve=[sim.slot.body_capacity, sim.slot.disc_capacity],
                     max_radius=sim._r_max, safety=sim.safety, adapt_dt=sim.adapt_dt,
-                    adapt_interval=sim.adapt_interval)
+                    adapt_interval=sim.adapt_interval, reorder_every=sim.reorder_every)
     out.update({f"state_{k}": v for k, v in sim.state_dict().items()})
     out["json_scene"] = np.array(json.dumps(scene))
     out["json_stepper"] = np.array(json.dumps(settings))
@@ -180,6 +180,7 @@ def restore(data: dict, cls=None):
     older = meta_of(data).get("simulation", {})
     timing = {k: settings.get(k, older.get(k, default))
               for k, default in (("safety", 0.5), ("adapt_dt", False), ("adapt_interval", 500))}
+    timing["reorder_every"] = settings.get("reorder_every", 0)   # files from before it: never re-sorted
     sim = cls(desc, reserve=tuple(settings.get("reserve", (0, 0))), dt=float(data["state_dt"]),
                      skin=settings["skin"], allow_unstable_dt=True, mode=settings["mode"],
                      parts=settings["parts"], max_radius=settings.get("max_radius"), check_start=False,

@@ -83,7 +83,7 @@ class StepChecks:
     def fast_body(self) -> None:
         """The step flagged a body past the tunnelling limit: warn once, then stop testing."""
         st = self.sim
-        b = int(st.slot.fast_body[None])
+        b = st.world.layout.body_out(int(st.slot.fast_body[None]))   # the user's index
         v = st.world.state()["body_velocity"][b]
         self.warned_fast = True
         limit = speed_limit(st)
@@ -93,7 +93,7 @@ class StepChecks:
     def non_finite(self) -> None:
         """The step flagged a non-finite pose: SimulationError naming the step and the body."""
         st = self.sim
-        b = int(st.slot.bad_body[None])
+        b = st.world.layout.body_out(int(st.slot.bad_body[None]))   # the user's index
         st.slot.bad_body[None] = fields.NO_BODY  # the state stays as it is: a next run stops again
         now = st.world.state()
         x, v, om = now["body_position"][b], now["body_velocity"][b], float(now["body_spin"][b])

@@ -28,8 +28,9 @@ def contacts(sim, state=None) -> Contacts:
         f = w.cell_values()
         shift = np.column_stack([kx * f[2] + ky * f[4], ky * f[3]])
     i = np.repeat(np.arange(w.disc_count, dtype=np.int64), np.diff(start))
-    pos = (state or w.state())["disc_position"]
-    rad = w.radius_np
+    lay = w.layout   # the rows are the fields' (``order.Layout``): so are the arrays read here
+    pos = lay.discs_in((state or w.state())["disc_position"])
+    rad = lay.discs_in(w.radius_np)
     keep = i < nbr
     i, j, shear, roll = i[keep], nbr[keep].astype(np.int64), shear[keep], roll[keep]
     d = pos[j] - pos[i]
@@ -40,14 +41,21 @@ def contacts(sim, state=None) -> Contacts:
     touch = overlap > 0
     i, j, d, dist, overlap, shear, roll = (a[touch] for a in (i, j, d, dist, overlap, shear, roll))
     n = d / dist[:, None]
-    mat = w.desc.disc_material
+    mat = lay.discs_in(w.desc.disc_material)
     kn = w.pair_table[mat[i], mat[j], 0]
-    body = w.desc.disc_body
     point = pos[i] + (rad[i] - 0.5 * overlap)[:, None] * n
+    ks = w.pair_table[mat[i], mat[j], 1]
+    if not lay.identity:   # the user's disc indices, each pair with i < j
+        i, j = lay.disc_order[i], lay.disc_order[j]
+        swap = i > j
+        i, j = np.where(swap, j, i), np.where(swap, i, j)
+        n = np.where(swap[:, None], -n, n)
+        roll = np.where(swap, -roll, roll)
+    body = w.desc.disc_body
     return Contacts(disc_i=i, disc_j=j, body_i=body[i].astype(np.int64), body_j=body[j].astype(np.int64),
                     normal=n, overlap=overlap, normal_force=kn * overlap,
                     shear_force=shear if w.effects.friction else 0 * shear,
-                    kn=kn, ks=w.pair_table[mat[i], mat[j], 1], point=point, rolling_moment=roll)
+                    kn=kn, ks=ks, point=point, rolling_moment=roll)
 
 
 def wall_contacts(sim) -> WallContacts:
@@ -64,6 +72,8 @@ def wall_contacts(sim) -> WallContacts:
     ints = ints[:2 * k].reshape(k, 2).astype(np.int64)
     f = f[:7 * k].reshape(k, 7)
     disc, seg = ints[:, 0], ints[:, 1]
+    if not w.layout.identity:   # the user's disc indices
+        disc = w.layout.disc_order[disc]
     wall = w.segments["wall"][seg].astype(np.int64)
     table = w.wall_table[w.desc.disc_material[disc], wall]
     normal, fn, fs = f[:, 1:3], table[:, 0] * f[:, 0], f[:, 5]

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichidem.engine import cell, checkpoint, checks, diagnostics, fields, neighbors, settings, step, walls
+from taichidem.engine import cell, checkpoint, checks, diagnostics, fields, neighbors, order, settings, step, walls
 from taichidem.engine.control import WallControl
 from taichidem.engine.errors import SimulationError
 from taichidem.engine.results import (
@@ -49,6 +49,16 @@ __all__ = ["MAX_START_OVERLAP", "Simulation", "WallControl"]
 #: or of the disc's radius (walls): a spring compressed 10 % of a radius already throws the
 #: bodies apart at a good fraction of the contact's own speed
 MAX_START_OVERLAP = 0.1
+
+#: neighbour rebuilds between two looks at the fields' order (``reorder_every``); they are
+#: re-sorted along the contact grid when more than ``REORDER_FAR_SHARE`` of the bodies sit
+#: farther than ``REORDER_FAR_ROWS`` rows of grid cells (in bodies) from their sorted place:
+#: a sweep then still finds its neighbours within a few rows, in cache (docs/performance.md,
+#: "Memory order"); a sample sorted by its builder (``finalize(spatial_sort=True)``, cells of
+#: 4 r_max) is within that
+REORDER_EVERY = 20
+REORDER_FAR_SHARE = 0.1
+REORDER_FAR_ROWS = 4
 
 # The step kernels: plain functions of the slot, compiled once per slot.
 _RUN_SERIAL = step.run_serial
@@ -75,7 +85,12 @@ class Simulation:
     Verlet skin (default 0.2 x the largest disc radius). mode: "serial", "parts" or "parallel"
     (``taichidem.engine.settings``); default "serial" on the CPU, "parallel" elsewhere. parts:
     pieces of the "parts" mode (default: the thread count, at most fields.MAX_PARTS); results
-    depend on the number of parts, never on the number of threads.
+    depend on the number of parts, never on the number of threads. reorder_every: every so many
+    neighbour rebuilds the bodies are re-sorted in memory along the contact grid's cells if a
+    share ``REORDER_FAR_SHARE`` of them has strayed from it, so that a flowing scene keeps a
+    sweep over the discs in memory order (default ``REORDER_EVERY``; 0: never; ``reorder()``
+    re-sorts now). The order is a function of the state (the same run re-sorts at the same steps,
+    with the same bytes); every index the simulation takes or reports stays the user's.
 
     A scene whose discs start overlapping another body, a box wall or a segment wall by more
     than ``max_overlap`` x the radius (default ``MAX_START_OVERLAP``, 0.1; above 1 a centre may
@@ -93,7 +108,8 @@ class Simulation:
     def __init__(self, description, *, dt=None, safety=0.5, adapt_dt=False, adapt_interval=500,
                  reserve=(0, 0), max_overlap: float | None = MAX_START_OVERLAP, skin=None,
                  allow_unstable_dt: bool = False, grid_margin: float = 0.25, mode=None,
-                 parts=None, max_radius=None, check_start: bool = True):
+                 parts=None, max_radius=None, check_start: bool = True, reorder_every: int = REORDER_EVERY):
+        self.reorder_every = check_range("reorder_every", reorder_every, low=0, integer=True)
         self.safety = check_range("safety", safety, low=0, high=1, low_open=True)
         self.adapt_dt = bool(adapt_dt)
         self.adapt_interval = check_range("adapt_interval", adapt_interval, low=1, integer=True)
@@ -205,7 +221,7 @@ class Simulation:
         elif parts is None:
             parts = (runtime_info() or {}).get("threads") or (os.cpu_count() or 1)
         parts = check_range("parts", parts, low=1, high=fields.MAX_PARTS, integer=True)
-        starts = self.world.desc.body_disc_start
+        starts = self.world.layout.start   # the fields' order (``order.Layout``)
         n = self.world.disc_count
         cuts = [0]
         for p in range(1, parts):
@@ -215,6 +231,7 @@ class Simulation:
         body_cut = np.array(cuts, np.int32)
         disc_cut = starts[body_cut].astype(np.int32)
         part_of = np.repeat(np.arange(parts, dtype=np.int32), np.diff(disc_cut))
+        self._part_of = part_of
         settings.set_parts(self.slot, parts, np.resize(disc_cut, fields.MAX_PARTS + 1),
                            np.resize(body_cut, fields.MAX_PARTS + 1), np.ascontiguousarray(part_of))
         return parts
@@ -432,6 +449,8 @@ class Simulation:
         """Continue from ``state_dict()`` output: bit for bit as the run it came from."""
         self._live()
         self.state.load_state_dict(d)
+        if self.mode == "parts":   # the parts are ranges of the fields' order, which the state sets
+            self.parts = self._partition(self.parts)
         self.slot.dt[None] = self.state.dt
         self.checks.set_speed_limit()
         self._built_version = self.world.version
@@ -744,8 +763,6 @@ class Simulation:
             raise ValueError(f"disc radii grew to {self.world.radius_np.max():.4g} m, above the "
                              f"{self._r_max:.4g} m this simulation's grid was made for; build it "
                              "with max_radius= the largest radius")
-        new = 1 - self.state.current
-        serial, half = self.mode == "serial", self.mode != "parallel"
         if self.effects.periodic:
             ny = cell.wrap_bodies(slot, self.cell_size, slot.cell_capacity)
             if ny < 3:
@@ -755,6 +772,32 @@ class Simulation:
                     f"contact cells of {self.cell_size:.4g} m: the servo's pressure is far above what the "
                     "packing carries (lower cell.pressure or cell.max_strain_rate)", step=self.step_count,
                     body=None, quantity="cell height")
+        self._fill_list()
+        # every reorder_every rebuilds the memory order is looked at (on a list that is whole:
+        # the one just built); a re-sort builds the list again, in the new order
+        if self.reorder_every and self.state.rebuild_count and self.state.rebuild_count % self.reorder_every == 0:
+            if self._reorder(REORDER_FAR_SHARE):
+                self._fill_list()
+        self.state.rebuild_count += 1
+        self.checks.after_rebuild()
+        if self._built_version != self.world.version and self.state.dt > 0:
+            self.checks.set_speed_limit()  # radii or bodies set from outside: the limit may move
+        self._built_version = self.world.version
+        self.pack_walls()
+        if slot.segment_overflow[None]:
+            d = self.world.layout.disc_out(int(slot.segment_overflow[None]) - 1)   # the user's index
+            raise SimulationError(
+                f"disc {d} is within r + skin of more than {fields.SEGMENT_SLOTS} segments at step "
+                f"{self.step_count}; segment walls need segments no shorter than about a disc "
+                "diameter (join short ones)", step=self.step_count,
+                body=int(self.world.desc.disc_body[d]), quantity="segments near a disc")
+
+    def _fill_list(self) -> None:
+        """Write the list into the other buffer from the grid now (growing the list or the wall
+        slots until they hold it), with each pair's springs from the current one; swap."""
+        slot = self.slot
+        new = 1 - self.state.current
+        serial, half = self.mode == "serial", self.mode != "parallel"
         while True:
             if not serial:
                 neighbors.count_rows(slot, serial, half, new)
@@ -767,19 +810,42 @@ class Simulation:
             else:
                 break
         self.state.current = new
-        self.state.rebuild_count += 1
-        self.checks.after_rebuild()
-        if self._built_version != self.world.version and self.state.dt > 0:
-            self.checks.set_speed_limit()  # radii or bodies set from outside: the limit may move
-        self._built_version = self.world.version
-        self.pack_walls()
-        if slot.segment_overflow[None]:
-            d = int(slot.segment_overflow[None]) - 1
-            raise SimulationError(
-                f"disc {d} is within r + skin of more than {fields.SEGMENT_SLOTS} segments at step "
-                f"{self.step_count}; segment walls need segments no shorter than about a disc "
-                "diameter (join short ones)", step=self.step_count,
-                body=int(self.world.desc.disc_body[d]), quantity="segments near a disc")
+
+    def reorder(self) -> bool:
+        """Re-sort the bodies in the fields along the contact grid's cells now (``rebuild``
+        does it every ``reorder_every`` rebuilds where they have strayed): every index stays the
+        user's and the run goes on with every spring. Returns whether the order changed."""
+        self._live()
+        if self._built_version != self.world.version:
+            self.rebuild()   # the list must be whole for the state to be read
+        changed = self._reorder(0.0)
+        if changed:
+            self.rebuild()
+        return changed
+
+    def _reorder(self, far_share: float) -> bool:
+        """Re-sort (``order.cell_order``) if more than ``far_share`` of the bodies sit farther
+        than ``REORDER_FAR_ROWS`` rows of cells from their sorted place (``order.far_share``), through the state in
+        the user's numbering: the rows of every pair are put on the side the new order's list
+        keeps them (``order.orient_rows``), so the list stays whole and the next rebuild carries
+        every spring."""
+        w = self.world
+        now = w.layout.order_or_range()
+        new = order.cell_order(w.state()["body_position"], w.layout.body_order, self.grid_origin,
+                               self.cell_size, self.grid_nx)
+        if order.far_share(now, new, self.grid_ny / REORDER_FAR_ROWS) <= far_share or np.array_equal(new, now):
+            return False
+        d = self.state.state_dict()
+        w.set_order(new)
+        self.parts = self._partition(self.parts if self.mode == "parts" else None)
+        start, disc, shear, roll, image = order.orient_rows(
+            d["list_start"], d["list_disc"], d["list_shear"], d["list_roll"], d.get("list_image"),
+            w.layout, self._part_of, self.mode != "parallel")
+        d.update(list_start=start, list_disc=disc, list_shear=shear, list_roll=roll, body_order=new)
+        if image is not None:
+            d["list_image"] = image
+        self.state.load_state_dict(d)
+        return True
 
     @property
     def neighbor_capacity(self) -> int:
@@ -792,8 +858,10 @@ class Simulation:
 
     def neighbor_rows(self):
         """The current neighbour list (numpy, one kernel launch): row starts per disc (n + 1),
-        then the neighbour disc and the shear spring force [N] of each row."""
-        return neighbors.rows_to_numpy(self._live(), self.state.current, self.world.disc_count)
+        then the neighbour disc and the shear spring force [N] of each row (the user's disc
+        indices; each row on the side the fields' order keeps it)."""
+        return self.world.layout.rows_out(*neighbors.rows_to_numpy(self._live(), self.state.current,
+                                                                   self.world.disc_count))
 
     # ---- numpy views (not on the hot path) --------------------------------------
     def contacts(self, state=None) -> Contacts:

@@ -69,7 +69,9 @@ class State:
         springs, 0 without rolling resistance), ``list_build_position`` (N, 2) [m],
         ``wall_shift`` [m], and the scalars ``step_count``, ``time`` [s], ``dt`` [s],
         ``rebuild_count``; in a periodic cell also ``list_image`` (rows, 2: each row's image kx, ky)
-        and ``cell`` (``taichidem.engine.cell.read_cell``)."""
+        and ``cell`` (``taichidem.engine.cell.read_cell``). Every body and disc index is the
+        user's (the description's); ``body_order`` (B,) is the order the fields keep the bodies
+        in (``taichidem.engine.order``), which a loaded state restores."""
         w = self.world
         slot = w.check_alive()
         n = w.disc_count
@@ -81,21 +83,31 @@ class State:
         out["wall_sums"] = np.column_stack([ws["force"], ws["torque"], ws["stiffness"], ws["contacts"],
                                             ws["damping"]]).astype(np.float64)
         out["wall_control_f"], out["wall_control_i"] = w.control[0].copy(), w.control[1].copy()
+        lay = w.layout   # the fields' rows in the user's numbering (``order.Layout``)
         start, disc, shear, roll = neighbors.rows_to_numpy(slot, self.current, n, rolling=True, raw=True)
         if w.effects.periodic:
             disc, kx, ky = neighbors.decode_rows(disc)
-            out["list_image"] = np.column_stack([kx, ky]).astype(np.int32)
+            start, disc, shear, roll, image = lay.rows_out(start, disc, shear, roll,
+                                                           np.column_stack([kx, ky]).astype(np.int32))
+            out["list_image"] = image
             out["cell"] = np.empty(cell.CELL_VALUES, np.float64)
             cell.read_cell(slot, out["cell"])
+        else:
+            start, disc, shear, roll = lay.rows_out(start, disc, shear, roll)
         build = np.empty(2 * n, np.float64)
         neighbors.export_build(slot, build)
-        ints = np.zeros((SEGMENT_SLOTS + 1) * n, np.int32)   # discs away from the walls: none near
-        hist = np.zeros(SEGMENT_SLOTS * n + 4 * w.segment_count, np.float64)
-        roll_w = np.zeros(SEGMENT_SLOTS * n, np.float64)
+        K = SEGMENT_SLOTS
+        ints = np.zeros((K + 1) * n, np.int32)   # discs away from the walls: none near
+        hist = np.zeros(K * n + 4 * w.segment_count, np.float64)
+        roll_w = np.zeros(K * n, np.float64)
         walls.read_history(slot, slot.wall_slots, ints, hist, roll_w)
+        if not lay.identity:
+            ints = lay.discs_out(ints.reshape(n, K + 1)).ravel()
+            hist = np.concatenate([lay.discs_out(hist[:K * n].reshape(n, K)).ravel(), hist[K * n:]])
+            roll_w = lay.discs_out(roll_w.reshape(n, K)).ravel()
         out.update(list_start=start, list_disc=disc, list_shear=shear, list_roll=roll,
-                   list_build_position=build.reshape(n, 2), segment_near=ints, segment_history=hist,
-                   segment_roll=roll_w,
+                   list_build_position=lay.discs_out(build.reshape(n, 2)), segment_near=ints,
+                   segment_history=hist, segment_roll=roll_w, body_order=lay.order_or_range(),
                    wall_shift=np.float64(slot.wall_shift[None]),
                    step_count=np.int64(self.step_count), time=np.float64(self.time),
                    dt=np.float64(self.dt), rebuild_count=np.int64(self.rebuild_count),
@@ -127,34 +139,51 @@ class State:
                              f"bodies, {np.shape(d['wall_motion'])[0]} walls; this world has {n} discs, "
                              f"{w.body_count} bodies, {w.wall_count} walls)")
         total = int(start[-1])
+        order = d.get("body_order")   # a state from before the memory order: the user's order
+        if order is not None and np.shape(order) != (w.body_count,):
+            raise ValueError(f"load_state_dict: body_order has {np.size(order)} entries, this world "
+                             f"has {w.body_count} bodies")
+        if not np.array_equal(w.layout.order_or_range(), np.arange(w.body_count) if order is None else order):
+            w.set_order(order)
+        lay = w.layout
         w.set_disc_radius(np.asarray(d["disc_radius"], np.float64), np.asarray(d["disc_offset"], np.float64))
         w.set_state({k: d[k] for k in w.STATE_FIELDS[:4]})
         if total > slot.list_capacity:
             slot.alloc_list(int(total * 1.3) + 16)
-        _upload_positions(slot, np.ascontiguousarray(np.ravel(d["disc_position"]), np.float64))
+        xy = lay.discs_in(np.asarray(d["disc_position"]).reshape(n, 2))
+        _upload_positions(slot, np.ascontiguousarray(np.ravel(xy), np.float64))
         if "disc_force" in d and np.shape(d["disc_force"]) == (n, 2):   # the last step's, as reported
-            _upload_disc_force(slot, np.ascontiguousarray(np.ravel(d["disc_force"]), np.float64))
-        rows = np.ascontiguousarray(d["list_disc"], np.int32)
+            _upload_disc_force(slot, np.ascontiguousarray(np.ravel(lay.discs_in(d["disc_force"])), np.float64))
+        rows = np.asarray(d["list_disc"], np.int32)
+        shear, roll = np.asarray(d["list_shear"], np.float64), np.asarray(d["list_roll"], np.float64)
         if w.effects.periodic:
-            image = np.asarray(d["list_image"]).reshape(-1, 2)
-            rows = np.ascontiguousarray(neighbors.encode_rows(rows, image[:, 0], image[:, 1]))
+            start, rows, shear, roll, image = lay.rows_in(start, rows, shear, roll,
+                                                          np.asarray(d["list_image"]).reshape(-1, 2))
+            rows = neighbors.encode_rows(rows, image[:, 0], image[:, 1])
             cell.write_cell(slot, np.ascontiguousarray(d["cell"], np.float64))
-        neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.current, start,
-                              rows,
-                              np.ascontiguousarray(d["list_shear"], np.float64),
-                              np.ascontiguousarray(d["list_roll"], np.float64),
-                              np.ascontiguousarray(np.ravel(d["list_build_position"]), np.float64))
+        else:
+            start, rows, shear, roll = lay.rows_in(start, rows, shear, roll)
+        build = lay.discs_in(np.asarray(d["list_build_position"], np.float64).reshape(n, 2))
+        neighbors.import_rows(slot, slot.neighbor_disc, slot.neighbor_shear, self.current,
+                              np.ascontiguousarray(start, np.int32), np.ascontiguousarray(rows, np.int32),
+                              np.ascontiguousarray(shear, np.float64), np.ascontiguousarray(roll, np.float64),
+                              np.ascontiguousarray(np.ravel(build), np.float64))
         w.set_control(np.asarray(d["wall_control_f"], np.float64), np.asarray(d["wall_control_i"], np.int64))
         m = np.asarray(d["wall_motion"], np.float64)
         w.set_wall_motion(pivot=m[:, 0:2], angle=m[:, 2], velocity=m[:, 3:5], spin=m[:, 5])
         w.set_wall_sums(np.asarray(d["wall_sums"], np.float64))
-        near = np.ascontiguousarray(d["segment_near"], np.int32)
+        K = SEGMENT_SLOTS
+        near = np.asarray(d["segment_near"], np.int32)
+        hist, roll_w = np.asarray(d["segment_history"], np.float64), np.asarray(d["segment_roll"], np.float64)
+        if not lay.identity:
+            near = lay.discs_in(near.reshape(n, K + 1)).ravel()
+            hist = np.concatenate([lay.discs_in(hist[:K * n].reshape(n, K)).ravel(), hist[K * n:]])
+            roll_w = lay.discs_in(roll_w.reshape(n, K)).ravel()
+        near = np.ascontiguousarray(near, np.int32)
         candidates = walls.history_candidates(near)
         if candidates > slot.wall_slots.capacity:
             slot.grow_wall_slots(fields.capacity(candidates, slot.wall_slots.capacity))
-        walls.write_history(slot, slot.wall_slots, near,
-                            np.ascontiguousarray(d["segment_history"], np.float64),
-                            np.ascontiguousarray(d["segment_roll"], np.float64))
+        walls.write_history(slot, slot.wall_slots, near, np.ascontiguousarray(hist), np.ascontiguousarray(roll_w))
         # set_wall_motion placed the end points from the saved poses; the wall shift since the
         # last rebuild is the one saved
         slot.wall_shift[None] = float(d["wall_shift"])
@@ -176,6 +205,9 @@ def shrink(d: dict, keep_b: np.ndarray, keep_d: np.ndarray) -> dict:
     n = keep_d.size
     renumber = np.cumsum(keep_d) - 1
     out = dict(d)
+    if "body_order" in d:   # the kept bodies keep their field rows' order
+        order = np.asarray(d["body_order"], np.int64)
+        out["body_order"] = (np.cumsum(keep_b) - 1)[order[keep_b[order]]]
     for k in ("body_position", "body_angle", "body_velocity", "body_spin", "external_force", "external_torque"):
         if k in d:
             out[k] = np.asarray(d[k])[keep_b]

@@ -20,6 +20,7 @@ import taichi as ti
 
 from taichidem.engine import cell, fields, motion, walls
 from taichidem.engine.exact import sincos
+from taichidem.engine.order import Layout
 from taichidem.engine.runtime import ensure_init, runtime_generation
 from taichidem.scene.description import WorldDescription
 from taichidem.scene.materials import damping_ratio
@@ -239,6 +240,7 @@ class World:
         # current radii and offsets (set_disc_radius); a radius expansion starts them shrunk
         self.radius_np = np.array(desc.disc_radius, np.float64) * desc.start_scale
         self.offset_np = np.array(desc.disc_offset, np.float64) * desc.start_scale
+        self.layout = Layout(desc.body_disc_start)   # the fields' order: the user's until re-sorted
         self._upload_static(desc)
         _clear_discs(self.slot, 0, n)  # a reused slot holds the last world's forces
         self.upload_walls()
@@ -274,10 +276,29 @@ class World:
     # ---- numpy <-> fields -------------------------------------------------
     def _upload_static(self, desc: WorldDescription) -> None:
         n, b, m = self.disc_count, self.body_count, self.material_count
-        flo = np.concatenate([self.radius_np, np.ravel(self.offset_np), desc.body_mass,
-                              desc.body_inertia, self.pair_table.ravel()])
-        ints = np.concatenate([desc.disc_body, desc.disc_material, desc.body_disc_start]).astype(np.int32)
+        lay = self.layout
+        flo = np.concatenate([lay.discs_in(self.radius_np), np.ravel(lay.discs_in(self.offset_np)),
+                              lay.bodies_in(desc.body_mass), lay.bodies_in(desc.body_inertia),
+                              self.pair_table.ravel()])
+        body = desc.disc_body if lay.identity else lay.disc_body_in()
+        ints = np.concatenate([body, lay.discs_in(desc.disc_material), lay.start]).astype(np.int32)
         _upload_static(self.slot, np.ascontiguousarray(flo, np.float64), ints, n, b, m)
+
+    def set_order(self, body_order) -> None:
+        """Keep the bodies in the fields in ``body_order`` (``order.Layout``: field row k holds
+        the user's body ``body_order[k]``): the static fields, flags, loads and movers are
+        written anew; the state is the caller's to load (``State.load_state_dict``)."""
+        self.check_alive()
+        self.layout = Layout(self.desc.body_disc_start, body_order)
+        self._upload_static(self.desc)
+        if self.effects.kinematic:
+            flags = self.layout.bodies_in(self.desc.body_kinematic)
+            _upload_kinematic(self.slot, np.ascontiguousarray(flags, np.int32))
+        if self.effects.external:
+            self.set_external_load(self.external_force, self.external_torque)
+        if self.effects.motion:
+            self._upload_motion()
+        self.version += 1
 
     def upload_walls(self) -> None:
         """Every wall as the description gives it: its segments, pivot, contact table, motion
@@ -318,7 +339,11 @@ class World:
     def _upload_motion(self) -> None:
         """The movers of ``self.motions`` (``motions_of``) into the slot."""
         mv = self.motions
-        ints = np.concatenate([np.column_stack([mv["target"], mv["mode"]]).ravel(),
+        target = mv["target"]
+        if not self.layout.identity:   # a held body's mover drives its field row
+            body = np.maximum(-1 - target, 0)
+            target = np.where(target < 0, -1 - self.layout.inv_body[body], target)
+        ints = np.concatenate([np.column_stack([target, mv["mode"]]).ravel(),
                                np.column_stack([mv["kind"], mv["start"], mv["count"]]).ravel()])
         flo = np.concatenate([mv["param"].ravel(), mv["knot"].ravel()])
         motion.upload_motion(self.slot, np.ascontiguousarray(ints, np.int32),
@@ -326,7 +351,7 @@ class World:
 
     def _upload_body_extras(self, desc: WorldDescription) -> None:
         if self.effects.kinematic:
-            _upload_kinematic(self.slot, np.ascontiguousarray(desc.body_kinematic, np.int32))
+            _upload_kinematic(self.slot, np.ascontiguousarray(self.layout.bodies_in(desc.body_kinematic), np.int32))
         if self.effects.external:
             force = desc.body_force if desc.body_force is not None else np.zeros((self.body_count, 2))
             torque = desc.body_torque if desc.body_torque is not None else np.zeros(self.body_count)
@@ -385,10 +410,13 @@ class World:
         self.desc, self.disc_count, self.body_count = merged, n, b
         self.radius_np = np.concatenate([self.radius_np, part.disc_radius])
         self.offset_np = np.concatenate([self.offset_np, part.disc_offset])
+        # the new bodies take the field rows after the others
+        self.layout = Layout(merged.body_disc_start, None if self.layout.identity else
+                             np.concatenate([self.layout.body_order, np.arange(b0, b)]))
         self._upload_static(merged)
         _clear_discs(slot, n0, n)
         if self.effects.kinematic:
-            _upload_kinematic(slot, np.ascontiguousarray(merged.body_kinematic, np.int32))
+            _upload_kinematic(slot, np.ascontiguousarray(self.layout.bodies_in(merged.body_kinematic), np.int32))
         if self.effects.external:
             self.set_external_load(np.concatenate([self.external_force, np.zeros((part.body_count, 2))]),
                                    np.concatenate([self.external_torque, np.zeros(part.body_count)]))
@@ -443,10 +471,12 @@ class World:
             shrunk = replace(shrunk, body_kinematic=np.zeros(shrunk.body_count, bool))
         self.desc, self.disc_count, self.body_count = shrunk, int(keep_d.sum()), int(keep_b.sum())
         self.radius_np, self.offset_np = self.radius_np[keep_d], self.offset_np[keep_d]
+        order = self.layout.body_order   # the kept bodies keep their field rows' order
+        self.layout = Layout(start, None if order is None else renumber[order[keep_b[order]]])
         self._upload_static(shrunk)
         slot = self.slot
         if self.effects.kinematic:
-            _upload_kinematic(slot, np.ascontiguousarray(shrunk.body_kinematic, np.int32))
+            _upload_kinematic(slot, np.ascontiguousarray(self.layout.bodies_in(shrunk.body_kinematic), np.int32))
         if self.effects.external:
             self.set_external_load(self.external_force[keep_b], self.external_torque[keep_b])
         if self.effects.motion:
@@ -484,7 +514,8 @@ class World:
         if np.any(torque != 0) and not self.effects.rotation:
             raise ValueError("external torque on bodies that cannot turn: build the scene with "
                              "finalize(effects={'rotation': True})")
-        _upload_external(slot, np.ascontiguousarray(force.ravel()), np.ascontiguousarray(torque))
+        _upload_external(slot, np.ascontiguousarray(self.layout.bodies_in(force).ravel()),
+                         np.ascontiguousarray(self.layout.bodies_in(torque)))
         self.external_force, self.external_torque = force.copy(), torque.copy()
 
     def set_wall_motion(self, *, pivot=None, angle=None, velocity=None, spin=None) -> None:
@@ -562,8 +593,10 @@ class World:
         flat = np.empty(sum(sizes.values()), np.float64)
         _download_state(slot, flat)
         out, k = {}, 0
+        lay = self.layout
         for name, size in sizes.items():
-            out[name] = flat[k:k + size].reshape(shapes.get(name, (size,)))
+            a = flat[k:k + size].reshape(shapes.get(name, (size,)))
+            out[name] = lay.bodies_out(a) if name.startswith("body") else lay.discs_out(a)
             k += size
         ws = self._walls_now()
         out["wall_position"] = box_axis(ws["pivot"])
@@ -597,7 +630,10 @@ class World:
             raise ValueError(f"set_state: wall_position {box.tolist()} must have left < right "
                              "and bottom < top")
         self.version += 1
-        _upload_state(slot, np.concatenate([parts[k] for k in self.STATE_FIELDS[:4]]), self.body_count)
+        b = self.body_count
+        lay = self.layout
+        _upload_state(slot, np.concatenate([np.ravel(lay.bodies_in(parts[k].reshape(b, -1)))
+                                            for k in self.STATE_FIELDS[:4]]), b)
         _refresh_discs(slot)
         if "wall_position" in given or "wall_velocity" in given:
             ws = self._walls_now()
@@ -653,7 +689,8 @@ class World:
             self.offset_np = offset.copy()
         self.version += 1
         self.radius_np = radius.copy()
-        _upload_discs(slot, self.radius_np, np.ascontiguousarray(self.offset_np.ravel()))
+        _upload_discs(slot, np.ascontiguousarray(self.layout.discs_in(self.radius_np)),
+                      np.ascontiguousarray(self.layout.discs_in(self.offset_np).ravel()))
         _refresh_discs(slot)
 
     def refresh_discs(self) -> None:

@@ -104,6 +104,23 @@ def packing(disc_target: int, *, clumps: bool, rolling_friction: float = 0.0):
     return b.finalize(spatial_sort=True, local_damping=0.7)
 
 
+def shuffled(desc, seed: int = 0):
+    """The bench packing ``desc`` with its bodies in a random order (what a long flow leaves of
+    a sorted memory order; the packing has no held bodies, loads or timed motions)."""
+    order = np.random.default_rng(seed).permutation(desc.body_count)
+    counts = np.diff(desc.body_disc_start)
+    start = np.concatenate([[0], np.cumsum(counts[order])]).astype(np.int32)
+    disc = np.repeat(desc.body_disc_start[order] - start[:-1], counts[order]) + np.arange(desc.disc_count)
+    per_body = {k: np.asarray(getattr(desc, k))[order] for k in (
+        "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity", "body_spin",
+        "body_edges", "body_area")}
+    return replace(desc, disc_body=np.repeat(np.arange(desc.body_count, dtype=np.int32), counts[order]),
+                   disc_offset=desc.disc_offset[disc], disc_radius=desc.disc_radius[disc],
+                   disc_material=desc.disc_material[disc], body_disc_start=start,
+                   body_outline=tuple(desc.body_outline[i] for i in order) if desc.body_outline else (),
+                   **per_body)
+
+
 # The parallel step kernel's loops, in source order (taichidem.engine.step.run_parallel).
 _STEP_LOOPS = ("contacts", "walls", "bodies")
 
@@ -149,14 +166,25 @@ def resident_bytes() -> int:
 
 
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
-             precision: str, profile: bool = False, mode: str = "serial", rolling_friction: float = 0.0) -> dict:
+             precision: str, profile: bool = False, mode: str = "serial", rolling_friction: float = 0.0,
+             shuffle: bool = False, reorder_every: int | None = None) -> dict:
     """One timed case. Memory: the resident bytes the case added (from before its packing is
     built to after the relaxation: description, world, fields and kernels) per disc, and the
-    field slot's bytes per disc."""
+    field slot's bytes per disc. ``shuffle``: the bodies in a random order (``shuffled``); unless
+    ``reorder_every`` is 0 the simulation then re-sorts them once before the relaxation, timed
+    (``reorder_s``). ``reorder_every``: the simulation's (None: its default)."""
     from taichidem.engine import Simulation
     rss0 = resident_bytes()
     desc = packing(disc_target, clumps=clumps, rolling_friction=rolling_friction)
-    sim = Simulation(desc, safety=0.3, mode=mode, max_overlap=None)
+    if shuffle:
+        desc = shuffled(desc)
+    sim = Simulation(desc, safety=0.3, mode=mode, max_overlap=None,
+                     **({} if reorder_every is None else dict(reorder_every=reorder_every)))
+    reorder_s = None
+    if shuffle and sim.reorder_every:
+        t0 = time.perf_counter()
+        sim.reorder()
+        reorder_s = time.perf_counter() - t0
     sim.run(1000)  # compile, and let the seams between copies relax
     rss_added = resident_bytes() - rss0
     times = []
@@ -173,7 +201,9 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
     med = statistics.median(times)
     c = sim.contacts()
     rolling = f"-rolling{rolling_friction:g}" if rolling_friction else ""
-    out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}{rolling}", discs=desc.disc_count,
+    order = "-shuffled" if shuffle else ""
+    out = dict(name=f"{'clumps' if clumps else 'discs'}-{desc.disc_count}{rolling}{order}", discs=desc.disc_count,
+               shuffled=shuffle, reorder_every=sim.reorder_every, reorder_s=reorder_s,
                mode=mode, parts=sim.parts,
                bodies=desc.body_count, clumps=clumps, threads=threads, precision=precision,
                steps=steps, disc_steps_per_s=desc.disc_count * steps / med,
@@ -287,6 +317,12 @@ def main(argv=None) -> int:
                         "per step, the world split over the threads), parallel (one launch per step, loops "
                         "over threads: the GPU default), cpu (serial and parts, one after the other: the "
                         "default) or all three")
+    p.add_argument("--shuffle", action="store_true",
+                   help="the packing's bodies in a random order (what a long flow leaves); unless "
+                        "--reorder-every is 0 the simulation re-sorts them once, timed")
+    p.add_argument("--reorder-every", type=int, default=None, metavar="N",
+                   help="neighbour rebuilds between the simulation's looks at its memory order "
+                        "(default: the simulation's; 0: never re-sort)")
     p.add_argument("--profile", action="store_true",
                    help="also report where the kernel time goes (contacts, walls, bodies, rebuild)")
     p.add_argument("--json", action="store_true",
@@ -321,6 +357,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if any(s < 1 for s in args.sizes) or args.repeats < 1 or args.threads < 1:
         p.error("--sizes, --repeats and --threads must be positive")
+    if args.reorder_every is not None and args.reorder_every < 0:
+        p.error(f"--reorder-every {args.reorder_every}: give 0 (never) or a positive count of rebuilds")
     if args.cold_cache:
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tempfile.mkdtemp(prefix="taichidem-cold-cache-")
     global _TILE_FILE
@@ -389,14 +427,16 @@ def main(argv=None) -> int:
                 steps = args.steps or int(min(2000, max(200, 2e7 / n)))
                 cases.append(run_case(n, clumps=clumps, steps=steps, repeats=args.repeats,
                                       threads=args.threads, precision=args.precision, profile=args.profile,
-                                      mode=mode, rolling_friction=args.rolling_friction))
+                                      mode=mode, rolling_friction=args.rolling_friction,
+                                      shuffle=args.shuffle, reorder_every=args.reorder_every))
                 if not args.json:
                     c = cases[-1]
                     print(f"{c['name']:>16} {c['mode']:>8}  bodies={c['bodies']:>6}  "
                           f"{c['disc_steps_per_s']:.3g} disc-steps/s  "
                           f"{c['steps_per_s']:.0f} steps/s  contacts/disc={c['contacts_per_disc']:.2f}  "
                           f"rebuild share={c['rebuild_share']:.1%}  memory {c['rss_added_per_disc']:.0f} B/disc "
-                          f"(fields {c['field_bytes_per_disc']:.0f})", flush=True)
+                          f"(fields {c['field_bytes_per_disc']:.0f})"
+                          + (f"  re-sort {c['reorder_s']:.3f} s" if c["reorder_s"] is not None else ""), flush=True)
                     if args.profile:
                         print("                  time split: " + ", ".join(
                             f"{k} {v:.0%}" for k, v in c["time_split"].items()), flush=True)
