@@ -42,6 +42,7 @@ def _pairs(c):
     return {(int(i), int(j)): k for k, (i, j) in enumerate(zip(c.disc_i, c.disc_j, strict=True))}
 
 
+@pytest.mark.slow
 def test_a_run_that_re_sorts_takes_the_steps_of_one_that_does_not(tmp_path):
     desc = _heap()
     kw = dict(dt=2e-5, skin=2e-4)
@@ -109,16 +110,19 @@ def test_remove_insert_and_motion_take_the_users_bodies():
 def test_the_order_is_a_function_of_the_positions():
     rng = np.random.default_rng(4)
     pos = rng.uniform(0, 1, (500, 2))
-    a = cell_order(pos, None, (0.0, 0.0), 0.1, 10)
-    b = cell_order(pos, rng.permutation(500), (0.0, 0.0), 0.1, 10)
-    cell = np.floor(pos / 0.1).astype(int)
-    key = cell[:, 1] * 10 + cell[:, 0]
-    assert np.all(np.diff(key[a]) >= 0) and np.all(np.diff(key[b]) >= 0)   # cells in row order
-    assert sorted(a.tolist()) == list(range(500))
-    # within a cell the current order stays: from the identity, the user's order
-    for c in np.unique(key):
-        assert np.all(np.diff(a[key[a] == c]) > 0)
-    assert np.array_equal(cell_order(pos, a, (0.0, 0.0), 0.1, 10), a)    # sorted stays sorted
+    pos[:10] = pos[10:20] = [0.55, 0.55]        # ties: 20 bodies in one place
+    a = cell_order(pos, None, (0.0, 0.0), 0.1)
+    b = cell_order(pos, rng.permutation(500), (0.0, 0.0), 0.1)
+    row = np.floor(pos[:, 1] / 0.1).astype(int)
+    for o in (a, b):
+        assert sorted(o.tolist()) == list(range(500))
+        assert np.all(np.diff(row[o]) >= 0)                                  # rows from the bottom
+        same = np.diff(row[o]) == 0
+        assert np.all(np.diff(pos[o, 0])[same] >= 0)                         # each row by x
+    tied = [k for k in a.tolist() if k < 20]
+    assert tied == sorted(tied)                      # ties in the current order (the identity)
+    assert np.array_equal(a[row[a] != 5], b[row[b] != 5])   # away from the ties: the same order
+    assert np.array_equal(cell_order(pos, a, (0.0, 0.0), 0.1), a)        # sorted stays sorted
 
 
 @st.composite

@@ -107,19 +107,19 @@ def _renumber(start, disc, columns, new_of_old):
     return (new_start, new_disc, *(np.asarray(c)[by] for c in columns))
 
 
-def cell_order(position: np.ndarray, current: np.ndarray | None, origin, cell: float, nx: int) -> np.ndarray:
-    """The bodies (user indices) in the order of their contact-grid cells (rows of cells, x
-    fastest; positions clamped into the grid), bodies in one cell kept in their ``current``
-    order (the field rows' user indices; None: the identity): a function of the positions
-    alone, so the same state gives the same order."""
+def cell_order(position: np.ndarray, current: np.ndarray | None, origin, cell: float) -> np.ndarray:
+    """The bodies (user indices) in rows of the contact grid's cells (bands ``cell`` high, from
+    the bottom; positions clamped into the grid), each row by x, ties in their ``current`` order
+    (the field rows' user indices; None: the identity): a function of the positions alone, so
+    the same state gives the same order. By x within a band rather than by cell: at 99,294
+    discs the step ran at 2.2-2.3e7 disc-steps/s in that order against 1.8e7 by cells, 1.6e7
+    along a Morton and 1.45e7 along a Hilbert curve of the cells (docs/performance.md, "Memory
+    order")."""
     b = position.shape[0]
     cur = np.arange(b) if current is None else np.asarray(current, np.int64)
-    p = np.asarray(position, np.float64)[cur]
-    ij = np.floor((p - np.asarray(origin, np.float64)) / cell)
-    ij = np.nan_to_num(ij, nan=0.0, posinf=nx, neginf=0.0)   # a runaway body sorts to a border
-    cx = np.clip(ij[:, 0], 0, nx - 1).astype(np.int64)
-    cy = np.clip(ij[:, 1], 0, 2 ** 40).astype(np.int64)
-    return cur[np.lexsort((cx, cy))]
+    p = np.nan_to_num(np.asarray(position, np.float64)[cur], nan=0.0, posinf=0.0, neginf=0.0)
+    row = np.clip(np.floor((p[:, 1] - float(origin[1])) / cell), 0, 2 ** 40).astype(np.int64)
+    return cur[np.lexsort((p[:, 0], row))]
 
 
 def far_share(now: np.ndarray, new: np.ndarray, rows: float) -> float:

@@ -832,7 +832,7 @@ class Simulation:
         w = self.world
         now = w.layout.order_or_range()
         new = order.cell_order(w.state()["body_position"], w.layout.body_order, self.grid_origin,
-                               self.cell_size, self.grid_nx)
+                               self.cell_size)
         if order.far_share(now, new, self.grid_ny / REORDER_FAR_ROWS) <= far_share or np.array_equal(new, now):
             return False
         d = self.state.state_dict()
