@@ -107,6 +107,23 @@ def test_remove_insert_and_motion_take_the_users_bodies():
     sim.destroy()
 
 
+def test_reset_after_a_re_sort_is_a_new_simulation():
+    desc = _heap(seed=2)
+    sim = Simulation(desc, dt=2e-5, skin=2e-4, reorder_every=1)
+    sim.run(300)
+    assert not sim.world.layout.identity
+    sim.reset()
+    assert sim.world.layout.identity and sim.rebuild_count == 1
+    sim.run(300)
+    fresh = Simulation(desc, dt=2e-5, skin=2e-4, reorder_every=1)
+    fresh.run(300)
+    a, b = sim.state_dict(), fresh.state_dict()
+    for key in ("body_position", "body_velocity", "list_shear", "body_order", "rebuild_count"):
+        assert np.array_equal(a[key], b[key]), key
+    for s in (sim, fresh):
+        s.destroy()
+
+
 def test_the_order_is_a_function_of_the_positions():
     rng = np.random.default_rng(4)
     pos = rng.uniform(0, 1, (500, 2))

@@ -457,9 +457,13 @@ class Simulation:
         self.pack_walls()
 
     def reset(self) -> None:
-        """Back to the world's description: poses, velocities, walls, radii; no history; step 0."""
+        """Back to the world's description: poses, velocities, walls, radii, the user's order in
+        the fields; no history; step 0, rebuild 0 (the next steps are a new simulation's)."""
         self._live()
         desc = self.world.desc
+        if not self.world.layout.identity:   # the fields' order of a new simulation
+            self.world.set_order(None)
+            self.parts = self._partition(self.parts if self.mode == "parts" else None)
         self.world.set_disc_radius(desc.disc_radius * desc.start_scale,
                                    desc.disc_offset * desc.start_scale)
         self.world.set_state(dict(body_position=desc.body_position, body_angle=desc.body_angle,
@@ -471,6 +475,7 @@ class Simulation:
         self.world.upload_cell()
         self.set_wall_control(self._control)
         self.state.step_count, self.state.time = 0, 0.0
+        self.state.rebuild_count = 0   # the re-sorts look at the same rebuilds as a new simulation's
         self.state.set_clock(0.0, 0)
         self.rebuild()
 

@@ -626,7 +626,7 @@ class World:
             if not np.all(np.isfinite(parts[k])):
                 raise ValueError(f"set_state: {k} has non-finite values; every value must be finite")
         box = parts["wall_position"]
-        if not (box[0] < box[1] and box[2] < box[3]):
+        if "wall_position" in given and not (box[0] < box[1] and box[2] < box[3]):   # walls now may have crossed
             raise ValueError(f"set_state: wall_position {box.tolist()} must have left < right "
                              "and bottom < top")
         self.version += 1
