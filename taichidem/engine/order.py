@@ -50,6 +50,14 @@ class Layout:
     def identity(self) -> bool:
         return self.body_order is None
 
+    def kept(self, keep_b: np.ndarray) -> np.ndarray | None:
+        """``body_order`` after removing the bodies not in ``keep_b`` (the user's mask): the
+        kept bodies keep their rows' order and are renumbered in theirs (None: the identity)."""
+        if self.body_order is None:
+            return None
+        order = self.body_order
+        return (np.cumsum(keep_b) - 1)[order[np.asarray(keep_b)[order]]]
+
     def order_or_range(self) -> np.ndarray:
         """``body_order`` as an array (the identity spelt out)."""
         b = self.user_start.size - 1

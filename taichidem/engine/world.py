@@ -471,8 +471,7 @@ class World:
             shrunk = replace(shrunk, body_kinematic=np.zeros(shrunk.body_count, bool))
         self.desc, self.disc_count, self.body_count = shrunk, int(keep_d.sum()), int(keep_b.sum())
         self.radius_np, self.offset_np = self.radius_np[keep_d], self.offset_np[keep_d]
-        order = self.layout.body_order   # the kept bodies keep their field rows' order
-        self.layout = Layout(start, None if order is None else renumber[order[keep_b[order]]])
+        self.layout = Layout(start, self.layout.kept(keep_b))
         self._upload_static(shrunk)
         slot = self.slot
         if self.effects.kinematic:

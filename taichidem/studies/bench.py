@@ -107,10 +107,12 @@ def packing(disc_target: int, *, clumps: bool, rolling_friction: float = 0.0):
 def shuffled(desc, seed: int = 0):
     """The bench packing ``desc`` with its bodies in a random order (what a long flow leaves of
     a sorted memory order; the packing has no held bodies, loads or timed motions)."""
+    from taichidem.engine.order import Layout
     order = np.random.default_rng(seed).permutation(desc.body_count)
+    lay = Layout(desc.body_disc_start, order)   # the discs of the bodies in that order
     counts = np.diff(desc.body_disc_start)
-    start = np.concatenate([[0], np.cumsum(counts[order])]).astype(np.int32)
-    disc = np.repeat(desc.body_disc_start[order] - start[:-1], counts[order]) + np.arange(desc.disc_count)
+    start = lay.start.astype(np.int32)
+    disc = np.arange(desc.disc_count) if lay.disc_order is None else lay.disc_order
     per_body = {k: np.asarray(getattr(desc, k))[order] for k in (
         "body_mass", "body_inertia", "body_position", "body_angle", "body_velocity", "body_spin",
         "body_edges", "body_area")}
