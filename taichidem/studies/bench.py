@@ -36,6 +36,7 @@ from dataclasses import replace
 import numpy as np
 
 from taichidem.engine import runtime
+from taichidem.engine.order import Layout
 from taichidem.record.identity import conditions
 from taichidem.scene.validate import check_range
 from taichidem.scene.walls import box_walls
@@ -107,7 +108,6 @@ def packing(disc_target: int, *, clumps: bool, rolling_friction: float = 0.0):
 def shuffled(desc, seed: int = 0):
     """The bench packing ``desc`` with its bodies in a random order (what a long flow leaves of
     a sorted memory order; the packing has no held bodies, loads or timed motions)."""
-    from taichidem.engine.order import Layout
     order = np.random.default_rng(seed).permutation(desc.body_count)
     lay = Layout(desc.body_disc_start, order)   # the discs of the bodies in that order
     counts = np.diff(desc.body_disc_start)
