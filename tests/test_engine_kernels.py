@@ -60,6 +60,29 @@ def test_second_world_of_a_kind_compiles_nothing():
     w2.destroy()
 
 
+def test_a_world_left_in_a_reference_cycle_gives_its_slot_to_the_next():
+    """A simulation dropped while a reference cycle holds it (not destroyed, not yet collected):
+    the next world of its kind takes its slot instead of making (and compiling) a new one."""
+    import gc
+    gc.collect()
+    gc.disable()   # no collection between the drop and the lease but the one lease makes
+    try:
+        s1 = Simulation(pile(30, 1), safety=0.3)
+        s1.run(5)
+        holder = {"sim": s1}
+        holder["self"] = holder          # the cycle
+        slot = s1.world.slot
+        del s1, holder
+        assert slot.in_use                 # only a collection frees it
+        slots = fields.pool_info()["created"]
+        s2 = Simulation(pile(40, 2), safety=0.3)
+        assert s2.world.slot is slot
+        assert fields.pool_info()["created"] == slots
+    finally:
+        gc.enable()
+    s2.world.destroy()
+
+
 @pytest.mark.slow
 def test_destroyed_world_raises():
     """Using a simulation after its world was destroyed raises RuntimeError (no crash)."""

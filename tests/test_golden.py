@@ -20,7 +20,11 @@ from taichidem.studies import golden
 
 
 def _check(prefix=(), cases=(), **extra):
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON", **extra)
+    """Run the golden cases in a subprocess compiled as a user's run is (Taichi's default
+    optimisation, not the tests' TI_ADVANCED_OPTIMIZATION=0 of conftest.py) unless ``extra``
+    sets it."""
+    env = {k: v for k, v in os.environ.items() if k != "TI_ADVANCED_OPTIMIZATION"}
+    env.update(TI_SKIP_VERSION_CHECK="ON", **extra)
     proc = subprocess.run([*prefix, sys.executable, "-m", "taichidem.studies.golden",
                            *[a for c in cases for a in ("--case", c)]],
                           capture_output=True, text=True, env=env)
@@ -49,6 +53,20 @@ def test_golden_runs_match_the_stored_digests(cases):
     rc, out, lines, err = _check(cases=cases)
     assert rc == 0, "golden runs moved:\n" + "\n".join(lines or [err[-3000:]])
     assert f"golden: {len(cases)} cases, all match" in out
+
+
+#: cases also run with the tests' compile setting (conftest.py): a clump sample, the drum's
+#: segment walls and re-sort, and the kernels' own sin/cos
+QUICK_COMPILE = ("clump-steps", "drum", "sincos")
+
+
+@pytest.mark.slow
+def test_golden_runs_match_with_advanced_optimization_off():
+    """The tests compile with Taichi's advanced_optimization off (conftest.py); these cases give
+    the stored bytes that way too, so the quick tests run the arithmetic users run."""
+    rc, out, lines, err = _check(cases=QUICK_COMPILE, TI_ADVANCED_OPTIMIZATION="0")
+    assert rc == 0, "golden runs moved with advanced_optimization off:\n" + "\n".join(lines or [err[-3000:]])
+    assert f"golden: {len(QUICK_COMPILE)} cases, all match" in out
 
 
 @pytest.mark.skipif(not os.environ.get("TAICHIDEM_GOLDEN_QEMU") or not shutil.which("qemu-x86_64"),

@@ -13,10 +13,14 @@ So the step reads fields, and the fields outlive the world: each array is alloca
 power of two of what a world needs, the live counts are 0-D fields, and a world that is
 destroyed gives its slot back to the pool, where the next world of the same kind that fits
 takes it, with every kernel already compiled for it. The offline cache holds the compiled
-kernels of a slot across processes (same kind, same capacities, same kernel source).
+kernels of a slot across processes (same kind, same capacities, same kernel source, and the
+same Taichi field ids: Taichi keys a kernel by the ids of the fields it reads, which count the
+fields made before in the process, so a process that makes its slots in another order compiles
+them again).
 """
 from __future__ import annotations
 
+import gc
 from dataclasses import dataclass
 
 import numpy as np
@@ -383,10 +387,19 @@ def lease(kind: Kind, discs: int, bodies: int, cells: int, materials: int,
     global _created
     generation = runtime_generation()
     _pool[:] = [s for s in _pool if s.generation == generation]  # drop slots of a reset runtime
-    free = [s for s in _pool if not s.in_use
-            and s.fits(kind, discs, bodies, cells, materials, segments, segment_walls, movers, knots)]
-    if free:
-        slot = min(free, key=Slot.size)
+    def free() -> list[Slot]:
+        return [s for s in _pool if not s.in_use
+                and s.fits(kind, discs, bodies, cells, materials, segments, segment_walls, movers, knots)]
+
+    fitting = free()
+    if not fitting and any(s.in_use and s.kind == kind for s in _pool):
+        # a world left in a reference cycle gives its slot back only when collected: a few ms
+        # here against a new slot's compile (seconds); 11 of 52 slots the quick tests made
+        # were made while one of their kind was in use
+        gc.collect()
+        fitting = free()
+    if fitting:
+        slot = min(fitting, key=Slot.size)
     else:
         slot = Slot(kind, capacity(discs, _MIN_DISCS), capacity(bodies, _MIN_DISCS),
                     capacity(cells, _MIN_CELLS), capacity(materials, _MIN_MATERIALS),

@@ -4,7 +4,8 @@ Owns: backend selection (names -> Taichi archs, never ``ti.gpu``), precision, th
 the arithmetic mode (``fast_math``), the offline kernel cache (one folder per CPU kind, since
 Taichi compiles for the host's instruction set: a home folder shared by the machines of a
 cluster must not hand one CPU's kernels to another; a lock a killed process left in it is
-cleared, ``clear_stale_lock``), the CPU the kernels are compiled for
+cleared, ``clear_stale_lock``; its size cap, ``CACHE_MAX_BYTES``; and its writing at exit one
+process at a time, ``write_cache_in_turn``), the CPU the kernels are compiled for
 (``cpu_info()``) and the record of what was started (``runtime_info()``).
 
 Reproducible by default: ``fast_math=False`` keeps LLVM from reassociating, contracting to FMA
@@ -17,6 +18,7 @@ Nothing here runs at import time; ``taichidem.init`` is called by apps, tests an
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import hashlib
 import io
@@ -25,12 +27,18 @@ import platform
 import time
 from functools import lru_cache
 
+try:
+    import fcntl
+except ImportError:   # not on Windows: the processes there write the cache as Taichi does
+    fcntl = None  # type: ignore[assignment]
+
 _ARCH_NAMES = ("cpu", "cuda", "vulkan", "gpu")
 _PRECISIONS = ("f64", "f32")
 
 _state: dict | None = None
 _program = None      # the Taichi runtime object init() started (ti.reset() replaces it)
 _generation = 0
+_writer_registered = False
 
 
 def runtime_generation() -> int:
@@ -111,6 +119,33 @@ def clear_stale_lock(folder: str, age: float = STALE_LOCK_AGE) -> bool:
     return False
 
 
+#: Taichi's offline cache keeps at most this many bytes of kernels (least recently used go
+#: first). Taichi's default, 100 MiB, is less than the test suite compiles (the quick tests
+#: alone wrote 43 MB from one of their two workers): its cleaning then dropped kernels that
+#: the next run compiled again
+CACHE_MAX_BYTES = 1 << 30
+
+#: the lock file (in the cache folder) that taichidem processes take in turn to write the cache
+WRITER_LOCK = "taichidem-writer.lock"
+
+
+def write_cache_in_turn(folder: str) -> None:
+    """Write this process's new kernels into Taichi's offline cache ``folder`` (``ti.reset()``
+    writes them) while holding an flock on ``folder``/``WRITER_LOCK``, so that taichidem
+    processes write one after another. Run at exit (``init`` registers it). Taichi writes at
+    exit under its own lock file, which it tries 5 times in 200 ms: when two processes ended
+    together (the test workers, an ensemble's workers), the later one warned "Lock ...
+    ticache.lock failed" and its kernels were lost, to be compiled again by the next run."""
+    if _state is None or _reset_detected():
+        return
+    import taichi as ti
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, WRITER_LOCK), "a") as f:
+        if fcntl is not None:
+            fcntl.flock(f, fcntl.LOCK_EX)    # released when the file closes
+        ti.reset()
+
+
 def check_settings(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                    fast_math: bool = False) -> None:
     """ValueError naming the first of ``init``'s settings out of its range (nothing started):
@@ -164,6 +199,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
     clear_stale_lock(cache)
     kwargs = dict(arch=archs, default_fp=ti.f64 if precision == "f64" else ti.f32,
                   default_ip=ti.i32, offline_cache=True, offline_cache_file_path=cache,
+                  offline_cache_max_size_of_files=CACHE_MAX_BYTES,
                   random_seed=0, debug=debug, fast_math=fast_math, log_level=ti.WARN if quiet else ti.INFO,
                   kernel_profiler=profile)
     if threads is not None:
@@ -178,6 +214,10 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                          f"on the CPU, {backend}); use arch 'cpu', or 'gpu' to take a GPU where there is one")
     _state = dict(wanted, backend=backend, cpu=cpu_info())
     runtime_generation()
+    global _writer_registered
+    if not _writer_registered:
+        atexit.register(write_cache_in_turn, cache)
+        _writer_registered = True
     return dict(_state)
 
 
