@@ -15,6 +15,8 @@ that never re-sorts takes the same steps as before the order existed.
 
 import numpy as np
 
+from taichidem.sample.builder import row_order
+
 
 class Layout:
     """``body_order[k]``: the user's index of the body in field row k (None: the identity);
@@ -119,15 +121,11 @@ def cell_order(position: np.ndarray, current: np.ndarray | None, origin, cell: f
     """The bodies (user indices) in rows of the contact grid's cells (bands ``cell`` high, from
     the bottom; positions clamped into the grid), each row by x, ties in their ``current`` order
     (the field rows' user indices; None: the identity): a function of the positions alone, so
-    the same state gives the same order. By x within a band rather than by cell: at 99,294
-    discs the step ran at 2.2-2.3e7 disc-steps/s in that order against 1.8e7 by cells, 1.6e7
-    along a Morton and 1.45e7 along a Hilbert curve of the cells (docs/performance.md, "Memory
-    order")."""
+    the same state gives the same order; the builder's ``spatial_sort`` is the same order
+    (``taichidem.sample.builder.row_order``)."""
     b = position.shape[0]
     cur = np.arange(b) if current is None else np.asarray(current, np.int64)
-    p = np.nan_to_num(np.asarray(position, np.float64)[cur], nan=0.0, posinf=0.0, neginf=0.0)
-    row = np.clip(np.floor((p[:, 1] - float(origin[1])) / cell), 0, 2 ** 40).astype(np.int64)
-    return cur[np.lexsort((p[:, 0], row))]
+    return cur[row_order(np.asarray(position)[cur], cell, float(origin[1]))]
 
 
 def far_share(now: np.ndarray, new: np.ndarray, rows: float) -> float:

@@ -54,8 +54,8 @@ MAX_START_OVERLAP = 0.1
 #: re-sorted along the contact grid when more than ``REORDER_FAR_SHARE`` of the bodies sit
 #: farther than ``REORDER_FAR_ROWS`` rows of grid cells (in bodies) from their sorted place:
 #: a sweep then still finds its neighbours within a few rows, in cache (docs/performance.md,
-#: "Memory order"); a sample sorted by its builder (``finalize(spatial_sort=True)``, cells of
-#: 4 r_max) is within that
+#: "Memory order"); a sample sorted by its builder (``finalize(spatial_sort=True)``: the same
+#: order in rows of the default cells, from its lowest body) is within that
 REORDER_EVERY = 20
 REORDER_FAR_SHARE = 0.1
 REORDER_FAR_ROWS = 4

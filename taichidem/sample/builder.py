@@ -141,8 +141,9 @@ class WorldBuilder:
         gravity: (gx, gy) [m/s^2]; local_damping: PFC local damping coefficient in [0, 1);
         damping_normal, damping_shear: critical damping ratios zeta of the contact dashpots in
         [0, 1); walls: the four walls (left, right, bottom, top; default: the builder's);
-        spatial_sort: reorder bodies by grid cell so that neighbours are close in memory (the
-        body order of the result then differs from the order of addition); effects: a dict
+        spatial_sort: reorder bodies in rows of the contact grid, each by x (``row_order``), so
+        that neighbours are close in memory (the body order of the result then differs from the
+        order of addition); effects: a dict
         {name: True/False} forcing compile-time effects on or off over what the scene implies
         (names of ``taichidem.scene.Effects``; see ``WorldDescription.effects``); start_scale:
         in (0, 1], the bodies start shrunk about their centroids to this scale (a radius
@@ -160,8 +161,9 @@ class WorldBuilder:
             raise ValueError("a world needs at least one body")
         order = np.arange(len(bodies))
         if spatial_sort and len(bodies) > 1:
-            order = _cell_order(np.array([b["pos"] for b in bodies]),
-                                max(float(b["rad"].max()) for b in bodies) * 4)
+            pos = np.array([b["pos"] for b in bodies])
+            # rows as high as the contact grid's cells at the default skin (2 r_max + 0.2 r_max)
+            order = row_order(pos, 2.2 * max(float(b["rad"].max()) for b in bodies), float(pos[:, 1].min()))
         bs = [bodies[i] for i in order]
         counts = np.array([b["rad"].shape[0] for b in bs])
         start = np.zeros(len(bs) + 1, dtype=np.int32)
@@ -207,7 +209,15 @@ def _pair(name: str, value, body: int, unit: str) -> np.ndarray:
     return arr
 
 
-def _cell_order(pos: np.ndarray, cell: float) -> np.ndarray:
-    """Body order by grid cell (rows of cells, x fastest), stable: neighbours end up close."""
-    ij = np.floor((pos - pos.min(axis=0)) / cell).astype(np.int64)
-    return np.lexsort((ij[:, 0], ij[:, 1]))
+def row_order(position: np.ndarray, height: float, bottom: float) -> np.ndarray:
+    """The indices of ``position`` (n, 2) in rows ``height`` high from ``bottom`` up, each row
+    by x, ties in index order (stable): a sweep in this order finds its neighbours within a row
+    or two of memory. By x within rows rather than by cell or along a Morton or Hilbert curve:
+    at 99,294 discs the step ran at 2.2-2.3e7 disc-steps/s in this order against 1.8e7 by
+    cells, 1.6e7 Morton and 1.45e7 Hilbert (docs/performance.md, "Memory order"). Non-finite
+    positions count as 0; rows below ``bottom`` as the first."""
+    p = np.nan_to_num(np.asarray(position, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    row = np.clip(np.floor((p[:, 1] - bottom) / height), 0, 2 ** 40).astype(np.int64)
+    return np.lexsort((p[:, 0], row))
+
+

@@ -80,8 +80,10 @@ def case_clump_steps() -> dict:
     """The 6-gon tiny sample stepped 1000 steps from rest under gravity in each launch mode
     (serial, parts in 2, parallel loops), each mode's digest kept: the parallel step sums a
     disc's contact forces in another order (from both sides of each pair), so its bytes are its
-    own; serial and parts give the same bytes on this sample. No mode's bytes depend on the
-    thread count."""
+    own. Serial and parts gave the same bytes on this sample in the builder's former order (by
+    cells of 4 r_max); in rows by x (``row_order``) they do not (the cause is not found). The
+    three stay within 1e-12 of each other (tests/test_engine_kernels.py::test_modes_agree).
+    No mode's bytes depend on the thread count."""
 
     from taichidem.engine import Simulation
     desc = replace(_sample(6).description, gravity=np.array([0.0, -9.81]))
