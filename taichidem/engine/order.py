@@ -15,7 +15,7 @@ that never re-sorts takes the same steps as before the order existed.
 
 import numpy as np
 
-from taichidem.sample.builder import row_order
+from taichidem.scene.order import row_order
 
 
 class Layout:
@@ -122,7 +122,7 @@ def cell_order(position: np.ndarray, current: np.ndarray | None, origin, cell: f
     the bottom; positions clamped into the grid), each row by x, ties in their ``current`` order
     (the field rows' user indices; None: the identity): a function of the positions alone, so
     the same state gives the same order; the builder's ``spatial_sort`` is the same order
-    (``taichidem.sample.builder.row_order``)."""
+    (``taichidem.scene.order.row_order``)."""
     b = position.shape[0]
     cur = np.arange(b) if current is None else np.asarray(current, np.int64)
     return cur[row_order(np.asarray(position)[cur], cell, float(origin[1]))]

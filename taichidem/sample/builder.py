@@ -12,6 +12,7 @@ import numpy as np
 
 from taichidem.scene import Material, WorldDescription, box_walls, check_range
 from taichidem.scene.motion import Motion
+from taichidem.scene.order import row_order
 
 
 class WorldBuilder:
@@ -207,17 +208,3 @@ def _pair(name: str, value, body: int, unit: str) -> np.ndarray:
         raise ValueError(f"{name}={value!r} (body_{name} of body {body}) must be two finite "
                          f"numbers (x, y) [{unit}]")
     return arr
-
-
-def row_order(position: np.ndarray, height: float, bottom: float) -> np.ndarray:
-    """The indices of ``position`` (n, 2) in rows ``height`` high from ``bottom`` up, each row
-    by x, ties in index order (stable): a sweep in this order finds its neighbours within a row
-    or two of memory. By x within rows rather than by cell or along a Morton or Hilbert curve:
-    at 99,294 discs the step ran at 2.2-2.3e7 disc-steps/s in this order against 1.8e7 by
-    cells, 1.6e7 Morton and 1.45e7 Hilbert (docs/performance.md, "Memory order"). Non-finite
-    positions count as 0; rows below ``bottom`` as the first."""
-    p = np.nan_to_num(np.asarray(position, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    row = np.clip(np.floor((p[:, 1] - bottom) / height), 0, 2 ** 40).astype(np.int64)
-    return np.lexsort((p[:, 0], row))
-
-
