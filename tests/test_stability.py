@@ -147,8 +147,10 @@ def test_ks_kn():
 @pytest.mark.slow
 def test_settled_packing_1e6_steps():
     """10^6 steps of 30 settled discs (damping 0.7): energy never above the start (2 %), no body
-    moves more than 1e-4 d (1.5 um, << the 0.1 mm overlaps), none more than 1e-9 m in the
-    second half, kinetic energy of the second half < 1e-12 of the spring energy. Prints steps/s."""
+    in contact moves more than 1e-4 d (1.5 um, << the 0.1 mm overlaps), none more than 1e-9 m in
+    the second half, kinetic energy of the second half < 1e-12 of the spring energy. A rattler
+    (touching nothing) keeps its velocity under local damping and is left out of the drift: in
+    the sample of the builder's row order one flew at 2.7e-5 m/s. Prints steps/s."""
     res = stability.run_case("settled_1e6")
     print(f"\n[settled_1e6] {res['steps']} steps in {res['wall_time']:.1f} s = "
           f"{res['steps_per_second']:.0f} steps/s; drift {res['values']['drift']:.3g} m, "

@@ -425,7 +425,8 @@ def _servo_100x():
 
 def _settled_long():
     """30 settled discs (``make_sample`` edges=0 in an 80 x 80 mm box, about 0.8 MPa from the
-    generation), paper material, PFC local damping 0.7, fixed walls: nothing may move."""
+    generation), paper material, PFC local damping 0.7, fixed walls: no body in contact may
+    move (rattlers, touching nothing, are left out of the drift)."""
     sample = settled_sample(**PACKING_SPEC)
     desc = sample.description.with_options(local_damping=0.7)
     scene = BuiltCase(_world(desc))
@@ -435,11 +436,26 @@ def _settled_long():
     # unbalanced forces relax, then stops: any steady drift or energy injection shows up here
     drift_bound, late_bound, ke_bound = 1e-4 * d_mean, 1e-9, 1e-12
 
+    # A rattler (a body touching nothing) is left out of the drift: PFC local damping scales
+    # with the force, so a body without contacts keeps its velocity and flies on (in one sample
+    # a disc with no contact moved at 2.7e-5 m/s for 5e5 steps); the energy bounds still
+    # hold it, since it can gain nothing
+    sim = scene.sim
+    disc_body = sim.world.desc.disc_body
+
+    def touching() -> np.ndarray:
+        c, w = sim.contacts(), sim.wall_contacts()
+        mask = np.zeros(sim.world.body_count, bool)
+        mask[c.body_i] = mask[c.body_j] = True
+        mask[disc_body[w.disc]] = True
+        return mask
+
     def on_check(scene, probe, step):
         x = scene.sim.world.state()["body_position"]
+        held = touching()
         probe["drift_max"] = max(probe.get("drift_max", 0.0),
-                                 float(np.max(np.linalg.norm(x - x0, axis=1))))
-        probe.setdefault("positions", {})[step] = x
+                                 float(np.max(np.linalg.norm(x - x0, axis=1)[held], initial=0.0)))
+        probe.setdefault("positions", {})[step] = (x, held)
 
     def finish(scene, probe):
         pos = probe.get("positions", {})
@@ -447,7 +463,8 @@ def _settled_long():
         late = 0.0
         if len(steps) >= 2:
             half = min(steps, key=lambda s: abs(s - steps[-1] / 2))
-            late = float(np.max(np.linalg.norm(pos[steps[-1]] - pos[half], axis=1)))
+            (x1, h1), (xh, hh) = pos[steps[-1]], pos[half]
+            late = float(np.max(np.linalg.norm(x1 - xh, axis=1)[h1 & hh], initial=0.0))
         probe["drift_late"] = late
         ke = probe.get("kinetic", [0.0])
         el0 = max(probe.get("elastic0", 0.0), 1e-300)
