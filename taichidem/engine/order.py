@@ -6,7 +6,8 @@ which ``Simulation`` re-sorts along the contact grid's cells every ``reorder_eve
 rebuilds so that a sweep over the discs touches memory in order (docs/performance.md, "Memory
 order") - with the moves of per-body and per-disc arrays and of neighbour rows between the two
 numberings; ``cell_order`` (the new order: a function of the body positions, stable); and
-``far_share`` (how far an order has strayed from another) and ``orient_rows`` (a list in user
+``far_share`` (how far an order has strayed from another), ``kept_order`` (an order after a
+removal) and ``orient_rows`` (a list in user
 indices turned to the side each pair's row takes in a given order).
 
 A ``Layout`` that is the identity moves nothing (the arrays pass through unchanged), so a run
@@ -53,12 +54,8 @@ class Layout:
         return self.body_order is None
 
     def kept(self, keep_b: np.ndarray) -> np.ndarray | None:
-        """``body_order`` after removing the bodies not in ``keep_b`` (the user's mask): the
-        kept bodies keep their rows' order and are renumbered in theirs (None: the identity)."""
-        if self.body_order is None:
-            return None
-        order = self.body_order
-        return (np.cumsum(keep_b) - 1)[order[np.asarray(keep_b)[order]]]
+        """``kept_order`` of this layout's ``body_order`` (None: the identity)."""
+        return None if self.body_order is None else kept_order(self.body_order, keep_b)
 
     def order_or_range(self) -> np.ndarray:
         """``body_order`` as an array (the identity spelt out)."""
@@ -100,6 +97,14 @@ class Layout:
     def rows_in(self, start, disc, *columns):
         """The inverse of ``rows_out``."""
         return _renumber(start, disc, columns, self.inv_disc)
+
+
+def kept_order(body_order: np.ndarray, keep_b: np.ndarray) -> np.ndarray:
+    """``body_order`` after removing the bodies not in ``keep_b`` (the user's mask): the kept
+    bodies keep their rows' order and are renumbered in theirs."""
+    order = np.asarray(body_order, np.int64)
+    keep_b = np.asarray(keep_b, bool)
+    return (np.cumsum(keep_b) - 1)[order[keep_b[order]]]
 
 
 def _renumber(start, disc, columns, new_of_old):

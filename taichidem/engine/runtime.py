@@ -120,9 +120,9 @@ def clear_stale_lock(folder: str, age: float = STALE_LOCK_AGE) -> bool:
 
 
 #: Taichi's offline cache keeps at most this many bytes of kernels (least recently used go
-#: first). Taichi's default, 100 MiB, is less than the test suite compiles (the quick tests
-#: alone wrote 43 MB from one of their two workers): its cleaning then dropped kernels that
-#: the next run compiled again
+#: first). Taichi's default, 100 MiB, is about what the test suite compiles (the quick tests
+#: alone wrote 92 MB into an empty cache): its cleaning then dropped kernels that the next run
+#: compiled again
 CACHE_MAX_BYTES = 1 << 30
 
 #: the lock file (in the cache folder) that taichidem processes take in turn to write the cache

@@ -13,7 +13,7 @@ import taichi as ti
 
 from . import cell, fields, neighbors, walls
 from .fields import SEGMENT_SLOTS
-from .order import Layout
+from .order import kept_order
 
 F64 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 I32 = ti.types.ndarray(dtype=ti.i32, ndim=1)
@@ -207,9 +207,7 @@ def shrink(d: dict, keep_b: np.ndarray, keep_d: np.ndarray) -> dict:
     renumber = np.cumsum(keep_d) - 1
     out = dict(d)
     if "body_order" in d:   # the kept bodies keep their field rows' order
-        out["body_order"] = Layout(np.arange(keep_b.size + 1), d["body_order"]).kept(keep_b)
-        if out["body_order"] is None:
-            out["body_order"] = np.arange(int(keep_b.sum()))
+        out["body_order"] = kept_order(d["body_order"], keep_b)
     for k in ("body_position", "body_angle", "body_velocity", "body_spin", "external_force", "external_torque"):
         if k in d:
             out[k] = np.asarray(d[k])[keep_b]

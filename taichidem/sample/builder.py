@@ -163,7 +163,8 @@ class WorldBuilder:
         order = np.arange(len(bodies))
         if spatial_sort and len(bodies) > 1:
             pos = np.array([b["pos"] for b in bodies])
-            # rows as high as the contact grid's cells at the default skin (2 r_max + 0.2 r_max)
+            # rows about a contact cell high (2 r_max + the default skin); the step's speed does
+            # not depend on the height within 2x (docs/performance.md, "Memory order")
             order = row_order(pos, 2.2 * max(float(b["rad"].max()) for b in bodies), float(pos[:, 1].min()))
         bs = [bodies[i] for i in order]
         counts = np.array([b["rad"].shape[0] for b in bs])

@@ -76,6 +76,7 @@ import numpy as np
 
 from taichidem import paper
 from taichidem.engine import runtime
+from taichidem.measure import coordination
 from taichidem.sample.builder import WorldBuilder
 from taichidem.sample.clumps import clump_from_polygon, make_particle
 from taichidem.sample.packing import SampleSpec
@@ -440,19 +441,10 @@ def _settled_long():
     # with the force, so a body without contacts keeps its velocity and flies on (in one sample
     # a disc with no contact moved at 2.7e-5 m/s for 5e5 steps); the energy bounds still
     # hold it, since it can gain nothing
-    sim = scene.sim
-    disc_body = sim.world.desc.disc_body
-
-    def touching() -> np.ndarray:
-        c, w = sim.contacts(), sim.wall_contacts()
-        mask = np.zeros(sim.world.body_count, bool)
-        mask[c.body_i] = mask[c.body_j] = True
-        mask[disc_body[w.disc]] = True
-        return mask
-
     def on_check(scene, probe, step):
         x = scene.sim.world.state()["body_position"]
-        held = touching()
+        held = np.ones(len(x), bool)
+        held[coordination(scene.sim, minimum=1).rattlers] = False   # bodies touching nothing
         probe["drift_max"] = max(probe.get("drift_max", 0.0),
                                  float(np.max(np.linalg.norm(x - x0, axis=1)[held], initial=0.0)))
         probe.setdefault("positions", {})[step] = (x, held)
