@@ -84,11 +84,11 @@ def test_bad_sample_spec(kw, name):
 
 # ---- issue 13: limits a spec is checked against before any sample runs -----------------------
 def _slot_bytes(**capacities):
-    """Total bytes of every Taichi field of a field slot of the given capacities (float64,
-    wall shear on), counted from the fields themselves."""
+    """Total bytes of every Taichi field of a field slot of the given capacities (clumps of one
+    material, float64, wall shear on), counted from the fields themselves."""
     from taichidem.engine import fields
     from taichidem.scene.effects import Effects
-    kind = fields.Kind(effects=Effects(friction=True, wall_shear=True, rotation=True),
+    kind = fields.Kind(effects=Effects(friction=True, wall_shear=True, rotation=True, clumps=True),
                        multi_material=False)
     caps = dict(discs=1024, bodies=1024, cells=4096, materials=2)
     caps.update(capacities)
@@ -110,6 +110,25 @@ def test_memory_estimate_counts_the_slot_fields():
     assert (fields.field_bytes(fields.WallSlots(on, 2048)) - fields.field_bytes(fields.WallSlots(on, 1024))) \
         / 1024 == packing.FIELD_BYTES_PER_WALL_CANDIDATE
     assert fields.wall_slot_capacity(1 << 20) == 32768 and fields.wall_slot_capacity(1024) == 1024
+
+
+def test_static_disc_data_of_an_effect_that_is_off_takes_no_memory():
+    """Without clumps a slot keeps no disc body, offset or body disc range (the step never reads
+    them: 4 + 16 bytes per disc, 4 per body), and with one material no disc material (4 bytes
+    per disc); each is one element instead."""
+    from taichidem.engine import fields
+    from taichidem.sample import packing
+    from taichidem.scene.effects import Effects
+
+    def per_disc(clumps: bool, multi: bool, discs: int = 1024, bodies: int = 1024) -> int:
+        kind = fields.Kind(effects=Effects(friction=True, rotation=True, clumps=clumps), multi_material=multi)
+        return fields.Slot(kind, discs, bodies, 4096, 2).nbytes()
+
+    for clumps, multi in ((False, False), (True, False), (False, True)):
+        assert (per_disc(clumps, multi, discs=2048) - per_disc(clumps, multi)) / 1024 == \
+            packing.FIELD_BYTES_PER_DISC - (0 if clumps else 20) + (4 if multi else 0)
+        assert (per_disc(clumps, multi, bodies=2048) - per_disc(clumps, multi)) / 1024 == \
+            packing.FIELD_BYTES_PER_BODY - (0 if clumps else 4)
 
 
 @pytest.mark.slow

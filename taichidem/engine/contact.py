@@ -209,3 +209,12 @@ def servo_dashpot(prop, mass, dt):
     every step by C / (K dt) of its correction (docs/physics.md, "Walls, servo and the biaxial test")."""
     c = dashpot(prop[3], mass, prop[0])
     return c / (1.0 + 0.5 * c * dt / mass)
+
+
+@ti.func
+def material_of(s: ti.template(), i):
+    """Disc i's material (0 in a scene of one material, whose slot keeps no per-disc material)."""
+    m = 0
+    if ti.static(s.multi_material):
+        m = s.disc_material[i]
+    return m

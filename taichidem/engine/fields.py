@@ -127,18 +127,23 @@ class Slot:
         self.part_body_start = ti.field(ti.i32)
         self.part_disp2 = ti.field(float)
         fb.dense(ti.i, MAX_PARTS + 1).place(self.part_disc_start, self.part_body_start, self.part_disp2)
-        # static data of discs and bodies
+        # static data of discs and bodies; without clumps (body b is disc b) the disc's body, its
+        # offset and the bodies' disc ranges, and with one material the disc's material, are one
+        # element each: the step never reads them (an effect that is off costs no memory)
+        clumps = self.effects.clumps
         self.disc_body = ti.field(ti.i32)
         self.disc_material = ti.field(ti.i32)
         self.disc_radius = ti.field(float)
         self.disc_offset = ti.Vector.field(2, float)
         self.disc_part = ti.field(ti.i32)
-        soa(D, self.disc_body, self.disc_material, self.disc_radius, self.disc_offset, self.disc_part)
+        soa(D, self.disc_radius, self.disc_part)
+        soa(D if clumps else 1, self.disc_body, self.disc_offset)
+        soa(D if self.multi_material else 1, self.disc_material)
         self.body_mass = ti.field(float)
         self.body_inertia = ti.field(float)
         soa(B, self.body_mass, self.body_inertia)
         self.body_disc_start = ti.field(ti.i32)
-        fb.dense(ti.i, B + 1).place(self.body_disc_start)
+        fb.dense(ti.i, B + 1 if clumps else 1).place(self.body_disc_start)
         self.pair_table = ti.Vector.field(4, float)      # kn, ks, mu, zeta_n per material pair
         fb.dense(ti.ij, (M, M)).place(self.pair_table)
         # state

@@ -53,6 +53,7 @@ from .contact import (
     cross2,
     damped_normal,
     dashpot,
+    material_of,
     rolling_constants,
     rolling_moment,
     shear_force,
@@ -79,8 +80,9 @@ def disc_state(s: ti.template(), i):
     bi = i
     if ti.static(s.effects.clumps):
         bi = s.disc_body[i]
-    return (bi, s.disc_material[i], s.disc_radius[i], s.disc_position[i], s.body_position[bi],
+    return (bi, material_of(s, i), s.disc_radius[i], s.disc_position[i], s.body_position[bi],
             s.body_velocity[bi], s.body_spin[bi], s.body_mass[bi])
+
 
 
 @ti.func

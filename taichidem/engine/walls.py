@@ -57,6 +57,7 @@ import taichi as ti
 
 from .contact import (
     cross2,
+    material_of,
     rolling_constants,
     rolling_moment,
     servo_dashpot,
@@ -182,7 +183,7 @@ def wall_contacts(s: ti.template(), ws: ti.template()):
         bi = i
         if ti.static(s.effects.clumps):
             bi = s.disc_body[i]
-        mi, ri, xi = s.disc_material[i], s.disc_radius[i], s.disc_position[i]
+        mi, ri, xi = material_of(s, i), s.disc_radius[i], s.disc_position[i]
         Xi, vi, wi, massi = s.body_position[bi], s.body_velocity[bi], s.body_spin[bi], s.body_mass[bi]
         f = ti.Vector([0.0, 0.0])
         tq = 0.0
@@ -263,7 +264,7 @@ def walls_move(s: ti.template(), ws: ti.template(), out: ti.template(), step_ind
                 s.wall_force[w] = s.wall_force[w] + fw
                 s.wall_torque[w] = s.wall_torque[w] + cross2(ws.point[b, c, k] - s.wall_pivot[w], fw)
                 nd = ws.normal[b, c, k].dot(s.wall_dir[w])
-                prop = s.wall_table[s.disc_material[i], w]
+                prop = s.wall_table[material_of(s, i), w]
                 s.wall_stiffness[w] = s.wall_stiffness[w] + prop[0] * nd * nd
                 if ti.static(s.effects.viscous):
                     bi = i

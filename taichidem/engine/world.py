@@ -712,14 +712,17 @@ def _upload_static(s: ti.template(), f: F64, i: I32, n: ti.i32, b: ti.i32, m: ti
     s.body_count[None] = b
     for d in range(n):
         s.disc_radius[d] = ti.cast(f[d], float)
-        s.disc_offset[d] = ti.Vector([ti.cast(f[n + 2 * d], float), ti.cast(f[n + 2 * d + 1], float)])
-        s.disc_body[d] = i[d]
-        s.disc_material[d] = i[n + d]
+        if ti.static(s.effects.clumps):
+            s.disc_offset[d] = ti.Vector([ti.cast(f[n + 2 * d], float), ti.cast(f[n + 2 * d + 1], float)])
+            s.disc_body[d] = i[d]
+        if ti.static(s.multi_material):
+            s.disc_material[d] = i[n + d]
     for k in range(b):
         s.body_mass[k] = ti.cast(f[3 * n + k], float)
         s.body_inertia[k] = ti.cast(f[3 * n + b + k], float)
-    for k in range(b + 1):
-        s.body_disc_start[k] = i[2 * n + k]
+    if ti.static(s.effects.clumps):
+        for k in range(b + 1):
+            s.body_disc_start[k] = i[2 * n + k]
     for p, q in ti.ndrange(m, m):
         for c in ti.static(range(4)):
             s.pair_table[p, q][c] = ti.cast(f[3 * n + 2 * b + (p * m + q) * 4 + c], float)
@@ -751,7 +754,8 @@ def _clear_discs(s: ti.template(), d0: ti.i32, d1: ti.i32):
 def _upload_discs(s: ti.template(), radius: F64, offset: F64):
     for d in range(s.disc_count[None]):
         s.disc_radius[d] = ti.cast(radius[d], float)
-        s.disc_offset[d] = ti.Vector([ti.cast(offset[2 * d], float), ti.cast(offset[2 * d + 1], float)])
+        if ti.static(s.effects.clumps):
+            s.disc_offset[d] = ti.Vector([ti.cast(offset[2 * d], float), ti.cast(offset[2 * d + 1], float)])
 
 
 @ti.kernel
@@ -782,7 +786,10 @@ def _upload_state(s: ti.template(), f: F64, b: ti.i32):
 @ti.kernel
 def _refresh_discs(s: ti.template()):
     for d in range(s.disc_count[None]):
-        b = s.disc_body[d]
-        sn, c = sincos(s.body_angle[b])
-        o = s.disc_offset[d]
-        s.disc_position[d] = s.body_position[b] + ti.Vector([c * o[0] - sn * o[1], sn * o[0] + c * o[1]])
+        if ti.static(s.effects.clumps):
+            b = s.disc_body[d]
+            sn, c = sincos(s.body_angle[b])
+            o = s.disc_offset[d]
+            s.disc_position[d] = s.body_position[b] + ti.Vector([c * o[0] - sn * o[1], sn * o[0] + c * o[1]])
+        else:   # as the step moves a disc that is its own body (its offset is 0)
+            s.disc_position[d] = s.body_position[d]

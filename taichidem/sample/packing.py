@@ -37,16 +37,17 @@ into each other. Measured (100 x 200 mm box, seed 1, discs and n = 4, 6, 8; docs
 the smaller disc radius (deepest 0.15-0.85 radius); at 0.10 a clump's disc sinks a whole radius
 into another particle (n = 4: 1.25, n = 6: 1.0), which is interpenetration, not packing."""
 
-# Bytes per item of the engine's field slot (taichidem.engine.fields.Slot, float64, wall shear
-# on; counted field by field, and a test holds them to the slot): per disc of capacity 18 floats
-# (radius, offset 2, position 2, force 2, torque, build position 2, neighbour rows 2 x 4 shear
-# springs) and 15 int32 (body, material, part, cell, neighbour count, list starts 2, neighbour
-# rows 2 x 4); per wall candidate (fields.WallSlots, two buffers; a slot starts with
+# Bytes per item of the engine's field slot (taichidem.engine.fields.Slot of clumps of one
+# material, float64, wall shear on; counted field by field, and a test holds them to the slot):
+# per disc of capacity 18 floats (radius, offset 2, position 2, force 2, torque, build position 2,
+# neighbour rows 2 x 4 shear springs) and 14 int32 (body, part, cell, neighbour count, list
+# starts 2, neighbour rows 2 x 4; a disc's material only with several materials, its body and
+# offset only with clumps: an upper bound); per wall candidate (fields.WallSlots, two buffers; a slot starts with
 # fields.wall_slot_capacity of them) its disc and segment count, and 6 wall slots of a segment,
 # an overlap, a force 2, a point 2, a normal 2 and a shear spring; per body 8 floats and 1 int32;
 # per grid cell 3 int32. Capacities are powers of two (fields.capacity); a list that outgrows its
 # 4 rows per disc grows (taichidem.engine.neighbors.grow_list), and so do the wall slots.
-FIELD_BYTES_PER_DISC = 18 * 8 + 15 * 4
+FIELD_BYTES_PER_DISC = 18 * 8 + 14 * 4
 FIELD_BYTES_PER_WALL_CANDIDATE = 2 * (2 * 4 + 6 * (8 * 8 + 4))
 FIELD_BYTES_PER_BODY = 8 * 8 + 4
 FIELD_BYTES_PER_CELL = 3 * 4

@@ -22,6 +22,9 @@ figures; asserts nothing.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import gc
 import json
 import math
 import os
@@ -89,19 +92,12 @@ def packing(disc_target: int, *, clumps: bool, rolling_friction: float = 0.0):
     pitch = size
     mats = tuple(replace(m, rolling_friction=rolling_friction) for m in tile.materials)
     b = WorldBuilder(materials=mats, walls=box_walls(nx * pitch, ny * pitch, kn_lateral=1e8, kn_platen=1e8))
-    k = 0
-    for j in range(ny):
-        for i in range(nx):
-            if k >= count:
-                break
-            shift = np.array([i * pitch, j * pitch])
-            for body in range(tile.body_count):
-                d0, d1 = tile.body_disc_start[body], tile.body_disc_start[body + 1]
-                b.add_body(disc_offset=tile.disc_offset[d0:d1], disc_radius=tile.disc_radius[d0:d1],
-                           mass=tile.body_mass[body], inertia=tile.body_inertia[body],
-                           position=tile.body_position[body] + shift, angle=tile.body_angle[body],
-                           edges=int(tile.body_edges[body]), area=tile.body_area[body])
-            k += 1
+    tile_args = dict(disc_offset=tile.disc_offset, disc_radius=tile.disc_radius,
+                     disc_count=np.diff(tile.body_disc_start), mass=tile.body_mass, inertia=tile.body_inertia,
+                     angle=tile.body_angle, edges=tile.body_edges, area=tile.body_area)
+    for k in range(count):
+        j, i = divmod(k, nx)
+        b.add_bodies(position=tile.body_position + np.array([i * pitch, j * pitch]), **tile_args)
     return b.finalize(spatial_sort=True, local_damping=0.7)
 
 
@@ -158,8 +154,15 @@ def time_split(run) -> dict:
     return {k: v / whole for k, v in sorted(totals.items(), key=lambda kv: -kv[1])}
 
 
-def resident_bytes() -> int:
-    """This process's resident memory now [bytes] (``/proc/self/statm``; 0 where there is none)."""
+def resident_bytes(held: bool = False) -> int:
+    """This process's resident memory now [bytes] (``/proc/self/statm``; 0 where there is none).
+    ``held``: what the process holds, not the freed heap its allocator keeps for reuse: a garbage
+    collection and glibc's ``malloc_trim`` first (building a large scene frees hundreds of bytes
+    per disc that glibc otherwise keeps resident; nothing to trim on another C library)."""
+    if held:
+        gc.collect()
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
     try:
         with open("/proc/self/statm") as f:
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
@@ -170,13 +173,15 @@ def resident_bytes() -> int:
 def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, threads: int,
              precision: str, profile: bool = False, mode: str = "serial", rolling_friction: float = 0.0,
              shuffle: bool = False, reorder_every: int | None = None) -> dict:
-    """One timed case. Memory: the resident bytes the case added (from before its packing is
-    built to after the relaxation: description, world, fields and kernels) per disc, and the
+    """One timed case. Memory: the resident bytes the case holds (``resident_bytes(held=True)``
+    from before its packing is built to after the relaxation: description, world, fields and
+    kernels) per disc, and the
     field slot's bytes per disc. ``shuffle``: the bodies in a random order (``shuffled``); unless
     ``reorder_every`` is 0 the simulation then re-sorts them once before the relaxation, timed
     (``reorder_s``). ``reorder_every``: the simulation's (None: its default)."""
     from taichidem.engine import Simulation
-    rss0 = resident_bytes()
+    _tile(clumps)   # the patch is the bench's, not the case's
+    rss0 = resident_bytes(held=True)
     desc = packing(disc_target, clumps=clumps, rolling_friction=rolling_friction)
     if shuffle:
         desc = shuffled(desc)
@@ -188,7 +193,7 @@ def run_case(disc_target: int, *, clumps: bool, steps: int, repeats: int, thread
         sim.reorder()
         reorder_s = time.perf_counter() - t0
     sim.run(1000)  # compile, and let the seams between copies relax
-    rss_added = resident_bytes() - rss0
+    rss_added = resident_bytes(held=True) - rss0
     times = []
     for _ in range(repeats):
         r0 = sim.rebuild_count
