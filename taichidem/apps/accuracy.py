@@ -31,7 +31,7 @@ from taichidem.record.summary import output_dir
 DEFAULT_OUT = "./taichidem-out/accuracy"
 #: What the study writes into --out (their temporaries are deleted when --out is used again).
 OUTPUTS = ("study.pkl", "accuracy.csv", "accuracy.md", "accuracy.png", "accuracy_knobs.png",
-           "accuracy_damped.png")
+           "accuracy_damped.png", "accuracy_pareto.png")
 
 
 def build_parser() -> Parser:

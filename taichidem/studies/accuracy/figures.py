@@ -2,7 +2,9 @@
 
 Owns: ``write_figures`` (``accuracy.png``: peak q error against cost per knob, with the seed
 scatter; ``accuracy_knobs.png``: each knob's curves; ``DAMPED_FIGURE``: the damped collisions'
-restitution error against steps per contact, with the expected bound), ``damped_figure``.
+restitution error against steps per contact, with the expected bound), ``damped_figure``;
+``PARETO_FIGURE`` (``pareto_figure``: each converging knob's error against the converged answer,
+with its interval, against the cost of one shear, and the settings no other beats in both).
 Figures are ``matplotlib.figure.Figure`` objects drawn off-screen (no pyplot, no backend
 chosen), written atomically. The tables and text: ``report``.
 """
@@ -23,7 +25,15 @@ from taichidem.studies.accuracy.config import (
     KNOBS,
     Study,
 )
-from taichidem.studies.accuracy.report import DAMPED_FIGURE, SIDE_TESTS, damped_by_e
+from taichidem.studies.accuracy.convergence import pareto_front
+from taichidem.studies.accuracy.report import (
+    DAMPED_FIGURE,
+    PARETO_FIGURE,
+    QUANTITY_TITLES,
+    SIDE_TESTS,
+    converged_rows,
+    damped_by_e,
+)
 
 DAMPED_COLOURS = ("#2980b9", "#e67e22", "#c0392b", "#27ae60", "#8e44ad")
 KNOB_STYLE = {"element_size": ("#c0392b", "o"), "time_step": ("#2980b9", "s"),
@@ -36,9 +46,57 @@ def write_figures(study: Study, out_dir) -> list[Path]:
     accuracy_damped.png (``damped_figure``); a damped-only study (``--damped-only``): the last
     alone."""
     out = [] if study.facts.get("only") == "damped" else _knob_figures(study, Path(out_dir))
+    if study.facts.get("converged"):
+        out.append(pareto_figure(study, Path(out_dir) / PARETO_FIGURE))
     if study.select("time_step", test="damped"):
         out.append(damped_figure(study, Path(out_dir) / DAMPED_FIGURE))
     return out
+
+
+def pareto_figure(study: Study, path) -> Path:
+    """Peak q and peak phi: |error| against the converged answer (``report.converged_rows``)
+    against the cost of one shear [s], log-log, one colour per knob, bars over the 95 %
+    interval of |error| (from 0's floor where the interval holds 0), defaults starred, and the
+    Pareto front (upper ends of the bars: no setting is cheaper and surely better) dashed."""
+    floor = 1e-4
+    rows = [r for r in converged_rows(study) if np.isfinite(r["cost"])]
+    fig = Figure(figsize=(10.5, 4.4))
+    axes = fig.subplots(1, 2)
+    for ax, quantity in zip(axes, QUANTITY_TITLES):
+        pts = [r for r in rows if r["quantity"] == quantity]
+        for knob in KNOBS:
+            mine = sorted((r for r in pts if r["knob"] == knob), key=lambda r: r["cost"])
+            if not mine:
+                continue
+            color, marker = KNOB_STYLE[knob]
+            x = np.array([r["cost"] for r in mine])
+            top = np.array([max(abs(r["lo"]), abs(r["hi"]), floor) for r in mine])
+            bottom = np.array([floor if r["lo"] <= 0 <= r["hi"] else max(min(abs(r["lo"]), abs(r["hi"])), floor)
+                               for r in mine])
+            y = np.clip([abs(r["mean"]) for r in mine], bottom, top)
+            ax.errorbar(x, y, yerr=[y - bottom, top - y], marker=marker, color=color, lw=1.2, ms=5, capsize=2,
+                        label=KNOB_TITLES[knob])
+            for r, xi, yi in zip(mine, x, y):
+                ax.annotate(_short(knob, r["value"]), (xi, yi), textcoords="offset points", xytext=(3, 3),
+                            fontsize=6, color=color)
+                if r["default"]:
+                    ax.plot([xi], [yi], marker="*", ms=15, mfc="none", mec="k", mew=1.0, zorder=5)
+        if pts:
+            front = [pts[i] for i in pareto_front([(r["cost"], max(abs(r["lo"]), abs(r["hi"]))) for r in pts])]
+            ax.plot([r["cost"] for r in front], [max(abs(r["lo"]), abs(r["hi"]), floor) for r in front], "k--",
+                    lw=0.8, label="Pareto front (upper ends)")
+        ax.axhline(0.02, color="0.6", lw=0.8, ls=":")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("cost of one shear [s]")
+        ax.set_ylabel(f"|{QUANTITY_TITLES[quantity]} - converged| / converged")
+        ax.set_title(QUANTITY_TITLES[quantity], fontsize=10)
+        ax.grid(True, which="both", alpha=0.25)
+    axes[0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    with atomic_write(path) as fh:
+        fig.savefig(fh, format="png", dpi=110)
+    return Path(path)
 
 
 def damped_figure(study: Study, path) -> Path:

@@ -2,7 +2,10 @@
 
 Owns: the CSV columns and cell format (``write_csv``), the machine line, the sentences that
 justify the biaxial app's defaults (``default_sentences``), whether each knob's effect is
-resolved against the seed scatter (``resolution_lines``, a section of the report), the damped
+resolved against the seed scatter (``resolution_lines``, a section of the report), the answer
+up front (``converged_section``: each converging knob's limit and every setting's error against
+it with its verdict, the cheapest settings for 1, 5 and 10 % error; ``converged_rows``, which
+the Pareto figure draws), the damped
 collisions' rows by restitution (``damped_by_e``) and the Markdown report with one section per
 knob (``write_markdown``), which links the figures (``figures``). Reads a ``Study``'s rows,
 curves and facts only; runs nothing. Every file is written atomically
@@ -26,6 +29,7 @@ import numpy as np
 
 from taichidem.record.files import write_text
 from taichidem.record.identity import conditions
+from taichidem.studies.accuracy import convergence
 from taichidem.studies.accuracy.config import (
     COLLISION_SPEED,
     DAMPED_DIAMETER,
@@ -35,6 +39,7 @@ from taichidem.studies.accuracy.config import (
     UNSTABLE_ENERGY,
     UNSTABLE_KINETIC,
     Study,
+    is_default,
 )
 
 CSV_COLUMNS = [
@@ -60,6 +65,7 @@ CSV_COLUMNS = [
 #: and of accuracy.png (their errors are not of peak q, their costs not of a shear).
 SIDE_TESTS = ("collision", "damped")
 DAMPED_FIGURE = "accuracy_damped.png"
+PARETO_FIGURE = "accuracy_pareto.png"
 
 
 def _fmt(v):
@@ -137,6 +143,97 @@ def _resolution(study: Study, knob: str, value) -> str:
     scatter = study.facts.get("q_scatter_rel", math.nan)
     return (f"; sample-to-sample scatter of peak q {_pct(scatter)}, paired difference {_pct(r['mean'])}, "
             f"95 % interval {_ci(r)} over {r['seeds']} seed(s): {_verdict(r)}")
+
+
+QUANTITY_TITLES = {"peak_q": "peak q", "peak_phi": "peak phi"}
+#: the error targets of the cheapest-settings table
+TARGETS = (0.01, 0.05, 0.10)
+
+
+def _setting_cost(study: Study, knob: str, value) -> float:
+    """One shear's cost [s] at ``knob`` = ``value`` (``study.apply_costs``): the row over seeds
+    (element size, strain rate), else the first seed's biaxial row (time step)."""
+    for r in study.rows:
+        if r["knob"] == knob and r["value"] == value and (r.get("seed") == "all" or r.get("test") == "biaxial"):
+            return float(r.get("wall_time_s", math.nan))
+    return math.nan
+
+
+def converged_rows(study: Study) -> list[dict]:
+    """One row per knob, quantity (peak q, peak phi) and setting of ``facts["converged"]``: the
+    error against the converged value (mean, 95 % interval, verdict, seeds that would decide an
+    open one), the cost of one shear and its ratio to the default's."""
+    out = []
+    default_cost = _setting_cost(study, "element_size", DEFAULTS["element_size"])
+    for knob, by_q in study.facts.get("converged", {}).items():
+        for quantity, ref in by_q.items():
+            for value in sorted(ref["errors"]):
+                e = ref["errors"][value]
+                cost = _setting_cost(study, knob, value)
+                out.append(dict(knob=knob, quantity=quantity, value=value, default=is_default(knob, value),
+                                mean=e["mean"], lo=e["lo"], hi=e["hi"], verdict=e["verdict"],
+                                seeds=ref["seeds"], seeds_needed=e.get("seeds_needed"), cost=cost,
+                                cost_rel=cost / default_cost if default_cost > 0 else math.nan))
+    return out
+
+
+def _interval(lo, hi) -> str:
+    return "n/a" if not (np.isfinite(lo) and np.isfinite(hi)) else f"[{100 * lo:+.2f} %, {100 * hi:+.2f} %]"
+
+
+def converged_section(study: Study) -> list[str]:
+    """The report's answer up front: for each converging knob and quantity, the converged value
+    (x -> 0) with its interval, the observed order and whether the sequence is in its
+    asymptotic range; every setting's error against it with its verdict; and the cheapest
+    setting of each knob for 1 %, 5 % and 10 % error, with its cost relative to the default."""
+    conv = study.facts.get("converged", {})
+    if not conv:
+        return []
+    L = ["## Against the converged answer", "",
+         "For the element size, the time step and the strain rate the reference is not the finest run "
+         "but the limit x -> 0 of a fit q(x) = q0 + c x^p to the means over seeds, with 95 % intervals "
+         "from a bootstrap over seeds (the same resampled seeds at every setting: paired). Each setting's "
+         "error is (mean - q0) / q0 with its interval: **resolved** when the interval excludes 0, "
+         "**bounded** when it lies within +-2 %, **open** otherwise (then: the seeds that would likely "
+         "decide it). The order p of the three finest settings alone (Richardson's), with its interval "
+         "over the same resamples, overlapping the fit's interval of p: the sequence is in its "
+         "asymptotic range.", ""]
+    fits = []
+    for knob, by_q in conv.items():
+        for quantity, ref in by_q.items():
+            unit = 1e6 if quantity == "peak_q" else 1.0
+            u = " MPa" if quantity == "peak_q" else " deg"
+            fits.append([KNOB_TITLES[knob], QUANTITY_TITLES[quantity],
+                         f"{ref['q0'] / unit:.4g}{u} [{ref['q0_ci'][0] / unit:.4g}, {ref['q0_ci'][1] / unit:.4g}]",
+                         f"{ref['p']:.2f} [{ref['p_ci'][0]:.2f}, {ref['p_ci'][1]:.2f}]",
+                         f"{_g(ref['observed_p'], '.2f')} [{_g(ref['observed_p_ci'][0], '.2f')}, "
+                         f"{_g(ref['observed_p_ci'][1], '.2f')}]",
+                         "yes" if ref["asymptotic"] else "no", str(ref["seeds"])])
+    L += _table(["knob", "quantity", "converged value q0 [95 %]", "order p [95 %]", "p of the 3 finest [95 %]",
+                 "asymptotic", "seeds"], fits)
+    rows = converged_rows(study)
+    L += ["", "Every setting against the converged value (cost: one shear, relative to the default's):", ""]
+    L += _table(["knob", "quantity", "setting", "error (mean)", "95 % interval", "verdict", "cost vs default"],
+                [[KNOB_TITLES[r["knob"]], QUANTITY_TITLES[r["quantity"]],
+                  _value(r["knob"], r["value"]) + (" **(default)**" if r["default"] else ""),
+                  _pct(r["mean"]), _interval(r["lo"], r["hi"]),
+                  r["verdict"] + (f" ({r['seeds_needed']} seeds would likely decide it)"
+                                  if r["verdict"] == "open" and r["seeds_needed"] else ""),
+                  _g(r["cost_rel"], ".2f") + "x"] for r in rows])
+    cheap = []
+    for quantity in QUANTITY_TITLES:
+        for target in TARGETS:
+            for knob in conv:
+                best = convergence.cheapest([r for r in rows if r["knob"] == knob and r["quantity"] == quantity
+                                             and np.isfinite(r["cost"])], target)
+                cheap.append([QUANTITY_TITLES[quantity], f"{100 * target:g} %", KNOB_TITLES[knob],
+                              "none measured" if best is None else _value(knob, best["value"]),
+                              "" if best is None else _interval(best["lo"], best["hi"]),
+                              "" if best is None else _g(best["cost_rel"], ".2f") + "x"])
+    L += ["", "The cheapest settings (each knob alone, the others at their defaults) whose error interval "
+          "lies within the target:", ""]
+    L += _table(["quantity", "target", "knob", "cheapest setting", "95 % interval", "cost vs default"], cheap)
+    return L + ["", f"![error against cost, with intervals]({PARETO_FIGURE})", ""]
 
 
 def resolution_lines(study: Study) -> list[str]:
@@ -397,6 +494,7 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
         L += [f"The default run (seed {study.seeds[0]}): {dr['particles']} particles, {dr['discs']} discs, "
               f"dt = {dr['dt_s']:.3g} s, {dr['shear_steps']} shear steps, peak q = {dr['peak_q'] / 1e6:.3f} MPa, "
               f"peak phi = {dr['peak_phi']:.2f} deg, inertial number {dr['inertial_number']:.1e}.", ""]
+    L += converged_section(study)
     L += ["## What the defaults cost and buy", ""]
     L += [f"- {s}" for s in default_sentences(study)]
     L += ["", "## Summary: error against cost, every knob", "",
@@ -431,7 +529,7 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
         L += [""]
     L += _knob_sections(study, figures)
     for extra in figures:
-        if Path(extra).name not in ("accuracy.png", DAMPED_FIGURE):
+        if Path(extra).name not in ("accuracy.png", DAMPED_FIGURE, PARETO_FIGURE):
             L += [f"![{Path(extra).stem}]({Path(extra).name})", ""]
     return write_text(path, "\n".join(L) + "\n")
 

@@ -68,6 +68,8 @@ def shear_of(res: dict, knob: str, value, seed):
 
 
 def record_peaks(study: Study, knob: str, runs: dict) -> None:
-    """{value: {seed: result}} -> study.facts["peak_q"][knob] = {value: {seed: peak q}}."""
-    study.facts.setdefault("peak_q", {})[knob] = {v: {s: r["peak_q"] for s, r in by_seed.items()}
-                                                  for v, by_seed in runs.items()}
+    """{value: {seed: result}} -> study.facts["peak_q"][knob] = {value: {seed: peak q}}, and
+    the same of peak phi in study.facts["peak_phi"]."""
+    for quantity in ("peak_q", "peak_phi"):
+        study.facts.setdefault(quantity, {})[knob] = {v: {s: r[quantity] for s, r in by_seed.items()}
+                                                      for v, by_seed in runs.items()}

@@ -36,6 +36,7 @@ import numpy as np
 from taichidem.engine import runtime
 from taichidem.protocol.preparation import make_sample
 from taichidem.studies import ensemble
+from taichidem.studies.accuracy import convergence
 from taichidem.studies.accuracy.config import (
     DEFAULTS,
     KNOBS,
@@ -203,6 +204,37 @@ def resolution(study: Study) -> list[dict]:
     return out
 
 
+#: The knobs whose settings run to a limit at x -> 0, and what x is.
+CONVERGING = {"element_size": "h [m]", "time_step": "dt / critical dt", "strain_rate": "axial strain rate [1/s]"}
+
+
+def converged(study: Study, *, boots: int = 2000) -> dict:
+    """For each knob of ``CONVERGING`` with at least 3 settings and 2 seeds that all of them
+    have, and for peak q and peak phi (``study.facts["peak_q"]``, ``["peak_phi"]``): the
+    converged value x -> 0 (``convergence.extrapolate``: q0, its interval, the order p, whether
+    the sequence is in its asymptotic range) and every setting's error against it with its
+    interval and verdict (``convergence.errors_against``); an open one also says how many seeds
+    would likely decide it (``convergence.seeds_to_decide``). {knob: {quantity: dict}}."""
+    out: dict = {}
+    for knob in CONVERGING:
+        for quantity in ("peak_q", "peak_phi"):
+            per_seed = study.facts.get(quantity, {}).get(knob)
+            if not per_seed or len(per_seed) < 3:
+                continue
+            try:
+                ref = convergence.extrapolate(per_seed, boots=boots)
+            except ValueError:
+                continue
+            errors = convergence.errors_against(per_seed, ref)
+            seeds = ref["samples"]["seeds"]
+            for x, e in errors.items():
+                if e["verdict"] == "open":
+                    e["seeds_needed"] = convergence.seeds_to_decide([per_seed[x][s] / ref["q0"] - 1 for s in seeds])
+            ref.pop("samples")
+            out.setdefault(knob, {})[quantity] = dict(ref, errors=errors)
+    return out
+
+
 def apply_costs(study: Study, timing: dict) -> None:
     """Cost of every shear = its steps x the interleaved median time per step of its world
     (wall_time_s); the measured single-run time stays in shear_time_s. The rate and time-step
@@ -306,6 +338,7 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
     except KeyboardInterrupt:
         study.facts["interrupted"] = True
     study.facts["resolution"] = resolution(study)
+    study.facts["converged"] = converged(study)
     if "timing" in study.facts:
         apply_costs(study, study.facts["timing"])
     else:
