@@ -183,7 +183,8 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     assert sorted(f.name for f in out.iterdir()) == sorted(
         [".taichidem.lock", "study.pkl", "accuracy.csv", "accuracy.md", "accuracy.png", "accuracy_knobs.png",
-         "accuracy_damped.png"])
+         "accuracy_damped.png", "runs"])
+    assert len(list((out / "runs").glob("*.pkl"))) == 6   # one record per task
     assert "sample-seed1: done on " in p.stderr
     assert "resolution: element size h: h = 6 mm against h = 3 mm, d peak q" in p.stdout
     study = accuracy.load_study(out / "study.pkl")
@@ -217,3 +218,44 @@ def test_quick_study_on_tiny_configuration(tmp_path):
             colours = im.convert("RGB").getcolors(maxcolors=1 << 16)
             assert colours is None or len(colours) > 20, (name, len(colours or []))
     assert "wall time" in p.stdout
+    # the same command again runs none of the tasks: every record is read back, the same rows
+    again = subprocess.run([sys.executable, "-m", "taichidem.apps.accuracy", "--quick", "--tiny", "--workers", "1",
+                            "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "samples at h = 3 mm: 0 tasks (1 done before)" in again.stderr, again.stderr[-3000:]
+    with open(out / "accuracy.csv") as f:
+        rows_again = list(csv.DictReader(f))
+    assert sum(1 for r in rows if r["knob"] == "element_size" and r["peak_q"]) >= 2
+    for column in ("peak_q", "peak_phi", "shear_steps"):
+        assert [r[column] for r in rows_again if r["knob"] == "element_size"] == \
+            [r[column] for r in rows if r["knob"] == "element_size"], column
+
+
+def test_packing_stability_counts_a_run_the_step_stops_as_unstable():
+    """A run that the step's own check stops (SimulationError, stood in for here at 20 x the
+    critical step) is reported as an unstable fraction instead of stopping the study (the
+    quick study's default shear died of it: its stability test ends at 3 x critical); 0.3 x
+    critical on the same loaded pair is stable."""
+    from taichidem.engine import Simulation
+    from taichidem.sample.builder import WorldBuilder
+    from taichidem.scene import Material, box_walls
+    from taichidem.studies.accuracy.time_step import packing_stability
+    b = WorldBuilder(materials=(Material(friction=0.5),), walls=box_walls(0.0199, 0.01))
+    for x in (0.005, 0.0149):   # 0.1 mm overlap, held between the side walls: a loaded packing
+        b.add_disc(radius=0.005, position=(x, 0.005))
+    from taichidem.engine.errors import SimulationError
+    sim = Simulation(b.finalize(local_damping=0.7))
+    run = sim.run
+
+    def stopped_past_the_limit(steps, **kw):   # what the step's own check does to a large packing
+        if sim.dt > 10 * sim.critical_dt():
+            raise SimulationError(f"step {sim.step_count}: body 0 has a non-finite pose", step=sim.step_count)
+        return run(steps, **kw)
+
+    sim.run = stopped_past_the_limit
+    try:
+        runs, dtc = packing_stability(sim, (0.3, 20.0), 2000)
+    finally:
+        sim.destroy()
+    assert dtc > 0 and [r["stable"] for r in runs] == [True, False]
+    assert math.isinf(runs[1]["kinetic_ratio"]) and math.isinf(runs[1]["overlap_growth"])

@@ -29,6 +29,8 @@ from taichidem.record.files import FolderLock, clean_temps
 from taichidem.record.summary import output_dir
 
 DEFAULT_OUT = "./taichidem-out/accuracy"
+#: the folder in --out of the finished runs (``taichidem.studies.accuracy.store``)
+RUNS = "runs"
 #: What the study writes into --out (their temporaries are deleted when --out is used again).
 OUTPUTS = ("study.pkl", "accuracy.csv", "accuracy.md", "accuracy.png", "accuracy_knobs.png",
            "accuracy_damped.png", "accuracy_pareto.png")
@@ -43,8 +45,10 @@ def build_parser() -> Parser:
                     "collision) and neighbour-list skin (speed, rebuilds, missed contacts against brute "
                     "force), each for every seed, and whether each knob's effect on peak q is resolved "
                     "against the seed scatter; and the damped head-on collision (restitution e = 0.9, 0.5, "
-                    "0.1: error against steps per contact). Without --quick: the full study (100 x 200 mm "
-                    "hexagon samples sheared to 8 %% axial strain, seeds 1-3).")
+                    "0.1: error against steps per contact). Without --quick: the full study (220 x 440 mm "
+                    "hexagon samples sheared to 8 %% axial strain, h down to 1 mm, seeds 1-10 and more "
+                    "until each setting is decided, up to --max-seeds). Finished runs are kept in OUT/runs: "
+                    "the same command again (after a kill, or with more seeds) runs only what is missing.")
     p.add_argument("--quick", action="store_true",
                    help="a smaller version: 60 x 120 mm samples sheared to 5 %% axial strain, seeds 1-2")
     p.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # smoke tests only
@@ -52,13 +56,20 @@ def build_parser() -> Parser:
                    help="run only the damped collision (restitution error against steps per contact, "
                         "a few seconds): accuracy.md, accuracy.csv and accuracy_damped.png of that alone")
     p.add_argument("--replot", action="store_true",
-                   help="write accuracy.md and the figures again from OUT/study.pkl (no new runs)")
+                   help="write accuracy.md and the figures again from OUT/study.pkl (no new runs; the "
+                        "converged answer is computed again)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--seeds", type=seed_list, default=None, metavar="SPEC",
-                   help="the seeds of the study samples, e.g. 1-3 or 1,4,7 (default 1-3, --quick 1-2): "
+                   help="the seeds of the study samples, e.g. 1-3 or 1,4,7 (default 1-10, --quick 1-2): "
                         "every knob's shears run for each, and each knob's effect is compared with the "
                         "seed scatter (resolved when the 95 %% interval of the paired difference over "
                         "seeds excludes zero)")
+    p.add_argument("--max-seeds", type=ranged("--max-seeds", 2, 10_000, low_open=False, kind=int), default=None,
+                   metavar="N",
+                   help="add seeds (the next integers after --seeds) while a setting of the element size, time "
+                        "step or strain rate has an error against the converged answer whose 95 %% interval "
+                        "neither excludes 0 nor lies within +-2 %%, up to N seeds in all (default: the "
+                        "configuration's, full 40, --quick none)")
     add_executor_flags(p, items="the samples and shears",
                        workers_one="runs them in this process. The timing, collision and precision runs "
                                    "always run here, after them")
@@ -84,6 +95,7 @@ def _run(argv) -> int:
     out = output_dir(Path(args.out))
     with FolderLock(out):
         clean_temps(out, OUTPUTS)  # left by a killed run
+        accuracy.RunStore.clean(out / RUNS)
         return _study(args, argv, out, accuracy, config, runtime)
 
 
@@ -106,6 +118,7 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
             raise AppError(f"{pickled} is damaged ({type(exc).__name__}); run the study again "
                            "(without --replot)") from None
         command = study.facts.get("command", "python -m taichidem.apps.accuracy")
+        study.facts["converged"] = accuracy.converged(study)   # by this code's analysis (no runs)
     else:
         runtime.init(arch="cpu", precision="f64", threads=args.threads)
 
@@ -118,7 +131,10 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
             with _executor(args) as (executor, info):
                 log(f"tasks on {info}")
                 study = accuracy.run_study(config, seeds=args.seeds, threads=args.threads, log=log,
-                                           executor=executor, info=info, workers=args.workers)
+                                           executor=executor, info=info, workers=args.workers,
+                                           store=accuracy.RunStore(out / RUNS, config, accuracy.KNOBS),
+                                           max_seeds=config.max_seeds if args.max_seeds is None
+                                           else args.max_seeds)
         command = " ".join(["python -m taichidem.apps.accuracy"] + argv)
         study.facts["command"] = command
         accuracy.save_study(study, out / "study.pkl")

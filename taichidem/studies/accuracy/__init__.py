@@ -27,17 +27,20 @@ from taichidem.studies.accuracy.report import (
     write_markdown,
 )
 from taichidem.studies.accuracy.runs import shape_error_sweep, shape_polygons
-from taichidem.studies.accuracy.study import StudyTask, resolution, run_study, run_study_task
+from taichidem.studies.accuracy.store import RunStore
+from taichidem.studies.accuracy.study import StudyTask, converged, resolution, run_study, run_study_task
 from taichidem.studies.accuracy.time_step import damped_collision_sweep, run_damped_study
 
 __all__ = [
     "CONFIGS",
     "KNOBS",
+    "RunStore",
     "Study",
     "StudyConfig",
     "StudyTask",
     "brute_force_contacts",
     "clump_shape_error",
+    "converged",
     "curve_difference",
     "damped_collision_sweep",
     "default_sentences",

@@ -42,7 +42,8 @@ class StudyConfig:
     stability_fractions: tuple       # packing stability test
     stability_steps: int
     skins: tuple                     # skin / r_max
-    seeds: int = 1                   # default number of seeds (1..seeds) for h and rate
+    seeds: int = 1                   # default number of seeds (1..seeds)
+    max_seeds: int = 0               # add seeds up to this many while a setting is open (0: none)
     edges: int = 6                   # hexagons: the middle of the paper's shapes
     shape_polygons: int = 4          # polygons per edge count (4, 6, 8) for the shape error
     collision_pairs: int = 8
@@ -82,13 +83,15 @@ CONFIGS = {
         stability_fractions=(0.5, 0.8, 1.0, 1.2, 1.5, 2.0, 3.0), stability_steps=1000,
         skins=(0.05, 0.1, 0.2, 0.4, 0.8), seeds=2, shape_polygons=3, collision_pairs=8,
         bench_discs=4000, bench_steps=300, bench_rounds=10),
+    # issue 28: samples of 500 clumps or more, h down to 1 mm, the time step and the rate towards
+    # 0, at least 10 seeds and more until every setting is resolved or bounded
     "full": StudyConfig(
-        name="full", width=0.1, height=0.2, max_strain=0.08, record_strain=0.001,
-        element_sizes=(0.006, 0.0045, 0.003, 0.002, 0.0015),
-        strain_rates=(4.0, 2.0, 1.0, 0.5, 0.25), safeties=(0.25, 0.5, 0.8, 1.0),
+        name="full", width=0.22, height=0.44, max_strain=0.08, record_strain=0.001,
+        element_sizes=(0.006, 0.0045, 0.003, 0.002, 0.0015, 0.001),
+        strain_rates=(4.0, 2.0, 1.0, 0.5, 0.25, 0.125), safeties=(0.125, 0.25, 0.5, 0.8, 1.0),
         dt_fractions=(0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8),
         stability_fractions=(0.5, 0.8, 1.0, 1.2, 1.5, 2.0, 3.0), stability_steps=2000,
-        skins=(0.05, 0.1, 0.2, 0.4, 0.8), seeds=3, shape_polygons=6, collision_pairs=12,
+        skins=(0.05, 0.1, 0.2, 0.4, 0.8), seeds=10, max_seeds=40, shape_polygons=6, collision_pairs=12,
         bench_discs=16000, bench_steps=200, bench_rounds=10),
 }
 

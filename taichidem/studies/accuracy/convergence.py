@@ -4,8 +4,9 @@ Owns: ``fit_power`` (q(x) = q0 + c x^p by least squares: q0 and c linear at each
 a search), ``observed_order`` (the order that the three finest settings alone show, Richardson's
 way for unequal ratios), ``extrapolate`` (the fit to the seeds' means, its bootstrap over seeds
 with the 95 % intervals of q0 and p, and whether the sequence is in its asymptotic range),
-``errors_against`` (each setting's relative error against q0, paired: the same resampled seeds
-give the setting's mean and the reference), ``verdict`` (resolved, bounded or open),
+``seed_limits`` (each seed's own limit at the fitted order), ``errors_against`` (each setting's
+relative error against q0 with the wider of a paired bootstrap interval and a Student-t
+interval of the seeds' paired errors), ``verdict`` (resolved, bounded or open),
 ``seeds_to_decide`` (how many seeds a paired error needs before its interval decides),
 ``pareto_front`` and ``cheapest`` (the settings worth their cost, the cheapest for an error).
 
@@ -115,9 +116,15 @@ def extrapolate(per_seed: dict, *, boots: int = 2000, rng_seed: int = 0) -> dict
     order of the three finest settings alone (``observed_order``, on the means, and its
     interval over the same resamples) and whether the sequence is in its asymptotic range: that
     order is defined in at least 95 % of the resamples and its interval overlaps the fit's
-    interval of p (the finest settings follow the law the whole sequence fits). Returns a dict
-    (q0, q0_ci, p, p_ci, c, seeds, observed_p, observed_p_ci, asymptotic, samples: the
-    bootstrap's (q0, p) and the resampled seeds, for ``errors_against``)."""
+    interval of p (the finest settings follow the law the whole sequence fits).
+
+    The limit is the reference only where it can be trusted: the sequence is in its asymptotic
+    range and the fitted order is inside ``ORDER_RANGE``, not at an end of it (a sequence the
+    seed scatter swamps fits any order, and its "limit" lies anywhere). Otherwise the reference
+    is the finest setting (``reference`` "finest": q0, its interval and the resamples are that
+    setting's means), and the fit's limit stays in ``fit_q0``. Returns a dict (reference, q0,
+    q0_ci, fit_q0, fit_q0_ci, p, p_ci, c, seeds, observed_p, observed_p_ci, asymptotic, samples:
+    the bootstrap's reference values and p and the resampled seeds, for ``errors_against``)."""
     xs = sorted(per_seed)
     seeds = _common_seeds(per_seed)
     if len(seeds) < 2:
@@ -137,26 +144,65 @@ def extrapolate(per_seed: dict, *, boots: int = 2000, rng_seed: int = 0) -> dict
     obs_ci = tuple(float(v) for v in np.percentile(defined, [2.5, 97.5])) if len(defined) else (math.nan, math.nan)
     tol = 0.01   # orders equal to the search's precision (an exact power law gives zero-width intervals)
     asymptotic = len(defined) >= 0.95 * boots and obs_ci[0] <= p_ci[1] + tol and p_ci[0] <= obs_ci[1] + tol
-    return dict(q0=fit["q0"], q0_ci=tuple(float(v) for v in np.percentile(q0s, [2.5, 97.5])),
+    lo, hi = ORDER_RANGE
+    trusted = bool(asymptotic) and lo * 1.05 < fit["p"] < hi / 1.05
+    fit_ci = tuple(float(v) for v in np.percentile(q0s, [2.5, 97.5]))
+    q0, refs = fit["q0"], q0s
+    if not trusted:   # the finest setting (xs[0]) is the reference
+        refs = y[0][picks].mean(axis=1)
+        q0 = float(y[0].mean())
+    return dict(reference="limit" if trusted else "finest", q0=q0,
+                q0_ci=tuple(float(v) for v in np.percentile(refs, [2.5, 97.5])), fit_q0=fit["q0"], fit_q0_ci=fit_ci,
                 p=fit["p"], p_ci=p_ci, c=fit["c"], flat=fit["flat"], seeds=len(seeds), settings=xs,
                 observed_p=observed_order(x, y.mean(axis=1)), observed_p_ci=obs_ci, asymptotic=bool(asymptotic),
-                samples=dict(q0=q0s, p=ps, picks=picks, seeds=seeds))
+                samples=dict(q0=refs, p=ps, picks=picks, seeds=seeds))
+
+
+def seed_limits(per_seed: dict, ref: dict) -> dict:
+    """Each seed's own limit at the fit's order: q0_s of y_s(x) = q0_s + c_s x^p (p from
+    ``ref``, least squares over the settings), or its finest setting's value where that is the
+    reference: {seed: q0_s}."""
+    xs = sorted(per_seed)
+    if ref["reference"] == "finest":
+        return {s: per_seed[xs[0]][s] for s in ref["samples"]["seeds"]}
+    x = np.array(xs, float)
+    x = x / x.max()
+    out = {}
+    for s in ref["samples"]["seeds"]:
+        out[s] = _fit_at(x, np.array([per_seed[v][s] for v in xs]), np.ones_like(x), ref["p"])[0]
+    return out
 
 
 def errors_against(per_seed: dict, ref: dict) -> dict:
     """Each setting's relative error against the converged value of ``ref`` (``extrapolate``'s
-    result for the same ``per_seed``): (mean over seeds - q0) / q0, and its 95 % interval from
-    the same bootstrap resamples (each resample's mean at the setting against that resample's
-    q0: the pairing carries over). Returns {x: dict(mean, lo, hi, verdict)}."""
+    result for the same ``per_seed``): the mean over seeds of the paired errors y_s(x) / q0_s - 1
+    (below), and its 95 % interval: the wider of two, (a) the same bootstrap resamples as
+    ``ref`` (each resample's mean at the setting against that resample's q0: the pairing
+    carries over) and (b) Student's t over the seeds' paired errors y_s(x) / q0_s - 1
+    (``seed_limits``; a percentile bootstrap of a few seeds is too narrow, t is not). Returns
+    {x: dict(mean, lo, hi, verdict, per_seed: the paired errors by seed)}, without the finest
+    setting where it is the reference."""
     s = ref["samples"]
     seeds, picks, q0s = s["seeds"], s["picks"], s["q0"]
+    limits = seed_limits(per_seed, ref)
     out = {}
     for x, by_seed in per_seed.items():
+        if ref["reference"] == "finest" and x == min(per_seed):
+            continue
         y = np.array([by_seed[k] for k in seeds])
         e = y[picks].mean(axis=1) / q0s - 1.0
         lo, hi = (float(v) for v in np.percentile(e, [2.5, 97.5]))
-        out[x] = dict(mean=float(y.mean() / ref["q0"] - 1.0), lo=lo, hi=hi, verdict=verdict(lo, hi))
+        paired = np.array([by_seed[k] / limits[k] - 1.0 for k in seeds])
+        half = _t975(len(seeds) - 1) * float(paired.std(ddof=1)) / math.sqrt(len(seeds))
+        lo, hi = min(lo, float(paired.mean()) - half), max(hi, float(paired.mean()) + half)
+        out[x] = dict(mean=float(paired.mean()), lo=lo, hi=hi, verdict=verdict(lo, hi),
+                      per_seed={k: float(v) for k, v in zip(seeds, paired)})
     return out
+
+
+def _t975(dof: int) -> float:
+    from scipy import stats  # scipy loads in a second; only the study's report needs it
+    return float(stats.t.ppf(0.975, dof))
 
 
 def verdict(lo: float, hi: float, bound: float = BOUND) -> str:
@@ -176,7 +222,6 @@ def seeds_to_decide(errors, bound: float = BOUND, most: int = 200) -> int:
     (Student's t) is likely to decide it (``verdict`` not "open"): the smallest n whose
     half-width t s / sqrt(n) is below max(|mean|, bound - |mean|), at least the seeds given,
     at most ``most``."""
-    from scipy import stats
     e = np.asarray(errors, float)
     n0 = len(e)
     if n0 < 2:
@@ -186,7 +231,7 @@ def seeds_to_decide(errors, bound: float = BOUND, most: int = 200) -> int:
     if sd == 0:
         return n0
     for n in range(max(n0, 2), most + 1):
-        if stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n) < target:
+        if _t975(n - 1) * sd / math.sqrt(n) < target:
             return n
     return most
 

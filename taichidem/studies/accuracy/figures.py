@@ -54,7 +54,8 @@ def write_figures(study: Study, out_dir) -> list[Path]:
 
 
 def pareto_figure(study: Study, path) -> Path:
-    """Peak q and peak phi: |error| against the converged answer (``report.converged_rows``)
+    """Peak q and peak phi: |error| against the reference, the converged answer where it is
+    trusted and else the finest setting (``report.converged_rows``),
     against the cost of one shear [s], log-log, one colour per knob, bars over the 95 %
     interval of |error| (from 0's floor where the interval holds 0), defaults starred, and the
     Pareto front (upper ends of the bars: no setting is cheaper and surely better) dashed."""
@@ -88,8 +89,9 @@ def pareto_figure(study: Study, path) -> Path:
         ax.axhline(0.02, color="0.6", lw=0.8, ls=":")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())   # a narrow log range crowds the minor labels
         ax.set_xlabel("cost of one shear [s]")
-        ax.set_ylabel(f"|{QUANTITY_TITLES[quantity]} - converged| / converged")
+        ax.set_ylabel(f"|{QUANTITY_TITLES[quantity]} - reference| / reference")
         ax.set_title(QUANTITY_TITLES[quantity], fontsize=10)
         ax.grid(True, which="both", alpha=0.25)
     axes[0].legend(fontsize=7, loc="best")

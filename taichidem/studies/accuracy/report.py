@@ -193,24 +193,38 @@ def converged_section(study: Study) -> list[str]:
          "For the element size, the time step and the strain rate the reference is not the finest run "
          "but the limit x -> 0 of a fit q(x) = q0 + c x^p to the means over seeds, with 95 % intervals "
          "from a bootstrap over seeds (the same resampled seeds at every setting: paired). Each setting's "
-         "error is (mean - q0) / q0 with its interval: **resolved** when the interval excludes 0, "
-         "**bounded** when it lies within +-2 %, **open** otherwise (then: the seeds that would likely "
-         "decide it). The order p of the three finest settings alone (Richardson's), with its interval "
-         "over the same resamples, overlapping the fit's interval of p: the sequence is in its "
-         "asymptotic range.", ""]
+         "error is the mean over seeds of y_s / q0_s - 1 (q0_s: the seed's own limit at the fitted order) "
+         "with an interval, the wider of that bootstrap's and Student's t over the seeds: **resolved** "
+         "when the interval excludes 0, **bounded** when it lies within +-2 %, **open** otherwise (then: "
+         "the seeds that would likely decide it). The order p of the three finest settings alone "
+         "(Richardson's), with its interval over the same resamples, overlapping the fit's interval of p: "
+         "the sequence is in its "
+         "asymptotic range. Where it is not, or the fitted order sits at an end of the range searched "
+         f"({convergence.ORDER_RANGE[0]:g} to {convergence.ORDER_RANGE[1]:g}), the limit is not trusted and "
+         "the reference is the finest setting (paired by seed, as before).", ""]
+    rounds = study.facts.get("seed_rounds", ())
+    if rounds:
+        L += [f"Seeds: {len(study.seeds)} in all. The study started with {rounds[0]['seeds']} and added seeds "
+              "while a setting was open: " + "; ".join(
+                  f"{len(r['open'])} open at {r['seeds']} seeds (the most would need {r['wanted']}), "
+                  f"{r['added']} added" for r in rounds) + ".", ""]
     fits = []
     for knob, by_q in conv.items():
         for quantity, ref in by_q.items():
             unit = 1e6 if quantity == "peak_q" else 1.0
             u = " MPa" if quantity == "peak_q" else " deg"
-            fits.append([KNOB_TITLES[knob], QUANTITY_TITLES[quantity],
+            lo, hi = ref["fit_q0_ci"]
+            limit = f"{ref['fit_q0'] / unit:.4g}{u} [{lo / unit:.4g}, {hi / unit:.4g}]"
+            fits.append([KNOB_TITLES[knob], QUANTITY_TITLES[quantity], limit,
+                         "the limit" if ref["reference"] == "limit" else
+                         f"the finest, {_value(knob, min(ref['settings']))}: "
                          f"{ref['q0'] / unit:.4g}{u} [{ref['q0_ci'][0] / unit:.4g}, {ref['q0_ci'][1] / unit:.4g}]",
                          f"{ref['p']:.2f} [{ref['p_ci'][0]:.2f}, {ref['p_ci'][1]:.2f}]",
                          f"{_g(ref['observed_p'], '.2f')} [{_g(ref['observed_p_ci'][0], '.2f')}, "
                          f"{_g(ref['observed_p_ci'][1], '.2f')}]",
                          "yes" if ref["asymptotic"] else "no", str(ref["seeds"])])
-    L += _table(["knob", "quantity", "converged value q0 [95 %]", "order p [95 %]", "p of the 3 finest [95 %]",
-                 "asymptotic", "seeds"], fits)
+    L += _table(["knob", "quantity", "limit q0 of the fit [95 %]", "reference", "order p [95 %]",
+                 "p of the 3 finest [95 %]", "asymptotic", "seeds"], fits)
     rows = converged_rows(study)
     L += ["", "Every setting against the converged value (cost: one shear, relative to the default's):", ""]
     L += _table(["knob", "quantity", "setting", "error (mean)", "95 % interval", "verdict", "cost vs default"],
@@ -227,7 +241,7 @@ def converged_section(study: Study) -> list[str]:
                 best = convergence.cheapest([r for r in rows if r["knob"] == knob and r["quantity"] == quantity
                                              and np.isfinite(r["cost"])], target)
                 cheap.append([QUANTITY_TITLES[quantity], f"{100 * target:g} %", KNOB_TITLES[knob],
-                              "none measured" if best is None else _value(knob, best["value"]),
+                              "none shown within it" if best is None else _value(knob, best["value"]),
                               "" if best is None else _interval(best["lo"], best["hi"]),
                               "" if best is None else _g(best["cost_rel"], ".2f") + "x"])
     L += ["", "The cheapest settings (each knob alone, the others at their defaults) whose error interval "
@@ -495,6 +509,10 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
               f"dt = {dr['dt_s']:.3g} s, {dr['shear_steps']} shear steps, peak q = {dr['peak_q'] / 1e6:.3f} MPa, "
               f"peak phi = {dr['peak_phi']:.2f} deg, inertial number {dr['inertial_number']:.1e}.", ""]
     L += converged_section(study)
+    stopped = f.get("failed_shears", {})
+    if stopped:
+        L += ["Shears that the run guard stopped (a state that is no longer physical; they count as unstable "
+              "and are left out of the tables):", ""] + [f"- `{name}`: {why}" for name, why in stopped.items()] + [""]
     L += ["## What the defaults cost and buy", ""]
     L += [f"- {s}" for s in default_sentences(study)]
     L += ["", "## Summary: error against cost, every knob", "",

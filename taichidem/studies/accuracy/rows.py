@@ -63,8 +63,15 @@ def aggregate(study: Study, knob: str, per_seed: dict, ref_value, keys_mean, key
 
 def shear_of(res: dict, knob: str, value, seed):
     """The shear of ``seed``'s consolidated sample with ``knob`` = ``value`` (the default run
-    at the knob's default), or None if it did not run."""
-    return res.get(("default", None, seed) if is_default(knob, value) else (knob, value, seed))
+    at the knob's default), or None if it did not run or the run guard stopped it (a result
+    {"failed": ...}: ``failed_shears``)."""
+    r = res.get(("default", None, seed) if is_default(knob, value) else (knob, value, seed))
+    return None if r is None or "failed" in r else r
+
+
+def failed_shears(res: dict) -> dict:
+    """{(knob, value, seed): the run guard's message} of the shears it stopped."""
+    return {k: r["failed"] for k, r in res.items() if isinstance(r, dict) and "failed" in r}
 
 
 def record_peaks(study: Study, knob: str, runs: dict) -> None:

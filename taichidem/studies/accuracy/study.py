@@ -2,9 +2,11 @@
 
 Owns: ``run_study``; the study's sample making and shears as tasks (``StudyTask``,
 ``run_study_task``, ``run_tasks_of``, ``task_count``: run through ``taichidem.studies.ensemble``
-on local worker processes or a Dask cluster); ``resolution`` (whether each setting's paired
-difference in peak q is resolved against the seed scatter); ``apply_costs`` (the cost of every
-row). The knobs: ``element_size``, ``time_step``, ``strain_rate``, ``precision``, ``skin`` (each
+on local worker processes or a Dask cluster, each finished one kept in a ``store.RunStore`` so a
+killed study continues); ``resolution`` (whether each setting's paired difference in peak q is
+resolved against the seed scatter); ``converged`` (each converging knob's reference and every
+setting's error against it, ``convergence``); ``peaks_of`` and ``seeds_wanted`` (the seeds the
+study adds while a setting is open); ``apply_costs`` (the cost of every row). The knobs: ``element_size``, ``time_step``, ``strain_rate``, ``precision``, ``skin`` (each
 module says what its error is measured against); the runs they share: ``runs``; the per-seed
 rows: ``rows``. The report of the full study: docs/accuracy.md.
 
@@ -34,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from taichidem.engine import runtime
+from taichidem.engine.errors import SimulationError
 from taichidem.protocol.preparation import make_sample
 from taichidem.studies import ensemble
 from taichidem.studies.accuracy import convergence
@@ -46,6 +49,7 @@ from taichidem.studies.accuracy.config import (
 )
 from taichidem.studies.accuracy.element_size import element_size_rows
 from taichidem.studies.accuracy.precision import run_precision
+from taichidem.studies.accuracy.rows import failed_shears, shear_of
 from taichidem.studies.accuracy.runs import (
     biaxial,
     biaxial_spec,
@@ -56,6 +60,7 @@ from taichidem.studies.accuracy.runs import (
     shape_polygons,
 )
 from taichidem.studies.accuracy.skin import skin_key, skin_rows
+from taichidem.studies.accuracy.store import RunStore
 from taichidem.studies.accuracy.strain_rate import strain_rate_rows
 from taichidem.studies.accuracy.time_step import packing_stability, run_time_step
 
@@ -90,9 +95,23 @@ class StudyTask:
 def run_study_task(task: StudyTask) -> dict:
     """What a worker does for a ``StudyTask`` (Taichi single-threaded unless this process
     started it already): returns value (the Sample made, or ``biaxial``'s result, with the
-    consolidated sample for "remesh" only), ``ensemble.where`` it ran and its wall time [s]."""
+    consolidated sample for "remesh" only), ``ensemble.where`` it ran and its wall time [s].
+    A shear that the run guard stops (``SimulationError``: e.g. a time step past the stable
+    one) is a result, not an error of the study: value {"failed": the guard's message, "step"};
+    a sample or a re-meshed one that fails stops the study, naming the task."""
     runtime.ensure_init(threads=1)
     t0 = time.perf_counter()
+    try:
+        value = _task_value(task, t0)
+    except SimulationError as exc:
+        if task.kind != "shear":
+            raise SimulationError(f"{task.name}: {exc}", step=exc.step, body=exc.body,
+                                  quantity=exc.quantity) from None
+        value = dict(failed=str(exc), step=exc.step)
+    return dict(value=value, **ensemble.where(), wall_time_s=time.perf_counter() - t0)
+
+
+def _task_value(task: StudyTask, t0: float):
     i = task.inputs
     if task.kind == "sample":
         value = make_sample(i["spec"])
@@ -107,7 +126,7 @@ def run_study_task(task: StudyTask) -> dict:
                         after=None if stability is None else
                         (lambda run: packing_stability(run.simulation, *stability)))
         value.pop("consolidated")
-    return dict(value=value, **ensemble.where(), wall_time_s=time.perf_counter() - t0)
+    return value
 
 
 def _shear_plan(cfg: StudyConfig, seeds, knobs) -> list[tuple]:
@@ -132,29 +151,45 @@ def _shear_plan(cfg: StudyConfig, seeds, knobs) -> list[tuple]:
     return plan
 
 
-def run_tasks_of(study: Study, res: dict, executor, progress, *, knobs=KNOBS, workers=None, bar=None) -> None:
+def run_tasks_of(study: Study, res: dict, executor, progress, *, knobs=KNOBS, workers=None, bar=None,
+                 store: RunStore | None = None) -> None:
     """Every sample and shear of the study that depends on the seed, as tasks on ``executor``
     (None: here, one after another), in three rounds: the samples (one per seed), the
     element-size runs (one per seed and h), the shears of the default-h consolidated samples.
     Fills ``res`` as results arrive: {("sample", None, seed): Sample, ("element_size", h,
     seed): result, ("default", None, seed): result, (knob, value, seed): result}; an
     interruption leaves what finished. ``bar``: an ``ensemble.Progress`` (its lines for each
-    finished task)."""
+    finished task). ``store``: a ``RunStore`` that every finished task is written to and
+    whose records are used instead of running their tasks again (a damaged one is named in a
+    progress line and runs again); a task already in ``res`` is not run again either."""
     cfg = study.config
     seeds = study.seeds
     hs = sorted(cfg.element_sizes, reverse=True)
 
     def round_of(tasks, what):
-        progress(f"{what}: {len(tasks)} tasks")
-
         def on_done(task, result, reused):
+            if store is not None and not reused:
+                store.save(task, result)
             if bar is not None:
                 bar.finished(task, result, reused)
             res[task.key] = result["value"]
             study.facts.setdefault("tasks", {})[task.name] = {k: result[k] for k in ("host", "pid", "worker",
                                                                                       "wall_time_s")}
 
-        ensemble.run_tasks(tasks, None, executor, on_done=on_done, function=run_study_task, workers=workers)
+        todo = []
+        for task in tasks:
+            if task.key in res:
+                continue
+            found, why = (None, None) if store is None else store.load(task)
+            if why is not None:
+                progress(f"{why}: it runs again")
+            if found is None:
+                todo.append(task)
+            else:
+                on_done(task, found, True)
+        progress(f"{what}: {len(todo)} tasks" + (f" ({len(tasks) - len(todo)} done before)" if len(todo) < len(tasks)
+                                                 else ""))
+        ensemble.run_tasks(todo, None, executor, on_done=on_done, function=run_study_task, workers=workers)
 
     round_of([StudyTask("sample", "sample", None, s, dict(spec=sample_spec(cfg, DEFAULTS["element_size"], s)))
               for s in seeds], f"samples at h = {1e3 * DEFAULTS['element_size']:g} mm")
@@ -167,6 +202,39 @@ def run_tasks_of(study: Study, res: dict, executor, progress, *, knobs=KNOBS, wo
                         weight)
               for knob, value, s, inputs, weight in _shear_plan(cfg, seeds, knobs)],
              "shears of the consolidated samples (default, strain rates, time-step safeties, skins)")
+
+
+def peaks_of(res: dict, config: StudyConfig, seeds, knobs=KNOBS) -> dict:
+    """Peak q and peak phi of the converging knobs' runs in ``res`` (``run_tasks_of``'s), as
+    ``converged`` reads them from the facts: {quantity: {knob: {setting: {seed: value}}}},
+    the seeds that have every setting of the knob."""
+    settings = dict(element_size=config.element_sizes, strain_rate=config.strain_rates, time_step=config.safeties)
+    out: dict = {"peak_q": {}, "peak_phi": {}}
+    for knob, values in settings.items():
+        if knob not in knobs:
+            continue
+        runs = {v: {s: (res.get(("element_size", v, s)) if knob == "element_size" else shear_of(res, knob, v, s))
+                    for s in seeds} for v in values}
+        have = [s for s in seeds if all(runs[v][s] is not None for v in values)]
+        for quantity in out:
+            out[quantity][knob] = {v: {s: runs[v][s][quantity] for s in have} for v in values}
+    return out
+
+
+def seeds_wanted(res: dict, config: StudyConfig, seeds, knobs=KNOBS) -> tuple[int, list]:
+    """How many seeds would likely decide every converging knob's settings (``converged`` on
+    the runs in ``res``: the largest ``seeds_needed`` of an open setting; len(seeds) where none
+    is open) and the open ones: [(knob, quantity, setting, seeds needed)]."""
+    probe = Study(config=config, seeds=tuple(seeds))
+    probe.facts.update(peaks_of(res, config, seeds, knobs))
+    wanted, still = len(seeds), []
+    for knob, by_q in converged(probe, boots=500).items():
+        for quantity, ref in by_q.items():
+            for x, e in ref["errors"].items():
+                if e["verdict"] == "open":
+                    still.append((knob, quantity, x, e["seeds_needed"]))
+                    wanted = max(wanted, e["seeds_needed"])
+    return wanted, still
 
 
 def task_count(config: StudyConfig, seeds, knobs=KNOBS) -> int:
@@ -226,10 +294,9 @@ def converged(study: Study, *, boots: int = 2000) -> dict:
             except ValueError:
                 continue
             errors = convergence.errors_against(per_seed, ref)
-            seeds = ref["samples"]["seeds"]
-            for x, e in errors.items():
+            for e in errors.values():
                 if e["verdict"] == "open":
-                    e["seeds_needed"] = convergence.seeds_to_decide([per_seed[x][s] / ref["q0"] - 1 for s in seeds])
+                    e["seeds_needed"] = convergence.seeds_to_decide(list(e["per_seed"].values()))
             ref.pop("samples")
             out.setdefault(knob, {})[quantity] = dict(ref, errors=errors)
     return out
@@ -266,14 +333,22 @@ def apply_costs(study: Study, timing: dict) -> None:
 
 
 def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KNOBS,
-              executor=None, info=None, workers=None, quiet=False) -> Study:
+              executor=None, info=None, workers=None, quiet=False, store: RunStore | None = None,
+              max_seeds: int | None = None) -> Study:
     """All five knobs. ``seeds``: the seeds (default 1..config.seeds). The samples and shears
     run as tasks on ``executor`` and its ``info`` (``taichidem.studies.ensemble.open_executor``'s;
     None: here, one after another; ``workers``: a fresh local pool's size after a worker died),
     with one progress bar (on stderr; ``quiet``: none) and one line per finished task; then,
     here, the collision ensemble, the interleaved timing and the precision workers. The
     executor and where each task ran go to ``facts["executor"]`` and ``facts["tasks"]``.
-    Interrupted (Ctrl-C): the rows of what finished, and ``facts["interrupted"]``."""
+    Interrupted (Ctrl-C): the rows of what finished, and ``facts["interrupted"]``.
+
+    ``store``: a ``RunStore``: finished tasks are written to it and found there again, so the
+    same call after a kill runs only what had not finished. ``max_seeds``: after the tasks,
+    while a converging knob has a setting whose error is open (``seeds_wanted``), seeds are
+    added (the next integers) up to the number that would likely decide it, at most
+    ``max_seeds`` in all, and the tasks run again for them; each round goes to
+    ``facts["seed_rounds"]``."""
     seeds = tuple(int(s) for s in seeds) if seeds else tuple(range(1, config.seeds + 1))
     info = info or ensemble.IN_PROCESS
     study = Study(config=config, seeds=seeds, threads=threads, log=log)
@@ -294,15 +369,29 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
         progress("element_size: shape errors")
         hs = sorted(config.element_sizes, reverse=True)
         shape = {r["element_size"]: r for r in shape_error_sweep(hs, shape_polygons(config.shape_polygons))}
-        bar = ensemble.Progress(task_count(config, seeds, knobs), info.slots, quiet=quiet, desc="accuracy runs",
-                                file=sys.stderr)
-        try:
-            run_tasks_of(study, res, executor, progress, knobs=knobs, workers=workers, bar=bar)
-        finally:
-            bar.close()
-            bar = None
+        while True:
+            bar = ensemble.Progress(task_count(config, study.seeds, knobs), info.slots, quiet=quiet,
+                                    desc="accuracy runs", file=sys.stderr)
+            try:
+                run_tasks_of(study, res, executor, progress, knobs=knobs, workers=workers, bar=bar, store=store)
+            finally:
+                bar.close()
+                bar = None
+            if not max_seeds or len(study.seeds) >= max_seeds:
+                break
+            wanted, still = seeds_wanted(res, config, study.seeds, knobs)
+            if wanted <= len(study.seeds):
+                break
+            total = min(wanted, max_seeds)
+            more = tuple(range(max(study.seeds) + 1, max(study.seeds) + 1 + total - len(study.seeds)))
+            study.facts.setdefault("seed_rounds", []).append(
+                dict(seeds=len(study.seeds), open=[list(o) for o in still], wanted=wanted, added=len(more)))
+            progress(f"{len(still)} settings open at {len(study.seeds)} seeds (the most would need {wanted}): "
+                     f"seeds {more[0]}-{more[-1]} added, {total} in all")
+            study.seeds = study.seeds + more
     except KeyboardInterrupt:
         study.facts["interrupted"] = True
+    seeds = study.seeds
     try:
         if res:
             element_size_rows(study, res, shape)
@@ -337,6 +426,8 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
                 run_precision(study, consolidated, progress)
     except KeyboardInterrupt:
         study.facts["interrupted"] = True
+    study.facts["failed_shears"] = {StudyTask("shear", k[0], k[1], k[2]).name: why
+                                    for k, why in failed_shears(res).items()}
     study.facts["resolution"] = resolution(study)
     study.facts["converged"] = converged(study)
     if "timing" in study.facts:

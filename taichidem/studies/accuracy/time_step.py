@@ -25,21 +25,24 @@ import time
 import numpy as np
 
 from taichidem.engine import diagnostics
+from taichidem.engine.errors import SimulationError
 from taichidem.sample.clumps import disc_clump
 from taichidem.scene.materials import Material
 from taichidem.studies.accuracy.config import (
     COLLISION_GAP,
     COLLISION_SPEED,
     DAMPED_DIAMETER,
+    DEFAULTS,
     UNSTABLE_ENERGY,
     UNSTABLE_KINETIC,
     Study,
     StudyConfig,
+    is_default,
 )
 from taichidem.studies.accuracy.metrics import (
     curve_difference,
 )
-from taichidem.studies.accuracy.rows import record_peaks, shear_of
+from taichidem.studies.accuracy.rows import failed_shears, record_peaks, shear_of
 from taichidem.studies.accuracy.runs import CollisionEnsemble, add_pair, collision_builder, collision_sweep
 
 
@@ -149,8 +152,9 @@ def packing_stability(sim, fractions, steps: int) -> tuple[list[dict], float]:
     """Run the packing of ``sim`` (as it stands: dense, loaded, with the damping of its
     scene) ``steps`` steps from its current state at dt = fraction x its critical step (engine
     estimate on that state), for each fraction from the same state (shear springs reset).
-    Unstable: non-finite, or kinetic energy (checked every 100 steps) above UNSTABLE_KINETIC x
-    the initial elastic energy. Returns (runs, critical step [s])."""
+    Unstable: non-finite (the step's own check stops the run, ``SimulationError``, or the
+    energy is), or kinetic energy (checked every 100 steps) above UNSTABLE_KINETIC x the
+    initial elastic energy. Returns (runs, critical step [s])."""
     world = sim.world
     start = {k: v for k, v in world.state().items() if k in world.STATE_FIELDS}
     start["wall_velocity"] = np.zeros(4)
@@ -167,7 +171,11 @@ def packing_stability(sim, fractions, steps: int) -> tuple[list[dict], float]:
         ratio = 0.0
         t0 = time.perf_counter()
         for _ in range(max(1, steps // 100)):
-            sim.run(100)
+            try:
+                sim.run(100)
+            except SimulationError:   # the step's own check: a pose turned non-finite
+                ok = False
+                break
             with np.errstate(all="ignore"):
                 kinetic = sim.energy().kinetic
             if not np.isfinite(kinetic):
@@ -193,7 +201,8 @@ def run_time_step(study: Study, res: dict, progress) -> None:
     runs, dtc = collision_sweep(cfg.collision_pairs, cfg.dt_fractions)
     ref = runs[0]
     seed = study.seeds[0]
-    stab, dtc_pack = res[("default", None, seed)]["after"]
+    default = shear_of(res, "time_step", DEFAULTS["time_step"], seed)
+    stab, dtc_pack = default["after"] if default is not None else ([], math.nan)
     study.facts.update(collision_dt_critical=dtc, packing_dt_critical=dtc_pack,
                        collision_pairs=cfg.collision_pairs)
     for r in runs:
@@ -217,10 +226,16 @@ def run_time_step(study: Study, res: dict, progress) -> None:
     found = {s: {seed_: shear_of(res, "time_step", s, seed_) for seed_ in study.seeds} for s in safeties}
     record_peaks(study, "time_step",
                   {s: {k: r for k, r in by.items() if r is not None} for s, by in found.items()})
+    failed = failed_shears(res)
     res_b = {s: found[s][seed] for s in safeties}
     ref_b = res_b[safeties[0]]
     for s in safeties:
         r = res_b[s]
+        if r is None or ref_b is None:   # the run guard stopped it (or its reference): unstable
+            why = failed.get(("default", None, seed) if is_default("time_step", s) else ("time_step", s, seed), "")
+            study.add("time_step", s, seed=seed, test="biaxial", reference=s == safeties[0], dt_fraction=s,
+                      stable=False, failed=why)
+            continue
         dq = (r["peak_q"] - ref_b["peak_q"]) / ref_b["peak_q"]
         study.add("time_step", s, seed=seed, test="biaxial", reference=s == safeties[0],
                   dt_fraction=s, dt_s=r["dt_s"], peak_q=r["peak_q"], peak_phi=r["peak_phi"],
