@@ -6,9 +6,10 @@ on local worker processes or a Dask cluster, each finished one kept in a ``store
 killed study continues); ``resolution`` (whether each setting's paired difference in peak q is
 resolved against the seed scatter); ``converged`` (each converging knob's reference and every
 setting's error against it, ``convergence``); ``peaks_of`` and ``seeds_wanted`` (the seeds the
-study adds while a setting is open); ``apply_costs`` (the cost of every row). The knobs: ``element_size``, ``time_step``, ``strain_rate``, ``precision``, ``skin`` (each
-module says what its error is measured against); the runs they share: ``runs``; the per-seed
-rows: ``rows``. The report of the full study: docs/accuracy.md.
+study adds while a setting is open); ``apply_costs`` (the cost of every row). The knobs:
+``element_size``, ``time_step``, ``strain_rate``, ``precision``, ``skin`` (each module says what
+its error is measured against); the runs they share: ``runs``; the per-seed rows: ``rows``. The
+report of the full study: docs/accuracy.md.
 
 Seeds. Every shear of a sample (each h, rate, time-step safety and skin, and f32 against f64)
 runs for every seed, each seed's runs against the same seed's reference (same packing). The h
