@@ -94,10 +94,27 @@ def test_seeds_wanted_follows_the_scatter():
     more; at 0.01 % every setting is decided and no seed is wanted."""
     cfg = accuracy.StudyConfig(**{**CFG.__dict__, "element_sizes": (0.006, 0.0045, 0.003, 0.002)})
     seeds = (1, 2, 3)
-    wanted, still = study_mod.seeds_wanted(_res(0.05, seeds), cfg, seeds, knobs=("element_size",))
+    wanted, still = study_mod.seeds_wanted(_res(0.05, seeds), cfg, seeds, knobs=("element_size",), boots=100)
     assert wanted > 3 and still and all(k == "element_size" and n > 3 for k, _, _, n in still)
-    wanted, still = study_mod.seeds_wanted(_res(1e-4, seeds), cfg, seeds, knobs=("element_size",))
+    wanted, still = study_mod.seeds_wanted(_res(1e-4, seeds), cfg, seeds, knobs=("element_size",), boots=100)
     assert (wanted, still) == (3, [])
+
+
+def test_grow_seeds_adds_what_is_wanted_up_to_the_cap():
+    """Open settings at 3 seeds: the next seeds are added, as many as wanted but at most the
+    cap, and the round is recorded; at the cap, or with nothing open, none."""
+    cfg = accuracy.StudyConfig(**{**CFG.__dict__, "element_sizes": (0.006, 0.0045, 0.003, 0.002)})
+    wanted, _ = study_mod.seeds_wanted(_res(0.05, (1, 2, 3)), cfg, (1, 2, 3), knobs=("element_size",), boots=100)
+    lines: list = []
+    st = accuracy.Study(config=cfg, seeds=(1, 2, 3))
+    assert study_mod.grow_seeds(st, _res(0.05, (1, 2, 3)), ("element_size",), 5, lines.append, boots=100)
+    assert st.seeds == (1, 2, 3, 4, 5) if wanted >= 5 else st.seeds == tuple(range(1, wanted + 1))
+    assert st.facts["seed_rounds"][0]["seeds"] == 3 and st.facts["seed_rounds"][0]["wanted"] == wanted
+    assert "seeds 4-" in lines[0]
+    assert not study_mod.grow_seeds(st, {}, ("element_size",), len(st.seeds), lines.append, boots=100)   # at the cap
+    calm = accuracy.Study(config=cfg, seeds=(1, 2, 3))
+    assert not study_mod.grow_seeds(calm, _res(1e-4, (1, 2, 3)), ("element_size",), 40, lines.append, boots=100)
+    assert calm.seeds == (1, 2, 3) and "seed_rounds" not in calm.facts
 
 
 def test_peaks_of_takes_the_default_run_for_the_default_setting():

@@ -5,8 +5,8 @@ Owns: ``run_study``; the study's sample making and shears as tasks (``StudyTask`
 on local worker processes or a Dask cluster, each finished one kept in a ``store.RunStore`` so a
 killed study continues); ``resolution`` (whether each setting's paired difference in peak q is
 resolved against the seed scatter); ``converged`` (each converging knob's reference and every
-setting's error against it, ``convergence``); ``peaks_of`` and ``seeds_wanted`` (the seeds the
-study adds while a setting is open); ``apply_costs`` (the cost of every row). The knobs:
+setting's error against it, ``convergence``); ``peaks_of``, ``seeds_wanted`` and ``grow_seeds``
+(the seeds the study adds while a setting is open); ``apply_costs`` (the cost of every row). The knobs:
 ``element_size``, ``time_step``, ``strain_rate``, ``precision``, ``skin`` (each module says what
 its error is measured against); the runs they share: ``runs``; the per-seed rows: ``rows``. The
 report of the full study: docs/accuracy.md.
@@ -222,20 +222,40 @@ def peaks_of(res: dict, config: StudyConfig, seeds, knobs=KNOBS) -> dict:
     return out
 
 
-def seeds_wanted(res: dict, config: StudyConfig, seeds, knobs=KNOBS) -> tuple[int, list]:
+def seeds_wanted(res: dict, config: StudyConfig, seeds, knobs=KNOBS, boots: int = 500) -> tuple[int, list]:
     """How many seeds would likely decide every converging knob's settings (``converged`` on
     the runs in ``res``: the largest ``seeds_needed`` of an open setting; len(seeds) where none
     is open) and the open ones: [(knob, quantity, setting, seeds needed)]."""
     probe = Study(config=config, seeds=tuple(seeds))
     probe.facts.update(peaks_of(res, config, seeds, knobs))
     wanted, still = len(seeds), []
-    for knob, by_q in converged(probe, boots=500).items():
+    for knob, by_q in converged(probe, boots=boots).items():
         for quantity, ref in by_q.items():
             for x, e in ref["errors"].items():
                 if e["verdict"] == "open":
                     still.append((knob, quantity, x, e["seeds_needed"]))
                     wanted = max(wanted, e["seeds_needed"])
     return wanted, still
+
+
+def grow_seeds(study: Study, res: dict, knobs, max_seeds: int | None, progress, boots: int = 500) -> bool:
+    """After a round of tasks: while fewer than ``max_seeds`` seeds and a setting is open
+    (``seeds_wanted``), add the next seeds to ``study.seeds``, as many as the open setting with
+    the largest scatter likely needs and at most ``max_seeds`` in all; the round goes to
+    ``study.facts["seed_rounds"]``. Returns whether seeds were added."""
+    if not max_seeds or len(study.seeds) >= max_seeds:
+        return False
+    wanted, still = seeds_wanted(res, study.config, study.seeds, knobs, boots=boots)
+    if wanted <= len(study.seeds):
+        return False
+    total = min(wanted, max_seeds)
+    more = tuple(range(max(study.seeds) + 1, max(study.seeds) + 1 + total - len(study.seeds)))
+    study.facts.setdefault("seed_rounds", []).append(
+        dict(seeds=len(study.seeds), open=[list(o) for o in still], wanted=wanted, added=len(more)))
+    progress(f"{len(still)} settings open at {len(study.seeds)} seeds (the most would need {wanted}): "
+             f"seeds {more[0]}-{more[-1]} added, {total} in all")
+    study.seeds = study.seeds + more
+    return True
 
 
 def task_count(config: StudyConfig, seeds, knobs=KNOBS) -> int:
@@ -370,26 +390,18 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
         progress("element_size: shape errors")
         hs = sorted(config.element_sizes, reverse=True)
         shape = {r["element_size"]: r for r in shape_error_sweep(hs, shape_polygons(config.shape_polygons))}
+        counted = 0   # tasks of the rounds before (in res: not run, not shown again)
         while True:
-            bar = ensemble.Progress(task_count(config, study.seeds, knobs), info.slots, quiet=quiet,
+            bar = ensemble.Progress(task_count(config, study.seeds, knobs) - counted, info.slots, quiet=quiet,
                                     desc="accuracy runs", file=sys.stderr)
             try:
                 run_tasks_of(study, res, executor, progress, knobs=knobs, workers=workers, bar=bar, store=store)
             finally:
                 bar.close()
                 bar = None
-            if not max_seeds or len(study.seeds) >= max_seeds:
+            counted = task_count(config, study.seeds, knobs)
+            if not grow_seeds(study, res, knobs, max_seeds, progress):
                 break
-            wanted, still = seeds_wanted(res, config, study.seeds, knobs)
-            if wanted <= len(study.seeds):
-                break
-            total = min(wanted, max_seeds)
-            more = tuple(range(max(study.seeds) + 1, max(study.seeds) + 1 + total - len(study.seeds)))
-            study.facts.setdefault("seed_rounds", []).append(
-                dict(seeds=len(study.seeds), open=[list(o) for o in still], wanted=wanted, added=len(more)))
-            progress(f"{len(still)} settings open at {len(study.seeds)} seeds (the most would need {wanted}): "
-                     f"seeds {more[0]}-{more[-1]} added, {total} in all")
-            study.seeds = study.seeds + more
     except KeyboardInterrupt:
         study.facts["interrupted"] = True
     seeds = study.seeds
