@@ -16,7 +16,7 @@ that never re-sorts takes the same steps as before the order existed.
 
 import numpy as np
 
-from taichidem.scene.order import row_order
+from taichidem.scene.order import discs_in_order, row_order
 
 
 class Layout:
@@ -39,11 +39,10 @@ class Layout:
             self.disc_order = None
             self.inv_body = self.inv_disc = None
             return
-        counts = np.diff(start)[body_order]
-        self.start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.start, disc_order = discs_in_order(start, body_order)
         n = int(self.start[-1])
         # int32: 8 bytes per disc for both maps
-        self.disc_order = (np.repeat(start[body_order] - self.start[:-1], counts) + np.arange(n)).astype(np.int32)
+        self.disc_order = disc_order.astype(np.int32)
         self.inv_body = np.empty(b, np.int64)
         self.inv_body[body_order] = np.arange(b)
         self.inv_disc = np.empty(n, np.int32)

@@ -14,7 +14,7 @@ import numpy as np
 
 from taichidem.scene import Material, WorldDescription, box_walls, check_range
 from taichidem.scene.motion import Motion
-from taichidem.scene.order import row_order
+from taichidem.scene.order import discs_in_order, row_order
 
 
 class WorldBuilder:
@@ -236,19 +236,14 @@ class WorldBuilder:
         if not self._items:
             raise ValueError("a world needs at least one body")
         col = _columns(self._items)
-        counts0 = col["counts"]
-        start0 = np.zeros(self._count + 1, dtype=np.int64)
-        start0[1:] = np.cumsum(counts0)
         order = np.arange(self._count)
         if spatial_sort and self._count > 1:
             # rows about a contact cell high (2 r_max + the default skin); the step's speed does
             # not depend on the height within 2x (docs/performance.md, "Memory order")
             order = row_order(col["pos"], 2.2 * float(col["rad"].max()), float(col["pos"][:, 1].min()))
-        counts = counts0[order]
-        start = np.zeros(self._count + 1, dtype=np.int32)
-        start[1:] = np.cumsum(counts)
-        # the discs of the bodies in that order
-        disc = np.repeat(start0[:-1][order] - start[:-1], counts) + np.arange(int(start[-1]))
+        start, disc = discs_in_order(np.concatenate([[0], np.cumsum(col["counts"])]), order)
+        start = start.astype(np.int32)
+        counts = col["counts"][order]
         outline, kinematic, motion = col["outline"], col["kinematic"], col["motion"]
         desc = WorldDescription(
             disc_body=np.repeat(np.arange(self._count, dtype=np.int32), counts),
@@ -356,8 +351,7 @@ def _pairs(name: str, value, n: int, body0: int, unit: str) -> np.ndarray:
     bad = ~np.isfinite(arr).all(axis=1)
     if bad.any():
         b = int(np.argmax(bad))
-        raise ValueError(f"{name}={arr[b].tolist()!r} (body_{name} of body {body0 + b}) must be two finite "
-                         f"numbers (x, y) [{unit}]")
+        _pair(name, arr[b].tolist(), body0 + b, unit)   # its ValueError
     return arr
 
 

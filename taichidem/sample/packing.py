@@ -42,10 +42,10 @@ into another particle (n = 4: 1.25, n = 6: 1.0), which is interpenetration, not 
 # per disc of capacity 18 floats (radius, offset 2, position 2, force 2, torque, build position 2,
 # neighbour rows 2 x 4 shear springs) and 14 int32 (body, part, cell, neighbour count, list
 # starts 2, neighbour rows 2 x 4; a disc's material only with several materials, its body and
-# offset only with clumps: an upper bound); per wall candidate (fields.WallSlots, two buffers; a slot starts with
-# fields.wall_slot_capacity of them) its disc and segment count, and 6 wall slots of a segment,
-# an overlap, a force 2, a point 2, a normal 2 and a shear spring; per body 8 floats and 1 int32;
-# per grid cell 3 int32. Capacities are powers of two (fields.capacity); a list that outgrows its
+# offset only with clumps: an upper bound); per wall candidate (fields.WallSlots, two buffers;
+# a slot starts with fields.wall_slot_capacity of them) its disc and segment count, and 6 wall
+# slots of a segment, an overlap, a force 2, a point 2, a normal 2 and a shear spring; per body
+# 8 floats and 1 int32; per grid cell 3 int32. Capacities are powers of two (fields.capacity); a list that outgrows its
 # 4 rows per disc grows (taichidem.engine.neighbors.grow_list), and so do the wall slots.
 FIELD_BYTES_PER_DISC = 18 * 8 + 14 * 4
 FIELD_BYTES_PER_WALL_CANDIDATE = 2 * (2 * 4 + 6 * (8 * 8 + 4))

@@ -2,9 +2,20 @@
 (``WorldBuilder.finalize(spatial_sort=True)``) and the engine re-sorts a running one
 (``taichidem.engine.order``), so that a sweep over the discs touches memory in order.
 
-Owns: ``row_order``. Nothing here imports Taichi.
+Owns: ``row_order`` and ``discs_in_order`` (where each disc goes when the bodies are put in an
+order). Nothing here imports Taichi.
 """
 import numpy as np
+
+
+def discs_in_order(body_disc_start: np.ndarray, body_order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bodies in ``body_order`` (old indices, in their new order), each body's discs kept
+    together in their order: (the new body_disc_start, int64; the old index of each new disc,
+    int64)."""
+    start = np.asarray(body_disc_start, np.int64)
+    counts = np.diff(start)[body_order]
+    new_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return new_start, np.repeat(start[body_order] - new_start[:-1], counts) + np.arange(int(new_start[-1]))
 
 
 def row_order(position: np.ndarray, height: float, bottom: float) -> np.ndarray:

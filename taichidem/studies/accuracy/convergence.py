@@ -92,14 +92,16 @@ def observed_order(x, y) -> float:
         return (x3 ** p - x2 ** p) / (x2 ** p - x1 ** p) - ratio
 
     lo, hi = ORDER_RANGE
-    if gap(lo) * gap(hi) > 0:
+    g_lo = gap(lo)
+    if g_lo * gap(hi) > 0:
         return math.nan
     for _ in range(100):
         mid = 0.5 * (lo + hi)
-        if gap(lo) * gap(mid) <= 0:
+        g_mid = gap(mid)
+        if g_lo * g_mid <= 0:
             hi = mid
         else:
-            lo = mid
+            lo, g_lo = mid, g_mid
     return 0.5 * (lo + hi)
 
 

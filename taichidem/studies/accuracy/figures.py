@@ -71,7 +71,7 @@ def pareto_figure(study: Study, path) -> Path:
                 continue
             color, marker = KNOB_STYLE[knob]
             x = np.array([r["cost"] for r in mine])
-            top = np.array([max(abs(r["lo"]), abs(r["hi"]), floor) for r in mine])
+            top = np.array([max(_upper(r), floor) for r in mine])
             bottom = np.array([floor if r["lo"] <= 0 <= r["hi"] else max(min(abs(r["lo"]), abs(r["hi"])), floor)
                                for r in mine])
             y = np.clip([abs(r["mean"]) for r in mine], bottom, top)
@@ -83,8 +83,8 @@ def pareto_figure(study: Study, path) -> Path:
                 if r["default"]:
                     ax.plot([xi], [yi], marker="*", ms=15, mfc="none", mec="k", mew=1.0, zorder=5)
         if pts:
-            front = [pts[i] for i in pareto_front([(r["cost"], max(abs(r["lo"]), abs(r["hi"]))) for r in pts])]
-            ax.plot([r["cost"] for r in front], [max(abs(r["lo"]), abs(r["hi"]), floor) for r in front], "k--",
+            front = [pts[i] for i in pareto_front([(r["cost"], _upper(r)) for r in pts])]
+            ax.plot([r["cost"] for r in front], [max(_upper(r), floor) for r in front], "k--",
                     lw=0.8, label="Pareto front (upper ends)")
         ax.axhline(0.02, color="0.6", lw=0.8, ls=":")
         ax.set_xscale("log")
@@ -99,6 +99,11 @@ def pareto_figure(study: Study, path) -> Path:
     with atomic_write(path) as fh:
         fig.savefig(fh, format="png", dpi=110)
     return Path(path)
+
+
+def _upper(r: dict) -> float:
+    """The upper end of |error|'s 95 % interval of a ``converged_rows`` row."""
+    return max(abs(r["lo"]), abs(r["hi"]))
 
 
 def damped_figure(study: Study, path) -> Path:

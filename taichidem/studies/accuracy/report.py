@@ -130,8 +130,7 @@ def _verdict(r: dict) -> str:
 
 
 def _ci(r: dict) -> str:
-    lo, hi = r["ci95"]
-    return "n/a" if not np.isfinite(lo) else f"[{100 * lo:+.2f} %, {100 * hi:+.2f} %]"
+    return _interval(*r["ci95"])
 
 
 def _resolution(study: Study, knob: str, value) -> str:

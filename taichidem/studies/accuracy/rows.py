@@ -1,6 +1,7 @@
 """The rows of the knobs' tables: the per-seed aggregation every knob shares.
 
-Owns: ``shear_of`` (one seed's shear of a knob's setting from the task results),
+Owns: ``shear_key`` and ``shear_of`` (one seed's shear of a knob's setting from the task
+results; ``failed_shears``: those the run guard stopped),
 ``record_peaks`` (the peaks of every run into the study's curves), ``aggregate`` (one table row:
 mean +- standard deviation over seeds of the paired difference against the same seed's
 reference, medians of costs), ``pooled_scatter`` (the sample-to-sample scatter of peak q,
@@ -61,11 +62,17 @@ def aggregate(study: Study, knob: str, per_seed: dict, ref_value, keys_mean, key
     return scatter
 
 
+def shear_key(knob: str, value, seed) -> tuple:
+    """The task key of ``seed``'s shear with ``knob`` = ``value``: the default run's at the
+    knob's default."""
+    return ("default", None, seed) if is_default(knob, value) else (knob, value, seed)
+
+
 def shear_of(res: dict, knob: str, value, seed):
-    """The shear of ``seed``'s consolidated sample with ``knob`` = ``value`` (the default run
-    at the knob's default), or None if it did not run or the run guard stopped it (a result
-    {"failed": ...}: ``failed_shears``)."""
-    r = res.get(("default", None, seed) if is_default(knob, value) else (knob, value, seed))
+    """The shear of ``seed``'s consolidated sample with ``knob`` = ``value`` (``shear_key``),
+    or None if it did not run or the run guard stopped it (a result {"failed": ...}:
+    ``failed_shears``)."""
+    r = res.get(shear_key(knob, value, seed))
     return None if r is None or "failed" in r else r
 
 

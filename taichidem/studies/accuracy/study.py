@@ -293,8 +293,8 @@ def resolution(study: Study) -> list[dict]:
     return out
 
 
-#: The knobs whose settings run to a limit at x -> 0, and what x is.
-CONVERGING = {"element_size": "h [m]", "time_step": "dt / critical dt", "strain_rate": "axial strain rate [1/s]"}
+#: The knobs whose settings x run to a limit at x -> 0: h, dt / critical dt, the strain rate.
+CONVERGING = ("element_size", "time_step", "strain_rate")
 
 
 def converged(study: Study, *, boots: int = 2000) -> dict:

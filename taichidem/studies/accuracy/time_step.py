@@ -37,12 +37,11 @@ from taichidem.studies.accuracy.config import (
     UNSTABLE_KINETIC,
     Study,
     StudyConfig,
-    is_default,
 )
 from taichidem.studies.accuracy.metrics import (
     curve_difference,
 )
-from taichidem.studies.accuracy.rows import failed_shears, record_peaks, shear_of
+from taichidem.studies.accuracy.rows import failed_shears, record_peaks, shear_key, shear_of
 from taichidem.studies.accuracy.runs import CollisionEnsemble, add_pair, collision_builder, collision_sweep
 
 
@@ -232,7 +231,7 @@ def run_time_step(study: Study, res: dict, progress) -> None:
     for s in safeties:
         r = res_b[s]
         if r is None or ref_b is None:   # the run guard stopped it (or its reference): unstable
-            why = failed.get(("default", None, seed) if is_default("time_step", s) else ("time_step", s, seed), "")
+            why = failed.get(shear_key("time_step", s, seed), "")
             study.add("time_step", s, seed=seed, test="biaxial", reference=s == safeties[0], dt_fraction=s,
                       stable=False, failed=why)
             continue
