@@ -1,7 +1,6 @@
 """The accuracy study (taichidem.studies.accuracy, python -m taichidem.apps.accuracy): the shape-error
 measures on shapes with a known answer, the brute-force contact search and the curve
 difference, and the whole study as a subprocess on its tiny configuration."""
-import csv
 import itertools
 import math
 import subprocess
@@ -14,6 +13,7 @@ import pytest
 from taichidem.sample import clump_from_polygon, mesh_polygon
 from taichidem.sample.clumps import Clump
 from taichidem.studies import accuracy
+from taichidem.studies.accuracy.report import read_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -173,7 +173,7 @@ def test_damped_collision_error_at_the_default_step_and_second_order():
 @pytest.mark.slow
 def test_quick_study_on_tiny_configuration(tmp_path):
     """``--quick --tiny --workers 1`` (its tasks in the app's process: a worker process would
-    compile every kernel again) as a subprocess: exits 0, writes the CSV with all five knobs,
+    compile every kernel again) as a subprocess: exits 0, writes the CSV with all six knobs,
     the Markdown report with the default-justifying sentences and the resolution table, the
     figures (PNG) and study.pkl, each atomically (no temporary file left), and says where each
     task ran."""
@@ -184,13 +184,15 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     assert sorted(f.name for f in out.iterdir()) == sorted(
         [".taichidem.lock", "study.pkl", "accuracy.csv", "accuracy.md", "accuracy.png", "accuracy_knobs.png",
          "accuracy_damped.png", "runs"])
-    assert len(list((out / "runs").glob("*.pkl"))) == 6   # one record per task
+    assert len(list((out / "runs").glob("*.pkl"))) == 9   # one record per task (3 of the representations)
     assert "sample-seed1: done on " in p.stderr
     assert "resolution: element size h: h = 6 mm against h = 3 mm, d peak q" in p.stdout
     study = accuracy.load_study(out / "study.pkl")
-    assert study.facts["executor"]["kind"] == "in-process" and len(study.facts["tasks"]) == 6
-    with open(out / "accuracy.csv") as f:
-        rows = list(csv.DictReader(f))
+    assert study.facts["executor"]["kind"] == "in-process" and len(study.facts["tasks"]) == 9
+    rows = read_csv(out / "accuracy.csv")
+    head = (out / "accuracy.csv").read_text().splitlines()[:4]   # the command, the code and the machine
+    assert head[0].startswith("# taichidem accuracy study (tiny): python -m taichidem.apps.accuracy --quick")
+    assert "code of the study: taichidem" in head[1] and "at git" in head[1] and head[2].startswith("# machine: ")
     assert set(r["knob"] for r in rows) == set(accuracy.KNOBS)
     for knob in accuracy.KNOBS:
         assert any(r["knob"] == knob and r["default"] == "yes" for r in rows), knob
@@ -200,6 +202,11 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     for title in ("Element size h", "Time step", "Strain rate", "Precision f64", "Skin"):
         assert f"**{title}" in md, title
     assert "## Resolved against the seed scatter" in md and "1 seed: not measured" in md
+    # the representations: clumps and one disc per particle (discs per particle 1.0), rolling or not
+    assert "## Particle representation" in md and "| discs, mu_r = 0.154 | 1.0 |" in md, md[-3000:]
+    rep = {r["value"]: r for r in rows if r["knob"] == "representation" and r["seed"] == "all"}
+    assert set(rep) == {"clump", "0", "0.154"} and rep["clump"]["default"] == "yes", rep
+    assert float(rep["0"]["peak_q"]) < float(rep["0.154"]["peak_q"]), rep   # rolling resistance adds strength
     # what the study measured behaves as physics says: a finer mesh follows the polygon more
     # closely, and a smaller time step conserves the collision energy at least as well
     by_h = sorted((float(r["value"]), float(r["area_error"])) for r in rows
@@ -223,12 +230,27 @@ def test_quick_study_on_tiny_configuration(tmp_path):
                             "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "samples at h = 3 mm: 0 tasks (1 done before)" in again.stderr, again.stderr[-3000:]
-    with open(out / "accuracy.csv") as f:
-        rows_again = list(csv.DictReader(f))
+    rows_again = read_csv(out / "accuracy.csv")
     assert sum(1 for r in rows if r["knob"] == "element_size" and r["peak_q"]) >= 2
     for column in ("peak_q", "peak_phi", "shear_steps"):
         assert [r[column] for r in rows_again if r["knob"] == "element_size"] == \
             [r[column] for r in rows if r["knob"] == "element_size"], column
+    # a finished study (of another version, say) gains the representations alone: its 3 tasks run,
+    # no other, and the same seeds give the same representation rows; the report names both commands
+    tiny = [sys.executable, "-m", "taichidem.apps.accuracy", "--quick", "--tiny", "--workers", "1", "--out", str(out)]
+    add = subprocess.run(tiny + ["--representation"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert add.returncode == 0, add.stderr[-3000:]
+    assert "representation: clumps and discs with rolling resistance: 3 tasks" in add.stderr, add.stderr[-3000:]
+    assert "re-meshed" not in add.stderr
+    rows_added = read_csv(out / "accuracy.csv")
+    for column in ("peak_q", "shear_steps", "coordination_at_peak"):
+        assert [r[column] for r in rows_added if r["knob"] == "representation"] == \
+            [r[column] for r in rows if r["knob"] == "representation"], column
+    md = (out / "accuracy.md").read_text()
+    assert ", then python -m taichidem.apps.accuracy --quick --tiny --workers 1 --out" in md
+    both = subprocess.run(tiny + ["--representation", "--replot"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert both.returncode == 2 and "give one" in both.stderr and "Traceback" not in both.stderr
 
 
 def test_packing_stability_counts_a_run_the_step_stops_as_unstable():

@@ -6,6 +6,7 @@ import pytest
 
 from taichidem.studies import accuracy
 from taichidem.studies.accuracy import study as study_mod
+from taichidem.studies.accuracy import tasks as tasks_mod
 from taichidem.studies.accuracy.config import DEFAULTS
 from taichidem.studies.accuracy.store import RunStore
 
@@ -13,7 +14,7 @@ CFG = accuracy.CONFIGS["tiny"]
 
 
 def _task(knob="element_size", value=0.003, seed=1):
-    return study_mod.StudyTask("remesh", knob, value, seed)
+    return tasks_mod.StudyTask("remesh", knob, value, seed)
 
 
 def test_a_record_comes_back_and_a_damaged_one_does_not(tmp_path):

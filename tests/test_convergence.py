@@ -131,3 +131,24 @@ def test_the_report_answers_up_front(tmp_path):
     from PIL import Image
     with Image.open(path) as im:
         assert im.format == "PNG" and len(im.convert("RGB").getcolors(maxcolors=1 << 16) or range(99)) > 20
+
+
+def test_error_of_another_representation_against_the_limit():
+    """A representation whose runs are 0.9 x each seed's own limit (the same packings' offsets)
+    reads -10 % against the converged clumps: its interval holds -10 % and excludes 0
+    (resolved); runs that lack one of the reference's seeds are refused, naming them."""
+    from taichidem.studies.accuracy import representation
+    from taichidem.studies.accuracy.config import CONFIGS, Study
+    data = _sequence()
+    ref = cv.extrapolate(data, boots=400)
+    limits = cv.seed_limits(data, ref)
+    e = cv.error_of({s: 0.9 * q for s, q in limits.items()}, ref, limits)
+    assert e["mean"] == pytest.approx(-0.10, abs=1e-12) and e["lo"] <= -0.10 <= e["hi"] and e["verdict"] == "resolved"
+    with pytest.raises(ValueError, match=r"seeds \[12\]"):
+        cv.error_of({s: q for s, q in limits.items() if s != 12}, ref, limits)
+    # the study's knob reads the same through the facts (peak q of the element-size runs)
+    study = Study(config=CONFIGS["quick"], seeds=tuple(range(1, 13)))
+    study.facts["peak_q"] = {"element_size": data}
+    runs = {0.154: {s: dict(peak_q=0.9 * q, peak_phi=1.0) for s, q in limits.items()}}
+    got = representation.representation_errors(study, runs, boots=400)
+    assert list(got) == ["peak_q"] and got["peak_q"][0.154]["mean"] == pytest.approx(-0.10, abs=1e-12)

@@ -7,6 +7,7 @@ import pytest
 from taichidem.protocol.measure import (
     HISTORY_COLUMNS,
     deviatoric,
+    dilatancy_angle,
     friction_angle,
     history_row,
     inertial_number,
@@ -67,6 +68,24 @@ def test_strains_of_known_rectangle():
     assert eps_v == pytest.approx(0.031, abs=1e-12)
     # Dilatancy: the area grows, eps_v < 0.
     assert strains(0.57, 0.33, 0.6, 0.3)[1] < 0.0
+
+
+def test_dilatancy_angle_of_known_curves():
+    """A sample that contracts by 0.2 per unit eps_a up to 2 %, then dilates by 0.5 per unit
+    eps_a has psi_max = asin(0.5 / 2.5) = 11.537 deg (1e-9 deg: exact slopes), found over a
+    1 % window that straddles the kink only with a smaller slope; a sample that only contracts
+    at 0.2 has psi = asin(-0.2 / 1.8) < 0; noise of 1e-5 on each row moves psi by < 0.2 deg."""
+    a = np.linspace(0.0, 0.08, 81)
+    v = np.where(a < 0.02, 0.2 * a, 0.004 - 0.5 * (a - 0.02))
+    assert dilatancy_angle(a, v) == pytest.approx(math.degrees(math.asin(0.2)), abs=1e-9)
+    assert dilatancy_angle(a, 0.2 * a) == pytest.approx(math.degrees(math.asin(-0.2 / 1.8)), abs=1e-9)
+    noisy = v + np.random.default_rng(1).normal(0.0, 1e-5, a.size)
+    assert abs(dilatancy_angle(a, noisy) - math.degrees(math.asin(0.2))) < 0.2
+    assert math.isnan(dilatancy_angle(a[:5], v[:5]))   # 0.4 % of strain: no 1 % window
+    with pytest.raises(ValueError, match="window"):
+        dilatancy_angle(a, v, window=0.0)
+    with pytest.raises(ValueError, match="one length"):
+        dilatancy_angle(a, v[:-1])
 
 
 def test_porosity():

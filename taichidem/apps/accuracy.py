@@ -1,8 +1,10 @@
 """``python -m taichidem.apps.accuracy``: what each accuracy knob costs in wall time.
 
-Composes taichidem.studies.accuracy (the five experiments, the report, the figures): element size h,
-time step / critical step, axial strain rate, precision f64/f32, neighbour-list skin, each for
-every seed of ``--seeds``, and whether each knob's effect is resolved against the seed scatter;
+Composes taichidem.studies.accuracy (the six experiments, the report, the figures): element size h,
+time step / critical step, axial strain rate, precision f64/f32, neighbour-list skin and the
+particle representation (clumps, or one disc with rolling resistance; ``--representation``: add
+it to a finished study), each for every seed of ``--seeds``, and whether each knob's effect is
+resolved against the seed scatter;
 and the damped head-on collision (restitution error against steps per contact; ``--damped-only``:
 that alone, in seconds).
 The samples and shears run as tasks (``taichidem.studies.ensemble``) on local worker processes
@@ -42,8 +44,9 @@ def build_parser() -> Parser:
         description="Accuracy against wall time for every accuracy knob of a biaxial run: element size h "
                     "(shape error, peak q/phi), time step (collision energy error, overlap, stability), "
                     "strain rate (peak q, eps_v curve, inertial number), precision f32/f64 (speed, peak q, "
-                    "collision) and neighbour-list skin (speed, rebuilds, missed contacts against brute "
-                    "force), each for every seed, and whether each knob's effect on peak q is resolved "
+                    "collision), neighbour-list skin (speed, rebuilds, missed contacts against brute "
+                    "force) and the particle representation (clumps, or one disc with rolling resistance), "
+                    "each for every seed, and whether each knob's effect on peak q is resolved "
                     "against the seed scatter; and the damped head-on collision (restitution e = 0.9, 0.5, "
                     "0.1: error against steps per contact). Without --quick: the full study (220 x 440 mm "
                     "hexagon samples sheared to 8 %% axial strain, h down to 1 mm, seeds 1-10 and more "
@@ -58,6 +61,11 @@ def build_parser() -> Parser:
     p.add_argument("--replot", action="store_true",
                    help="write accuracy.md and the figures again from OUT/study.pkl (no new runs; the "
                         "converged answer is computed again)")
+    p.add_argument("--representation", action="store_true",
+                   help="add the particle representations (clumps, and one disc per particle with and without "
+                        "rolling resistance) to the finished study in OUT/study.pkl, made by another version "
+                        "of the code, without running its other tasks again; then write the report again "
+                        "(a study run by this version has them already)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--seeds", type=seed_list, default=None, metavar="SPEC",
                    help="the seeds of the study samples, e.g. 1-3 or 1,4,7 (default 1-10, --quick 1-2): "
@@ -108,17 +116,29 @@ def _executor(args):
 
 
 def _study(args, argv, out, accuracy, config, runtime) -> int:
-    if args.replot:
+    if args.replot or args.representation:
+        flag = "--replot" if args.replot else "--representation"
+        if args.replot and args.representation:
+            raise AppError("--replot and --representation: give one (--representation writes the report too)")
         pickled = out / "study.pkl"
         if not pickled.is_file():
-            raise AppError(f"--replot: {pickled} is missing; run the study first (without --replot)")
+            raise AppError(f"{flag}: {pickled} is missing; run the study first (without {flag})")
         try:
             study = accuracy.load_study(pickled)
         except Exception as exc:  # a damaged pickle fails in many ways
             raise AppError(f"{pickled} is damaged ({type(exc).__name__}); run the study again "
-                           "(without --replot)") from None
+                           f"(without {flag})") from None
         command = study.facts.get("command", "python -m taichidem.apps.accuracy")
         study.facts["converged"] = accuracy.converged(study)   # by this code's analysis (no runs)
+        if args.representation:
+            runtime.init(arch="cpu", precision="f64", threads=args.threads)
+            with _executor(args) as (executor, info):
+                accuracy.add_representation(study, executor=executor, info=info, workers=args.workers,
+                                            store=accuracy.RunStore(out / RUNS, study.config, ("representation",)),
+                                            log=lambda msg: print(msg, file=sys.stderr, flush=True))
+            then = " ".join(["python -m taichidem.apps.accuracy"] + argv)
+            study.facts["command"] = command = f"{command}, then {then}"
+            accuracy.save_study(study, out / "study.pkl")
     else:
         runtime.init(arch="cpu", precision="f64", threads=args.threads)
 
@@ -149,7 +169,9 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
     print(f"report:  {out / 'accuracy.md'}")
     for f in figures:
         print(f"figure:  {f}")
-    print(f"wall time: {study.facts['wall_time_s']:.1f} s")
+    print(f"wall time: {study.facts['wall_time_s']:.1f} s"
+          + (f" (and the representations {study.facts['representation_wall_time_s']:.1f} s)"
+             if "representation_wall_time_s" in study.facts else ""))
     if study.facts.get("interrupted"):
         print("interrupted: the results measured so far are written")
         return 130

@@ -26,6 +26,7 @@ __all__ = [
     "HISTORY_COLUMNS",
     "History",
     "deviatoric",
+    "dilatancy_angle",
     "friction_angle",
     "history_row",
     "inertial_number",
@@ -167,6 +168,37 @@ def strains(height: float, width: float, height_ref: float,
 def deviatoric(sigma_1, sigma_3):
     """Deviator stress q = sigma_1 - sigma_3 [Pa]; scalars or arrays of the same shape."""
     return _scalar_or_array(np.asarray(sigma_1, dtype=float) - np.asarray(sigma_3, dtype=float))
+
+
+def dilatancy_angle(eps_a, eps_v, window: float = 0.01) -> float:
+    """Peak dilatancy angle psi_max [deg] of a shear curve eps_v(eps_a) (compression positive).
+
+    In plane strain eps_v = eps_1 + eps_3 and the shear strain gamma = eps_1 - eps_3 = 2 eps_a -
+    eps_v, so sin psi = -d eps_v / d gamma = -s / (2 - s) with s = d eps_v / d eps_a. s is the
+    least-squares slope over every run of consecutive points spanning at least ``window`` of
+    eps_a (> 0; a single step between rows is too noisy); psi_max is the largest psi over them
+    (negative where the sample only contracts). NaN with fewer than 2 points in any window.
+    """
+    a = np.asarray(eps_a, dtype=float)
+    v = np.asarray(eps_v, dtype=float)
+    if a.shape != v.shape or a.ndim != 1:
+        raise ValueError(f"eps_a and eps_v must be 1-D of one length, got shapes {a.shape} and {v.shape}")
+    w = check_range("window", window, low=0, low_open=True)
+    slopes = []
+    j = 0
+    for i in range(len(a)):
+        j = max(j, i + 1)
+        while j < len(a) and a[j] - a[i] < w:
+            j += 1
+        if j >= len(a):
+            break
+        x, y = a[i:j + 1], v[i:j + 1]
+        dx = x - x.mean()
+        slopes.append(float(np.dot(dx, y - y.mean()) / np.dot(dx, dx)))
+    if not slopes:
+        return math.nan
+    s = np.array(slopes)
+    return float(np.degrees(exact.asin(np.clip(-s / (2.0 - s), -1.0, 1.0))).max())
 
 
 def mean_stress(sigma_1, sigma_3):

@@ -1,6 +1,6 @@
 """The accuracy study's settings and the container of its results.
 
-Owns: the five knobs and the biaxial app's defaults (``KNOBS``, ``DEFAULTS``, ``KNOB_TITLES``),
+Owns: the six knobs and the biaxial app's defaults (``KNOBS``, ``DEFAULTS``, ``KNOB_TITLES``),
 the study sizes (``StudyConfig``, ``CONFIGS``: tiny for tests, quick, full), the constants of the
 collision test and of the stability criteria, and ``Study`` (rows, curves, facts) with its pickle
 for ``--replot`` (``save_study``, ``load_study``). No Taichi, no numerics beyond the default
@@ -15,16 +15,18 @@ from pathlib import Path
 from taichidem.paper import ELEMENT_SIZE
 from taichidem.record.files import atomic_write
 
-KNOBS = ("element_size", "time_step", "strain_rate", "precision", "skin")
-"""The five knobs, in report order (the ``knob`` column of accuracy.csv)."""
+KNOBS = ("element_size", "time_step", "strain_rate", "precision", "skin", "representation")
+"""The six knobs, in report order (the ``knob`` column of accuracy.csv)."""
 
-DEFAULTS = dict(element_size=ELEMENT_SIZE, time_step=0.5, strain_rate=0.5, precision="f64", skin=0.2)
+DEFAULTS = dict(element_size=ELEMENT_SIZE, time_step=0.5, strain_rate=0.5, precision="f64", skin=0.2,
+                representation="clump")
 """The biaxial app's defaults: h [m], dt / critical dt, axial strain rate [1/s], precision,
-Verlet skin / largest disc radius."""
+Verlet skin / largest disc radius, a particle as a clump of discs (the other representation:
+one disc with rolling resistance mu_r, a float)."""
 
 KNOB_TITLES = {"element_size": "element size h", "time_step": "time step / critical",
                "strain_rate": "axial strain rate", "precision": "precision",
-               "skin": "neighbour skin / r_max"}
+               "skin": "neighbour skin / r_max", "representation": "particle representation"}
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,8 @@ way for unequal ratios), ``extrapolate`` (the fit to the seeds' means, its boots
 with the 95 % intervals of q0 and p, and whether the sequence is in its asymptotic range),
 ``seed_limits`` (each seed's own limit at the fitted order), ``errors_against`` (each setting's
 relative error against q0 with the wider of a paired bootstrap interval and a Student-t
-interval of the seeds' paired errors), ``verdict`` (resolved, bounded or open),
+interval of the seeds' paired errors; ``error_of``: the same for one set of runs, e.g. another
+representation of the particles), ``verdict`` (resolved, bounded or open),
 ``seeds_to_decide`` (how many seeds a paired error needs before its interval decides),
 ``pareto_front`` and ``cheapest`` (the settings worth their cost, the cheapest for an error).
 
@@ -184,22 +185,29 @@ def errors_against(per_seed: dict, ref: dict) -> dict:
     (``seed_limits``; a percentile bootstrap of a few seeds is too narrow, t is not). Returns
     {x: dict(mean, lo, hi, verdict, per_seed: the paired errors by seed)}, without the finest
     setting where it is the reference."""
+    limits = seed_limits(per_seed, ref)
+    return {x: error_of(by_seed, ref, limits) for x, by_seed in per_seed.items()
+            if not (ref["reference"] == "finest" and x == min(per_seed))}
+
+
+def error_of(by_seed: dict, ref: dict, limits: dict) -> dict:
+    """The relative error of one set of runs {seed: value} against the converged value of
+    ``ref`` (``extrapolate``'s, whose seeds ``by_seed`` must all have), paired by seed with
+    ``limits`` (``seed_limits``): a setting of the knob, or another way of computing the same
+    quantity (e.g. another representation of the particles), as ``errors_against`` says."""
     s = ref["samples"]
     seeds, picks, q0s = s["seeds"], s["picks"], s["q0"]
-    limits = seed_limits(per_seed, ref)
-    out = {}
-    for x, by_seed in per_seed.items():
-        if ref["reference"] == "finest" and x == min(per_seed):
-            continue
-        y = np.array([by_seed[k] for k in seeds])
-        e = y[picks].mean(axis=1) / q0s - 1.0
-        lo, hi = (float(v) for v in np.percentile(e, [2.5, 97.5]))
-        paired = np.array([by_seed[k] / limits[k] - 1.0 for k in seeds])
-        half = _t975(len(seeds) - 1) * float(paired.std(ddof=1)) / math.sqrt(len(seeds))
-        lo, hi = min(lo, float(paired.mean()) - half), max(hi, float(paired.mean()) + half)
-        out[x] = dict(mean=float(paired.mean()), lo=lo, hi=hi, verdict=verdict(lo, hi),
-                      per_seed={k: float(v) for k, v in zip(seeds, paired)})
-    return out
+    missing = [k for k in seeds if k not in by_seed]
+    if missing:
+        raise ValueError(f"error_of: the runs lack the reference's seeds {missing}")
+    y = np.array([by_seed[k] for k in seeds])
+    e = y[picks].mean(axis=1) / q0s - 1.0
+    lo, hi = (float(v) for v in np.percentile(e, [2.5, 97.5]))
+    paired = np.array([by_seed[k] / limits[k] - 1.0 for k in seeds])
+    half = _t975(len(seeds) - 1) * float(paired.std(ddof=1)) / math.sqrt(len(seeds))
+    lo, hi = min(lo, float(paired.mean()) - half), max(hi, float(paired.mean()) + half)
+    return dict(mean=float(paired.mean()), lo=lo, hi=hi, verdict=verdict(lo, hi),
+                per_seed={k: float(v) for k, v in zip(seeds, paired)})
 
 
 def _t975(dof: int) -> float:

@@ -37,7 +37,8 @@ from taichidem.studies.accuracy.report import (
 
 DAMPED_COLOURS = ("#2980b9", "#e67e22", "#c0392b", "#27ae60", "#8e44ad")
 KNOB_STYLE = {"element_size": ("#c0392b", "o"), "time_step": ("#2980b9", "s"),
-              "strain_rate": ("#27ae60", "^"), "precision": ("#8e44ad", "D"), "skin": ("#7f8c8d", "v")}
+              "strain_rate": ("#27ae60", "^"), "precision": ("#8e44ad", "D"), "skin": ("#7f8c8d", "v"),
+              "representation": ("#d35400", "P")}
 
 
 def write_figures(study: Study, out_dir) -> list[Path]:
@@ -307,4 +308,6 @@ def _short(knob, v):
         return f"{v:g}/s"
     if knob == "precision":
         return v
+    if knob == "representation":
+        return "clumps" if v == "clump" else f"discs mu_r {v:g}"
     return f"{v:g}"

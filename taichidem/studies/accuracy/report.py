@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from taichidem.record.files import write_text
-from taichidem.record.identity import conditions
+from taichidem.record.identity import conditions, describe_code
 from taichidem.studies.accuracy import convergence
 from taichidem.studies.accuracy.config import (
     COLLISION_SPEED,
@@ -57,7 +57,7 @@ CSV_COLUMNS = [
     "skin_m", "steps_per_s", "rebuilds", "rebuilds_per_1000", "rows_per_disc", "contact_checks",
     "contacts_checked", "missed_contacts", "shear_steps_per_s", "shear_rebuilds_per_1000",
     "shear_time_s", "time_per_step_s", "shear_steps", "generation_time_s", "consolidation_time_s",
-    "porosity",
+    "porosity", "dilatancy_deg", "coordination_at_peak", "anisotropy_end", "max_contraction",
 ]
 
 
@@ -66,6 +66,7 @@ CSV_COLUMNS = [
 SIDE_TESTS = ("collision", "damped")
 DAMPED_FIGURE = "accuracy_damped.png"
 PARETO_FIGURE = "accuracy_pareto.png"
+REPRESENTATION = "representation"   # the knob of ``representation`` (which runs things: not imported here)
 
 
 def _fmt(v):
@@ -78,8 +79,31 @@ def _fmt(v):
     return str(v)
 
 
+def csv_header(study: Study) -> list[str]:
+    """The CSV's first lines, each starting with "# ": the command, when it started, the code
+    that ran the study (and the representations, where added later) and the machine."""
+    f = study.facts
+
+    def code(key):
+        return describe_code(f[key]) if key in f else "not recorded (a study.pkl made before it was)"
+    lines = [f"taichidem accuracy study ({study.config.name}): {f.get('command', '?')}",
+             f"started {f.get('started', '?')}; code of the study: {code('code')}"
+             + (f"; of the representations: {code('representation_code')}" if "representation_code" in f else ""),
+             f"machine: {machine_info(study.threads)}",
+             "one row per knob, setting and seed (seed 'all': over the seeds); read with read_csv "
+             "(taichidem.studies.accuracy.report), which skips these lines"]
+    return ["# " + line for line in lines]
+
+
+def read_csv(path) -> list[dict]:
+    """The rows of an accuracy.csv (``write_csv``'s) as dicts of strings, past its "# " lines."""
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(line for line in fh if not line.startswith("# ")))
+
+
 def write_csv(study: Study, path) -> Path:
     text = io.StringIO(newline="")
+    text.write("\n".join(csv_header(study)) + "\n")
     w = csv.writer(text)
     w.writerow(CSV_COLUMNS)
     for row in study.rows:
@@ -164,14 +188,19 @@ def converged_rows(study: Study) -> list[dict]:
     open one), the cost of one shear and its ratio to the default's."""
     out = []
     default_cost = _setting_cost(study, "element_size", DEFAULTS["element_size"])
-    for knob, by_q in study.facts.get("converged", {}).items():
-        for quantity, ref in by_q.items():
-            for value in sorted(ref["errors"]):
-                e = ref["errors"][value]
+    errors = {knob: {quantity: (ref["errors"], ref["seeds"]) for quantity, ref in by_q.items()}
+              for knob, by_q in study.facts.get("converged", {}).items()}
+    rep = study.facts.get(REPRESENTATION, {}).get("errors", {})
+    if rep:   # the representations against the clumps' converged answer (``representation``)
+        errors[REPRESENTATION] = {q: (e, len(next(iter(e.values()))["per_seed"])) for q, e in rep.items() if e}
+    for knob, by_q in errors.items():
+        for quantity, (errs, seeds) in by_q.items():
+            for value in sorted(errs, key=str):
+                e = errs[value]
                 cost = _setting_cost(study, knob, value)
                 out.append(dict(knob=knob, quantity=quantity, value=value, default=is_default(knob, value),
                                 mean=e["mean"], lo=e["lo"], hi=e["hi"], verdict=e["verdict"],
-                                seeds=ref["seeds"], seeds_needed=e.get("seeds_needed"), cost=cost,
+                                seeds=seeds, seeds_needed=e.get("seeds_needed"), cost=cost,
                                 cost_rel=cost / default_cost if default_cost > 0 else math.nan))
     return out
 
@@ -243,10 +272,59 @@ def converged_section(study: Study) -> list[str]:
                               "none shown within it" if best is None else _value(knob, best["value"]),
                               "" if best is None else _interval(best["lo"], best["hi"]),
                               "" if best is None else _g(best["cost_rel"], ".2f") + "x"])
+            shapes = [r for r in rows if r["knob"] in ("element_size", REPRESENTATION)
+                      and r["quantity"] == quantity and np.isfinite(r["cost"])]
+            if any(r["knob"] == REPRESENTATION for r in shapes):
+                best = convergence.cheapest(shapes, target)
+                cheap.append([QUANTITY_TITLES[quantity], f"{100 * target:g} %",
+                              "shape: clumps at any h, or discs",
+                              "none shown within it" if best is None else _value(best["knob"], best["value"]),
+                              "" if best is None else _interval(best["lo"], best["hi"]),
+                              "" if best is None else _g(best["cost_rel"], ".2f") + "x"])
     L += ["", "The cheapest settings (each knob alone, the others at their defaults) whose error interval "
           "lies within the target:", ""]
     L += _table(["quantity", "target", "knob", "cheapest setting", "95 % interval", "cost vs default"], cheap)
     return L + ["", f"![error against cost, with intervals]({PARETO_FIGURE})", ""]
+
+
+def representation_section(study: Study) -> list[str]:
+    """The particle representations (``representation``): each one's errors in peak q and peak
+    phi against the clumps' converged answer, its cost, and where it differs from the clumps
+    of the same seed (dilatancy, coordination, fabric: mean difference and 95 % interval)."""
+    rows = study.select(REPRESENTATION, seed="all")
+    facts = study.facts.get(REPRESENTATION)
+    if not rows or facts is None:
+        return []
+    errors = facts.get("errors", {})
+    default_cost = _setting_cost(study, "element_size", DEFAULTS["element_size"])
+    L = ["## Particle representation: clumps or one disc with rolling resistance", "",
+         f"The same seeds' samples as clumps of discs at the default h and as one disc per particle "
+         f"(grown from the same seed in the same box to the same porosity), without rolling resistance and "
+         f"with mu_r = {facts['mu_r_matched']:g}, the value at which discs matched the peak q of the "
+         f"clumps of {study.config.edges}-gons in the paper's box (taichidem.presets.ROLLING_MATCH, "
+         "docs/rolling.md); each consolidated and sheared with the defaults. Errors: against the clumps' "
+         "converged answer (h -> 0, above), paired by seed; the clumps at the other h are the element-size "
+         "rows above. A disc packing is not the clump packing with its particles replaced, so its error "
+         "also carries the scatter between packings.", ""]
+    table = []
+    for r in rows:
+        v = r["value"]
+        cells = [_value(REPRESENTATION, v) + (" **(default)**" if r["default"] else ""),
+                 f"{r['discs'] / max(r['particles'], 1):.1f}", f"{r['peak_q'] / 1e6:.3f}"]
+        for quantity in QUANTITY_TITLES:
+            e = errors.get(quantity, {}).get(v)
+            cells += ["n/a", ""] if e is None else [f"{_pct(e['mean'])} {_interval(e['lo'], e['hi'])}", e["verdict"]]
+        cells.append(_g(r.get("wall_time_s", math.nan) / default_cost if default_cost > 0 else math.nan, ".3f") + "x")
+        for key in ("dilatancy_deg", "coordination_at_peak", "anisotropy_end"):
+            d = r.get(f"d_{key}")
+            cells.append(f"{r[key]:.3g}" + ("" if d is None else
+                                             f" ({d['mean']:+.3g} [{d['ci95'][0]:+.3g}, {d['ci95'][1]:+.3g}])"))
+        table.append(cells)
+    L += _table(["representation", "discs per particle", "peak q [MPa]", "peak q error [95 %]", "verdict",
+                 "peak phi error [95 %]", "verdict", "cost vs default", "peak dilatancy angle [deg] "
+                 "(vs clumps [95 %])", "coordination at peak (vs clumps)", "fabric anisotropy, end (vs clumps)"],
+                table)
+    return L + [""]
 
 
 def resolution_lines(study: Study) -> list[str]:
@@ -508,6 +586,7 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
               f"dt = {dr['dt_s']:.3g} s, {dr['shear_steps']} shear steps, peak q = {dr['peak_q'] / 1e6:.3f} MPa, "
               f"peak phi = {dr['peak_phi']:.2f} deg, inertial number {dr['inertial_number']:.1e}.", ""]
     L += converged_section(study)
+    L += representation_section(study)
     stopped = f.get("failed_shears", {})
     if stopped:
         L += ["Shears that the run guard stopped (a state that is no longer physical; they count as unstable "
@@ -560,6 +639,8 @@ def _value(knob, v):
         return f"{v:g} /s"
     if knob == "skin":
         return f"{v:g} r_max"
+    if knob == REPRESENTATION:
+        return f"clumps, h = {1e3 * DEFAULTS['element_size']:g} mm" if v == "clump" else f"discs, mu_r = {v:g}"
     return str(v)
 
 

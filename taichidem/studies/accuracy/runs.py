@@ -22,7 +22,9 @@ from dataclasses import replace
 import numpy as np
 
 from taichidem.engine import Simulation
+from taichidem.measure import fabric
 from taichidem.protocol.biaxial import BiaxialRun, BiaxialSpec
+from taichidem.protocol.measure import dilatancy_angle
 from taichidem.protocol.preparation import grow_and_settle
 from taichidem.sample.builder import WorldBuilder
 from taichidem.sample.clumps import clump_from_polygon, disc_clump
@@ -116,8 +118,11 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
     """Consolidate and shear ``sample`` with BiaxialSpec ``spec`` (optionally with the Verlet
     skin = skin_factor x the largest disc radius, and a brute-force contact check every
     ``check_every`` history rows and at the end). Returns the results and the timings (check time
-    excluded), plus ``consolidated``: the consolidated Sample, and ``after``: what
-    ``after(run)`` returned, called at the end of the shear (before the run is freed)."""
+    excluded), the peak dilatancy angle [deg] (``dilatancy_angle`` of the eps_v curve), the
+    coordination number at the peak of q and the fabric anisotropy of the contact normals at the
+    end (``taichidem.measure.fabric``), plus ``consolidated``: the consolidated Sample, and
+    ``after``: what ``after(run)`` returned, called at the end of the shear (before the run is
+    freed)."""
 
     holder: dict = {}
     checks = dict(missed=0, touching=0, checks=0, time=0.0)
@@ -155,11 +160,15 @@ def biaxial(sample, spec, *, skin_factor=None, check_every=0, after=None) -> dic
         rows = run.rows
         summ = run.summary("accuracy")
         steps = st.step_count - steps0
+        q = np.array([r["q"] for r in rows])
+        eps_a, eps_v = np.array([r["eps_a"] for r in rows]), np.array([r["eps_v"] for r in rows])
+        peak_row = rows[int(np.nanargmax(q))] if np.any(np.isfinite(q)) else None
         out = dict(
             peak_q=summ["peak_q_Pa"], peak_phi=summ["peak_phi_deg"], eps_a_at_peak=summ["eps_a_at_peak"],
             inertial_number=summ["inertial_number"], max_contraction=summ["max_contraction"],
-            eps_a=np.array([r["eps_a"] for r in rows]), eps_v=np.array([r["eps_v"] for r in rows]),
-            q=np.array([r["q"] for r in rows]),
+            eps_a=eps_a, eps_v=eps_v, q=q, dilatancy_deg=dilatancy_angle(eps_a, eps_v),
+            coordination_at_peak=math.nan if peak_row is None else float(peak_row["coordination"]),
+            anisotropy_end=float(fabric(st).anisotropy),
             consolidation_time_s=t1 - t0, consolidation_steps=cons.steps,
             consolidation_converged=bool(cons.converged),
             shear_time_s=shear_time, shear_steps=int(steps), sim_time_s=float(st.time - time0),

@@ -1,15 +1,17 @@
-"""The accuracy study that chains the five knobs: its tasks, the resolution of each knob's effect, the costs.
+"""The accuracy study that chains the six knobs: its tasks, the resolution of each knob's effect,
+the costs.
 
-Owns: ``run_study``; the study's sample making and shears as tasks (``StudyTask``,
-``run_study_task``, ``run_tasks_of``, ``task_count``: run through ``taichidem.studies.ensemble``
-on local worker processes or a Dask cluster, each finished one kept in a ``store.RunStore`` so a
-killed study continues); ``resolution`` (whether each setting's paired difference in peak q is
-resolved against the seed scatter); ``converged`` (each converging knob's reference and every
-setting's error against it, ``convergence``); ``peaks_of``, ``seeds_wanted`` and ``grow_seeds``
-(the seeds the study adds while a setting is open); ``apply_costs`` (the cost of every row). The knobs:
-``element_size``, ``time_step``, ``strain_rate``, ``precision``, ``skin`` (each module says what
-its error is measured against); the runs they share: ``runs``; the per-seed rows: ``rows``. The
-report of the full study: docs/accuracy.md.
+Owns: ``run_study``; ``add_representation`` (the representations added to a finished study);
+the study's sample making and shears as rounds of tasks (``run_tasks_of``, ``task_count``;
+``tasks.StudyTask`` run through ``taichidem.studies.ensemble`` on local worker processes or a
+Dask cluster, each finished one kept in a ``store.RunStore`` so a killed study continues);
+``resolution`` (whether each setting's paired difference in peak q is resolved against the seed
+scatter); ``converged`` (each converging knob's reference and every setting's error against it,
+``convergence``); ``peaks_of``, ``seeds_wanted`` and ``grow_seeds`` (the seeds the study adds
+while a setting is open); ``apply_costs`` (the cost of every row). The knobs: ``element_size``,
+``time_step``, ``strain_rate``, ``precision``, ``skin``, ``representation`` (each module says
+what its error is measured against); the runs they share: ``runs``; the per-seed rows:
+``rows``. The report of the full study: docs/accuracy.md.
 
 Seeds. Every shear of a sample (each h, rate, time-step safety and skin, and f32 against f64)
 runs for every seed, each seed's runs against the same seed's reference (same packing). The h
@@ -32,13 +34,10 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from taichidem.engine import runtime
-from taichidem.engine.errors import SimulationError
-from taichidem.protocol.preparation import make_sample
+from taichidem.record.identity import code_version
 from taichidem.studies import ensemble
 from taichidem.studies.accuracy import convergence
 from taichidem.studies.accuracy.config import (
@@ -50,12 +49,12 @@ from taichidem.studies.accuracy.config import (
 )
 from taichidem.studies.accuracy.element_size import element_size_rows
 from taichidem.studies.accuracy.precision import run_precision
+from taichidem.studies.accuracy.representation import KNOB as REPRESENTATION
+from taichidem.studies.accuracy.representation import run_representation
 from taichidem.studies.accuracy.rows import failed_shears, shear_of
 from taichidem.studies.accuracy.runs import (
-    biaxial,
     biaxial_spec,
     interleaved_timing,
-    remesh_sample,
     sample_spec,
     shape_error_sweep,
     shape_polygons,
@@ -63,71 +62,8 @@ from taichidem.studies.accuracy.runs import (
 from taichidem.studies.accuracy.skin import skin_key, skin_rows
 from taichidem.studies.accuracy.store import RunStore
 from taichidem.studies.accuracy.strain_rate import strain_rate_rows
-from taichidem.studies.accuracy.time_step import packing_stability, run_time_step
-
-
-@dataclass
-class StudyTask:
-    """One run of the study, a task of ``taichidem.studies.ensemble.run_tasks``: ``kind``
-    "sample" (make the seed's sample at the default h), "remesh" (that packing re-meshed at
-    h = ``value``, consolidated and sheared) or "shear" (the seed's consolidated sample sheared
-    with ``knob`` = ``value``; knob "default": the default run). ``inputs``: what the run needs
-    (specs, samples); ``weight``: its relative cost, for the order (longest first)."""
-    kind: str
-    knob: str
-    value: object
-    seed: int
-    inputs: dict = field(default_factory=dict, repr=False)
-    weight: float = 1.0
-
-    @property
-    def key(self) -> tuple:
-        return (self.knob, self.value, self.seed)
-
-    @property
-    def name(self) -> str:
-        """Knob (or "sample"), value and seed, e.g. ``strain_rate-1-seed2``."""
-        return self.knob + ("" if self.value is None else f"-{self.value:g}") + f"-seed{self.seed}"
-
-    def cost(self) -> float:
-        return self.weight
-
-
-def run_study_task(task: StudyTask) -> dict:
-    """What a worker does for a ``StudyTask`` (Taichi single-threaded unless this process
-    started it already): returns value (the Sample made, or ``biaxial``'s result, with the
-    consolidated sample for "remesh" only), ``ensemble.where`` it ran and its wall time [s].
-    A shear that the run guard stops (``SimulationError``: e.g. a time step past the stable
-    one) is a result, not an error of the study: value {"failed": the guard's message, "step"};
-    a sample or a re-meshed one that fails stops the study, naming the task."""
-    runtime.ensure_init(threads=1)
-    t0 = time.perf_counter()
-    try:
-        value = _task_value(task, t0)
-    except SimulationError as exc:
-        if task.kind != "shear":
-            raise SimulationError(f"{task.name}: {exc}", step=exc.step, body=exc.body,
-                                  quantity=exc.quantity) from None
-        value = dict(failed=str(exc), step=exc.step)
-    return dict(value=value, **ensemble.where(), wall_time_s=time.perf_counter() - t0)
-
-
-def _task_value(task: StudyTask, t0: float):
-    i = task.inputs
-    if task.kind == "sample":
-        value = make_sample(i["spec"])
-    elif task.kind == "remesh":
-        sample = remesh_sample(i["sample"], task.value, settle_steps_max=i["settle_steps_max"])
-        regrow = time.perf_counter() - t0
-        value = dict(biaxial(sample, i["spec"]), regrow_time_s=regrow)
-    else:
-        stability = i.get("stability")
-        value = biaxial(i["sample"], i["spec"], skin_factor=i.get("skin_factor"),
-                        check_every=i.get("check_every", 0),
-                        after=None if stability is None else
-                        (lambda run: packing_stability(run.simulation, *stability)))
-        value.pop("consolidated")
-    return value
+from taichidem.studies.accuracy.tasks import StudyTask, run_round
+from taichidem.studies.accuracy.time_step import run_time_step
 
 
 def _shear_plan(cfg: StudyConfig, seeds, knobs) -> list[tuple]:
@@ -168,29 +104,8 @@ def run_tasks_of(study: Study, res: dict, executor, progress, *, knobs=KNOBS, wo
     hs = sorted(cfg.element_sizes, reverse=True)
 
     def round_of(tasks, what):
-        def on_done(task, result, reused):
-            if store is not None and not reused:
-                store.save(task, result)
-            if bar is not None:
-                bar.finished(task, result, reused)
-            res[task.key] = result["value"]
-            study.facts.setdefault("tasks", {})[task.name] = {k: result[k] for k in ("host", "pid", "worker",
-                                                                                      "wall_time_s")}
-
-        todo = []
-        for task in tasks:
-            if task.key in res:
-                continue
-            found, why = (None, None) if store is None else store.load(task)
-            if why is not None:
-                progress(f"{why}: it runs again")
-            if found is None:
-                todo.append(task)
-            else:
-                on_done(task, found, True)
-        progress(f"{what}: {len(todo)} tasks" + (f" ({len(tasks) - len(todo)} done before)" if len(todo) < len(tasks)
-                                                 else ""))
-        ensemble.run_tasks(todo, None, executor, on_done=on_done, function=run_study_task, workers=workers)
+        run_round(study, res, tasks, what, executor=executor, progress=progress, workers=workers, bar=bar,
+                  store=store)
 
     round_of([StudyTask("sample", "sample", None, s, dict(spec=sample_spec(cfg, DEFAULTS["element_size"], s)))
               for s in seeds], f"samples at h = {1e3 * DEFAULTS['element_size']:g} mm")
@@ -339,6 +254,8 @@ def apply_costs(study: Study, timing: dict) -> None:
             row["disc_steps_per_s"] = t["disc_steps_per_s"]
         elif knob == "skin":
             t = timing[skin_key(row["value"])]
+        elif knob == REPRESENTATION:   # its own timing, on this one's scale (representation_rows)
+            t = next(r for r in study.select(knob, seed="all") if r["value"] == row["value"])
         elif knob == "precision" and row["value"] == "f32" and "f64" in prec:
             t = dict(time_per_step_s=default / row["speedup"])
         else:
@@ -356,7 +273,7 @@ def apply_costs(study: Study, timing: dict) -> None:
 def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KNOBS,
               executor=None, info=None, workers=None, quiet=False, store: RunStore | None = None,
               max_seeds: int | None = None) -> Study:
-    """All five knobs. ``seeds``: the seeds (default 1..config.seeds). The samples and shears
+    """All six knobs. ``seeds``: the seeds (default 1..config.seeds). The samples and shears
     run as tasks on ``executor`` and its ``info`` (``taichidem.studies.ensemble.open_executor``'s;
     None: here, one after another; ``workers``: a fresh local pool's size after a worker died),
     with one progress bar (on stderr; ``quiet``: none) and one line per finished task; then,
@@ -385,6 +302,7 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
 
     bar = None
     study.facts["started"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    study.facts["code"] = code_version()
     res: dict = {}
     try:
         progress("element_size: shape errors")
@@ -437,10 +355,15 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
                 skin_rows(study, res, timing)
             if "precision" in knobs:
                 run_precision(study, consolidated, progress)
+            if REPRESENTATION in knobs:
+                run_representation(study, res, executor=executor, workers=workers, store=store,
+                                   samples={s: res[("sample", None, s)] for s in seeds}, progress=progress,
+                                   quiet=quiet, slots=info.slots)
     except KeyboardInterrupt:
         study.facts["interrupted"] = True
-    study.facts["failed_shears"] = {StudyTask("shear", k[0], k[1], k[2]).name: why
-                                    for k, why in failed_shears(res).items()}
+    study.facts.setdefault("failed_shears", {}).update(
+        {StudyTask("shear", k[0], k[1], k[2]).name: why for k, why in failed_shears(res).items()
+         if k[0] != REPRESENTATION})
     study.facts["resolution"] = resolution(study)
     study.facts["converged"] = converged(study)
     if "timing" in study.facts:
@@ -452,3 +375,25 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
                 row["cost_kind"] = "measured single-run shear wall time [s]"
     study.facts["wall_time_s"] = time.perf_counter() - t_start
     return study
+
+
+def add_representation(study: Study, *, executor=None, info=None, workers=None, store: RunStore | None = None,
+                       log=print, quiet=False) -> Study:
+    """Add the particle representations (``representation.run_representation``) to a finished
+    study of other code (``--replot``'s study.pkl, whose tasks are not run again): its seeds'
+    clump samples are made again (the same bytes: same seed, same code of the sample), the
+    discs with and without rolling resistance made and sheared, their worlds timed against the
+    clumps', and the converged answer and costs computed again."""
+    info = info or ensemble.IN_PROCESS
+    t0 = time.perf_counter()
+    study.facts["representation_code"] = code_version()
+    res: dict = {}
+    run_representation(study, res, executor=executor, workers=workers, store=store,
+                       progress=lambda msg: log(f"[representation {time.perf_counter() - t0:7.1f} s] {msg}"),
+                       quiet=quiet, slots=info.slots)
+    study.facts["converged"] = converged(study)
+    if "timing" in study.facts:
+        apply_costs(study, study.facts["timing"])
+    study.facts["representation_wall_time_s"] = time.perf_counter() - t0
+    return study
+
