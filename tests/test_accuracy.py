@@ -125,6 +125,23 @@ def test_curve_difference_of_shifted_curve():
     assert accuracy.curve_difference(a, v + 1e-3, a, v) == pytest.approx(1e-3, rel=1e-9)
 
 
+def test_curve_rms_of_known_differences():
+    """A constant offset of 1e-3 has RMS 1e-3; a sine of amplitude 1e-3 over whole periods on
+    evenly spaced rows has RMS 1e-3 / sqrt(2) (to 2e-3 relative: 401 rows, both ends); a run that ends
+    early is compared over its own range only; the row helper divides q by the peak."""
+    from taichidem.studies.accuracy.metrics import curve_rms
+    from taichidem.studies.accuracy.rows import curve_errors
+    a = np.linspace(0, 0.08, 401)
+    v = 0.01 * np.sin(40 * a)
+    assert curve_rms(a, v + 1e-3, a, v) == pytest.approx(1e-3, rel=1e-12)
+    assert curve_rms(a, v + 1e-3 * np.sin(2 * np.pi * a / 0.02), a, v) == pytest.approx(1e-3 / np.sqrt(2), rel=2e-3)
+    assert curve_rms(a[:201], v[:201] + 2e-3, a, v) == pytest.approx(2e-3, rel=1e-12)
+    ref = dict(eps_a=a, q=1e6 * (1 + 0 * a), eps_v=v, peak_q=2e6)
+    got = curve_errors(dict(eps_a=a, q=1e6 + 1e4 + 0 * a, eps_v=v, dilatancy_deg=3.0), ref)
+    assert got["q_rms_rel"] == pytest.approx(1e4 / 2e6, rel=1e-12) and got["eps_v_rms"] == 0.0
+    assert got["dilatancy_deg"] == 3.0 and np.isnan(got["anisotropy_end"])   # a record made before it
+
+
 def test_resolution_against_the_seed_scatter_known_answers():
     """Each knob's paired difference over seeds: h = 6 mm 10 % above h = 3 mm in every seed
     (+-1 %) is resolved, with the Student-t interval of the three paired differences; f32

@@ -18,7 +18,7 @@ from taichidem.studies.accuracy.config import (
 from taichidem.studies.accuracy.metrics import (
     curve_difference,
 )
-from taichidem.studies.accuracy.rows import aggregate, record_peaks
+from taichidem.studies.accuracy.rows import CURVE_KEYS, aggregate, curve_errors, record_peaks
 
 
 def element_size_rows(study: Study, res: dict, shape: dict) -> None:
@@ -42,6 +42,7 @@ def element_size_rows(study: Study, res: dict, shape: dict) -> None:
                        dq_rel=(r["peak_q"] - ref["peak_q"]) / ref["peak_q"],
                        dphi_deg=r["peak_phi"] - ref["peak_phi"],
                        eps_v_maxdiff=curve_difference(r["eps_a"], r["eps_v"], ref["eps_a"], ref["eps_v"]),
+                       **curve_errors(r, ref),
                        shear_time_s=r["shear_time_s"], shear_steps=r["shear_steps"], dt_s=r["dt_s"],
                        generation_time_s=r["regrow_time_s"], consolidation_time_s=r["consolidation_time_s"],
                        inertial_number=r["inertial_number"], porosity=r["porosity"],
@@ -54,7 +55,8 @@ def element_size_rows(study: Study, res: dict, shape: dict) -> None:
             per_seed[h].append(row)
     record_peaks(study, "element_size", {h: {s: res[("element_size", h, s)] for s in seeds} for h in hs})
     scatter = aggregate(study, "element_size", per_seed, h_ref,
-                         ["peak_q", "peak_phi", "eps_a_at_peak", "dq_rel", "dphi_deg", "eps_v_maxdiff", "discs",
+                         ["peak_q", "peak_phi", "eps_a_at_peak", "dq_rel", "dphi_deg", "eps_v_maxdiff", *CURVE_KEYS,
+                          "discs",
                           "sample_discs_per_clump", "discs_per_clump", "area_error", "area_error_max",
                           "hole_fraction", "hausdorff_r", "hausdorff_r_max", "mesh_area_error",
                           "inertial_number", "porosity"],

@@ -4,8 +4,9 @@ Owns: ``polygon_outline_error`` (area of the symmetric difference and Hausdorff 
 a polygon and the union of its clump's discs, computed exactly on arcs and segments rather than on
 a raster), ``clump_shape_error`` (the same for a clump, Hausdorff distance also relative to the
 circumscribed radius), ``mesh_area_error`` (how exactly mesh elements tile a polygon),
-``brute_force_contacts`` (every touching disc pair, all against all) and ``curve_difference``
-(largest distance between two eps_v(eps_a) curves). Plain numpy/scipy on plain arrays.
+``brute_force_contacts`` (every touching disc pair, all against all), ``curve_difference``
+(largest distance between two eps_v(eps_a) curves) and ``curve_rms`` (their RMS distance).
+Plain numpy/scipy on plain arrays.
 """
 from __future__ import annotations
 
@@ -416,10 +417,23 @@ def brute_force_contacts(position, radius, body) -> np.ndarray:
     return np.sort(np.concatenate(codes)) if codes else np.zeros(0, np.int64)
 
 
+def _against_reference(eps_a, y, eps_a_ref, y_ref) -> np.ndarray:
+    """y(eps_a) - y_ref(eps_a) on the reference's rows within both ranges (linear
+    interpolation of the first curve)."""
+    eps_a, y = np.asarray(eps_a), np.asarray(y)
+    ref_a, ref_y = np.asarray(eps_a_ref), np.asarray(y_ref)
+    keep = ref_a <= min(eps_a.max(), ref_a.max()) + 1e-12
+    return np.interp(ref_a[keep], eps_a, y) - ref_y[keep]
+
+
 def curve_difference(eps_a, eps_v, eps_a_ref, eps_v_ref) -> float:
     """max |eps_v(eps_a) - eps_v_ref(eps_a)| over the reference's rows within both ranges
     (linear interpolation of the first curve)."""
-    eps_a, eps_v = np.asarray(eps_a), np.asarray(eps_v)
-    ref_a, ref_v = np.asarray(eps_a_ref), np.asarray(eps_v_ref)
-    keep = ref_a <= min(eps_a.max(), ref_a.max()) + 1e-12
-    return float(np.max(np.abs(np.interp(ref_a[keep], eps_a, eps_v) - ref_v[keep])))
+    return float(np.max(np.abs(_against_reference(eps_a, eps_v, eps_a_ref, eps_v_ref))))
+
+
+def curve_rms(eps_a, y, eps_a_ref, y_ref) -> float:
+    """The RMS of y(eps_a) - y_ref(eps_a) over the reference's rows within both ranges (the
+    study's rows are evenly spaced in eps_a: the RMS over [0, the shear's end]); for q divide
+    by the reference's peak q for a relative error."""
+    return float(np.sqrt(np.mean(_against_reference(eps_a, y, eps_a_ref, y_ref) ** 2)))

@@ -57,7 +57,8 @@ CSV_COLUMNS = [
     "skin_m", "steps_per_s", "rebuilds", "rebuilds_per_1000", "rows_per_disc", "contact_checks",
     "contacts_checked", "missed_contacts", "shear_steps_per_s", "shear_rebuilds_per_1000",
     "shear_time_s", "time_per_step_s", "shear_steps", "generation_time_s", "consolidation_time_s",
-    "porosity", "dilatancy_deg", "coordination_at_peak", "anisotropy_end", "max_contraction",
+    "porosity", "q_rms_rel", "eps_v_rms", "dilatancy_deg", "coordination_at_peak", "anisotropy_end",
+    "max_contraction",
 ]
 
 
@@ -630,6 +631,17 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
     return write_text(path, "\n".join(L) + "\n")
 
 
+#: the columns of ``rows.curve_errors`` in the element-size and strain-rate tables
+CURVE_HEADER = ("RMS d q / peak q", "RMS d eps_v", "peak dilatancy angle [deg]", "coordination at peak",
+                "fabric anisotropy (end)")
+
+
+def _curve_cells(r: dict) -> list[str]:
+    return [_pct(r.get("q_rms_rel", math.nan)), _pct(r.get("eps_v_rms", math.nan), 3),
+            _g(r.get("dilatancy_deg", math.nan), ".2f"), _g(r.get("coordination_at_peak", math.nan)),
+            _g(r.get("anisotropy_end", math.nan))]
+
+
 def _value(knob, v):
     if knob == "element_size":
         return f"h = {1e3 * v:g} mm"
@@ -666,13 +678,15 @@ def _knob_sections(study: Study, figures=()) -> list[str]:
         L += _table(["h [mm]", "discs/clump (shape set)", "discs/clump (sample)", "area error", "area error max",
                      "of which enclosed gaps", "Hausdorff/r", "Hausdorff/r max", "mesh area error", "peak q [MPa]",
                      "d peak q", "d peak phi [deg]",
-                     "max |d eps_v|", "porosity (consolidated)", "time/step [ms]", "cost [s]", "measured [s]"],
+                     "max |d eps_v|", *CURVE_HEADER, "porosity (consolidated)", "time/step [ms]", "cost [s]",
+                     "measured [s]"],
                     [[f"{1e3 * r['value']:g}" + (" *" if r["default"] else ""), f"{r['discs_per_clump']:.1f}",
                       f"{r['sample_discs_per_clump']:.1f}", _pct(r["area_error"]), _pct(r["area_error_max"]),
                       _pct(r["hole_fraction"]), _pct(r["hausdorff_r"]), _pct(r["hausdorff_r_max"]),
                       f"{r['mesh_area_error']:.1e}",
                       f"{r['peak_q'] / 1e6:.3f}", _pm(r["dq_rel"], r["dq_rel_std"]), f"{r['dphi_deg']:+.2f}",
-                      f"{100 * r['eps_v_maxdiff']:.3f} %", f"{r['porosity']:.4f}", f"{1e3 * r['time_per_step_s']:.3f}",
+                      f"{100 * r['eps_v_maxdiff']:.3f} %", *_curve_cells(r), f"{r['porosity']:.4f}",
+                      f"{1e3 * r['time_per_step_s']:.3f}",
                       _g(r.get("wall_time_s", math.nan)), f"{r['shear_time_s']:.1f}"] for r in agg])
         L += [""]
     coll = study.select("time_step", test="collision")
@@ -719,11 +733,11 @@ def _knob_sections(study: Study, figures=()) -> list[str]:
               f"The consolidated sample of each seed sheared at each rate; against the slowest rate "
               f"(mean ± std over {n_seeds} seed(s) of the paired differences). I: the largest inertial "
               f"number of the shear (docs/physics.md).", ""]
-        L += _table(["rate [1/s]", "peak q [MPa]", "d peak q", "d peak phi [deg]", "max |d eps_v|", "I",
-                     "shear steps", "cost [s]", "measured [s]"],
+        L += _table(["rate [1/s]", "peak q [MPa]", "d peak q", "d peak phi [deg]", "max |d eps_v|", *CURVE_HEADER,
+                     "I", "shear steps", "cost [s]", "measured [s]"],
                     [[f"{r['value']:g}" + (" *" if r["default"] else ""), f"{r['peak_q'] / 1e6:.3f}",
                       _pm(r["dq_rel"], r["dq_rel_std"]), f"{r['dphi_deg']:+.2f}",
-                      f"{100 * r['eps_v_maxdiff']:.3f} %", f"{r['inertial_number']:.1e}",
+                      f"{100 * r['eps_v_maxdiff']:.3f} %", *_curve_cells(r), f"{r['inertial_number']:.1e}",
                       f"{r['shear_steps']:.0f}", _g(r.get("wall_time_s", math.nan)),
                       f"{r['shear_time_s']:.1f}"] for r in agg])
         L += [""]

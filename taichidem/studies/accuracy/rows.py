@@ -5,7 +5,8 @@ results; ``failed_shears``: those the run guard stopped),
 ``record_peaks`` (the peaks of every run into the study's curves), ``aggregate`` (one table row:
 mean +- standard deviation over seeds of the paired difference against the same seed's
 reference, medians of costs), ``pooled_scatter`` (the sample-to-sample scatter of peak q,
-standard deviation over seeds pooled over the settings), ``mean`` and ``median``.
+standard deviation over seeds pooled over the settings), ``curve_errors`` (a run's curves
+against its reference's, RMS, and its dilatancy and fabric), ``mean`` and ``median``.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from taichidem.studies.accuracy.config import (
     Study,
     is_default,
 )
+from taichidem.studies.accuracy.metrics import curve_rms
 
 
 def mean(xs):
@@ -60,6 +62,20 @@ def aggregate(study: Study, knob: str, per_seed: dict, ref_value, keys_mean, key
         agg["q_scatter_rel"] = scatter
         study.add(knob, value, **agg)
     return scatter
+
+
+#: what ``curve_errors`` adds to a run's row: the RMS curve errors against the reference run and
+#: the run's own measures of dilatancy and fabric (``runs.biaxial``; NaN in a record made before them)
+CURVE_KEYS = ("q_rms_rel", "eps_v_rms", "dilatancy_deg", "coordination_at_peak", "anisotropy_end")
+
+
+def curve_errors(run: dict, ref: dict) -> dict:
+    """A run's q(eps_a) and eps_v(eps_a) against the reference run's (RMS over eps_a from 0 to
+    the end of the shear: q relative to the reference's peak q, eps_v absolute) and its
+    dilatancy angle, coordination at peak and end anisotropy: {``CURVE_KEYS``}."""
+    return dict(q_rms_rel=curve_rms(run["eps_a"], run["q"], ref["eps_a"], ref["q"]) / ref["peak_q"],
+                eps_v_rms=curve_rms(run["eps_a"], run["eps_v"], ref["eps_a"], ref["eps_v"]),
+                **{k: run.get(k, math.nan) for k in CURVE_KEYS[2:]})
 
 
 def shear_key(knob: str, value, seed) -> tuple:

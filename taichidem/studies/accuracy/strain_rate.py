@@ -13,7 +13,7 @@ from taichidem.studies.accuracy.config import (
 from taichidem.studies.accuracy.metrics import (
     curve_difference,
 )
-from taichidem.studies.accuracy.rows import aggregate, record_peaks, shear_of
+from taichidem.studies.accuracy.rows import CURVE_KEYS, aggregate, curve_errors, record_peaks, shear_of
 
 
 def strain_rate_rows(study: Study, res: dict) -> None:
@@ -37,6 +37,7 @@ def strain_rate_rows(study: Study, res: dict) -> None:
                        dq_rel=(r["peak_q"] - ref["peak_q"]) / ref["peak_q"],
                        dphi_deg=r["peak_phi"] - ref["peak_phi"],
                        eps_v_maxdiff=curve_difference(r["eps_a"], r["eps_v"], ref["eps_a"], ref["eps_v"]),
+                       **curve_errors(r, ref),
                        inertial_number=r["inertial_number"], shear_time_s=r["shear_time_s"],
                        shear_steps=r["shear_steps"], dt_s=r["dt_s"])
             row["error"] = abs(row["dq_rel"])
@@ -45,7 +46,8 @@ def strain_rate_rows(study: Study, res: dict) -> None:
             per_seed[rate].append(row)
     record_peaks(study, "strain_rate", runs)
     aggregate(study, "strain_rate", per_seed, r_ref,
-               ["peak_q", "peak_phi", "eps_a_at_peak", "dq_rel", "dphi_deg", "eps_v_maxdiff", "inertial_number"],
+               ["peak_q", "peak_phi", "eps_a_at_peak", "dq_rel", "dphi_deg", "eps_v_maxdiff", *CURVE_KEYS,
+                "inertial_number"],
                ["shear_time_s", "shear_steps"])
     for row in study.select("strain_rate", seed="all"):
         row["error"] = row["abs_dq_rel"]
