@@ -3,7 +3,8 @@
 Owns: ``fit_power`` (q(x) = q0 + c x^p by least squares: q0 and c linear at each order p, p by
 a search), ``observed_order`` (the order that the three finest settings alone show, Richardson's
 way for unequal ratios), ``extrapolate`` (the fit to the seeds' means, its bootstrap over seeds
-with the 95 % intervals of q0 and p, and whether the sequence is in its asymptotic range),
+with the 95 % intervals of q0 and p, and whether the sequence is in its asymptotic range;
+``limit_of``: the same, or None where it cannot be fitted),
 ``seed_limits`` (each seed's own limit at the fitted order), ``errors_against`` (each setting's
 relative error against q0 with the wider of a paired bootstrap interval and a Student-t
 interval of the seeds' paired errors; ``error_of``: the same for one set of runs, e.g. another
@@ -159,6 +160,17 @@ def extrapolate(per_seed: dict, *, boots: int = 2000, rng_seed: int = 0) -> dict
                 p=fit["p"], p_ci=p_ci, c=fit["c"], flat=fit["flat"], seeds=len(seeds), settings=xs,
                 observed_p=observed_order(x, y.mean(axis=1)), observed_p_ci=obs_ci, asymptotic=bool(asymptotic),
                 samples=dict(q0=refs, p=ps, picks=picks, seeds=seeds))
+
+
+def limit_of(per_seed, *, boots: int = 2000) -> dict | None:
+    """``extrapolate`` of ``per_seed``, or None where it has fewer than 3 settings or the fit
+    refuses it (fewer than 2 seeds that every setting has)."""
+    if not per_seed or len(per_seed) < 3:
+        return None
+    try:
+        return extrapolate(per_seed, boots=boots)
+    except ValueError:
+        return None
 
 
 def seed_limits(per_seed: dict, ref: dict) -> dict:

@@ -81,11 +81,8 @@ def representation_errors(study: Study, runs: dict, boots: int = 2000) -> dict:
     out: dict = {}
     for quantity in ("peak_q", "peak_phi"):
         per_seed = study.facts.get(quantity, {}).get("element_size")
-        if not per_seed or len(per_seed) < 3:
-            continue
-        try:
-            ref = convergence.extrapolate(per_seed, boots=boots)
-        except ValueError:
+        ref = convergence.limit_of(per_seed, boots=boots)
+        if ref is None:
             continue
         limits = convergence.seed_limits(per_seed, ref)
         for value, by_seed in runs.items():

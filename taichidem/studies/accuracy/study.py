@@ -223,11 +223,8 @@ def converged(study: Study, *, boots: int = 2000) -> dict:
     for knob in CONVERGING:
         for quantity in ("peak_q", "peak_phi"):
             per_seed = study.facts.get(quantity, {}).get(knob)
-            if not per_seed or len(per_seed) < 3:
-                continue
-            try:
-                ref = convergence.extrapolate(per_seed, boots=boots)
-            except ValueError:
+            ref = convergence.limit_of(per_seed, boots=boots)
+            if ref is None:
                 continue
             errors = convergence.errors_against(per_seed, ref)
             for e in errors.values():
