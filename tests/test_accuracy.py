@@ -201,16 +201,17 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     assert sorted(f.name for f in out.iterdir()) == sorted(
         [".taichidem.lock", "study.pkl", "accuracy.csv", "accuracy.md", "accuracy.png", "accuracy_knobs.png",
          "accuracy_damped.png", "runs"])
-    assert len(list((out / "runs").glob("*.pkl"))) == 9   # one record per task (3 of the representations)
+    # one record per task: 3 of the representations, 3 of the paper-box check
+    assert len(list((out / "runs").glob("*.pkl"))) == 12
     assert "sample-seed1: done on " in p.stderr
     assert "resolution: element size h: h = 6 mm against h = 3 mm, d peak q" in p.stdout
     study = accuracy.load_study(out / "study.pkl")
-    assert study.facts["executor"]["kind"] == "in-process" and len(study.facts["tasks"]) == 9
+    assert study.facts["executor"]["kind"] == "in-process" and len(study.facts["tasks"]) == 12
     rows = read_csv(out / "accuracy.csv")
     head = (out / "accuracy.csv").read_text().splitlines()[:4]   # the command, the code and the machine
     assert head[0].startswith("# taichidem accuracy study (tiny): python -m taichidem.apps.accuracy --quick")
     assert "code of the study: taichidem" in head[1] and "at git" in head[1] and head[2].startswith("# machine: ")
-    assert set(r["knob"] for r in rows) == set(accuracy.KNOBS)
+    assert set(r["knob"] for r in rows) == set(accuracy.KNOBS) | {"paper_box"}
     for knob in accuracy.KNOBS:
         assert any(r["knob"] == knob and r["default"] == "yes" for r in rows), knob
     skin = [r for r in rows if r["knob"] == "skin"]
@@ -224,6 +225,10 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     rep = {r["value"]: r for r in rows if r["knob"] == "representation" and r["seed"] == "all"}
     assert set(rep) == {"clump", "0", "0.154"} and rep["clump"]["default"] == "yes", rep
     assert float(rep["0"]["peak_q"]) < float(rep["0.154"]["peak_q"]), rep   # rolling resistance adds strength
+    # the element-size check at the (here smaller) paper's box: the default and the finest h, one seed
+    assert "## The element size at the paper's box" in md and "| the paper's, 60 x 120 mm | 1 |" in md
+    box = [r for r in rows if r["knob"] == "paper_box" and r["seed"] == "1"]
+    assert sorted(float(r["value"]) for r in box) == [0.003, 0.006] and all(float(r["peak_q"]) > 0 for r in box)
     # what the study measured behaves as physics says: a finer mesh follows the polygon more
     # closely, and a smaller time step conserves the collision energy at least as well
     by_h = sorted((float(r["value"]), float(r["area_error"])) for r in rows
@@ -255,19 +260,20 @@ def test_quick_study_on_tiny_configuration(tmp_path):
     # a finished study (of another version, say) gains the representations alone: its 3 tasks run,
     # no other, and the same seeds give the same representation rows; the report names both commands
     tiny = [sys.executable, "-m", "taichidem.apps.accuracy", "--quick", "--tiny", "--workers", "1", "--out", str(out)]
-    add = subprocess.run(tiny + ["--representation"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    add = subprocess.run(tiny + ["--add", "representation"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert add.returncode == 0, add.stderr[-3000:]
     assert "representation: clumps and discs with rolling resistance: 3 tasks" in add.stderr, add.stderr[-3000:]
-    assert "re-meshed" not in add.stderr
+    assert "re-meshed" not in add.stderr and "paper's box" not in add.stderr
     rows_added = read_csv(out / "accuracy.csv")
     for column in ("peak_q", "shear_steps", "coordination_at_peak"):
         assert [r[column] for r in rows_added if r["knob"] == "representation"] == \
             [r[column] for r in rows if r["knob"] == "representation"], column
     md = (out / "accuracy.md").read_text()
     assert ", then python -m taichidem.apps.accuracy --quick --tiny --workers 1 --out" in md
-    both = subprocess.run(tiny + ["--representation", "--replot"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=600)
-    assert both.returncode == 2 and "give one" in both.stderr and "Traceback" not in both.stderr
+    assert "representation added by taichidem" in (out / "accuracy.csv").read_text().splitlines()[1]
+    for bad, says in ((["--add", "representation", "--replot"], "give one"), (["--add", "fabric"], "--add")):
+        p = subprocess.run(tiny + bad, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert p.returncode == 2 and says in p.stderr and "Traceback" not in p.stderr, (bad, p.stderr)
 
 
 def test_packing_stability_counts_a_run_the_step_stops_as_unstable():

@@ -2,11 +2,11 @@
 
 Composes taichidem.studies.accuracy (the six experiments, the report, the figures): element size h,
 time step / critical step, axial strain rate, precision f64/f32, neighbour-list skin and the
-particle representation (clumps, or one disc with rolling resistance; ``--representation``: add
-it to a finished study), each for every seed of ``--seeds``, and whether each knob's effect is
-resolved against the seed scatter;
-and the damped head-on collision (restitution error against steps per contact; ``--damped-only``:
-that alone, in seconds).
+particle representation (clumps, or one disc with rolling resistance), with the element-size
+check at the paper's box (``--add PART``: add either to a finished study), each for every seed
+of ``--seeds``, and whether each knob's effect is resolved against the seed scatter; and the
+damped head-on collision (restitution error against steps per contact; ``--damped-only``: that
+alone, in seconds).
 The samples and shears run as tasks (``taichidem.studies.ensemble``) on local worker processes
 (``--workers``, default one per core; 1: in this process) or a Dask cluster (``--scheduler``).
 Writes ``accuracy.csv``, ``accuracy.md`` (tables, and the sentences that justify the biaxial
@@ -61,11 +61,12 @@ def build_parser() -> Parser:
     p.add_argument("--replot", action="store_true",
                    help="write accuracy.md and the figures again from OUT/study.pkl (no new runs; the "
                         "converged answer is computed again)")
-    p.add_argument("--representation", action="store_true",
-                   help="add the particle representations (clumps, and one disc per particle with and without "
-                        "rolling resistance) to the finished study in OUT/study.pkl, made by another version "
-                        "of the code, without running its other tasks again; then write the report again "
-                        "(a study run by this version has them already)")
+    p.add_argument("--add", action="append", choices=("representation", "paper-box"), metavar="PART",
+                   help="add a part to the finished study in OUT/study.pkl (made by another version of the "
+                        "code) without running its other tasks again, then write the report again: "
+                        "representation (clumps, and one disc per particle with and without rolling "
+                        "resistance) or paper-box (the default and the finest h in the paper's 300 x 600 mm "
+                        "box); may be given twice. A study run by this version has both already")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--seeds", type=seed_list, default=None, metavar="SPEC",
                    help="the seeds of the study samples, e.g. 1-3 or 1,4,7 (default 1-10, --quick 1-2): "
@@ -116,10 +117,10 @@ def _executor(args):
 
 
 def _study(args, argv, out, accuracy, config, runtime) -> int:
-    if args.replot or args.representation:
-        flag = "--replot" if args.replot else "--representation"
-        if args.replot and args.representation:
-            raise AppError("--replot and --representation: give one (--representation writes the report too)")
+    if args.replot or args.add:
+        flag = "--replot" if args.replot else "--add"
+        if args.replot and args.add:
+            raise AppError("--replot and --add: give one (--add writes the report too)")
         pickled = out / "study.pkl"
         if not pickled.is_file():
             raise AppError(f"{flag}: {pickled} is missing; run the study first (without {flag})")
@@ -130,12 +131,13 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
                            f"(without {flag})") from None
         command = study.facts.get("command", "python -m taichidem.apps.accuracy")
         study.facts["converged"] = accuracy.converged(study)   # by this code's analysis (no runs)
-        if args.representation:
+        if args.add:
+            parts = list(dict.fromkeys(a.replace("-", "_") for a in args.add))
             runtime.init(arch="cpu", precision="f64", threads=args.threads)
             with _executor(args) as (executor, info):
-                accuracy.add_representation(study, executor=executor, info=info, workers=args.workers,
-                                            store=accuracy.RunStore(out / RUNS, study.config, ("representation",)),
-                                            log=lambda msg: print(msg, file=sys.stderr, flush=True))
+                accuracy.add_parts(study, parts, executor=executor, info=info, workers=args.workers,
+                                   store=accuracy.RunStore(out / RUNS, study.config, parts),
+                                   log=lambda msg: print(msg, file=sys.stderr, flush=True))
             then = " ".join(["python -m taichidem.apps.accuracy"] + argv)
             study.facts["command"] = command = f"{command}, then {then}"
             accuracy.save_study(study, out / "study.pkl")
@@ -170,8 +172,7 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
     for f in figures:
         print(f"figure:  {f}")
     print(f"wall time: {study.facts['wall_time_s']:.1f} s"
-          + (f" (and the representations {study.facts['representation_wall_time_s']:.1f} s)"
-             if "representation_wall_time_s" in study.facts else ""))
+          + "".join(f"; {part} added in {a['wall_time_s']:.1f} s" for part, a in study.facts.get("added", {}).items()))
     if study.facts.get("interrupted"):
         print("interrupted: the results measured so far are written")
         return 130

@@ -30,18 +30,19 @@ from taichidem.studies.accuracy.report import (
 )
 from taichidem.studies.accuracy.runs import shape_error_sweep, shape_polygons
 from taichidem.studies.accuracy.store import RunStore
-from taichidem.studies.accuracy.study import add_representation, converged, resolution, run_study
+from taichidem.studies.accuracy.study import PARTS, add_parts, converged, resolution, run_study
 from taichidem.studies.accuracy.tasks import StudyTask, run_study_task
 from taichidem.studies.accuracy.time_step import damped_collision_sweep, run_damped_study
 
 __all__ = [
     "CONFIGS",
     "KNOBS",
+    "PARTS",
     "RunStore",
     "Study",
     "StudyConfig",
     "StudyTask",
-    "add_representation",
+    "add_parts",
     "brute_force_contacts",
     "clump_shape_error",
     "converged",

@@ -64,6 +64,8 @@ class StudyConfig:
     restitutions: tuple = (0.9, 0.5, 0.1)                    # damped head-on collision: e
     contact_steps: tuple = (5, 8, 12, 16, 25, 40, 70, 100)   # ... dt = t_c / N, steps per contact
     contact_phases: int = 7          # ... start phases (contact begins k / phases into a step)
+    check_box: tuple = (0.3, 0.6)    # the element-size check at the paper's box (paper_box): its box
+    check_seeds: int = 0             # ... and its seeds (the study's first ones; 0: no check)
 
 
 CONFIGS = {
@@ -76,7 +78,8 @@ CONFIGS = {
         bench_discs=0, bench_steps=50, bench_rounds=2,
         growth_stages=6, growth_steps=60, settle_steps_max=1000, check_every=2,
         skin_biaxial=False, timing_steps=100, timing_rounds=1, precision_biaxial=False,
-        timing_repeat=False, restitutions=(0.5,), contact_steps=(8, 16), contact_phases=2),
+        timing_repeat=False, restitutions=(0.5,), contact_steps=(8, 16), contact_phases=2,
+        check_box=(0.06, 0.12), check_seeds=1),
     "quick": StudyConfig(
         name="quick", width=0.06, height=0.12, max_strain=0.05, record_strain=0.001,
         element_sizes=(0.006, 0.0045, 0.003, 0.002, 0.0015),
@@ -94,7 +97,7 @@ CONFIGS = {
         dt_fractions=(0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8),
         stability_fractions=(0.5, 0.8, 1.0, 1.2, 1.5, 2.0, 3.0), stability_steps=2000,
         skins=(0.05, 0.1, 0.2, 0.4, 0.8), seeds=10, max_seeds=40, shape_polygons=6, collision_pairs=12,
-        bench_discs=16000, bench_steps=200, bench_rounds=10),
+        bench_discs=16000, bench_steps=200, bench_rounds=10, check_seeds=3),
 }
 
 COLLISION_SPEED = 1.0        # each clump's approach speed [m/s] (relative 2 m/s)
@@ -106,9 +109,14 @@ UNSTABLE_KINETIC = 0.01      # packing: kinetic / initial elastic energy above t
 # (stable runs stay near 1e-5; unstable ones reach 0.05 to inf within 1000 steps)
 
 
+#: the rows of a check that varies a knob, under a name of its own (``paper_box``: the element size)
+CHECKS = {"paper_box": "element_size"}
+
+
 def is_default(knob, value) -> bool:
-    """Whether ``value`` is the biaxial app's default of ``knob`` (floats to 1e-9 relative)."""
-    d = DEFAULTS[knob]
+    """Whether ``value`` is the biaxial app's default of ``knob`` (or of the knob a check of
+    ``CHECKS`` varies; floats to 1e-9 relative)."""
+    d = DEFAULTS[CHECKS.get(knob, knob)]
     return value == d if isinstance(d, str) else bool(abs(float(value) - d) <= 1e-9 * abs(d))
 
 

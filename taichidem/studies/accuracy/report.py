@@ -89,7 +89,7 @@ def csv_header(study: Study) -> list[str]:
         return describe_code(f[key]) if key in f else "not recorded (a study.pkl made before it was)"
     lines = [f"taichidem accuracy study ({study.config.name}): {f.get('command', '?')}",
              f"started {f.get('started', '?')}; code of the study: {code('code')}"
-             + (f"; of the representations: {code('representation_code')}" if "representation_code" in f else ""),
+             + "".join(f"; {part} added by {describe_code(a['code'])}" for part, a in f.get("added", {}).items()),
              f"machine: {machine_info(study.threads)}",
              "one row per knob, setting and seed (seed 'all': over the seeds); read with read_csv "
              "(taichidem.studies.accuracy.report), which skips these lines"]
@@ -325,6 +325,43 @@ def representation_section(study: Study) -> list[str]:
                  "peak phi error [95 %]", "verdict", "cost vs default", "peak dilatancy angle [deg] "
                  "(vs clumps [95 %])", "coordination at peak (vs clumps)", "fabric anisotropy, end (vs clumps)"],
                 table)
+    return L + [""]
+
+
+def paper_box_section(study: Study) -> list[str]:
+    """The element-size check at the paper's box (``paper_box``): the default h against the
+    finest, paired by seed, in that box and in the study's box over the same seeds."""
+    f = study.facts.get("paper_box")
+    if not f or "paper" not in f:
+        return []
+    h_def, h_min = f["element_sizes"]
+    rows = {r["value"]: r for r in study.select("paper_box", seed="all")}
+    here = {r["value"]: r for r in study.select("element_size", seed="all")}
+
+    def iv(d, scale, unit, digits):
+        lo, hi = d["ci95"]
+        return (f"{scale * d['mean']:+.{digits}f}{unit} [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
+                if np.isfinite(lo) else f"{scale * d['mean']:+.{digits}f}{unit}")
+    table = [[f"the paper's, {1e3 * f['box'][0]:g} x {1e3 * f['box'][1]:g} mm", str(len(f["seeds"])),
+              f"{rows[h_def]['particles']:.0f}", f"{rows[h_def]['discs']:.0f} / {rows[h_min]['discs']:.0f}",
+              f"{rows[h_def]['peak_q'] / 1e6:.3f} / {rows[h_min]['peak_q'] / 1e6:.3f}",
+              iv(f["paper"]["q"], 100, " %", 2), iv(f["paper"]["phi"], 1, " deg", 2)]]
+    if "study_box" in f and h_def in here and h_min in here:
+        sb = f["study_box"]
+        particles = np.mean([r["particles"] for r in study.select("element_size", value=h_def) if r["seed"] != "all"])
+        table.append([f"the study's, {1e3 * study.config.width:g} x {1e3 * study.config.height:g} mm (same seeds)",
+                      str(len(sb["seeds"])), f"{particles:.0f}",
+                      f"{here[h_def]['discs']:.0f} / {here[h_min]['discs']:.0f}",
+                      f"{here[h_def]['peak_q'] / 1e6:.3f} / {here[h_min]['peak_q'] / 1e6:.3f} (all seeds)",
+                      iv(sb["q"], 100, " %", 2), iv(sb["phi"], 1, " deg", 2)])
+    L = ["## The element size at the paper's box", "",
+         f"The first {len(f['seeds'])} seed(s)' samples made again in the paper's box, their packings re-meshed at "
+         f"h = {1e3 * h_def:g} mm" + (" (the default)" if is_default("element_size", h_def) else "")
+         + f" and {1e3 * h_min:g} mm (the finest), consolidated and sheared with "
+         "the defaults, as the element-size runs: the default's difference from the finest, paired by seed, "
+         "mean and 95 % interval (Student's t).", ""]
+    L += _table(["box", "seeds", "particles", f"discs (h = {1e3 * h_def:g} / {1e3 * h_min:g} mm)",
+                 "peak q [MPa] (both h)", "d peak q", "d peak phi"], table)
     return L + [""]
 
 
@@ -588,6 +625,7 @@ def write_markdown(study: Study, path, *, command: str, figures=()) -> Path:
               f"peak phi = {dr['peak_phi']:.2f} deg, inertial number {dr['inertial_number']:.1e}.", ""]
     L += converged_section(study)
     L += representation_section(study)
+    L += paper_box_section(study)
     stopped = f.get("failed_shears", {})
     if stopped:
         L += ["Shears that the run guard stopped (a state that is no longer physical; they count as unstable "

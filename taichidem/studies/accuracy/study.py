@@ -1,7 +1,8 @@
 """The accuracy study that chains the six knobs: its tasks, the resolution of each knob's effect,
 the costs.
 
-Owns: ``run_study``; ``add_representation`` (the representations added to a finished study);
+Owns: ``run_study``; ``add_parts`` (the representations or the paper-box check added to a
+finished study);
 the study's sample making and shears as rounds of tasks (``run_tasks_of``, ``task_count``;
 ``tasks.StudyTask`` run through ``taichidem.studies.ensemble`` on local worker processes or a
 Dask cluster, each finished one kept in a ``store.RunStore`` so a killed study continues);
@@ -48,6 +49,8 @@ from taichidem.studies.accuracy.config import (
     is_default,
 )
 from taichidem.studies.accuracy.element_size import element_size_rows
+from taichidem.studies.accuracy.paper_box import KNOB as PAPER_BOX
+from taichidem.studies.accuracy.paper_box import run_paper_box
 from taichidem.studies.accuracy.precision import run_precision
 from taichidem.studies.accuracy.representation import KNOB as REPRESENTATION
 from taichidem.studies.accuracy.representation import run_representation
@@ -356,11 +359,14 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
                 run_representation(study, res, executor=executor, workers=workers, store=store,
                                    samples={s: res[("sample", None, s)] for s in seeds}, progress=progress,
                                    quiet=quiet, slots=info.slots)
+            if "element_size" in knobs:
+                run_paper_box(study, res, executor=executor, workers=workers, store=store, progress=progress,
+                              quiet=quiet, slots=info.slots)
     except KeyboardInterrupt:
         study.facts["interrupted"] = True
     study.facts.setdefault("failed_shears", {}).update(
         {StudyTask("shear", k[0], k[1], k[2]).name: why for k, why in failed_shears(res).items()
-         if k[0] != REPRESENTATION})
+         if k[0] not in (REPRESENTATION, PAPER_BOX)})
     study.facts["resolution"] = resolution(study)
     study.facts["converged"] = converged(study)
     if "timing" in study.facts:
@@ -374,23 +380,26 @@ def run_study(config: StudyConfig, *, seeds=None, threads=2, log=print, knobs=KN
     return study
 
 
-def add_representation(study: Study, *, executor=None, info=None, workers=None, store: RunStore | None = None,
-                       log=print, quiet=False) -> Study:
-    """Add the particle representations (``representation.run_representation``) to a finished
-    study of other code (``--replot``'s study.pkl, whose tasks are not run again): its seeds'
-    clump samples are made again (the same bytes: same seed, same code of the sample), the
-    discs with and without rolling resistance made and sheared, their worlds timed against the
-    clumps', and the converged answer and costs computed again."""
+#: what ``add_parts`` can add to a finished study: the part's function
+PARTS = {REPRESENTATION: run_representation, PAPER_BOX: run_paper_box}
+
+
+def add_parts(study: Study, parts, *, executor=None, info=None, workers=None, store: RunStore | None = None,
+              log=print, quiet=False) -> Study:
+    """Add ``parts`` (names of ``PARTS``: the particle representations, the element-size
+    check at the paper's box) to a finished study of other code (``--replot``'s study.pkl,
+    whose tasks are not run again): their tasks run (the clump samples they need are made
+    again: the same bytes for the same seed and code of the sample), and the converged answer
+    and the costs are computed again. ``facts["added"]``: each part's code and wall time."""
     info = info or ensemble.IN_PROCESS
-    t0 = time.perf_counter()
-    study.facts["representation_code"] = code_version()
     res: dict = {}
-    run_representation(study, res, executor=executor, workers=workers, store=store,
-                       progress=lambda msg: log(f"[representation {time.perf_counter() - t0:7.1f} s] {msg}"),
-                       quiet=quiet, slots=info.slots)
+    for part in parts:
+        t0 = time.perf_counter()
+        PARTS[part](study, res, executor=executor, workers=workers, store=store,
+                    progress=lambda msg, t0=t0, part=part: log(f"[{part} {time.perf_counter() - t0:7.1f} s] {msg}"),
+                    quiet=quiet, slots=info.slots)
+        study.facts.setdefault("added", {})[part] = dict(code=code_version(), wall_time_s=time.perf_counter() - t0)
     study.facts["converged"] = converged(study)
     if "timing" in study.facts:
         apply_costs(study, study.facts["timing"])
-    study.facts["representation_wall_time_s"] = time.perf_counter() - t0
     return study
-
