@@ -531,6 +531,10 @@ OUTPUT_CASES = [
      lambda t: t / "acc" / "study.pkl", ["is damaged", "run the study again"]),
     ("accuracy-replot-missing", "accuracy", lambda t: ["--replot", "--out", t],
      lambda t: t / "study.pkl", ["is missing"]),
+    ("accuracy-add-missing", "accuracy", lambda t: ["--add", "paper-box", "--out", t],
+     lambda t: t / "study.pkl", ["--add", "is missing"]),
+    ("accuracy-add-damaged", "accuracy", lambda t: ["--add", "representation", "--out", _damaged_study(t)],
+     lambda t: t / "acc" / "study.pkl", ["is damaged", "run the study again"]),
     ("interactive-out-under-file", "interactive", lambda t: ["--out", _blocker(t) / "live"],
      lambda t: t / "a-file" / "live", ["is a file, not a folder"]),
 ]
