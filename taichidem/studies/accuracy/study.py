@@ -2,10 +2,10 @@
 the costs.
 
 Owns: ``run_study``; ``add_parts`` (the representations or the paper-box check added to a
-finished study);
-the study's sample making and shears as rounds of tasks (``run_tasks_of``, ``task_count``;
-``tasks.StudyTask`` run through ``taichidem.studies.ensemble`` on local worker processes or a
-Dask cluster, each finished one kept in a ``store.RunStore`` so a killed study continues);
+finished study); the study's sample making and shears as rounds of tasks (``run_tasks_of``,
+``task_count``; ``tasks.StudyTask`` run through ``taichidem.studies.ensemble`` on local worker
+processes or a Dask cluster, each finished one kept in a ``store.RunStore`` so a killed study
+continues);
 ``resolution`` (whether each setting's paired difference in peak q is resolved against the seed
 scatter); ``converged`` (each converging knob's reference and every setting's error against it,
 ``convergence``); ``peaks_of``, ``seeds_wanted`` and ``grow_seeds`` (the seeds the study adds
