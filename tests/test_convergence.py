@@ -152,3 +152,46 @@ def test_error_of_another_representation_against_the_limit():
     runs = {0.154: {s: dict(peak_q=0.9 * q, peak_phi=1.0) for s, q in limits.items()}}
     got = representation.representation_errors(study, runs, boots=400)
     assert list(got) == ["peak_q"] and got["peak_q"][0.154]["mean"] == pytest.approx(-0.10, abs=1e-12)
+
+
+def test_the_csv_holds_each_setting_against_the_converged_answer(tmp_path):
+    """accuracy.csv's converged columns: every element-size row (per seed and over seeds) of a
+    sequence with a known limit carries the reference, its interval and the setting's error
+    with its verdict; a seed's row has that seed's paired error."""
+    from taichidem.studies.accuracy import converged
+    from taichidem.studies.accuracy.config import CONFIGS, Study
+    from taichidem.studies.accuracy.report import read_csv, write_csv
+    data = _sequence()
+    study = Study(config=CONFIGS["quick"], seeds=tuple(range(1, 13)))
+    study.facts["peak_q"] = {"element_size": data}
+    for h, by_seed in data.items():
+        for s, q in by_seed.items():
+            study.add("element_size", h, seed=s, peak_q=q)
+        study.add("element_size", h, seed="all", peak_q=float(np.mean(list(by_seed.values()))))
+    study.facts["converged"] = converged(study, boots=400)
+    errors = study.facts["converged"]["element_size"]["peak_q"]["errors"]
+    rows = read_csv(write_csv(study, tmp_path / "accuracy.csv"))
+    for r in rows:
+        h, e = float(r["value"]), errors.get(float(r["value"]))
+        if e is None:   # the reference (the limit has none: every h has an error)
+            continue
+        want = e["mean"] if r["seed"] == "all" else e["per_seed"][int(r["seed"])]
+        assert float(r["q_error"]) == pytest.approx(want, rel=1e-5), (h, r["seed"])
+        assert r["q_verdict"] == e["verdict"] and float(r["converged_q_lo"]) <= 250e3 <= float(r["converged_q_hi"])
+    assert sum(1 for r in rows if r["q_error"]) == len(errors) * 13
+
+
+def test_a_study_file_of_an_older_version_takes_the_settings_added_since(tmp_path):
+    """A study.pkl whose configuration predates a setting (check_seeds, here removed from the
+    pickled instance: it reads the class default 0) loads with this version's value of the
+    same configuration (full: 3); the file's own settings stay."""
+    import copy
+    from dataclasses import replace
+
+    from taichidem.studies.accuracy.config import CONFIGS, Study, load_study, save_study
+    old = copy.copy(replace(CONFIGS["full"], width=0.1))
+    object.__delattr__(old, "check_seeds")
+    assert old.check_seeds == 0
+    save_study(Study(config=old, seeds=(1,)), tmp_path / "study.pkl")
+    got = load_study(tmp_path / "study.pkl").config
+    assert got.check_seeds == 3 and got.width == 0.1 and got.name == "full"

@@ -139,7 +139,9 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
                                    store=accuracy.RunStore(out / RUNS, study.config, parts),
                                    log=lambda msg: print(msg, file=sys.stderr, flush=True))
             then = " ".join(["python -m taichidem.apps.accuracy"] + argv)
-            study.facts["command"] = command = f"{command}, then {then}"
+            if not command.endswith(then):   # the same command again adds no "then"
+                command = f"{command}, then {then}"
+            study.facts["command"] = command
             accuracy.save_study(study, out / "study.pkl")
     else:
         runtime.init(arch="cpu", precision="f64", threads=args.threads)

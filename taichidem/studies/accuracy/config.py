@@ -9,7 +9,7 @@ check. What each knob measures: docs/accuracy.md.
 from __future__ import annotations
 
 import pickle
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from taichidem.paper import ELEMENT_SIZE
@@ -154,8 +154,13 @@ def save_study(study: Study, path) -> Path:
 
 
 def load_study(path) -> Study:
-    """A Study from ``save_study``'s file (figures and report only: nothing is run)."""
+    """A Study from ``save_study``'s file (its report and figures, or parts added to it). The
+    file of an older version lacks the settings added since: they are this version's of the
+    same configuration (``CONFIGS[name]``), the file's own settings kept."""
     with open(path, "rb") as f:
         data = pickle.load(f)
-    return Study(config=data["config"], seeds=data["seeds"], threads=data["threads"], rows=data["rows"],
+    config = data["config"]
+    if config.name in CONFIGS:
+        config = replace(CONFIGS[config.name], **vars(config))
+    return Study(config=config, seeds=data["seeds"], threads=data["threads"], rows=data["rows"],
                  curves=data["curves"], facts=data["facts"])

@@ -59,7 +59,13 @@ CSV_COLUMNS = [
     "shear_time_s", "time_per_step_s", "shear_steps", "generation_time_s", "consolidation_time_s",
     "porosity", "q_rms_rel", "eps_v_rms", "dilatancy_deg", "coordination_at_peak", "anisotropy_end",
     "max_contraction",
+    # against the converged answer (``converged_rows``; per seed: the seed's paired error)
+    "converged_reference", "converged_q", "converged_q_lo", "converged_q_hi", "q_error", "q_error_lo",
+    "q_error_hi", "q_verdict", "converged_phi", "converged_phi_lo", "converged_phi_hi", "phi_error",
+    "phi_error_lo", "phi_error_hi", "phi_verdict",
 ]
+#: the CSV's columns of each quantity against the converged answer: (column prefix, quantity)
+CONVERGED_COLUMNS = (("q", "peak_q"), ("phi", "peak_phi"))
 
 
 #: Rows of a knob that are tests of their own, not a biaxial shear: kept out of the summary table
@@ -107,9 +113,40 @@ def write_csv(study: Study, path) -> Path:
     text.write("\n".join(csv_header(study)) + "\n")
     w = csv.writer(text)
     w.writerow(CSV_COLUMNS)
+    against = _against_converged(study)
     for row in study.rows:
-        w.writerow([_fmt(row.get(c, "")) for c in CSV_COLUMNS])
+        extra = against.get((row["knob"], row["value"]), {})
+        extra = extra.get(row.get("seed"), extra.get("all", {})) if row.get("seed") != "all" else extra.get("all", {})
+        w.writerow([_fmt({**row, **extra}.get(c, "")) for c in CSV_COLUMNS])
     return write_text(path, text.getvalue())
+
+
+def _against_converged(study: Study) -> dict:
+    """{(knob, setting): {"all": the CSV's converged columns, seed: the same with that seed's
+    paired error}} from ``converged_rows`` and ``facts["converged"]`` (the limit: the knob's
+    reference; the representations: the element size's)."""
+    conv = study.facts.get("converged", {})
+    errors = {(r["knob"], r["quantity"], r["value"]): r for r in converged_rows(study)}
+    per_seed = {(knob, q, v): e.get("per_seed", {}) for knob, by_q in conv.items() for q, ref in by_q.items()
+                for v, e in ref["errors"].items()}
+    for q, by_v in study.facts.get(REPRESENTATION, {}).get("errors", {}).items():
+        per_seed.update({(REPRESENTATION, q, v): e.get("per_seed", {}) for v, e in by_v.items()})
+    out: dict = {}
+    for (knob, quantity, value), r in errors.items():
+        ref = conv.get("element_size" if knob == REPRESENTATION else knob, {}).get(quantity)
+        if ref is None:
+            continue
+        prefix = {q: k for k, q in CONVERGED_COLUMNS}[quantity]
+        cells = {"converged_reference": ref["reference"], f"converged_{prefix}": ref["q0"],
+                 f"converged_{prefix}_lo": ref["q0_ci"][0], f"converged_{prefix}_hi": ref["q0_ci"][1],
+                 f"{prefix}_error": r["mean"], f"{prefix}_error_lo": r["lo"], f"{prefix}_error_hi": r["hi"],
+                 f"{prefix}_verdict": r["verdict"]}
+        mine = out.setdefault((knob, value), {})
+        mine.setdefault("all", {}).update(cells)
+        for seed, e in per_seed.get((knob, quantity, value), {}).items():
+            mine.setdefault(seed, {}).update({k: v for k, v in cells.items() if "error" not in k}
+                                            | {f"{prefix}_error": e})
+    return out
 
 
 def _table(header, rows) -> list[str]:
