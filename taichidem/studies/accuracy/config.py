@@ -61,6 +61,7 @@ class StudyConfig:
     timing_rounds: int = 10          # ... and rounds
     precision_biaxial: bool = True   # the precision workers also shear the sample
     timing_repeat: bool = True       # time the default world twice (the timing noise floor)
+    representation_timing: bool = True   # time the representations' worlds (else: their single runs)
     restitutions: tuple = (0.9, 0.5, 0.1)                    # damped head-on collision: e
     contact_steps: tuple = (5, 8, 12, 16, 25, 40, 70, 100)   # ... dt = t_c / N, steps per contact
     contact_phases: int = 7          # ... start phases (contact begins k / phases into a step)
@@ -87,7 +88,10 @@ CONFIGS = {
         dt_fractions=(0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8),
         stability_fractions=(0.5, 0.8, 1.0, 1.2, 1.5, 2.0, 3.0), stability_steps=1000,
         skins=(0.05, 0.1, 0.2, 0.4, 0.8), seeds=2, shape_polygons=3, collision_pairs=8,
-        bench_discs=4000, bench_steps=300, bench_rounds=10),
+        bench_discs=4000, bench_steps=300, bench_rounds=6, timing_rounds=6,
+        # under 3 minutes: each timed world compiles its kernels (about 7 s), so fewer worlds; the
+        # f32 shear, the noise floor and the representations' timing are the full study's
+        precision_biaxial=False, timing_repeat=False, representation_timing=False),
     # issue 28: samples of 500 clumps or more, h down to 1 mm, the time step and the rate towards
     # 0, at least 10 seeds and more until every setting is resolved or bounded
     "full": StudyConfig(

@@ -168,7 +168,7 @@ def run_representation(study: Study, res: dict, *, executor=None, workers=None, 
     cases = {(KNOB, v): (res[(KNOB, v, first)]["consolidated"], None) for v in settings(cfg)
              if "consolidated" in res.get((KNOB, v, first), {})}
     timing = None
-    if (KNOB, CLUMP) in cases:
+    if (KNOB, CLUMP) in cases and cfg.representation_timing:
         progress(f"representation: interleaved timing of {len(cases)} worlds")
         timing = interleaved_timing(cases, steps=cfg.timing_steps, rounds=cfg.timing_rounds,
                                     strain_rate=DEFAULTS["strain_rate"])
