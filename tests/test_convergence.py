@@ -146,12 +146,14 @@ def test_error_of_another_representation_against_the_limit():
     assert e["mean"] == pytest.approx(-0.10, abs=1e-12) and e["lo"] <= -0.10 <= e["hi"] and e["verdict"] == "resolved"
     with pytest.raises(ValueError, match=r"seeds \[12\]"):
         cv.error_of({s: q for s, q in limits.items() if s != 12}, ref, limits)
-    # the study's knob reads the same through the facts (peak q of the element-size runs)
+    # the study reads the same from the representation's rows (against the element size's reference)
+    from taichidem.studies.accuracy import converged
     study = Study(config=CONFIGS["quick"], seeds=tuple(range(1, 13)))
     study.facts["peak_q"] = {"element_size": data}
-    runs = {0.154: {s: dict(peak_q=0.9 * q, peak_phi=1.0) for s, q in limits.items()}}
-    got = representation.representation_errors(study, runs, boots=400)
-    assert list(got) == ["peak_q"] and got["peak_q"][0.154]["mean"] == pytest.approx(-0.10, abs=1e-12)
+    for s, q in limits.items():
+        study.add(representation.KNOB, 0.154, seed=s, peak_q=0.9 * q, peak_phi=1.0)
+    got = converged(study, boots=400)[representation.KNOB]
+    assert list(got) == ["peak_q"] and got["peak_q"]["errors"][0.154]["mean"] == pytest.approx(-0.10, abs=1e-12)
 
 
 def test_the_csv_holds_each_setting_against_the_converged_answer(tmp_path):

@@ -130,8 +130,9 @@ def _study(args, argv, out, accuracy, config, runtime) -> int:
             raise AppError(f"{pickled} is damaged ({type(exc).__name__}); run the study again "
                            f"(without {flag})") from None
         command = study.facts.get("command", "python -m taichidem.apps.accuracy")
-        study.facts["converged"] = accuracy.converged(study)   # by this code's analysis (no runs)
-        if args.add:
+        if args.replot:
+            study.facts["converged"] = accuracy.converged(study)   # by this code's analysis (no runs)
+        else:   # add_parts computes the converged answer again
             parts = list(dict.fromkeys(a.replace("-", "_") for a in args.add))
             runtime.init(arch="cpu", precision="f64", threads=args.threads)
             with _executor(args) as (executor, info):

@@ -18,8 +18,11 @@ from taichidem.record.files import atomic_write
 KNOBS = ("element_size", "time_step", "strain_rate", "precision", "skin", "representation")
 """The six knobs, in report order (the ``knob`` column of accuracy.csv)."""
 
+REPRESENTATION, CLUMP = "representation", "clump"
+"""The sixth knob's name and its default setting (the other settings: a disc's mu_r, a float)."""
+
 DEFAULTS = dict(element_size=ELEMENT_SIZE, time_step=0.5, strain_rate=0.5, precision="f64", skin=0.2,
-                representation="clump")
+                representation=CLUMP)
 """The biaxial app's defaults: h [m], dt / critical dt, axial strain rate [1/s], precision,
 Verlet skin / largest disc radius, a particle as a clump of discs (the other representation:
 one disc with rolling resistance mu_r, a float)."""

@@ -21,6 +21,7 @@ from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 from taichidem.engine.diagnostics import restitution_error
 from taichidem.record.files import atomic_write
 from taichidem.studies.accuracy.config import (
+    CLUMP,
     KNOB_TITLES,
     KNOBS,
     Study,
@@ -309,5 +310,5 @@ def _short(knob, v):
     if knob == "precision":
         return v
     if knob == "representation":
-        return "clumps" if v == "clump" else f"discs mu_r {v:g}"
+        return "clumps" if v == CLUMP else f"discs mu_r {v:g}"
     return f"{v:g}"

@@ -31,11 +31,13 @@ from taichidem.record.files import write_text
 from taichidem.record.identity import conditions, describe_code
 from taichidem.studies.accuracy import convergence
 from taichidem.studies.accuracy.config import (
+    CLUMP,
     COLLISION_SPEED,
     DAMPED_DIAMETER,
     DEFAULTS,
     KNOB_TITLES,
     KNOBS,
+    REPRESENTATION,
     UNSTABLE_ENERGY,
     UNSTABLE_KINETIC,
     Study,
@@ -73,7 +75,6 @@ CONVERGED_COLUMNS = (("q", "peak_q"), ("phi", "peak_phi"))
 SIDE_TESTS = ("collision", "damped")
 DAMPED_FIGURE = "accuracy_damped.png"
 PARETO_FIGURE = "accuracy_pareto.png"
-REPRESENTATION = "representation"   # the knob of ``representation`` (which runs things: not imported here)
 
 
 def _fmt(v):
@@ -124,18 +125,14 @@ def write_csv(study: Study, path) -> Path:
 def _against_converged(study: Study) -> dict:
     """{(knob, setting): {"all": the CSV's converged columns, seed: the same with that seed's
     paired error}} from ``converged_rows`` and ``facts["converged"]`` (the limit: the knob's
-    reference; the representations: the element size's)."""
+    reference; the representations': the element size's)."""
     conv = study.facts.get("converged", {})
     errors = {(r["knob"], r["quantity"], r["value"]): r for r in converged_rows(study)}
     per_seed = {(knob, q, v): e.get("per_seed", {}) for knob, by_q in conv.items() for q, ref in by_q.items()
                 for v, e in ref["errors"].items()}
-    for q, by_v in study.facts.get(REPRESENTATION, {}).get("errors", {}).items():
-        per_seed.update({(REPRESENTATION, q, v): e.get("per_seed", {}) for v, e in by_v.items()})
     out: dict = {}
     for (knob, quantity, value), r in errors.items():
-        ref = conv.get("element_size" if knob == REPRESENTATION else knob, {}).get(quantity)
-        if ref is None:
-            continue
+        ref = conv[knob][quantity]
         prefix = {q: k for k, q in CONVERGED_COLUMNS}[quantity]
         cells = {"converged_reference": ref["reference"], f"converged_{prefix}": ref["q0"],
                  f"converged_{prefix}_lo": ref["q0_ci"][0], f"converged_{prefix}_hi": ref["q0_ci"][1],
@@ -226,19 +223,14 @@ def converged_rows(study: Study) -> list[dict]:
     open one), the cost of one shear and its ratio to the default's."""
     out = []
     default_cost = _setting_cost(study, "element_size", DEFAULTS["element_size"])
-    errors = {knob: {quantity: (ref["errors"], ref["seeds"]) for quantity, ref in by_q.items()}
-              for knob, by_q in study.facts.get("converged", {}).items()}
-    rep = study.facts.get(REPRESENTATION, {}).get("errors", {})
-    if rep:   # the representations against the clumps' converged answer (``representation``)
-        errors[REPRESENTATION] = {q: (e, len(next(iter(e.values()))["per_seed"])) for q, e in rep.items() if e}
-    for knob, by_q in errors.items():
-        for quantity, (errs, seeds) in by_q.items():
-            for value in sorted(errs, key=str):
-                e = errs[value]
+    for knob, by_q in study.facts.get("converged", {}).items():
+        for quantity, ref in by_q.items():
+            for value in sorted(ref["errors"], key=str):   # (a representation's setting may be a name)
+                e = ref["errors"][value]
                 cost = _setting_cost(study, knob, value)
                 out.append(dict(knob=knob, quantity=quantity, value=value, default=is_default(knob, value),
                                 mean=e["mean"], lo=e["lo"], hi=e["hi"], verdict=e["verdict"],
-                                seeds=seeds, seeds_needed=e.get("seeds_needed"), cost=cost,
+                                seeds=ref["seeds"], seeds_needed=e.get("seeds_needed"), cost=cost,
                                 cost_rel=cost / default_cost if default_cost > 0 else math.nan))
     return out
 
@@ -276,6 +268,8 @@ def converged_section(study: Study) -> list[str]:
                   f"{r['added']} added" for r in rounds) + ".", ""]
     fits = []
     for knob, by_q in conv.items():
+        if knob == REPRESENTATION:   # held against the element size's reference: its row is that one
+            continue
         for quantity, ref in by_q.items():
             unit = 1e6 if quantity == "peak_q" else 1.0
             u = " MPa" if quantity == "peak_q" else " deg"
@@ -303,7 +297,7 @@ def converged_section(study: Study) -> list[str]:
     cheap = []
     for quantity in QUANTITY_TITLES:
         for target in TARGETS:
-            for knob in conv:
+            for knob in (k for k in conv if k != REPRESENTATION):   # (it is in the shape's row below)
                 best = convergence.cheapest([r for r in rows if r["knob"] == knob and r["quantity"] == quantity
                                              and np.isfinite(r["cost"])], target)
                 cheap.append([QUANTITY_TITLES[quantity], f"{100 * target:g} %", KNOB_TITLES[knob],
@@ -333,7 +327,7 @@ def representation_section(study: Study) -> list[str]:
     facts = study.facts.get(REPRESENTATION)
     if not rows or facts is None:
         return []
-    errors = facts.get("errors", {})
+    errors = {q: ref["errors"] for q, ref in study.facts.get("converged", {}).get(REPRESENTATION, {}).items()}
     default_cost = _setting_cost(study, "element_size", DEFAULTS["element_size"])
     L = ["## Particle representation: clumps or one disc with rolling resistance", "",
          f"The same seeds' samples as clumps of discs at the default h and as one disc per particle "
@@ -727,7 +721,7 @@ def _value(knob, v):
     if knob == "skin":
         return f"{v:g} r_max"
     if knob == REPRESENTATION:
-        return f"clumps, h = {1e3 * DEFAULTS['element_size']:g} mm" if v == "clump" else f"discs, mu_r = {v:g}"
+        return f"clumps, h = {1e3 * DEFAULTS['element_size']:g} mm" if v == CLUMP else f"discs, mu_r = {v:g}"
     return str(v)
 
 

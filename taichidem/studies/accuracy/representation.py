@@ -4,12 +4,12 @@ Owns: ``settings`` (clumps of discs at the default h, and one disc per particle 
 resistance: mu_r = 0 and the mu_r that matches the clumps of the study's n-gons,
 ``taichidem.presets.ROLLING_MATCH``, measured by the rolling study, docs/rolling.md),
 ``representation_tasks`` (one "made" task per seed and setting), ``run_representation`` (the
-tasks, the interleaved timing of their worlds, ``representation_rows``), ``representation_rows``
-and ``representation_errors``.
+tasks, the interleaved timing of their worlds, ``representation_rows``) and
+``representation_rows``.
 
 What is compared. Peak q and peak phi of every representation against the converged answer of
-the clumps (h -> 0, ``convergence.extrapolate`` of the element-size runs, paired by seed:
-``convergence.error_of``); the clumps at the other h are the ``element_size`` knob, so the two
+the clumps (h -> 0, the element-size runs' reference, paired by seed: ``study.converged``
+with ``convergence.error_of``); the clumps at the other h are the ``element_size`` knob, so the two
 knobs together give the cheapest representation for an error. Where a disc can fail, beside the
 clumps at the default h of the same seed: the peak dilatancy angle, the coordination number at
 the peak of q and the fabric anisotropy at the end (``runs.biaxial``).
@@ -32,13 +32,11 @@ import numpy as np
 from taichidem.presets import rolling_match
 from taichidem.sample.packing import PAPER_MATERIAL
 from taichidem.studies import ensemble
-from taichidem.studies.accuracy import convergence
-from taichidem.studies.accuracy.config import DEFAULTS, Study, StudyConfig
+from taichidem.studies.accuracy.config import CLUMP, DEFAULTS, REPRESENTATION, Study, StudyConfig
 from taichidem.studies.accuracy.runs import biaxial_spec, interleaved_timing, sample_spec
 from taichidem.studies.accuracy.tasks import StudyTask, run_round
 
-KNOB = "representation"
-CLUMP = "clump"
+KNOB = REPRESENTATION
 #: the per-run measures of where a representation differs, against the clumps (key, label)
 MEASURES = (("dilatancy_deg", "peak dilatancy angle [deg]"), ("coordination_at_peak", "coordination at peak"),
             ("anisotropy_end", "fabric anisotropy (end)"), ("max_contraction", "max contraction [-]"))
@@ -74,31 +72,14 @@ def representation_tasks(config: StudyConfig, seeds, samples=None) -> list[Study
     return out
 
 
-def representation_errors(study: Study, runs: dict, boots: int = 2000) -> dict:
-    """Peak q and peak phi of each representation against the clumps' converged answer:
-    {quantity: {setting: ``convergence.error_of``}}, empty where the element-size runs give no
-    reference (fewer than 3 sizes or 2 seeds); ``runs``: {setting: {seed: result}}."""
-    out: dict = {}
-    for quantity in ("peak_q", "peak_phi"):
-        per_seed = study.facts.get(quantity, {}).get("element_size")
-        ref = convergence.limit_of(per_seed, boots=boots)
-        if ref is None:
-            continue
-        limits = convergence.seed_limits(per_seed, ref)
-        for value, by_seed in runs.items():
-            have = {s: r[quantity] for s, r in by_seed.items()}
-            if all(s in have for s in ref["samples"]["seeds"]):
-                out.setdefault(quantity, {})[value] = convergence.error_of(have, ref, limits)
-    return out
-
-
 def representation_rows(study: Study, res: dict, timing: dict | None) -> None:
     """The knob's rows: one per seed and setting, and one per setting over seeds ("all") with
-    its errors against the converged clumps (``representation_errors``), its differences from
-    the clumps of the same seed (``MEASURES``, mean and 95 % interval) and its time per step
+    its error against the clumps of the same seeds (paired, the summary's error), its
+    differences from them (``MEASURES``, mean and 95 % interval) and its time per step
     (``timing``: ``interleaved_timing`` of ``("representation", setting)``, scaled to the
-    study's timing of the default world; without it the measured single-run one). A failed run
-    goes to ``facts["failed_shears"]`` and out of the rows."""
+    study's timing of the default world; without it the measured single-run one). The per-seed
+    rows' peaks are what ``study.converged`` holds against the clumps' converged answer. A
+    failed run goes to ``facts["failed_shears"]`` and out of the rows."""
     values = settings(study.config)
     runs: dict = {v: {} for v in values}
     failed = study.facts.setdefault("failed_shears", {})
@@ -113,7 +94,6 @@ def representation_rows(study: Study, res: dict, timing: dict | None) -> None:
     study_default = study.facts.get("timing", {}).get(("element_size", DEFAULTS["element_size"]))
     if timing and study_default:
         scale = study_default["time_per_step_s"] / timing[(KNOB, CLUMP)]["time_per_step_s"]
-    errors = representation_errors(study, runs)
     study.rows = [r for r in study.rows if r["knob"] != KNOB]
     for value in values:
         mine = runs[value]
@@ -135,20 +115,19 @@ def representation_rows(study: Study, res: dict, timing: dict | None) -> None:
                    shear_time_s=float(np.median([mine[s]["shear_time_s"] for s in seeds])),
                    time_per_step_s=tps, discs=float(np.mean([mine[s]["discs"] for s in seeds])),
                    particles=float(np.mean([mine[s]["particles"] for s in seeds])))
-        e = errors.get("peak_q", {}).get(value)
-        if e is not None:
-            row.update(error=abs(e["mean"]), error_kind="|peak q| against the clumps' converged answer (h -> 0)")
         clumps = runs[CLUMP]
+        both = [s for s in seeds if s in clumps]
+        if both:
+            row.update(error=abs(float(np.mean([mine[s]["peak_q"] / clumps[s]["peak_q"] - 1.0 for s in both]))),
+                       error_kind="|peak q - peak q(clumps)| / peak q(clumps), paired by seed")
         for key, _ in MEASURES:
             row[key] = float(np.mean([mine[s].get(key, math.nan) for s in seeds]))
             if value != CLUMP:
-                both = [s for s in seeds if s in clumps]
                 d = [mine[s].get(key, math.nan) - clumps[s].get(key, math.nan) for s in both]
                 if len(d) > 1 and np.all(np.isfinite(d)):
                     row[f"d_{key}"] = ensemble.interval(d)
         study.add(KNOB, value, **row)
-    study.facts[KNOB] = dict(mu_r_matched=matched_mu_r(study.config), errors=errors,
-                             timing_scale=scale if timing else None)
+    study.facts[KNOB] = dict(mu_r_matched=matched_mu_r(study.config), timing_scale=scale if timing else None)
 
 
 def run_representation(study: Study, res: dict, *, executor=None, workers=None, store=None, samples=None,

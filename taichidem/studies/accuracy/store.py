@@ -8,7 +8,7 @@ The store's key is the fingerprint (``taichidem.record.identity.fingerprint``) o
 configuration, its knobs and this code's version: a record of other settings or of another
 engine is not used (it is overwritten when its task runs again). The seeds are not in the key:
 a study run again with more seeds reuses the runs of the seeds it had, which is how the study
-adds seeds until every setting is decided (``study.run_study``'s ``decide_up_to``).
+adds seeds until every setting is decided (``study.run_study``'s ``max_seeds``).
 """
 from __future__ import annotations
 

@@ -221,8 +221,16 @@ def converged(study: Study, *, boots: int = 2000) -> dict:
     converged value x -> 0 (``convergence.extrapolate``: q0, its interval, the order p, whether
     the sequence is in its asymptotic range) and every setting's error against it with its
     interval and verdict (``convergence.errors_against``); an open one also says how many seeds
-    would likely decide it (``convergence.seeds_to_decide``). {knob: {quantity: dict}}."""
+    would likely decide it (``convergence.seeds_to_decide``). {knob: {quantity: dict}}. The
+    particle representations (their rows' peaks, per seed) are held against the element
+    size's reference (``convergence.error_of``), under knob "representation"."""
     out: dict = {}
+    held: dict = {}
+    others: dict = {}
+    for r in study.select(REPRESENTATION):
+        if r["seed"] != "all":
+            for quantity in ("peak_q", "peak_phi"):
+                others.setdefault(quantity, {}).setdefault(r["value"], {})[r["seed"]] = r[quantity]
     for knob in CONVERGING:
         for quantity in ("peak_q", "peak_phi"):
             per_seed = study.facts.get(quantity, {}).get(knob)
@@ -230,11 +238,20 @@ def converged(study: Study, *, boots: int = 2000) -> dict:
             if ref is None:
                 continue
             errors = convergence.errors_against(per_seed, ref)
-            for e in errors.values():
+            rep: dict = {}
+            if knob == "element_size" and others.get(quantity):
+                limits = convergence.seed_limits(per_seed, ref)
+                rep = {v: convergence.error_of(by_seed, ref, limits) for v, by_seed in others[quantity].items()
+                       if all(s in by_seed for s in ref["samples"]["seeds"])}
+            for e in [*errors.values(), *rep.values()]:
                 if e["verdict"] == "open":
                     e["seeds_needed"] = convergence.seeds_to_decide(list(e["per_seed"].values()))
             ref.pop("samples")
             out.setdefault(knob, {})[quantity] = dict(ref, errors=errors)
+            if rep:
+                held[quantity] = dict(ref, errors=rep)
+    if held:   # after the knobs (the report's order)
+        out[REPRESENTATION] = held
     return out
 
 
